@@ -1,0 +1,85 @@
+"""The estimator configuration: one dataclass shared by the CLI flags and the node.
+
+Every field carries its help text and valid range in ``metadata`` so that
+``irld-ros`` flags and the node's ``ParameterDescriptor``s are generated from the
+same source and never drift.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from .errors import ParameterError
+
+METHODS = ("mle", "ed", "serd", "neural")
+
+
+def _f(default: Any, help: str, *, lo: float | None = None, hi: float | None = None, choices: tuple[str, ...] | None = None, open_lo: bool = False, open_hi: bool = False) -> Any:
+    return field(default=default, metadata={"help": help, "lo": lo, "hi": hi, "choices": choices, "open_lo": open_lo, "open_hi": open_hi})
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """How dynamics are estimated from demonstrations (thesis Chapter 2 and 3)."""
+
+    method: str = _f("ed", "estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)", choices=METHODS)
+    beta: float = _f(5.0, "rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0", lo=0.0, open_lo=True)
+    gamma: float = _f(0.9, "discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)", lo=0.0, hi=1.0, open_lo=True, open_hi=True)
+    backup: str = _f("lse", "soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)", choices=("boltzmann", "lse", "mellowmax"))
+    prior_strength: float = _f(1.0, "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0", lo=0.0)
+    prior_kind: str = _f("nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=("nominal", "uniform"))
+    prior_slip: float = _f(0.2, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
+    vi_tol: float = _f(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
+    max_iter: int = _f(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
+    uncertainty: str = _f("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=("laplace", "none"))
+    identifiable_share: float = _f(0.5, "a tile type is identifiable when the data give at least this share of its posterior information", lo=0.0, hi=1.0)
+    reward_prior_std: float = _f(5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True)
+    seed: int = _f(0, "random seed (neural networks)", lo=0)
+    device: str = _f("cpu", "torch device of the neural method: cpu or cuda", choices=("cpu", "cuda"))
+
+    def validate(self) -> EstimatorConfig:
+        """Check every field against its range; raise ParameterError naming the first bad one."""
+        for f in fields(self):
+            check_field(f.name, getattr(self, f.name))
+        return self
+
+    def with_updates(self, **changes: Any) -> EstimatorConfig:
+        """A validated copy with some fields changed."""
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ParameterError(f"unknown estimator settings {sorted(unknown)}")
+        return replace(self, **changes).validate()
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the settings (for JSON and snapshots)."""
+        return asdict(self)
+
+
+def field_info(name: str) -> dict[str, Any]:
+    """help / lo / hi / choices of one EstimatorConfig field."""
+    for f in fields(EstimatorConfig):
+        if f.name == name:
+            return dict(f.metadata) | {"default": f.default, "type": f.type}
+    raise ParameterError(f"unknown estimator setting {name!r}")
+
+
+def check_field(name: str, value: Any) -> None:
+    """Validate one EstimatorConfig value; raise ParameterError with the reason."""
+    info = field_info(name)
+    default = info["default"]
+    if info["choices"] is not None:
+        if value not in info["choices"]:
+            raise ParameterError(f"{name} must be one of {', '.join(info['choices'])}, got {value!r}")
+        return
+    is_int = isinstance(default, int) and not isinstance(default, bool)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (is_int and not isinstance(value, int)):
+        raise ParameterError(f"{name} must be {'an integer' if is_int else 'a number'}, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"{name} must be finite, got {value!r}")
+    lo, hi = info["lo"], info["hi"]
+    if lo is not None and (value < lo or (info["open_lo"] and value == lo)):
+        raise ParameterError(f"{name} must be {'>' if info['open_lo'] else '>='} {lo:g}, got {value!r}")
+    if hi is not None and (value > hi or (info["open_hi"] and value == hi)):
+        raise ParameterError(f"{name} must be {'<' if info['open_hi'] else '<='} {hi:g}, got {value!r}")

@@ -1,0 +1,209 @@
+"""Demonstrations: the Boltzmann-rational simulated human and transition arrays.
+
+A :class:`Transitions` holds observed (s, a, s') triples with the episode each belongs
+to, and an optional weight per transition (the node's forgetting factor).  The
+simulated person acts with pi(a|s) = softmax(beta Q*(s, a)) where Q* is the soft-optimal
+Q under the *true* dynamics (thesis eq. 2.1-2.4), and the world answers with the true
+outcome probabilities.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import state_outcome_probs
+from .errors import DemonstrationError, ParameterError
+from .gridworld import N_ACTIONS, TileMap, successors
+from .planning import soft_value_iteration
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """Observed transitions, one row each.
+
+    Attributes:
+        s: (N,) state indices; a: (N,) action indices (0..4); s_next: (N,) next states.
+        episode: (N,) episode id of each transition (non-decreasing not required).
+        weight: (N,) non-negative weight per transition (1 = fully counted).
+    """
+
+    s: np.ndarray
+    a: np.ndarray
+    s_next: np.ndarray
+    episode: np.ndarray
+    weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        n = len(self.s)
+        for name in ("s", "a", "s_next", "episode"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=np.int64).reshape(-1))
+            if len(getattr(self, name)) != n:
+                raise DemonstrationError(f"transition arrays differ in length: s has {n}, {name} has {len(getattr(self, name))}")
+        w = np.asarray(self.weight, dtype=np.float64).reshape(-1)
+        if w.size == 0:
+            w = np.ones(n)
+        if w.size != n:
+            raise DemonstrationError(f"weight has {w.size} entries for {n} transitions")
+        object.__setattr__(self, "weight", w)
+
+    def __len__(self) -> int:
+        return int(self.s.size)
+
+    @property
+    def n_episodes(self) -> int:
+        """Number of distinct episodes."""
+        return int(np.unique(self.episode).size)
+
+    @staticmethod
+    def concatenate(parts: list[Transitions]) -> Transitions:
+        """All transitions of ``parts`` in order."""
+        if not parts:
+            return empty_transitions()
+        return Transitions(
+            s=np.concatenate([p.s for p in parts]),
+            a=np.concatenate([p.a for p in parts]),
+            s_next=np.concatenate([p.s_next for p in parts]),
+            episode=np.concatenate([p.episode for p in parts]),
+            weight=np.concatenate([p.weight for p in parts]),
+        )
+
+
+def empty_transitions() -> Transitions:
+    """A Transitions with no rows."""
+    z = np.zeros(0, dtype=np.int64)
+    return Transitions(z, z, z, z, np.zeros(0))
+
+
+def check_transitions(tile_map: TileMap, data: Transitions) -> np.ndarray:
+    """Validate demonstrations against a map; return the outcome mask of each row.
+
+    Returns:
+        ``mask[i, o]`` = True where relative outcome o leads from s_i to s'_i; (N, 5).
+
+    Raises:
+        DemonstrationError: naming the first bad row (state out of range, unknown
+            action, negative or non-finite weight, or a transition that no outcome
+            of the five relative moves explains).
+    """
+    S = tile_map.n_states
+    for name in ("s", "s_next"):
+        values = getattr(data, name)
+        bad = np.flatnonzero((values < 0) | (values >= S))
+        if bad.size:
+            i = int(bad[0])
+            raise DemonstrationError(f"transition {i}: state {name}={int(values[i])} is out of range; the map has {S} states (0..{S - 1})")
+    bad = np.flatnonzero((data.a < 0) | (data.a >= N_ACTIONS))
+    if bad.size:
+        i = int(bad[0])
+        raise DemonstrationError(f"transition {i}: action {int(data.a[i])} is not one of 0..{N_ACTIONS - 1} (up, right, down, left, stay)")
+    bad = np.flatnonzero(~np.isfinite(data.weight) | (data.weight < 0))
+    if bad.size:
+        i = int(bad[0])
+        raise DemonstrationError(f"transition {i}: weight (count) {data.weight[i]!r} must be finite and >= 0")
+    succ = successors(tile_map)
+    mask = succ[data.s] == data.s_next[:, None]
+    bad = np.flatnonzero(~mask.any(axis=1))
+    if bad.size:
+        i = int(bad[0])
+        raise DemonstrationError(
+            f"transition {i}: {tile_map.cell_of(int(data.s[i]))} -> {tile_map.cell_of(int(data.s_next[i]))} "
+            "is impossible: the next cell is not one move (up, right, down, left, stay) away"
+        )
+    return mask
+
+
+def observed_tile_types(tile_map: TileMap, data: Transitions) -> np.ndarray:
+    """``observed[k]`` = tile type k appears in the demonstrations' states; (K,) bool."""
+    observed = np.zeros(tile_map.n_tile_types, dtype=bool)
+    if len(data):
+        observed[np.unique(tile_map.tile_of_state[data.s[data.weight > 0]])] = True
+    return observed
+
+
+@dataclass
+class Simulation:
+    """Demonstrations of the simulated person and how they were produced."""
+
+    transitions: Transitions
+    rejected_episodes: int
+    pi: np.ndarray
+
+
+def simulate_demos(
+    tile_map: TileMap,
+    true_probs: np.ndarray,
+    *,
+    beta: float,
+    gamma: float,
+    backup: str = "lse",
+    n_demos: int,
+    length: int,
+    rng: np.random.Generator,
+    reject_tile_types: tuple[str, ...] = (),
+    max_rejections: int = 10_000,
+) -> Simulation:
+    """Episodes of a Boltzmann-rational person under the true dynamics.
+
+    Each episode starts at a uniformly drawn start cell and lasts ``length`` steps.
+    Episodes that enter a tile type in ``reject_tile_types`` are discarded and redrawn
+    (the thesis's "demonstrations never enter pits"); the number discarded is returned
+    so that the survivorship bias can be reported.
+    """
+    if isinstance(n_demos, bool) or not isinstance(n_demos, int) or n_demos < 1:
+        raise ParameterError(f"number of demonstrations must be an integer >= 1, got {n_demos!r}")
+    if isinstance(length, bool) or not isinstance(length, int) or length < 1:
+        raise ParameterError(f"demonstration length must be an integer >= 1, got {length!r}")
+    succ = successors(tile_map)
+    tile = tile_map.tile_of_state
+    P = state_outcome_probs(true_probs, tile)
+    vi = soft_value_iteration(tile_map.reward_of_state, P, succ, beta=beta, gamma=gamma, backup=backup)
+    pi = vi.pi
+    reject = np.array([name in reject_tile_types for name in tile_map.tile_names])
+    starts = tile_map.start_states
+    parts: list[Transitions] = []
+    rejected = 0
+    while len(parts) < n_demos:
+        s = int(rng.choice(starts))
+        ss, aa, nn = [], [], []
+        entered = bool(reject[tile[s]])
+        for _ in range(length):
+            a = int(rng.choice(N_ACTIONS, p=pi[s]))
+            o = int(rng.choice(P.shape[2], p=P[s, a]))
+            s2 = int(succ[s, o])
+            ss.append(s)
+            aa.append(a)
+            nn.append(s2)
+            entered |= bool(reject[tile[s2]])
+            s = s2
+        if entered:
+            rejected += 1
+            if rejected > max_rejections:
+                raise ParameterError(f"more than {max_rejections} simulated episodes entered {list(reject_tile_types)}; the map does not let the person avoid them")
+            continue
+        ep = len(parts)
+        parts.append(Transitions(np.array(ss), np.array(aa), np.array(nn), np.full(length, ep)))
+    return Simulation(Transitions.concatenate(parts), rejected, pi)
+
+
+def entry_probability(tile_map: TileMap, true_probs: np.ndarray, pi: np.ndarray, *, length: int, tile_types: tuple[str, ...]) -> float:
+    """Probability that an episode from a uniform start enters ``tile_types``.
+
+    Exact: the state distribution is propagated for ``length`` steps with the given
+    tile types made absorbing.
+    """
+    succ = successors(tile_map)
+    tile = tile_map.tile_of_state
+    P = state_outcome_probs(true_probs, tile)
+    absorbing = np.isin(tile, [tile_map.tile_names.index(n) for n in tile_types if n in tile_map.tile_names])
+    d = np.zeros(tile_map.n_states)
+    np.add.at(d, tile_map.start_states, 1.0 / len(tile_map.starts))
+    entered = float(d[absorbing].sum())
+    d[absorbing] = 0.0
+    for _ in range(length):
+        flow = d[:, None, None] * pi[:, :, None] * P  # (S, A, O)
+        d = np.bincount(succ.reshape(-1), weights=flow.sum(axis=1).reshape(-1), minlength=tile_map.n_states)
+        entered += float(d[absorbing].sum())
+        d[absorbing] = 0.0
+    return entered

@@ -1,0 +1,28 @@
+"""The one exception module of irld_ros.
+
+Every error a user can cause is an :class:`IRLDError` whose message is one sentence
+naming the bad input, the value received and the value expected.  They subclass
+``ValueError`` so callers that catch ``ValueError`` keep working.
+"""
+
+from __future__ import annotations
+
+
+class IRLDError(ValueError):
+    """Base class of every user-facing error in irld_ros."""
+
+
+class MapError(IRLDError):
+    """A map (YAML file, generator arguments or OccupancyGrid) is malformed."""
+
+
+class ParameterError(IRLDError):
+    """A model or estimator parameter is outside its valid range."""
+
+
+class DemonstrationError(IRLDError):
+    """Demonstrations are inconsistent with the map or the outcome set."""
+
+
+class BagError(IRLDError):
+    """A bag cannot be read or written as requested."""

@@ -1,0 +1,220 @@
+"""The one estimator interface: ``fit(problem, data, warm_start) -> Estimate``.
+
+Used unchanged by the ROS node, ``irld-ros estimate`` and the experiments.
+
+An :class:`IRLDProblem` is what the observer knows: the map (tile types, known reward
+per cell), the Boltzmann model of the person (beta, gamma, backup) and the prior on
+the dynamics.  :class:`SufficientStats` is everything the likelihood (eq. 2.10) needs
+from the demonstrations.  An :class:`Estimate` carries the parameters, the induced
+Q / V / pi, each log-likelihood term, uncertainty and identifiability.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..config import EstimatorConfig
+from ..demos import Transitions, check_transitions, observed_tile_types
+from ..dynamics import DirichletPrior, make_prior, state_outcome_probs
+from ..gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap, successors
+from ..planning import SoftVIResult, check_backup, check_beta_gamma, soft_value_iteration
+
+
+@dataclass(frozen=True)
+class IRLDProblem:
+    """What the observer knows (thesis 2.2: M / T, with the reward known).
+
+    Attributes:
+        tile_map: the grid, tile types and known reward R(s).
+        config: the estimator settings (beta, gamma, backup, prior, ...).
+        prior: Dirichlet prior on the outcome probabilities.
+        succ: ``succ[s, o]`` successor table (S, 5).
+    """
+
+    tile_map: TileMap
+    config: EstimatorConfig
+    prior: DirichletPrior
+    succ: np.ndarray
+
+    @staticmethod
+    def create(tile_map: TileMap, config: EstimatorConfig | None = None) -> IRLDProblem:
+        """Validate the settings and build the problem for a map."""
+        config = (config or EstimatorConfig()).validate()
+        check_beta_gamma(config.beta, config.gamma)
+        check_backup(config.backup)
+        prior = make_prior(tile_map.n_tile_types, kind=config.prior_kind, strength=config.prior_strength, slip=config.prior_slip)
+        return IRLDProblem(tile_map, config, prior, successors(tile_map))
+
+    @property
+    def R(self) -> np.ndarray:
+        """Known reward per state (S,)."""
+        return self.tile_map.reward_of_state
+
+    @property
+    def tile(self) -> np.ndarray:
+        """Tile type of each state (S,)."""
+        return self.tile_map.tile_of_state
+
+    def solve(self, probs: np.ndarray, *, R: np.ndarray | None = None, Q0: np.ndarray | None = None) -> SoftVIResult:
+        """Soft value iteration under outcome probabilities ``probs`` (K, 5, 5)."""
+        c = self.config
+        return soft_value_iteration(
+            self.R if R is None else R,
+            state_outcome_probs(probs, self.tile),
+            self.succ,
+            beta=c.beta,
+            gamma=c.gamma,
+            backup=c.backup,
+            tol=c.vi_tol,
+            Q0=Q0,
+        )
+
+
+@dataclass(frozen=True)
+class SufficientStats:
+    """Sufficient statistics of demonstrations for eq. 2.10.
+
+    Attributes:
+        action_counts: ``N[s, a]`` weighted count of action a taken in s; (S, 5).
+        group_k, group_a: (G,) tile type and action of each transition group.
+        group_mask: (G, 5) which outcomes explain the group's (s -> s').
+        group_count: (G,) weighted number of transitions in the group.
+        observed: (K,) tile types that appear in the demonstrations' states.
+        n_transitions: total weight.
+    """
+
+    action_counts: np.ndarray
+    group_k: np.ndarray
+    group_a: np.ndarray
+    group_mask: np.ndarray
+    group_count: np.ndarray
+    observed: np.ndarray
+    n_transitions: float
+
+    @staticmethod
+    def from_transitions(tile_map: TileMap, data: Transitions) -> SufficientStats:
+        """Validate demonstrations and reduce them to counts."""
+        mask = check_transitions(tile_map, data)
+        S, K = tile_map.n_states, tile_map.n_tile_types
+        w = data.weight
+        counts = np.bincount(data.s * N_ACTIONS + data.a, weights=w, minlength=S * N_ACTIONS).reshape(S, N_ACTIONS)
+        k = tile_map.tile_of_state[data.s]
+        bits = mask @ (1 << np.arange(N_OUTCOMES))
+        key = (k * N_ACTIONS + data.a) * 32 + bits
+        uniq, inverse = np.unique(key, return_inverse=True)
+        group_count = np.bincount(inverse, weights=w, minlength=uniq.size)
+        ka, gbits = np.divmod(uniq, 32)
+        gk, ga = np.divmod(ka, N_ACTIONS)
+        gmask = ((gbits[:, None] >> np.arange(N_OUTCOMES)) & 1).astype(bool)
+        keep = group_count > 0
+        return SufficientStats(
+            action_counts=counts,
+            group_k=gk[keep],
+            group_a=ga[keep],
+            group_mask=gmask[keep],
+            group_count=group_count[keep],
+            observed=observed_tile_types(tile_map, data) if K else np.zeros(0, bool),
+            n_transitions=float(w.sum()),
+        )
+
+
+@dataclass
+class Estimate:
+    """The result of :meth:`Estimator.fit`.
+
+    Attributes:
+        method: estimator name.
+        tile_names: names of the K tile types.
+        theta: (K, 5, 5) outcome logits; probs: (K, 5, 5) ``softmax(theta)``.
+        prob_std: (K, 5, 5) posterior standard deviation of each probability (NaN if
+            uncertainty was not computed).
+        information_share: (K,) share of each tile type's posterior information that
+            comes from the data (0 = prior only, 1 = data only).
+        identifiable: (K,) the data inform this tile type's dynamics.
+        reward: (S,) reward used (known, or estimated by SERD).
+        Q: (S, 5), V: (S,), pi: (S, 5) induced by the estimate (eq. 2.8, 2.1).
+        log_likelihood: {"action", "transition", "prior", "total"} in nats.
+        iterations: optimiser iterations; converged: optimiser success flag.
+        wall_time_s: seconds spent in fit; message: optimiser message.
+        extra: method-specific state (e.g. warm-start data, network weights).
+    """
+
+    method: str
+    tile_names: tuple[str, ...]
+    theta: np.ndarray
+    probs: np.ndarray
+    prob_std: np.ndarray
+    information_share: np.ndarray
+    identifiable: np.ndarray
+    reward: np.ndarray
+    Q: np.ndarray
+    V: np.ndarray
+    pi: np.ndarray
+    log_likelihood: dict[str, float]
+    iterations: int
+    converged: bool
+    wall_time_s: float
+    message: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (no per-state arrays but the reward)."""
+        return {
+            "method": self.method,
+            "tile_names": list(self.tile_names),
+            "actions": list(ACTIONS),
+            "outcomes": list(ACTIONS),
+            "theta": self.theta.tolist(),
+            "theta_probs": self.probs.tolist(),
+            "prob_std": np.where(np.isfinite(self.prob_std), self.prob_std, -1.0).tolist(),
+            "information_share": self.information_share.tolist(),
+            "identifiable": {n: bool(v) for n, v in zip(self.tile_names, self.identifiable)},
+            "log_likelihood": dict(self.log_likelihood),
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "wall_time_s": self.wall_time_s,
+            "message": self.message,
+        }
+
+
+class Estimator(Protocol):
+    """The interface shared by every method (MLE, ED, SERD, neural)."""
+
+    name: str
+
+    def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
+        """Estimate the dynamics from demonstrations, optionally warm-started."""
+        ...
+
+
+def make_estimator(method: str) -> Estimator:
+    """The estimator for a method name (mle | ed | serd | neural)."""
+    from ..errors import ParameterError
+
+    if method == "mle":
+        from .mle import MLEEstimator
+
+        return MLEEstimator()
+    if method == "ed":
+        from .ed import EDEstimator
+
+        return EDEstimator()
+    if method == "serd":
+        from .serd import SERDEstimator
+
+        return SERDEstimator()
+    if method == "neural":
+        try:
+            from .neural import NeuralEstimator
+        except ImportError as exc:
+            raise ParameterError(f"method 'neural' is not available: {exc}") from None
+        return NeuralEstimator()
+    raise ParameterError(f"method must be one of mle, ed, serd, neural, got {method!r}")
+
+
+def n_params(tile_map: TileMap) -> int:
+    """Number of dynamics logits K * 5 * 5."""
+    return tile_map.n_tile_types * N_ACTIONS * N_OUTCOMES

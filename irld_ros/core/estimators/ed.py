@@ -1,0 +1,63 @@
+"""ED: Estimation of Dynamics with the reward known (thesis 2.2, eq. 2.8-2.14).
+
+theta* = argmax_theta  sum log pi_theta(a|s) + sum log T_theta(s'|s,a) + log p(theta)
+
+pi_theta is the Boltzmann policy of the soft Bellman fixed point under T_theta; the
+exact gradient goes through that fixed point by one adjoint solve
+(:mod:`irld_ros.core.implicit`).  Optimised with L-BFGS from the MLE estimate (as the
+thesis's Algorithm 1 starts from theta <- MLE) or from a warm start.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..demos import Transitions
+from ..dynamics import logits_from_probs
+from .base import Estimate, IRLDProblem, SufficientStats
+from .fitting import assemble_estimate, lbfgs_maximize
+from .mle import count_estimate
+from .objective import EDObjective
+
+
+class EDEstimator:
+    """Tabular ED with exact implicit gradients."""
+
+    name = "ed"
+
+    def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
+        """Maximise eq. 2.10 + log prior over theta; the reward is the map's."""
+        t0 = time.perf_counter()
+        stats = SufficientStats.from_transitions(problem.tile_map, data)
+        if warm_start is not None and warm_start.theta.shape == (problem.tile_map.n_tile_types, 5, 5):
+            theta0 = warm_start.theta
+            Q0 = warm_start.Q if warm_start.Q.shape == (problem.tile_map.n_states, 5) else None
+        else:
+            theta0 = logits_from_probs(count_estimate(problem, stats))
+            Q0 = None
+        objective = EDObjective(problem, stats, Q0=Q0)
+        shape = theta0.shape
+
+        def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+            out = objective(x.reshape(shape))
+            return out.value, out.grad_theta.reshape(-1)
+
+        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter)
+        theta = res.x.reshape(shape)
+        final = objective(theta, need_grad=False)
+        return assemble_estimate(
+            self.name,
+            problem,
+            theta,
+            grad_theta=lambda t: objective(t).grad_theta,
+            terms=final.terms,
+            reward=problem.R,
+            iterations=int(res.nit),
+            converged=bool(res.success),
+            message=str(res.message),
+            t0=t0,
+            Q0=final.vi.Q,
+            extra={"evaluations": objective.evaluations},
+        )

@@ -1,0 +1,69 @@
+"""Laplace uncertainty of outcome probabilities and per-tile-type identifiability.
+
+At the MAP theta_hat, the posterior over logits is approximated by a Gaussian with
+covariance ``Sigma = pinv(H)``, ``H = -d^2 J / d theta^2`` (observed information of the
+likelihood plus the prior).  H is obtained by central finite differences of the *exact*
+gradient (2 * K * 25 gradient evaluations).  Probabilities follow by the delta method,
+``Cov(p[k, a]) = J_p Sigma_ka J_p^T`` with the softmax Jacobian
+``J_p = diag(p) - p p^T``.
+
+The prior alone has information ``c * J_p`` per (k, a) (Dirichlet pseudo-counts c), so
+its probability covariance is ``J_p / c``.  The *information share* of tile type k is
+``1 - tr Cov_post(p_k) / tr Cov_prior(p_k)``: 0 when the data say nothing about it (the
+posterior is the prior), near 1 when the data pin it down.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..dynamics import DirichletPrior
+
+
+def finite_difference_hessian(grad: Callable[[np.ndarray], np.ndarray], x: np.ndarray, *, step: float = 1e-4) -> np.ndarray:
+    """Symmetrised central-difference Hessian of a function from its exact gradient."""
+    n = x.size
+    H = np.zeros((n, n))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = step
+        H[:, i] = (grad(x + e) - grad(x - e)) / (2 * step)
+    return 0.5 * (H + H.T)
+
+
+def softmax_jacobians(probs: np.ndarray) -> np.ndarray:
+    """``J[k, a] = diag(p[k, a]) - p[k, a] p[k, a]^T``; shape (K, A, O, O)."""
+    eye = np.eye(probs.shape[-1])
+    return probs[..., :, None] * eye - probs[..., :, None] * probs[..., None, :]
+
+
+def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: DirichletPrior) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior std of each probability and the information share per tile type.
+
+    Args:
+        neg_hessian: ``-d^2 J / d theta^2`` (P x P), P = K * A * O, including the prior.
+        probs: (K, A, O) probabilities at the MAP.
+        prior: the Dirichlet prior that is part of J.
+
+    Returns:
+        ``(prob_std (K, A, O), information_share (K,))``.
+    """
+    K, A, O = probs.shape
+    Jp = softmax_jacobians(probs)
+    cov_theta = np.linalg.pinv(neg_hessian, rcond=1e-10, hermitian=True)
+    blocks = cov_theta.reshape(K, A, O, K, A, O)
+    var_post = np.zeros((K, A, O))
+    for k in range(K):
+        for a in range(A):
+            cov_p = Jp[k, a] @ blocks[k, a, :, k, a, :] @ Jp[k, a].T
+            var_post[k, a] = np.clip(np.diag(cov_p), 0.0, None)
+    prob_std = np.sqrt(var_post)
+    if prior.strength > 0:
+        var_prior = np.diagonal(Jp, axis1=-2, axis2=-1) / prior.strength
+        share = 1.0 - var_post.sum(axis=(1, 2)) / np.maximum(var_prior.sum(axis=(1, 2)), 1e-300)
+    else:
+        info = np.abs(np.diagonal(neg_hessian)).reshape(K, A * O).sum(axis=1)
+        share = (info > 1e-9).astype(float)
+    return prob_std, np.clip(share, 0.0, 1.0)

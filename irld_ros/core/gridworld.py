@@ -1,0 +1,465 @@
+"""Grid worlds of the thesis (Chapter 2, "Model Description") and the YAML map format.
+
+A :class:`TileMap` is an H x W grid; each cell has one of K tile types (land, pit, mud,
+...) and a known reward (the thesis's "texture map").  States are cells in row-major
+order, ``s = row * W + col``.  There are five actions and five relative outcomes in the
+same order, :data:`ACTIONS` = (up, right, down, left, stay).  Edges wrap around as in the
+thesis; with ``wrap=False`` the edge is a wall and moving off it means staying.
+
+The YAML map format (all keys but ``tiles`` and ``legend`` optional)::
+
+    tiles: ["LLLLL", "LPPPL", "LPLPL", "LPPPL", "LLLLL"]  # rows, top first
+    legend: {L: land, P: pit, M: mud}                      # char -> tile-type name
+    rewards: [[0, 0, 0, 0, 0], ...]                        # per-cell reward, H x W
+    goals: [{cell: [2, 2], reward: 10}]                    # added to rewards (row, col)
+    starts: [[0, 0], [4, 4]]                               # start cells (row, col)
+    wrap: true                                             # false: the edge is a wall
+    dynamics:                                              # true dynamics per tile type
+      land: {slip: 0.2}
+      pit: stuck
+      mud: {table: [[...5 outcome probs...], ...5 actions]}
+    name: my_map                                           # optional label
+
+Either ``rewards`` or ``goals`` (or both) must give some cell a reward; a map whose
+positive rewards cannot be reached from any start is rejected.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .errors import MapError
+
+ACTIONS: tuple[str, ...] = ("up", "right", "down", "left", "stay")
+"""Action (and relative outcome) names; index ``a`` (or ``o``) into every array."""
+N_ACTIONS = len(ACTIONS)
+N_OUTCOMES = len(ACTIONS)
+STAY = 4
+MOVES: np.ndarray = np.array([(-1, 0), (0, 1), (1, 0), (0, -1), (0, 0)], dtype=np.int64)
+"""``MOVES[o] = (d_row, d_col)`` of relative outcome ``o``; up is toward row 0."""
+
+
+@dataclass(frozen=True)
+class TileMap:
+    """A grid world: tile types, the known reward per cell, starts and true dynamics.
+
+    Attributes:
+        tiles: ``tiles[r, c]`` = tile-type index in ``tile_names``; int array (H, W).
+        tile_names: names of the K tile types, e.g. ``("land", "pit")``.
+        rewards: ``rewards[r, c]`` = known reward R(s) per step in that cell; (H, W).
+        starts: start cells ``(row, col)`` of demonstrations.
+        wrap: wrap-around edges (thesis) if True, walls if False.
+        dynamics_spec: the true dynamics per tile-type name as in the YAML format
+            (``"stuck"``, ``{"slip": x}`` or ``{"table": 5x5}``), or None if unknown.
+        name: a label for tables and figures.
+        legend: tile-type name -> map character, for writing the map back to YAML.
+    """
+
+    tiles: np.ndarray
+    tile_names: tuple[str, ...]
+    rewards: np.ndarray
+    starts: tuple[tuple[int, int], ...]
+    wrap: bool = True
+    dynamics_spec: dict[str, Any] | None = None
+    name: str = "map"
+    legend: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the grid."""
+        return (int(self.tiles.shape[0]), int(self.tiles.shape[1]))
+
+    @property
+    def n_states(self) -> int:
+        """Number of states S = H * W."""
+        return int(self.tiles.size)
+
+    @property
+    def n_tile_types(self) -> int:
+        """Number of tile types K."""
+        return len(self.tile_names)
+
+    @property
+    def tile_of_state(self) -> np.ndarray:
+        """``tile_of_state[s]`` = tile-type index of state s; int array (S,)."""
+        return self.tiles.reshape(-1)
+
+    @property
+    def reward_of_state(self) -> np.ndarray:
+        """``reward_of_state[s]`` = R(s); float array (S,)."""
+        return self.rewards.reshape(-1).astype(np.float64)
+
+    def state_of(self, row: int, col: int) -> int:
+        """State index of cell (row, col)."""
+        return int(row) * self.shape[1] + int(col)
+
+    def cell_of(self, state: int) -> tuple[int, int]:
+        """Cell (row, col) of a state index."""
+        return divmod(int(state), self.shape[1])
+
+    @property
+    def start_states(self) -> np.ndarray:
+        """State indices of the start cells; int array (n_starts,)."""
+        return np.array([self.state_of(r, c) for r, c in self.starts], dtype=np.int64)
+
+    def with_dynamics(self, spec: dict[str, Any] | None) -> TileMap:
+        """This map with another true-dynamics specification."""
+        return replace(self, dynamics_spec=spec)
+
+
+def successors(tile_map: TileMap) -> np.ndarray:
+    """Next state of every (state, relative outcome).
+
+    Returns:
+        ``succ[s, o]``: the state reached from s by relative move o; int array (S, 5).
+        With walls, a move off the grid stays in s.
+    """
+    H, W = tile_map.shape
+    rows, cols = np.divmod(np.arange(H * W), W)
+    r2 = rows[:, None] + MOVES[None, :, 0]
+    c2 = cols[:, None] + MOVES[None, :, 1]
+    if tile_map.wrap:
+        r2 %= H
+        c2 %= W
+    else:
+        off = (r2 < 0) | (r2 >= H) | (c2 < 0) | (c2 >= W)
+        r2 = np.where(off, rows[:, None], r2)
+        c2 = np.where(off, cols[:, None], c2)
+    return (r2 * W + c2).astype(np.int64)
+
+
+# ---------------------------------------------------------------------------- YAML
+
+
+def _fail(source: str, message: str) -> MapError:
+    return MapError(f"{source}: {message}")
+
+
+def _cell(value: Any, shape: tuple[int, int], source: str, what: str) -> tuple[int, int]:
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise _fail(source, f"{what} must be a [row, col] pair of integers, got {value!r}")
+    r, c = int(value[0]), int(value[1])
+    if not (0 <= r < shape[0] and 0 <= c < shape[1]):
+        raise _fail(source, f"{what} {[r, c]} is outside the {shape[0]} x {shape[1]} grid")
+    return r, c
+
+
+def parse_map(data: Any, source: str = "map") -> TileMap:
+    """Build a :class:`TileMap` from the documented YAML structure (already loaded).
+
+    Raises:
+        MapError: naming the first problem found and the offending value.
+    """
+    if not isinstance(data, dict):
+        raise _fail(source, f"a map must be a mapping with 'tiles' and 'legend', got {type(data).__name__}")
+    unknown = set(data) - {"tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "name"}
+    if unknown:
+        raise _fail(source, f"unknown keys {sorted(unknown)}; expected tiles, legend, rewards, goals, starts, wrap, dynamics, name")
+    rows = data.get("tiles")
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, str) and r for r in rows):
+        raise _fail(source, f"'tiles' must be a non-empty list of non-empty strings, got {rows!r}")
+    width = len(rows[0])
+    for i, row in enumerate(rows):
+        if len(row) != width:
+            raise _fail(source, f"ragged rows: row {i} {row!r} has {len(row)} cells, row 0 has {width}")
+    legend = data.get("legend")
+    if not isinstance(legend, dict) or not legend:
+        raise _fail(source, f"'legend' must map characters to tile-type names, got {legend!r}")
+    for ch, name in legend.items():
+        if not isinstance(ch, str) or len(ch) != 1 or not isinstance(name, str) or not name:
+            raise _fail(source, f"legend entry {ch!r}: {name!r} must map one character to a name")
+    names: list[str] = []
+    for name in legend.values():
+        if name not in names:
+            names.append(name)
+    index = {ch: names.index(name) for ch, name in legend.items()}
+    tiles = np.zeros((len(rows), width), dtype=np.int64)
+    for i, row in enumerate(rows):
+        for j, ch in enumerate(row):
+            if ch not in index:
+                raise _fail(source, f"unknown character {ch!r} at row {i}, column {j}; the legend has {sorted(index)}")
+            tiles[i, j] = index[ch]
+    shape = (len(rows), width)
+
+    rewards = np.zeros(shape, dtype=np.float64)
+    if "rewards" in data:
+        try:
+            given = np.array(data["rewards"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise _fail(source, f"'rewards' must be an H x W list of numbers, got {data['rewards']!r}") from None
+        if given.shape != shape:
+            raise _fail(source, f"'rewards' has shape {list(given.shape)}, the tiles have {list(shape)}")
+        if not np.all(np.isfinite(given)):
+            raise _fail(source, "'rewards' contains NaN or infinite values")
+        rewards = given
+    goals = data.get("goals", [])
+    if not isinstance(goals, list):
+        raise _fail(source, f"'goals' must be a list of {{cell: [row, col], reward: r}}, got {goals!r}")
+    for g in goals:
+        if not isinstance(g, dict) or "cell" not in g or "reward" not in g:
+            raise _fail(source, f"goal {g!r} must have 'cell' and 'reward'")
+        r, c = _cell(g["cell"], shape, source, "goal cell")
+        reward = g["reward"]
+        if isinstance(reward, bool) or not isinstance(reward, (int, float)) or not np.isfinite(reward):
+            raise _fail(source, f"goal reward must be a finite number, got {reward!r}")
+        rewards[r, c] += float(reward)
+    if "rewards" not in data and not goals:
+        raise _fail(source, "missing rewards: give 'rewards' (H x W) or 'goals'; IRLD needs the goal")
+
+    wrap = data.get("wrap", True)
+    if not isinstance(wrap, bool):
+        raise _fail(source, f"'wrap' must be true or false, got {wrap!r}")
+    if "starts" in data:
+        if not isinstance(data["starts"], list) or not data["starts"]:
+            raise _fail(source, f"'starts' must be a non-empty list of [row, col], got {data['starts']!r}")
+        starts = tuple(_cell(s, shape, source, "start") for s in data["starts"])
+    else:
+        starts = tuple((int(r), int(c)) for r, c in zip(*np.nonzero(rewards <= 0)))
+        if not starts:
+            raise _fail(source, "no 'starts' given and every cell is rewarded; give 'starts'")
+    spec = data.get("dynamics")
+    if spec is not None:
+        if not isinstance(spec, dict):
+            raise _fail(source, f"'dynamics' must map tile-type names to specs, got {spec!r}")
+        extra = set(spec) - set(names)
+        if extra:
+            raise _fail(source, f"'dynamics' names tile types {sorted(extra)} that are not in the legend {names}")
+    name = data.get("name", Path(source).stem if source.endswith((".yaml", ".yml")) else "map")
+    tile_map = TileMap(
+        tiles=tiles,
+        tile_names=tuple(names),
+        rewards=rewards,
+        starts=starts,
+        wrap=wrap,
+        dynamics_spec=spec,
+        name=str(name),
+        legend={v: k for k, v in reversed(list(legend.items()))},
+    )
+    check_goal_reachable(tile_map, source)
+    return tile_map
+
+
+def check_goal_reachable(tile_map: TileMap, source: str = "map") -> None:
+    """Raise MapError unless some rewarded cell can be reached from some start.
+
+    Reachability ignores tile types (the true dynamics may be unknown); it fails only
+    when no reward is positive anywhere or the rewarded cells are walled off.
+    """
+    rewards = tile_map.reward_of_state
+    best = rewards.max()
+    if best <= rewards.min():
+        raise _fail(source, f"no reachable goal: every cell has the same reward {best:g}, so behaviour says nothing")
+    succ = successors(tile_map)
+    seen = np.zeros(tile_map.n_states, dtype=bool)
+    queue = deque(int(s) for s in tile_map.start_states)
+    seen[list(queue)] = True
+    while queue:
+        s = queue.popleft()
+        for s2 in succ[s]:
+            if not seen[s2]:
+                seen[s2] = True
+                queue.append(int(s2))
+    if not np.any(rewards[seen] > rewards.min()):
+        raise _fail(source, "no reachable goal: no rewarded cell can be reached from the starts")
+
+
+def load_map(path: str | Path) -> TileMap:
+    """Read a map YAML file in the documented format."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise MapError(f"cannot read map file {str(path)!r}: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise MapError(f"map file {str(path)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    return parse_map(data, source=str(path))
+
+
+def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
+    """The documented YAML structure of a map (inverse of :func:`parse_map`)."""
+    chars = dict(tile_map.legend)
+    for name in tile_map.tile_names:
+        if name not in chars:
+            candidate = name[0].upper()
+            chars[name] = candidate if candidate not in chars.values() else chr(ord("A") + len(chars))
+    data: dict[str, Any] = {
+        "name": tile_map.name,
+        "tiles": ["".join(chars[tile_map.tile_names[k]] for k in row) for row in tile_map.tiles],
+        "legend": {chars[n]: n for n in tile_map.tile_names},
+        "rewards": tile_map.rewards.tolist(),
+        "starts": [list(s) for s in tile_map.starts],
+        "wrap": tile_map.wrap,
+    }
+    if tile_map.dynamics_spec is not None:
+        data["dynamics"] = tile_map.dynamics_spec
+    return data
+
+
+def save_map(tile_map: TileMap, path: str | Path) -> None:
+    """Write a map as YAML in the documented format."""
+    Path(path).write_text(yaml.safe_dump(map_to_dict(tile_map), sort_keys=False))
+
+
+# ---------------------------------------------------------------------- generators
+
+
+def designed_map(*, slip: float = 0.2) -> TileMap:
+    """The thesis's designed map (Fig. 2.1): a high-reward centre ringed by pits.
+
+    7 x 7 with wrap-around.  The centre (3, 3) has reward 10 per step but is enclosed by
+    a ring of pits; the four corners, which wrap around into one 2 x 2 block, have
+    reward 2.  Starts are the land cells that no single slip can carry into a pit, so a
+    person who knows pits are traps heads for the corners.
+    """
+    rows = ["LLLLLLL", "LLLLLLL", "LLPPPLL", "LLPLPLL", "LLPPPLL", "LLLLLLL", "LLLLLLL"]
+    rewards = np.zeros((7, 7))
+    rewards[3, 3] = 10.0
+    for r, c in [(0, 0), (0, 6), (6, 0), (6, 6)]:
+        rewards[r, c] = 2.0
+    starts = [
+        [r, c]
+        for r in range(7)
+        for c in range(7)
+        if rows[r][c] == "L" and (r, c) != (3, 3) and rewards[r, c] == 0 and not (1 <= r <= 5 and 1 <= c <= 5)
+    ]
+    return parse_map(
+        {
+            "name": "designed",
+            "tiles": rows,
+            "legend": {"L": "land", "P": "pit"},
+            "rewards": rewards.tolist(),
+            "starts": starts,
+            "wrap": True,
+            "dynamics": {"land": {"slip": slip}, "pit": "stuck"},
+        },
+        source="designed",
+    )
+
+
+def unreachable_map(*, slip: float = 0.2) -> TileMap:
+    """A map whose unobserved tile type cannot influence behaviour.
+
+    5 x 16 with walls.  Starts and the goal (reward 10) are in the first five columns;
+    the pits fill the last three columns, at least ten moves from any start or goal, so
+    with gamma = 0.9 and a far-away, unrewarded pit region nothing the person does depends
+    on what pits do.  An estimator must leave the pit dynamics at the prior.
+    """
+    rows = ["LLLLLLLLLLLLLPPP"] * 5
+    rewards = np.zeros((5, 16))
+    rewards[2, 1] = 10.0
+    starts = [[r, c] for r in range(5) for c in range(5) if (r, c) != (2, 1)]
+    return parse_map(
+        {
+            "name": "unreachable",
+            "tiles": rows,
+            "legend": {"L": "land", "P": "pit"},
+            "rewards": rewards.tolist(),
+            "starts": starts,
+            "wrap": False,
+            "dynamics": {"land": {"slip": slip}, "pit": "stuck"},
+        },
+        source="unreachable",
+    )
+
+
+def clustered_tiles(
+    rng: np.random.Generator,
+    shape: tuple[int, int],
+    *,
+    pit_fraction: float,
+    clustering: float,
+    sweeps: int = 6,
+) -> np.ndarray:
+    """Random land (0) / pit (1) tiles where like tiles cluster.
+
+    The thesis's "clustering factor": start from independent tiles, then sweep the
+    grid; in each sweep every cell, with probability ``clustering``, takes the majority
+    tile type of its four (wrap-around) neighbours.
+    """
+    tiles = (rng.random(shape) < pit_fraction).astype(np.int64)
+    for _ in range(sweeps):
+        neigh = sum(np.roll(tiles, shift, axis) for shift, axis in [(1, 0), (-1, 0), (1, 1), (-1, 1)])
+        majority = np.where(neigh > 2, 1, np.where(neigh < 2, 0, tiles))
+        flip = rng.random(shape) < clustering
+        tiles = np.where(flip, majority, tiles)
+    return tiles
+
+
+def land_components(tile_map: TileMap, land: int = 0) -> np.ndarray:
+    """Connected-component label of each land state (4-neighbourhood); -1 elsewhere."""
+    succ = successors(tile_map)
+    tile = tile_map.tile_of_state
+    label = np.full(tile_map.n_states, -1, dtype=np.int64)
+    current = 0
+    for s0 in range(tile_map.n_states):
+        if tile[s0] != land or label[s0] >= 0:
+            continue
+        label[s0] = current
+        queue = deque([s0])
+        while queue:
+            s = queue.popleft()
+            for s2 in succ[s]:
+                if tile[s2] == land and label[s2] < 0:
+                    label[s2] = current
+                    queue.append(int(s2))
+        current += 1
+    return label
+
+
+def random_tile_map(
+    rng: np.random.Generator,
+    *,
+    shape: tuple[int, int] = (8, 8),
+    pit_fraction: float = 0.3,
+    clustering: float = 0.8,
+    n_goals: int = 2,
+    goal_reward: float = 10.0,
+    n_starts: int = 8,
+    slip: float = 0.2,
+    wrap: bool = True,
+) -> TileMap:
+    """One random clustered map: land/pit tiles, goals and starts on connected land.
+
+    Goals and starts are drawn from the largest land component, so every start can
+    reach a goal without entering a pit.  Whether a simulated person would still slip
+    into pits is checked by the caller (see :func:`irld_ros.core.scenarios.random_map`).
+    """
+    if not 0.0 <= pit_fraction < 1.0:
+        raise MapError(f"pit_fraction must be in [0, 1), got {pit_fraction!r}")
+    if not 0.0 <= clustering <= 1.0:
+        raise MapError(f"clustering factor must be in [0, 1], got {clustering!r}")
+    tiles = clustered_tiles(rng, shape, pit_fraction=pit_fraction, clustering=clustering)
+    base = TileMap(tiles=tiles, tile_names=("land", "pit"), rewards=np.zeros(shape), starts=((0, 0),), wrap=wrap)
+    label = land_components(base)
+    counts = np.bincount(label[label >= 0]) if np.any(label >= 0) else np.array([0])
+    main = int(np.argmax(counts))
+    cells = np.flatnonzero(label == main)
+    if cells.size < n_goals + n_starts:
+        raise MapError(f"the largest land region has {cells.size} cells; {n_goals + n_starts} are needed")
+    chosen = rng.choice(cells, size=n_goals + n_starts, replace=False)
+    rewards = np.zeros(shape)
+    for s in chosen[:n_goals]:
+        rewards[divmod(int(s), shape[1])] = goal_reward
+    starts = tuple(divmod(int(s), shape[1]) for s in chosen[n_goals:])
+    return TileMap(
+        tiles=tiles,
+        tile_names=("land", "pit"),
+        rewards=rewards,
+        starts=starts,
+        wrap=wrap,
+        dynamics_spec={"land": {"slip": slip}, "pit": "stuck"},
+        name="random",
+        legend={"land": "L", "pit": "P"},
+    )

@@ -1,0 +1,54 @@
+"""Built-in maps by name (designed, random, unreachable) or a YAML file path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .demos import entry_probability
+from .dynamics import true_dynamics
+from .errors import MapError
+from .gridworld import TileMap, designed_map, load_map, random_tile_map, unreachable_map
+from .planning import soft_value_iteration
+from .dynamics import state_outcome_probs
+from .gridworld import successors
+
+BUILTIN_MAPS = ("designed", "random", "unreachable")
+MAX_PIT_ENTRY = 0.02
+"""A random map is accepted when a simulated episode enters a pit with at most this probability."""
+
+
+def random_map(seed: int, *, beta: float, gamma: float, backup: str, length: int, slip: float, max_tries: int = 500) -> TileMap:
+    """A random clustered map on which the simulated person avoids the pits.
+
+    Maps are drawn from ``np.random.default_rng(seed)`` until the exact probability that
+    an episode of ``length`` steps enters a pit, under the true dynamics and the
+    Boltzmann policy, is at most :data:`MAX_PIT_ENTRY` (thesis 2.3: "the demonstrations
+    of the agents do not result in moving into pits").
+    """
+    rng = np.random.default_rng(seed)
+    for _ in range(max_tries):
+        try:
+            tile_map = random_tile_map(rng, slip=slip)
+        except MapError:
+            continue
+        probs = true_dynamics(tile_map)
+        vi = soft_value_iteration(tile_map.reward_of_state, state_outcome_probs(probs, tile_map.tile_of_state), successors(tile_map), beta=beta, gamma=gamma, backup=backup, tol=1e-8)
+        if entry_probability(tile_map, probs, vi.pi, length=length, tile_types=("pit",)) <= MAX_PIT_ENTRY:
+            return tile_map
+    raise MapError(f"no random map with pit-entry probability <= {MAX_PIT_ENTRY} found in {max_tries} draws for seed {seed}")
+
+
+def resolve_map(spec: str, *, seed: int = 0, slip: float = 0.2, beta: float = 5.0, gamma: float = 0.9, backup: str = "lse", length: int = 15) -> TileMap:
+    """A built-in map by name, or a map YAML file by path."""
+    if spec == "designed":
+        return designed_map(slip=slip)
+    if spec == "unreachable":
+        return unreachable_map(slip=slip)
+    if spec == "random":
+        return random_map(seed, beta=beta, gamma=gamma, backup=backup, length=length, slip=slip)
+    path = Path(spec)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return load_map(path)
+    raise MapError(f"unknown map {spec!r}: give one of {', '.join(BUILTIN_MAPS)} or a path to a map YAML file")

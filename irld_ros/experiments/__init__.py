@@ -1,0 +1,1 @@
+"""Experiment harnesses and figures reproducing and extending the thesis."""

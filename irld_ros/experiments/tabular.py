@@ -1,0 +1,188 @@
+"""The thesis's Chapter 2 experiments: simulate a person, estimate, score against truth.
+
+``run_experiment`` loops over seeds and methods; every run draws its demonstrations
+(and, for the random map, the map itself) from its seed, fits each method through the
+common :class:`~irld_ros.core.estimators.Estimator` interface, and scores it with
+:mod:`irld_ros.core.metrics`.  ``results.json`` has one record per (method, seed) and a
+summary of means per method.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from ..core.config import EstimatorConfig
+from ..core.demos import simulate_demos
+from ..core.dynamics import true_dynamics
+from ..core.errors import ParameterError
+from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
+from ..core.gridworld import TileMap
+from ..core.metrics import dynamics_error, policy_kl, prior_shift, q_error
+from ..core.scenarios import resolve_map
+
+
+@dataclass
+class ExperimentSettings:
+    """One experiment: a map, true dynamics, the person's model, data and methods."""
+
+    map: str = "designed"
+    """built-in map name (designed, random, unreachable) or a map YAML path"""
+    slip: float | None = None
+    """land slip of the true dynamics; None = the map's own dynamics section"""
+    beta: float = 5.0
+    gamma: float = 0.9
+    backup: str = "lse"
+    demos: int = 50
+    length: int = 15
+    seeds: int = 10
+    methods: tuple[str, ...] = ("mle", "ed", "serd")
+    prior_strength: float = 1.0
+    extra_config: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> ExperimentSettings:
+        """Check the settings; one ParameterError naming the first bad one."""
+        if not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ParameterError(f"seeds must be an integer >= 1, got {self.seeds!r}")
+        if not self.methods:
+            raise ParameterError("methods must name at least one of mle, ed, serd, neural")
+        for m in self.methods:
+            if m not in ("mle", "ed", "serd", "neural"):
+                raise ParameterError(f"unknown method {m!r}; expected mle, ed, serd or neural")
+        self.config()
+        return self
+
+    def config(self) -> EstimatorConfig:
+        """The estimator settings shared by every method of this experiment."""
+        return EstimatorConfig(beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength, **self.extra_config).validate()
+
+
+def score(estimate: Estimate, *, problem: IRLDProblem, true_probs: np.ndarray, observed: np.ndarray, Q_true: np.ndarray, pi_true: np.ndarray, seed: int) -> dict[str, Any]:
+    """One results.json run record for an estimate against the truth."""
+    tile_map = problem.tile_map
+    record: dict[str, Any] = {
+        "method": estimate.method,
+        "seed": seed,
+        "dynamics_error": dynamics_error(estimate.probs, true_probs, observed),
+        "prior_shift": prior_shift(estimate.probs, problem.prior.mean, observed),
+        "q_error": q_error(estimate.Q, Q_true),
+        "policy_kl": policy_kl(pi_true, estimate.pi),
+        "log_likelihood": estimate.log_likelihood["total"],
+        "log_likelihood_terms": estimate.log_likelihood,
+        "wall_time_s": estimate.wall_time_s,
+        "iterations": estimate.iterations,
+        "converged": estimate.converged,
+        "theta_probs": estimate.probs.tolist(),
+        "prob_std": np.nan_to_num(estimate.prob_std, nan=-1.0).tolist(),
+        "information_share": {n: float(v) for n, v in zip(tile_map.tile_names, np.nan_to_num(estimate.information_share, nan=0.0))},
+        "identifiable": {n: bool(v) for n, v in zip(tile_map.tile_names, estimate.identifiable)},
+        "observed_tile_types": [n for n, o in zip(tile_map.tile_names, observed) if o],
+    }
+    R_true = tile_map.reward_of_state
+    levels = np.unique(R_true)
+    if levels.size >= 2:
+        best = R_true == levels[-1]
+        runner_up = R_true == levels[-2]
+        record["reward_best_cells"] = float(estimate.reward[best].mean())
+        record["reward_runner_up_cells"] = float(estimate.reward[runner_up].mean())
+    return record
+
+
+def run_seed(settings: ExperimentSettings, seed: int, progress: tqdm | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """All methods on one seed; returns run records and what the figures need."""
+    tile_map: TileMap = resolve_map(settings.map, seed=seed, slip=settings.slip if settings.slip is not None else 0.2, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, length=settings.length)
+    true_probs = true_dynamics(tile_map, slip=settings.slip)
+    config = settings.config()
+    rng = np.random.default_rng(10_000 + seed)
+    reject = ("pit",) if "pit" in tile_map.tile_names else ()
+    sim = simulate_demos(tile_map, true_probs, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, n_demos=settings.demos, length=settings.length, rng=rng, reject_tile_types=reject)
+    truth_problem = IRLDProblem.create(tile_map, config)
+    truth = truth_problem.solve(true_probs)
+    observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
+    records, estimates = [], {}
+    for method in settings.methods:
+        problem = IRLDProblem.create(tile_map, config.with_updates(method=method, seed=seed))
+        estimate = make_estimator(method).fit(problem, sim.transitions)
+        rec = score(estimate, problem=problem, true_probs=true_probs, observed=observed, Q_true=truth.Q, pi_true=truth.pi, seed=seed)
+        rec["rejected_episodes"] = sim.rejected_episodes
+        records.append(rec)
+        estimates[method] = estimate
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(seed=seed, method=method, unobs=rec["dynamics_error"]["unobserved"])
+    context = {"tile_map": tile_map, "true_probs": true_probs, "truth": truth, "estimates": estimates, "transitions": sim.transitions, "prior_mean": truth_problem.prior.mean}
+    return records, context
+
+
+def _mean_nested(values: list[Any]) -> Any:
+    if isinstance(values[0], dict):
+        return {k: _mean_nested([v[k] for v in values]) for k in values[0]}
+    if isinstance(values[0], bool):
+        return float(np.mean(values))
+    numbers = [v for v in values if v is not None]
+    return float(np.mean(numbers)) if numbers else None
+
+
+SUMMARY_KEYS = ("dynamics_error", "prior_shift", "q_error", "policy_kl", "log_likelihood", "wall_time_s", "identifiable", "information_share")
+
+
+def summarize(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Mean of every metric per method (same nesting as the run records)."""
+    summary: dict[str, dict[str, Any]] = {}
+    for method in dict.fromkeys(r["method"] for r in runs):
+        mine = [r for r in runs if r["method"] == method]
+        summary[method] = {k: _mean_nested([r[k] for r in mine]) for k in SUMMARY_KEYS}
+        summary[method]["n_runs"] = len(mine)
+        if "reward_best_cells" in mine[0]:
+            summary[method]["best_reward_below_runner_up"] = float(np.mean([r["reward_best_cells"] < r["reward_runner_up_cells"] for r in mine]))
+    return summary
+
+
+def run_experiment(settings: ExperimentSettings, out: Path | None = None, *, progress: bool = True, figures: bool = True) -> dict[str, Any]:
+    """Run every (seed, method); write results.json and figures to ``out``."""
+    settings.validate()
+    runs: list[dict[str, Any]] = []
+    first_context = None
+    with tqdm(total=settings.seeds * len(settings.methods), desc=f"experiment {settings.map}", disable=not progress, unit="fit") as bar:
+        for seed in range(settings.seeds):
+            records, context = run_seed(settings, seed, bar)
+            runs.extend(records)
+            if first_context is None:
+                first_context = context
+    results = {"settings": asdict(settings), "runs": runs, "summary": summarize(runs)}
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = out / "results.json.tmp"
+        tmp.write_text(json.dumps(results, indent=1))
+        tmp.replace(out / "results.json")
+        if figures and first_context is not None:
+            from .plots import plot_dynamics, plot_errors, plot_values
+
+            plot_dynamics(first_context, out / "dynamics.png")
+            plot_values(first_context, out / "values.png")
+            plot_errors(results, out / "errors.png")
+    return results
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """A plain-text summary table of an experiment (one row per method)."""
+
+    def f(x: Any) -> str:
+        return "   -  " if x is None else f"{x:6.3f}"
+
+    lines = [
+        f"map={results['settings']['map']}  seeds={results['settings']['seeds']}  demos={results['settings']['demos']}",
+        f"{'method':<8} {'dyn err obs':>11} {'dyn err unobs':>13} {'prior shift unobs':>17} {'Q error':>8} {'policy KL':>9} {'time s':>7} {'identifiable':>14}",
+    ]
+    for method, s in results["summary"].items():
+        ident = ", ".join(f"{k}:{v:.0%}" for k, v in s["identifiable"].items())
+        lines.append(
+            f"{method:<8} {f(s['dynamics_error']['observed']):>11} {f(s['dynamics_error']['unobserved']):>13} {f(s['prior_shift']['unobserved']):>17} "
+            f"{f(s['q_error']):>8} {f(s['policy_kl']):>9} {s['wall_time_s']:7.2f} {ident:>14}"
+        )
+    return "\n".join(lines)
