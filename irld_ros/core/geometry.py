@@ -1,0 +1,84 @@
+"""Grid geometry: cells <-> metric poses in the map frame (as nav_msgs/MapMetaData).
+
+Convention (shared by the node, bags and simulation):
+
+- The map frame's origin is the *bottom-left* corner of cell (H-1, 0), i.e. the
+  OccupancyGrid convention: OccupancyGrid row ``i`` (data index ``i * W + j``) covers
+  ``y in [origin_y + i * res, origin_y + (i+1) * res)``.
+- A TileMap lists rows top first, so TileMap row ``r`` is OccupancyGrid row ``H-1-r``.
+- Actions in the map frame: up = +y, right = +x, down = -y, left = -x, stay = no motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ParameterError
+
+ACTION_DIRECTIONS = np.array([(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0)])
+"""Unit (vx, vy) of up, right, down, left in the map frame."""
+
+
+@dataclass(frozen=True)
+class GridGeometry:
+    """Where the grid lies in the map frame.
+
+    Attributes:
+        height, width: grid size H x W (cells).
+        resolution: cell edge length (m).
+        origin_x, origin_y: map-frame position of the grid's bottom-left corner (m).
+        frame_id: the map frame's name.
+    """
+
+    height: int
+    width: int
+    resolution: float = 1.0
+    origin_x: float = 0.0
+    origin_y: float = 0.0
+    frame_id: str = "map"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.resolution, (int, float)) and math.isfinite(self.resolution) and self.resolution > 0):
+            raise ParameterError(f"map resolution must be a finite number > 0 (m/cell), got {self.resolution!r}")
+        if self.height < 1 or self.width < 1:
+            raise ParameterError(f"grid size must be at least 1 x 1, got {self.height} x {self.width}")
+
+    def cell_center(self, row: int, col: int) -> tuple[float, float]:
+        """Map-frame (x, y) of the centre of TileMap cell (row, col)."""
+        x = self.origin_x + (col + 0.5) * self.resolution
+        y = self.origin_y + (self.height - 1 - row + 0.5) * self.resolution
+        return x, y
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
+        """TileMap cell (row, col) containing map-frame point (x, y); None if off the grid or not finite."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return None
+        j = math.floor((x - self.origin_x) / self.resolution)
+        i = math.floor((y - self.origin_y) / self.resolution)
+        if not (0 <= i < self.height and 0 <= j < self.width):
+            return None
+        return self.height - 1 - i, j
+
+
+def action_of_velocity(vx: float, vy: float, *, stay_speed: float) -> int | None:
+    """Action index of an intended map-frame velocity.
+
+    Speeds below ``stay_speed`` are "stay" (4); otherwise the nearest of up, right,
+    down, left.  None if the velocity is not finite.
+    """
+    if not (math.isfinite(vx) and math.isfinite(vy)):
+        return None
+    if math.hypot(vx, vy) < stay_speed:
+        return 4
+    return int(np.argmax(ACTION_DIRECTIONS @ np.array([vx, vy])))
+
+
+def velocity_of_action(action: int, *, speed: float) -> tuple[float, float]:
+    """Map-frame (vx, vy) of an action at ``speed`` (zero for stay)."""
+    if action == 4:
+        return 0.0, 0.0
+    vx, vy = ACTION_DIRECTIONS[action]
+    return float(vx * speed), float(vy * speed)
