@@ -15,7 +15,10 @@ COMMANDS = ("demo", "experiment")
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand registered."""
-    parser = argparse.ArgumentParser(prog="irld-ros", description="Inverse Reinforcement Learning for Dynamics: estimate what a person can do from how they pursue a known goal.")
+    parser = argparse.ArgumentParser(
+        prog="irld-ros",
+        description="Inverse Reinforcement Learning for Dynamics: estimate what a person can do from how they pursue a known goal.",
+    )
     parser.add_argument("--version", action="version", version=f"irld-ros {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:

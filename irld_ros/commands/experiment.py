@@ -11,22 +11,37 @@ from ..core.config import field_info
 def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = 50) -> None:
     """Flags shared by experiment and simulate: map, true dynamics, the person's model."""
     p.add_argument("--map", default="designed", help="built-in map (designed, random, unreachable) or a map YAML file (default: designed)")
-    p.add_argument("--slip", type=float, default=None, help="slip of land in the true dynamics (default: the map's dynamics section, else 0.2); pits stay stuck")
+    p.add_argument(
+        "--slip",
+        type=float,
+        default=None,
+        help="slip of land in the true dynamics (default: the map's dynamics section, else 0.2); pits stay stuck",
+    )
     p.add_argument("--beta", type=float, default=field_info("beta")["default"], help=field_info("beta")["help"])
     p.add_argument("--gamma", type=float, default=field_info("gamma")["default"], help=field_info("gamma")["help"])
-    p.add_argument("--backup", default=field_info("backup")["default"], choices=field_info("backup")["choices"], help=field_info("backup")["help"])
-    p.add_argument("--demos", type=int, default=demos_default, help=f"number of demonstrations (episodes) per seed (default: {demos_default})")
+    p.add_argument(
+        "--backup", default=field_info("backup")["default"], choices=field_info("backup")["choices"], help=field_info("backup")["help"]
+    )
+    p.add_argument(
+        "--demos", type=int, default=demos_default, help=f"number of demonstrations (episodes) per seed (default: {demos_default})"
+    )
     p.add_argument("--length", type=int, default=15, help="steps per demonstration (default: 15)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``experiment`` subcommand."""
-    p = sub.add_parser("experiment", help="reproduce the thesis's Chapter 2 experiments: simulate, estimate, score, plot", description=__doc__)
+    p = sub.add_parser(
+        "experiment", help="reproduce the thesis's Chapter 2 experiments: simulate, estimate, score, plot", description=__doc__
+    )
     add_model_flags(p)
     p.add_argument("--seeds", type=int, default=10, help="number of seeds (default: 10)")
     p.add_argument("--methods", default="mle,ed,serd", help="comma-separated methods: mle, ed, serd, neural (default: mle,ed,serd)")
-    p.add_argument("--prior-strength", type=float, default=field_info("prior_strength")["default"], help=field_info("prior_strength")["help"])
-    p.add_argument("--out", type=Path, default=Path("out/experiment"), help="output directory for results.json and figures (default: out/experiment)")
+    p.add_argument(
+        "--prior-strength", type=float, default=field_info("prior_strength")["default"], help=field_info("prior_strength")["help"]
+    )
+    p.add_argument(
+        "--out", type=Path, default=Path("out/experiment"), help="output directory for results.json and figures (default: out/experiment)"
+    )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -50,5 +65,8 @@ def run(args: argparse.Namespace) -> int:
     )
     results = run_experiment(settings, args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))
-    print(f"wrote {args.out / 'results.json'}" + ("" if args.no_figures else f" and figures dynamics.png, values.png, errors.png in {args.out}"))
+    print(
+        f"wrote {args.out / 'results.json'}"
+        + ("" if args.no_figures else f" and figures dynamics.png, values.png, errors.png in {args.out}")
+    )
     return 0

@@ -16,7 +16,16 @@ from .errors import ParameterError
 METHODS = ("mle", "ed", "serd", "neural")
 
 
-def _f(default: Any, help: str, *, lo: float | None = None, hi: float | None = None, choices: tuple[str, ...] | None = None, open_lo: bool = False, open_hi: bool = False) -> Any:
+def _f(
+    default: Any,
+    help: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    choices: tuple[str, ...] | None = None,
+    open_lo: bool = False,
+    open_hi: bool = False,
+) -> Any:
     return field(default=default, metadata={"help": help, "lo": lo, "hi": hi, "choices": choices, "open_lo": open_lo, "open_hi": open_hi})
 
 
@@ -24,17 +33,25 @@ def _f(default: Any, help: str, *, lo: float | None = None, hi: float | None = N
 class EstimatorConfig:
     """How dynamics are estimated from demonstrations (thesis Chapter 2 and 3)."""
 
-    method: str = _f("ed", "estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)", choices=METHODS)
+    method: str = _f(
+        "ed", "estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)", choices=METHODS
+    )
     beta: float = _f(5.0, "rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0", lo=0.0, open_lo=True)
     gamma: float = _f(0.9, "discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)", lo=0.0, hi=1.0, open_lo=True, open_hi=True)
-    backup: str = _f("lse", "soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)", choices=("boltzmann", "lse", "mellowmax"))
+    backup: str = _f(
+        "lse",
+        "soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)",
+        choices=("boltzmann", "lse", "mellowmax"),
+    )
     prior_strength: float = _f(1.0, "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0", lo=0.0)
     prior_kind: str = _f("nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=("nominal", "uniform"))
     prior_slip: float = _f(0.2, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
     vi_tol: float = _f(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
     max_iter: int = _f(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
     uncertainty: str = _f("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=("laplace", "none"))
-    identifiable_share: float = _f(0.5, "a tile type is identifiable when the data give at least this share of its posterior information", lo=0.0, hi=1.0)
+    identifiable_share: float = _f(
+        0.5, "a tile type is identifiable when the data give at least this share of its posterior information", lo=0.0, hi=1.0
+    )
     reward_prior_std: float = _f(5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True)
     seed: int = _f(0, "random seed (neural networks)", lo=0)
     device: str = _f("cpu", "torch device of the neural method: cpu or cuda", choices=("cpu", "cuda"))

@@ -101,7 +101,7 @@ def check_transitions(tile_map: TileMap, data: Transitions) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(data.weight) | (data.weight < 0))
     if bad.size:
         i = int(bad[0])
-        raise DemonstrationError(f"transition {i}: weight (count) {data.weight[i]!r} must be finite and >= 0")
+        raise DemonstrationError(f"transition {i}: weight (count) {float(data.weight[i])!r} must be finite and >= 0")
     succ = successors(tile_map)
     mask = succ[data.s] == data.s_next[:, None]
     bad = np.flatnonzero(~mask.any(axis=1))
@@ -180,7 +180,9 @@ def simulate_demos(
         if entered:
             rejected += 1
             if rejected > max_rejections:
-                raise ParameterError(f"more than {max_rejections} simulated episodes entered {list(reject_tile_types)}; the map does not let the person avoid them")
+                raise ParameterError(
+                    f"more than {max_rejections} simulated episodes entered {list(reject_tile_types)}; the map does not let the person avoid them"
+                )
             continue
         ep = len(parts)
         parts.append(Transitions(np.array(ss), np.array(aa), np.array(nn), np.full(length, ep)))
@@ -197,7 +199,7 @@ def entry_probability(tile_map: TileMap, true_probs: np.ndarray, pi: np.ndarray,
     tile = tile_map.tile_of_state
     P = state_outcome_probs(true_probs, tile)
     absorbing = np.isin(tile, [tile_map.tile_names.index(n) for n in tile_types if n in tile_map.tile_names])
-    d = np.zeros(tile_map.n_states)
+    d: np.ndarray = np.zeros(tile_map.n_states)
     np.add.at(d, tile_map.start_states, 1.0 / len(tile_map.starts))
     entered = float(d[absorbing].sum())
     d[absorbing] = 0.0

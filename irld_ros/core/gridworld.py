@@ -142,11 +142,7 @@ def _fail(source: str, message: str) -> MapError:
 
 
 def _cell(value: Any, shape: tuple[int, int], source: str, what: str) -> tuple[int, int]:
-    if (
-        not isinstance(value, (list, tuple))
-        or len(value) != 2
-        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
-    ):
+    if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
         raise _fail(source, f"{what} must be a [row, col] pair of integers, got {value!r}")
     r, c = int(value[0]), int(value[1])
     if not (0 <= r < shape[0] and 0 <= c < shape[1]):
@@ -191,7 +187,7 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
             tiles[i, j] = index[ch]
     shape = (len(rows), width)
 
-    rewards = np.zeros(shape, dtype=np.float64)
+    rewards: np.ndarray = np.zeros(shape, dtype=np.float64)
     if "rewards" in data:
         try:
             given = np.array(data["rewards"], dtype=np.float64)

@@ -7,12 +7,10 @@ from pathlib import Path
 import numpy as np
 
 from .demos import entry_probability
-from .dynamics import true_dynamics
+from .dynamics import state_outcome_probs, true_dynamics
 from .errors import MapError
-from .gridworld import TileMap, designed_map, load_map, random_tile_map, unreachable_map
+from .gridworld import TileMap, designed_map, load_map, random_tile_map, successors, unreachable_map
 from .planning import soft_value_iteration
-from .dynamics import state_outcome_probs
-from .gridworld import successors
 
 BUILTIN_MAPS = ("designed", "random", "unreachable")
 MAX_PIT_ENTRY = 0.02
@@ -34,13 +32,23 @@ def random_map(seed: int, *, beta: float, gamma: float, backup: str, length: int
         except MapError:
             continue
         probs = true_dynamics(tile_map)
-        vi = soft_value_iteration(tile_map.reward_of_state, state_outcome_probs(probs, tile_map.tile_of_state), successors(tile_map), beta=beta, gamma=gamma, backup=backup, tol=1e-8)
+        vi = soft_value_iteration(
+            tile_map.reward_of_state,
+            state_outcome_probs(probs, tile_map.tile_of_state),
+            successors(tile_map),
+            beta=beta,
+            gamma=gamma,
+            backup=backup,
+            tol=1e-8,
+        )
         if entry_probability(tile_map, probs, vi.pi, length=length, tile_types=("pit",)) <= MAX_PIT_ENTRY:
             return tile_map
     raise MapError(f"no random map with pit-entry probability <= {MAX_PIT_ENTRY} found in {max_tries} draws for seed {seed}")
 
 
-def resolve_map(spec: str, *, seed: int = 0, slip: float = 0.2, beta: float = 5.0, gamma: float = 0.9, backup: str = "lse", length: int = 15) -> TileMap:
+def resolve_map(
+    spec: str, *, seed: int = 0, slip: float = 0.2, beta: float = 5.0, gamma: float = 0.9, backup: str = "lse", length: int = 15
+) -> TileMap:
     """A built-in map by name, or a map YAML file by path."""
     if spec == "designed":
         return designed_map(slip=slip)

@@ -36,7 +36,15 @@ def plot_dynamics(context: dict[str, Any], path: Path) -> None:
             ax.imshow(probs[k], vmin=0, vmax=1, cmap="viridis")
             for a in range(5):
                 for o in range(5):
-                    ax.text(o, a, f"{probs[k, a, o]:.2f}".lstrip("0"), ha="center", va="center", fontsize=6, color="w" if probs[k, a, o] < 0.6 else "k")
+                    ax.text(
+                        o,
+                        a,
+                        f"{probs[k, a, o]:.2f}".lstrip("0"),
+                        ha="center",
+                        va="center",
+                        fontsize=6,
+                        color="w" if probs[k, a, o] < 0.6 else "k",
+                    )
             ax.set_xticks(range(5), SHORT, fontsize=6)
             ax.set_yticks(range(5), SHORT, fontsize=6)
             title = f"{name}: {tile_map.tile_names[k]}"
@@ -90,7 +98,11 @@ def plot_errors(results: dict[str, Any], path: Path) -> None:
     """Per-seed dynamics errors (observed / unobserved) and Q error by method."""
     runs = results["runs"]
     methods = list(results["summary"])
-    metrics = [("observed dyn. TV", lambda r: r["dynamics_error"]["observed"]), ("unobserved dyn. TV", lambda r: r["dynamics_error"]["unobserved"]), ("Q error", lambda r: r["q_error"])]
+    metrics = [
+        ("observed dyn. TV", lambda r: r["dynamics_error"]["observed"]),
+        ("unobserved dyn. TV", lambda r: r["dynamics_error"]["unobserved"]),
+        ("Q error", lambda r: r["q_error"]),
+    ]
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.4 * len(metrics), 3.0))
     for ax, (label, get) in zip(axes, metrics):
         for i, m in enumerate(methods):

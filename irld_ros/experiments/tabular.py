@@ -59,10 +59,21 @@ class ExperimentSettings:
 
     def config(self) -> EstimatorConfig:
         """The estimator settings shared by every method of this experiment."""
-        return EstimatorConfig(beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength, **self.extra_config).validate()
+        return EstimatorConfig(
+            beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength, **self.extra_config
+        ).validate()
 
 
-def score(estimate: Estimate, *, problem: IRLDProblem, true_probs: np.ndarray, observed: np.ndarray, Q_true: np.ndarray, pi_true: np.ndarray, seed: int) -> dict[str, Any]:
+def score(
+    estimate: Estimate,
+    *,
+    problem: IRLDProblem,
+    true_probs: np.ndarray,
+    observed: np.ndarray,
+    Q_true: np.ndarray,
+    pi_true: np.ndarray,
+    seed: int,
+) -> dict[str, Any]:
     """One results.json run record for an estimate against the truth."""
     tile_map = problem.tile_map
     record: dict[str, Any] = {
@@ -95,12 +106,30 @@ def score(estimate: Estimate, *, problem: IRLDProblem, true_probs: np.ndarray, o
 
 def run_seed(settings: ExperimentSettings, seed: int, progress: tqdm | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """All methods on one seed; returns run records and what the figures need."""
-    tile_map: TileMap = resolve_map(settings.map, seed=seed, slip=settings.slip if settings.slip is not None else 0.2, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, length=settings.length)
+    tile_map: TileMap = resolve_map(
+        settings.map,
+        seed=seed,
+        slip=settings.slip if settings.slip is not None else 0.2,
+        beta=settings.beta,
+        gamma=settings.gamma,
+        backup=settings.backup,
+        length=settings.length,
+    )
     true_probs = true_dynamics(tile_map, slip=settings.slip)
     config = settings.config()
     rng = np.random.default_rng(10_000 + seed)
     reject = ("pit",) if "pit" in tile_map.tile_names else ()
-    sim = simulate_demos(tile_map, true_probs, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, n_demos=settings.demos, length=settings.length, rng=rng, reject_tile_types=reject)
+    sim = simulate_demos(
+        tile_map,
+        true_probs,
+        beta=settings.beta,
+        gamma=settings.gamma,
+        backup=settings.backup,
+        n_demos=settings.demos,
+        length=settings.length,
+        rng=rng,
+        reject_tile_types=reject,
+    )
     truth_problem = IRLDProblem.create(tile_map, config)
     truth = truth_problem.solve(true_probs)
     observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
@@ -115,7 +144,14 @@ def run_seed(settings: ExperimentSettings, seed: int, progress: tqdm | None = No
         if progress is not None:
             progress.update(1)
             progress.set_postfix(seed=seed, method=method, unobs=rec["dynamics_error"]["unobserved"])
-    context = {"tile_map": tile_map, "true_probs": true_probs, "truth": truth, "estimates": estimates, "transitions": sim.transitions, "prior_mean": truth_problem.prior.mean}
+    context = {
+        "tile_map": tile_map,
+        "true_probs": true_probs,
+        "truth": truth,
+        "estimates": estimates,
+        "transitions": sim.transitions,
+        "prior_mean": truth_problem.prior.mean,
+    }
     return records, context
 
 
@@ -128,7 +164,16 @@ def _mean_nested(values: list[Any]) -> Any:
     return float(np.mean(numbers)) if numbers else None
 
 
-SUMMARY_KEYS = ("dynamics_error", "prior_shift", "q_error", "policy_kl", "log_likelihood", "wall_time_s", "identifiable", "information_share")
+SUMMARY_KEYS = (
+    "dynamics_error",
+    "prior_shift",
+    "q_error",
+    "policy_kl",
+    "log_likelihood",
+    "wall_time_s",
+    "identifiable",
+    "information_share",
+)
 
 
 def summarize(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -139,7 +184,9 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         summary[method] = {k: _mean_nested([r[k] for r in mine]) for k in SUMMARY_KEYS}
         summary[method]["n_runs"] = len(mine)
         if "reward_best_cells" in mine[0]:
-            summary[method]["best_reward_below_runner_up"] = float(np.mean([r["reward_best_cells"] < r["reward_runner_up_cells"] for r in mine]))
+            summary[method]["best_reward_below_runner_up"] = float(
+                np.mean([r["reward_best_cells"] < r["reward_runner_up_cells"] for r in mine])
+            )
     return summary
 
 

@@ -1,0 +1,118 @@
+"""MLE / ED / SERD through the one interface, against ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.demos import Transitions, simulate_demos
+from irld_ros.core.dynamics import true_dynamics
+from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
+from irld_ros.core.gridworld import parse_map, unreachable_map
+from irld_ros.core.metrics import dynamics_error, policy_kl, prior_shift, q_error, tv_distance
+
+
+@pytest.fixture(scope="module")
+def fits(designed):
+    tile_map, probs, data = designed
+    problem = IRLDProblem.create(tile_map, EstimatorConfig())
+    return {m: make_estimator(m).fit(problem, data) for m in ("mle", "ed", "serd")}
+
+
+def test_mle_returns_the_prior_for_unvisited_tile_types(designed, fits):
+    tile_map, probs, data = designed
+    mle = fits["mle"]
+    problem = IRLDProblem.create(tile_map, EstimatorConfig())
+    np.testing.assert_allclose(mle.probs[1], problem.prior.mean[1], atol=1e-6)
+    observed = SufficientStats.from_transitions(tile_map, data).observed
+    assert dynamics_error(mle.probs, probs, observed)["unobserved"] >= 0.5
+    assert not mle.identifiable[1] and mle.identifiable[0]
+
+
+def test_mle_is_the_closed_form_count_estimate(designed):
+    tile_map, _, data = designed
+    problem = IRLDProblem.create(tile_map, EstimatorConfig(prior_strength=2.0))
+    est = make_estimator("mle").fit(problem, data)
+    land = data.a[tile_map.tile_of_state[data.s] == 0]
+    succ = tile_map.tile_of_state  # noqa: F841 - documents that all states are land here
+    a = 0
+    sel = (tile_map.tile_of_state[data.s] == 0) & (data.a == a)
+    from irld_ros.core.gridworld import successors
+
+    outcome = np.argmax(successors(tile_map)[data.s[sel]] == data.s_next[sel, None], axis=1)
+    counts = np.bincount(outcome, minlength=5) + 2.0 * problem.prior.mean[0, a]
+    np.testing.assert_allclose(est.probs[0, a], counts / counts.sum(), atol=1e-6)
+    assert land.size > 0
+
+
+def test_ed_learns_the_unobserved_pits(designed, fits):
+    tile_map, probs, data = designed
+    observed = SufficientStats.from_transitions(tile_map, data).observed
+    ed = fits["ed"]
+    err = dynamics_error(ed.probs, probs, observed)
+    assert err["unobserved"] <= 0.10
+    assert err["observed"] <= 0.05
+    assert ed.identifiable.all()
+    # ED is closer to the truth than the MLE in Q and policy
+    truth = IRLDProblem.create(tile_map, EstimatorConfig()).solve(probs)
+    assert q_error(ed.Q, truth.Q) < q_error(fits["mle"].Q, truth.Q)
+    assert policy_kl(truth.pi, ed.pi) < policy_kl(truth.pi, fits["mle"].pi)
+
+
+def test_estimate_carries_everything_callers_need(fits):
+    ed = fits["ed"]
+    assert set(ed.log_likelihood) >= {"action", "transition", "prior", "total"}
+    assert ed.log_likelihood["total"] == pytest.approx(
+        ed.log_likelihood["action"] + ed.log_likelihood["transition"] + ed.log_likelihood["prior"]
+    )
+    assert ed.probs.shape == ed.prob_std.shape == (2, 5, 5)
+    assert np.all(np.isfinite(ed.prob_std)) and np.all(ed.prob_std >= 0)
+    assert ed.iterations > 0 and ed.wall_time_s > 0
+    d = ed.to_dict()
+    assert d["identifiable"] == {"land": True, "pit": True}
+
+
+def test_serd_explains_avoidance_by_lowering_the_centre_reward(designed, fits):
+    tile_map, probs, _ = designed
+    serd = fits["serd"]
+    R = serd.reward.reshape(tile_map.shape)
+    corners = np.mean([R[0, 0], R[0, 6], R[6, 0], R[6, 6]])
+    assert R[3, 3] < corners
+    truth = IRLDProblem.create(tile_map, EstimatorConfig()).solve(probs)
+    assert q_error(serd.Q, truth.Q) > q_error(fits["ed"].Q, truth.Q)
+
+
+def test_ed_warm_start_reaches_the_same_estimate_faster(designed, fits):
+    tile_map, _, data = designed
+    problem = IRLDProblem.create(tile_map, EstimatorConfig())
+    again = make_estimator("ed").fit(problem, data, warm_start=fits["ed"])
+    assert again.iterations < fits["ed"].iterations
+    assert np.max(tv_distance(again.probs, fits["ed"].probs)) < 0.02
+
+
+def test_ed_leaves_unreachable_dynamics_at_the_prior():
+    tile_map = unreachable_map()
+    probs = true_dynamics(tile_map)
+    sim = simulate_demos(
+        tile_map, probs, beta=5.0, gamma=0.9, n_demos=30, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",)
+    )
+    problem = IRLDProblem.create(tile_map, EstimatorConfig())
+    ed = make_estimator("ed").fit(problem, sim.transitions)
+    observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
+    assert prior_shift(ed.probs, problem.prior.mean, observed)["unobserved"] <= 0.02
+    assert not ed.identifiable[1]
+    assert ed.identifiable[0]
+
+
+def test_walls_merge_outcomes_into_one_transition_probability():
+    # a 1 x 3 corridor with walls: "up" from any cell can only stay, so T(s|s, up) = p(up) + p(down) + p(stay)
+    tile_map = parse_map({"tiles": ["LLL"], "legend": {"L": "land"}, "rewards": [[0, 0, 1]], "starts": [[0, 0]], "wrap": False})
+    data = Transitions(s=[0, 0, 1], a=[0, 1, 1], s_next=[0, 1, 2], episode=[0, 0, 0])
+    problem = IRLDProblem.create(tile_map, EstimatorConfig(prior_strength=1.0))
+    stats = SufficientStats.from_transitions(tile_map, data)
+    row = (stats.group_k == 0) & (stats.group_a == 0)
+    # from cell 0 up, down (walls) and left (the edge) all stay: three outcomes explain s -> s
+    np.testing.assert_array_equal(stats.group_mask[row][0], [True, False, True, True, True])
+    est = make_estimator("mle").fit(problem, data)
+    assert np.isfinite(est.log_likelihood["transition"])
