@@ -1,0 +1,239 @@
+"""Pairing observed poses and intended actions into transitions (docs/interfaces.md).
+
+The rule: within one episode, pose i (cell s) is paired by header stamp with action i
+(a); a transition (s, a, s') joins two *consecutive* paired samples, s' being the next
+paired sample's cell.  An episode of L transitions therefore has L + 1 paired samples.
+Episodes are bracketed by ``"start"`` / ``"end"`` markers and are also split where two
+consecutive paired samples are more than ``max_gap_ns`` apart (a dropped message or a
+pause must never join two cells that are not one step apart in time).
+
+Everything here is plain Python / NumPy on ``(stamp_ns, cell)`` and ``(stamp_ns,
+action)`` records, so the ROS node (streaming, :class:`TransitionPairer`) and the bag
+reader (batch) share one implementation.  Stamps are integers in nanoseconds; cells are
+TileMap ``(row, col)`` pairs, ``None`` for a pose off the grid; actions are indices
+0..4 (up, right, down, left, stay), ``None`` for an unusable velocity.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .demos import Transitions, empty_transitions
+
+Cell = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class PairedSample:
+    """A pose and an action with the same header stamp (ns)."""
+
+    stamp_ns: int
+    cell: Cell
+    action: int
+
+
+@dataclass
+class PairingStats:
+    """Counts of what the pairing kept and dropped (for reports and errors)."""
+
+    poses: int = 0
+    actions: int = 0
+    off_grid_poses: int = 0
+    invalid_actions: int = 0
+    paired: int = 0
+    unpaired_poses: int = 0
+    unpaired_actions: int = 0
+    gap_splits: int = 0
+    episodes: int = 0
+    transitions: int = 0
+    impossible: int = 0
+
+    def merge(self, other: PairingStats) -> None:
+        """Add another stats object's counts to this one."""
+        for name in self.__dataclass_fields__:
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
+    def summary(self) -> str:
+        """One line for progress output and error messages."""
+        return (
+            f"{self.poses} poses ({self.off_grid_poses} off the grid), {self.actions} actions ({self.invalid_actions} unusable), "
+            f"{self.paired} paired samples, {self.unpaired_poses} poses and {self.unpaired_actions} actions without a partner, "
+            f"{self.episodes} episodes, {self.transitions} transitions ({self.impossible} impossible dropped)"
+        )
+
+
+def pair_by_stamp(
+    poses: Sequence[tuple[int, Cell | None]],
+    actions: Sequence[tuple[int, int | None]],
+    *,
+    tolerance_ns: int = 0,
+    stats: PairingStats | None = None,
+) -> list[PairedSample]:
+    """Pair poses with actions whose stamps differ by at most ``tolerance_ns``.
+
+    Each pose pairs with at most one action (the nearest in time, earliest on ties)
+    and vice versa.  Poses off the grid (cell None) and unusable actions (None) are
+    dropped before pairing.
+
+    Returns:
+        The paired samples sorted by the pose stamp.
+    """
+    st = stats if stats is not None else PairingStats()
+    st.poses += len(poses)
+    st.actions += len(actions)
+    good_poses = sorted((int(t), c) for t, c in poses if c is not None)
+    good_actions = sorted((int(t), int(a)) for t, a in actions if a is not None)
+    st.off_grid_poses += len(poses) - len(good_poses)
+    st.invalid_actions += len(actions) - len(good_actions)
+    out: list[PairedSample] = []
+    j = 0
+    n_actions = len(good_actions)
+    for t, cell in good_poses:
+        while j < n_actions and good_actions[j][0] < t - tolerance_ns:
+            j += 1
+        if j < n_actions and abs(good_actions[j][0] - t) <= tolerance_ns:
+            # nearest candidate: the next action may be closer still
+            k = j
+            if j + 1 < n_actions and abs(good_actions[j + 1][0] - t) < abs(good_actions[j][0] - t):
+                k = j + 1
+            out.append(PairedSample(t, (int(cell[0]), int(cell[1])), good_actions[k][1]))
+            j = k + 1
+    st.paired += len(out)
+    st.unpaired_poses += len(good_poses) - len(out)
+    st.unpaired_actions += len(good_actions) - len(out)
+    return out
+
+
+def split_on_gaps(samples: Sequence[PairedSample], *, max_gap_ns: int | None, stats: PairingStats | None = None) -> list[list[PairedSample]]:
+    """Split stamp-sorted samples wherever consecutive stamps are > ``max_gap_ns`` apart."""
+    if not samples:
+        return []
+    runs: list[list[PairedSample]] = [[samples[0]]]
+    for prev, cur in zip(samples[:-1], samples[1:]):
+        if max_gap_ns is not None and cur.stamp_ns - prev.stamp_ns > max_gap_ns:
+            runs.append([])
+            if stats is not None:
+                stats.gap_splits += 1
+        runs[-1].append(cur)
+    return runs
+
+
+def transitions_of_run(run: Sequence[PairedSample]) -> list[tuple[Cell, int, Cell]]:
+    """(s, a, s') of consecutive paired samples: sample i's cell and action, sample i+1's cell."""
+    return [(a.cell, a.action, b.cell) for a, b in zip(run[:-1], run[1:])]
+
+
+@dataclass
+class EpisodeTransitions:
+    """Transitions of one episode (after gap splitting, one run of paired samples)."""
+
+    triples: list[tuple[Cell, int, Cell]]
+    first_stamp_ns: int
+    last_stamp_ns: int
+
+
+def pair_episode(
+    poses: Sequence[tuple[int, Cell | None]],
+    actions: Sequence[tuple[int, int | None]],
+    *,
+    max_gap_ns: int | None = None,
+    tolerance_ns: int = 0,
+    stats: PairingStats | None = None,
+) -> list[EpisodeTransitions]:
+    """Transitions of one bracketed episode, split into runs on time gaps.
+
+    Runs with fewer than two paired samples give no transition and are dropped.
+    """
+    st = stats if stats is not None else PairingStats()
+    samples = pair_by_stamp(poses, actions, tolerance_ns=tolerance_ns, stats=st)
+    out: list[EpisodeTransitions] = []
+    for run in split_on_gaps(samples, max_gap_ns=max_gap_ns, stats=st):
+        if len(run) >= 2:
+            out.append(EpisodeTransitions(transitions_of_run(run), run[0].stamp_ns, run[-1].stamp_ns))
+            st.episodes += 1
+            st.transitions += len(run) - 1
+    return out
+
+
+@dataclass
+class TransitionPairer:
+    """Streaming pairing: feed poses, actions and episode markers in arrival order.
+
+    ``add_pose`` / ``add_action`` buffer records of the open episode; ``start`` and
+    ``end`` close it (as does :meth:`flush`) and return its transitions.  Records that
+    arrive outside an episode are kept too: a bag or a stream without ``human/episode``
+    is one episode split on time gaps only.
+
+    Attributes:
+        max_gap_ns: split runs where consecutive paired stamps are further apart (ns).
+        tolerance_ns: largest stamp difference of a pose and its action (ns).
+        stats: running counts over everything fed so far.
+    """
+
+    max_gap_ns: int | None = None
+    tolerance_ns: int = 0
+    stats: PairingStats = field(default_factory=PairingStats)
+    _poses: list[tuple[int, Cell | None]] = field(default_factory=list)
+    _actions: list[tuple[int, int | None]] = field(default_factory=list)
+
+    def add_pose(self, stamp_ns: int, cell: Cell | None) -> None:
+        """Buffer a pose of the open episode (cell None: off the grid)."""
+        self._poses.append((int(stamp_ns), cell))
+
+    def add_action(self, stamp_ns: int, action: int | None) -> None:
+        """Buffer an intended action of the open episode (None: unusable)."""
+        self._actions.append((int(stamp_ns), action))
+
+    def marker(self, text: str) -> list[EpisodeTransitions]:
+        """Handle a ``human/episode`` marker ("start" or "end"); both close the open episode."""
+        return self.flush()
+
+    def flush(self) -> list[EpisodeTransitions]:
+        """Close the open episode and return its transitions (empty if none)."""
+        poses, actions = self._poses, self._actions
+        self._poses, self._actions = [], []
+        if not poses and not actions:
+            return []
+        return pair_episode(poses, actions, max_gap_ns=self.max_gap_ns, tolerance_ns=self.tolerance_ns, stats=self.stats)
+
+
+def to_transitions(
+    episodes: Iterable[EpisodeTransitions],
+    *,
+    width: int,
+    succ: np.ndarray | None = None,
+    stats: PairingStats | None = None,
+    first_episode: int = 0,
+) -> Transitions:
+    """Episodes of cell triples as a :class:`Transitions` (state = row * width + col).
+
+    Args:
+        succ: the map's successor table ``succ[s, o]`` (S, 5); if given, transitions that
+            no relative move explains (a noisy pose in the wrong cell) are dropped and
+            counted in ``stats.impossible``.
+    """
+    s: list[int] = []
+    a: list[int] = []
+    s2: list[int] = []
+    ep: list[int] = []
+    for i, episode in enumerate(episodes):
+        for (r, c), act, (r2, c2) in episode.triples:
+            s.append(r * width + c)
+            a.append(act)
+            s2.append(r2 * width + c2)
+            ep.append(first_episode + i)
+    if not s:
+        return empty_transitions()
+    data = Transitions(np.array(s), np.array(a), np.array(s2), np.array(ep))
+    if succ is None:
+        return data
+    ok = np.any(succ[data.s] == data.s_next[:, None], axis=1)
+    if stats is not None:
+        stats.impossible += int((~ok).sum())
+        stats.transitions -= int((~ok).sum())
+    if ok.all():
+        return data
+    return Transitions(data.s[ok], data.a[ok], data.s_next[ok], data.episode[ok])

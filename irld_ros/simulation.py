@@ -1,0 +1,208 @@
+"""A simulated person written to a bag: ``irld-ros simulate``.
+
+The person is the Boltzmann-rational agent of :func:`irld_ros.core.demos.simulate_demos`
+(the same draws as ``irld-ros experiment`` for the same seed: the map from ``seed``,
+the demonstrations from ``default_rng(10_000 + seed)``).  Each episode of ``length``
+steps becomes ``length + 1`` samples at ``sample_rate`` Hz: at step t the person is
+seen at cell s_t (``human/pose``, the cell centre plus Gaussian noise) and shows the
+intended action a_t (``human/action``, one cell per sample period in the action's
+direction, zero for stay), both with the same header stamp.  The last action is the
+person's next intended action, drawn from the policy and never executed
+(docs/interfaces.md).  Episodes are bracketed by ``human/episode`` "start"/"end" and
+separated by ``episode_gap_s`` of silence.  Each pose or action message is dropped
+independently with probability ``drop_rate``; noise and drops use their own random
+stream, so the demonstrations do not depend on them.
+
+Times start at :data:`T0_NS` (not the wall clock), so the same command writes the same
+bag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .bag_data import METADATA_NAME, TOPICS, BagTruth
+from .bags import BagWriter
+from .core.demos import Simulation, simulate_demos
+from .core.dynamics import table_from_spec, true_dynamics
+from .core.errors import MapError, ParameterError
+from .core.geometry import GridGeometry, velocity_of_action
+from .core.gridworld import N_ACTIONS, TileMap
+from .core.scenarios import resolve_map
+
+T0_NS = 1_700_000_000 * 1_000_000_000
+"""Bag time of the first message (ns since the epoch; 2023-11-14)."""
+
+
+@dataclass
+class SimulationSettings:
+    """How the simulated person and the observation are made (all recorded in the bag)."""
+
+    map: str = "designed"
+    """built-in map name (designed, random, unreachable) or a map YAML path"""
+    seed: int = 0
+    """seed of the map (random) and the demonstrations, as in ``irld-ros experiment``"""
+    slip: float | None = None
+    """land slip of the true dynamics; None = the map's own dynamics section"""
+    beta: float = 5.0
+    gamma: float = 0.9
+    backup: str = "lse"
+    demos: int = 50
+    length: int = 15
+    sample_rate: float = 2.0
+    """poses (and actions) per second (Hz)"""
+    pose_noise: float = 0.0
+    """standard deviation of Gaussian noise on each pose coordinate (m)"""
+    drop_rate: float = 0.0
+    """probability that any one pose or action message is lost"""
+    episode_gap_s: float = 2.0
+    """silence between episodes (s)"""
+    resolution: float = 1.0
+    """cell edge length (m); the grid's bottom-left corner is at the map-frame origin"""
+    frame_id: str = "map"
+
+    def validate(self) -> SimulationSettings:
+        """One ParameterError naming the first bad setting."""
+
+        def positive(name: str, value: Any) -> None:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ParameterError(f"{name} must be a finite number > 0, got {value!r}")
+
+        positive("sample rate", self.sample_rate)
+        positive("resolution", self.resolution)
+        positive("episode gap", self.episode_gap_s)
+        if isinstance(self.pose_noise, bool) or not math.isfinite(self.pose_noise) or self.pose_noise < 0:
+            raise ParameterError(f"pose noise must be a finite standard deviation >= 0 (m), got {self.pose_noise!r}")
+        if not 0.0 <= self.drop_rate < 1.0:
+            raise ParameterError(f"drop rate must be a probability in [0, 1), got {self.drop_rate!r}")
+        if self.episode_gap_s <= 1.5 / self.sample_rate:
+            raise ParameterError(f"episode gap {self.episode_gap_s!r} s must exceed 1.5 sample periods ({1.5 / self.sample_rate:g} s)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ParameterError(f"seed must be an integer >= 0, got {self.seed!r}")
+        return self
+
+    @property
+    def speed(self) -> float:
+        """Intended speed of a move (m/s): one cell per sample period."""
+        return self.resolution * self.sample_rate
+
+
+@dataclass
+class SimulationReport:
+    """What :func:`simulate_to_bag` wrote."""
+
+    path: Path
+    tile_map: TileMap
+    true_probs: np.ndarray
+    simulation: Simulation
+    messages: int
+    dropped: int
+    duration_s: float
+
+
+def _true_spec(tile_map: TileMap, probs: np.ndarray) -> dict[str, Any]:
+    """The map's dynamics section, with a table wherever the spec does not give ``probs``."""
+    spec = dict(tile_map.dynamics_spec or {})
+    out: dict[str, Any] = {}
+    for k, name in enumerate(tile_map.tile_names):
+        entry = spec.get(name)
+        try:
+            same = entry is not None and np.allclose(table_from_spec(entry, name), probs[k])
+        except MapError:
+            same = False
+        out[name] = entry if same else {"table": probs[k].tolist()}
+    return out
+
+
+def occupancy_values(tile_map: TileMap) -> list[int]:
+    """Occupancy value of each tile type: land 0, pit 100, any other type 1 + its index."""
+    return [0 if n == "land" else 100 if n == "pit" else 1 + k for k, n in enumerate(tile_map.tile_names)]
+
+
+def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
+    return {"stamp": {"sec": stamp_ns // 1_000_000_000, "nanosec": stamp_ns % 1_000_000_000}, "frame_id": frame_id}
+
+
+def _pose(stamp_ns: int, frame_id: str, x: float, y: float) -> dict[str, Any]:
+    return {"header": _header(stamp_ns, frame_id), "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+
+
+def _grid(tile_map: TileMap, geometry: GridGeometry, stamp_ns: int) -> dict[str, Any]:
+    values = np.array(occupancy_values(tile_map), dtype=np.int64)
+    data = values[tile_map.tiles[::-1]].reshape(-1)  # OccupancyGrid rows bottom first
+    return {
+        "header": _header(stamp_ns, geometry.frame_id),
+        "info": {
+            "map_load_time": _header(stamp_ns, "")["stamp"],
+            "resolution": float(geometry.resolution),
+            "width": geometry.width,
+            "height": geometry.height,
+            "origin": {"position": {"x": geometry.origin_x, "y": geometry.origin_y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+        },
+        "data": [int(v) for v in data],
+    }
+
+
+def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compression: str = "zstd") -> SimulationReport:
+    """Simulate the person and write the bag (atomically: no file is left on failure)."""
+    s = settings.validate()
+    slip = s.slip if s.slip is not None else 0.2
+    tile_map = resolve_map(s.map, seed=s.seed, slip=slip, beta=s.beta, gamma=s.gamma, backup=s.backup, length=s.length)
+    probs = true_dynamics(tile_map, slip=s.slip)
+    reject = ("pit",) if "pit" in tile_map.tile_names else ()
+    sim = simulate_demos(
+        tile_map, probs, beta=s.beta, gamma=s.gamma, backup=s.backup, n_demos=s.demos, length=s.length, rng=np.random.default_rng(10_000 + s.seed), reject_tile_types=reject
+    )
+    geometry = GridGeometry(*tile_map.shape, resolution=s.resolution, frame_id=s.frame_id)
+    obs_rng = np.random.default_rng([s.seed, 1])
+    period_ns = int(round(1e9 / s.sample_rate))
+    gap_ns = int(round(s.episode_gap_s * 1e9))
+    data = sim.transitions
+    W = tile_map.shape[1]
+    truth = BagTruth(
+        tile_map=tile_map.with_dynamics(_true_spec(tile_map, probs)),
+        true_probs=probs,
+        settings=asdict(s) | {"speed": s.speed, "stay_speed": 0.5 * s.speed, "rejected_episodes": sim.rejected_episodes, "occupancy_values": occupancy_values(tile_map)},
+        geometry=geometry,
+    )
+    dropped = 0
+    t = T0_NS
+    with BagWriter(out, compression=compression) as bag:
+        for name, (type_name, qos) in TOPICS.items():
+            bag.add_topic("/" + name, type_name, qos)
+        bag.add_metadata(METADATA_NAME, truth.to_record())
+        best = int(np.argmax(tile_map.reward_of_state))
+        gx, gy = geometry.cell_center(*tile_map.cell_of(best))
+        bag.write("/map", _grid(tile_map, geometry, t), log_time_ns=t)
+        bag.write("/goal", _pose(t, geometry.frame_id, gx, gy), log_time_ns=t)
+        t += period_ns
+        for ep in range(int(data.episode.max()) + 1 if len(data) else 0):
+            rows = np.flatnonzero(data.episode == ep)
+            states = list(data.s[rows]) + [int(data.s_next[rows[-1]])]
+            actions = list(data.a[rows]) + [int(obs_rng.choice(N_ACTIONS, p=sim.pi[states[-1]]))]
+            bag.write("/human/episode", {"data": "start"}, log_time_ns=t - period_ns // 4)
+            for state, action in zip(states, actions):
+                x, y = geometry.cell_center(*divmod(int(state), W))
+                if s.pose_noise > 0:
+                    x, y = x + float(obs_rng.normal(0.0, s.pose_noise)), y + float(obs_rng.normal(0.0, s.pose_noise))
+                vx, vy = velocity_of_action(int(action), speed=s.speed)
+                drop_pose, drop_action = obs_rng.random(2) < s.drop_rate
+                if drop_pose:
+                    dropped += 1
+                else:
+                    bag.write("/human/pose", _pose(t, geometry.frame_id, x, y), log_time_ns=t)
+                if drop_action:
+                    dropped += 1
+                else:
+                    twist = {"header": _header(t, geometry.frame_id), "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}}
+                    bag.write("/human/action", twist, log_time_ns=t)
+                t += period_ns
+            bag.write("/human/episode", {"data": "end"}, log_time_ns=t - period_ns + period_ns // 4)
+            t += gap_ns
+        messages = bag.message_count
+    return SimulationReport(Path(out), tile_map, probs, sim, messages, dropped, (t - T0_NS) / 1e9)
