@@ -9,7 +9,7 @@ import sys
 from . import __version__
 from .core.errors import IRLDError
 
-COMMANDS = ("demo", "experiment")
+COMMANDS = ("demo", "experiment", "simulate", "estimate")
 """Subcommand modules under ``irld_ros.commands``, in --help order."""
 
 

@@ -1,0 +1,66 @@
+"""``irld-ros estimate``: estimate the dynamics from a bag, offline (no DDS).
+
+Uses the same ``Estimator.fit`` as the node.  The person's model (beta, gamma, backup)
+defaults to the one recorded in the bag; with ground truth in the bag the result
+includes the metrics of ``irld-ros experiment``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..core.config import METHODS, field_info
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``estimate`` subcommand."""
+    p = sub.add_parser("estimate", help="estimate the dynamics from a bag offline and write result.json", description=__doc__)
+    p.add_argument("bag", type=Path, help="bag directory (metadata.yaml + .mcap) or .mcap file")
+    p.add_argument("--method", default="ed", choices=METHODS, help=field_info("method")["help"] + " (default: ed)")
+    p.add_argument("--out", type=Path, default=None, help="write the result JSON here (default: print a summary only)")
+    p.add_argument("--figures", type=Path, default=None, help="write dynamics.png and values.png here (needs the bag's ground truth)")
+    p.add_argument("--map", default=None, help="map (built-in name or YAML file) for bags without the irld_ros record")
+    for name in ("beta", "gamma", "prior_strength"):
+        p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=field_info(name)["help"] + " (default: the bag's, else " + str(field_info(name)["default"]) + ")")
+    p.add_argument("--backup", default=None, choices=field_info("backup")["choices"], help=field_info("backup")["help"] + " (default: the bag's)")
+    p.add_argument("--uncertainty", default=None, choices=field_info("uncertainty")["choices"], help=field_info("uncertainty")["help"] + " (default: laplace)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Estimate, print a summary, write the JSON and figures."""
+    from ..core.errors import BagError
+    from ..core.scenarios import resolve_map
+    from ..offline import estimate_bag, write_json
+
+    if args.out is not None and not args.out.parent.is_dir():
+        raise BagError(f"cannot write {str(args.out)!r}: directory {str(args.out.parent)!r} does not exist")
+    tile_map = resolve_map(args.map) if args.map is not None else None
+    result = estimate_bag(
+        args.bag,
+        args.method,
+        tile_map=tile_map,
+        figures=args.figures,
+        beta=args.beta,
+        gamma=args.gamma,
+        backup=args.backup,
+        prior_strength=args.prior_strength,
+        uncertainty=args.uncertainty,
+    )
+    est = result["estimate"]
+    data = result["data"]
+    print(f"{args.bag}: {data['transitions']} transitions in {data['episodes']} episodes; method {args.method}: fit {result['timing']['fit_s']:.2f} s, {est['iterations']} iterations, converged {est['converged']}")
+    print("log-likelihood: " + ", ".join(f"{k} {v:.2f}" for k, v in est["log_likelihood"].items()))
+    print("identifiable: " + ", ".join(f"{k}: {'yes' if v else 'no'}" for k, v in est["identifiable"].items()))
+    m = result["metrics"]
+    if m is not None:
+        de = m["dynamics_error"]
+        fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
+        print(f"vs ground truth: dynamics TV observed {fmt(de['observed'])}, unobserved {fmt(de['unobserved'])}; Q error {m['q_error']:.3f}; policy KL {m['policy_kl']:.4f}")
+    if args.out is not None:
+        write_json(result, args.out)
+        print(f"wrote {args.out}")
+    if args.figures is not None:
+        print(f"figures in {args.figures}/")
+    return 0

@@ -1,0 +1,113 @@
+"""Offline estimation from a bag: ``irld-ros estimate`` (no DDS).
+
+The bag's demonstrations are paired by :func:`irld_ros.bag_data.read_demonstrations`
+and fitted with ``make_estimator(method).fit(IRLDProblem.create(tile_map, config),
+transitions)`` -- the very entry point the ROS node calls.  The person's model (beta,
+gamma, backup) defaults to the one the bag was simulated with.  When the bag carries the
+ground truth, the result is scored with :func:`irld_ros.experiments.tabular.score`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from .bag_data import BagDemonstrations, read_demonstrations
+from .core.config import EstimatorConfig
+from .core.errors import BagError
+from .core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
+from .core.gridworld import TileMap
+
+MODEL_KEYS = ("beta", "gamma", "backup")
+
+
+def bag_config(demos: BagDemonstrations, method: str, **overrides: Any) -> EstimatorConfig:
+    """The estimator settings for a bag: its simulated model (beta, gamma, backup), then ``overrides``."""
+    settings = demos.truth.settings if demos.truth is not None else {}
+    base = {k: settings[k] for k in MODEL_KEYS if k in settings}
+    return EstimatorConfig().with_updates(method=method, **base, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def fit_demonstrations(demos: BagDemonstrations, config: EstimatorConfig) -> tuple[IRLDProblem, Estimate]:
+    """The node's entry point on a bag's transitions."""
+    problem = IRLDProblem.create(demos.tile_map, config)
+    return problem, make_estimator(config.method).fit(problem, demos.transitions)
+
+
+def estimate_bag(
+    path: str | Path,
+    method: str = "ed",
+    *,
+    tile_map: TileMap | None = None,
+    figures: Path | None = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Estimate the dynamics from a bag; the JSON-ready result.
+
+    Returns:
+        ``{"bag", "method", "config", "data", "estimate", "timing", "metrics"}``; ``metrics``
+        is None when the bag has no ground truth.
+    """
+    t0 = time.perf_counter()
+    demos = read_demonstrations(path, tile_map=tile_map)
+    t_read = time.perf_counter() - t0
+    config = bag_config(demos, method, **overrides)
+    t1 = time.perf_counter()
+    problem, estimate = fit_demonstrations(demos, config)
+    t_fit = time.perf_counter() - t1
+    metrics = None
+    truth_ctx = None
+    if demos.truth is not None and demos.truth.true_probs is not None:
+        from .experiments.tabular import score
+
+        true_probs = demos.truth.true_probs
+        truth_sol = problem.solve(true_probs)
+        observed = SufficientStats.from_transitions(demos.tile_map, demos.transitions).observed
+        metrics = score(estimate, problem=problem, true_probs=true_probs, observed=observed, Q_true=truth_sol.Q, pi_true=truth_sol.pi, seed=int(demos.truth.settings.get("seed", 0)))
+        truth_ctx = {"tile_map": demos.tile_map, "true_probs": true_probs, "truth": truth_sol, "estimates": {method: estimate}, "transitions": demos.transitions}
+    result: dict[str, Any] = {
+        "bag": str(path),
+        "method": method,
+        "config": config.to_dict(),
+        "data": {
+            "transitions": len(demos.transitions),
+            "episodes": demos.transitions.n_episodes,
+            "pairing": vars(demos.stats),
+            "topics": demos.topics,
+            "geometry": vars(demos.geometry),
+        },
+        "estimate": estimate.to_dict(),
+        "timing": {"read_s": t_read, "fit_s": t_fit, "total_s": time.perf_counter() - t0},
+        "metrics": metrics,
+        "simulation": demos.truth.settings if demos.truth is not None else None,
+    }
+    if figures is not None:
+        result["figures"] = write_figures(truth_ctx, figures)
+    return result
+
+
+def write_figures(context: dict[str, Any] | None, out: Path) -> list[str]:
+    """dynamics.png and values.png of the estimate beside the truth (needs the ground truth)."""
+    if context is None:
+        raise BagError("figures compare the estimate with the ground truth, and this bag has no 'irld_ros' record with true dynamics")
+    from .experiments.plots import plot_dynamics, plot_values
+
+    out.mkdir(parents=True, exist_ok=True)
+    plot_dynamics(context, out / "dynamics.png")
+    plot_values(context, out / "values.png")
+    return [str(out / "dynamics.png"), str(out / "values.png")]
+
+
+def write_json(result: dict[str, Any], path: Path) -> None:
+    """Write the result atomically (a partial file never appears at ``path``)."""
+    if path.parent and not path.parent.is_dir():
+        raise BagError(f"cannot write {str(path)!r}: directory {str(path.parent)!r} does not exist")
+    tmp = path.with_name(f".{path.name}.part")
+    try:
+        tmp.write_text(json.dumps(result, indent=1, default=float))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
