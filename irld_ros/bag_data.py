@@ -15,6 +15,7 @@ OccupancyGrid cannot carry a multi-goal reward map.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -72,11 +73,14 @@ class BagTruth:
         }
         if self.true_probs is not None:
             rec["true_probs_json"] = json.dumps(np.asarray(self.true_probs).tolist())
+        rec["sha256"] = _digest(rec)
         return rec
 
     @staticmethod
     def from_record(record: dict[str, str], source: str) -> BagTruth:
         """Parse a metadata record; BagError naming the bad entry."""
+        if "sha256" in record and record["sha256"] != _digest(record):
+            raise BagError(f"{source}: the {METADATA_NAME!r} metadata record is corrupted (its sha256 does not match its entries)")
         if "map_yaml" not in record:
             raise BagError(f"{source}: the {METADATA_NAME!r} metadata record has no 'map_yaml' entry")
         try:
@@ -96,6 +100,12 @@ class BagTruth:
         if (geometry.height, geometry.width) != tile_map.shape:
             raise BagError(f"{source}: geometry_json is {geometry.height} x {geometry.width} but the map is {tile_map.shape[0]} x {tile_map.shape[1]}")
         return BagTruth(tile_map, true_probs, settings if isinstance(settings, dict) else {}, geometry)
+
+
+def _digest(record: dict[str, str]) -> str:
+    """sha256 of a record's entries (all but ``sha256``): MCAP metadata records carry no CRC."""
+    body = json.dumps({k: v for k, v in record.items() if k != "sha256"}, sort_keys=True)
+    return hashlib.sha256(body.encode()).hexdigest()
 
 
 def read_truth(bag: BagReader) -> BagTruth | None:

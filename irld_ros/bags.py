@@ -42,6 +42,7 @@ import yaml
 from .core.errors import BagError
 
 ROS_DISTRO = "jazzy"
+MAGIC = b"\x89MCAP0\r\n"
 SEPARATOR = "=" * 80
 PRIMITIVE_TYPES = frozenset(
     {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"}
@@ -544,15 +545,25 @@ class BagReader:
     def _fail(self, file: Path, exc: BaseException) -> BagError:
         where = str(self.path) if file == self.path else f"{self.path}/{file.name}"
         detail = str(exc).strip() or type(exc).__name__
+        if isinstance(exc, OSError) or type(exc).__name__ == "EndOfFile":
+            detail = f"the file ends early ({file.stat().st_size} bytes; an interrupted recording?)"
         return BagError(f"bag {where!r} is truncated or corrupted: {detail}")
 
     def _read_summary(self, file: Path) -> tuple[Any, dict[str, dict[str, str]]]:
         from mcap.reader import make_reader
 
         try:
-            with open(file, "rb") as fh:
-                if fh.read(8) != b"\x89MCAP0\r\n":
+            fh = open(file, "rb")  # noqa: SIM115 - closed below
+        except OSError as exc:
+            raise BagError(f"cannot read bag {str(file)!r}: {exc.strerror}") from None
+        try:
+            with fh:
+                if fh.read(8) != MAGIC:
                     raise BagError(f"bag {str(file)!r} is not an MCAP file (bad magic bytes)")
+                size = fh.seek(0, os.SEEK_END)
+                fh.seek(max(0, size - 8))
+                if size < 16 or fh.read(8) != MAGIC:
+                    raise BagError(f"bag {str(file)!r} is truncated or corrupted: the file ends early ({size} bytes, no closing MCAP magic; an interrupted recording?)")
                 fh.seek(0)
                 reader = make_reader(fh, validate_crcs=True)
                 summary = reader.get_summary()
@@ -561,9 +572,7 @@ class BagReader:
                 metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         except BagError:
             raise
-        except OSError as exc:
-            raise BagError(f"cannot read bag {str(file)!r}: {exc.strerror}") from None
-        except Exception as exc:  # mcap raises many types (McapError, EndOfFile, struct.error, zstd errors)
+        except Exception as exc:  # mcap raises many types (McapError, EndOfFile, OSError on seeks, struct.error, zstd errors)
             raise self._fail(file, exc) from None
         return summary, metadata
 
