@@ -1,0 +1,43 @@
+# Defaults of the estimator node (irld_ros/ros/estimator_node.py), generated from
+# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/ros/settings.py).
+# Load with: irld-ros estimator --ros-args --params-file config/estimator.yaml
+# Meaning, units and ranges of every parameter: docs/node.md.
+estimator:
+  ros__parameters:
+    # --- estimator (same settings as the offline CLI)
+    method: "ed"  # estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)
+    beta: 5.0  # rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0
+    gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)
+    backup: "lse"  # soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)
+    prior_strength: 1.0  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0
+    prior_kind: "nominal"  # prior mean: nominal (moves as intended with prior_slip) or uniform
+    prior_slip: 0.2  # slip factor of the nominal prior mean; in [0, 1]
+    vi_tol: 1.0e-10  # soft value iteration tolerance (sup-norm distance to the fixed point)
+    max_iter: 500  # maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)
+    uncertainty: "laplace"  # per-parameter uncertainty: laplace (observed information) or none
+    identifiable_share: 0.5  # a tile type is identifiable when the data give at least this share of its posterior information
+    reward_prior_std: 5.0  # SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards
+    seed: 0  # random seed (neural networks)
+    device: "cpu"  # torch device of the neural method: cpu or cuda
+    # --- node
+    map_file: ""  # map YAML file (the core's format) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics (read-only)
+    state_dir: ""  # directory of the crash-safe transition log and estimate snapshot; empty: $ROS_HOME/irld_ros/<node name> (ROS_HOME defaults to ~/.ros) (read-only)
+    frame_id: "map"  # frame of poses, actions and outputs when the map comes from map_file (read-only)
+    resolution: 1.0  # cell edge length when the map comes from map_file (read-only)
+    origin_x: 0.0  # map-frame x of the grid's bottom-left corner when the map comes from map_file (read-only)
+    origin_y: 0.0  # map-frame y of the grid's bottom-left corner when the map comes from map_file (read-only)
+    occupancy_tiles: "0:land,100:pit"  # OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected (read-only)
+    goal_reward: 10.0  # reward per step in the goal cell of a map from the 'map' + 'goal' topics
+    grid_wrap: false  # a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not) (read-only)
+    update_period: 0.0  # seconds between periodic updates when new transitions arrived; 0 = no periodic updates
+    update_every: 0  # update after this many new transitions; 0 = off
+    update_on_episode_end: true  # update when an episode ends ('end' on human/episode, or a time gap)
+    max_transitions: 100000  # bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)
+    max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest are dropped (and counted)
+    forgetting_factor: 1.0  # weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget
+    pairing_tolerance: 0.005  # largest header-stamp difference of a pose and the action paired with it
+    episode_gap: 2.0  # a gap between paired samples longer than this ends the episode
+    max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected
+    stay_speed: 0.05  # an intended speed below this is the action 'stay'
+    diagnostics_period: 1.0  # seconds between /diagnostics messages (read-only)
+    log_sync_period: 0.05  # seconds between fsyncs of the transition log (records are written at once, so SIGKILL loses none; this bounds loss on power failure) (read-only)

@@ -1,0 +1,70 @@
+"""The capability map: what the estimate says a person can do, per cell (no rclpy).
+
+Definition (also in ``docs/node.md``).  For a cell of tile type k::
+
+    p_k = (1/4) * sum over a in {up, right, down, left} of probs[k, a, a]
+    capability[cell] = clip(round(100 * (1 - p_k)), 0, 100)
+
+i.e. 0 = every intended move happens, 100 = no intended move ever happens (the person
+cannot move).  ``probs[k, a, a]`` is the estimated probability that intended move a has
+outcome a.  A cell is -1 ("unknown", the OccupancyGrid convention) when there is no
+estimate yet or ``Estimate.identifiable[k]`` is False, i.e. the data so far give less
+than ``identifiable_share`` of the posterior information about tile type k
+(which requires ``uncertainty: laplace``; with ``none`` every cell is -1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.estimators import Estimate
+from ..core.gridworld import TileMap
+
+UNKNOWN = -1
+
+
+def intended_move_probability(probs: np.ndarray) -> np.ndarray:
+    """``p[k]`` = mean over the four moves of P(outcome = intended move); (K,)."""
+    moves = np.arange(4)
+    return probs[:, moves, moves].mean(axis=1)
+
+
+def tile_capability(estimate: Estimate | None, n_tile_types: int) -> np.ndarray:
+    """Capability value per tile type (int, -1..100); (K,)."""
+    if estimate is None:
+        return np.full(n_tile_types, UNKNOWN, dtype=np.int64)
+    value = np.clip(np.rint(100.0 * (1.0 - intended_move_probability(estimate.probs))), 0, 100).astype(np.int64)
+    return np.where(np.asarray(estimate.identifiable, dtype=bool), value, UNKNOWN)
+
+
+def capability_grid(tile_map: TileMap, estimate: Estimate | None) -> np.ndarray:
+    """``grid[r, c]`` capability of TileMap cell (r, c), rows top first; int (H, W)."""
+    return tile_capability(estimate, tile_map.n_tile_types)[tile_map.tiles]
+
+
+def format_grid(grid: np.ndarray) -> str:
+    """The grid as text, rows top first; '  ?' where unknown."""
+    return "\n".join(" ".join("  ?" if v < 0 else f"{int(v):3d}" for v in row) for row in grid)
+
+
+def plot_grid(grid: np.ndarray, path: str, *, title: str = "capability map") -> None:
+    """Save the grid as a PNG heat map (0 white .. 100 dark red, unknown grey)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    masked = np.ma.masked_less(grid.astype(float), 0)
+    cmap = matplotlib.colormaps["Reds"].copy()
+    cmap.set_bad("0.75")
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    im = ax.imshow(masked, cmap=cmap, vmin=0, vmax=100)
+    for (r, c), v in np.ndenumerate(grid):
+        ax.text(c, r, "?" if v < 0 else str(int(v)), ha="center", va="center", fontsize=7, color="black" if v < 60 else "white")
+    ax.set_title(title)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.colorbar(im, ax=ax, label="0 = reliable moves ... 100 = cannot move")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

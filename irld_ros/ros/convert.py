@@ -1,0 +1,192 @@
+"""ROS messages <-> core types.
+
+- poses -> cells and TwistStamped -> actions by :class:`GridGeometry` (docs/interfaces.md);
+- nav_msgs/OccupancyGrid + goal <-> :class:`TileMap`;
+- an :class:`Estimate` -> std_msgs/Float64MultiArray with a labelled layout;
+- the capability grid -> nav_msgs/OccupancyGrid and visualization_msgs/MarkerArray.
+
+Layout of ``~/transition_parameters`` (and ``~/transition_parameter_std``)::
+
+    dim[0] label "tile_type:<name0>,<name1>,..."   size K  stride 25
+    dim[1] label "action:up,right,down,left,stay"  size 5  stride 5
+    dim[2] label "outcome:up,right,down,left,stay" size 5  stride 1
+    data[k * 25 + a * 5 + o] = P(outcome o | tile type k, intended action a)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, PoseStamped, TwistStamped
+from nav_msgs.msg import MapMetaData, OccupancyGrid
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..core.errors import MapError
+from ..core.geometry import GridGeometry, action_of_velocity
+from ..core.gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap, parse_map
+
+# ------------------------------------------------------------------ time
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """Header stamp as integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """Integer nanoseconds as a header stamp."""
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+# ------------------------------------------------------------------ inputs
+
+
+def pose_to_cell(msg: PoseStamped, geometry: GridGeometry) -> tuple[int, int] | None:
+    """TileMap cell of a pose's position; None if not finite or off the grid."""
+    p = msg.pose.position
+    return geometry.cell_of(p.x, p.y)
+
+
+def pose_is_finite(msg: PoseStamped) -> bool:
+    """All position and orientation fields are finite."""
+    p, q = msg.pose.position, msg.pose.orientation
+    return all(math.isfinite(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+
+
+def twist_to_action(msg: TwistStamped, *, stay_speed: float) -> int | None:
+    """Action index of an intended velocity (linear.x, linear.y); None if not finite."""
+    v = msg.twist.linear
+    if not math.isfinite(v.z):
+        return None
+    return action_of_velocity(v.x, v.y, stay_speed=stay_speed)
+
+
+def geometry_of_grid(msg: OccupancyGrid) -> GridGeometry:
+    """Geometry of an OccupancyGrid (origin orientation is assumed to be identity)."""
+    info = msg.info
+    return GridGeometry(
+        height=int(info.height),
+        width=int(info.width),
+        resolution=float(info.resolution),
+        origin_x=float(info.origin.position.x),
+        origin_y=float(info.origin.position.y),
+        frame_id=msg.header.frame_id,
+    )
+
+
+def grid_to_tile_map(msg: OccupancyGrid, *, value_to_tile: dict[int, str], goal: tuple[int, int], goal_reward: float, wrap: bool) -> TileMap:
+    """A TileMap from an OccupancyGrid: values -> tile types, reward ``goal_reward`` at ``goal``.
+
+    Raises:
+        MapError: naming the problem (empty or inconsistent grid, an unmapped value,
+            a non-positive resolution, or the goal off the grid).
+    """
+    H, W = int(msg.info.height), int(msg.info.width)
+    if H < 1 or W < 1:
+        raise MapError(f"map OccupancyGrid is empty ({H} x {W})")
+    if len(msg.data) != H * W:
+        raise MapError(f"map OccupancyGrid has {len(msg.data)} data values for a {H} x {W} grid")
+    if not (math.isfinite(msg.info.resolution) and msg.info.resolution > 0):
+        raise MapError(f"map OccupancyGrid resolution must be > 0 m/cell, got {msg.info.resolution!r}")
+    values = np.asarray(msg.data, dtype=np.int64).reshape(H, W)[::-1]  # TileMap rows top first
+    unknown = sorted(set(np.unique(values).tolist()) - set(value_to_tile))
+    if unknown:
+        raise MapError(f"map OccupancyGrid has value {unknown[0]} that occupancy_tiles does not map (it maps {sorted(value_to_tile)})")
+    names = list(dict.fromkeys(value_to_tile[v] for v in sorted(value_to_tile)))
+    chars = {name: chr(ord("A") + i) for i, name in enumerate(names)}
+    rows = ["".join(chars[value_to_tile[int(v)]] for v in row) for row in values]
+    r, c = goal
+    if not (0 <= r < H and 0 <= c < W):
+        raise MapError(f"goal cell {list(goal)} is outside the {H} x {W} map")
+    starts = [[i, j] for i in range(H) for j in range(W) if (i, j) != (r, c)]
+    return parse_map(
+        {"name": "map_topic", "tiles": rows, "legend": {chars[n]: n for n in names}, "goals": [{"cell": [r, c], "reward": float(goal_reward)}], "starts": starts or [[r, c]], "wrap": wrap},
+        source="map topic",
+    )
+
+
+def tile_map_to_grid(tile_map: TileMap, geometry: GridGeometry, *, value_of_tile: dict[str, int], stamp: Time | None = None) -> OccupancyGrid:
+    """An OccupancyGrid of a TileMap's tile types (values from ``value_of_tile``)."""
+    values = np.array([value_of_tile[n] for n in tile_map.tile_names], dtype=np.int64)[tile_map.tiles]
+    return _grid_msg(values, geometry, stamp)
+
+
+def _grid_msg(values: np.ndarray, geometry: GridGeometry, stamp: Time | None) -> OccupancyGrid:
+    msg = OccupancyGrid()
+    msg.header.frame_id = geometry.frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    info = MapMetaData()
+    info.resolution = float(geometry.resolution)
+    info.width, info.height = int(geometry.width), int(geometry.height)
+    info.origin.position.x, info.origin.position.y = float(geometry.origin_x), float(geometry.origin_y)
+    info.origin.orientation.w = 1.0
+    if stamp is not None:
+        info.map_load_time = stamp
+    msg.info = info
+    msg.data = values[::-1].reshape(-1).astype(np.int8).tolist()  # OccupancyGrid rows bottom first
+    return msg
+
+
+def grid_values(msg: OccupancyGrid) -> np.ndarray:
+    """OccupancyGrid data as an (H, W) int array with TileMap rows (top first)."""
+    return np.asarray(msg.data, dtype=np.int64).reshape(int(msg.info.height), int(msg.info.width))[::-1]
+
+
+# ------------------------------------------------------------------ outputs
+
+
+def _layout(tile_names: tuple[str, ...]) -> MultiArrayLayout:
+    K = len(tile_names)
+    return MultiArrayLayout(
+        dim=[
+            MultiArrayDimension(label="tile_type:" + ",".join(tile_names), size=K, stride=K * N_ACTIONS * N_OUTCOMES),
+            MultiArrayDimension(label="action:" + ",".join(ACTIONS), size=N_ACTIONS, stride=N_ACTIONS * N_OUTCOMES),
+            MultiArrayDimension(label="outcome:" + ",".join(ACTIONS), size=N_OUTCOMES, stride=N_OUTCOMES),
+        ],
+        data_offset=0,
+    )
+
+
+def array_msg(values: np.ndarray, tile_names: tuple[str, ...]) -> Float64MultiArray:
+    """A (K, 5, 5) array as Float64MultiArray with the labelled layout."""
+    return Float64MultiArray(layout=_layout(tile_names), data=np.asarray(values, dtype=np.float64).reshape(-1).tolist())
+
+
+def array_of_msg(msg: Float64MultiArray) -> tuple[np.ndarray, tuple[str, ...]]:
+    """(K, 5, 5) array and tile-type names of a ``~/transition_parameters`` message."""
+    dims = msg.layout.dim
+    names = tuple(dims[0].label.partition(":")[2].split(",")) if dims else ()
+    shape = tuple(int(d.size) for d in dims)
+    return np.asarray(msg.data, dtype=np.float64).reshape(shape), names
+
+
+def capability_msg(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None) -> OccupancyGrid:
+    """The capability grid (TileMap rows, -1..100) as an OccupancyGrid on the map's grid."""
+    return _grid_msg(np.asarray(grid, dtype=np.int64), geometry, stamp)
+
+
+def capability_markers(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None, *, ns: str = "capability") -> MarkerArray:
+    """An RViz heat map: one CUBE_LIST, white (0) .. red (100), grey where unknown."""
+    m = Marker()
+    m.header.frame_id = geometry.frame_id
+    if stamp is not None:
+        m.header.stamp = stamp
+    m.ns, m.id = ns, 0
+    m.type, m.action = Marker.CUBE_LIST, Marker.ADD
+    m.pose.orientation.w = 1.0
+    res = float(geometry.resolution)
+    m.scale.x = m.scale.y = 0.95 * res
+    m.scale.z = 0.02 * res
+    for (r, c), v in np.ndenumerate(grid):
+        x, y = geometry.cell_center(r, c)
+        m.points.append(Point(x=x, y=y, z=0.0))
+        if v < 0:
+            m.colors.append(ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6))
+        else:
+            f = float(v) / 100.0
+            m.colors.append(ColorRGBA(r=1.0, g=1.0 - f, b=1.0 - f, a=0.8))
+    return MarkerArray(markers=[m])

@@ -1,0 +1,90 @@
+"""The estimator as a lifecycle (managed) node, for stacks driven by a lifecycle manager.
+
+``ros2 run irld_ros estimator --lifecycle`` (or ``irld-ros estimator --lifecycle``).
+Parameters are declared in the constructor (unconfigured); the transitions do:
+
+- configure: validate the parameters, load the map, open the state directory, restore
+  transitions and the last estimate, create topics, services and timers (FAILURE with
+  the reason logged if a parameter or the map file is bad);
+- activate: accept input and run updates; republish the latest estimate;
+- deactivate: refuse input (counted as ``rejected.node_inactive``) and updates;
+- cleanup / shutdown: stop the worker, close the log, destroy the entities.
+"""
+
+from __future__ import annotations
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
+
+from ..core.errors import IRLDError
+from . import parameters as P
+from .runtime import EstimatorRuntime
+
+
+class LifecycleEstimatorNode(LifecycleNode):
+    """Managed variant of :class:`irld_ros.ros.estimator_node.EstimatorNode`."""
+
+    def __init__(self, node_name: str = "estimator", **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        P.declare_all(self)
+        self.runtime: EstimatorRuntime | None = None
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        reason = P.validate_parameters(params)
+        return SetParametersResult(successful=reason is None, reason=reason or "")
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        if self.runtime is not None:
+            self.runtime.apply(*P.read_settings(self))
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Validate parameters, load the map, restore state, create the entities."""
+        try:
+            config, settings = P.read_settings(self)
+        except IRLDError as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        runtime = EstimatorRuntime(self, config, settings)
+        if runtime.map_error:
+            self.get_logger().error(f"configure failed: {runtime.map_error}")
+            runtime.close()
+            return TransitionCallbackReturn.FAILURE
+        runtime.active = False
+        self.runtime = runtime
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Accept input and updates; republish the latest estimate."""
+        assert self.runtime is not None
+        self.runtime.active = True
+        self.runtime.republish()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Refuse input and updates."""
+        if self.runtime is not None:
+            self.runtime.active = False
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Release everything configure created."""
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Release everything before the node goes."""
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        if self.runtime is not None:
+            self.runtime.close()
+            self.runtime = None
+
+    def destroy_node(self) -> None:
+        """Close the runtime before the node's entities go."""
+        self._release()
+        super().destroy_node()

@@ -1,0 +1,137 @@
+"""Helpers of the ROS tests: a spinning executor, latched listeners, bounded waits."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import OccupancyGrid
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from irld_ros.ros.runtime import LATCHED
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str, interval: float = 0.02) -> Any:
+    """Poll ``predicate`` until truthy; fail the test naming ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+class Spinner:
+    """An rclpy context of its own; each node spun by its own executor thread."""
+
+    def __init__(self) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+        self._spun: list[tuple[Node, SingleThreadedExecutor, threading.Thread]] = []
+
+    @staticmethod
+    def _spin(executor: SingleThreadedExecutor) -> None:
+        try:
+            executor.spin()
+        except Exception:  # noqa: BLE001 - shutdown races end the spin thread
+            pass
+
+    def add(self, node: Node) -> Node:
+        """Spin ``node`` in a thread of its own."""
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(node)
+        thread = threading.Thread(target=self._spin, args=(executor,), daemon=True)
+        thread.start()
+        self._spun.append((node, executor, thread))
+        return node
+
+    def remove(self, node: Node) -> None:
+        """Stop spinning ``node`` and destroy it."""
+        for item in list(self._spun):
+            if item[0] is node:
+                self._spun.remove(item)
+                item[1].shutdown(timeout_sec=2.0)
+                item[2].join(timeout=5.0)
+                node.destroy_node()
+
+    def node(self, name: str) -> Node:
+        """A new node in this context, spun."""
+        return self.add(Node(name, context=self.context))
+
+    def close(self) -> None:
+        """Destroy every node and shut the context down."""
+        for node, _, _ in list(self._spun):
+            self.remove(node)
+        rclpy.try_shutdown(context=self.context)
+
+
+class Listener:
+    """Latched subscriptions to the estimator's outputs and /diagnostics."""
+
+    def __init__(self, node: Node, ns: str = "/estimator") -> None:
+        self.node = node
+        self.params: list[Float64MultiArray] = []
+        self.std: list[Float64MultiArray] = []
+        self.capability: list[OccupancyGrid] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self._lock = threading.Lock()
+        node.create_subscription(Float64MultiArray, f"{ns}/transition_parameters", lambda m: self._add(self.params, m), LATCHED)
+        node.create_subscription(Float64MultiArray, f"{ns}/transition_parameter_std", lambda m: self._add(self.std, m), LATCHED)
+        node.create_subscription(OccupancyGrid, f"{ns}/capability_map", lambda m: self._add(self.capability, m), LATCHED)
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: self._add(self.diagnostics, m), 10)
+
+    def _add(self, bucket: list, msg: Any) -> None:
+        with self._lock:
+            bucket.append(msg)
+
+    def diag(self, name_part: str = "estimator") -> dict[str, str]:
+        """Key/values of the newest estimator diagnostics status (empty if none yet)."""
+        with self._lock:
+            for arr in reversed(self.diagnostics):
+                for st in arr.status:
+                    if name_part in st.name:
+                        return {kv.key: kv.value for kv in st.values} | {"_level": str(int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else st.level), "_message": st.message}
+        return {}
+
+    def fresh_diag(self, timeout: float = 5.0) -> dict[str, str]:
+        """Diagnostics published after this call."""
+        with self._lock:
+            n = len(self.diagnostics)
+        wait_for(lambda: len(self.diagnostics) > n, timeout, "a new /diagnostics message")
+        return self.diag()
+
+
+def call_trigger(node: Node, name: str, timeout: float = 10.0) -> Trigger.Response:
+    """Call a std_srvs/Trigger service from a spun node, with a timeout."""
+    client = node.create_client(Trigger, name)
+    try:
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise AssertionError(f"service {name} not available after {timeout:g} s")
+        future = client.call_async(Trigger.Request())
+        wait_for(future.done, timeout, f"the response of {name}")
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def node_process(args: list[str], *, log: Path) -> subprocess.Popen:
+    """Start ``.venv/lib/irld_ros/estimator`` (or the module) as a subprocess."""
+    exe = ROOT / ".venv" / "lib" / "irld_ros" / "estimator"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "irld_ros.ros.estimator_node"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([*cmd, *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
