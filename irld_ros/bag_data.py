@@ -230,9 +230,9 @@ def read_demonstrations(
     episodes = []
     for kind, _, value in events:
         if kind == "pose":
-            pairer.add_pose(*value)
+            episodes.extend(pairer.add_pose(*value))
         elif kind == "action":
-            pairer.add_action(*value)
+            episodes.extend(pairer.add_action(*value))
         else:
             episodes.extend(pairer.marker(value))
     episodes.extend(pairer.flush())

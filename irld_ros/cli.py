@@ -9,7 +9,7 @@ import sys
 from . import __version__
 from .core.errors import IRLDError
 
-COMMANDS = ("demo", "experiment", "simulate", "estimate")
+COMMANDS = ("demo", "experiment", "simulate", "estimate", "replay", "record")
 """Subcommand modules under ``irld_ros.commands``, in --help order."""
 
 

@@ -47,23 +47,51 @@ def test_tolerance_pairs_nearest_stamp():
     assert [(p.stamp_ns, p.action) for p in samples] == [(1000, 1), (S + 1000, 4)]
 
 
-def test_streaming_pairer_splits_on_markers_in_arrival_order():
+def _feed(pairer, events):
+    out = []
+    for e in events:
+        if e[0] == "pose":
+            out += pairer.add_pose(e[1], e[2])
+        elif e[0] == "action":
+            out += pairer.add_action(e[1], e[2])
+        else:
+            out += pairer.marker(e[1])
+    return out
+
+
+def test_streaming_pairer_closes_an_episode_once_both_streams_pass_its_end():
     pairer = TransitionPairer(max_gap_ns=int(1.5 * S))
-    out = pairer.marker("start")
-    assert out == []
-    for t, cell, a in [(0, (0, 0), 1), (S, (0, 1), 4)]:
-        pairer.add_action(t, a)  # actions may arrive before their pose
-        pairer.add_pose(t, cell)
-    first = pairer.marker("end")
-    pairer.marker("start")
-    pairer.add_pose(10 * S, (3, 3))
-    pairer.add_action(10 * S, 0)
-    pairer.add_pose(11 * S, (2, 3))
-    pairer.add_action(11 * S, 0)
-    second = pairer.flush()
-    assert [e.triples for e in first] == [[((0, 0), 1, (0, 1))]]
-    assert [e.triples for e in second] == [[((3, 3), 0, (2, 3))]]
+    first = [("marker", "start"), ("action", 0, 1), ("pose", 0, (0, 0)), ("pose", S, (0, 1)), ("action", S, 4), ("marker", "end")]
+    assert _feed(pairer, first) == []  # the end is known, but a late record may still come
+    second = [("marker", "start"), ("pose", 10 * S, (3, 3))]
+    assert _feed(pairer, second) == []  # only the pose stream is past the end so far
+    done = _feed(pairer, [("action", 10 * S, 0)])
+    assert [e.triples for e in done] == [[((0, 0), 1, (0, 1))]]
+    rest = _feed(pairer, [("pose", 11 * S, (2, 3)), ("action", 11 * S, 0)]) + pairer.flush()
+    assert [e.triples for e in rest] == [[((3, 3), 0, (2, 3))]]
     assert pairer.stats.episodes == 2 and pairer.stats.transitions == 2
+
+
+def test_markers_overtaking_the_samples_they_bracket_do_not_cut_episodes():
+    # "end" arrives before the last pose and action of its episode, "start" after the next first pose
+    events = [
+        ("marker", "start"), ("pose", 0, (0, 0)), ("action", 0, 1), ("pose", S, (0, 1)),
+        ("marker", "end"),
+        ("action", S, 1), ("pose", 2 * S, (0, 2)), ("action", 2 * S, 4),
+        ("pose", 9 * S, (5, 5)), ("marker", "start"), ("action", 9 * S, 2), ("pose", 10 * S, (6, 5)), ("action", 10 * S, 4),
+        ("marker", "end"),
+    ]
+    pairer = TransitionPairer(max_gap_ns=int(1.5 * S))
+    episodes = _feed(pairer, events) + pairer.flush()
+    assert [e.triples for e in episodes] == [[((0, 0), 1, (0, 1)), ((0, 1), 1, (0, 2))], [((5, 5), 2, (6, 5))]]
+    assert pairer.stats.unpaired_poses == pairer.stats.unpaired_actions == 0
+
+
+def test_without_a_gap_limit_end_cuts_at_the_largest_stamp_seen():
+    pairer = TransitionPairer()
+    events = [("pose", 0, (0, 0)), ("action", 0, 1), ("pose", S, (0, 1)), ("marker", "end"), ("action", S, 1), ("pose", 2 * S, (0, 2)), ("action", 2 * S, 4)]
+    episodes = _feed(pairer, events) + pairer.flush()
+    assert [e.triples for e in episodes] == [[((0, 0), 1, (0, 1))]]  # (0,2) alone after the end: no transition
 
 
 def test_to_transitions_drops_impossible_moves():

@@ -159,13 +159,34 @@ def pair_episode(
 
 
 @dataclass
+class _Bucket:
+    poses: list[tuple[int, Cell | None]] = field(default_factory=list)
+    actions: list[tuple[int, int | None]] = field(default_factory=list)
+
+    def max_stamp(self) -> int | None:
+        stamps = [t for t, _ in self.poses] + [t for t, _ in self.actions]
+        return max(stamps) if stamps else None
+
+
+@dataclass
 class TransitionPairer:
     """Streaming pairing: feed poses, actions and episode markers in arrival order.
 
-    ``add_pose`` / ``add_action`` buffer records of the open episode; ``start`` and
-    ``end`` close it (as does :meth:`flush`) and return its transitions.  Records that
-    arrive outside an episode are kept too: a bag or a stream without ``human/episode``
-    is one episode split on time gaps only.
+    Every call returns the transitions of the episodes it completed (usually none).
+    Markers travel on their own topic, so they may overtake or trail the poses and
+    actions they bracket by a little; an episode is therefore closed by *stamp*: an
+    ``"end"`` marker sets the boundary at the largest stamp seen so far, records with
+    stamps up to it -- or less than ``max_gap_ns`` past it, which extends it: samples
+    still coming at the sample rate continue the closing episode -- still join that
+    episode, and it is paired once both the pose and the action stream have delivered
+    a stamp past the boundary (each stream is in order), at the next marker, or at
+    :meth:`flush`.  (So with ``max_gap_ns`` set, an ``"end"`` takes effect at the next
+    time gap; back-to-back episodes without a gap are split where their first samples
+    no longer continue the previous one, and an impossible join is dropped later by
+    :func:`to_transitions`.)  A ``"start"``
+    right after an ``"end"`` changes nothing; a ``"start"`` without a preceding
+    ``"end"`` closes the open episode the same way.  A stream without markers is one
+    episode, split on time gaps only.
 
     Attributes:
         max_gap_ns: split runs where consecutive paired stamps are further apart (ns).
@@ -176,28 +197,67 @@ class TransitionPairer:
     max_gap_ns: int | None = None
     tolerance_ns: int = 0
     stats: PairingStats = field(default_factory=PairingStats)
-    _poses: list[tuple[int, Cell | None]] = field(default_factory=list)
-    _actions: list[tuple[int, int | None]] = field(default_factory=list)
+    _open: _Bucket = field(default_factory=_Bucket)
+    _closing: _Bucket | None = None
+    _boundary: int = 0
+    _pose_past: bool = False
+    _action_past: bool = False
+    _last_marker: str = ""
 
-    def add_pose(self, stamp_ns: int, cell: Cell | None) -> None:
-        """Buffer a pose of the open episode (cell None: off the grid)."""
-        self._poses.append((int(stamp_ns), cell))
+    def add_pose(self, stamp_ns: int, cell: Cell | None) -> list[EpisodeTransitions]:
+        """A pose (cell None: off the grid)."""
+        t = int(stamp_ns)
+        if self._closing is not None and t <= self._boundary + (self.max_gap_ns or 0):
+            self._closing.poses.append((t, cell))
+            self._boundary = max(self._boundary, t)
+            return []
+        self._open.poses.append((t, cell))
+        self._pose_past = True
+        return self._maybe_close()
 
-    def add_action(self, stamp_ns: int, action: int | None) -> None:
-        """Buffer an intended action of the open episode (None: unusable)."""
-        self._actions.append((int(stamp_ns), action))
+    def add_action(self, stamp_ns: int, action: int | None) -> list[EpisodeTransitions]:
+        """An intended action (None: unusable)."""
+        t = int(stamp_ns)
+        if self._closing is not None and t <= self._boundary + (self.max_gap_ns or 0):
+            self._closing.actions.append((t, action))
+            self._boundary = max(self._boundary, t)
+            return []
+        self._open.actions.append((t, action))
+        self._action_past = True
+        return self._maybe_close()
 
     def marker(self, text: str) -> list[EpisodeTransitions]:
-        """Handle a ``human/episode`` marker ("start" or "end"); both close the open episode."""
-        return self.flush()
+        """A ``human/episode`` marker: ``"start"`` or ``"end"`` (anything else is ignored)."""
+        out: list[EpisodeTransitions] = []
+        if text not in ("start", "end"):
+            return out
+        if not (text == "start" and self._last_marker == "end"):
+            out = self._pair(self._closing)
+            self._closing = None
+            boundary = self._open.max_stamp()
+            if boundary is not None:
+                self._closing, self._open, self._boundary = self._open, _Bucket(), boundary
+                self._pose_past = self._action_past = False
+        self._last_marker = text
+        return out
 
     def flush(self) -> list[EpisodeTransitions]:
-        """Close the open episode and return its transitions (empty if none)."""
-        poses, actions = self._poses, self._actions
-        self._poses, self._actions = [], []
-        if not poses and not actions:
+        """Close every open episode and return its transitions."""
+        out = self._pair(self._closing) + self._pair(self._open)
+        self._closing, self._open = None, _Bucket()
+        return out
+
+    def _maybe_close(self) -> list[EpisodeTransitions]:
+        if self._closing is not None and self._pose_past and self._action_past:
+            out = self._pair(self._closing)
+            self._closing = None
+            return out
+        return []
+
+    def _pair(self, bucket: _Bucket | None) -> list[EpisodeTransitions]:
+        if bucket is None or not (bucket.poses or bucket.actions):
             return []
-        return pair_episode(poses, actions, max_gap_ns=self.max_gap_ns, tolerance_ns=self.tolerance_ns, stats=self.stats)
+        return pair_episode(bucket.poses, bucket.actions, max_gap_ns=self.max_gap_ns, tolerance_ns=self.tolerance_ns, stats=self.stats)
 
 
 def to_transitions(

@@ -1,0 +1,48 @@
+"""``irld-ros replay``: publish a bag over DDS with its original timing (like ``ros2 bag play``).
+
+Each topic is offered with its recorded QoS (the latched map reaches late joiners);
+``--clock`` also publishes the bag time on /clock for nodes with ``use_sim_time``.
+ROS arguments go after ``--ros-args``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``replay`` subcommand."""
+    p = sub.add_parser("replay", help="publish a bag over DDS with its original timing", description=__doc__)
+    p.add_argument("bag", type=Path, help="bag directory (metadata.yaml + .mcap) or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0, help="speed as a multiple of real time (default: 1; inf = as fast as possible)")
+    p.add_argument("--loop", action="store_true", help="start again after the last message (until Ctrl-C)")
+    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="only these topics (default: all)")
+    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO", help="publish topic FROM as TO (repeatable)")
+    p.add_argument("--clock", nargs="?", type=float, const=100.0, default=None, metavar="HZ", help="publish the bag time on /clock, at HZ while waiting (default when given: 100)")
+    p.add_argument("--delay", type=float, default=0.2, help="pause after creating the publishers, for discovery (s; default: 0.2)")
+    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S", help="wait up to S seconds for a subscriber on every volatile topic before starting (default: 0 = no wait)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=run, accepts_ros_args=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay the bag and print what was published."""
+    from ..ros.replay import ReplayOptions, parse_remaps, replay
+
+    options = ReplayOptions(
+        rate=args.rate,
+        loop=args.loop,
+        topics=args.topics,
+        remap=parse_remaps(args.remap),
+        clock_hz=args.clock,
+        wait_for_subscribers_s=args.wait_for_subscribers,
+        delay_s=args.delay,
+        progress=None if args.quiet else sys.stderr,
+    )
+    stats = replay(args.bag, options, ros_args=args.extra_args)
+    speed = "inf" if math.isinf(stats.speed) else f"{stats.speed:.1f}"
+    print(f"replayed {stats.messages} messages of {args.bag} ({stats.bag_s:.1f} s of bag time) in {stats.wall_s:.2f} s: x{speed} real time")
+    return 0
