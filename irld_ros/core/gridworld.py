@@ -376,21 +376,25 @@ def clustered_tiles(
     *,
     pit_fraction: float,
     clustering: float,
-    sweeps: int = 6,
 ) -> np.ndarray:
     """Random land (0) / pit (1) tiles where like tiles cluster.
 
-    The thesis's "clustering factor": start from independent tiles, then sweep the
-    grid; in each sweep every cell, with probability ``clustering``, takes the majority
-    tile type of its four (wrap-around) neighbours.
+    The thesis's "clustering factor" c in [0, 1]: a white-noise field is mixed with its
+    (wrap-around) neighbourhood average, ``field = (1 - c) * noise + c * smooth(noise)``,
+    and the ``pit_fraction`` of cells with the highest field values become pits.  c = 0
+    gives independent tiles; larger c gives blobs.  The number of pits is exactly
+    ``round(pit_fraction * H * W)`` whatever the clustering.
     """
-    tiles = (rng.random(shape) < pit_fraction).astype(np.int64)
-    for _ in range(sweeps):
-        neigh = sum(np.roll(tiles, shift, axis) for shift, axis in [(1, 0), (-1, 0), (1, 1), (-1, 1)])
-        majority = np.where(neigh > 2, 1, np.where(neigh < 2, 0, tiles))
-        flip = rng.random(shape) < clustering
-        tiles = np.where(flip, majority, tiles)
-    return tiles
+    noise = rng.standard_normal(shape)
+    smooth = noise.copy()
+    for _ in range(3):
+        smooth = (smooth + sum(np.roll(smooth, shift, axis) for shift, axis in [(1, 0), (-1, 0), (1, 1), (-1, 1)])) / 5.0
+    field = (1.0 - clustering) * noise / noise.std() + clustering * smooth / max(float(smooth.std()), 1e-12)
+    n_pits = int(round(pit_fraction * field.size))
+    tiles = np.zeros(field.size, dtype=np.int64)
+    if n_pits:
+        tiles[np.argsort(field, axis=None)[-n_pits:]] = 1
+    return tiles.reshape(shape)
 
 
 def land_components(tile_map: TileMap, land: int = 0) -> np.ndarray:
@@ -418,7 +422,7 @@ def random_tile_map(
     rng: np.random.Generator,
     *,
     shape: tuple[int, int] = (8, 8),
-    pit_fraction: float = 0.3,
+    pit_fraction: float = 0.25,
     clustering: float = 0.8,
     n_goals: int = 2,
     goal_reward: float = 10.0,
