@@ -84,7 +84,7 @@ class Listener:
     """Latched subscriptions to the estimator's outputs and /diagnostics."""
 
     def __init__(self, node: Node, ns: str = "/estimator") -> None:
-        self.node = node
+        self.node, self.ns = node, ns
         self.params: list[Float64MultiArray] = []
         self.std: list[Float64MultiArray] = []
         self.capability: list[OccupancyGrid] = []
@@ -99,13 +99,15 @@ class Listener:
         with self._lock:
             bucket.append(msg)
 
-    def diag(self, name_part: str = "estimator") -> dict[str, str]:
-        """Key/values of the newest estimator diagnostics status (empty if none yet)."""
+    def diag(self, ns: str | None = None) -> dict[str, str]:
+        """Key/values of the newest diagnostics status of node ``ns`` (default: this listener's)."""
+        ns = ns or self.ns
         with self._lock:
             for arr in reversed(self.diagnostics):
                 for st in arr.status:
-                    if name_part in st.name:
-                        return {kv.key: kv.value for kv in st.values} | {"_level": str(int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else st.level), "_message": st.message}
+                    if st.hardware_id == ns:
+                        level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, "little")
+                        return {kv.key: kv.value for kv in st.values} | {"_level": str(level), "_message": st.message}
         return {}
 
     def fresh_diag(self, timeout: float = 5.0) -> dict[str, str]:

@@ -1,0 +1,256 @@
+"""End to end over Fast DDS: a simulated person -> the estimator node -> its outputs.
+
+One in-process node (ED, Laplace uncertainty, designed map) is fed 50 simulated episodes
+by a publisher node; both talk through real rclpy publishers and subscriptions.  The
+tests run in file order on that one node.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from ros_util import Listener, Spinner, call_trigger, wait_for
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.demos import Transitions, simulate_demos
+from irld_ros.core.dynamics import true_dynamics
+from irld_ros.core.estimators import IRLDProblem, make_estimator
+from irld_ros.core.geometry import GridGeometry
+from irld_ros.core.gridworld import designed_map, load_map
+from irld_ros.ros.convert import array_of_msg, grid_values
+from irld_ros.ros.estimator_node import EstimatorNode
+from irld_ros.ros.lifecycle_node import LifecycleEstimatorNode
+from irld_ros.ros.persistence import MAGIC, decode_records
+from irld_ros.ros.person import PersonPublisher
+
+pytestmark = pytest.mark.ros
+
+PIT_RING = [(r, c) for r in (2, 3, 4) for c in (2, 3, 4) if (r, c) != (3, 3)]
+
+
+def _offline_fit_process(data: Transitions, config: EstimatorConfig, out: Path) -> subprocess.Popen:
+    """The offline estimator on the same transitions, in a process of its own (runs beside the node)."""
+    np.savez(out / "data.npz", s=data.s, a=data.a, s_next=data.s_next, episode=data.episode)
+    code = (
+        "import json, sys, numpy as np\n"
+        "from irld_ros.core.config import EstimatorConfig\n"
+        "from irld_ros.core.demos import Transitions\n"
+        "from irld_ros.core.estimators import IRLDProblem, make_estimator\n"
+        "from irld_ros.core.gridworld import designed_map\n"
+        f"d = np.load({str(out / 'data.npz')!r})\n"
+        f"cfg = EstimatorConfig(**json.loads({json.dumps(config.to_dict())!r}))\n"
+        "e = make_estimator(cfg.method).fit(IRLDProblem.create(designed_map(), cfg), Transitions(d['s'], d['a'], d['s_next'], d['episode']))\n"
+        f"np.savez({str(out / 'offline.npz')!r}, probs=e.probs, prob_std=e.prob_std)\n"
+    )
+    return subprocess.Popen([sys.executable, "-c", code])
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """The spinner, the node (ED on the designed map), a client node and its listener."""
+    state = tmp_path_factory.mktemp("state")
+    tile_map = designed_map()
+    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=50, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",))
+    spinner = Spinner()
+    overrides = [
+        Parameter("map_file", value="designed"),
+        Parameter("method", value="ed"),
+        Parameter("state_dir", value=str(state)),
+        Parameter("update_on_episode_end", value=False),
+        Parameter("diagnostics_period", value=0.2),
+    ]
+    node = spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
+    client = spinner.node("test_client")
+    listener = Listener(client)
+    yield {"spinner": spinner, "node": node, "client": client, "listener": listener, "sim": sim, "map": tile_map, "state": state}
+    spinner.close()
+
+
+def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
+    client, listener, sim = world["client"], world["listener"], world["sim"]
+    person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
+    assert person.wait_for_subscribers(), "the node's subscriptions were not discovered"
+    person.publish_all(sim.transitions, pi=sim.pi)
+    n = len(sim.transitions)
+    wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 20, f"the node to accept all {n} transitions")
+    assert listener.diag()["episodes"] == "50"
+
+    offline = _offline_fit_process(sim.transitions, EstimatorConfig(method="ed"), tmp_path)
+    before = len(listener.params)
+    response = call_trigger(client, "/estimator/update_now")
+    assert response.success, response.message
+    wait_for(lambda: len(listener.params) > before and len(listener.capability) > 0 and listener.diag().get("updates") == "1", 120, "the first estimate")
+    assert offline.wait(timeout=120) == 0
+
+    grid = grid_values(listener.capability[-1])
+    assert grid.shape == (7, 7)
+    pits = [grid[c] for c in PIT_RING]
+    land = [grid[r, c] for r in range(7) for c in range(7) if (r, c) not in PIT_RING]
+    assert min(pits) >= 80, f"pit ring must be marked incapable, got {pits}"
+    assert max(land) <= 40 and min(land) >= 0, f"land must be marked capable, got {sorted(set(land))}"
+
+    probs, names = array_of_msg(listener.params[-1])
+    std, _ = array_of_msg(listener.std[-1])
+    assert names == ("land", "pit")
+    ref = np.load(tmp_path / "offline.npz")
+    np.testing.assert_allclose(probs, ref["probs"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(std, ref["prob_std"], rtol=0, atol=1e-9)
+    diag = listener.diag()
+    assert diag["converged"] in ("true", "false") and float(diag["log_likelihood.total"]) < 0
+    assert diag["identifiable.pit"] == "true"
+
+
+def test_late_joiner_receives_the_estimate(world):
+    spinner, listener = world["spinner"], world["listener"]
+    late = Listener(spinner.node("late_joiner"))
+    wait_for(lambda: late.params and late.capability, 10, "the latched estimate at a late subscriber")
+    assert late.params[0].data == listener.params[-1].data
+    assert late.capability[0].data == listener.capability[-1].data
+    assert late.capability[0].header.frame_id == "map" and late.capability[0].info.width == 7
+
+
+def test_parameter_client_sets_valid_and_rejects_invalid(world):
+    client, listener, node, sim = world["client"], world["listener"], world["node"], world["sim"]
+    params = AsyncParameterClient(client, "/estimator")
+    assert params.wait_for_services(timeout_sec=10.0)
+
+    def set_(*ps: Parameter):
+        future = params.set_parameters(list(ps))
+        wait_for(future.done, 10, "set_parameters")
+        return future.result().results
+
+    bad = set_(Parameter("gamma", value=1.5))[0]  # outside the descriptor's range (rclpy's check)
+    assert not bad.successful and "gamma" in bad.reason and "1.5" in bad.reason
+    bad = set_(Parameter("gamma", value=1.0))[0]  # in the range, but gamma < 1 is open (our callback)
+    assert not bad.successful and "gamma must be < 1, got 1.0" in bad.reason
+    bad = set_(Parameter("method", value="magic"))[0]
+    assert not bad.successful and "method must be one of" in bad.reason
+    bad = set_(Parameter("map_file", value="other.yaml"))[0]
+    assert not bad.successful and "read-only" in bad.reason
+    assert node.get_parameter("gamma").value == 0.9
+
+    ok = set_(Parameter("method", value="mle"), Parameter("prior_strength", value=5))
+    assert all(r.successful for r in ok), [r.reason for r in ok]
+    assert node.get_parameter("prior_strength").value == 5.0
+    # it takes effect at the next update: the published estimate becomes the offline MLE's
+    before = len(listener.params)
+    assert call_trigger(client, "/estimator/update_now").success
+    wait_for(lambda: len(listener.params) > before and listener.diag().get("method") == "mle" and listener.diag().get("updates") == "2", 30, "the MLE update")
+    cfg = EstimatorConfig(method="mle", prior_strength=5.0)
+    ref = make_estimator("mle").fit(IRLDProblem.create(world["map"], cfg), sim.transitions)
+    np.testing.assert_allclose(array_of_msg(listener.params[-1])[0], ref.probs, rtol=0, atol=1e-9)
+
+
+def test_save_writes_log_snapshot_and_map(world):
+    listener, state = world["listener"], world["state"]
+    response = call_trigger(world["client"], "/estimator/save")
+    assert response.success, response.message
+    snap = json.loads((state / "estimate.json").read_text())
+    assert np.array_equal(np.array(snap["probs"]).reshape(-1), np.array(listener.params[-1].data))
+    data = (state / "transitions.log").read_bytes()
+    assert data.startswith(MAGIC)
+    records, end = decode_records(data)
+    assert end == len(data) and len(records) == len(world["sim"].transitions)
+    assert [r.s for r in records] == world["sim"].transitions.s.tolist()
+    assert load_map(state / "map.yaml").tile_names == ("land", "pit")
+
+
+def test_reset_clears_transitions_and_estimate(world):
+    listener, state = world["listener"], world["state"]
+    before = len(listener.capability)
+    response = call_trigger(world["client"], "/estimator/reset")
+    assert response.success and "750" in response.message
+    wait_for(lambda: len(listener.capability) > before, 10, "the capability map after reset")
+    assert set(listener.capability[-1].data) == {-1}
+    assert np.isnan(listener.params[-1].data).all()
+    wait_for(lambda: listener.diag().get("buffered_transitions") == "0", 5, "an empty buffer in diagnostics")
+    assert decode_records((state / "transitions.log").read_bytes())[0] == []
+    assert not (state / "estimate.json").exists()
+    assert not call_trigger(world["client"], "/estimator/update_now").success
+
+
+def test_lifecycle_node_configure_activate_deactivate(world, tmp_path):
+    spinner, client = world["spinner"], world["client"]
+    overrides = [Parameter("map_file", value="designed"), Parameter("method", value="mle"), Parameter("state_dir", value=str(tmp_path)), Parameter("diagnostics_period", value=0.2)]
+    node = spinner.add(LifecycleEstimatorNode("managed", context=spinner.context, parameter_overrides=overrides))
+    listener = Listener(client, "/managed")
+    change = client.create_client(ChangeState, "/managed/change_state")
+    assert change.wait_for_service(timeout_sec=10.0)
+
+    def transition(tid: int) -> bool:
+        future = change.call_async(ChangeState.Request(transition=Transition(id=tid)))
+        wait_for(future.done, 10, f"lifecycle transition {tid}")
+        return future.result().success
+
+    assert node.runtime is None
+    assert transition(Transition.TRANSITION_CONFIGURE)
+    wait_for(lambda: listener.capability, 10, "the unknown capability map after configure")
+    person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
+    assert person.wait_for_subscribers()
+    ep = world["sim"].transitions
+    one = Transitions(ep.s[:15], ep.a[:15], ep.s_next[:15], ep.episode[:15])
+    person.publish_all(one)  # inactive: refused and counted
+    wait_for(lambda: int(listener.diag().get("rejected.node_inactive", "0")) >= 32, 10, "inactive rejections")
+    assert transition(Transition.TRANSITION_ACTIVATE)
+    person.publish_all(one)
+    wait_for(lambda: listener.diag().get("updates") == "1", 20, "an update after the episode ended")
+    assert listener.diag()["accepted_transitions"] == "15"
+    assert transition(Transition.TRANSITION_DEACTIVATE)
+    assert transition(Transition.TRANSITION_CLEANUP)
+    assert node.runtime is None
+    spinner.remove(node)
+
+
+def test_lifecycle_configure_fails_on_bad_map_file(world, tmp_path):
+    spinner = world["spinner"]
+    overrides = [Parameter("map_file", value=str(tmp_path / "missing.yaml")), Parameter("state_dir", value=str(tmp_path))]
+    node = LifecycleEstimatorNode("managed_bad", context=spinner.context, parameter_overrides=overrides)
+    try:
+        from rclpy.lifecycle import TransitionCallbackReturn
+
+        assert node.on_configure(None) == TransitionCallbackReturn.FAILURE
+        assert node.runtime is None
+    finally:
+        node.destroy_node()
+
+
+def test_entry_point_accepts_ros_args_and_params_file(tmp_path):
+    """`.venv/lib/irld_ros/estimator --ros-args ...` and `irld-ros estimator --ros-args --params-file`."""
+    root = Path(__file__).resolve().parents[1]
+    exe = root / ".venv" / "lib" / "irld_ros" / "estimator"
+    params = tmp_path / "p.yaml"
+    params.write_text(yaml.safe_dump({"/p1/estimator": {"ros__parameters": {"method": "mle", "map_file": "designed", "state_dir": str(tmp_path), "diagnostics_period": 0.2}}}))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    runs = [
+        [str(exe), "--ros-args", "-r", "__node:=foo", "-p", "method:=mle", "-p", "map_file:=designed", "-p", f"state_dir:={tmp_path}", "-p", "diagnostics_period:=0.2"],
+        [sys.executable, "-m", "irld_ros", "estimator", "--ros-args", "-r", "__ns:=/p1", "--params-file", str(root / "config" / "estimator.yaml"), "--params-file", str(params)],
+    ]
+    spinner = Spinner()
+    try:
+        for args, ns in zip(runs, ("/foo", "/p1/estimator")):
+            listener = Listener(spinner.node(f"probe_{len(ns)}"), ns)
+            log = tmp_path / f"log{len(ns)}.txt"
+            proc = subprocess.Popen(args, stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
+            try:
+                wait_for(lambda lis=listener: lis.capability, 30, f"{ns}/capability_map from the entry point")
+                wait_for(lambda lis=listener, ns=ns: lis.diag(ns).get("method") == "mle", 10, f"diagnostics of {ns} with method mle")
+            finally:
+                proc.terminate()  # SIGTERM: clean shutdown
+                rc = proc.wait(timeout=20)
+            text = log.read_text()
+            assert rc == 0 and "Traceback" not in text, text
+            time.sleep(0.1)
+    finally:
+        spinner.close()
