@@ -1,0 +1,154 @@
+"""Bags over Fast DDS: replay into the running node, replay -> record round trip, /clock.
+
+``irld-ros replay`` and ``irld-ros record`` run as subprocesses (ROS_DOMAIN_ID is passed
+on); the estimator node and the probes are in-process rclpy nodes.  Every wait has a
+timeout.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from ros_util import Listener, Spinner, call_trigger, wait_for
+
+from irld_ros.bag_data import read_demonstrations, read_truth
+from irld_ros.bags import BagReader, parse_qos
+from irld_ros.core.gridworld import map_to_dict
+from irld_ros.offline import estimate_bag
+from irld_ros.simulation import SimulationSettings, simulate_to_bag
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "bags" / "designed.mcap"
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "irld_ros", *args]
+
+
+def _run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run(args, env=dict(os.environ), capture_output=True, text=True, timeout=timeout, check=False)
+
+
+@pytest.fixture
+def spinner():
+    s = Spinner()
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory):
+    """A 10-episode designed-map bag (100 s of bag time)."""
+    path = tmp_path_factory.mktemp("ros_bags") / "small.mcap"
+    simulate_to_bag(SimulationSettings(seed=5, demos=10), path)
+    return path
+
+
+def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinner, tmp_path):
+    from rclpy.parameter import Parameter
+
+    from irld_ros.ros.convert import array_of_msg
+    from irld_ros.ros.estimator_node import EstimatorNode
+
+    offline = estimate_bag(SAMPLE, "mle", uncertainty="none")
+    truth = read_truth(BagReader(SAMPLE))
+    map_file = tmp_path / "map.yaml"
+    map_file.write_text(yaml.safe_dump(map_to_dict(truth.tile_map), sort_keys=False))
+    overrides = [
+        Parameter("map_file", value=str(map_file)),
+        Parameter("method", value="mle"),
+        Parameter("uncertainty", value="none"),
+        Parameter("state_dir", value=str(tmp_path / "state")),
+        Parameter("update_on_episode_end", value=False),
+        Parameter("diagnostics_period", value=0.2),
+    ]
+    spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
+    client = spinner.node("bag_test_client")
+    listener = Listener(client)
+    replay = _run(_cli("replay", str(SAMPLE), "--rate", "50", "--wait-for-subscribers", "20", "--quiet"), timeout=90)
+    assert replay.returncode == 0, replay.stderr
+    assert "replayed 1702 messages" in replay.stdout
+    expected = offline["data"]["transitions"]
+    wait_for(lambda: listener.diag().get("accepted_transitions") == str(expected), 30, f"the node to accept {expected} transitions (diag: {listener.diag()})")
+    n = len(listener.params)
+    assert call_trigger(client, "/estimator/update_now").success
+    msg = wait_for(lambda: len(listener.params) > n and np.isfinite(listener.params[-1].data).all() and listener.params[-1], 60, "an estimate on ~/transition_parameters")
+    probs, names = array_of_msg(msg)
+    assert names == tuple(offline["estimate"]["tile_names"])
+    np.testing.assert_allclose(probs, np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=1e-9)
+
+
+def test_replay_then_record_round_trip_keeps_transitions_and_latched_qos(small_bag, tmp_path):
+    out = tmp_path / "recorded"
+    recorder = subprocess.Popen(_cli("record", "--out", str(out), "--inputs", "--prefix", "", "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        replay = _run(_cli("replay", str(small_bag), "--rate", "50", "--wait-for-subscribers", "30", "--quiet"), timeout=90)
+        assert replay.returncode == 0, replay.stderr
+        time.sleep(0.5)
+    finally:
+        recorder.send_signal(signal.SIGINT)
+        stdout, stderr = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, stderr
+    assert (out / "metadata.yaml").is_file()
+    source = read_demonstrations(small_bag)
+    recorded = read_demonstrations(out, tile_map=source.tile_map)
+    for k in ("s", "a", "s_next", "episode"):
+        np.testing.assert_array_equal(getattr(recorded.transitions, k), getattr(source.transitions, k))
+    bag = BagReader(out)
+    assert {t: i.message_count for t, i in bag.topics.items()} == {t: i.message_count for t, i in BagReader(small_bag).topics.items()}
+    assert parse_qos(bag.topics["/map"].offered_qos_profiles)[0].durability == "transient_local"
+    assert parse_qos(bag.topics["/human/pose"].offered_qos_profiles)[0].durability == "volatile"
+
+
+def test_replay_rate_topics_remap_and_clock(spinner, small_bag):
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    probe = spinner.node("bag_probe")
+    markers: list[tuple[float, str]] = []
+    clocks: list[int] = []
+    lock = threading.Lock()
+
+    def on_marker(m: String) -> None:
+        with lock:
+            markers.append((time.monotonic(), m.data))
+
+    def on_clock(m: Clock) -> None:
+        with lock:
+            clocks.append(m.clock.sec * 1_000_000_000 + m.clock.nanosec)
+
+    probe.create_subscription(String, "/renamed/episode", on_marker, 10)
+    probe.create_subscription(Clock, "/clock", on_clock, 10)
+    bag = BagReader(small_bag)
+    rate = 20.0
+    args = _cli("replay", str(small_bag), "--rate", str(rate), "--topics", "human/episode", "--remap", "/human/episode:=/renamed/episode", "--clock", "50", "--wait-for-subscribers", "20", "--quiet")
+    result = _run(args, timeout=60)
+    assert result.returncode == 0, result.stderr
+    wait_for(lambda: len(markers) == 20, 10, "20 episode markers on /renamed/episode")
+    assert [m for _, m in markers] == ["start", "end"] * 10
+    # the first "start" and the last "end" are (bag time) apart / rate in wall time
+    first, last = [ns for ns in (m.log_time_ns for m in bag.messages(["/human/episode"]))][::19]
+    expected = (last - first) / 1e9 / rate
+    assert abs((markers[-1][0] - markers[0][0]) - expected) < 0.25 * expected
+    with lock:
+        seen = list(clocks)
+    assert len(seen) > 10 * expected  # about 50 Hz while waiting
+    assert all(b >= a for a, b in zip(seen[:-1], seen[1:]))
+    assert bag.start_ns <= seen[0] and seen[-1] <= bag.end_ns
+
+
+def test_replay_of_a_missing_topic_fails_with_one_line(small_bag):
+    result = _run(_cli("replay", str(small_bag), "--topics", "nope"), timeout=30)
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "has no topic 'nope'" in result.stderr
