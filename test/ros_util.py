@@ -25,15 +25,15 @@ from irld_ros.ros.runtime import LATCHED
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str, interval: float = 0.02) -> Any:
-    """Poll ``predicate`` until truthy; fail the test naming ``what`` after ``timeout`` s."""
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str, interval: float = 0.02, detail: Callable[[], Any] | None = None) -> Any:
+    """Poll ``predicate`` until truthy; fail the test naming ``what`` (and ``detail()``) after ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = predicate()
         if value:
             return value
         time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}" + (f"; {detail()}" if detail else ""))
 
 
 class Spinner:
@@ -109,6 +109,10 @@ class Listener:
                         level = st.level if isinstance(st.level, int) else int.from_bytes(st.level, "little")
                         return {kv.key: kv.value for kv in st.values} | {"_level": str(level), "_message": st.message}
         return {}
+
+    def heard_episode_command(self) -> bool:
+        """The node's diagnostics count at least one human/episode message."""
+        return int(self.diag().get("received.episode", "0")) > 0
 
     def fresh_diag(self, timeout: float = 5.0) -> dict[str, str]:
         """Diagnostics published after this call."""

@@ -82,6 +82,7 @@ def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
     client, listener, sim = world["client"], world["listener"], world["sim"]
     person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
     assert person.wait_for_subscribers(), "the node's subscriptions were not discovered"
+    assert person.handshake(listener.heard_episode_command), "the node never heard us"
     person.publish_all(sim.transitions, pi=sim.pi)
     n = len(sim.transitions)
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 20, f"the node to accept all {n} transitions")
@@ -199,10 +200,12 @@ def test_lifecycle_node_configure_activate_deactivate(world, tmp_path):
     wait_for(lambda: listener.capability, 10, "the unknown capability map after configure")
     person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
     assert person.wait_for_subscribers()
+    assert person.handshake(lambda: int(listener.diag().get("rejected.node_inactive", "0")) > 0), "the node never heard us"
     ep = world["sim"].transitions
     one = Transitions(ep.s[:15], ep.a[:15], ep.s_next[:15], ep.episode[:15])
-    person.publish_all(one)  # inactive: refused and counted
-    wait_for(lambda: int(listener.diag().get("rejected.node_inactive", "0")) >= 32, 10, "inactive rejections")
+    refused = int(listener.fresh_diag().get("rejected.node_inactive", "0"))
+    person.publish_all(one)  # inactive: refused and counted (16 poses, 16 actions, start, end)
+    wait_for(lambda: int(listener.diag().get("rejected.node_inactive", "0")) >= refused + 34, 10, "inactive rejections", detail=listener.diag)
     assert transition(Transition.TRANSITION_ACTIVATE)
     person.publish_all(one)
     wait_for(lambda: listener.diag().get("updates") == "1", 20, "an update after the episode ended")

@@ -177,13 +177,8 @@ class EpisodeAssembler:
         return self._last is not None
 
     def start(self) -> None:
-        """An explicit episode start: the next sample opens a new episode.
-
-        A no-op while the open episode has no transition yet, so a "start" that arrives
-        just after the episode's first sample (it travels on another topic) loses nothing.
-        """
-        if self._transitions_in_episode > 0:
-            self._last = None
+        """An explicit episode start: the next sample opens a new episode."""
+        self._last = None
 
     def end(self) -> bool:
         """An explicit episode end; True if an episode was open."""

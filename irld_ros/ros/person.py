@@ -12,7 +12,7 @@ and the benchmark.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +63,23 @@ class PersonPublisher:
             if min(p.get_subscription_count() for p in (self.pose, self.action, self.episode)) > 0:
                 return True
             time.sleep(0.02)
+        return False
+
+    def handshake(self, heard: Callable[[], bool], timeout: float = 10.0) -> bool:
+        """Publish "start" every 0.1 s until ``heard()`` (e.g. the node counts it); False on timeout.
+
+        Matching is not symmetric: our writer may see the node's reader before the reader
+        accepts our samples, and volatile samples sent in between are lost.  A harmless
+        "start" (no episode is open) the node has provably received closes that window.
+        """
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.episode.publish(String(data="start"))
+            end = time.monotonic() + 0.1
+            while time.monotonic() < end:
+                if heard():
+                    return True
+                time.sleep(0.01)
         return False
 
     def messages(self, state: int, action: int, stamp_ns: int) -> tuple[PoseStamped, TwistStamped]:
