@@ -1,6 +1,9 @@
-"""``irld-ros demo``: the README's main job on the bundled default.
+"""``irld-ros demo``: the README's main job on the bundled default, end to end over ROS 2.
 
-Runs the designed-map experiment (the thesis's Fig. 2.1 setting) and prints the table.
+Starts the estimator node on the designed map (the thesis's Fig. 2.1 setting), feeds it
+the bundled simulated demonstrations over DDS, waits for the capability map it publishes,
+prints it as a text grid, saves a PNG plot and stops the node.  The offline designed-map
+experiment is ``irld-ros experiment --map designed``.
 """
 
 from __future__ import annotations
@@ -11,17 +14,17 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``demo`` subcommand."""
-    p = sub.add_parser("demo", help="the main job on the bundled default (designed-map experiment)", description=__doc__)
+    p = sub.add_parser("demo", help="the main job: the estimator node on the bundled designed-map demonstrations, end to end", description=__doc__)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default: out/demo)")
-    p.add_argument("--seeds", type=int, default=3, help="seeds of the designed-map experiment (default: 3)")
+    p.add_argument("--method", default="ed", choices=("mle", "ed", "serd"), help="estimator of the node (default: ed)")
+    p.add_argument("--demos", type=int, default=50, help="number of simulated episodes (default: 50)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated person (default: 0)")
+    p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the final estimate (default: 120)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the designed-map experiment and print its table."""
-    from ..experiments.tabular import ExperimentSettings, format_table, run_experiment
+    """Run the node end to end and print the capability map it published."""
+    from ..ros.demo import run_demo
 
-    results = run_experiment(ExperimentSettings(map="designed", seeds=args.seeds), args.out)
-    print(format_table(results))
-    print(f"results and figures in {args.out}/")
-    return 0
+    return run_demo(args.out, method=args.method, demos=args.demos, seed=args.seed, timeout=args.timeout)
