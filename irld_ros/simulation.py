@@ -103,6 +103,7 @@ class SimulationReport:
     messages: int
     dropped: int
     duration_s: float
+    """bag time from the first to the last message (s)"""
 
 
 def _true_spec(tile_map: TileMap, probs: np.ndarray) -> dict[str, Any]:
@@ -205,4 +206,5 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
             bag.write("/human/episode", {"data": "end"}, log_time_ns=t - period_ns + period_ns // 4)
             t += gap_ns
         messages = bag.message_count
-    return SimulationReport(Path(out), tile_map, probs, sim, messages, dropped, (t - T0_NS) / 1e9)
+        span_ns = (bag.end_ns or T0_NS) - (bag.start_ns or T0_NS)
+    return SimulationReport(Path(out), tile_map, probs, sim, messages, dropped, span_ns / 1e9)
