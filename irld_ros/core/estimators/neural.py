@@ -39,12 +39,14 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 import torch
 
 from ..demos import Transitions
 from ..dynamics import logits_from_probs, softmax
 from ..errors import ParameterError
-from ..implicit import implicit_gradient, softmax_backward
+from ..implicit import softmax_backward
 from ..planning import SoftVIResult, soft_value_iteration
 from .base import Estimate, IRLDProblem, SufficientStats
 from .mle import count_estimate
@@ -82,7 +84,31 @@ class BilevelSettings:
     """concat architecture only: Adam steps fitting L_T + prior before the outer problem"""
 
 
-def bilevel_action_gradient(problem: IRLDProblem, P: np.ndarray, action_counts: SufficientStats, *, Q0: np.ndarray | None = None, nu0: np.ndarray | None = None) -> tuple[float, np.ndarray, SoftVIResult, np.ndarray]:
+def per_state_adjoint(*, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, P: np.ndarray, succ: np.ndarray, g_Q: np.ndarray, beta: float, gamma: float, backup: str) -> np.ndarray:
+    """Adjoint ``lambda[s, a]`` of the soft Bellman fixed point for *per-state* ``P`` (S, 5, 5).
+
+    The system of :mod:`irld_ros.core.implicit` (eq. 2.12-2.14 in adjoint form),
+
+        (I - gamma P_w^T) nu = c,   lambda = g_Q + gamma w nu,
+        P_w[s, s'] = sum_{a, o: succ[s,o] = s'} w[s, a] P[s, a, o],
+        c[s'] = sum_{s, a, o: succ[s,o] = s'} P[s, a, o] g_Q[s, a],
+
+    with ``w = dV/dQ`` (pi for lse / mellowmax, ``pi (1 + beta (Q - V))`` for Boltzmann).
+    A local helper: :func:`irld_ros.core.implicit.implicit_gradient` requires one outcome
+    table per tile type, which a network's per-state probabilities are not.
+    """
+    S, _, O = P.shape
+    w = pi * (1.0 + beta * (Q - V[:, None])) if backup == "boltzmann" else pi
+    c = np.bincount(succ.reshape(-1), weights=np.einsum("sao,sa->so", P, g_Q).reshape(-1), minlength=S)
+    values = np.einsum("sa,sao->so", w, P)
+    P_w = sp.csr_matrix((values.reshape(-1), (np.repeat(np.arange(S), O), succ.reshape(-1))), shape=(S, S))
+    system = (sp.identity(S, format="csr") - gamma * P_w.T).tocsc()
+    nu = np.asarray(spla.spsolve(system, c)) if np.any(c) else np.zeros(S)
+    lam: np.ndarray = g_Q + gamma * w * nu[:, None]
+    return lam
+
+
+def bilevel_action_gradient(problem: IRLDProblem, P: np.ndarray, action_counts: SufficientStats, *, Q0: np.ndarray | None = None) -> tuple[float, np.ndarray, SoftVIResult, np.ndarray]:
     """Inner soft VI under per-state ``P`` (S, 5, 5) and ``dL_pi/dP`` by the adjoint.
 
     Implements eq. 2.8 (fixed point) and 2.12-2.14 in adjoint form:
@@ -90,14 +116,14 @@ def bilevel_action_gradient(problem: IRLDProblem, P: np.ndarray, action_counts: 
     ``(I - dF/dQ)^T lambda = dL_pi/dQ``.
 
     Returns:
-        (L_pi value (log-likelihood, <= 0), G (S, 5, 5), the VI result, nu for warm starts).
+        (L_pi value (log-likelihood, <= 0), G (S, 5, 5), the VI result, lambda (S, 5)).
     """
     c = problem.config
     vi = soft_value_iteration(problem.R, P, problem.succ, beta=c.beta, gamma=c.gamma, backup=c.backup, tol=c.vi_tol, Q0=Q0)
     l_pi, g_Q = action_log_likelihood(vi.pi, action_counts, c.beta)
-    adj = implicit_gradient(Q=vi.Q, V=vi.V, P=P, succ=problem.succ, tile_of_state=problem.tile, n_tile_types=problem.tile_map.n_tile_types, g_Q=g_Q, beta=c.beta, gamma=c.gamma, backup=c.backup, nu0=nu0)
-    G = c.gamma * adj.lam[:, :, None] * vi.V[problem.succ][:, None, :]
-    return l_pi, G, vi, adj.nu
+    lam = per_state_adjoint(Q=vi.Q, V=vi.V, pi=vi.pi, P=P, succ=problem.succ, g_Q=g_Q, beta=c.beta, gamma=c.gamma, backup=c.backup)
+    G = c.gamma * lam[:, :, None] * vi.V[problem.succ][:, None, :]
+    return l_pi, G, vi, lam
 
 
 def tile_mean_probs(P: np.ndarray, tile: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -125,7 +151,6 @@ class BilevelObjective:
         self.residual_weight = 1.0
         self.scale = 1.0 / max(self.groups.n_transitions, 1.0)
         self.Q: np.ndarray | None = None
-        self.nu: np.ndarray | None = None
         self.evaluations = 0
         self.terms: dict[str, float] = {}
         self.vi: SoftVIResult | None = None
@@ -140,7 +165,7 @@ class BilevelObjective:
         self.evaluations += 1
         P = self.state_probs()
         P_np = P.detach().cpu().numpy()
-        l_pi, G, vi, self.nu = bilevel_action_gradient(self.problem, P_np, self.stats, Q0=self.Q, nu0=self.nu)
+        l_pi, G, vi, _ = bilevel_action_gradient(self.problem, P_np, self.stats, Q0=self.Q)
         self.Q, self.vi = vi.Q, vi
         l_T = transition_log_likelihood_t(P, self.groups)
         l_prior = prior_log_prob_t(P, self.problem, self.prior_w)

@@ -21,6 +21,7 @@ with ``torch.load(..., weights_only=True)``), never as pickled objects.
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -157,8 +158,8 @@ def load_networks(path: str | Path, *, device: str = "cpu") -> tuple[dict[str, d
     """
     try:
         payload = torch.load(str(path), map_location=device, weights_only=True)
-    except (OSError, RuntimeError, EOFError) as exc:
-        raise ParameterError(f"cannot load networks from {str(path)!r}: {exc}") from None
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as exc:
+        raise ParameterError(f"cannot load networks from {str(path)!r}: {str(exc).splitlines()[0]}") from None
     if not isinstance(payload, dict) or payload.get("format") != "irld_ros.neural/1":
         raise ParameterError(f"{str(path)!r} is not an irld_ros network file (format irld_ros.neural/1)")
     return payload["state_dicts"], payload["meta"]
