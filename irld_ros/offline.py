@@ -54,6 +54,8 @@ def estimate_bag(
     t0 = time.perf_counter()
     demos = read_demonstrations(path, tile_map=tile_map)
     t_read = time.perf_counter() - t0
+    if figures is not None and (demos.truth is None or demos.truth.true_probs is None):
+        write_figures(None, figures)  # fails before the fit: figures need the ground truth
     config = bag_config(demos, method, **overrides)
     t1 = time.perf_counter()
     problem, estimate = fit_demonstrations(demos, config)

@@ -58,7 +58,6 @@ def small_bag(tmp_path_factory):
 def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinner, tmp_path):
     from rclpy.parameter import Parameter
 
-    from irld_ros.ros.convert import array_of_msg
     from irld_ros.ros.estimator_node import EstimatorNode
 
     offline = estimate_bag(SAMPLE, "mle", uncertainty="none")
@@ -76,9 +75,31 @@ def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinn
     spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
     client = spinner.node("bag_test_client")
     listener = Listener(client)
-    replay = _run(_cli("replay", str(SAMPLE), "--rate", "50", "--wait-for-subscribers", "20", "--quiet"), timeout=90)
-    assert replay.returncode == 0, replay.stderr
-    assert "replayed 1702 messages" in replay.stdout
+    outputs = tmp_path / "outputs.mcap"  # irld-ros record of the node's outputs (default prefix /estimator/)
+    recorder = subprocess.Popen(_cli("record", "--out", str(outputs), "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        replay = _run(_cli("replay", str(SAMPLE), "--rate", "50", "--wait-for-subscribers", "20", "--quiet"), timeout=90)
+        assert replay.returncode == 0, replay.stderr
+        assert "replayed 1702 messages" in replay.stdout
+        _check_node_estimate(listener, client, offline)
+        time.sleep(1.0)
+    finally:
+        recorder.send_signal(signal.SIGINT)
+        _, stderr = recorder.communicate(timeout=30)
+    assert recorder.returncode == 0, stderr
+    bag = BagReader(outputs)
+    params = bag.topics["/estimator/transition_parameters"]
+    assert params.type == "std_msgs/msg/Float64MultiArray"
+    assert parse_qos(params.offered_qos_profiles)[0].durability == "transient_local"
+    last = [m.msg for m in bag.messages([params.name], decode=True)][-1]
+    np.testing.assert_allclose(np.array(last.data).reshape(-1, 5, 5), np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=1e-9)
+    assert "/estimator/capability_map" in bag.topics
+
+
+def _check_node_estimate(listener, client, offline) -> None:
+    """The node accepted as many transitions as the offline read, and fits what offline fits."""
+    from irld_ros.ros.convert import array_of_msg
+
     expected = offline["data"]["transitions"]
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(expected), 30, f"the node to accept {expected} transitions (diag: {listener.diag()})")
     n = len(listener.params)
