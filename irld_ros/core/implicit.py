@@ -14,11 +14,15 @@ reduces to a system over states only:
                                    c[s']     = sum_{s, a, o: succ[s,o] = s'} P[s, a, o] g[s, a]
 
 P_w has at most five non-zeros per row; the system is solved iteratively (BiCGSTAB on
-the sparse matrix, warm-started), so the cost is linear in states x actions x outcomes.
-The parameter gradients are then
+the transpose of the same CSR matrix the Newton solver of :mod:`.planning` uses,
+warm-started), so time and memory are linear in states x actions x outcomes.  The
+parameter gradients are then
 
     dJ/dp[k, a, o] = gamma * sum_{s: tile(s) = k} lambda[s, a] V(succ[s, o])   (2.13)
     dJ/dR[s]       = sum_a lambda[s, a].
+
+The work is done in the layout of :class:`~.planning.BellmanKernel` (states grouped by
+tile type, action-major arrays), where the sum over ``tile(s) = k`` is one small GEMM.
 """
 
 from __future__ import annotations
@@ -27,9 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
-from .planning import value_jacobian
+from .planning import BellmanKernel, StateLayout, policy, solve_linear
 
 
 @dataclass
@@ -50,6 +53,22 @@ class AdjointResult:
     iterations: int
 
 
+@dataclass
+class KernelAdjoint:
+    """:func:`adjoint_in_layout`'s result in layout order.
+
+    Attributes:
+        grad_p: (G, A, O) dJ/dp per group of the layout (= per tile type).
+        grad_R: (S,) dJ/dR in layout order; lam: (A, S); nu: (S,); iterations.
+    """
+
+    grad_p: np.ndarray
+    grad_R: np.ndarray
+    lam: np.ndarray
+    nu: np.ndarray
+    iterations: int
+
+
 def weighted_transition_matrix(w: np.ndarray, P: np.ndarray, succ: np.ndarray) -> sp.csr_matrix:
     """``P_w[s, s'] = sum_{a, o: succ[s, o] = s'} w[s, a] P[s, a, o]`` as CSR (S x S)."""
     S, O = succ.shape
@@ -61,18 +80,45 @@ def weighted_transition_matrix(w: np.ndarray, P: np.ndarray, succ: np.ndarray) -
 def solve_adjoint_states(P_w: sp.csr_matrix, c: np.ndarray, gamma: float, *, nu0: np.ndarray | None = None, rtol: float = 1e-13) -> tuple[np.ndarray, int]:
     """Solve ``(I - gamma P_w^T) nu = c`` iteratively (BiCGSTAB, direct fallback)."""
     S = c.shape[0]
-    A = (sp.identity(S, format="csr") - gamma * P_w.T).tocsr()
     if not np.any(c):
         return np.zeros(S), 0
-    count = [0]
+    A = (sp.identity(S, format="csr") - gamma * P_w.T).tocsr()
+    return solve_linear(A, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)))
 
-    def _cb(_: np.ndarray) -> None:
-        count[0] += 1
 
-    nu, info = spla.bicgstab(A, c, x0=nu0, rtol=rtol, atol=0.0, maxiter=10 * S + 1000, callback=_cb)
-    if info != 0 or not np.all(np.isfinite(nu)):
-        nu = spla.spsolve(A.tocsc(), c)
-    return np.asarray(nu), count[0]
+def adjoint_in_layout(
+    kernel: BellmanKernel,
+    *,
+    Q: np.ndarray,
+    V: np.ndarray,
+    pi: np.ndarray,
+    g_Q: np.ndarray,
+    beta: float,
+    backup: str,
+    nu0: np.ndarray | None = None,
+    rtol: float = 1e-13,
+) -> KernelAdjoint:
+    """Back-propagate ``g_Q[a, i] = dJ/dQ*`` through the fixed point in the kernel's layout.
+
+    ``Q``, ``pi``, ``g_Q`` are action-major (A, S) and ``V`` (S,), all in layout order
+    (as :func:`~.planning.solve_kernel` returns them).  One sparse solve with
+    ``(I - gamma P_w)^T``; see the module docstring for the equations.
+    """
+    gamma = kernel.gamma
+    succ_t = kernel.layout.succ_t
+    S = V.size
+    w = kernel.weights(Q, V, pi, beta, backup)
+    # c[s'] = sum_{s, o: succ[s, o] = s'} sum_a P[s, a, o] g[s, a]
+    c = np.bincount(succ_t.reshape(-1), weights=kernel.weighted_outcomes(g_Q).reshape(-1), minlength=S)
+    if np.any(c):
+        A = kernel.system_matrix(w)
+        nu, iterations = solve_linear(A.T, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)))
+    else:
+        nu, iterations = np.zeros(S), 0
+    lam = g_Q + gamma * w * nu
+    V_next = np.take(V, succ_t)  # (O, S)
+    grad_p = np.stack([gamma * (lam[:, sl] @ V_next[:, sl].T) for sl in kernel.slices])
+    return KernelAdjoint(grad_p, lam.sum(axis=0), lam, nu, iterations)
 
 
 def implicit_gradient(
@@ -91,19 +137,30 @@ def implicit_gradient(
 ) -> AdjointResult:
     """Back-propagate ``g_Q = dJ/dQ*`` (S, A) through the soft Bellman fixed point.
 
-    Implements the adjoint system in this module's docstring; one sparse solve.
+    Implements the adjoint system in this module's docstring; one sparse solve.  ``P``
+    must be ``p[tile_of_state]`` for some per-tile-type ``p`` (K, A, O).  Arrays in and
+    out are in state order; the work is done by :func:`adjoint_in_layout`.
     """
-    S, A, O = P.shape
-    w = value_jacobian(Q, V, beta, backup)
-    c = np.bincount(succ.reshape(-1), weights=np.einsum("sao,sa->so", P, g_Q).reshape(-1), minlength=S)
-    P_w = weighted_transition_matrix(w, P, succ)
-    nu, iterations = solve_adjoint_states(P_w, c, gamma, nu0=nu0)
-    lam = g_Q + gamma * w * nu[:, None]
-    V_next = V[succ]  # (S, O)
-    per_state = gamma * lam[:, :, None] * V_next[:, None, :]  # (S, A, O)
-    grad_p = np.zeros((n_tile_types, A * O))
-    np.add.at(grad_p, tile_of_state, per_state.reshape(S, A * O))
-    return AdjointResult(grad_p.reshape(n_tile_types, A, O), lam.sum(axis=1), lam, nu, iterations)
+    tile = np.asarray(tile_of_state, dtype=np.int64)
+    layout = StateLayout.from_groups(tile, succ, n_tile_types)
+    A, O = P.shape[1], P.shape[2]
+    tables = np.zeros((n_tile_types, A, O))
+    present = np.flatnonzero(np.bincount(tile, minlength=n_tile_types))
+    first = layout.order[layout.bounds[present]]
+    tables[present] = P[first]
+    kernel = BellmanKernel(layout, tables, np.zeros(tile.size), gamma)
+    pi = policy(Q, beta)
+    res = adjoint_in_layout(
+        kernel,
+        Q=kernel.from_states(Q),
+        V=kernel.from_states(V),
+        pi=kernel.from_states(pi),
+        g_Q=kernel.from_states(g_Q),
+        beta=beta,
+        backup=backup,
+        nu0=None if nu0 is None else kernel.from_states(nu0),
+    )
+    return AdjointResult(res.grad_p, kernel.to_states(res.grad_R), kernel.to_states(res.lam), kernel.to_states(res.nu), res.iterations)
 
 
 def softmax_backward(probs: np.ndarray, grad_p: np.ndarray) -> np.ndarray:

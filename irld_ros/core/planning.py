@@ -13,6 +13,26 @@ Arrays: ``R[s]`` reward per state; ``P[s, a, o]`` outcome probabilities of state
 The log-sum-exp and mellowmax backups are gamma-contractions; the Boltzmann one is not
 (it may have several fixed points), so its iteration is damped and reports whether it
 converged.
+
+Solver (the profile's hot spot; see ``benchmarks/RESULTS.md``).  Write the backup as
+an operator on values, ``T(V)[s] = soft_a Q_V(s, a)`` with ``Q_V`` of eq. 2.8.  Its
+Jacobian is ``gamma * P_w`` with ``P_w[s, s'] = sum_{a,o: succ[s,o]=s'} w[s,a] P[s,a,o]``
+and ``w = dV/dQ`` (:func:`value_jacobian`).  A Newton step solves the linearised soft
+Bellman equation
+
+    (I - gamma * P_w) dV = T(V) - V,        V <- V + dV,
+
+a sparse state-level system (five non-zeros per row) solved by BiCGSTAB.  For the LSE
+and mellowmax backups ``w = pi`` and the Newton step is exactly soft policy iteration
+(evaluate the current soft-greedy policy, then improve it), which converges globally and
+quadratically near the fixed point.  The Boltzmann backup keeps the damped fixed-point
+iteration, and Newton only polishes once that iteration is close to a fixed point (so it
+finds the same fixed point as plain iteration), falling back when a step does not help.
+
+Backups run in a fast layout (:class:`BellmanKernel`): states sharing an outcome table
+(in practice: a tile type) are contiguous and arrays are action-major ``(A, S)``, so a
+backup is one gather, one small GEMM per tile type and a log-sum-exp over five
+contiguous rows, never a per-state einsum.
 """
 
 from __future__ import annotations
@@ -20,10 +40,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
+from .blas import single_threaded_blas
 from .errors import ParameterError
 
 BACKUPS = ("boltzmann", "lse", "mellowmax")
+SOLVERS = ("auto", "newton", "fixed_point")
+NEWTON_SWITCH_BOLTZMANN = 1e-3
+"""Damped-iteration residual below which the Boltzmann solver tries Newton steps."""
+DENSE_MAX_STATES = 200
+"""Linear systems with at most this many states are solved densely (LU beats Krylov)."""
 
 
 def check_beta_gamma(beta: float, gamma: float) -> None:
@@ -72,9 +100,230 @@ def value_jacobian(Q: np.ndarray, V: np.ndarray, beta: float, backup: str) -> np
 
 
 def bellman_backup(V: np.ndarray, R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: float) -> np.ndarray:
-    """``Q[s, a] = R[s] + gamma * sum_o P[s, a, o] V[succ[s, o]]`` (eq. 2.8)."""
+    """``Q[s, a] = R[s] + gamma * sum_o P[s, a, o] V[succ[s, o]]`` (eq. 2.8).
+
+    The reference (per-state) form; :class:`BellmanKernel` computes the same faster.
+    """
     V_next = V[succ]  # (S, O)
-    return R[:, None] + gamma * np.einsum("sao,so->sa", P, V_next, optimize=True)
+    return R[:, None] + gamma * np.einsum("sao,so->sa", P, V_next)
+
+
+# ------------------------------------------------------------------ fast layout
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """States grouped by outcome table, in the order the fast kernel uses.
+
+    Attributes:
+        order: ``order[i]`` = original state at position i; (S,).
+        rank: inverse permutation, ``rank[order[i]] = i``; (S,).
+        bounds: group g occupies positions ``bounds[g]:bounds[g + 1]``; (G + 1,).
+        succ_t: ``succ_t[o, i]`` = position of the successor of position i under o; (O, S).
+        csr_indices, csr_indptr: structure of ``I - gamma P_w`` (diagonal, then the
+            five successors of each row), shared by every system matrix.
+    """
+
+    order: np.ndarray
+    rank: np.ndarray
+    bounds: np.ndarray
+    succ_t: np.ndarray
+    csr_indices: np.ndarray
+    csr_indptr: np.ndarray
+
+    @staticmethod
+    def from_groups(group: np.ndarray, succ: np.ndarray, n_groups: int) -> StateLayout:
+        """Layout for ``group[s]`` in ``0..n_groups-1`` (e.g. the tile type of s)."""
+        group = np.asarray(group, dtype=np.int64)
+        order = np.argsort(group, kind="stable")
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(group, minlength=n_groups))]).astype(np.int64)
+        succ_t = np.ascontiguousarray(rank[np.asarray(succ, dtype=np.int64)[order]].T)
+        S, O = order.size, succ_t.shape[0]
+        indices = np.empty((S, 1 + O), dtype=np.int32 if S < 2**31 // (1 + O) else np.int64)
+        indices[:, 0] = np.arange(S)
+        indices[:, 1:] = succ_t.T
+        indptr = np.arange(0, indices.size + 1, 1 + O, dtype=indices.dtype)
+        return StateLayout(order, rank, bounds, succ_t, indices.reshape(-1), indptr)
+
+    @property
+    def n_states(self) -> int:
+        """Number of states S."""
+        return int(self.order.size)
+
+
+def group_outcome_tables(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct per-state outcome tables: ``(tables (G, A, O), group (S,))``.
+
+    ``P[s] == tables[group[s]]`` exactly.  Rows are hashed by a fixed random projection
+    and the grouping verified, so the usual case costs one pass and a 1-D sort.
+    """
+    S, A, O = P.shape
+    flat = np.ascontiguousarray(P.reshape(S, A * O))
+    h = flat @ np.random.default_rng(12345).random(A * O)
+    _, first, group = np.unique(h, return_index=True, return_inverse=True)
+    tables = flat[first]
+    if not np.array_equal(tables[group], flat):  # a hash collision: fall back to exact rows
+        tables, group = np.unique(flat, axis=0, return_inverse=True)
+    return tables.reshape(-1, A, O), np.asarray(group, dtype=np.int64).reshape(-1)
+
+
+class BellmanKernel:
+    """The soft Bellman operator of one model (R, P, succ, gamma) in the fast layout.
+
+    Every array here is in layout order; values are ``V[i]``, Q-values are
+    action-major ``Q[a, i]`` (:meth:`to_states` / :meth:`from_states` convert).
+    """
+
+    def __init__(self, layout: StateLayout, tables: np.ndarray, R: np.ndarray, gamma: float) -> None:
+        """``tables[g] = p[g, a, o]`` for group g of ``layout``; ``R`` in original order."""
+        self.layout = layout
+        self.tables = np.asarray(tables, dtype=np.float64)
+        self.gamma = float(gamma)
+        self.gp = [np.ascontiguousarray(self.gamma * t) for t in self.tables]  # gamma p_g, (A, O)
+        self.R = np.asarray(R, dtype=np.float64)[layout.order]
+        self.n_actions = int(self.tables.shape[1])
+        self.backups = 0
+        S = layout.n_states
+        self._Vn = np.empty((self.tables.shape[2], S))
+        self.slices = [slice(int(a), int(b)) for a, b in zip(layout.bounds[:-1], layout.bounds[1:])]
+
+    @staticmethod
+    def from_model(R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: float) -> BellmanKernel:
+        """Kernel for per-state outcome probabilities ``P[s, a, o]`` (groups found)."""
+        tables, group = group_outcome_tables(np.asarray(P, dtype=np.float64))
+        return BellmanKernel(StateLayout.from_groups(group, succ, tables.shape[0]), tables, R, gamma)
+
+    # -- conversions
+    def to_states(self, X: np.ndarray) -> np.ndarray:
+        """Layout-order, action-major ``X[a, i]`` -> original ``X[s, a]`` (or (S,) vectors)."""
+        if X.ndim == 1:
+            return X[self.layout.rank]
+        return np.ascontiguousarray(X[:, self.layout.rank].T)
+
+    def from_states(self, X: np.ndarray) -> np.ndarray:
+        """Original ``X[s, a]`` (or ``X[s]``) -> layout-order ``X[a, i]`` (or ``X[i]``)."""
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim == 1:
+            return X[self.layout.order]
+        return np.ascontiguousarray(X[self.layout.order].T)
+
+    # -- the backup
+    def q_values(self, V: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
+        """``Q[a, i] = R[i] + gamma sum_o p[a, o] V[succ_t[o, i]]`` (eq. 2.8); (A, S)."""
+        self.backups += 1
+        Vn = self._Vn
+        np.take(V, self.layout.succ_t, out=Vn)
+        Q = np.empty((self.n_actions, V.size))
+        for gp, sl in zip(self.gp, self.slices):
+            np.matmul(gp, Vn[:, sl], out=Q[:, sl])
+        Q += self.R if R is None else R
+        return Q
+
+    def soft(self, Q: np.ndarray, beta: float, backup: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(V[i], pi[a, i])`` of action-major Q under a backup (eq. 2.1, 2.3-2.5)."""
+        m = Q.max(axis=0)
+        Z = Q - m
+        Z *= beta
+        np.exp(Z, out=Z)
+        total = Z.sum(axis=0)
+        Z /= total
+        if backup == "boltzmann":
+            return np.einsum("as,as->s", Z, Q), Z
+        V = np.log(total)
+        V *= 1.0 / beta
+        V += m
+        if backup == "mellowmax":
+            V -= np.log(self.n_actions) / beta
+        return V, Z
+
+    def weights(self, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str) -> np.ndarray:
+        """``w[a, i] = dV(i) / dQ(a, i)`` (see :func:`value_jacobian`)."""
+        if backup == "boltzmann":
+            return pi * (1.0 + beta * (Q - V))
+        return pi
+
+    def weighted_outcomes(self, w: np.ndarray) -> np.ndarray:
+        """``P_w`` entries ``c[o, i] = sum_a w[a, i] p[a, o]``; (O, S)."""
+        out = np.empty((self.tables.shape[2], w.shape[1]))
+        for t, sl in zip(self.tables, self.slices):
+            np.matmul(t.T, w[:, sl], out=out[:, sl])
+        return out
+
+    def system_matrix(self, w: np.ndarray) -> sp.csr_matrix:
+        """``I - gamma P_w`` (S x S, CSR with six entries per row) for weights ``w``."""
+        S = w.shape[1]
+        indices, indptr = self.layout.csr_indices, self.layout.csr_indptr
+        data = np.empty((S, indices.size // S))
+        data[:, 0] = 1.0
+        data[:, 1:] = (-self.gamma) * self.weighted_outcomes(w).T
+        return sp.csr_matrix((data.reshape(-1), indices, indptr), shape=(S, S))
+
+
+def _dot(x: np.ndarray, y: np.ndarray) -> float:
+    """``x . y`` by numpy's own SIMD loop: BLAS ``ddot`` is multi-threaded for long
+    vectors and, on a loaded two-core machine, its thread hand-off costs milliseconds."""
+    return float(np.einsum("i,i->", x, y))
+
+
+def solve_linear(A: sp.spmatrix, b: np.ndarray, *, x0: np.ndarray | None, atol: float, max_iter: int | None = None) -> tuple[np.ndarray, int]:
+    """Solve ``A x = b`` by BiCGSTAB to ``||b - A x||_2 <= atol`` (sparse LU fallback).
+
+    Returns ``(x, Krylov iterations)``.  ``I - gamma P_w`` has its spectrum in the disk
+    of radius gamma around 1, so BiCGSTAB converges in tens of iterations.  A lean
+    implementation (van der Vorst 1992): two sparse mat-vecs and a few vector updates
+    per iteration, without the per-call overhead of a generic LinearOperator.
+    """
+    S = b.shape[0]
+    if S <= DENSE_MAX_STATES:
+        return np.linalg.solve(A.toarray(), b), 0
+    max_iter = max_iter or (2 * S + 200)
+    x = np.zeros(S) if x0 is None else np.array(x0, dtype=np.float64, copy=True)
+    r = b - A @ x
+    r_hat = r.copy()
+    rho = alpha = omega = 1.0
+    v = np.zeros(S)
+    p = np.zeros(S)
+    atol2 = atol * atol
+    it = 0
+    ok = False
+    while it < max_iter:
+        if _dot(r, r) <= atol2:
+            ok = True
+            break
+        it += 1
+        rho_new = float(_dot(r_hat, r))
+        if rho_new == 0.0 or omega == 0.0:
+            break
+        beta_k = (rho_new / rho) * (alpha / omega)
+        p *= beta_k
+        p -= (beta_k * omega) * v
+        p += r
+        v = A @ p
+        denom = float(_dot(r_hat, v))
+        if denom == 0.0:
+            break
+        alpha = rho_new / denom
+        r -= alpha * v  # r is now s
+        x += alpha * p
+        if _dot(r, r) <= atol2:
+            ok = True
+            break
+        t = A @ r
+        tt = float(_dot(t, t))
+        if tt == 0.0:
+            break
+        omega = float(_dot(t, r)) / tt
+        x += omega * r
+        r -= omega * t
+        rho = rho_new
+    if not ok or not np.all(np.isfinite(x)):
+        x = spla.spsolve(sp.csc_matrix(A), b)
+    return np.asarray(x, dtype=np.float64), it
+
+
+# ------------------------------------------------------------------ solver
 
 
 @dataclass
@@ -83,8 +332,10 @@ class SoftVIResult:
 
     Attributes:
         Q: (S, A) soft Q-values; V: (S,) soft values; pi: (S, A) Boltzmann policy.
-        iterations: backups performed; converged: reached the tolerance;
-        residual: final sup-norm change of Q between backups.
+        iterations: Bellman backups performed; converged: reached the tolerance;
+        residual: final sup-norm change ``max |T(V) - V|`` of one backup.
+        newton_steps: linearised solves (0 for plain iteration);
+        krylov_iterations: BiCGSTAB iterations over all Newton steps.
     """
 
     Q: np.ndarray
@@ -93,6 +344,82 @@ class SoftVIResult:
     iterations: int
     converged: bool
     residual: float
+    newton_steps: int = 0
+    krylov_iterations: int = 0
+
+
+@dataclass
+class KernelSolution:
+    """:func:`solve_kernel`'s fixed point in layout order (Q, pi action-major (A, S))."""
+
+    Q: np.ndarray
+    V: np.ndarray
+    pi: np.ndarray
+    backups: int
+    converged: bool
+    residual: float
+    newton_steps: int
+    krylov_iterations: int
+
+
+def solve_kernel(
+    kernel: BellmanKernel,
+    *,
+    beta: float,
+    backup: str,
+    tol: float,
+    max_iter: int,
+    V0: np.ndarray | None = None,
+    solver: str = "auto",
+    R: np.ndarray | None = None,
+) -> KernelSolution:
+    """Soft Bellman fixed point of a kernel by Newton (soft policy iteration) or plain iteration.
+
+    Stops when the bound ``gamma / (1 - gamma) * max|T(V) - V|`` on the sup-norm distance
+    of Q to the fixed point is below ``tol``; returns ``Q = Q_V`` (eq. 2.8) of the last
+    V and ``V = soft(Q)``, ``pi = softmax(beta Q)``, which are mutually consistent.
+    ``solver``: "newton", "fixed_point" or "auto" (Newton; for Boltzmann only near a
+    fixed point of the damped iteration).
+    """
+    gamma = kernel.gamma
+    bound = gamma / (1.0 - gamma)
+    S = kernel.layout.n_states
+    V = np.zeros(S) if V0 is None else np.array(V0, dtype=np.float64, copy=True)
+    use_newton = solver != "fixed_point"
+    damped = backup == "boltzmann"
+    start = kernel.backups
+    newton_steps = krylov = 0
+    residual = np.inf
+    newton_failed = False
+    while True:
+        Q = kernel.q_values(V, R)
+        TV, pi = kernel.soft(Q, beta, backup)
+        diff = TV - V
+        residual = float(np.max(np.abs(diff)))
+        done = kernel.backups - start
+        if residual * bound <= tol:
+            return KernelSolution(Q, TV, pi, done, True, residual, newton_steps, krylov)
+        if done >= max_iter:
+            return KernelSolution(Q, TV, pi, done, False, residual, newton_steps, krylov)
+        newton_now = use_newton and not newton_failed and (not damped or residual < NEWTON_SWITCH_BOLTZMANN)
+        if not newton_now:
+            V = V + 0.5 * diff if damped else TV
+            continue
+        # Newton: (I - gamma P_w) dV = T(V) - V, solved to a fraction of the current residual
+        A = kernel.system_matrix(kernel.weights(Q, TV, pi, beta, backup))
+        atol = max(min(1e-2 * residual, residual * residual) * (1.0 - gamma), 1e-3 * tol * (1.0 - gamma) ** 2)
+        dV, its = solve_linear(A, diff, x0=diff, atol=atol * np.sqrt(S))
+        newton_steps += 1
+        krylov += its
+        V_new = V + dV
+        if damped:  # accept only a step that reduces the residual (the same fixed point)
+            Q_try = kernel.q_values(V_new, R)
+            T_try, _ = kernel.soft(Q_try, beta, backup)
+            if not np.all(np.isfinite(T_try)) or float(np.max(np.abs(T_try - V_new))) > 0.5 * residual:
+                newton_failed = True
+                V = V + 0.5 * diff
+                continue
+        V = V_new
 
 
 def soft_value_iteration(
@@ -106,28 +433,39 @@ def soft_value_iteration(
     tol: float = 1e-10,
     max_iter: int = 100_000,
     Q0: np.ndarray | None = None,
+    solver: str = "auto",
 ) -> SoftVIResult:
-    """Iterate the soft Bellman backup (eq. 2.8 with 2.3/2.4/2.5) to a fixed point.
+    """Solve the soft Bellman equation (eq. 2.8 with 2.3/2.4/2.5) to a fixed point.
 
-    Stops when the sup-norm distance to the fixed point, bounded by
-    ``gamma / (1 - gamma) * max|Q_new - Q|`` for the contracting backups, is below
-    ``tol``.  ``Q0`` warm-starts the iteration (e.g. from the previous estimate).
-    The Boltzmann backup is damped (step 0.5) since it is not a contraction.
+    Stops when the sup-norm distance of Q to the fixed point, bounded by
+    ``gamma / (1 - gamma) * max|T(V) - V|`` for the contracting backups, is below
+    ``tol``.  ``Q0`` warm-starts the solve (e.g. from the previous estimate).
+    ``solver="fixed_point"`` is plain (for Boltzmann damped, step 0.5) value iteration;
+    the default uses Newton steps (module docstring).  ``max_iter`` bounds the backups.
     """
     check_beta_gamma(beta, gamma)
     check_backup(backup)
-    S, A = P.shape[0], P.shape[1]
-    Q = np.zeros((S, A)) if Q0 is None else np.array(Q0, dtype=np.float64, copy=True)
-    bound = gamma / (1.0 - gamma)
-    step = 0.5 if backup == "boltzmann" else 1.0
-    residual = np.inf
-    for it in range(1, max_iter + 1):
-        Q_new = bellman_backup(soft_value(Q, beta, backup), R, P, succ, gamma)
-        diff = Q_new - Q
-        residual = float(np.max(np.abs(diff)))
-        Q = Q + step * diff if step != 1.0 else Q_new
-        if residual * bound <= tol:
-            V = soft_value(Q, beta, backup)
-            return SoftVIResult(Q, V, policy(Q, beta), it, True, residual)
-    V = soft_value(Q, beta, backup)
-    return SoftVIResult(Q, V, policy(Q, beta), max_iter, False, residual)
+    with single_threaded_blas():
+        return _soft_value_iteration(R, P, succ, beta=beta, gamma=gamma, backup=backup, tol=tol, max_iter=max_iter, Q0=Q0, solver=solver)
+
+
+def _soft_value_iteration(
+    R: np.ndarray, P: np.ndarray, succ: np.ndarray, *, beta: float, gamma: float, backup: str, tol: float, max_iter: int, Q0: np.ndarray | None, solver: str
+) -> SoftVIResult:
+    if solver not in SOLVERS:
+        raise ParameterError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    kernel = BellmanKernel.from_model(R, P, succ, gamma)
+    V0 = None
+    if Q0 is not None:
+        V0 = soft_value(np.asarray(Q0, dtype=np.float64), beta, backup)[kernel.layout.order]
+    sol = solve_kernel(kernel, beta=beta, backup=backup, tol=tol, max_iter=max_iter, V0=V0, solver=solver)
+    return SoftVIResult(
+        kernel.to_states(sol.Q),
+        kernel.to_states(sol.V),
+        kernel.to_states(sol.pi),
+        sol.backups,
+        sol.converged,
+        sol.residual,
+        sol.newton_steps,
+        sol.krylov_iterations,
+    )

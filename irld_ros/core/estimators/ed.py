@@ -44,7 +44,7 @@ class EDEstimator:
             out = objective(x.reshape(shape))
             return out.value, out.grad_theta.reshape(-1)
 
-        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter)
+        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, n_transitions=stats.n_transitions)
         theta = res.x.reshape(shape)
         final = objective(theta, need_grad=False)
         return assemble_estimate(
@@ -59,5 +59,5 @@ class EDEstimator:
             message=str(res.message),
             t0=t0,
             Q0=final.vi.Q,
-            extra={"evaluations": objective.evaluations},
+            extra={"evaluations": objective.evaluations, "backups": objective.backups, "krylov_iterations": objective.krylov_iterations},
         )

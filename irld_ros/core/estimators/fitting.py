@@ -1,4 +1,13 @@
-"""Shared fitting machinery: L-BFGS maximisation and assembling an :class:`Estimate`."""
+"""Shared fitting machinery: L-BFGS maximisation and assembling an :class:`Estimate`.
+
+Stopping rule.  J is a sum over the N observed transitions (eq. 2.10), so its gradient
+and value scale with N: the L-BFGS tolerances are relative to that scale.  The
+optimiser stops when the largest gradient component is below ``GTOL_PER_TRANSITION * N``
+or one iteration improves J by less than ``FTOL`` relative, i.e. about 1e-7 nats for a
+thousand transitions (statistically meaningless: a 95 % likelihood-ratio interval is
+about 2 nats wide).  The previous fixed ``gtol=1e-7, ftol=1e-13`` ran 400-500
+iterations on the designed map to move the estimate by less than 4e-4 in TV.
+"""
 
 from __future__ import annotations
 
@@ -8,19 +17,36 @@ from collections.abc import Callable
 import numpy as np
 import scipy.optimize
 
+from ..blas import single_threaded_blas
 from ..dynamics import outcome_probs
 from .base import Estimate, IRLDProblem
-from .uncertainty import finite_difference_hessian, laplace_uncertainty
+from .uncertainty import laplace_uncertainty, logit_hessian
+
+GTOL_PER_TRANSITION = 1e-5
+"""L-BFGS stops when max |dJ/dtheta| <= this * max(1, N transitions)."""
+FTOL = 1e-10
+"""... or when one iteration changes J by less than this, relative to |J|."""
 
 
-def lbfgs_maximize(fun: Callable[[np.ndarray], tuple[float, np.ndarray]], x0: np.ndarray, *, max_iter: int) -> scipy.optimize.OptimizeResult:
-    """Maximise ``fun`` (value, gradient) with L-BFGS from ``x0``."""
+def lbfgs_maximize(
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray]], x0: np.ndarray, *, max_iter: int, n_transitions: float | None = None
+) -> scipy.optimize.OptimizeResult:
+    """Maximise ``fun`` (value, gradient) with L-BFGS from ``x0``.
+
+    ``n_transitions`` (N) scales the gradient tolerance (module docstring); None keeps
+    the old absolute ``gtol = 1e-7`` with ``ftol = 1e-13``.
+    """
 
     def neg(x: np.ndarray) -> tuple[float, np.ndarray]:
         value, grad = fun(x)
         return -value, -grad
 
-    return scipy.optimize.minimize(neg, x0, jac=True, method="L-BFGS-B", options={"maxiter": max_iter, "gtol": 1e-7, "ftol": 1e-13, "maxcor": 20})
+    if n_transitions is None:
+        options = {"maxiter": max_iter, "gtol": 1e-7, "ftol": 1e-13, "maxcor": 20}
+    else:
+        options = {"maxiter": max_iter, "gtol": GTOL_PER_TRANSITION * max(1.0, float(n_transitions)), "ftol": FTOL, "maxcor": 20}
+    with single_threaded_blas():
+        return scipy.optimize.minimize(neg, x0, jac=True, method="L-BFGS-B", options=options)
 
 
 def assemble_estimate(
@@ -41,16 +67,17 @@ def assemble_estimate(
     """Estimate with the induced Q / V / pi and Laplace uncertainty at ``theta``.
 
     ``grad_theta`` is the exact gradient of J in theta (the reward held fixed); the
-    observed information is its finite-difference Jacobian.
+    observed information is its finite-difference Jacobian (:func:`logit_hessian`).
     """
-    probs = outcome_probs(theta)
-    vi = problem.solve(probs, R=reward, Q0=Q0)
-    K = probs.shape[0]
-    if problem.config.uncertainty == "laplace":
-        H = -finite_difference_hessian(lambda x: grad_theta(x.reshape(theta.shape)).reshape(-1), theta.reshape(-1))
-        prob_std, share = laplace_uncertainty(H, probs, problem.prior)
-    else:
-        prob_std, share = np.full(probs.shape, np.nan), np.full(K, np.nan)
+    with single_threaded_blas():
+        probs = outcome_probs(theta)
+        vi = problem.solve(probs, R=reward, Q0=Q0)
+        K = probs.shape[0]
+        if problem.config.uncertainty == "laplace":
+            H = -logit_hessian(grad_theta, theta)
+            prob_std, share = laplace_uncertainty(H, probs, problem.prior)
+        else:
+            prob_std, share = np.full(probs.shape, np.nan), np.full(K, np.nan)
     identifiable = np.nan_to_num(share, nan=0.0) >= problem.config.identifiable_share
     return Estimate(
         method=method,

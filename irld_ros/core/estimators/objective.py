@@ -6,6 +6,10 @@
 
 pi_theta comes from the soft Bellman fixed point under T_theta, so dJ/dtheta goes
 through Q* by the adjoint of :mod:`irld_ros.core.implicit`.
+
+Cost of one evaluation (value + exact gradient): one warm-started Newton solve of the
+soft Bellman equation (usually one or two sparse solves near the optimum) and one sparse
+adjoint solve, all in the tile-grouped layout of :class:`~irld_ros.core.planning.BellmanKernel`.
 """
 
 from __future__ import annotations
@@ -14,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..dynamics import LOG_FLOOR, outcome_probs, state_outcome_probs
-from ..implicit import AdjointResult, implicit_gradient, softmax_backward
-from ..planning import SoftVIResult
+from ..dynamics import LOG_FLOOR, outcome_probs
+from ..implicit import AdjointResult, adjoint_in_layout, softmax_backward
+from ..planning import BellmanKernel, SoftVIResult, StateLayout, solve_kernel
 from .base import IRLDProblem, SufficientStats
 
 
@@ -64,7 +68,14 @@ class ObjectiveValue:
 class EDObjective:
     """J(theta[, R]) for fixed data, warm-starting Q* and the adjoint between calls.
 
-    The object owns the warm-start state; its maths is in the pure functions above.
+    The object owns the warm-start state (V* and nu of the last call, in the kernel's
+    layout) and the state layout, built once; its maths is in the pure functions above
+    and in :func:`~irld_ros.core.implicit.adjoint_in_layout`.
+
+    Attributes:
+        Q: (S, A) Q* of the last evaluation (state order), or the warm start given.
+        nu: (S,) adjoint of the last gradient (state order), or None.
+        evaluations: calls so far; backups, krylov_iterations: work done so far.
     """
 
     def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, with_action: bool = True, Q0: np.ndarray | None = None) -> None:
@@ -74,40 +85,64 @@ class EDObjective:
         self.Q = Q0
         self.nu: np.ndarray | None = None
         self.evaluations = 0
+        self.backups = 0
+        self.krylov_iterations = 0
+        K = problem.tile_map.n_tile_types
+        self.layout = StateLayout.from_groups(problem.tile, problem.succ, K)
+        order = self.layout.order
+        self._N = np.ascontiguousarray(stats.action_counts[order].T)  # (A, S) layout order
+        self._N_s = self._N.sum(axis=0)
+        self._R_default = np.asarray(problem.R, dtype=np.float64)[order]
+        self._V: np.ndarray | None = None
+        self._nu: np.ndarray | None = None
+        if Q0 is not None:
+            from ..planning import soft_value
 
-    def __call__(self, theta: np.ndarray, R: np.ndarray | None = None, *, need_grad: bool = True) -> ObjectiveValue:
-        """Evaluate J (eq. 2.10 + log prior) and, if asked, its exact gradient."""
+            self._V = soft_value(np.asarray(Q0, dtype=np.float64), problem.config.beta, problem.config.backup)[order]
+
+    def kernel(self, probs: np.ndarray) -> BellmanKernel:
+        """The Bellman kernel of outcome probabilities ``probs`` (K, 5, 5) on this map."""
+        return BellmanKernel(self.layout, probs, self.problem.R, self.problem.config.gamma)
+
+    def __call__(self, theta: np.ndarray, R: np.ndarray | None = None, *, need_grad: bool = True, update_warm_start: bool = True) -> ObjectiveValue:
+        """Evaluate J (eq. 2.10 + log prior) and, if asked, its exact gradient.
+
+        ``update_warm_start=False`` evaluates without moving the warm start (used for
+        finite-difference probes around the optimum).
+        """
         pb, c = self.problem, self.problem.config
         self.evaluations += 1
         probs = outcome_probs(theta)
         l_T, g_T = transition_log_likelihood(probs, self.stats)
         l_prior = pb.prior.log_prob(probs)
         g_prior = pb.prior.grad_logits(probs)
-        vi = pb.solve(probs, R=R, Q0=self.Q)
-        self.Q = vi.Q
+        kernel = self.kernel(probs)
+        R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
+        sol = solve_kernel(kernel, beta=c.beta, backup=c.backup, tol=c.vi_tol, max_iter=100_000, V0=self._V, R=R_layout)
+        self.backups += sol.backups
+        self.krylov_iterations += sol.krylov_iterations
+        vi = SoftVIResult(
+            kernel.to_states(sol.Q), kernel.to_states(sol.V), kernel.to_states(sol.pi), sol.backups, sol.converged, sol.residual, sol.newton_steps, sol.krylov_iterations
+        )
+        if update_warm_start:
+            self._V = sol.V
+            self.Q = vi.Q
         terms = {"transition": l_T, "prior": l_prior, "action": 0.0}
         grad = g_T + g_prior
         grad_R = None
         adjoint = None
         if self.with_action:
-            l_pi, g_Q = action_log_likelihood(vi.pi, self.stats, c.beta)
-            terms["action"] = l_pi
+            # L_pi = sum N log pi;  dL_pi/dQ(s, b) = beta (N[s, b] - N[s] pi(b|s))   (eq. 2.12)
+            terms["action"] = float(np.sum(self._N * np.log(np.maximum(sol.pi, 1e-300))))
             if need_grad:
-                adjoint = implicit_gradient(
-                    Q=vi.Q,
-                    V=vi.V,
-                    P=state_outcome_probs(probs, pb.tile),
-                    succ=pb.succ,
-                    tile_of_state=pb.tile,
-                    n_tile_types=probs.shape[0],
-                    g_Q=g_Q,
-                    beta=c.beta,
-                    gamma=c.gamma,
-                    backup=c.backup,
-                    nu0=self.nu,
-                )
+                g_Q = c.beta * (self._N - self._N_s * sol.pi)
+                adj = adjoint_in_layout(kernel, Q=sol.Q, V=sol.V, pi=sol.pi, g_Q=g_Q, beta=c.beta, backup=c.backup, nu0=self._nu)
+                self.krylov_iterations += adj.iterations
+                if update_warm_start:
+                    self._nu = adj.nu
+                adjoint = AdjointResult(adj.grad_p, kernel.to_states(adj.grad_R), kernel.to_states(adj.lam), kernel.to_states(adj.nu), adj.iterations)
                 self.nu = adjoint.nu
-                grad = grad + softmax_backward(probs, adjoint.grad_p)
+                grad = grad + softmax_backward(probs, adj.grad_p)
                 grad_R = adjoint.grad_R
         terms["total"] = terms["action"] + terms["transition"] + terms["prior"]
         return ObjectiveValue(terms["total"], terms, grad, grad_R, vi, adjoint)

@@ -2,8 +2,15 @@
 
 At the MAP theta_hat, the posterior over logits is approximated by a Gaussian with
 covariance ``Sigma = pinv(H)``, ``H = -d^2 J / d theta^2`` (observed information of the
-likelihood plus the prior).  H is obtained by central finite differences of the *exact*
-gradient (2 * K * 25 gradient evaluations).  Probabilities follow by the delta method,
+likelihood plus the prior).  H is obtained by finite differences of the *exact*
+gradient.  :func:`logit_hessian` (used by the estimators) exploits that J depends on
+each softmax row ``theta[k, a, :]`` only up to a constant shift, so ``H 1_{k,a} = 0``
+exactly: it probes 4 of the 5 logits of every (k, a) with one-sided differences and
+completes the fifth column from the null direction, ``K * 20 + 1`` gradient evaluations
+instead of ``2 * K * 25`` (a 2.4x saving; each probe warm-starts from the optimum's
+Q* and adjoint, so it costs about one sparse solve).  This is still the observed
+information, not a Gauss-Newton / Fisher approximation, so the Laplace semantics
+(information share in [0, 1], the identifiable flag) are unchanged.  Probabilities follow by the delta method,
 ``Cov(p[k, a]) = J_p Sigma_ka J_p^T`` with the softmax Jacobian
 ``J_p = diag(p) - p p^T``.
 
@@ -30,6 +37,32 @@ def finite_difference_hessian(grad: Callable[[np.ndarray], np.ndarray], x: np.nd
         e = np.zeros(n)
         e[i] = step
         H[:, i] = (grad(x + e) - grad(x - e)) / (2 * step)
+    return 0.5 * (H + H.T)
+
+
+def logit_hessian(grad: Callable[[np.ndarray], np.ndarray], theta: np.ndarray, *, step: float = 1e-5, g0: np.ndarray | None = None) -> np.ndarray:
+    """Symmetrised finite-difference Hessian in softmax logits ``theta`` (K, A, O).
+
+    ``grad(theta)`` returns dJ/dtheta (K, A, O) and must be invariant to adding a
+    constant to any row ``theta[k, a, :]`` (true of every J here: it depends on theta
+    only through ``softmax(theta)``).  Column ``(k, a, o)`` for ``o < O - 1`` is the
+    one-sided difference ``(grad(theta + h e) - grad(theta)) / h``; the last column of
+    each row is ``-sum`` of the others, since ``H 1_{k,a} = 0``.  ``g0`` is
+    ``grad(theta)`` if already known.  Returns (P, P), P = K * A * O.
+    """
+    K, A, O = theta.shape
+    n = theta.size
+    x = theta.reshape(-1)
+    base = grad(theta).reshape(-1) if g0 is None else np.asarray(g0, dtype=np.float64).reshape(-1)
+    H = np.zeros((n, n))
+    for k in range(K):
+        for a in range(A):
+            row = (k * A + a) * O
+            for o in range(O - 1):
+                e = np.zeros(n)
+                e[row + o] = step
+                H[:, row + o] = (grad((x + e).reshape(theta.shape)).reshape(-1) - base) / step
+            H[:, row + O - 1] = -H[:, row : row + O - 1].sum(axis=1)
     return 0.5 * (H + H.T)
 
 
