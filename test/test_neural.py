@@ -18,7 +18,13 @@ from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
-from irld_ros.core.estimators.neural import BilevelObjective, BilevelSettings, NeuralEstimator, bilevel_action_gradient, build_transition_net
+from irld_ros.core.estimators.neural import (
+    BilevelObjective,
+    BilevelSettings,
+    NeuralEstimator,
+    bilevel_action_gradient,
+    build_transition_net,
+)
 from irld_ros.core.estimators.neural_data import per_state_log_likelihood_np
 from irld_ros.core.estimators.neural_nets import DTYPE, TransitionNet, load_networks, resolve_device, save_networks, state_action_features
 from irld_ros.core.estimators.neural_thesis import (
@@ -268,3 +274,18 @@ def test_fault_lines_cli_writes_results_with_the_tabular_keys(tmp_path, tiny):
 def test_fault_lines_rejects_an_unknown_algorithm(tmp_path, capsys):
     assert main(["fault-lines", "--algorithms", "A.0,Z.9", "--out", str(tmp_path)]) == 2
     assert "unknown algorithm 'Z.9'" in capsys.readouterr().err
+
+
+def test_estimate_networks_file_restores_the_warm_start(tmp_path, tiny):
+    from irld_ros.core.estimators.neural import load_warm_start_extra, save_estimate_networks
+
+    tile_map, _, data = tiny
+    problem = tiny_problem(tile_map, method="neural")
+    first = NeuralEstimator(BilevelSettings(joint_steps=5)).fit(problem, data)
+    save_estimate_networks(first, tmp_path / "neural.pt")
+    extra = load_warm_start_extra(tmp_path / "neural.pt")
+    assert extra["net_meta"] == first.extra["net_meta"]
+    assert all(torch.equal(extra["state_dict"][k], first.extra["state_dict"][k]) for k in extra["state_dict"])
+    first.extra = extra  # as if restored from a JSON snapshot plus this file
+    second = NeuralEstimator(BilevelSettings(joint_steps=5)).fit(problem, data, warm_start=first)
+    assert "warm-started" in second.message

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -57,7 +58,7 @@ from .neural_data import (
     prior_state_weights,
     transition_log_likelihood_t,
 )
-from .neural_nets import DTYPE, TransitionNet, clone_state_dict, resolve_device, state_action_features
+from .neural_nets import DTYPE, TransitionNet, clone_state_dict, load_networks, resolve_device, save_networks, state_action_features
 from .objective import action_log_likelihood
 from .uncertainty import finite_difference_hessian, laplace_uncertainty
 
@@ -325,3 +326,26 @@ class NeuralEstimator:
 
         H = -finite_difference_hessian(grad, theta_bar.reshape(-1))
         return laplace_uncertainty(H, mean_probs, problem.prior)
+
+
+def save_estimate_networks(estimate: Estimate, path: str | Path) -> None:
+    """Write a neural Estimate's transition network (state dict + meta) for a later warm start.
+
+    The file holds tensors and plain metadata only; read it with
+    :func:`load_warm_start_extra` (``torch.load(..., weights_only=True)``).
+    """
+    if "state_dict" not in estimate.extra or "net_meta" not in estimate.extra:
+        raise ParameterError(f"estimate of method {estimate.method!r} carries no network to save")
+    save_networks(path, {"transition": estimate.extra["state_dict"]}, dict(estimate.extra["net_meta"]))
+
+
+def load_warm_start_extra(path: str | Path, *, device: str = "cpu") -> dict[str, Any]:
+    """``{"state_dict", "net_meta"}`` read safely from a file of :func:`save_estimate_networks`.
+
+    Put it into ``Estimate.extra`` of the estimate passed as ``warm_start`` (e.g. one
+    restored from the node's JSON snapshot) to restore the network too.
+    """
+    state_dicts, meta = load_networks(path, device=device)
+    if "transition" not in state_dicts:
+        raise ParameterError(f"{str(path)!r} holds no transition network")
+    return {"state_dict": state_dicts["transition"], "net_meta": meta}
