@@ -96,13 +96,15 @@ def adjoint_in_layout(
     beta: float,
     backup: str,
     nu0: np.ndarray | None = None,
-    rtol: float = 1e-13,
+    rtol: float = 1e-11,
 ) -> KernelAdjoint:
     """Back-propagate ``g_Q[a, i] = dJ/dQ*`` through the fixed point in the kernel's layout.
 
     ``Q``, ``pi``, ``g_Q`` are action-major (A, S) and ``V`` (S,), all in layout order
     (as :func:`~.planning.solve_kernel` returns them).  One sparse solve with
-    ``(I - gamma P_w)^T``; see the module docstring for the equations.
+    ``(I - gamma P_w)^T`` to relative residual ``rtol`` (1e-11: the gradient is then
+    accurate to about 1e-10 relative, far below what L-BFGS or a finite-difference
+    check resolves); see the module docstring for the equations.
     """
     gamma = kernel.gamma
     succ_t = kernel.layout.succ_t

@@ -15,9 +15,9 @@ import time
 import numpy as np
 
 from ..demos import Transitions
-from ..dynamics import logits_from_probs
+from ..dynamics import logits_from_probs, outcome_probs
 from .base import Estimate, IRLDProblem, SufficientStats
-from .fitting import assemble_estimate, lbfgs_maximize
+from .fitting import assemble_estimate, diagonal_preconditioner, lbfgs_maximize
 from .mle import count_estimate
 from .objective import EDObjective
 
@@ -44,7 +44,10 @@ class EDEstimator:
             out = objective(x.reshape(shape))
             return out.value, out.grad_theta.reshape(-1)
 
-        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, n_transitions=stats.n_transitions)
+        counts = np.zeros(shape[:2])
+        np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
+        scale = diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength)
+        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale.reshape(-1))
         theta = res.x.reshape(shape)
         final = objective(theta, need_grad=False)
         return assemble_estimate(

@@ -7,6 +7,14 @@ or one iteration improves J by less than ``FTOL`` relative, i.e. about 1e-7 nats
 thousand transitions (statistically meaningless: a 95 % likelihood-ratio interval is
 about 2 nats wide).  The previous fixed ``gtol=1e-7, ftol=1e-13`` ran 400-500
 iterations on the designed map to move the estimate by less than 4e-4 in TV.
+
+Preconditioning.  The logits are badly scaled: a land logit is pinned by hundreds of
+observed transitions, a pit logit only by the prior and the action likelihood.  With a
+diagonal scale ``d`` (:func:`diagonal_preconditioner`, from the closed-form curvature of
+the transition likelihood and the prior) L-BFGS runs in ``y = d * theta``, where the
+Hessian is near the identity; it then stops at ``max |dJ/dy| <= GTOL_WHITENED`` (the
+remaining gain is then about ``P * GTOL_WHITENED**2 / 2`` nats).  This cut the L-BFGS
+iterations 3x on a 32 x 32 map (238 -> 72) for the same optimum (TV 4e-4).
 """
 
 from __future__ import annotations
@@ -26,27 +34,52 @@ GTOL_PER_TRANSITION = 1e-5
 """L-BFGS stops when max |dJ/dtheta| <= this * max(1, N transitions)."""
 FTOL = 1e-10
 """... or when one iteration changes J by less than this, relative to |J|."""
+GTOL_WHITENED = 1e-2
+"""With a preconditioner: stop when max |dJ/dy| <= this (y = d * theta)."""
+PRECONDITIONER_FLOOR = 1.0
+"""Curvature added to every logit's diagonal (the action likelihood's, unknown a priori)."""
+
+
+def diagonal_preconditioner(counts: np.ndarray, probs: np.ndarray, prior_strength: float) -> np.ndarray:
+    """``d[k, a, o] = sqrt((n[k, a] + c) p (1 - p) + floor)``: the diagonal curvature of
+    ``L_T + log prior`` in the logits (n observed transitions of (k, a), c pseudo-counts),
+    plus :data:`PRECONDITIONER_FLOOR`; shape of ``probs`` (K, A, O)."""
+    return np.sqrt((np.asarray(counts)[..., None] + prior_strength) * probs * (1.0 - probs) + PRECONDITIONER_FLOOR)
 
 
 def lbfgs_maximize(
-    fun: Callable[[np.ndarray], tuple[float, np.ndarray]], x0: np.ndarray, *, max_iter: int, n_transitions: float | None = None
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    x0: np.ndarray,
+    *,
+    max_iter: int,
+    n_transitions: float | None = None,
+    scale: np.ndarray | None = None,
 ) -> scipy.optimize.OptimizeResult:
     """Maximise ``fun`` (value, gradient) with L-BFGS from ``x0``.
 
-    ``n_transitions`` (N) scales the gradient tolerance (module docstring); None keeps
-    the old absolute ``gtol = 1e-7`` with ``ftol = 1e-13``.
+    ``scale`` (same size as x) runs L-BFGS in ``y = scale * x`` and stops on the
+    whitened gradient; else ``n_transitions`` (N) scales the gradient tolerance (module
+    docstring); with neither, the old absolute ``gtol = 1e-7`` and ``ftol = 1e-13``.
+    The result's ``x`` is always in the original coordinates.
     """
+    d = np.ones_like(x0, dtype=np.float64) if scale is None else np.asarray(scale, dtype=np.float64).reshape(x0.shape)
 
-    def neg(x: np.ndarray) -> tuple[float, np.ndarray]:
-        value, grad = fun(x)
-        return -value, -grad
+    def neg(y: np.ndarray) -> tuple[float, np.ndarray]:
+        value, grad = fun(y / d)
+        return -value, -grad / d
 
-    if n_transitions is None:
-        options = {"maxiter": max_iter, "gtol": 1e-7, "ftol": 1e-13, "maxcor": 20}
-    else:
+    if scale is not None:
+        options = {"maxiter": max_iter, "gtol": GTOL_WHITENED, "ftol": FTOL, "maxcor": 20}
+    elif n_transitions is not None:
         options = {"maxiter": max_iter, "gtol": GTOL_PER_TRANSITION * max(1.0, float(n_transitions)), "ftol": FTOL, "maxcor": 20}
+    else:
+        options = {"maxiter": max_iter, "gtol": 1e-7, "ftol": 1e-13, "maxcor": 20}
     with single_threaded_blas():
-        return scipy.optimize.minimize(neg, x0, jac=True, method="L-BFGS-B", options=options)
+        res = scipy.optimize.minimize(neg, x0 * d, jac=True, method="L-BFGS-B", options=options)
+    res.x = res.x / d
+    if "jac" in res:
+        res.jac = res.jac * d
+    return res
 
 
 def assemble_estimate(
