@@ -32,8 +32,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "bags" / "designed.mcap"
 
 
+_BOOT = "import sys, irld_ros.cli as c; c.COMMANDS = ('simulate', 'estimate', 'replay', 'record'); sys.exit(c.main(sys.argv[1:]))"
+
+
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "irld_ros", *args]
+    """``irld-ros ARGS`` through ``irld_ros.cli.main``, registering only the bag subcommands
+    (other subcommands' registration may import heavy packages such as torch)."""
+    return [sys.executable, "-c", _BOOT, *args]
 
 
 def _run(args: list[str], timeout: float) -> subprocess.CompletedProcess:
@@ -173,3 +178,27 @@ def test_replay_of_a_missing_topic_fails_with_one_line(small_bag):
     result = _run(_cli("replay", str(small_bag), "--topics", "nope"), timeout=30)
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and "has no topic 'nope'" in result.stderr
+
+
+def test_record_stops_after_duration_with_a_finished_bag(tmp_path):
+    out = tmp_path / "quiet.mcap"
+    result = _run(_cli("record", "--out", str(out), "--topics", "/nobody/publishes/this", "--duration", "0.5", "--quiet"), timeout=30)
+    assert result.returncode == 0, result.stderr
+    assert "recorded 0 messages on 0 topics" in result.stdout
+    assert BagReader(out).topics == {} and [p.name for p in tmp_path.iterdir()] == ["quiet.mcap"]
+
+
+def test_replay_loop_repeats_until_interrupted(spinner, small_bag):
+    from std_msgs.msg import String
+
+    probe = spinner.node("loop_probe")
+    markers: list[str] = []
+    probe.create_subscription(String, "/human/episode", lambda m: markers.append(m.data), 100)
+    proc = subprocess.Popen(_cli("replay", str(small_bag), "--rate", "200", "--loop", "--topics", "human/episode", "--wait-for-subscribers", "20", "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: len(markers) > 40, 30, "more than two passes of 20 episode markers")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=20)
+    assert proc.returncode == 130 and "interrupted" in stderr
+    assert markers[:40] == ["start", "end"] * 20
