@@ -27,12 +27,14 @@ tile type, action-major arrays), where the sum over ``tile(s) = k`` is one small
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
-from .planning import BellmanKernel, StateLayout, policy, solve_linear
+from .planning import DENSE_MAX_STATES, BellmanKernel, StateLayout, policy, solve_linear
 
 
 @dataclass
@@ -97,6 +99,7 @@ def adjoint_in_layout(
     backup: str,
     nu0: np.ndarray | None = None,
     rtol: float = 1e-11,
+    precond_t: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> KernelAdjoint:
     """Back-propagate ``g_Q[a, i] = dJ/dQ*`` through the fixed point in the kernel's layout.
 
@@ -104,7 +107,8 @@ def adjoint_in_layout(
     (as :func:`~.planning.solve_kernel` returns them).  One sparse solve with
     ``(I - gamma P_w)^T`` to relative residual ``rtol`` (1e-11: the gradient is then
     accurate to about 1e-10 relative, far below what L-BFGS or a finite-difference
-    check resolves); see the module docstring for the equations.
+    check resolves), right-preconditioned by ``precond_t`` (~ the inverse transpose of a
+    nearby system matrix) if given; see the module docstring for the equations.
     """
     gamma = kernel.gamma
     succ_t = kernel.layout.succ_t
@@ -114,13 +118,91 @@ def adjoint_in_layout(
     c = np.bincount(succ_t.reshape(-1), weights=kernel.weighted_outcomes(g_Q).reshape(-1), minlength=S)
     if np.any(c):
         A = kernel.system_matrix(w)
-        nu, iterations = solve_linear(A.T, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)))
+        nu, iterations = solve_linear(A.T, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)), precond=precond_t)
     else:
         nu, iterations = np.zeros(S), 0
     lam = g_Q + gamma * w * nu
     V_next = np.take(V, succ_t)  # (O, S)
     grad_p = np.stack([gamma * (lam[:, sl] @ V_next[:, sl].T) for sl in kernel.slices])
     return KernelAdjoint(grad_p, lam.sum(axis=0), lam, nu, iterations)
+
+
+@dataclass
+class ForwardSensitivities:
+    """Forward-mode derivatives of the fixed point (layout order).
+
+    Attributes:
+        D: (S, P) direct term of eq. 2.13 for parameter j at the action it moves.
+        dV: (S, P) ``dV*(i) / dtheta_j``.
+        solve_t: ``x -> (I - gamma P_w)^-T x`` by the same factorisation (preconditions
+            nearby adjoint solves).
+    """
+
+    D: np.ndarray
+    dV: np.ndarray
+    solve_t: Callable[[np.ndarray], np.ndarray]
+
+
+def forward_value_sensitivities(kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str) -> ForwardSensitivities:
+    """``dV*/dtheta_j`` for every logit ``theta_j = theta[k, b, o']`` by forward mode.
+
+    Herman et al.'s soft-Q gradient (eq. 2.13-2.14) with one shared sparse LU: the
+    direct term of eq. 2.13 is non-zero only on the states of tile type k and action b,
+
+        D_j[a, i] = [a = b, i in k] gamma p[k, b, o'] (V(succ[i, o']) - sum_o p[k, b, o] V(succ[i, o])),
+
+    and eq. 2.14 makes ``dV_j = w . dQ_j`` solve ``(I - gamma P_w) dV_j = sum_a w D_j``.
+    All P = K * A * O right-hand sides go through one factorisation, so the result is
+    dense in the parameters: memory S * P (used for the uncertainty, not for gradients).
+    """
+    gamma = kernel.gamma
+    A_n, O = kernel.tables.shape[1], kernel.tables.shape[2]
+    G = kernel.tables.shape[0]
+    S = V.size
+    w = kernel.weights(Q, V, pi, beta, backup)
+    V_next = np.take(V, kernel.layout.succ_t)  # (O, S)
+    D = np.zeros((S, G * A_n * O))
+    rhs = np.zeros((S, G * A_n * O))
+    for g, sl in enumerate(kernel.slices):
+        if sl.stop <= sl.start:
+            continue
+        p = kernel.tables[g]  # (A, O)
+        mean = p @ V_next[:, sl]  # (A, S_g): sum_o p[b, o] V(succ[i, o])
+        for b in range(A_n):
+            cols = slice((g * A_n + b) * O, (g * A_n + b + 1) * O)
+            d = gamma * p[b][None, :] * (V_next[:, sl].T - mean[b][:, None])  # (S_g, O)
+            D[sl, cols] = d
+            rhs[sl, cols] = w[b, sl][:, None] * d
+    M = kernel.system_matrix(w)
+    if S <= DENSE_MAX_STATES:
+        dense = M.toarray()
+        dV = np.linalg.solve(dense, rhs)
+
+        def solve_t(x: np.ndarray) -> np.ndarray:
+            return np.asarray(np.linalg.solve(dense.T, x))
+    else:
+        lu = spla.splu(sp.csc_matrix(M), permc_spec="COLAMD")
+        dV = lu.solve(rhs)
+
+        def solve_t(x: np.ndarray) -> np.ndarray:
+            return np.asarray(lu.solve(x, trans="T"))
+
+    return ForwardSensitivities(D, dV, solve_t)
+
+
+def forward_sensitivities(kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str) -> np.ndarray:
+    """``dQ[a, i, j] = dQ*(a, i) / dtheta_j`` (A, S, P) in layout order: forward mode,
+    ``dQ_j = D_j + gamma P dV_j`` with :func:`forward_value_sensitivities`."""
+    fwd = forward_value_sensitivities(kernel, Q=Q, V=V, pi=pi, beta=beta, backup=backup)
+    A_n, O = kernel.tables.shape[1], kernel.tables.shape[2]
+    dVn = fwd.dV[kernel.layout.succ_t]  # (O, S, P)
+    dQ = np.empty((A_n, V.size, fwd.dV.shape[1]))
+    for g, sl in enumerate(kernel.slices):
+        dQ[:, sl, :] = np.einsum("ao,osp->asp", kernel.gamma * kernel.tables[g], dVn[:, sl, :])
+        for b in range(A_n):
+            cols = slice((g * A_n + b) * O, (g * A_n + b + 1) * O)
+            dQ[b, sl, cols] += fwd.D[sl, cols]
+    return dQ
 
 
 def implicit_gradient(

@@ -37,6 +37,7 @@ contiguous rows, never a per-state einsum.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -267,18 +268,28 @@ def _dot(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.einsum("i,i->", x, y))
 
 
-def solve_linear(A: sp.spmatrix, b: np.ndarray, *, x0: np.ndarray | None, atol: float, max_iter: int | None = None) -> tuple[np.ndarray, int]:
+def solve_linear(
+    A: sp.spmatrix,
+    b: np.ndarray,
+    *,
+    x0: np.ndarray | None,
+    atol: float,
+    max_iter: int | None = None,
+    precond: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> tuple[np.ndarray, int]:
     """Solve ``A x = b`` by BiCGSTAB to ``||b - A x||_2 <= atol`` (sparse LU fallback).
 
     Returns ``(x, Krylov iterations)``.  ``I - gamma P_w`` has its spectrum in the disk
     of radius gamma around 1, so BiCGSTAB converges in tens of iterations.  A lean
-    implementation (van der Vorst 1992): two sparse mat-vecs and a few vector updates
-    per iteration, without the per-call overhead of a generic LinearOperator.
+    implementation (van der Vorst 1992, right-preconditioned by ``precond`` ~ A^-1 if
+    given): two sparse mat-vecs and a few vector updates per iteration, without the
+    per-call overhead of a generic LinearOperator.
     """
     S = b.shape[0]
     if S <= DENSE_MAX_STATES:
         return np.linalg.solve(A.toarray(), b), 0
     max_iter = max_iter or (2 * S + 200)
+    M = precond if precond is not None else (lambda z: z)
     x = np.zeros(S) if x0 is None else np.array(x0, dtype=np.float64, copy=True)
     r = b - A @ x
     r_hat = r.copy()
@@ -300,22 +311,24 @@ def solve_linear(A: sp.spmatrix, b: np.ndarray, *, x0: np.ndarray | None, atol: 
         p *= beta_k
         p -= (beta_k * omega) * v
         p += r
-        v = A @ p
+        p_hat = M(p)
+        v = A @ p_hat
         denom = float(_dot(r_hat, v))
         if denom == 0.0:
             break
         alpha = rho_new / denom
         r -= alpha * v  # r is now s
-        x += alpha * p
+        x += alpha * p_hat
         if _dot(r, r) <= atol2:
             ok = True
             break
-        t = A @ r
+        s_hat = M(r)
+        t = A @ s_hat
         tt = float(_dot(t, t))
         if tt == 0.0:
             break
         omega = float(_dot(t, r)) / tt
-        x += omega * r
+        x += omega * s_hat
         r -= omega * t
         rho = rho_new
     if not ok or not np.all(np.isfinite(x)):

@@ -5,7 +5,10 @@ theta* = argmax_theta  sum log pi_theta(a|s) + sum log T_theta(s'|s,a) + log p(t
 pi_theta is the Boltzmann policy of the soft Bellman fixed point under T_theta; the
 exact gradient goes through that fixed point by one adjoint solve
 (:mod:`irld_ros.core.implicit`).  Optimised with L-BFGS from the MLE estimate (as the
-thesis's Algorithm 1 starts from theta <- MLE) or from a warm start.
+thesis's Algorithm 1 starts from theta <- MLE) or from a warm start; a warm start
+that carries its Laplace Hessian (``extra["neg_hessian"]``) also whitens the L-BFGS
+coordinates with it, so an online update after a few new transitions takes a handful
+of iterations.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 from ..demos import Transitions
 from ..dynamics import logits_from_probs, outcome_probs
 from .base import Estimate, IRLDProblem, SufficientStats
-from .fitting import assemble_estimate, diagonal_preconditioner, lbfgs_maximize
+from .fitting import assemble_estimate, diagonal_preconditioner, hessian_preconditioner, lbfgs_maximize
 from .mle import count_estimate
 from .objective import EDObjective
 
@@ -44,10 +47,15 @@ class EDEstimator:
             out = objective(x.reshape(shape))
             return out.value, out.grad_theta.reshape(-1)
 
-        counts = np.zeros(shape[:2])
-        np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
-        scale = diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength)
-        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale.reshape(-1))
+        scale: np.ndarray | None = None
+        H_prev = None if warm_start is None else warm_start.extra.get("neg_hessian")
+        if H_prev is not None and np.shape(H_prev) == (theta0.size, theta0.size):
+            scale = hessian_preconditioner(np.asarray(H_prev))  # the last fit's curvature: a few steps
+        if scale is None:
+            counts = np.zeros(shape[:2])
+            np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
+            scale = diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength).reshape(-1)
+        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale)
         theta = res.x.reshape(shape)
         final = objective(theta, need_grad=False)
         return assemble_estimate(
@@ -63,4 +71,5 @@ class EDEstimator:
             t0=t0,
             Q0=final.vi.Q,
             extra={"evaluations": objective.evaluations, "backups": objective.backups, "krylov_iterations": objective.krylov_iterations},
+            neg_hessian=objective.neg_hessian,
         )

@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from ..blas import single_threaded_blas
@@ -47,6 +48,20 @@ def diagonal_preconditioner(counts: np.ndarray, probs: np.ndarray, prior_strengt
     return np.sqrt((np.asarray(counts)[..., None] + prior_strength) * probs * (1.0 - probs) + PRECONDITIONER_FLOOR)
 
 
+def hessian_preconditioner(neg_hessian: np.ndarray, floor: float = PRECONDITIONER_FLOOR) -> np.ndarray | None:
+    """Lower Cholesky factor of ``H + floor * I`` (H made positive semi-definite first),
+    or None if H is unusable.  The floor covers H's softmax null directions."""
+    H = 0.5 * (neg_hessian + neg_hessian.T)
+    if not np.all(np.isfinite(H)):
+        return None
+    eigval, eigvec = np.linalg.eigh(H)
+    H_psd = (eigvec * np.clip(eigval, 0.0, None)) @ eigvec.T
+    try:
+        return np.asarray(np.linalg.cholesky(H_psd + floor * np.eye(H.shape[0])))
+    except np.linalg.LinAlgError:
+        return None
+
+
 def lbfgs_maximize(
     fun: Callable[[np.ndarray], tuple[float, np.ndarray]],
     x0: np.ndarray,
@@ -58,15 +73,44 @@ def lbfgs_maximize(
     """Maximise ``fun`` (value, gradient) with L-BFGS from ``x0``.
 
     ``scale`` (same size as x) runs L-BFGS in ``y = scale * x`` and stops on the
-    whitened gradient; else ``n_transitions`` (N) scales the gradient tolerance (module
+    whitened gradient; a lower-triangular (n, n) ``scale`` L (a Cholesky factor of an
+    approximate negative Hessian, e.g. the previous estimate's) runs it in
+    ``y = L^T x`` instead; else ``n_transitions`` (N) scales the gradient tolerance (module
     docstring); with neither, the old absolute ``gtol = 1e-7`` and ``ftol = 1e-13``.
     The result's ``x`` is always in the original coordinates.
     """
-    d = np.ones_like(x0, dtype=np.float64) if scale is None else np.asarray(scale, dtype=np.float64).reshape(x0.shape)
+    if scale is not None and np.ndim(scale) == 2:
+        L = np.asarray(scale, dtype=np.float64)
+
+        def to_x(y: np.ndarray) -> np.ndarray:
+            return np.asarray(scipy.linalg.solve_triangular(L, y, trans="T", lower=True))
+
+        def to_y(x: np.ndarray) -> np.ndarray:
+            return L.T @ x
+
+        def grad_y(g: np.ndarray) -> np.ndarray:
+            return np.asarray(scipy.linalg.solve_triangular(L, g, lower=True))
+
+        def grad_x(g: np.ndarray) -> np.ndarray:
+            return L @ g
+    else:
+        d = np.ones_like(x0, dtype=np.float64) if scale is None else np.asarray(scale, dtype=np.float64).reshape(x0.shape)
+
+        def to_x(y: np.ndarray) -> np.ndarray:
+            return y / d
+
+        def to_y(x: np.ndarray) -> np.ndarray:
+            return x * d
+
+        def grad_y(g: np.ndarray) -> np.ndarray:
+            return g / d
+
+        def grad_x(g: np.ndarray) -> np.ndarray:
+            return g * d
 
     def neg(y: np.ndarray) -> tuple[float, np.ndarray]:
-        value, grad = fun(y / d)
-        return -value, -grad / d
+        value, grad = fun(to_x(y))
+        return -value, -grad_y(grad)
 
     if scale is not None:
         options = {"maxiter": max_iter, "gtol": GTOL_WHITENED, "ftol": FTOL, "maxcor": 20}
@@ -75,10 +119,10 @@ def lbfgs_maximize(
     else:
         options = {"maxiter": max_iter, "gtol": 1e-7, "ftol": 1e-13, "maxcor": 20}
     with single_threaded_blas():
-        res = scipy.optimize.minimize(neg, x0 * d, jac=True, method="L-BFGS-B", options=options)
-    res.x = res.x / d
+        res = scipy.optimize.minimize(neg, to_y(x0), jac=True, method="L-BFGS-B", options=options)
+    res.x = to_x(res.x)
     if "jac" in res:
-        res.jac = res.jac * d
+        res.jac = grad_x(res.jac)
     return res
 
 
@@ -96,19 +140,23 @@ def assemble_estimate(
     t0: float,
     Q0: np.ndarray | None = None,
     extra: dict | None = None,
+    neg_hessian: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Estimate:
     """Estimate with the induced Q / V / pi and Laplace uncertainty at ``theta``.
 
     ``grad_theta`` is the exact gradient of J in theta (the reward held fixed); the
-    observed information is its finite-difference Jacobian (:func:`logit_hessian`).
+    observed information is its finite-difference Jacobian (:func:`logit_hessian`),
+    or ``neg_hessian(theta)`` where the caller has a faster route to the same matrix
+    (:meth:`~.objective.EDObjective.neg_hessian`).
     """
     with single_threaded_blas():
         probs = outcome_probs(theta)
         vi = problem.solve(probs, R=reward, Q0=Q0)
         K = probs.shape[0]
         if problem.config.uncertainty == "laplace":
-            H = -logit_hessian(grad_theta, theta)
+            H = neg_hessian(theta) if neg_hessian is not None else -logit_hessian(grad_theta, theta)
             prob_std, share = laplace_uncertainty(H, probs, problem.prior)
+            extra = dict(extra or {}) | {"neg_hessian": H}
         else:
             prob_std, share = np.full(probs.shape, np.nan), np.full(K, np.nan)
     identifiable = np.nan_to_num(share, nan=0.0) >= problem.config.identifiable_share

@@ -14,14 +14,16 @@ adjoint solve, all in the tile-grouped layout of :class:`~irld_ros.core.planning
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..dynamics import LOG_FLOOR, outcome_probs
-from ..implicit import AdjointResult, adjoint_in_layout, softmax_backward
+from ..implicit import AdjointResult, adjoint_in_layout, forward_value_sensitivities, softmax_backward
 from ..planning import BellmanKernel, SoftVIResult, StateLayout, solve_kernel
 from .base import IRLDProblem, SufficientStats
+from .uncertainty import logit_hessian
 
 
 def transition_log_likelihood(probs: np.ndarray, stats: SufficientStats) -> tuple[float, np.ndarray]:
@@ -104,11 +106,53 @@ class EDObjective:
         """The Bellman kernel of outcome probabilities ``probs`` (K, 5, 5) on this map."""
         return BellmanKernel(self.layout, probs, self.problem.R, self.problem.config.gamma)
 
-    def __call__(self, theta: np.ndarray, R: np.ndarray | None = None, *, need_grad: bool = True, update_warm_start: bool = True) -> ObjectiveValue:
+    def neg_hessian(self, theta: np.ndarray, R: np.ndarray | None = None, *, step: float = 1e-6) -> np.ndarray:
+        """Observed information ``-d^2 J / d theta^2`` (P, P) by finite differences of the
+        exact gradient (:func:`~.uncertainty.logit_hessian`, ``K * 20 + 1`` gradients).
+
+        Each probe ``theta + h e_j`` starts from the first-order prediction
+        ``V* + h dV*/dtheta_j`` (forward mode, one shared sparse LU for all j), so its
+        soft Bellman solve is already converged (error O(h^2)), and its adjoint solve is
+        preconditioned by the same LU, converging in one or two iterations.  A probe
+        then costs about two backups and two triangular solves instead of two Newton
+        steps and a full Krylov solve.
+        """
+        c = self.problem.config
+        out = self(theta, R)
+        if not self.with_action:
+            return -logit_hessian(lambda t: self(t, R, update_warm_start=False).grad_theta, theta, step=step, g0=out.grad_theta)
+        kernel = self.kernel(outcome_probs(theta))
+        assert self._V is not None
+        V_star = self._V
+        Q_star = kernel.q_values(V_star, None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order])
+        V_soft, pi_star = kernel.soft(Q_star, c.beta, c.backup)
+        fwd = forward_value_sensitivities(kernel, Q=Q_star, V=V_soft, pi=pi_star, beta=c.beta, backup=c.backup)
+        x0 = theta.reshape(-1)
+
+        def grad(t: np.ndarray) -> np.ndarray:
+            dx = t.reshape(-1) - x0
+            j = int(np.argmax(np.abs(dx)))
+            V0 = V_star + dx[j] * fwd.dV[:, j]
+            return self(t, R, update_warm_start=False, V0=V0, adjoint_precond=fwd.solve_t).grad_theta
+
+        return -logit_hessian(grad, theta, step=step, g0=out.grad_theta)
+
+    def __call__(
+        self,
+        theta: np.ndarray,
+        R: np.ndarray | None = None,
+        *,
+        need_grad: bool = True,
+        update_warm_start: bool = True,
+        V0: np.ndarray | None = None,
+        adjoint_precond: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> ObjectiveValue:
         """Evaluate J (eq. 2.10 + log prior) and, if asked, its exact gradient.
 
         ``update_warm_start=False`` evaluates without moving the warm start (used for
-        finite-difference probes around the optimum).
+        finite-difference probes around the optimum); ``V0`` (layout order) overrides
+        the warm start of the soft Bellman solve and ``adjoint_precond`` preconditions
+        the adjoint solve (see :meth:`neg_hessian`).
         """
         pb, c = self.problem, self.problem.config
         self.evaluations += 1
@@ -118,7 +162,7 @@ class EDObjective:
         g_prior = pb.prior.grad_logits(probs)
         kernel = self.kernel(probs)
         R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
-        sol = solve_kernel(kernel, beta=c.beta, backup=c.backup, tol=c.vi_tol, max_iter=100_000, V0=self._V, R=R_layout)
+        sol = solve_kernel(kernel, beta=c.beta, backup=c.backup, tol=c.vi_tol, max_iter=100_000, V0=self._V if V0 is None else V0, R=R_layout)
         self.backups += sol.backups
         self.krylov_iterations += sol.krylov_iterations
         vi = SoftVIResult(
@@ -136,7 +180,7 @@ class EDObjective:
             terms["action"] = float(np.sum(self._N * np.log(np.maximum(sol.pi, 1e-300))))
             if need_grad:
                 g_Q = c.beta * (self._N - self._N_s * sol.pi)
-                adj = adjoint_in_layout(kernel, Q=sol.Q, V=sol.V, pi=sol.pi, g_Q=g_Q, beta=c.beta, backup=c.backup, nu0=self._nu)
+                adj = adjoint_in_layout(kernel, Q=sol.Q, V=sol.V, pi=sol.pi, g_Q=g_Q, beta=c.beta, backup=c.backup, nu0=self._nu, precond_t=adjoint_precond)
                 self.krylov_iterations += adj.iterations
                 if update_warm_start:
                     self._nu = adj.nu
