@@ -91,6 +91,7 @@ class EstimatorRuntime:
         self._log_records = 0
         self._last_sample_clock_ns = 0
         self._boundaries: deque[tuple[int, str, float]] = deque()
+        self._draining = False
         self._grid_msg: OccupancyGrid | None = None
         self._goal_msg: PoseStamped | None = None
         # estimate state
@@ -294,6 +295,7 @@ class EstimatorRuntime:
             sample = self.pairer.add_pose(stamp, self.tile_map.state_of(*cell), int(info.get("source_timestamp", 0)))
             if sample is not None:
                 self._on_sample(sample)
+            self._take_queued()
 
     def _on_action(self, msg: TwistStamped, info: dict) -> None:
         self.received["action"] += 1
@@ -308,13 +310,29 @@ class EstimatorRuntime:
             sample = self.pairer.add_action(stamp, action, int(info.get("source_timestamp", 0)))
             if sample is not None:
                 self._on_sample(sample)
+            self._take_queued()
 
     def _on_episode(self, msg: String, info: dict) -> None:
         """An episode "start" / "end", applied in publication order (see :meth:`_drain_inputs`)."""
         with self._lock:
             if self._hold_command(msg, info):
-                self._drain_inputs()
-                self._apply_boundaries(None)
+                self._take_queued()
+
+    def _take_queued(self) -> None:
+        """Handle every pose and action already queued, then any held episode command.
+
+        One executor wake-up then serves a burst of messages instead of one per topic,
+        which is what lets the node keep up with thousands of pairs per second.
+        """
+        if self._draining:
+            return
+        self._draining = True
+        try:
+            self._drain_inputs()
+        finally:
+            self._draining = False
+        if self._boundaries:
+            self._apply_boundaries(None)
 
     def _hold_command(self, msg: String, info: dict) -> bool:
         self.received["episode"] += 1
@@ -365,12 +383,15 @@ class EstimatorRuntime:
         commands are taken; a command applies just before the first sample published
         after it (by DDS source timestamp).
         """
-        for sub in self._subs[:2]:
-            for _ in range(4 * self.settings.max_pending + 1000):
-                taken = self._take(sub)
-                if taken is None:
-                    break
-                sub.callback(*taken)
+        poses, actions = self._subs[0], self._subs[1]
+        for _ in range(10 * self.settings.max_pending + 1000):  # bounded: new messages keep coming
+            pose, action = self._take(poses), self._take(actions)  # alternate, so pairs form as they come
+            if pose is not None:
+                poses.callback(*pose)
+            if action is not None:
+                actions.callback(*action)
+            if pose is None and action is None:
+                break
 
     def _on_sample(self, sample: B.PairedSample) -> None:
         assert self.assembler is not None and self.store is not None

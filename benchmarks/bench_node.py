@@ -1,0 +1,257 @@
+"""Estimator-node benchmark over Fast DDS: sustained ingest and update latency.
+
+1. Ingest: the node (a process of its own, MLE, no updates during ingest) receives one
+   long episode of pose + action pairs, a random walk on a 20 x 20 map, published at a
+   fixed rate by this process.  Reported per rate: pairs sent, received, turned into
+   transitions (accepted), lost, and the achieved rate.  Target: >= 2,000 pairs/s, no loss.
+2. Latency: the node runs ED (warm-started, Laplace uncertainty: the defaults) on a
+   random 20 x 20 map; simulated episodes are published one at a time and the time from
+   publishing an episode's last pose + action to receiving the capability map stamped
+   with that sample is measured.  The first episode's update is cold (no estimate to
+   warm-start from), the rest warm.  Target: <= 200 ms.
+
+Run: ``python benchmarks/bench_node.py`` (inside ``scripts/env.sh``'s environment);
+writes ``benchmarks/results/node.json`` and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import OccupancyGrid
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from irld_ros.core.demos import simulate_demos
+from irld_ros.core.dynamics import true_dynamics
+from irld_ros.core.geometry import GridGeometry
+from irld_ros.core.gridworld import random_tile_map, save_map, successors
+from irld_ros.ros.convert import stamp_to_ns
+from irld_ros.ros.person import PersonPublisher, episodes_of
+from irld_ros.ros.runtime import LATCHED
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Probe:
+    """Subscriptions to the node's capability map and diagnostics; a Trigger client."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.diag: dict[str, str] = {}
+        self.maps: list[tuple[int, float]] = []
+        self.lock = threading.Lock()
+        node.create_subscription(OccupancyGrid, "/estimator/capability_map", self._on_map, LATCHED)
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        with self.lock:
+            self.maps.append((stamp_to_ns(msg.header.stamp), time.perf_counter()))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.hardware_id == "/estimator":
+                with self.lock:
+                    self.diag = {kv.key: kv.value for kv in st.values}
+
+    def get(self, key: str, default: str = "0") -> str:
+        with self.lock:
+            return self.diag.get(key, default)
+
+    def trigger(self, name: str, timeout: float = 10.0) -> Trigger.Response:
+        client = self.node.create_client(Trigger, name)
+        assert client.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+        future = client.call_async(Trigger.Request())
+        wait(future.done, timeout, name)
+        self.node.destroy_client(client)
+        return future.result()
+
+
+def wait(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.005)
+    raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def start_node(args: list[str], log: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "irld_ros.ros.estimator_node", "--ros-args", *args]
+    return subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+def stop_node(proc: subprocess.Popen) -> int:
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
+def connect(person: PersonPublisher, probe: Probe) -> None:
+    wait(lambda: person.wait_for_subscribers(0.1), 30, "the node's subscriptions")
+    assert person.handshake(lambda: int(probe.get("received.episode")) > 0, 30), "the node never heard us"
+
+
+# ------------------------------------------------------------------ ingest
+
+
+def ingest(node: Node, work: Path, *, rates: list[float], pairs: int) -> list[dict]:
+    rng = np.random.default_rng(0)
+    tile_map = random_tile_map(rng, shape=(20, 20), n_goals=3, n_starts=20)
+    map_file = work / "ingest_map.yaml"
+    save_map(tile_map, map_file)
+    proc = start_node(["-p", f"map_file:={map_file}", "-p", "method:=mle", "-p", f"state_dir:={work / 'ingest_state'}", "-p", "update_on_episode_end:=false",
+                       "-p", "diagnostics_period:=0.2", "-p", f"max_transitions:={10 * pairs}"], work / "ingest_node.log")
+    probe = Probe(node)
+    person = PersonPublisher(node, tile_map, GridGeometry(20, 20))
+    rows = []
+    try:
+        connect(person, probe)
+        succ = successors(tile_map)
+        for rate in rates:
+            probe.trigger("/estimator/reset")
+            wait(lambda: probe.get("accepted_transitions", "-1") == "0", 10, "the reset in diagnostics")
+            states = np.empty(pairs, dtype=np.int64)
+            actions = rng.integers(0, 5, size=pairs)
+            states[0] = tile_map.start_states[0]
+            for i in range(1, pairs):
+                states[i] = succ[states[i - 1], actions[i - 1]]  # a walk in which every intended move happens
+            t0_ns = node.get_clock().now().nanoseconds - int(pairs * 0.01e9) - int(2e9)
+            msgs = [person.messages(int(s), int(a), t0_ns + i * 10_000_000) for i, (s, a) in enumerate(zip(states, actions))]
+            base_pose = int(probe.get("received.pose"))
+            person.episode.publish(String(data="start"))
+            t_start = time.perf_counter()
+            for i, (pose, twist) in enumerate(msgs):
+                if rate != float("inf"):
+                    ahead = t_start + i / rate - time.perf_counter()
+                    if ahead > 0:
+                        time.sleep(ahead)
+                person.pose.publish(pose)
+                person.action.publish(twist)
+            elapsed = time.perf_counter() - t_start
+            time.sleep(0.01)
+            person.episode.publish(String(data="end"))
+            last, stable_since = -1, time.monotonic()
+            while time.monotonic() - stable_since < 1.0:  # until the node's count stops moving
+                now = int(probe.get("received.pose"))
+                if now != last:
+                    last, stable_since = now, time.monotonic()
+                if now - base_pose >= pairs and int(probe.get("accepted_transitions")) >= pairs - 1:
+                    break
+                time.sleep(0.05)
+            time.sleep(0.3)
+            received = int(probe.get("received.pose")) - base_pose
+            accepted = int(probe.get("accepted_transitions"))
+            row = {"target_rate": rate, "pairs_sent": pairs, "pairs_received": received, "transitions_accepted": accepted, "transitions_expected": pairs - 1,
+                   "lost_pairs": pairs - received, "achieved_rate": pairs / elapsed, "publish_s": elapsed}
+            rows.append(row)
+            print(f"  ingest target {rate:>7} pairs/s: achieved {row['achieved_rate']:7.0f}/s, received {received}/{pairs}, accepted {accepted}/{pairs - 1}")
+    finally:
+        rc = stop_node(proc)
+        print(f"  ingest node exit code {rc}")
+    return rows
+
+
+# ------------------------------------------------------------------ latency
+
+
+def latency(node: Node, work: Path, *, episodes: int, length: int, uncertainty: str) -> dict:
+    rng = np.random.default_rng(1)
+    tile_map = random_tile_map(rng, shape=(20, 20), n_goals=3, n_starts=20)
+    map_file = work / f"latency_map_{uncertainty}.yaml"
+    save_map(tile_map, map_file)
+    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=episodes, length=length, rng=rng)
+    proc = start_node(["-p", f"map_file:={map_file}", "-p", "method:=ed", "-p", f"uncertainty:={uncertainty}", "-p", f"state_dir:={work / ('latency_state_' + uncertainty)}",
+                       "-p", "diagnostics_period:=0.05"], work / f"latency_node_{uncertainty}.log")
+    probe = Probe(node)
+    person = PersonPublisher(node, tile_map, GridGeometry(20, 20))
+    rows = []
+    try:
+        connect(person, probe)
+        t = node.get_clock().now().nanoseconds - int(episodes * 10e9)
+        for i, ep in enumerate(episodes_of(sim.transitions, pi=None)):
+            n_maps = len(probe.maps)
+            last_stamp = t + (len(ep.states) - 1) * 10_000_000
+            end = person.publish_episode(ep, t0_ns=t, dt_ns=10_000_000, settle_s=0.002)
+            t_last = time.perf_counter() - 0.002  # the last pose + action went out just before the settle
+            wait(lambda s=last_stamp, k=n_maps: any(stamp == s for stamp, _ in probe.maps[k:]), 120, f"the capability map of episode {i}")
+            got = next(tr for stamp, tr in probe.maps[n_maps:] if stamp == last_stamp)
+            time.sleep(0.1)  # let the diagnostics of that update arrive
+            rows.append({"episode": i, "transitions": int(probe.get("buffered_transitions")), "latency_s": got - t_last,
+                         "node_latency_s": float(probe.get("last_update_latency_s", "nan")), "fit_s": float(probe.get("fit_wall_time_s", "nan")),
+                         "iterations": int(probe.get("iterations")), "warm": i > 0})
+            print(f"  latency ({uncertainty}) episode {i:2d}: {rows[-1]['latency_s'] * 1e3:7.1f} ms (fit {rows[-1]['fit_s'] * 1e3:7.1f} ms, {rows[-1]['iterations']} iterations, {rows[-1]['transitions']} transitions)")
+            t = end + int(5e9)
+    finally:
+        rc = stop_node(proc)
+        print(f"  latency node exit code {rc}")
+    warm = np.array([r["latency_s"] for r in rows if r["warm"]])
+    return {"uncertainty": uncertainty, "map": "random 20x20 (seed 1)", "episodes": rows, "cold_s": rows[0]["latency_s"],
+            "warm_median_s": float(np.median(warm)), "warm_p90_s": float(np.percentile(warm, 90)), "warm_max_s": float(warm.max())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--pairs", type=int, default=10_000, help="pairs per ingest run (default 10000)")
+    parser.add_argument("--rates", default="1000,2000,3000,4000,inf", help="ingest rates in pairs/s (default 1000,2000,3000,4000,inf)")
+    parser.add_argument("--episodes", type=int, default=15, help="episodes of the latency run (default 15)")
+    parser.add_argument("--length", type=int, default=30, help="steps per episode (default 30)")
+    parser.add_argument("--only", choices=("ingest", "latency"), help="run one part only")
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "node.json")
+    args = parser.parse_args(argv)
+    context = Context()
+    rclpy.init(context=context, args=[])
+    node = Node("bench_node_person", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    results: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "rmw": os.environ.get("RMW_IMPLEMENTATION", "")}}
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp)
+            results["ingest"], results["latency"] = [], []
+            if args.only != "latency":
+                print("ingest (MLE node, no updates while ingesting):")
+                results["ingest"] = ingest(node, work, rates=[float(r) for r in args.rates.split(",")], pairs=args.pairs)
+            for unc in ("laplace", "none") if args.only != "ingest" else ():
+                print(f"latency (ED warm-started, uncertainty={unc}):")
+                results["latency"].append(latency(node, work, episodes=args.episodes, length=args.length, uncertainty=unc))
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=1))
+    print("\n| ingest target (pairs/s) | achieved | received / sent | transitions accepted / expected |")
+    print("|---|---|---|---|")
+    for r in results["ingest"]:
+        print(f"| {r['target_rate']:g} | {r['achieved_rate']:.0f} | {r['pairs_received']} / {r['pairs_sent']} | {r['transitions_accepted']} / {r['transitions_expected']} |")
+    print("\n| latency, 20x20 ED | cold (1st episode) | warm median | warm p90 | warm max |")
+    print("|---|---|---|---|---|")
+    for r in results["latency"]:  # noqa: B007
+        print(f"| uncertainty={r['uncertainty']} | {r['cold_s'] * 1e3:.0f} ms | {r['warm_median_s'] * 1e3:.0f} ms | {r['warm_p90_s'] * 1e3:.0f} ms | {r['warm_max_s'] * 1e3:.0f} ms |")
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
