@@ -61,7 +61,7 @@ def plot_grid(grid: np.ndarray, path: str, *, title: str = "capability map") -> 
     im = ax.imshow(masked, cmap=cmap, vmin=0, vmax=100)
     for (r, c), v in np.ndenumerate(grid):
         ax.text(c, r, "?" if v < 0 else str(int(v)), ha="center", va="center", fontsize=7, color="black" if v < 60 else "white")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
     fig.colorbar(im, ax=ax, label="0 = reliable moves ... 100 = cannot move")
