@@ -101,7 +101,9 @@ def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
         listener = start("ed")
         wait_for(lambda: listener.params and listener.diag().get("buffered_transitions"), 20, "the republished estimate after the second restart")
         assert np.array_equal(np.array(listener.params[0].data), np.array(on_disk["probs"]).reshape(-1))
-        if on_disk["last_seq"] == n1 - 1:  # killed during the update, as intended: the old estimate
+        # the update on all n2 transitions was running when the node died: it left no snapshot
+        assert on_disk["last_seq"] < n2 - 1, "the kill came after the update finished; make the update longer"
+        if on_disk["last_seq"] == n1 - 1:  # no ED update finished before the kill: the MLE estimate
             assert list(listener.params[0].data) == published
         assert listener.diag()["buffered_transitions"] == str(n2), "every accepted transition survives SIGKILL"
 
