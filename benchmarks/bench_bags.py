@@ -53,8 +53,13 @@ def bench_estimate(bag: Path, method: str) -> dict:
     }
 
 
+_BOOT = "import sys, irld_ros.cli as c; c.COMMANDS = ('simulate', 'estimate', 'replay', 'record'); sys.exit(c.main(sys.argv[1:]))"
+
+
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "irld_ros", *args]
+    """``irld-ros ARGS`` through ``irld_ros.cli.main``, registering only the bag subcommands
+    (other subcommands' registration may import heavy packages such as torch)."""
+    return [sys.executable, "-c", _BOOT, *args]
 
 
 def bench_replay(bag: Path, rate: str, *, subscriber: bool) -> dict:

@@ -29,7 +29,7 @@ from .core.demos import Transitions
 from .core.errors import BagError, IRLDError
 from .core.geometry import GridGeometry, action_of_velocity
 from .core.gridworld import TileMap, parse_map, successors
-from .core.pairing import PairingStats, TransitionPairer, to_transitions
+from .core.pairing import PairingStats, make_pairer, to_transitions
 
 METADATA_NAME = "irld_ros"
 
@@ -162,6 +162,7 @@ def read_demonstrations(
     stay_speed: float | None = None,
     max_gap_s: float | None = None,
     tolerance_s: float = 0.0,
+    use_markers: bool | None = None,
 ) -> BagDemonstrations:
     """Transitions from a bag's ``human/pose``, ``human/action`` and ``human/episode``.
 
@@ -171,6 +172,10 @@ def read_demonstrations(
         max_gap_s: split episodes where paired samples are further apart; default
             1.5 sample periods (the bag's sample rate, else the median stamp spacing).
         tolerance_s: largest stamp difference of a pose and its action.
+        use_markers: delimit episodes by ``human/episode`` markers in log-time order
+            (:class:`~irld_ros.core.pairing.MarkerPairer`) rather than by time gaps
+            (:class:`~irld_ros.core.pairing.GapPairer`); default: markers only in bags
+            ``irld-ros simulate`` wrote, whose log times are exact.
 
     Raises:
         BagError: unreadable bag, missing topic, wrong message type, or no usable
@@ -226,7 +231,9 @@ def read_demonstrations(
             stamps = np.unique([e[2][0] for e in events if e[0] == "pose"])
             steps = np.diff(stamps)
             max_gap_s = 1.5 * float(np.median(steps)) / 1e9 if steps.size else None
-    pairer = TransitionPairer(max_gap_ns=None if max_gap_s is None else int(round(max_gap_s * 1e9)), tolerance_ns=int(round(tolerance_s * 1e9)))
+    if use_markers is None:  # trust the markers' log times only in bags irld-ros simulate wrote
+        use_markers = truth is not None and "sample_rate" in settings and "human/episode" in used
+    pairer = make_pairer(max_gap_ns=None if max_gap_s is None else int(round(max_gap_s * 1e9)), tolerance_ns=int(round(tolerance_s * 1e9)), use_markers=use_markers)
     episodes = []
     for kind, _, value in events:
         if kind == "pose":

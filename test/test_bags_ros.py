@@ -30,6 +30,8 @@ pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "bags" / "designed.mcap"
+ATOL = {"mle": 1e-9, "ed": 1e-6}
+"""MLE is closed-form; ED's optimiser may take another path when the node sums its counts in another order."""
 
 
 _BOOT = "import sys, irld_ros.cli as c; c.COMMANDS = ('simulate', 'estimate', 'replay', 'record'); sys.exit(c.main(sys.argv[1:]))"
@@ -60,18 +62,19 @@ def small_bag(tmp_path_factory):
     return path
 
 
-def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinner, tmp_path):
+@pytest.mark.parametrize("method", ["mle", "ed"])
+def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinner, tmp_path, method):
     from rclpy.parameter import Parameter
 
     from irld_ros.ros.estimator_node import EstimatorNode
 
-    offline = estimate_bag(SAMPLE, "mle", uncertainty="none")
+    offline = estimate_bag(SAMPLE, method, uncertainty="none")
     truth = read_truth(BagReader(SAMPLE))
     map_file = tmp_path / "map.yaml"
     map_file.write_text(yaml.safe_dump(map_to_dict(truth.tile_map), sort_keys=False))
     overrides = [
         Parameter("map_file", value=str(map_file)),
-        Parameter("method", value="mle"),
+        Parameter("method", value=method),
         Parameter("uncertainty", value="none"),
         Parameter("state_dir", value=str(tmp_path / "state")),
         Parameter("update_on_episode_end", value=False),
@@ -83,7 +86,7 @@ def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinn
     outputs = tmp_path / "outputs.mcap"  # irld-ros record of the node's outputs (default prefix /estimator/)
     recorder = subprocess.Popen(_cli("record", "--out", str(outputs), "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        replay = _run(_cli("replay", str(SAMPLE), "--rate", "50", "--wait-for-subscribers", "20", "--quiet"), timeout=90)
+        replay = _run(_cli("replay", str(SAMPLE), "--rate", "100", "--wait-for-subscribers", "20", "--quiet"), timeout=90)
         assert replay.returncode == 0, replay.stderr
         assert "replayed 1702 messages" in replay.stdout
         _check_node_estimate(listener, client, offline)
@@ -97,7 +100,7 @@ def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinn
     assert params.type == "std_msgs/msg/Float64MultiArray"
     assert parse_qos(params.offered_qos_profiles)[0].durability == "transient_local"
     last = [m.msg for m in bag.messages([params.name], decode=True)][-1]
-    np.testing.assert_allclose(np.array(last.data).reshape(-1, 5, 5), np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.array(last.data).reshape(-1, 5, 5), np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[method])
     assert "/estimator/capability_map" in bag.topics
 
 
@@ -112,7 +115,7 @@ def _check_node_estimate(listener, client, offline) -> None:
     msg = wait_for(lambda: len(listener.params) > n and np.isfinite(listener.params[-1].data).all() and listener.params[-1], 60, "an estimate on ~/transition_parameters")
     probs, names = array_of_msg(msg)
     assert names == tuple(offline["estimate"]["tile_names"])
-    np.testing.assert_allclose(probs, np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(probs, np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[offline["method"]])
 
 
 def test_replay_then_record_round_trip_keeps_transitions_and_latched_qos(small_bag, tmp_path):

@@ -8,16 +8,21 @@ consecutive paired samples are more than ``max_gap_ns`` apart (a dropped message
 pause must never join two cells that are not one step apart in time).
 
 Everything here is plain Python / NumPy on ``(stamp_ns, cell)`` and ``(stamp_ns,
-action)`` records, so the ROS node (streaming, :class:`TransitionPairer`) and the bag
-reader (batch) share one implementation.  Stamps are integers in nanoseconds; cells are
+action)`` records, so the ROS node and the bag reader can share one implementation:
+:func:`pair_episode` for a batch, :class:`GapPairer` for a live or recorded stream
+(episodes delimited by time gaps: markers on their own topic cannot be placed reliably
+among the samples by a subscriber that falls behind), :class:`MarkerPairer` for a
+stream in true order (a bag written by ``irld-ros simulate``).  Stamps are integers in nanoseconds; cells are
 TileMap ``(row, col)`` pairs, ``None`` for a pose off the grid; actions are indices
 0..4 (up, right, down, left, stay), ``None`` for an unusable velocity.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -169,11 +174,14 @@ class _Bucket:
 
 
 @dataclass
-class TransitionPairer:
-    """Streaming pairing: feed poses, actions and episode markers in arrival order.
+class MarkerPairer:
+    """Streaming pairing delimited by episode markers, for streams in true order.
 
-    Every call returns the transitions of the episodes it completed (usually none).
-    Markers travel on their own topic, so they may overtake or trail the poses and
+    Feed poses, actions and markers in arrival order; every call returns the
+    transitions of the episodes it completed (usually none).  Use it where the
+    markers' position among the samples can be trusted -- a bag written by
+    ``irld-ros simulate``, whose log times are exact -- and :class:`GapPairer` for
+    live or recorded DDS streams.  Markers travel on their own topic, so they may overtake or trail the poses and
     actions they bracket by a little; an episode is therefore closed by *stamp*: an
     ``"end"`` marker sets the boundary at the largest stamp seen so far, records with
     stamps up to it -- or less than ``max_gap_ns`` past it, which extends it: samples
@@ -258,6 +266,130 @@ class TransitionPairer:
         if bucket is None or not (bucket.poses or bucket.actions):
             return []
         return pair_episode(bucket.poses, bucket.actions, max_gap_ns=self.max_gap_ns, tolerance_ns=self.tolerance_ns, stats=self.stats)
+
+
+@dataclass
+class GapPairer:
+    """Streaming pairing delimited by time gaps: for live or recorded DDS streams.
+
+    A subscriber that falls behind receives each topic in order but the topics in no
+    particular order relative to each other -- episode markers were seen to arrive
+    several samples before the samples they bracket.  So here episodes are delimited
+    by stamps alone: a run of paired samples ends where the next paired stamp is more
+    than ``max_gap_ns`` later, markers are only counted.  Records become final once
+    both streams have delivered a later stamp (each stream is in order; an out-of-order
+    record is sorted in); a run is emitted as soon as no final record can extend it.
+    Work per record is constant: nothing is re-paired.
+
+    Attributes:
+        max_gap_ns: a gap longer than this between paired stamps ends the episode (ns).
+        tolerance_ns: largest stamp difference of a pose and its action (ns).
+        stats: running counts; markers: episode markers seen.
+    """
+
+    max_gap_ns: int
+    tolerance_ns: int = 0
+    stats: PairingStats = field(default_factory=PairingStats)
+    markers: int = 0
+    _poses: deque[tuple[int, Cell]] = field(default_factory=deque)
+    _actions: deque[tuple[int, int]] = field(default_factory=deque)
+    _pose_max: int | None = None
+    _action_max: int | None = None
+    _run: list[PairedSample] = field(default_factory=list)
+
+    def add_pose(self, stamp_ns: int, cell: Cell | None) -> list[EpisodeTransitions]:
+        """A pose (cell None: off the grid)."""
+        t = int(stamp_ns)
+        self.stats.poses += 1
+        self._pose_max = t if self._pose_max is None else max(self._pose_max, t)
+        if cell is None:
+            self.stats.off_grid_poses += 1
+        else:
+            _insert(self._poses, (t, (int(cell[0]), int(cell[1]))))
+        return self._advance(self._horizon())
+
+    def add_action(self, stamp_ns: int, action: int | None) -> list[EpisodeTransitions]:
+        """An intended action (None: unusable)."""
+        t = int(stamp_ns)
+        self.stats.actions += 1
+        self._action_max = t if self._action_max is None else max(self._action_max, t)
+        if action is None:
+            self.stats.invalid_actions += 1
+        else:
+            _insert(self._actions, (t, int(action)))
+        return self._advance(self._horizon())
+
+    def marker(self, text: str) -> list[EpisodeTransitions]:
+        """Count a ``human/episode`` marker (episodes are delimited by gaps here)."""
+        self.markers += 1
+        return []
+
+    def flush(self) -> list[EpisodeTransitions]:
+        """Pair everything still buffered and close the last run."""
+        out = self._advance(None)
+        self.stats.unpaired_actions += len(self._actions)
+        self._actions.clear()
+        return out + self._close_run()
+
+    def _horizon(self) -> int | None:
+        if self._pose_max is None or self._action_max is None:
+            return -(1 << 62)
+        return min(self._pose_max, self._action_max)
+
+    def _advance(self, horizon: int | None) -> list[EpisodeTransitions]:
+        """Pair the poses whose candidate partners are all final (all if horizon is None)."""
+        tol = self.tolerance_ns
+        limit = None if horizon is None else horizon - tol
+        out: list[EpisodeTransitions] = []
+        while self._poses and (limit is None or self._poses[0][0] <= limit):
+            t, cell = self._poses.popleft()
+            while self._actions and self._actions[0][0] < t - tol:
+                self._actions.popleft()
+                self.stats.unpaired_actions += 1
+            best = None
+            for i, (ta, _) in enumerate(self._actions):
+                if ta > t + tol:
+                    break
+                if best is None or abs(ta - t) < abs(self._actions[best][0] - t):
+                    best = i
+            if best is None:
+                self.stats.unpaired_poses += 1
+                continue
+            action = self._actions[best][1]
+            del self._actions[best]
+            self.stats.paired += 1
+            if self._run and t - self._run[-1].stamp_ns > self.max_gap_ns:
+                self.stats.gap_splits += 1
+                out += self._close_run()
+            self._run.append(PairedSample(t, cell, action))
+        if self._run and limit is not None and limit > self._run[-1].stamp_ns + self.max_gap_ns:
+            out += self._close_run()
+        return out
+
+    def _close_run(self) -> list[EpisodeTransitions]:
+        run, self._run = self._run, []
+        if len(run) < 2:
+            return []
+        self.stats.episodes += 1
+        self.stats.transitions += len(run) - 1
+        return [EpisodeTransitions(transitions_of_run(run), run[0].stamp_ns, run[-1].stamp_ns)]
+
+
+def _insert(queue: deque, record: tuple[int, Any]) -> None:
+    """Append a record, keeping the queue sorted by stamp (out-of-order ones are sorted in)."""
+    if not queue or queue[-1][0] <= record[0]:
+        queue.append(record)
+        return
+    items = sorted([*queue, record], key=lambda r: r[0])
+    queue.clear()
+    queue.extend(items)
+
+
+def make_pairer(*, max_gap_ns: int | None, tolerance_ns: int = 0, use_markers: bool = False) -> MarkerPairer | GapPairer:
+    """A :class:`GapPairer`, or a :class:`MarkerPairer` when ``use_markers`` or no gap is known."""
+    if use_markers or max_gap_ns is None:
+        return MarkerPairer(max_gap_ns=max_gap_ns, tolerance_ns=tolerance_ns)
+    return GapPairer(max_gap_ns=max_gap_ns, tolerance_ns=tolerance_ns)
 
 
 def to_transitions(
