@@ -1,0 +1,519 @@
+"""Side-by-side benchmark of the tabular core (issue 6): soft VI, ED gradients, ED fits.
+
+Measures, in one run on one machine:
+
+1. memory bandwidth (a large numpy copy) and the memory-streaming bound of one soft
+   Bellman backup (bytes touched / bandwidth);
+2. soft value iteration to convergence vs map size (16^2 ... 256^2) for each backup,
+   plain fixed-point iteration and the Newton solver, with time per backup and peak
+   memory (tracemalloc);
+3. one exact ED gradient (value + gradient, cold start) vs size for ``sparse_adjoint``
+   (ours), ``dense_forward`` (Herman et al.'s soft-Q gradient iteration, one system per
+   parameter) and ``unrolled`` (torch autograd through value iteration), with ratios and
+   the agreement of the gradients; a naive method is skipped, with the reason recorded,
+   where its predicted time or memory exceeds the budget;
+4. full ED estimates to convergence vs size (100 episodes) and vs the number of
+   episodes (10, 100, 1000), each in a fresh process so its peak RSS is its own;
+5. one warm-started online ED update on 32^2 after appending 10 episodes;
+6. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
+
+Wall-clock and CPU seconds are both recorded: the machine is shared, and the load
+average at the start is in ``machine``.  Targets are checked in ``benchmarks/RESULTS.md``.
+
+Run (inside ``source scripts/env.sh``)::
+
+    python benchmarks/bench_core.py           # full run, a few minutes
+    python benchmarks/bench_core.py --quick   # sizes up to 32^2, every method, < 1 min
+
+Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``),
+``benchmarks/results/scaling.png`` and ``benchmarks/RESULTS.md`` (full run only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import platform
+import resource
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from irld_ros.core.config import EstimatorConfig  # noqa: E402
+from irld_ros.core.demos import Transitions, simulate_demos  # noqa: E402
+from irld_ros.core.dynamics import logits_from_probs, state_outcome_probs, true_dynamics  # noqa: E402
+from irld_ros.core.estimators import IRLDProblem, SufficientStats  # noqa: E402
+from irld_ros.core.gridworld import TileMap, random_tile_map, successors  # noqa: E402
+from irld_ros.core.planning import BACKUPS, BellmanKernel, bellman_backup, soft_value, soft_value_iteration  # noqa: E402
+
+BETA, GAMMA, LENGTH = 5.0, 0.9, 30
+GRAD_TIME_BUDGET_S = 60.0
+GRAD_MEMORY_BUDGET_MB = 8_000.0
+
+
+# ------------------------------------------------------------------ problems
+
+
+def make_map(n: int, seed: int = 0) -> TileMap:
+    """A random clustered n x n land / pit map with n / 8 goals and n starts."""
+    return random_tile_map(np.random.default_rng(seed), shape=(n, n), n_goals=max(2, n // 8), n_starts=max(8, n))
+
+
+def make_demos(tile_map: TileMap, episodes: int, seed: int = 0) -> Transitions:
+    """``episodes`` simulated episodes of LENGTH steps under the true dynamics."""
+    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=BETA, gamma=GAMMA, n_demos=episodes, length=LENGTH, rng=np.random.default_rng(seed + 1))
+    return sim.transitions
+
+
+def timed(fn: Callable[[], Any]) -> tuple[Any, float, float]:
+    """``(result, wall seconds, CPU seconds)`` of one call."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w0, time.process_time() - c0
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process image so far (VmHWM), MB.
+
+    Read from /proc (``ru_maxrss`` survives exec, so a spawned child would report its
+    parent's peak); ``ru_maxrss`` where /proc is missing.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def isolated(fn: Callable[..., dict], *args: Any) -> dict:
+    """Run ``fn(*args)`` in a fresh (spawned) process; its peak RSS is its own."""
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1, maxtasksperchild=1) as pool:
+        return pool.apply(fn, args)
+
+
+# ------------------------------------------------------------------ 1. bandwidth
+
+
+def bandwidth_gb_s(n_bytes: int = 256 * 2**20, repeats: int = 5) -> float:
+    """Best-of ``repeats`` copy bandwidth, counting bytes read + written, GB/s."""
+    a = np.ones(n_bytes // 8)
+    b = np.empty_like(a)
+    np.copyto(b, a)
+    best = min(timed(lambda: np.copyto(b, a))[1] for _ in range(repeats))
+    return 2 * a.nbytes / best / 1e9
+
+
+def backup_bytes(S: int, A: int = 5, O: int = 5) -> dict[str, int]:
+    """Bytes one soft Bellman backup must touch.
+
+    ``model``: the per-state sparse model ``soft_value_iteration`` receives -- read
+    P (S A O float64), succ (S O int64), R and V (S each), write Q (S A) and V (S).
+    ``compulsory``: what any kernel must stream when P is shared per tile type (as in
+    ours) -- succ, R, V read, V written; Q need not be stored by a fused kernel.
+    """
+    return {"model": S * (A * O * 8 + O * 8 + 8 + 8 + A * 8 + 8), "compulsory": S * (O * 8 + 8 + 8 + 8)}
+
+
+# ------------------------------------------------------------------ 2. soft VI
+
+
+def soft_vi_rows(n: int, repeats: int) -> list[dict]:
+    """Soft VI to convergence on an n x n map for every backup and solver."""
+    m = make_map(n)
+    P = state_outcome_probs(true_dynamics(m), m.tile_of_state)
+    succ, R = successors(m), m.reward_of_state
+    rows = []
+    for backup in BACKUPS:
+        for solver in ("fixed_point", "newton"):
+
+            def run(backup: str = backup, solver: str = solver) -> Any:
+                return soft_value_iteration(R, P, succ, beta=BETA, gamma=GAMMA, backup=backup, solver=solver)
+
+            best = min((timed(run) for _ in range(repeats)), key=lambda t: t[1])
+            vi, wall, cpu = best
+            tracemalloc.start()
+            run()
+            peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            rows.append(
+                {
+                    "cells": n * n,
+                    "backup": backup,
+                    "solver": solver,
+                    "seconds": wall,
+                    "cpu_seconds": cpu,
+                    "backups": vi.iterations,
+                    "newton_steps": vi.newton_steps,
+                    "krylov_iterations": vi.krylov_iterations,
+                    "seconds_per_backup": wall / max(vi.iterations, 1),
+                    "converged": vi.converged,
+                    "residual": vi.residual,
+                    "peak_mb": peak / 2**20,
+                }
+            )
+    return rows
+
+
+def backup_kernel_row(n: int, bandwidth: float) -> dict:
+    """Time of one backup (eq. 2.8 + 2.4) in our kernel vs the per-state numpy one, vs the bound."""
+    m = make_map(n)
+    P = state_outcome_probs(true_dynamics(m), m.tile_of_state)
+    succ, R = successors(m), m.reward_of_state
+    kernel = BellmanKernel.from_model(R, P, succ, GAMMA)
+    V = np.random.default_rng(0).random(n * n)
+
+    def ours() -> Any:
+        return kernel.soft(kernel.q_values(V), BETA, "lse")
+
+    def naive() -> Any:
+        return soft_value(bellman_backup(V, R, P, succ, GAMMA), BETA, "lse")
+
+    reps = max(20, 200_000 // (n * n))
+    t_ours = min(timed(ours)[1] for _ in range(reps))
+    t_naive = min(timed(naive)[1] for _ in range(max(5, reps // 4)))
+    nbytes = backup_bytes(n * n)
+    bound_model = nbytes["model"] / (bandwidth * 1e9)
+    bound_comp = nbytes["compulsory"] / (bandwidth * 1e9)
+    return {
+        "cells": n * n,
+        "backup": "lse",
+        "kernel_us": t_ours * 1e6,
+        "naive_numpy_us": t_naive * 1e6,
+        "bytes_model": nbytes["model"],
+        "bytes_compulsory": nbytes["compulsory"],
+        "bound_model_us": bound_model * 1e6,
+        "bound_compulsory_us": bound_comp * 1e6,
+        "ratio_to_model_bound": t_ours / bound_model,
+        "ratio_to_compulsory_bound": t_ours / bound_comp,
+    }
+
+
+# ------------------------------------------------------------------ 3. ED gradient
+
+
+def _gradient_problem(n: int, episodes: int = 100) -> tuple[IRLDProblem, SufficientStats, np.ndarray]:
+    m = make_map(n)
+    data = make_demos(m, episodes)
+    problem = IRLDProblem.create(m, EstimatorConfig())
+    stats = SufficientStats.from_transitions(m, data)
+    theta = logits_from_probs(problem.prior.mean) + np.random.default_rng(2).normal(scale=0.3, size=problem.prior.mean.shape)
+    return problem, stats, theta
+
+
+def gradient_child(n: int, method: str) -> dict:
+    """One cold ED value + gradient on n x n by ``method`` (run in a fresh process)."""
+    from reference_gradients import dense_forward_gradient, forward_lu_gradient
+
+    from irld_ros.core.blas import single_threaded_blas
+    from irld_ros.core.estimators.objective import EDObjective
+
+    problem, stats, theta = _gradient_problem(n)
+    base = peak_rss_mb()
+    extra: dict[str, Any] = {}
+    with single_threaded_blas():
+        if method == "sparse_adjoint":
+
+            def run() -> tuple[float, np.ndarray]:
+                out = EDObjective(problem, stats)(theta)
+                return out.value, out.grad_theta
+
+            (value, grad), wall, cpu = min((timed(run) for _ in range(3)), key=lambda t: t[1])
+        elif method == "dense_forward":
+            (value, grad, its), wall, cpu = timed(lambda: dense_forward_gradient(problem, stats, theta))
+            extra["gradient_iterations"] = its
+        elif method == "dense_forward_lu":
+            (value, grad), wall, cpu = timed(lambda: forward_lu_gradient(problem, stats, theta))
+        else:
+            import torch
+            from reference_gradients import unrolled_gradient
+
+            torch.set_num_threads(1)
+            (value, grad, T), wall, cpu = timed(lambda: unrolled_gradient(problem, stats, theta))
+            extra["unrolled_backups"] = T
+        ref = EDObjective(problem, stats)(theta).grad_theta
+        rel = float(np.max(np.abs(grad - ref)) / max(np.max(np.abs(ref)), 1e-300))
+        if method == "unrolled":  # torch's allocations are not traced: RSS growth
+            peak = peak_rss_mb() - base
+        else:  # numpy's are: peak traced bytes of one more run
+            tracemalloc.start()
+            {"sparse_adjoint": lambda: EDObjective(problem, stats)(theta), "dense_forward": lambda: dense_forward_gradient(problem, stats, theta), "dense_forward_lu": lambda: forward_lu_gradient(problem, stats, theta)}[method]()
+            peak = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+    return {"cells": n * n, "method": method, "seconds": wall, "cpu_seconds": cpu, "value": value, "rel_diff_to_sparse_adjoint": rel, "peak_mb": peak, **extra}
+
+
+def predicted_cost(n: int, method: str, measured: dict[str, list[dict]]) -> tuple[float, float]:
+    """(seconds, MB) of a naive method at n x n, extrapolated from its smaller runs."""
+    S = n * n
+    P = 50
+    T = 330
+    if method == "dense_forward":
+        mb = 5 * S * 5 * P * 8 / 2**20 + 4 * S * 5 * P * 8 / 2**20
+    elif method == "unrolled":
+        mb = T * S * 24 * 8 / 2**20
+    else:
+        mb = 10 * S * P * 8 / 2**20
+    prev = measured.get(method, [])
+    if prev:
+        last = prev[-1]
+        seconds = last["seconds"] * (S / last["cells"]) ** (1.5 if method == "dense_forward_lu" else 1.0)
+    else:
+        seconds = 0.0
+    return seconds, mb
+
+
+# ------------------------------------------------------------------ 4-5. ED fits
+
+
+def fit_child(n: int, episodes: int) -> dict:
+    """A full ED estimate (defaults: Laplace uncertainty) on n x n with ``episodes`` episodes."""
+    from irld_ros.core.estimators.ed import EDEstimator
+    from irld_ros.core.metrics import dynamics_error
+
+    base = peak_rss_mb()
+    m = make_map(n)
+    data = make_demos(m, episodes)
+    problem = IRLDProblem.create(m, EstimatorConfig())
+    est, wall, cpu = timed(lambda: EDEstimator().fit(problem, data))
+    stats = SufficientStats.from_transitions(m, data)
+    err = dynamics_error(est.probs, true_dynamics(m), stats.observed)
+    return {
+        "cells": n * n,
+        "episodes": episodes,
+        "transitions": len(data),
+        "seconds": wall,
+        "cpu_seconds": cpu,
+        "iterations": est.iterations,
+        "evaluations": est.extra.get("evaluations"),
+        "converged": est.converged,
+        "peak_rss_mb": peak_rss_mb(),
+        "peak_mb": peak_rss_mb() - base,
+        "peak_mb_note": "RSS high-water growth over the process after imports (map, demos and fit)",
+        "dynamics_error": err,
+        "information_share": est.information_share.tolist(),
+    }
+
+
+def online_child(n: int, first: int, appended: int, rounds: int) -> dict:
+    """Warm-started ED updates on n x n after appending ``appended`` episodes, ``rounds`` times."""
+    from irld_ros.core.estimators.ed import EDEstimator
+
+    m = make_map(n)
+    problem = IRLDProblem.create(m, EstimatorConfig())
+    data = make_demos(m, first)
+    est = EDEstimator().fit(problem, data)
+    updates = []
+    for r in range(rounds):
+        new = make_demos(m, appended, seed=100 + r)
+        data = Transitions.concatenate([data, Transitions(new.s, new.a, new.s_next, new.episode + first + r * appended, new.weight)])
+        est, wall, cpu = timed(lambda data=data, est=est: EDEstimator().fit(problem, data, warm_start=est))
+        updates.append({"seconds": wall, "cpu_seconds": cpu, "iterations": est.iterations, "transitions": len(data)})
+    return {
+        "cells": n * n,
+        "first_episodes": first,
+        "appended_episodes": appended,
+        "updates": updates,
+        "seconds": float(np.median([u["seconds"] for u in updates])),
+        "cpu_seconds": float(np.median([u["cpu_seconds"] for u in updates])),
+    }
+
+
+# ------------------------------------------------------------------ 6. node
+
+
+def node_block() -> dict:
+    """Summary of benchmarks/results/node.json (bench_node.py), or null with a reason."""
+    path = ROOT / "benchmarks" / "results" / "node.json"
+    if not path.exists():
+        return {"ingest_pairs_per_s": None, "update_latency_ms": None, "reason": f"{path.relative_to(ROOT)} does not exist: run benchmarks/bench_node.py"}
+    raw = json.loads(path.read_text())
+    lossless = [r for r in raw.get("ingest", []) if r.get("lost_pairs", 1) == 0]
+    ingest = max((r["achieved_rate"] for r in lossless), default=None)
+    cold = warm = cold_node = warm_node = None
+    for block in raw.get("latency", []):
+        if block.get("uncertainty") != "laplace":
+            continue
+        eps = block.get("episodes", [])
+        c = [e for e in eps if not e.get("warm")]
+        w = [e for e in eps if e.get("warm")]
+        if c:
+            cold, cold_node = 1e3 * c[0]["latency_s"], 1e3 * c[0]["node_latency_s"]
+        if w:
+            warm = 1e3 * float(np.median([e["latency_s"] for e in w]))
+            warm_node = 1e3 * float(np.median([e["node_latency_s"] for e in w]))
+    return {
+        "source": str(path.relative_to(ROOT)),
+        "ingest_pairs_per_s": ingest,
+        "ingest_note": "highest tested publish rate with no lost pairs",
+        "update_latency_ms": {"cold": cold, "warm": warm},
+        "node_internal_latency_ms": {"cold": cold_node, "warm": warm_node},
+        "raw": raw,
+    }
+
+
+# ------------------------------------------------------------------ report
+
+
+def machine_info() -> dict:
+    """The machine, the software and the load at the start."""
+    cpu = ""
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    import scipy
+
+    return {
+        "cpu": cpu,
+        "cpus": os.cpu_count(),
+        "memory_gib": round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "load_average_1_5_15": list(os.getloadavg()),
+        "started_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
+    }
+
+
+def plot(results: dict, path: Path) -> None:
+    """Log-log cost growth: soft VI, ED gradient and ED fit time vs cells."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    ax = axes[0]
+    for backup in BACKUPS:
+        for solver, style in (("fixed_point", "--"), ("newton", "-")):
+            rows = [r for r in results["soft_vi"] if r["backup"] == backup and r["solver"] == solver]
+            if rows:
+                ax.loglog([r["cells"] for r in rows], [r["cpu_seconds"] for r in rows], style, marker="o", label=f"{backup} {solver}")
+    ax.set(title="soft VI to convergence (tol 1e-10)", xlabel="cells", ylabel="CPU seconds")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for method in ("sparse_adjoint", "dense_forward", "dense_forward_lu", "unrolled"):
+        rows = [r for r in results["ed_gradient"] if r["method"] == method and r.get("cpu_seconds") is not None]
+        if rows:
+            ax.loglog([r["cells"] for r in rows], [r["cpu_seconds"] for r in rows], marker="o", label=method)
+    ax.set(title="one exact ED value + gradient (cold)", xlabel="cells", ylabel="CPU seconds")
+    ax.legend(fontsize=7)
+    ax = axes[2]
+    rows = [r for r in results["ed_fit"] if r["episodes"] == 100]
+    if rows:
+        ax.loglog([r["cells"] for r in rows], [r["seconds"] for r in rows], marker="o", label="ED fit, 100 episodes (wall)")
+        ax.loglog([r["cells"] for r in rows], [r["cpu_seconds"] for r in rows], marker="s", ls="--", label="ED fit, 100 episodes (CPU)")
+    cells = sorted({r["cells"] for r in results["ed_fit"]})
+    if cells:
+        ref = rows[0]["seconds"] if rows else 1.0
+        ax.loglog(cells, [ref * c / cells[0] for c in cells], ":", color="grey", label="linear in cells")
+    ax.set(title="full ED estimate to convergence", xlabel="cells", ylabel="seconds")
+    fig.suptitle("CPU seconds of the benchmark process (the machine is shared; wall-clock in core.json)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def print_table(title: str, rows: list[dict], keys: list[str]) -> None:
+    """A plain-text table of ``keys`` of ``rows``."""
+    print(f"\n== {title}")
+    print("  ".join(f"{k:>14}" for k in keys))
+    for r in rows:
+        cells = []
+        for k in keys:
+            v = r.get(k)
+            cells.append(f"{v:>14.4g}" if isinstance(v, float) else f"{v!s:>14}")
+        print("  ".join(cells))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; see the module docstring."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="sizes up to 32^2, every method, under a minute")
+    parser.add_argument("--out", type=Path, default=None, help="JSON path (default benchmarks/results/core.json, core_quick.json with --quick)")
+    args = parser.parse_args(argv)
+    quick = args.quick
+    sizes = [16, 32] if quick else [16, 32, 64, 128, 256]
+    out = args.out or ROOT / "benchmarks" / "results" / ("core_quick.json" if quick else "core.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    results: dict[str, Any] = {"machine": machine_info(), "quick": quick}
+
+    from irld_ros.core.blas import single_threaded_blas
+
+    bw = bandwidth_gb_s(64 * 2**20 if quick else 256 * 2**20)
+    results["machine"]["copy_bandwidth_gb_s"] = bw
+    print(f"[bench] copy bandwidth {bw:.1f} GB/s; load average {results['machine']['load_average_1_5_15']}")
+
+    with single_threaded_blas():
+        results["backup_kernel"] = [backup_kernel_row(n, bw) for n in sizes]
+        print_table("one soft Bellman backup (lse) vs the memory-streaming bound", results["backup_kernel"], ["cells", "kernel_us", "naive_numpy_us", "bound_model_us", "bound_compulsory_us", "ratio_to_model_bound"])
+        results["soft_vi"] = []
+        for n in sizes:
+            results["soft_vi"] += soft_vi_rows(n, repeats=2 if n <= 64 else 1)
+            print(f"[bench] soft VI {n}x{n} done ({time.perf_counter() - t_start:.0f} s)", flush=True)
+    print_table("soft VI to convergence", results["soft_vi"], ["cells", "backup", "solver", "seconds", "backups", "seconds_per_backup", "peak_mb"])
+
+    grads: list[dict] = []
+    by_method: dict[str, list[dict]] = {}
+    for n in sizes:
+        for method in ("sparse_adjoint", "dense_forward", "dense_forward_lu", "unrolled"):
+            if method != "sparse_adjoint":
+                sec, mb = predicted_cost(n, method, by_method)
+                if sec > GRAD_TIME_BUDGET_S or mb > GRAD_MEMORY_BUDGET_MB:
+                    grads.append({"cells": n * n, "method": method, "seconds": None, "skipped": f"predicted {sec:.0f} s and {mb:.0f} MB exceed the budget ({GRAD_TIME_BUDGET_S:.0f} s, {GRAD_MEMORY_BUDGET_MB:.0f} MB)"})
+                    continue
+            row = isolated(gradient_child, n, method)
+            grads.append(row)
+            by_method.setdefault(method, []).append(row)
+        print(f"[bench] ED gradient {n}x{n} done ({time.perf_counter() - t_start:.0f} s)", flush=True)
+    for row in grads:
+        ours = next((r for r in grads if r["cells"] == row["cells"] and r["method"] == "sparse_adjoint"), None)
+        if row.get("seconds") is not None and ours is not None and row["method"] != "sparse_adjoint":
+            row["ratio_to_sparse_adjoint"] = row["seconds"] / ours["seconds"]
+            row["cpu_ratio_to_sparse_adjoint"] = row["cpu_seconds"] / ours["cpu_seconds"]
+    results["ed_gradient"] = grads
+    print_table("one exact ED value + gradient", grads, ["cells", "method", "seconds", "cpu_seconds", "ratio_to_sparse_adjoint", "rel_diff_to_sparse_adjoint", "peak_mb"])
+
+    fits = []
+    for n in sizes:
+        fits.append(isolated(fit_child, n, 100))
+        print(f"[bench] ED fit {n}x{n} done ({time.perf_counter() - t_start:.0f} s)", flush=True)
+    n_demo = 32 if quick else 64
+    for episodes in (10, 1000) if not quick else (10,):
+        fits.append(isolated(fit_child, n_demo, episodes))
+    results["ed_fit"] = fits
+    print_table("full ED estimate to convergence", fits, ["cells", "episodes", "transitions", "seconds", "cpu_seconds", "iterations", "evaluations", "peak_mb"])
+
+    results["online_update"] = isolated(online_child, 32, 100, 10, 3 if quick else 5)
+    print_table("online update (32^2, warm start after appending 10 episodes)", results["online_update"]["updates"], ["transitions", "seconds", "cpu_seconds", "iterations"])
+
+    results["node"] = node_block()
+    results["total_seconds"] = time.perf_counter() - t_start
+    out.write_text(json.dumps(results, indent=1, default=float))
+    print(f"\n[bench] wrote {out.relative_to(ROOT)} in {results['total_seconds']:.0f} s")
+    if not quick:
+        plot(results, ROOT / "benchmarks" / "results" / "scaling.png")
+        from results_md import write_results_md
+
+        write_results_md(results, ROOT / "benchmarks" / "RESULTS.md")
+        print("[bench] wrote benchmarks/results/scaling.png and benchmarks/RESULTS.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
