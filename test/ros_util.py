@@ -19,6 +19,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from irld_ros.ros.runtime import LATCHED
 
@@ -89,10 +90,12 @@ class Listener:
         self.std: list[Float64MultiArray] = []
         self.capability: list[OccupancyGrid] = []
         self.diagnostics: list[DiagnosticArray] = []
+        self.markers: list[MarkerArray] = []
         self._lock = threading.Lock()
         node.create_subscription(Float64MultiArray, f"{ns}/transition_parameters", lambda m: self._add(self.params, m), LATCHED)
         node.create_subscription(Float64MultiArray, f"{ns}/transition_parameter_std", lambda m: self._add(self.std, m), LATCHED)
         node.create_subscription(OccupancyGrid, f"{ns}/capability_map", lambda m: self._add(self.capability, m), LATCHED)
+        node.create_subscription(MarkerArray, f"{ns}/markers", lambda m: self._add(self.markers, m), LATCHED)
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: self._add(self.diagnostics, m), 10)
 
     def _add(self, bucket: list, msg: Any) -> None:

@@ -111,6 +111,8 @@ def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
     diag = listener.diag()
     assert diag["converged"] in ("true", "false") and float(diag["log_likelihood.total"]) < 0
     assert diag["identifiable.pit"] == "true"
+    markers = listener.markers[-1].markers
+    assert len(markers) == 1 and len(markers[0].points) == 49 and markers[0].header.frame_id == "map"
 
 
 def test_late_joiner_receives_the_estimate(world):
@@ -180,6 +182,28 @@ def test_reset_clears_transitions_and_estimate(world):
     assert decode_records((state / "transitions.log").read_bytes())[0] == []
     assert not (state / "estimate.json").exists()
     assert not call_trigger(world["client"], "/estimator/update_now").success
+
+
+def test_reset_supersedes_a_running_update(world):
+    client, listener, node, sim = world["client"], world["listener"], world["node"], world["sim"]
+    params = AsyncParameterClient(client, "/estimator")
+    assert params.wait_for_services(timeout_sec=10.0)
+    future = params.set_parameters([Parameter("method", value="ed")])
+    wait_for(future.done, 10, "set method ed")
+    person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
+    assert person.wait_for_subscribers()
+    person.publish_all(sim.transitions)
+    n = len(sim.transitions)
+    wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 20, f"{n} accepted transitions again")
+    superseded = int(listener.diag()["superseded_updates"])
+    assert call_trigger(client, "/estimator/update_now").success  # a cold ED fit on 750 transitions
+    wait_for(lambda: node.runtime._updating, 10, "the update to start", interval=0.001)
+    n_maps = len(listener.capability)
+    assert call_trigger(client, "/estimator/reset").success
+    wait_for(lambda: int(listener.diag().get("superseded_updates", "0")) == superseded + 1, 60, "the update to be superseded")
+    time.sleep(0.3)
+    assert len(listener.capability) == n_maps + 1 and set(listener.capability[-1].data) == {-1}, "only the reset's map is published"
+    assert listener.diag()["buffered_transitions"] == "0"
 
 
 def test_lifecycle_node_configure_activate_deactivate(world, tmp_path):
