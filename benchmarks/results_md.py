@@ -52,6 +52,13 @@ Tried and rejected (measured):
   (5.1 s vs 4.5 s): SuperLU's fill on the wrap-around grid (300k non-zeros for 24k in A)
   makes one triangular solve cost as much as ~12 mat-vecs, and the matrices drift.
 - *Jacobi preconditioning* of BiCGSTAB: no change in iterations (24 -> 25, 35 -> 36).
+  *Incomplete LU* (SuperLU ILU, drop 1e-2..1e-4): iterations halve (37 -> 18-21) but each
+  application costs more than the two saved mat-vecs (64^2: 7.3 ms vs 2.5 ms per solve).
+- *Looser inexact-Newton forcing* (inner tolerance ``min(0.1 r, 10 r^2)`` instead of
+  ``min(0.01 r, r^2)``): Krylov iterations -6 %, fit time unchanged.
+- *A looser L-BFGS stop* (whitened gradient 0.1): 2x fewer iterations at 64^2 but the
+  likelihood falls 0.1-0.2 nats and the estimate moves 7e-3 TV; 3e-2 (used) loses
+  < 0.01 nats and 2e-3 TV for 18 % fewer iterations.
 - *Gauss-Newton / Fisher information* for the uncertainty (forward mode, one LU): 6x
   cheaper, but on the designed map it gives the pit an information share of 0.33
   against 0.94 for the observed information -- it would flip the pit to "not

@@ -51,6 +51,8 @@ BACKUPS = ("boltzmann", "lse", "mellowmax")
 SOLVERS = ("auto", "newton", "fixed_point")
 NEWTON_SWITCH_BOLTZMANN = 1e-3
 """Damped-iteration residual below which the Boltzmann solver tries Newton steps."""
+NEWTON_FORCING = (1e-2, 1.0)
+"""Inexact Newton: solve each step to ``min(a r, b r^2) (1 - gamma)`` for residual r."""
 DENSE_MAX_STATES = 200
 """Linear systems with at most this many states are solved densely (LU beats Krylov)."""
 
@@ -420,7 +422,7 @@ def solve_kernel(
             continue
         # Newton: (I - gamma P_w) dV = T(V) - V, solved to a fraction of the current residual
         A = kernel.system_matrix(kernel.weights(Q, TV, pi, beta, backup))
-        atol = max(min(1e-2 * residual, residual * residual) * (1.0 - gamma), 1e-3 * tol * (1.0 - gamma) ** 2)
+        atol = max(min(NEWTON_FORCING[0] * residual, NEWTON_FORCING[1] * residual * residual) * (1.0 - gamma), 1e-3 * tol * (1.0 - gamma) ** 2)
         dV, its = solve_linear(A, diff, x0=diff, atol=atol * np.sqrt(S))
         newton_steps += 1
         krylov += its

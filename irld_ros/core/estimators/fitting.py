@@ -13,7 +13,8 @@ observed transitions, a pit logit only by the prior and the action likelihood.  
 diagonal scale ``d`` (:func:`diagonal_preconditioner`, from the closed-form curvature of
 the transition likelihood and the prior) L-BFGS runs in ``y = d * theta``, where the
 Hessian is near the identity; it then stops at ``max |dJ/dy| <= GTOL_WHITENED`` (the
-remaining gain is then about ``P * GTOL_WHITENED**2 / 2`` nats).  This cut the L-BFGS
+remaining gain is then about ``P * GTOL_WHITENED**2 / 2`` nats, far below the ~2-nat
+width of a likelihood-ratio interval).  This cut the L-BFGS
 iterations 3x on a 32 x 32 map (238 -> 72) for the same optimum (TV 4e-4).
 """
 
@@ -35,8 +36,10 @@ GTOL_PER_TRANSITION = 1e-5
 """L-BFGS stops when max |dJ/dtheta| <= this * max(1, N transitions)."""
 FTOL = 1e-10
 """... or when one iteration changes J by less than this, relative to |J|."""
-GTOL_WHITENED = 1e-2
-"""With a preconditioner: stop when max |dJ/dy| <= this (y = d * theta)."""
+GTOL_WHITENED = 3e-2
+"""With a preconditioner: stop when max |dJ/dy| <= this (y = d * theta).  The remaining
+gain is then at most about ``P * GTOL_WHITENED**2 / 2`` = 0.02 nats for P = 50 logits
+(measured: 0.005-0.008 nats and 2e-3 TV vs 1e-2, for 18 % fewer iterations at 64^2)."""
 PRECONDITIONER_FLOOR = 1.0
 """Curvature added to every logit's diagonal (the action likelihood's, unknown a priori)."""
 
