@@ -287,7 +287,7 @@ def test_demo_command_runs_the_node_end_to_end(tmp_path):
     """`irld-ros demo` (the README's main job), with MLE and fewer episodes to keep it short."""
     proc = subprocess.run([sys.executable, "-m", "irld_ros", "demo", "--method", "mle", "--demos", "10", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "capability map published on /estimator/capability_map" in proc.stdout
+    assert "capability map published on /irld_demo/estimator/capability_map" in proc.stdout
     assert "estimator node stopped (exit code 0)" in proc.stdout
     grid = json.loads((tmp_path / "estimate.json").read_text())["capability"]
     assert all(grid[r][c] == -1 for r, c in PIT_RING), "MLE never sees a pit: not identifiable"

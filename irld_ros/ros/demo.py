@@ -80,8 +80,12 @@ def _wait(predicate, timeout: float, what: str, proc: subprocess.Popen) -> None:
     raise IRLDError(f"timed out after {timeout:g} s waiting for {what}")
 
 
-def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15, seed: int = 0, timeout: float = 120.0) -> int:
-    """Run the end-to-end demo; writes capability_map.png and estimate.json under ``out``."""
+def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15, seed: int = 0, timeout: float = 120.0, namespace: str = "/irld_demo") -> int:
+    """Run the end-to-end demo; writes capability_map.png and estimate.json under ``out``.
+
+    Node and topics live in ``namespace``, so an estimator already running on the same
+    ROS domain is not disturbed.
+    """
     out.mkdir(parents=True, exist_ok=True)
     state = out / "state"
     shutil.rmtree(state, ignore_errors=True)  # a fresh node, not one resumed from an earlier demo
@@ -89,19 +93,19 @@ def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15
     sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=demos, length=length, rng=np.random.default_rng(seed), reject_tile_types=("pit",))
     n = len(sim.transitions)
     node_log = out / "node.log"
-    cmd = [sys.executable, "-m", "irld_ros.ros.estimator_node", "--ros-args", "-p", "map_file:=designed", "-p", f"method:={method}", "-p", f"state_dir:={state}", "-p", "diagnostics_period:=0.2"]
+    cmd = [sys.executable, "-m", "irld_ros.ros.estimator_node", "--ros-args", "-p", "map_file:=designed", "-p", f"method:={method}", "-p", f"state_dir:={state}", "-p", "diagnostics_period:=0.2", "-r", f"__ns:={namespace}"]
     print(f"[demo] starting the estimator node ({method}, designed map): {' '.join(cmd[1:])}")
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=node_log.open("w"), stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     context = Context()
     rclpy.init(context=context, args=[])
-    node = Node("irld_demo_person", context=context)
+    node = Node("irld_demo_person", namespace=namespace, context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
     try:
-        outputs = _Outputs(node, "/estimator")
+        outputs = _Outputs(node, f"{namespace}/estimator")
         person = PersonPublisher(node, tile_map, GridGeometry(*tile_map.shape))
         _wait(lambda: person.wait_for_subscribers(0.1), 30, "the node's subscriptions", proc)
         if not person.handshake(lambda: int(outputs.diag.get("received.episode", "0")) > 0, 30):
@@ -120,7 +124,7 @@ def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15
         with outputs.lock:
             grid, params, diag = grid_values(outputs.capability), outputs.params, dict(outputs.diag)
         probs, names = array_of_msg(params)
-        print(f"\ncapability map published on /estimator/capability_map after {time.monotonic() - t0:.1f} s "
+        print(f"\ncapability map published on {namespace}/estimator/capability_map after {time.monotonic() - t0:.1f} s "
               f"({diag.get('updates')} online updates, last: {diag.get('last_update_result')}):")
         print("0 = the person reliably achieves intended moves ... 100 = cannot move, ? = not identifiable\n")
         print(format_grid(grid))

@@ -98,6 +98,7 @@ class EstimatorRuntime:
         self.estimate: Estimate | None = None
         self.estimate_seq = -1
         self.estimate_stamp_ns = 0
+        self.estimate_n = 0
         self.updates = 0
         self.superseded = 0
         self.last_result = "no update yet"
@@ -253,7 +254,7 @@ class EstimatorRuntime:
             snap = read_snapshot(self.state_dir, self.fingerprint)
             if snap is not None:
                 self.estimate = estimate_from_snapshot(snap)
-                self.estimate_seq, self.estimate_stamp_ns = int(snap["last_seq"]), int(snap["stamp_ns"])
+                self.estimate_seq, self.estimate_stamp_ns, self.estimate_n = int(snap["last_seq"]), int(snap["stamp_ns"]), int(snap["n_transitions"])
                 self.last_result = f"restored from {self.state_dir / 'estimate.json'}"
             self._new_since_update = sum(1 for r in self.buffer.records() if r.seq > self.estimate_seq)
             self.log.info(f"map {tile_map.name!r} ({tile_map.shape[0]} x {tile_map.shape[1]}, tile types {', '.join(tile_map.tile_names)}); {len(records)} transitions restored from {self.store.path}")
@@ -486,7 +487,7 @@ class EstimatorRuntime:
                     self.last_result = f"failed: {error}"
                     self.log.error(f"update failed: {error}")
                     continue
-                self.estimate, self.estimate_seq, self.estimate_stamp_ns = estimate, last_seq, stamp_ns
+                self.estimate, self.estimate_seq, self.estimate_stamp_ns, self.estimate_n = estimate, last_seq, stamp_ns, n
                 self.updates += 1
                 self._new_since_update = sum(1 for r in self.buffer.records() if r.seq > last_seq)
                 self.last_result = f"ok: {config.method} on {n} transitions, {estimate.iterations} iterations, converged={estimate.converged}"
@@ -635,7 +636,7 @@ class EstimatorRuntime:
                 saved = [str(self.store.path), str(self.state_dir / "map.yaml")]
                 if self.estimate is not None:
                     snap = estimate_to_snapshot(
-                        self.estimate, last_seq=self.estimate_seq, stamp_ns=self.estimate_stamp_ns, n_transitions=len(self.buffer), fingerprint=self.fingerprint, config=self.config.to_dict()
+                        self.estimate, last_seq=self.estimate_seq, stamp_ns=self.estimate_stamp_ns, n_transitions=self.estimate_n, fingerprint=self.fingerprint, config=self.config.to_dict()
                     )
                     saved.append(str(write_snapshot(self.state_dir, snap)))
             except OSError as exc:
