@@ -286,3 +286,47 @@ def format_table(results: dict[str, Any]) -> str:
     for method, v in results["summary"].items():
         lines.append(f"{method:<9} {v['n_runs']:>3} {f(v['dynamics_error']['observed']):>11} {f(v['dynamics_error']['unobserved']):>13} {f(v['prior_shift']['unobserved']):>17} {f(v['q_error']):>8} {f(v['policy_kl']):>9} {v['wall_time_s']:7.2f}")
     return "\n".join(lines)
+
+
+def side_by_side(results_by_map: dict[str, dict[str, Any]]) -> str:
+    """One markdown table: every algorithm (rows) on every map (column groups).
+
+    Cells are ``mean (n seeds)`` of the unobserved dynamics TV error, the unobserved
+    prior shift and the observed TV error.
+    """
+    maps = list(results_by_map)
+    methods: list[str] = []
+    for res in results_by_map.values():
+        methods += [m for m in res["summary"] if m not in methods]
+
+    def cell(v: Any) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    head = "| algorithm | " + " | ".join(f"{m}: n | {m}: unobs. TV | {m}: unobs. prior shift | {m}: obs. TV | {m}: Q err | {m}: s/fit" for m in maps) + " |"
+    rule = "|---|" + "---|" * (6 * len(maps))
+    rows = [head, rule]
+    for method in methods:
+        cells = []
+        for m in maps:
+            s = results_by_map[m]["summary"].get(method)
+            if s is None:
+                cells += ["-"] * 6
+                continue
+            cells += [str(s["n_runs"]), cell(s["dynamics_error"]["unobserved"]), cell(s["prior_shift"]["unobserved"]), cell(s["dynamics_error"]["observed"]), cell(s["q_error"]), f"{s['wall_time_s']:.1f}"]
+        rows.append(f"| {method} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def compact_results(results: dict[str, Any], *, n_curve: int = 40) -> dict[str, Any]:
+    """A smaller copy of results.json for committing: curves thinned to ``n_curve`` rows, arrays rounded."""
+
+    def shrink(x: Any) -> Any:
+        if isinstance(x, float):
+            return float(f"{x:.4g}")
+        if isinstance(x, list):
+            return [shrink(v) for v in x]
+        if isinstance(x, dict):
+            return {k: (thin_curves(v, n_curve) if k == "curves" else shrink(v)) for k, v in x.items()}
+        return x
+
+    return dict(shrink(results))

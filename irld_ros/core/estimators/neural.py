@@ -58,7 +58,16 @@ from .neural_data import (
     prior_state_weights,
     transition_log_likelihood_t,
 )
-from .neural_nets import DTYPE, TransitionNet, clone_state_dict, load_networks, resolve_device, save_networks, state_action_features
+from .neural_nets import (
+    DTYPE,
+    TransitionNet,
+    clone_state_dict,
+    load_networks,
+    resolve_device,
+    save_networks,
+    single_thread,
+    state_action_features,
+)
 from .objective import action_log_likelihood
 from .uncertainty import finite_difference_hessian, laplace_uncertainty
 
@@ -236,6 +245,10 @@ class NeuralEstimator:
         ``warm_start.extra["state_dict"]`` (with a matching ``extra["net_meta"]``)
         restores the transition network; its Q warm-starts the inner VI.
         """
+        with single_thread():
+            return self._fit(problem, data, warm_start)
+
+    def _fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None) -> Estimate:
         t0 = time.perf_counter()
         s = self.settings
         device = resolve_device(problem.config.device)

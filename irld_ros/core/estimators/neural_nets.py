@@ -22,6 +22,8 @@ with ``torch.load(..., weights_only=True)``), never as pickled objects.
 from __future__ import annotations
 
 import pickle
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +48,21 @@ def resolve_device(name: str) -> torch.device:
             raise ParameterError("device 'cuda' was requested but torch sees no CUDA device; use device 'cpu'")
         return torch.device("cuda")
     raise ParameterError(f"device must be cpu or cuda, got {name!r}")
+
+
+@contextmanager
+def single_thread() -> Iterator[None]:
+    """Run torch single-threaded inside the block (restored after).
+
+    The networks are tiny (a few hundred rows); intra-op threads only add overhead and,
+    on a loaded machine, oversubscribe the cores.
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def state_features(tile_map: TileMap) -> np.ndarray:

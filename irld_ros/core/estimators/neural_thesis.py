@@ -53,7 +53,7 @@ from ..planning import policy, soft_value
 from .base import Estimate, IRLDProblem, SufficientStats
 from .neural import tile_mean_probs
 from .neural_data import StateGroups, prior_log_prob_t, prior_state_weights, transition_log_likelihood_t
-from .neural_nets import DTYPE, QNet, TransitionNet, clone_state_dict, resolve_device, state_action_features
+from .neural_nets import DTYPE, QNet, TransitionNet, clone_state_dict, resolve_device, single_thread, state_action_features
 
 THESIS_ALGORITHMS = ("A.0", "A.1", "A.2", "B.0", "B.1", "B.LQ", "BR_theta")
 
@@ -374,6 +374,10 @@ class ThesisEstimator:
 
     def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
         """Run the algorithm from theta <- MLE (``warm_start`` restores both networks if given)."""
+        with single_thread():
+            return self._fit(problem, data, warm_start)
+
+    def _fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None) -> Estimate:
         t0 = time.perf_counter()
         run = ThesisIRLD(problem, data, self.settings, self.monitor)
         if warm_start is not None and "state_dict" in warm_start.extra and "q_state_dict" in warm_start.extra:
