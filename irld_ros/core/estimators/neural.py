@@ -276,9 +276,12 @@ class NeuralEstimator:
         stages: list[list[torch.nn.Parameter]] = [list(net.parameters())]
         if s.architecture == "tile_heads" and s.head_first and not warm:
             stages.insert(0, [net.theta_bar])
+        converged = True
         for i, params in enumerate(stages):
             steps = max_steps if i == 0 else min(max_steps, s.joint_steps)
-            iterations += self._lbfgs(objective, params, steps, curve)
+            n_iter = self._lbfgs(objective, params, steps, curve)
+            iterations += n_iter
+            converged = converged and n_iter < steps  # stopped by a tolerance, not the iteration limit
         with torch.no_grad():
             P = objective.state_probs().cpu().numpy()
         l_pi, _, vi, _ = bilevel_action_gradient(problem, P, objective.stats, Q0=objective.Q)
@@ -305,7 +308,7 @@ class NeuralEstimator:
             pi=vi.pi,
             log_likelihood=terms,
             iterations=iterations,
-            converged=iterations < max_steps * len(stages),
+            converged=converged,
             wall_time_s=time.perf_counter() - t0,
             message=f"bilevel L-BFGS, {objective.evaluations} evaluations" + (", warm-started" if warm else ""),
             extra={"state_dict": clone_state_dict(net), "net_meta": meta, "state_probs": P, "curve": curve, "evaluations": objective.evaluations},
