@@ -134,6 +134,13 @@ def test_parameter_client_sets_valid_and_rejects_invalid(world):
         wait_for(future.done, 10, "set_parameters")
         return future.result().results
 
+    future = params.describe_parameters(["gamma", "max_iter", "map_file"])
+    wait_for(future.done, 10, "describe_parameters")
+    gamma, max_iter, map_file = future.result().descriptors
+    assert "discount gamma" in gamma.description and gamma.floating_point_range[0].to_value == 1.0
+    assert max_iter.integer_range[0].from_value == 1
+    assert map_file.read_only and not gamma.read_only
+
     bad = set_(Parameter("gamma", value=1.5))[0]  # outside the descriptor's range (rclpy's check)
     assert not bad.successful and "gamma" in bad.reason and "1.5" in bad.reason
     bad = set_(Parameter("gamma", value=1.0))[0]  # in the range, but gamma < 1 is open (our callback)
