@@ -43,9 +43,12 @@ class EstimatorNode(Node):
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
+        ours = [p for p in params if p.name in P.CONFIG_NAMES or p.name in P.SETTING_NAMES]
+        if not ours:
+            return
         config, settings = P.read_settings(self)
         self.runtime.apply(config, settings)
-        self.get_logger().info("parameters " + ", ".join(f"{p.name}={p.value!r}" for p in params) + " take effect at the next update")
+        self.get_logger().info("parameters " + ", ".join(f"{p.name}={p.value!r}" for p in ours) + " take effect at the next update")
 
     def destroy_node(self) -> None:
         """Close the runtime (worker, log) before the node's entities go."""

@@ -99,6 +99,8 @@ def read_settings(node: Node) -> tuple[EstimatorConfig, NodeSettings]:
 def validate_parameters(params: list[Parameter]) -> str | None:
     """None if every parameter is acceptable, else the reason for the first that is not."""
     for p in params:
+        if p.name not in CONFIG_NAMES and p.name not in SETTING_NAMES:
+            continue  # rclpy's own parameters (use_sim_time, ...)
         if p.type_ == Parameter.Type.NOT_SET:
             return f"parameter {p.name} cannot be undeclared"
         try:
