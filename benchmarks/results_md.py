@@ -26,7 +26,7 @@ In the order the profile said they mattered:
    BiCGSTAB; for LSE / mellowmax this is exactly soft policy iteration (global,
    quadratic convergence).  Cold solves take ~10 Newton steps and ~70 Krylov iterations
    instead of ~260 backups; warm solves 1-3 steps.  Boltzmann (not a contraction) keeps
-   the damped iteration and only polishes with Newton below a residual of 1e-3, with a
+   the damped iteration and only polishes with Newton below a residual of 1e-2, with a
    fallback if a step does not help, so it reaches the same fixed point.
 3. **BLAS threads** -- OpenBLAS split 5 x 5 GEMMs, 50-dimensional L-BFGS updates and
    long dot products over both cores; on this shared machine the hand-offs made the

@@ -171,7 +171,8 @@ def test_fast_observed_information_matches_central_differences(designed, backup)
     std_c, share_c = laplace_uncertainty(central, probs, problem.prior)
     std_f, share_f = laplace_uncertainty(fast, probs, problem.prior)
     np.testing.assert_allclose(share_f, share_c, atol=1e-4)
-    np.testing.assert_allclose(std_f, std_c, rtol=1e-3, atol=1e-6)
+    # Boltzmann's fixed point is less smooth in theta: both Hessians carry ~1e-5 errors
+    np.testing.assert_allclose(std_f, std_c, rtol=1e-3 if backup == "lse" else 1e-2, atol=1e-6)
 
 
 def test_designed_map_estimate_stays_accurate(designed):

@@ -134,12 +134,13 @@ class ForwardSensitivities:
     Attributes:
         D: (S, P) direct term of eq. 2.13 for parameter j at the action it moves.
         dV: (S, P) ``dV*(i) / dtheta_j``.
-        solve_t: ``x -> (I - gamma P_w)^-T x`` by the same factorisation (preconditions
-            nearby adjoint solves).
+        solve, solve_t: ``x -> (I - gamma P_w)^-1 x`` and ``x -> (I - gamma P_w)^-T x`` by
+            the same factorisation (they precondition nearby Newton and adjoint solves).
     """
 
     D: np.ndarray
     dV: np.ndarray
+    solve: Callable[[np.ndarray], np.ndarray]
     solve_t: Callable[[np.ndarray], np.ndarray]
 
 
@@ -178,16 +179,22 @@ def forward_value_sensitivities(kernel: BellmanKernel, *, Q: np.ndarray, V: np.n
         dense = M.toarray()
         dV = np.linalg.solve(dense, rhs)
 
+        def solve(x: np.ndarray) -> np.ndarray:
+            return np.asarray(np.linalg.solve(dense, x))
+
         def solve_t(x: np.ndarray) -> np.ndarray:
             return np.asarray(np.linalg.solve(dense.T, x))
     else:
         lu = spla.splu(sp.csc_matrix(M), permc_spec="COLAMD")
         dV = lu.solve(rhs)
 
+        def solve(x: np.ndarray) -> np.ndarray:
+            return np.asarray(lu.solve(x))
+
         def solve_t(x: np.ndarray) -> np.ndarray:
             return np.asarray(lu.solve(x, trans="T"))
 
-    return ForwardSensitivities(D, dV, solve_t)
+    return ForwardSensitivities(D, dV, solve, solve_t)
 
 
 def forward_sensitivities(kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str) -> np.ndarray:

@@ -49,7 +49,7 @@ from .errors import ParameterError
 
 BACKUPS = ("boltzmann", "lse", "mellowmax")
 SOLVERS = ("auto", "newton", "fixed_point")
-NEWTON_SWITCH_BOLTZMANN = 1e-3
+NEWTON_SWITCH_BOLTZMANN = 1e-2
 """Damped-iteration residual below which the Boltzmann solver tries Newton steps."""
 NEWTON_FORCING = (1e-2, 1.0)
 """Inexact Newton: solve each step to ``min(a r, b r^2) (1 - gamma)`` for residual r."""
@@ -387,6 +387,7 @@ def solve_kernel(
     V0: np.ndarray | None = None,
     solver: str = "auto",
     R: np.ndarray | None = None,
+    precond: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> KernelSolution:
     """Soft Bellman fixed point of a kernel by Newton (soft policy iteration) or plain iteration.
 
@@ -394,7 +395,8 @@ def solve_kernel(
     of Q to the fixed point is below ``tol``; returns ``Q = Q_V`` (eq. 2.8) of the last
     V and ``V = soft(Q)``, ``pi = softmax(beta Q)``, which are mutually consistent.
     ``solver``: "newton", "fixed_point" or "auto" (Newton; for Boltzmann only near a
-    fixed point of the damped iteration).
+    fixed point of the damped iteration).  ``precond`` (~ the inverse of a nearby
+    ``I - gamma P_w``) preconditions the Newton systems.
     """
     gamma = kernel.gamma
     bound = gamma / (1.0 - gamma)
@@ -423,7 +425,7 @@ def solve_kernel(
         # Newton: (I - gamma P_w) dV = T(V) - V, solved to a fraction of the current residual
         A = kernel.system_matrix(kernel.weights(Q, TV, pi, beta, backup))
         atol = max(min(NEWTON_FORCING[0] * residual, NEWTON_FORCING[1] * residual * residual) * (1.0 - gamma), 1e-3 * tol * (1.0 - gamma) ** 2)
-        dV, its = solve_linear(A, diff, x0=diff, atol=atol * np.sqrt(S))
+        dV, its = solve_linear(A, diff, x0=None if precond is not None else diff, atol=atol * np.sqrt(S), precond=precond)
         newton_steps += 1
         krylov += its
         V_new = V + dV

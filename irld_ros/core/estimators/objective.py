@@ -67,6 +67,15 @@ class ObjectiveValue:
     adjoint: AdjointResult | None
 
 
+PROBE_VI_TOL = 1e-12
+"""Soft VI tolerance of the finite-difference Hessian's base point and probes (raised to
+1000 ulps of max |V| where that is larger, and capped at PROBE_MAX_BACKUPS backups, so a
+tolerance at the edge of float64 cannot stall)."""
+PROBE_MAX_BACKUPS = 60
+PROBE_ADJOINT_RTOL = 1e-13
+"""Adjoint relative residual of the finite-difference Hessian's base point and probes."""
+
+
 class EDObjective:
     """J(theta[, R]) for fixed data, warm-starting Q* and the adjoint between calls.
 
@@ -112,15 +121,20 @@ class EDObjective:
 
         Each probe ``theta + h e_j`` starts from the first-order prediction
         ``V* + h dV*/dtheta_j`` (forward mode, one shared sparse LU for all j), so its
-        soft Bellman solve is already converged (error O(h^2)), and its adjoint solve is
-        preconditioned by the same LU, converging in one or two iterations.  A probe
-        then costs about two backups and two triangular solves instead of two Newton
-        steps and a full Krylov solve.
+        soft Bellman solve starts within O(h^2) of its fixed point, and its Newton and
+        adjoint solves are preconditioned by the same LU, converging in one or two
+        iterations.  A probe then costs a few backups and triangular solves instead of
+        two Newton steps and a full Krylov solve.  The base point and the probes are
+        solved to ``PROBE_VI_TOL`` / ``PROBE_ADJOINT_RTOL``, far below the change
+        ``h * H`` that the differences resolve.
         """
         c = self.problem.config
         out = self(theta, R)
+        V_scale = float(np.max(np.abs(out.vi.V)))
+        tol = min(c.vi_tol, max(PROBE_VI_TOL, 1e3 * np.finfo(float).eps * V_scale * c.gamma / (1.0 - c.gamma)))
+        out = self(theta, R, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS)
         if not self.with_action:
-            return -logit_hessian(lambda t: self(t, R, update_warm_start=False).grad_theta, theta, step=step, g0=out.grad_theta)
+            return -logit_hessian(lambda t: self(t, R, update_warm_start=False, vi_tol=tol, vi_max_iter=PROBE_MAX_BACKUPS).grad_theta, theta, step=step, g0=out.grad_theta)
         kernel = self.kernel(outcome_probs(theta))
         assert self._V is not None
         V_star = self._V
@@ -133,7 +147,9 @@ class EDObjective:
             dx = t.reshape(-1) - x0
             j = int(np.argmax(np.abs(dx)))
             V0 = V_star + dx[j] * fwd.dV[:, j]
-            return self(t, R, update_warm_start=False, V0=V0, adjoint_precond=fwd.solve_t).grad_theta
+            return self(
+                t, R, update_warm_start=False, V0=V0, vi_precond=fwd.solve, adjoint_precond=fwd.solve_t, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS
+            ).grad_theta
 
         return -logit_hessian(grad, theta, step=step, g0=out.grad_theta)
 
@@ -145,14 +161,19 @@ class EDObjective:
         need_grad: bool = True,
         update_warm_start: bool = True,
         V0: np.ndarray | None = None,
+        vi_precond: Callable[[np.ndarray], np.ndarray] | None = None,
         adjoint_precond: Callable[[np.ndarray], np.ndarray] | None = None,
+        vi_tol: float | None = None,
+        adjoint_rtol: float = 1e-11,
+        vi_max_iter: int = 100_000,
     ) -> ObjectiveValue:
         """Evaluate J (eq. 2.10 + log prior) and, if asked, its exact gradient.
 
         ``update_warm_start=False`` evaluates without moving the warm start (used for
         finite-difference probes around the optimum); ``V0`` (layout order) overrides
-        the warm start of the soft Bellman solve and ``adjoint_precond`` preconditions
-        the adjoint solve (see :meth:`neg_hessian`).
+        the warm start of the soft Bellman solve, ``vi_precond`` / ``adjoint_precond``
+        precondition its Newton and adjoint solves, and ``vi_tol`` / ``adjoint_rtol``
+        tighten them (see :meth:`neg_hessian`).
         """
         pb, c = self.problem, self.problem.config
         self.evaluations += 1
@@ -162,7 +183,9 @@ class EDObjective:
         g_prior = pb.prior.grad_logits(probs)
         kernel = self.kernel(probs)
         R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
-        sol = solve_kernel(kernel, beta=c.beta, backup=c.backup, tol=c.vi_tol, max_iter=100_000, V0=self._V if V0 is None else V0, R=R_layout)
+        sol = solve_kernel(
+            kernel, beta=c.beta, backup=c.backup, tol=c.vi_tol if vi_tol is None else vi_tol, max_iter=vi_max_iter, V0=self._V if V0 is None else V0, R=R_layout, precond=vi_precond
+        )
         self.backups += sol.backups
         self.krylov_iterations += sol.krylov_iterations
         vi = SoftVIResult(
@@ -180,7 +203,7 @@ class EDObjective:
             terms["action"] = float(np.sum(self._N * np.log(np.maximum(sol.pi, 1e-300))))
             if need_grad:
                 g_Q = c.beta * (self._N - self._N_s * sol.pi)
-                adj = adjoint_in_layout(kernel, Q=sol.Q, V=sol.V, pi=sol.pi, g_Q=g_Q, beta=c.beta, backup=c.backup, nu0=self._nu, precond_t=adjoint_precond)
+                adj = adjoint_in_layout(kernel, Q=sol.Q, V=sol.V, pi=sol.pi, g_Q=g_Q, beta=c.beta, backup=c.backup, nu0=self._nu, precond_t=adjoint_precond, rtol=adjoint_rtol)
                 self.krylov_iterations += adj.iterations
                 if update_warm_start:
                     self._nu = adj.nu
