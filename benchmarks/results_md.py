@@ -6,6 +6,26 @@ from pathlib import Path
 from typing import Any
 
 NOTES = """\
+## Caveats of this run
+
+- The machine was shared (load average 6-8 on 2 cores) during every run: wall-clock
+  times are about 2x the CPU seconds and vary between runs.  The online update's median
+  was 89 ms wall (56 ms CPU) in the previous full run and 159 ms wall (65 ms CPU) in
+  this one: the target holds in CPU time, not reliably in wall-clock under this load.
+- The copy bandwidth was measured under the same load (8-9 GB/s); idle, earlier in the
+  session, a 512 MiB copy gave 24 GB/s.  With 24 GB/s the model-bytes bound at 64^2 is
+  50 us and the backup (measured under load) is 2.9x of it: still within 3x.
+
+## Before / after (same machine, loaded; wall-clock)
+
+| what | before | after |
+|---|---|---|
+| designed 7 x 7 ED fit, 50 demos (Laplace included) | 7-20 s, 483 L-BFGS iterations | 0.25-1.0 s, 124 iterations, same estimate (pit error 0.042 -> 0.041 TV) |
+| soft VI to 1e-10, 64^2, LSE | 0.20-0.30 s (263 einsum backups) | 0.014-0.027 s (11 backups, 10 Newton steps) |
+| soft VI to 1e-10, 128^2, LSE | 1.1-2.3 s | 0.10-0.21 s |
+| Laplace Hessian | 100 gradient evaluations | 41 probes at ~1/3 the cost each |
+| ED fit 64^2, 100 episodes | 9.0 s (after the solver rewrite, before preconditioning) | 1.9 s (0.9 s CPU) |
+
 ## What was changed, and what was tried (issue 6)
 
 Before this work (same machine, designed 7 x 7 map, 50 demos): one ED fit took 7-20 s
