@@ -209,3 +209,16 @@ def test_single_threaded_blas_is_reentrant_and_restores():
         assert [get() for _, get in libs] == inside
         assert all(n == 1 for n in inside)
     assert [get() for _, get in libs] == blas._saved[: len(libs)]
+
+
+def test_warm_start_from_another_method_ignores_its_hessian(designed):
+    # an MLE estimate's Laplace Hessian knows nothing of the action likelihood: ED must not whiten with it
+    from irld_ros.core.estimators.mle import MLEEstimator
+
+    tile_map, _, data = designed
+    problem = IRLDProblem.create(tile_map, EstimatorConfig())
+    mle = MLEEstimator().fit(problem, data)
+    assert "neg_hessian" in mle.extra
+    warm = EDEstimator().fit(problem, data, warm_start=mle)
+    cold = EDEstimator().fit(problem, data)
+    assert np.max(tv_distance(warm.probs, cold.probs)) < 5e-3

@@ -48,7 +48,7 @@ class EDEstimator:
             return out.value, out.grad_theta.reshape(-1)
 
         scale: np.ndarray | None = None
-        H_prev = None if warm_start is None else warm_start.extra.get("neg_hessian")
+        H_prev = warm_start.extra.get("neg_hessian") if warm_start is not None and warm_start.method == self.name else None
         if H_prev is not None and np.shape(H_prev) == (theta0.size, theta0.size):
             scale = hessian_preconditioner(np.asarray(H_prev))  # the last fit's curvature: a few steps
         if scale is None:
