@@ -1,4 +1,4 @@
-"""rosbag2-compatible MCAP bags: write, read, and the ``irld_ros`` metadata record.
+"""rosbag2-compatible MCAP bags: :class:`BagWriter` and :class:`BagReader`.
 
 Written bags follow rosbag2's MCAP storage (``rosbag2_storage_mcap``) so that ``ros2
 bag info/play`` and independent readers (``rosbags``, Foxglove) open them:
@@ -8,7 +8,7 @@ bag info/play`` and independent readers (``rosbags``, Foxglove) open them:
   type's ``.msg`` text, then for each dependency (depth first, sorted, each once) a
   line of 80 ``=``, a line ``MSG: pkg/Type`` and that type's ``.msg`` text -- the
   layout rosbag2's local message definition source produces from the installed
-  ``share/<pkg>/msg/*.msg`` files;
+  ``share/<pkg>/msg/*.msg`` files (:mod:`irld_ros.bag_schema`, re-exported here);
 - channel metadata ``offered_qos_profiles`` (rosbag2's QoS YAML, enums as integers)
   and ``topic_type_hash`` (the RIHS01 hash from ``share/<pkg>/msg/<Type>.json``);
 - a ``rosbag2`` metadata record with ``ROS_DISTRO``, and a summary with statistics,
@@ -21,222 +21,38 @@ Messages are serialized from plain dicts by ``mcap_ros2``'s schema-driven CDR en
 ``.mcap`` file.  Timestamps are integer nanoseconds throughout.
 
 Every failure is a :class:`~irld_ros.core.errors.BagError` naming the bag; a writer
-writes to a hidden ``.part`` file and renames it only when the bag is complete.
+writes to a hidden ``.part`` file and renames it only when the bag is complete.  What
+``irld_ros`` keeps in a bag (topics, ground-truth record) is in :mod:`irld_ros.bag_data`.
 """
 
 from __future__ import annotations
 
-import json
 import os
-import re
 import shutil
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from .bag_schema import (  # noqa: F401 - re-exported: the public API of bag I/O
+    DURABILITY,
+    HISTORY,
+    INFINITE,
+    RELIABILITY,
+    SEPARATOR,
+    Qos,
+    canonical_type,
+    message_definition,
+    parse_qos,
+    playback_qos,
+    type_hash,
+)
 from .core.errors import BagError
 
 ROS_DISTRO = "jazzy"
 MAGIC = b"\x89MCAP0\r\n"
-SEPARATOR = "=" * 80
-PRIMITIVE_TYPES = frozenset(
-    {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"}
-)
-_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
-"""A field's type at the start of a .msg line ("pkg/Type" in "pkg/Type[] name")."""
-
-# ------------------------------------------------------------------ type names
-
-
-def canonical_type(type_name: str) -> str:
-    """``pkg/msg/Type`` for ``pkg/Type`` or ``pkg/msg/Type``; BagError otherwise."""
-    parts = type_name.split("/")
-    if len(parts) == 2 and all(parts):
-        return f"{parts[0]}/msg/{parts[1]}"
-    if len(parts) == 3 and all(parts):
-        return type_name
-    raise BagError(f"message type {type_name!r} is not of the form pkg/msg/Type")
-
-
-def _share_dirs(package: str) -> list[Path]:
-    """Candidate ``share/<package>`` directories (ament index first, then prefixes)."""
-    dirs: list[Path] = []
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        try:
-            dirs.append(Path(get_package_share_directory(package)))
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p] + [sys.prefix]
-    dirs.extend(Path(p) / "share" / package for p in prefixes)
-    return dirs
-
-
-@cache
-def _interface_file(type_name: str, suffix: str) -> Path | None:
-    pkg, ns, name = canonical_type(type_name).split("/")
-    for share in _share_dirs(pkg):
-        path = share / ns / f"{name}{suffix}"
-        if path.is_file():
-            return path
-    return None
-
-
-@cache
-def _msg_text(type_name: str) -> str:
-    path = _interface_file(type_name, ".msg")
-    if path is None:
-        raise BagError(f"unknown message type {type_name!r}: no {canonical_type(type_name).split('/')[-1]}.msg is installed under share/")
-    return path.read_text()
-
-
-def _dependencies(text: str, package: str) -> list[str]:
-    """Non-primitive field types of a .msg text, as written (``pkg/Type``), sorted, unique."""
-    deps = set()
-    for match in _FIELD_TYPE.finditer(text):
-        t = match.group(1)
-        if t in PRIMITIVE_TYPES:
-            continue
-        deps.add(t if "/" in t else f"{package}/{t}")
-    return sorted(deps)
-
-
-@cache
-def message_definition(type_name: str) -> str:
-    """The complete ``ros2msg`` definition of a type in rosbag2's layout.
-
-    The type's own .msg text first; then, depth first over sorted dependencies and each
-    dependency once, ``"\\n" + 80 '=' + "\\nMSG: pkg/Type\\n"`` and its .msg text.
-    """
-    seen: set[str] = set()
-
-    def expand(name: str) -> str:
-        text = _msg_text(name)
-        out = text
-        for dep in _dependencies(text, canonical_type(name).split("/")[0]):
-            if dep not in seen:
-                seen.add(dep)
-                out += f"\n{SEPARATOR}\nMSG: {dep}\n" + expand(dep)
-        return out
-
-    return expand(canonical_type(type_name))
-
-
-@cache
-def type_hash(type_name: str) -> str:
-    """The RIHS01 type-description hash of an installed type ('' if unknown, as rosbag2 writes)."""
-    path = _interface_file(type_name, ".json")
-    if path is None:
-        return ""
-    try:
-        hashes = json.loads(path.read_text())["type_hashes"]
-    except (OSError, ValueError, KeyError):
-        return ""
-    want = canonical_type(type_name)
-    for entry in hashes:
-        if entry.get("type_name") == want:
-            return str(entry.get("hash_string", ""))
-    return ""
-
-
-# ------------------------------------------------------------------------- QoS
-
-HISTORY = {"system_default": 0, "keep_last": 1, "keep_all": 2, "unknown": 3}
-RELIABILITY = {"system_default": 0, "reliable": 1, "best_effort": 2, "unknown": 3, "best_available": 4}
-DURABILITY = {"system_default": 0, "transient_local": 1, "volatile": 2, "unknown": 3, "best_available": 4}
-INFINITE = (9223372036, 854775807)
-"""RMW_DURATION_INFINITE as (sec, nsec), as Jazzy publishers offer it."""
-
-
-@dataclass(frozen=True)
-class Qos:
-    """The QoS of a topic as rosbag2 records it (only the policies playback uses).
-
-    Attributes:
-        reliability: reliable | best_effort | system_default | ...
-        durability: volatile | transient_local | system_default | ...
-        history: keep_last | keep_all | system_default
-        depth: queue depth of keep_last (0 = the implementation's default).
-    """
-
-    reliability: str = "reliable"
-    durability: str = "volatile"
-    history: str = "keep_last"
-    depth: int = 10
-
-    def to_yaml(self) -> str:
-        """rosbag2's ``offered_qos_profiles`` text for one offer (enums as integers)."""
-        inf = f"\n    sec: {INFINITE[0]}\n    nsec: {INFINITE[1]}"
-        return (
-            f"- history: {HISTORY[self.history]}\n  depth: {self.depth}\n  reliability: {RELIABILITY[self.reliability]}\n"
-            f"  durability: {DURABILITY[self.durability]}\n  deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n"
-            f"  liveliness_lease_duration:{inf}\n  avoid_ros_namespace_conventions: false"
-        )
-
-
-def _policy(value: Any, table: dict[str, int], what: str) -> str:
-    if isinstance(value, bool):
-        raise BagError(f"QoS {what} {value!r} is neither an integer nor a policy name")
-    if isinstance(value, int):
-        for name, code in table.items():
-            if code == value:
-                return name
-        return "unknown"
-    if isinstance(value, str) and value.lower() in table:
-        return value.lower()
-    raise BagError(f"QoS {what} {value!r} is not one of {sorted(table)}")
-
-
-def parse_qos(text: str) -> list[Qos]:
-    """Offered QoS profiles from rosbag2's YAML (integer enums or, in newer bags, names)."""
-    if not text:
-        return []
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise BagError(f"offered_qos_profiles is not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(data, list):
-        raise BagError(f"offered_qos_profiles must be a YAML list of profiles, got {type(data).__name__}")
-    out = []
-    for entry in data:
-        if not isinstance(entry, dict):
-            raise BagError(f"offered_qos_profiles entry {entry!r} is not a mapping")
-        out.append(
-            Qos(
-                reliability=_policy(entry.get("reliability", 0), RELIABILITY, "reliability"),
-                durability=_policy(entry.get("durability", 0), DURABILITY, "durability"),
-                history=_policy(entry.get("history", 0), HISTORY, "history"),
-                depth=int(entry.get("depth", 0) or 0),
-            )
-        )
-    return out
-
-
-def playback_qos(text: str) -> Qos:
-    """The QoS to offer when replaying a topic (rosbag2's rule, simplified).
-
-    Reliability and durability of the recorded offers when they all agree, else the
-    rosbag2 default (reliable, volatile); history keep_last with the recorded depth (at
-    least 1, 10 when unknown).
-    """
-    offers = parse_qos(text)
-    if not offers:
-        return Qos()
-    first = offers[0]
-    same = all(o.reliability == first.reliability and o.durability == first.durability for o in offers)
-    rel = first.reliability if same and first.reliability in ("reliable", "best_effort") else "reliable"
-    dur = first.durability if same and first.durability in ("volatile", "transient_local") else "volatile"
-    depth = max(o.depth for o in offers) or (1 if dur == "transient_local" else 10)
-    return Qos(reliability=rel, durability=dur, history="keep_last", depth=depth)
-
 
 # ---------------------------------------------------------------------- writing
 

@@ -363,7 +363,7 @@ def test_cli_simulate_then_estimate_writes_json_and_figures(tmp_path, capsys):
 
 
 def test_bag_modules_do_not_import_rclpy():
-    code = "import sys, irld_ros.bags, irld_ros.bag_data, irld_ros.simulation, irld_ros.offline, irld_ros.core.pairing; assert 'rclpy' not in sys.modules"
+    code = "import sys, irld_ros.bags, irld_ros.bag_schema, irld_ros.bag_data, irld_ros.simulation, irld_ros.offline, irld_ros.core.pairing; assert 'rclpy' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
