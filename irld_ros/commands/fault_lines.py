@@ -11,13 +11,12 @@ import argparse
 import json
 from pathlib import Path
 
+from ..core.estimators.neural_names import FAULT_LINE_ALGORITHMS as ALGORITHMS
 from .experiment import add_model_flags
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``fault-lines`` subcommand."""
-    from ..experiments.neural import ALGORITHMS
-
     p = sub.add_parser("fault-lines", help="thesis Chapter 4: neural IRLD algorithms, their fault lines, the bilevel method", description=__doc__)
     add_model_flags(p)
     p.add_argument("--algorithms", default=",".join(ALGORITHMS), help=f"comma-separated, of {', '.join(ALGORITHMS)} (default: all)")

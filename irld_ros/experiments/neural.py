@@ -30,13 +30,14 @@ from ..core.dynamics import true_dynamics
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.neural import NeuralEstimator
+from ..core.estimators.neural_names import FAULT_LINE_ALGORITHMS
 from ..core.estimators.neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
 from ..core.gridworld import STAY
 from ..core.metrics import dynamics_error, prior_shift, tv_distance
 from ..core.scenarios import resolve_map
 from .tabular import score, summarize
 
-ALGORITHMS = ("mle", "ed") + THESIS_ALGORITHMS[:-1] + ("bilevel",)
+ALGORITHMS = FAULT_LINE_ALGORITHMS
 """Names accepted by ``--algorithms`` (BR_theta alone is a figure experiment)."""
 
 

@@ -53,9 +53,8 @@ from ..planning import policy, soft_value
 from .base import Estimate, IRLDProblem, SufficientStats
 from .neural import tile_mean_probs
 from .neural_data import StateGroups, prior_log_prob_t, prior_state_weights, transition_log_likelihood_t
+from .neural_names import THESIS_ALGORITHMS
 from .neural_nets import DTYPE, QNet, TransitionNet, clone_state_dict, resolve_device, single_thread, state_action_features
-
-THESIS_ALGORITHMS = ("A.0", "A.1", "A.2", "B.0", "B.1", "B.LQ", "BR_theta")
 
 
 @dataclass(frozen=True)
