@@ -67,15 +67,22 @@ def spin_node(make_node, args: list[str] | None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except IRLDError as exc:
-        print(f"estimator: error: {exc}", file=sys.stderr)
-        return 2
-    except ParameterException as exc:
-        print(f"estimator: error: {exc}", file=sys.stderr)
-        return 2
+    except (IRLDError, ParameterException) as exc:
+        if rclpy.ok():
+            print(f"estimator: error: {exc}", file=sys.stderr)
+            return 2
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT / SIGTERM arrived while the node was being built or a callback ran:
+        # the context is gone, which is a clean shutdown, not an error
     finally:
         if node is not None:
-            node.destroy_node()
+            try:
+                node.destroy_node()
+            except Exception:
+                if rclpy.ok():
+                    raise
         rclpy.try_shutdown()
     return 0
 

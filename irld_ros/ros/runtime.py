@@ -517,6 +517,15 @@ class EstimatorRuntime:
         """Publish the current estimate (NaN parameters / unknown map if there is none)."""
         if self.tile_map is None or self.geometry is None or self._closed:
             return
+        try:
+            self._publish_estimate_now()
+        except Exception:
+            if self.node.context.ok():
+                raise
+            # SIGINT / SIGTERM shut the context down under us: nothing to publish to
+
+    def _publish_estimate_now(self) -> None:
+        assert self.tile_map is not None and self.geometry is not None
         tm, est = self.tile_map, self.estimate
         stamp = convert.ns_to_stamp(self.estimate_stamp_ns) if est is not None else self.node.get_clock().now().to_msg()
         if est is not None:
@@ -586,7 +595,11 @@ class EstimatorRuntime:
     def _publish_diagnostics(self) -> None:
         msg = DiagnosticArray(status=[self.diagnostics()])
         msg.header.stamp = self.node.get_clock().now().to_msg()
-        self.pub_diag.publish(msg)
+        try:
+            self.pub_diag.publish(msg)
+        except Exception:
+            if self.node.context.ok():
+                raise
 
     # ------------------------------------------------------------ services
 
