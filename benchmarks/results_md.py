@@ -6,15 +6,16 @@ from pathlib import Path
 from typing import Any
 
 NOTES = """\
-## Caveats of this run
+## Caveats
 
-- The machine was shared (load average 6-8 on 2 cores) during every run: wall-clock
-  times are about 2x the CPU seconds and vary between runs.  The online update's median
-  was 89 ms wall (56 ms CPU) in the previous full run and 159 ms wall (65 ms CPU) in
-  this one: the target holds in CPU time, not reliably in wall-clock under this load.
-- The copy bandwidth was measured under the same load (8-9 GB/s); idle, earlier in the
-  session, a 512 MiB copy gave 24 GB/s.  With 24 GB/s the model-bytes bound at 64^2 is
-  50 us and the backup (measured under load) is 2.9x of it: still within 3x.
+- The machine is shared with other sessions.  This run started at a load average of
+  about 3 and wall-clock matched CPU time; two earlier full runs the same evening ran at
+  load 6-8, where wall-clock was about 2x CPU time: 64^2 fit 1.9-3.4 s wall (0.9-1.6 s
+  CPU), 128^2 5.8-5.9 s, 256^2 18-21 s, online update median 89-159 ms wall (56-65 ms
+  CPU).  So under heavy load the 64^2 and online targets hold in CPU time, not always in
+  wall-clock.
+- The copy bandwidth is measured in the same run (under load it read 8-9 GB/s, which
+  makes the bound looser); idle it is 21-24 GB/s, as here.
 
 ## Before / after (same machine, loaded; wall-clock)
 
