@@ -28,6 +28,20 @@ def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = 50) -> N
     p.add_argument("--length", type=int, default=15, help="steps per demonstration (default: 15)")
 
 
+MODEL_FLAGS = ("map", "slip", "beta", "gamma", "backup", "demos", "length")
+"""Destinations of :func:`add_model_flags`, shared by the settings of every harness."""
+
+
+def model_settings(args: argparse.Namespace) -> dict[str, object]:
+    """The values of :func:`add_model_flags` as keyword arguments for a settings class."""
+    return {name: getattr(args, name) for name in MODEL_FLAGS}
+
+
+def split_list(text: str) -> tuple[str, ...]:
+    """``"a, b,,c"`` -> ``("a", "b", "c")``: a comma-separated flag value."""
+    return tuple(item.strip() for item in text.split(",") if item.strip())
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``experiment`` subcommand."""
     p = sub.add_parser(
@@ -52,16 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from ..experiments.tabular import ExperimentSettings, format_table, run_experiment
 
     settings = ExperimentSettings(
-        map=args.map,
-        slip=args.slip,
-        beta=args.beta,
-        gamma=args.gamma,
-        backup=args.backup,
-        demos=args.demos,
-        length=args.length,
-        seeds=args.seeds,
-        methods=tuple(m.strip() for m in args.methods.split(",") if m.strip()),
-        prior_strength=args.prior_strength,
+        **model_settings(args), seeds=args.seeds, methods=split_list(args.methods), prior_strength=args.prior_strength
     )
     results = run_experiment(settings, args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))

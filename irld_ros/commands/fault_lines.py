@@ -12,19 +12,23 @@ import json
 from pathlib import Path
 
 from ..core.estimators.neural_names import FAULT_LINE_ALGORITHMS as ALGORITHMS
-from .experiment import add_model_flags
+from .experiment import add_model_flags, model_settings, split_list
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``fault-lines`` subcommand."""
-    p = sub.add_parser("fault-lines", help="thesis Chapter 4: neural IRLD algorithms, their fault lines, the bilevel method", description=__doc__)
+    p = sub.add_parser(
+        "fault-lines", help="thesis Chapter 4: neural IRLD algorithms, their fault lines, the bilevel method", description=__doc__
+    )
     add_model_flags(p)
     p.add_argument("--algorithms", default=",".join(ALGORITHMS), help=f"comma-separated, of {', '.join(ALGORITHMS)} (default: all)")
     p.add_argument("--seeds", type=int, default=10, help="seeds of mle, ed and bilevel (default: 10)")
     p.add_argument("--thesis-seeds", type=int, default=3, help="seeds of the slow thesis algorithms A.0 ... B.LQ (default: 3)")
     p.add_argument("--rhos", default="0.01,0.1,1,10,100", help="rho values of the A.0 sweep (Fig. 4.1/4.2) (default: 0.01,0.1,1,10,100)")
     p.add_argument("--no-fault-figures", action="store_true", help="skip the figure experiments (rho sweep, BR_theta alone)")
-    p.add_argument("--scale", type=float, default=1.0, help="multiply the thesis algorithms' step counts (default: 1; 0.05 for a smoke test)")
+    p.add_argument(
+        "--scale", type=float, default=1.0, help="multiply the thesis algorithms' step counts (default: 1; 0.05 for a smoke test)"
+    )
     p.add_argument("--out", type=Path, default=Path("out/fault_lines"), help="output directory (default: out/fault_lines)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -36,18 +40,12 @@ def run(args: argparse.Namespace) -> int:
     from ..experiments.neural import FaultLineSettings, format_table, run_fault_lines
 
     settings = FaultLineSettings(
-        map=args.map,
-        slip=args.slip,
-        beta=args.beta,
-        gamma=args.gamma,
-        backup=args.backup,
-        demos=args.demos,
-        length=args.length,
-        algorithms=tuple(a.strip() for a in args.algorithms.split(",") if a.strip()),
+        **model_settings(args),
+        algorithms=split_list(args.algorithms),
         seeds=args.seeds,
         thesis_seeds=args.thesis_seeds,
         fault_lines=not args.no_fault_figures,
-        rhos=tuple(float(r) for r in args.rhos.split(",") if r.strip()),
+        rhos=tuple(float(r) for r in split_list(args.rhos)),
         scale=args.scale,
     )
     results = run_fault_lines(settings, args.out, progress=not args.quiet, figures=not args.no_figures)

@@ -10,20 +10,34 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .experiment import add_model_flags
+from .experiment import add_model_flags, model_settings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand."""
     p = sub.add_parser("simulate", help="simulate a person pursuing the goal and write the observations to a bag", description=__doc__)
     add_model_flags(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the map (random) and the demonstrations, as in `irld-ros experiment` (default: 0)")
-    p.add_argument("--out", type=Path, required=True, help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml, as `ros2 bag record -o NAME`)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the map (random) and the demonstrations, as in `irld-ros experiment` (default: 0)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml, as `ros2 bag record -o NAME`)",
+    )
     p.add_argument("--sample-rate", type=float, default=2.0, help="poses and actions per second (Hz; default: 2)")
-    p.add_argument("--pose-noise", type=float, default=0.0, help="standard deviation of Gaussian noise on each pose coordinate (m; default: 0)")
+    p.add_argument(
+        "--pose-noise", type=float, default=0.0, help="standard deviation of Gaussian noise on each pose coordinate (m; default: 0)"
+    )
     p.add_argument("--drop-rate", type=float, default=0.0, help="probability that a pose or action message is lost (default: 0)")
     p.add_argument("--episode-gap", type=float, default=2.0, help="silence between episodes (s; default: 2)")
-    p.add_argument("--resolution", type=float, default=1.0, help="cell edge length (m; default: 1); the grid's bottom-left corner is at the map-frame origin")
+    p.add_argument(
+        "--resolution",
+        type=float,
+        default=1.0,
+        help="cell edge length (m; default: 1); the grid's bottom-left corner is at the map-frame origin",
+    )
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="MCAP chunk compression (default: zstd)")
     p.set_defaults(func=run)
 
@@ -33,14 +47,8 @@ def run(args: argparse.Namespace) -> int:
     from ..simulation import SimulationSettings, simulate_to_bag
 
     settings = SimulationSettings(
-        map=args.map,
+        **model_settings(args),
         seed=args.seed,
-        slip=args.slip,
-        beta=args.beta,
-        gamma=args.gamma,
-        backup=args.backup,
-        demos=args.demos,
-        length=args.length,
         sample_rate=args.sample_rate,
         pose_noise=args.pose_noise,
         drop_rate=args.drop_rate,
