@@ -16,7 +16,7 @@ from .errors import ParameterError
 METHODS = ("mle", "ed", "serd", "neural")
 
 
-def _f(
+def setting(
     default: Any,
     help: str,
     *,
@@ -25,36 +25,91 @@ def _f(
     choices: tuple[str, ...] | None = None,
     open_lo: bool = False,
     open_hi: bool = False,
+    read_only: bool = False,
+    unit: str = "",
 ) -> Any:
-    return field(default=default, metadata={"help": help, "lo": lo, "hi": hi, "choices": choices, "open_lo": open_lo, "open_hi": open_hi})
+    """A dataclass field whose metadata (help, range, choices, read_only, unit) drives CLI flags,
+    ParameterDescriptors and :func:`check_value`."""
+    metadata = {
+        "help": help,
+        "lo": lo,
+        "hi": hi,
+        "choices": choices,
+        "open_lo": open_lo,
+        "open_hi": open_hi,
+        "read_only": read_only,
+        "unit": unit,
+    }
+    return field(default=default, metadata=metadata)
+
+
+def settings_info(cls: type, name: str, what: str) -> dict[str, Any]:
+    """Metadata plus ``default`` and ``type`` of field ``name`` of a settings dataclass."""
+    for f in fields(cls):
+        if f.name == name:
+            return dict(f.metadata) | {"default": f.default, "type": f.type}
+    raise ParameterError(f"unknown {what} {name!r}")
+
+
+def check_value(name: str, value: Any, info: dict[str, Any]) -> None:
+    """Validate one settings value against its field metadata; raise ParameterError with the reason."""
+    default = info["default"]
+    if info.get("choices") is not None:
+        if value not in info["choices"]:
+            raise ParameterError(f"{name} must be one of {', '.join(info['choices'])}, got {value!r}")
+        return
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name} must be true or false, got {value!r}")
+        return
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ParameterError(f"{name} must be a string, got {value!r}")
+        return
+    is_int = isinstance(default, int)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (is_int and not isinstance(value, int)):
+        raise ParameterError(f"{name} must be {'an integer' if is_int else 'a number'}, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"{name} must be finite, got {value!r}")
+    lo, hi = info.get("lo"), info.get("hi")
+    if lo is not None and (value < lo or (info.get("open_lo") and value == lo)):
+        raise ParameterError(f"{name} must be {'>' if info.get('open_lo') else '>='} {lo:g}, got {value!r}")
+    if hi is not None and (value > hi or (info.get("open_hi") and value == hi)):
+        raise ParameterError(f"{name} must be {'<' if info.get('open_hi') else '<='} {hi:g}, got {value!r}")
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
     """How dynamics are estimated from demonstrations (thesis Chapter 2 and 3)."""
 
-    method: str = _f(
+    method: str = setting(
         "ed", "estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)", choices=METHODS
     )
-    beta: float = _f(5.0, "rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0", lo=0.0, open_lo=True)
-    gamma: float = _f(0.9, "discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)", lo=0.0, hi=1.0, open_lo=True, open_hi=True)
-    backup: str = _f(
+    beta: float = setting(5.0, "rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0", lo=0.0, open_lo=True)
+    gamma: float = setting(
+        0.9, "discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)", lo=0.0, hi=1.0, open_lo=True, open_hi=True
+    )
+    backup: str = setting(
         "lse",
         "soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)",
         choices=("boltzmann", "lse", "mellowmax"),
     )
-    prior_strength: float = _f(1.0, "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0", lo=0.0)
-    prior_kind: str = _f("nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=("nominal", "uniform"))
-    prior_slip: float = _f(0.2, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
-    vi_tol: float = _f(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
-    max_iter: int = _f(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
-    uncertainty: str = _f("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=("laplace", "none"))
-    identifiable_share: float = _f(
+    prior_strength: float = setting(1.0, "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0", lo=0.0)
+    prior_kind: str = setting(
+        "nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=("nominal", "uniform")
+    )
+    prior_slip: float = setting(0.2, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
+    vi_tol: float = setting(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
+    max_iter: int = setting(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
+    uncertainty: str = setting("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=("laplace", "none"))
+    identifiable_share: float = setting(
         0.5, "a tile type is identifiable when the data give at least this share of its posterior information", lo=0.0, hi=1.0
     )
-    reward_prior_std: float = _f(5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True)
-    seed: int = _f(0, "random seed (neural networks)", lo=0)
-    device: str = _f("cpu", "torch device of the neural method: cpu or cuda", choices=("cpu", "cuda"))
+    reward_prior_std: float = setting(
+        5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True
+    )
+    seed: int = setting(0, "random seed (neural networks)", lo=0)
+    device: str = setting("cpu", "torch device of the neural method: cpu or cuda", choices=("cpu", "cuda"))
 
     def validate(self) -> EstimatorConfig:
         """Check every field against its range; raise ParameterError naming the first bad one."""
@@ -75,28 +130,10 @@ class EstimatorConfig:
 
 
 def field_info(name: str) -> dict[str, Any]:
-    """help / lo / hi / choices of one EstimatorConfig field."""
-    for f in fields(EstimatorConfig):
-        if f.name == name:
-            return dict(f.metadata) | {"default": f.default, "type": f.type}
-    raise ParameterError(f"unknown estimator setting {name!r}")
+    """help / lo / hi / choices / default / type of one EstimatorConfig field."""
+    return settings_info(EstimatorConfig, name, "estimator setting")
 
 
 def check_field(name: str, value: Any) -> None:
     """Validate one EstimatorConfig value; raise ParameterError with the reason."""
-    info = field_info(name)
-    default = info["default"]
-    if info["choices"] is not None:
-        if value not in info["choices"]:
-            raise ParameterError(f"{name} must be one of {', '.join(info['choices'])}, got {value!r}")
-        return
-    is_int = isinstance(default, int) and not isinstance(default, bool)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (is_int and not isinstance(value, int)):
-        raise ParameterError(f"{name} must be {'an integer' if is_int else 'a number'}, got {value!r}")
-    if not math.isfinite(value):
-        raise ParameterError(f"{name} must be finite, got {value!r}")
-    lo, hi = info["lo"], info["hi"]
-    if lo is not None and (value < lo or (info["open_lo"] and value == lo)):
-        raise ParameterError(f"{name} must be {'>' if info['open_lo'] else '>='} {lo:g}, got {value!r}")
-    if hi is not None and (value > hi or (info["open_hi"] and value == hi)):
-        raise ParameterError(f"{name} must be {'<' if info['open_hi'] else '<='} {hi:g}, got {value!r}")
+    check_value(name, value, field_info(name))

@@ -11,51 +11,74 @@ This module does not import rclpy.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
+from ..core.config import check_value, setting, settings_info
 from ..core.errors import ParameterError
-
-
-def _f(
-    default: Any,
-    help: str,
-    *,
-    lo: float | None = None,
-    hi: float | None = None,
-    choices: tuple[str, ...] | None = None,
-    read_only: bool = False,
-    unit: str = "",
-) -> Any:
-    return field(default=default, metadata={"help": help, "lo": lo, "hi": hi, "choices": choices, "read_only": read_only, "unit": unit})
 
 
 @dataclass(frozen=True)
 class NodeSettings:
     """How the node buffers, pairs, triggers updates and persists (not the numerics)."""
 
-    map_file: str = _f("", "map YAML file (the core's format) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics", read_only=True)
-    state_dir: str = _f("", "directory of the crash-safe transition log and estimate snapshot; empty: $ROS_HOME/irld_ros/<node name> (ROS_HOME defaults to ~/.ros)", read_only=True)
-    frame_id: str = _f("map", "frame of poses, actions and outputs when the map comes from map_file", read_only=True)
-    resolution: float = _f(1.0, "cell edge length when the map comes from map_file", lo=1e-6, read_only=True, unit="m")
-    origin_x: float = _f(0.0, "map-frame x of the grid's bottom-left corner when the map comes from map_file", lo=-1e9, hi=1e9, read_only=True, unit="m")
-    origin_y: float = _f(0.0, "map-frame y of the grid's bottom-left corner when the map comes from map_file", lo=-1e9, hi=1e9, read_only=True, unit="m")
-    occupancy_tiles: str = _f("0:land,100:pit", "OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected", read_only=True)
-    goal_reward: float = _f(10.0, "reward per step in the goal cell of a map from the 'map' + 'goal' topics", lo=1e-9, hi=1e9)
-    grid_wrap: bool = _f(False, "a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not)", read_only=True)
-    update_period: float = _f(0.0, "seconds between periodic updates when new transitions arrived; 0 = no periodic updates", lo=0.0, hi=86400.0, unit="s")
-    update_every: int = _f(0, "update after this many new transitions; 0 = off", lo=0, hi=10_000_000)
-    update_on_episode_end: bool = _f(True, "update when an episode ends ('end' on human/episode, or a time gap)")
-    max_transitions: int = _f(100_000, "bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)", lo=1, hi=100_000_000)
-    max_pending: int = _f(1000, "bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest are dropped (and counted)", lo=1, hi=1_000_000)
-    forgetting_factor: float = _f(1.0, "weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget", lo=0.5, hi=1.0)
-    pairing_tolerance: float = _f(0.005, "largest header-stamp difference of a pose and the action paired with it", lo=0.0, hi=10.0, unit="s")
-    episode_gap: float = _f(2.0, "a gap between paired samples longer than this ends the episode", lo=1e-3, hi=1e6, unit="s")
-    max_future: float = _f(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
-    stay_speed: float = _f(0.05, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
-    diagnostics_period: float = _f(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")
-    log_sync_period: float = _f(0.05, "seconds between fsyncs of the transition log (records are written at once, so SIGKILL loses none; this bounds loss on power failure)", lo=0.0, hi=60.0, read_only=True, unit="s")
+    map_file: str = setting(
+        "",
+        "map YAML file (the core's format) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics",
+        read_only=True,
+    )
+    state_dir: str = setting(
+        "",
+        "directory of the crash-safe transition log and estimate snapshot; empty: $ROS_HOME/irld_ros/<node name> (ROS_HOME defaults to ~/.ros)",
+        read_only=True,
+    )
+    frame_id: str = setting("map", "frame of poses, actions and outputs when the map comes from map_file", read_only=True)
+    resolution: float = setting(1.0, "cell edge length when the map comes from map_file", lo=1e-6, read_only=True, unit="m")
+    origin_x: float = setting(
+        0.0, "map-frame x of the grid's bottom-left corner when the map comes from map_file", lo=-1e9, hi=1e9, read_only=True, unit="m"
+    )
+    origin_y: float = setting(
+        0.0, "map-frame y of the grid's bottom-left corner when the map comes from map_file", lo=-1e9, hi=1e9, read_only=True, unit="m"
+    )
+    occupancy_tiles: str = setting(
+        "0:land,100:pit",
+        "OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected",
+        read_only=True,
+    )
+    goal_reward: float = setting(10.0, "reward per step in the goal cell of a map from the 'map' + 'goal' topics", lo=1e-9, hi=1e9)
+    grid_wrap: bool = setting(False, "a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not)", read_only=True)
+    update_period: float = setting(
+        0.0, "seconds between periodic updates when new transitions arrived; 0 = no periodic updates", lo=0.0, hi=86400.0, unit="s"
+    )
+    update_every: int = setting(0, "update after this many new transitions; 0 = off", lo=0, hi=10_000_000)
+    update_on_episode_end: bool = setting(True, "update when an episode ends ('end' on human/episode, or a time gap)")
+    max_transitions: int = setting(
+        100_000, "bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)", lo=1, hi=100_000_000
+    )
+    max_pending: int = setting(
+        1000,
+        "bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest are dropped (and counted)",
+        lo=1,
+        hi=1_000_000,
+    )
+    forgetting_factor: float = setting(
+        1.0, "weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget", lo=0.5, hi=1.0
+    )
+    pairing_tolerance: float = setting(
+        0.005, "largest header-stamp difference of a pose and the action paired with it", lo=0.0, hi=10.0, unit="s"
+    )
+    episode_gap: float = setting(2.0, "a gap between paired samples longer than this ends the episode", lo=1e-3, hi=1e6, unit="s")
+    max_future: float = setting(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
+    stay_speed: float = setting(0.05, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
+    diagnostics_period: float = setting(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")
+    log_sync_period: float = setting(
+        0.05,
+        "seconds between fsyncs of the transition log (records are written at once, so SIGKILL loses none; this bounds loss on power failure)",
+        lo=0.0,
+        hi=60.0,
+        read_only=True,
+        unit="s",
+    )
 
     def validate(self) -> NodeSettings:
         """Check every field; raise ParameterError naming the first bad one."""
@@ -73,36 +96,14 @@ class NodeSettings:
 
 def setting_info(name: str) -> dict[str, Any]:
     """help / lo / hi / choices / read_only / unit / default of one NodeSettings field."""
-    for f in fields(NodeSettings):
-        if f.name == name:
-            return dict(f.metadata) | {"default": f.default}
-    raise ParameterError(f"unknown node setting {name!r}")
+    return settings_info(NodeSettings, name, "node setting")
 
 
 def check_setting(name: str, value: Any) -> None:
     """Validate one NodeSettings value; raise ParameterError with the reason."""
-    info = setting_info(name)
-    default = info["default"]
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ParameterError(f"{name} must be true or false, got {value!r}")
-        return
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise ParameterError(f"{name} must be a string, got {value!r}")
-        if name == "occupancy_tiles":
-            parse_occupancy_tiles(value)
-        return
-    is_int = isinstance(default, int)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (is_int and not isinstance(value, int)):
-        raise ParameterError(f"{name} must be {'an integer' if is_int else 'a number'}, got {value!r}")
-    if not math.isfinite(value):
-        raise ParameterError(f"{name} must be finite, got {value!r}")
-    lo, hi = info["lo"], info["hi"]
-    if lo is not None and value < lo:
-        raise ParameterError(f"{name} must be >= {lo:g}, got {value!r}")
-    if hi is not None and value > hi:
-        raise ParameterError(f"{name} must be <= {hi:g}, got {value!r}")
+    check_value(name, value, setting_info(name))
+    if name == "occupancy_tiles":
+        parse_occupancy_tiles(value)
 
 
 def parse_occupancy_tiles(text: str) -> dict[int, str]:
