@@ -33,27 +33,18 @@ from .core.dynamics import table_from_spec, true_dynamics
 from .core.errors import MapError, ParameterError
 from .core.geometry import GridGeometry, velocity_of_action
 from .core.gridworld import N_ACTIONS, TileMap
-from .core.scenarios import resolve_map
+from .core.scenarios import PersonModel, resolve_map
 
 T0_NS = 1_700_000_000 * 1_000_000_000
 """Bag time of the first message (ns since the epoch; 2023-11-14)."""
 
 
 @dataclass
-class SimulationSettings:
+class SimulationSettings(PersonModel):
     """How the simulated person and the observation are made (all recorded in the bag)."""
 
-    map: str = "designed"
-    """built-in map name (designed, random, unreachable) or a map YAML path"""
     seed: int = 0
     """seed of the map (random) and the demonstrations, as in ``irld-ros experiment``"""
-    slip: float | None = None
-    """land slip of the true dynamics; None = the map's own dynamics section"""
-    beta: float = 5.0
-    gamma: float = 0.9
-    backup: str = "lse"
-    demos: int = 50
-    length: int = 15
     sample_rate: float = 2.0
     """poses (and actions) per second (Hz)"""
     pose_noise: float = 0.0
@@ -130,7 +121,10 @@ def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
 
 
 def _pose(stamp_ns: int, frame_id: str, x: float, y: float) -> dict[str, Any]:
-    return {"header": _header(stamp_ns, frame_id), "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+    return {
+        "header": _header(stamp_ns, frame_id),
+        "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+    }
 
 
 def _grid(tile_map: TileMap, geometry: GridGeometry, stamp_ns: int) -> dict[str, Any]:
@@ -143,7 +137,10 @@ def _grid(tile_map: TileMap, geometry: GridGeometry, stamp_ns: int) -> dict[str,
             "resolution": float(geometry.resolution),
             "width": geometry.width,
             "height": geometry.height,
-            "origin": {"position": {"x": geometry.origin_x, "y": geometry.origin_y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+            "origin": {
+                "position": {"x": geometry.origin_x, "y": geometry.origin_y, "z": 0.0},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            },
         },
         "data": [int(v) for v in data],
     }
@@ -157,7 +154,15 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
     probs = true_dynamics(tile_map, slip=s.slip)
     reject = ("pit",) if "pit" in tile_map.tile_names else ()
     sim = simulate_demos(
-        tile_map, probs, beta=s.beta, gamma=s.gamma, backup=s.backup, n_demos=s.demos, length=s.length, rng=np.random.default_rng(10_000 + s.seed), reject_tile_types=reject
+        tile_map,
+        probs,
+        beta=s.beta,
+        gamma=s.gamma,
+        backup=s.backup,
+        n_demos=s.demos,
+        length=s.length,
+        rng=np.random.default_rng(10_000 + s.seed),
+        reject_tile_types=reject,
     )
     geometry = GridGeometry(*tile_map.shape, resolution=s.resolution, frame_id=s.frame_id)
     obs_rng = np.random.default_rng([s.seed, 1])
@@ -168,7 +173,13 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
     truth = BagTruth(
         tile_map=tile_map.with_dynamics(_true_spec(tile_map, probs)),
         true_probs=probs,
-        settings=asdict(s) | {"speed": s.speed, "stay_speed": 0.5 * s.speed, "rejected_episodes": sim.rejected_episodes, "occupancy_values": occupancy_values(tile_map)},
+        settings=asdict(s)
+        | {
+            "speed": s.speed,
+            "stay_speed": 0.5 * s.speed,
+            "rejected_episodes": sim.rejected_episodes,
+            "occupancy_values": occupancy_values(tile_map),
+        },
         geometry=geometry,
     )
     dropped = 0
@@ -200,7 +211,10 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
                 if drop_action:
                     dropped += 1
                 else:
-                    twist = {"header": _header(t, geometry.frame_id), "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}}
+                    twist = {
+                        "header": _header(t, geometry.frame_id),
+                        "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
+                    }
                     bag.write("/human/action", twist, log_time_ns=t)
                 t += period_ns
             bag.write("/human/episode", {"data": "end"}, log_time_ns=t - period_ns + period_ns // 4)

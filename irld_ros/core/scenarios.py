@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,32 @@ from .gridworld import TileMap, designed_map, load_map, random_tile_map, success
 from .planning import soft_value_iteration
 
 BUILTIN_MAPS = ("designed", "random", "unreachable")
+
+
+@dataclass
+class PersonModel:
+    """A scenario: the map, its true dynamics and the simulated person's model and data.
+
+    Shared by the experiment harnesses and the bag simulator (``--map --slip --beta
+    --gamma --backup --demos --length``).
+    """
+
+    map: str = "designed"
+    """built-in map name (designed, random, unreachable) or a map YAML path"""
+    slip: float | None = None
+    """land slip of the true dynamics; None = the map's own dynamics section"""
+    beta: float = 5.0
+    """rationality coefficient of the simulated person (eq. 2.1)"""
+    gamma: float = 0.9
+    """discount of the simulated person (eq. 2.8)"""
+    backup: str = "lse"
+    """soft value backup of the simulated person (eq. 2.3-2.5)"""
+    demos: int = 50
+    """number of demonstrations (episodes)"""
+    length: int = 15
+    """steps per demonstration"""
+
+
 MAX_PIT_ENTRY = 0.02
 """A random map is accepted when a simulated episode enters a pit with at most this probability."""
 

@@ -34,7 +34,7 @@ from ..core.estimators.neural_names import FAULT_LINE_ALGORITHMS
 from ..core.estimators.neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
 from ..core.gridworld import STAY
 from ..core.metrics import dynamics_error, prior_shift, tv_distance
-from ..core.scenarios import resolve_map
+from ..core.scenarios import PersonModel, resolve_map
 from .tabular import score, summarize
 
 ALGORITHMS = FAULT_LINE_ALGORITHMS
@@ -42,22 +42,14 @@ ALGORITHMS = FAULT_LINE_ALGORITHMS
 
 
 @dataclass
-class FaultLineSettings:
+class FaultLineSettings(PersonModel):
     """One fault-line experiment: a map, the person's model, algorithms and seeds."""
 
-    map: str = "designed"
-    """built-in map (designed, random, unreachable) or a map YAML path"""
     algorithms: tuple[str, ...] = ALGORITHMS
     seeds: int = 10
     """seeds of mle, ed and bilevel"""
     thesis_seeds: int = 3
     """seeds of the (slow) thesis algorithms A.0 ... B.LQ (at most ``seeds``)"""
-    slip: float | None = None
-    beta: float = 5.0
-    gamma: float = 0.9
-    backup: str = "lse"
-    demos: int = 50
-    length: int = 15
     prior_strength: float = 1.0
     fault_lines: bool = True
     """also run the figure experiments (rho sweep, BR_theta alone) on seed 0"""
@@ -86,7 +78,9 @@ class FaultLineSettings:
         """The algorithm's defaults with the step counts scaled."""
         base = algorithm_settings(algorithm, **(self.thesis_overrides | extra))
         keys = ("steps", "phase_steps", "mle_steps", "bellman_steps")
-        return replace(base, **{k: max(2, int(getattr(base, k) * self.scale)) for k in keys}, log_every=max(1, int(base.log_every * self.scale)))
+        return replace(
+            base, **{k: max(2, int(getattr(base, k) * self.scale)) for k in keys}, log_every=max(1, int(base.log_every * self.scale))
+        )
 
 
 def make_monitor(true_probs: np.ndarray, prior_mean: np.ndarray, observed: np.ndarray) -> Any:
@@ -130,14 +124,28 @@ class SeedContext:
 def seed_context(settings: FaultLineSettings, seed: int) -> SeedContext:
     """Map and demonstrations of one seed, drawn exactly as the tabular experiments do."""
     slip = settings.slip if settings.slip is not None else 0.2
-    tile_map = resolve_map(settings.map, seed=seed, slip=slip, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, length=settings.length)
+    tile_map = resolve_map(
+        settings.map, seed=seed, slip=slip, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, length=settings.length
+    )
     true_probs = true_dynamics(tile_map, slip=settings.slip)
     rng = np.random.default_rng(10_000 + seed)
     reject = ("pit",) if "pit" in tile_map.tile_names else ()
-    sim = simulate_demos(tile_map, true_probs, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, n_demos=settings.demos, length=settings.length, rng=rng, reject_tile_types=reject)
+    sim = simulate_demos(
+        tile_map,
+        true_probs,
+        beta=settings.beta,
+        gamma=settings.gamma,
+        backup=settings.backup,
+        n_demos=settings.demos,
+        length=settings.length,
+        rng=rng,
+        reject_tile_types=reject,
+    )
     problem = IRLDProblem.create(tile_map, settings.config())
     observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
-    return SeedContext(seed, tile_map, true_probs, problem.solve(true_probs), sim.transitions, observed, problem.prior.mean, sim.rejected_episodes)
+    return SeedContext(
+        seed, tile_map, true_probs, problem.solve(true_probs), sim.transitions, observed, problem.prior.mean, sim.rejected_episodes
+    )
 
 
 def fit_algorithm(settings: FaultLineSettings, ctx: SeedContext, algorithm: str, **thesis_extra: Any) -> tuple[dict[str, Any], Any]:
@@ -149,9 +157,15 @@ def fit_algorithm(settings: FaultLineSettings, ctx: SeedContext, algorithm: str,
     elif algorithm == "bilevel":
         estimator = NeuralEstimator()
     else:
-        estimator = ThesisEstimator(algorithm, settings.thesis_settings(algorithm, **thesis_extra), monitor=make_monitor(ctx.true_probs, ctx.prior_mean, ctx.observed))
+        estimator = ThesisEstimator(
+            algorithm,
+            settings.thesis_settings(algorithm, **thesis_extra),
+            monitor=make_monitor(ctx.true_probs, ctx.prior_mean, ctx.observed),
+        )
     estimate = estimator.fit(problem, ctx.transitions)
-    rec = score(estimate, problem=problem, true_probs=ctx.true_probs, observed=ctx.observed, Q_true=ctx.truth.Q, pi_true=ctx.truth.pi, seed=ctx.seed)
+    rec = score(
+        estimate, problem=problem, true_probs=ctx.true_probs, observed=ctx.observed, Q_true=ctx.truth.Q, pi_true=ctx.truth.pi, seed=ctx.seed
+    )
     rec["method"] = algorithm
     rec["rejected_episodes"] = ctx.rejected
     if "curves" in estimate.extra:
@@ -169,26 +183,46 @@ def phase_of(step: float, phases: list[list[Any]]) -> str:
     return str(label)
 
 
-def measure_fault_lines(settings: FaultLineSettings, ctx: SeedContext, runs: list[dict[str, Any]], extra_runs: dict[str, Any]) -> dict[str, Any]:
+def measure_fault_lines(
+    settings: FaultLineSettings, ctx: SeedContext, runs: list[dict[str, Any]], extra_runs: dict[str, Any]
+) -> dict[str, Any]:
     """Numbers behind Fig. 4.1-4.4, 4.8, 4.9 from the seed-0 curves (see module docstring)."""
     out: dict[str, Any] = {}
     seed0 = {r["method"]: r for r in runs if r["seed"] == ctx.seed}
     if "rho_sweep" in extra_runs:
         sweep = extra_runs["rho_sweep"]
         out["fig4_1_rho_sweep"] = [
-            {"rho": rho, "L_T": -r["log_likelihood_terms"]["transition"], "L_pi": -r["log_likelihood_terms"]["action"], "BR": r["log_likelihood_terms"]["bellman_residual"], "dyn_err": r["dynamics_error"], "q_error": r["q_error"]}
+            {
+                "rho": rho,
+                "L_T": -r["log_likelihood_terms"]["transition"],
+                "L_pi": -r["log_likelihood_terms"]["action"],
+                "BR": r["log_likelihood_terms"]["bellman_residual"],
+                "dyn_err": r["dynamics_error"],
+                "q_error": r["q_error"],
+            }
             for rho, r in sweep
         ]
         finals = np.array([[d["L_T"], d["L_pi"], d["BR"]] for d in out["fig4_1_rho_sweep"]])
         dominated = [bool(np.any(np.all(finals <= f, axis=1) & np.any(finals < f, axis=1))) for f in finals]
-        out["fig4_1_distinct_minima"] = {"n_rho": len(sweep), "n_dominated": int(sum(dominated)), "spread_L_pi": float(np.ptp(finals[:, 1])), "spread_BR": float(np.ptp(finals[:, 2])), "spread_L_T": float(np.ptp(finals[:, 0]))}
+        out["fig4_1_distinct_minima"] = {
+            "n_rho": len(sweep),
+            "n_dominated": int(sum(dominated)),
+            "spread_L_pi": float(np.ptp(finals[:, 1])),
+            "spread_BR": float(np.ptp(finals[:, 2])),
+            "spread_L_T": float(np.ptp(finals[:, 0])),
+        }
     a0 = seed0.get("A.0")
     if a0 is not None:
         curves = a0["curves"]
         joint = [r for r in curves if phase_of(r["step"], a0["phases"]) == "A.0"] or curves
         ratio_first = joint[0]["losses/L_pi"] / max(joint[0]["losses/L_T_only"], 1e-12)
         peak = max(r["losses/L_pi"] for r in curves) / max(max(r["losses/L_T_only"] for r in curves), 1e-12)
-        out["fig4_3_likelihood_scales"] = {"L_pi_over_L_T_at_start_of_joint_phase": ratio_first, "peak_L_pi_over_peak_L_T": peak, "beta": settings.beta, "reproduced_100x": bool(max(ratio_first, peak) >= 100)}
+        out["fig4_3_likelihood_scales"] = {
+            "L_pi_over_L_T_at_start_of_joint_phase": ratio_first,
+            "peak_L_pi_over_peak_L_T": peak,
+            "beta": settings.beta,
+            "reproduced_100x": bool(max(ratio_first, peak) >= 100),
+        }
     b0 = seed0.get("B.0")
     if b0 is not None and "charts/tv_observed_unobserved" in b0["curves"][0]:
         changes: dict[str, list[float]] = {}
@@ -196,7 +230,9 @@ def measure_fault_lines(settings: FaultLineSettings, ctx: SeedContext, runs: lis
         for prev, cur in zip(rows, rows[1:]):
             label = phase_of(cur["step"], b0["phases"])
             changes.setdefault(label, []).append(cur["charts/tv_observed_unobserved"] - prev["charts/tv_observed_unobserved"])
-        out["fig4_4_pull_together"] = {label: {"mean_change_per_log_step": float(np.mean(v)), "total_change": float(np.sum(v))} for label, v in changes.items()}
+        out["fig4_4_pull_together"] = {
+            label: {"mean_change_per_log_step": float(np.mean(v)), "total_change": float(np.sum(v))} for label, v in changes.items()
+        }
         lt = out["fig4_4_pull_together"].get("[L_T, BR_phi]")
         out["fig4_4_reproduced"] = bool(lt is not None and lt["total_change"] < 0)
     b1 = seed0.get("B.1")
@@ -215,7 +251,12 @@ def measure_fault_lines(settings: FaultLineSettings, ctx: SeedContext, runs: lis
     if "br_theta_only" in extra_runs:
         r = extra_runs["br_theta_only"]
         start = next((c for c in r["curves"] if phase_of(c["step"], r["phases"]) == "[BR_theta]"), r["curves"][0])
-        out["fig4_9_stay_mass"] = {"before": start["charts/stay_mass"], "after": r["curves"][-1]["charts/stay_mass"], "true": float(ctx.true_probs[:, :4, STAY].mean()), "reproduced": bool(r["curves"][-1]["charts/stay_mass"] > start["charts/stay_mass"] + 0.1)}
+        out["fig4_9_stay_mass"] = {
+            "before": start["charts/stay_mass"],
+            "after": r["curves"][-1]["charts/stay_mass"],
+            "true": float(ctx.true_probs[:, :4, STAY].mean()),
+            "reproduced": bool(r["curves"][-1]["charts/stay_mass"] > start["charts/stay_mass"] + 0.1),
+        }
     return out
 
 
@@ -283,9 +324,14 @@ def format_table(results: dict[str, Any]) -> str:
         return "   -  " if x is None else f"{x:6.3f}"
 
     s = results["settings"]
-    lines = [f"map={s['map']}  seeds={s['seeds']} (thesis algorithms: {min(s['seeds'], s['thesis_seeds'])})  demos={s['demos']}", f"{'algorithm':<9} {'n':>3} {'dyn err obs':>11} {'dyn err unobs':>13} {'prior shift unobs':>17} {'Q error':>8} {'policy KL':>9} {'time s':>7}"]
+    lines = [
+        f"map={s['map']}  seeds={s['seeds']} (thesis algorithms: {min(s['seeds'], s['thesis_seeds'])})  demos={s['demos']}",
+        f"{'algorithm':<9} {'n':>3} {'dyn err obs':>11} {'dyn err unobs':>13} {'prior shift unobs':>17} {'Q error':>8} {'policy KL':>9} {'time s':>7}",
+    ]
     for method, v in results["summary"].items():
-        lines.append(f"{method:<9} {v['n_runs']:>3} {f(v['dynamics_error']['observed']):>11} {f(v['dynamics_error']['unobserved']):>13} {f(v['prior_shift']['unobserved']):>17} {f(v['q_error']):>8} {f(v['policy_kl']):>9} {v['wall_time_s']:7.2f}")
+        lines.append(
+            f"{method:<9} {v['n_runs']:>3} {f(v['dynamics_error']['observed']):>11} {f(v['dynamics_error']['unobserved']):>13} {f(v['prior_shift']['unobserved']):>17} {f(v['q_error']):>8} {f(v['policy_kl']):>9} {v['wall_time_s']:7.2f}"
+        )
     return "\n".join(lines)
 
 
@@ -303,7 +349,11 @@ def side_by_side(results_by_map: dict[str, dict[str, Any]]) -> str:
     def cell(v: Any) -> str:
         return "-" if v is None else f"{v:.3f}"
 
-    head = "| algorithm | " + " | ".join(f"{m}: n | {m}: unobs. TV | {m}: unobs. prior shift | {m}: obs. TV | {m}: Q err | {m}: s/fit" for m in maps) + " |"
+    head = (
+        "| algorithm | "
+        + " | ".join(f"{m}: n | {m}: unobs. TV | {m}: unobs. prior shift | {m}: obs. TV | {m}: Q err | {m}: s/fit" for m in maps)
+        + " |"
+    )
     rule = "|---|" + "---|" * (6 * len(maps))
     rows = [head, rule]
     for method in methods:
@@ -313,7 +363,14 @@ def side_by_side(results_by_map: dict[str, dict[str, Any]]) -> str:
             if s is None:
                 cells += ["-"] * 6
                 continue
-            cells += [str(s["n_runs"]), cell(s["dynamics_error"]["unobserved"]), cell(s["prior_shift"]["unobserved"]), cell(s["dynamics_error"]["observed"]), cell(s["q_error"]), f"{s['wall_time_s']:.1f}"]
+            cells += [
+                str(s["n_runs"]),
+                cell(s["dynamics_error"]["unobserved"]),
+                cell(s["prior_shift"]["unobserved"]),
+                cell(s["dynamics_error"]["observed"]),
+                cell(s["q_error"]),
+                f"{s['wall_time_s']:.1f}",
+            ]
         rows.append(f"| {method} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 

@@ -24,22 +24,13 @@ from ..core.errors import ParameterError
 from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
 from ..core.gridworld import TileMap
 from ..core.metrics import dynamics_error, policy_kl, prior_shift, q_error
-from ..core.scenarios import resolve_map
+from ..core.scenarios import PersonModel, resolve_map
 
 
 @dataclass
-class ExperimentSettings:
+class ExperimentSettings(PersonModel):
     """One experiment: a map, true dynamics, the person's model, data and methods."""
 
-    map: str = "designed"
-    """built-in map name (designed, random, unreachable) or a map YAML path"""
-    slip: float | None = None
-    """land slip of the true dynamics; None = the map's own dynamics section"""
-    beta: float = 5.0
-    gamma: float = 0.9
-    backup: str = "lse"
-    demos: int = 50
-    length: int = 15
     seeds: int = 10
     methods: tuple[str, ...] = ("mle", "ed", "serd")
     prior_strength: float = 1.0
