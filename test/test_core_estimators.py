@@ -9,7 +9,7 @@ from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import Transitions, simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
-from irld_ros.core.gridworld import parse_map, unreachable_map
+from irld_ros.core.gridworld import designed_map, parse_map, unreachable_map
 from irld_ros.core.metrics import dynamics_error, policy_kl, prior_shift, q_error, tv_distance
 
 
@@ -116,3 +116,18 @@ def test_walls_merge_outcomes_into_one_transition_probability():
     np.testing.assert_array_equal(stats.group_mask[row][0], [True, False, True, True, True])
     est = make_estimator("mle").fit(problem, data)
     assert np.isfinite(est.log_likelihood["transition"])
+
+
+@pytest.mark.parametrize("backup", ["boltzmann", "mellowmax"])
+def test_ed_learns_the_pits_with_every_backup(backup):
+    # the person and the estimator share the backup; Boltzmann (2.3) fits start from the LSE optimum
+    tile_map = designed_map()
+    probs = true_dynamics(tile_map)
+    sim = simulate_demos(
+        tile_map, probs, beta=5.0, gamma=0.9, backup=backup, n_demos=50, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",)
+    )
+    est = make_estimator("ed").fit(IRLDProblem.create(tile_map, EstimatorConfig(backup=backup)), sim.transitions)
+    observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
+    err = dynamics_error(est.probs, probs, observed)
+    assert err["observed"] <= 0.05 and err["unobserved"] <= 0.10, err
+    assert est.converged

@@ -25,6 +25,17 @@ from .mle import count_estimate
 from .objective import EDObjective
 
 
+def lse_continuation(problem: IRLDProblem) -> IRLDProblem:
+    """The same problem with the log-sum-exp backup (2.4), to start a Boltzmann (2.3) fit.
+
+    The Boltzmann backup is no contraction and its likelihood is rough: from the MLE
+    start, L-BFGS stalls in a poor optimum (designed map: J = -2144 with observed
+    dynamics distorted 0.39 TV, against -855 from the LSE optimum).  The LSE optimum is
+    a start close to the Boltzmann one.
+    """
+    return IRLDProblem.create(problem.tile_map, problem.config.with_updates(backup="lse", uncertainty="none"))
+
+
 class EDEstimator:
     """Tabular ED with exact implicit gradients."""
 
@@ -34,6 +45,8 @@ class EDEstimator:
         """Maximise eq. 2.10 + log prior over theta; the reward is the map's."""
         t0 = time.perf_counter()
         stats = SufficientStats.from_transitions(problem.tile_map, data)
+        if warm_start is None and problem.config.backup == "boltzmann":
+            warm_start = self.fit(lse_continuation(problem), data)
         if warm_start is not None and warm_start.theta.shape == (problem.tile_map.n_tile_types, 5, 5):
             theta0 = warm_start.theta
             Q0 = warm_start.Q if warm_start.Q.shape == (problem.tile_map.n_states, 5) else None
