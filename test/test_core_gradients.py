@@ -55,3 +55,28 @@ def test_gradient_is_not_trivially_zero_in_unobserved_tile_types(designed):
 
     g = EDObjective(problem, stats)(logits_from_probs(problem.prior.mean)).grad_theta
     assert np.max(np.abs(g[1])) > 1.0
+
+
+def test_tile_level_adjoint_refuses_per_state_dynamics(designed):
+    import numpy as np
+
+    from irld_ros.core.dynamics import true_dynamics
+    from irld_ros.core.implicit import implicit_gradient
+
+    tile_map, _, _ = designed
+    P = true_dynamics(tile_map)[tile_map.tile_of_state].copy()
+    P[0, 0] = [0.2] * 5  # one state differs from the rest of its tile type
+    S = tile_map.n_states
+    with pytest.raises(ValueError, match="one outcome table per tile type"):
+        implicit_gradient(
+            Q=np.zeros((S, 5)),
+            V=np.zeros(S),
+            P=P,
+            succ=IRLDProblem.create(tile_map).succ,
+            tile_of_state=tile_map.tile_of_state,
+            n_tile_types=2,
+            g_Q=np.zeros((S, 5)),
+            beta=5.0,
+            gamma=0.9,
+            backup="lse",
+        )

@@ -239,6 +239,8 @@ def implicit_gradient(
     present = np.flatnonzero(np.bincount(tile, minlength=n_tile_types))
     first = layout.order[layout.bounds[present]]
     tables[present] = P[first]
+    if not np.array_equal(P, tables[tile]):
+        raise ValueError("implicit_gradient needs P = p[tile_of_state] (one outcome table per tile type); per-state dynamics need a per-state adjoint")
     kernel = BellmanKernel(layout, tables, np.zeros(tile.size), gamma)
     pi = policy(Q, beta)
     res = adjoint_in_layout(
