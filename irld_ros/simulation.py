@@ -28,12 +28,12 @@ import numpy as np
 
 from .bag_data import METADATA_NAME, TOPICS, BagTruth
 from .bags import BagWriter
-from .core.demos import Simulation, simulate_demos
-from .core.dynamics import table_from_spec, true_dynamics
+from .core.demos import Simulation
+from .core.dynamics import table_from_spec
 from .core.errors import MapError, ParameterError
 from .core.geometry import GridGeometry, velocity_of_action
 from .core.gridworld import N_ACTIONS, TileMap
-from .core.scenarios import PersonModel, resolve_map
+from .core.scenarios import PersonModel
 
 T0_NS = 1_700_000_000 * 1_000_000_000
 """Bag time of the first message (ns since the epoch; 2023-11-14)."""
@@ -149,21 +149,8 @@ def _grid(tile_map: TileMap, geometry: GridGeometry, stamp_ns: int) -> dict[str,
 def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compression: str = "zstd") -> SimulationReport:
     """Simulate the person and write the bag (atomically: no file is left on failure)."""
     s = settings.validate()
-    slip = s.slip if s.slip is not None else 0.2
-    tile_map = resolve_map(s.map, seed=s.seed, slip=slip, beta=s.beta, gamma=s.gamma, backup=s.backup, length=s.length)
-    probs = true_dynamics(tile_map, slip=s.slip)
-    reject = ("pit",) if "pit" in tile_map.tile_names else ()
-    sim = simulate_demos(
-        tile_map,
-        probs,
-        beta=s.beta,
-        gamma=s.gamma,
-        backup=s.backup,
-        n_demos=s.demos,
-        length=s.length,
-        rng=np.random.default_rng(10_000 + s.seed),
-        reject_tile_types=reject,
-    )
+    scenario = s.scenario(s.seed)
+    tile_map, probs, sim = scenario.tile_map, scenario.true_probs, scenario.simulation
     geometry = GridGeometry(*tile_map.shape, resolution=s.resolution, frame_id=s.frame_id)
     obs_rng = np.random.default_rng([s.seed, 1])
     period_ns = int(round(1e9 / s.sample_rate))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .demos import entry_probability
+from .demos import Simulation, entry_probability, simulate_demos
 from .dynamics import state_outcome_probs, true_dynamics
 from .errors import MapError
 from .gridworld import TileMap, designed_map, load_map, random_tile_map, successors, unreachable_map
@@ -38,6 +38,38 @@ class PersonModel:
     """number of demonstrations (episodes)"""
     length: int = 15
     """steps per demonstration"""
+
+    def scenario(self, seed: int) -> Scenario:
+        """The map (drawn from ``seed`` for ``random``), its true dynamics and demonstrations.
+
+        Demonstrations come from ``np.random.default_rng(10_000 + seed)``; episodes that
+        enter a pit are redrawn (the thesis's "demonstrations never enter pits").
+        """
+        slip = 0.2 if self.slip is None else self.slip
+        tile_map = resolve_map(self.map, seed=seed, slip=slip, beta=self.beta, gamma=self.gamma, backup=self.backup, length=self.length)
+        true_probs = true_dynamics(tile_map, slip=self.slip)
+        reject = ("pit",) if "pit" in tile_map.tile_names else ()
+        simulation = simulate_demos(
+            tile_map,
+            true_probs,
+            beta=self.beta,
+            gamma=self.gamma,
+            backup=self.backup,
+            n_demos=self.demos,
+            length=self.length,
+            rng=np.random.default_rng(10_000 + seed),
+            reject_tile_types=reject,
+        )
+        return Scenario(tile_map, true_probs, simulation)
+
+
+@dataclass
+class Scenario:
+    """One seed of a :class:`PersonModel`: the map, its true dynamics ``p[k, a, o]`` and the demonstrations."""
+
+    tile_map: TileMap
+    true_probs: np.ndarray
+    simulation: Simulation
 
 
 MAX_PIT_ENTRY = 0.02

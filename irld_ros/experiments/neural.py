@@ -25,8 +25,6 @@ import torch
 from tqdm import tqdm
 
 from ..core.config import EstimatorConfig
-from ..core.demos import simulate_demos
-from ..core.dynamics import true_dynamics
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.neural import NeuralEstimator
@@ -34,7 +32,7 @@ from ..core.estimators.neural_names import FAULT_LINE_ALGORITHMS
 from ..core.estimators.neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
 from ..core.gridworld import STAY
 from ..core.metrics import dynamics_error, prior_shift, tv_distance
-from ..core.scenarios import PersonModel, resolve_map
+from ..core.scenarios import PersonModel
 from .tabular import score, summarize
 
 ALGORITHMS = FAULT_LINE_ALGORITHMS
@@ -123,24 +121,8 @@ class SeedContext:
 
 def seed_context(settings: FaultLineSettings, seed: int) -> SeedContext:
     """Map and demonstrations of one seed, drawn exactly as the tabular experiments do."""
-    slip = settings.slip if settings.slip is not None else 0.2
-    tile_map = resolve_map(
-        settings.map, seed=seed, slip=slip, beta=settings.beta, gamma=settings.gamma, backup=settings.backup, length=settings.length
-    )
-    true_probs = true_dynamics(tile_map, slip=settings.slip)
-    rng = np.random.default_rng(10_000 + seed)
-    reject = ("pit",) if "pit" in tile_map.tile_names else ()
-    sim = simulate_demos(
-        tile_map,
-        true_probs,
-        beta=settings.beta,
-        gamma=settings.gamma,
-        backup=settings.backup,
-        n_demos=settings.demos,
-        length=settings.length,
-        rng=rng,
-        reject_tile_types=reject,
-    )
+    scenario = settings.scenario(seed)
+    tile_map, true_probs, sim = scenario.tile_map, scenario.true_probs, scenario.simulation
     problem = IRLDProblem.create(tile_map, settings.config())
     observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
     return SeedContext(

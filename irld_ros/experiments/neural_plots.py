@@ -71,7 +71,11 @@ def plot_likelihood_scales(run: dict[str, Any], path: Path) -> None:
 def plot_pull_together(run: dict[str, Any], path: Path) -> None:
     """Fig. 4.4: B.0 dynamics errors and the observed-unobserved TV distance per step."""
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.0))
-    for ax, key, title in zip(axes, ("charts/dyn_err_observed", "charts/dyn_err_unobserved", "charts/tv_observed_unobserved"), ("observed dyn. TV to truth", "unobserved dyn. TV to truth", "TV(observed, unobserved) learned")):
+    for ax, key, title in zip(
+        axes,
+        ("charts/dyn_err_observed", "charts/dyn_err_unobserved", "charts/tv_observed_unobserved"),
+        ("observed dyn. TV to truth", "unobserved dyn. TV to truth", "TV(observed, unobserved) learned"),
+    ):
         x, y = _curve(run, key)
         ax.plot(x, y)
         _shade(ax, run, "[L_T, BR_phi]")
@@ -86,7 +90,11 @@ def plot_pull_together(run: dict[str, Any], path: Path) -> None:
 def plot_unobserved_learning(run: dict[str, Any], bilevel_shift: float | None, path: Path) -> None:
     """Fig. 4.8: B.1's unobserved dynamics moving away from the prior where nothing can be learned."""
     fig, ax = plt.subplots(figsize=(6, 3.2))
-    for key, label in (("charts/prior_shift_unobserved", "B.1: TV(unobserved, prior)"), ("charts/dyn_err_unobserved", "B.1: TV(unobserved, truth)"), ("charts/dyn_err_observed", "B.1: TV(observed, truth)")):
+    for key, label in (
+        ("charts/prior_shift_unobserved", "B.1: TV(unobserved, prior)"),
+        ("charts/dyn_err_unobserved", "B.1: TV(unobserved, truth)"),
+        ("charts/dyn_err_observed", "B.1: TV(observed, truth)"),
+    ):
         x, y = _curve(run, key)
         if x.size:
             ax.plot(x, y, label=label)
@@ -133,7 +141,11 @@ def plot_all(results: dict[str, Any], ctx: Any, estimates: dict[str, Any], out: 
     if (run := _seed0(results, "B.0")) is not None and any("charts/tv_observed_unobserved" in r for r in run["curves"]):
         plot_pull_together(run, out / "fig4_4_b0_pull_together.png")
     if (run := _seed0(results, "B.1")) is not None:
-        plot_unobserved_learning(run, fl.get("fig4_8_unobserved_learning", {}).get("bilevel_prior_shift_unobserved"), out / "fig4_8_b1_unobserved.png")
+        plot_unobserved_learning(
+            run, fl.get("fig4_8_unobserved_learning", {}).get("bilevel_prior_shift_unobserved"), out / "fig4_8_b1_unobserved.png"
+        )
     if "br_theta_only_run" in results:
         plot_stay(results["br_theta_only_run"], out / "fig4_9_br_theta_stay.png")
-        plot_dynamics(base | {"estimates": {k: v for k, v in estimates.items() if k.startswith("BR_theta")}}, out / "fig4_9_br_theta_dynamics.png")
+        plot_dynamics(
+            base | {"estimates": {k: v for k, v in estimates.items() if k.startswith("BR_theta")}}, out / "fig4_9_br_theta_dynamics.png"
+        )

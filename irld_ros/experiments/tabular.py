@@ -18,13 +18,10 @@ import numpy as np
 from tqdm import tqdm
 
 from ..core.config import EstimatorConfig
-from ..core.demos import simulate_demos
-from ..core.dynamics import true_dynamics
 from ..core.errors import ParameterError
 from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
-from ..core.gridworld import TileMap
 from ..core.metrics import dynamics_error, policy_kl, prior_shift, q_error
-from ..core.scenarios import PersonModel, resolve_map
+from ..core.scenarios import PersonModel
 
 
 @dataclass
@@ -97,30 +94,9 @@ def score(
 
 def run_seed(settings: ExperimentSettings, seed: int, progress: tqdm | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """All methods on one seed; returns run records and what the figures need."""
-    tile_map: TileMap = resolve_map(
-        settings.map,
-        seed=seed,
-        slip=settings.slip if settings.slip is not None else 0.2,
-        beta=settings.beta,
-        gamma=settings.gamma,
-        backup=settings.backup,
-        length=settings.length,
-    )
-    true_probs = true_dynamics(tile_map, slip=settings.slip)
+    scenario = settings.scenario(seed)
+    tile_map, true_probs, sim = scenario.tile_map, scenario.true_probs, scenario.simulation
     config = settings.config()
-    rng = np.random.default_rng(10_000 + seed)
-    reject = ("pit",) if "pit" in tile_map.tile_names else ()
-    sim = simulate_demos(
-        tile_map,
-        true_probs,
-        beta=settings.beta,
-        gamma=settings.gamma,
-        backup=settings.backup,
-        n_demos=settings.demos,
-        length=settings.length,
-        rng=rng,
-        reject_tile_types=reject,
-    )
     truth_problem = IRLDProblem.create(tile_map, config)
     truth = truth_problem.solve(true_probs)
     observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
