@@ -15,7 +15,6 @@ from __future__ import annotations
 import sys
 
 import rclpy
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -35,12 +34,8 @@ class EstimatorNode(Node):
         P.declare_all(self)
         config, settings = P.read_settings(self)  # raises IRLDError on a bad override
         self.runtime = EstimatorRuntime(self, config, settings)
-        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_on_set_parameters_callback(P.on_set_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-
-    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        reason = P.validate_parameters(params)
-        return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         ours = [p for p in params if p.name in P.CONFIG_NAMES or p.name in P.SETTING_NAMES]

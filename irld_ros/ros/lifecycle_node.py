@@ -13,7 +13,6 @@ Parameters are declared in the constructor (unconfigured); the transitions do:
 
 from __future__ import annotations
 
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
@@ -29,12 +28,8 @@ class LifecycleEstimatorNode(LifecycleNode):
         super().__init__(node_name, **kwargs)
         P.declare_all(self)
         self.runtime: EstimatorRuntime | None = None
-        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_on_set_parameters_callback(P.on_set_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-
-    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        reason = P.validate_parameters(params)
-        return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
         if self.runtime is not None:

@@ -13,7 +13,7 @@ import sys
 from dataclasses import fields
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -49,14 +49,22 @@ def descriptor(name: str) -> ParameterDescriptor:
         return d
     if isinstance(default, int):
         d.type = ParameterType.PARAMETER_INTEGER
-        d.integer_range = [IntegerRange(from_value=int(lo if lo is not None else -INT_MAX), to_value=int(hi if hi is not None else INT_MAX), step=0)]
+        d.integer_range = [
+            IntegerRange(from_value=int(lo if lo is not None else -INT_MAX), to_value=int(hi if hi is not None else INT_MAX), step=0)
+        ]
     else:
         # Doubles accept integer overrides (`-p beta:=5`); the callback converts them.
         d.dynamic_typing = True
         if lo is not None or hi is not None:
-            d.floating_point_range = [FloatingPointRange(from_value=float(lo if lo is not None else -1e300), to_value=float(hi if hi is not None else 1e300), step=0.0)]
+            d.floating_point_range = [
+                FloatingPointRange(
+                    from_value=float(lo if lo is not None else -1e300), to_value=float(hi if hi is not None else 1e300), step=0.0
+                )
+            ]
         if meta.get("open_lo") or meta.get("open_hi"):
-            d.additional_constraints = f"{'>' if meta.get('open_lo') else '>='} {lo:g}" + (f" and {'<' if meta.get('open_hi') else '<='} {hi:g}" if hi is not None else "")
+            d.additional_constraints = f"{'>' if meta.get('open_lo') else '>='} {lo:g}" + (
+                f" and {'<' if meta.get('open_hi') else '<='} {hi:g}" if hi is not None else ""
+            )
     return d
 
 
@@ -108,3 +116,9 @@ def validate_parameters(params: list[Parameter]) -> str | None:
         except ParameterError as exc:
             return str(exc)
     return None
+
+
+def on_set_parameters(params: list[Parameter]) -> SetParametersResult:
+    """The nodes' on-set-parameters callback: refuse a bad value with the reason."""
+    reason = validate_parameters(params)
+    return SetParametersResult(successful=reason is None, reason=reason or "")
