@@ -73,6 +73,29 @@ class IRLDProblem:
         )
 
 
+def group_transitions(unit: np.ndarray, data: Transitions, mask: np.ndarray, n_states: int) -> tuple[np.ndarray, ...]:
+    """Reduce validated transitions to weighted counts (shared by the tabular and neural likelihoods).
+
+    Transitions are grouped by ``(unit, action, outcome mask)``, where ``unit`` is the
+    tile type (tabular) or the state (neural) of each transition's s.
+
+    Returns:
+        ``(action_counts (S, 5), group_unit, group_a, group_mask (G, 5), group_count)``,
+        groups of zero weight left out.
+    """
+    w = data.weight
+    counts = np.bincount(data.s * N_ACTIONS + data.a, weights=w, minlength=n_states * N_ACTIONS).reshape(n_states, N_ACTIONS)
+    bits = mask @ (1 << np.arange(N_OUTCOMES))
+    key = (unit * N_ACTIONS + data.a) * 32 + bits
+    uniq, inverse = np.unique(key, return_inverse=True)
+    group_count = np.bincount(inverse, weights=w, minlength=uniq.size)
+    ua, gbits = np.divmod(uniq, 32)
+    gu, ga = np.divmod(ua, N_ACTIONS)
+    gmask = ((gbits[:, None] >> np.arange(N_OUTCOMES)) & 1).astype(bool)
+    keep = group_count > 0
+    return counts, gu[keep], ga[keep], gmask[keep], group_count[keep]
+
+
 @dataclass(frozen=True)
 class SufficientStats:
     """Sufficient statistics of demonstrations for eq. 2.10.
@@ -98,26 +121,15 @@ class SufficientStats:
     def from_transitions(tile_map: TileMap, data: Transitions) -> SufficientStats:
         """Validate demonstrations and reduce them to counts."""
         mask = check_transitions(tile_map, data)
-        S, K = tile_map.n_states, tile_map.n_tile_types
-        w = data.weight
-        counts = np.bincount(data.s * N_ACTIONS + data.a, weights=w, minlength=S * N_ACTIONS).reshape(S, N_ACTIONS)
-        k = tile_map.tile_of_state[data.s]
-        bits = mask @ (1 << np.arange(N_OUTCOMES))
-        key = (k * N_ACTIONS + data.a) * 32 + bits
-        uniq, inverse = np.unique(key, return_inverse=True)
-        group_count = np.bincount(inverse, weights=w, minlength=uniq.size)
-        ka, gbits = np.divmod(uniq, 32)
-        gk, ga = np.divmod(ka, N_ACTIONS)
-        gmask = ((gbits[:, None] >> np.arange(N_OUTCOMES)) & 1).astype(bool)
-        keep = group_count > 0
+        counts, gk, ga, gmask, gcount = group_transitions(tile_map.tile_of_state[data.s], data, mask, tile_map.n_states)
         return SufficientStats(
             action_counts=counts,
-            group_k=gk[keep],
-            group_a=ga[keep],
-            group_mask=gmask[keep],
-            group_count=group_count[keep],
-            observed=observed_tile_types(tile_map, data) if K else np.zeros(0, bool),
-            n_transitions=float(w.sum()),
+            group_k=gk,
+            group_a=ga,
+            group_mask=gmask,
+            group_count=gcount,
+            observed=observed_tile_types(tile_map, data) if tile_map.n_tile_types else np.zeros(0, bool),
+            n_transitions=float(data.weight.sum()),
         )
 
 

@@ -24,8 +24,8 @@ import torch
 
 from ..demos import Transitions, check_transitions
 from ..dynamics import LOG_FLOOR
-from ..gridworld import N_ACTIONS, N_OUTCOMES, TileMap
-from .base import IRLDProblem
+from ..gridworld import TileMap
+from .base import IRLDProblem, group_transitions
 
 
 @dataclass(frozen=True)
@@ -49,18 +49,8 @@ class StateGroups:
     def from_transitions(tile_map: TileMap, data: Transitions) -> StateGroups:
         """Validate demonstrations (one clear error) and group them by state."""
         mask = check_transitions(tile_map, data)
-        S = tile_map.n_states
-        w = data.weight
-        counts = np.bincount(data.s * N_ACTIONS + data.a, weights=w, minlength=S * N_ACTIONS).reshape(S, N_ACTIONS)
-        bits = mask @ (1 << np.arange(N_OUTCOMES))
-        key = (data.s * N_ACTIONS + data.a) * 32 + bits
-        uniq, inverse = np.unique(key, return_inverse=True)
-        gcount = np.bincount(inverse, weights=w, minlength=uniq.size)
-        sa, gbits = np.divmod(uniq, 32)
-        gs, ga = np.divmod(sa, N_ACTIONS)
-        gmask = ((gbits[:, None] >> np.arange(N_OUTCOMES)) & 1).astype(bool)
-        keep = gcount > 0
-        return StateGroups(gs[keep], ga[keep], gmask[keep], gcount[keep], counts, float(w.sum()))
+        counts, gs, ga, gmask, gcount = group_transitions(data.s, data, mask, tile_map.n_states)
+        return StateGroups(gs, ga, gmask, gcount, counts, float(data.weight.sum()))
 
 
 def prior_state_weights(problem: IRLDProblem) -> np.ndarray:
