@@ -10,7 +10,7 @@ summary of means per method.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,6 @@ class ExperimentSettings(PersonModel):
     seeds: int = 10
     methods: tuple[str, ...] = ("mle", "ed", "serd")
     prior_strength: float = 1.0
-    extra_config: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> ExperimentSettings:
         """Check the settings; one ParameterError naming the first bad one."""
@@ -47,9 +46,7 @@ class ExperimentSettings(PersonModel):
 
     def config(self) -> EstimatorConfig:
         """The estimator settings shared by every method of this experiment."""
-        return EstimatorConfig(
-            beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength, **self.extra_config
-        ).validate()
+        return EstimatorConfig(beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength).validate()
 
 
 def score(

@@ -225,8 +225,3 @@ def make_estimator(method: str) -> Estimator:
             raise ParameterError(f"method 'neural' is not available: {exc}") from None
         return NeuralEstimator()
     raise ParameterError(f"method must be one of mle, ed, serd, neural, got {method!r}")
-
-
-def n_params(tile_map: TileMap) -> int:
-    """Number of dynamics logits K * 5 * 5."""
-    return tile_map.n_tile_types * N_ACTIONS * N_OUTCOMES
