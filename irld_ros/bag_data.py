@@ -98,7 +98,9 @@ class BagTruth:
         if true_probs is not None and true_probs.shape != (tile_map.n_tile_types, 5, 5):
             raise BagError(f"{source}: true_probs_json has shape {list(true_probs.shape)}, expected [{tile_map.n_tile_types}, 5, 5]")
         if (geometry.height, geometry.width) != tile_map.shape:
-            raise BagError(f"{source}: geometry_json is {geometry.height} x {geometry.width} but the map is {tile_map.shape[0]} x {tile_map.shape[1]}")
+            raise BagError(
+                f"{source}: geometry_json is {geometry.height} x {geometry.width} but the map is {tile_map.shape[0]} x {tile_map.shape[1]}"
+            )
         return BagTruth(tile_map, true_probs, settings if isinstance(settings, dict) else {}, geometry)
 
 
@@ -152,7 +154,9 @@ def _geometry_of_grid(msg: Any, tile_map: TileMap) -> GridGeometry:
     H, W = tile_map.shape
     if (int(info.height), int(info.width)) != (H, W):
         raise BagError(f"the bag's OccupancyGrid is {info.height} x {info.width} cells but the map is {H} x {W}")
-    return GridGeometry(H, W, float(info.resolution), float(info.origin.position.x), float(info.origin.position.y), str(msg.header.frame_id) or "map")
+    return GridGeometry(
+        H, W, float(info.resolution), float(info.origin.position.x), float(info.origin.position.y), str(msg.header.frame_id) or "map"
+    )
 
 
 def read_demonstrations(
@@ -233,7 +237,11 @@ def read_demonstrations(
             max_gap_s = 1.5 * float(np.median(steps)) / 1e9 if steps.size else None
     if use_markers is None:  # trust the markers' log times only in bags irld-ros simulate wrote
         use_markers = truth is not None and "sample_rate" in settings and "human/episode" in used
-    pairer = make_pairer(max_gap_ns=None if max_gap_s is None else int(round(max_gap_s * 1e9)), tolerance_ns=int(round(tolerance_s * 1e9)), use_markers=use_markers)
+    pairer = make_pairer(
+        max_gap_ns=None if max_gap_s is None else int(round(max_gap_s * 1e9)),
+        tolerance_ns=int(round(tolerance_s * 1e9)),
+        use_markers=use_markers,
+    )
     episodes = []
     for kind, _, value in events:
         if kind == "pose":

@@ -29,7 +29,23 @@ from .core.errors import BagError
 
 SEPARATOR = "=" * 80
 PRIMITIVE_TYPES = frozenset(
-    {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", "string", "wstring"}
+    {
+        "bool",
+        "byte",
+        "char",
+        "float32",
+        "float64",
+        "int8",
+        "uint8",
+        "int16",
+        "uint16",
+        "int32",
+        "uint32",
+        "int64",
+        "uint64",
+        "string",
+        "wstring",
+    }
 )
 _FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
 """A field's type at the start of a .msg line ("pkg/Type" in "pkg/Type[] name")."""

@@ -83,7 +83,9 @@ class BagWriter:
         if not self.path.parent.is_dir():
             raise BagError(f"cannot write bag {str(self.path)!r}: directory {str(self.path.parent)!r} does not exist")
         if self.directory and self.path.exists():
-            raise BagError(f"cannot write bag {str(self.path)!r}: it already exists (give a new name, or a name ending in .mcap for a single file)")
+            raise BagError(
+                f"cannot write bag {str(self.path)!r}: it already exists (give a new name, or a name ending in .mcap for a single file)"
+            )
         if not self.directory and self.path.is_dir():
             raise BagError(f"cannot write bag {str(self.path)!r}: it is a directory")
         kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -194,7 +196,14 @@ class BagWriter:
             "compression_mode": "",
             "custom_data": {},
             "duration": {"nanoseconds": duration},
-            "files": [{"duration": {"nanoseconds": duration}, "message_count": self.message_count, "path": self.mcap_name, "starting_time": {"nanoseconds_since_epoch": start}}],
+            "files": [
+                {
+                    "duration": {"nanoseconds": duration},
+                    "message_count": self.message_count,
+                    "path": self.mcap_name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                }
+            ],
             "message_count": self.message_count,
             "relative_file_paths": [self.mcap_name],
             "ros_distro": ROS_DISTRO,
@@ -350,11 +359,20 @@ class BagReader:
                 type_name = schema.name if schema is not None else ""
                 self.topics.setdefault(
                     ch.topic,
-                    TopicInfo(ch.topic, type_name, ch.message_encoding, ch.metadata.get("offered_qos_profiles", ""), ch.metadata.get("topic_type_hash", ""), 0),
+                    TopicInfo(
+                        ch.topic,
+                        type_name,
+                        ch.message_encoding,
+                        ch.metadata.get("offered_qos_profiles", ""),
+                        ch.metadata.get("topic_type_hash", ""),
+                        0,
+                    ),
                 )
         for name, t in list(self.topics.items()):
             qos, thash, n = from_yaml.get(name, ("", "", 0))
-            self.topics[name] = TopicInfo(t.name, t.type, t.serialization_format, t.offered_qos_profiles or qos, t.type_hash or thash, counts.get(name, n))
+            self.topics[name] = TopicInfo(
+                t.name, t.type, t.serialization_format, t.offered_qos_profiles or qos, t.type_hash or thash, counts.get(name, n)
+            )
         if starts:
             self.start_ns, self.end_ns = min(starts), max(ends)
 
@@ -379,7 +397,9 @@ class BagReader:
                 size = fh.seek(0, os.SEEK_END)
                 fh.seek(max(0, size - 8))
                 if size < 16 or fh.read(8) != MAGIC:
-                    raise BagError(f"bag {str(file)!r} is truncated or corrupted: the file ends early ({size} bytes, no closing MCAP magic; an interrupted recording?)")
+                    raise BagError(
+                        f"bag {str(file)!r} is truncated or corrupted: the file ends early ({size} bytes, no closing MCAP magic; an interrupted recording?)"
+                    )
                 fh.seek(0)
                 reader = make_reader(fh, validate_crcs=True)
                 summary = reader.get_summary()
@@ -416,7 +436,9 @@ class BagReader:
                             try:
                                 msg = decoders[channel.id](message.data)
                             except Exception as exc:
-                                raise BagError(f"bag {str(self.path)!r}: a {type_name} message on {channel.topic!r} cannot be decoded: {exc}") from None
+                                raise BagError(
+                                    f"bag {str(self.path)!r}: a {type_name} message on {channel.topic!r} cannot be decoded: {exc}"
+                                ) from None
                         yield BagMessage(channel.topic, type_name, message.log_time, message.publish_time, message.data, msg)
             except BagError:
                 raise
@@ -436,7 +458,9 @@ class BagReader:
         try:
             decoder = factory.decoder_for(channel.message_encoding, schema)
         except Exception as exc:
-            raise BagError(f"bag {str(self.path)!r}: topic {channel.topic!r} has unknown message type {type_name!r}: its definition cannot be parsed ({exc})") from None
+            raise BagError(
+                f"bag {str(self.path)!r}: topic {channel.topic!r} has unknown message type {type_name!r}: its definition cannot be parsed ({exc})"
+            ) from None
         if decoder is None:
             raise BagError(f"bag {str(self.path)!r}: topic {channel.topic!r} has unknown message type {type_name!r}")
         return decoder

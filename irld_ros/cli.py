@@ -9,7 +9,7 @@ import sys
 from . import __version__
 from .core.errors import IRLDError
 
-COMMANDS = ("demo", "experiment", "simulate", "estimate", "estimator", "replay", "record", "fault_lines")
+COMMANDS = ("demo", "experiment", "prior_study", "simulate", "estimate", "estimator", "replay", "record", "fault_lines")
 """Subcommand modules under ``irld_ros.commands``, in --help order."""
 
 

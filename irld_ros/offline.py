@@ -68,8 +68,22 @@ def estimate_bag(
         true_probs = demos.truth.true_probs
         truth_sol = problem.solve(true_probs)
         observed = SufficientStats.from_transitions(demos.tile_map, demos.transitions).observed
-        metrics = score(estimate, problem=problem, true_probs=true_probs, observed=observed, Q_true=truth_sol.Q, pi_true=truth_sol.pi, seed=int(demos.truth.settings.get("seed", 0)))
-        truth_ctx = {"tile_map": demos.tile_map, "true_probs": true_probs, "truth": truth_sol, "estimates": {method: estimate}, "transitions": demos.transitions}
+        metrics = score(
+            estimate,
+            problem=problem,
+            true_probs=true_probs,
+            observed=observed,
+            Q_true=truth_sol.Q,
+            pi_true=truth_sol.pi,
+            seed=int(demos.truth.settings.get("seed", 0)),
+        )
+        truth_ctx = {
+            "tile_map": demos.tile_map,
+            "true_probs": true_probs,
+            "truth": truth_sol,
+            "estimates": {method: estimate},
+            "transitions": demos.transitions,
+        }
     result: dict[str, Any] = {
         "bag": str(path),
         "method": method,

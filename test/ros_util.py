@@ -26,7 +26,9 @@ from irld_ros.ros.runtime import LATCHED
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str, interval: float = 0.02, detail: Callable[[], Any] | None = None) -> Any:
+def wait_for(
+    predicate: Callable[[], Any], timeout: float, what: str, interval: float = 0.02, detail: Callable[[], Any] | None = None
+) -> Any:
     """Poll ``predicate`` until truthy; fail the test naming ``what`` (and ``detail()``) after ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -48,7 +48,16 @@ def _same(a, b):
 def test_bag_transitions_equal_the_in_memory_simulation(sim_bag):
     path, report = sim_bag
     tile_map = designed_map()
-    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=30, length=15, rng=np.random.default_rng(10_003), reject_tile_types=("pit",))
+    sim = simulate_demos(
+        tile_map,
+        true_dynamics(tile_map),
+        beta=5.0,
+        gamma=0.9,
+        n_demos=30,
+        length=15,
+        rng=np.random.default_rng(10_003),
+        reject_tile_types=("pit",),
+    )
     demos = read_demonstrations(path)
     assert len(demos.transitions) == 30 * 15
     assert _same(demos.transitions, sim.transitions)
@@ -104,7 +113,14 @@ def test_schema_text_has_rosbag2_layout_and_matches_the_type_hash():
     seps = [i for i, line in enumerate(lines) if set(line) == {"="}]
     assert seps and all(len(lines[i]) == 80 for i in seps)
     names = [lines[i + 1] for i in seps]
-    assert names == ["MSG: nav_msgs/MapMetaData", "MSG: builtin_interfaces/Time", "MSG: geometry_msgs/Pose", "MSG: geometry_msgs/Point", "MSG: geometry_msgs/Quaternion", "MSG: std_msgs/Header"]
+    assert names == [
+        "MSG: nav_msgs/MapMetaData",
+        "MSG: builtin_interfaces/Time",
+        "MSG: geometry_msgs/Pose",
+        "MSG: geometry_msgs/Point",
+        "MSG: geometry_msgs/Quaternion",
+        "MSG: std_msgs/Header",
+    ]
     # an independent parser rebuilds the types from our text alone, and their RIHS01 hash is the installed one
     store = get_typestore(Stores.EMPTY)
     store.register(get_types_from_msg(text, "nav_msgs/msg/OccupancyGrid"))
@@ -188,11 +204,22 @@ def test_reads_a_bag_written_by_rosbags(tmp_path):
             t = (i + 1) * S
             header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=i + 1, nanosec=0), frame_id="map")
             x, y = geometry.cell_center(*cell)
-            pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
-            w.write(pose_c, t, store.serialize_cdr(T["geometry_msgs/msg/PoseStamped"](header=header, pose=pose), "geometry_msgs/msg/PoseStamped"))
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            )
+            w.write(
+                pose_c,
+                t,
+                store.serialize_cdr(T["geometry_msgs/msg/PoseStamped"](header=header, pose=pose), "geometry_msgs/msg/PoseStamped"),
+            )
             vec = T["geometry_msgs/msg/Vector3"]
             twist = T["geometry_msgs/msg/Twist"](linear=vec(x=velocity[a][0], y=velocity[a][1], z=0.0), angular=vec(x=0.0, y=0.0, z=0.0))
-            w.write(act_c, t, store.serialize_cdr(T["geometry_msgs/msg/TwistStamped"](header=header, twist=twist), "geometry_msgs/msg/TwistStamped"))
+            w.write(
+                act_c,
+                t,
+                store.serialize_cdr(T["geometry_msgs/msg/TwistStamped"](header=header, twist=twist), "geometry_msgs/msg/TwistStamped"),
+            )
         w.write(ep_c, 5 * S, store.serialize_cdr(T["std_msgs/msg/String"](data="end"), "std_msgs/msg/String"))
     with pytest.raises(BagError, match="no 'irld_ros' metadata record"):
         read_demonstrations(path)
@@ -243,11 +270,17 @@ def _bag_with(path, topics, write):
 
 
 def _pose(t, x, y):
-    return {"header": {"stamp": {"sec": t // S, "nanosec": t % S}, "frame_id": "map"}, "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"w": 1.0}}}
+    return {
+        "header": {"stamp": {"sec": t // S, "nanosec": t % S}, "frame_id": "map"},
+        "pose": {"position": {"x": x, "y": y, "z": 0.0}, "orientation": {"w": 1.0}},
+    }
 
 
 def _twist(t, vx, vy):
-    return {"header": {"stamp": {"sec": t // S, "nanosec": t % S}, "frame_id": "map"}, "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {}}}
+    return {
+        "header": {"stamp": {"sec": t // S, "nanosec": t % S}, "frame_id": "map"},
+        "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {}},
+    }
 
 
 @pytest.mark.parametrize(
@@ -284,8 +317,14 @@ def test_corrupted_ground_truth_record_is_detected(sim_bag, tmp_path):
 
 
 def test_unknown_message_type_on_a_demonstration_topic(tmp_path):
-    path = _bag_with(tmp_path / "wrong.mcap", {"/human/pose": "std_msgs/msg/String", "/human/action": "geometry_msgs/msg/TwistStamped"}, lambda b: b.write("/human/pose", {"data": "x"}, log_time_ns=1))
-    with pytest.raises(BagError, match=r"topic '/human/pose' has message type 'std_msgs/msg/String'; expected geometry_msgs/msg/PoseStamped"):
+    path = _bag_with(
+        tmp_path / "wrong.mcap",
+        {"/human/pose": "std_msgs/msg/String", "/human/action": "geometry_msgs/msg/TwistStamped"},
+        lambda b: b.write("/human/pose", {"data": "x"}, log_time_ns=1),
+    )
+    with pytest.raises(
+        BagError, match=r"topic '/human/pose' has message type 'std_msgs/msg/String'; expected geometry_msgs/msg/PoseStamped"
+    ):
         read_demonstrations(path, tile_map=designed_map())
 
 
@@ -300,7 +339,9 @@ def test_undecodable_schema_encoding_is_an_unknown_message_type(tmp_path):
         cid = w.register_channel("/human/pose", "json", sid)
         w.add_message(cid, log_time=1, publish_time=1, data=b"{}")
         w.finish()
-    with pytest.raises(BagError, match=r"topic '/human/pose' has unknown message type 'geometry_msgs/msg/PoseStamped' \(message encoding 'json'"):
+    with pytest.raises(
+        BagError, match=r"topic '/human/pose' has unknown message type 'geometry_msgs/msg/PoseStamped' \(message encoding 'json'"
+    ):
         list(BagReader(path).messages(decode=True))
 
 
@@ -313,7 +354,11 @@ def test_writer_rejects_types_that_are_not_installed_and_leaves_no_file(tmp_path
 
 
 def test_missing_action_topic(tmp_path):
-    path = _bag_with(tmp_path / "poses.mcap", {"/human/pose": "geometry_msgs/msg/PoseStamped"}, lambda b: b.write("/human/pose", _pose(0, 0.5, 0.5), log_time_ns=1))
+    path = _bag_with(
+        tmp_path / "poses.mcap",
+        {"/human/pose": "geometry_msgs/msg/PoseStamped"},
+        lambda b: b.write("/human/pose", _pose(0, 0.5, 0.5), log_time_ns=1),
+    )
     with pytest.raises(BagError, match=r"has no 'human/action' topic; it has \['/human/pose'\]"):
         read_demonstrations(path, tile_map=designed_map())
 
@@ -324,8 +369,14 @@ def test_no_usable_transitions_reports_the_counts(tmp_path):
             bag.write("/human/pose", _pose(i * S, 0.5 + i, 6.5), log_time_ns=i * S)
             bag.write("/human/action", _twist(i * S + 1_000_000, 1.0, 0.0), log_time_ns=i * S)
 
-    path = _bag_with(tmp_path / "unpaired.mcap", {"/human/pose": "geometry_msgs/msg/PoseStamped", "/human/action": "geometry_msgs/msg/TwistStamped"}, write)
-    with pytest.raises(BagError, match=r"yields no usable transitions: 5 poses .* 0 paired samples, 5 poses and 5 actions without a partner"):
+    path = _bag_with(
+        tmp_path / "unpaired.mcap",
+        {"/human/pose": "geometry_msgs/msg/PoseStamped", "/human/action": "geometry_msgs/msg/TwistStamped"},
+        write,
+    )
+    with pytest.raises(
+        BagError, match=r"yields no usable transitions: 5 poses .* 0 paired samples, 5 poses and 5 actions without a partner"
+    ):
         read_demonstrations(path, tile_map=designed_map())
     assert len(read_demonstrations(path, tile_map=designed_map(), tolerance_s=0.002).transitions) == 4
 
@@ -349,7 +400,26 @@ def test_simulate_failure_leaves_no_partial_bag(tmp_path, monkeypatch):
 
 def test_cli_simulate_then_estimate_writes_json_and_figures(tmp_path, capsys):
     bag = tmp_path / "u.mcap"
-    assert cli_main(["simulate", "--map", "unreachable", "--demos", "8", "--seed", "1", "--drop-rate", "0.05", "--pose-noise", "0.05", "--out", str(bag)]) == 0
+    assert (
+        cli_main(
+            [
+                "simulate",
+                "--map",
+                "unreachable",
+                "--demos",
+                "8",
+                "--seed",
+                "1",
+                "--drop-rate",
+                "0.05",
+                "--pose-noise",
+                "0.05",
+                "--out",
+                str(bag),
+            ]
+        )
+        == 0
+    )
     assert "wrote" in capsys.readouterr().out
     out = tmp_path / "r.json"
     assert cli_main(["estimate", str(bag), "--method", "mle", "--out", str(out), "--figures", str(tmp_path / "fig")]) == 0

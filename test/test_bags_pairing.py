@@ -75,10 +75,19 @@ def test_streaming_pairer_closes_an_episode_once_both_streams_pass_its_end():
 def test_markers_overtaking_the_samples_they_bracket_do_not_cut_episodes():
     # "end" arrives before the last pose and action of its episode, "start" after the next first pose
     events = [
-        ("marker", "start"), ("pose", 0, (0, 0)), ("action", 0, 1), ("pose", S, (0, 1)),
+        ("marker", "start"),
+        ("pose", 0, (0, 0)),
+        ("action", 0, 1),
+        ("pose", S, (0, 1)),
         ("marker", "end"),
-        ("action", S, 1), ("pose", 2 * S, (0, 2)), ("action", 2 * S, 4),
-        ("pose", 9 * S, (5, 5)), ("marker", "start"), ("action", 9 * S, 2), ("pose", 10 * S, (6, 5)), ("action", 10 * S, 4),
+        ("action", S, 1),
+        ("pose", 2 * S, (0, 2)),
+        ("action", 2 * S, 4),
+        ("pose", 9 * S, (5, 5)),
+        ("marker", "start"),
+        ("action", 9 * S, 2),
+        ("pose", 10 * S, (6, 5)),
+        ("action", 10 * S, 4),
         ("marker", "end"),
     ]
     pairer = MarkerPairer(max_gap_ns=int(1.5 * S))
@@ -89,7 +98,15 @@ def test_markers_overtaking_the_samples_they_bracket_do_not_cut_episodes():
 
 def test_without_a_gap_limit_end_cuts_at_the_largest_stamp_seen():
     pairer = MarkerPairer()
-    events = [("pose", 0, (0, 0)), ("action", 0, 1), ("pose", S, (0, 1)), ("marker", "end"), ("action", S, 1), ("pose", 2 * S, (0, 2)), ("action", 2 * S, 4)]
+    events = [
+        ("pose", 0, (0, 0)),
+        ("action", 0, 1),
+        ("pose", S, (0, 1)),
+        ("marker", "end"),
+        ("action", S, 1),
+        ("pose", 2 * S, (0, 2)),
+        ("action", 2 * S, 4),
+    ]
     episodes = _feed(pairer, events) + pairer.flush()
     assert [e.triples for e in episodes] == [[((0, 0), 1, (0, 1))]]  # (0,2) alone after the end: no transition
 

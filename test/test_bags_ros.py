@@ -84,7 +84,9 @@ def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinn
     client = spinner.node("bag_test_client")
     listener = Listener(client)
     outputs = tmp_path / "outputs.mcap"  # irld-ros record of the node's outputs (default prefix /estimator/)
-    recorder = subprocess.Popen(_cli("record", "--out", str(outputs), "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    recorder = subprocess.Popen(
+        _cli("record", "--out", str(outputs), "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         replay = _run(_cli("replay", str(SAMPLE), "--rate", "100", "--wait-for-subscribers", "20", "--quiet"), timeout=90)
         assert replay.returncode == 0, replay.stderr
@@ -100,7 +102,9 @@ def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinn
     assert params.type == "std_msgs/msg/Float64MultiArray"
     assert parse_qos(params.offered_qos_profiles)[0].durability == "transient_local"
     last = [m.msg for m in bag.messages([params.name], decode=True)][-1]
-    np.testing.assert_allclose(np.array(last.data).reshape(-1, 5, 5), np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[method])
+    np.testing.assert_allclose(
+        np.array(last.data).reshape(-1, 5, 5), np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[method]
+    )
     assert "/estimator/capability_map" in bag.topics
 
 
@@ -109,10 +113,18 @@ def _check_node_estimate(listener, client, offline) -> None:
     from irld_ros.ros.convert import array_of_msg
 
     expected = offline["data"]["transitions"]
-    wait_for(lambda: listener.diag().get("accepted_transitions") == str(expected), 30, f"the node to accept {expected} transitions (diag: {listener.diag()})")
+    wait_for(
+        lambda: listener.diag().get("accepted_transitions") == str(expected),
+        30,
+        f"the node to accept {expected} transitions (diag: {listener.diag()})",
+    )
     n = len(listener.params)
     assert call_trigger(client, "/estimator/update_now").success
-    msg = wait_for(lambda: len(listener.params) > n and np.isfinite(listener.params[-1].data).all() and listener.params[-1], 60, "an estimate on ~/transition_parameters")
+    msg = wait_for(
+        lambda: len(listener.params) > n and np.isfinite(listener.params[-1].data).all() and listener.params[-1],
+        60,
+        "an estimate on ~/transition_parameters",
+    )
     probs, names = array_of_msg(msg)
     assert names == tuple(offline["estimate"]["tile_names"])
     np.testing.assert_allclose(probs, np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[offline["method"]])
@@ -120,7 +132,13 @@ def _check_node_estimate(listener, client, offline) -> None:
 
 def test_replay_then_record_round_trip_keeps_transitions_and_latched_qos(small_bag, tmp_path):
     out = tmp_path / "recorded"
-    recorder = subprocess.Popen(_cli("record", "--out", str(out), "--inputs", "--prefix", "", "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    recorder = subprocess.Popen(
+        _cli("record", "--out", str(out), "--inputs", "--prefix", "", "--quiet"),
+        env=dict(os.environ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         replay = _run(_cli("replay", str(small_bag), "--rate", "50", "--wait-for-subscribers", "30", "--quiet"), timeout=90)
         assert replay.returncode == 0, replay.stderr
@@ -161,7 +179,21 @@ def test_replay_rate_topics_remap_and_clock(spinner, small_bag):
     probe.create_subscription(Clock, "/clock", on_clock, 10)
     bag = BagReader(small_bag)
     rate = 20.0
-    args = _cli("replay", str(small_bag), "--rate", str(rate), "--topics", "human/episode", "--remap", "/human/episode:=/renamed/episode", "--clock", "50", "--wait-for-subscribers", "20", "--quiet")
+    args = _cli(
+        "replay",
+        str(small_bag),
+        "--rate",
+        str(rate),
+        "--topics",
+        "human/episode",
+        "--remap",
+        "/human/episode:=/renamed/episode",
+        "--clock",
+        "50",
+        "--wait-for-subscribers",
+        "20",
+        "--quiet",
+    )
     result = _run(args, timeout=60)
     assert result.returncode == 0, result.stderr
     wait_for(lambda: len(markers) == 20, 10, "20 episode markers on /renamed/episode")
@@ -197,7 +229,13 @@ def test_replay_loop_repeats_until_interrupted(spinner, small_bag):
     probe = spinner.node("loop_probe")
     markers: list[str] = []
     probe.create_subscription(String, "/human/episode", lambda m: markers.append(m.data), 100)
-    proc = subprocess.Popen(_cli("replay", str(small_bag), "--rate", "200", "--loop", "--topics", "human/episode", "--wait-for-subscribers", "20", "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        _cli("replay", str(small_bag), "--rate", "200", "--loop", "--topics", "human/episode", "--wait-for-subscribers", "20", "--quiet"),
+        env=dict(os.environ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         wait_for(lambda: len(markers) > 40, 30, "more than two passes of 20 episode markers")
     finally:

@@ -105,7 +105,11 @@ def test_sparse_adjoint_matches_dense_forward_and_unrolled_gradients(designed, b
     theta = np.random.default_rng(1).normal(scale=0.7, size=(2, 5, 5))
     ours = EDObjective(problem, stats)(theta)
     scale = np.max(np.abs(ours.grad_theta))
-    for value, grad in (dense_forward_gradient(problem, stats, theta)[:2], unrolled_gradient(problem, stats, theta)[:2], forward_lu_gradient(problem, stats, theta)):
+    for value, grad in (
+        dense_forward_gradient(problem, stats, theta)[:2],
+        unrolled_gradient(problem, stats, theta)[:2],
+        forward_lu_gradient(problem, stats, theta),
+    ):
         assert value == pytest.approx(ours.value, rel=1e-12)
         assert np.max(np.abs(grad - ours.grad_theta)) / scale < 1e-9
 
@@ -131,7 +135,16 @@ def test_implicit_gradient_in_state_order_matches_the_objective(designed):
     g_Q = 5.0 * (N - N.sum(axis=1, keepdims=True) * out.vi.pi)
     probs = outcome_probs(theta)
     adj = implicit_gradient(
-        Q=out.vi.Q, V=out.vi.V, P=probs[problem.tile], succ=problem.succ, tile_of_state=problem.tile, n_tile_types=2, g_Q=g_Q, beta=5.0, gamma=0.9, backup="lse"
+        Q=out.vi.Q,
+        V=out.vi.V,
+        P=probs[problem.tile],
+        succ=problem.succ,
+        tile_of_state=problem.tile,
+        n_tile_types=2,
+        g_Q=g_Q,
+        beta=5.0,
+        gamma=0.9,
+        backup="lse",
     )
     assert out.adjoint is not None
     np.testing.assert_allclose(adj.grad_p, out.adjoint.grad_p, rtol=1e-9, atol=1e-9)

@@ -55,7 +55,9 @@ def tiny():
     """A 3 x 5 map, its truth and 12 short demonstrations that avoid the pits."""
     tile_map = parse_map(TINY, source="tiny")
     probs = true_dynamics(tile_map)
-    sim = simulate_demos(tile_map, probs, beta=5.0, gamma=0.9, n_demos=12, length=6, rng=np.random.default_rng(3), reject_tile_types=("pit",))
+    sim = simulate_demos(
+        tile_map, probs, beta=5.0, gamma=0.9, n_demos=12, length=6, rng=np.random.default_rng(3), reject_tile_types=("pit",)
+    )
     return tile_map, probs, sim.transitions
 
 
@@ -180,7 +182,9 @@ def test_make_estimator_neural_fits_and_warm_starts(tiny):
 def test_bilevel_leaves_unreachable_dynamics_at_the_prior():
     tile_map = unreachable_map()
     probs = true_dynamics(tile_map)
-    sim = simulate_demos(tile_map, probs, beta=5.0, gamma=0.9, n_demos=12, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",))
+    sim = simulate_demos(
+        tile_map, probs, beta=5.0, gamma=0.9, n_demos=12, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",)
+    )
     problem = IRLDProblem.create(tile_map, EstimatorConfig(max_iter=40))
     est = NeuralEstimator(BilevelSettings(joint_steps=20)).fit(problem, sim.transitions)
     # Laplace on the tile-level head: land informed by the data, pits not
@@ -207,7 +211,10 @@ def test_bellman_residual_vanishes_at_the_soft_value_iteration_fixed_point(tiny)
     np.testing.assert_allclose(V.numpy(), vi.V, atol=1e-9)
     delta = bellman_residual_t(Q, P, V, torch.as_tensor(problem.R, dtype=DTYPE), torch.as_tensor(problem.succ), 0.9)
     assert float(delta.abs().max()) < 1e-8
-    assert float(bellman_residual_t(Q + 1.0, P, V, torch.as_tensor(problem.R, dtype=DTYPE), torch.as_tensor(problem.succ), 0.9).abs().min()) > 0.5
+    assert (
+        float(bellman_residual_t(Q + 1.0, P, V, torch.as_tensor(problem.R, dtype=DTYPE), torch.as_tensor(problem.succ), 0.9).abs().min())
+        > 0.5
+    )
 
 
 def test_bidirectional_kl_is_zero_only_for_equal_dynamics():
@@ -259,12 +266,47 @@ def test_fault_lines_cli_writes_results_with_the_tabular_keys(tmp_path, tiny):
     tile_map, _, _ = tiny
     save_map(tile_map, tmp_path / "tiny.yaml")
     out = tmp_path / "out"
-    code = main(["fault-lines", "--map", str(tmp_path / "tiny.yaml"), "--seeds", "1", "--thesis-seeds", "1", "--algorithms", "mle,A.0,B.0,bilevel", "--rhos", "1", "--scale", "0.02", "--demos", "8", "--length", "6", "--no-figures", "--quiet", "--out", str(out)])
+    code = main(
+        [
+            "fault-lines",
+            "--map",
+            str(tmp_path / "tiny.yaml"),
+            "--seeds",
+            "1",
+            "--thesis-seeds",
+            "1",
+            "--algorithms",
+            "mle,A.0,B.0,bilevel",
+            "--rhos",
+            "1",
+            "--scale",
+            "0.02",
+            "--demos",
+            "8",
+            "--length",
+            "6",
+            "--no-figures",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     results = json.loads((out / "results.json").read_text())
     assert [r["method"] for r in results["runs"]] == ["mle", "A.0", "B.0", "bilevel"]
     for run in results["runs"]:
-        for key in ("method", "seed", "dynamics_error", "prior_shift", "q_error", "policy_kl", "log_likelihood", "wall_time_s", "theta_probs", "identifiable"):
+        for key in (
+            "method",
+            "seed",
+            "dynamics_error",
+            "prior_shift",
+            "q_error",
+            "policy_kl",
+            "log_likelihood",
+            "wall_time_s",
+            "theta_probs",
+            "identifiable",
+        ):
             assert key in run
     assert "curves" in results["runs"][1] and "curves" not in results["runs"][0]
     assert set(results["summary"]) == {"mle", "A.0", "B.0", "bilevel"}

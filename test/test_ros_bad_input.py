@@ -27,7 +27,9 @@ from irld_ros.ros.runtime import LATCHED
 pytestmark = pytest.mark.ros
 
 GEOMETRY = GridGeometry(6, 6, resolution=0.5, origin_x=-1.0, origin_y=2.0, frame_id="map")
-VALUES = np.array([[0, 0, 0, 0, 0, 0], [0, 100, 100, 0, 0, 0], [0, 100, 100, 0, 0, 0], [0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 100, 0], [0, 0, 0, 0, 0, 0]])
+VALUES = np.array(
+    [[0, 0, 0, 0, 0, 0], [0, 100, 100, 0, 0, 0], [0, 100, 100, 0, 0, 0], [0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 100, 0], [0, 0, 0, 0, 0, 0]]
+)
 GOAL = (0, 5)
 
 
@@ -79,7 +81,17 @@ def setup(tmp_path_factory):
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 15, f"{n} accepted transitions", detail=listener.diag)
     assert call_trigger(client, "/estimator/update_now").success
     wait_for(lambda: listener.diag().get("updates") == "1" and listener.params, 15, "the first estimate")
-    yield {"spinner": spinner, "node": node, "client": client, "listener": listener, "person": person, "map_pub": map_pub, "goal_pub": goal_pub, "n": n, "tile_map": tile_map}
+    yield {
+        "spinner": spinner,
+        "node": node,
+        "client": client,
+        "listener": listener,
+        "person": person,
+        "map_pub": map_pub,
+        "goal_pub": goal_pub,
+        "n": n,
+        "tile_map": tile_map,
+    }
     spinner.close()
 
 
@@ -88,7 +100,9 @@ def _rejected(listener: Listener, reason: str) -> int:
 
 
 def _expect(listener: Listener, reason: str, before: int, count: int = 1) -> None:
-    wait_for(lambda: _rejected(listener, reason) >= before + count, 10, f"rejected.{reason} to reach {before + count}", detail=listener.diag)
+    wait_for(
+        lambda: _rejected(listener, reason) >= before + count, 10, f"rejected.{reason} to reach {before + count}", detail=listener.diag
+    )
 
 
 def test_bad_samples_are_rejected_and_counted(setup):
@@ -195,7 +209,9 @@ def test_transition_flood_beyond_the_buffer_bound_is_bounded(setup):
     wait_for(future.done, 10, "set max_transitions")
     assert future.result().results[0].successful
     before = _rejected(listener, "buffer_overflow_dropped_oldest")
-    sim = simulate_demos(setup["tile_map"], true_dynamics(setup["tile_map"]), beta=5.0, gamma=0.9, n_demos=2, length=10, rng=np.random.default_rng(9))
+    sim = simulate_demos(
+        setup["tile_map"], true_dynamics(setup["tile_map"]), beta=5.0, gamma=0.9, n_demos=2, length=10, rng=np.random.default_rng(9)
+    )
     person.publish_all(sim.transitions, episode_gap_s=0.1, start_ns=client.get_clock().now().nanoseconds)
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(n + 20), 10, "the flood accepted", detail=listener.diag)
     diag = listener.fresh_diag()
@@ -207,7 +223,11 @@ def test_invalid_map_file_is_reported_not_fatal(setup, tmp_path):
     spinner, client = setup["spinner"], setup["client"]
     bad = tmp_path / "bad.yaml"
     bad.write_text("tiles: [LLL, LL]\nlegend: {L: land}\ngoals: [{cell: [0, 0], reward: 1}]\n")
-    overrides = [Parameter("map_file", value=str(bad)), Parameter("state_dir", value=str(tmp_path)), Parameter("diagnostics_period", value=0.1)]
+    overrides = [
+        Parameter("map_file", value=str(bad)),
+        Parameter("state_dir", value=str(tmp_path)),
+        Parameter("diagnostics_period", value=0.1),
+    ]
     node = spinner.add(EstimatorNode("bad_map", context=spinner.context, parameter_overrides=overrides))
     listener = Listener(client, "/bad_map")
     wait_for(lambda: listener.diag(), 10, "diagnostics of the node with a bad map file")

@@ -24,7 +24,17 @@ from irld_ros.ros.person import PersonPublisher
 
 
 def _args(state, method: str) -> list[str]:
-    return ["--ros-args", "-p", "map_file:=designed", "-p", f"method:={method}", "-p", f"state_dir:={state}", "-p", "diagnostics_period:=0.1"]
+    return [
+        "--ros-args",
+        "-p",
+        "map_file:=designed",
+        "-p",
+        f"method:={method}",
+        "-p",
+        f"state_dir:={state}",
+        "-p",
+        "diagnostics_period:=0.1",
+    ]
 
 
 def _episodes(data: Transitions, first: int, last: int) -> Transitions:
@@ -43,24 +53,40 @@ def _log_records(state) -> int:
 def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
     state = tmp_path / "state"
     tile_map = designed_map()
-    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=30, length=15, rng=np.random.default_rng(3), reject_tile_types=("pit",))
+    sim = simulate_demos(
+        tile_map,
+        true_dynamics(tile_map),
+        beta=5.0,
+        gamma=0.9,
+        n_demos=30,
+        length=15,
+        rng=np.random.default_rng(3),
+        reject_tile_types=("pit",),
+    )
     spinner = Spinner()
     client = spinner.node("crash_client")
     person = PersonPublisher(client, tile_map, GridGeometry(7, 7))
     procs = []
 
     def readers() -> set[bytes]:
-        return {bytes(i.endpoint_gid) for t in ("/human/pose", "/human/action", "/human/episode") for i in client.get_subscriptions_info_by_topic(t)}
+        return {
+            bytes(i.endpoint_gid)
+            for t in ("/human/pose", "/human/action", "/human/episode")
+            for i in client.get_subscriptions_info_by_topic(t)
+        }
 
     def start(method: str) -> Listener:
         listener = Listener(spinner.node(f"crash_listener_{len(procs)}"))
         before = readers()
         procs.append(node_process(_args(state, method), log=tmp_path / f"node{len(procs)}.log"))
+
         # a killed node's readers may stay discovered for a while: wait for three new ones,
         # and for our writers to have matched every reader the graph shows
         def matched() -> bool:
             pubs = {"/human/pose": person.pose, "/human/action": person.action, "/human/episode": person.episode}
-            return len(readers() - before) >= 3 and all(p.get_subscription_count() >= len(client.get_subscriptions_info_by_topic(t)) for t, p in pubs.items())
+            return len(readers() - before) >= 3 and all(
+                p.get_subscription_count() >= len(client.get_subscriptions_info_by_topic(t)) for t, p in pubs.items()
+            )
 
         wait_for(matched, 30, "the restarted node's subscriptions")
         assert person.handshake(listener.heard_episode_command, 20), "the node never heard us"
@@ -76,8 +102,14 @@ def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
         first = _episodes(sim.transitions, 0, 20)
         person.publish_all(first)
         n1 = len(first)
-        wait_for(lambda: listener.diag().get("accepted_transitions") == str(n1) and listener.diag().get("new_transitions_since_update") == "0"
-                 and listener.diag().get("update_running") == "false", 30, "all transitions accepted and fitted", detail=listener.diag)
+        wait_for(
+            lambda: listener.diag().get("accepted_transitions") == str(n1)
+            and listener.diag().get("new_transitions_since_update") == "0"
+            and listener.diag().get("update_running") == "false",
+            30,
+            "all transitions accepted and fitted",
+            detail=listener.diag,
+        )
         published = list(listener.params[-1].data)
         kill()
         listener = start("mle")
@@ -99,7 +131,9 @@ def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
         kill()
         on_disk = json.loads((state / "estimate.json").read_text())
         listener = start("ed")
-        wait_for(lambda: listener.params and listener.diag().get("buffered_transitions"), 20, "the republished estimate after the second restart")
+        wait_for(
+            lambda: listener.params and listener.diag().get("buffered_transitions"), 20, "the republished estimate after the second restart"
+        )
         assert np.array_equal(np.array(listener.params[0].data), np.array(on_disk["probs"]).reshape(-1))
         # the update on all n2 transitions was running when the node died: it left no snapshot
         assert on_disk["last_seq"] < n2 - 1, "the kill came after the update finished; make the update longer"

@@ -62,7 +62,16 @@ def world(tmp_path_factory):
     """The spinner, the node (ED on the designed map), a client node and its listener."""
     state = tmp_path_factory.mktemp("state")
     tile_map = designed_map()
-    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=50, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",))
+    sim = simulate_demos(
+        tile_map,
+        true_dynamics(tile_map),
+        beta=5.0,
+        gamma=0.9,
+        n_demos=50,
+        length=15,
+        rng=np.random.default_rng(0),
+        reject_tile_types=("pit",),
+    )
     spinner = Spinner()
     overrides = [
         Parameter("map_file", value="designed"),
@@ -92,7 +101,11 @@ def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
     before = len(listener.params)
     response = call_trigger(client, "/estimator/update_now")
     assert response.success, response.message
-    wait_for(lambda: len(listener.params) > before and len(listener.capability) > 0 and listener.diag().get("updates") == "1", 120, "the first estimate")
+    wait_for(
+        lambda: len(listener.params) > before and len(listener.capability) > 0 and listener.diag().get("updates") == "1",
+        120,
+        "the first estimate",
+    )
     assert offline.wait(timeout=120) == 0
 
     grid = grid_values(listener.capability[-1])
@@ -157,7 +170,11 @@ def test_parameter_client_sets_valid_and_rejects_invalid(world):
     # it takes effect at the next update: the published estimate becomes the offline MLE's
     before = len(listener.params)
     assert call_trigger(client, "/estimator/update_now").success
-    wait_for(lambda: len(listener.params) > before and listener.diag().get("method") == "mle" and listener.diag().get("updates") == "2", 30, "the MLE update")
+    wait_for(
+        lambda: len(listener.params) > before and listener.diag().get("method") == "mle" and listener.diag().get("updates") == "2",
+        30,
+        "the MLE update",
+    )
     cfg = EstimatorConfig(method="mle", prior_strength=5.0)
     ref = make_estimator("mle").fit(IRLDProblem.create(world["map"], cfg), sim.transitions)
     np.testing.assert_allclose(array_of_msg(listener.params[-1])[0], ref.probs, rtol=0, atol=1e-9)
@@ -215,7 +232,12 @@ def test_reset_supersedes_a_running_update(world):
 
 def test_lifecycle_node_configure_activate_deactivate(world, tmp_path):
     spinner, client = world["spinner"], world["client"]
-    overrides = [Parameter("map_file", value="designed"), Parameter("method", value="mle"), Parameter("state_dir", value=str(tmp_path)), Parameter("diagnostics_period", value=0.2)]
+    overrides = [
+        Parameter("map_file", value="designed"),
+        Parameter("method", value="mle"),
+        Parameter("state_dir", value=str(tmp_path)),
+        Parameter("diagnostics_period", value=0.2),
+    ]
     node = spinner.add(LifecycleEstimatorNode("managed", context=spinner.context, parameter_overrides=overrides))
     listener = Listener(client, "/managed")
     change = client.create_client(ChangeState, "/managed/change_state")
@@ -236,7 +258,9 @@ def test_lifecycle_node_configure_activate_deactivate(world, tmp_path):
     one = Transitions(ep.s[:15], ep.a[:15], ep.s_next[:15], ep.episode[:15])
     refused = int(listener.fresh_diag().get("rejected.node_inactive", "0"))
     person.publish_all(one)  # inactive: refused and counted (16 poses, 16 actions, start, end)
-    wait_for(lambda: int(listener.diag().get("rejected.node_inactive", "0")) >= refused + 34, 10, "inactive rejections", detail=listener.diag)
+    wait_for(
+        lambda: int(listener.diag().get("rejected.node_inactive", "0")) >= refused + 34, 10, "inactive rejections", detail=listener.diag
+    )
     assert transition(Transition.TRANSITION_ACTIVATE)
     person.publish_all(one)
     wait_for(lambda: listener.diag().get("updates") == "1", 20, "an update after the episode ended")
@@ -265,11 +289,44 @@ def test_entry_point_accepts_ros_args_and_params_file(tmp_path):
     root = Path(__file__).resolve().parents[1]
     exe = root / ".venv" / "lib" / "irld_ros" / "estimator"
     params = tmp_path / "p.yaml"
-    params.write_text(yaml.safe_dump({"/p1/estimator": {"ros__parameters": {"method": "mle", "map_file": "designed", "state_dir": str(tmp_path), "diagnostics_period": 0.2}}}))
+    params.write_text(
+        yaml.safe_dump(
+            {
+                "/p1/estimator": {
+                    "ros__parameters": {"method": "mle", "map_file": "designed", "state_dir": str(tmp_path), "diagnostics_period": 0.2}
+                }
+            }
+        )
+    )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     runs = [
-        [str(exe), "--ros-args", "-r", "__node:=foo", "-p", "method:=mle", "-p", "map_file:=designed", "-p", f"state_dir:={tmp_path}", "-p", "diagnostics_period:=0.2"],
-        [sys.executable, "-m", "irld_ros", "estimator", "--ros-args", "-r", "__ns:=/p1", "--params-file", str(root / "config" / "estimator.yaml"), "--params-file", str(params)],
+        [
+            str(exe),
+            "--ros-args",
+            "-r",
+            "__node:=foo",
+            "-p",
+            "method:=mle",
+            "-p",
+            "map_file:=designed",
+            "-p",
+            f"state_dir:={tmp_path}",
+            "-p",
+            "diagnostics_period:=0.2",
+        ],
+        [
+            sys.executable,
+            "-m",
+            "irld_ros",
+            "estimator",
+            "--ros-args",
+            "-r",
+            "__ns:=/p1",
+            "--params-file",
+            str(root / "config" / "estimator.yaml"),
+            "--params-file",
+            str(params),
+        ],
     ]
     spinner = Spinner()
     try:
@@ -292,7 +349,12 @@ def test_entry_point_accepts_ros_args_and_params_file(tmp_path):
 
 def test_demo_command_runs_the_node_end_to_end(tmp_path):
     """`irld-ros demo` (the README's main job), with MLE and fewer episodes to keep it short."""
-    proc = subprocess.run([sys.executable, "-m", "irld_ros", "demo", "--method", "mle", "--demos", "10", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "irld_ros", "demo", "--method", "mle", "--demos", "10", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "capability map published on /irld_demo/estimator/capability_map" in proc.stdout
     assert "estimator node stopped (exit code 0)" in proc.stdout

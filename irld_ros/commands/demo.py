@@ -14,7 +14,9 @@ from pathlib import Path
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``demo`` subcommand."""
-    p = sub.add_parser("demo", help="the main job: the estimator node on the bundled designed-map demonstrations, end to end", description=__doc__)
+    p = sub.add_parser(
+        "demo", help="the main job: the estimator node on the bundled designed-map demonstrations, end to end", description=__doc__
+    )
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default: out/demo)")
     p.add_argument("--method", default="ed", choices=("mle", "ed", "serd"), help="estimator of the node (default: ed)")
     p.add_argument("--demos", type=int, default=50, help="number of simulated episodes (default: 50)")

@@ -22,9 +22,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--figures", type=Path, default=None, help="write dynamics.png and values.png here (needs the bag's ground truth)")
     p.add_argument("--map", default=None, help="map (built-in name or YAML file) for bags without the irld_ros record")
     for name in ("beta", "gamma", "prior_strength"):
-        p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=field_info(name)["help"] + " (default: the bag's, else " + str(field_info(name)["default"]) + ")")
-    p.add_argument("--backup", default=None, choices=field_info("backup")["choices"], help=field_info("backup")["help"] + " (default: the bag's)")
-    p.add_argument("--uncertainty", default=None, choices=field_info("uncertainty")["choices"], help=field_info("uncertainty")["help"] + " (default: laplace)")
+        p.add_argument(
+            "--" + name.replace("_", "-"),
+            type=float,
+            default=None,
+            help=field_info(name)["help"] + " (default: the bag's, else " + str(field_info(name)["default"]) + ")",
+        )
+    p.add_argument(
+        "--backup", default=None, choices=field_info("backup")["choices"], help=field_info("backup")["help"] + " (default: the bag's)"
+    )
+    p.add_argument(
+        "--uncertainty",
+        default=None,
+        choices=field_info("uncertainty")["choices"],
+        help=field_info("uncertainty")["help"] + " (default: laplace)",
+    )
     p.set_defaults(func=run)
 
 
@@ -50,14 +62,18 @@ def run(args: argparse.Namespace) -> int:
     )
     est = result["estimate"]
     data = result["data"]
-    print(f"{args.bag}: {data['transitions']} transitions in {data['episodes']} episodes; method {args.method}: fit {result['timing']['fit_s']:.2f} s, {est['iterations']} iterations, converged {est['converged']}")
+    print(
+        f"{args.bag}: {data['transitions']} transitions in {data['episodes']} episodes; method {args.method}: fit {result['timing']['fit_s']:.2f} s, {est['iterations']} iterations, converged {est['converged']}"
+    )
     print("log-likelihood: " + ", ".join(f"{k} {v:.2f}" for k, v in est["log_likelihood"].items()))
     print("identifiable: " + ", ".join(f"{k}: {'yes' if v else 'no'}" for k, v in est["identifiable"].items()))
     m = result["metrics"]
     if m is not None:
         de = m["dynamics_error"]
         fmt = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
-        print(f"vs ground truth: dynamics TV observed {fmt(de['observed'])}, unobserved {fmt(de['unobserved'])}; Q error {m['q_error']:.3f}; policy KL {m['policy_kl']:.4f}")
+        print(
+            f"vs ground truth: dynamics TV observed {fmt(de['observed'])}, unobserved {fmt(de['unobserved'])}; Q error {m['q_error']:.3f}; policy KL {m['policy_kl']:.4f}"
+        )
     if args.out is not None:
         write_json(result, args.out)
         print(f"wrote {args.out}")

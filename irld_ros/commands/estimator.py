@@ -18,7 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=__doc__,
         epilog="example: irld-ros estimator --ros-args -p map_file:=designed -p method:=ed -r __node:=estimator",
     )
-    p.add_argument("--lifecycle", action="store_true", help="run the lifecycle (managed) node: configure / activate it with a lifecycle manager")
+    p.add_argument(
+        "--lifecycle", action="store_true", help="run the lifecycle (managed) node: configure / activate it with a lifecycle manager"
+    )
     p.set_defaults(func=run, accepts_ros_args=True)
 
 

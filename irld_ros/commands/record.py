@@ -15,7 +15,9 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``record`` subcommand."""
     p = sub.add_parser("record", help="record the node's outputs (and optionally its inputs) from DDS to a bag", description=__doc__)
-    p.add_argument("--out", type=Path, required=True, help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml)")
+    p.add_argument(
+        "--out", type=Path, required=True, help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml)"
+    )
     p.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="also record these topics")
     p.add_argument("--prefix", default="/estimator/", help="record every topic under this namespace (default: /estimator/; '' = none)")
     p.add_argument("--inputs", action="store_true", help="also record human/pose, human/action, human/episode, map and goal")
@@ -28,7 +30,12 @@ def run(args: argparse.Namespace) -> int:
     """Record and print what was written."""
     from ..ros.record import RecordOptions, record
 
-    options = RecordOptions(topics=args.topics, prefix=args.prefix, inputs=args.inputs, duration_s=args.duration, progress=None if args.quiet else sys.stderr)
+    options = RecordOptions(
+        topics=args.topics, prefix=args.prefix, inputs=args.inputs, duration_s=args.duration, progress=None if args.quiet else sys.stderr
+    )
     counts = record(args.out, options, ros_args=args.extra_args)
-    print(f"recorded {sum(counts.values())} messages on {len(counts)} topics to {args.out}" + "".join(f"\n  {t}: {n}" for t, n in sorted(counts.items())))
+    print(
+        f"recorded {sum(counts.values())} messages on {len(counts)} topics to {args.out}"
+        + "".join(f"\n  {t}: {n}" for t, n in sorted(counts.items()))
+    )
     return 0

@@ -21,9 +21,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start again after the last message (until Ctrl-C)")
     p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="only these topics (default: all)")
     p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO", help="publish topic FROM as TO (repeatable)")
-    p.add_argument("--clock", nargs="?", type=float, const=100.0, default=None, metavar="HZ", help="publish the bag time on /clock, at HZ while waiting (default when given: 100)")
+    p.add_argument(
+        "--clock",
+        nargs="?",
+        type=float,
+        const=100.0,
+        default=None,
+        metavar="HZ",
+        help="publish the bag time on /clock, at HZ while waiting (default when given: 100)",
+    )
     p.add_argument("--delay", type=float, default=0.2, help="pause after creating the publishers, for discovery (s; default: 0.2)")
-    p.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S", help="wait up to S seconds for a subscriber on every volatile topic before starting (default: 0 = no wait)")
+    p.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber on every volatile topic before starting (default: 0 = no wait)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run, accepts_ros_args=True)
 

@@ -79,7 +79,9 @@ def weighted_transition_matrix(w: np.ndarray, P: np.ndarray, succ: np.ndarray) -
     return sp.csr_matrix((values.reshape(-1), (rows, succ.reshape(-1))), shape=(S, S))
 
 
-def solve_adjoint_states(P_w: sp.csr_matrix, c: np.ndarray, gamma: float, *, nu0: np.ndarray | None = None, rtol: float = 1e-13) -> tuple[np.ndarray, int]:
+def solve_adjoint_states(
+    P_w: sp.csr_matrix, c: np.ndarray, gamma: float, *, nu0: np.ndarray | None = None, rtol: float = 1e-13
+) -> tuple[np.ndarray, int]:
     """Solve ``(I - gamma P_w^T) nu = c`` iteratively (BiCGSTAB, direct fallback)."""
     S = c.shape[0]
     if not np.any(c):
@@ -144,7 +146,9 @@ class ForwardSensitivities:
     solve_t: Callable[[np.ndarray], np.ndarray]
 
 
-def forward_value_sensitivities(kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str) -> ForwardSensitivities:
+def forward_value_sensitivities(
+    kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str
+) -> ForwardSensitivities:
     """``dV*/dtheta_j`` for every logit ``theta_j = theta[k, b, o']`` by forward mode.
 
     Herman et al.'s soft-Q gradient (eq. 2.13-2.14) with one shared sparse LU: the
@@ -240,7 +244,9 @@ def implicit_gradient(
     first = layout.order[layout.bounds[present]]
     tables[present] = P[first]
     if not np.array_equal(P, tables[tile]):
-        raise ValueError("implicit_gradient needs P = p[tile_of_state] (one outcome table per tile type); per-state dynamics need a per-state adjoint")
+        raise ValueError(
+            "implicit_gradient needs P = p[tile_of_state] (one outcome table per tile type); per-state dynamics need a per-state adjoint"
+        )
     kernel = BellmanKernel(layout, tables, np.zeros(tile.size), gamma)
     pi = policy(Q, beta)
     res = adjoint_in_layout(

@@ -112,7 +112,9 @@ def pair_by_stamp(
     return out
 
 
-def split_on_gaps(samples: Sequence[PairedSample], *, max_gap_ns: int | None, stats: PairingStats | None = None) -> list[list[PairedSample]]:
+def split_on_gaps(
+    samples: Sequence[PairedSample], *, max_gap_ns: int | None, stats: PairingStats | None = None
+) -> list[list[PairedSample]]:
     """Split stamp-sorted samples wherever consecutive stamps are > ``max_gap_ns`` apart."""
     if not samples:
         return []

@@ -424,7 +424,9 @@ def solve_kernel(
             continue
         # Newton: (I - gamma P_w) dV = T(V) - V, solved to a fraction of the current residual
         A = kernel.system_matrix(kernel.weights(Q, TV, pi, beta, backup))
-        atol = max(min(NEWTON_FORCING[0] * residual, NEWTON_FORCING[1] * residual * residual) * (1.0 - gamma), 1e-3 * tol * (1.0 - gamma) ** 2)
+        atol = max(
+            min(NEWTON_FORCING[0] * residual, NEWTON_FORCING[1] * residual * residual) * (1.0 - gamma), 1e-3 * tol * (1.0 - gamma) ** 2
+        )
         dV, its = solve_linear(A, diff, x0=None if precond is not None else diff, atol=atol * np.sqrt(S), precond=precond)
         newton_steps += 1
         krylov += its
@@ -467,7 +469,17 @@ def soft_value_iteration(
 
 
 def _soft_value_iteration(
-    R: np.ndarray, P: np.ndarray, succ: np.ndarray, *, beta: float, gamma: float, backup: str, tol: float, max_iter: int, Q0: np.ndarray | None, solver: str
+    R: np.ndarray,
+    P: np.ndarray,
+    succ: np.ndarray,
+    *,
+    beta: float,
+    gamma: float,
+    backup: str,
+    tol: float,
+    max_iter: int,
+    Q0: np.ndarray | None,
+    solver: str,
 ) -> SoftVIResult:
     if solver not in SOLVERS:
         raise ParameterError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")

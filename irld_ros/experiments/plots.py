@@ -117,3 +117,36 @@ def plot_errors(results: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_prior_study(results: dict[str, Any], path: Path) -> None:
+    """Held-out log-likelihood (left, no ground truth) and error against truth (right) per prior strength."""
+    summary = results["summary"]
+    c = np.asarray(summary["strengths"])
+    chosen = summary["chosen_strength"]
+    fig, (ax_ll, ax_err) = plt.subplots(1, 2, figsize=(8.0, 3.2))
+    for run in results["runs"]:
+        ll = np.asarray(run["held_out_log_likelihood"])
+        ax_ll.plot(c, ll - ll.max(), color="0.7", lw=0.7)
+    pooled = np.asarray(summary["pooled_held_out_log_likelihood"])
+    ax_ll.plot(c, (pooled - pooled.max()) / len(results["runs"]), "o-", color="C0", label="pooled / seeds")
+    ax_ll.set_ylabel("held-out log-likelihood - best (nats)", fontsize=8)
+    ax_ll.set_title("cross-validation (grey: one seed each)", fontsize=9)
+    ax_ll.legend(fontsize=7)
+    for part, colour in (("observed", "C2"), ("unobserved", "C3")):
+        values = [np.nan if v is None else v for v in summary["dynamics_error"][part]]
+        ax_err.plot(c, values, "o-", color=colour, label=f"{part} tile types")
+    ax_err.set_ylabel("dynamics error (mean TV)", fontsize=8)
+    ax_err.set_title("error against the truth (not used to choose)", fontsize=9)
+    ax_err.legend(fontsize=7)
+    for ax in (ax_ll, ax_err):
+        ax.set_xscale("log")
+        ax.set_xlabel("prior strength (pseudo-counts)", fontsize=8)
+        ax.axvline(chosen, color="k", ls=":", lw=0.8)
+    s = results["settings"]
+    fig.suptitle(
+        f"{s['map']}: prior strength, seeds {s['first_seed']}..{s['first_seed'] + s['seeds'] - 1} (dotted: chosen {chosen})", fontsize=9
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

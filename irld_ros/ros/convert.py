@@ -77,7 +77,9 @@ def geometry_of_grid(msg: OccupancyGrid) -> GridGeometry:
     )
 
 
-def grid_to_tile_map(msg: OccupancyGrid, *, value_to_tile: dict[int, str], goal: tuple[int, int], goal_reward: float, wrap: bool) -> TileMap:
+def grid_to_tile_map(
+    msg: OccupancyGrid, *, value_to_tile: dict[int, str], goal: tuple[int, int], goal_reward: float, wrap: bool
+) -> TileMap:
     """A TileMap from an OccupancyGrid: values -> tile types, reward ``goal_reward`` at ``goal``.
 
     Raises:
@@ -103,12 +105,21 @@ def grid_to_tile_map(msg: OccupancyGrid, *, value_to_tile: dict[int, str], goal:
         raise MapError(f"goal cell {list(goal)} is outside the {H} x {W} map")
     starts = [[i, j] for i in range(H) for j in range(W) if (i, j) != (r, c)]
     return parse_map(
-        {"name": "map_topic", "tiles": rows, "legend": {chars[n]: n for n in names}, "goals": [{"cell": [r, c], "reward": float(goal_reward)}], "starts": starts or [[r, c]], "wrap": wrap},
+        {
+            "name": "map_topic",
+            "tiles": rows,
+            "legend": {chars[n]: n for n in names},
+            "goals": [{"cell": [r, c], "reward": float(goal_reward)}],
+            "starts": starts or [[r, c]],
+            "wrap": wrap,
+        },
         source="map topic",
     )
 
 
-def tile_map_to_grid(tile_map: TileMap, geometry: GridGeometry, *, value_of_tile: dict[str, int], stamp: Time | None = None) -> OccupancyGrid:
+def tile_map_to_grid(
+    tile_map: TileMap, geometry: GridGeometry, *, value_of_tile: dict[str, int], stamp: Time | None = None
+) -> OccupancyGrid:
     """An OccupancyGrid of a TileMap's tile types (values from ``value_of_tile``)."""
     values = np.array([value_of_tile[n] for n in tile_map.tile_names], dtype=np.int64)[tile_map.tiles]
     return _grid_msg(values, geometry, stamp)

@@ -80,7 +80,16 @@ def _wait(predicate, timeout: float, what: str, proc: subprocess.Popen) -> None:
     raise IRLDError(f"timed out after {timeout:g} s waiting for {what}")
 
 
-def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15, seed: int = 0, timeout: float = 120.0, namespace: str = "/irld_demo") -> int:
+def run_demo(
+    out: Path,
+    *,
+    method: str = "ed",
+    demos: int = 50,
+    length: int = 15,
+    seed: int = 0,
+    timeout: float = 120.0,
+    namespace: str = "/irld_demo",
+) -> int:
     """Run the end-to-end demo; writes capability_map.png and estimate.json under ``out``.
 
     Node and topics live in ``namespace``, so an estimator already running on the same
@@ -90,10 +99,34 @@ def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15
     state = out / "state"
     shutil.rmtree(state, ignore_errors=True)  # a fresh node, not one resumed from an earlier demo
     tile_map = designed_map()
-    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=demos, length=length, rng=np.random.default_rng(seed), reject_tile_types=("pit",))
+    sim = simulate_demos(
+        tile_map,
+        true_dynamics(tile_map),
+        beta=5.0,
+        gamma=0.9,
+        n_demos=demos,
+        length=length,
+        rng=np.random.default_rng(seed),
+        reject_tile_types=("pit",),
+    )
     n = len(sim.transitions)
     node_log = out / "node.log"
-    cmd = [sys.executable, "-m", "irld_ros.ros.estimator_node", "--ros-args", "-p", "map_file:=designed", "-p", f"method:={method}", "-p", f"state_dir:={state}", "-p", "diagnostics_period:=0.2", "-r", f"__ns:={namespace}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "irld_ros.ros.estimator_node",
+        "--ros-args",
+        "-p",
+        "map_file:=designed",
+        "-p",
+        f"method:={method}",
+        "-p",
+        f"state_dir:={state}",
+        "-p",
+        "diagnostics_period:=0.2",
+        "-r",
+        f"__ns:={namespace}",
+    ]
     print(f"[demo] starting the estimator node ({method}, designed map): {' '.join(cmd[1:])}")
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=node_log.open("w"), stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -115,7 +148,9 @@ def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15
         _wait(lambda: outputs.diag.get("accepted_transitions") == str(n), 30, f"the node to accept {n} transitions", proc)
         print(f"[demo] the node accepted all {n} transitions; waiting for the estimate that uses all of them")
         _wait(
-            lambda: outputs.diag.get("estimate_seq") == str(n - 1) and outputs.diag.get("update_running") == "false" and outputs.capability is not None,
+            lambda: outputs.diag.get("estimate_seq") == str(n - 1)
+            and outputs.diag.get("update_running") == "false"
+            and outputs.capability is not None,
             timeout,
             "the capability map fitted on every transition",
             proc,
@@ -124,8 +159,10 @@ def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15
         with outputs.lock:
             grid, params, diag = grid_values(outputs.capability), outputs.params, dict(outputs.diag)
         probs, names = array_of_msg(params)
-        print(f"\ncapability map published on {namespace}/estimator/capability_map after {time.monotonic() - t0:.1f} s "
-              f"({diag.get('updates')} online updates, last: {diag.get('last_update_result')}):")
+        print(
+            f"\ncapability map published on {namespace}/estimator/capability_map after {time.monotonic() - t0:.1f} s "
+            f"({diag.get('updates')} online updates, last: {diag.get('last_update_result')}):"
+        )
         print("0 = the person reliably achieves intended moves ... 100 = cannot move, ? = not identifiable\n")
         print(format_grid(grid))
         print("\nestimated P(intended move happens) per tile type (transition_parameters diagonal):")
@@ -134,7 +171,9 @@ def run_demo(out: Path, *, method: str = "ed", demos: int = 50, length: int = 15
             print(f"  {name:>6}: {diagonal}   identifiable: {diag.get(f'identifiable.{name}')}")
         png = out / "capability_map.png"
         plot_grid(grid, str(png), title=f"capability map ({method}, designed map, {n} transitions)")
-        (out / "estimate.json").write_text(json.dumps({"tile_names": list(names), "probs": probs.tolist(), "capability": grid.tolist(), "diagnostics": diag}, indent=1))
+        (out / "estimate.json").write_text(
+            json.dumps({"tile_names": list(names), "probs": probs.tolist(), "capability": grid.tolist(), "diagnostics": diag}, indent=1)
+        )
         print(f"\n[demo] wrote {png}, {out / 'estimate.json'}; node log {node_log}")
     finally:
         executor.shutdown(timeout_sec=2.0)

@@ -169,7 +169,9 @@ def _array(x: np.ndarray) -> list[Any]:
     return np.asarray(x, dtype=np.float64).tolist()
 
 
-def estimate_to_snapshot(estimate: Estimate, *, last_seq: int, stamp_ns: int, n_transitions: int, fingerprint: bytes, config: dict[str, Any]) -> dict[str, Any]:
+def estimate_to_snapshot(
+    estimate: Estimate, *, last_seq: int, stamp_ns: int, n_transitions: int, fingerprint: bytes, config: dict[str, Any]
+) -> dict[str, Any]:
     """JSON-ready snapshot of an estimate (floats round-trip exactly through JSON)."""
     return {
         "version": SNAPSHOT_VERSION,

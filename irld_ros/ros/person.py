@@ -110,7 +110,16 @@ class PersonPublisher:
             self.episode.publish(String(data="end"))
         return t
 
-    def publish_all(self, data: Transitions, *, pi: np.ndarray | None = None, dt_s: float = 0.01, episode_gap_s: float = 5.0, start_ns: int | None = None, pause_s: float = 0.0) -> int:
+    def publish_all(
+        self,
+        data: Transitions,
+        *,
+        pi: np.ndarray | None = None,
+        dt_s: float = 0.01,
+        episode_gap_s: float = 5.0,
+        start_ns: int | None = None,
+        pause_s: float = 0.0,
+    ) -> int:
         """Publish every episode of ``data``; returns the stamp after the last sample."""
         episodes = list(episodes_of(data, pi=pi))
         span_ns = sum(int(dt_s * 1e9) * len(ep.states) + int(episode_gap_s * 1e9) for ep in episodes)

@@ -100,7 +100,9 @@ class Recorder:
             cls = message_class(type_name)
             self.writer.add_topic(name, type_name, "\n".join(o.to_yaml() for o in offers))
             self.counts[name] = 0
-            self.subscriptions[name] = self.node.create_subscription(cls, name, self._callback(name), rclpy_qos(request_qos(offers)), raw=True)
+            self.subscriptions[name] = self.node.create_subscription(
+                cls, name, self._callback(name), rclpy_qos(request_qos(offers)), raw=True
+            )
             new.append(name)
         return new
 
@@ -148,7 +150,12 @@ def record(out: str | Path, options: RecordOptions, *, ros_args: list[str] | Non
             if options.progress is not None and now - last_print > 0.5:
                 last_print = now
                 total = sum(recorder.counts.values())
-                print(f"\r[record] {now - start:6.1f} s  {len(recorder.counts)} topics  {total} messages", end="", file=options.progress, flush=True)
+                print(
+                    f"\r[record] {now - start:6.1f} s  {len(recorder.counts)} topics  {total} messages",
+                    end="",
+                    file=options.progress,
+                    flush=True,
+                )
         writer.close()
     except BaseException:
         writer.abort()
@@ -162,5 +169,8 @@ def record(out: str | Path, options: RecordOptions, *, ros_args: list[str] | Non
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     if options.progress is not None:
-        print(f"\r[record] wrote {writer.path}: {sum(recorder.counts.values())} messages on {len(recorder.counts)} topics", file=options.progress)
+        print(
+            f"\r[record] wrote {writer.path}: {sum(recorder.counts.values())} messages on {len(recorder.counts)} topics",
+            file=options.progress,
+        )
     return dict(recorder.counts)

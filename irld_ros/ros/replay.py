@@ -28,7 +28,9 @@ def message_class(type_name: str) -> Any:
     try:
         return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
     except (ImportError, AttributeError):
-        raise BagError(f"message type {type_name!r} is not installed (no Python module {pkg}.{ns} with {name}); cannot publish or subscribe to it") from None
+        raise BagError(
+            f"message type {type_name!r} is not installed (no Python module {pkg}.{ns} with {name}); cannot publish or subscribe to it"
+        ) from None
 
 
 def rclpy_qos(qos: Qos) -> Any:
@@ -178,7 +180,10 @@ class Replayer:
             if pub.get_subscription_count() > 0:
                 pub.wait_for_all_acked(_duration(2.0))
         if o.progress is not None:
-            print(f"\r[replay] done: {stats.messages} messages, {stats.bag_s:.1f} s of bag time in {stats.wall_s:.2f} s (x{stats.speed:.1f} real time)", file=o.progress)
+            print(
+                f"\r[replay] done: {stats.messages} messages, {stats.bag_s:.1f} s of bag time in {stats.wall_s:.2f} s (x{stats.speed:.1f} real time)",
+                file=o.progress,
+            )
         return stats
 
     def _pass(self, stats: ReplayStats, total: int, duration: float) -> None:
@@ -210,7 +215,12 @@ class Replayer:
             now = time.monotonic()
             if o.progress is not None and now - last_print > 0.2:
                 last_print = now
-                print(f"\r[replay] {offset:7.1f} / {duration:.1f} s bag time  {n}/{total} messages  pass {stats.loops + 1}", end="", file=o.progress, flush=True)
+                print(
+                    f"\r[replay] {offset:7.1f} / {duration:.1f} s bag time  {n}/{total} messages  pass {stats.loops + 1}",
+                    end="",
+                    file=o.progress,
+                    flush=True,
+                )
         if t0 is not None:
             stats.bag_s += duration
 

@@ -49,11 +49,17 @@ from .persistence import (
 )
 from .settings import NodeSettings, parse_occupancy_tiles
 
-LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = QoSProfile(
+    depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
 INPUT = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-INPUT_READER = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+INPUT_READER = QoSProfile(
+    depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE
+)
 """The node's reader history for poses and actions: deeper than the contract's depth-100 writers (compatible), so bursts are not lost."""
-EPISODE = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+EPISODE = QoSProfile(
+    depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE
+)
 
 
 def default_state_dir(node_name: str) -> Path:
@@ -215,7 +221,9 @@ class EstimatorRuntime:
             if cell is None:
                 raise IRLDError(f"goal ({goal.pose.position.x:g}, {goal.pose.position.y:g}) is not a finite point on the map")
             s = self.settings
-            tile_map = convert.grid_to_tile_map(grid, value_to_tile=parse_occupancy_tiles(s.occupancy_tiles), goal=cell, goal_reward=s.goal_reward, wrap=s.grid_wrap)
+            tile_map = convert.grid_to_tile_map(
+                grid, value_to_tile=parse_occupancy_tiles(s.occupancy_tiles), goal=cell, goal_reward=s.goal_reward, wrap=s.grid_wrap
+            )
         except IRLDError as exc:
             self.rejected[B.INVALID_MAP] += 1
             self.log.warning(f"rejected map: {exc}")
@@ -249,15 +257,24 @@ class EstimatorRuntime:
             self._next_seq = records[-1].seq + 1 if records else 0
             next_episode = max((r.episode for r in records), default=-1) + 1
             self.assembler = B.EpisodeAssembler(
-                np.asarray(IRLDProblem.create(tile_map, self.config).succ), gap_ns=int(self.settings.episode_gap * 1e9), rejected=self.rejected, next_episode=next_episode
+                np.asarray(IRLDProblem.create(tile_map, self.config).succ),
+                gap_ns=int(self.settings.episode_gap * 1e9),
+                rejected=self.rejected,
+                next_episode=next_episode,
             )
             snap = read_snapshot(self.state_dir, self.fingerprint)
             if snap is not None:
                 self.estimate = estimate_from_snapshot(snap)
-                self.estimate_seq, self.estimate_stamp_ns, self.estimate_n = int(snap["last_seq"]), int(snap["stamp_ns"]), int(snap["n_transitions"])
+                self.estimate_seq, self.estimate_stamp_ns, self.estimate_n = (
+                    int(snap["last_seq"]),
+                    int(snap["stamp_ns"]),
+                    int(snap["n_transitions"]),
+                )
                 self.last_result = f"restored from {self.state_dir / 'estimate.json'}"
             self._new_since_update = sum(1 for r in self.buffer.records() if r.seq > self.estimate_seq)
-            self.log.info(f"map {tile_map.name!r} ({tile_map.shape[0]} x {tile_map.shape[1]}, tile types {', '.join(tile_map.tile_names)}); {len(records)} transitions restored from {self.store.path}")
+            self.log.info(
+                f"map {tile_map.name!r} ({tile_map.shape[0]} x {tile_map.shape[1]}, tile types {', '.join(tile_map.tile_names)}); {len(records)} transitions restored from {self.store.path}"
+            )
             self._publish_estimate()
             self._check_count_trigger()
 
@@ -490,9 +507,21 @@ class EstimatorRuntime:
                 self.estimate, self.estimate_seq, self.estimate_stamp_ns, self.estimate_n = estimate, last_seq, stamp_ns, n
                 self.updates += 1
                 self._new_since_update = sum(1 for r in self.buffer.records() if r.seq > last_seq)
-                self.last_result = f"ok: {config.method} on {n} transitions, {estimate.iterations} iterations, converged={estimate.converged}"
+                self.last_result = (
+                    f"ok: {config.method} on {n} transitions, {estimate.iterations} iterations, converged={estimate.converged}"
+                )
                 try:
-                    write_snapshot(self.state_dir, estimate_to_snapshot(estimate, last_seq=last_seq, stamp_ns=stamp_ns, n_transitions=n, fingerprint=self.fingerprint, config=config.to_dict()))
+                    write_snapshot(
+                        self.state_dir,
+                        estimate_to_snapshot(
+                            estimate,
+                            last_seq=last_seq,
+                            stamp_ns=stamp_ns,
+                            n_transitions=n,
+                            fingerprint=self.fingerprint,
+                            config=config.to_dict(),
+                        ),
+                    )
                 except OSError as exc:
                     self.log.error(f"cannot write the estimate snapshot in {self.state_dir}: {exc.strerror}")
                 self._publish_estimate()
@@ -504,7 +533,16 @@ class EstimatorRuntime:
             return None
         data = self.buffer.transitions(forgetting_factor=self.settings.forgetting_factor)
         warm = self.estimate if self.estimate is not None and self.estimate.probs.shape[0] == self.tile_map.n_tile_types else None
-        return (self._generation, self.tile_map, self.config, data, self.buffer.last_seq, self.buffer.newest_stamp_ns, len(self.buffer), warm)
+        return (
+            self._generation,
+            self.tile_map,
+            self.config,
+            data,
+            self.buffer.last_seq,
+            self.buffer.newest_stamp_ns,
+            len(self.buffer),
+            warm,
+        )
 
     @property
     def busy(self) -> bool:
@@ -583,7 +621,10 @@ class EstimatorRuntime:
             elif est is None:
                 level, message = DiagnosticStatus.WARN, f"no estimate yet; {len(self.buffer)} transitions buffered"
             else:
-                level, message = DiagnosticStatus.OK, f"estimate from {self.estimate_seq + 1} accepted transitions; {len(self.buffer)} buffered"
+                level, message = (
+                    DiagnosticStatus.OK,
+                    f"estimate from {self.estimate_seq + 1} accepted transitions; {len(self.buffer)} buffered",
+                )
         return DiagnosticStatus(
             level=level,
             name=f"{self.node.get_fully_qualified_name()}: capability estimator",
@@ -649,7 +690,12 @@ class EstimatorRuntime:
                 saved = [str(self.store.path), str(self.state_dir / "map.yaml")]
                 if self.estimate is not None:
                     snap = estimate_to_snapshot(
-                        self.estimate, last_seq=self.estimate_seq, stamp_ns=self.estimate_stamp_ns, n_transitions=self.estimate_n, fingerprint=self.fingerprint, config=self.config.to_dict()
+                        self.estimate,
+                        last_seq=self.estimate_seq,
+                        stamp_ns=self.estimate_stamp_ns,
+                        n_transitions=self.estimate_n,
+                        fingerprint=self.fingerprint,
+                        config=self.config.to_dict(),
                     )
                     saved.append(str(write_snapshot(self.state_dir, snap)))
             except OSError as exc:

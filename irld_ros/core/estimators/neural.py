@@ -94,7 +94,18 @@ class BilevelSettings:
     """concat architecture only: Adam steps fitting L_T + prior before the outer problem"""
 
 
-def per_state_adjoint(*, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, P: np.ndarray, succ: np.ndarray, g_Q: np.ndarray, beta: float, gamma: float, backup: str) -> np.ndarray:
+def per_state_adjoint(
+    *,
+    Q: np.ndarray,
+    V: np.ndarray,
+    pi: np.ndarray,
+    P: np.ndarray,
+    succ: np.ndarray,
+    g_Q: np.ndarray,
+    beta: float,
+    gamma: float,
+    backup: str,
+) -> np.ndarray:
     """Adjoint ``lambda[s, a]`` of the soft Bellman fixed point for *per-state* ``P`` (S, 5, 5).
 
     The system of :mod:`irld_ros.core.implicit` (eq. 2.12-2.14 in adjoint form),
@@ -118,7 +129,9 @@ def per_state_adjoint(*, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, P: np.nda
     return lam
 
 
-def bilevel_action_gradient(problem: IRLDProblem, P: np.ndarray, action_counts: SufficientStats, *, Q0: np.ndarray | None = None) -> tuple[float, np.ndarray, SoftVIResult, np.ndarray]:
+def bilevel_action_gradient(
+    problem: IRLDProblem, P: np.ndarray, action_counts: SufficientStats, *, Q0: np.ndarray | None = None
+) -> tuple[float, np.ndarray, SoftVIResult, np.ndarray]:
     """Inner soft VI under per-state ``P`` (S, 5, 5) and ``dL_pi/dP`` by the adjoint.
 
     Implements eq. 2.8 (fixed point) and 2.12-2.14 in adjoint form:
@@ -184,12 +197,25 @@ class BilevelObjective:
         J = surrogate + l_T + l_prior - penalty
         loss = -J * self.scale
         loss.backward()
-        self.terms = {"action": l_pi, "transition": float(l_T.detach()), "prior": float(l_prior.detach()), "residual_penalty": float(penalty.detach())}
+        self.terms = {
+            "action": l_pi,
+            "transition": float(l_T.detach()),
+            "prior": float(l_prior.detach()),
+            "residual_penalty": float(penalty.detach()),
+        }
         self.terms["total"] = l_pi + self.terms["transition"] + self.terms["prior"]
         return -(self.terms["total"] - self.terms["residual_penalty"]) * self.scale
 
 
-def tile_head_gradient(problem: IRLDProblem, stats: SufficientStats, groups: StateGroups, prior_w: np.ndarray, theta_bar: np.ndarray, residual: np.ndarray, Q0: np.ndarray | None) -> np.ndarray:
+def tile_head_gradient(
+    problem: IRLDProblem,
+    stats: SufficientStats,
+    groups: StateGroups,
+    prior_w: np.ndarray,
+    theta_bar: np.ndarray,
+    residual: np.ndarray,
+    Q0: np.ndarray | None,
+) -> np.ndarray:
     """Exact dJ/dtheta_bar (K, 5, 5) with the per-state residual logits (S, 5, 5) held fixed.
 
     Per state the logits are ``theta_bar[tile(s)] + residual[s]``; the three terms of J
@@ -212,12 +238,16 @@ def build_transition_net(problem: IRLDProblem, settings: BilevelSettings, device
     """A seeded transition network (EstimatorConfig.seed) on ``device``."""
     n_features = problem.tile_map.n_tile_types + 2 + 5
     torch.manual_seed(problem.config.seed)
-    return TransitionNet(n_features, problem.tile_map.n_tile_types, hidden=settings.hidden, layers=settings.layers, architecture=settings.architecture).to(device)
+    return TransitionNet(
+        n_features, problem.tile_map.n_tile_types, hidden=settings.hidden, layers=settings.layers, architecture=settings.architecture
+    ).to(device)
 
 
 def net_meta(problem: IRLDProblem, settings: BilevelSettings) -> dict[str, Any]:
     """What must match for a state dict to be reused (JSON-safe)."""
-    return {"n_tile_types": problem.tile_map.n_tile_types, "n_features": problem.tile_map.n_tile_types + 7} | {k: v for k, v in asdict(settings).items() if k in ("hidden", "layers", "architecture")}
+    return {"n_tile_types": problem.tile_map.n_tile_types, "n_features": problem.tile_map.n_tile_types + 7} | {
+        k: v for k, v in asdict(settings).items() if k in ("hidden", "layers", "architecture")
+    }
 
 
 def pretrain_mle(objective: BilevelObjective, steps: int, *, lr: float = 1e-2) -> None:
@@ -226,7 +256,10 @@ def pretrain_mle(objective: BilevelObjective, steps: int, *, lr: float = 1e-2) -
     for _ in range(steps):
         opt.zero_grad()
         P = objective.state_probs()
-        loss = -(transition_log_likelihood_t(P, objective.groups) + prior_log_prob_t(P, objective.problem, objective.prior_w)) * objective.scale
+        loss = (
+            -(transition_log_likelihood_t(P, objective.groups) + prior_log_prob_t(P, objective.problem, objective.prior_w))
+            * objective.scale
+        )
         loss.backward()
         opt.step()
 
@@ -311,13 +344,28 @@ class NeuralEstimator:
             converged=converged,
             wall_time_s=time.perf_counter() - t0,
             message=f"bilevel L-BFGS, {objective.evaluations} evaluations" + (", warm-started" if warm else ""),
-            extra={"state_dict": clone_state_dict(net), "net_meta": meta, "state_probs": P, "curve": curve, "evaluations": objective.evaluations},
+            extra={
+                "state_dict": clone_state_dict(net),
+                "net_meta": meta,
+                "state_probs": P,
+                "curve": curve,
+                "evaluations": objective.evaluations,
+            },
         )
 
     @staticmethod
     def _lbfgs(objective: BilevelObjective, params: list[torch.nn.Parameter], max_steps: int, curve: list[float]) -> int:
         """L-BFGS (strong Wolfe) on ``params`` of the outer problem; returns its iterations."""
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=max_steps, max_eval=int(max_steps * 1.5) + 1, history_size=20, line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12)
+        opt = torch.optim.LBFGS(
+            params,
+            lr=1.0,
+            max_iter=max_steps,
+            max_eval=int(max_steps * 1.5) + 1,
+            history_size=20,
+            line_search_fn="strong_wolfe",
+            tolerance_grad=1e-9,
+            tolerance_change=1e-12,
+        )
 
         def closure() -> torch.Tensor:
             objective.net.zero_grad()
@@ -328,7 +376,9 @@ class NeuralEstimator:
         opt.step(closure)
         return int(opt.state[opt._params[0]].get("n_iter", 0))
 
-    def _uncertainty(self, problem: IRLDProblem, objective: BilevelObjective, net: TransitionNet, P: np.ndarray, mean_probs: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _uncertainty(
+        self, problem: IRLDProblem, objective: BilevelObjective, net: TransitionNet, P: np.ndarray, mean_probs: np.ndarray, Q: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Laplace on theta_bar (tile_heads) -> (prob_std (K,5,5), information_share (K,))."""
         K = problem.tile_map.n_tile_types
         if problem.config.uncertainty != "laplace" or net.architecture != "tile_heads":
@@ -336,9 +386,12 @@ class NeuralEstimator:
         theta_bar = net.theta_bar.detach().cpu().numpy()
         logits = np.log(np.maximum(P, 1e-300))
         residual = logits - logits.max(axis=-1, keepdims=True) - theta_bar[problem.tile]
+
         # softmax is shift-invariant per row, so theta_bar[tile] + residual reproduces P.
         def grad(x: np.ndarray) -> np.ndarray:
-            return tile_head_gradient(problem, objective.stats, objective.groups, objective.prior_w, x.reshape(theta_bar.shape), residual, Q).reshape(-1)
+            return tile_head_gradient(
+                problem, objective.stats, objective.groups, objective.prior_w, x.reshape(theta_bar.shape), residual, Q
+            ).reshape(-1)
 
         H = -finite_difference_hessian(grad, theta_bar.reshape(-1))
         return laplace_uncertainty(H, mean_probs, problem.prior)

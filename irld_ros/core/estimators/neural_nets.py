@@ -105,7 +105,16 @@ class TransitionNet(nn.Module):
     index of each row and returns logits (S*5, 5).
     """
 
-    def __init__(self, n_features: int, n_tile_types: int, *, hidden: int = 32, layers: int = 2, architecture: str = "concat", weight_norm: bool = True) -> None:
+    def __init__(
+        self,
+        n_features: int,
+        n_tile_types: int,
+        *,
+        hidden: int = 32,
+        layers: int = 2,
+        architecture: str = "concat",
+        weight_norm: bool = True,
+    ) -> None:
         super().__init__()
         if architecture not in ARCHITECTURES:
             raise ParameterError(f"transition architecture must be one of {', '.join(ARCHITECTURES)}, got {architecture!r}")
@@ -163,7 +172,11 @@ def save_networks(path: str | Path, state_dicts: dict[str, dict[str, torch.Tenso
     ``meta`` may hold only str / int / float / bool / None and lists or dicts of them,
     so that :func:`load_networks` can read the file with ``weights_only=True``.
     """
-    payload = {"format": "irld_ros.neural/1", "state_dicts": {n: {k: v.detach().cpu() for k, v in sd.items()} for n, sd in state_dicts.items()}, "meta": meta}
+    payload = {
+        "format": "irld_ros.neural/1",
+        "state_dicts": {n: {k: v.detach().cpu() for k, v in sd.items()} for n, sd in state_dicts.items()},
+        "meta": meta,
+    }
     torch.save(payload, str(path))
 
 

@@ -111,7 +111,9 @@ def soft_value_t(Q: torch.Tensor, beta: float, backup: str) -> torch.Tensor:
     return lse if backup == "lse" else lse - float(np.log(Q.shape[1])) / beta
 
 
-def bellman_residual_t(Q: torch.Tensor, P: torch.Tensor, V: torch.Tensor, R: torch.Tensor, succ: torch.Tensor, gamma: float) -> torch.Tensor:
+def bellman_residual_t(
+    Q: torch.Tensor, P: torch.Tensor, V: torch.Tensor, R: torch.Tensor, succ: torch.Tensor, gamma: float
+) -> torch.Tensor:
     """``delta[s, a] = Q[s, a] - (R[s] + gamma sum_o P[s, a, o] V[succ[s, o]])`` (eq. 3.3)."""
     return Q - (R[:, None] + gamma * torch.einsum("sao,so->sa", P, V[succ]))
 
@@ -153,7 +155,13 @@ class ThesisIRLD:
     and the step counter.
     """
 
-    def __init__(self, problem: IRLDProblem, data: Transitions, settings: ThesisSettings, monitor: Callable[[np.ndarray], dict[str, float]] | None = None) -> None:
+    def __init__(
+        self,
+        problem: IRLDProblem,
+        data: Transitions,
+        settings: ThesisSettings,
+        monitor: Callable[[np.ndarray], dict[str, float]] | None = None,
+    ) -> None:
         c = problem.config
         self.problem, self.settings, self.monitor = problem, settings, monitor
         self.device = resolve_device(c.device)
@@ -365,7 +373,9 @@ class ThesisEstimator:
     value iteration under the learned dynamics.
     """
 
-    def __init__(self, algorithm: str, settings: ThesisSettings | None = None, monitor: Callable[[np.ndarray], dict[str, float]] | None = None) -> None:
+    def __init__(
+        self, algorithm: str, settings: ThesisSettings | None = None, monitor: Callable[[np.ndarray], dict[str, float]] | None = None
+    ) -> None:
         self.algorithm = algorithm
         self.settings = settings or algorithm_settings(algorithm)
         self.monitor = monitor
@@ -411,5 +421,10 @@ class ThesisEstimator:
             converged=True,
             wall_time_s=time.perf_counter() - t0,
             message=f"{self.algorithm}: {run.step} Adam steps",
-            extra={"state_dict": clone_state_dict(run.T), "q_state_dict": clone_state_dict(run.Qnet), "curves": run.curves.rows, "phases": run.curves.phases},
+            extra={
+                "state_dict": clone_state_dict(run.T),
+                "q_state_dict": clone_state_dict(run.Qnet),
+                "curves": run.curves.rows,
+                "phases": run.curves.phases,
+            },
         )

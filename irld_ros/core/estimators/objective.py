@@ -134,7 +134,12 @@ class EDObjective:
         tol = min(c.vi_tol, max(PROBE_VI_TOL, 1e3 * np.finfo(float).eps * V_scale * c.gamma / (1.0 - c.gamma)))
         out = self(theta, R, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS)
         if not self.with_action:
-            return -logit_hessian(lambda t: self(t, R, update_warm_start=False, vi_tol=tol, vi_max_iter=PROBE_MAX_BACKUPS).grad_theta, theta, step=step, g0=out.grad_theta)
+            return -logit_hessian(
+                lambda t: self(t, R, update_warm_start=False, vi_tol=tol, vi_max_iter=PROBE_MAX_BACKUPS).grad_theta,
+                theta,
+                step=step,
+                g0=out.grad_theta,
+            )
         kernel = self.kernel(outcome_probs(theta))
         assert self._V is not None
         V_star = self._V
@@ -148,7 +153,15 @@ class EDObjective:
             j = int(np.argmax(np.abs(dx)))
             V0 = V_star + dx[j] * fwd.dV[:, j]
             return self(
-                t, R, update_warm_start=False, V0=V0, vi_precond=fwd.solve, adjoint_precond=fwd.solve_t, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS
+                t,
+                R,
+                update_warm_start=False,
+                V0=V0,
+                vi_precond=fwd.solve,
+                adjoint_precond=fwd.solve_t,
+                vi_tol=tol,
+                adjoint_rtol=PROBE_ADJOINT_RTOL,
+                vi_max_iter=PROBE_MAX_BACKUPS,
             ).grad_theta
 
         return -logit_hessian(grad, theta, step=step, g0=out.grad_theta)
@@ -184,12 +197,26 @@ class EDObjective:
         kernel = self.kernel(probs)
         R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
         sol = solve_kernel(
-            kernel, beta=c.beta, backup=c.backup, tol=c.vi_tol if vi_tol is None else vi_tol, max_iter=vi_max_iter, V0=self._V if V0 is None else V0, R=R_layout, precond=vi_precond
+            kernel,
+            beta=c.beta,
+            backup=c.backup,
+            tol=c.vi_tol if vi_tol is None else vi_tol,
+            max_iter=vi_max_iter,
+            V0=self._V if V0 is None else V0,
+            R=R_layout,
+            precond=vi_precond,
         )
         self.backups += sol.backups
         self.krylov_iterations += sol.krylov_iterations
         vi = SoftVIResult(
-            kernel.to_states(sol.Q), kernel.to_states(sol.V), kernel.to_states(sol.pi), sol.backups, sol.converged, sol.residual, sol.newton_steps, sol.krylov_iterations
+            kernel.to_states(sol.Q),
+            kernel.to_states(sol.V),
+            kernel.to_states(sol.pi),
+            sol.backups,
+            sol.converged,
+            sol.residual,
+            sol.newton_steps,
+            sol.krylov_iterations,
         )
         if update_warm_start:
             self._V = sol.V
@@ -203,11 +230,24 @@ class EDObjective:
             terms["action"] = float(np.sum(self._N * np.log(np.maximum(sol.pi, 1e-300))))
             if need_grad:
                 g_Q = c.beta * (self._N - self._N_s * sol.pi)
-                adj = adjoint_in_layout(kernel, Q=sol.Q, V=sol.V, pi=sol.pi, g_Q=g_Q, beta=c.beta, backup=c.backup, nu0=self._nu, precond_t=adjoint_precond, rtol=adjoint_rtol)
+                adj = adjoint_in_layout(
+                    kernel,
+                    Q=sol.Q,
+                    V=sol.V,
+                    pi=sol.pi,
+                    g_Q=g_Q,
+                    beta=c.beta,
+                    backup=c.backup,
+                    nu0=self._nu,
+                    precond_t=adjoint_precond,
+                    rtol=adjoint_rtol,
+                )
                 self.krylov_iterations += adj.iterations
                 if update_warm_start:
                     self._nu = adj.nu
-                adjoint = AdjointResult(adj.grad_p, kernel.to_states(adj.grad_R), kernel.to_states(adj.lam), kernel.to_states(adj.nu), adj.iterations)
+                adjoint = AdjointResult(
+                    adj.grad_p, kernel.to_states(adj.grad_R), kernel.to_states(adj.lam), kernel.to_states(adj.nu), adj.iterations
+                )
                 self.nu = adjoint.nu
                 grad = grad + softmax_backward(probs, adj.grad_p)
                 grad_R = adjoint.grad_R

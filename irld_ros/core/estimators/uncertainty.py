@@ -40,7 +40,9 @@ def finite_difference_hessian(grad: Callable[[np.ndarray], np.ndarray], x: np.nd
     return 0.5 * (H + H.T)
 
 
-def logit_hessian(grad: Callable[[np.ndarray], np.ndarray], theta: np.ndarray, *, step: float = 1e-5, g0: np.ndarray | None = None) -> np.ndarray:
+def logit_hessian(
+    grad: Callable[[np.ndarray], np.ndarray], theta: np.ndarray, *, step: float = 1e-5, g0: np.ndarray | None = None
+) -> np.ndarray:
     """Symmetrised finite-difference Hessian in softmax logits ``theta`` (K, A, O).
 
     ``grad(theta)`` returns dJ/dtheta (K, A, O) and must be invariant to adding a
