@@ -101,6 +101,9 @@ class EstimatorConfig:
     prior_slip: float = setting(0.2, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
     vi_tol: float = setting(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
     max_iter: int = setting(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
+    multi_start: bool = setting(
+        True, "ed: a cold fit also starts the unobserved tile types from uniform outcomes and keeps the higher optimum of J"
+    )
     uncertainty: str = setting("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=("laplace", "none"))
     identifiable_share: float = setting(
         0.5, "a tile type is identifiable when the data give at least this share of its posterior information", lo=0.0, hi=1.0

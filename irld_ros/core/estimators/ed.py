@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.optimize import OptimizeResult
 
 from ..demos import Transitions
 from ..dynamics import logits_from_probs, outcome_probs
@@ -47,29 +48,19 @@ class EDEstimator:
         stats = SufficientStats.from_transitions(problem.tile_map, data)
         if warm_start is None and problem.config.backup == "boltzmann":
             warm_start = self.fit(lse_continuation(problem), data)
-        if warm_start is not None and warm_start.theta.shape == (problem.tile_map.n_tile_types, 5, 5):
-            theta0 = warm_start.theta
+        warm = warm_start is not None and warm_start.theta.shape == (problem.tile_map.n_tile_types, 5, 5)
+        if warm:
+            assert warm_start is not None
+            starts = [warm_start.theta]
             Q0 = warm_start.Q if warm_start.Q.shape == (problem.tile_map.n_states, 5) else None
         else:
-            theta0 = logits_from_probs(count_estimate(problem, stats))
+            starts = cold_starts(problem, stats)
             Q0 = None
-        objective = EDObjective(problem, stats, Q0=Q0)
-        shape = theta0.shape
-
-        def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
-            out = objective(x.reshape(shape))
-            return out.value, out.grad_theta.reshape(-1)
-
-        scale: np.ndarray | None = None
-        H_prev = warm_start.extra.get("neg_hessian") if warm_start is not None and warm_start.method == self.name else None
-        if H_prev is not None and np.shape(H_prev) == (theta0.size, theta0.size):
-            scale = hessian_preconditioner(np.asarray(H_prev))  # the last fit's curvature: a few steps
-        if scale is None:
-            counts = np.zeros(shape[:2])
-            np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
-            scale = diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength).reshape(-1)
-        res = lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale)
-        theta = res.x.reshape(shape)
+        H_prev = warm_start.extra.get("neg_hessian") if warm and warm_start is not None and warm_start.method == self.name else None
+        runs = [self._maximize(problem, stats, theta0, Q0, H_prev) for theta0 in starts]
+        start_values = [float(objective(res.x.reshape(starts[0].shape), need_grad=False).value) for objective, res in runs]
+        objective, res = runs[int(np.argmax(start_values))]
+        theta = res.x.reshape(starts[0].shape)
         final = objective(theta, need_grad=False)
         return assemble_estimate(
             self.name,
@@ -83,6 +74,54 @@ class EDEstimator:
             message=str(res.message),
             t0=t0,
             Q0=final.vi.Q,
-            extra={"evaluations": objective.evaluations, "backups": objective.backups, "krylov_iterations": objective.krylov_iterations},
+            extra={
+                "evaluations": sum(o.evaluations for o, _ in runs),
+                "backups": sum(o.backups for o, _ in runs),
+                "krylov_iterations": sum(o.krylov_iterations for o, _ in runs),
+                "start_values": start_values,
+            },
             neg_hessian=objective.neg_hessian,
         )
+
+    @staticmethod
+    def _maximize(
+        problem: IRLDProblem, stats: SufficientStats, theta0: np.ndarray, Q0: np.ndarray | None, H_prev: np.ndarray | None
+    ) -> tuple[EDObjective, OptimizeResult]:
+        """L-BFGS on J from ``theta0``; returns the objective (with its warm-start state) and the result."""
+        objective = EDObjective(problem, stats, Q0=Q0)
+        shape = theta0.shape
+
+        def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
+            out = objective(x.reshape(shape))
+            return out.value, out.grad_theta.reshape(-1)
+
+        scale: np.ndarray | None = None
+        if H_prev is not None and np.shape(H_prev) == (theta0.size, theta0.size):
+            scale = hessian_preconditioner(np.asarray(H_prev))  # the last fit's curvature: a few steps
+        if scale is None:
+            counts = np.zeros(shape[:2])
+            np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
+            scale = diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength).reshape(-1)
+        return objective, lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale)
+
+
+def cold_starts(problem: IRLDProblem, stats: SufficientStats) -> list[np.ndarray]:
+    """Initial logits of a fit without a warm start.
+
+    The first is the MLE estimate (the thesis's Algorithm 1: theta <- MLE), which puts
+    every unobserved tile type at the prior mean.  J is not concave: from the nominal
+    prior mean ("a pit is walked through like land") L-BFGS can stop in an optimum
+    where the person's avoidance is half explained, e.g. 12 nats of J below the one
+    reached from uniform outcomes on a cross-validation fold of random map 100.  With
+    ``multi_start`` a second start puts the unobserved tile types at uniform outcomes
+    (a start that favours no hypothesis); the fit keeps the higher J.
+    """
+    base = count_estimate(problem, stats)
+    starts = [logits_from_probs(base)]
+    unobserved = ~np.asarray(stats.observed, dtype=bool)
+    if problem.config.multi_start and unobserved.any():
+        uniform = base.copy()
+        uniform[unobserved] = 1.0 / base.shape[-1]
+        if not np.allclose(uniform, base):
+            starts.append(logits_from_probs(uniform))
+    return starts
