@@ -9,11 +9,12 @@ estimator:
     beta: 5.0  # rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0
     gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)
     backup: "lse"  # soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)
-    prior_strength: 1.0  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0
+    prior_strength: 0.01  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)
     prior_kind: "nominal"  # prior mean: nominal (moves as intended with prior_slip) or uniform
     prior_slip: 0.2  # slip factor of the nominal prior mean; in [0, 1]
     vi_tol: 1.0e-10  # soft value iteration tolerance (sup-norm distance to the fixed point)
     max_iter: 500  # maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)
+    multi_start: true  # ed: a cold fit also starts the unobserved tile types from uniform outcomes and keeps the higher optimum of J
     uncertainty: "laplace"  # per-parameter uncertainty: laplace (observed information) or none
     identifiable_share: 0.5  # a tile type is identifiable when the data give at least this share of its posterior information
     reward_prior_std: 5.0  # SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards

@@ -131,3 +131,31 @@ def test_ed_learns_the_pits_with_every_backup(backup):
     err = dynamics_error(est.probs, probs, observed)
     assert err["observed"] <= 0.05 and err["unobserved"] <= 0.10, err
     assert est.converged
+
+
+def test_ed_multi_start_escapes_an_optimum_the_prior_start_stalls_in():
+    """Random map 100, cross-validation fold 2, prior strength 0.3: from the nominal prior mean
+    L-BFGS stops about 12 nats of J below the optimum reached from uniform pit outcomes."""
+    from irld_ros.core.estimators.selection import episode_folds, with_weights
+    from irld_ros.core.scenarios import PersonModel
+
+    scenario = PersonModel(map="random").scenario(100)
+    data = scenario.simulation.transitions
+    train = with_weights(data, episode_folds(data.episode, 5, np.random.default_rng(100)) != 2)
+    single = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(prior_strength=0.3, multi_start=False)), train)
+    multi = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(prior_strength=0.3)), train)
+    assert len(single.extra["start_values"]) == 1 and len(multi.extra["start_values"]) == 2
+    assert multi.log_likelihood["total"] > single.log_likelihood["total"] + 5.0
+    assert multi.log_likelihood["total"] == pytest.approx(max(multi.extra["start_values"]))
+    pit = scenario.tile_map.tile_names.index("pit")
+    assert tv_distance(multi.probs, scenario.true_probs)[pit].mean() < tv_distance(single.probs, scenario.true_probs)[pit].mean()
+
+
+def test_ed_warm_fits_and_fully_observed_maps_use_one_start(designed, fits):
+    tile_map, _, data = designed
+    problem = IRLDProblem.create(tile_map, EstimatorConfig())
+    assert len(fits["ed"].extra["start_values"]) == 2  # the pits are unobserved
+    assert len(make_estimator("ed").fit(problem, data, warm_start=fits["ed"]).extra["start_values"]) == 1
+    seen = Transitions(s=[16], a=[4], s_next=[16], episode=[999])  # 16 = (2, 2): a pit of the ring
+    assert tile_map.tile_of_state[16] == 1
+    assert len(make_estimator("ed").fit(problem, Transitions.concatenate([data, seen])).extra["start_values"]) == 1

@@ -81,6 +81,10 @@ def test_prior_study_writes_the_table_json_and_figure(tmp_path):
     pooled = summary["pooled_held_out_log_likelihood"]
     assert summary["chosen_strength"] == summary["strengths"][int(np.argmax(pooled))]
     assert sum(summary["wins"]) == 2
+    # the pit ring is unobserved on both seeds: at most one flag per seed and strength, false claims among them
+    assert all(0 <= f <= 2 for f in summary["unobserved_flagged_identifiable"])
+    assert all(0 <= w <= f for w, f in zip(summary["false_identifiable_claims"], summary["unobserved_flagged_identifiable"]))
+    assert "false" in proc.stdout
     assert (out / "prior_strength.png").stat().st_size > 10_000
 
 

@@ -94,7 +94,11 @@ class EstimatorConfig:
         "soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)",
         choices=("boltzmann", "lse", "mellowmax"),
     )
-    prior_strength: float = setting(1.0, "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0", lo=0.0)
+    prior_strength: float = setting(
+        0.01,
+        "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)",
+        lo=0.0,
+    )
     prior_kind: str = setting(
         "nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=("nominal", "uniform")
     )

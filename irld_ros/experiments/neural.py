@@ -49,6 +49,8 @@ class FaultLineSettings(PersonModel):
     thesis_seeds: int = 3
     """seeds of the (slow) thesis algorithms A.0 ... B.LQ (at most ``seeds``)"""
     prior_strength: float = 1.0
+    """pseudo-counts of the Dirichlet prior; the stored Chapter 4 results (docs/neural_results) ran at 1.0,
+    the package default before the prior-strength study, and are kept at it for comparison"""
     fault_lines: bool = True
     """also run the figure experiments (rho sweep, BR_theta alone) on seed 0"""
     rhos: tuple[float, ...] = (0.01, 0.1, 1.0, 10.0, 100.0)

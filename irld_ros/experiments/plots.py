@@ -120,11 +120,11 @@ def plot_errors(results: dict[str, Any], path: Path) -> None:
 
 
 def plot_prior_study(results: dict[str, Any], path: Path) -> None:
-    """Held-out log-likelihood (left, no ground truth) and error against truth (right) per prior strength."""
+    """Per prior strength: held-out log-likelihood (no ground truth), error against the truth, and the identifiable flag."""
     summary = results["summary"]
     c = np.asarray(summary["strengths"])
     chosen = summary["chosen_strength"]
-    fig, (ax_ll, ax_err) = plt.subplots(1, 2, figsize=(8.0, 3.2))
+    fig, (ax_ll, ax_err, ax_flag) = plt.subplots(1, 3, figsize=(11.5, 3.2))
     for run in results["runs"]:
         ll = np.asarray(run["held_out_log_likelihood"])
         ax_ll.plot(c, ll - ll.max(), color="0.7", lw=0.7)
@@ -139,7 +139,12 @@ def plot_prior_study(results: dict[str, Any], path: Path) -> None:
     ax_err.set_ylabel("dynamics error (mean TV)", fontsize=8)
     ax_err.set_title("error against the truth (not used to choose)", fontsize=9)
     ax_err.legend(fontsize=7)
-    for ax in (ax_ll, ax_err):
+    ax_flag.plot(c, summary["unobserved_flagged_identifiable"], "o-", color="C1", label="flagged identifiable")
+    ax_flag.plot(c, summary["false_identifiable_claims"], "s-", color="C3", label="... with error > 0.4 (false)")
+    ax_flag.set_ylabel("unobserved tile types (all seeds)", fontsize=8)
+    ax_flag.set_title("the Laplace identifiable flag", fontsize=9)
+    ax_flag.legend(fontsize=7)
+    for ax in (ax_ll, ax_err, ax_flag):
         ax.set_xscale("log")
         ax.set_xlabel("prior strength (pseudo-counts)", fontsize=8)
         ax.axvline(chosen, color="k", ls=":", lw=0.8)

@@ -22,7 +22,7 @@ from ..core.config import EstimatorConfig
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.selection import score_prior_strengths
-from ..core.metrics import dynamics_error
+from ..core.metrics import dynamics_error, tv_distance
 from ..core.scenarios import PersonModel
 
 DEFAULT_STRENGTHS = (0.01, 0.03, 0.1, 0.2, 0.3, 0.5, 1.0, 3.0)
@@ -66,11 +66,32 @@ def study_seed(settings: PriorStudySettings, seed: int) -> dict[str, Any]:
     problem = IRLDProblem.create(scenario.tile_map, settings.config(settings.strengths[0]))
     scores = score_prior_strengths(problem, data, settings.strengths, n_folds=settings.folds, seed=seed)
     observed = SufficientStats.from_transitions(scenario.tile_map, data).observed
-    errors = []
+    errors, false_claims, flagged = [], [], []
     for c in settings.strengths:
         fitted = make_estimator(settings.method).fit(IRLDProblem.create(scenario.tile_map, settings.config(c)), data)
         errors.append(dynamics_error(fitted.probs, scenario.true_probs, observed))
-    return {"seed": seed, "held_out_log_likelihood": list(scores.held_out_log_likelihood), "best": scores.best, "dynamics_error": errors}
+        claimed = ~observed & np.asarray(fitted.identifiable, dtype=bool)
+        wrong = claimed & (tile_errors(fitted.probs, scenario.true_probs) > FALSE_CLAIM_ERROR)
+        flagged.append(int(claimed.sum()))
+        false_claims.append(int(wrong.sum()))
+    return {
+        "seed": seed,
+        "held_out_log_likelihood": list(scores.held_out_log_likelihood),
+        "best": scores.best,
+        "dynamics_error": errors,
+        "unobserved_flagged_identifiable": flagged,
+        "false_identifiable_claims": false_claims,
+    }
+
+
+FALSE_CLAIM_ERROR = 0.4
+"""An unobserved tile type flagged identifiable is a false claim when its error (mean TV over
+actions) exceeds this: half the 0.8 that the prior mean is from stuck pits."""
+
+
+def tile_errors(probs: np.ndarray, true_probs: np.ndarray) -> np.ndarray:
+    """Mean TV distance over actions per tile type; (K,)."""
+    return np.asarray(tv_distance(probs, true_probs).mean(axis=1))
 
 
 def summarize(settings: PriorStudySettings, runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -87,6 +108,8 @@ def summarize(settings: PriorStudySettings, runs: list[dict[str, Any]]) -> dict[
         "pooled_held_out_log_likelihood": pooled.tolist(),
         "chosen_strength": settings.strengths[int(np.argmax(pooled))],
         "wins": wins,
+        "unobserved_flagged_identifiable": np.sum([r["unobserved_flagged_identifiable"] for r in runs], axis=0).tolist(),
+        "false_identifiable_claims": np.sum([r["false_identifiable_claims"] for r in runs], axis=0).tolist(),
         "dynamics_error": {part: [mean_error(i, part) for i in range(len(settings.strengths))] for part in ("observed", "unobserved")},
     }
 
@@ -121,13 +144,17 @@ def format_table(results: dict[str, Any]) -> str:
     best = max(summary["pooled_held_out_log_likelihood"])
     lines = [
         f"map={s['map']}  seeds={s['first_seed']}..{s['first_seed'] + s['seeds'] - 1}  demos={s['demos']}  method={s['method']}  folds={s['folds']}",
-        f"{'strength':>8} {'held-out LL':>12} {'vs best':>8} {'wins':>5} {'dyn err obs':>12} {'dyn err unobs':>14}",
+        f"{'strength':>8} {'held-out LL':>12} {'vs best':>8} {'wins':>5} {'dyn err obs':>12} {'dyn err unobs':>14} {'flagged':>8} {'false':>6}",
     ]
     for i, c in enumerate(summary["strengths"]):
         ll = summary["pooled_held_out_log_likelihood"][i]
         lines.append(
             f"{c:8.2f} {ll:12.1f} {ll - best:8.1f} {summary['wins'][i]:5d} "
             f"{f(summary['dynamics_error']['observed'][i]):>12} {f(summary['dynamics_error']['unobserved'][i]):>14}"
+            f" {summary['unobserved_flagged_identifiable'][i]:8d} {summary['false_identifiable_claims'][i]:6d}"
         )
+    lines.append(
+        f"flagged = unobserved tile types the Laplace flag calls identifiable; false = of those, error > {FALSE_CLAIM_ERROR} TV (needs the truth)"
+    )
     lines.append(f"chosen by held-out log-likelihood (no ground truth): {summary['chosen_strength']}")
     return "\n".join(lines)

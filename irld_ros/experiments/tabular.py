@@ -10,14 +10,14 @@ summary of means per method.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from ..core.config import EstimatorConfig
+from ..core.config import EstimatorConfig, field_info
 from ..core.errors import ParameterError
 from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
 from ..core.metrics import dynamics_error, policy_kl, prior_shift, q_error
@@ -30,7 +30,7 @@ class ExperimentSettings(PersonModel):
 
     seeds: int = 10
     methods: tuple[str, ...] = ("mle", "ed", "serd")
-    prior_strength: float = 1.0
+    prior_strength: float = field(default_factory=lambda: float(field_info("prior_strength")["default"]))
 
     def validate(self) -> ExperimentSettings:
         """Check the settings; one ParameterError naming the first bad one."""

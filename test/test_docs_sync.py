@@ -1,0 +1,35 @@
+"""config/estimator.yaml and the README's parameter table match the settings dataclasses."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.ros.param_docs import main, params_table, params_yaml
+from irld_ros.ros.settings import NodeSettings
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_config_yaml_is_generated_from_the_settings():
+    assert (ROOT / "config" / "estimator.yaml").read_text() == params_yaml(), "run python -m irld_ros.ros.param_docs --write"
+    loaded = yaml.safe_load(params_yaml())["estimator"]["ros__parameters"]
+    for cls in (EstimatorConfig, NodeSettings):
+        for name, value in vars(cls()).items():
+            assert loaded[name] == value, name
+
+
+def test_readme_lists_every_parameter_with_its_default():
+    assert params_table() in (ROOT / "README.md").read_text(), "run python -m irld_ros.ros.param_docs --write"
+
+
+def test_check_mode_reports_a_stale_file(tmp_path, capsys):
+    (tmp_path / "config").mkdir()
+    (tmp_path / "config" / "estimator.yaml").write_text(params_yaml().replace("beta: 5.0", "beta: 4.0"))
+    (tmp_path / "README.md").write_text("# x\n\n" + params_table() + "\n")
+    assert main(["--root", str(tmp_path)]) == 1
+    assert "out of date" in capsys.readouterr().err
+    assert main(["--root", str(tmp_path), "--write"]) == 0
+    assert main(["--root", str(tmp_path)]) == 0
