@@ -71,7 +71,13 @@ def bench_replay(bag: Path, rate: str, *, subscriber: bool) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         rec = None
         if subscriber:
-            rec = subprocess.Popen(_cli("record", "--out", f"{tmp}/rec", "--inputs", "--prefix", "", "--quiet"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            rec = subprocess.Popen(
+                _cli("record", "--out", f"{tmp}/rec", "--inputs", "--prefix", "", "--quiet"),
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
         try:
             args = ["replay", str(bag), "--rate", rate, "--quiet"] + (["--wait-for-subscribers", "30"] if subscriber else [])
             out = subprocess.run(_cli(*args), env=env, capture_output=True, text=True, timeout=600, check=True).stdout
@@ -88,19 +94,40 @@ def bench_replay(bag: Path, rate: str, *, subscriber: bool) -> dict:
     if rec is not None:
         m = re.search(r"recorded (\d+) messages", rec_out)
         delivered = int(m.group(1)) if m else 0
-    return {"bag": bag.stem, "rate": rate, "subscriber": subscriber, "messages": sent, "bag_messages": total, "delivered": delivered, "bag_s": bag_s, "wall_s": wall_s, "speed": bag_s / wall_s if wall_s else None}
+    return {
+        "bag": bag.stem,
+        "rate": rate,
+        "subscriber": subscriber,
+        "messages": sent,
+        "bag_messages": total,
+        "delivered": delivered,
+        "bag_s": bag_s,
+        "wall_s": wall_s,
+        "speed": bag_s / wall_s if wall_s else None,
+    }
 
 
 def markdown(estimates: list[dict], replays: list[dict]) -> str:
     """The two tables as Markdown (for docs/bags.md)."""
-    lines = ["| bag | method | transitions | read s | fit s | total s | iterations | converged | dyn. TV unobserved |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| bag | method | transitions | read s | fit s | total s | iterations | converged | dyn. TV unobserved |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in estimates:
         tv = "-" if r["dyn_err_unobserved"] is None else f"{r['dyn_err_unobserved']:.3f}"
-        lines.append(f"| {r['bag']} | {r['method']} | {r['transitions']} | {r['read_s']:.2f} | {r['fit_s']:.2f} | {r['total_s']:.2f} | {r['iterations']} | {r['converged']} | {tv} |")
+        lines.append(
+            f"| {r['bag']} | {r['method']} | {r['transitions']} | {r['read_s']:.2f} | {r['fit_s']:.2f} | {r['total_s']:.2f} | {r['iterations']} | {r['converged']} | {tv} |"
+        )
     if replays:
-        lines += ["", "| bag | --rate | subscriber | sent | delivered | bag s | wall s | x real time |", "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "| bag | --rate | subscriber | sent | delivered | bag s | wall s | x real time |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for r in replays:
-            lines.append(f"| {r['bag']} | {r['rate']} | {'record' if r['subscriber'] else 'none'} | {r['messages']} | {'-' if r['delivered'] is None else r['delivered']} | {r['bag_s']:.1f} | {r['wall_s']:.2f} | {r['speed']:.0f} |")
+            lines.append(
+                f"| {r['bag']} | {r['rate']} | {'record' if r['subscriber'] else 'none'} | {r['messages']} | {'-' if r['delivered'] is None else r['delivered']} | {r['bag_s']:.1f} | {r['wall_s']:.2f} | {r['speed']:.0f} |"
+            )
     return "\n".join(lines)
 
 
@@ -113,13 +140,18 @@ def main() -> int:
     args = parser.parse_args()
     bags = [ROOT / "bags" / f"{b}.mcap" for b in BAGS]
     estimates = []
-    print(f"{'bag':<12} {'method':<7} {'transitions':>11} {'read s':>7} {'fit s':>8} {'total s':>8} {'iters':>6} {'conv':>5} {'TV unobs':>8}")
+    print(
+        f"{'bag':<12} {'method':<7} {'transitions':>11} {'read s':>7} {'fit s':>8} {'total s':>8} {'iters':>6} {'conv':>5} {'TV unobs':>8}"
+    )
     for bag in bags:
         for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
             r = bench_estimate(bag, method)
             estimates.append(r)
             tv = "-" if r["dyn_err_unobserved"] is None else f"{r['dyn_err_unobserved']:.3f}"
-            print(f"{r['bag']:<12} {method:<7} {r['transitions']:>11} {r['read_s']:7.3f} {r['fit_s']:8.2f} {r['total_s']:8.2f} {r['iterations']:>6} {str(r['converged']):>5} {tv:>8}", flush=True)
+            print(
+                f"{r['bag']:<12} {method:<7} {r['transitions']:>11} {r['read_s']:7.3f} {r['fit_s']:8.2f} {r['total_s']:8.2f} {r['iterations']:>6} {str(r['converged']):>5} {tv:>8}",
+                flush=True,
+            )
     replays = []
     if not args.skip_replay:
         print(f"\n{'bag':<12} {'rate':>5} {'subscriber':>10} {'sent':>5} {'delivered':>9} {'bag s':>6} {'wall s':>7} {'x real time':>11}")
@@ -127,8 +159,16 @@ def main() -> int:
             for rate, sub in (("inf", False), ("inf", True), ("1000", True), ("300", True), ("100", True)):
                 r = bench_replay(bag, rate, subscriber=sub)
                 replays.append(r)
-                print(f"{r['bag']:<12} {rate:>5} {str(sub):>10} {r['messages']:>5} {str(r['delivered']):>9} {r['bag_s']:6.1f} {r['wall_s']:7.2f} {r['speed']:11.1f}", flush=True)
-    machine = {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(), "processor": platform.processor()}
+                print(
+                    f"{r['bag']:<12} {rate:>5} {str(sub):>10} {r['messages']:>5} {str(r['delivered']):>9} {r['bag_s']:6.1f} {r['wall_s']:7.2f} {r['speed']:11.1f}",
+                    flush=True,
+                )
+    machine = {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+        "processor": platform.processor(),
+    }
     args.out.write_text(json.dumps({"machine": machine, "estimate": estimates, "replay": replays}, indent=1))
     print(f"\nwrote {args.out}\n")
     print(markdown(estimates, replays))

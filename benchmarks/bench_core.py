@@ -71,7 +71,9 @@ def make_map(n: int, seed: int = 0) -> TileMap:
 
 def make_demos(tile_map: TileMap, episodes: int, seed: int = 0) -> Transitions:
     """``episodes`` simulated episodes of LENGTH steps under the true dynamics."""
-    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=BETA, gamma=GAMMA, n_demos=episodes, length=LENGTH, rng=np.random.default_rng(seed + 1))
+    sim = simulate_demos(
+        tile_map, true_dynamics(tile_map), beta=BETA, gamma=GAMMA, n_demos=episodes, length=LENGTH, rng=np.random.default_rng(seed + 1)
+    )
     return sim.transitions
 
 
@@ -249,10 +251,23 @@ def gradient_child(n: int, method: str) -> dict:
             peak = peak_rss_mb() - base
         else:  # numpy's are: peak traced bytes of one more run
             tracemalloc.start()
-            {"sparse_adjoint": lambda: EDObjective(problem, stats)(theta), "dense_forward": lambda: dense_forward_gradient(problem, stats, theta), "dense_forward_lu": lambda: forward_lu_gradient(problem, stats, theta)}[method]()
+            {
+                "sparse_adjoint": lambda: EDObjective(problem, stats)(theta),
+                "dense_forward": lambda: dense_forward_gradient(problem, stats, theta),
+                "dense_forward_lu": lambda: forward_lu_gradient(problem, stats, theta),
+            }[method]()
             peak = tracemalloc.get_traced_memory()[1] / 2**20
             tracemalloc.stop()
-    return {"cells": n * n, "method": method, "seconds": wall, "cpu_seconds": cpu, "value": value, "rel_diff_to_sparse_adjoint": rel, "peak_mb": peak, **extra}
+    return {
+        "cells": n * n,
+        "method": method,
+        "seconds": wall,
+        "cpu_seconds": cpu,
+        "value": value,
+        "rel_diff_to_sparse_adjoint": rel,
+        "peak_mb": peak,
+        **extra,
+    }
 
 
 def predicted_cost(n: int, method: str, measured: dict[str, list[dict]]) -> tuple[float, float]:
@@ -338,13 +353,17 @@ def node_block() -> dict:
     """Summary of benchmarks/results/node.json (bench_node.py), or null with a reason."""
     path = ROOT / "benchmarks" / "results" / "node.json"
     if not path.exists():
-        return {"ingest_pairs_per_s": None, "update_latency_ms": None, "reason": f"{path.relative_to(ROOT)} does not exist: run benchmarks/bench_node.py"}
+        return {
+            "ingest_pairs_per_s": None,
+            "update_latency_ms": None,
+            "reason": f"{path.relative_to(ROOT)} does not exist: run benchmarks/bench_node.py",
+        }
     raw = json.loads(path.read_text())
     lossless = [r for r in raw.get("ingest", []) if r.get("lost_pairs", 1) == 0]
     ingest = max((r["achieved_rate"] for r in lossless), default=None)
     cold = warm = cold_node = warm_node = None
     for block in raw.get("latency", []):
-        if block.get("uncertainty") != "laplace":
+        if block.get("uncertainty") != "laplace" or block.get("variant", "default") != "default":
             continue
         eps = block.get("episodes", [])
         c = [e for e in eps if not e.get("warm")]
@@ -371,7 +390,9 @@ def machine_info() -> dict:
     """The machine, the software and the load at the start."""
     cpu = ""
     try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name"))
+        cpu = next(
+            line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name")
+        )
     except (OSError, StopIteration):
         pass
     import scipy
@@ -444,7 +465,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; see the module docstring."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="sizes up to 32^2, every method, under a minute")
-    parser.add_argument("--out", type=Path, default=None, help="JSON path (default benchmarks/results/core.json, core_quick.json with --quick)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="JSON path (default benchmarks/results/core.json, core_quick.json with --quick)"
+    )
     args = parser.parse_args(argv)
     quick = args.quick
     sizes = [16, 32] if quick else [16, 32, 64, 128, 256]
@@ -461,12 +484,18 @@ def main(argv: list[str] | None = None) -> int:
 
     with single_threaded_blas():
         results["backup_kernel"] = [backup_kernel_row(n, bw) for n in sizes]
-        print_table("one soft Bellman backup (lse) vs the memory-streaming bound", results["backup_kernel"], ["cells", "kernel_us", "naive_numpy_us", "bound_model_us", "bound_compulsory_us", "ratio_to_model_bound"])
+        print_table(
+            "one soft Bellman backup (lse) vs the memory-streaming bound",
+            results["backup_kernel"],
+            ["cells", "kernel_us", "naive_numpy_us", "bound_model_us", "bound_compulsory_us", "ratio_to_model_bound"],
+        )
         results["soft_vi"] = []
         for n in sizes:
             results["soft_vi"] += soft_vi_rows(n, repeats=2 if n <= 64 else 1)
             print(f"[bench] soft VI {n}x{n} done ({time.perf_counter() - t_start:.0f} s)", flush=True)
-    print_table("soft VI to convergence", results["soft_vi"], ["cells", "backup", "solver", "seconds", "backups", "seconds_per_backup", "peak_mb"])
+    print_table(
+        "soft VI to convergence", results["soft_vi"], ["cells", "backup", "solver", "seconds", "backups", "seconds_per_backup", "peak_mb"]
+    )
 
     grads: list[dict] = []
     by_method: dict[str, list[dict]] = {}
@@ -475,7 +504,14 @@ def main(argv: list[str] | None = None) -> int:
             if method != "sparse_adjoint":
                 sec, mb = predicted_cost(n, method, by_method)
                 if sec > GRAD_TIME_BUDGET_S or mb > GRAD_MEMORY_BUDGET_MB:
-                    grads.append({"cells": n * n, "method": method, "seconds": None, "skipped": f"predicted {sec:.0f} s and {mb:.0f} MB exceed the budget ({GRAD_TIME_BUDGET_S:.0f} s, {GRAD_MEMORY_BUDGET_MB:.0f} MB)"})
+                    grads.append(
+                        {
+                            "cells": n * n,
+                            "method": method,
+                            "seconds": None,
+                            "skipped": f"predicted {sec:.0f} s and {mb:.0f} MB exceed the budget ({GRAD_TIME_BUDGET_S:.0f} s, {GRAD_MEMORY_BUDGET_MB:.0f} MB)",
+                        }
+                    )
                     continue
             row = isolated(gradient_child, n, method)
             grads.append(row)
@@ -487,7 +523,11 @@ def main(argv: list[str] | None = None) -> int:
             row["ratio_to_sparse_adjoint"] = row["seconds"] / ours["seconds"]
             row["cpu_ratio_to_sparse_adjoint"] = row["cpu_seconds"] / ours["cpu_seconds"]
     results["ed_gradient"] = grads
-    print_table("one exact ED value + gradient", grads, ["cells", "method", "seconds", "cpu_seconds", "ratio_to_sparse_adjoint", "rel_diff_to_sparse_adjoint", "peak_mb"])
+    print_table(
+        "one exact ED value + gradient",
+        grads,
+        ["cells", "method", "seconds", "cpu_seconds", "ratio_to_sparse_adjoint", "rel_diff_to_sparse_adjoint", "peak_mb"],
+    )
 
     fits = []
     for n in sizes:
@@ -497,10 +537,18 @@ def main(argv: list[str] | None = None) -> int:
     for episodes in (10, 1000) if not quick else (10,):
         fits.append(isolated(fit_child, n_demo, episodes))
     results["ed_fit"] = fits
-    print_table("full ED estimate to convergence", fits, ["cells", "episodes", "transitions", "seconds", "cpu_seconds", "iterations", "evaluations", "peak_mb"])
+    print_table(
+        "full ED estimate to convergence",
+        fits,
+        ["cells", "episodes", "transitions", "seconds", "cpu_seconds", "iterations", "evaluations", "peak_mb"],
+    )
 
     results["online_update"] = isolated(online_child, 32, 100, 10, 3 if quick else 5)
-    print_table("online update (32^2, warm start after appending 10 episodes)", results["online_update"]["updates"], ["transitions", "seconds", "cpu_seconds", "iterations"])
+    print_table(
+        "online update (32^2, warm start after appending 10 episodes)",
+        results["online_update"]["updates"],
+        ["transitions", "seconds", "cpu_seconds", "iterations"],
+    )
 
     results["node"] = node_block()
     results["total_seconds"] = time.perf_counter() - t_start

@@ -119,8 +119,23 @@ def ingest(node: Node, work: Path, *, rates: list[float], pairs: int) -> list[di
     tile_map = random_tile_map(rng, shape=(20, 20), n_goals=3, n_starts=20)
     map_file = work / "ingest_map.yaml"
     save_map(tile_map, map_file)
-    proc = start_node(["-p", f"map_file:={map_file}", "-p", "method:=mle", "-p", f"state_dir:={work / 'ingest_state'}", "-p", "update_on_episode_end:=false",
-                       "-p", "diagnostics_period:=0.2", "-p", f"max_transitions:={10 * pairs}"], work / "ingest_node.log")
+    proc = start_node(
+        [
+            "-p",
+            f"map_file:={map_file}",
+            "-p",
+            "method:=mle",
+            "-p",
+            f"state_dir:={work / 'ingest_state'}",
+            "-p",
+            "update_on_episode_end:=false",
+            "-p",
+            "diagnostics_period:=0.2",
+            "-p",
+            f"max_transitions:={10 * pairs}",
+        ],
+        work / "ingest_node.log",
+    )
     probe = Probe(node)
     person = PersonPublisher(node, tile_map, GridGeometry(20, 20))
     rows = []
@@ -161,10 +176,20 @@ def ingest(node: Node, work: Path, *, rates: list[float], pairs: int) -> list[di
             time.sleep(0.3)
             received = int(probe.get("received.pose")) - base_pose
             accepted = int(probe.get("accepted_transitions"))
-            row = {"target_rate": rate, "pairs_sent": pairs, "pairs_received": received, "transitions_accepted": accepted, "transitions_expected": pairs - 1,
-                   "lost_pairs": pairs - received, "achieved_rate": pairs / elapsed, "publish_s": elapsed}
+            row = {
+                "target_rate": rate,
+                "pairs_sent": pairs,
+                "pairs_received": received,
+                "transitions_accepted": accepted,
+                "transitions_expected": pairs - 1,
+                "lost_pairs": pairs - received,
+                "achieved_rate": pairs / elapsed,
+                "publish_s": elapsed,
+            }
             rows.append(row)
-            print(f"  ingest target {rate:>7} pairs/s: achieved {row['achieved_rate']:7.0f}/s, received {received}/{pairs}, accepted {accepted}/{pairs - 1}")
+            print(
+                f"  ingest target {rate:>7} pairs/s: achieved {row['achieved_rate']:7.0f}/s, received {received}/{pairs}, accepted {accepted}/{pairs - 1}"
+            )
     finally:
         rc = stop_node(proc)
         print(f"  ingest node exit code {rc}")
@@ -174,14 +199,32 @@ def ingest(node: Node, work: Path, *, rates: list[float], pairs: int) -> list[di
 # ------------------------------------------------------------------ latency
 
 
-def latency(node: Node, work: Path, *, episodes: int, length: int, uncertainty: str) -> dict:
+LATENCY_VARIANTS = (
+    ("laplace", (), "default"),
+    ("none", (), "default"),
+    ("laplace", ("prior_strength:=1.0", "multi_start:=false"), "prior 1, one start"),
+)
+"""(uncertainty, extra -p parameters, label) of each latency run; the last is the setting before the prior-strength study."""
+
+
+def latency(
+    node: Node, work: Path, *, episodes: int, length: int, uncertainty: str, extra: tuple[str, ...] = (), variant: str = "default"
+) -> dict:
     rng = np.random.default_rng(1)
+    slug = f"{uncertainty}_" + "".join(ch if ch.isalnum() else "_" for ch in variant)
     tile_map = random_tile_map(rng, shape=(20, 20), n_goals=3, n_starts=20)
-    map_file = work / f"latency_map_{uncertainty}.yaml"
+    map_file = work / f"latency_map_{slug}.yaml"
     save_map(tile_map, map_file)
     sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=episodes, length=length, rng=rng)
-    proc = start_node(["-p", f"map_file:={map_file}", "-p", "method:=ed", "-p", f"uncertainty:={uncertainty}", "-p", f"state_dir:={work / ('latency_state_' + uncertainty)}",
-                       "-p", "diagnostics_period:=0.05"], work / f"latency_node_{uncertainty}.log")
+    params = [
+        f"map_file:={map_file}",
+        "method:=ed",
+        f"uncertainty:={uncertainty}",
+        f"state_dir:={work / ('latency_state_' + slug)}",
+        "diagnostics_period:=0.05",
+        *extra,
+    ]
+    proc = start_node([arg for p in params for arg in ("-p", p)], work / f"latency_node_{slug}.log")
     probe = Probe(node)
     person = PersonPublisher(node, tile_map, GridGeometry(20, 20))
     rows = []
@@ -196,17 +239,36 @@ def latency(node: Node, work: Path, *, episodes: int, length: int, uncertainty: 
             wait(lambda s=last_stamp, k=n_maps: any(stamp == s for stamp, _ in probe.maps[k:]), 120, f"the capability map of episode {i}")
             got = next(tr for stamp, tr in probe.maps[n_maps:] if stamp == last_stamp)
             time.sleep(0.1)  # let the diagnostics of that update arrive
-            rows.append({"episode": i, "transitions": int(probe.get("buffered_transitions")), "latency_s": got - t_last,
-                         "node_latency_s": float(probe.get("last_update_latency_s", "nan")), "fit_s": float(probe.get("fit_wall_time_s", "nan")),
-                         "iterations": int(probe.get("iterations")), "warm": i > 0})
-            print(f"  latency ({uncertainty}) episode {i:2d}: {rows[-1]['latency_s'] * 1e3:7.1f} ms (fit {rows[-1]['fit_s'] * 1e3:7.1f} ms, {rows[-1]['iterations']} iterations, {rows[-1]['transitions']} transitions)")
+            rows.append(
+                {
+                    "episode": i,
+                    "transitions": int(probe.get("buffered_transitions")),
+                    "latency_s": got - t_last,
+                    "node_latency_s": float(probe.get("last_update_latency_s", "nan")),
+                    "fit_s": float(probe.get("fit_wall_time_s", "nan")),
+                    "iterations": int(probe.get("iterations")),
+                    "warm": i > 0,
+                }
+            )
+            print(
+                f"  latency ({uncertainty}, {variant}) episode {i:2d}: {rows[-1]['latency_s'] * 1e3:7.1f} ms (fit {rows[-1]['fit_s'] * 1e3:7.1f} ms, {rows[-1]['iterations']} iterations, {rows[-1]['transitions']} transitions)"
+            )
             t = end + int(5e9)
     finally:
         rc = stop_node(proc)
         print(f"  latency node exit code {rc}")
     warm = np.array([r["latency_s"] for r in rows if r["warm"]])
-    return {"uncertainty": uncertainty, "map": "random 20x20 (seed 1)", "episodes": rows, "cold_s": rows[0]["latency_s"],
-            "warm_median_s": float(np.median(warm)), "warm_p90_s": float(np.percentile(warm, 90)), "warm_max_s": float(warm.max())}
+    return {
+        "uncertainty": uncertainty,
+        "variant": variant,
+        "parameters": list(extra),
+        "map": "random 20x20 (seed 1)",
+        "episodes": rows,
+        "cold_s": rows[0]["latency_s"],
+        "warm_median_s": float(np.median(warm)),
+        "warm_p90_s": float(np.percentile(warm, 90)),
+        "warm_max_s": float(warm.max()),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -224,7 +286,9 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     threading.Thread(target=executor.spin, daemon=True).start()
-    results: dict = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "rmw": os.environ.get("RMW_IMPLEMENTATION", "")}}
+    results: dict = {
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "rmw": os.environ.get("RMW_IMPLEMENTATION", "")}
+    }
     try:
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(tmp)
@@ -232,23 +296,32 @@ def main(argv: list[str] | None = None) -> int:
             if args.only != "latency":
                 print("ingest (MLE node, no updates while ingesting):")
                 results["ingest"] = ingest(node, work, rates=[float(r) for r in args.rates.split(",")], pairs=args.pairs)
-            for unc in ("laplace", "none") if args.only != "ingest" else ():
-                print(f"latency (ED warm-started, uncertainty={unc}):")
-                results["latency"].append(latency(node, work, episodes=args.episodes, length=args.length, uncertainty=unc))
+            for unc, extra, variant in LATENCY_VARIANTS if args.only != "ingest" else ():
+                print(f"latency (ED warm-started, uncertainty={unc}, {variant}):")
+                results["latency"].append(
+                    latency(node, work, episodes=args.episodes, length=args.length, uncertainty=unc, extra=extra, variant=variant)
+                )
     finally:
         executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+    if args.only and args.out.exists():  # keep the part that was not rerun
+        skipped = "latency" if args.only == "ingest" else "ingest"
+        results[skipped] = json.loads(args.out.read_text()).get(skipped, [])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
     print("\n| ingest target (pairs/s) | achieved | received / sent | transitions accepted / expected |")
     print("|---|---|---|---|")
     for r in results["ingest"]:
-        print(f"| {r['target_rate']:g} | {r['achieved_rate']:.0f} | {r['pairs_received']} / {r['pairs_sent']} | {r['transitions_accepted']} / {r['transitions_expected']} |")
+        print(
+            f"| {r['target_rate']:g} | {r['achieved_rate']:.0f} | {r['pairs_received']} / {r['pairs_sent']} | {r['transitions_accepted']} / {r['transitions_expected']} |"
+        )
     print("\n| latency, 20x20 ED | cold (1st episode) | warm median | warm p90 | warm max |")
     print("|---|---|---|---|---|")
     for r in results["latency"]:  # noqa: B007
-        print(f"| uncertainty={r['uncertainty']} | {r['cold_s'] * 1e3:.0f} ms | {r['warm_median_s'] * 1e3:.0f} ms | {r['warm_p90_s'] * 1e3:.0f} ms | {r['warm_max_s'] * 1e3:.0f} ms |")
+        print(
+            f"| uncertainty={r['uncertainty']}, {r.get('variant', 'default')} | {r['cold_s'] * 1e3:.0f} ms | {r['warm_median_s'] * 1e3:.0f} ms | {r['warm_p90_s'] * 1e3:.0f} ms | {r['warm_max_s'] * 1e3:.0f} ms |"
+        )
     print(f"\nwrote {args.out}")
     return 0
 

@@ -28,7 +28,9 @@ from irld_ros.core.estimators.objective import action_log_likelihood, transition
 from irld_ros.core.planning import soft_value_iteration, value_jacobian
 
 
-def dense_forward_gradient(problem: IRLDProblem, stats: SufficientStats, theta: np.ndarray, *, tol: float | None = None, max_iter: int = 10_000) -> tuple[float, np.ndarray, int]:
+def dense_forward_gradient(
+    problem: IRLDProblem, stats: SufficientStats, theta: np.ndarray, *, tol: float | None = None, max_iter: int = 10_000
+) -> tuple[float, np.ndarray, int]:
     """J and dJ/dtheta (K, 5, 5) by the soft-Q gradient iteration; also its iterations.
 
     ``dQ_j <- D_j + gamma sum_o P[s, a, o] sum_a' w[s', a'] dQ_j[s', a']`` (eq. 2.13-2.14)
@@ -79,7 +81,9 @@ def unrolled_backups(problem: IRLDProblem, *, tol: float | None = None) -> int:
     return int(math.ceil(math.log(tol * (1.0 - c.gamma) / scale) / math.log(c.gamma)))
 
 
-def unrolled_gradient(problem: IRLDProblem, stats: SufficientStats, theta: np.ndarray, *, backups: int | None = None) -> tuple[float, np.ndarray, int]:
+def unrolled_gradient(
+    problem: IRLDProblem, stats: SufficientStats, theta: np.ndarray, *, backups: int | None = None
+) -> tuple[float, np.ndarray, int]:
     """J and dJ/dtheta (K, 5, 5) by autograd through ``backups`` unrolled backups (eq. 2.8)."""
     import torch
 

@@ -139,7 +139,13 @@ def targets(results: dict) -> list[dict]:
             )
     r = _find(results["ed_fit"], cells=256 * 256, episodes=100)
     if r:
-        out.append({"target": "full ED estimate at 256^2 completes within 24 GiB", "measured": f"{r['seconds']:.1f} s, peak RSS {r['peak_rss_mb']:.0f} MB", "met": "yes" if r["peak_rss_mb"] < 24 * 1024 else "no"})
+        out.append(
+            {
+                "target": "full ED estimate at 256^2 completes within 24 GiB",
+                "measured": f"{r['seconds']:.1f} s, peak RSS {r['peak_rss_mb']:.0f} MB",
+                "met": "yes" if r["peak_rss_mb"] < 24 * 1024 else "no",
+            }
+        )
     on = results.get("online_update")
     if on:
         out.append(
@@ -207,14 +213,33 @@ def write_results_md(results: dict, path: Path) -> None:
         "need not store Q) -- 64 bytes per state.  `naive_numpy_us` is the straightforward per-state einsum backup.\n",
         _table(
             results["backup_kernel"],
-            [("cells", "cells"), ("ours (us)", "kernel_us"), ("naive numpy (us)", "naive_numpy_us"), ("model bound (us)", "bound_model_us"), ("x model", "ratio_to_model_bound"), ("compulsory bound (us)", "bound_compulsory_us"), ("x compulsory", "ratio_to_compulsory_bound")],
+            [
+                ("cells", "cells"),
+                ("ours (us)", "kernel_us"),
+                ("naive numpy (us)", "naive_numpy_us"),
+                ("model bound (us)", "bound_model_us"),
+                ("x model", "ratio_to_model_bound"),
+                ("compulsory bound (us)", "bound_compulsory_us"),
+                ("x compulsory", "ratio_to_compulsory_bound"),
+            ],
         ),
         "## Soft value iteration to convergence\n",
         "`fixed_point`: plain iteration (Boltzmann damped 0.5); `newton`: the default solver (backups = Bellman operator",
         "applications; each Newton step also runs the Krylov iterations listed).  Peak memory by tracemalloc.\n",
         _table(
             results["soft_vi"],
-            [("cells", "cells"), ("backup", "backup"), ("solver", "solver"), ("seconds", "seconds"), ("CPU s", "cpu_seconds"), ("backups", "backups"), ("Newton steps", "newton_steps"), ("Krylov its", "krylov_iterations"), ("s / backup", "seconds_per_backup"), ("peak MB", "peak_mb")],
+            [
+                ("cells", "cells"),
+                ("backup", "backup"),
+                ("solver", "solver"),
+                ("seconds", "seconds"),
+                ("CPU s", "cpu_seconds"),
+                ("backups", "backups"),
+                ("Newton steps", "newton_steps"),
+                ("Krylov its", "krylov_iterations"),
+                ("s / backup", "seconds_per_backup"),
+                ("peak MB", "peak_mb"),
+            ],
         ),
         "## One exact ED value + gradient (cold start)\n",
         "`sparse_adjoint`: ours (Newton soft VI + one sparse adjoint solve).  `dense_forward`: Herman et al.'s soft-Q gradient",
@@ -223,19 +248,42 @@ def write_results_md(results: dict, path: Path) -> None:
         "value iteration unrolled to the tolerance.  Peak = RSS growth of a fresh process.  All gradients agree (last column).\n",
         _table(
             results["ed_gradient"],
-            [("cells", "cells"), ("method", "method"), ("seconds", "seconds"), ("CPU s", "cpu_seconds"), ("x ours", "ratio_to_sparse_adjoint"), ("peak MB", "peak_mb"), ("rel. diff to ours", "rel_diff_to_sparse_adjoint"), ("skipped", "skipped")],
+            [
+                ("cells", "cells"),
+                ("method", "method"),
+                ("seconds", "seconds"),
+                ("CPU s", "cpu_seconds"),
+                ("x ours", "ratio_to_sparse_adjoint"),
+                ("peak MB", "peak_mb"),
+                ("rel. diff to ours", "rel_diff_to_sparse_adjoint"),
+                ("skipped", "skipped"),
+            ],
         ),
         "## Full ED estimate to convergence\n",
         "Each fit in a fresh process (peak MB = growth of the RSS high-water mark over the process after its imports:",
         "map, demonstrations and fit; peak RSS = the whole process, including numpy / scipy / torch imports).\n",
         _table(
             results["ed_fit"],
-            [("cells", "cells"), ("episodes", "episodes"), ("transitions", "transitions"), ("seconds", "seconds"), ("CPU s", "cpu_seconds"), ("L-BFGS its", "iterations"), ("evaluations", "evaluations"), ("converged", "converged"), ("peak MB", "peak_mb"), ("peak RSS MB", "peak_rss_mb")],
+            [
+                ("cells", "cells"),
+                ("episodes", "episodes"),
+                ("transitions", "transitions"),
+                ("seconds", "seconds"),
+                ("CPU s", "cpu_seconds"),
+                ("L-BFGS its", "iterations"),
+                ("evaluations", "evaluations"),
+                ("converged", "converged"),
+                ("peak MB", "peak_mb"),
+                ("peak RSS MB", "peak_rss_mb"),
+            ],
         ),
         "## Online update\n",
         f"32^2 map, fit on {results['online_update']['first_episodes']} episodes, then {len(results['online_update']['updates'])} times: append "
         f"{results['online_update']['appended_episodes']} episodes and refit warm-started from the last estimate (Laplace uncertainty included).\n",
-        _table(results["online_update"]["updates"], [("transitions", "transitions"), ("seconds", "seconds"), ("CPU s", "cpu_seconds"), ("L-BFGS its", "iterations")]),
+        _table(
+            results["online_update"]["updates"],
+            [("transitions", "transitions"), ("seconds", "seconds"), ("CPU s", "cpu_seconds"), ("L-BFGS its", "iterations")],
+        ),
         "## Node (from benchmarks/bench_node.py)\n",
     ]
     if node.get("ingest_pairs_per_s") is None and node.get("update_latency_ms") is None:

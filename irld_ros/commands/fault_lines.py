@@ -29,6 +29,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--scale", type=float, default=1.0, help="multiply the thesis algorithms' step counts (default: 1; 0.05 for a smoke test)"
     )
+    p.add_argument(
+        "--prior-strength",
+        type=float,
+        default=1.0,
+        help="Dirichlet pseudo-counts per (tile type, action); 1.0, the setting of the stored Chapter 4 results (default: 1.0)",
+    )
+    p.add_argument("--multi-start", action="store_true", help="give tabular ED its second start (off in the stored Chapter 4 results)")
     p.add_argument("--out", type=Path, default=Path("out/fault_lines"), help="output directory (default: out/fault_lines)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -47,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
         fault_lines=not args.no_fault_figures,
         rhos=tuple(float(r) for r in split_list(args.rhos)),
         scale=args.scale,
+        prior_strength=args.prior_strength,
+        multi_start=args.multi_start,
     )
     results = run_fault_lines(settings, args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))

@@ -51,6 +51,8 @@ class FaultLineSettings(PersonModel):
     prior_strength: float = 1.0
     """pseudo-counts of the Dirichlet prior; the stored Chapter 4 results (docs/neural_results) ran at 1.0,
     the package default before the prior-strength study, and are kept at it for comparison"""
+    multi_start: bool = False
+    """ED's second start (EstimatorConfig.multi_start); off, as when the stored results ran"""
     fault_lines: bool = True
     """also run the figure experiments (rho sweep, BR_theta alone) on seed 0"""
     rhos: tuple[float, ...] = (0.01, 0.1, 1.0, 10.0, 100.0)
@@ -72,7 +74,9 @@ class FaultLineSettings(PersonModel):
 
     def config(self) -> EstimatorConfig:
         """Estimator settings shared by every algorithm."""
-        return EstimatorConfig(beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength).validate()
+        return EstimatorConfig(
+            beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength, multi_start=self.multi_start
+        ).validate()
 
     def thesis_settings(self, algorithm: str, **extra: Any) -> ThesisSettings:
         """The algorithm's defaults with the step counts scaled."""
