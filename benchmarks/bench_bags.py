@@ -169,6 +169,8 @@ def main() -> int:
         "cpus": os.cpu_count(),
         "processor": platform.processor(),
     }
+    if args.skip_replay and args.out.exists():  # keep the replay results that were not rerun
+        replays = json.loads(args.out.read_text()).get("replay", [])
     args.out.write_text(json.dumps({"machine": machine, "estimate": estimates, "replay": replays}, indent=1))
     print(f"\nwrote {args.out}\n")
     print(markdown(estimates, replays))

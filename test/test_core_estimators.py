@@ -81,6 +81,8 @@ def test_serd_explains_avoidance_by_lowering_the_centre_reward(designed, fits):
     assert R[3, 3] < corners
     truth = IRLDProblem.create(tile_map, EstimatorConfig()).solve(probs)
     assert q_error(serd.Q, truth.Q) > q_error(fits["ed"].Q, truth.Q)
+    # the same statistical stopping rule as ED (whitened gradient), reached well within max_iter
+    assert serd.converged and serd.iterations < EstimatorConfig().max_iter
 
 
 def test_ed_warm_start_reaches_the_same_estimate_faster(designed, fits):

@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from ..demos import Transitions
-from ..dynamics import logits_from_probs
+from ..dynamics import logits_from_probs, outcome_probs
 from .base import Estimate, IRLDProblem, SufficientStats
-from .fitting import assemble_estimate, lbfgs_maximize
+from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, diagonal_preconditioner, lbfgs_maximize
 from .mle import count_estimate
 from .objective import EDObjective
 
@@ -49,7 +49,19 @@ class SERDEstimator:
             value = out.value - float(R @ R) / (2 * sigma2)
             return value, np.concatenate([out.grad_theta.reshape(-1), out.grad_R - R / sigma2])
 
-        res = lbfgs_maximize(fun, np.concatenate([theta0.reshape(-1), R0]), max_iter=problem.config.max_iter)
+        # Whitened like ED (fitting.py): the logits by the curvature of L_T + prior, each
+        # reward R[s] by its prior curvature plus the visits of s (a proxy for the action
+        # likelihood's curvature there); 134 instead of 288-737 iterations on the designed
+        # map for J within 0.04 nats, and stopping by the same statistical rule as ED.
+        counts = np.zeros(shape[:2])
+        np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
+        scale = np.concatenate(
+            [
+                diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength).reshape(-1),
+                np.sqrt(1.0 / sigma2 + PRECONDITIONER_FLOOR + stats.action_counts.sum(axis=1)),
+            ]
+        )
+        res = lbfgs_maximize(fun, np.concatenate([theta0.reshape(-1), R0]), max_iter=problem.config.max_iter, scale=scale)
         theta, R = res.x[:n_theta].reshape(shape), res.x[n_theta:]
         final = objective(theta, R, need_grad=False)
         terms = dict(final.terms)
