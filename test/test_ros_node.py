@@ -87,7 +87,10 @@ def world(tmp_path_factory):
     spinner.close()
 
 
-def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
+def publish_story(world) -> None:
+    """Publish the 50 episodes once per module and wait until the node accepted them all."""
+    if world.get("published"):
+        return
     client, listener, sim = world["client"], world["listener"], world["sim"]
     person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
     assert person.wait_for_subscribers(), "the node's subscriptions were not discovered"
@@ -95,17 +98,37 @@ def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
     person.publish_all(sim.transitions, pi=sim.pi)
     n = len(sim.transitions)
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 20, f"the node to accept all {n} transitions")
+    world["published"] = True
+
+
+def request_update(world, what: str) -> None:
+    """update_now, then wait for the estimate it publishes (counted in diagnostics)."""
+    listener = world["listener"]
+    before, updates = len(listener.params), int(listener.diag().get("updates", "0"))
+    response = call_trigger(world["client"], "/estimator/update_now")
+    assert response.success, response.message
+    wait_for(
+        lambda: len(listener.params) > before and len(listener.capability) > 0 and listener.diag().get("updates") == str(updates + 1),
+        120,
+        what,
+    )
+    world["estimated"] = True
+
+
+def estimated(world) -> None:
+    """The story's precondition for the tests after the first: data published and estimated."""
+    publish_story(world)
+    if not world.get("estimated"):
+        request_update(world, "the first estimate")
+
+
+def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
+    listener, sim = world["listener"], world["sim"]
+    publish_story(world)
     assert listener.diag()["episodes"] == "50"
 
     offline = _offline_fit_process(sim.transitions, EstimatorConfig(method="ed"), tmp_path)
-    before = len(listener.params)
-    response = call_trigger(client, "/estimator/update_now")
-    assert response.success, response.message
-    wait_for(
-        lambda: len(listener.params) > before and len(listener.capability) > 0 and listener.diag().get("updates") == "1",
-        120,
-        "the first estimate",
-    )
+    request_update(world, "the first estimate")
     assert offline.wait(timeout=120) == 0
 
     grid = grid_values(listener.capability[-1])
@@ -129,6 +152,7 @@ def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
 
 
 def test_late_joiner_receives_the_estimate(world):
+    estimated(world)
     spinner, listener = world["spinner"], world["listener"]
     late = Listener(spinner.node("late_joiner"))
     wait_for(lambda: late.params and late.capability, 10, "the latched estimate at a late subscriber")
@@ -138,6 +162,7 @@ def test_late_joiner_receives_the_estimate(world):
 
 
 def test_parameter_client_sets_valid_and_rejects_invalid(world):
+    estimated(world)
     client, listener, node, sim = world["client"], world["listener"], world["node"], world["sim"]
     params = AsyncParameterClient(client, "/estimator")
     assert params.wait_for_services(timeout_sec=10.0)
@@ -168,19 +193,15 @@ def test_parameter_client_sets_valid_and_rejects_invalid(world):
     assert all(r.successful for r in ok), [r.reason for r in ok]
     assert node.get_parameter("prior_strength").value == 5.0
     # it takes effect at the next update: the published estimate becomes the offline MLE's
-    before = len(listener.params)
-    assert call_trigger(client, "/estimator/update_now").success
-    wait_for(
-        lambda: len(listener.params) > before and listener.diag().get("method") == "mle" and listener.diag().get("updates") == "2",
-        30,
-        "the MLE update",
-    )
+    request_update(world, "the MLE update")
+    wait_for(lambda: listener.diag().get("method") == "mle", 10, "diagnostics of the MLE update")
     cfg = EstimatorConfig(method="mle", prior_strength=5.0)
     ref = make_estimator("mle").fit(IRLDProblem.create(world["map"], cfg), sim.transitions)
     np.testing.assert_allclose(array_of_msg(listener.params[-1])[0], ref.probs, rtol=0, atol=1e-9)
 
 
 def test_save_writes_log_snapshot_and_map(world):
+    estimated(world)
     listener, state = world["listener"], world["state"]
     response = call_trigger(world["client"], "/estimator/save")
     assert response.success, response.message
@@ -195,9 +216,11 @@ def test_save_writes_log_snapshot_and_map(world):
 
 
 def test_reset_clears_transitions_and_estimate(world):
+    estimated(world)
     listener, state = world["listener"], world["state"]
     before = len(listener.capability)
     response = call_trigger(world["client"], "/estimator/reset")
+    world["published"] = world["estimated"] = False
     assert response.success and "750" in response.message
     wait_for(lambda: len(listener.capability) > before, 10, "the capability map after reset")
     assert set(listener.capability[-1].data) == {-1}
@@ -224,6 +247,7 @@ def test_reset_supersedes_a_running_update(world):
     wait_for(lambda: node.runtime._updating, 10, "the update to start", interval=0.001)
     n_maps = len(listener.capability)
     assert call_trigger(client, "/estimator/reset").success
+    world["published"] = world["estimated"] = False
     wait_for(lambda: int(listener.diag().get("superseded_updates", "0")) == superseded + 1, 60, "the update to be superseded")
     time.sleep(0.3)
     assert len(listener.capability) == n_maps + 1 and set(listener.capability[-1].data) == {-1}, "only the reset's map is published"
