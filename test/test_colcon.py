@@ -1,0 +1,102 @@
+"""`colcon build` of this package and the layout `ros2 run irld_ros estimator` needs.
+
+There is no ros2cli here, so the test does what ``ros2 run`` does: it finds the package
+prefix through the ament index of the colcon install space, takes
+``<prefix>/lib/irld_ros/estimator`` and runs it (with this venv's Python, which has
+rclpy; on a ROS machine the script's own interpreter has it).  The node must import the
+*installed* copy, start on a map, publish its capability map over DDS and shut down
+cleanly on SIGINT.  colcon lives in its own venv (``.venv-colcon``, from
+``requirements-colcon.txt``): it pins its own pytest.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+import pytest
+from ros_util import Listener, Spinner, wait_for
+
+ROOT = Path(__file__).resolve().parents[1]
+COLCON_VENV = ROOT / ".venv-colcon"
+REQUIREMENTS = ROOT / "requirements-colcon.txt"
+
+
+def colcon_executable() -> Path:
+    """colcon from ``.venv-colcon``, created or refreshed when requirements-colcon.txt changed."""
+    exe = COLCON_VENV / "bin" / "colcon"
+    stamp = COLCON_VENV / "installed-requirements.txt"
+    if exe.exists() and stamp.exists() and stamp.read_text() == REQUIREMENTS.read_text():
+        return exe
+    shutil.rmtree(COLCON_VENV, ignore_errors=True)
+    venv.EnvBuilder(with_pip=True).create(COLCON_VENV)
+    pip = subprocess.run(
+        [str(COLCON_VENV / "bin" / "python"), "-m", "pip", "install", "-q", "-r", str(REQUIREMENTS)], capture_output=True, text=True
+    )
+    assert pip.returncode == 0, pip.stderr[-3000:]
+    stamp.write_text(REQUIREMENTS.read_text())
+    return exe
+
+
+@pytest.fixture(scope="module")
+def install_space(tmp_path_factory) -> Path:
+    """A colcon workspace holding the tracked files of this checkout, built; returns install/."""
+    ws = tmp_path_factory.mktemp("colcon_ws")
+    src = ws / "src" / "irld_ros"
+    files = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True, check=True).stdout.decode().split("\0")
+    for name in filter(None, files):
+        if (ROOT / name).is_file():
+            (src / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / name, src / name)
+    build = subprocess.run([str(colcon_executable()), "build", "--packages-select", "irld_ros"], cwd=ws, capture_output=True, text=True)
+    assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
+    return ws / "install"
+
+
+def test_colcon_installs_the_ros2_run_layout(install_space):
+    pkg = install_space / "irld_ros"
+    exe = pkg / "lib" / "irld_ros" / "estimator"
+    assert exe.is_file() and os.access(exe, os.X_OK), "ros2 run looks for lib/irld_ros/estimator"
+    assert (pkg / "share" / "ament_index" / "resource_index" / "packages" / "irld_ros").is_file()
+    assert (pkg / "share" / "irld_ros" / "package.xml").is_file()
+    assert (pkg / "share" / "irld_ros" / "config" / "estimator.yaml").read_text() == (ROOT / "config" / "estimator.yaml").read_text()
+
+
+def test_ros2_run_finds_and_starts_the_installed_node(install_space, tmp_path):
+    pkg = install_space / "irld_ros"
+    site = next(pkg.glob("lib/python3*/site-packages"))
+    env = dict(
+        os.environ,
+        AMENT_PREFIX_PATH=os.pathsep.join([str(pkg), os.environ.get("AMENT_PREFIX_PATH", "")]),
+        PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]),
+        PYTHONUNBUFFERED="1",
+    )
+    lookup = (
+        "from ament_index_python.packages import get_package_prefix; import irld_ros, os; "
+        "print(os.path.join(get_package_prefix('irld_ros'), 'lib', 'irld_ros', 'estimator')); print(irld_ros.__file__)"
+    )
+    found = subprocess.run([sys.executable, "-c", lookup], env=env, cwd=tmp_path, capture_output=True, text=True, check=True).stdout.split()
+    assert Path(found[0]) == pkg / "lib" / "irld_ros" / "estimator"
+    assert Path(found[1]).is_relative_to(site), f"the node must import the installed copy, got {found[1]}"
+
+    ns = f"/colcon_{os.getpid()}"
+    log = tmp_path / "node.log"
+    args = ["--ros-args", "-p", "map_file:=designed", "-p", f"state_dir:={tmp_path / 'state'}", "-r", f"__ns:={ns}"]
+    proc = subprocess.Popen([sys.executable, found[0], *args], env=env, cwd=tmp_path, stdout=log.open("w"), stderr=subprocess.STDOUT)
+    spinner = Spinner()
+    try:
+        listener = Listener(spinner.node("colcon_probe"), f"{ns}/estimator")
+        wait_for(lambda: listener.capability, 30, f"{ns}/estimator/capability_map from the installed node")
+        assert listener.capability[-1].info.width == 7
+    finally:
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=20)
+        spinner.close()
+    text = log.read_text()
+    assert rc == 0 and "Traceback" not in text, text
+    assert "map 'designed'" in text
