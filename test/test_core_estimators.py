@@ -146,18 +146,23 @@ def test_ed_multi_start_escapes_an_optimum_the_prior_start_stalls_in():
     train = with_weights(data, episode_folds(data.episode, 5, np.random.default_rng(100)) != 2)
     single = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(prior_strength=0.3, multi_start=False)), train)
     multi = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(prior_strength=0.3)), train)
-    assert len(single.extra["start_values"]) == 1 and len(multi.extra["start_values"]) == 2
+    assert len(single.extra["start_values"]) == 1 and len(multi.extra["start_values"]) == 3
     assert multi.log_likelihood["total"] > single.log_likelihood["total"] + 5.0
     assert multi.log_likelihood["total"] == pytest.approx(max(multi.extra["start_values"]))
     pit = scenario.tile_map.tile_names.index("pit")
     assert tv_distance(multi.probs, scenario.true_probs)[pit].mean() < tv_distance(single.probs, scenario.true_probs)[pit].mean()
 
 
-def test_ed_warm_fits_and_fully_observed_maps_use_one_start(designed, fits):
+def test_ed_warm_fits_re_explore_only_when_the_data_doubled(designed, fits):
     tile_map, _, data = designed
     problem = IRLDProblem.create(tile_map, EstimatorConfig())
-    assert len(fits["ed"].extra["start_values"]) == 2  # the pits are unobserved
+    assert len(fits["ed"].extra["start_values"]) == 3  # the pits are unobserved: prior mean, random, blocked
     assert len(make_estimator("ed").fit(problem, data, warm_start=fits["ed"]).extra["start_values"]) == 1
+    half = data.episode < 25
+    first = make_estimator("ed").fit(problem, Transitions(data.s[half], data.a[half], data.s_next[half], data.episode[half]))
+    assert 2 * first.extra["explored_at_transitions"] == len(data)
+    again = make_estimator("ed").fit(problem, data, warm_start=first)
+    assert len(again.extra["start_values"]) == 3 and again.extra["explored_at_transitions"] == len(data)
     seen = Transitions(s=[16], a=[4], s_next=[16], episode=[999])  # 16 = (2, 2): a pit of the ring
     assert tile_map.tile_of_state[16] == 1
     assert len(make_estimator("ed").fit(problem, Transitions.concatenate([data, seen])).extra["start_values"]) == 1

@@ -201,8 +201,8 @@ def test_designed_map_estimate_stays_accurate(designed):
 def test_warm_started_update_reaches_the_cold_optimum(designed):
     tile_map, probs, data = designed
     problem = IRLDProblem.create(tile_map, EstimatorConfig())
-    half = len(data) // 2
-    first = Transitions(data.s[:half], data.a[:half], data.s_next[:half], data.episode[:half])
+    part = 3 * len(data) // 5  # less than half as much new data: no re-exploration (ed.REEXPLORE_GROWTH)
+    first = Transitions(data.s[:part], data.a[:part], data.s_next[:part], data.episode[:part])
     warm_from = EDEstimator().fit(problem, first)
     warm = EDEstimator().fit(problem, data, warm_start=warm_from)
     cold = EDEstimator().fit(problem, data)

@@ -20,6 +20,7 @@ from scipy.optimize import OptimizeResult
 
 from ..demos import Transitions
 from ..dynamics import logits_from_probs, outcome_probs
+from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import assemble_estimate, diagonal_preconditioner, hessian_preconditioner, lbfgs_maximize
 from .mle import count_estimate
@@ -49,10 +50,16 @@ class EDEstimator:
         if warm_start is None and problem.config.backup == "boltzmann":
             warm_start = self.fit(lse_continuation(problem), data)
         warm = warm_start is not None and warm_start.theta.shape == (problem.tile_map.n_tile_types, 5, 5)
+        explored_at = stats.n_transitions
         if warm:
             assert warm_start is not None
             starts = [warm_start.theta]
             Q0 = warm_start.Q if warm_start.Q.shape == (problem.tile_map.n_states, 5) else None
+            last = float(warm_start.extra.get("explored_at_transitions", 0.0))
+            if stats.n_transitions >= REEXPLORE_GROWTH * last:
+                starts += alternative_starts(problem, stats, warm_start.theta)
+            else:
+                explored_at = last
         else:
             starts = cold_starts(problem, stats)
             Q0 = None
@@ -79,6 +86,7 @@ class EDEstimator:
                 "backups": sum(o.backups for o, _ in runs),
                 "krylov_iterations": sum(o.krylov_iterations for o, _ in runs),
                 "start_values": start_values,
+                "explored_at_transitions": explored_at,
             },
             neg_hessian=objective.neg_hessian,
         )
@@ -105,6 +113,34 @@ class EDEstimator:
         return objective, lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale)
 
 
+REEXPLORE_GROWTH = 2.0
+"""A warm-started fit tries the alternative start again once the data have grown by this
+factor since the last fit that tried it (so O(log N) of the updates pay for it)."""
+
+
+BLOCKED_STAY_PROB = 0.96
+"""The "blocked" start puts this probability on staying for every action (0.01 on each move)."""
+
+
+def alternative_starts(problem: IRLDProblem, stats: SufficientStats, theta: np.ndarray) -> list[np.ndarray]:
+    """``theta`` with the unobserved tile types set to each of two hypotheses that the
+    prior-mean start does not cover: "random" (uniform outcomes) and "blocked" (every
+    action stays).  None if multi_start is off or every tile type is observed; a
+    hypothesis ``theta`` already holds is skipped."""
+    unobserved = ~np.asarray(stats.observed, dtype=bool)
+    if not problem.config.multi_start or not unobserved.any():
+        return []
+    blocked = np.full(N_OUTCOMES, (1.0 - BLOCKED_STAY_PROB) / (N_OUTCOMES - 1))
+    blocked[STAY] = BLOCKED_STAY_PROB
+    starts = []
+    for logits in (np.zeros(N_OUTCOMES), np.log(blocked)):
+        alternative = np.array(theta, dtype=np.float64, copy=True)
+        alternative[unobserved] = logits
+        if not np.allclose(outcome_probs(alternative), outcome_probs(theta), atol=1e-3):
+            starts.append(alternative)
+    return starts
+
+
 def cold_starts(problem: IRLDProblem, stats: SufficientStats) -> list[np.ndarray]:
     """Initial logits of a fit without a warm start.
 
@@ -113,15 +149,9 @@ def cold_starts(problem: IRLDProblem, stats: SufficientStats) -> list[np.ndarray
     prior mean ("a pit is walked through like land") L-BFGS can stop in an optimum
     where the person's avoidance is half explained, e.g. 12 nats of J below the one
     reached from uniform outcomes on a cross-validation fold of random map 100.  With
-    ``multi_start`` a second start puts the unobserved tile types at uniform outcomes
-    (a start that favours no hypothesis); the fit keeps the higher J.
+    ``multi_start`` the unobserved tile types also start as "random" and as "blocked"
+    (:func:`alternative_starts`); the fit keeps the highest J, so the choice among the
+    hypotheses is the objective's, not the start's.
     """
-    base = count_estimate(problem, stats)
-    starts = [logits_from_probs(base)]
-    unobserved = ~np.asarray(stats.observed, dtype=bool)
-    if problem.config.multi_start and unobserved.any():
-        uniform = base.copy()
-        uniform[unobserved] = 1.0 / base.shape[-1]
-        if not np.allclose(uniform, base):
-            starts.append(logits_from_probs(uniform))
-    return starts
+    first = logits_from_probs(count_estimate(problem, stats))
+    return [first, *alternative_starts(problem, stats, first)]
