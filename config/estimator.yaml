@@ -14,7 +14,7 @@ estimator:
     prior_slip: 0.2  # slip factor of the nominal prior mean; in [0, 1]
     vi_tol: 1.0e-10  # soft value iteration tolerance (sup-norm distance to the fixed point)
     max_iter: 500  # maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)
-    multi_start: true  # ed: a cold fit also starts the unobserved tile types from uniform outcomes and keeps the higher optimum of J
+    multi_start: true  # ed: unobserved tile types also start as random and as blocked (cold fits, and warm fits once the data doubled); the highest J wins
     uncertainty: "laplace"  # per-parameter uncertainty: laplace (observed information) or none
     identifiable_share: 0.5  # a tile type is identifiable when the data give at least this share of its posterior information
     reward_prior_std: 5.0  # SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards

@@ -106,7 +106,8 @@ class EstimatorConfig:
     vi_tol: float = setting(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
     max_iter: int = setting(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
     multi_start: bool = setting(
-        True, "ed: a cold fit also starts the unobserved tile types from uniform outcomes and keeps the higher optimum of J"
+        True,
+        "ed: unobserved tile types also start as random and as blocked (cold fits, and warm fits once the data doubled); the highest J wins",
     )
     uncertainty: str = setting("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=("laplace", "none"))
     identifiable_share: float = setting(
