@@ -376,6 +376,19 @@ class KernelSolution:
     newton_steps: int
     krylov_iterations: int
 
+    def in_states(self, kernel: BellmanKernel) -> SoftVIResult:
+        """The same fixed point in state order, as a :class:`SoftVIResult`."""
+        return SoftVIResult(
+            kernel.to_states(self.Q),
+            kernel.to_states(self.V),
+            kernel.to_states(self.pi),
+            self.backups,
+            self.converged,
+            self.residual,
+            self.newton_steps,
+            self.krylov_iterations,
+        )
+
 
 def solve_kernel(
     kernel: BellmanKernel,
@@ -487,14 +500,4 @@ def _soft_value_iteration(
     V0 = None
     if Q0 is not None:
         V0 = soft_value(np.asarray(Q0, dtype=np.float64), beta, backup)[kernel.layout.order]
-    sol = solve_kernel(kernel, beta=beta, backup=backup, tol=tol, max_iter=max_iter, V0=V0, solver=solver)
-    return SoftVIResult(
-        kernel.to_states(sol.Q),
-        kernel.to_states(sol.V),
-        kernel.to_states(sol.pi),
-        sol.backups,
-        sol.converged,
-        sol.residual,
-        sol.newton_steps,
-        sol.krylov_iterations,
-    )
+    return solve_kernel(kernel, beta=beta, backup=backup, tol=tol, max_iter=max_iter, V0=V0, solver=solver).in_states(kernel)

@@ -208,16 +208,7 @@ class EDObjective:
         )
         self.backups += sol.backups
         self.krylov_iterations += sol.krylov_iterations
-        vi = SoftVIResult(
-            kernel.to_states(sol.Q),
-            kernel.to_states(sol.V),
-            kernel.to_states(sol.pi),
-            sol.backups,
-            sol.converged,
-            sol.residual,
-            sol.newton_steps,
-            sol.krylov_iterations,
-        )
+        vi = sol.in_states(kernel)
         if update_warm_start:
             self._V = sol.V
             self.Q = vi.Q
