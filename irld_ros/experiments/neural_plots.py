@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .plots import plot_dynamics, plot_errors, plot_values  # noqa: E402
+from .plots import plot_dynamics, plot_errors, plot_values, save_figure  # noqa: E402
 
 
 def _seed0(results: dict[str, Any], method: str) -> dict[str, Any] | None:
@@ -48,9 +48,7 @@ def plot_rho_pareto(results: dict[str, Any], path: Path) -> None:
     axes[1].set_xlabel("rho")
     axes[1].legend(fontsize=7)
     axes[1].set_title("dynamics error per rho", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_likelihood_scales(run: dict[str, Any], path: Path) -> None:
@@ -63,9 +61,7 @@ def plot_likelihood_scales(run: dict[str, Any], path: Path) -> None:
     ax.set_xlabel("step (shaded: joint A.0 phase)")
     ax.legend(fontsize=7)
     ax.set_title("A.0: likelihood scales (Fig. 4.3)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_pull_together(run: dict[str, Any], path: Path) -> None:
@@ -82,9 +78,7 @@ def plot_pull_together(run: dict[str, Any], path: Path) -> None:
         ax.set_title(title, fontsize=8)
         ax.set_xlabel("step (shaded: [L_T, BR_phi])", fontsize=7)
     fig.suptitle("B.0 (Fig. 4.4)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_unobserved_learning(run: dict[str, Any], bilevel_shift: float | None, path: Path) -> None:
@@ -104,9 +98,7 @@ def plot_unobserved_learning(run: dict[str, Any], bilevel_shift: float | None, p
     ax.set_xlabel("step")
     ax.legend(fontsize=6)
     ax.set_title("B.1 on this map (Fig. 4.8)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_stay(run: dict[str, Any], path: Path) -> None:
@@ -118,9 +110,7 @@ def plot_stay(run: dict[str, Any], path: Path) -> None:
     ax.set_xlabel("step (shaded: BR_theta alone)")
     ax.legend(fontsize=7)
     ax.set_title("BR_theta alone (Fig. 4.9)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_all(results: dict[str, Any], ctx: Any, estimates: dict[str, Any], out: Path) -> None:

@@ -23,6 +23,13 @@ from ..core.gridworld import ACTIONS, MOVES  # noqa: E402
 SHORT = ["up", "rt", "dn", "lt", "st"]
 
 
+def save_figure(fig: plt.Figure, path: Path) -> None:
+    """Lay out, write (120 dpi) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_dynamics(context: dict[str, Any], path: Path) -> None:
     """Outcome probabilities per tile type and action: truth and every method."""
     tile_map = context["tile_map"]
@@ -56,9 +63,7 @@ def plot_dynamics(context: dict[str, Any], path: Path) -> None:
             if k == K - 1:
                 ax.set_xlabel("outcome", fontsize=7)
     fig.suptitle(f"{tile_map.name}: learned vs true outcome distributions (seed 0)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _value_panel(ax: Any, tile_map: Any, V: np.ndarray, pi: np.ndarray, title: str) -> None:
@@ -89,9 +94,7 @@ def plot_values(context: dict[str, Any], path: Path) -> None:
     for ax, (name, V, pi) in zip(axes[0], panels):
         _value_panel(ax, tile_map, V, pi, f"{name}: V and argmax pi")
     fig.suptitle(f"{tile_map.name}: soft values (cyan squares = non-land tiles)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_errors(results: dict[str, Any], path: Path) -> None:
@@ -114,9 +117,7 @@ def plot_errors(results: dict[str, Any], path: Path) -> None:
         ax.set_xticks(range(len(methods)), methods)
         ax.set_title(label, fontsize=9)
     fig.suptitle(f"{results['settings']['map']}: errors over {results['settings']['seeds']} seeds", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_prior_study(results: dict[str, Any], path: Path) -> None:
@@ -152,6 +153,4 @@ def plot_prior_study(results: dict[str, Any], path: Path) -> None:
     fig.suptitle(
         f"{s['map']}: prior strength, seeds {s['first_seed']}..{s['first_seed'] + s['seeds'] - 1} (dotted: chosen {chosen})", fontsize=9
     )
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
