@@ -13,13 +13,20 @@ from irld_ros.core.gridworld import designed_map
 
 
 @pytest.fixture(scope="session")
-def designed():
-    """The designed map, its true dynamics and 50 demonstrations (seed 0)."""
+def designed_simulation():
+    """The designed map, its true dynamics and the simulation of 50 demonstrations (seed 0)."""
     tile_map = designed_map()
     probs = true_dynamics(tile_map)
     sim = simulate_demos(
         tile_map, probs, beta=5.0, gamma=0.9, n_demos=50, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",)
     )
+    return tile_map, probs, sim
+
+
+@pytest.fixture(scope="session")
+def designed(designed_simulation):
+    """The designed map, its true dynamics and 50 demonstrations (seed 0)."""
+    tile_map, probs, sim = designed_simulation
     return tile_map, probs, sim.transitions
 
 

@@ -24,11 +24,10 @@ from rclpy.parameter_client import AsyncParameterClient
 from ros_util import Listener, Spinner, call_trigger, wait_for
 
 from irld_ros.core.config import EstimatorConfig
-from irld_ros.core.demos import Transitions, simulate_demos
-from irld_ros.core.dynamics import true_dynamics
+from irld_ros.core.demos import Transitions
 from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map, load_map
+from irld_ros.core.gridworld import load_map
 from irld_ros.ros.convert import array_of_msg, grid_values
 from irld_ros.ros.estimator_node import EstimatorNode
 from irld_ros.ros.lifecycle_node import LifecycleEstimatorNode
@@ -58,20 +57,10 @@ def _offline_fit_process(data: Transitions, config: EstimatorConfig, out: Path) 
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory):
+def world(tmp_path_factory, designed_simulation):
     """The spinner, the node (ED on the designed map), a client node and its listener."""
     state = tmp_path_factory.mktemp("state")
-    tile_map = designed_map()
-    sim = simulate_demos(
-        tile_map,
-        true_dynamics(tile_map),
-        beta=5.0,
-        gamma=0.9,
-        n_demos=50,
-        length=15,
-        rng=np.random.default_rng(0),
-        reject_tile_types=("pit",),
-    )
+    tile_map, _, sim = designed_simulation
     spinner = Spinner()
     overrides = [
         Parameter("map_file", value="designed"),
