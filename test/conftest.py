@@ -34,3 +34,20 @@ def designed(designed_simulation):
 def problem(designed):
     """The designed-map problem with default settings."""
     return IRLDProblem.create(designed[0], EstimatorConfig())
+
+
+@pytest.fixture(scope="session")
+def results_run_keys():
+    """What every run record of an experiment's results.json must carry (issue 2)."""
+    return (
+        "method",
+        "seed",
+        "dynamics_error",
+        "prior_shift",
+        "q_error",
+        "policy_kl",
+        "log_likelihood",
+        "wall_time_s",
+        "theta_probs",
+        "identifiable",
+    )

@@ -11,7 +11,7 @@ import yaml
 from irld_ros.core.gridworld import designed_map, map_to_dict
 
 
-def test_experiment_writes_results_and_figures(tmp_path):
+def test_experiment_writes_results_and_figures(tmp_path, results_run_keys):
     out = tmp_path / "exp"
     proc = subprocess.run(
         [
@@ -39,18 +39,7 @@ def test_experiment_writes_results_and_figures(tmp_path):
     results = json.loads((out / "results.json").read_text())
     assert len(results["runs"]) == 4
     run = results["runs"][0]
-    for key in (
-        "method",
-        "seed",
-        "dynamics_error",
-        "prior_shift",
-        "q_error",
-        "policy_kl",
-        "log_likelihood",
-        "wall_time_s",
-        "theta_probs",
-        "identifiable",
-    ):
+    for key in results_run_keys:
         assert key in run
     assert set(run["dynamics_error"]) == {"observed", "unobserved"}
     assert set(run["prior_shift"]) == {"observed", "unobserved"}

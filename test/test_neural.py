@@ -262,7 +262,7 @@ def test_unknown_algorithm_is_one_clear_error():
 # ------------------------------------------------------------------ harness and CLI
 
 
-def test_fault_lines_cli_writes_results_with_the_tabular_keys(tmp_path, tiny):
+def test_fault_lines_cli_writes_results_with_the_tabular_keys(tmp_path, tiny, results_run_keys):
     tile_map, _, _ = tiny
     save_map(tile_map, tmp_path / "tiny.yaml")
     out = tmp_path / "out"
@@ -295,18 +295,7 @@ def test_fault_lines_cli_writes_results_with_the_tabular_keys(tmp_path, tiny):
     results = json.loads((out / "results.json").read_text())
     assert [r["method"] for r in results["runs"]] == ["mle", "A.0", "B.0", "bilevel"]
     for run in results["runs"]:
-        for key in (
-            "method",
-            "seed",
-            "dynamics_error",
-            "prior_shift",
-            "q_error",
-            "policy_kl",
-            "log_likelihood",
-            "wall_time_s",
-            "theta_probs",
-            "identifiable",
-        ):
+        for key in results_run_keys:
             assert key in run
     assert "curves" in results["runs"][1] and "curves" not in results["runs"][0]
     assert set(results["summary"]) == {"mle", "A.0", "B.0", "bilevel"}
