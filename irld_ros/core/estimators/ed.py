@@ -22,7 +22,7 @@ from ..demos import Transitions
 from ..dynamics import logits_from_probs, outcome_probs
 from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
-from .fitting import assemble_estimate, diagonal_preconditioner, hessian_preconditioner, lbfgs_maximize
+from .fitting import assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
 from .mle import count_estimate
 from .objective import EDObjective
 
@@ -65,7 +65,7 @@ class EDEstimator:
             Q0 = None
         H_prev = warm_start.extra.get("neg_hessian") if warm and warm_start is not None and warm_start.method == self.name else None
         runs = [self._maximize(problem, stats, theta0, Q0, H_prev) for theta0 in starts]
-        start_values = [float(objective(res.x.reshape(starts[0].shape), need_grad=False).value) for objective, res in runs]
+        start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
         objective, res = runs[int(np.argmax(start_values))]
         theta = res.x.reshape(starts[0].shape)
         final = objective(theta, need_grad=False)
@@ -107,9 +107,7 @@ class EDEstimator:
         if H_prev is not None and np.shape(H_prev) == (theta0.size, theta0.size):
             scale = hessian_preconditioner(np.asarray(H_prev))  # the last fit's curvature: a few steps
         if scale is None:
-            counts = np.zeros(shape[:2])
-            np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
-            scale = diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength).reshape(-1)
+            scale = stats_preconditioner(stats, theta0, problem.prior.strength)
         return objective, lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale)
 
 

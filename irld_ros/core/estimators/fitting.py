@@ -29,7 +29,7 @@ import scipy.optimize
 
 from ..blas import single_threaded_blas
 from ..dynamics import outcome_probs
-from .base import Estimate, IRLDProblem
+from .base import Estimate, IRLDProblem, SufficientStats
 from .uncertainty import laplace_uncertainty, logit_hessian
 
 GTOL_PER_TRANSITION = 1e-5
@@ -49,6 +49,14 @@ def diagonal_preconditioner(counts: np.ndarray, probs: np.ndarray, prior_strengt
     ``L_T + log prior`` in the logits (n observed transitions of (k, a), c pseudo-counts),
     plus :data:`PRECONDITIONER_FLOOR`; shape of ``probs`` (K, A, O)."""
     return np.sqrt((np.asarray(counts)[..., None] + prior_strength) * probs * (1.0 - probs) + PRECONDITIONER_FLOOR)
+
+
+def stats_preconditioner(stats: SufficientStats, theta: np.ndarray, prior_strength: float) -> np.ndarray:
+    """:func:`diagonal_preconditioner` at logits ``theta`` (K, A, O) with the observed
+    transition counts per (tile type, action) of ``stats``; flat, like the L-BFGS vector."""
+    counts = np.zeros(theta.shape[:2])
+    np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
+    return diagonal_preconditioner(counts, outcome_probs(theta), prior_strength).reshape(-1)
 
 
 def hessian_preconditioner(neg_hessian: np.ndarray, floor: float = PRECONDITIONER_FLOOR) -> np.ndarray | None:

@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from ..demos import Transitions
-from ..dynamics import logits_from_probs, outcome_probs
+from ..dynamics import logits_from_probs
 from .base import Estimate, IRLDProblem, SufficientStats
-from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, diagonal_preconditioner, lbfgs_maximize
+from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, lbfgs_maximize, stats_preconditioner
 from .mle import count_estimate
 from .objective import EDObjective
 
@@ -53,11 +53,9 @@ class SERDEstimator:
         # reward R[s] by its prior curvature plus the visits of s (a proxy for the action
         # likelihood's curvature there); 134 instead of 288-737 iterations on the designed
         # map for J within 0.04 nats, and stopping by the same statistical rule as ED.
-        counts = np.zeros(shape[:2])
-        np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
         scale = np.concatenate(
             [
-                diagonal_preconditioner(counts, outcome_probs(theta0), problem.prior.strength).reshape(-1),
+                stats_preconditioner(stats, theta0, problem.prior.strength),
                 np.sqrt(1.0 / sigma2 + PRECONDITIONER_FLOOR + stats.action_counts.sum(axis=1)),
             ]
         )
