@@ -17,6 +17,11 @@ def tv_distance(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return 0.5 * np.abs(p - q).sum(axis=-1)
 
 
+def tile_tv(probs: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """Mean TV distance over actions, per tile type: (K, A, O) x 2 -> (K,)."""
+    return np.asarray(tv_distance(probs, other).mean(axis=1))
+
+
 def split_mean(per_tile: np.ndarray, observed: np.ndarray) -> dict[str, float | None]:
     """Mean of a (K,) metric over observed and unobserved tile types (None if empty)."""
     out: dict[str, float | None] = {}
@@ -27,12 +32,12 @@ def split_mean(per_tile: np.ndarray, observed: np.ndarray) -> dict[str, float | 
 
 def dynamics_error(probs: np.ndarray, true_probs: np.ndarray, observed: np.ndarray) -> dict[str, float | None]:
     """Mean TV distance to the truth over (k, a), split by observed tile types."""
-    return split_mean(tv_distance(probs, true_probs).mean(axis=1), observed)
+    return split_mean(tile_tv(probs, true_probs), observed)
 
 
 def prior_shift(probs: np.ndarray, prior_mean: np.ndarray, observed: np.ndarray) -> dict[str, float | None]:
     """Mean TV distance between the estimate and the prior mean, split likewise."""
-    return split_mean(tv_distance(probs, prior_mean).mean(axis=1), observed)
+    return split_mean(tile_tv(probs, prior_mean), observed)
 
 
 def q_error(Q: np.ndarray, Q_true: np.ndarray) -> float:

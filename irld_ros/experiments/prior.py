@@ -22,7 +22,7 @@ from ..core.config import EstimatorConfig
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.selection import score_prior_strengths
-from ..core.metrics import dynamics_error, tv_distance
+from ..core.metrics import dynamics_error, tile_tv
 from ..core.scenarios import PersonModel
 
 DEFAULT_STRENGTHS = (0.01, 0.03, 0.1, 0.2, 0.3, 0.5, 1.0, 3.0)
@@ -71,7 +71,7 @@ def study_seed(settings: PriorStudySettings, seed: int) -> dict[str, Any]:
         fitted = make_estimator(settings.method).fit(IRLDProblem.create(scenario.tile_map, settings.config(c)), data)
         errors.append(dynamics_error(fitted.probs, scenario.true_probs, observed))
         claimed = ~observed & np.asarray(fitted.identifiable, dtype=bool)
-        wrong = claimed & (tile_errors(fitted.probs, scenario.true_probs) > FALSE_CLAIM_ERROR)
+        wrong = claimed & (tile_tv(fitted.probs, scenario.true_probs) > FALSE_CLAIM_ERROR)
         flagged.append(int(claimed.sum()))
         false_claims.append(int(wrong.sum()))
     return {
@@ -87,11 +87,6 @@ def study_seed(settings: PriorStudySettings, seed: int) -> dict[str, Any]:
 FALSE_CLAIM_ERROR = 0.4
 """An unobserved tile type flagged identifiable is a false claim when its error (mean TV over
 actions) exceeds this: half the 0.8 that the prior mean is from stuck pits."""
-
-
-def tile_errors(probs: np.ndarray, true_probs: np.ndarray) -> np.ndarray:
-    """Mean TV distance over actions per tile type; (K,)."""
-    return np.asarray(tv_distance(probs, true_probs).mean(axis=1))
 
 
 def summarize(settings: PriorStudySettings, runs: list[dict[str, Any]]) -> dict[str, Any]:
