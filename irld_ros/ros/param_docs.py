@@ -11,14 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from ..core.config import EstimatorConfig, field_info
-from .settings import NodeSettings, setting_info
+from .settings import CONFIG_NAMES, SETTING_NAMES, parameter_info
 
 YAML_HEADER = """\
 # Defaults of the estimator node (irld_ros/ros/estimator_node.py), generated from
@@ -32,7 +30,7 @@ TABLE_HEADER = "| parameter | type | default | range / choices | meaning |\n|---
 
 def all_settings() -> list[tuple[str, dict[str, Any]]]:
     """(name, metadata with default) of every node parameter: estimator settings first."""
-    return [(f.name, field_info(f.name)) for f in fields(EstimatorConfig)] + [(f.name, setting_info(f.name)) for f in fields(NodeSettings)]
+    return [(name, parameter_info(name)) for name in CONFIG_NAMES + SETTING_NAMES]
 
 
 def yaml_value(value: Any) -> str:
@@ -45,11 +43,10 @@ def yaml_value(value: Any) -> str:
 def params_yaml() -> str:
     """The text of ``config/estimator.yaml``."""
     lines = [YAML_HEADER + "estimator:", "  ros__parameters:", "    # --- estimator (same settings as the offline CLI)"]
-    node_names = {f.name for f in fields(NodeSettings)}
     for name, info in all_settings():
-        if name == fields(NodeSettings)[0].name:
+        if name == SETTING_NAMES[0]:
             lines.append("    # --- node")
-        note = " (read-only)" if name in node_names and info.get("read_only") else ""
+        note = " (read-only)" if info.get("read_only") else ""
         lines.append(f"    {name}: {yaml_value(info['default'])}  # {info['help']}{note}")
     return "\n".join(lines) + "\n"
 

@@ -10,33 +10,23 @@ bad value is refused with the same one-sentence reason.
 from __future__ import annotations
 
 import sys
-from dataclasses import fields
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..core.config import EstimatorConfig, check_field, field_info
+from ..core.config import EstimatorConfig, check_field
 from ..core.errors import ParameterError
 from ..core.estimators import make_estimator
-from .settings import NodeSettings, check_setting, setting_info
+from .settings import CONFIG_NAMES, SETTING_NAMES, NodeSettings, check_setting, parameter_info
 
-CONFIG_NAMES: tuple[str, ...] = tuple(f.name for f in fields(EstimatorConfig))
-SETTING_NAMES: tuple[str, ...] = tuple(f.name for f in fields(NodeSettings))
 INT_MAX = sys.maxsize
-
-
-def info(name: str) -> dict[str, Any]:
-    """Metadata (help, lo, hi, choices, read_only, default) of one parameter."""
-    if name in CONFIG_NAMES:
-        return field_info(name) | {"read_only": False, "unit": ""}
-    return setting_info(name)
 
 
 def descriptor(name: str) -> ParameterDescriptor:
     """The ParameterDescriptor of one parameter, from the dataclass metadata."""
-    meta = info(name)
+    meta = parameter_info(name)
     default = meta["default"]
     text = meta["help"]
     if meta.get("unit"):
@@ -71,12 +61,12 @@ def descriptor(name: str) -> ParameterDescriptor:
 def declare_all(node: Node) -> None:
     """Declare every parameter with its default and descriptor (overrides applied)."""
     for name in CONFIG_NAMES + SETTING_NAMES:
-        node.declare_parameter(name, info(name)["default"], descriptor(name))
+        node.declare_parameter(name, parameter_info(name)["default"], descriptor(name))
 
 
 def coerce(name: str, value: Any) -> Any:
     """A parameter value as the dataclass field's type (an integer given for a double)."""
-    default = info(name)["default"]
+    default = parameter_info(name)["default"]
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     return value

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from ..core.config import check_value, setting, settings_info
+from ..core.config import EstimatorConfig, check_value, field_info, setting, settings_info
 from ..core.errors import ParameterError
 
 
@@ -92,6 +92,18 @@ class NodeSettings:
         if unknown:
             raise ParameterError(f"unknown node settings {sorted(unknown)}")
         return replace(self, **changes).validate()
+
+
+CONFIG_NAMES: tuple[str, ...] = tuple(f.name for f in fields(EstimatorConfig))
+"""The node's estimator parameters (EstimatorConfig fields), in declaration order."""
+SETTING_NAMES: tuple[str, ...] = tuple(f.name for f in fields(NodeSettings))
+"""The node-only parameters (NodeSettings fields), in declaration order."""
+
+
+def parameter_info(name: str) -> dict[str, Any]:
+    """Metadata (help, lo, hi, choices, read_only, unit, default) of one node parameter,
+    an EstimatorConfig or a NodeSettings field."""
+    return field_info(name) if name in CONFIG_NAMES else setting_info(name)
 
 
 def setting_info(name: str) -> dict[str, Any]:
