@@ -5,7 +5,7 @@ Usage::
 
     python benchmarks/bench_bags.py [--methods mle,ed,serd] [--out benchmarks/bench_bags.json]
 
-Estimate: ``irld_ros.offline.estimate_bag`` with the CLI's defaults (Laplace
+Estimate: ``irld_ros.bags.estimate.estimate_bag`` with the CLI's defaults (Laplace
 uncertainty), timed as read (bag -> transitions) and fit.  Replay: each bag is played
 with ``--rate inf`` (as fast as possible) into ``irld-ros record --inputs`` (a separate
 process); the achieved speed is bag seconds / wall seconds and "delivered" is how many
@@ -34,7 +34,7 @@ BAGS = ("designed", "random", "unreachable")
 
 def bench_estimate(bag: Path, method: str) -> dict:
     """Seconds to read and to fit one bag with one method (CLI defaults)."""
-    from irld_ros.offline import estimate_bag
+    from irld_ros.bags.estimate import estimate_bag
 
     t0 = time.perf_counter()
     result = estimate_bag(bag, method)

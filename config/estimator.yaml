@@ -1,5 +1,5 @@
 # Defaults of the estimator node (irld_ros/ros/estimator_node.py), generated from
-# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/ros/settings.py).
+# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/node/settings.py).
 # Load with: irld-ros estimator --ros-args --params-file config/estimator.yaml
 # Meaning, units and ranges of every parameter: docs/node.md.
 estimator:

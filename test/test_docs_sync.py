@@ -7,14 +7,14 @@ from pathlib import Path
 import yaml
 
 from irld_ros.core.config import EstimatorConfig
-from irld_ros.ros.param_docs import main, params_table, params_yaml
-from irld_ros.ros.settings import NodeSettings
+from irld_ros.node.param_docs import main, params_table, params_yaml
+from irld_ros.node.settings import NodeSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_config_yaml_is_generated_from_the_settings():
-    assert (ROOT / "config" / "estimator.yaml").read_text() == params_yaml(), "run python -m irld_ros.ros.param_docs --write"
+    assert (ROOT / "config" / "estimator.yaml").read_text() == params_yaml(), "run python -m irld_ros.node.param_docs --write"
     loaded = yaml.safe_load(params_yaml())["estimator"]["ros__parameters"]
     for cls in (EstimatorConfig, NodeSettings):
         for name, value in vars(cls()).items():
@@ -22,7 +22,7 @@ def test_config_yaml_is_generated_from_the_settings():
 
 
 def test_readme_lists_every_parameter_with_its_default():
-    assert params_table() in (ROOT / "README.md").read_text(), "run python -m irld_ros.ros.param_docs --write"
+    assert params_table() in (ROOT / "README.md").read_text(), "run python -m irld_ros.node.param_docs --write"
 
 
 def test_check_mode_reports_a_stale_file(tmp_path, capsys):

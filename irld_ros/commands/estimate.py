@@ -42,9 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Estimate, print a summary, write the JSON and figures."""
+    from ..bags.estimate import estimate_bag, write_json
     from ..core.errors import BagError
     from ..core.scenarios import resolve_map
-    from ..offline import estimate_bag, write_json
 
     if args.out is not None and not args.out.parent.is_dir():
         raise BagError(f"cannot write {str(args.out)!r}: directory {str(args.out.parent)!r} does not exist")

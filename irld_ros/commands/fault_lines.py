@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ..core.estimators.neural_names import FAULT_LINE_ALGORITHMS as ALGORITHMS
+from ..core.estimators.neural.names import FAULT_LINE_ALGORITHMS as ALGORITHMS
 from .experiment import add_model_flags, model_settings, split_list
 
 

@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and write the bag; print a one-line summary."""
-    from ..simulation import SimulationSettings, simulate_to_bag
+    from ..bags.simulate import SimulationSettings, simulate_to_bag
 
     settings = SimulationSettings(
         **model_settings(args),

@@ -27,12 +27,12 @@ from tqdm import tqdm
 from ..core.config import EstimatorConfig
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
-from ..core.estimators.neural import NeuralEstimator
-from ..core.estimators.neural_names import FAULT_LINE_ALGORITHMS
-from ..core.estimators.neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
+from ..core.estimators.neural.bilevel import NeuralEstimator
+from ..core.estimators.neural.names import FAULT_LINE_ALGORITHMS
 from ..core.gridworld import STAY
 from ..core.metrics import dynamics_error, prior_shift, tv_distance
 from ..core.scenarios import PersonModel
+from .neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
 from .tabular import score, summarize
 
 ALGORITHMS = FAULT_LINE_ALGORITHMS

@@ -21,12 +21,14 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PoseStamped, TwistStamped
 from nav_msgs.msg import MapMetaData, OccupancyGrid
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.errors import MapError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap, parse_map
+from ..interfaces import Qos
 
 # ------------------------------------------------------------------ time
 
@@ -201,3 +203,13 @@ def capability_markers(grid: np.ndarray, geometry: GridGeometry, stamp: Time | N
             f = float(v) / 100.0
             m.colors.append(ColorRGBA(r=1.0, g=1.0 - f, b=1.0 - f, a=0.8))
     return MarkerArray(markers=[m])
+
+
+def rclpy_qos(qos: Qos) -> QoSProfile:
+    """The rclpy QoSProfile of an :class:`irld_ros.interfaces.Qos`."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_ALL if qos.history == "keep_all" else HistoryPolicy.KEEP_LAST,
+        depth=max(1, qos.depth),
+        reliability=ReliabilityPolicy.BEST_EFFORT if qos.reliability == "best_effort" else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if qos.durability == "transient_local" else DurabilityPolicy.VOLATILE,
+    )

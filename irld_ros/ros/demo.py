@@ -36,7 +36,7 @@ from ..core.dynamics import true_dynamics
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry
 from ..core.gridworld import ACTIONS, designed_map
-from .capability import format_grid, plot_grid
+from ..node.capability import format_grid, plot_grid
 from .convert import array_of_msg, grid_values
 from .person import PersonPublisher
 from .runtime import LATCHED

@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter
 from ..core.config import EstimatorConfig, check_field
 from ..core.errors import ParameterError
 from ..core.estimators import make_estimator
-from .settings import CONFIG_NAMES, SETTING_NAMES, NodeSettings, check_setting, parameter_info
+from ..node.settings import CONFIG_NAMES, SETTING_NAMES, NodeSettings, check_setting, parameter_info
 
 INT_MAX = sys.maxsize
 

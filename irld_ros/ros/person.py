@@ -20,11 +20,11 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from .. import interfaces as I
 from ..core.demos import Transitions
 from ..core.geometry import GridGeometry, velocity_of_action
 from ..core.gridworld import STAY, TileMap
-from .convert import ns_to_stamp
-from .runtime import EPISODE, INPUT
+from .convert import ns_to_stamp, rclpy_qos
 
 
 @dataclass(frozen=True)
@@ -52,9 +52,9 @@ class PersonPublisher:
 
     def __init__(self, node: Node, tile_map: TileMap, geometry: GridGeometry, *, speed: float = 1.0) -> None:
         self.node, self.tile_map, self.geometry, self.speed = node, tile_map, geometry, speed
-        self.pose = node.create_publisher(PoseStamped, "human/pose", INPUT)
-        self.action = node.create_publisher(TwistStamped, "human/action", INPUT)
-        self.episode = node.create_publisher(String, "human/episode", EPISODE)
+        self.pose = node.create_publisher(PoseStamped, I.POSE.name, rclpy_qos(I.POSE.qos))
+        self.action = node.create_publisher(TwistStamped, I.ACTION.name, rclpy_qos(I.ACTION.qos))
+        self.episode = node.create_publisher(String, I.EPISODE.name, rclpy_qos(I.EPISODE.qos))
 
     def wait_for_subscribers(self, timeout: float = 10.0) -> bool:
         """Wait until every publisher is matched (discovery); False on timeout."""

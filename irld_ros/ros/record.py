@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from ..bag_data import TOPICS
 from ..bags import BagWriter, Qos
+from ..bags.demonstrations import TOPICS
 from ..core.errors import BagError
-from .replay import message_class, rclpy_qos
+from .convert import rclpy_qos
+from .replay import message_class
 
 DEFAULT_PREFIX = "/estimator/"
 INPUT_TOPICS = tuple("/" + t for t in TOPICS)

@@ -18,8 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from ..bags import BagReader, Qos, canonical_type, playback_qos
+from ..bags import BagReader, canonical_type, playback_qos
 from ..core.errors import BagError
+from .convert import rclpy_qos
 
 
 def message_class(type_name: str) -> Any:
@@ -31,18 +32,6 @@ def message_class(type_name: str) -> Any:
         raise BagError(
             f"message type {type_name!r} is not installed (no Python module {pkg}.{ns} with {name}); cannot publish or subscribe to it"
         ) from None
-
-
-def rclpy_qos(qos: Qos) -> Any:
-    """An rclpy QoSProfile of a :class:`~irld_ros.bags.Qos`."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_ALL if qos.history == "keep_all" else HistoryPolicy.KEEP_LAST,
-        depth=max(1, qos.depth),
-        reliability=ReliabilityPolicy.BEST_EFFORT if qos.reliability == "best_effort" else ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if qos.durability == "transient_local" else DurabilityPolicy.VOLATILE,
-    )
 
 
 def parse_remaps(items: list[str]) -> dict[str, str]:

@@ -24,21 +24,20 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from .. import interfaces as I
 from ..core.config import EstimatorConfig
 from ..core.errors import IRLDError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap, save_map
 from ..core.scenarios import resolve_map
-from . import buffers as B
-from . import convert
-from .capability import capability_grid
-from .persistence import (
+from ..node import buffers as B
+from ..node.capability import capability_grid
+from ..node.persistence import (
     TransitionLog,
     estimate_from_snapshot,
     estimate_to_snapshot,
@@ -47,19 +46,12 @@ from .persistence import (
     remove_snapshot,
     write_snapshot,
 )
-from .settings import NodeSettings, parse_occupancy_tiles
+from ..node.settings import NodeSettings, parse_occupancy_tiles
+from . import convert
 
-LATCHED = QoSProfile(
-    depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
-)
-INPUT = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-INPUT_READER = QoSProfile(
-    depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE
-)
-"""The node's reader history for poses and actions: deeper than the contract's depth-100 writers (compatible), so bursts are not lost."""
-EPISODE = QoSProfile(
-    depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE
-)
+LATCHED = convert.rclpy_qos(I.LATCHED)
+SAMPLE_READER = convert.rclpy_qos(I.SAMPLE_READER)
+EPISODE = convert.rclpy_qos(I.EPISODE_QOS)
 
 
 def default_state_dir(node_name: str) -> Path:
@@ -124,26 +116,26 @@ class EstimatorRuntime:
 
     def _create_entities(self) -> None:
         n, s = self.node, self.settings
-        self.pub_params = n.create_publisher(Float64MultiArray, "~/transition_parameters", LATCHED)
-        self.pub_std = n.create_publisher(Float64MultiArray, "~/transition_parameter_std", LATCHED)
-        self.pub_names = n.create_publisher(String, "~/tile_types", LATCHED)
-        self.pub_capability = n.create_publisher(OccupancyGrid, "~/capability_map", LATCHED)
-        self.pub_markers = n.create_publisher(MarkerArray, "~/markers", LATCHED)
-        self.pub_diag = n.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub_params = n.create_publisher(Float64MultiArray, I.TRANSITION_PARAMETERS.name, LATCHED)
+        self.pub_std = n.create_publisher(Float64MultiArray, I.TRANSITION_PARAMETER_STD.name, LATCHED)
+        self.pub_names = n.create_publisher(String, I.TILE_TYPES.name, LATCHED)
+        self.pub_capability = n.create_publisher(OccupancyGrid, I.CAPABILITY_MAP.name, LATCHED)
+        self.pub_markers = n.create_publisher(MarkerArray, I.MARKERS.name, LATCHED)
+        self.pub_diag = n.create_publisher(DiagnosticArray, I.DIAGNOSTICS.name, convert.rclpy_qos(I.DIAGNOSTICS.qos))
         self._subs = [
-            n.create_subscription(PoseStamped, "human/pose", self._on_pose, INPUT_READER),
-            n.create_subscription(TwistStamped, "human/action", self._on_action, INPUT_READER),
-            n.create_subscription(String, "human/episode", self._on_episode, EPISODE),
+            n.create_subscription(PoseStamped, I.POSE.name, self._on_pose, SAMPLE_READER),
+            n.create_subscription(TwistStamped, I.ACTION.name, self._on_action, SAMPLE_READER),
+            n.create_subscription(String, I.EPISODE.name, self._on_episode, EPISODE),
         ]
         if not s.map_file:
             self._subs += [
-                n.create_subscription(OccupancyGrid, "map", self._on_map, LATCHED),
-                n.create_subscription(PoseStamped, "goal", self._on_goal, LATCHED),
+                n.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED),
+                n.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED),
             ]
         self._services = [
-            n.create_service(Trigger, "~/reset", self._srv_reset),
-            n.create_service(Trigger, "~/update_now", self._srv_update_now),
-            n.create_service(Trigger, "~/save", self._srv_save),
+            n.create_service(Trigger, I.SERVICE_RESET, self._srv_reset),
+            n.create_service(Trigger, I.SERVICE_UPDATE_NOW, self._srv_update_now),
+            n.create_service(Trigger, I.SERVICE_SAVE, self._srv_save),
         ]
         self._timers = [
             n.create_timer(s.diagnostics_period, self._publish_diagnostics),
@@ -193,7 +185,7 @@ class EstimatorRuntime:
             s = self.settings
             geometry = GridGeometry(H, W, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
         except IRLDError as exc:
-            self.rejected["invalid_map_file"] += 1
+            self.rejected[I.INVALID_MAP_FILE] += 1
             self.map_error = f"map_file {spec!r}: {exc}"
             self.log.error(self.map_error)
             return
@@ -225,7 +217,7 @@ class EstimatorRuntime:
                 grid, value_to_tile=parse_occupancy_tiles(s.occupancy_tiles), goal=cell, goal_reward=s.goal_reward, wrap=s.grid_wrap
             )
         except IRLDError as exc:
-            self.rejected[B.INVALID_MAP] += 1
+            self.rejected[I.INVALID_MAP] += 1
             self.log.warning(f"rejected map: {exc}")
             self._grid_msg = self._goal_msg = None
             return
@@ -283,16 +275,16 @@ class EstimatorRuntime:
     def _admit(self, frame_id: str, stamp_ns: int) -> bool:
         """Common checks of a pose or action; counts the reason when it is refused."""
         if not self.active:
-            self.rejected[B.INACTIVE] += 1
+            self.rejected[I.INACTIVE] += 1
             return False
         if self.geometry is None:
-            self.rejected[B.NO_MAP] += 1
+            self.rejected[I.NO_MAP] += 1
             return False
         if frame_id != self.geometry.frame_id:
-            self.rejected[B.WRONG_FRAME] += 1
+            self.rejected[I.WRONG_FRAME] += 1
             return False
         if stamp_ns > self.node.get_clock().now().nanoseconds + int(self.settings.max_future * 1e9):
-            self.rejected[B.IN_FUTURE] += 1
+            self.rejected[I.IN_FUTURE] += 1
             return False
         return True
 
@@ -304,11 +296,11 @@ class EstimatorRuntime:
                 return
             assert self.geometry is not None and self.tile_map is not None
             if not convert.pose_is_finite(msg):
-                self.rejected[B.POSE_NOT_FINITE] += 1
+                self.rejected[I.POSE_NOT_FINITE] += 1
                 return
             cell = convert.pose_to_cell(msg, self.geometry)
             if cell is None:
-                self.rejected[B.POSE_OFF_MAP] += 1
+                self.rejected[I.POSE_OFF_MAP] += 1
                 return
             sample = self.pairer.add_pose(stamp, self.tile_map.state_of(*cell), int(info.get("source_timestamp", 0)))
             if sample is not None:
@@ -323,7 +315,7 @@ class EstimatorRuntime:
                 return
             action = convert.twist_to_action(msg, stay_speed=self.settings.stay_speed)
             if action is None:
-                self.rejected[B.ACTION_NOT_FINITE] += 1
+                self.rejected[I.ACTION_NOT_FINITE] += 1
                 return
             sample = self.pairer.add_action(stamp, action, int(info.get("source_timestamp", 0)))
             if sample is not None:
@@ -355,11 +347,11 @@ class EstimatorRuntime:
     def _hold_command(self, msg: String, info: dict) -> bool:
         self.received["episode"] += 1
         if not self.active or self.assembler is None:
-            self.rejected[B.INACTIVE if not self.active else B.NO_MAP] += 1
+            self.rejected[I.INACTIVE if not self.active else I.NO_MAP] += 1
             return False
         command = msg.data.strip().lower()
         if command not in ("start", "end"):
-            self.rejected[B.BAD_EPISODE_COMMAND] += 1
+            self.rejected[I.BAD_EPISODE_COMMAND] += 1
             return False
         self._boundaries.append((int(info.get("source_timestamp", 0)), command, time.monotonic()))
         return True

@@ -220,7 +220,7 @@ def make_estimator(method: str) -> Estimator:
         return SERDEstimator()
     if method == "neural":
         try:
-            from .neural import NeuralEstimator
+            from .neural.bilevel import NeuralEstimator
         except ImportError as exc:
             raise ParameterError(f"method 'neural' is not available: {exc}") from None
         return NeuralEstimator()

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 from ros_util import Listener, Spinner, wait_for
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 COLCON_VENV = ROOT / ".venv-colcon"
 REQUIREMENTS = ROOT / "requirements-colcon.txt"
 

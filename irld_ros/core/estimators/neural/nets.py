@@ -32,8 +32,8 @@ import torch
 from torch import nn
 from torch.nn.utils.parametrizations import weight_norm
 
-from ..errors import ParameterError
-from ..gridworld import N_ACTIONS, N_OUTCOMES, TileMap
+from ...errors import ParameterError
+from ...gridworld import N_ACTIONS, N_OUTCOMES, TileMap
 
 DTYPE = torch.float64
 ARCHITECTURES = ("concat", "tile_heads")

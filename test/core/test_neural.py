@@ -18,16 +18,18 @@ from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
-from irld_ros.core.estimators.neural import (
+from irld_ros.core.estimators.neural.bilevel import (
     BilevelObjective,
     BilevelSettings,
     NeuralEstimator,
     bilevel_action_gradient,
     build_transition_net,
 )
-from irld_ros.core.estimators.neural_data import per_state_log_likelihood_np
-from irld_ros.core.estimators.neural_nets import DTYPE, TransitionNet, load_networks, resolve_device, save_networks, state_action_features
-from irld_ros.core.estimators.neural_thesis import (
+from irld_ros.core.estimators.neural.data import per_state_log_likelihood_np
+from irld_ros.core.estimators.neural.nets import DTYPE, TransitionNet, load_networks, resolve_device, save_networks, state_action_features
+from irld_ros.core.gridworld import parse_map, save_map, unreachable_map
+from irld_ros.core.metrics import prior_shift
+from irld_ros.experiments.neural_thesis import (
     THESIS_ALGORITHMS,
     ThesisEstimator,
     algorithm_settings,
@@ -35,8 +37,6 @@ from irld_ros.core.estimators.neural_thesis import (
     bidirectional_kl_t,
     soft_value_t,
 )
-from irld_ros.core.gridworld import parse_map, save_map, unreachable_map
-from irld_ros.core.metrics import prior_shift
 
 TINY = {
     "name": "tiny",
@@ -308,7 +308,7 @@ def test_fault_lines_rejects_an_unknown_algorithm(tmp_path, capsys):
 
 
 def test_estimate_networks_file_restores_the_warm_start(tmp_path, tiny):
-    from irld_ros.core.estimators.neural import load_warm_start_extra, save_estimate_networks
+    from irld_ros.core.estimators.neural.bilevel import load_warm_start_extra, save_estimate_networks
 
     tile_map, _, data = tiny
     problem = tiny_problem(tile_map, method="neural")

@@ -26,14 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from .bag_data import METADATA_NAME, TOPICS, BagTruth
-from .bags import BagWriter
-from .core.demos import Simulation
-from .core.dynamics import table_from_spec
-from .core.errors import MapError, ParameterError
-from .core.geometry import GridGeometry, velocity_of_action
-from .core.gridworld import N_ACTIONS, TileMap
-from .core.scenarios import PersonModel
+from ..core.demos import Simulation
+from ..core.dynamics import table_from_spec
+from ..core.errors import MapError, ParameterError
+from ..core.geometry import GridGeometry, velocity_of_action
+from ..core.gridworld import N_ACTIONS, TileMap
+from ..core.scenarios import PersonModel
+from .demonstrations import METADATA_NAME, TOPICS, BagTruth
+from .writer import BagWriter
 
 T0_NS = 1_700_000_000 * 1_000_000_000
 """Bag time of the first message (ns since the epoch; 2023-11-14)."""

@@ -28,10 +28,10 @@ from irld_ros.core.demos import Transitions
 from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.gridworld import load_map
+from irld_ros.node.persistence import MAGIC, decode_records
 from irld_ros.ros.convert import array_of_msg, grid_values
 from irld_ros.ros.estimator_node import EstimatorNode
 from irld_ros.ros.lifecycle_node import LifecycleEstimatorNode
-from irld_ros.ros.persistence import MAGIC, decode_records
 from irld_ros.ros.person import PersonPublisher
 
 pytestmark = pytest.mark.ros
@@ -299,7 +299,7 @@ def test_lifecycle_configure_fails_on_bad_map_file(world, tmp_path):
 
 def test_entry_point_accepts_ros_args_and_params_file(tmp_path):
     """`.venv/lib/irld_ros/estimator --ros-args ...` and `irld-ros estimator --ros-args --params-file`."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     exe = root / ".venv" / "lib" / "irld_ros" / "estimator"
     params = tmp_path / "p.yaml"
     params.write_text(

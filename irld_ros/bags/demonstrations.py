@@ -24,22 +24,18 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .bags import BagReader, Qos, canonical_type
-from .core.demos import Transitions
-from .core.errors import BagError, IRLDError
-from .core.geometry import GridGeometry, action_of_velocity
-from .core.gridworld import TileMap, parse_map, successors
-from .core.pairing import PairingStats, make_pairer, to_transitions
+from ..core.demos import Transitions
+from ..core.errors import BagError, IRLDError
+from ..core.geometry import GridGeometry, action_of_velocity
+from ..core.gridworld import TileMap, parse_map, successors
+from ..core.pairing import PairingStats, make_pairer, to_transitions
+from ..interfaces import INPUTS, Qos
+from .reader import BagReader
+from .schema import canonical_type
 
 METADATA_NAME = "irld_ros"
 
-TOPICS: dict[str, tuple[str, Qos]] = {
-    "human/pose": ("geometry_msgs/msg/PoseStamped", Qos(depth=100)),
-    "human/action": ("geometry_msgs/msg/TwistStamped", Qos(depth=100)),
-    "human/episode": ("std_msgs/msg/String", Qos(depth=10)),
-    "map": ("nav_msgs/msg/OccupancyGrid", Qos(durability="transient_local", depth=1)),
-    "goal": ("geometry_msgs/msg/PoseStamped", Qos(durability="transient_local", depth=1)),
-}
+TOPICS: dict[str, tuple[str, Qos]] = {t.name: (t.type, t.qos) for t in INPUTS}
 """Relative topic name -> (message type, QoS) of every demonstration topic."""
 
 DEFAULT_STAY_SPEED = 0.1
@@ -64,7 +60,7 @@ class BagTruth:
 
     def to_record(self) -> dict[str, str]:
         """The metadata record's string entries."""
-        from .core.gridworld import map_to_dict
+        from ..core.gridworld import map_to_dict
 
         rec = {
             "map_yaml": yaml.safe_dump(map_to_dict(self.tile_map), sort_keys=False),

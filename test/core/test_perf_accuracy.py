@@ -39,7 +39,7 @@ from irld_ros.core.planning import (
     solve_kernel,
 )
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from reference_gradients import dense_forward_gradient, forward_lu_gradient, unrolled_gradient  # noqa: E402
 
 

@@ -18,25 +18,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.demos import Transitions
-
-# Rejection reasons, as counted in /diagnostics ("rejected.<reason>").
-POSE_NOT_FINITE = "pose_not_finite"
-POSE_OFF_MAP = "pose_off_map"
-WRONG_FRAME = "wrong_frame_id"
-ACTION_NOT_FINITE = "action_not_finite"
-OUT_OF_ORDER = "stamp_out_of_order"
-IN_FUTURE = "stamp_in_future"
-DUPLICATE = "duplicate"
-POSE_WITHOUT_ACTION = "pose_without_action"
-ACTION_WITHOUT_POSE = "action_without_pose"
-PENDING_OVERFLOW = "pairing_queue_overflow"
-IMPOSSIBLE_MOVE = "impossible_move"
-BUFFER_OVERFLOW = "buffer_overflow_dropped_oldest"
-NO_MAP = "no_map_yet"
-INACTIVE = "node_inactive"
-INVALID_MAP = "invalid_map"
-INVALID_GOAL = "invalid_goal"
-BAD_EPISODE_COMMAND = "bad_episode_command"
+from ..interfaces import (
+    ACTION_WITHOUT_POSE,
+    BUFFER_OVERFLOW,
+    DUPLICATE,
+    IMPOSSIBLE_MOVE,
+    OUT_OF_ORDER,
+    PENDING_OVERFLOW,
+    POSE_WITHOUT_ACTION,
+)
 
 
 @dataclass(frozen=True)

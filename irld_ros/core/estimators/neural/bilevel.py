@@ -1,6 +1,6 @@
 """Bilevel neural IRLD: a transition network whose Q is always soft-optimal under it.
 
-The thesis's neural algorithms (Chapter 4, :mod:`.neural_thesis`) treat Q_phi as a free
+The thesis's neural algorithms (Chapter 4, :mod:`irld_ros.experiments.neural_thesis`) treat Q_phi as a free
 variable pulled toward Bellman consistency by a penalty, and every fault line follows
 from that.  Here Q is never free: it is *the* soft-optimal Q of the current network.
 
@@ -10,7 +10,7 @@ from that.  Here Q is never free: it is *the* soft-optimal Q of the current netw
 
 with ``P_theta[s, a, :] = softmax(T_theta(features(s), a))`` the network's per-state
 outcome probabilities (eq. 3.6, 3.7; the tabular prior spread over states, see
-:mod:`.neural_data`).  The action term's gradient goes through the Bellman fixed point
+:mod:`.data`).  The action term's gradient goes through the Bellman fixed point
 by the adjoint of :mod:`irld_ros.core.implicit` (eq. 2.12-2.14):
 
     dL_pi / dP[s, a, o] = gamma * lambda[s, a] * V*(succ[s, o]),
@@ -19,7 +19,7 @@ and is back-propagated into the network with autograd (``P.backward(G)``); the
 transition likelihood and the prior are ordinary autograd terms, so the transition
 network is trained jointly on L_T.  The outer problem is solved with L-BFGS.
 
-The default network is the ``tile_heads`` architecture (:mod:`.neural_nets`): a
+The default network is the ``tile_heads`` architecture (:mod:`.nets`): a
 tile-type-level head theta_bar plus tile-gated per-state residuals initialised to zero
 and penalised by ``lambda_W |W|^2``.  Its initial theta_bar is the count (MLE) estimate
 (the thesis's theta <- MLE), so a tile type that neither the transitions nor the actions
@@ -44,21 +44,23 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
 
-from ..demos import Transitions
-from ..dynamics import logits_from_probs, softmax
-from ..errors import ParameterError
-from ..implicit import softmax_backward
-from ..planning import SoftVIResult, soft_value_iteration
-from .base import Estimate, IRLDProblem, SufficientStats
-from .mle import count_estimate
-from .neural_data import (
+from ...demos import Transitions
+from ...dynamics import logits_from_probs, softmax
+from ...errors import ParameterError
+from ...implicit import softmax_backward
+from ...planning import SoftVIResult, soft_value_iteration
+from ..base import Estimate, IRLDProblem, SufficientStats
+from ..mle import count_estimate
+from ..objective import action_log_likelihood
+from ..uncertainty import finite_difference_hessian, laplace_uncertainty
+from .data import (
     StateGroups,
     per_state_log_likelihood_np,
     prior_log_prob_t,
     prior_state_weights,
     transition_log_likelihood_t,
 )
-from .neural_nets import (
+from .nets import (
     DTYPE,
     TransitionNet,
     clone_state_dict,
@@ -68,8 +70,6 @@ from .neural_nets import (
     single_thread,
     state_action_features,
 )
-from .objective import action_log_likelihood
-from .uncertainty import finite_difference_hessian, laplace_uncertainty
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The thesis's neural IRLD algorithms (Chapters 3-4), faithfully, to measure their fault lines.
 
 Two networks (thesis 3.2): T_theta(o|s,a) (the plain ``concat`` MLP of
-:mod:`.neural_nets`) and Q_phi(s,a) with a target network Q_phi- (Polyak-averaged) and
+:mod:`irld_ros.core.estimators.neural.nets`) and Q_phi(s,a) with a target network Q_phi- (Polyak-averaged) and
 weight norm; the soft value V is the configured backup (log-sum-exp by default, 2.4).
 
 Objective terms (rows are every (s, a) of the grid; the integral over S is a sum):
@@ -46,15 +46,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..demos import Transitions
-from ..dynamics import LOG_FLOOR, logits_from_probs
-from ..errors import ParameterError
-from ..planning import policy, soft_value
-from .base import Estimate, IRLDProblem, SufficientStats
-from .neural import tile_mean_probs
-from .neural_data import StateGroups, prior_log_prob_t, prior_state_weights, transition_log_likelihood_t
-from .neural_names import THESIS_ALGORITHMS
-from .neural_nets import DTYPE, QNet, TransitionNet, clone_state_dict, resolve_device, single_thread, state_action_features
+from ..core.demos import Transitions
+from ..core.dynamics import LOG_FLOOR, logits_from_probs
+from ..core.errors import ParameterError
+from ..core.estimators.base import Estimate, IRLDProblem, SufficientStats
+from ..core.estimators.neural.bilevel import tile_mean_probs
+from ..core.estimators.neural.data import StateGroups, prior_log_prob_t, prior_state_weights, transition_log_likelihood_t
+from ..core.estimators.neural.names import THESIS_ALGORITHMS
+from ..core.estimators.neural.nets import DTYPE, QNet, TransitionNet, clone_state_dict, resolve_device, single_thread, state_action_features
+from ..core.planning import policy, soft_value
 
 
 @dataclass(frozen=True)

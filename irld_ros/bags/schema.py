@@ -6,8 +6,8 @@
   ``share/<pkg>/msg/*.msg`` files exactly as rosbag2's local message definition source
   reads them;
 - :func:`type_hash`: the RIHS01 type-description hash from ``share/<pkg>/msg/<Type>.json``;
-- :class:`Qos`, :func:`parse_qos`, :func:`playback_qos`: rosbag2's
-  ``offered_qos_profiles`` YAML.
+- :func:`parse_qos`, :func:`playback_qos`: rosbag2's
+  ``offered_qos_profiles`` YAML, read into :class:`irld_ros.interfaces.Qos`.
 
 No rclpy needed.
 """
@@ -18,14 +18,14 @@ import json
 import os
 import re
 import sys
-from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from .core.errors import BagError
+from ..core.errors import BagError
+from ..interfaces import DURABILITY, HISTORY, RELIABILITY, Qos
 
 SEPARATOR = "=" * 80
 PRIMITIVE_TYPES = frozenset(
@@ -148,38 +148,6 @@ def type_hash(type_name: str) -> str:
 
 
 # ------------------------------------------------------------------------- QoS
-
-HISTORY = {"system_default": 0, "keep_last": 1, "keep_all": 2, "unknown": 3}
-RELIABILITY = {"system_default": 0, "reliable": 1, "best_effort": 2, "unknown": 3, "best_available": 4}
-DURABILITY = {"system_default": 0, "transient_local": 1, "volatile": 2, "unknown": 3, "best_available": 4}
-INFINITE = (9223372036, 854775807)
-"""RMW_DURATION_INFINITE as (sec, nsec), as Jazzy publishers offer it."""
-
-
-@dataclass(frozen=True)
-class Qos:
-    """The QoS of a topic as rosbag2 records it (only the policies playback uses).
-
-    Attributes:
-        reliability: reliable | best_effort | system_default | ...
-        durability: volatile | transient_local | system_default | ...
-        history: keep_last | keep_all | system_default
-        depth: queue depth of keep_last (0 = the implementation's default).
-    """
-
-    reliability: str = "reliable"
-    durability: str = "volatile"
-    history: str = "keep_last"
-    depth: int = 10
-
-    def to_yaml(self) -> str:
-        """rosbag2's ``offered_qos_profiles`` text for one offer (enums as integers)."""
-        inf = f"\n    sec: {INFINITE[0]}\n    nsec: {INFINITE[1]}"
-        return (
-            f"- history: {HISTORY[self.history]}\n  depth: {self.depth}\n  reliability: {RELIABILITY[self.reliability]}\n"
-            f"  durability: {DURABILITY[self.durability]}\n  deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n"
-            f"  liveliness_lease_duration:{inf}\n  avoid_ros_namespace_conventions: false"
-        )
 
 
 def _policy(value: Any, table: dict[str, int], what: str) -> str:

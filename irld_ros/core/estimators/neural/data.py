@@ -22,10 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..demos import Transitions, check_transitions
-from ..dynamics import LOG_FLOOR
-from ..gridworld import TileMap
-from .base import IRLDProblem, group_transitions
+from ...demos import Transitions, check_transitions
+from ...dynamics import LOG_FLOOR
+from ...gridworld import TileMap
+from ..base import IRLDProblem, group_transitions
 
 
 @dataclass(frozen=True)

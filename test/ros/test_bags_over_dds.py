@@ -20,15 +20,15 @@ import pytest
 import yaml
 from ros_util import Listener, Spinner, call_trigger, wait_for
 
-from irld_ros.bag_data import read_demonstrations, read_truth
 from irld_ros.bags import BagReader, parse_qos
+from irld_ros.bags.demonstrations import read_demonstrations, read_truth
+from irld_ros.bags.estimate import estimate_bag
+from irld_ros.bags.simulate import SimulationSettings, simulate_to_bag
 from irld_ros.core.gridworld import map_to_dict
-from irld_ros.offline import estimate_bag
-from irld_ros.simulation import SimulationSettings, simulate_to_bag
 
 pytestmark = pytest.mark.ros
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SAMPLE = ROOT / "bags" / "designed.mcap"
 ATOL = {"mle": 1e-9, "ed": 1e-6}
 """MLE is closed-form; ED's optimiser may take another path when the node sums its counts in another order."""

@@ -1,6 +1,6 @@
 """Offline estimation from a bag: ``irld-ros estimate`` (no DDS).
 
-The bag's demonstrations are paired by :func:`irld_ros.bag_data.read_demonstrations`
+The bag's demonstrations are paired by :func:`irld_ros.bags.demonstrations.read_demonstrations`
 and fitted with ``make_estimator(method).fit(IRLDProblem.create(tile_map, config),
 transitions)`` -- the very entry point the ROS node calls.  The person's model (beta,
 gamma, backup) defaults to the one the bag was simulated with.  When the bag carries the
@@ -15,11 +15,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from .bag_data import BagDemonstrations, read_demonstrations
-from .core.config import EstimatorConfig
-from .core.errors import BagError
-from .core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
-from .core.gridworld import TileMap
+from ..core.config import EstimatorConfig
+from ..core.errors import BagError
+from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
+from ..core.gridworld import TileMap
+from .demonstrations import BagDemonstrations, read_demonstrations
 
 MODEL_KEYS = ("beta", "gamma", "backup")
 
@@ -63,7 +63,7 @@ def estimate_bag(
     metrics = None
     truth_ctx = None
     if demos.truth is not None and demos.truth.true_probs is not None:
-        from .experiments.tabular import score
+        from ..experiments.tabular import score
 
         true_probs = demos.truth.true_probs
         truth_sol = problem.solve(true_probs)
@@ -109,7 +109,7 @@ def write_figures(context: dict[str, Any] | None, out: Path) -> list[str]:
     """dynamics.png and values.png of the estimate beside the truth (needs the ground truth)."""
     if context is None:
         raise BagError("figures compare the estimate with the ground truth, and this bag has no 'irld_ros' record with true dynamics")
-    from .experiments.plots import plot_dynamics, plot_values
+    from ..experiments.plots import plot_dynamics, plot_values
 
     out.mkdir(parents=True, exist_ok=True)
     plot_dynamics(context, out / "dynamics.png")

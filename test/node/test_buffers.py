@@ -11,9 +11,9 @@ from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators import Estimate
 from irld_ros.core.gridworld import designed_map, successors
 from irld_ros.core.pairing import pair_episode, to_transitions
-from irld_ros.ros import buffers as B
-from irld_ros.ros.capability import capability_grid, tile_capability
-from irld_ros.ros.settings import NodeSettings, check_setting, parse_occupancy_tiles
+from irld_ros.node import buffers as B
+from irld_ros.node.capability import capability_grid, tile_capability
+from irld_ros.node.settings import NodeSettings, check_setting, parse_occupancy_tiles
 
 MS = 1_000_000
 

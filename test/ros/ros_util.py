@@ -23,7 +23,7 @@ from visualization_msgs.msg import MarkerArray
 
 from irld_ros.ros.runtime import LATCHED
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def wait_for(

@@ -1,8 +1,8 @@
 """``config/estimator.yaml`` and the README's parameter table, generated from the settings dataclasses.
 
 Both are written from the field metadata of :class:`~irld_ros.core.config.EstimatorConfig`
-and :class:`~irld_ros.ros.settings.NodeSettings`, so a changed default or help text
-reaches the documentation by ``python -m irld_ros.ros.param_docs --write``; a test
+and :class:`~irld_ros.node.settings.NodeSettings`, so a changed default or help text
+reaches the documentation by ``python -m irld_ros.node.param_docs --write``; a test
 fails while either file is out of date.  This module does not import rclpy.
 """
 
@@ -20,7 +20,7 @@ from .settings import CONFIG_NAMES, SETTING_NAMES, parameter_info
 
 YAML_HEADER = """\
 # Defaults of the estimator node (irld_ros/ros/estimator_node.py), generated from
-# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/ros/settings.py).
+# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/node/settings.py).
 # Load with: irld-ros estimator --ros-args --params-file config/estimator.yaml
 # Meaning, units and ranges of every parameter: docs/node.md.
 """
@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     stale = [str(p) for p, new in ((yaml_path, params_yaml()), (readme_path, new_readme)) if p.read_text() != new]
     if stale:
-        print(f"out of date: {', '.join(stale)}; run python -m irld_ros.ros.param_docs --write", file=sys.stderr)
+        print(f"out of date: {', '.join(stale)}; run python -m irld_ros.node.param_docs --write", file=sys.stderr)
         return 1
     print("config/estimator.yaml and the README's parameter table are up to date")
     return 0

@@ -19,8 +19,7 @@ import numpy as np
 
 from ..core.estimators import Estimate
 from ..core.gridworld import TileMap
-
-UNKNOWN = -1
+from ..interfaces import UNKNOWN
 
 
 def intended_move_probability(probs: np.ndarray) -> np.ndarray:

@@ -11,8 +11,11 @@ import numpy as np
 import pytest
 import yaml
 
-from irld_ros.bag_data import TOPICS, read_demonstrations
-from irld_ros.bags import BagReader, BagWriter, Qos, message_definition, parse_qos, playback_qos, type_hash
+from irld_ros.bags import BagReader, BagWriter, Qos, parse_qos, playback_qos
+from irld_ros.bags.demonstrations import TOPICS, read_demonstrations
+from irld_ros.bags.estimate import estimate_bag
+from irld_ros.bags.schema import message_definition, type_hash
+from irld_ros.bags.simulate import SimulationSettings, simulate_to_bag
 from irld_ros.cli import main as cli_main
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import simulate_demos
@@ -21,12 +24,8 @@ from irld_ros.core.errors import BagError
 from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.gridworld import designed_map
-from irld_ros.offline import estimate_bag
-from irld_ros.simulation import SimulationSettings, simulate_to_bag
 
-FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "rosbag2"
-if not FIXTURES.is_dir():
-    FIXTURES = Path("/work/shared/fixtures/rosbag2")
+FIXTURES = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "rosbag2"
 S = 1_000_000_000
 
 
@@ -382,7 +381,7 @@ def test_no_usable_transitions_reports_the_counts(tmp_path):
 
 
 def test_simulate_failure_leaves_no_partial_bag(tmp_path, monkeypatch):
-    import irld_ros.simulation as simulation
+    import irld_ros.bags.simulate as simulation
 
     def boom(*args, **kwargs):
         raise BagError("injected failure while writing")
@@ -433,7 +432,7 @@ def test_cli_simulate_then_estimate_writes_json_and_figures(tmp_path, capsys):
 
 
 def test_bag_modules_do_not_import_rclpy():
-    code = "import sys, irld_ros.bags, irld_ros.bag_schema, irld_ros.bag_data, irld_ros.simulation, irld_ros.offline, irld_ros.core.pairing; assert 'rclpy' not in sys.modules"
+    code = "import sys, irld_ros.bags, irld_ros.bags.schema, irld_ros.bags.demonstrations, irld_ros.bags.simulate, irld_ros.bags.estimate, irld_ros.core.pairing; assert 'rclpy' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
 
 

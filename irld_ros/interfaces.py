@@ -1,0 +1,144 @@
+"""The estimator's ROS interface as plain facts: topics, QoS, services, rejection reasons,
+occupancy codes.  No rclpy: the node, the bag reader / writer, replay, record, the demo
+and the docs all read their names from here (``docs/interfaces.md`` describes them).
+
+Topic names are relative (``human/pose``) so namespaces and remaps apply; the node's
+outputs are private (``~/capability_map``).  A :class:`Qos` is the four policies that
+matter for matching and playback, spelled as rosbag2 records them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# --------------------------------------------------------------------------- QoS
+
+HISTORY = {"system_default": 0, "keep_last": 1, "keep_all": 2, "unknown": 3}
+RELIABILITY = {"system_default": 0, "reliable": 1, "best_effort": 2, "unknown": 3, "best_available": 4}
+DURABILITY = {"system_default": 0, "transient_local": 1, "volatile": 2, "unknown": 3, "best_available": 4}
+INFINITE = (9223372036, 854775807)
+"""RMW_DURATION_INFINITE as (sec, nsec), as Jazzy publishers offer it."""
+
+
+@dataclass(frozen=True)
+class Qos:
+    """The QoS of a topic (the policies that decide matching and playback).
+
+    Attributes:
+        reliability: reliable | best_effort | system_default | ...
+        durability: volatile | transient_local | system_default | ...
+        history: keep_last | keep_all | system_default
+        depth: queue depth of keep_last (0 = the implementation's default).
+    """
+
+    reliability: str = "reliable"
+    durability: str = "volatile"
+    history: str = "keep_last"
+    depth: int = 10
+
+    def to_yaml(self) -> str:
+        """rosbag2's ``offered_qos_profiles`` text for one offer (enums as integers)."""
+        inf = f"\n    sec: {INFINITE[0]}\n    nsec: {INFINITE[1]}"
+        return (
+            f"- history: {HISTORY[self.history]}\n  depth: {self.depth}\n  reliability: {RELIABILITY[self.reliability]}\n"
+            f"  durability: {DURABILITY[self.durability]}\n  deadline:{inf}\n  lifespan:{inf}\n  liveliness: 1\n"
+            f"  liveliness_lease_duration:{inf}\n  avoid_ros_namespace_conventions: false"
+        )
+
+
+LATCHED = Qos(reliability="reliable", durability="transient_local", depth=1)
+"""Results a late joiner must get (as nav2's map_server publishes maps): reliable, transient_local, depth 1."""
+SAMPLE_WRITER = Qos(reliability="reliable", durability="volatile", depth=100)
+"""What a publisher of poses and actions offers (the contract, and ``irld-ros simulate`` / the demo person)."""
+SAMPLE_READER = Qos(reliability="reliable", durability="volatile", depth=1000)
+"""The node's reader of poses and actions: deeper than the writers (compatible), so bursts are not lost."""
+EPISODE_QOS = Qos(reliability="reliable", durability="volatile", depth=10)
+"""Episode markers ("start" / "end")."""
+DIAGNOSTICS_QOS = Qos(reliability="reliable", durability="volatile", depth=10)
+
+# ------------------------------------------------------------------------ topics
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the node: relative name, message type (``pkg/msg/Type``), QoS."""
+
+    name: str
+    type: str
+    qos: Qos
+
+
+POSE = Topic("human/pose", "geometry_msgs/msg/PoseStamped", SAMPLE_WRITER)
+ACTION = Topic("human/action", "geometry_msgs/msg/TwistStamped", SAMPLE_WRITER)
+EPISODE = Topic("human/episode", "std_msgs/msg/String", EPISODE_QOS)
+MAP = Topic("map", "nav_msgs/msg/OccupancyGrid", LATCHED)
+GOAL = Topic("goal", "geometry_msgs/msg/PoseStamped", LATCHED)
+INPUTS: tuple[Topic, ...] = (POSE, ACTION, EPISODE, MAP, GOAL)
+"""Every demonstration topic, as the node reads them and bags record them."""
+
+TRANSITION_PARAMETERS = Topic("~/transition_parameters", "std_msgs/msg/Float64MultiArray", LATCHED)
+TRANSITION_PARAMETER_STD = Topic("~/transition_parameter_std", "std_msgs/msg/Float64MultiArray", LATCHED)
+TILE_TYPES = Topic("~/tile_types", "std_msgs/msg/String", LATCHED)
+CAPABILITY_MAP = Topic("~/capability_map", "nav_msgs/msg/OccupancyGrid", LATCHED)
+MARKERS = Topic("~/markers", "visualization_msgs/msg/MarkerArray", LATCHED)
+DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
+OUTPUTS: tuple[Topic, ...] = (TRANSITION_PARAMETERS, TRANSITION_PARAMETER_STD, TILE_TYPES, CAPABILITY_MAP, MARKERS, DIAGNOSTICS)
+
+SERVICE_RESET = "~/reset"
+SERVICE_UPDATE_NOW = "~/update_now"
+SERVICE_SAVE = "~/save"
+SERVICES: tuple[str, ...] = (SERVICE_RESET, SERVICE_UPDATE_NOW, SERVICE_SAVE)
+"""std_srvs/srv/Trigger services of the node."""
+
+# ------------------------------------------------------------- rejection reasons
+# Counted in /diagnostics as "rejected.<reason>".
+
+POSE_NOT_FINITE = "pose_not_finite"
+POSE_OFF_MAP = "pose_off_map"
+WRONG_FRAME = "wrong_frame_id"
+ACTION_NOT_FINITE = "action_not_finite"
+OUT_OF_ORDER = "stamp_out_of_order"
+IN_FUTURE = "stamp_in_future"
+DUPLICATE = "duplicate"
+POSE_WITHOUT_ACTION = "pose_without_action"
+ACTION_WITHOUT_POSE = "action_without_pose"
+PENDING_OVERFLOW = "pairing_queue_overflow"
+IMPOSSIBLE_MOVE = "impossible_move"
+BUFFER_OVERFLOW = "buffer_overflow_dropped_oldest"
+NO_MAP = "no_map_yet"
+INACTIVE = "node_inactive"
+INVALID_MAP = "invalid_map"
+INVALID_MAP_FILE = "invalid_map_file"
+INVALID_GOAL = "invalid_goal"
+BAD_EPISODE_COMMAND = "bad_episode_command"
+
+REJECTION_REASONS: dict[str, str] = {
+    POSE_NOT_FINITE: "a pose with a NaN or infinite coordinate or orientation",
+    POSE_OFF_MAP: "a pose outside the grid",
+    WRONG_FRAME: "a pose or action whose header.frame_id is not the map's frame",
+    ACTION_NOT_FINITE: "an action whose velocity is not finite",
+    OUT_OF_ORDER: "a message stamped earlier than the previous one on its topic",
+    IN_FUTURE: "a message stamped more than max_future ahead of the node's clock",
+    DUPLICATE: "a message with the same stamp as the previous one on its topic",
+    POSE_WITHOUT_ACTION: "a pose whose action never came within pairing_tolerance",
+    ACTION_WITHOUT_POSE: "an action whose pose never came within pairing_tolerance",
+    PENDING_OVERFLOW: "a sample dropped because max_pending samples already waited for a partner",
+    IMPOSSIBLE_MOVE: "two consecutive cells that no single move joins (the episode is split there)",
+    BUFFER_OVERFLOW: "the oldest transition dropped because max_transitions were buffered",
+    NO_MAP: "input before any map was known",
+    INACTIVE: "input while the lifecycle node is not active",
+    INVALID_MAP: "a map or goal message that does not make a valid map",
+    INVALID_MAP_FILE: "a map_file that does not load",
+    INVALID_GOAL: "a goal message that is not a finite point on the map",
+    BAD_EPISODE_COMMAND: "an episode marker that is neither 'start' nor 'end'",
+}
+"""Every rejection reason and what it means (docs and log lines)."""
+
+# -------------------------------------------------------------- occupancy codes
+
+UNKNOWN = -1
+"""OccupancyGrid value of a cell the estimate says nothing about (no estimate, not identifiable)."""
+FREE = 0
+"""Capability 0: every intended move happens."""
+CANNOT_MOVE = 100
+"""Capability 100: no intended move ever happens."""
