@@ -15,6 +15,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.*")),
         ("share/" + package_name + "/bags", glob("bags/*.mcap")),
         # pip ignores setup.cfg's script dir: install the node executable where
         # `ros2 run irld_ros estimator` looks for it.

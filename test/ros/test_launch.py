@@ -1,0 +1,96 @@
+"""The launch files: both declare the same arguments, are installed, and (where the launch
+packages are importable) load and start the node, whose capability map arrives over DDS."""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+LAUNCH_PY = ROOT / "launch" / "estimator.launch.py"
+LAUNCH_XML = ROOT / "launch" / "estimator.launch.xml"
+HAVE_LAUNCH = all(importlib.util.find_spec(m) is not None for m in ("launch", "launch_ros"))
+NO_LAUNCH = "launch and launch_ros are not installed (they are not on PyPI; a ROS 2 Jazzy machine has them)"
+
+
+def _py_arguments() -> dict[str, str]:
+    """name -> default of every DeclareLaunchArgument in the Python launch file (read with ast)."""
+    out = {}
+    for node in ast.walk(ast.parse(LAUNCH_PY.read_text())):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", "") == "DeclareLaunchArgument":
+            name = node.args[0].value
+            default = next(k.value for k in node.keywords if k.arg == "default_value")
+            out[name] = default.value if isinstance(default, ast.Constant) else "<computed>"
+    return out
+
+
+def test_python_and_xml_launch_files_declare_the_same_arguments():
+    py = _py_arguments()
+    xml = {a.get("name"): a.get("default") for a in ET.parse(LAUNCH_XML).getroot().iter("arg")}
+    assert set(py) == set(xml) == {"namespace", "node_name", "map_file", "params_file", "use_sim_time", "lifecycle", "log_level"}
+    for name, default in py.items():
+        if default != "<computed>":
+            assert xml[name] == default, name
+    assert xml["params_file"].endswith("/config/estimator.yaml")
+
+
+def test_launch_files_are_installed_and_start_the_packages_executable():
+    setup = (ROOT / "setup.py").read_text()
+    assert '"share/" + package_name + "/launch"' in setup and 'glob("launch/*.launch.*")' in setup
+    nodes = list(ET.parse(LAUNCH_XML).getroot().iter("node"))
+    assert {(n.get("pkg"), n.get("exec")) for n in nodes} == {("irld_ros", "estimator")}
+    assert "--lifecycle" in {n.get("args") for n in nodes}
+    assert '"estimator = irld_ros.ros.estimator_node:main"' in setup
+
+
+RUNNER = """
+import sys
+import launch
+from launch.actions import IncludeLaunchDescription
+from launch.launch_description_sources import AnyLaunchDescriptionSource
+args = dict(a.split(":=", 1) for a in sys.argv[2:])
+include = IncludeLaunchDescription(AnyLaunchDescriptionSource(sys.argv[1]), launch_arguments=args.items())
+service = launch.LaunchService(argv=[])
+service.include_launch_description(launch.LaunchDescription([include]))
+sys.exit(service.run())
+"""
+"""What ``ros2 launch FILE k:=v ...`` does: a LaunchService in its own process's main thread."""
+
+
+@pytest.mark.ros
+@pytest.mark.skipif(not HAVE_LAUNCH, reason=NO_LAUNCH)
+@pytest.mark.parametrize("launch_file", [LAUNCH_PY, LAUNCH_XML], ids=["py", "xml"])
+def test_launch_starts_the_node_in_a_namespace(launch_file, tmp_path):
+    import rclpy
+    from nav_msgs.msg import OccupancyGrid
+    from ros_util import wait_for
+
+    from irld_ros import interfaces
+    from irld_ros.ros.convert import rclpy_qos
+
+    args = ["namespace:=/launched", "map_file:=designed", f"params_file:={ROOT / 'config' / 'estimator.yaml'}"]
+    env = dict(os.environ, ROS_HOME=str(tmp_path))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", RUNNER, str(launch_file), *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    rclpy.init()
+    try:
+        probe = rclpy.create_node("launch_probe")
+        got: list[OccupancyGrid] = []
+        probe.create_subscription(OccupancyGrid, "/launched/estimator/capability_map", got.append, rclpy_qos(interfaces.LATCHED))
+        wait_for(lambda: rclpy.spin_once(probe, timeout_sec=0.1) or bool(got), 30, "the launched node's capability map")
+        assert got[0].info.width == 7
+    finally:
+        rclpy.try_shutdown()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert "process has finished cleanly" in out, out
