@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from ..core.estimators.neural.names import CHAPTER4_PRIOR_STRENGTH
 from ..core.estimators.neural.names import FAULT_LINE_ALGORITHMS as ALGORITHMS
 from .experiment import add_model_flags, model_settings, split_list
 
@@ -32,8 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--prior-strength",
         type=float,
-        default=1.0,
-        help="Dirichlet pseudo-counts per (tile type, action); 1.0, the setting of the stored Chapter 4 results (default: 1.0)",
+        default=CHAPTER4_PRIOR_STRENGTH,
+        help="Dirichlet pseudo-counts per (tile type, action); the setting of the stored Chapter 4 results (default: %(default)s)",
     )
     p.add_argument("--multi-start", action="store_true", help="give tabular ED its second start (off in the stored Chapter 4 results)")
     p.add_argument("--out", type=Path, default=Path("out/fault_lines"), help="output directory (default: out/fault_lines)")

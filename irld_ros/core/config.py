@@ -11,9 +11,13 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from .dynamics import PRIOR_KINDS
 from .errors import ParameterError
-
-METHODS = ("mle", "ed", "serd", "neural")
+from .estimators.base import METHODS
+from .estimators.neural.names import DEVICES
+from .estimators.uncertainty import UNCERTAINTY_KINDS
+from .gridworld import LAND_SLIP
+from .planning import BACKUPS
 
 
 def setting(
@@ -92,24 +96,22 @@ class EstimatorConfig:
     backup: str = setting(
         "lse",
         "soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)",
-        choices=("boltzmann", "lse", "mellowmax"),
+        choices=BACKUPS,
     )
     prior_strength: float = setting(
         0.01,
         "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)",
         lo=0.0,
     )
-    prior_kind: str = setting(
-        "nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=("nominal", "uniform")
-    )
-    prior_slip: float = setting(0.2, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
+    prior_kind: str = setting("nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=PRIOR_KINDS)
+    prior_slip: float = setting(LAND_SLIP, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
     vi_tol: float = setting(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
     max_iter: int = setting(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
     multi_start: bool = setting(
         True,
         "ed: unobserved tile types also start as random and as blocked (cold fits, and warm fits once the data doubled); the highest J wins",
     )
-    uncertainty: str = setting("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=("laplace", "none"))
+    uncertainty: str = setting("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=UNCERTAINTY_KINDS)
     identifiable_share: float = setting(
         0.5, "a tile type is identifiable when the data give at least this share of its posterior information", lo=0.0, hi=1.0
     )
@@ -117,7 +119,7 @@ class EstimatorConfig:
         5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True
     )
     seed: int = setting(0, "random seed (neural networks)", lo=0)
-    device: str = setting("cpu", "torch device of the neural method: cpu or cuda", choices=("cpu", "cuda"))
+    device: str = setting("cpu", "torch device of the neural method: cpu or cuda", choices=DEVICES)
 
     def validate(self) -> EstimatorConfig:
         """Check every field against its range; raise ParameterError naming the first bad one."""

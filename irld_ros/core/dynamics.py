@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .errors import MapError, ParameterError
-from .gridworld import N_ACTIONS, N_OUTCOMES, STAY, TileMap
+from .gridworld import LAND_SLIP, N_ACTIONS, N_OUTCOMES, STAY, TileMap
 
 LOG_FLOOR = 1e-12
 
@@ -104,7 +104,7 @@ def true_dynamics(tile_map: TileMap, *, slip: float | None = None) -> np.ndarray
 
     Uses the map's ``dynamics`` section.  ``slip`` (if given) overrides the slip of
     every slip-type tile; tile types missing from the section default to land with
-    ``slip`` (0.2 if None) for "land" and stuck for "pit".
+    ``slip`` (:data:`~.gridworld.LAND_SLIP` if None) for "land" and stuck for "pit".
     """
     spec = dict(tile_map.dynamics_spec or {})
     tables = []
@@ -114,7 +114,7 @@ def true_dynamics(tile_map: TileMap, *, slip: float | None = None) -> np.ndarray
             entry = {"slip": slip}
         if entry is None:
             if name == "land":
-                entry = {"slip": 0.2}
+                entry = {"slip": LAND_SLIP}
             elif name == "pit":
                 entry = "stuck"
             else:
@@ -148,16 +148,19 @@ class DirichletPrior:
         return self.strength * (self.mean - probs)
 
 
-PRIOR_MEANS = ("nominal", "uniform")
+PRIOR_KINDS = ("nominal", "uniform")
+"""Prior means of :func:`make_prior` (``EstimatorConfig.prior_kind``)."""
 
 
-def make_prior(n_tile_types: int, *, kind: str = "nominal", strength: float = 1.0, slip: float = 0.2) -> DirichletPrior:
-    """A prior shared by every tile type.
+def make_prior(n_tile_types: int, *, kind: str, strength: float, slip: float) -> DirichletPrior:
+    """A prior shared by every tile type (the settings' defaults are EstimatorConfig's).
 
     Args:
-        kind: "nominal" = a person who moves as intended with ``slip`` (mixed with 10 %
-            uniform so no outcome is impossible a priori); "uniform" = know nothing.
+        kind: one of :data:`PRIOR_KINDS`: "nominal" = a person who moves as intended
+            with ``slip`` (mixed with 10 % uniform so no outcome is impossible a
+            priori); "uniform" = know nothing.
         strength: pseudo-counts per (tile type, action).
+        slip: slip factor of the nominal mean (:func:`slip_table`).
     """
     if isinstance(strength, bool) or not isinstance(strength, (int, float)) or not np.isfinite(strength) or strength < 0:
         raise ParameterError(f"prior strength must be a non-negative number of pseudo-counts, got {strength!r}")
@@ -166,7 +169,7 @@ def make_prior(n_tile_types: int, *, kind: str = "nominal", strength: float = 1.
     elif kind == "uniform":
         mean = np.full((N_ACTIONS, N_OUTCOMES), 1.0 / N_OUTCOMES)
     else:
-        raise ParameterError(f"prior kind must be one of {PRIOR_MEANS}, got {kind!r}")
+        raise ParameterError(f"prior kind must be one of {', '.join(PRIOR_KINDS)}, got {kind!r}")
     return DirichletPrior(mean=np.broadcast_to(mean, (n_tile_types, N_ACTIONS, N_OUTCOMES)).copy(), strength=float(strength))
 
 

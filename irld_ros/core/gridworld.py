@@ -43,6 +43,8 @@ N_OUTCOMES = len(ACTIONS)
 STAY = 4
 MOVES: np.ndarray = np.array([(-1, 0), (0, 1), (1, 0), (0, -1), (0, 0)], dtype=np.int64)
 """``MOVES[o] = (d_row, d_col)`` of relative outcome ``o``; up is toward row 0."""
+LAND_SLIP = 0.2
+"""The thesis's slip factor of land: the intended move happens with 1 - slip (Chapter 2)."""
 
 
 @dataclass(frozen=True)
@@ -311,7 +313,7 @@ def save_map(tile_map: TileMap, path: str | Path) -> None:
 # ---------------------------------------------------------------------- generators
 
 
-def designed_map(*, slip: float = 0.2) -> TileMap:
+def designed_map(*, slip: float = LAND_SLIP) -> TileMap:
     """The thesis's designed map (Fig. 2.1): a high-reward centre ringed by pits.
 
     7 x 7 with wrap-around.  The centre (3, 3) has reward 10 per step but is enclosed by
@@ -344,7 +346,7 @@ def designed_map(*, slip: float = 0.2) -> TileMap:
     )
 
 
-def unreachable_map(*, slip: float = 0.2) -> TileMap:
+def unreachable_map(*, slip: float = LAND_SLIP) -> TileMap:
     """A map whose unobserved tile type cannot influence behaviour.
 
     5 x 16 with walls.  Starts and the goal (reward 10) are in the first five columns;
@@ -427,7 +429,7 @@ def random_tile_map(
     n_goals: int = 2,
     goal_reward: float = 10.0,
     n_starts: int = 8,
-    slip: float = 0.2,
+    slip: float = LAND_SLIP,
     wrap: bool = True,
 ) -> TileMap:
     """One random clustered map: land/pit tiles, goals and starts on connected land.

@@ -7,13 +7,17 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import EstimatorConfig
 from .demos import Simulation, entry_probability, simulate_demos
 from .dynamics import state_outcome_probs, true_dynamics
 from .errors import MapError
-from .gridworld import TileMap, designed_map, load_map, random_tile_map, successors, unreachable_map
+from .gridworld import LAND_SLIP, TileMap, designed_map, load_map, random_tile_map, successors, unreachable_map
 from .planning import soft_value_iteration
 
 BUILTIN_MAPS = ("designed", "random", "unreachable")
+
+DEFAULTS = EstimatorConfig()
+"""The estimator's defaults, which are also the simulated person's (beta, gamma, backup)."""
 
 
 @dataclass
@@ -28,11 +32,11 @@ class PersonModel:
     """built-in map name (designed, random, unreachable) or a map YAML path"""
     slip: float | None = None
     """land slip of the true dynamics; None = the map's own dynamics section"""
-    beta: float = 5.0
+    beta: float = DEFAULTS.beta
     """rationality coefficient of the simulated person (eq. 2.1)"""
-    gamma: float = 0.9
+    gamma: float = DEFAULTS.gamma
     """discount of the simulated person (eq. 2.8)"""
-    backup: str = "lse"
+    backup: str = DEFAULTS.backup
     """soft value backup of the simulated person (eq. 2.3-2.5)"""
     demos: int = 50
     """number of demonstrations (episodes)"""
@@ -45,7 +49,7 @@ class PersonModel:
         Demonstrations come from ``np.random.default_rng(10_000 + seed)``; episodes that
         enter a pit are redrawn (the thesis's "demonstrations never enter pits").
         """
-        slip = 0.2 if self.slip is None else self.slip
+        slip = LAND_SLIP if self.slip is None else self.slip
         tile_map = resolve_map(self.map, seed=seed, slip=slip, beta=self.beta, gamma=self.gamma, backup=self.backup, length=self.length)
         true_probs = true_dynamics(tile_map, slip=self.slip)
         reject = ("pit",) if "pit" in tile_map.tile_names else ()
@@ -106,7 +110,14 @@ def random_map(seed: int, *, beta: float, gamma: float, backup: str, length: int
 
 
 def resolve_map(
-    spec: str, *, seed: int = 0, slip: float = 0.2, beta: float = 5.0, gamma: float = 0.9, backup: str = "lse", length: int = 15
+    spec: str,
+    *,
+    seed: int = 0,
+    slip: float = LAND_SLIP,
+    beta: float = DEFAULTS.beta,
+    gamma: float = DEFAULTS.gamma,
+    backup: str = DEFAULTS.backup,
+    length: int = PersonModel.length,
 ) -> TileMap:
     """A built-in map by name, or a map YAML file by path."""
     if spec == "designed":

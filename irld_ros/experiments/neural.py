@@ -28,7 +28,7 @@ from ..core.config import EstimatorConfig
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.neural.bilevel import NeuralEstimator
-from ..core.estimators.neural.names import FAULT_LINE_ALGORITHMS
+from ..core.estimators.neural.names import CHAPTER4_PRIOR_STRENGTH, FAULT_LINE_ALGORITHMS
 from ..core.gridworld import STAY
 from ..core.metrics import dynamics_error, prior_shift, tv_distance
 from ..core.scenarios import PersonModel
@@ -48,11 +48,10 @@ class FaultLineSettings(PersonModel):
     """seeds of mle, ed and bilevel"""
     thesis_seeds: int = 3
     """seeds of the (slow) thesis algorithms A.0 ... B.LQ (at most ``seeds``)"""
-    prior_strength: float = 1.0
-    """pseudo-counts of the Dirichlet prior; the stored Chapter 4 results (docs/neural_results) ran at 1.0,
-    the package default before the prior-strength study, and are kept at it for comparison"""
+    prior_strength: float = CHAPTER4_PRIOR_STRENGTH
+    """pseudo-counts of the Dirichlet prior; the stored Chapter 4 results (docs/neural_results) use this setting"""
     multi_start: bool = False
-    """ED's second start (EstimatorConfig.multi_start); off, as when the stored results ran"""
+    """ED's alternative starts (EstimatorConfig.multi_start); off in the stored Chapter 4 results"""
     fault_lines: bool = True
     """also run the figure experiments (rho sweep, BR_theta alone) on seed 0"""
     rhos: tuple[float, ...] = (0.01, 0.1, 1.0, 10.0, 100.0)

@@ -47,13 +47,14 @@ import numpy as np
 import torch
 
 from ..core.demos import Transitions
-from ..core.dynamics import LOG_FLOOR, logits_from_probs
+from ..core.dynamics import LOG_FLOOR
 from ..core.errors import ParameterError
 from ..core.estimators.base import Estimate, IRLDProblem, SufficientStats
 from ..core.estimators.neural.bilevel import tile_mean_probs
 from ..core.estimators.neural.data import StateGroups, prior_log_prob_t, prior_state_weights, transition_log_likelihood_t
 from ..core.estimators.neural.names import THESIS_ALGORITHMS
 from ..core.estimators.neural.nets import DTYPE, QNet, TransitionNet, clone_state_dict, resolve_device, single_thread, state_action_features
+from ..core.estimators.uncertainty import Uncertainty
 from ..core.planning import policy, soft_value
 
 
@@ -404,14 +405,11 @@ class ThesisEstimator:
         share = transition_information_share(problem, run.groups)
         ll = {"action": -terms["L_pi"], "transition": l_T, "prior": -terms["L_T"] - l_T, "bellman_residual": terms["BR"]}
         ll["total"] = ll["action"] + ll["transition"] + ll["prior"]
-        return Estimate(
-            method=self.name,
-            tile_names=problem.tile_map.tile_names,
-            theta=logits_from_probs(probs),
+        return Estimate.from_fit(
+            self.name,
+            problem,
             probs=probs,
-            prob_std=np.full(probs.shape, np.nan),
-            information_share=share,
-            identifiable=share >= c.identifiable_share,
+            uncertainty=Uncertainty(np.full(probs.shape, np.nan), share),
             reward=problem.R,
             Q=Q,
             V=V,
@@ -419,7 +417,7 @@ class ThesisEstimator:
             log_likelihood=ll,
             iterations=run.step,
             converged=True,
-            wall_time_s=time.perf_counter() - t0,
+            t0=t0,
             message=f"{self.algorithm}: {run.step} Adam steps",
             extra={
                 "state_dict": clone_state_dict(run.T),

@@ -21,6 +21,7 @@ from tqdm import tqdm
 from ..core.config import EstimatorConfig
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
+from ..core.estimators.base import TABULAR_METHODS
 from ..core.estimators.selection import score_prior_strengths
 from ..core.metrics import dynamics_error, tile_tv
 from ..core.scenarios import PersonModel
@@ -48,8 +49,8 @@ class PriorStudySettings(PersonModel):
             raise ParameterError("give at least one prior strength to study")
         for c in self.strengths:
             EstimatorConfig(prior_strength=c).validate()
-        if self.method not in ("mle", "ed", "serd"):
-            raise ParameterError(f"the prior study fits a tabular method (mle, ed, serd), got {self.method!r}")
+        if self.method not in TABULAR_METHODS:
+            raise ParameterError(f"the prior study fits a tabular method ({', '.join(TABULAR_METHODS)}), got {self.method!r}")
         if not isinstance(self.folds, int) or self.folds < 2:
             raise ParameterError(f"folds must be an integer >= 2, got {self.folds!r}")
         return self

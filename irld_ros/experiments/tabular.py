@@ -20,6 +20,7 @@ from tqdm import tqdm
 from ..core.config import EstimatorConfig, field_info
 from ..core.errors import ParameterError
 from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
+from ..core.estimators.base import METHODS, TABULAR_METHODS
 from ..core.metrics import dynamics_error, policy_kl, prior_shift, q_error
 from ..core.scenarios import PersonModel
 
@@ -29,7 +30,7 @@ class ExperimentSettings(PersonModel):
     """One experiment: a map, true dynamics, the person's model, data and methods."""
 
     seeds: int = 10
-    methods: tuple[str, ...] = ("mle", "ed", "serd")
+    methods: tuple[str, ...] = TABULAR_METHODS
     prior_strength: float = field(default_factory=lambda: float(field_info("prior_strength")["default"]))
 
     def validate(self) -> ExperimentSettings:
@@ -37,10 +38,10 @@ class ExperimentSettings(PersonModel):
         if not isinstance(self.seeds, int) or self.seeds < 1:
             raise ParameterError(f"seeds must be an integer >= 1, got {self.seeds!r}")
         if not self.methods:
-            raise ParameterError("methods must name at least one of mle, ed, serd, neural")
+            raise ParameterError(f"methods must name at least one of {', '.join(METHODS)}")
         for m in self.methods:
-            if m not in ("mle", "ed", "serd", "neural"):
-                raise ParameterError(f"unknown method {m!r}; expected mle, ed, serd or neural")
+            if m not in METHODS:
+                raise ParameterError(f"unknown method {m!r}; expected one of {', '.join(METHODS)}")
         self.config()
         return self
 

@@ -47,7 +47,7 @@ def test_true_dynamics_of_a_map_with_a_table_tile():
 
 
 def test_prior_gradient_is_its_derivative():
-    prior = make_prior(2, strength=3.0)
+    prior = make_prior(2, kind="nominal", strength=3.0, slip=0.2)
     theta = np.random.default_rng(0).normal(size=(2, 5, 5))
     g = prior.grad_logits(outcome_probs(theta))
     e = np.zeros_like(theta)
@@ -55,7 +55,7 @@ def test_prior_gradient_is_its_derivative():
     fd = (prior.log_prob(outcome_probs(theta + e)) - prior.log_prob(outcome_probs(theta - e))) / 2e-6
     assert fd == pytest.approx(g[1, 2, 3], rel=1e-6)
     with pytest.raises(ParameterError, match="prior strength must be a non-negative number of pseudo-counts, got -1"):
-        make_prior(2, strength=-1)
+        make_prior(2, kind="nominal", strength=-1, slip=0.2)
 
 
 def test_backups_are_the_thesis_formulas():

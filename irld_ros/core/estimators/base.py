@@ -11,16 +11,26 @@ Q / V / pi, each log-likelihood term, uncertainty and identifiability.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from ..config import EstimatorConfig
 from ..demos import Transitions, check_transitions, observed_tile_types
-from ..dynamics import DirichletPrior, make_prior, state_outcome_probs
+from ..dynamics import DirichletPrior, logits_from_probs, make_prior, outcome_probs, state_outcome_probs
+from ..errors import ParameterError
 from ..gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap, successors
 from ..planning import SoftVIResult, check_backup, check_beta_gamma, soft_value_iteration
+from .uncertainty import Uncertainty, identifiable_tile_types
+
+if TYPE_CHECKING:
+    from ..config import EstimatorConfig
+
+TABULAR_METHODS = ("mle", "ed", "serd")
+"""The estimators of tabular logits theta[k, a, o] (thesis Chapter 2)."""
+METHODS = TABULAR_METHODS + ("neural",)
+"""The estimators :func:`make_estimator` builds (``EstimatorConfig.method``)."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +52,8 @@ class IRLDProblem:
     @staticmethod
     def create(tile_map: TileMap, config: EstimatorConfig | None = None) -> IRLDProblem:
         """Validate the settings and build the problem for a map."""
+        from ..config import EstimatorConfig  # config imports METHODS from this module
+
         config = (config or EstimatorConfig()).validate()
         check_beta_gamma(config.beta, config.gamma)
         check_backup(config.backup)
@@ -172,6 +184,61 @@ class Estimate:
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def from_fit(
+        cls,
+        method: str,
+        problem: IRLDProblem,
+        *,
+        theta: np.ndarray | None = None,
+        probs: np.ndarray | None = None,
+        uncertainty: Uncertainty | None = None,
+        reward: np.ndarray,
+        Q: np.ndarray,
+        V: np.ndarray,
+        pi: np.ndarray,
+        log_likelihood: dict[str, float],
+        iterations: int,
+        converged: bool,
+        t0: float,
+        message: str = "",
+        extra: dict[str, Any] | None = None,
+    ) -> Estimate:
+        """The one way an estimator builds its Estimate.
+
+        Give ``theta`` (probs = softmax(theta)) or ``probs`` (theta = their centred
+        logits), or both.  ``uncertainty`` None means not computed (NaN).  The
+        identifiable flag is :func:`~.uncertainty.identifiable_tile_types` of the
+        information share at ``problem.config.identifiable_share``; ``wall_time_s`` is
+        the time since ``t0`` (``time.perf_counter()``).
+        """
+        if theta is None:
+            if probs is None:
+                raise ParameterError("an estimate needs theta or probs")
+            theta = logits_from_probs(probs)
+        elif probs is None:
+            probs = outcome_probs(theta)
+        uncertainty = Uncertainty.not_computed(probs.shape) if uncertainty is None else uncertainty
+        return cls(
+            method=method,
+            tile_names=problem.tile_map.tile_names,
+            theta=theta,
+            probs=probs,
+            prob_std=uncertainty.prob_std,
+            information_share=uncertainty.information_share,
+            identifiable=identifiable_tile_types(uncertainty.information_share, problem.config.identifiable_share),
+            reward=reward,
+            Q=Q,
+            V=V,
+            pi=pi,
+            log_likelihood=dict(log_likelihood),
+            iterations=iterations,
+            converged=converged,
+            wall_time_s=time.perf_counter() - t0,
+            message=message,
+            extra=extra or {},
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no per-state arrays but the reward)."""
         return {
@@ -203,9 +270,7 @@ class Estimator(Protocol):
 
 
 def make_estimator(method: str) -> Estimator:
-    """The estimator for a method name (mle | ed | serd | neural)."""
-    from ..errors import ParameterError
-
+    """The estimator for a method name, one of :data:`METHODS`."""
     if method == "mle":
         from .mle import MLEEstimator
 
@@ -224,4 +289,4 @@ def make_estimator(method: str) -> Estimator:
         except ImportError as exc:
             raise ParameterError(f"method 'neural' is not available: {exc}") from None
         return NeuralEstimator()
-    raise ParameterError(f"method must be one of mle, ed, serd, neural, got {method!r}")
+    raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {method!r}")

@@ -20,7 +20,6 @@ iterations 3x on a 32 x 32 map (238 -> 72) for the same optimum (TV 4e-4).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -163,30 +162,25 @@ def assemble_estimate(
     with single_threaded_blas():
         probs = outcome_probs(theta)
         vi = problem.solve(probs, R=reward, Q0=Q0)
-        K = probs.shape[0]
+        uncertainty = None
         if problem.config.uncertainty == "laplace":
             H = neg_hessian(theta) if neg_hessian is not None else -logit_hessian(grad_theta, theta)
-            prob_std, share = laplace_uncertainty(H, probs, problem.prior)
+            uncertainty = laplace_uncertainty(H, probs, problem.prior)
             extra = dict(extra or {}) | {"neg_hessian": H}
-        else:
-            prob_std, share = np.full(probs.shape, np.nan), np.full(K, np.nan)
-    identifiable = np.nan_to_num(share, nan=0.0) >= problem.config.identifiable_share
-    return Estimate(
-        method=method,
-        tile_names=problem.tile_map.tile_names,
+    return Estimate.from_fit(
+        method,
+        problem,
         theta=theta,
         probs=probs,
-        prob_std=prob_std,
-        information_share=share,
-        identifiable=identifiable,
+        uncertainty=uncertainty,
         reward=reward,
         Q=vi.Q,
         V=vi.V,
         pi=vi.pi,
-        log_likelihood=dict(terms),
+        log_likelihood=terms,
         iterations=iterations,
         converged=converged,
-        wall_time_s=time.perf_counter() - t0,
+        t0=t0,
         message=message,
-        extra=extra or {},
+        extra=extra,
     )

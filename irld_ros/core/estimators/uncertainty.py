@@ -18,15 +18,52 @@ The prior alone has information ``c * J_p`` per (k, a) (Dirichlet pseudo-counts 
 its probability covariance is ``J_p / c``.  The *information share* of tile type k is
 ``1 - tr Cov_post(p_k) / tr Cov_prior(p_k)``: 0 when the data say nothing about it (the
 posterior is the prior), near 1 when the data pin it down.
+
+Identifiability (:func:`identifiable_tile_types`): tile type k is identifiable when its
+information share is at least ``EstimatorConfig.identifiable_share``; a share that was
+not computed (NaN) never is.  Every estimator's flag comes from that one function,
+through :meth:`~.base.Estimate.from_fit`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
 from ..dynamics import DirichletPrior
+
+UNCERTAINTY_KINDS = ("laplace", "none")
+"""Values of ``EstimatorConfig.uncertainty``: the Laplace approximation of this module, or none."""
+
+
+class Uncertainty(NamedTuple):
+    """Per-parameter uncertainty of an estimate.
+
+    Attributes:
+        prob_std: (K, A, O) posterior standard deviation of each outcome probability.
+        information_share: (K,) share of each tile type's posterior information that
+            comes from the data (module docstring).
+    """
+
+    prob_std: np.ndarray
+    information_share: np.ndarray
+
+    @staticmethod
+    def not_computed(shape: tuple[int, ...]) -> Uncertainty:
+        """NaN everywhere, for probabilities of ``shape`` (K, A, O): no tile type is identifiable."""
+        return Uncertainty(np.full(shape, np.nan), np.full(shape[0], np.nan))
+
+
+def identifiable_tile_types(information_share: np.ndarray, threshold: float) -> np.ndarray:
+    """The identifiability rule: ``identifiable[k] = information_share[k] >= threshold``.
+
+    ``threshold`` is ``EstimatorConfig.identifiable_share``; a NaN share (uncertainty not
+    computed) is never identifiable, whatever the threshold.  Returns (K,) bool.
+    """
+    share = np.asarray(information_share, dtype=np.float64)
+    return np.isfinite(share) & (share >= threshold)
 
 
 def finite_difference_hessian(grad: Callable[[np.ndarray], np.ndarray], x: np.ndarray, *, step: float = 1e-4) -> np.ndarray:
@@ -74,7 +111,7 @@ def softmax_jacobians(probs: np.ndarray) -> np.ndarray:
     return probs[..., :, None] * eye - probs[..., :, None] * probs[..., None, :]
 
 
-def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: DirichletPrior) -> tuple[np.ndarray, np.ndarray]:
+def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: DirichletPrior) -> Uncertainty:
     """Posterior std of each probability and the information share per tile type.
 
     Args:
@@ -83,7 +120,7 @@ def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: Diric
         prior: the Dirichlet prior that is part of J.
 
     Returns:
-        ``(prob_std (K, A, O), information_share (K,))``.
+        :class:`Uncertainty` ``(prob_std (K, A, O), information_share (K,))``.
     """
     K, A, O = probs.shape
     Jp = softmax_jacobians(probs)
@@ -101,4 +138,4 @@ def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: Diric
     else:
         info = np.abs(np.diagonal(neg_hessian)).reshape(K, A * O).sum(axis=1)
         share = (info > 1e-9).astype(float)
-    return prob_std, np.clip(share, 0.0, 1.0)
+    return Uncertainty(prob_std, np.clip(share, 0.0, 1.0))

@@ -52,7 +52,7 @@ from ...planning import SoftVIResult, soft_value_iteration
 from ..base import Estimate, IRLDProblem, SufficientStats
 from ..mle import count_estimate
 from ..objective import action_log_likelihood
-from ..uncertainty import finite_difference_hessian, laplace_uncertainty
+from ..uncertainty import Uncertainty, finite_difference_hessian, laplace_uncertainty
 from .data import (
     StateGroups,
     per_state_log_likelihood_np,
@@ -323,18 +323,14 @@ class NeuralEstimator:
         mean_probs = tile_mean_probs(P, problem.tile, fallback)
         l_prior = float(np.sum(objective.prior_w[:, None, None] * problem.prior.mean[problem.tile] * np.log(np.maximum(P, 1e-12))))
         terms = {"action": l_pi, "transition": l_T, "prior": l_prior, "total": l_pi + l_T + l_prior}
-        prob_std, share = self._uncertainty(problem, objective, net, P, mean_probs, vi.Q)
-        identifiable = np.nan_to_num(share, nan=0.0) >= problem.config.identifiable_share
+        uncertainty = self._uncertainty(problem, objective, net, P, mean_probs, vi.Q)
         if not np.all(np.isfinite(P)):
             raise ParameterError("the neural estimate diverged (non-finite probabilities); lower beta or raise prior_strength")
-        return Estimate(
-            method=self.name,
-            tile_names=problem.tile_map.tile_names,
-            theta=logits_from_probs(mean_probs),
+        return Estimate.from_fit(
+            self.name,
+            problem,
             probs=mean_probs,
-            prob_std=prob_std,
-            information_share=share,
-            identifiable=identifiable,
+            uncertainty=uncertainty,
             reward=problem.R,
             Q=vi.Q,
             V=vi.V,
@@ -342,7 +338,7 @@ class NeuralEstimator:
             log_likelihood=terms,
             iterations=iterations,
             converged=converged,
-            wall_time_s=time.perf_counter() - t0,
+            t0=t0,
             message=f"bilevel L-BFGS, {objective.evaluations} evaluations" + (", warm-started" if warm else ""),
             extra={
                 "state_dict": clone_state_dict(net),
@@ -378,11 +374,10 @@ class NeuralEstimator:
 
     def _uncertainty(
         self, problem: IRLDProblem, objective: BilevelObjective, net: TransitionNet, P: np.ndarray, mean_probs: np.ndarray, Q: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Laplace on theta_bar (tile_heads) -> (prob_std (K,5,5), information_share (K,))."""
-        K = problem.tile_map.n_tile_types
+    ) -> Uncertainty | None:
+        """Laplace on theta_bar (tile_heads); None (not computed) for the concat architecture or ``uncertainty: none``."""
         if problem.config.uncertainty != "laplace" or net.architecture != "tile_heads":
-            return np.full(mean_probs.shape, np.nan), np.full(K, np.nan)
+            return None
         theta_bar = net.theta_bar.detach().cpu().numpy()
         logits = np.log(np.maximum(P, 1e-300))
         residual = logits - logits.max(axis=-1, keepdims=True) - theta_bar[problem.tile]

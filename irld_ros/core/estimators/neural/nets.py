@@ -34,6 +34,7 @@ from torch.nn.utils.parametrizations import weight_norm
 
 from ...errors import ParameterError
 from ...gridworld import N_ACTIONS, N_OUTCOMES, TileMap
+from .names import DEVICES
 
 DTYPE = torch.float64
 ARCHITECTURES = ("concat", "tile_heads")
@@ -47,7 +48,7 @@ def resolve_device(name: str) -> torch.device:
         if not torch.cuda.is_available():
             raise ParameterError("device 'cuda' was requested but torch sees no CUDA device; use device 'cpu'")
         return torch.device("cuda")
-    raise ParameterError(f"device must be cpu or cuda, got {name!r}")
+    raise ParameterError(f"device must be one of {', '.join(DEVICES)}, got {name!r}")
 
 
 @contextmanager
