@@ -100,10 +100,35 @@ SETTING_NAMES: tuple[str, ...] = tuple(f.name for f in fields(NodeSettings))
 """The node-only parameters (NodeSettings fields), in declaration order."""
 
 
+AT_ONCE = "at once"
+AT_NEXT_UPDATE = "at the next update"
+AT_NEXT_MAP = "at the next map message"
+AT_RESTART = "at restart"
+
+APPLIES: dict[str, str] = {
+    "forgetting_factor": AT_NEXT_UPDATE,  # a weight of the next fit's data
+    "goal_reward": AT_NEXT_MAP,  # part of the map built from the 'map' + 'goal' topics
+}
+"""When a change of a NodeSettings field takes effect, where it is not :data:`AT_ONCE`
+(read-only fields: :data:`AT_RESTART`; EstimatorConfig fields: :data:`AT_NEXT_UPDATE`)."""
+
+
 def parameter_info(name: str) -> dict[str, Any]:
-    """Metadata (help, lo, hi, choices, read_only, unit, default) of one node parameter,
-    an EstimatorConfig or a NodeSettings field."""
-    return field_info(name) if name in CONFIG_NAMES else setting_info(name)
+    """Metadata (help, lo, hi, choices, read_only, unit, default, applies) of one node
+    parameter, an EstimatorConfig or a NodeSettings field."""
+    info = field_info(name) if name in CONFIG_NAMES else setting_info(name)
+    return info | {"applies": applies(name, info)}
+
+
+def applies(name: str, info: dict[str, Any] | None = None) -> str:
+    """When a change of parameter ``name`` takes effect: at once, at the next update, at the
+    next map message or at restart (read-only parameters)."""
+    info = info if info is not None else (field_info(name) if name in CONFIG_NAMES else setting_info(name))
+    if info.get("read_only"):
+        return AT_RESTART
+    if name in CONFIG_NAMES:
+        return AT_NEXT_UPDATE  # the estimator settings of the next fit
+    return APPLIES.get(name, AT_ONCE)
 
 
 def setting_info(name: str) -> dict[str, Any]:

@@ -12,13 +12,19 @@ Run::
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
 import sys
+import tempfile
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos_overriding_options import InvalidQosOverridesError
 from rclpy.utilities import remove_ros_args
 
 from ..core.errors import IRLDError
@@ -54,18 +60,31 @@ class EstimatorNode(Node):
 
 
 def spin_node(make_node, args: list[str] | None) -> int:
-    """Init rclpy with ``args``, build the node, spin until SIGINT / SIGTERM; exit code."""
-    rclpy.init(args=args)
+    """Init rclpy with ``args``, build the node, spin until SIGINT / SIGTERM; exit code.
+
+    A bad start-up value (a ROS argument rcl cannot parse, a parameter of the wrong type
+    or out of range, a map_file that does not load, a bad QoS override) ends in one line
+    ``estimator: error: <reason>`` on stderr and exit code 2, never a traceback.
+    """
+    try:
+        with rcl_stderr_held():
+            rclpy.init(args=args)
+    except RCLError as exc:
+        return start_up_error(ros_args_error(exc))
     node = None
     try:
         node = make_node()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (IRLDError, ParameterException) as exc:
+    except (IRLDError, ParameterException, InvalidQosOverridesError) as exc:
         if rclpy.ok():
-            print(f"estimator: error: {exc}", file=sys.stderr)
-            return 2
+            return start_up_error(str(exc))
+    except RuntimeError as exc:
+        if rclpy.ok() and str(exc).startswith("Unexpected QoS override"):
+            return start_up_error(f"{exc} (a qos_overrides reliability is reliable or best_effort)")
+        if rclpy.ok():
+            raise
     except Exception:
         if rclpy.ok():
             raise
@@ -82,13 +101,66 @@ def spin_node(make_node, args: list[str] | None) -> int:
     return 0
 
 
+def start_up_error(reason: str) -> int:
+    """Print ``estimator: error: <reason>`` on stderr; the exit code 2."""
+    print(f"estimator: error: {reason}", file=sys.stderr)
+    return 2
+
+
+@contextlib.contextmanager
+def rcl_stderr_held():
+    """Hold back what rcl writes to stderr in the block if the block raises ``RCLError``.
+
+    rcl logs its own "Failed to parse global arguments" line before raising; the raised
+    error says the same with the offending argument, so only that is reported.  What rcl
+    writes in a block that succeeds is passed on.
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        failed = False
+        try:
+            yield
+        except RCLError:
+            failed = True
+            raise
+        finally:
+            os.dup2(saved, 2)
+            if not failed:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
+            os.close(saved)
+
+
+def ros_args_error(exc: RCLError) -> str:
+    """The reason of a failed ``rclpy.init``, as one sentence without rcl's source locations.
+
+    ``"failed to initialize rcl: Couldn't parse parameter override rule: '-p map_file:='.
+    Error: ..., at .../arguments.c:352"`` -> ``"cannot parse the ROS argument '-p map_file:='
+    (write -p name:=value; an empty string is -p "name:=''")"``
+    """
+    what = str(exc).partition(". Error:")[0]
+    for prefix in ("failed to initialize rcl: ", "Failed to parse ROS arguments: "):
+        what = what.removeprefix(prefix)
+    rule = re.search(r"parameter override rule: ('.*')$", what)
+    if rule:
+        return f"cannot parse the ROS argument {rule.group(1)} (write -p name:=value; an empty string is -p \"name:=''\")"
+    return f"cannot parse the ROS arguments: {what}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``ros2 run irld_ros estimator`` (``--lifecycle`` for the managed node)."""
     argv = sys.argv if argv is None else ["estimator", *argv]
-    own = remove_ros_args(args=argv)[1:]
+    try:
+        with rcl_stderr_held():
+            own = remove_ros_args(args=argv)[1:]
+    except RCLError as exc:
+        return start_up_error(ros_args_error(exc))
     if own not in ([], ["--lifecycle"]):
-        print(f"estimator: error: unrecognized arguments {own}; use --lifecycle and/or --ros-args ...", file=sys.stderr)
-        return 2
+        return start_up_error(f"unrecognized arguments {own}; use --lifecycle and/or --ros-args ...")
     if own == ["--lifecycle"]:
         from .lifecycle_node import LifecycleEstimatorNode
 

@@ -1,10 +1,18 @@
 """ROS parameters of the estimator node, generated from the two settings dataclasses.
 
 Every field of :class:`EstimatorConfig` and :class:`NodeSettings` becomes a parameter of
-the same name whose ``ParameterDescriptor`` carries the field's help text, its range
-(``FloatingPointRange`` / ``IntegerRange``), the allowed choices and ``read_only`` where
-a change needs a restart.  Values are validated by the very checks the CLI uses, so a
-bad value is refused with the same one-sentence reason.
+the same name whose ``ParameterDescriptor`` carries the field's help text, its type (the
+default's: bool, integer, double or string, fixed), its range (``FloatingPointRange`` /
+``IntegerRange``), the allowed choices and ``read_only`` where a change needs a restart.
+Values are validated by the very checks the CLI uses, so a bad value is refused with the
+same one-sentence reason.
+
+Types stay as declared.  An integer given for a double is converted, never turns the
+parameter into an integer one: at start-up (``-p beta:=5``, a params file) the override
+is converted and checked before the parameter is declared, so a bad start-up value ends
+in the project's own sentence (:class:`ParameterError`), not rclpy's; at run time
+(``ros2 param set /estimator beta 4``) a pre-set callback converts it, so ``ros2 param
+get`` answers "Double value is: 4.0".
 """
 
 from __future__ import annotations
@@ -19,9 +27,21 @@ from rclpy.parameter import Parameter
 from ..core.config import EstimatorConfig, check_field
 from ..core.errors import ParameterError
 from ..core.estimators import make_estimator
-from ..node.settings import CONFIG_NAMES, SETTING_NAMES, NodeSettings, check_setting, parameter_info
+from ..node.settings import CONFIG_NAMES, SETTING_NAMES, NodeSettings, applies, check_setting, parameter_info
 
 INT_MAX = sys.maxsize
+DOUBLE_MAX = 1e300
+
+
+def parameter_type(default: Any) -> int:
+    """The ``ParameterType`` of a parameter, from its default."""
+    if isinstance(default, bool):
+        return ParameterType.PARAMETER_BOOL
+    if isinstance(default, int):
+        return ParameterType.PARAMETER_INTEGER
+    if isinstance(default, float):
+        return ParameterType.PARAMETER_DOUBLE
+    return ParameterType.PARAMETER_STRING
 
 
 def descriptor(name: str) -> ParameterDescriptor:
@@ -31,37 +51,61 @@ def descriptor(name: str) -> ParameterDescriptor:
     text = meta["help"]
     if meta.get("unit"):
         text += f" [{meta['unit']}]"
-    d = ParameterDescriptor(name=name, description=text, read_only=bool(meta["read_only"]))
+    text += f"; a change applies {meta['applies']}"
+    d = ParameterDescriptor(name=name, description=text, type=parameter_type(default), read_only=bool(meta["read_only"]))
     if meta.get("choices"):
         d.additional_constraints = "one of: " + ", ".join(meta["choices"])
     lo, hi = meta.get("lo"), meta.get("hi")
-    if isinstance(default, bool) or isinstance(default, str):
-        return d
-    if isinstance(default, int):
-        d.type = ParameterType.PARAMETER_INTEGER
+    if d.type == ParameterType.PARAMETER_INTEGER:
         d.integer_range = [
             IntegerRange(from_value=int(lo if lo is not None else -INT_MAX), to_value=int(hi if hi is not None else INT_MAX), step=0)
         ]
-    else:
-        # Doubles accept integer overrides (`-p beta:=5`); the callback converts them.
-        d.dynamic_typing = True
+    elif d.type == ParameterType.PARAMETER_DOUBLE:
         if lo is not None or hi is not None:
             d.floating_point_range = [
                 FloatingPointRange(
-                    from_value=float(lo if lo is not None else -1e300), to_value=float(hi if hi is not None else 1e300), step=0.0
+                    from_value=float(lo if lo is not None else -DOUBLE_MAX),
+                    to_value=float(hi if hi is not None else DOUBLE_MAX),
+                    step=0.0,
                 )
             ]
         if meta.get("open_lo") or meta.get("open_hi"):
             d.additional_constraints = f"{'>' if meta.get('open_lo') else '>='} {lo:g}" + (
                 f" and {'<' if meta.get('open_hi') else '<='} {hi:g}" if hi is not None else ""
             )
+        d.additional_constraints += ("; " if d.additional_constraints else "") + "an integer is taken as a double"
     return d
 
 
+def parameter_override(node: Node, name: str) -> Parameter | None:
+    """The start-up value of ``name`` (``-p name:=value`` or a params file), or None.
+
+    rclpy keeps a node's overrides in ``Node._parameter_overrides`` (a dict name ->
+    Parameter, filled in ``Node.__init__`` from the ROS arguments and params files); it
+    has no public accessor, so this is the one place that reads it.
+    """
+    return getattr(node, "_parameter_overrides", {}).get(name)
+
+
 def declare_all(node: Node) -> None:
-    """Declare every parameter with its default and descriptor (overrides applied)."""
+    """Declare every parameter with its type, default and descriptor, start-up values applied.
+
+    A start-up value is converted to the declared type (an integer for a double) and
+    validated first, so a bad one raises :class:`ParameterError` naming the value.  Also
+    registers the pre-set callback that converts integers set for doubles at run time.
+
+    Raises:
+        ParameterError: a start-up value of the wrong type or out of range.
+    """
     for name in CONFIG_NAMES + SETTING_NAMES:
-        node.declare_parameter(name, parameter_info(name)["default"], descriptor(name))
+        override = parameter_override(node, name)
+        if override is None:
+            node.declare_parameter(name, parameter_info(name)["default"], descriptor(name))
+            continue
+        value = coerce(name, override.value)
+        check_value(name, value)
+        node.declare_parameter(name, value, descriptor(name), ignore_override=True)
+    node.add_pre_set_parameters_callback(as_declared_types)
 
 
 def coerce(name: str, value: Any) -> Any:
@@ -70,6 +114,22 @@ def coerce(name: str, value: Any) -> Any:
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     return value
+
+
+def as_declared_types(params: list[Parameter]) -> list[Parameter]:
+    """Pre-set callback: an integer set for one of our double parameters becomes a double.
+
+    Other values pass unchanged (a wrong type is then refused by rclpy with the expected
+    type, or by :func:`on_set_parameters` with the reason).
+    """
+    out = []
+    for p in params:
+        if (p.name in CONFIG_NAMES or p.name in SETTING_NAMES) and p.type_ == Parameter.Type.INTEGER:
+            value = coerce(p.name, p.value)
+            if isinstance(value, float):
+                p = Parameter(p.name, Parameter.Type.DOUBLE, value)
+        out.append(p)
+    return out
 
 
 def check_value(name: str, value: Any) -> None:
@@ -98,7 +158,7 @@ def validate_parameters(params: list[Parameter]) -> str | None:
     """None if every parameter is acceptable, else the reason for the first that is not."""
     for p in params:
         if p.name not in CONFIG_NAMES and p.name not in SETTING_NAMES:
-            continue  # rclpy's own parameters (use_sim_time, ...)
+            continue  # rclpy's own parameters (use_sim_time, qos_overrides.*)
         if p.type_ == Parameter.Type.NOT_SET:
             return f"parameter {p.name} cannot be undeclared"
         try:
@@ -112,3 +172,18 @@ def on_set_parameters(params: list[Parameter]) -> SetParametersResult:
     """The nodes' on-set-parameters callback: refuse a bad value with the reason."""
     reason = validate_parameters(params)
     return SetParametersResult(successful=reason is None, reason=reason or "")
+
+
+def change_log(params: list[Parameter]) -> str | None:
+    """The log line of accepted parameter changes, saying when each applies; None if none is ours.
+
+    ``"parameters episode_gap=0.5 apply at once; beta=4.0 applies at the next update"``
+    """
+    ours = [p for p in params if p.name in CONFIG_NAMES or p.name in SETTING_NAMES]
+    if not ours:
+        return None
+    groups: dict[str, list[str]] = {}
+    for p in ours:
+        groups.setdefault(applies(p.name), []).append(f"{p.name}={p.value!r}")
+    parts = [f"{', '.join(items)} {'apply' if len(items) > 1 else 'applies'} {when}" for when, items in groups.items()]
+    return ("parameters " if len(ours) > 1 else "parameter ") + "; ".join(parts)
