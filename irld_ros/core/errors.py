@@ -26,3 +26,8 @@ class DemonstrationError(IRLDError):
 
 class BagError(IRLDError):
     """A bag cannot be read or written as requested."""
+
+
+class StateDirError(IRLDError):
+    """The node's state directory cannot be used (not a real directory of this user, not
+    writable, locked by another node, or a file in it cannot be set aside)."""

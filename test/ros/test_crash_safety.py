@@ -177,7 +177,7 @@ def test_torn_last_record_is_dropped(tmp_path):
     assert len(decode_records((tmp_path / "transitions.log").read_bytes())[0]) == 11
 
 
-def test_corrupt_record_checksum_stops_the_replay(tmp_path):
+def test_corrupt_record_checksum_skips_only_that_record(tmp_path):
     fp = bytes(32)
     log = TransitionLog(tmp_path, fp)
     log.open()
@@ -188,7 +188,7 @@ def test_corrupt_record_checksum_stops_the_replay(tmp_path):
     offset = 40 + 3 * rec + 8 + 2  # a payload byte of the fourth record
     data[offset] ^= 0xFF
     (tmp_path / "transitions.log").write_bytes(bytes(data))
-    assert TransitionLog(tmp_path, fp).open() == [_record(i) for i in range(3)]
+    assert TransitionLog(tmp_path, fp).open() == [_record(i) for i in range(5) if i != 3]
 
 
 def test_log_of_another_map_is_moved_aside(tmp_path):
