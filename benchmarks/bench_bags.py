@@ -131,20 +131,30 @@ def markdown(estimates: list[dict], replays: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main() -> int:
-    """Run the benchmarks, print the tables, write the JSON."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", default="mle,ed,serd", help="comma-separated estimate methods (default: mle,ed,serd)")
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "bench_bags.json", help="JSON output")
+def build_parser() -> argparse.ArgumentParser:
+    """The flags; a bad value is one sentence and exit code 2 before any work."""
+    from irld_ros.commands.flags import NameList, OneLineParser, OutputPath
+    from irld_ros.core.config import METHODS
+
+    parser = OneLineParser(prog="benchmarks/bench_bags.py", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--methods", type=NameList(METHODS, "method"), default="mle,ed,serd", help="comma-separated estimate methods (default: mle,ed,serd)"
+    )
+    parser.add_argument("--out", type=OutputPath("JSON", is_file=True), default=ROOT / "benchmarks" / "bench_bags.json", help="JSON output")
     parser.add_argument("--skip-replay", action="store_true", help="only the estimate timings")
-    args = parser.parse_args()
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmarks, print the tables, write the JSON."""
+    args = build_parser().parse_args(argv)
     bags = [ROOT / "bags" / f"{b}.mcap" for b in BAGS]
     estimates = []
     print(
         f"{'bag':<12} {'method':<7} {'transitions':>11} {'read s':>7} {'fit s':>8} {'total s':>8} {'iters':>6} {'conv':>5} {'TV unobs':>8}"
     )
     for bag in bags:
-        for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
+        for method in args.methods:
             r = bench_estimate(bag, method)
             estimates.append(r)
             tv = "-" if r["dyn_err_unobserved"] is None else f"{r['dyn_err_unobserved']:.3f}"
@@ -171,6 +181,7 @@ def main() -> int:
     }
     if args.skip_replay and args.out.exists():  # keep the replay results that were not rerun
         replays = json.loads(args.out.read_text()).get("replay", [])
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"machine": machine, "estimate": estimates, "replay": replays}, indent=1))
     print(f"\nwrote {args.out}\n")
     print(markdown(estimates, replays))

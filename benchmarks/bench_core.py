@@ -26,7 +26,8 @@ Run (inside ``source scripts/env.sh``)::
     python benchmarks/bench_core.py --quick   # sizes up to 32^2, every method, < 1 min
 
 Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``),
-``benchmarks/results/scaling.png`` and ``benchmarks/RESULTS.md`` (full run only).
+``benchmarks/results/scaling.png`` and ``benchmarks/RESULTS.md`` (full run only);
+``--out PATH`` writes the JSON to PATH and a full run's scaling.png and RESULTS.md beside it.
 """
 
 from __future__ import annotations
@@ -42,13 +43,14 @@ import time
 import tracemalloc
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from irld_ros.commands.flags import OneLineParser, OutputPath  # noqa: E402
 from irld_ros.core.config import EstimatorConfig  # noqa: E402
 from irld_ros.core.demos import Transitions, simulate_demos  # noqa: E402
 from irld_ros.core.dynamics import logits_from_probs, state_outcome_probs, true_dynamics  # noqa: E402
@@ -356,7 +358,7 @@ def node_block() -> dict:
         return {
             "ingest_pairs_per_s": None,
             "update_latency_ms": None,
-            "reason": f"{path.relative_to(ROOT)} does not exist: run benchmarks/bench_node.py",
+            "reason": f"{shown(path)} does not exist: run benchmarks/bench_node.py",
         }
     raw = json.loads(path.read_text())
     lossless = [r for r in raw.get("ingest", []) if r.get("lost_pairs", 1) == 0]
@@ -374,7 +376,7 @@ def node_block() -> dict:
             warm = 1e3 * float(np.median([e["latency_s"] for e in w]))
             warm_node = 1e3 * float(np.median([e["node_latency_s"] for e in w]))
     return {
-        "source": str(path.relative_to(ROOT)),
+        "source": shown(path),
         "ingest_pairs_per_s": ingest,
         "ingest_note": "highest tested publish rate with no lost pairs",
         "update_latency_ms": {"cold": cold, "warm": warm},
@@ -461,18 +463,58 @@ def print_table(title: str, rows: list[dict], keys: list[str]) -> None:
         print("  ".join(cells))
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the benchmark; see the module docstring."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+class ReportPaths(NamedTuple):
+    """Where a run writes: the JSON, and after a full run the figure and RESULTS.md."""
+
+    json: Path
+    figure: Path
+    results_md: Path
+
+
+def report_paths(out: Path | None, *, quick: bool) -> ReportPaths:
+    """The repository's report files by default; with ``--out``, scaling.png and RESULTS.md beside the JSON."""
+    if out is None:
+        results = ROOT / "benchmarks" / "results"
+        return ReportPaths(
+            results / ("core_quick.json" if quick else "core.json"), results / "scaling.png", ROOT / "benchmarks" / "RESULTS.md"
+        )
+    return ReportPaths(out, out.parent / "scaling.png", out.parent / "RESULTS.md")
+
+
+def shown(path: Path) -> str:
+    """``path`` as printed: relative to the repository when inside it, else as given."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The flags; a bad value is one sentence and exit code 2 before any work."""
+    parser = OneLineParser(prog="benchmarks/bench_core.py", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="sizes up to 32^2, every method, under a minute")
     parser.add_argument(
-        "--out", type=Path, default=None, help="JSON path (default benchmarks/results/core.json, core_quick.json with --quick)"
+        "--out",
+        type=OutputPath("JSON", is_file=True),
+        default=None,
+        help="JSON path; a full run writes scaling.png and RESULTS.md beside it "
+        "(default: benchmarks/results/core.json, core_quick.json with --quick; the figure in benchmarks/results/, RESULTS.md in benchmarks/)",
     )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; see the module docstring."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     quick = args.quick
     sizes = [16, 32] if quick else [16, 32, 64, 128, 256]
-    out = args.out or ROOT / "benchmarks" / "results" / ("core_quick.json" if quick else "core.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = report_paths(args.out, quick=quick)
+    out = paths.json
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"cannot create the directory of {str(out)!r}: {exc.strerror}")
     t_start = time.perf_counter()
     results: dict[str, Any] = {"machine": machine_info(), "quick": quick}
 
@@ -553,13 +595,19 @@ def main(argv: list[str] | None = None) -> int:
     results["node"] = node_block()
     results["total_seconds"] = time.perf_counter() - t_start
     out.write_text(json.dumps(results, indent=1, default=float))
-    print(f"\n[bench] wrote {out.relative_to(ROOT)} in {results['total_seconds']:.0f} s")
+    print(f"\n[bench] wrote {shown(out)} in {results['total_seconds']:.0f} s")
     if not quick:
-        plot(results, ROOT / "benchmarks" / "results" / "scaling.png")
+        plot(results, paths.figure)
         from results_md import write_results_md
 
-        write_results_md(results, ROOT / "benchmarks" / "RESULTS.md")
-        print("[bench] wrote benchmarks/results/scaling.png and benchmarks/RESULTS.md")
+        write_results_md(
+            results,
+            paths.results_md,
+            json_name=shown(out),
+            figure_name=shown(paths.figure),
+            figure_link=os.path.relpath(paths.figure.resolve(), paths.results_md.parent.resolve()),
+        )
+        print(f"[bench] wrote {shown(paths.figure)} and {shown(paths.results_md)}")
     return 0
 
 

@@ -38,13 +38,16 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from irld_ros.commands.flags import Number, NumberList, OneLineParser, OutputPath, count
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.gridworld import random_tile_map, save_map, successors
-from irld_ros.ros.convert import stamp_to_ns
+from irld_ros.interfaces import LATCHED as LATCHED_QOS
+from irld_ros.ros.convert import rclpy_qos, stamp_to_ns
 from irld_ros.ros.person import PersonPublisher, episodes_of
-from irld_ros.ros.runtime import LATCHED
+
+LATCHED = rclpy_qos(LATCHED_QOS)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -271,15 +274,28 @@ def latency(
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--pairs", type=int, default=10_000, help="pairs per ingest run (default 10000)")
-    parser.add_argument("--rates", default="1000,2000,3000,4000,inf", help="ingest rates in pairs/s (default 1000,2000,3000,4000,inf)")
-    parser.add_argument("--episodes", type=int, default=15, help="episodes of the latency run (default 15)")
-    parser.add_argument("--length", type=int, default=30, help="steps per episode (default 30)")
+def build_parser() -> argparse.ArgumentParser:
+    """The flags; a bad value is one sentence and exit code 2 before any work."""
+    parser = OneLineParser(prog="benchmarks/bench_node.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--pairs", type=count("pairs"), default=10_000, help="pairs per ingest run (default 10000)")
+    parser.add_argument(
+        "--rates",
+        type=NumberList(Number("ingest rate", lo=0.0, open_lo=True, allow_inf=True), "ingest rate"),
+        default="1000,2000,3000,4000,inf",
+        help="comma-separated ingest rates in pairs/s (default 1000,2000,3000,4000,inf)",
+    )
+    parser.add_argument("--episodes", type=count("episodes"), default=15, help="episodes of the latency run (default 15)")
+    parser.add_argument("--length", type=count("length"), default=30, help="steps per episode (default 30)")
     parser.add_argument("--only", choices=("ingest", "latency"), help="run one part only")
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "node.json")
-    args = parser.parse_args(argv)
+    parser.add_argument(
+        "--out", type=OutputPath("JSON", is_file=True), default=ROOT / "benchmarks" / "results" / "node.json", help="JSON output"
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; see the module docstring."""
+    args = build_parser().parse_args(argv)
     context = Context()
     rclpy.init(context=context, args=[])
     node = Node("bench_node_person", context=context)
@@ -295,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
             results["ingest"], results["latency"] = [], []
             if args.only != "latency":
                 print("ingest (MLE node, no updates while ingesting):")
-                results["ingest"] = ingest(node, work, rates=[float(r) for r in args.rates.split(",")], pairs=args.pairs)
+                results["ingest"] = ingest(node, work, rates=list(args.rates), pairs=args.pairs)
             for unc, extra, variant in LATENCY_VARIANTS if args.only != "ingest" else ():
                 print(f"latency (ED warm-started, uncertainty={unc}, {variant}):")
                 results["latency"].append(

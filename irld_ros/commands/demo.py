@@ -11,17 +11,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from .flags import Number, OutputPath, count
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``demo`` subcommand."""
     p = sub.add_parser(
         "demo", help="the main job: the estimator node on the bundled designed-map demonstrations, end to end", description=__doc__
     )
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default: out/demo)")
+    p.add_argument("--out", type=OutputPath("output directory"), default=Path("out/demo"), help="output directory (default: out/demo)")
     p.add_argument("--method", default="ed", choices=("mle", "ed", "serd"), help="estimator of the node (default: ed)")
-    p.add_argument("--demos", type=int, default=50, help="number of simulated episodes (default: 50)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated person (default: 0)")
-    p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the final estimate (default: 120)")
+    p.add_argument("--demos", type=count("demos"), default=50, help="number of simulated episodes (default: 50)")
+    p.add_argument("--seed", type=count("seed", lo=0), default=0, help="seed of the simulated person (default: 0)")
+    p.add_argument(
+        "--timeout",
+        type=Number("timeout", lo=0.0, open_lo=True),
+        default=120.0,
+        help="seconds to wait for the final estimate (default: 120)",
+    )
     p.set_defaults(func=run)
 
 

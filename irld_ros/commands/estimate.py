@@ -8,23 +8,33 @@ includes the metrics of ``irld-ros experiment``.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from ..core.config import METHODS, field_info
+from .flags import InputPath, MapSpec, OutputPath, config_number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``estimate`` subcommand."""
     p = sub.add_parser("estimate", help="estimate the dynamics from a bag offline and write result.json", description=__doc__)
-    p.add_argument("bag", type=Path, help="bag directory (metadata.yaml + .mcap) or .mcap file")
+    p.add_argument("bag", type=InputPath("bag"), help="bag directory (metadata.yaml + .mcap) or .mcap file")
     p.add_argument("--method", default="ed", choices=METHODS, help=field_info("method")["help"] + " (default: ed)")
-    p.add_argument("--out", type=Path, default=None, help="write the result JSON here (default: print a summary only)")
-    p.add_argument("--figures", type=Path, default=None, help="write dynamics.png and values.png here (needs the bag's ground truth)")
-    p.add_argument("--map", default=None, help="map (built-in name or YAML file) for bags without the irld_ros record")
+    p.add_argument(
+        "--out",
+        type=OutputPath("result", parents=False, is_file=True),
+        default=None,
+        help="write the result JSON here (default: print a summary only)",
+    )
+    p.add_argument(
+        "--figures",
+        type=OutputPath("figure directory"),
+        default=None,
+        help="write dynamics.png and values.png here (needs the bag's ground truth)",
+    )
+    p.add_argument("--map", type=MapSpec(), default=None, help="map (built-in name or YAML file) for bags without the irld_ros record")
     for name in ("beta", "gamma", "prior_strength"):
         p.add_argument(
             "--" + name.replace("_", "-"),
-            type=float,
+            type=config_number(name),
             default=None,
             help=field_info(name)["help"] + " (default: the bag's, else " + str(field_info(name)["default"]) + ")",
         )
@@ -43,11 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Estimate, print a summary, write the JSON and figures."""
     from ..bags.estimate import estimate_bag, write_json
-    from ..core.errors import BagError
     from ..core.scenarios import resolve_map
 
-    if args.out is not None and not args.out.parent.is_dir():
-        raise BagError(f"cannot write {str(args.out)!r}: directory {str(args.out.parent)!r} does not exist")
     tile_map = resolve_map(args.map) if args.map is not None else None
     result = estimate_bag(
         args.bag,

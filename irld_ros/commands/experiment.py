@@ -5,27 +5,36 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..core.config import field_info
+from ..core.config import METHODS, field_info
+from .flags import MapSpec, NameList, Number, OutputPath, config_number, count
 
 
 def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = 50) -> None:
     """Flags shared by experiment and simulate: map, true dynamics, the person's model."""
-    p.add_argument("--map", default="designed", help="built-in map (designed, random, unreachable) or a map YAML file (default: designed)")
+    p.add_argument(
+        "--map",
+        type=MapSpec(),
+        default="designed",
+        help="built-in map (designed, random, unreachable) or a map YAML file (default: designed)",
+    )
     p.add_argument(
         "--slip",
-        type=float,
+        type=Number("slip", lo=0.0, hi=1.0),
         default=None,
         help="slip of land in the true dynamics (default: the map's dynamics section, else 0.2); pits stay stuck",
     )
-    p.add_argument("--beta", type=float, default=field_info("beta")["default"], help=field_info("beta")["help"])
-    p.add_argument("--gamma", type=float, default=field_info("gamma")["default"], help=field_info("gamma")["help"])
+    p.add_argument("--beta", type=config_number("beta"), default=field_info("beta")["default"], help=field_info("beta")["help"])
+    p.add_argument("--gamma", type=config_number("gamma"), default=field_info("gamma")["default"], help=field_info("gamma")["help"])
     p.add_argument(
         "--backup", default=field_info("backup")["default"], choices=field_info("backup")["choices"], help=field_info("backup")["help"]
     )
     p.add_argument(
-        "--demos", type=int, default=demos_default, help=f"number of demonstrations (episodes) per seed (default: {demos_default})"
+        "--demos",
+        type=count("demos"),
+        default=demos_default,
+        help=f"number of demonstrations (episodes) per seed (default: {demos_default})",
     )
-    p.add_argument("--length", type=int, default=15, help="steps per demonstration (default: 15)")
+    p.add_argument("--length", type=count("length"), default=15, help="steps per demonstration (default: 15)")
 
 
 MODEL_FLAGS = ("map", "slip", "beta", "gamma", "backup", "demos", "length")
@@ -37,24 +46,30 @@ def model_settings(args: argparse.Namespace) -> dict[str, object]:
     return {name: getattr(args, name) for name in MODEL_FLAGS}
 
 
-def split_list(text: str) -> tuple[str, ...]:
-    """``"a, b,,c"`` -> ``("a", "b", "c")``: a comma-separated flag value."""
-    return tuple(item.strip() for item in text.split(",") if item.strip())
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``experiment`` subcommand."""
     p = sub.add_parser(
         "experiment", help="reproduce the thesis's Chapter 2 experiments: simulate, estimate, score, plot", description=__doc__
     )
     add_model_flags(p)
-    p.add_argument("--seeds", type=int, default=10, help="number of seeds (default: 10)")
-    p.add_argument("--methods", default="mle,ed,serd", help="comma-separated methods: mle, ed, serd, neural (default: mle,ed,serd)")
+    p.add_argument("--seeds", type=count("seeds"), default=10, help="number of seeds (default: 10)")
     p.add_argument(
-        "--prior-strength", type=float, default=field_info("prior_strength")["default"], help=field_info("prior_strength")["help"]
+        "--methods",
+        type=NameList(METHODS, "method"),
+        default="mle,ed,serd",
+        help="comma-separated methods: mle, ed, serd, neural (default: mle,ed,serd)",
     )
     p.add_argument(
-        "--out", type=Path, default=Path("out/experiment"), help="output directory for results.json and figures (default: out/experiment)"
+        "--prior-strength",
+        type=config_number("prior_strength"),
+        default=field_info("prior_strength")["default"],
+        help=field_info("prior_strength")["help"],
+    )
+    p.add_argument(
+        "--out",
+        type=OutputPath("output directory"),
+        default=Path("out/experiment"),
+        help="output directory for results.json and figures (default: out/experiment)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -66,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
     from ..experiments.tabular import ExperimentSettings, format_table, run_experiment
 
     settings = ExperimentSettings(
-        **model_settings(args), seeds=args.seeds, methods=split_list(args.methods), prior_strength=args.prior_strength
-    )
+        **model_settings(args), seeds=args.seeds, methods=args.methods, prior_strength=args.prior_strength
+    ).validate()
     results = run_experiment(settings, args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))
     print(

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from ..core.estimators.neural.names import CHAPTER4_PRIOR_STRENGTH
 from ..core.estimators.neural.names import FAULT_LINE_ALGORITHMS as ALGORITHMS
-from .experiment import add_model_flags, model_settings, split_list
+from .experiment import add_model_flags, model_settings
+from .flags import NameList, Number, NumberList, OutputPath, config_number, count
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -22,22 +23,39 @@ def register(sub: argparse._SubParsersAction) -> None:
         "fault-lines", help="thesis Chapter 4: neural IRLD algorithms, their fault lines, the bilevel method", description=__doc__
     )
     add_model_flags(p)
-    p.add_argument("--algorithms", default=",".join(ALGORITHMS), help=f"comma-separated, of {', '.join(ALGORITHMS)} (default: all)")
-    p.add_argument("--seeds", type=int, default=10, help="seeds of mle, ed and bilevel (default: 10)")
-    p.add_argument("--thesis-seeds", type=int, default=3, help="seeds of the slow thesis algorithms A.0 ... B.LQ (default: 3)")
-    p.add_argument("--rhos", default="0.01,0.1,1,10,100", help="rho values of the A.0 sweep (Fig. 4.1/4.2) (default: 0.01,0.1,1,10,100)")
+    p.add_argument(
+        "--algorithms",
+        type=NameList(ALGORITHMS, "algorithm"),
+        default=",".join(ALGORITHMS),
+        help=f"comma-separated, of {', '.join(ALGORITHMS)} (default: all)",
+    )
+    p.add_argument("--seeds", type=count("seeds"), default=10, help="seeds of mle, ed and bilevel (default: 10)")
+    p.add_argument(
+        "--thesis-seeds", type=count("thesis seeds", lo=0), default=3, help="seeds of the slow thesis algorithms A.0 ... B.LQ (default: 3)"
+    )
+    p.add_argument(
+        "--rhos",
+        type=NumberList(Number("rho", lo=0.0, open_lo=True), "rho"),
+        default="0.01,0.1,1,10,100",
+        help="rho values of the A.0 sweep (Fig. 4.1/4.2) (default: 0.01,0.1,1,10,100)",
+    )
     p.add_argument("--no-fault-figures", action="store_true", help="skip the figure experiments (rho sweep, BR_theta alone)")
     p.add_argument(
-        "--scale", type=float, default=1.0, help="multiply the thesis algorithms' step counts (default: 1; 0.05 for a smoke test)"
+        "--scale",
+        type=Number("scale", lo=0.0, open_lo=True),
+        default=1.0,
+        help="multiply the thesis algorithms' step counts (default: 1; 0.05 for a smoke test)",
     )
     p.add_argument(
         "--prior-strength",
-        type=float,
+        type=config_number("prior_strength"),
         default=CHAPTER4_PRIOR_STRENGTH,
         help="Dirichlet pseudo-counts per (tile type, action); the setting of the stored Chapter 4 results (default: %(default)s)",
     )
     p.add_argument("--multi-start", action="store_true", help="give tabular ED its second start (off in the stored Chapter 4 results)")
-    p.add_argument("--out", type=Path, default=Path("out/fault_lines"), help="output directory (default: out/fault_lines)")
+    p.add_argument(
+        "--out", type=OutputPath("output directory"), default=Path("out/fault_lines"), help="output directory (default: out/fault_lines)"
+    )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -49,15 +67,15 @@ def run(args: argparse.Namespace) -> int:
 
     settings = FaultLineSettings(
         **model_settings(args),
-        algorithms=split_list(args.algorithms),
+        algorithms=args.algorithms,
         seeds=args.seeds,
         thesis_seeds=args.thesis_seeds,
         fault_lines=not args.no_fault_figures,
-        rhos=tuple(float(r) for r in split_list(args.rhos)),
+        rhos=args.rhos,
         scale=args.scale,
         prior_strength=args.prior_strength,
         multi_start=args.multi_start,
-    )
+    ).validate()
     results = run_fault_lines(settings, args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))
     print(json.dumps(results["fault_lines"], indent=1, default=str)[:4000])

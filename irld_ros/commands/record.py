@@ -9,19 +9,28 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
+
+from .flags import Number, OutputPath, TopicName
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``record`` subcommand."""
     p = sub.add_parser("record", help="record the node's outputs (and optionally its inputs) from DDS to a bag", description=__doc__)
     p.add_argument(
-        "--out", type=Path, required=True, help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml)"
+        "--out",
+        type=OutputPath("bag"),
+        required=True,
+        help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml)",
     )
-    p.add_argument("--topics", nargs="+", default=[], metavar="TOPIC", help="also record these topics")
+    p.add_argument("--topics", type=TopicName(), nargs="+", default=[], metavar="TOPIC", help="also record these topics")
     p.add_argument("--prefix", default="/estimator/", help="record every topic under this namespace (default: /estimator/; '' = none)")
     p.add_argument("--inputs", action="store_true", help="also record human/pose, human/action, human/episode, map and goal")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument(
+        "--duration",
+        type=Number("duration", lo=0.0, open_lo=True),
+        default=None,
+        help="stop after this many seconds (default: until Ctrl-C)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run, accepts_ros_args=True)
 

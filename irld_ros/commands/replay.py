@@ -10,30 +10,40 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
+
+from .flags import InputPath, Number, Remapping, TopicName
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``replay`` subcommand."""
     p = sub.add_parser("replay", help="publish a bag over DDS with its original timing", description=__doc__)
-    p.add_argument("bag", type=Path, help="bag directory (metadata.yaml + .mcap) or .mcap file")
-    p.add_argument("--rate", type=float, default=1.0, help="speed as a multiple of real time (default: 1; inf = as fast as possible)")
+    p.add_argument("bag", type=InputPath("bag"), help="bag directory (metadata.yaml + .mcap) or .mcap file")
+    p.add_argument(
+        "--rate",
+        type=Number("replay rate", lo=0.0, open_lo=True, allow_inf=True),
+        default=1.0,
+        help="speed as a multiple of real time (default: 1; inf = as fast as possible)",
+    )
     p.add_argument("--loop", action="store_true", help="start again after the last message (until Ctrl-C)")
-    p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="only these topics (default: all)")
-    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO", help="publish topic FROM as TO (repeatable)")
+    p.add_argument("--topics", type=TopicName(), nargs="+", default=None, metavar="TOPIC", help="only these topics (default: all)")
+    p.add_argument(
+        "--remap", type=Remapping(), action="append", default=[], metavar="FROM:=TO", help="publish topic FROM as TO (repeatable)"
+    )
     p.add_argument(
         "--clock",
         nargs="?",
-        type=float,
+        type=Number("clock rate", lo=0.0, open_lo=True),
         const=100.0,
         default=None,
         metavar="HZ",
         help="publish the bag time on /clock, at HZ while waiting (default when given: 100)",
     )
-    p.add_argument("--delay", type=float, default=0.2, help="pause after creating the publishers, for discovery (s; default: 0.2)")
+    p.add_argument(
+        "--delay", type=Number("delay", lo=0.0), default=0.2, help="pause after creating the publishers, for discovery (s; default: 0.2)"
+    )
     p.add_argument(
         "--wait-for-subscribers",
-        type=float,
+        type=Number("wait for subscribers", lo=0.0),
         default=0.0,
         metavar="S",
         help="wait up to S seconds for a subscriber on every volatile topic before starting (default: 0 = no wait)",

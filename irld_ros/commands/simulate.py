@@ -8,9 +8,9 @@ record, so that ``irld-ros estimate BAG`` can score an estimate with nothing but
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from .experiment import add_model_flags, model_settings
+from .flags import Number, OutputPath, count
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,23 +18,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="simulate a person pursuing the goal and write the observations to a bag", description=__doc__)
     add_model_flags(p)
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of the map (random) and the demonstrations, as in `irld-ros experiment` (default: 0)"
+        "--seed",
+        type=count("seed", lo=0),
+        default=0,
+        help="seed of the map (random) and the demonstrations, as in `irld-ros experiment` (default: 0)",
     )
     p.add_argument(
         "--out",
-        type=Path,
+        type=OutputPath("bag"),
         required=True,
         help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml, as `ros2 bag record -o NAME`)",
     )
-    p.add_argument("--sample-rate", type=float, default=2.0, help="poses and actions per second (Hz; default: 2)")
     p.add_argument(
-        "--pose-noise", type=float, default=0.0, help="standard deviation of Gaussian noise on each pose coordinate (m; default: 0)"
+        "--sample-rate", type=Number("sample rate", lo=0.0, open_lo=True), default=2.0, help="poses and actions per second (Hz; default: 2)"
     )
-    p.add_argument("--drop-rate", type=float, default=0.0, help="probability that a pose or action message is lost (default: 0)")
-    p.add_argument("--episode-gap", type=float, default=2.0, help="silence between episodes (s; default: 2)")
+    p.add_argument(
+        "--pose-noise",
+        type=Number("pose noise", lo=0.0),
+        default=0.0,
+        help="standard deviation of Gaussian noise on each pose coordinate (m; default: 0)",
+    )
+    p.add_argument(
+        "--drop-rate",
+        type=Number("drop rate", lo=0.0, hi=1.0, open_hi=True),
+        default=0.0,
+        help="probability that a pose or action message is lost (default: 0)",
+    )
+    p.add_argument(
+        "--episode-gap", type=Number("episode gap", lo=0.0, open_lo=True), default=2.0, help="silence between episodes (s; default: 2)"
+    )
     p.add_argument(
         "--resolution",
-        type=float,
+        type=Number("resolution", lo=0.0, open_lo=True),
         default=1.0,
         help="cell edge length (m; default: 1); the grid's bottom-left corner is at the map-frame origin",
     )
@@ -54,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         drop_rate=args.drop_rate,
         episode_gap_s=args.episode_gap,
         resolution=args.resolution,
-    )
+    ).validate()
     report = simulate_to_bag(settings, args.out, compression=args.compression)
     size = sum(f.stat().st_size for f in ([report.path] if report.path.is_file() else report.path.iterdir()))
     print(

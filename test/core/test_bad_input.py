@@ -101,7 +101,7 @@ def test_cli_reports_one_sentence_not_a_traceback(tmp_path):
         check=False,
     )
     assert out.returncode == 2
-    assert out.stderr.strip() == "irld-ros experiment: error: beta must be > 0, got -1.0"
+    assert out.stderr.strip() == "irld-ros experiment: error: argument --beta: beta must be > 0, got -1.0."
     assert "Traceback" not in out.stderr
     assert not (tmp_path / "x" / "results.json").exists()
     bad_map = tmp_path / "bad.yaml"
