@@ -1,12 +1,14 @@
 """`colcon build` of this package and the layout `ros2 run irld_ros estimator` needs.
 
-There is no ros2cli here, so the test does what ``ros2 run`` does: it finds the package
-prefix through the ament index of the colcon install space, takes
-``<prefix>/lib/irld_ros/estimator`` and runs it (with this venv's Python, which has
-rclpy; on a ROS machine the script's own interpreter has it).  The node must import the
-*installed* copy, start on a map, publish its capability map over DDS and shut down
-cleanly on SIGINT.  colcon lives in its own venv (``.venv-colcon``, from
-``requirements-colcon.txt``): it pins its own pytest.
+There is no ros2cli here, so the test does what a user's shell and ``ros2 run`` do: it
+sources the install space's ``local_setup.bash``, finds the package prefix through the
+ament index, takes ``<prefix>/lib/irld_ros/estimator`` and executes that file itself,
+shebang and all (``ros2 run`` execs it), with this project's venv first on PATH (as an
+activated venv, or /usr/bin on a ROS machine, puts a python3 that has rclpy there).  The
+node must import the *installed* copy, start on a map, publish its capability map over
+DDS and shut down cleanly on SIGINT.  colcon lives in its own venv (``.venv-colcon``,
+from ``requirements-colcon.txt``; it pins its own pytest) whose Python has no rclpy: the
+installed executable must not name that interpreter (setup.cfg ``[build_scripts]``).
 """
 
 from __future__ import annotations
@@ -67,31 +69,39 @@ def test_colcon_installs_the_ros2_run_layout(install_space):
     assert (pkg / "share" / "irld_ros" / "config" / "estimator.yaml").read_text() == (ROOT / "config" / "estimator.yaml").read_text()
 
 
+def test_the_installed_executable_runs_on_the_python3_of_its_environment(install_space):
+    first = (install_space / "irld_ros" / "lib" / "irld_ros" / "estimator").read_text().splitlines()[0]
+    assert first == "#!/usr/bin/env python3", f"colcon's own interpreter has no rclpy; got {first}"
+
+
 def test_ros2_run_finds_and_starts_the_installed_node(install_space, tmp_path):
     pkg = install_space / "irld_ros"
     site = next(pkg.glob("lib/python3*/site-packages"))
-    env = dict(
-        os.environ,
-        AMENT_PREFIX_PATH=os.pathsep.join([str(pkg), os.environ.get("AMENT_PREFIX_PATH", "")]),
-        PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]),
-        PYTHONUNBUFFERED="1",
-    )
+    env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ["PATH"]]), PYTHONUNBUFFERED="1")
+    env.pop("PYTHONPATH", None)
     lookup = (
         "from ament_index_python.packages import get_package_prefix; import irld_ros, os; "
         "print(os.path.join(get_package_prefix('irld_ros'), 'lib', 'irld_ros', 'estimator')); print(irld_ros.__file__)"
     )
-    found = subprocess.run([sys.executable, "-c", lookup], env=env, cwd=tmp_path, capture_output=True, text=True, check=True).stdout.split()
+    setup = f"source {install_space / 'local_setup.bash'}"
+    found = subprocess.run(
+        ["bash", "-c", f'{setup} && python3 -c "{lookup}"'], env=env, cwd=tmp_path, capture_output=True, text=True, check=True
+    ).stdout.split()
     assert Path(found[0]) == pkg / "lib" / "irld_ros" / "estimator"
     assert Path(found[1]).is_relative_to(site), f"the node must import the installed copy, got {found[1]}"
 
     ns = f"/colcon_{os.getpid()}"
     log = tmp_path / "node.log"
-    args = ["--ros-args", "-p", "map_file:=designed", "-p", f"state_dir:={tmp_path / 'state'}", "-r", f"__ns:={ns}"]
-    proc = subprocess.Popen([sys.executable, found[0], *args], env=env, cwd=tmp_path, stdout=log.open("w"), stderr=subprocess.STDOUT)
+    args = f"--ros-args -p map_file:=designed -p state_dir:={tmp_path / 'state'} -r __ns:={ns}"
+    # `ros2 run irld_ros estimator ...` = exec of the file: its shebang picks the interpreter
+    proc = subprocess.Popen(
+        ["bash", "-c", f"{setup} && exec {found[0]} {args}"], env=env, cwd=tmp_path, stdout=log.open("w"), stderr=subprocess.STDOUT
+    )
     spinner = Spinner()
     try:
         listener = Listener(spinner.node("colcon_probe"), f"{ns}/estimator")
-        wait_for(lambda: listener.capability, 30, f"{ns}/estimator/capability_map from the installed node")
+        wait_for(lambda: listener.capability or proc.poll() is not None, 30, f"{ns}/estimator/capability_map from the installed node")
+        assert proc.poll() is None, log.read_text()
         assert listener.capability[-1].info.width == 7
     finally:
         proc.send_signal(signal.SIGINT)
