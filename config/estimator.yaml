@@ -1,8 +1,13 @@
 # Defaults of the estimator node (irld_ros/ros/estimator_node.py), generated from
-# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/node/settings.py).
-# Load with: irld-ros estimator --ros-args --params-file config/estimator.yaml
-# Meaning, units and ranges of every parameter: docs/node.md.
-estimator:
+# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/node/settings.py)
+# by python -m irld_ros.node.param_docs --write.
+# Load with: ros2 run irld_ros estimator --ros-args --params-file config/estimator.yaml
+# The key /** applies the values to a node of any name in any namespace
+# (-r __ns:=/person1, -r __node:=tracker).  `ros2 param dump /person1/estimator` writes
+# the key /person1/estimator, which loads only into a node of that exact name: change it
+# to /** to load a dump into another node.
+# Meaning, units, ranges and when a change applies: the README's parameter table.
+"/**":
   ros__parameters:
     # --- estimator (same settings as the offline CLI)
     method: "ed"  # estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)

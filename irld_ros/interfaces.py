@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .core.gridworld import ACTIONS
+
 # --------------------------------------------------------------------------- QoS
 
 HISTORY = {"system_default": 0, "keep_last": 1, "keep_all": 2, "unknown": 3}
@@ -50,10 +52,21 @@ LATCHED = Qos(reliability="reliable", durability="transient_local", depth=1)
 """Results a late joiner must get (as nav2's map_server publishes maps): reliable, transient_local, depth 1."""
 SAMPLE_WRITER = Qos(reliability="reliable", durability="volatile", depth=100)
 """What a publisher of poses and actions offers (the contract, and ``irld-ros simulate`` / the demo person)."""
-SAMPLE_READER = Qos(reliability="reliable", durability="volatile", depth=1000)
-"""The node's reader of poses and actions: deeper than the writers (compatible), so bursts are not lost."""
+SAMPLE_READER = Qos(reliability="best_effort", durability="volatile", depth=1000)
+"""The node's reader of poses and actions: best effort, so it matches both reliable writers
+(the contract, bags) and best-effort ones (trackers and sensor drivers publish with
+SensorDataQoS; REP 2003 asks sensor-data readers for best effort for this reason); deeper
+than the writers, so bursts are not lost.  Best effort means a sample lost on the wire is
+not sent again; for a lossless link from a reliable writer set the node's standard
+``qos_overrides./<ns>/human/pose.subscription.reliability:=reliable`` (and the same for
+``human/action``): the node honours ``qos_overrides`` for reliability, history and depth
+of its three input readers (:data:`READER_OVERRIDES`)."""
 EPISODE_QOS = Qos(reliability="reliable", durability="volatile", depth=10)
-"""Episode markers ("start" / "end")."""
+"""Episode markers ("start" / "end"): reliable (a lost marker would merge or split
+episodes); a best-effort publisher needs ``qos_overrides./<ns>/human/episode.subscription.reliability:=best_effort``."""
+READER_OVERRIDES = ("history", "depth", "reliability")
+"""The QoS policies of the node's input readers (pose, action, episode) that the standard
+``qos_overrides.<topic>.subscription.<policy>`` parameters may set at start-up."""
 DIAGNOSTICS_QOS = Qos(reliability="reliable", durability="volatile", depth=10)
 
 # ------------------------------------------------------------------------ topics
@@ -83,6 +96,20 @@ CAPABILITY_MAP = Topic("~/capability_map", "nav_msgs/msg/OccupancyGrid", LATCHED
 MARKERS = Topic("~/markers", "visualization_msgs/msg/MarkerArray", LATCHED)
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
 OUTPUTS: tuple[Topic, ...] = (TRANSITION_PARAMETERS, TRANSITION_PARAMETER_STD, TILE_TYPES, CAPABILITY_MAP, MARKERS, DIAGNOSTICS)
+
+
+def transition_array_layout(tile_names: tuple[str, ...]) -> list[tuple[str, int, int]]:
+    """(label, size, stride) of the three dimensions of ``~/transition_parameters``.
+
+    ``std_msgs/MultiArrayLayout`` convention: ``dim[i].stride`` is the number of elements
+    one step of every dimension from ``i`` on spans, so ``dim[0].stride`` is the whole
+    array and ``data[k * dim[1].stride + a * dim[2].stride + o]`` = P(o | k, a).
+    """
+    actions = ",".join(ACTIONS)
+    n = len(ACTIONS)
+    K = len(tile_names)
+    return [("tile_type:" + ",".join(tile_names), K, K * n * n), ("action:" + actions, n, n * n), ("outcome:" + actions, n, n)]
+
 
 SERVICE_RESET = "~/reset"
 SERVICE_UPDATE_NOW = "~/update_now"

@@ -1,4 +1,4 @@
-"""config/estimator.yaml and the README's parameter table match the settings dataclasses."""
+"""config/estimator.yaml, the README's parameter table and the layout table match the code."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from pathlib import Path
 import yaml
 
 from irld_ros.core.config import EstimatorConfig
-from irld_ros.node.param_docs import main, params_table, params_yaml
+from irld_ros.interfaces import transition_array_layout
+from irld_ros.node.param_docs import NODE_KEY, layout_table, main, markers, params_table, params_yaml
 from irld_ros.node.settings import NodeSettings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -15,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_config_yaml_is_generated_from_the_settings():
     assert (ROOT / "config" / "estimator.yaml").read_text() == params_yaml(), "run python -m irld_ros.node.param_docs --write"
-    loaded = yaml.safe_load(params_yaml())["estimator"]["ros__parameters"]
+    loaded = yaml.safe_load(params_yaml())[NODE_KEY]["ros__parameters"]
     for cls in (EstimatorConfig, NodeSettings):
         for name, value in vars(cls()).items():
             assert loaded[name] == value, name
@@ -23,6 +24,20 @@ def test_config_yaml_is_generated_from_the_settings():
 
 def test_readme_lists_every_parameter_with_its_default():
     assert params_table() in (ROOT / "README.md").read_text(), "run python -m irld_ros.node.param_docs --write"
+
+
+def test_config_yaml_applies_to_any_node_name():
+    assert list(yaml.safe_load(params_yaml())) == ["/**"]
+
+
+def test_layout_tables_are_generated_from_the_published_layout():
+    start, end = markers("transition-layout")
+    for path in (ROOT / "docs" / "interfaces.md", ROOT / "README.md", ROOT / "docs" / "node.md"):
+        text = path.read_text()
+        if path.name == "interfaces.md" or start in text:
+            assert f"{start}\n{layout_table()}{end}" in text, f"run python -m irld_ros.node.param_docs --write ({path.name})"
+    assert [stride for _, _, stride in transition_array_layout(("land", "pit"))] == [50, 25, 5]
+    assert "| `dim[0]` | `tile_type:land,pit` | 2 | 50 |" in layout_table()
 
 
 def test_check_mode_reports_a_stale_file(tmp_path, capsys):

@@ -1,9 +1,14 @@
-"""``config/estimator.yaml`` and the README's parameter table, generated from the settings dataclasses.
+"""``config/estimator.yaml``, the README's parameter table and the layout table, generated from the code.
 
-Both are written from the field metadata of :class:`~irld_ros.core.config.EstimatorConfig`
-and :class:`~irld_ros.node.settings.NodeSettings`, so a changed default or help text
-reaches the documentation by ``python -m irld_ros.node.param_docs --write``; a test
-fails while either file is out of date.  This module does not import rclpy.
+The YAML and the parameter table are written from the field metadata of
+:class:`~irld_ros.core.config.EstimatorConfig` and :class:`~irld_ros.node.settings.NodeSettings`;
+the layout table of ``~/transition_parameters`` from
+:func:`irld_ros.interfaces.transition_array_layout`, the layout the node publishes.  So a
+changed default, help text or layout reaches the documentation by
+``python -m irld_ros.node.param_docs --write``; a test fails while a file is out of date.
+Generated blocks other than the parameter table sit between ``<!-- generated:NAME -->``
+and ``<!-- /generated:NAME -->`` markers (in docs/interfaces.md, and in the README and
+docs/node.md where they have the markers).  This module does not import rclpy.
 """
 
 from __future__ import annotations
@@ -16,14 +21,32 @@ from typing import Any
 
 import yaml
 
+from ..interfaces import transition_array_layout
 from .settings import CONFIG_NAMES, SETTING_NAMES, parameter_info
+
+NODE_KEY = "/**"
+"""The params-file key of ``config/estimator.yaml``: every node name in every namespace."""
 
 YAML_HEADER = """\
 # Defaults of the estimator node (irld_ros/ros/estimator_node.py), generated from
-# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/node/settings.py).
-# Load with: irld-ros estimator --ros-args --params-file config/estimator.yaml
-# Meaning, units and ranges of every parameter: docs/node.md.
+# EstimatorConfig (irld_ros/core/config.py) and NodeSettings (irld_ros/node/settings.py)
+# by python -m irld_ros.node.param_docs --write.
+# Load with: ros2 run irld_ros estimator --ros-args --params-file config/estimator.yaml
+# The key /** applies the values to a node of any name in any namespace
+# (-r __ns:=/person1, -r __node:=tracker).  `ros2 param dump /person1/estimator` writes
+# the key /person1/estimator, which loads only into a node of that exact name: change it
+# to /** to load a dump into another node.
+# Meaning, units, ranges and when a change applies: the README's parameter table.
 """
+
+LAYOUT = "transition-layout"
+"""Name of the generated layout block (``<!-- generated:transition-layout -->``)."""
+LAYOUT_EXAMPLE = ("land", "pit")
+"""Tile types of the layout table's example (the designed map's)."""
+DOC_BLOCKS = {Path("docs") / "interfaces.md": (LAYOUT,)}
+"""Generated blocks a file must hold."""
+OPTIONAL_BLOCKS = (Path("README.md"), Path("docs") / "node.md")
+"""Files whose generated blocks are rewritten where they have the markers."""
 
 TABLE_HEADER = "| parameter | type | default | range / choices | meaning |\n|---|---|---|---|---|\n"
 
@@ -42,7 +65,7 @@ def yaml_value(value: Any) -> str:
 
 def params_yaml() -> str:
     """The text of ``config/estimator.yaml``."""
-    lines = [YAML_HEADER + "estimator:", "  ros__parameters:", "    # --- estimator (same settings as the offline CLI)"]
+    lines = [YAML_HEADER + f'"{NODE_KEY}":', "  ros__parameters:", "    # --- estimator (same settings as the offline CLI)"]
     for name, info in all_settings():
         if name == SETTING_NAMES[0]:
             lines.append("    # --- node")
@@ -90,6 +113,8 @@ def params_table() -> str:
         meaning = info["help"] + (f" [{info['unit']}]" if info.get("unit") else "") + "."
         if info.get("read_only"):
             meaning += " **read-only** (restart to change)."
+        else:
+            meaning += f" A change applies {info['applies']}."
         rows.append(f"| `{name}` | {ros_type(info['default'])} | `{table_default(info['default'])}` | {value_range(info)} | {meaning} |")
     return TABLE_HEADER + "\n".join(rows) + "\n"
 
@@ -101,24 +126,88 @@ def replace_table(readme: str, table: str) -> str:
     return readme[:start] + table.rstrip("\n") + readme[end:]
 
 
+def layout_table(tile_names: tuple[str, ...] = LAYOUT_EXAMPLE) -> str:
+    """The layout of ``~/transition_parameters`` as a markdown table, from the code.
+
+    Rows are the three ``MultiArrayDimension``s the node publishes (for ``tile_names``),
+    followed by the index rule they imply.
+    """
+    dims = transition_array_layout(tile_names)
+    rows = [f"| `dim[{i}]` | `{label}` | {size} | {stride} |" for i, (label, size, stride) in enumerate(dims)]
+    s1, s2 = dims[1][2], dims[2][2]
+    return (
+        f"With K = {len(tile_names)} tile types ({', '.join(tile_names)}); `dim[0].size` is K and `dim[0].stride` K * {s1}:\n\n"
+        "| dimension | label | size | stride |\n|---|---|---|---|\n"
+        + "\n".join(rows)
+        + f"\n\n`data[k * {s1} + a * {s2} + o]` = P(outcome o | tile type k, intended action a)"
+        " (`std_msgs/MultiArrayLayout`: `dim[i].stride` spans dimensions i and after).\n"
+    )
+
+
+GENERATED = {LAYOUT: layout_table}
+"""Generated blocks by name."""
+
+
+def markers(name: str) -> tuple[str, str]:
+    """The opening and closing markers of generated block ``name``."""
+    return f"<!-- generated:{name} -->", f"<!-- /generated:{name} -->"
+
+
+def has_block(text: str, name: str) -> bool:
+    """``text`` holds the markers of block ``name``."""
+    start, end = markers(name)
+    return start in text and end in text
+
+
+def replace_block(text: str, name: str) -> str:
+    """``text`` with the generated block ``name`` between its markers rewritten."""
+    start, end = markers(name)
+    a, b = text.index(start) + len(start), text.index(end)
+    return text[:a] + "\n" + GENERATED[name]() + text[b:]
+
+
+def regenerated(root: Path) -> dict[Path, str]:
+    """Every generated file under ``root`` and its text as it should be."""
+    yaml_path, readme_path = root / "config" / "estimator.yaml", root / "README.md"
+    out = {yaml_path: params_yaml(), readme_path: replace_table(readme_path.read_text(), params_table())}
+    for rel in OPTIONAL_BLOCKS:
+        path = root / rel
+        text = out.get(path) or (path.read_text() if path.exists() else "")
+        for name in GENERATED:
+            if has_block(text, name):
+                text = replace_block(text, name)
+        if text:
+            out[path] = text
+    for rel, names in DOC_BLOCKS.items():
+        path = root / rel
+        if path.exists():
+            text = path.read_text()
+            for name in names:
+                if not has_block(text, name):
+                    raise SystemExit(f"{path} has no {markers(name)[0]} ... {markers(name)[1]} block")
+                text = replace_block(text, name)
+            out[path] = text
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Print, check or rewrite config/estimator.yaml and the README table."""
+    """Print, check or rewrite config/estimator.yaml, the README table and the generated blocks."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--root", type=Path, default=Path("."), help="repository root (default: .)")
-    parser.add_argument("--write", action="store_true", help="rewrite config/estimator.yaml and the README's table")
+    parser.add_argument("--write", action="store_true", help="rewrite config/estimator.yaml, the README's table and docs blocks")
     args = parser.parse_args(argv)
-    yaml_path, readme_path = args.root / "config" / "estimator.yaml", args.root / "README.md"
-    new_readme = replace_table(readme_path.read_text(), params_table())
+    files = regenerated(args.root)
     if args.write:
-        yaml_path.write_text(params_yaml())
-        readme_path.write_text(new_readme)
-        print(f"wrote {yaml_path} and the parameter table of {readme_path}")
+        for path, text in files.items():
+            if path.read_text() != text:
+                path.write_text(text)
+        print("wrote " + ", ".join(str(p) for p in files))
         return 0
-    stale = [str(p) for p, new in ((yaml_path, params_yaml()), (readme_path, new_readme)) if p.read_text() != new]
+    stale = [str(p) for p, new in files.items() if p.read_text() != new]
     if stale:
         print(f"out of date: {', '.join(stale)}; run python -m irld_ros.node.param_docs --write", file=sys.stderr)
         return 1
-    print("config/estimator.yaml and the README's parameter table are up to date")
+    print("config/estimator.yaml, the README's parameter table and the generated blocks are up to date")
     return 0
 
 

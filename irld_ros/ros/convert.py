@@ -5,12 +5,10 @@
 - an :class:`Estimate` -> std_msgs/Float64MultiArray with a labelled layout;
 - the capability grid -> nav_msgs/OccupancyGrid and visualization_msgs/MarkerArray.
 
-Layout of ``~/transition_parameters`` (and ``~/transition_parameter_std``)::
-
-    dim[0] label "tile_type:<name0>,<name1>,..."   size K  stride 25
-    dim[1] label "action:up,right,down,left,stay"  size 5  stride 5
-    dim[2] label "outcome:up,right,down,left,stay" size 5  stride 1
-    data[k * 25 + a * 5 + o] = P(outcome o | tile type k, intended action a)
+Layout of ``~/transition_parameters`` (and ``~/transition_parameter_std``): the
+``MultiArrayLayout`` of :func:`irld_ros.interfaces.transition_array_layout`, strides
+K * 25, 25, 5, so ``data[k * 25 + a * 5 + o]`` = P(outcome o | tile type k, intended
+action a) (the table in docs/interfaces.md is generated from it).
 """
 
 from __future__ import annotations
@@ -25,10 +23,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ..core.bounds import check_cells
 from ..core.errors import MapError
 from ..core.geometry import GridGeometry, action_of_velocity
-from ..core.gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap, parse_map
-from ..interfaces import Qos
+from ..core.gridworld import TileMap, build_map
+from ..interfaces import Qos, transition_array_layout
 
 # ------------------------------------------------------------------ time
 
@@ -67,8 +66,13 @@ def twist_to_action(msg: TwistStamped, *, stay_speed: float) -> int | None:
 
 
 def geometry_of_grid(msg: OccupancyGrid) -> GridGeometry:
-    """Geometry of an OccupancyGrid (origin orientation is assumed to be identity)."""
+    """Geometry of an OccupancyGrid (origin orientation is assumed to be identity).
+
+    Raises:
+        MapError: the grid has no cells or more than :data:`~irld_ros.core.bounds.MAX_CELLS`.
+    """
     info = msg.info
+    check_cells(int(info.height), int(info.width), "map OccupancyGrid", MapError)
     return GridGeometry(
         height=int(info.height),
         width=int(info.width),
@@ -84,50 +88,49 @@ def grid_to_tile_map(
 ) -> TileMap:
     """A TileMap from an OccupancyGrid: values -> tile types, reward ``goal_reward`` at ``goal``.
 
+    Every cell but the goal is a start.  The grid's size is checked against
+    :data:`~irld_ros.core.bounds.MAX_CELLS` before any per-cell work, and the cells are
+    converted by array lookup.
+
     Raises:
-        MapError: naming the problem (empty or inconsistent grid, an unmapped value,
-            a non-positive resolution, or the goal off the grid).
+        MapError: naming the problem (empty, too large or inconsistent grid, an unmapped
+            value, a non-positive resolution, or the goal off the grid).
     """
     H, W = int(msg.info.height), int(msg.info.width)
-    if H < 1 or W < 1:
-        raise MapError(f"map OccupancyGrid is empty ({H} x {W})")
+    check_cells(H, W, "map OccupancyGrid", MapError)
     if len(msg.data) != H * W:
         raise MapError(f"map OccupancyGrid has {len(msg.data)} data values for a {H} x {W} grid")
     if not (math.isfinite(msg.info.resolution) and msg.info.resolution > 0):
         raise MapError(f"map OccupancyGrid resolution must be > 0 m/cell, got {msg.info.resolution!r}")
-    values = np.asarray(msg.data, dtype=np.int64).reshape(H, W)[::-1]  # TileMap rows top first
-    unknown = sorted(set(np.unique(values).tolist()) - set(value_to_tile))
-    if unknown:
-        raise MapError(f"map OccupancyGrid has value {unknown[0]} that occupancy_tiles does not map (it maps {sorted(value_to_tile)})")
-    names = list(dict.fromkeys(value_to_tile[v] for v in sorted(value_to_tile)))
-    chars = {name: chr(ord("A") + i) for i, name in enumerate(names)}
-    rows = ["".join(chars[value_to_tile[int(v)]] for v in row) for row in values]
     r, c = goal
     if not (0 <= r < H and 0 <= c < W):
         raise MapError(f"goal cell {list(goal)} is outside the {H} x {W} map")
-    starts = [[i, j] for i in range(H) for j in range(W) if (i, j) != (r, c)]
-    return parse_map(
-        {
-            "name": "map_topic",
-            "tiles": rows,
-            "legend": {chars[n]: n for n in names},
-            "goals": [{"cell": [r, c], "reward": float(goal_reward)}],
-            "starts": starts or [[r, c]],
-            "wrap": wrap,
-        },
+    names = list(dict.fromkeys(value_to_tile[v] for v in sorted(value_to_tile)))
+    lut = np.full(256, -1, dtype=np.int64)  # the int8 value's byte -> tile-type index
+    for v, name in value_to_tile.items():
+        if -128 <= v <= 127:
+            lut[v & 0xFF] = names.index(name)
+    values = np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]  # TileMap rows top first
+    tiles = lut[values.view(np.uint8)]
+    if (tiles < 0).any():
+        bad = int(values.reshape(-1)[np.argmax(tiles.reshape(-1) < 0)])
+        raise MapError(f"map OccupancyGrid has value {bad} that occupancy_tiles does not map (it maps {sorted(value_to_tile)})")
+    rewards = np.zeros((H, W))
+    rewards[r, c] = float(goal_reward)
+    starts = None if goal_reward > 0 else np.delete(np.argwhere(np.ones((H, W), dtype=bool)), r * W + c, axis=0)
+    return build_map(
+        tiles,
+        names,
+        rewards,
+        starts=starts,
+        wrap=wrap,
+        name="map_topic",
+        legend={n: chr(ord("A") + i) for i, n in enumerate(names)},
         source="map topic",
     )
 
 
-def tile_map_to_grid(
-    tile_map: TileMap, geometry: GridGeometry, *, value_of_tile: dict[str, int], stamp: Time | None = None
-) -> OccupancyGrid:
-    """An OccupancyGrid of a TileMap's tile types (values from ``value_of_tile``)."""
-    values = np.array([value_of_tile[n] for n in tile_map.tile_names], dtype=np.int64)[tile_map.tiles]
-    return _grid_msg(values, geometry, stamp)
-
-
-def _grid_msg(values: np.ndarray, geometry: GridGeometry, stamp: Time | None) -> OccupancyGrid:
+def _grid_msg(values: np.ndarray, geometry: GridGeometry, stamp: Time | None, map_load_time: Time | None = None) -> OccupancyGrid:
     msg = OccupancyGrid()
     msg.header.frame_id = geometry.frame_id
     if stamp is not None:
@@ -137,7 +140,9 @@ def _grid_msg(values: np.ndarray, geometry: GridGeometry, stamp: Time | None) ->
     info.width, info.height = int(geometry.width), int(geometry.height)
     info.origin.position.x, info.origin.position.y = float(geometry.origin_x), float(geometry.origin_y)
     info.origin.orientation.w = 1.0
-    if stamp is not None:
+    if map_load_time is not None:
+        info.map_load_time = map_load_time
+    elif stamp is not None:
         info.map_load_time = stamp
     msg.info = info
     msg.data = values[::-1].reshape(-1).astype(np.int8).tolist()  # OccupancyGrid rows bottom first
@@ -153,15 +158,9 @@ def grid_values(msg: OccupancyGrid) -> np.ndarray:
 
 
 def _layout(tile_names: tuple[str, ...]) -> MultiArrayLayout:
-    K = len(tile_names)
-    return MultiArrayLayout(
-        dim=[
-            MultiArrayDimension(label="tile_type:" + ",".join(tile_names), size=K, stride=K * N_ACTIONS * N_OUTCOMES),
-            MultiArrayDimension(label="action:" + ",".join(ACTIONS), size=N_ACTIONS, stride=N_ACTIONS * N_OUTCOMES),
-            MultiArrayDimension(label="outcome:" + ",".join(ACTIONS), size=N_OUTCOMES, stride=N_OUTCOMES),
-        ],
-        data_offset=0,
-    )
+    """The labelled layout of ``~/transition_parameters`` (:func:`irld_ros.interfaces.transition_array_layout`)."""
+    dims = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in transition_array_layout(tile_names)]
+    return MultiArrayLayout(dim=dims, data_offset=0)
 
 
 def array_msg(values: np.ndarray, tile_names: tuple[str, ...]) -> Float64MultiArray:
@@ -177,9 +176,13 @@ def array_of_msg(msg: Float64MultiArray) -> tuple[np.ndarray, tuple[str, ...]]:
     return np.asarray(msg.data, dtype=np.float64).reshape(shape), names
 
 
-def capability_msg(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None) -> OccupancyGrid:
-    """The capability grid (TileMap rows, -1..100) as an OccupancyGrid on the map's grid."""
-    return _grid_msg(np.asarray(grid, dtype=np.int64), geometry, stamp)
+def capability_msg(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None, *, map_load_time: Time | None = None) -> OccupancyGrid:
+    """The capability grid (TileMap rows, -1..100) as an OccupancyGrid on the map's grid.
+
+    ``header.stamp`` is the time of the newest data of the estimate; ``info.map_load_time``
+    the time the map was loaded (``map_load_time``; ``stamp`` where it is not given).
+    """
+    return _grid_msg(np.asarray(grid, dtype=np.int64), geometry, stamp, map_load_time)
 
 
 def capability_markers(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None, *, ns: str = "capability") -> MarkerArray:
