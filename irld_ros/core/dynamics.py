@@ -176,11 +176,3 @@ def make_prior(n_tile_types: int, *, kind: str, strength: float, slip: float) ->
 def state_outcome_probs(probs: np.ndarray, tile_of_state: np.ndarray) -> np.ndarray:
     """Per-state outcome probabilities ``P[s, a, o] = p[tile(s), a, o]``; (S, 5, 5)."""
     return probs[tile_of_state]
-
-
-def transition_prob(
-    probs: np.ndarray, tile_of_state: np.ndarray, succ: np.ndarray, s: np.ndarray, a: np.ndarray, s_next: np.ndarray
-) -> np.ndarray:
-    """T(s' | s, a) for arrays of transitions (sums outcomes that reach the same s')."""
-    mask = succ[s] == s_next[:, None]
-    return np.sum(probs[tile_of_state[s], a] * mask, axis=1)

@@ -72,22 +72,12 @@ class KernelAdjoint:
 
 
 def weighted_transition_matrix(w: np.ndarray, P: np.ndarray, succ: np.ndarray) -> sp.csr_matrix:
-    """``P_w[s, s'] = sum_{a, o: succ[s, o] = s'} w[s, a] P[s, a, o]`` as CSR (S x S)."""
+    """``P_w[s, s'] = sum_{a, o: succ[s, o] = s'} w[s, a] P[s, a, o]`` as CSR (S x S), for
+    per-state ``P`` (S, A, O) and ``w`` (S, A) (the module docstring's reduced system)."""
     S, O = succ.shape
     values = np.einsum("sa,sao->so", w, P)
     rows = np.repeat(np.arange(S), O)
     return sp.csr_matrix((values.reshape(-1), (rows, succ.reshape(-1))), shape=(S, S))
-
-
-def solve_adjoint_states(
-    P_w: sp.csr_matrix, c: np.ndarray, gamma: float, *, nu0: np.ndarray | None = None, rtol: float = 1e-13
-) -> tuple[np.ndarray, int]:
-    """Solve ``(I - gamma P_w^T) nu = c`` iteratively (BiCGSTAB, direct fallback)."""
-    S = c.shape[0]
-    if not np.any(c):
-        return np.zeros(S), 0
-    A = (sp.identity(S, format="csr") - gamma * P_w.T).tocsr()
-    return solve_linear(A, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)))
 
 
 def adjoint_in_layout(

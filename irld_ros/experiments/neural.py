@@ -360,18 +360,3 @@ def side_by_side(results_by_map: dict[str, dict[str, Any]]) -> str:
             ]
         rows.append(f"| {method} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
-
-
-def compact_results(results: dict[str, Any], *, n_curve: int = 40) -> dict[str, Any]:
-    """A smaller copy of results.json for committing: curves thinned to ``n_curve`` rows, arrays rounded."""
-
-    def shrink(x: Any) -> Any:
-        if isinstance(x, float):
-            return float(f"{x:.4g}")
-        if isinstance(x, list):
-            return [shrink(v) for v in x]
-        if isinstance(x, dict):
-            return {k: (thin_curves(v, n_curve) if k == "curves" else shrink(v)) for k, v in x.items()}
-        return x
-
-    return dict(shrink(results))

@@ -1,21 +1,18 @@
 """Shared fitting machinery: L-BFGS maximisation and assembling an :class:`Estimate`.
 
-Stopping rule.  J is a sum over the N observed transitions (eq. 2.10), so its gradient
-and value scale with N: the L-BFGS tolerances are relative to that scale.  The
-optimiser stops when the largest gradient component is below ``GTOL_PER_TRANSITION * N``
-or one iteration improves J by less than ``FTOL`` relative, i.e. about 1e-7 nats for a
-thousand transitions (statistically meaningless: a 95 % likelihood-ratio interval is
-about 2 nats wide).  The previous fixed ``gtol=1e-7, ftol=1e-13`` ran 400-500
-iterations on the designed map to move the estimate by less than 4e-4 in TV.
-
 Preconditioning.  The logits are badly scaled: a land logit is pinned by hundreds of
 observed transitions, a pit logit only by the prior and the action likelihood.  With a
 diagonal scale ``d`` (:func:`diagonal_preconditioner`, from the closed-form curvature of
 the transition likelihood and the prior) L-BFGS runs in ``y = d * theta``, where the
-Hessian is near the identity; it then stops at ``max |dJ/dy| <= GTOL_WHITENED`` (the
-remaining gain is then about ``P * GTOL_WHITENED**2 / 2`` nats, far below the ~2-nat
-width of a likelihood-ratio interval).  This cut the L-BFGS
-iterations 3x on a 32 x 32 map (238 -> 72) for the same optimum (TV 4e-4).
+Hessian is near the identity; a warm start may instead give the Cholesky factor of the
+previous estimate's observed information (:func:`hessian_preconditioner`).
+
+Stopping rule.  With a preconditioner L-BFGS stops at ``max |dJ/dy| <= GTOL_WHITENED``,
+or when one iteration improves J by less than ``FTOL`` relative.  In whitened
+coordinates the remaining gain is about ``P * GTOL_WHITENED**2 / 2`` nats for P
+parameters, far below the width of a 95 % likelihood-ratio interval (about 2 nats).
+Without one (the MLE, whose start is the closed-form optimum up to walls) it stops at
+the absolute :data:`GTOL_UNSCALED` / :data:`FTOL_UNSCALED`.
 """
 
 from __future__ import annotations
@@ -31,14 +28,15 @@ from ..dynamics import outcome_probs
 from .base import Estimate, IRLDProblem, SufficientStats
 from .uncertainty import laplace_uncertainty, logit_hessian
 
-GTOL_PER_TRANSITION = 1e-5
-"""L-BFGS stops when max |dJ/dtheta| <= this * max(1, N transitions)."""
 FTOL = 1e-10
-"""... or when one iteration changes J by less than this, relative to |J|."""
+"""With a preconditioner: L-BFGS also stops when one iteration changes J by less than this, relative to |J|."""
 GTOL_WHITENED = 3e-2
-"""With a preconditioner: stop when max |dJ/dy| <= this (y = d * theta).  The remaining
-gain is then at most about ``P * GTOL_WHITENED**2 / 2`` = 0.02 nats for P = 50 logits
-(measured: 0.005-0.008 nats and 2e-3 TV vs 1e-2, for 18 % fewer iterations at 64^2)."""
+"""With a preconditioner: stop when max |dJ/dy| <= this (y = d * theta); the remaining
+gain is then at most about ``P * GTOL_WHITENED**2 / 2`` nats (0.02 nats for P = 50 logits)."""
+GTOL_UNSCALED = 1e-7
+"""Without a preconditioner: stop when max |dJ/dtheta| <= this ..."""
+FTOL_UNSCALED = 1e-13
+"""... or when one iteration changes J by less than this, relative to |J|."""
 PRECONDITIONER_FLOOR = 1.0
 """Curvature added to every logit's diagonal (the action likelihood's, unknown a priori)."""
 
@@ -77,17 +75,15 @@ def lbfgs_maximize(
     x0: np.ndarray,
     *,
     max_iter: int,
-    n_transitions: float | None = None,
     scale: np.ndarray | None = None,
 ) -> scipy.optimize.OptimizeResult:
     """Maximise ``fun`` (value, gradient) with L-BFGS from ``x0``.
 
-    ``scale`` (same size as x) runs L-BFGS in ``y = scale * x`` and stops on the
-    whitened gradient; a lower-triangular (n, n) ``scale`` L (a Cholesky factor of an
-    approximate negative Hessian, e.g. the previous estimate's) runs it in
-    ``y = L^T x`` instead; else ``n_transitions`` (N) scales the gradient tolerance (module
-    docstring); with neither, the old absolute ``gtol = 1e-7`` and ``ftol = 1e-13``.
-    The result's ``x`` is always in the original coordinates.
+    ``scale`` (same size as x) runs L-BFGS in ``y = scale * x``; a lower-triangular
+    (n, n) ``scale`` L (a Cholesky factor of an approximate negative Hessian, e.g. the
+    previous estimate's) runs it in ``y = L^T x``.  Either stops on the whitened
+    gradient; without ``scale`` the tolerances are absolute (module docstring).  The
+    result's ``x`` is always in the original coordinates.
     """
     if scale is not None and np.ndim(scale) == 2:
         L = np.asarray(scale, dtype=np.float64)
@@ -124,10 +120,8 @@ def lbfgs_maximize(
 
     if scale is not None:
         options = {"maxiter": max_iter, "gtol": GTOL_WHITENED, "ftol": FTOL, "maxcor": 20}
-    elif n_transitions is not None:
-        options = {"maxiter": max_iter, "gtol": GTOL_PER_TRANSITION * max(1.0, float(n_transitions)), "ftol": FTOL, "maxcor": 20}
     else:
-        options = {"maxiter": max_iter, "gtol": 1e-7, "ftol": 1e-13, "maxcor": 20}
+        options = {"maxiter": max_iter, "gtol": GTOL_UNSCALED, "ftol": FTOL_UNSCALED, "maxcor": 20}
     with single_threaded_blas():
         res = scipy.optimize.minimize(neg, to_y(x0), jac=True, method="L-BFGS-B", options=options)
     res.x = to_x(res.x)

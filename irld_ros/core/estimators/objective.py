@@ -89,10 +89,9 @@ class EDObjective:
         evaluations: calls so far; backups, krylov_iterations: work done so far.
     """
 
-    def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, with_action: bool = True, Q0: np.ndarray | None = None) -> None:
+    def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None) -> None:
         self.problem = problem
         self.stats = stats
-        self.with_action = with_action
         self.Q = Q0
         self.nu: np.ndarray | None = None
         self.evaluations = 0
@@ -133,13 +132,6 @@ class EDObjective:
         V_scale = float(np.max(np.abs(out.vi.V)))
         tol = min(c.vi_tol, max(PROBE_VI_TOL, 1e3 * np.finfo(float).eps * V_scale * c.gamma / (1.0 - c.gamma)))
         out = self(theta, R, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS)
-        if not self.with_action:
-            return -logit_hessian(
-                lambda t: self(t, R, update_warm_start=False, vi_tol=tol, vi_max_iter=PROBE_MAX_BACKUPS).grad_theta,
-                theta,
-                step=step,
-                g0=out.grad_theta,
-            )
         kernel = self.kernel(outcome_probs(theta))
         assert self._V is not None
         V_star = self._V
@@ -212,35 +204,34 @@ class EDObjective:
         if update_warm_start:
             self._V = sol.V
             self.Q = vi.Q
-        terms = {"transition": l_T, "prior": l_prior, "action": 0.0}
+        # L_pi = sum N log pi;  dL_pi/dQ(s, b) = beta (N[s, b] - N[s] pi(b|s))   (eq. 2.12)
+        l_pi = float(np.sum(self._N * np.log(np.maximum(sol.pi, 1e-300))))
+        terms = {"transition": l_T, "prior": l_prior, "action": l_pi}
         grad = g_T + g_prior
         grad_R = None
         adjoint = None
-        if self.with_action:
-            # L_pi = sum N log pi;  dL_pi/dQ(s, b) = beta (N[s, b] - N[s] pi(b|s))   (eq. 2.12)
-            terms["action"] = float(np.sum(self._N * np.log(np.maximum(sol.pi, 1e-300))))
-            if need_grad:
-                g_Q = c.beta * (self._N - self._N_s * sol.pi)
-                adj = adjoint_in_layout(
-                    kernel,
-                    Q=sol.Q,
-                    V=sol.V,
-                    pi=sol.pi,
-                    g_Q=g_Q,
-                    beta=c.beta,
-                    backup=c.backup,
-                    nu0=self._nu,
-                    precond_t=adjoint_precond,
-                    rtol=adjoint_rtol,
-                )
-                self.krylov_iterations += adj.iterations
-                if update_warm_start:
-                    self._nu = adj.nu
-                adjoint = AdjointResult(
-                    adj.grad_p, kernel.to_states(adj.grad_R), kernel.to_states(adj.lam), kernel.to_states(adj.nu), adj.iterations
-                )
-                self.nu = adjoint.nu
-                grad = grad + softmax_backward(probs, adj.grad_p)
-                grad_R = adjoint.grad_R
+        if need_grad:
+            g_Q = c.beta * (self._N - self._N_s * sol.pi)
+            adj = adjoint_in_layout(
+                kernel,
+                Q=sol.Q,
+                V=sol.V,
+                pi=sol.pi,
+                g_Q=g_Q,
+                beta=c.beta,
+                backup=c.backup,
+                nu0=self._nu,
+                precond_t=adjoint_precond,
+                rtol=adjoint_rtol,
+            )
+            self.krylov_iterations += adj.iterations
+            if update_warm_start:
+                self._nu = adj.nu
+            adjoint = AdjointResult(
+                adj.grad_p, kernel.to_states(adj.grad_R), kernel.to_states(adj.lam), kernel.to_states(adj.nu), adj.iterations
+            )
+            self.nu = adjoint.nu
+            grad = grad + softmax_backward(probs, adj.grad_p)
+            grad_R = adjoint.grad_R
         terms["total"] = terms["action"] + terms["transition"] + terms["prior"]
         return ObjectiveValue(terms["total"], terms, grad, grad_R, vi, adjoint)

@@ -47,7 +47,7 @@ import torch
 from ...demos import Transitions
 from ...dynamics import logits_from_probs, softmax
 from ...errors import ParameterError
-from ...implicit import softmax_backward
+from ...implicit import softmax_backward, weighted_transition_matrix
 from ...planning import SoftVIResult, soft_value_iteration
 from ..base import Estimate, IRLDProblem, SufficientStats
 from ..mle import count_estimate
@@ -114,15 +114,15 @@ def per_state_adjoint(
         P_w[s, s'] = sum_{a, o: succ[s,o] = s'} w[s, a] P[s, a, o],
         c[s'] = sum_{s, a, o: succ[s,o] = s'} P[s, a, o] g_Q[s, a],
 
-    with ``w = dV/dQ`` (pi for lse / mellowmax, ``pi (1 + beta (Q - V))`` for Boltzmann).
-    A local helper: :func:`irld_ros.core.implicit.implicit_gradient` requires one outcome
+    with ``w = dV/dQ`` (pi for lse / mellowmax, ``pi (1 + beta (Q - V))`` for Boltzmann),
+    ``P_w`` from :func:`irld_ros.core.implicit.weighted_transition_matrix` and one direct
+    sparse solve.  :func:`irld_ros.core.implicit.adjoint_in_layout` works on one outcome
     table per tile type, which a network's per-state probabilities are not.
     """
-    S, _, O = P.shape
+    S = P.shape[0]
     w = pi * (1.0 + beta * (Q - V[:, None])) if backup == "boltzmann" else pi
     c = np.bincount(succ.reshape(-1), weights=np.einsum("sao,sa->so", P, g_Q).reshape(-1), minlength=S)
-    values = np.einsum("sa,sao->so", w, P)
-    P_w = sp.csr_matrix((values.reshape(-1), (np.repeat(np.arange(S), O), succ.reshape(-1))), shape=(S, S))
+    P_w = weighted_transition_matrix(w, P, succ)
     system = (sp.identity(S, format="csr") - gamma * P_w.T).tocsc()
     nu = np.asarray(spla.spsolve(system, c)) if np.any(c) else np.zeros(S)
     lam: np.ndarray = g_Q + gamma * w * nu[:, None]
