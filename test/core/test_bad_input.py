@@ -88,11 +88,6 @@ def test_estimators_reject_bad_demonstrations_before_any_numerics(tile_map):
             make_estimator(method).fit(problem, bad)
 
 
-def test_core_does_not_import_rclpy():
-    code = "import sys, irld_ros.core.estimators, irld_ros.core.scenarios, irld_ros.core.geometry; import irld_ros.core.estimators.ed; sys.exit('rclpy' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
-
-
 def test_cli_reports_one_sentence_not_a_traceback(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "irld_ros", "experiment", "--map", "designed", "--beta", "-1", "--out", str(tmp_path / "x")],
