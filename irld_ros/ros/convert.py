@@ -88,6 +88,9 @@ def grid_to_tile_map(
 ) -> TileMap:
     """A TileMap from an OccupancyGrid: values -> tile types, reward ``goal_reward`` at ``goal``.
 
+    The tile types are the names ``value_to_tile`` gives the values the grid has, in the
+    mapping's order (a name of a value no cell has is no tile type of the map).
+
     Every cell but the goal is a start.  The grid's size is checked against
     :data:`~irld_ros.core.bounds.MAX_CELLS` before any per-cell work, and the cells are
     converted by array lookup.
@@ -105,12 +108,13 @@ def grid_to_tile_map(
     r, c = goal
     if not (0 <= r < H and 0 <= c < W):
         raise MapError(f"goal cell {list(goal)} is outside the {H} x {W} map")
-    names = list(dict.fromkeys(value_to_tile[v] for v in sorted(value_to_tile)))
+    values = np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]  # TileMap rows top first
+    present = set(np.unique(values).tolist())
+    names = list(dict.fromkeys(name for v, name in value_to_tile.items() if v in present))
     lut = np.full(256, -1, dtype=np.int64)  # the int8 value's byte -> tile-type index
     for v, name in value_to_tile.items():
-        if -128 <= v <= 127:
+        if v in present:
             lut[v & 0xFF] = names.index(name)
-    values = np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]  # TileMap rows top first
     tiles = lut[values.view(np.uint8)]
     if (tiles < 0).any():
         bad = int(values.reshape(-1)[np.argmax(tiles.reshape(-1) < 0)])
