@@ -5,13 +5,13 @@ log also needs to see them, but a tracker at 30 Hz in the wrong frame must not w
 lines a second.  As nav2 and robot_localization do (``RCLCPP_WARN_THROTTLE``), the first
 rejection of a reason is logged at once and then at most one line per ``period`` seconds
 per reason, saying how many arrived since the last line and in all.  This module does not
-import rclpy; the node calls :meth:`RejectionLog.line` where it counts a rejection.
+import rclpy; the node passes its rejection counter to :meth:`RejectionLog.lines` on its
+periodic tick and logs what comes back.
 """
 
 from __future__ import annotations
 
-from collections import Counter
-from collections.abc import Callable
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from ..interfaces import REJECTION_REASONS
@@ -34,6 +34,21 @@ class RejectionLog:
     last_logged: dict[str, float] = field(default_factory=dict)
     logged_count: dict[str, int] = field(default_factory=dict)
 
+    def lines(self, counts: Mapping[str, int], now: float) -> list[str]:
+        """The lines to log now for the rejection counts ``counts`` (reason -> count so far).
+
+        Called periodically (the node's tick) with its counter: every reason whose count
+        grew since its last line gets :meth:`line`, so rejections that arrived within a
+        period are reported once it is over, even when no more come.
+        """
+        out = []
+        for reason, count in counts.items():
+            if count > self.logged_count.get(reason, 0):
+                text = self.line(reason, count, now)
+                if text is not None:
+                    out.append(text)
+        return out
+
     def line(self, reason: str, count: int, now: float) -> str | None:
         """The line to log for one more rejection of ``reason`` (its total now ``count``), or None.
 
@@ -51,26 +66,3 @@ class RejectionLog:
         if last is None:
             return f"rejected an input: {what} ({reason}, {count} in all; /diagnostics counts rejected.{reason}, logged at most every {self.period_s:g} s)"
         return f"rejected {new} more input{'s' if new != 1 else ''} in {now - last:.0f} s: {what} ({reason}, {count} in all)"
-
-
-class CountingRejections(Counter):
-    """The node's rejection counter (reason -> count) that reports every increase.
-
-    A :class:`collections.Counter` whose ``counter[reason] += n`` also calls
-    ``on_rejected(reason, new_count)``; the pairing, episode and buffer objects count into
-    it as into any Counter.
-    """
-
-    def __init__(self, on_rejected: Callable[[str, int], None]) -> None:
-        super().__init__()
-        self._on_rejected = on_rejected
-
-    def __setitem__(self, reason: str, count: int) -> None:
-        increased = count > self.get(reason, 0)
-        super().__setitem__(reason, count)
-        if increased:
-            self._on_rejected(reason, count)
-
-    def copy(self) -> Counter[str]:
-        """A plain Counter of the counts (no reporting)."""
-        return Counter(self)

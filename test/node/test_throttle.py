@@ -7,7 +7,7 @@ from collections import Counter
 import pytest
 
 from irld_ros import interfaces as I
-from irld_ros.node.throttle import CountingRejections, RejectionLog
+from irld_ros.node.throttle import RejectionLog
 
 
 def test_the_first_rejection_of_a_reason_is_logged_at_once_with_its_meaning():
@@ -40,13 +40,19 @@ def test_every_reason_has_a_line(reason):
     assert line is not None and I.REJECTION_REASONS[reason] in line and "7 in all" in line
 
 
-def test_the_counter_reports_every_increase_and_counts_like_a_counter():
-    seen: list[tuple[str, int]] = []
-    rejected = CountingRejections(lambda reason, count: seen.append((reason, count)))
-    rejected[I.DUPLICATE] += 1
-    rejected[I.DUPLICATE] += 2
-    rejected[I.NO_MAP] += 1
-    rejected[I.NO_MAP] = 0  # a reset is no rejection
-    assert seen == [(I.DUPLICATE, 1), (I.DUPLICATE, 3), (I.NO_MAP, 1)]
-    assert rejected[I.DUPLICATE] == 3 and sorted(rejected.items()) == [(I.DUPLICATE, 3), (I.NO_MAP, 0)]
-    assert type(rejected.copy()) is Counter and rejected.copy() == rejected
+def test_polled_counts_are_logged_once_per_period_and_none_are_left_out():
+    log = RejectionLog(period_s=5.0)
+    counts: Counter[str] = Counter()
+    counts[I.WRONG_FRAME] += 3
+    assert len(log.lines(counts, now=0.0)) == 1
+    counts[I.WRONG_FRAME] += 4
+    counts[I.NO_MAP] += 1
+    assert log.lines(counts, now=1.0) == [
+        f"rejected an input: {I.REJECTION_REASONS[I.NO_MAP]} (no_map_yet, 1 in all;"
+        " /diagnostics counts rejected.no_map_yet, logged at most every 5 s)"
+    ]  # a new reason at once; wrong_frame_id waits for its period
+    assert log.lines(counts, now=4.9) == []
+    assert log.lines(counts, now=5.0) == [
+        f"rejected 4 more inputs in 5 s: {I.REJECTION_REASONS[I.WRONG_FRAME]} (wrong_frame_id, 7 in all)"
+    ]  # reported after the period although no more came
+    assert log.lines(counts, now=60.0) == []  # nothing new
