@@ -14,7 +14,7 @@ The log-sum-exp and mellowmax backups are gamma-contractions; the Boltzmann one 
 (it may have several fixed points), so its iteration is damped and reports whether it
 converged.
 
-Solver (the profile's hot spot; see ``benchmarks/RESULTS.md``).  Write the backup as
+Solver (where the estimators spend most of their time).  Write the backup as
 an operator on values, ``T(V)[s] = soft_a Q_V(s, a)`` with ``Q_V`` of eq. 2.8.  Its
 Jacobian is ``gamma * P_w`` with ``P_w[s, s'] = sum_{a,o: succ[s,o]=s'} w[s,a] P[s,a,o]``
 and ``w = dV/dQ`` (:func:`value_jacobian`).  A Newton step solves the linearised soft
@@ -266,7 +266,7 @@ class BellmanKernel:
 
 def _dot(x: np.ndarray, y: np.ndarray) -> float:
     """``x . y`` by numpy's own SIMD loop: BLAS ``ddot`` is multi-threaded for long
-    vectors and, on a loaded two-core machine, its thread hand-off costs milliseconds."""
+    vectors, and on a loaded machine its thread hand-off can cost milliseconds."""
     return float(np.einsum("i,i->", x, y))
 
 

@@ -1,6 +1,6 @@
 """The one estimator interface: ``fit(problem, data, warm_start) -> Estimate``.
 
-Used unchanged by the ROS node, ``irld-ros estimate`` and the experiments.
+The ROS node, ``irld-ros estimate`` and the experiments all call this one ``fit``.
 
 An :class:`IRLDProblem` is what the observer knows: the map (tile types, known reward
 per cell), the Boltzmann model of the person (beta, gamma, backup) and the prior on

@@ -31,9 +31,8 @@ def lse_continuation(problem: IRLDProblem) -> IRLDProblem:
     """The same problem with the log-sum-exp backup (2.4), to start a Boltzmann (2.3) fit.
 
     The Boltzmann backup is no contraction and its likelihood is rough: from the MLE
-    start, L-BFGS stalls in a poor optimum (designed map: J = -2144 with observed
-    dynamics distorted 0.39 TV, against -855 from the LSE optimum).  The LSE optimum is
-    a start close to the Boltzmann one.
+    start, L-BFGS can stall in a poor optimum that distorts even the observed dynamics.
+    The LSE optimum is a start close to the Boltzmann one.
     """
     return IRLDProblem.create(problem.tile_map, problem.config.with_updates(backup="lse", uncertainty="none"))
 
@@ -145,8 +144,9 @@ def cold_starts(problem: IRLDProblem, stats: SufficientStats) -> list[np.ndarray
     The first is the MLE estimate (the thesis's Algorithm 1: theta <- MLE), which puts
     every unobserved tile type at the prior mean.  J is not concave: from the nominal
     prior mean ("a pit is walked through like land") L-BFGS can stop in an optimum
-    where the person's avoidance is half explained, e.g. 12 nats of J below the one
-    reached from uniform outcomes on a cross-validation fold of random map 100.  With
+    where the person's avoidance is only half explained, several nats of J below the
+    one reached from uniform outcomes (``test_ed_multi_start_escapes_an_optimum_the_prior_start_stalls_in``
+    holds such a case).  With
     ``multi_start`` the unobserved tile types also start as "random" and as "blocked"
     (:func:`alternative_starts`); the fit keeps the highest J, so the choice among the
     hypotheses is the objective's, not the start's.

@@ -51,8 +51,7 @@ class SERDEstimator:
 
         # Whitened like ED (fitting.py): the logits by the curvature of L_T + prior, each
         # reward R[s] by its prior curvature plus the visits of s (a proxy for the action
-        # likelihood's curvature there); 134 instead of 288-737 iterations on the designed
-        # map for J within 0.04 nats, and stopping by the same statistical rule as ED.
+        # likelihood's curvature there); it stops by the same rule as ED.
         scale = np.concatenate(
             [
                 stats_preconditioner(stats, theta0, problem.prior.strength),

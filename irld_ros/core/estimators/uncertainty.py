@@ -6,13 +6,12 @@ likelihood plus the prior).  H is obtained by finite differences of the *exact*
 gradient.  :func:`logit_hessian` (used by the estimators) exploits that J depends on
 each softmax row ``theta[k, a, :]`` only up to a constant shift, so ``H 1_{k,a} = 0``
 exactly: it probes 4 of the 5 logits of every (k, a) with one-sided differences and
-completes the fifth column from the null direction, ``K * 20 + 1`` gradient evaluations
-instead of ``2 * K * 25`` (a 2.4x saving; each probe warm-starts from the optimum's
-Q* and adjoint, so it costs about one sparse solve).  This is still the observed
-information, not a Gauss-Newton / Fisher approximation, so the Laplace semantics
-(information share in [0, 1], the identifiable flag) are unchanged.  Probabilities follow by the delta method,
-``Cov(p[k, a]) = J_p Sigma_ka J_p^T`` with the softmax Jacobian
-``J_p = diag(p) - p p^T``.
+completes the fifth column from the null direction: ``K * 20 + 1`` gradient
+evaluations, where central differences of every logit take ``2 * K * 25`` (each probe
+warm-starts from the optimum's Q* and adjoint, so it costs about one sparse solve).
+It is the observed information, not a Gauss-Newton / Fisher approximation.
+Probabilities follow by the delta method, ``Cov(p[k, a]) = J_p Sigma_ka J_p^T`` with
+the softmax Jacobian ``J_p = diag(p) - p p^T``.
 
 The prior alone has information ``c * J_p`` per (k, a) (Dirichlet pseudo-counts c), so
 its probability covariance is ``J_p / c``.  The *information share* of tile type k is
