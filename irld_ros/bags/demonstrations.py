@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,12 +26,13 @@ from typing import Any
 import numpy as np
 import yaml
 
+from ..core.bounds import load_yaml, shorten
 from ..core.demos import Transitions
 from ..core.errors import BagError, IRLDError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, parse_map, successors
-from ..core.pairing import PairingStats, make_pairer, to_transitions
-from ..interfaces import INPUTS, Qos
+from ..core.pairing import EpisodeAssembler, PairingSettings, PairingStats, SamplePairer, to_transitions
+from ..interfaces import ACTION_NOT_FINITE, INPUTS, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME, Qos
 from .reader import BagReader
 from .schema import canonical_type
 
@@ -37,9 +40,6 @@ METADATA_NAME = "irld_ros"
 
 TOPICS: dict[str, tuple[str, Qos]] = {t.name: (t.type, t.qos) for t in INPUTS}
 """Relative topic name -> (message type, QoS) of every demonstration topic."""
-
-DEFAULT_STAY_SPEED = 0.1
-"""m/s: intended speeds below this are "stay" when a bag does not say otherwise."""
 
 
 @dataclass
@@ -80,17 +80,15 @@ class BagTruth:
         if "map_yaml" not in record:
             raise BagError(f"{source}: the {METADATA_NAME!r} metadata record has no 'map_yaml' entry")
         try:
-            tile_map = parse_map(yaml.safe_load(record["map_yaml"]), source=f"{source} map_yaml")
-        except yaml.YAMLError as exc:
-            raise BagError(f"{source}: map_yaml is not valid YAML: {str(exc).splitlines()[0]}") from None
+            tile_map = parse_map(load_yaml(record["map_yaml"], f"{source}: map_yaml", BagError), source=f"{source} map_yaml")
         except IRLDError as exc:
             raise BagError(str(exc)) from None
         try:
             settings = json.loads(record.get("settings_json", "{}"))
             true_probs = np.array(json.loads(record["true_probs_json"]), dtype=np.float64) if "true_probs_json" in record else None
             geometry = GridGeometry(**json.loads(record["geometry_json"])) if "geometry_json" in record else GridGeometry(*tile_map.shape)
-        except (ValueError, TypeError) as exc:
-            raise BagError(f"{source}: the {METADATA_NAME!r} metadata record is malformed: {exc}") from None
+        except (ValueError, TypeError, RecursionError) as exc:
+            raise BagError(f"{source}: the {METADATA_NAME!r} metadata record is malformed: {shorten(str(exc))}") from None
         if true_probs is not None and true_probs.shape != (tile_map.n_tile_types, 5, 5):
             raise BagError(f"{source}: true_probs_json has shape {list(true_probs.shape)}, expected [{tile_map.n_tile_types}, 5, 5]")
         if (geometry.height, geometry.width) != tile_map.shape:
@@ -155,27 +153,19 @@ def _geometry_of_grid(msg: Any, tile_map: TileMap) -> GridGeometry:
     )
 
 
-def read_demonstrations(
-    path: str | Path,
-    *,
-    tile_map: TileMap | None = None,
-    stay_speed: float | None = None,
-    max_gap_s: float | None = None,
-    tolerance_s: float = 0.0,
-    use_markers: bool | None = None,
-) -> BagDemonstrations:
+def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pairing: PairingSettings | None = None) -> BagDemonstrations:
     """Transitions from a bag's ``human/pose``, ``human/action`` and ``human/episode``.
+
+    The messages are taken in log-time order, the order in which ``irld-ros replay``
+    publishes them, and go through the node's admission of a sample (frame, finite, on
+    the grid) and the one pairing rule of :mod:`irld_ros.core.pairing`; a message's
+    position in that order plays the role of its DDS source timestamp.  So the
+    transitions are those the node accepts from a replay of the bag.
 
     Args:
         tile_map: the map; default the bag's ``irld_ros`` record (BagError if neither).
-        stay_speed: m/s below which an action is "stay"; default the bag's settings, else 0.1.
-        max_gap_s: split episodes where paired samples are further apart; default
-            1.5 sample periods (the bag's sample rate, else the median stamp spacing).
-        tolerance_s: largest stamp difference of a pose and its action.
-        use_markers: delimit episodes by ``human/episode`` markers in log-time order
-            (:class:`~irld_ros.core.pairing.MarkerPairer`) rather than by time gaps
-            (:class:`~irld_ros.core.pairing.GapPairer`); default: markers only in bags
-            ``irld-ros simulate`` wrote, whose log times are exact.
+        pairing: stay speed, pairing tolerance, episode gap, queue bound; default
+            :class:`~irld_ros.core.pairing.PairingSettings` (the node's defaults).
 
     Raises:
         BagError: unreadable bag, missing topic, wrong message type, or no usable
@@ -188,7 +178,7 @@ def read_demonstrations(
         if truth is None:
             raise BagError(f"bag {source!r} has no {METADATA_NAME!r} metadata record with the map; give the map (--map)")
         tile_map = truth.tile_map
-    settings = truth.settings if truth is not None else {}
+    pairing = pairing if pairing is not None else PairingSettings()
     used: dict[str, str] = {}
     for name in ("human/pose", "human/action"):
         info = bag.find_topic(name)
@@ -209,46 +199,72 @@ def read_demonstrations(
             break
     if geometry is None:
         geometry = GridGeometry(*tile_map.shape)
-    stay = float(stay_speed if stay_speed is not None else settings.get("stay_speed", DEFAULT_STAY_SPEED))
 
-    events: list[tuple[str, int, Any]] = []
-    for m in bag.messages(list(used.values()), decode=True):
-        if m.topic == used["human/pose"]:
-            p = m.msg.pose.position
-            events.append(("pose", m.log_time_ns, (_stamp_ns(m.msg), geometry.cell_of(float(p.x), float(p.y)))))
-        elif m.topic == used["human/action"]:
-            v = m.msg.twist.linear
-            events.append(("action", m.log_time_ns, (_stamp_ns(m.msg), action_of_velocity(float(v.x), float(v.y), stay_speed=stay))))
-        elif m.topic == used.get("human/episode"):
-            events.append(("marker", m.log_time_ns, str(m.msg.data)))
-    events.sort(key=lambda e: e[1])  # stable: files and topics interleaved by log time
+    events: list[tuple[int, str, Any]] = []
+    for m in bag.messages([used[n] for n in ("human/pose", "human/action", "human/episode") if n in used], decode=True):
+        kind = "pose" if m.topic == used["human/pose"] else "action" if m.topic == used["human/action"] else "episode"
+        events.append((m.log_time_ns, kind, m.msg))
+    events.sort(key=lambda e: e[0])  # stable: files and topics interleaved by log time
 
-    if max_gap_s is None:
-        rate = settings.get("sample_rate")
-        if isinstance(rate, (int, float)) and rate > 0:
-            max_gap_s = 1.5 / float(rate)
+    stats = PairingStats()
+    rejected: Counter[str] = Counter()
+    pairer = SamplePairer(pairing, rejected=rejected)
+    assembler = EpisodeAssembler(successors(tile_map), pairing, rejected=rejected)
+    formed = []
+    for published, (_, kind, msg) in enumerate(events):
+        sample = None
+        if kind == "episode":
+            assembler.command(str(msg.data), published)
+        elif kind == "pose":
+            stats.poses += 1
+            state = _admit_pose(msg, geometry, tile_map, rejected)
+            if state is not None:
+                sample = pairer.add_pose(_stamp_ns(msg), state, published)
         else:
-            stamps = np.unique([e[2][0] for e in events if e[0] == "pose"])
-            steps = np.diff(stamps)
-            max_gap_s = 1.5 * float(np.median(steps)) / 1e9 if steps.size else None
-    if use_markers is None:  # trust the markers' log times only in bags irld-ros simulate wrote
-        use_markers = truth is not None and "sample_rate" in settings and "human/episode" in used
-    pairer = make_pairer(
-        max_gap_ns=None if max_gap_s is None else int(round(max_gap_s * 1e9)),
-        tolerance_ns=int(round(tolerance_s * 1e9)),
-        use_markers=use_markers,
-    )
-    episodes = []
-    for kind, _, value in events:
-        if kind == "pose":
-            episodes.extend(pairer.add_pose(*value))
-        elif kind == "action":
-            episodes.extend(pairer.add_action(*value))
-        else:
-            episodes.extend(pairer.marker(value))
-    episodes.extend(pairer.flush())
-    stats = pairer.stats
-    transitions = to_transitions(episodes, width=tile_map.shape[1], succ=successors(tile_map), stats=stats)
+            stats.actions += 1
+            action = _admit_action(msg, geometry, pairing.stay_speed, rejected)
+            if action is not None:
+                sample = pairer.add_action(_stamp_ns(msg), action, published)
+        if sample is not None:
+            transition, _ = assembler.add(sample)
+            if transition is not None:
+                formed.append(transition)
+    pairer.flush()
+    transitions = to_transitions(formed)
+    stats.paired, stats.transitions, stats.gap_splits = pairer.paired, len(transitions), assembler.gap_splits
+    stats.episodes = transitions.n_episodes
+    stats.rejected = {reason: n for reason, n in sorted(rejected.items()) if n}
     if len(transitions) == 0:
-        raise BagError(f"bag {source!r} yields no usable transitions: {stats.summary()}")
+        raise BagError(
+            f"bag {source!r} yields no usable transitions: {stats.summary()} "
+            f"(pairing_tolerance {pairing.pairing_tolerance:g} s, episode_gap {pairing.episode_gap:g} s)"
+        )
     return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used)
+
+
+def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: Counter[str]) -> int | None:
+    """The state of a pose as the node admits it (frame, finite, on the grid); None, counted, if refused."""
+    p, q = msg.pose.position, msg.pose.orientation
+    if msg.header.frame_id != geometry.frame_id:
+        rejected[WRONG_FRAME] += 1
+        return None
+    if not all(math.isfinite(float(v)) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
+        rejected[POSE_NOT_FINITE] += 1
+        return None
+    cell = geometry.cell_of(float(p.x), float(p.y))
+    if cell is None:
+        rejected[POSE_OFF_MAP] += 1
+        return None
+    return tile_map.state_of(*cell)
+
+
+def _admit_action(msg: Any, geometry: GridGeometry, stay_speed: float, rejected: Counter[str]) -> int | None:
+    """The action of a twist as the node admits it (frame, finite velocity); None, counted, if refused."""
+    if msg.header.frame_id != geometry.frame_id:
+        rejected[WRONG_FRAME] += 1
+        return None
+    v = msg.twist.linear
+    action = action_of_velocity(float(v.x), float(v.y), stay_speed=stay_speed)
+    if action is None:
+        rejected[ACTION_NOT_FINITE] += 1
+    return action

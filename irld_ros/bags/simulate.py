@@ -10,8 +10,10 @@ direction, zero for stay), both with the same header stamp.  The last action is 
 person's next intended action, drawn from the policy and never executed
 (docs/interfaces.md).  Episodes are bracketed by ``human/episode`` "start"/"end" and
 separated by ``episode_gap_s`` of silence.  Each pose or action message is dropped
-independently with probability ``drop_rate``; noise and drops use their own random
-stream, so the demonstrations do not depend on them.
+independently with probability ``drop_rate``.  Timing may be irregular: each sample
+period drawn from ``(1 +- period_jitter) / sample_rate``, each action stamped up to
+``action_jitter_s`` before or after its pose.  Noise, drops and jitter use their own
+random stream, so the demonstrations do not depend on them.
 
 Times start at :data:`T0_NS` (not the wall clock), so the same command writes the same
 bag.
@@ -53,6 +55,10 @@ class SimulationSettings(PersonModel):
     """probability that any one pose or action message is lost"""
     episode_gap_s: float = 2.0
     """silence between episodes (s)"""
+    period_jitter: float = 0.0
+    """irregular rate: each sample period is drawn uniformly from [1 - j, 1 + j] / sample_rate"""
+    action_jitter_s: float = 0.0
+    """each action is stamped (and logged) a uniform draw in [-j, j] s from its pose"""
     resolution: float = 1.0
     """cell edge length (m); the grid's bottom-left corner is at the map-frame origin"""
     frame_id: str = "map"
@@ -71,8 +77,16 @@ class SimulationSettings(PersonModel):
             raise ParameterError(f"pose noise must be a finite standard deviation >= 0 (m), got {self.pose_noise!r}")
         if not 0.0 <= self.drop_rate < 1.0:
             raise ParameterError(f"drop rate must be a probability in [0, 1), got {self.drop_rate!r}")
-        if self.episode_gap_s <= 1.5 / self.sample_rate:
-            raise ParameterError(f"episode gap {self.episode_gap_s!r} s must exceed 1.5 sample periods ({1.5 / self.sample_rate:g} s)")
+        if isinstance(self.period_jitter, bool) or not 0.0 <= self.period_jitter <= 0.5:
+            raise ParameterError(f"period jitter must be a fraction of the sample period in [0, 0.5], got {self.period_jitter!r}")
+        longest = 1.5 * (1.0 + self.period_jitter) / self.sample_rate
+        if self.episode_gap_s <= longest:
+            raise ParameterError(f"episode gap {self.episode_gap_s!r} s must exceed 1.5 longest sample periods ({longest:g} s)")
+        shortest = (1.0 - self.period_jitter) / self.sample_rate
+        if isinstance(self.action_jitter_s, bool) or not 0.0 <= self.action_jitter_s < shortest / 4:
+            raise ParameterError(
+                f"action jitter must be >= 0 s and below a quarter of the shortest sample period ({shortest / 4:g} s), got {self.action_jitter_s!r}"
+            )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ParameterError(f"seed must be an integer >= 0, got {self.seed!r}")
         return self
@@ -185,12 +199,14 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
             states = list(data.s[rows]) + [int(data.s_next[rows[-1]])]
             actions = list(data.a[rows]) + [int(obs_rng.choice(N_ACTIONS, p=sim.pi[states[-1]]))]
             bag.write("/human/episode", {"data": "start"}, log_time_ns=t - period_ns // 4)
+            last = t
             for state, action in zip(states, actions):
                 x, y = geometry.cell_center(*divmod(int(state), W))
                 if s.pose_noise > 0:
                     x, y = x + float(obs_rng.normal(0.0, s.pose_noise)), y + float(obs_rng.normal(0.0, s.pose_noise))
                 vx, vy = velocity_of_action(int(action), speed=s.speed)
                 drop_pose, drop_action = obs_rng.random(2) < s.drop_rate
+                t_action = t + (int(round(obs_rng.uniform(-1.0, 1.0) * s.action_jitter_s * 1e9)) if s.action_jitter_s > 0 else 0)
                 if drop_pose:
                     dropped += 1
                 else:
@@ -199,13 +215,18 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
                     dropped += 1
                 else:
                     twist = {
-                        "header": _header(t, geometry.frame_id),
+                        "header": _header(t_action, geometry.frame_id),
                         "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
                     }
-                    bag.write("/human/action", twist, log_time_ns=t)
-                t += period_ns
-            bag.write("/human/episode", {"data": "end"}, log_time_ns=t - period_ns + period_ns // 4)
-            t += gap_ns
+                    bag.write("/human/action", twist, log_time_ns=t_action)
+                last = t
+                t += (
+                    period_ns
+                    if s.period_jitter == 0
+                    else int(round(period_ns * obs_rng.uniform(1.0 - s.period_jitter, 1.0 + s.period_jitter)))
+                )
+            bag.write("/human/episode", {"data": "end"}, log_time_ns=last + period_ns // 4)
+            t = last + period_ns + gap_ns
         messages = bag.message_count
         span_ns = (bag.end_ns or T0_NS) - (bag.start_ns or T0_NS)
     return SimulationReport(Path(out), tile_map, probs, sim, messages, dropped, span_ns / 1e9)

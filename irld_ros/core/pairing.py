@@ -1,433 +1,403 @@
 """Pairing observed poses and intended actions into transitions (docs/interfaces.md).
 
-The rule: within one episode, pose i (cell s) is paired by header stamp with action i
-(a); a transition (s, a, s') joins two *consecutive* paired samples, s' being the next
-paired sample's cell.  An episode of L transitions therefore has L + 1 paired samples.
-Episodes are bracketed by ``"start"`` / ``"end"`` markers and are also split where two
-consecutive paired samples are more than ``max_gap_ns`` apart (a dropped message or a
-pause must never join two cells that are not one step apart in time).
+The one rule, used by the estimator node on live (or replayed) DDS streams and by the
+bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorded ones:
 
-Everything here is plain Python / NumPy on ``(stamp_ns, cell)`` and ``(stamp_ns,
-action)`` records, so the ROS node and the bag reader can share one implementation:
-:func:`pair_episode` for a batch, :class:`GapPairer` for a live or recorded stream
-(episodes delimited by time gaps: markers on their own topic cannot be placed reliably
-among the samples by a subscriber that falls behind), :class:`MarkerPairer` for a
-stream in true order (a bag written by ``irld-ros simulate``).  Stamps are integers in nanoseconds; cells are
-TileMap ``(row, col)`` pairs, ``None`` for a pose off the grid; actions are indices
-0..4 (up, right, down, left, stay), ``None`` for an unusable velocity.
+1. Pairing (:class:`SamplePairer`).  Pose i (state s) pairs with action i (a) when their
+   header stamps differ by at most ``pairing_tolerance``, whatever the order in which the
+   two topics arrive.  Each topic is expected in stamp order (one reliable publisher per
+   topic keeps it): a message stamped earlier than the previous one on its topic is
+   rejected as out of order, one with the same stamp as a duplicate.  A pose or action
+   that can no longer find a partner is dropped and counted; at most ``max_pending`` of
+   each wait.
+2. Episodes (:class:`EpisodeAssembler`).  A transition (s, a, s') joins two consecutive
+   paired samples of one episode, s' being the later sample's state, so an episode of L
+   transitions has L + 1 paired samples.  An episode ends where consecutive paired
+   stamps are more than ``episode_gap`` apart (a lost message or a pause must never join
+   two cells that are not one sample apart), where no single move joins the two states
+   (a noisy pose in the wrong cell), and at an explicit "start" or "end" command.
+3. Commands by publication time.  "start" / "end" travel on their own topic, so they may
+   reach a subscriber before or after the samples published around them.  A command is
+   therefore held and applied just before the first paired sample published after it
+   (:meth:`EpisodeAssembler.add`).  The node orders by DDS source timestamp; the bag
+   reader by position in log-time order, the order in which a replay publishes.
+
+So a bag read offline and the same bag replayed into the node give the same transitions.
+Everything is plain Python on integer nanosecond stamps and state indices (row * width +
+col); rejections are counted under the reason names of :mod:`irld_ros.interfaces`.
 """
 
 from __future__ import annotations
 
-from collections import deque
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+import math
+from collections import Counter, deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..interfaces import (
+    ACTION_NOT_FINITE,
+    ACTION_WITHOUT_POSE,
+    BAD_EPISODE_COMMAND,
+    DUPLICATE,
+    IMPOSSIBLE_MOVE,
+    OUT_OF_ORDER,
+    PENDING_OVERFLOW,
+    POSE_NOT_FINITE,
+    POSE_OFF_MAP,
+    POSE_WITHOUT_ACTION,
+)
 from .demos import Transitions, empty_transitions
+from .errors import ParameterError
 
-Cell = tuple[int, int]
+EPISODE_COMMANDS = ("start", "end")
+"""The commands of the ``human/episode`` topic (case and surrounding blanks ignored)."""
+
+
+@dataclass(frozen=True)
+class PairingSettings:
+    """How poses and actions become transitions: the node's parameters of the same names
+    take their defaults from here, and the bag reader uses them as they are."""
+
+    stay_speed: float = 0.05
+    """an intended speed below this is the action 'stay' (m/s)"""
+    pairing_tolerance: float = 0.005
+    """largest header-stamp difference of a pose and the action paired with it (s)"""
+    episode_gap: float = 0.75
+    """consecutive paired samples further apart than this end the episode (s); about 1.5
+    sample periods (here of the 2 Hz of ``irld-ros simulate``), so that a lost sample never
+    joins two cells that are not one sample apart"""
+    max_pending: int = 1000
+    """bound of each pairing queue (poses or actions waiting for their partner) and of the
+    held episode commands; beyond it the oldest is dropped and counted (a held command is
+    applied instead)"""
+
+    def __post_init__(self) -> None:
+        for name, lo, strict in (("stay_speed", 0.0, False), ("pairing_tolerance", 0.0, False), ("episode_gap", 0.0, True)):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value < lo
+                or (strict and value == lo)
+            ):
+                raise ParameterError(f"{name} must be a finite number {'>' if strict else '>='} {lo:g} (s or m/s), got {value!r}")
+        if isinstance(self.max_pending, bool) or not isinstance(self.max_pending, int) or self.max_pending < 1:
+            raise ParameterError(f"max_pending must be an integer >= 1, got {self.max_pending!r}")
+
+    @classmethod
+    def of(cls, settings: Any) -> PairingSettings:
+        """The pairing settings of any object with attributes of these names (the node's settings)."""
+        return cls(**{f.name: getattr(settings, f.name) for f in fields(cls)})
+
+    @property
+    def tolerance_ns(self) -> int:
+        """``pairing_tolerance`` in ns."""
+        return int(round(self.pairing_tolerance * 1e9))
+
+    @property
+    def gap_ns(self) -> int:
+        """``episode_gap`` in ns."""
+        return int(round(self.episode_gap * 1e9))
 
 
 @dataclass(frozen=True)
 class PairedSample:
-    """A pose and an action with the same header stamp (ns)."""
+    """A pose and the action paired with it: the person in ``state`` intends ``action``."""
 
     stamp_ns: int
-    cell: Cell
+    """header stamp of the pose"""
+    state: int
     action: int
+    source_ns: int = 0
+    """when the pose was published (DDS source timestamp, or a bag position), to order it
+    against episode commands"""
+
+
+class Transition(NamedTuple):
+    """One transition (s, a, s') of an episode, with the stamp of the sample that gave s'."""
+
+    s: int
+    a: int
+    s_next: int
+    episode: int
+    stamp_ns: int
+
+
+class SamplePairer:
+    """Pairs poses and actions whose header stamps differ by at most the tolerance (rule 1).
+
+    Samples come out in stamp order.  A pose (action) that can no longer be paired --
+    older than the next partner by more than the tolerance, or older than a pair just
+    formed -- is dropped and counted as :data:`~irld_ros.interfaces.POSE_WITHOUT_ACTION`
+    (:data:`~irld_ros.interfaces.ACTION_WITHOUT_POSE`).  Of several partners within the
+    tolerance the oldest is taken.
+
+    Attributes:
+        rejected: counts by reason (shared with the caller).
+        paired: samples paired so far.
+    """
+
+    def __init__(self, settings: PairingSettings, *, rejected: Counter[str]) -> None:
+        self.rejected = rejected
+        self.paired = 0
+        self._tolerance_ns = settings.tolerance_ns
+        self._max_pending = settings.max_pending
+        self._poses: deque[tuple[int, int, int]] = deque()
+        self._actions: deque[tuple[int, int, int]] = deque()
+        self._last_pose_ns: int | None = None
+        self._last_action_ns: int | None = None
+
+    @property
+    def pending(self) -> tuple[int, int]:
+        """(poses, actions) waiting for their partner."""
+        return len(self._poses), len(self._actions)
+
+    def configure(self, settings: PairingSettings) -> None:
+        """Apply new settings (effective for the next message)."""
+        self._tolerance_ns = settings.tolerance_ns
+        self._max_pending = settings.max_pending
+
+    def clear(self) -> None:
+        """Forget everything pending and the stamp history (after a reset or a new map)."""
+        self._poses.clear()
+        self._actions.clear()
+        self._last_pose_ns = self._last_action_ns = None
+
+    def flush(self) -> None:
+        """The streams ended: count everything still pending as without a partner."""
+        for queue, reason in ((self._poses, POSE_WITHOUT_ACTION), (self._actions, ACTION_WITHOUT_POSE)):
+            if queue:
+                self.rejected[reason] += len(queue)
+        self._poses.clear()
+        self._actions.clear()
+
+    def add_pose(self, stamp_ns: int, state: int, source_ns: int = 0) -> PairedSample | None:
+        """A pose in ``state`` published at ``source_ns``; the paired sample if its action is already here."""
+        if not self._in_order(stamp_ns, self._last_pose_ns):
+            return None
+        self._last_pose_ns = stamp_ns
+        match = self._take_partner(stamp_ns, self._actions, ACTION_WITHOUT_POSE)
+        if match is None:
+            self._push(self._poses, (stamp_ns, state, source_ns))
+            return None
+        self._expire(self._poses, stamp_ns, POSE_WITHOUT_ACTION)
+        self.paired += 1
+        return PairedSample(stamp_ns, state, match[1], source_ns)
+
+    def add_action(self, stamp_ns: int, action: int, source_ns: int = 0) -> PairedSample | None:
+        """An intended action; the paired sample (published when its pose was) if its pose is already here."""
+        if not self._in_order(stamp_ns, self._last_action_ns):
+            return None
+        self._last_action_ns = stamp_ns
+        match = self._take_partner(stamp_ns, self._poses, POSE_WITHOUT_ACTION)
+        if match is None:
+            self._push(self._actions, (stamp_ns, action, source_ns))
+            return None
+        self._expire(self._actions, stamp_ns, ACTION_WITHOUT_POSE)
+        self.paired += 1
+        return PairedSample(match[0], match[1], action, match[2])
+
+    def _in_order(self, stamp_ns: int, last_ns: int | None) -> bool:
+        if last_ns is None or stamp_ns > last_ns:
+            return True
+        self.rejected[DUPLICATE if stamp_ns == last_ns else OUT_OF_ORDER] += 1
+        return False
+
+    def _take_partner(self, stamp_ns: int, queue: deque[tuple[int, int, int]], reason: str) -> tuple[int, int, int] | None:
+        # Partners older than stamp - tolerance can pair with neither this message nor any
+        # later one on this (stamp-ordered) topic.
+        while queue and queue[0][0] < stamp_ns - self._tolerance_ns:
+            queue.popleft()
+            self.rejected[reason] += 1
+        if queue and abs(queue[0][0] - stamp_ns) <= self._tolerance_ns:
+            return queue.popleft()
+        return None
+
+    def _expire(self, queue: deque[tuple[int, int, int]], stamp_ns: int, reason: str) -> None:
+        # Waiting messages older than a pair just formed would come out of stamp order.
+        while queue and queue[0][0] < stamp_ns:
+            queue.popleft()
+            self.rejected[reason] += 1
+
+    def _push(self, queue: deque[tuple[int, int, int]], item: tuple[int, int, int]) -> None:
+        queue.append(item)
+        while len(queue) > self._max_pending:
+            queue.popleft()
+            self.rejected[PENDING_OVERFLOW] += 1
+
+
+class EpisodeAssembler:
+    """Consecutive paired samples of one episode -> transitions (s, a, s') (rules 2 and 3).
+
+    Args:
+        succ: the map's successor table ``succ[s, o]`` (S, 5) (:func:`~irld_ros.core.gridworld.successors`).
+        settings: the episode gap and the bound of held commands.
+        rejected: counts by reason (shared with the caller).
+        next_episode: id of the first episode opened.
+
+    Attributes:
+        episode: id of the open (or last) episode.
+        episodes_seen: episodes opened so far.
+        gap_splits: episodes ended by a time gap.
+    """
+
+    def __init__(self, succ: np.ndarray, settings: PairingSettings, *, rejected: Counter[str], next_episode: int = 0) -> None:
+        self.succ = np.asarray(succ)
+        self.rejected = rejected
+        self.episode = int(next_episode) - 1
+        self.episodes_seen = 0
+        self.gap_splits = 0
+        self._gap_ns = settings.gap_ns
+        self._max_held = settings.max_pending
+        self._last: PairedSample | None = None
+        self._held: deque[tuple[int, str]] = deque()
+
+    def configure(self, settings: PairingSettings) -> None:
+        """Apply new settings (effective for the next sample)."""
+        self._gap_ns = settings.gap_ns
+        self._max_held = settings.max_pending
+
+    @property
+    def in_episode(self) -> bool:
+        """Whether a sample of an open episode is held."""
+        return self._last is not None
+
+    @property
+    def held_commands(self) -> int:
+        """Episode commands waiting for the first sample published after them."""
+        return len(self._held)
+
+    def start(self) -> None:
+        """An episode start, applied now: the next sample opens a new episode."""
+        self._last = None
+
+    def end(self) -> bool:
+        """An episode end, applied now; True if an episode was open."""
+        was_open = self._last is not None
+        self._last = None
+        return was_open
+
+    def restart(self) -> None:
+        """Forget the held commands and the open episode (after a reset)."""
+        self._held.clear()
+        self._last = None
+
+    def command(self, text: str, published: int) -> bool:
+        """Hold an episode command published at ``published`` (rule 3); False (and counted) if
+        it is neither "start" nor "end".  Beyond ``max_pending`` held commands the oldest is
+        applied at once."""
+        command = text.strip().lower()
+        if command not in EPISODE_COMMANDS:
+            self.rejected[BAD_EPISODE_COMMAND] += 1
+            return False
+        self._held.append((int(published), command))
+        while len(self._held) > self._max_held:
+            self._apply(self._held.popleft()[1])
+        return True
+
+    def apply_commands(self, before: int | None = None) -> int:
+        """Apply the held commands published before ``before`` (all if None); how many ended an open episode."""
+        ended = 0
+        while self._held and (before is None or self._held[0][0] < before):
+            ended += self._apply(self._held.popleft()[1])
+        return ended
+
+    def _apply(self, command: str) -> bool:
+        if command == "start":
+            self.start()
+            return False
+        return self.end()
+
+    def add(self, sample: PairedSample) -> tuple[Transition | None, bool]:
+        """Add the next paired sample (in stamp order); returns ``(transition or None, an episode ended)``.
+
+        Held commands published before the sample apply first.
+        """
+        ended = self.apply_commands(sample.source_ns) > 0
+        last = self._last
+        if last is not None and sample.stamp_ns - last.stamp_ns > self._gap_ns:
+            ended, last = True, None
+            self.gap_splits += 1
+        self._last = sample
+        if last is None:
+            self._open()
+            return None, ended
+        if sample.state not in self.succ[last.state]:
+            self.rejected[IMPOSSIBLE_MOVE] += 1
+            self._open()
+            return None, True
+        return Transition(last.state, last.action, sample.state, self.episode, sample.stamp_ns), ended
+
+    def _open(self) -> None:
+        self.episode += 1
+        self.episodes_seen += 1
 
 
 @dataclass
 class PairingStats:
-    """Counts of what the pairing kept and dropped (for reports and errors)."""
+    """What the pairing of a recorded stream kept and dropped (reports and error messages).
+
+    Attributes:
+        poses, actions: messages read.
+        paired: paired samples.
+        episodes: episodes with at least one transition.
+        transitions: transitions formed.
+        gap_splits: episodes ended by a time gap.
+        rejected: counts by reason (:data:`irld_ros.interfaces.REJECTION_REASONS`).
+    """
 
     poses: int = 0
     actions: int = 0
-    off_grid_poses: int = 0
-    invalid_actions: int = 0
     paired: int = 0
-    unpaired_poses: int = 0
-    unpaired_actions: int = 0
-    gap_splits: int = 0
     episodes: int = 0
     transitions: int = 0
-    impossible: int = 0
+    gap_splits: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
 
-    def merge(self, other: PairingStats) -> None:
-        """Add another stats object's counts to this one."""
-        for name in self.__dataclass_fields__:
-            setattr(self, name, getattr(self, name) + getattr(other, name))
+    @property
+    def off_grid_poses(self) -> int:
+        """Poses outside the grid or not finite."""
+        return self.rejected.get(POSE_OFF_MAP, 0) + self.rejected.get(POSE_NOT_FINITE, 0)
+
+    @property
+    def invalid_actions(self) -> int:
+        """Actions whose velocity is not finite."""
+        return self.rejected.get(ACTION_NOT_FINITE, 0)
+
+    @property
+    def unpaired_poses(self) -> int:
+        """Poses without an action."""
+        return self.rejected.get(POSE_WITHOUT_ACTION, 0)
+
+    @property
+    def unpaired_actions(self) -> int:
+        """Actions without a pose."""
+        return self.rejected.get(ACTION_WITHOUT_POSE, 0)
+
+    @property
+    def impossible(self) -> int:
+        """Consecutive samples that no single move joins."""
+        return self.rejected.get(IMPOSSIBLE_MOVE, 0)
 
     def summary(self) -> str:
         """One line for progress output and error messages."""
+        named = {POSE_OFF_MAP, POSE_NOT_FINITE, ACTION_NOT_FINITE, POSE_WITHOUT_ACTION, ACTION_WITHOUT_POSE, IMPOSSIBLE_MOVE}
+        others = ", ".join(f"{reason} {n}" for reason, n in sorted(self.rejected.items()) if n and reason not in named)
         return (
             f"{self.poses} poses ({self.off_grid_poses} off the grid), {self.actions} actions ({self.invalid_actions} unusable), "
             f"{self.paired} paired samples, {self.unpaired_poses} poses and {self.unpaired_actions} actions without a partner, "
-            f"{self.episodes} episodes, {self.transitions} transitions ({self.impossible} impossible dropped)"
+            f"{self.episodes} episodes ({self.gap_splits} ended by a time gap), {self.transitions} transitions "
+            f"({self.impossible} impossible moves dropped)" + (f"; also rejected: {others}" if others else "")
         )
 
 
-def pair_by_stamp(
-    poses: Sequence[tuple[int, Cell | None]],
-    actions: Sequence[tuple[int, int | None]],
-    *,
-    tolerance_ns: int = 0,
-    stats: PairingStats | None = None,
-) -> list[PairedSample]:
-    """Pair poses with actions whose stamps differ by at most ``tolerance_ns``.
-
-    Each pose pairs with at most one action (the nearest in time, earliest on ties)
-    and vice versa.  Poses off the grid (cell None) and unusable actions (None) are
-    dropped before pairing.
-
-    Returns:
-        The paired samples sorted by the pose stamp.
-    """
-    st = stats if stats is not None else PairingStats()
-    st.poses += len(poses)
-    st.actions += len(actions)
-    good_poses = sorted((int(t), c) for t, c in poses if c is not None)
-    good_actions = sorted((int(t), int(a)) for t, a in actions if a is not None)
-    st.off_grid_poses += len(poses) - len(good_poses)
-    st.invalid_actions += len(actions) - len(good_actions)
-    out: list[PairedSample] = []
-    j = 0
-    n_actions = len(good_actions)
-    for t, cell in good_poses:
-        while j < n_actions and good_actions[j][0] < t - tolerance_ns:
-            j += 1
-        if j < n_actions and abs(good_actions[j][0] - t) <= tolerance_ns:
-            # nearest candidate: the next action may be closer still
-            k = j
-            if j + 1 < n_actions and abs(good_actions[j + 1][0] - t) < abs(good_actions[j][0] - t):
-                k = j + 1
-            out.append(PairedSample(t, (int(cell[0]), int(cell[1])), good_actions[k][1]))
-            j = k + 1
-    st.paired += len(out)
-    st.unpaired_poses += len(good_poses) - len(out)
-    st.unpaired_actions += len(good_actions) - len(out)
-    return out
-
-
-def split_on_gaps(
-    samples: Sequence[PairedSample], *, max_gap_ns: int | None, stats: PairingStats | None = None
-) -> list[list[PairedSample]]:
-    """Split stamp-sorted samples wherever consecutive stamps are > ``max_gap_ns`` apart."""
-    if not samples:
-        return []
-    runs: list[list[PairedSample]] = [[samples[0]]]
-    for prev, cur in zip(samples[:-1], samples[1:]):
-        if max_gap_ns is not None and cur.stamp_ns - prev.stamp_ns > max_gap_ns:
-            runs.append([])
-            if stats is not None:
-                stats.gap_splits += 1
-        runs[-1].append(cur)
-    return runs
-
-
-def transitions_of_run(run: Sequence[PairedSample]) -> list[tuple[Cell, int, Cell]]:
-    """(s, a, s') of consecutive paired samples: sample i's cell and action, sample i+1's cell."""
-    return [(a.cell, a.action, b.cell) for a, b in zip(run[:-1], run[1:])]
-
-
-@dataclass
-class EpisodeTransitions:
-    """Transitions of one episode (after gap splitting, one run of paired samples)."""
-
-    triples: list[tuple[Cell, int, Cell]]
-    first_stamp_ns: int
-    last_stamp_ns: int
-
-
-def pair_episode(
-    poses: Sequence[tuple[int, Cell | None]],
-    actions: Sequence[tuple[int, int | None]],
-    *,
-    max_gap_ns: int | None = None,
-    tolerance_ns: int = 0,
-    stats: PairingStats | None = None,
-) -> list[EpisodeTransitions]:
-    """Transitions of one bracketed episode, split into runs on time gaps.
-
-    Runs with fewer than two paired samples give no transition and are dropped.
-    """
-    st = stats if stats is not None else PairingStats()
-    samples = pair_by_stamp(poses, actions, tolerance_ns=tolerance_ns, stats=st)
-    out: list[EpisodeTransitions] = []
-    for run in split_on_gaps(samples, max_gap_ns=max_gap_ns, stats=st):
-        if len(run) >= 2:
-            out.append(EpisodeTransitions(transitions_of_run(run), run[0].stamp_ns, run[-1].stamp_ns))
-            st.episodes += 1
-            st.transitions += len(run) - 1
-    return out
-
-
-@dataclass
-class _Bucket:
-    poses: list[tuple[int, Cell | None]] = field(default_factory=list)
-    actions: list[tuple[int, int | None]] = field(default_factory=list)
-
-    def max_stamp(self) -> int | None:
-        stamps = [t for t, _ in self.poses] + [t for t, _ in self.actions]
-        return max(stamps) if stamps else None
-
-
-@dataclass
-class MarkerPairer:
-    """Streaming pairing delimited by episode markers, for streams in true order.
-
-    Feed poses, actions and markers in arrival order; every call returns the
-    transitions of the episodes it completed (usually none).  Use it where the
-    markers' position among the samples can be trusted -- a bag written by
-    ``irld-ros simulate``, whose log times are exact -- and :class:`GapPairer` for
-    live or recorded DDS streams.  Markers travel on their own topic, so they may overtake or trail the poses and
-    actions they bracket by a little; an episode is therefore closed by *stamp*: an
-    ``"end"`` marker sets the boundary at the largest stamp seen so far, records with
-    stamps up to it -- or less than ``max_gap_ns`` past it, which extends it: samples
-    still coming at the sample rate continue the closing episode -- still join that
-    episode, and it is paired once both the pose and the action stream have delivered
-    a stamp past the boundary (each stream is in order), at the next marker, or at
-    :meth:`flush`.  (So with ``max_gap_ns`` set, an ``"end"`` takes effect at the next
-    time gap; back-to-back episodes without a gap are split where their first samples
-    no longer continue the previous one, and an impossible join is dropped later by
-    :func:`to_transitions`.)  A ``"start"``
-    right after an ``"end"`` changes nothing; a ``"start"`` without a preceding
-    ``"end"`` closes the open episode the same way.  A stream without markers is one
-    episode, split on time gaps only.
-
-    Attributes:
-        max_gap_ns: split runs where consecutive paired stamps are further apart (ns).
-        tolerance_ns: largest stamp difference of a pose and its action (ns).
-        stats: running counts over everything fed so far.
-    """
-
-    max_gap_ns: int | None = None
-    tolerance_ns: int = 0
-    stats: PairingStats = field(default_factory=PairingStats)
-    _open: _Bucket = field(default_factory=_Bucket)
-    _closing: _Bucket | None = None
-    _boundary: int = 0
-    _pose_past: bool = False
-    _action_past: bool = False
-    _last_marker: str = ""
-
-    def add_pose(self, stamp_ns: int, cell: Cell | None) -> list[EpisodeTransitions]:
-        """A pose (cell None: off the grid)."""
-        t = int(stamp_ns)
-        if self._closing is not None and t <= self._boundary + (self.max_gap_ns or 0):
-            self._closing.poses.append((t, cell))
-            self._boundary = max(self._boundary, t)
-            return []
-        self._open.poses.append((t, cell))
-        self._pose_past = True
-        return self._maybe_close()
-
-    def add_action(self, stamp_ns: int, action: int | None) -> list[EpisodeTransitions]:
-        """An intended action (None: unusable)."""
-        t = int(stamp_ns)
-        if self._closing is not None and t <= self._boundary + (self.max_gap_ns or 0):
-            self._closing.actions.append((t, action))
-            self._boundary = max(self._boundary, t)
-            return []
-        self._open.actions.append((t, action))
-        self._action_past = True
-        return self._maybe_close()
-
-    def marker(self, text: str) -> list[EpisodeTransitions]:
-        """A ``human/episode`` marker: ``"start"`` or ``"end"`` (anything else is ignored)."""
-        out: list[EpisodeTransitions] = []
-        if text not in ("start", "end"):
-            return out
-        if not (text == "start" and self._last_marker == "end"):
-            out = self._pair(self._closing)
-            self._closing = None
-            boundary = self._open.max_stamp()
-            if boundary is not None:
-                self._closing, self._open, self._boundary = self._open, _Bucket(), boundary
-                self._pose_past = self._action_past = False
-        self._last_marker = text
-        return out
-
-    def flush(self) -> list[EpisodeTransitions]:
-        """Close every open episode and return its transitions."""
-        out = self._pair(self._closing) + self._pair(self._open)
-        self._closing, self._open = None, _Bucket()
-        return out
-
-    def _maybe_close(self) -> list[EpisodeTransitions]:
-        if self._closing is not None and self._pose_past and self._action_past:
-            out = self._pair(self._closing)
-            self._closing = None
-            return out
-        return []
-
-    def _pair(self, bucket: _Bucket | None) -> list[EpisodeTransitions]:
-        if bucket is None or not (bucket.poses or bucket.actions):
-            return []
-        return pair_episode(bucket.poses, bucket.actions, max_gap_ns=self.max_gap_ns, tolerance_ns=self.tolerance_ns, stats=self.stats)
-
-
-@dataclass
-class GapPairer:
-    """Streaming pairing delimited by time gaps: for live or recorded DDS streams.
-
-    A subscriber that falls behind receives each topic in order but the topics in no
-    particular order relative to each other -- episode markers were seen to arrive
-    several samples before the samples they bracket.  So here episodes are delimited
-    by stamps alone: a run of paired samples ends where the next paired stamp is more
-    than ``max_gap_ns`` later, markers are only counted.  Records become final once
-    both streams have delivered a later stamp (each stream is in order; an out-of-order
-    record is sorted in); a run is emitted as soon as no final record can extend it.
-    Work per record is constant: nothing is re-paired.
-
-    Attributes:
-        max_gap_ns: a gap longer than this between paired stamps ends the episode (ns).
-        tolerance_ns: largest stamp difference of a pose and its action (ns).
-        stats: running counts; markers: episode markers seen.
-    """
-
-    max_gap_ns: int
-    tolerance_ns: int = 0
-    stats: PairingStats = field(default_factory=PairingStats)
-    markers: int = 0
-    _poses: deque[tuple[int, Cell]] = field(default_factory=deque)
-    _actions: deque[tuple[int, int]] = field(default_factory=deque)
-    _pose_max: int | None = None
-    _action_max: int | None = None
-    _run: list[PairedSample] = field(default_factory=list)
-
-    def add_pose(self, stamp_ns: int, cell: Cell | None) -> list[EpisodeTransitions]:
-        """A pose (cell None: off the grid)."""
-        t = int(stamp_ns)
-        self.stats.poses += 1
-        self._pose_max = t if self._pose_max is None else max(self._pose_max, t)
-        if cell is None:
-            self.stats.off_grid_poses += 1
-        else:
-            _insert(self._poses, (t, (int(cell[0]), int(cell[1]))))
-        return self._advance(self._horizon())
-
-    def add_action(self, stamp_ns: int, action: int | None) -> list[EpisodeTransitions]:
-        """An intended action (None: unusable)."""
-        t = int(stamp_ns)
-        self.stats.actions += 1
-        self._action_max = t if self._action_max is None else max(self._action_max, t)
-        if action is None:
-            self.stats.invalid_actions += 1
-        else:
-            _insert(self._actions, (t, int(action)))
-        return self._advance(self._horizon())
-
-    def marker(self, text: str) -> list[EpisodeTransitions]:
-        """Count a ``human/episode`` marker (episodes are delimited by gaps here)."""
-        self.markers += 1
-        return []
-
-    def flush(self) -> list[EpisodeTransitions]:
-        """Pair everything still buffered and close the last run."""
-        out = self._advance(None)
-        self.stats.unpaired_actions += len(self._actions)
-        self._actions.clear()
-        return out + self._close_run()
-
-    def _horizon(self) -> int | None:
-        if self._pose_max is None or self._action_max is None:
-            return -(1 << 62)
-        return min(self._pose_max, self._action_max)
-
-    def _advance(self, horizon: int | None) -> list[EpisodeTransitions]:
-        """Pair the poses whose candidate partners are all final (all if horizon is None)."""
-        tol = self.tolerance_ns
-        limit = None if horizon is None else horizon - tol
-        out: list[EpisodeTransitions] = []
-        while self._poses and (limit is None or self._poses[0][0] <= limit):
-            t, cell = self._poses.popleft()
-            while self._actions and self._actions[0][0] < t - tol:
-                self._actions.popleft()
-                self.stats.unpaired_actions += 1
-            best = None
-            for i, (ta, _) in enumerate(self._actions):
-                if ta > t + tol:
-                    break
-                if best is None or abs(ta - t) < abs(self._actions[best][0] - t):
-                    best = i
-            if best is None:
-                self.stats.unpaired_poses += 1
-                continue
-            action = self._actions[best][1]
-            del self._actions[best]
-            self.stats.paired += 1
-            if self._run and t - self._run[-1].stamp_ns > self.max_gap_ns:
-                self.stats.gap_splits += 1
-                out += self._close_run()
-            self._run.append(PairedSample(t, cell, action))
-        if self._run and limit is not None and limit > self._run[-1].stamp_ns + self.max_gap_ns:
-            out += self._close_run()
-        return out
-
-    def _close_run(self) -> list[EpisodeTransitions]:
-        run, self._run = self._run, []
-        if len(run) < 2:
-            return []
-        self.stats.episodes += 1
-        self.stats.transitions += len(run) - 1
-        return [EpisodeTransitions(transitions_of_run(run), run[0].stamp_ns, run[-1].stamp_ns)]
-
-
-def _insert(queue: deque, record: tuple[int, Any]) -> None:
-    """Append a record, keeping the queue sorted by stamp (out-of-order ones are sorted in)."""
-    if not queue or queue[-1][0] <= record[0]:
-        queue.append(record)
-        return
-    items = sorted([*queue, record], key=lambda r: r[0])
-    queue.clear()
-    queue.extend(items)
-
-
-def make_pairer(*, max_gap_ns: int | None, tolerance_ns: int = 0, use_markers: bool = False) -> MarkerPairer | GapPairer:
-    """A :class:`GapPairer`, or a :class:`MarkerPairer` when ``use_markers`` or no gap is known."""
-    if use_markers or max_gap_ns is None:
-        return MarkerPairer(max_gap_ns=max_gap_ns, tolerance_ns=tolerance_ns)
-    return GapPairer(max_gap_ns=max_gap_ns, tolerance_ns=tolerance_ns)
-
-
-def to_transitions(
-    episodes: Iterable[EpisodeTransitions],
-    *,
-    width: int,
-    succ: np.ndarray | None = None,
-    stats: PairingStats | None = None,
-    first_episode: int = 0,
-) -> Transitions:
-    """Episodes of cell triples as a :class:`Transitions` (state = row * width + col).
-
-    Args:
-        succ: the map's successor table ``succ[s, o]`` (S, 5); if given, transitions that
-            no relative move explains (a noisy pose in the wrong cell) are dropped and
-            counted in ``stats.impossible``.
-    """
-    s: list[int] = []
-    a: list[int] = []
-    s2: list[int] = []
-    ep: list[int] = []
-    for i, episode in enumerate(episodes):
-        for (r, c), act, (r2, c2) in episode.triples:
-            s.append(r * width + c)
-            a.append(act)
-            s2.append(r2 * width + c2)
-            ep.append(first_episode + i)
-    if not s:
+def to_transitions(transitions: Sequence[Transition]) -> Transitions:
+    """Transitions formed by an :class:`EpisodeAssembler` as one :class:`Transitions`."""
+    if not transitions:
         return empty_transitions()
-    data = Transitions(np.array(s), np.array(a), np.array(s2), np.array(ep))
-    if succ is None:
-        return data
-    ok = np.any(succ[data.s] == data.s_next[:, None], axis=1)
-    if stats is not None:
-        stats.impossible += int((~ok).sum())
-        stats.transitions -= int((~ok).sum())
-    if ok.all():
-        return data
-    return Transitions(data.s[ok], data.a[ok], data.s_next[ok], data.episode[ok])
+    arr = np.array([t[:4] for t in transitions], dtype=np.int64)
+    return Transitions(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])

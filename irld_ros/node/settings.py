@@ -16,6 +16,7 @@ from typing import Any
 
 from ..core.config import EstimatorConfig, check_value, field_info, setting, settings_info
 from ..core.errors import ParameterError
+from ..core.pairing import PairingSettings
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class NodeSettings:
         100_000, "bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)", lo=1, hi=100_000_000
     )
     max_pending: int = setting(
-        1000,
+        PairingSettings.max_pending,
         "bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest are dropped (and counted)",
         lo=1,
         hi=1_000_000,
@@ -66,11 +67,21 @@ class NodeSettings:
         1.0, "weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget", lo=0.5, hi=1.0
     )
     pairing_tolerance: float = setting(
-        0.005, "largest header-stamp difference of a pose and the action paired with it", lo=0.0, hi=10.0, unit="s"
+        PairingSettings.pairing_tolerance,
+        "largest header-stamp difference of a pose and the action paired with it",
+        lo=0.0,
+        hi=10.0,
+        unit="s",
     )
-    episode_gap: float = setting(2.0, "a gap between paired samples longer than this ends the episode", lo=1e-3, hi=1e6, unit="s")
+    episode_gap: float = setting(
+        PairingSettings.episode_gap,
+        "a gap between consecutive paired samples longer than this ends the episode; about 1.5 sample periods, so a lost sample never joins two cells that are not one sample apart",
+        lo=1e-3,
+        hi=1e6,
+        unit="s",
+    )
     max_future: float = setting(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
-    stay_speed: float = setting(0.05, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
+    stay_speed: float = setting(PairingSettings.stay_speed, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
     diagnostics_period: float = setting(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")
     log_sync_period: float = setting(
         0.05,

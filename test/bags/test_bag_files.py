@@ -24,6 +24,7 @@ from irld_ros.core.errors import BagError
 from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.gridworld import designed_map
+from irld_ros.core.pairing import PairingSettings
 
 FIXTURES = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "rosbag2"
 S = 1_000_000_000
@@ -222,7 +223,7 @@ def test_reads_a_bag_written_by_rosbags(tmp_path):
         w.write(ep_c, 5 * S, store.serialize_cdr(T["std_msgs/msg/String"](data="end"), "std_msgs/msg/String"))
     with pytest.raises(BagError, match="no 'irld_ros' metadata record"):
         read_demonstrations(path)
-    demos = read_demonstrations(path, tile_map=designed_map())
+    demos = read_demonstrations(path, tile_map=designed_map(), pairing=PairingSettings(episode_gap=1.5))  # samples 1 s apart
     assert demos.stats.episodes == 1
     np.testing.assert_array_equal(demos.transitions.s, [1, 2, 3])
     np.testing.assert_array_equal(demos.transitions.a, [1, 1, 2])
@@ -364,9 +365,9 @@ def test_missing_action_topic(tmp_path):
 
 def test_no_usable_transitions_reports_the_counts(tmp_path):
     def write(bag):
-        for i in range(5):  # every action is stamped 1 ms after its pose: nothing pairs
+        for i in range(5):  # every action is stamped 10 ms after its pose: nothing pairs within the default 5 ms
             bag.write("/human/pose", _pose(i * S, 0.5 + i, 6.5), log_time_ns=i * S)
-            bag.write("/human/action", _twist(i * S + 1_000_000, 1.0, 0.0), log_time_ns=i * S)
+            bag.write("/human/action", _twist(i * S + 10_000_000, 1.0, 0.0), log_time_ns=i * S)
 
     path = _bag_with(
         tmp_path / "unpaired.mcap",
@@ -377,7 +378,8 @@ def test_no_usable_transitions_reports_the_counts(tmp_path):
         BagError, match=r"yields no usable transitions: 5 poses .* 0 paired samples, 5 poses and 5 actions without a partner"
     ):
         read_demonstrations(path, tile_map=designed_map())
-    assert len(read_demonstrations(path, tile_map=designed_map(), tolerance_s=0.002).transitions) == 4
+    pairing = PairingSettings(pairing_tolerance=0.02, episode_gap=1.5)  # samples 1 s apart
+    assert len(read_demonstrations(path, tile_map=designed_map(), pairing=pairing).transitions) == 4
 
 
 def test_simulate_failure_leaves_no_partial_bag(tmp_path, monkeypatch):

@@ -1,173 +1,183 @@
-"""The shared pairing rule (irld_ros.core.pairing) on hand-built records."""
+"""The bag reader pairs by the one rule of irld_ros.core.pairing, on hand-built bags.
+
+Positions in log-time order stand for publication times (a replay publishes in that
+order); samples are admitted as the node admits them; every refusal is counted under an
+interface reason.
+"""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pytest
 
-from irld_ros.core.gridworld import designed_map, successors
-from irld_ros.core.pairing import GapPairer, MarkerPairer, PairingStats, pair_by_stamp, pair_episode, to_transitions
+from irld_ros.bags import BagWriter, Qos
+from irld_ros.bags.demonstrations import TOPICS, read_demonstrations
+from irld_ros.core.errors import BagError
+from irld_ros.core.gridworld import designed_map
+from irld_ros.core.pairing import PairingSettings
+from irld_ros.interfaces import (
+    ACTION_NOT_FINITE,
+    ACTION_WITHOUT_POSE,
+    DUPLICATE,
+    IMPOSSIBLE_MOVE,
+    OUT_OF_ORDER,
+    POSE_NOT_FINITE,
+    POSE_OFF_MAP,
+    POSE_WITHOUT_ACTION,
+    WRONG_FRAME,
+)
 
-S = 1_000_000_000  # one second in ns
-
-
-def test_l_plus_one_samples_give_l_transitions():
-    # person at (0,0) -> (0,1) -> (0,2), actions right, right, then the next intended action "stay"
-    poses = [(0, (0, 0)), (S, (0, 1)), (2 * S, (0, 2))]
-    actions = [(0, 1), (S, 1), (2 * S, 4)]
-    eps = pair_episode(poses, actions)
-    assert len(eps) == 1
-    assert eps[0].triples == [((0, 0), 1, (0, 1)), ((0, 1), 1, (0, 2))]
-
-
-def test_pose_without_action_breaks_the_chain_only_with_a_gap():
-    poses = [(0, (0, 0)), (S, (0, 1)), (2 * S, (0, 2)), (3 * S, (0, 3))]
-    actions = [(0, 1), (2 * S, 1), (3 * S, 4)]  # the action at t=1 s was dropped
-    stats = PairingStats()
-    eps = pair_episode(poses, actions, max_gap_ns=int(1.5 * S), stats=stats)
-    # (0,0)@0 and (0,2)@2 are 2 s apart > 1.5 s: split; only (0,2)->(0,3) survives
-    assert [e.triples for e in eps] == [[((0, 2), 1, (0, 3))]]
-    assert stats.unpaired_poses == 1 and stats.gap_splits == 1 and stats.transitions == 1
-    # without a gap limit the two non-consecutive samples would be joined
-    joined = pair_episode(poses, actions)
-    assert joined[0].triples[0] == ((0, 0), 1, (0, 2))
+MS = 1_000_000
+S = 1000 * MS
+MAP = designed_map()  # 7 x 7, wraps; cell (r, c) has its centre at x = c + 0.5, y = 6.5 - r
+VELOCITY = {0: (0.0, 1.0), 1: (1.0, 0.0), 2: (0.0, -1.0), 3: (-1.0, 0.0), 4: (0.0, 0.0)}
 
 
-def test_off_grid_poses_and_bad_actions_are_dropped_and_counted():
-    stats = PairingStats()
-    samples = pair_by_stamp([(0, None), (S, (1, 1))], [(0, 2), (S, None)], stats=stats)
-    assert samples == []
-    assert stats.off_grid_poses == 1 and stats.invalid_actions == 1 and stats.paired == 0
+class Bag:
+    """Messages of a hand-built bag, written in log-time order (log time = position)."""
+
+    def __init__(self) -> None:
+        self.messages: list[tuple[str, dict]] = []
+
+    def pose(self, t: int, cell: tuple[float, float], frame: str = "map") -> Bag:
+        r, c = cell
+        position = {"x": c + 0.5, "y": 6.5 - r, "z": 0.0}
+        self.messages.append(("/human/pose", {"header": _header(t, frame), "pose": {"position": position, "orientation": {"w": 1.0}}}))
+        return self
+
+    def action(self, t: int, a: int, frame: str = "map", speed: float = 1.0) -> Bag:
+        vx, vy = VELOCITY[a]
+        linear = {"x": vx * speed, "y": vy * speed, "z": 0.0}
+        self.messages.append(("/human/action", {"header": _header(t, frame), "twist": {"linear": linear, "angular": {}}}))
+        return self
+
+    def sample(self, t: int, cell: tuple[float, float], a: int) -> Bag:
+        return self.pose(t, cell).action(t, a)
+
+    def command(self, text: str) -> Bag:
+        self.messages.append(("/human/episode", {"data": text}))
+        return self
+
+    def read(self, tmp_path, **pairing):
+        path = tmp_path / "hand.mcap"
+        with BagWriter(path) as bag:
+            for name in ("human/pose", "human/action", "human/episode"):
+                bag.add_topic("/" + name, TOPICS[name][0], Qos())
+            for i, (topic, msg) in enumerate(self.messages):
+                bag.write(topic, msg, log_time_ns=i + 1)
+        return read_demonstrations(path, tile_map=MAP, pairing=PairingSettings(**pairing))
 
 
-def test_tolerance_pairs_nearest_stamp():
-    poses = [(1000, (0, 0)), (S + 1000, (0, 1))]
-    actions = [(0, 1), (S, 4), (S + 3000, 2)]
-    assert pair_by_stamp(poses, actions) == []
-    samples = pair_by_stamp(poses, actions, tolerance_ns=5000)
-    assert [(p.stamp_ns, p.action) for p in samples] == [(1000, 1), (S + 1000, 4)]
+def _header(t: int, frame: str) -> dict:
+    return {"stamp": {"sec": t // S, "nanosec": t % S}, "frame_id": frame}
 
 
-def _feed(pairer, events):
-    out = []
-    for e in events:
-        if e[0] == "pose":
-            out += pairer.add_pose(e[1], e[2])
-        elif e[0] == "action":
-            out += pairer.add_action(e[1], e[2])
-        else:
-            out += pairer.marker(e[1])
-    return out
+def _triples(demos) -> list[tuple[int, int, int, int]]:
+    d = demos.transitions
+    return list(zip(d.s.tolist(), d.a.tolist(), d.s_next.tolist(), d.episode.tolist()))
 
 
-def test_streaming_pairer_closes_an_episode_once_both_streams_pass_its_end():
-    pairer = MarkerPairer(max_gap_ns=int(1.5 * S))
-    first = [("marker", "start"), ("action", 0, 1), ("pose", 0, (0, 0)), ("pose", S, (0, 1)), ("action", S, 4), ("marker", "end")]
-    assert _feed(pairer, first) == []  # the end is known, but a late record may still come
-    second = [("marker", "start"), ("pose", 10 * S, (3, 3))]
-    assert _feed(pairer, second) == []  # only the pose stream is past the end so far
-    done = _feed(pairer, [("action", 10 * S, 0)])
-    assert [e.triples for e in done] == [[((0, 0), 1, (0, 1))]]
-    rest = _feed(pairer, [("pose", 11 * S, (2, 3)), ("action", 11 * S, 0)]) + pairer.flush()
-    assert [e.triples for e in rest] == [[((3, 3), 0, (2, 3))]]
-    assert pairer.stats.episodes == 2 and pairer.stats.transitions == 2
+st = MAP.state_of
 
 
-def test_markers_overtaking_the_samples_they_bracket_do_not_cut_episodes():
-    # "end" arrives before the last pose and action of its episode, "start" after the next first pose
-    events = [
-        ("marker", "start"),
-        ("pose", 0, (0, 0)),
-        ("action", 0, 1),
-        ("pose", S, (0, 1)),
-        ("marker", "end"),
-        ("action", S, 1),
-        ("pose", 2 * S, (0, 2)),
-        ("action", 2 * S, 4),
-        ("pose", 9 * S, (5, 5)),
-        ("marker", "start"),
-        ("action", 9 * S, 2),
-        ("pose", 10 * S, (6, 5)),
-        ("action", 10 * S, 4),
-        ("marker", "end"),
-    ]
-    pairer = MarkerPairer(max_gap_ns=int(1.5 * S))
-    episodes = _feed(pairer, events) + pairer.flush()
-    assert [e.triples for e in episodes] == [[((0, 0), 1, (0, 1)), ((0, 1), 1, (0, 2))], [((5, 5), 2, (6, 5))]]
-    assert pairer.stats.unpaired_poses == pairer.stats.unpaired_actions == 0
+def test_an_episode_of_l_plus_one_samples_gives_l_transitions(tmp_path):
+    demos = Bag().command("start").sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).sample(S, (0, 2), 4).command("end").read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 1), 1, st(0, 2), 0)]
+    assert demos.stats.paired == 3 and demos.stats.episodes == 1 and demos.stats.rejected == {}
 
 
-def test_without_a_gap_limit_end_cuts_at_the_largest_stamp_seen():
-    pairer = MarkerPairer()
-    events = [
-        ("pose", 0, (0, 0)),
-        ("action", 0, 1),
-        ("pose", S, (0, 1)),
-        ("marker", "end"),
-        ("action", S, 1),
-        ("pose", 2 * S, (0, 2)),
-        ("action", 2 * S, 4),
-    ]
-    episodes = _feed(pairer, events) + pairer.flush()
-    assert [e.triples for e in episodes] == [[((0, 0), 1, (0, 1))]]  # (0,2) alone after the end: no transition
+def test_commands_apply_by_log_time_position_not_by_when_a_pair_completes(tmp_path):
+    # the "end" is logged after the last pose but before its action: the sample was published
+    # (its pose) before the end, so it still closes the first episode; the next one starts after
+    bag = Bag().command("start").sample(0, (0, 0), 1).pose(S // 2, (0, 1)).command("end").action(S // 2, 4)
+    bag.command("start").sample(S, (0, 2), 2).sample(3 * S // 2, (1, 2), 4).command("end")
+    demos = bag.read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 2), 2, st(1, 2), 1)]  # 0.5 s apart: only the commands split
 
 
-def test_to_transitions_drops_impossible_moves():
-    tile_map = designed_map()
-    W = tile_map.shape[1]
-    eps = pair_episode([(0, (0, 0)), (S, (0, 1)), (2 * S, (4, 4))], [(0, 1), (S, 2), (2 * S, 4)])
-    stats = PairingStats(transitions=2)
-    data = to_transitions(eps, width=W, succ=successors(tile_map), stats=stats)
-    assert len(data) == 1 and stats.impossible == 1 and stats.transitions == 1
-    np.testing.assert_array_equal(data.s, [0])
-    np.testing.assert_array_equal(data.s_next, [1])
+def test_a_start_without_an_end_also_opens_a_new_episode(tmp_path):
+    demos = (
+        Bag()
+        .sample(0, (0, 0), 1)
+        .sample(S // 2, (0, 1), 1)
+        .command("start")
+        .sample(S, (0, 2), 1)
+        .sample(3 * S // 2, (0, 3), 4)
+        .read(tmp_path)
+    )
+    assert [e for *_, e in _triples(demos)] == [0, 1]
 
 
-def _episodes_sim(rng, n_episodes=4, length=5, period=S // 2, gap=3 * S):
-    """Pose/action streams of a walk along row 0 (+ markers), with exact stamps."""
-    poses, actions, markers, t = [], [], [], 0
-    for _ in range(n_episodes):
-        markers.append((t - period // 4, "start"))
-        for i in range(length + 1):
-            poses.append((t, (0, i)))
-            actions.append((t, 1 if i < length else int(rng.integers(5))))
-            t += period
-        markers.append((t - period + period // 4, "end"))
-        t += gap
-    return poses, actions, markers
+def test_a_lost_sample_splits_the_episode_at_the_time_gap(tmp_path):
+    bag = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).pose(S, (0, 1))  # the action at 1 s was lost
+    demos = bag.sample(3 * S // 2, (0, 2), 1).sample(2 * S, (0, 3), 4).read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 2), 1, st(0, 3), 1)]
+    assert demos.stats.gap_splits == 1 and demos.stats.rejected == {POSE_WITHOUT_ACTION: 1}
+    joined = bag.read(tmp_path, episode_gap=1.5)  # a longer gap joins two samples 1 s apart: a false transition
+    assert (st(0, 1), 1, st(0, 2), 0) in _triples(joined)
 
 
-def test_gap_pairer_equals_the_batch_rule_for_any_interleaving_of_the_streams():
-    rng = np.random.default_rng(0)
-    poses, actions, markers = _episodes_sim(rng)
-    expected = [e.triples for e in pair_episode(poses, actions, max_gap_ns=int(0.75 * S))]
-    assert len(expected) == 4 and all(len(t) == 5 for t in expected)
-    streams = {"pose": list(poses), "action": list(actions), "marker": list(markers)}
-    for trial in range(30):
-        queues = {k: list(v) for k, v in streams.items()}
-        pairer = GapPairer(max_gap_ns=int(0.75 * S))
-        got = []
-        while any(queues.values()):  # each stream in order, the streams in random order
-            k = rng.choice([k for k, q in queues.items() if q])
-            item = queues[k].pop(0)
-            got += pairer.add_pose(*item) if k == "pose" else pairer.add_action(*item) if k == "action" else pairer.marker(item[1])
-        got += pairer.flush()
-        assert [e.triples for e in got] == expected, trial
-        assert pairer.stats.paired == len(poses) and pairer.markers == len(markers)
+def test_impossible_moves_split_the_episode_and_are_counted(tmp_path):
+    demos = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 2).sample(S, (4, 4), 1).sample(3 * S // 2, (4, 5), 4).read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(4, 4), 1, st(4, 5), 1)]
+    assert demos.stats.impossible == 1 and demos.stats.rejected == {IMPOSSIBLE_MOVE: 1}
 
 
-def test_gap_pairer_emits_a_run_as_soon_as_both_streams_pass_its_gap():
-    pairer = GapPairer(max_gap_ns=int(1.5 * S))
-    for t, cell in [(0, (0, 0)), (S, (0, 1))]:
-        assert pairer.add_pose(t, cell) == [] and pairer.add_action(t, 1) == []
-    assert pairer.add_pose(5 * S, (3, 3)) == []  # the action stream has not passed the gap yet
-    done = pairer.add_action(5 * S, 0)
-    assert [e.triples for e in done] == [[((0, 0), 1, (0, 1))]]
+def test_samples_are_admitted_as_the_node_admits_them(tmp_path):
+    bag = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1)
+    bag.pose(S, (0, 2), frame="odom").action(S, 1)  # wrong frame: the action is left without a pose
+    bag.pose(3 * S // 2, (math.nan, 3)).action(3 * S // 2, 1)
+    bag.pose(2 * S, (0, 7.5)).action(2 * S, 1)  # x = 8: off the 7 x 7 grid
+    bag.pose(5 * S // 2, (0, 3)).action(5 * S // 2, 1, speed=math.inf)
+    demos = bag.read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0)]
+    assert demos.stats.rejected == {
+        WRONG_FRAME: 1,
+        POSE_NOT_FINITE: 1,
+        POSE_OFF_MAP: 1,
+        ACTION_NOT_FINITE: 1,
+        ACTION_WITHOUT_POSE: 3,
+        POSE_WITHOUT_ACTION: 1,
+    }
+    assert demos.stats.summary() == (
+        "6 poses (2 off the grid), 6 actions (1 unusable), 2 paired samples, 1 poses and 3 actions without a partner, "
+        "1 episodes (0 ended by a time gap), 1 transitions (0 impossible moves dropped); also rejected: wrong_frame_id 1"
+    )
 
 
-def test_gap_pairer_sorts_in_an_out_of_order_record():
-    pairer = GapPairer(max_gap_ns=int(1.5 * S))
-    pairer.add_pose(S, (0, 1))
-    pairer.add_pose(0, (0, 0))  # late
-    pairer.add_action(0, 1)
-    pairer.add_action(S, 4)
-    assert [e.triples for e in pairer.flush()] == [[((0, 0), 1, (0, 1))]]
+def test_duplicate_and_out_of_order_stamps_are_rejected(tmp_path):
+    bag = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).sample(S // 2, (0, 1), 1).sample(S // 4, (0, 1), 1)
+    demos = bag.sample(S, (0, 2), 4).read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 1), 1, st(0, 2), 0)]
+    assert demos.stats.rejected == {DUPLICATE: 2, OUT_OF_ORDER: 2}
+    assert "also rejected: duplicate 2, stamp_out_of_order 2" in demos.stats.summary()
+
+
+def test_pairing_settings_apply_tolerance_and_stay_speed(tmp_path):
+    bag = Bag().pose(0, (0, 0)).action(3 * MS, 1).pose(S // 2, (0, 1)).action(S // 2 + 3 * MS, 1, speed=0.08)
+    bag.pose(S, (0, 1)).action(S + 3 * MS, 4)
+    default = bag.read(tmp_path)  # within the 5 ms tolerance; 0.08 m/s is above the 0.05 m/s stay speed
+    assert _triples(default) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 1), 1, st(0, 1), 0)]
+    slow = bag.read(tmp_path, stay_speed=0.1)
+    assert _triples(slow)[1][1] == 4
+    with pytest.raises(
+        BagError,
+        match=r"yields no usable transitions: 3 poses .* 0 paired samples, 3 poses and 3 actions without a partner.*pairing_tolerance 0.002 s",
+    ):
+        bag.read(tmp_path, pairing_tolerance=0.002)
+
+
+def test_stats_go_into_the_result_as_reason_counts(tmp_path):
+    demos = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).pose(S, (0, 2)).read(tmp_path)
+    assert vars(demos.stats) == {
+        "poses": 3,
+        "actions": 2,
+        "paired": 2,
+        "episodes": 1,
+        "transitions": 1,
+        "gap_splits": 0,
+        "rejected": {POSE_WITHOUT_ACTION: 1},
+    }
+    assert np.array_equal(demos.transitions.weight, [1.0])

@@ -146,7 +146,7 @@ def test_the_shipped_params_file_applies_under_any_namespace(tmp_path, monkeypat
     """config/estimator.yaml's ``/**`` key: the values reach /person1/tracker_person (any name)."""
     monkeypatch.setenv("ROS_HOME", str(tmp_path))  # the default state_dir
     changed = tmp_path / "estimator.yaml"
-    changed.write_text(params_yaml().replace("beta: 5.0", "beta: 3.0").replace("episode_gap: 2.0", "episode_gap: 4"))
+    changed.write_text(params_yaml().replace("beta: 5.0", "beta: 3.0").replace("episode_gap: 0.75", "episode_gap: 4"))
     for params_file, beta in ((ROOT / "config" / "estimator.yaml", 5.0), (changed, 3.0)):
         context = Context()
         rclpy.init(

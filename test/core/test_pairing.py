@@ -1,0 +1,293 @@
+"""The one pairing rule (irld_ros.core.pairing): the pairer, the episode assembler, the settings."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from irld_ros.core.errors import ParameterError
+from irld_ros.core.gridworld import designed_map, successors
+from irld_ros.core.pairing import EpisodeAssembler, PairedSample, PairingSettings, SamplePairer, Transition, to_transitions
+from irld_ros.interfaces import (
+    ACTION_WITHOUT_POSE,
+    BAD_EPISODE_COMMAND,
+    DUPLICATE,
+    IMPOSSIBLE_MOVE,
+    OUT_OF_ORDER,
+    PENDING_OVERFLOW,
+    POSE_WITHOUT_ACTION,
+    REJECTION_REASONS,
+)
+
+MS = 1_000_000
+S = 1000 * MS
+MAP = designed_map()
+SUCC = successors(MAP)
+st = MAP.state_of
+
+
+def _pairer(**settings) -> tuple[SamplePairer, Counter]:
+    rejected: Counter = Counter()
+    return SamplePairer(PairingSettings(**settings), rejected=rejected), rejected
+
+
+def _assembler(**settings) -> tuple[EpisodeAssembler, Counter]:
+    rejected: Counter = Counter()
+    return EpisodeAssembler(SUCC, PairingSettings(**settings), rejected=rejected), rejected
+
+
+# ------------------------------------------------------------------ settings
+
+
+def test_settings_check_their_values():
+    assert PairingSettings().tolerance_ns == 5 * MS and PairingSettings(episode_gap=1.5).gap_ns == 1500 * MS
+    with pytest.raises(ParameterError, match=r"episode_gap must be a finite number > 0 .*got 0"):
+        PairingSettings(episode_gap=0)
+    with pytest.raises(ParameterError, match=r"pairing_tolerance must be a finite number >= 0 .*got -0.1"):
+        PairingSettings(pairing_tolerance=-0.1)
+    with pytest.raises(ParameterError, match=r"max_pending must be an integer >= 1, got 2.5"):
+        PairingSettings(max_pending=2.5)
+
+
+def test_settings_of_an_object_with_the_same_attribute_names():
+    class Node:
+        stay_speed, pairing_tolerance, episode_gap, max_pending, other = 0.2, 0.01, 3.0, 7, "ignored"
+
+    assert PairingSettings.of(Node()) == PairingSettings(stay_speed=0.2, pairing_tolerance=0.01, episode_gap=3.0, max_pending=7)
+
+
+def test_every_counted_reason_is_an_interface_reason():
+    for reason in (
+        ACTION_WITHOUT_POSE,
+        BAD_EPISODE_COMMAND,
+        DUPLICATE,
+        IMPOSSIBLE_MOVE,
+        OUT_OF_ORDER,
+        PENDING_OVERFLOW,
+        POSE_WITHOUT_ACTION,
+    ):
+        assert reason in REJECTION_REASONS
+
+
+# ------------------------------------------------------------------ pairer
+
+
+def test_pairing_is_by_stamp_not_arrival_order():
+    pairer, rejected = _pairer(pairing_tolerance=0.002)
+    out = [
+        pairer.add_pose(10 * MS, 1, 100),
+        pairer.add_pose(20 * MS, 2, 101),
+        pairer.add_action(10 * MS + MS // 2, 3),
+        pairer.add_action(20 * MS, 4),
+    ]
+    assert out[:2] == [None, None]
+    assert out[2:] == [PairedSample(10 * MS, 1, 3, 100), PairedSample(20 * MS, 2, 4, 101)]  # published when the pose was
+    assert not rejected and pairer.paired == 2 and pairer.pending == (0, 0)
+
+
+def test_tolerance_bounds_the_stamp_difference():
+    pairer, rejected = _pairer(pairing_tolerance=0.002)
+    assert pairer.add_pose(0, 1) is None
+    assert pairer.add_action(2 * MS + 1, 0) is None  # 1 ns beyond the tolerance
+    assert rejected == {POSE_WITHOUT_ACTION: 1}
+    assert pairer.add_pose(4 * MS + 1, 2) == PairedSample(4 * MS + 1, 2, 0)  # exactly the tolerance
+    exact, _ = _pairer(pairing_tolerance=0.0)
+    exact.add_pose(0, 1)
+    assert exact.add_action(1, 0) is None
+
+
+def test_duplicates_and_out_of_order_stamps_are_rejected_per_topic():
+    pairer, rejected = _pairer(pairing_tolerance=0.002)
+    pairer.add_pose(10 * MS, 1)
+    pairer.add_pose(10 * MS, 1)
+    pairer.add_pose(5 * MS, 1)
+    pairer.add_action(30 * MS, 0)  # the pose at 10 ms can no longer pair
+    pairer.add_action(30 * MS, 0)
+    pairer.add_action(29 * MS, 0)
+    assert rejected == {DUPLICATE: 2, OUT_OF_ORDER: 2, POSE_WITHOUT_ACTION: 1}
+    assert pairer.add_pose(30 * MS, 7) == PairedSample(30 * MS, 7, 0)
+
+
+def test_waiting_samples_older_than_a_new_pair_expire():
+    pairer, rejected = _pairer(pairing_tolerance=0.002)
+    for t in (0, 100, 200):
+        pairer.add_pose(t * MS, 1)
+    assert pairer.add_action(200 * MS, 4) == PairedSample(200 * MS, 1, 4)  # the poses at 0 and 100 ms lost their actions
+    assert rejected == {POSE_WITHOUT_ACTION: 2} and pairer.pending == (0, 0)
+
+
+def test_pairing_queues_are_bounded():
+    pairer, rejected = _pairer(max_pending=5)
+    for i in range(12):
+        pairer.add_pose(i * 10 * MS, i)
+    assert pairer.pending == (5, 0) and rejected == {PENDING_OVERFLOW: 7}
+    pairer.configure(PairingSettings(max_pending=2))
+    pairer.add_pose(200 * MS, 0)
+    assert pairer.pending == (2, 0) and rejected[PENDING_OVERFLOW] == 11
+
+
+def test_flush_counts_what_never_found_a_partner():
+    pairer, rejected = _pairer()
+    pairer.add_pose(0, 1)
+    pairer.add_action(S, 0)
+    pairer.add_pose(2 * S, 1)
+    pairer.flush()
+    assert rejected == {POSE_WITHOUT_ACTION: 2, ACTION_WITHOUT_POSE: 1} and pairer.pending == (0, 0)
+
+
+# ------------------------------------------------------------------ episodes
+
+
+def test_l_plus_one_samples_give_l_transitions():
+    asm, rejected = _assembler()
+    samples = [PairedSample(0, st(0, 0), 1), PairedSample(S // 2, st(0, 1), 1), PairedSample(S, st(0, 2), 4)]
+    out = [asm.add(s) for s in samples]
+    assert [tr for tr, _ in out] == [None, Transition(st(0, 0), 1, st(0, 1), 0, S // 2), Transition(st(0, 1), 1, st(0, 2), 0, S)]
+    assert not rejected and asm.episodes_seen == 1
+
+
+def test_episodes_split_on_time_gaps_and_impossible_moves():
+    asm, rejected = _assembler(episode_gap=0.1)
+    samples = [(0, st(0, 0), 1), (10, st(0, 1), 2), (20, st(1, 1), 4), (500, st(5, 5), 0), (510, st(3, 3), 0), (520, st(2, 3), 4)]
+    out = [asm.add(PairedSample(t * MS, s, a)) for t, s, a in samples]
+    assert [tr[:4] if tr else None for tr, _ in out] == [
+        None,
+        (st(0, 0), 1, st(0, 1), 0),
+        (st(0, 1), 2, st(1, 1), 0),
+        None,  # 480 ms after the last sample: a new episode
+        None,  # (5, 5) -> (3, 3): no single move; a new episode
+        (st(3, 3), 0, st(2, 3), 2),
+    ]
+    assert [ended for _, ended in out] == [False, False, False, True, True, False]
+    assert rejected == {IMPOSSIBLE_MOVE: 1} and asm.episodes_seen == 3 and asm.gap_splits == 1
+
+
+def test_a_gap_of_exactly_episode_gap_continues_the_episode():
+    asm, _ = _assembler(episode_gap=0.5)
+    asm.add(PairedSample(0, st(0, 0), 1))
+    tr, ended = asm.add(PairedSample(S // 2, st(0, 1), 1))
+    assert tr is not None and not ended
+
+
+def test_commands_apply_before_the_first_sample_published_after_them():
+    asm, rejected = _assembler()
+    asm.add(PairedSample(0, st(0, 0), 1, source_ns=1))
+    assert asm.command(" END\n", published=5)  # case and blanks ignored
+    assert asm.command("start", published=6)
+    assert not asm.command("pause", published=7) and rejected == {BAD_EPISODE_COMMAND: 1}
+    # the sample published at 3, before the "end", still continues the episode although it is added after it
+    tr, ended = asm.add(PairedSample(S // 2, st(0, 1), 1, source_ns=3))
+    assert tr == Transition(st(0, 0), 1, st(0, 1), 0, S // 2) and not ended and asm.held_commands == 2
+    tr, ended = asm.add(PairedSample(S, st(0, 2), 1, source_ns=8))  # published after both: a new episode
+    assert tr is None and ended and asm.held_commands == 0 and asm.episode == 1
+
+
+def test_apply_commands_applies_the_held_ones_at_once():
+    asm, _ = _assembler()
+    asm.add(PairedSample(0, st(0, 0), 1, source_ns=1))
+    asm.command("end", published=2)
+    asm.command("end", published=3)
+    assert asm.apply_commands(before=3) == 1 and asm.held_commands == 1 and not asm.in_episode
+    assert asm.apply_commands() == 0 and asm.held_commands == 0
+
+
+def test_held_commands_are_bounded():
+    asm, _ = _assembler(max_pending=2)
+    asm.add(PairedSample(0, st(0, 0), 1, source_ns=1))
+    for t in (2, 3, 4):
+        asm.command("start", published=t)
+    assert asm.held_commands == 2 and not asm.in_episode  # the oldest was applied at once
+
+
+def test_restart_forgets_held_commands_and_the_open_episode():
+    asm, _ = _assembler()
+    asm.add(PairedSample(0, st(0, 0), 1))
+    asm.command("end", published=5)
+    asm.restart()
+    assert asm.held_commands == 0 and not asm.in_episode
+
+
+def test_episode_ids_continue_from_next_episode():
+    rejected: Counter = Counter()
+    asm = EpisodeAssembler(SUCC, PairingSettings(), rejected=rejected, next_episode=7)
+    asm.add(PairedSample(0, st(0, 0), 1))
+    tr, _ = asm.add(PairedSample(S // 2, st(0, 1), 4))
+    assert tr.episode == 7
+
+
+# ------------------------------------------------------------------ streams
+
+
+def _walk(rng, n_episodes=5, length=8, period=S // 2, gap=3 * S, jitter=0.2):
+    """A person's samples along row 0 of the designed map with commands, irregular rate."""
+    poses, actions, commands, t = [], [], [], 0
+    for _ in range(n_episodes):
+        commands.append((t - period // 4, "start"))
+        for i in range(length + 1):
+            poses.append((t, st(0, i % 7)))
+            actions.append((t + int(rng.integers(-MS, MS)), 1 if i < length else 4))
+            last = t
+            t += int(period * rng.uniform(1 - jitter, 1 + jitter))
+        commands.append((last + period // 4, "end"))
+        t = last + period + gap
+    return poses, actions, commands
+
+
+def _run(poses, actions, commands, order, settings):
+    """Feed the streams in ``order`` (a sequence of topic names); the transitions formed."""
+    rejected: Counter = Counter()
+    pairer = SamplePairer(settings, rejected=rejected)
+    asm = EpisodeAssembler(SUCC, settings, rejected=rejected)
+    queues = {"pose": list(poses), "action": list(actions), "episode": list(commands)}
+    out = []
+    for topic in order:
+        item = queues[topic].pop(0)
+        if topic == "episode":
+            asm.command(item[1], published=item[0])
+            continue
+        sample = pairer.add_pose(item[0], item[1], item[0]) if topic == "pose" else pairer.add_action(item[0], item[1], item[0])
+        if sample is not None:
+            tr, _ = asm.add(sample)
+            if tr is not None:
+                out.append(tr)
+    return out, rejected
+
+
+def test_the_transitions_do_not_depend_on_how_the_topics_interleave():
+    """Each topic arrives in order, the topics in any order relative to each other."""
+    rng = np.random.default_rng(0)
+    poses, actions, commands = _walk(rng)
+    del poses[12], actions[30]  # a lost pose and a lost action
+    settings = PairingSettings(pairing_tolerance=0.002)
+    by_time = sorted([(p[0], "pose") for p in poses] + [(a[0], "action") for a in actions] + [(c[0], "episode") for c in commands])
+    expected, rejected = _run(poses, actions, commands, [topic for _, topic in by_time], settings)
+    assert len(expected) == 5 * 8 - 4  # each lost sample costs the two transitions it is part of
+    assert rejected == {POSE_WITHOUT_ACTION: 1, ACTION_WITHOUT_POSE: 1}
+    for trial in range(30):
+        order = ["pose"] * len(poses) + ["action"] * len(actions)
+        rng.shuffle(order)
+        # commands reach the subscriber no earlier than the samples published before them
+        got, _ = _run(poses, actions, [], order, settings)
+        assert got == expected, trial  # the time gaps alone separate these episodes
+
+
+def test_an_end_that_overtakes_the_last_samples_of_its_episode_does_not_cut_it():
+    rng = np.random.default_rng(1)
+    poses, actions, commands = _walk(rng, n_episodes=2, gap=S // 4)  # episodes closer than episode_gap
+    settings = PairingSettings()
+    by_time = sorted([(p[0], 0, "pose") for p in poses] + [(a[0], 0, "action") for a in actions] + [(c[0], 0, "episode") for c in commands])
+    expected, _ = _run(poses, actions, commands, [topic for *_, topic in by_time], settings)
+    assert [tr.episode for tr in expected] == [0] * 8 + [1] * 8  # only the commands separate them
+    # every command delivered first, before any sample: they still apply by publication time
+    early, _ = _run(
+        poses, actions, commands, ["episode"] * len(commands) + [topic for *_, topic in by_time if topic != "episode"], settings
+    )
+    assert early == expected
+
+
+def test_to_transitions_keeps_order_and_episodes():
+    data = to_transitions([Transition(0, 1, 1, 3, 10), Transition(1, 4, 1, 3, 20), Transition(5, 2, 12, 4, 30)])
+    assert data.s.tolist() == [0, 1, 5] and data.a.tolist() == [1, 4, 2] and data.s_next.tolist() == [1, 1, 12]
+    assert data.episode.tolist() == [3, 3, 4] and len(to_transitions([])) == 0
