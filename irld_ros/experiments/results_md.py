@@ -3,7 +3,8 @@
 Each table sits in a markdown file between ``<!-- results:NAME -->`` and
 ``<!-- /results:NAME -->``; :data:`TABLES` says which file holds it and which function
 writes it from which JSON (``docs/results/``, ``docs/neural_results/``,
-``benchmarks/results/node.json``, ``benchmarks/bench_bags.json``).
+``benchmarks/results/node.json``, ``benchmarks/bench_bags.json``; the sample-bag table
+reads ``bags/*.mcap`` with the bag reader itself).
 ``python -m irld_ros.experiments.results_md --write`` rewrites every table; without
 ``--write`` it exits 1 and names each file whose tables differ from the JSON (the test
 ``test/experiments/test_results_md.py`` runs that check).  Targets (the thresholds
@@ -385,6 +386,35 @@ def node_latency(root: Path) -> str:
     return table(["configuration", "map", "cold (first episode)", "warm median", "warm p90", "warm max"], rows)
 
 
+def sample_bags(root: Path) -> str:
+    """The sample bags in ``bags/`` as the bag reader sees them (read here, not stored: the pairing rule decides the counts)."""
+    from ..bags.demonstrations import read_demonstrations
+    from ..bags.reader import BagReader
+
+    rows = []
+    for path in sorted((root / "bags").glob("*.mcap")):
+        demos, reader = read_demonstrations(path), BagReader(path)
+        sim = demos.truth.settings if demos.truth else {}
+        tm = demos.tile_map
+        observation = ", ".join(
+            f"{label} {sim[key]:g}" for key, label in (("pose_noise", "pose noise"), ("drop_rate", "drop rate")) if sim.get(key)
+        )
+        dropped = sum(demos.stats.rejected.values())
+        rows.append(
+            [
+                f"`bags/{path.name}`",
+                f"{sim.get('map', '?')} {tm.tiles.shape[0]} x {tm.tiles.shape[1]}"
+                + (" (wrap)" if tm.wrap else "")
+                + (f", {observation}" if observation else ""),
+                str(reader.message_count),
+                f"{(reader.end_ns - reader.start_ns) / 1e9:.1f} s",
+                f"{len(demos.transitions.s)} in {len(set(demos.transitions.episode.tolist()))} episodes",
+                str(dropped),
+            ]
+        )
+    return table(["bag", "map", "messages", "bag time", "transitions read", "samples without a partner"], rows)
+
+
 def bags_estimate(root: Path) -> str:
     """Offline ``irld-ros estimate`` of the sample bags (``benchmarks/bench_bags.py``)."""
     rows = [
@@ -448,6 +478,7 @@ TABLES: dict[str, Table] = {
     "fault-lines": Table("docs/results.md", fault_lines_table),
     "node-ingest": Table("docs/node.md", node_ingest),
     "node-latency": Table("docs/node.md", node_latency),
+    "sample-bags": Table("docs/bags.md", sample_bags),
     "bags-estimate": Table("docs/bags.md", bags_estimate),
     "bags-replay": Table("docs/bags.md", bags_replay),
 }

@@ -11,7 +11,7 @@ import pytest
 from irld_ros.experiments.results_md import TABLES, block, main
 
 ROOT = Path(__file__).resolve().parents[2]
-SOURCES = ("docs/results", "docs/neural_results", "benchmarks/results/node.json", "benchmarks/bench_bags.json")
+SOURCES = ("docs/results", "docs/neural_results", "benchmarks/results/node.json", "benchmarks/bench_bags.json", "bags")
 
 
 @pytest.fixture
