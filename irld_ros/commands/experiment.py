@@ -6,22 +6,25 @@ import argparse
 from pathlib import Path
 
 from ..core.config import METHODS, field_info
+from ..core.estimators.base import TABULAR_METHODS
+from ..core.gridworld import LAND_SLIP
+from ..core.scenarios import BUILTIN_MAPS, PersonModel
 from .flags import MapSpec, NameList, Number, OutputPath, config_number, count
 
 
-def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = 50) -> None:
+def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = PersonModel.demos) -> None:
     """Flags shared by experiment and simulate: map, true dynamics, the person's model."""
     p.add_argument(
         "--map",
         type=MapSpec(),
-        default="designed",
-        help="built-in map (designed, random, unreachable) or a map YAML file (default: designed)",
+        default=PersonModel.map,
+        help=f"built-in map ({', '.join(BUILTIN_MAPS)}) or a map YAML file (default: %(default)s)",
     )
     p.add_argument(
         "--slip",
         type=Number("slip", lo=0.0, hi=1.0),
         default=None,
-        help="slip of land in the true dynamics (default: the map's dynamics section, else 0.2); pits stay stuck",
+        help=f"slip of land in the true dynamics (default: the map's dynamics section, else {LAND_SLIP:g}); pits stay stuck",
     )
     p.add_argument("--beta", type=config_number("beta"), default=field_info("beta")["default"], help=field_info("beta")["help"])
     p.add_argument("--gamma", type=config_number("gamma"), default=field_info("gamma")["default"], help=field_info("gamma")["help"])
@@ -34,7 +37,7 @@ def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = 50) -> N
         default=demos_default,
         help=f"number of demonstrations (episodes) per seed (default: {demos_default})",
     )
-    p.add_argument("--length", type=count("length"), default=15, help="steps per demonstration (default: 15)")
+    p.add_argument("--length", type=count("length"), default=PersonModel.length, help="steps per demonstration (default: %(default)s)")
 
 
 MODEL_FLAGS = ("map", "slip", "beta", "gamma", "backup", "demos", "length")
@@ -48,16 +51,18 @@ def model_settings(args: argparse.Namespace) -> dict[str, object]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``experiment`` subcommand."""
+    from ..experiments.tabular import ExperimentSettings
+
     p = sub.add_parser(
         "experiment", help="reproduce the thesis's Chapter 2 experiments: simulate, estimate, score, plot", description=__doc__
     )
     add_model_flags(p)
-    p.add_argument("--seeds", type=count("seeds"), default=10, help="number of seeds (default: 10)")
+    p.add_argument("--seeds", type=count("seeds"), default=ExperimentSettings.seeds, help="number of seeds (default: %(default)s)")
     p.add_argument(
         "--methods",
         type=NameList(METHODS, "method"),
-        default="mle,ed,serd",
-        help="comma-separated methods: mle, ed, serd, neural (default: mle,ed,serd)",
+        default=",".join(TABULAR_METHODS),
+        help=f"comma-separated methods: {', '.join(METHODS)} (default: %(default)s)",
     )
     p.add_argument(
         "--prior-strength",

@@ -11,7 +11,8 @@ from .flags import NumberList, OutputPath, config_number, count
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``prior-study`` subcommand."""
-    from ..experiments.prior import DEFAULT_STRENGTHS
+    from ..core.estimators.base import TABULAR_METHODS
+    from ..experiments.prior import DEFAULT_STRENGTHS, PriorStudySettings
 
     p = sub.add_parser(
         "prior-study",
@@ -20,17 +21,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_model_flags(p)
     p.add_argument(
-        "--first-seed", type=count("first seed", lo=0), default=100, help="first seed (default: 100, apart from the experiment's 0..9)"
+        "--first-seed",
+        type=count("first seed", lo=0),
+        default=PriorStudySettings.first_seed,
+        help="first seed (default: %(default)s, apart from the experiment's seeds)",
     )
-    p.add_argument("--seeds", type=count("seeds"), default=20, help="number of seeds (default: 20)")
+    p.add_argument("--seeds", type=count("seeds"), default=PriorStudySettings.seeds, help="number of seeds (default: %(default)s)")
     p.add_argument(
         "--strengths",
         type=NumberList(config_number("prior_strength"), "prior strength"),
         default=",".join(f"{c:g}" for c in DEFAULT_STRENGTHS),
         help="comma-separated prior strengths in pseudo-counts (default: %(default)s)",
     )
-    p.add_argument("--folds", type=count("folds", lo=2), default=5, help="cross-validation folds over episodes (default: 5)")
-    p.add_argument("--method", default="ed", choices=("mle", "ed", "serd"), help="tabular method to fit (default: ed)")
+    p.add_argument(
+        "--folds",
+        type=count("folds", lo=2),
+        default=PriorStudySettings.folds,
+        help="cross-validation folds over episodes (default: %(default)s)",
+    )
+    p.add_argument(
+        "--method", default=PriorStudySettings.method, choices=TABULAR_METHODS, help="tabular method to fit (default: %(default)s)"
+    )
     p.add_argument(
         "--out", type=OutputPath("output directory"), default=Path("out/prior_study"), help="output directory (default: out/prior_study)"
     )
