@@ -1,14 +1,18 @@
 """The estimator as a lifecycle (managed) node, for stacks driven by a lifecycle manager.
 
 ``ros2 run irld_ros estimator --lifecycle`` (or ``irld-ros estimator --lifecycle``).
-Parameters are declared in the constructor (unconfigured); the transitions do:
+Parameters are declared in the constructor (unconfigured); the transitions do, as
+nav2's lifecycle nodes do:
 
 - configure: validate the parameters, load the map, open the state directory, restore
   transitions and the last estimate, create topics, services and timers (FAILURE with
-  the reason logged if a parameter or the map file is bad);
-- activate: accept input and run updates; republish the latest estimate;
-- deactivate: refuse input (counted as ``rejected.node_inactive``) and updates;
+  the reason logged if a parameter or the map file is bad); nothing is published yet;
+- activate: accept input and run updates; publish the latest estimate and diagnostics;
+- deactivate: publish one last diagnostics status (``lifecycle_state`` inactive), then
+  refuse input (counted as ``rejected.node_inactive``) and updates and publish nothing;
 - cleanup / shutdown: stop the worker, close the log, destroy the entities.
+
+Every transition is logged.
 """
 
 from __future__ import annotations
@@ -36,42 +40,46 @@ class LifecycleEstimatorNode(LifecycleNode):
             self.runtime.apply(*P.read_settings(self))
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Validate parameters, load the map, restore state, create the entities."""
+        """Validate parameters, load the map, restore state, create the entities (inactive)."""
+        self.get_logger().info("configuring")
         try:
             config, settings = P.read_settings(self)
         except IRLDError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        runtime = EstimatorRuntime(self, config, settings)
+        runtime = EstimatorRuntime(self, config, settings, active=False)
         if runtime.map_error:
             self.get_logger().error(f"configure failed: {runtime.map_error}")
             runtime.close()
             return TransitionCallbackReturn.FAILURE
-        runtime.active = False
         self.runtime = runtime
+        self.get_logger().info("configured (inactive: input refused, nothing published until activated)")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Accept input and updates; republish the latest estimate."""
+        """Accept input and updates; publish the latest estimate."""
         assert self.runtime is not None
-        self.runtime.active = True
-        self.runtime.republish()
+        self.runtime.activate()
+        self.get_logger().info("activated: accepting input, publishing the estimate")
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Refuse input and updates."""
+        """Refuse input and updates; stop publishing."""
         if self.runtime is not None:
-            self.runtime.active = False
+            self.runtime.deactivate()
+        self.get_logger().info("deactivated: input refused, nothing published")
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Release everything configure created."""
         self._release()
+        self.get_logger().info("cleaned up: unconfigured")
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Release everything before the node goes."""
         self._release()
+        self.get_logger().info("shut down")
         return TransitionCallbackReturn.SUCCESS
 
     def _release(self) -> None:

@@ -115,6 +115,12 @@ class Listener:
                         return {kv.key: kv.value for kv in st.values} | {"_level": str(level), "_message": st.message}
         return {}
 
+    def status_count(self, ns: str | None = None) -> int:
+        """How many /diagnostics statuses of node ``ns`` (default: this listener's) arrived."""
+        ns = ns or self.ns
+        with self._lock:
+            return sum(st.hardware_id == ns for arr in self.diagnostics for st in arr.status)
+
     def heard_episode_command(self) -> bool:
         """The node's diagnostics count at least one human/episode message."""
         return int(self.diag().get("received.episode", "0")) > 0

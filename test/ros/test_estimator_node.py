@@ -23,6 +23,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from ros_util import Listener, Spinner, call_trigger, wait_for
 
+from irld_ros import interfaces as I
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import Transitions
 from irld_ros.core.estimators import IRLDProblem, make_estimator
@@ -233,7 +234,7 @@ def test_reset_supersedes_a_running_update(world):
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 20, f"{n} accepted transitions again")
     superseded = int(listener.diag()["superseded_updates"])
     assert call_trigger(client, "/estimator/update_now").success  # a cold ED fit on 750 transitions
-    wait_for(lambda: node.runtime._updating, 10, "the update to start", interval=0.001)
+    assert node.runtime.worker.wait_running(10), "the update never started"
     n_maps = len(listener.capability)
     assert call_trigger(client, "/estimator/reset").success
     world["published"] = world["estimated"] = False
@@ -243,8 +244,8 @@ def test_reset_supersedes_a_running_update(world):
     assert listener.diag()["buffered_transitions"] == "0"
 
 
-def test_lifecycle_node_configure_activate_deactivate(world, tmp_path):
-    spinner, client = world["spinner"], world["client"]
+def test_lifecycle_node_publishes_and_accepts_only_while_active(world, tmp_path):
+    spinner, client, world_listener = world["spinner"], world["client"], world["listener"]
     overrides = [
         Parameter("map_file", value="designed"),
         Parameter("method", value="mle"),
@@ -261,24 +262,49 @@ def test_lifecycle_node_configure_activate_deactivate(world, tmp_path):
         wait_for(future.done, 10, f"lifecycle transition {tid}")
         return future.result().success
 
+    def estimator_statuses_pass(n: int) -> None:
+        """Wait for n more statuses of the always-active /estimator: time for /managed's timers to fire."""
+        before = world_listener.status_count("/estimator")
+        wait_for(lambda: world_listener.status_count("/estimator") >= before + n, 10, f"{n} more /estimator diagnostics")
+
     assert node.runtime is None
     assert transition(Transition.TRANSITION_CONFIGURE)
-    wait_for(lambda: listener.capability, 10, "the unknown capability map after configure")
+    runtime = node.runtime
+    response = call_trigger(client, "/managed/update_now")
+    assert not response.success and response.message == "node is not active"
+
     person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
     assert person.wait_for_subscribers()
-    assert person.handshake(lambda: int(listener.diag().get("rejected.node_inactive", "0")) > 0), "the node never heard us"
+    inactive = lambda: runtime.ingest.rejected[I.INACTIVE]  # noqa: E731 - the node publishes no diagnostics while inactive
+    assert person.handshake(lambda: inactive() > 0), "the node never heard us"
     ep = world["sim"].transitions
     one = Transitions(ep.s[:15], ep.a[:15], ep.s_next[:15], ep.episode[:15])
-    refused = int(listener.fresh_diag().get("rejected.node_inactive", "0"))
+    refused = inactive()
     person.publish_all(one)  # inactive: refused and counted (16 poses, 16 actions, start, end)
-    wait_for(
-        lambda: int(listener.diag().get("rejected.node_inactive", "0")) >= refused + 34, 10, "inactive rejections", detail=listener.diag
-    )
+    wait_for(lambda: inactive() >= refused + 34, 10, "inactive rejections", detail=lambda: dict(runtime.ingest.rejected))
+    wait_for(lambda: runtime.outputs.capability.get_subscription_count() > 0, 10, "our capability map subscription to match")
+    estimator_statuses_pass(5)
+    assert listener.capability == [] and listener.params == [] and listener.markers == [], "published while inactive"
+    assert listener.status_count() == 0, "diagnostics published while inactive"
+
     assert transition(Transition.TRANSITION_ACTIVATE)
+    wait_for(lambda: listener.capability and listener.params, 10, "the latched estimate after activate")
+    assert set(listener.capability[-1].data) == {-1}, "no estimate yet: every cell unknown"
+    diag = wait_for(listener.diag, 10, "diagnostics after activate")
+    assert diag["lifecycle_state"] == "active" and int(diag["rejected.node_inactive"]) >= refused + 34
     person.publish_all(one)
     wait_for(lambda: listener.diag().get("updates") == "1", 20, "an update after the episode ended")
     assert listener.diag()["accepted_transitions"] == "15"
+
     assert transition(Transition.TRANSITION_DEACTIVATE)
+    wait_for(lambda: listener.diag().get("lifecycle_state") == "inactive", 10, "the last diagnostics, saying inactive")
+    assert listener.diag()["_message"].startswith("node is inactive")
+    n_status, n_maps = listener.status_count(), len(listener.capability)
+    response = call_trigger(client, "/managed/update_now")
+    assert not response.success and response.message == "node is not active"
+    estimator_statuses_pass(5)
+    assert listener.status_count() == n_status and len(listener.capability) == n_maps, "published while inactive"
+
     assert transition(Transition.TRANSITION_CLEANUP)
     assert node.runtime is None
     spinner.remove(node)

@@ -1,0 +1,274 @@
+"""The estimator node's input side: admission, pairing, episodes, buffer and log.
+
+:class:`Ingest` owns, for the map the node currently knows, everything between a
+received pose or action and an accepted transition (s, a, s'):
+
+1. admission (:meth:`Ingest.admit_pose`, :meth:`Ingest.admit_action`): the node is
+   active, a map is known, the frame is the map's, the stamp is not more than
+   ``max_future`` ahead of the node's clock, the values are finite and on the map;
+2. pairing of poses with actions by header stamp (the pairer of
+   :mod:`irld_ros.node.buffers`), episodes (explicit "start" / "end" commands, held until
+   the first sample published after them, and time gaps);
+3. the accepted transition: appended to the crash-safe log at once (one ``write``, so a
+   SIGKILL loses none), then to the bounded buffer the updates fit.
+
+Every refusal is counted in :attr:`Ingest.rejected` under a reason of
+:mod:`irld_ros.interfaces`; every message in :attr:`Ingest.received`.  Stamps and
+clocks are integer nanoseconds.  No rclpy: :mod:`irld_ros.ros.runtime` hands in plain
+values taken from the messages.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Callable
+
+import numpy as np
+
+from .. import interfaces as I
+from ..core.demos import Transitions
+from ..core.geometry import GridGeometry
+from ..core.gridworld import TileMap, successors
+from .buffers import EpisodeAssembler, PairedSample, SamplePairer, TransitionBuffer, TransitionRecord
+from .persistence import TransitionLog
+from .settings import NodeSettings
+
+EPISODE_COMMANDS = ("start", "end")
+"""The commands of the episode topic (case and surrounding blanks ignored)."""
+
+
+class Ingest:
+    """Received samples -> admitted, paired, in episodes -> accepted transitions.
+
+    Args:
+        settings: the node settings (pairing tolerance, bounds, gap, triggers, log sync).
+        on_update_due: called when accepted data should trigger an update
+            (``update_every`` new transitions, or an episode end with
+            ``update_on_episode_end``).
+    """
+
+    def __init__(self, settings: NodeSettings, *, on_update_due: Callable[[], None]) -> None:
+        self.settings = settings
+        self.active = True
+        """Input is accepted (a lifecycle node clears it while inactive)."""
+        self.received: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self.tile_map: TileMap | None = None
+        self.geometry: GridGeometry | None = None
+        self.store: TransitionLog | None = None
+        self.buffer = TransitionBuffer(settings.max_transitions, self.rejected)
+        self.accepted = 0
+        """Transitions accepted since the last reset (the next one's sequence number)."""
+        self.new_since_update = 0
+        """Buffered transitions newer than the current estimate."""
+        self._pairer = SamplePairer(tolerance_ns=self._tolerance_ns(), max_pending=settings.max_pending, rejected=self.rejected)
+        self._assembler: EpisodeAssembler | None = None
+        self._held: deque[tuple[int, str]] = deque()
+        self._log_records = 0
+        self._last_sample_clock_ns = 0
+        self._on_update_due = on_update_due
+
+    def _tolerance_ns(self) -> int:
+        return int(round(self.settings.pairing_tolerance * 1e9))
+
+    def configure(self, settings: NodeSettings) -> None:
+        """New settings; they apply to the next message."""
+        self.settings = settings
+        self._pairer.configure(tolerance_ns=self._tolerance_ns(), max_pending=settings.max_pending)
+        self.buffer.set_bound(settings.max_transitions)
+        if self._assembler is not None:
+            self._assembler.gap_ns = int(settings.episode_gap * 1e9)
+
+    # ------------------------------------------------------------ state
+
+    @property
+    def episodes(self) -> int:
+        """Episodes opened on this map."""
+        return self._assembler.episodes_seen if self._assembler is not None else 0
+
+    @property
+    def pending(self) -> tuple[int, int]:
+        """(poses, actions) waiting for their partner."""
+        return self._pairer.pending
+
+    @property
+    def has_held_commands(self) -> bool:
+        """Episode commands are held, waiting for the samples published after them."""
+        return bool(self._held)
+
+    def switch_map(self, tile_map: TileMap, geometry: GridGeometry, store: TransitionLog, records: list[TransitionRecord]) -> None:
+        """Take a new map with its opened log and the records restored from it."""
+        if self.store is not None:
+            self.store.close()
+        self.tile_map, self.geometry, self.store = tile_map, geometry, store
+        self._pairer.clear()
+        self._held.clear()
+        self.buffer.clear()
+        for r in records:
+            self.buffer.append(r)
+        self._log_records = len(records)
+        self.accepted = records[-1].seq + 1 if records else 0
+        next_episode = max((r.episode for r in records), default=-1) + 1
+        self._assembler = EpisodeAssembler(
+            np.asarray(successors(tile_map)),
+            gap_ns=int(self.settings.episode_gap * 1e9),
+            rejected=self.rejected,
+            next_episode=next_episode,
+        )
+        self.new_since_update = len(self.buffer)
+
+    def fitted_through(self, last_seq: int) -> None:
+        """The current estimate used the transitions up to ``last_seq``."""
+        self.new_since_update = sum(1 for r in self.buffer.records() if r.seq > last_seq)
+
+    def transitions(self) -> Transitions:
+        """The buffer as core :class:`Transitions`, weighted by ``forgetting_factor``."""
+        return self.buffer.transitions(forgetting_factor=self.settings.forgetting_factor)
+
+    def reset(self) -> int:
+        """Drop every transition (buffer and log) and start a new episode; how many were buffered."""
+        n = len(self.buffer)
+        self.buffer.clear()
+        self._pairer.clear()
+        self._held.clear()
+        if self._assembler is not None:
+            self._assembler.start()
+        if self.store is not None:
+            self.store.rewrite([])
+        self.accepted = self._log_records = self.new_since_update = 0
+        return n
+
+    def sync_log(self) -> None:
+        """fsync the transition log."""
+        if self.store is not None:
+            self.store.sync()
+
+    def close(self) -> None:
+        """fsync and close the transition log."""
+        if self.store is not None:
+            self.store.close()
+
+    # ------------------------------------------------------------ admission
+
+    def _admit(self, frame_id: str, stamp_ns: int, now_ns: int) -> bool:
+        """Checks common to poses and actions; counts the reason of a refusal."""
+        if not self.active:
+            self.rejected[I.INACTIVE] += 1
+            return False
+        if self.geometry is None:
+            self.rejected[I.NO_MAP] += 1
+            return False
+        if frame_id != self.geometry.frame_id:
+            self.rejected[I.WRONG_FRAME] += 1
+            return False
+        if stamp_ns > now_ns + int(self.settings.max_future * 1e9):
+            self.rejected[I.IN_FUTURE] += 1
+            return False
+        return True
+
+    def admit_pose(self, frame_id: str, stamp_ns: int, point: tuple[float, float] | None, *, now_ns: int) -> int | None:
+        """The state of an admitted pose at map-frame ``point`` (None: not finite); None if refused."""
+        self.received["pose"] += 1
+        if not self._admit(frame_id, stamp_ns, now_ns):
+            return None
+        assert self.geometry is not None and self.tile_map is not None
+        if point is None:
+            self.rejected[I.POSE_NOT_FINITE] += 1
+            return None
+        cell = self.geometry.cell_of(*point)
+        if cell is None:
+            self.rejected[I.POSE_OFF_MAP] += 1
+            return None
+        return self.tile_map.state_of(*cell)
+
+    def admit_action(self, frame_id: str, stamp_ns: int, action: int | None, *, now_ns: int) -> int | None:
+        """An admitted action index (``action`` None: not finite); None if refused."""
+        self.received["action"] += 1
+        if not self._admit(frame_id, stamp_ns, now_ns):
+            return None
+        if action is None:
+            self.rejected[I.ACTION_NOT_FINITE] += 1
+            return None
+        return action
+
+    # ------------------------------------------------------------ pairing and episodes
+
+    def pair_pose(self, stamp_ns: int, state: int, source_ns: int) -> PairedSample | None:
+        """An admitted pose; the paired sample if its action is already here."""
+        return self._pairer.add_pose(stamp_ns, state, source_ns)
+
+    def pair_action(self, stamp_ns: int, action: int, source_ns: int) -> PairedSample | None:
+        """An admitted action; the paired sample if its pose is already here."""
+        return self._pairer.add_action(stamp_ns, action, source_ns)
+
+    def hold_command(self, text: str, source_ns: int) -> bool:
+        """An episode command published at ``source_ns``; True if held (it applies later)."""
+        self.received["episode"] += 1
+        if not self.active or self._assembler is None:
+            self.rejected[I.INACTIVE if not self.active else I.NO_MAP] += 1
+            return False
+        command = text.strip().lower()
+        if command not in EPISODE_COMMANDS:
+            self.rejected[I.BAD_EPISODE_COMMAND] += 1
+            return False
+        self._held.append((source_ns, command))
+        return True
+
+    def apply_held_commands(self, before_source_ns: int | None = None) -> None:
+        """Apply held episode commands published before ``before_source_ns`` (all if None)."""
+        assert self._assembler is not None
+        while self._held and (before_source_ns is None or self._held[0][0] < before_source_ns):
+            _, command = self._held.popleft()
+            if command == "start":
+                self._assembler.start()
+            elif self._assembler.end():
+                self._episode_ended()
+
+    def end_episode_after_gap(self, now_ns: int) -> None:
+        """End the open episode if no sample was paired for longer than ``episode_gap`` (node clock)."""
+        if self._assembler is None or not self.active:
+            return
+        if self._assembler.in_episode and now_ns - self._last_sample_clock_ns > int(self.settings.episode_gap * 1e9):
+            self._assembler.end()
+            self._episode_ended()
+
+    def add_sample(self, sample: PairedSample, *, now_ns: int) -> TransitionRecord | None:
+        """A paired sample: held commands published before it apply first; the accepted transition, if any.
+
+        The transition is written to the log before it enters the buffer, so whatever an
+        update may use is already on disk.
+        """
+        assert self._assembler is not None and self.store is not None
+        self._last_sample_clock_ns = now_ns
+        if self._held:
+            self.apply_held_commands(sample.source_ns)
+        tr, ended = self._assembler.add(sample)
+        if ended:
+            self._episode_ended()
+        if tr is None:
+            return None
+        record = TransitionRecord(self.accepted, *tr)
+        self.accepted += 1
+        self.store.append([record])
+        if self.settings.log_sync_period == 0:
+            self.store.sync()
+        self._log_records += 1
+        self.buffer.append(record)
+        self.new_since_update += 1
+        if self._log_records > 2 * self.settings.max_transitions:
+            self.store.rewrite(self.buffer.records())
+            self._log_records = len(self.buffer)
+        self.check_count_trigger()
+        return record
+
+    # ------------------------------------------------------------ update triggers
+
+    def check_count_trigger(self) -> None:
+        """Update due after ``update_every`` new transitions."""
+        n = self.settings.update_every
+        if n > 0 and self.new_since_update >= n:
+            self._on_update_due()
+
+    def _episode_ended(self) -> None:
+        if self.settings.update_on_episode_end and self.new_since_update > 0:
+            self._on_update_due()

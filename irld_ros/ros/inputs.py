@@ -1,0 +1,215 @@
+"""The estimator node's subscriptions: messages in, plain values to :class:`~irld_ros.node.ingest.Ingest`.
+
+:class:`InputReaders` owns the readers of the person's poses, actions and episode
+commands and, when no ``map_file`` is set, of the map and goal.  Each callback takes the
+values the node needs from its message (header stamp in ns, map-frame point, action
+index, DDS source timestamp) and hands them to the ingest under the node's lock.
+
+Bursts are drained: one executor wake-up takes every pose and action already queued in
+the readers (:func:`take_queued_message`), so the node keeps up with thousands of pairs
+per second, and episode commands, which travel on their own topic, are applied in
+publication order relative to the samples (see :meth:`InputReaders._drain`).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.node import Node
+from rclpy.subscription import Subscription
+from std_msgs.msg import String
+
+from .. import interfaces as I
+from ..core.errors import IRLDError
+from ..core.geometry import GridGeometry
+from ..core.gridworld import TileMap
+from ..node.buffers import PairedSample
+from ..node.ingest import Ingest
+from ..node.settings import NodeSettings, parse_occupancy_tiles
+from . import convert
+
+LATCHED = convert.rclpy_qos(I.LATCHED)
+SAMPLE_READER = convert.rclpy_qos(I.SAMPLE_READER)
+EPISODE = convert.rclpy_qos(I.EPISODE_QOS)
+
+
+def take_queued_message(sub: Subscription) -> tuple[Any, dict] | None:
+    """The next message already queued in ``sub``'s reader, with its info; None if none is.
+
+    Takes without waiting, as the executor does for a ready subscription.  rclpy has no
+    public call for this: it is the subscription handle's ``take_message(msg_type, raw)``
+    (rclpy's C extension; Jazzy), used under the handle's context manager, and it returns
+    ``(message, info)`` with info's ``source_timestamp`` in ns, or None when the reader is
+    empty.  A destroyed subscription has nothing queued.  This is the one place the node
+    reaches into rclpy internals.
+    """
+    try:
+        with sub.handle:
+            return sub.handle.take_message(sub.msg_type, sub.raw)
+    except Exception:  # noqa: BLE001 - a destroyed reader has nothing queued
+        return None
+
+
+def source_ns(info: dict) -> int:
+    """DDS source timestamp (ns) of a message's info; 0 if absent."""
+    return int(info.get("source_timestamp", 0))
+
+
+def map_from_topics(grid: OccupancyGrid, goal: PoseStamped, settings: NodeSettings) -> tuple[TileMap, GridGeometry]:
+    """The map of an OccupancyGrid and a goal pose; IRLDError naming what is wrong."""
+    geometry = convert.geometry_of_grid(grid)
+    if goal.header.frame_id != geometry.frame_id:
+        raise IRLDError(f"goal frame_id {goal.header.frame_id!r} differs from the map's {geometry.frame_id!r}")
+    cell = convert.pose_to_cell(goal, geometry)
+    if cell is None:
+        raise IRLDError(f"goal ({goal.pose.position.x:g}, {goal.pose.position.y:g}) is not a finite point on the map")
+    tile_map = convert.grid_to_tile_map(
+        grid,
+        value_to_tile=parse_occupancy_tiles(settings.occupancy_tiles),
+        goal=cell,
+        goal_reward=settings.goal_reward,
+        wrap=settings.grid_wrap,
+    )
+    return tile_map, geometry
+
+
+class InputReaders:
+    """The node's input subscriptions, feeding ``ingest`` under ``lock``.
+
+    Args:
+        node: the rclpy node.
+        ingest: where admitted values go.
+        lock: the node's lock (guards the ingest).
+        settings: a callable giving the current node settings (they change at run time).
+        on_map: called with a map built from the map and goal topics (None: map_file is
+            set and no map topics are read).
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        ingest: Ingest,
+        lock: threading.RLock,
+        settings: Callable[[], NodeSettings],
+        on_map: Callable[[TileMap, GridGeometry], None] | None,
+    ) -> None:
+        self.node, self.ingest, self._lock, self._settings, self._on_new_map = node, ingest, lock, settings, on_map
+        self._draining = False
+        self._grid_msg: OccupancyGrid | None = None
+        self._goal_msg: PoseStamped | None = None
+        self.pose = node.create_subscription(PoseStamped, I.POSE.name, self._on_pose, SAMPLE_READER)
+        self.action = node.create_subscription(TwistStamped, I.ACTION.name, self._on_action, SAMPLE_READER)
+        self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, EPISODE)
+        self._subs = [self.pose, self.action, self.episode]
+        if on_map is not None:
+            self._subs += [
+                node.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED),
+                node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED),
+            ]
+
+    def close(self) -> None:
+        """Destroy the subscriptions."""
+        for sub in self._subs:
+            self.node.destroy_subscription(sub)
+
+    def _now_ns(self) -> int:
+        return self.node.get_clock().now().nanoseconds
+
+    # ------------------------------------------------------------ samples
+
+    def _on_pose(self, msg: PoseStamped, info: dict) -> None:
+        stamp, p = convert.stamp_to_ns(msg.header.stamp), msg.pose.position
+        point = (p.x, p.y) if convert.pose_is_finite(msg) else None
+        with self._lock:
+            state = self.ingest.admit_pose(msg.header.frame_id, stamp, point, now_ns=self._now_ns())
+            if state is None:
+                return
+            self._on_paired(self.ingest.pair_pose(stamp, state, source_ns(info)))
+            self._take_queued()
+
+    def _on_action(self, msg: TwistStamped, info: dict) -> None:
+        stamp = convert.stamp_to_ns(msg.header.stamp)
+        action = convert.twist_to_action(msg, stay_speed=self._settings().stay_speed)
+        with self._lock:
+            action = self.ingest.admit_action(msg.header.frame_id, stamp, action, now_ns=self._now_ns())
+            if action is None:
+                return
+            self._on_paired(self.ingest.pair_action(stamp, action, source_ns(info)))
+            self._take_queued()
+
+    def _on_episode(self, msg: String, info: dict) -> None:
+        """An episode "start" / "end", applied in publication order (see :meth:`_drain`)."""
+        with self._lock:
+            if self.ingest.hold_command(msg.data, source_ns(info)):
+                self._take_queued()
+
+    def _on_paired(self, sample: PairedSample | None) -> None:
+        if sample is None:
+            return
+        self._poll_commands()  # a command published before this sample may still be queued
+        self.ingest.add_sample(sample, now_ns=self._now_ns())
+
+    def _poll_commands(self) -> None:
+        """Hold every episode command already queued in its reader (without applying it)."""
+        while (taken := take_queued_message(self.episode)) is not None:
+            self.ingest.hold_command(taken[0].data, source_ns(taken[1]))
+
+    def _take_queued(self) -> None:
+        """Handle every pose and action already queued, then any held episode command."""
+        if self._draining:
+            return
+        self._draining = True
+        try:
+            self._drain()
+        finally:
+            self._draining = False
+        if self.ingest.has_held_commands:
+            self.ingest.apply_held_commands()
+
+    def _drain(self) -> None:
+        """Take and handle every pose and action already queued in the DDS readers.
+
+        "start"/"end" travel on their own topic, so the executor may take one while the
+        last samples of its episode still wait in the pose/action readers, or take a
+        sample before the command published just before it.  So before a command is
+        applied the queued samples are handled, and before each sample the queued
+        commands are taken; a command applies just before the first sample published
+        after it (by DDS source timestamp).
+        """
+        for _ in range(10 * self._settings().max_pending + 1000):  # bounded: new messages keep coming
+            pose, action = take_queued_message(self.pose), take_queued_message(self.action)  # alternate: pairs form as they come
+            if pose is not None:
+                self.pose.callback(*pose)
+            if action is not None:
+                self.action.callback(*action)
+            if pose is None and action is None:
+                break
+
+    # ------------------------------------------------------------ map and goal
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        self.ingest.received["map"] += 1
+        self._grid_msg = msg
+        self._map_from_topics()
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        self.ingest.received["goal"] += 1
+        self._goal_msg = msg
+        self._map_from_topics()
+
+    def _map_from_topics(self) -> None:
+        """Build the map once both a grid and a goal came; a map equal to the current one is ignored."""
+        if self._grid_msg is None or self._goal_msg is None or self._on_new_map is None:
+            return
+        try:
+            tile_map, geometry = map_from_topics(self._grid_msg, self._goal_msg, self._settings())
+        except IRLDError as exc:
+            self.ingest.rejected[I.INVALID_MAP] += 1
+            self.node.get_logger().warning(f"rejected map: {exc}")
+            self._grid_msg = self._goal_msg = None
+            return
+        self._on_new_map(tile_map, geometry)
