@@ -20,18 +20,21 @@ def section(text: str, title: str) -> str:
 
 
 def layout_modules(text: str) -> set[str]:
-    """Module files named by the Layout table: rows ``| `pkg/` | `mod`, `mod` ... |``.
+    """Module files named by the Layout section's code block.
 
-    A row names its package (``pkg/__init__.py``) and each backticked module in it.
+    Each line is a package, ``irld_ros/`` or a path below it (``core/estimators/``),
+    followed by the names of its modules; the line stands for the package's
+    ``__init__.py`` too.
     """
+    body = section(text, "Layout")
+    block = re.search(r"^```\n(.*?)^```", body, re.S | re.M)
+    assert block, "README.md's Layout section has no code block"
     named = set()
-    for row in section(text, "Layout").splitlines():
-        cells = [c.strip() for c in row.strip().strip("|").split("|")]
-        if len(cells) < 2 or not cells[0].startswith("`irld_ros/"):
-            continue
-        package = cells[0].strip("`")
-        named.add(f"{package}__init__.py")
-        named |= {f"{package}{name}.py" for name in re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)`", " ".join(cells[1:]))}
+    for line in block.group(1).splitlines():
+        package, *modules = line.split()
+        assert package.endswith("/"), f"Layout line {line!r} does not start with a package path"
+        prefix = package if package == "irld_ros/" else f"irld_ros/{package}"
+        named |= {f"{prefix}__init__.py"} | {f"{prefix}{name}.py" for name in modules}
     return named
 
 
@@ -52,9 +55,15 @@ def test_layout_names_every_module_of_the_package():
     assert not stale, f"README.md's Layout section names modules that do not exist: {', '.join(stale)}"
 
 
-def test_layout_parser_sees_a_missing_module():
-    text = "## Layout\n\n| package | modules |\n|---|---|\n| `irld_ros/node/` | `settings`, `worker` |\n\n## More\n"
-    assert layout_modules(text) == {"irld_ros/node/__init__.py", "irld_ros/node/settings.py", "irld_ros/node/worker.py"}
+def test_layout_parser_reads_packages_and_modules():
+    text = "## Layout\n\n```\nirld_ros/   cli\nnode/       settings worker\n```\n\n## More\n"
+    assert layout_modules(text) == {
+        "irld_ros/__init__.py",
+        "irld_ros/cli.py",
+        "irld_ros/node/__init__.py",
+        "irld_ros/node/settings.py",
+        "irld_ros/node/worker.py",
+    }
 
 
 def slug(heading: str) -> str:
