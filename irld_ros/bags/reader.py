@@ -17,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from ..core.bounds import load_yaml, read_text, short_repr, shorten
 from ..core.errors import BagError
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -62,17 +63,21 @@ def _bag_files(path: Path) -> tuple[list[Path], dict[str, Any]]:
         return [path], {}
     meta = path / "metadata.yaml"
     if meta.is_file():
-        try:
-            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-            storage = info.get("storage_identifier", "")
-            files = [path / f for f in info["relative_file_paths"]]
-        except (yaml.YAMLError, KeyError, TypeError) as exc:
-            raise BagError(f"bag {str(path)!r}: metadata.yaml is not rosbag2 bag metadata ({exc!s})") from None
+        where = f"bag {shorten(str(path))!r}"
+        data = load_yaml(read_text(meta, "bag metadata file", BagError), f"{where}: metadata.yaml", BagError)
+        info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
+        if not isinstance(info, dict):
+            raise BagError(f"{where}: metadata.yaml is not rosbag2 bag metadata (no 'rosbag2_bagfile_information' mapping)")
+        storage = info.get("storage_identifier", "")
+        names = info.get("relative_file_paths")
+        if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+            raise BagError(f"{where}: metadata.yaml 'relative_file_paths' must be a list of file names, got {short_repr(names)}")
+        files = [path / n for n in names]
         if storage != "mcap":
-            raise BagError(f"bag {str(path)!r} uses storage {storage!r}; only 'mcap' bags are supported")
+            raise BagError(f"{where} uses storage {short_repr(storage)}; only 'mcap' bags are supported")
         missing = [str(f.name) for f in files if not f.is_file()]
         if missing:
-            raise BagError(f"bag {str(path)!r}: metadata.yaml lists files that are missing: {missing}")
+            raise BagError(f"{where}: metadata.yaml lists files that are missing: {short_repr(missing)}")
         return files, info
     files = sorted(path.glob("*.mcap"))
     if not files:
@@ -80,17 +85,22 @@ def _bag_files(path: Path) -> tuple[list[Path], dict[str, Any]]:
     return files, {}
 
 
-def _yaml_topics(info: dict[str, Any]) -> dict[str, tuple[str, str, int]]:
+def _yaml_topics(info: dict[str, Any], path: Path) -> dict[str, tuple[str, str, int]]:
     """topic -> (offered_qos_profiles text, type hash, message count) from metadata.yaml."""
     out: dict[str, tuple[str, str, int]] = {}
-    for entry in info.get("topics_with_message_count") or []:
+    entries = info.get("topics_with_message_count") or []
+    if not isinstance(entries, list):
+        raise BagError(
+            f"bag {shorten(str(path))!r}: metadata.yaml 'topics_with_message_count' must be a list of topics, got {short_repr(entries)}"
+        )
+    for entry in entries:
         try:
             meta = entry["topic_metadata"]
             qos = meta.get("offered_qos_profiles", "")
             if not isinstance(qos, str):  # version 9 may store the profiles as a YAML list
                 qos = yaml.safe_dump(qos, sort_keys=False) if qos else ""
             out[str(meta["name"])] = (qos, str(meta.get("type_description_hash", "") or ""), int(entry.get("message_count", 0)))
-        except (KeyError, TypeError, ValueError, AttributeError):
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError):
             continue
     return out
 
@@ -108,7 +118,7 @@ class BagReader:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.files, info = _bag_files(self.path)
-        from_yaml = _yaml_topics(info)
+        from_yaml = _yaml_topics(info, self.path)
         self.topics: dict[str, TopicInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.start_ns = 0

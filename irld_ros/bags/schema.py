@@ -22,8 +22,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from ..core.bounds import load_yaml
 from ..core.errors import BagError
 from ..interfaces import DURABILITY, HISTORY, RELIABILITY, Qos
 
@@ -167,10 +166,7 @@ def parse_qos(text: str) -> list[Qos]:
     """Offered QoS profiles from rosbag2's YAML (integer enums or, in newer bags, names)."""
     if not text:
         return []
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise BagError(f"offered_qos_profiles is not valid YAML: {str(exc).splitlines()[0]}") from None
+    data = load_yaml(text, "offered_qos_profiles", BagError)
     if not isinstance(data, list):
         raise BagError(f"offered_qos_profiles must be a YAML list of profiles, got {type(data).__name__}")
     out = []

@@ -12,10 +12,12 @@ Convention (shared by the node, bags and simulation):
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
+from .bounds import MAX_SPEED
 from .errors import ParameterError
 
 ACTION_DIRECTIONS = np.array([(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0)])
@@ -43,6 +45,11 @@ class GridGeometry:
     def __post_init__(self) -> None:
         if not (isinstance(self.resolution, (int, float)) and math.isfinite(self.resolution) and self.resolution > 0):
             raise ParameterError(f"map resolution must be a finite number > 0 (m/cell), got {self.resolution!r}")
+        for what, value in (("origin_x", self.origin_x), ("origin_y", self.origin_y)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                raise ParameterError(f"map {what} must be a finite number (m), got {value!r}")
+        if not all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in (self.height, self.width)):
+            raise ParameterError(f"grid size must be integers, got {self.height!r} x {self.width!r}")
         if self.height < 1 or self.width < 1:
             raise ParameterError(f"grid size must be at least 1 x 1, got {self.height} x {self.width}")
 
@@ -54,10 +61,11 @@ class GridGeometry:
 
     def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
         """TileMap cell (row, col) containing map-frame point (x, y); None if off the grid or not finite."""
-        if not (math.isfinite(x) and math.isfinite(y)):
+        u = (x - self.origin_x) / self.resolution
+        v = (y - self.origin_y) / self.resolution
+        if not (math.isfinite(u) and math.isfinite(v)):
             return None
-        j = math.floor((x - self.origin_x) / self.resolution)
-        i = math.floor((y - self.origin_y) / self.resolution)
+        j, i = math.floor(u), math.floor(v)
         if not (0 <= i < self.height and 0 <= j < self.width):
             return None
         return self.height - 1 - i, j
@@ -67,11 +75,15 @@ def action_of_velocity(vx: float, vy: float, *, stay_speed: float) -> int | None
     """Action index of an intended map-frame velocity.
 
     Speeds below ``stay_speed`` are "stay" (4); otherwise the nearest of up, right,
-    down, left.  None if the velocity is not finite.
+    down, left.  None if the velocity is not finite or faster than
+    :data:`~irld_ros.core.bounds.MAX_SPEED` (m/s), which no person intends.
     """
     if not (math.isfinite(vx) and math.isfinite(vy)):
         return None
-    if math.hypot(vx, vy) < stay_speed:
+    speed = math.hypot(vx, vy)
+    if not speed <= MAX_SPEED:
+        return None
+    if speed < stay_speed:
         return 4
     return int(np.argmax(ACTION_DIRECTIONS @ np.array([vx, vy])))
 

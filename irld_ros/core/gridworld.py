@@ -21,7 +21,10 @@ The YAML map format (all keys but ``tiles`` and ``legend`` optional)::
     name: my_map                                           # optional label
 
 Either ``rewards`` or ``goals`` (or both) must give some cell a reward; a map whose
-positive rewards cannot be reached from any start is rejected.
+positive rewards cannot be reached from any start is rejected.  Every map is within the
+bounds of :mod:`irld_ros.core.bounds` (at most ``MAX_CELLS`` cells and ``MAX_TILE_TYPES``
+tile types, names of at most ``MAX_NAME_CHARS``, a YAML file within the node and alias
+bounds), checked before any per-cell work.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from .bounds import MAX_TILE_TYPES, check_cells, check_name, load_yaml, read_text, short_repr, shorten
 from .errors import MapError
 
 ACTIONS: tuple[str, ...] = ("up", "right", "down", "left", "stay")
@@ -55,7 +59,7 @@ class TileMap:
         tiles: ``tiles[r, c]`` = tile-type index in ``tile_names``; int array (H, W).
         tile_names: names of the K tile types, e.g. ``("land", "pit")``.
         rewards: ``rewards[r, c]`` = known reward R(s) per step in that cell; (H, W).
-        starts: start cells ``(row, col)`` of demonstrations.
+        starts: ``starts[i] = (row, col)`` of the i-th start cell of demonstrations; int array (n_starts, 2).
         wrap: wrap-around edges (thesis) if True, walls if False.
         dynamics_spec: the true dynamics per tile-type name as in the YAML format
             (``"stuck"``, ``{"slip": x}`` or ``{"table": 5x5}``), or None if unknown.
@@ -66,7 +70,7 @@ class TileMap:
     tiles: np.ndarray
     tile_names: tuple[str, ...]
     rewards: np.ndarray
-    starts: tuple[tuple[int, int], ...]
+    starts: np.ndarray
     wrap: bool = True
     dynamics_spec: dict[str, Any] | None = None
     name: str = "map"
@@ -108,7 +112,7 @@ class TileMap:
     @property
     def start_states(self) -> np.ndarray:
         """State indices of the start cells; int array (n_starts,)."""
-        return np.array([self.state_of(r, c) for r, c in self.starts], dtype=np.int64)
+        return (self.starts[:, 0] * self.shape[1] + self.starts[:, 1]).astype(np.int64)
 
     def with_dynamics(self, spec: dict[str, Any] | None) -> TileMap:
         """This map with another true-dynamics specification."""
@@ -138,6 +142,9 @@ def successors(tile_map: TileMap) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- YAML
 
+MAP_KEYS = ("tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "name")
+"""The keys of the YAML map format."""
+
 
 def _fail(source: str, message: str) -> MapError:
     return MapError(f"{source}: {message}")
@@ -145,48 +152,77 @@ def _fail(source: str, message: str) -> MapError:
 
 def _cell(value: Any, shape: tuple[int, int], source: str, what: str) -> tuple[int, int]:
     if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-        raise _fail(source, f"{what} must be a [row, col] pair of integers, got {value!r}")
+        raise _fail(source, f"{what} must be a [row, col] pair of integers, got {short_repr(value)}")
     r, c = int(value[0]), int(value[1])
     if not (0 <= r < shape[0] and 0 <= c < shape[1]):
-        raise _fail(source, f"{what} {[r, c]} is outside the {shape[0]} x {shape[1]} grid")
+        raise _fail(source, f"{what} {short_repr([r, c])} is outside the {shape[0]} x {shape[1]} grid")
     return r, c
+
+
+def _tile_names(legend: Any, source: str) -> tuple[list[str], dict[str, int]]:
+    """Tile-type names in legend order and char -> tile-type index, within the bounds."""
+    if not isinstance(legend, dict) or not legend:
+        raise _fail(source, f"'legend' must map characters to tile-type names, got {short_repr(legend)}")
+    if len(legend) > MAX_TILE_TYPES:
+        raise _fail(source, f"'legend' has {len(legend)} entries, more than the bound of {MAX_TILE_TYPES} tile types")
+    names: dict[str, int] = {}
+    index: dict[str, int] = {}
+    for ch, name in legend.items():
+        if not isinstance(ch, str) or len(ch) != 1 or not isinstance(name, str) or not name:
+            raise _fail(source, f"legend entry {short_repr(ch)}: {short_repr(name)} must map one character to a name")
+        check_tile_type_name(name, source)
+        index[ch] = names.setdefault(name, len(names))
+    return list(names), index
+
+
+def check_tile_type_name(name: str, source: str) -> None:
+    """Refuse a tile-type name that is too long or holds a comma (the separator of message layouts)."""
+    check_name(name, f"{source}: tile-type name", MapError)
+    if "," in name:
+        raise _fail(source, f"tile-type name {short_repr(name)} contains a comma, which separates names in the node's messages")
+
+
+def _tile_indices(rows: list[str], index: dict[str, int], source: str) -> np.ndarray:
+    """``tiles[r, c]`` = tile-type index of character ``rows[r][c]``, by array lookup; int (H, W)."""
+    height, width = len(rows), len(rows[0])
+    codes = np.array(rows, dtype=f"<U{width}").view(np.uint32).reshape(height, width)
+    keys = np.array(sorted(ord(ch) for ch in index), dtype=np.uint32)
+    values = np.array([index[chr(k)] for k in keys], dtype=np.int64)
+    pos = np.minimum(np.searchsorted(keys, codes), len(keys) - 1)
+    known = keys[pos] == codes
+    if not known.all():
+        i, j = np.unravel_index(int(np.argmin(known)), known.shape)
+        raise _fail(source, f"unknown character {rows[i][j]!r} at row {i}, column {j}; the legend has {short_repr(sorted(index))}")
+    return values[pos]
 
 
 def parse_map(data: Any, source: str = "map") -> TileMap:
     """Build a :class:`TileMap` from the documented YAML structure (already loaded).
 
+    The grid's size (:data:`~irld_ros.core.bounds.MAX_CELLS`), the number of tile types
+    (:data:`~irld_ros.core.bounds.MAX_TILE_TYPES`) and the names
+    (:data:`~irld_ros.core.bounds.MAX_NAME_CHARS`) are checked before any per-cell work;
+    the cells are then converted with array operations.
+
     Raises:
         MapError: naming the first problem found and the offending value.
     """
+    source = shorten(source)
     if not isinstance(data, dict):
         raise _fail(source, f"a map must be a mapping with 'tiles' and 'legend', got {type(data).__name__}")
-    unknown = set(data) - {"tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "name"}
+    unknown = set(data) - set(MAP_KEYS)
     if unknown:
-        raise _fail(source, f"unknown keys {sorted(unknown)}; expected tiles, legend, rewards, goals, starts, wrap, dynamics, name")
+        raise _fail(source, f"unknown keys {short_repr(sorted(unknown, key=str))}; expected {', '.join(MAP_KEYS)}")
     rows = data.get("tiles")
     if not isinstance(rows, list) or not rows or not all(isinstance(r, str) and r for r in rows):
-        raise _fail(source, f"'tiles' must be a non-empty list of non-empty strings, got {rows!r}")
+        raise _fail(source, f"'tiles' must be a non-empty list of non-empty strings, got {short_repr(rows)}")
     width = len(rows[0])
+    check_cells(len(rows), width, f"{source}: 'tiles'", MapError)
     for i, row in enumerate(rows):
         if len(row) != width:
-            raise _fail(source, f"ragged rows: row {i} {row!r} has {len(row)} cells, row 0 has {width}")
-    legend = data.get("legend")
-    if not isinstance(legend, dict) or not legend:
-        raise _fail(source, f"'legend' must map characters to tile-type names, got {legend!r}")
-    for ch, name in legend.items():
-        if not isinstance(ch, str) or len(ch) != 1 or not isinstance(name, str) or not name:
-            raise _fail(source, f"legend entry {ch!r}: {name!r} must map one character to a name")
-    names: list[str] = []
-    for name in legend.values():
-        if name not in names:
-            names.append(name)
-    index = {ch: names.index(name) for ch, name in legend.items()}
-    tiles = np.zeros((len(rows), width), dtype=np.int64)
-    for i, row in enumerate(rows):
-        for j, ch in enumerate(row):
-            if ch not in index:
-                raise _fail(source, f"unknown character {ch!r} at row {i}, column {j}; the legend has {sorted(index)}")
-            tiles[i, j] = index[ch]
+            raise _fail(source, f"ragged rows: row {i} {short_repr(row)} has {len(row)} cells, row 0 has {width}")
+    names, index = _tile_names(data.get("legend"), source)
+    tiles = _tile_indices(rows, index, source)
     shape = (len(rows), width)
 
     rewards: np.ndarray = np.zeros(shape, dtype=np.float64)
@@ -194,7 +230,7 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
         try:
             given = np.array(data["rewards"], dtype=np.float64)
         except (TypeError, ValueError):
-            raise _fail(source, f"'rewards' must be an H x W list of numbers, got {data['rewards']!r}") from None
+            raise _fail(source, f"'rewards' must be an H x W list of numbers, got {short_repr(data['rewards'])}") from None
         if given.shape != shape:
             raise _fail(source, f"'rewards' has shape {list(given.shape)}, the tiles have {list(shape)}")
         if not np.all(np.isfinite(given)):
@@ -202,91 +238,145 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
         rewards = given
     goals = data.get("goals", [])
     if not isinstance(goals, list):
-        raise _fail(source, f"'goals' must be a list of {{cell: [row, col], reward: r}}, got {goals!r}")
+        raise _fail(source, f"'goals' must be a list of {{cell: [row, col], reward: r}}, got {short_repr(goals)}")
     for g in goals:
         if not isinstance(g, dict) or "cell" not in g or "reward" not in g:
-            raise _fail(source, f"goal {g!r} must have 'cell' and 'reward'")
+            raise _fail(source, f"goal {short_repr(g)} must have 'cell' and 'reward'")
         r, c = _cell(g["cell"], shape, source, "goal cell")
         reward = g["reward"]
         if isinstance(reward, bool) or not isinstance(reward, (int, float)) or not np.isfinite(reward):
-            raise _fail(source, f"goal reward must be a finite number, got {reward!r}")
+            raise _fail(source, f"goal reward must be a finite number, got {short_repr(reward)}")
         rewards[r, c] += float(reward)
     if "rewards" not in data and not goals:
         raise _fail(source, "missing rewards: give 'rewards' (H x W) or 'goals'; IRLD needs the goal")
 
     wrap = data.get("wrap", True)
     if not isinstance(wrap, bool):
-        raise _fail(source, f"'wrap' must be true or false, got {wrap!r}")
+        raise _fail(source, f"'wrap' must be true or false, got {short_repr(wrap)}")
+    starts: np.ndarray | None
     if "starts" in data:
         if not isinstance(data["starts"], list) or not data["starts"]:
-            raise _fail(source, f"'starts' must be a non-empty list of [row, col], got {data['starts']!r}")
-        starts = tuple(_cell(s, shape, source, "start") for s in data["starts"])
+            raise _fail(source, f"'starts' must be a non-empty list of [row, col], got {short_repr(data['starts'])}")
+        starts = np.array([_cell(s, shape, source, "start") for s in data["starts"]], dtype=np.int64)
     else:
-        starts = tuple((int(r), int(c)) for r, c in zip(*np.nonzero(rewards <= 0)))
-        if not starts:
-            raise _fail(source, "no 'starts' given and every cell is rewarded; give 'starts'")
+        starts = None
     spec = data.get("dynamics")
     if spec is not None:
         if not isinstance(spec, dict):
-            raise _fail(source, f"'dynamics' must map tile-type names to specs, got {spec!r}")
+            raise _fail(source, f"'dynamics' must map tile-type names to specs, got {short_repr(spec)}")
         extra = set(spec) - set(names)
         if extra:
-            raise _fail(source, f"'dynamics' names tile types {sorted(extra)} that are not in the legend {names}")
+            raise _fail(
+                source, f"'dynamics' names tile types {short_repr(sorted(extra, key=str))} that are not in the legend {short_repr(names)}"
+            )
     name = data.get("name", Path(source).stem if source.endswith((".yaml", ".yml")) else "map")
+    if isinstance(name, (dict, list)) or name is None:
+        raise _fail(source, f"'name' must be a string, got {short_repr(name)}")
+    legend = {name: ch for ch, name in reversed(list(data["legend"].items()))}
+    return build_map(tiles, names, rewards, starts=starts, wrap=wrap, dynamics_spec=spec, name=str(name), legend=legend, source=source)
+
+
+def build_map(
+    tiles: np.ndarray,
+    tile_names: list[str] | tuple[str, ...],
+    rewards: np.ndarray,
+    *,
+    starts: np.ndarray | None = None,
+    wrap: bool = True,
+    dynamics_spec: dict[str, Any] | None = None,
+    name: str = "map",
+    legend: dict[str, str] | None = None,
+    source: str = "map",
+) -> TileMap:
+    """A :class:`TileMap` from arrays, checked: the bounds first, then tile indices, rewards,
+    starts (default :func:`default_starts`) and a reachable goal.
+
+    Args:
+        tiles: tile-type index per cell, int (H, W); rewards: R per cell, float (H, W).
+        starts: (n, 2) start cells (row, col); None = every cell with reward <= 0.
+
+    Raises:
+        MapError: naming ``source`` and the first problem.
+    """
+    source = shorten(source)
+    tiles = np.asarray(tiles)
+    if tiles.ndim != 2:
+        raise _fail(source, f"tiles must be a 2-D grid, got {tiles.ndim} dimensions")
+    check_cells(int(tiles.shape[0]), int(tiles.shape[1]), f"{source}: the grid", MapError)
+    if not 1 <= len(tile_names) <= MAX_TILE_TYPES:
+        raise _fail(source, f"a map has 1 to {MAX_TILE_TYPES} tile types, got {len(tile_names)}")
+    for tile_name in tile_names:
+        check_tile_type_name(tile_name, source)
+    check_name(name, f"{source}: map name", MapError)
+    tiles = tiles.astype(np.int64, copy=False)
+    if tiles.min() < 0 or tiles.max() >= len(tile_names):
+        raise _fail(source, f"tile indices must be in [0, {len(tile_names)}), got {int(tiles.min())} .. {int(tiles.max())}")
+    rewards = np.asarray(rewards, dtype=np.float64)
+    if rewards.shape != tiles.shape:
+        raise _fail(source, f"rewards have shape {list(rewards.shape)}, the tiles have {list(tiles.shape)}")
+    starts = default_starts(rewards) if starts is None else np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+    if not starts.size:
+        raise _fail(source, "no 'starts' given and every cell is rewarded; give 'starts'")
     tile_map = TileMap(
         tiles=tiles,
-        tile_names=tuple(names),
+        tile_names=tuple(tile_names),
         rewards=rewards,
         starts=starts,
         wrap=wrap,
-        dynamics_spec=spec,
-        name=str(name),
-        legend={v: k for k, v in reversed(list(legend.items()))},
+        dynamics_spec=dynamics_spec,
+        name=name,
+        legend=dict(legend or {}),
     )
     check_goal_reachable(tile_map, source)
     return tile_map
 
 
+def default_starts(rewards: np.ndarray) -> np.ndarray:
+    """The start cells of a map that names none: every cell with ``reward <= 0``, row-major; int (n, 2) of (row, col)."""
+    cells = np.flatnonzero(rewards.reshape(-1) <= 0)
+    return np.stack(np.divmod(cells, rewards.shape[1]), axis=1).astype(np.int64, copy=False)
+
+
 def check_goal_reachable(tile_map: TileMap, source: str = "map") -> None:
     """Raise MapError unless some rewarded cell can be reached from some start.
 
-    Reachability ignores tile types (the true dynamics may be unknown); it fails only
-    when no reward is positive anywhere or the rewarded cells are walled off.
+    Reachability ignores tile types (the true dynamics may be unknown), and the
+    4-neighbourhood grid is connected with or without wrap-around, so every cell can be
+    reached from every start: the check fails exactly when every cell has the same
+    reward, so that behaviour says nothing.
     """
-    rewards = tile_map.reward_of_state
-    best = rewards.max()
-    if best <= rewards.min():
+    rewards = tile_map.rewards
+    best = float(rewards.max())
+    if best <= float(rewards.min()):
         raise _fail(source, f"no reachable goal: every cell has the same reward {best:g}, so behaviour says nothing")
-    succ = successors(tile_map)
-    seen = np.zeros(tile_map.n_states, dtype=bool)
-    queue = deque(int(s) for s in tile_map.start_states)
-    seen[list(queue)] = True
-    while queue:
-        s = queue.popleft()
-        for s2 in succ[s]:
-            if not seen[s2]:
-                seen[s2] = True
-                queue.append(int(s2))
-    if not np.any(rewards[seen] > rewards.min()):
-        raise _fail(source, "no reachable goal: no rewarded cell can be reached from the starts")
 
 
 def load_map(path: str | Path) -> TileMap:
-    """Read a map YAML file in the documented format."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise MapError(f"cannot read map file {str(path)!r}: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise MapError(f"map file {str(path)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
-    return parse_map(data, source=str(path))
+    """Read a map YAML file in the documented format, within the bounds of :mod:`irld_ros.core.bounds`."""
+    text = read_text(path, "map file", MapError)
+    return parse_map(load_yaml(text, f"map file {shorten(str(path))!r}", MapError), source=str(path))
+
+
+def _rows_text(tile_map: TileMap, chars: dict[str, str]) -> list[str]:
+    """The ``tiles`` rows of a map: one character per cell by array lookup."""
+    codes = np.array([ord(chars[n]) for n in tile_map.tile_names], dtype=np.uint32)[tile_map.tiles]
+    width = tile_map.shape[1]
+    return [str(row) for row in np.ascontiguousarray(codes).view(f"<U{width}").reshape(-1)]
+
+
+DENSE_REWARD_CELLS = 1_000_000
+"""Maps of at most this many cells write ``rewards`` per cell; larger ones write their
+non-zero rewards as ``goals``, so that the file stays within
+:data:`~irld_ros.core.bounds.MAX_YAML_NODES`."""
 
 
 def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
-    """The documented YAML structure of a map (inverse of :func:`parse_map`)."""
+    """The documented YAML structure of a map (inverse of :func:`parse_map`).
+
+    ``starts`` is left out when it is the default (every cell with reward <= 0), and a
+    map of more than :data:`DENSE_REWARD_CELLS` cells gives its rewards as ``goals``, so
+    a map built from an OccupancyGrid stays small.
+    """
     chars = dict(tile_map.legend)
     for name in tile_map.tile_names:
         if name not in chars:
@@ -294,12 +384,17 @@ def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
             chars[name] = candidate if candidate not in chars.values() else chr(ord("A") + len(chars))
     data: dict[str, Any] = {
         "name": tile_map.name,
-        "tiles": ["".join(chars[tile_map.tile_names[k]] for k in row) for row in tile_map.tiles],
+        "tiles": _rows_text(tile_map, chars),
         "legend": {chars[n]: n for n in tile_map.tile_names},
-        "rewards": tile_map.rewards.tolist(),
-        "starts": [list(s) for s in tile_map.starts],
-        "wrap": tile_map.wrap,
     }
+    if tile_map.n_states <= DENSE_REWARD_CELLS:
+        data["rewards"] = tile_map.rewards.tolist()
+    else:
+        cells = np.argwhere(tile_map.rewards != 0)
+        data["goals"] = [{"cell": [int(r), int(c)], "reward": float(tile_map.rewards[r, c])} for r, c in cells]
+    if not np.array_equal(tile_map.starts, default_starts(tile_map.rewards)):
+        data["starts"] = tile_map.starts.tolist()
+    data["wrap"] = tile_map.wrap
     if tile_map.dynamics_spec is not None:
         data["dynamics"] = tile_map.dynamics_spec
     return data
@@ -307,7 +402,10 @@ def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
 
 def save_map(tile_map: TileMap, path: str | Path) -> None:
     """Write a map as YAML in the documented format."""
-    Path(path).write_text(yaml.safe_dump(map_to_dict(tile_map), sort_keys=False))
+    Path(path).write_text(yaml.dump(map_to_dict(tile_map), Dumper=_DUMPER, sort_keys=False))
+
+
+_DUMPER: Any = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
 # ---------------------------------------------------------------------- generators
@@ -443,7 +541,7 @@ def random_tile_map(
     if not 0.0 <= clustering <= 1.0:
         raise MapError(f"clustering factor must be in [0, 1], got {clustering!r}")
     tiles = clustered_tiles(rng, shape, pit_fraction=pit_fraction, clustering=clustering)
-    base = TileMap(tiles=tiles, tile_names=("land", "pit"), rewards=np.zeros(shape), starts=((0, 0),), wrap=wrap)
+    base = TileMap(tiles=tiles, tile_names=("land", "pit"), rewards=np.zeros(shape), starts=np.zeros((1, 2), dtype=np.int64), wrap=wrap)
     label = land_components(base)
     counts = np.bincount(label[label >= 0]) if np.any(label >= 0) else np.array([0])
     main = int(np.argmax(counts))
@@ -454,7 +552,7 @@ def random_tile_map(
     rewards = np.zeros(shape)
     for s in chosen[:n_goals]:
         rewards[divmod(int(s), shape[1])] = goal_reward
-    starts = tuple(divmod(int(s), shape[1]) for s in chosen[n_goals:])
+    starts = np.stack(np.divmod(chosen[n_goals:].astype(np.int64), shape[1]), axis=1)
     return TileMap(
         tiles=tiles,
         tile_names=("land", "pit"),

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bounds import short_repr
 from .config import EstimatorConfig
 from .demos import Simulation, entry_probability, simulate_demos
 from .dynamics import state_outcome_probs, true_dynamics
@@ -127,6 +128,10 @@ def resolve_map(
     if spec == "random":
         return random_map(seed, beta=beta, gamma=gamma, backup=backup, length=length, slip=slip)
     path = Path(spec)
-    if path.suffix in (".yaml", ".yml") or path.exists():
+    try:
+        is_file = path.exists()
+    except OSError:  # e.g. a name too long for the file system
+        is_file = False
+    if path.suffix in (".yaml", ".yml") or is_file:
         return load_map(path)
-    raise MapError(f"unknown map {spec!r}: give one of {', '.join(BUILTIN_MAPS)} or a path to a map YAML file")
+    raise MapError(f"unknown map {short_repr(spec)}: give one of {', '.join(BUILTIN_MAPS)} or a path to a map YAML file")

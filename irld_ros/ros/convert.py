@@ -189,8 +189,26 @@ def capability_msg(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None,
     return _grid_msg(np.asarray(grid, dtype=np.int64), geometry, stamp, map_load_time)
 
 
+MAX_MARKER_CUBES = 65_536
+"""Most cubes in the RViz heat map: a larger grid is shown in square blocks of cells."""
+
+
 def capability_markers(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None, *, ns: str = "capability") -> MarkerArray:
-    """An RViz heat map: one CUBE_LIST, white (0) .. red (100), grey where unknown."""
+    """An RViz heat map: one CUBE_LIST, white (0) .. red (100), grey where unknown.
+
+    A grid of more than :data:`MAX_MARKER_CUBES` cells is shown in b x b blocks (the
+    smallest b that fits), each with the highest capability value of its cells, i.e.
+    the least capable.
+    """
+    grid = np.asarray(grid, dtype=np.int64)
+    H, W = grid.shape
+    b = 1
+    while math.ceil(H / b) * math.ceil(W / b) > MAX_MARKER_CUBES:
+        b += 1
+    if b > 1:
+        padded = np.full((math.ceil(H / b) * b, math.ceil(W / b) * b), -1, dtype=np.int64)
+        padded[:H, :W] = grid
+        grid = padded.reshape(padded.shape[0] // b, b, padded.shape[1] // b, b).max(axis=(1, 3))
     m = Marker()
     m.header.frame_id = geometry.frame_id
     if stamp is not None:
@@ -198,17 +216,15 @@ def capability_markers(grid: np.ndarray, geometry: GridGeometry, stamp: Time | N
     m.ns, m.id = ns, 0
     m.type, m.action = Marker.CUBE_LIST, Marker.ADD
     m.pose.orientation.w = 1.0
-    res = float(geometry.resolution)
+    res = float(geometry.resolution) * b
     m.scale.x = m.scale.y = 0.95 * res
     m.scale.z = 0.02 * res
-    for (r, c), v in np.ndenumerate(grid):
-        x, y = geometry.cell_center(r, c)
-        m.points.append(Point(x=x, y=y, z=0.0))
-        if v < 0:
-            m.colors.append(ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6))
-        else:
-            f = float(v) / 100.0
-            m.colors.append(ColorRGBA(r=1.0, g=1.0 - f, b=1.0 - f, a=0.8))
+    rows, cols = np.divmod(np.arange(grid.size), grid.shape[1])
+    xs = geometry.origin_x + (cols + 0.5) * res
+    ys = geometry.origin_y + H * geometry.resolution - (rows + 0.5) * res
+    grey = ColorRGBA(r=0.5, g=0.5, b=0.5, a=0.6)
+    m.points = [Point(x=x, y=y, z=0.0) for x, y in zip(xs.tolist(), ys.tolist())]
+    m.colors = [grey if v < 0 else ColorRGBA(r=1.0, g=1.0 - v / 100.0, b=1.0 - v / 100.0, a=0.8) for v in grid.reshape(-1).tolist()]
     return MarkerArray(markers=[m])
 
 

@@ -33,7 +33,7 @@ def test_issue_example_parses():
     assert m.tile_names == ("land", "pit", "mud")
     assert m.rewards[2, 2] == 10 and m.rewards.sum() == 10
     assert m.tiles[1, 1] == 1 and m.tiles[2, 2] == 0
-    assert m.starts == ((0, 0), (4, 4))
+    assert m.starts.tolist() == [[0, 0], [4, 4]]
 
 
 def test_rows_may_differ_from_columns():
@@ -68,7 +68,8 @@ def test_yaml_round_trip(tmp_path):
     back = load_map(path)
     np.testing.assert_array_equal(back.tiles, m.tiles)
     np.testing.assert_array_equal(back.rewards, m.rewards)
-    assert back.starts == m.starts and back.wrap == m.wrap and back.tile_names == m.tile_names
+    np.testing.assert_array_equal(back.starts, m.starts)
+    assert back.wrap == m.wrap and back.tile_names == m.tile_names
     assert back.dynamics_spec == m.dynamics_spec
     assert map_to_dict(back)["tiles"] == map_to_dict(m)["tiles"]
 
