@@ -11,6 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..core.config import EstimatorConfig
+from ..core.estimators.base import TABULAR_METHODS
+from ..core.scenarios import PersonModel
 from .flags import Number, OutputPath, count
 
 
@@ -20,8 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "demo", help="the main job: the estimator node on the bundled designed-map demonstrations, end to end", description=__doc__
     )
     p.add_argument("--out", type=OutputPath("output directory"), default=Path("out/demo"), help="output directory (default: out/demo)")
-    p.add_argument("--method", default="ed", choices=("mle", "ed", "serd"), help="estimator of the node (default: ed)")
-    p.add_argument("--demos", type=count("demos"), default=50, help="number of simulated episodes (default: 50)")
+    p.add_argument("--method", default=EstimatorConfig.method, choices=TABULAR_METHODS, help="estimator of the node (default: %(default)s)")
+    p.add_argument("--demos", type=count("demos"), default=PersonModel.demos, help="number of simulated episodes (default: %(default)s)")
     p.add_argument("--seed", type=count("seed", lo=0), default=0, help="seed of the simulated person (default: 0)")
     p.add_argument(
         "--timeout",

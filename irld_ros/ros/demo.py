@@ -31,11 +31,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
+from ..core.config import EstimatorConfig
 from ..core.demos import simulate_demos
 from ..core.dynamics import true_dynamics
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry
 from ..core.gridworld import ACTIONS, designed_map
+from ..core.scenarios import PersonModel
 from ..node.capability import format_grid, plot_grid
 from .convert import array_of_msg, grid_values
 from .person import PersonPublisher
@@ -83,9 +85,9 @@ def _wait(predicate, timeout: float, what: str, proc: subprocess.Popen) -> None:
 def run_demo(
     out: Path,
     *,
-    method: str = "ed",
-    demos: int = 50,
-    length: int = 15,
+    method: str = EstimatorConfig.method,
+    demos: int = PersonModel.demos,
+    length: int = PersonModel.length,
     seed: int = 0,
     timeout: float = 120.0,
     namespace: str = "/irld_demo",
@@ -102,8 +104,8 @@ def run_demo(
     sim = simulate_demos(
         tile_map,
         true_dynamics(tile_map),
-        beta=5.0,
-        gamma=0.9,
+        beta=EstimatorConfig.beta,
+        gamma=EstimatorConfig.gamma,
         n_demos=demos,
         length=length,
         rng=np.random.default_rng(seed),
