@@ -67,6 +67,7 @@ def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "irld_ros", "prior-study", *args], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_prior_study_writes_the_table_json_and_figure(tmp_path):
     out = tmp_path / "study"
     proc = run_cli(

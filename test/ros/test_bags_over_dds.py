@@ -63,6 +63,7 @@ def small_bag(tmp_path_factory):
 
 
 @pytest.mark.parametrize("method", ["mle", "ed"])
+@pytest.mark.slow
 def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinner, tmp_path, method):
     from rclpy.parameter import Parameter
 
@@ -130,6 +131,7 @@ def _check_node_estimate(listener, client, offline) -> None:
     np.testing.assert_allclose(probs, np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[offline["method"]])
 
 
+@pytest.mark.slow
 def test_replay_then_record_round_trip_keeps_transitions_and_latched_qos(small_bag, tmp_path):
     out = tmp_path / "recorded"
     recorder = subprocess.Popen(
@@ -158,6 +160,7 @@ def test_replay_then_record_round_trip_keeps_transitions_and_latched_qos(small_b
     assert parse_qos(bag.topics["/human/pose"].offered_qos_profiles)[0].durability == "volatile"
 
 
+@pytest.mark.slow
 def test_replay_rate_topics_remap_and_clock(spinner, small_bag):
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import String

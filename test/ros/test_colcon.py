@@ -24,6 +24,8 @@ from pathlib import Path
 import pytest
 from ros_util import Listener, Spinner, wait_for
 
+pytestmark = pytest.mark.slow  # a colcon build in a venv of its own
+
 ROOT = Path(__file__).resolve().parents[2]
 COLCON_VENV = ROOT / ".venv-colcon"
 REQUIREMENTS = ROOT / "requirements-colcon.txt"

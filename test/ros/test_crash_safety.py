@@ -50,6 +50,7 @@ def _log_records(state) -> int:
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
     state = tmp_path / "state"
     tile_map = designed_map()

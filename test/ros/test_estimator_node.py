@@ -323,6 +323,7 @@ def test_lifecycle_configure_fails_on_bad_map_file(world, tmp_path):
         node.destroy_node()
 
 
+@pytest.mark.slow
 def test_entry_point_accepts_ros_args_and_params_file(tmp_path):
     """`.venv/lib/irld_ros/estimator --ros-args ...` and `irld-ros estimator --ros-args --params-file`."""
     root = Path(__file__).resolve().parents[2]

@@ -109,6 +109,7 @@ BAD_START_UPS = [
 
 
 @pytest.mark.parametrize(("args", "line"), BAD_START_UPS, ids=[a[1] for a, _ in BAD_START_UPS])
+@pytest.mark.slow
 def test_a_bad_start_up_value_ends_in_one_sentence(args, line, tmp_path):
     assert EXE.exists(), "source scripts/env.sh installs .venv/lib/irld_ros/estimator"
     run = start_up(["--ros-args", *args, "-p", f"state_dir:={tmp_path}"], tmp_path)
