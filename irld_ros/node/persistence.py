@@ -94,10 +94,13 @@ _NOFOLLOW = os.O_NOFOLLOW | os.O_CLOEXEC
 
 
 def map_fingerprint(tile_map: TileMap) -> bytes:
-    """SHA-256 of the map's tile types, rewards and wrap (what the transitions refer to)."""
-    data = map_to_dict(tile_map)
-    key = {k: data[k] for k in ("tiles", "legend", "rewards", "wrap")}
-    return hashlib.sha256(yaml.safe_dump(key, sort_keys=True).encode()).digest()
+    """SHA-256 of the map's tile types (names and per-cell indices), rewards and wrap (what
+    the transitions refer to), hashed from the arrays' bytes: linear in the cells."""
+    head = {"tile_names": list(tile_map.tile_names), "shape": list(tile_map.shape), "wrap": tile_map.wrap}
+    digest = hashlib.sha256(json.dumps(head, sort_keys=True).encode())
+    digest.update(np.ascontiguousarray(tile_map.tiles, dtype="<i8").tobytes())
+    digest.update(np.ascontiguousarray(tile_map.rewards, dtype="<f8").tobytes())
+    return digest.digest()
 
 
 def encode_record(r: TransitionRecord) -> bytes:
