@@ -1,0 +1,205 @@
+"""The node's input side without DDS: admission, pairing, episodes, buffer, log, triggers.
+
+Each test builds an :class:`Ingest` on the designed 7 x 7 map with a real transition log
+in ``tmp_path`` and feeds it the plain values the ROS callbacks take from messages.
+"""
+
+from __future__ import annotations
+
+from irld_ros import interfaces as I
+from irld_ros.core.geometry import GridGeometry
+from irld_ros.core.gridworld import designed_map
+from irld_ros.node.ingest import Ingest
+from irld_ros.node.persistence import TransitionLog, decode_records, map_fingerprint
+from irld_ros.node.settings import NodeSettings
+
+MS = 1_000_000
+NOW = 1_000_000 * 1_000_000_000  # the node's clock (ns)
+RIGHT, STAY = 1, 4
+ROW0 = [(0, c) for c in range(7)]  # land cells of the top row, left to right
+TILE_MAP = designed_map()
+GEOMETRY = GridGeometry(7, 7)
+
+
+class Feed:
+    """An Ingest on the designed map, its log in ``directory``, and the update requests it made."""
+
+    def __init__(self, directory, **settings) -> None:
+        self.directory = directory
+        self.due = 0
+        self.ingest = Ingest(NodeSettings().with_updates(**settings), on_update_due=self._due)
+        self.open_map()
+
+    def _due(self) -> None:
+        self.due += 1
+
+    def open_map(self) -> None:
+        store = TransitionLog(self.directory, map_fingerprint(TILE_MAP))
+        self.ingest.switch_map(TILE_MAP, GEOMETRY, store, store.open())
+
+    def pose(self, cell: tuple[int, int], stamp_ns: int, source_ns: int = 0) -> None:
+        state = self.ingest.admit_pose("map", stamp_ns, GEOMETRY.cell_center(*cell), now_ns=NOW)
+        assert state is not None, dict(self.ingest.rejected)
+        self.sample(self.ingest.pair_pose(stamp_ns, state, source_ns))
+
+    def action(self, action: int, stamp_ns: int, source_ns: int = 0) -> None:
+        a = self.ingest.admit_action("map", stamp_ns, action, now_ns=NOW)
+        assert a is not None, dict(self.ingest.rejected)
+        self.sample(self.ingest.pair_action(stamp_ns, a, source_ns))
+
+    def sample(self, sample) -> None:
+        if sample is not None:
+            self.ingest.add_sample(sample, now_ns=NOW)
+
+    def walk(self, cells, *, t0_ns: int = NOW - 10**9, dt_ns: int = 10 * MS, source0: int = 1) -> list[int]:
+        """Poses along ``cells`` moving right, each paired with its action; the source stamps used."""
+        sources = []
+        for i, cell in enumerate(cells):
+            t, src = t0_ns + i * dt_ns, source0 + 2 * i
+            self.pose(cell, t, src)
+            self.action(RIGHT, t, src + 1)
+            sources.append(src)
+        return sources
+
+    def log(self) -> list:
+        return decode_records((self.directory / "transitions.log").read_bytes())[0]
+
+
+def test_admission_refuses_with_the_reason_in_check_order(tmp_path):
+    ing = Ingest(NodeSettings(), on_update_due=lambda: None)
+    assert ing.admit_pose("map", NOW, (0.5, 0.5), now_ns=NOW) is None  # before any map
+    assert ing.rejected == {I.NO_MAP: 1}
+    feed = Feed(tmp_path, max_future=1.0)
+    ing = feed.ingest
+    cases = [
+        (("odom", NOW, (0.5, 0.5)), I.WRONG_FRAME),
+        (("map", NOW + 2 * 10**9, (0.5, 0.5)), I.IN_FUTURE),
+        (("map", NOW, None), I.POSE_NOT_FINITE),
+        (("map", NOW, (-1.0, 0.5)), I.POSE_OFF_MAP),
+        (("map", NOW, (0.5, 99.0)), I.POSE_OFF_MAP),
+        (("odom", NOW, None), I.WRONG_FRAME),  # the frame is checked before the values
+    ]
+    for (frame, stamp, point), reason in cases:
+        before = ing.rejected[reason]
+        assert ing.admit_pose(frame, stamp, point, now_ns=NOW) is None
+        assert ing.rejected[reason] == before + 1, reason
+    assert ing.admit_action("map", NOW, None, now_ns=NOW) is None
+    assert ing.rejected[I.ACTION_NOT_FINITE] == 1
+    assert ing.admit_pose("map", NOW + 10**9, GEOMETRY.cell_center(0, 3), now_ns=NOW) == TILE_MAP.state_of(0, 3)  # at max_future
+    assert ing.admit_action("map", NOW, STAY, now_ns=NOW) == STAY
+    ing.active = False
+    assert ing.admit_pose("odom", NOW, None, now_ns=NOW) is None  # inactive comes first
+    assert ing.admit_action("map", NOW, STAY, now_ns=NOW) is None
+    assert not ing.hold_command("start", 0)
+    assert ing.rejected[I.INACTIVE] == 3
+    assert ing.received == {"pose": len(cases) + 2, "action": 3, "episode": 1}
+
+
+def test_paired_samples_become_logged_and_buffered_transitions(tmp_path):
+    feed = Feed(tmp_path, update_on_episode_end=False)
+    feed.walk(ROW0[:4])
+    ing = feed.ingest
+    s = [TILE_MAP.state_of(*c) for c in ROW0[:4]]
+    records = ing.buffer.records()
+    assert [(r.seq, r.s, r.a, r.s_next) for r in records] == [(i, s[i], RIGHT, s[i + 1]) for i in range(3)]
+    assert len({r.episode for r in records}) == 1 and ing.episodes == 1
+    assert records[-1].stamp_ns == NOW - 10**9 + 3 * 10 * MS
+    assert feed.log() == records, "every accepted transition is in the log at once"
+    assert ing.accepted == ing.new_since_update == 3 and ing.pending == (0, 0)
+    assert feed.due == 0
+    data = ing.transitions()
+    assert data.s.tolist() == s[:3] and data.s_next.tolist() == s[1:]
+
+
+def test_an_impossible_move_splits_the_episode(tmp_path):
+    feed = Feed(tmp_path, update_on_episode_end=False)
+    feed.walk([(0, 0), (0, 1), (0, 4), (0, 5)])  # (0, 1) -> (0, 4) is no single move
+    ing = feed.ingest
+    assert ing.rejected[I.IMPOSSIBLE_MOVE] == 1
+    assert [r.episode for r in ing.buffer.records()] == [0, 1] and ing.episodes == 2
+
+
+def test_a_held_end_applies_before_the_first_sample_published_after_it(tmp_path):
+    feed = Feed(tmp_path)
+    ing = feed.ingest
+    feed.walk(ROW0[:3], source0=10)  # samples published at source stamps 10, 12, 14
+    assert ing.hold_command("  END ", 15) and ing.has_held_commands
+    assert feed.due == 0, "held, not applied yet"
+    feed.walk(ROW0[3:6], t0_ns=NOW - 10**9 + 30 * MS, source0=16)
+    assert not ing.has_held_commands
+    assert [r.episode for r in ing.buffer.records()] == [0, 0, 1, 1]
+    assert feed.due == 1, "the episode end asked for an update"
+    assert not ing.hold_command("restart", 20) and ing.rejected[I.BAD_EPISODE_COMMAND] == 1
+    assert ing.hold_command("start", 30)
+    ing.apply_held_commands()  # no later sample: applied by the drain's end
+    feed.walk(ROW0[5:7], t0_ns=NOW - 10**9 + 60 * MS, source0=40)
+    assert [r.episode for r in ing.buffer.records()][-1:] == [2]
+
+
+def test_a_gap_on_the_node_clock_ends_the_episode(tmp_path):
+    feed = Feed(tmp_path, episode_gap=2.0)
+    feed.walk(ROW0[:3])
+    ing = feed.ingest
+    ing.end_episode_after_gap(NOW + 1 * 10**9)
+    assert feed.due == 0
+    ing.end_episode_after_gap(NOW + 3 * 10**9)
+    assert feed.due == 1
+    ing.end_episode_after_gap(NOW + 9 * 10**9)
+    assert feed.due == 1, "an ended episode ends once"
+
+
+def test_update_every_counts_new_transitions_since_the_estimate(tmp_path):
+    feed = Feed(tmp_path, update_every=2, update_on_episode_end=False)
+    feed.walk(ROW0[:2])
+    assert feed.due == 0
+    feed.walk(ROW0[2:3], t0_ns=NOW - 10**9 + 20 * MS, source0=20)
+    assert feed.due == 1
+    feed.ingest.fitted_through(feed.ingest.buffer.last_seq)
+    assert feed.ingest.new_since_update == 0
+    feed.walk(ROW0[3:4], t0_ns=NOW - 10**9 + 30 * MS, source0=30)
+    assert feed.due == 1 and feed.ingest.new_since_update == 1
+
+
+def test_the_buffer_bound_drops_the_oldest_and_the_log_is_compacted(tmp_path):
+    feed = Feed(tmp_path, max_transitions=2, update_on_episode_end=False)
+    feed.walk(ROW0)  # 6 transitions: beyond 2 x the bound the log is rewritten
+    ing = feed.ingest
+    assert len(ing.buffer) == 2 and ing.rejected[I.BUFFER_OVERFLOW] == 4
+    assert [r.seq for r in ing.buffer.records()] == [4, 5] and ing.accepted == 6
+    assert [r.seq for r in feed.log()] == [3, 4, 5]  # rewritten as the buffer (3, 4) at the 5th, then the 6th appended
+
+
+def test_reset_clears_buffer_and_log(tmp_path):
+    feed = Feed(tmp_path, update_on_episode_end=False)
+    feed.walk(ROW0[:4])
+    assert feed.ingest.reset() == 3
+    assert len(feed.ingest.buffer) == 0 and feed.ingest.accepted == 0 and feed.log() == []
+    feed.walk(ROW0[4:7], t0_ns=NOW - 10**9 + 50 * MS, source0=50)
+    assert [r.seq for r in feed.log()] == [0, 1]
+
+
+def test_a_new_map_restores_the_log_and_continues_its_numbering(tmp_path):
+    feed = Feed(tmp_path, update_on_episode_end=False)
+    feed.walk(ROW0[:4])
+    feed.ingest.close()
+    again = Feed(tmp_path, update_on_episode_end=False)
+    ing = again.ingest
+    assert [r.seq for r in ing.buffer.records()] == [0, 1, 2] and ing.accepted == 3
+    assert ing.new_since_update == 3
+    ing.fitted_through(1)
+    assert ing.new_since_update == 1
+    again.walk(ROW0[4:7], t0_ns=NOW - 10**9 + 50 * MS, source0=50)
+    assert [(r.seq, r.episode) for r in ing.buffer.records()][3:] == [(3, 1), (4, 1)]
+
+
+def test_new_settings_apply_to_the_next_message(tmp_path):
+    feed = Feed(tmp_path, pairing_tolerance=0.0)
+    ing = feed.ingest
+    state = ing.admit_pose("map", NOW - 10**9, GEOMETRY.cell_center(0, 0), now_ns=NOW)
+    assert ing.pair_pose(NOW - 10**9, state, 1) is None
+    assert ing.pair_action(NOW - 10**9 + 2 * MS, RIGHT, 2) is None  # 2 ms apart: no pair at tolerance 0
+    ing.configure(ing.settings.with_updates(pairing_tolerance=0.005, max_transitions=1))
+    assert ing.pair_pose(NOW - 10**9 + 10 * MS, state, 3) is None
+    sample = ing.pair_action(NOW - 10**9 + 12 * MS, RIGHT, 4)
+    assert sample is not None and sample.stamp_ns == NOW - 10**9 + 10 * MS
+    assert ing.buffer.bound == 1
