@@ -15,13 +15,15 @@ from .flags import Number, OutputPath, count
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` subcommand."""
+    from ..bags.simulate import SimulationSettings
+
     p = sub.add_parser("simulate", help="simulate a person pursuing the goal and write the observations to a bag", description=__doc__)
     add_model_flags(p)
     p.add_argument(
         "--seed",
         type=count("seed", lo=0),
-        default=0,
-        help="seed of the map (random) and the demonstrations, as in `irld-ros experiment` (default: 0)",
+        default=SimulationSettings.seed,
+        help="seed of the map (random) and the demonstrations, as in `irld-ros experiment` (default: %(default)s)",
     )
     p.add_argument(
         "--out",
@@ -30,28 +32,34 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml, as `ros2 bag record -o NAME`)",
     )
     p.add_argument(
-        "--sample-rate", type=Number("sample rate", lo=0.0, open_lo=True), default=2.0, help="poses and actions per second (Hz; default: 2)"
+        "--sample-rate",
+        type=Number("sample rate", lo=0.0, open_lo=True),
+        default=SimulationSettings.sample_rate,
+        help="poses and actions per second (Hz; default: %(default)s)",
     )
     p.add_argument(
         "--pose-noise",
         type=Number("pose noise", lo=0.0),
-        default=0.0,
-        help="standard deviation of Gaussian noise on each pose coordinate (m; default: 0)",
+        default=SimulationSettings.pose_noise,
+        help="standard deviation of Gaussian noise on each pose coordinate (m; default: %(default)s)",
     )
     p.add_argument(
         "--drop-rate",
         type=Number("drop rate", lo=0.0, hi=1.0, open_hi=True),
-        default=0.0,
-        help="probability that a pose or action message is lost (default: 0)",
+        default=SimulationSettings.drop_rate,
+        help="probability that a pose or action message is lost (default: %(default)s)",
     )
     p.add_argument(
-        "--episode-gap", type=Number("episode gap", lo=0.0, open_lo=True), default=2.0, help="silence between episodes (s; default: 2)"
+        "--episode-gap",
+        type=Number("episode gap", lo=0.0, open_lo=True),
+        default=SimulationSettings.episode_gap_s,
+        help="silence between episodes (s; default: %(default)s)",
     )
     p.add_argument(
         "--resolution",
         type=Number("resolution", lo=0.0, open_lo=True),
-        default=1.0,
-        help="cell edge length (m; default: 1); the grid's bottom-left corner is at the map-frame origin",
+        default=SimulationSettings.resolution,
+        help="cell edge length (m; default: %(default)s); the grid's bottom-left corner is at the map-frame origin",
     )
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="MCAP chunk compression (default: zstd)")
     p.set_defaults(func=run)
