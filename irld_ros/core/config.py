@@ -119,7 +119,7 @@ class EstimatorConfig:
         5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True
     )
     seed: int = setting(0, "random seed (neural networks)", lo=0)
-    device: str = setting("cpu", "torch device of the neural method: cpu or cuda", choices=DEVICES)
+    device: str = setting("cpu", f"torch device of the neural method: {' or '.join(DEVICES)}", choices=DEVICES)
 
     def validate(self) -> EstimatorConfig:
         """Check every field against its range; raise ParameterError naming the first bad one."""
