@@ -24,6 +24,7 @@ from statistics import median
 from typing import Any
 
 from .neural import side_by_side
+from .prior import FALSE_CLAIM_ERROR
 
 MAPS = ("designed", "random", "unreachable")
 
@@ -193,7 +194,8 @@ def prior_study_table(root: Path, kind: str) -> str:
                 f"{sm['unobserved_flagged_identifiable'][i]} ({sm['false_identifiable_claims'][i]})",
             ]
         rows.append(row)
-    return table(head, rows)
+    note = f"flagged (false) = unobserved tile types flagged identifiable (of those, with error above {FALSE_CLAIM_ERROR} TV)."
+    return table(head, rows) + "\n\n" + note
 
 
 def prior_choice_table(root: Path) -> str:
