@@ -33,6 +33,7 @@ def test_every_table_has_its_markers_in_its_file():
         assert block(name).search((ROOT / table.path).read_text()), f"{table.path} has no block for {name}"
 
 
+@pytest.mark.slow
 def test_a_changed_result_makes_the_table_stale_until_rewritten(repo_copy, capsys):
     path = repo_copy / "docs/results/tabular_designed.json"
     results = json.loads(path.read_text())

@@ -387,6 +387,7 @@ def test_entry_point_accepts_ros_args_and_params_file(tmp_path):
         spinner.close()
 
 
+@pytest.mark.slow
 def test_demo_command_runs_the_node_end_to_end(tmp_path):
     """`irld-ros demo` (the README's main job), with MLE and fewer episodes to keep it short."""
     proc = subprocess.run(
