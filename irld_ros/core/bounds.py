@@ -56,6 +56,9 @@ MAX_SPEED = 1_000.0
 MAX_ECHO_CHARS = 120
 """Longest rendering of a user value inside an error, log or diagnostics message."""
 
+MAX_MESSAGE_CHARS = 500
+"""Longest error sentence the node copies into a log line or a diagnostics value."""
+
 _ECHO = reprlib.Repr()
 _ECHO.maxstring = MAX_ECHO_CHARS
 _ECHO.maxother = MAX_ECHO_CHARS
@@ -77,12 +80,13 @@ def short_repr(value: Any) -> str:
     return text
 
 
-def shorten(text: str) -> str:
-    """A user string for a message: itself if short, else its start, ``...`` and its length."""
+def shorten(text: str, limit: int = MAX_ECHO_CHARS) -> str:
+    """A user string for a message: itself if at most ``limit`` characters, else its start,
+    ``...`` and its length."""
     text = str(text)
-    if len(text) <= MAX_ECHO_CHARS:
+    if len(text) <= limit:
         return text
-    return f"{text[: MAX_ECHO_CHARS - 3]}... ({len(text)} characters)"
+    return f"{text[: limit - 3]}... ({len(text)} characters)"
 
 
 def check_cells(height: int, width: int, what: str, error: type[IRLDError]) -> None:

@@ -24,6 +24,7 @@ from rclpy.subscription import Subscription
 from std_msgs.msg import String
 
 from .. import interfaces as I
+from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
@@ -63,7 +64,7 @@ def map_from_topics(grid: OccupancyGrid, goal: PoseStamped, settings: NodeSettin
     """The map of an OccupancyGrid and a goal pose; IRLDError naming what is wrong."""
     geometry = convert.geometry_of_grid(grid)
     if goal.header.frame_id != geometry.frame_id:
-        raise IRLDError(f"goal frame_id {goal.header.frame_id!r} differs from the map's {geometry.frame_id!r}")
+        raise IRLDError(f"goal frame_id {short_repr(goal.header.frame_id)} differs from the map's {short_repr(geometry.frame_id)}")
     cell = convert.pose_to_cell(goal, geometry)
     if cell is None:
         raise IRLDError(f"goal ({goal.pose.position.x:g}, {goal.pose.position.y:g}) is not a finite point on the map")
@@ -101,6 +102,8 @@ class InputReaders:
         self._draining = False
         self._grid_msg: OccupancyGrid | None = None
         self._goal_msg: PoseStamped | None = None
+        self.map_rejection = ""
+        """Why the last map or goal message did not make a map ('' once one did)."""
         self.pose = node.create_subscription(PoseStamped, I.POSE.name, self._on_pose, SAMPLE_READER)
         self.action = node.create_subscription(TwistStamped, I.ACTION.name, self._on_action, SAMPLE_READER)
         self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, EPISODE)
@@ -194,22 +197,32 @@ class InputReaders:
     def _on_map(self, msg: OccupancyGrid) -> None:
         self.ingest.received["map"] += 1
         self._grid_msg = msg
-        self._map_from_topics()
+        self._map_from_topics("map")
 
     def _on_goal(self, msg: PoseStamped) -> None:
         self.ingest.received["goal"] += 1
         self._goal_msg = msg
-        self._map_from_topics()
+        self._map_from_topics("goal")
 
-    def _map_from_topics(self) -> None:
-        """Build the map once both a grid and a goal came; a map equal to the current one is ignored."""
+    def _map_from_topics(self, latest: str) -> None:
+        """Build the map once both a grid and a goal came; a map equal to the current one is ignored.
+
+        When the pair does not make a valid map, only the message that just came
+        (``latest``: "map" or "goal") is forgotten, so a valid one that follows pairs with
+        the other, latched one; the reason is kept for diagnostics (:attr:`map_rejection`).
+        """
         if self._grid_msg is None or self._goal_msg is None or self._on_new_map is None:
             return
         try:
             tile_map, geometry = map_from_topics(self._grid_msg, self._goal_msg, self._settings())
         except IRLDError as exc:
             self.ingest.rejected[I.INVALID_MAP] += 1
-            self.node.get_logger().warning(f"rejected map: {exc}")
-            self._grid_msg = self._goal_msg = None
+            self.map_rejection = f"rejected {latest} message: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
+            self.node.get_logger().warning(self.map_rejection)
+            if latest == "map":
+                self._grid_msg = None
+            else:
+                self._goal_msg = None
             return
+        self.map_rejection = ""
         self._on_new_map(tile_map, geometry)

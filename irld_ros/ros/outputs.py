@@ -104,6 +104,7 @@ def diagnostic_status(
     state_dir: Path,
     map_error: str,
     lifecycle_state: str,
+    map_rejection: str = "",
 ) -> DiagnosticStatus:
     """The node's DiagnosticStatus: lifecycle state, buffer, episodes, last update, rejections."""
     tm, est = ingest.tile_map, current.estimate
@@ -134,11 +135,15 @@ def diagnostic_status(
             values[f"identifiable.{name}"] = bool(ident)
     values |= {f"received.{k}": v for k, v in sorted(ingest.received.items())}
     values |= {f"rejected.{k}": v for k, v in sorted(ingest.rejected.items())}
+    if map_rejection:
+        values["last_map_rejection"] = map_rejection
     n = len(ingest.buffer)
     if map_error:
         level, message = DiagnosticStatus.ERROR, map_error
     elif lifecycle_state != "active":
         level, message = DiagnosticStatus.WARN, f"node is {lifecycle_state}: input and updates refused"
+    elif tm is None and map_rejection:
+        level, message = DiagnosticStatus.WARN, f"waiting for a valid map; {map_rejection}"
     elif tm is None:
         level, message = DiagnosticStatus.WARN, "waiting for a map (map_file parameter, or the map and goal topics)"
     elif current.last_result.startswith("failed"):

@@ -32,6 +32,7 @@ from rclpy.service import Service
 from std_srvs.srv import Trigger
 
 from .. import interfaces as I
+from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.config import EstimatorConfig
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry
@@ -152,7 +153,7 @@ class EstimatorRuntime:
             tile_map, geometry = map_from_file(spec, self.settings)
         except IRLDError as exc:
             self.ingest.rejected[I.INVALID_MAP_FILE] += 1
-            self.map_error = f"map_file {spec!r}: {exc}"
+            self.map_error = f"map_file {short_repr(spec)}: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
             self.log.error(self.map_error)
             return
         self._set_map(tile_map, geometry)
@@ -263,6 +264,7 @@ class EstimatorRuntime:
                 method=self.config.method,
                 state_dir=self.state_dir,
                 map_error=self.map_error,
+                map_rejection=self.inputs.map_rejection,
                 lifecycle_state=self.lifecycle_state,
             )
 
