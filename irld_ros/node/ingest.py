@@ -6,9 +6,9 @@ received pose or action and an accepted transition (s, a, s'):
 1. admission (:meth:`Ingest.admit_pose`, :meth:`Ingest.admit_action`): the node is
    active, a map is known, the frame is the map's, the stamp is not more than
    ``max_future`` ahead of the node's clock, the values are finite and on the map;
-2. pairing of poses with actions by header stamp (the pairer of
-   :mod:`irld_ros.node.buffers`), episodes (explicit "start" / "end" commands, held until
-   the first sample published after them, and time gaps);
+2. pairing of poses with actions by header stamp and episodes (explicit "start" / "end"
+   commands, held until the first sample published after them, time gaps, impossible
+   moves): the one rule of :mod:`irld_ros.core.pairing`, which the bag reader uses too;
 3. the accepted transition: appended to the crash-safe log at once (one ``write``, so a
    SIGKILL loses none), then to the bounded buffer the updates fit.
 
@@ -20,21 +20,17 @@ values taken from the messages.
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable
-
-import numpy as np
 
 from .. import interfaces as I
 from ..core.demos import Transitions
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap, successors
-from .buffers import EpisodeAssembler, PairedSample, SamplePairer, TransitionBuffer, TransitionRecord
+from ..core.pairing import EpisodeAssembler, PairedSample, PairingSettings, SamplePairer
+from .buffers import TransitionBuffer, TransitionRecord
 from .persistence import TransitionLog
 from .settings import NodeSettings
-
-EPISODE_COMMANDS = ("start", "end")
-"""The commands of the episode topic (case and surrounding blanks ignored)."""
 
 
 class Ingest:
@@ -61,23 +57,19 @@ class Ingest:
         """Transitions accepted since the last reset (the next one's sequence number)."""
         self.new_since_update = 0
         """Buffered transitions newer than the current estimate."""
-        self._pairer = SamplePairer(tolerance_ns=self._tolerance_ns(), max_pending=settings.max_pending, rejected=self.rejected)
+        self._pairer = SamplePairer(PairingSettings.of(settings), rejected=self.rejected)
         self._assembler: EpisodeAssembler | None = None
-        self._held: deque[tuple[int, str]] = deque()
         self._log_records = 0
         self._last_sample_clock_ns = 0
         self._on_update_due = on_update_due
 
-    def _tolerance_ns(self) -> int:
-        return int(round(self.settings.pairing_tolerance * 1e9))
-
     def configure(self, settings: NodeSettings) -> None:
         """New settings; they apply to the next message."""
         self.settings = settings
-        self._pairer.configure(tolerance_ns=self._tolerance_ns(), max_pending=settings.max_pending)
+        self._pairer.configure(PairingSettings.of(settings))
         self.buffer.set_bound(settings.max_transitions)
         if self._assembler is not None:
-            self._assembler.gap_ns = int(settings.episode_gap * 1e9)
+            self._assembler.configure(PairingSettings.of(settings))
 
     # ------------------------------------------------------------ state
 
@@ -94,7 +86,7 @@ class Ingest:
     @property
     def has_held_commands(self) -> bool:
         """Episode commands are held, waiting for the samples published after them."""
-        return bool(self._held)
+        return self._assembler is not None and self._assembler.held_commands > 0
 
     def switch_map(self, tile_map: TileMap, geometry: GridGeometry, store: TransitionLog, records: list[TransitionRecord]) -> None:
         """Take a new map with its opened log and the records restored from it."""
@@ -102,7 +94,6 @@ class Ingest:
             self.store.close()
         self.tile_map, self.geometry, self.store = tile_map, geometry, store
         self._pairer.clear()
-        self._held.clear()
         self.buffer.clear()
         for r in records:
             self.buffer.append(r)
@@ -110,10 +101,7 @@ class Ingest:
         self.accepted = records[-1].seq + 1 if records else 0
         next_episode = max((r.episode for r in records), default=-1) + 1
         self._assembler = EpisodeAssembler(
-            np.asarray(successors(tile_map)),
-            gap_ns=int(self.settings.episode_gap * 1e9),
-            rejected=self.rejected,
-            next_episode=next_episode,
+            successors(tile_map), PairingSettings.of(self.settings), rejected=self.rejected, next_episode=next_episode
         )
         self.new_since_update = len(self.buffer)
 
@@ -130,9 +118,8 @@ class Ingest:
         n = len(self.buffer)
         self.buffer.clear()
         self._pairer.clear()
-        self._held.clear()
         if self._assembler is not None:
-            self._assembler.start()
+            self._assembler.restart()
         if self.store is not None:
             self.store.rewrite([])
         self.accepted = self._log_records = self.new_since_update = 0
@@ -207,22 +194,13 @@ class Ingest:
         if not self.active or self._assembler is None:
             self.rejected[I.INACTIVE if not self.active else I.NO_MAP] += 1
             return False
-        command = text.strip().lower()
-        if command not in EPISODE_COMMANDS:
-            self.rejected[I.BAD_EPISODE_COMMAND] += 1
-            return False
-        self._held.append((source_ns, command))
-        return True
+        return self._assembler.command(text, source_ns)
 
     def apply_held_commands(self, before_source_ns: int | None = None) -> None:
         """Apply held episode commands published before ``before_source_ns`` (all if None)."""
         assert self._assembler is not None
-        while self._held and (before_source_ns is None or self._held[0][0] < before_source_ns):
-            _, command = self._held.popleft()
-            if command == "start":
-                self._assembler.start()
-            elif self._assembler.end():
-                self._episode_ended()
+        if self._assembler.apply_commands(before_source_ns):
+            self._episode_ended()
 
     def end_episode_after_gap(self, now_ns: int) -> None:
         """End the open episode if no sample was paired for longer than ``episode_gap`` (node clock)."""
@@ -240,8 +218,6 @@ class Ingest:
         """
         assert self._assembler is not None and self.store is not None
         self._last_sample_clock_ns = now_ns
-        if self._held:
-            self.apply_held_commands(sample.source_ns)
         tr, ended = self._assembler.add(sample)
         if ended:
             self._episode_ended()

@@ -20,6 +20,8 @@ from typing import Any
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
+from rclpy.qos import QoSPolicyKind
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.subscription import Subscription
 from std_msgs.msg import String
 
@@ -28,14 +30,16 @@ from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
-from ..node.buffers import PairedSample
+from ..core.pairing import PairedSample
 from ..node.ingest import Ingest
 from ..node.settings import NodeSettings, parse_occupancy_tiles
 from . import convert
 
 LATCHED = convert.rclpy_qos(I.LATCHED)
-SAMPLE_READER = convert.rclpy_qos(I.SAMPLE_READER)
-EPISODE = convert.rclpy_qos(I.EPISODE_QOS)
+READER_OVERRIDES = QoSOverridingOptions(policy_kinds=[QoSPolicyKind[p.upper()] for p in I.READER_OVERRIDES])
+"""The standard ``qos_overrides`` parameters of the pose, action and episode readers
+(reliability, history, depth; read-only, set at start-up).  rclpy applies them to the
+QoSProfile object it is given, so each reader gets a profile of its own."""
 
 
 def take_queued_message(sub: Subscription) -> tuple[Any, dict] | None:
@@ -104,9 +108,13 @@ class InputReaders:
         self._goal_msg: PoseStamped | None = None
         self.map_rejection = ""
         """Why the last map or goal message did not make a map ('' once one did)."""
-        self.pose = node.create_subscription(PoseStamped, I.POSE.name, self._on_pose, SAMPLE_READER)
-        self.action = node.create_subscription(TwistStamped, I.ACTION.name, self._on_action, SAMPLE_READER)
-        self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, EPISODE)
+        overrides = {"qos_overriding_options": READER_OVERRIDES}  # qos_overrides.<topic>.subscription.<policy>
+        reader, episode = convert.rclpy_qos(I.SAMPLE_READER), convert.rclpy_qos(I.EPISODE_QOS)
+        self.pose = node.create_subscription(PoseStamped, I.POSE.name, self._on_pose, reader, **overrides)
+        self.action = node.create_subscription(
+            TwistStamped, I.ACTION.name, self._on_action, convert.rclpy_qos(I.SAMPLE_READER), **overrides
+        )
+        self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, episode, **overrides)
         self._subs = [self.pose, self.action, self.episode]
         if on_map is not None:
             self._subs += [
