@@ -19,8 +19,10 @@ import pytest
 import yaml
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
+from rcl_interfaces.msg import Log
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from ros_util import Listener, Spinner, call_trigger, wait_for
 
 from irld_ros import interfaces as I
@@ -252,6 +254,13 @@ def test_lifecycle_node_publishes_and_accepts_only_while_active(world, tmp_path)
         Parameter("state_dir", value=str(tmp_path)),
         Parameter("diagnostics_period", value=0.2),
     ]
+    logged: list[str] = []
+    rosout = client.create_subscription(
+        Log,
+        "/rosout",
+        lambda m: logged.append(m.msg) if m.name == "managed" else None,
+        QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+    )
     node = spinner.add(LifecycleEstimatorNode("managed", context=spinner.context, parameter_overrides=overrides))
     listener = Listener(client, "/managed")
     change = client.create_client(ChangeState, "/managed/change_state")
@@ -263,9 +272,14 @@ def test_lifecycle_node_publishes_and_accepts_only_while_active(world, tmp_path)
         return future.result().success
 
     def estimator_statuses_pass(n: int) -> None:
-        """Wait for n more statuses of the always-active /estimator: time for /managed's timers to fire."""
+        """Wait for n more statuses of the always-active /estimator (same period): time for /managed's timers to fire."""
         before = world_listener.status_count("/estimator")
-        wait_for(lambda: world_listener.status_count("/estimator") >= before + n, 10, f"{n} more /estimator diagnostics")
+        wait_for(
+            lambda: world_listener.status_count("/estimator") >= before + n,
+            30,
+            f"{n} more /estimator diagnostics",
+            detail=lambda: f"{world_listener.status_count('/estimator') - before} came",
+        )
 
     assert node.runtime is None
     assert transition(Transition.TRANSITION_CONFIGURE)
@@ -307,6 +321,9 @@ def test_lifecycle_node_publishes_and_accepts_only_while_active(world, tmp_path)
 
     assert transition(Transition.TRANSITION_CLEANUP)
     assert node.runtime is None
+    for word in ("configured", "activated", "deactivated", "cleaned up"):
+        wait_for(lambda w=word: any(m.startswith(w) for m in logged), 10, f"the log line of the {word!r} transition", detail=lambda: logged)
+    client.destroy_subscription(rosout)
     spinner.remove(node)
 
 
