@@ -27,7 +27,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos_overriding_options import InvalidQosOverridesError
 from rclpy.utilities import remove_ros_args
 
-from ..core.errors import IRLDError
+from ..core.errors import IRLDError, MapError
 from . import parameters as P
 from .runtime import EstimatorRuntime
 
@@ -40,16 +40,19 @@ class EstimatorNode(Node):
         P.declare_all(self)
         config, settings = P.read_settings(self)  # raises IRLDError on a bad override
         self.runtime = EstimatorRuntime(self, config, settings)
+        if self.runtime.map_error:  # a map_file that does not load: refuse to start
+            self.runtime.close()
+            raise MapError(self.runtime.map_error)
         self.add_on_set_parameters_callback(P.on_set_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
-        ours = [p for p in params if p.name in P.CONFIG_NAMES or p.name in P.SETTING_NAMES]
-        if not ours:
+        line = P.change_log(params)
+        if line is None:
             return
         config, settings = P.read_settings(self)
         self.runtime.apply(config, settings)
-        self.get_logger().info("parameters " + ", ".join(f"{p.name}={p.value!r}" for p in ours) + " take effect at the next update")
+        self.get_logger().info(line)
 
     def destroy_node(self) -> None:
         """Close the runtime (worker, log) before the node's entities go."""

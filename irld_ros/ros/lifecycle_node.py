@@ -36,8 +36,10 @@ class LifecycleEstimatorNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._apply_parameters)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
-        if self.runtime is not None:
+        line = P.change_log(params)
+        if self.runtime is not None and line is not None:
             self.runtime.apply(*P.read_settings(self))
+            self.get_logger().info(line)
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Validate parameters, load the map, restore state, create the entities (inactive)."""

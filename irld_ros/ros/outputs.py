@@ -15,6 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
@@ -55,18 +56,23 @@ class Outputs:
     def _may_publish(self) -> bool:
         return self.active and not self._closed
 
-    def publish_estimate(self, tile_map: TileMap, geometry: GridGeometry, current: CurrentEstimate) -> None:
-        """Publish the current estimate: NaN parameters and an unknown (-1) map if there is none."""
+    def publish_estimate(
+        self, tile_map: TileMap, geometry: GridGeometry, current: CurrentEstimate, *, map_load_time: Time | None = None
+    ) -> None:
+        """Publish the current estimate: NaN parameters and an unknown (-1) map if there is none.
+
+        ``map_load_time``: when the map was loaded, the capability map's ``info.map_load_time``.
+        """
         if not self._may_publish():
             return
         try:
-            self._publish_estimate(tile_map, geometry, current)
+            self._publish_estimate(tile_map, geometry, current, map_load_time)
         except Exception:
             if self.node.context.ok():
                 raise
             # SIGINT / SIGTERM shut the context down under us: nothing to publish to
 
-    def _publish_estimate(self, tm: TileMap, geometry: GridGeometry, current: CurrentEstimate) -> None:
+    def _publish_estimate(self, tm: TileMap, geometry: GridGeometry, current: CurrentEstimate, map_load_time: Time | None) -> None:
         est = current.estimate
         if est is not None:
             stamp = convert.ns_to_stamp(current.stamp_ns)
@@ -78,7 +84,7 @@ class Outputs:
         self.params.publish(convert.array_msg(probs, tm.tile_names))
         self.std.publish(convert.array_msg(std, tm.tile_names))
         grid = capability_grid(tm, est)
-        self.capability.publish(convert.capability_msg(grid, geometry, stamp))
+        self.capability.publish(convert.capability_msg(grid, geometry, stamp, map_load_time=map_load_time))
         self.markers.publish(convert.capability_markers(grid, geometry, stamp))
 
     def publish_diagnostics(self, status: DiagnosticStatus, *, force: bool = False) -> None:

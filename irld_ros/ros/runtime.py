@@ -27,6 +27,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.service import Service
 from std_srvs.srv import Trigger
@@ -41,6 +42,7 @@ from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
 from ..node.persistence import TransitionLog, map_fingerprint, read_snapshot, remove_snapshot, write_snapshot
 from ..node.settings import NodeSettings
+from ..node.throttle import RejectionLog
 from ..node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker
 from .inputs import LATCHED, InputReaders
 from .outputs import Outputs, diagnostic_status
@@ -88,6 +90,9 @@ class EstimatorRuntime:
         self.lifecycle_state = "active" if active else "inactive"
         self._lock = threading.RLock()
         self._last_period_update = time.monotonic()
+        self.rejection_log = RejectionLog()
+        self.map_load_time: Time | None = None
+        """When the current map was loaded (``info.map_load_time`` of the capability map)."""
         self.current = CurrentEstimate()
         self.worker = UpdateWorker(self._prepare_job, self._on_result, lock=self._lock)
         self.ingest = Ingest(settings, on_update_due=self.worker.request)
@@ -153,8 +158,8 @@ class EstimatorRuntime:
             tile_map, geometry = map_from_file(spec, self.settings)
         except IRLDError as exc:
             self.ingest.rejected[I.INVALID_MAP_FILE] += 1
+            # the plain node refuses to start with it, the lifecycle node to configure (and logs it)
             self.map_error = f"map_file {short_repr(spec)}: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
-            self.log.error(self.map_error)
             return
         self._set_map(tile_map, geometry)
 
@@ -171,6 +176,7 @@ class EstimatorRuntime:
             self.worker.supersede()
             self.ingest.close()
             self.map_error, self.fingerprint = "", map_fingerprint(tile_map)
+            self.map_load_time = self.node.get_clock().now().to_msg()
             self.state_dir.mkdir(parents=True, exist_ok=True)
             store = TransitionLog(self.state_dir, self.fingerprint)
             records = store.open()
@@ -194,8 +200,10 @@ class EstimatorRuntime:
     # ------------------------------------------------------------ timers
 
     def _tick(self) -> None:
-        """Episode end by time gap (node clock) and the periodic update trigger."""
+        """Rejections logged (throttled), episode end by time gap (node clock), the periodic update trigger."""
         with self._lock:
+            for line in self.rejection_log.lines(self.ingest.rejected, time.monotonic()):
+                self.log.warning(line)
             if self.ingest.tile_map is None or not self.active:
                 return
             self.ingest.end_episode_after_gap(self.node.get_clock().now().nanoseconds)
@@ -246,7 +254,7 @@ class EstimatorRuntime:
 
     def _publish_estimate(self) -> None:
         if self.ingest.tile_map is not None and self.ingest.geometry is not None:
-            self.outputs.publish_estimate(self.ingest.tile_map, self.ingest.geometry, self.current)
+            self.outputs.publish_estimate(self.ingest.tile_map, self.ingest.geometry, self.current, map_load_time=self.map_load_time)
 
     def republish(self) -> None:
         """Publish the latest estimate again."""

@@ -1,14 +1,18 @@
-"""A map from the 'map' topic: nav2's unknown cells (-1) under the default occupancy_tiles."""
+"""Maps: nav2's unknown cells (-1) under the default occupancy_tiles, and the capability map's load time."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from nav_msgs.msg import OccupancyGrid
+from rclpy.clock import Clock
+from rclpy.parameter import Parameter
+from ros_util import Listener, Spinner, call_trigger, wait_for
 
 from irld_ros.core.errors import MapError
 from irld_ros.node.settings import NodeSettings, parse_occupancy_tiles
 from irld_ros.ros.convert import grid_to_tile_map
+from irld_ros.ros.estimator_node import EstimatorNode
 
 DEFAULT = parse_occupancy_tiles(NodeSettings().occupancy_tiles)
 
@@ -44,3 +48,32 @@ def test_the_tile_types_are_those_the_grid_has():
 def test_an_unmapped_value_is_still_rejected_with_the_value():
     with pytest.raises(MapError, match=r"value 50 that occupancy_tiles does not map"):
         tile_map([[0, 50], [0, 0]])
+
+
+def stamp_ns(t) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+@pytest.mark.ros
+def test_the_capability_maps_load_time_is_when_the_map_was_loaded(tmp_path):
+    """info.map_load_time stays the map's load time while header.stamp follows the estimate."""
+    spinner = Spinner()
+    try:
+        clock = Clock()
+        before = clock.now().nanoseconds
+        overrides = [Parameter("map_file", value="designed"), Parameter("state_dir", value=str(tmp_path))]
+        spinner.add(EstimatorNode("load_time", context=spinner.context, parameter_overrides=overrides))
+        loaded = clock.now().nanoseconds
+        client = spinner.node("load_time_client")
+        listener = Listener(client, "/load_time")
+        wait_for(lambda: listener.capability, 10, "the first capability map")
+        first = listener.capability[0]
+        assert before <= stamp_ns(first.info.map_load_time) <= loaded
+        response = call_trigger(client, "/load_time/reset")  # publishes the (empty) estimate again, stamped now
+        assert response.success, response.message
+        wait_for(lambda: len(listener.capability) > 1, 10, "the capability map after the reset")
+        again = listener.capability[-1]
+        assert again.info.map_load_time == first.info.map_load_time
+        assert stamp_ns(again.header.stamp) > loaded
+    finally:
+        spinner.close()

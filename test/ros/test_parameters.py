@@ -148,15 +148,15 @@ def test_the_shipped_params_file_applies_under_any_namespace(tmp_path, monkeypat
     monkeypatch.setenv("ROS_HOME", str(tmp_path))  # the default state_dir
     changed = tmp_path / "estimator.yaml"
     changed.write_text(params_yaml().replace("beta: 5.0", "beta: 3.0").replace("episode_gap: 0.75", "episode_gap: 4"))
-    for params_file, beta in ((ROOT / "config" / "estimator.yaml", 5.0), (changed, 3.0)):
+    for params_file, beta, name in ((ROOT / "config" / "estimator.yaml", 5.0, "tracker_person"), (changed, 3.0, "other_person")):
         context = Context()
         rclpy.init(
             args=["--ros-args", "--params-file", str(params_file)], context=context, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0"))
         )
         try:
-            node = EstimatorNode("tracker_person", namespace="/person1", context=context)
+            node = EstimatorNode(name, namespace="/person1", context=context)
             try:
-                assert node.get_fully_qualified_name() == "/person1/tracker_person"
+                assert node.get_fully_qualified_name() == f"/person1/{name}"
                 assert node.get_parameter("beta").value == beta
                 if params_file == changed:
                     gap = node.get_parameter("episode_gap")
