@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seeds", type=count("seeds"), default=10, help="seeds of mle, ed and bilevel (default: 10)")
     p.add_argument(
-        "--thesis-seeds", type=count("thesis seeds", lo=0), default=3, help="seeds of the slow thesis algorithms A.0 ... B.LQ (default: 3)"
+        "--thesis-seeds", type=count("thesis seeds"), default=3, help="seeds of the slow thesis algorithms A.0 ... B.LQ (default: 3)"
     )
     p.add_argument(
         "--rhos",

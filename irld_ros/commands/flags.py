@@ -18,14 +18,26 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ..core.bounds import shorten
 from ..core.config import check_value, field_info
 from ..core.errors import IRLDError
+
+MAX_PATH_CHARS = 4096
+"""Longest path a path flag accepts (PATH_MAX of Linux)."""
 
 
 def sentence(message: object) -> str:
     """``message`` on one line, ending in a full stop."""
     text = " ".join(str(message).split())
     return text if text.endswith((".", "!", "?")) else text + "."
+
+
+def exists(path: Path) -> bool:
+    """``path.exists()``, False for a name the file system cannot hold (too long, a NUL byte)."""
+    try:
+        return path.exists()
+    except (OSError, ValueError):
+        return False
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -163,8 +175,8 @@ class InputPath:
     def __call__(self, text: str) -> Path:
         """``Path(text)``; ArgumentTypeError when nothing is there."""
         path = Path(text)
-        if not text or not path.exists():
-            raise argparse.ArgumentTypeError(f"{self.what} {text!r} does not exist")
+        if not text or not exists(path):
+            raise argparse.ArgumentTypeError(f"{self.what} {shorten(text)!r} does not exist")
         return path
 
 
@@ -187,10 +199,12 @@ class OutputPath:
         path = Path(text)
         if not text:
             raise argparse.ArgumentTypeError(f"{self.what} path must not be empty")
-        if self.is_file and path.is_dir():
+        if len(text) > MAX_PATH_CHARS:
+            raise argparse.ArgumentTypeError(f"cannot write {self.what} {shorten(text)!r}: a path of {len(text)} characters is too long")
+        if self.is_file and exists(path) and path.is_dir():
             raise argparse.ArgumentTypeError(f"cannot write {self.what} {text!r}: it is a directory")
         ancestor = path.absolute()
-        while not ancestor.exists() and ancestor != ancestor.parent:
+        while not exists(ancestor) and ancestor != ancestor.parent:
             ancestor = ancestor.parent
         if ancestor != path.absolute() and not ancestor.is_dir():
             raise argparse.ArgumentTypeError(f"cannot write {self.what} {text!r}: {str(ancestor)!r} is not a directory")
@@ -200,19 +214,28 @@ class OutputPath:
 
 
 class MapSpec:
-    """argparse type: a built-in map name or the path of an existing map YAML file (a string)."""
+    """argparse type: a built-in map name or a map YAML file that loads (a string)."""
 
     __name__ = "map"
 
     def __call__(self, text: str) -> str:
-        """``text`` itself; ArgumentTypeError when it names no map."""
+        """``text`` itself; ArgumentTypeError when it names no map or the file is not a valid map."""
+        from ..core.gridworld import load_map
         from ..core.scenarios import BUILTIN_MAPS
 
-        if text in BUILTIN_MAPS or Path(text).is_file():
+        if text in BUILTIN_MAPS:
             return text
-        raise argparse.ArgumentTypeError(
-            f"unknown map {text!r}: give one of {', '.join(BUILTIN_MAPS)} or the path of an existing map YAML file"
-        )
+        if not exists(Path(text)):
+            raise argparse.ArgumentTypeError(
+                f"unknown map {shorten(text)!r}: give one of {', '.join(BUILTIN_MAPS)} or the path of an existing map YAML file"
+            )
+        try:
+            load_map(text)
+        except IRLDError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        except OSError as exc:
+            raise argparse.ArgumentTypeError(f"cannot read map {text!r}: {exc.strerror}") from None
+        return text
 
 
 class TopicName:

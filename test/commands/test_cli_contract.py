@@ -58,13 +58,15 @@ def bad_values(action: argparse.Action, tmp_path: Path) -> list[str]:
     elif isinstance(t, flags.NameList):
         values = ["a,b", f"{t.choices[0]},,{t.choices[0]}", ",", "", "-1"]
     elif isinstance(t, flags.InputPath):
-        values = [str(tmp_path / "does-not-exist")]
+        values = [str(tmp_path / "does-not-exist"), "x" * 5000]
     elif isinstance(t, flags.OutputPath):
-        values = [str(a_file / "sub")]
+        values = [str(a_file / "sub"), "x" * 5000]
         values += [str(tmp_path)] if t.is_file else []
         values += [] if t.parents else [str(tmp_path / "no-such-dir" / "x")]
     elif isinstance(t, flags.MapSpec):
-        values = ["no-such-map", str(tmp_path / "missing.yaml")]
+        ragged = tmp_path / "ragged.yaml"
+        ragged.write_text("tiles: [LLL, LL]\nlegend: {L: land}\nrewards: [[0,0,1],[0,0]]\n")
+        values = ["no-such-map", str(tmp_path / "missing.yaml"), str(ragged), str(tmp_path), "x" * 5000]
     elif isinstance(t, flags.TopicName):
         values = ["a b", "1abc", ""]
     elif isinstance(t, flags.Remapping):
@@ -156,7 +158,7 @@ def test_every_bad_flag_value_is_one_sentence_and_exit_2(command, dest, no_work,
             why or (f"exit code {code}, not 2" if code != 2 else None) or check_one_sentence(err, prog=sub.prog, action=action, value=value)
         )
         if why:
-            failures.append(f"irld-ros {' '.join(argv)}: {why}")
+            failures.append(f"irld-ros {' '.join(argv)[:300]}: {why[:500]}")
         no_work.clear()
     assert not failures, "\n".join(failures)
 
@@ -245,7 +247,7 @@ def test_every_bad_benchmark_flag_value_is_one_sentence_and_exit_2(name, capsys,
                 err, prog=parser.prog, action=action, value=value
             )
             if why:
-                failures.append(f"{name} {' '.join(argv)}: {why}")
+                failures.append(f"{name} {' '.join(argv)[:300]}: {why[:500]}")
     assert not failures, "\n".join(failures)
 
 
