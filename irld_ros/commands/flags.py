@@ -239,20 +239,31 @@ class MapSpec:
 
 
 class TopicName:
-    """argparse type: a valid ROS 2 topic name (rclpy's own check), as given."""
+    """argparse type: a valid ROS 2 topic name (rclpy's own check), as given.
 
-    __name__ = "topic"
+    ``namespace``: a topic namespace such as ``/estimator/`` (slashes around it are
+    optional, ``''`` = none).
+    """
+
+    def __init__(self, *, namespace: bool = False) -> None:
+        self.namespace = namespace
+        self.__name__ = "namespace" if namespace else "topic"
 
     def __call__(self, text: str) -> str:
         """``text`` itself; ArgumentTypeError naming what is wrong with it."""
         from rclpy.exceptions import InvalidTopicNameException
         from rclpy.validate_topic_name import validate_topic_name
 
+        if self.namespace and text == "":
+            return text
+        name = "/" + text.strip("/") if self.namespace else text
         try:
-            validate_topic_name(text)
+            if name == "/":
+                raise InvalidTopicNameException(name, "a namespace must name at least one level", 0)
+            validate_topic_name(name)
         except InvalidTopicNameException as exc:
             reason = str(exc).splitlines()[0].removeprefix("Invalid topic name: ").rstrip(":")
-            raise argparse.ArgumentTypeError(f"{text!r} is not a ROS topic name: {reason}") from None
+            raise argparse.ArgumentTypeError(f"{shorten(text)!r} is not a ROS {self.__name__}: {reason}") from None
         return text
 
 

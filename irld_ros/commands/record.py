@@ -23,7 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="bag to write: NAME.mcap (one MCAP file) or NAME (a bag directory with metadata.yaml)",
     )
     p.add_argument("--topics", type=TopicName(), nargs="+", default=[], metavar="TOPIC", help="also record these topics")
-    p.add_argument("--prefix", default="/estimator/", help="record every topic under this namespace (default: /estimator/; '' = none)")
+    p.add_argument(
+        "--prefix",
+        type=TopicName(namespace=True),
+        default="/estimator/",
+        help="record every topic under this namespace (default: /estimator/; '' = none)",
+    )
     p.add_argument("--inputs", action="store_true", help="also record human/pose, human/action, human/episode, map and goal")
     p.add_argument(
         "--duration",

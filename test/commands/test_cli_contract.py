@@ -68,7 +68,7 @@ def bad_values(action: argparse.Action, tmp_path: Path) -> list[str]:
         ragged.write_text("tiles: [LLL, LL]\nlegend: {L: land}\nrewards: [[0,0,1],[0,0]]\n")
         values = ["no-such-map", str(tmp_path / "missing.yaml"), str(ragged), str(tmp_path), "x" * 5000]
     elif isinstance(t, flags.TopicName):
-        values = ["a b", "1abc", ""]
+        values = ["a b", "1abc", "/"] + ([] if t.namespace else [""])
     elif isinstance(t, flags.Remapping):
         values = ["a", ":=b", "a:="]
     if action.choices is not None:
