@@ -27,7 +27,7 @@
     device: "cpu"  # torch device of the neural method: cpu or cuda
     # --- node
     map_file: ""  # map YAML file (the core's format) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics (read-only)
-    state_dir: ""  # directory of the crash-safe transition log and estimate snapshot; empty: $ROS_HOME/irld_ros/<node name> (ROS_HOME defaults to ~/.ros) (read-only)
+    state_dir: ""  # directory of the crash-safe transition log and estimate snapshot, locked by the node while it runs; empty: $ROS_HOME/irld_ros/<namespace>/<node name> from the fully qualified node name (ROS_HOME defaults to ~/.ros) (read-only)
     frame_id: "map"  # frame of poses, actions and outputs when the map comes from map_file (read-only)
     resolution: 1.0  # cell edge length when the map comes from map_file (read-only)
     origin_x: 0.0  # map-frame x of the grid's bottom-left corner when the map comes from map_file (read-only)

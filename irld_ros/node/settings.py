@@ -30,7 +30,7 @@ class NodeSettings:
     )
     state_dir: str = setting(
         "",
-        "directory of the crash-safe transition log and estimate snapshot; empty: $ROS_HOME/irld_ros/<node name> (ROS_HOME defaults to ~/.ros)",
+        "directory of the crash-safe transition log and estimate snapshot, locked by the node while it runs; empty: $ROS_HOME/irld_ros/<namespace>/<node name> from the fully qualified node name (ROS_HOME defaults to ~/.ros)",
         read_only=True,
     )
     frame_id: str = setting("map", "frame of poses, actions and outputs when the map comes from map_file", read_only=True)

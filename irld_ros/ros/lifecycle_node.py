@@ -46,10 +46,10 @@ class LifecycleEstimatorNode(LifecycleNode):
         self.get_logger().info("configuring")
         try:
             config, settings = P.read_settings(self)
+            runtime = EstimatorRuntime(self, config, settings, active=False)  # StateDirError: state_dir refused or locked
         except IRLDError as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        runtime = EstimatorRuntime(self, config, settings, active=False)
         if runtime.map_error:
             self.get_logger().error(f"configure failed: {runtime.map_error}")
             runtime.close()

@@ -111,6 +111,7 @@ def diagnostic_status(
     map_error: str,
     lifecycle_state: str,
     map_rejection: str = "",
+    snapshot_error: str = "",
 ) -> DiagnosticStatus:
     """The node's DiagnosticStatus: lifecycle state, buffer, episodes, last update, rejections."""
     tm, est = ingest.tile_map, current.estimate
@@ -133,6 +134,17 @@ def diagnostic_status(
         "estimate_stamp_ns": current.stamp_ns,
         "state_dir": str(state_dir),
     }
+    store = ingest.store
+    write_error, damage = snapshot_error, ""
+    if store is not None:
+        values["log_pending_transitions"] = store.pending  # accepted but not yet written (a failing disk)
+        values["log_skipped_records"] = store.skipped_records  # lost to damage found when the log was opened
+        write_error = store.error or snapshot_error
+        if store.skipped_records or store.skipped_bytes:
+            kept = f", the damaged file kept as {store.damaged_copy}" if store.damaged_copy is not None else ""
+            damage = f"transition log was damaged: {store.skipped_records} records skipped{kept}"
+    if write_error:
+        values["write_error"] = write_error
     if est is not None:
         values |= {f"log_likelihood.{k}": f"{v:.6f}" for k, v in est.log_likelihood.items()}
         values |= {"converged": est.converged, "iterations": est.iterations, "fit_wall_time_s": f"{est.wall_time_s:.4f}"}
@@ -146,6 +158,9 @@ def diagnostic_status(
     n = len(ingest.buffer)
     if map_error:
         level, message = DiagnosticStatus.ERROR, map_error
+    elif write_error:
+        pending = store.pending if store is not None else 0
+        level, message = DiagnosticStatus.ERROR, f"{write_error}; {pending} accepted transitions kept in memory"
     elif lifecycle_state != "active":
         level, message = DiagnosticStatus.WARN, f"node is {lifecycle_state}: input and updates refused"
     elif tm is None and map_rejection:
@@ -158,6 +173,8 @@ def diagnostic_status(
         level, message = DiagnosticStatus.WARN, f"no estimate yet; {n} transitions buffered"
     else:
         level, message = DiagnosticStatus.OK, f"estimate from {current.seq + 1} accepted transitions; {n} buffered"
+    if damage and level != DiagnosticStatus.ERROR:
+        level, message = DiagnosticStatus.WARN, f"{damage}; {message}"
     name = node.get_fully_qualified_name()
     return DiagnosticStatus(
         level=level,

@@ -20,11 +20,9 @@ through :meth:`EstimatorRuntime.reset`, :meth:`~EstimatorRuntime.update_now` and
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -37,23 +35,26 @@ from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.config import EstimatorConfig
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry
-from ..core.gridworld import TileMap, save_map
+from ..core.gridworld import TileMap
 from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
-from ..node.persistence import TransitionLog, map_fingerprint, read_snapshot, remove_snapshot, write_snapshot
+from ..node.persistence import (
+    SNAPSHOT_NAME,
+    StateDir,
+    TransitionLog,
+    map_fingerprint,
+    read_snapshot,
+    remove_snapshot,
+    write_map,
+    write_snapshot,
+)
 from ..node.settings import NodeSettings
 from ..node.throttle import RejectionLog
 from ..node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker
 from .inputs import LATCHED, InputReaders
 from .outputs import Outputs, diagnostic_status
 
-__all__ = ["LATCHED", "EstimatorRuntime", "default_state_dir", "map_from_file"]
-
-
-def default_state_dir(node_name: str) -> Path:
-    """``$ROS_HOME/irld_ros/<node>`` (ROS_HOME defaults to ~/.ros)."""
-    home = os.environ.get("ROS_HOME") or os.path.join(os.path.expanduser("~"), ".ros")
-    return Path(home) / "irld_ros" / node_name
+__all__ = ["LATCHED", "EstimatorRuntime", "map_from_file"]
 
 
 def map_from_file(spec: str, settings: NodeSettings) -> tuple[TileMap, GridGeometry]:
@@ -82,11 +83,15 @@ class EstimatorRuntime:
     """
 
     def __init__(self, node: Node, config: EstimatorConfig, settings: NodeSettings, *, active: bool = True) -> None:
+        # first: a state directory that is refused (or held by another node) leaves nothing behind
+        self.state = StateDir.of_node(node.get_fully_qualified_name(), settings.state_dir).acquire()
+        self.state_dir = self.state.path
         self.node, self.log = node, node.get_logger()
         self.config, self.settings = config, settings
         self.map_error = ""
+        self.snapshot_error = ""
+        self._log_error = ""
         self.fingerprint = b""
-        self.state_dir = Path(settings.state_dir).expanduser() if settings.state_dir else default_state_dir(node.get_name())
         self.lifecycle_state = "active" if active else "inactive"
         self._lock = threading.RLock()
         self._last_period_update = time.monotonic()
@@ -134,16 +139,20 @@ class EstimatorRuntime:
         self.outputs.active = False
 
     def close(self) -> None:
-        """Stop the worker, fsync and close the log, destroy the ROS entities."""
+        """Stop the worker, fsync and close the log, destroy the ROS entities, unlock the state directory."""
         self.worker.close(timeout=2.0)
         with self._lock:
+            store = self.ingest.store
             self.ingest.close()
+            if store is not None and store.pending:
+                self.log.error(f"{store.pending} accepted transitions were never written: {store.error}")
         for t in self._timers:
             self.node.destroy_timer(t)
         self.inputs.close()
         for srv in self._services:
             self.node.destroy_service(srv)
         self.outputs.close()
+        self.state.release()
 
     def apply(self, config: EstimatorConfig, settings: NodeSettings) -> None:
         """New parameter values (validated); they take effect at the next update."""
@@ -177,18 +186,16 @@ class EstimatorRuntime:
             self.ingest.close()
             self.map_error, self.fingerprint = "", map_fingerprint(tile_map)
             self.map_load_time = self.node.get_clock().now().to_msg()
-            self.state_dir.mkdir(parents=True, exist_ok=True)
             store = TransitionLog(self.state_dir, self.fingerprint)
             records = store.open()
-            if store.torn_bytes:
-                self.log.warning(f"dropped a torn last record ({store.torn_bytes} bytes) of {store.path}")
-            if store.moved_aside is not None:
-                self.log.warning(f"transition log was for another map; moved it to {store.moved_aside}")
+            for note in store.notes:  # what opening repaired: a torn tail, damage, a log set aside
+                self.log.warning(note)
             self.ingest.switch_map(tile_map, geometry, store, records)
+            self._report_log_error()
             self.current.clear()
             snap = read_snapshot(self.state_dir, self.fingerprint)
             if snap is not None:
-                self.current.restore(snap, str(self.state_dir / "estimate.json"))
+                self.current.restore(snap, str(self.state_dir / SNAPSHOT_NAME))
             self.ingest.fitted_through(self.current.seq)
             self.log.info(
                 f"map {tile_map.name!r} ({tile_map.shape[0]} x {tile_map.shape[1]}, tile types {', '.join(tile_map.tile_names)}); "
@@ -204,6 +211,9 @@ class EstimatorRuntime:
         with self._lock:
             for line in self.rejection_log.lines(self.ingest.rejected, time.monotonic()):
                 self.log.warning(line)
+            if self.ingest.store is not None and self.ingest.store.pending:
+                self.ingest.sync_log()  # retry the failed write (at most every TransitionLog.retry_period)
+            self._report_log_error()
             if self.ingest.tile_map is None or not self.active:
                 return
             self.ingest.end_episode_after_gap(self.node.get_clock().now().nanoseconds)
@@ -216,6 +226,17 @@ class EstimatorRuntime:
     def _sync_log(self) -> None:
         with self._lock:
             self.ingest.sync_log()
+            self._report_log_error()
+
+    def _report_log_error(self) -> None:
+        """Log when writing the transition log starts or stops failing (diagnostics say it meanwhile)."""
+        store = self.ingest.store
+        error = "" if store is None else store.error
+        if error and error != self._log_error:
+            self.log.error(f"{error}; accepted transitions are kept in memory and written when it succeeds")
+        elif self._log_error and not error:
+            self.log.info(f"transition log written again: {self.state_dir}")
+        self._log_error = error
 
     # ------------------------------------------------------------ updates
 
@@ -246,8 +267,10 @@ class EstimatorRuntime:
         try:
             if snap is not None:
                 write_snapshot(self.state_dir, snap)
+            self.snapshot_error = ""
         except OSError as exc:
-            self.log.error(f"cannot write the estimate snapshot in {self.state_dir}: {exc.strerror}")
+            self.snapshot_error = f"cannot write {self.state_dir / SNAPSHOT_NAME}: {exc.strerror}"
+            self.log.error(self.snapshot_error)
         self._publish_estimate()
 
     # ------------------------------------------------------------ outputs
@@ -274,6 +297,7 @@ class EstimatorRuntime:
                 map_error=self.map_error,
                 map_rejection=self.inputs.map_rejection,
                 lifecycle_state=self.lifecycle_state,
+                snapshot_error=self.snapshot_error,
             )
 
     def _publish_diagnostics(self) -> None:
@@ -313,10 +337,12 @@ class EstimatorRuntime:
             tm, store = self.ingest.tile_map, self.ingest.store
             if tm is None or store is None:
                 return False, "no map yet, nothing to save"
+            store.sync(force=True)
+            self._report_log_error()
+            if store.error:
+                return False, f"{store.error}; {store.pending} accepted transitions are kept in memory"
             try:
-                store.sync()
-                save_map(tm, self.state_dir / "map.yaml")
-                saved = [str(store.path), str(self.state_dir / "map.yaml")]
+                saved = [str(store.path), str(write_map(self.state_dir, tm))]
                 snap = self.current.snapshot(fingerprint=self.fingerprint, config=self.config)
                 if snap is not None:
                     saved.append(str(write_snapshot(self.state_dir, snap)))
