@@ -24,7 +24,8 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
 
 So a bag read offline and the same bag replayed into the node give the same transitions.
 Everything is plain Python on integer nanosecond stamps and state indices (row * width +
-col); rejections are counted under the reason names of :mod:`irld_ros.interfaces`.
+col); rejections are counted under the reason names of :mod:`irld_ros.core.rejections`
+(re-exported by :mod:`irld_ros.interfaces`).
 """
 
 from __future__ import annotations
@@ -37,7 +38,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..interfaces import (
+from .demos import Transitions, empty_transitions
+from .errors import ParameterError
+from .rejections import (
     ACTION_NOT_FINITE,
     ACTION_WITHOUT_POSE,
     BAD_EPISODE_COMMAND,
@@ -49,8 +52,6 @@ from ..interfaces import (
     POSE_OFF_MAP,
     POSE_WITHOUT_ACTION,
 )
-from .demos import Transitions, empty_transitions
-from .errors import ParameterError
 
 EPISODE_COMMANDS = ("start", "end")
 """The commands of the ``human/episode`` topic (case and surrounding blanks ignored)."""
@@ -132,8 +133,8 @@ class SamplePairer:
 
     Samples come out in stamp order.  A pose (action) that can no longer be paired --
     older than the next partner by more than the tolerance, or older than a pair just
-    formed -- is dropped and counted as :data:`~irld_ros.interfaces.POSE_WITHOUT_ACTION`
-    (:data:`~irld_ros.interfaces.ACTION_WITHOUT_POSE`).  Of several partners within the
+    formed -- is dropped and counted as :data:`~irld_ros.core.rejections.POSE_WITHOUT_ACTION`
+    (:data:`~irld_ros.core.rejections.ACTION_WITHOUT_POSE`).  Of several partners within the
     tolerance the oldest is taken.
 
     Attributes:
@@ -347,7 +348,7 @@ class PairingStats:
         episodes: episodes with at least one transition.
         transitions: transitions formed.
         gap_splits: episodes ended by a time gap.
-        rejected: counts by reason (:data:`irld_ros.interfaces.REJECTION_REASONS`).
+        rejected: counts by reason (:data:`irld_ros.core.rejections.REJECTION_REASONS`).
     """
 
     poses: int = 0
