@@ -61,6 +61,7 @@ class Ingest:
         self._assembler: EpisodeAssembler | None = None
         self._log_records = 0
         self._last_sample_clock_ns = 0
+        self._idle_reported = False
         self._on_update_due = on_update_due
 
     def configure(self, settings: NodeSettings) -> None:
@@ -203,11 +204,17 @@ class Ingest:
             self._episode_ended()
 
     def end_episode_after_gap(self, now_ns: int) -> None:
-        """End the open episode if no sample was paired for longer than ``episode_gap`` (node clock)."""
-        if self._assembler is None or not self.active:
+        """An episode that got no sample for longer than ``episode_gap`` (node clock) has ended
+        as far as the update trigger goes (once per pause).
+
+        The episode itself is left to the stamps: the next sample continues it if its stamp
+        is within ``episode_gap`` of the last one (a sample that was only late on its way),
+        as the bag reader decides, and opens a new one otherwise.
+        """
+        if self._assembler is None or not self.active or self._idle_reported:
             return
         if self._assembler.in_episode and now_ns - self._last_sample_clock_ns > int(self.settings.episode_gap * 1e9):
-            self._assembler.end()
+            self._idle_reported = True
             self._episode_ended()
 
     def add_sample(self, sample: PairedSample, *, now_ns: int) -> TransitionRecord | None:
@@ -217,7 +224,7 @@ class Ingest:
         update may use is already on disk.
         """
         assert self._assembler is not None and self.store is not None
-        self._last_sample_clock_ns = now_ns
+        self._last_sample_clock_ns, self._idle_reported = now_ns, False
         tr, ended = self._assembler.add(sample)
         if ended:
             self._episode_ended()

@@ -148,6 +148,16 @@ def test_a_gap_on_the_node_clock_ends_the_episode(tmp_path):
     assert feed.due == 1, "an ended episode ends once"
 
 
+def test_a_sample_late_on_the_node_clock_still_continues_its_episode(tmp_path):
+    """The node-clock pause asks for the update; the stamps decide the episode, as offline."""
+    feed = Feed(tmp_path, episode_gap=0.5)
+    feed.walk(ROW0[:3])
+    feed.ingest.end_episode_after_gap(NOW + 10**9)  # the next sample is late on its way
+    assert feed.due == 1
+    feed.walk(ROW0[3:5], t0_ns=NOW - 10**9 + 30 * MS, source0=10)  # stamped 10 ms after the last one
+    assert [r.episode for r in feed.ingest.buffer.records()] == [0, 0, 0, 0]
+
+
 def test_update_every_counts_new_transitions_since_the_estimate(tmp_path):
     feed = Feed(tmp_path, update_every=2, update_on_episode_end=False)
     feed.walk(ROW0[:2])
