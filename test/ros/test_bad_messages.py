@@ -18,6 +18,7 @@ from std_msgs.msg import String
 
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
+from irld_ros.core.errors import MapError
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.ros.convert import grid_to_tile_map
 from irld_ros.ros.estimator_node import EstimatorNode
@@ -219,21 +220,13 @@ def test_transition_flood_beyond_the_buffer_bound_is_bounded(setup):
     assert _rejected(listener, "buffer_overflow_dropped_oldest") == before + 20
 
 
-def test_invalid_map_file_is_reported_not_fatal(setup, tmp_path):
-    spinner, client = setup["spinner"], setup["client"]
+def test_invalid_map_file_refuses_to_start_with_the_reason(setup, tmp_path):
+    spinner = setup["spinner"]
     bad = tmp_path / "bad.yaml"
     bad.write_text("tiles: [LLL, LL]\nlegend: {L: land}\ngoals: [{cell: [0, 0], reward: 1}]\n")
-    overrides = [
-        Parameter("map_file", value=str(bad)),
-        Parameter("state_dir", value=str(tmp_path)),
-        Parameter("diagnostics_period", value=0.1),
-    ]
-    node = spinner.add(EstimatorNode("bad_map", context=spinner.context, parameter_overrides=overrides))
-    listener = Listener(client, "/bad_map")
-    wait_for(lambda: listener.diag(), 10, "diagnostics of the node with a bad map file")
-    diag = listener.diag()
-    assert diag["_level"] == "2" and "ragged rows" in diag["_message"] and str(bad) in diag["_message"]
-    assert diag["rejected.invalid_map_file"] == "1"
-    response = call_trigger(client, "/bad_map/update_now")
-    assert not response.success and "no map" in response.message
-    spinner.remove(node)
+    overrides = [Parameter("map_file", value=str(bad)), Parameter("state_dir", value=str(tmp_path))]
+    with pytest.raises(MapError, match=r"map_file .*bad\.yaml.*ragged rows"):
+        EstimatorNode("bad_map", context=spinner.context, parameter_overrides=overrides)
+    # nothing left behind: the state directory is free for a node with a good map
+    good = [Parameter("map_file", value="designed"), Parameter("state_dir", value=str(tmp_path))]
+    spinner.remove(spinner.add(EstimatorNode("good_map", context=spinner.context, parameter_overrides=good)))
