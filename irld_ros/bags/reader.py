@@ -105,6 +105,35 @@ def _yaml_topics(info: dict[str, Any], path: Path) -> dict[str, tuple[str, str, 
     return out
 
 
+class _ClampedFile:
+    """A binary file whose reads never ask for more than is left in it.
+
+    The MCAP reader reads a record by its length field; a damaged length would otherwise
+    make it allocate that many bytes (gigabytes from a one-byte flip) before finding the
+    file too short.
+    """
+
+    def __init__(self, fh: Any) -> None:
+        self._fh = fh
+        self._size = os.fstat(fh.fileno()).st_size
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return int(self._fh.seek(offset, whence))
+
+    def tell(self) -> int:
+        return int(self._fh.tell())
+
+    def read(self, n: int | None = -1) -> bytes:
+        left = max(0, self._size - self._fh.tell())
+        return bytes(self._fh.read(left if n is None or n < 0 else min(n, left)))
+
+
 class BagReader:
     """Read a rosbag2 MCAP bag (directory with metadata.yaml, or a bare .mcap); a context manager.
 
@@ -185,7 +214,7 @@ class BagReader:
                         f"bag {str(file)!r} is truncated or corrupted: the file ends early ({size} bytes, no closing MCAP magic; an interrupted recording?)"
                     )
                 fh.seek(0)
-                reader = make_reader(fh, validate_crcs=True)
+                reader = make_reader(_ClampedFile(fh), validate_crcs=True)
                 summary = reader.get_summary()
                 if summary is None:
                     raise BagError(f"bag {str(file)!r} is truncated or corrupted: it has no summary section (unfinished recording?)")
@@ -210,7 +239,7 @@ class BagReader:
             decoders: dict[int, Any] = {}
             try:
                 with open(f, "rb") as fh:
-                    reader = make_reader(fh, validate_crcs=True)
+                    reader = make_reader(_ClampedFile(fh), validate_crcs=True)
                     for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
                         type_name = schema.name if schema is not None else ""
                         msg = None
