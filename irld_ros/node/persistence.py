@@ -643,8 +643,20 @@ class TransitionLog:
         Never raises on a failed write: the records stay pending (see :attr:`error`)."""
         if not records or not self._is_open:
             return
-        self._pending += b"".join(encode_record(r) for r in records)
-        self._flush()
+        data = b"".join(encode_record(r) for r in records)
+        if self._pending or self._replace is not None or self._fd is None:
+            self._pending += data
+            self._flush()
+            return
+        try:  # the usual case: nothing pending, one write
+            written = os.write(self._fd, data)
+        except OSError as exc:
+            written = 0
+            self._fail(exc)
+        self._dirty = self._dirty or written > 0
+        if written < len(data):
+            self._pending += data[written:]
+            self._flush()
 
     def sync(self, *, force: bool = False) -> None:
         """Write what is pending, then fsync if records were written since the last sync.
@@ -714,6 +726,10 @@ def estimate_to_snapshot(
         "prob_std": _array(estimate.prob_std),
         "information_share": _array(estimate.information_share),
         "identifiable": [bool(v) for v in estimate.identifiable],
+        "action_information_share": _array(estimate.action_information_share),
+        "action_identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
+        "beta": float(estimate.beta),
+        "beta_std": float(estimate.beta_std),
         "reward": _array(estimate.reward),
         "Q": _array(estimate.Q),
         "V": _array(estimate.V),
@@ -745,6 +761,10 @@ def estimate_from_snapshot(d: dict[str, Any]) -> Estimate:
         converged=bool(d["converged"]),
         wall_time_s=float(d["wall_time_s"]),
         message=str(d.get("message", "")),
+        action_information_share=np.array(d["action_information_share"], dtype=np.float64) if "action_information_share" in d else None,
+        action_identifiable=np.array(d["action_identifiable"], dtype=bool) if "action_identifiable" in d else None,
+        beta=float(d.get("beta", float("nan"))),
+        beta_std=float(d.get("beta_std", float("nan"))),
     )
 
 

@@ -302,6 +302,26 @@ def test_set_aside_names_never_collide(tmp_path, monkeypatch):
     assert any(name.endswith(".123456789-2") for name in names)
 
 
+def test_set_aside_works_without_hard_links(tmp_path, monkeypatch):
+    """On a file system without hard links the damaged file is copied and a whole log renamed."""
+
+    def no_links(*args, **kwargs):
+        raise OSError(errno.EPERM, "Operation not permitted")
+
+    original = _write_log(tmp_path, _records(20))
+    damaged = bytearray(original)
+    damaged[_offset(5) + 30] ^= 1
+    (tmp_path / P.LOG_NAME).write_bytes(damaged)
+    monkeypatch.setattr(P.os, "link", no_links)
+    log = TransitionLog(tmp_path, FP)
+    assert len(log.open()) == 19 and log.damaged_copy is not None and log.damaged_copy.read_bytes() == bytes(damaged)
+    log.close()
+    other = TransitionLog(tmp_path, OTHER_FP)
+    assert other.open() == [] and other.moved_aside is not None
+    assert decode_records(other.moved_aside.read_bytes())[0] == [r for r in _records(20) if r.seq != 5]
+    other.close()
+
+
 # ------------------------------------------------------------------- symbolic links
 
 
