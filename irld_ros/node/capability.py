@@ -8,9 +8,22 @@ Definition (also in ``docs/node.md``).  For a cell of tile type k::
 i.e. 0 = every intended move happens, 100 = no intended move ever happens (the person
 cannot move).  ``probs[k, a, a]`` is the estimated probability that intended move a has
 outcome a.  A cell is -1 ("unknown", the OccupancyGrid convention) when there is no
-estimate yet or ``Estimate.identifiable[k]`` is False, i.e. the data so far give less
-than ``identifiable_share`` of the posterior information about tile type k
-(which requires ``uncertainty: laplace``; with ``none`` every cell is -1).
+estimate yet or any of the four moves that its value summarises is not identified:
+``Estimate.action_identifiable[k, a]`` False for some a in {up, right, down, left}, i.e.
+the data so far give less than ``identifiable_share`` of the posterior information about
+that (tile type, action) (:func:`~irld_ros.core.estimators.uncertainty.identifiability`;
+it requires ``uncertainty: laplace``; with ``none`` every cell is -1).  That is the
+tile-type flag ``Estimate.identifiable[k]``: a value is published only when every move
+it averages is identified, so a tile type whose "left" the person never pressed stays
+unknown however well its other moves are known.
+
+The uncertainty of the value (:func:`tile_capability_std`, for a planner; 0-100 like
+the value) is the Laplace standard deviation of ``100 * (1 - p_k)``, the four moves'
+probabilities taken as independent::
+
+    capability_std[k] = clip(round(100 * sqrt(sum_a prob_std[k, a, a]^2) / 4), 0, 100)
+
+and -1 where the value is -1.
 """
 
 from __future__ import annotations
@@ -28,17 +41,41 @@ def intended_move_probability(probs: np.ndarray) -> np.ndarray:
     return probs[:, moves, moves].mean(axis=1)
 
 
+MOVES = np.arange(4)
+"""The four moves (up, right, down, left) that a capability value summarises."""
+
+
+def moves_identified(estimate: Estimate) -> np.ndarray:
+    """``known[k]``: every move of tile type k is identified (module docstring); (K,) bool."""
+    return np.asarray(estimate.action_identifiable, dtype=bool)[:, MOVES].all(axis=1)
+
+
 def tile_capability(estimate: Estimate | None, n_tile_types: int) -> np.ndarray:
     """Capability value per tile type (int, -1..100); (K,)."""
     if estimate is None:
         return np.full(n_tile_types, UNKNOWN, dtype=np.int64)
     value = np.clip(np.rint(100.0 * (1.0 - intended_move_probability(estimate.probs))), 0, 100).astype(np.int64)
-    return np.where(np.asarray(estimate.identifiable, dtype=bool), value, UNKNOWN)
+    return np.where(moves_identified(estimate), value, UNKNOWN)
+
+
+def tile_capability_std(estimate: Estimate | None, n_tile_types: int) -> np.ndarray:
+    """Standard deviation of the capability value per tile type (int, -1..100); (K,)."""
+    if estimate is None:
+        return np.full(n_tile_types, UNKNOWN, dtype=np.int64)
+    diag = np.asarray(estimate.prob_std, dtype=np.float64)[:, MOVES, MOVES]
+    std = 100.0 * np.sqrt(np.sum(diag**2, axis=1)) / len(MOVES)
+    known = moves_identified(estimate) & np.isfinite(std)
+    return np.where(known, np.clip(np.rint(np.nan_to_num(std)), 0, 100).astype(np.int64), UNKNOWN)
 
 
 def capability_grid(tile_map: TileMap, estimate: Estimate | None) -> np.ndarray:
     """``grid[r, c]`` capability of TileMap cell (r, c), rows top first; int (H, W)."""
     return tile_capability(estimate, tile_map.n_tile_types)[tile_map.tiles]
+
+
+def capability_std_grid(tile_map: TileMap, estimate: Estimate | None) -> np.ndarray:
+    """``grid[r, c]`` capability standard deviation of cell (r, c), rows top first; int (H, W)."""
+    return tile_capability_std(estimate, tile_map.n_tile_types)[tile_map.tiles]
 
 
 def format_grid(grid: np.ndarray) -> str:

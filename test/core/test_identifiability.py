@@ -10,7 +10,7 @@ from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators import Estimate, IRLDProblem, make_estimator
 from irld_ros.core.estimators import base as estimators_base
 from irld_ros.core.estimators.base import METHODS
-from irld_ros.core.estimators.uncertainty import Uncertainty, identifiable_tile_types
+from irld_ros.core.estimators.uncertainty import Identifiability, Uncertainty, identifiability, laplace_uncertainty, softmax_jacobians
 from irld_ros.experiments import neural_thesis
 from irld_ros.experiments.neural_thesis import ThesisEstimator, algorithm_settings
 
@@ -28,38 +28,83 @@ def fit(name: str, tile_map, data, **config) -> Estimate:
     return make_estimator(name).fit(problem, data)
 
 
-def test_identifiable_is_a_share_at_least_the_threshold():
-    share = np.array([0.2, 0.5, 0.9])
-    assert identifiable_tile_types(share, 0.5).tolist() == [False, True, True]
-    assert identifiable_tile_types(share, 0.0).tolist() == [True, True, True]
-    assert identifiable_tile_types(share, 1.0).tolist() == [False, False, False]
+def test_an_action_is_identifiable_when_its_share_is_at_least_the_threshold():
+    share = np.array([[0.2, 0.5, 0.9, 1.0, 0.0]])
+    assert identifiability(share, 0.5).actions.tolist() == [[False, True, True, True, False]]
+    assert identifiability(share, 0.0).actions.all()
+    assert identifiability(share, 1.0).actions.tolist() == [[False, False, False, True, False]]
+
+
+def test_a_tile_type_is_identifiable_when_its_four_moves_are_whatever_stay_says():
+    share = np.array(
+        [
+            [0.9, 0.9, 0.9, 0.9, 0.0],  # every move informed, stay not: identifiable
+            [0.9, 0.9, 0.9, 0.1, 0.9],  # "left" never informed: not identifiable
+            [0.0, 0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    flags = identifiability(share, 0.5)
+    assert flags.tile_types.tolist() == [True, False, False]
+    assert flags.actions[1].tolist() == [True, True, True, False, True]
 
 
 def test_a_nan_share_is_never_identifiable_whatever_the_threshold():
-    share = np.array([np.nan, 1.0])
+    share = np.array([[np.nan] * 5, [1.0] * 5])
     for threshold in (0.0, 0.5, 1.0):
-        assert identifiable_tile_types(share, threshold).tolist() == [False, True]
+        flags = identifiability(share, threshold)
+        assert flags.tile_types.tolist() == [False, True]
+        assert not flags.actions[0].any()
     missing = Uncertainty.not_computed((3, 5, 5))
     assert missing.prob_std.shape == (3, 5, 5) and missing.information_share.shape == (3,)
-    assert not identifiable_tile_types(missing.information_share, 0.0).any()
+    assert missing.per_action_share().shape == (3, 5)
+    assert not identifiability(missing.per_action_share(), 0.0).actions.any()
+
+
+def test_a_tile_type_share_alone_is_given_to_each_of_its_actions():
+    u = Uncertainty(np.zeros((2, 5, 5)), np.array([0.2, 0.8]))
+    np.testing.assert_array_equal(u.per_action_share(), np.repeat([[0.2], [0.8]], 5, axis=1))
+
+
+def test_an_action_the_data_never_inform_has_share_zero_and_the_others_keep_theirs(problem):
+    """Laplace on a Hessian whose only information is on (land, up): that action's share
+    is near 1, every other (tile type, action) has share 0."""
+    K = problem.tile_map.n_tile_types
+    probs = problem.prior.mean
+    Jp = softmax_jacobians(probs)
+    H = np.zeros((K * 25, K * 25))
+    H[:5, :5] = 1e6 * Jp[0, 0]  # the data: (land, up) pinned down
+    for k in range(K):
+        for a in range(5):
+            i = (k * 5 + a) * 5
+            H[i : i + 5, i : i + 5] += problem.prior.strength * Jp[k, a]
+    u = laplace_uncertainty(H, probs, problem.prior)
+    assert u.action_share[0, 0] > 0.99
+    np.testing.assert_allclose(u.action_share.reshape(-1)[1:], 0.0, atol=1e-6)
+    flags = identifiability(u.action_share, 0.5)
+    assert flags.actions.sum() == 1 and not flags.tile_types.any()
 
 
 @pytest.mark.parametrize("name", ESTIMATORS)
-def test_every_estimator_takes_its_flag_from_the_one_rule(name, designed, monkeypatch):
+def test_every_estimator_takes_its_flags_from_the_one_rule(name, designed, monkeypatch):
     tile_map, _, data = designed
     calls = []
-    flag = np.array([False, True])  # what no estimator would report on its own for (land, pit)
+    actions = np.zeros((2, 5), dtype=bool)
+    actions[1, 2] = True
+    flags = Identifiability(actions, np.array([False, True]))  # what no estimator would report on its own
 
     def rule(share, threshold):
         calls.append((np.array(share, copy=True), threshold))
-        return flag
+        return flags
 
-    monkeypatch.setattr(estimators_base, "identifiable_tile_types", rule)
+    monkeypatch.setattr(estimators_base, "identifiability", rule)
     est = fit(name, tile_map, data, identifiable_share=0.3)
     assert len(calls) == 1
-    np.testing.assert_array_equal(calls[0][0], est.information_share)
+    np.testing.assert_array_equal(calls[0][0], est.action_information_share)
     assert calls[0][1] == 0.3
-    assert est.identifiable.tolist() == flag.tolist()
+    assert est.identifiable.tolist() == [False, True]
+    assert est.action_identifiable.tolist() == actions.tolist()
+    d = est.to_dict()
+    assert d["action_identifiable"]["pit"]["down"] is True and d["action_identifiable"]["pit"]["up"] is False
 
 
 @pytest.mark.parametrize("name", ESTIMATORS)

@@ -181,8 +181,8 @@ def test_fast_observed_information_matches_central_differences(designed, backup)
     fast = EDObjective(problem, stats).neg_hessian(theta)
     assert np.max(np.abs(fast - central)) / np.max(np.abs(central)) < 1e-4
     probs = outcome_probs(theta)
-    std_c, share_c = laplace_uncertainty(central, probs, problem.prior)
-    std_f, share_f = laplace_uncertainty(fast, probs, problem.prior)
+    std_c, share_c, _ = laplace_uncertainty(central, probs, problem.prior)
+    std_f, share_f, _ = laplace_uncertainty(fast, probs, problem.prior)
     np.testing.assert_allclose(share_f, share_c, atol=1e-4)
     # Boltzmann's fixed point is less smooth in theta: both Hessians carry ~1e-5 errors
     np.testing.assert_allclose(std_f, std_c, rtol=1e-3 if backup == "lse" else 1e-2, atol=1e-6)

@@ -22,7 +22,7 @@ from ..dynamics import DirichletPrior, logits_from_probs, make_prior, outcome_pr
 from ..errors import ParameterError
 from ..gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap, successors
 from ..planning import SoftVIResult, check_backup, check_beta_gamma, soft_value_iteration
-from .uncertainty import Uncertainty, identifiable_tile_types
+from .uncertainty import Uncertainty, identifiability
 
 if TYPE_CHECKING:
     from ..config import EstimatorConfig
@@ -157,13 +157,20 @@ class Estimate:
             uncertainty was not computed).
         information_share: (K,) share of each tile type's posterior information that
             comes from the data (0 = prior only, 1 = data only).
-        identifiable: (K,) the data inform this tile type's dynamics.
+        identifiable: (K,) the data inform every move of this tile type
+            (:func:`~.uncertainty.identifiability`).
         reward: (S,) reward used (known, or estimated by SERD).
         Q: (S, 5), V: (S,), pi: (S, 5) induced by the estimate (eq. 2.8, 2.1).
         log_likelihood: {"action", "transition", "prior", "total"} in nats.
         iterations: optimiser iterations; converged: optimiser success flag.
         wall_time_s: seconds spent in fit; message: optimiser message.
         extra: method-specific state (e.g. warm-start data, network weights).
+        action_information_share: (K, A) information share per (tile type, action).
+        action_identifiable: (K, A) the data inform (tile type, action).  An Estimate
+            built without these two (None) gives every action its tile type's share and flag.
+        beta: the rationality coefficient of the fit (estimated with ``estimate_beta``,
+            else the configured one); beta_std: Laplace standard deviation of the
+            estimated beta (NaN where beta was given, or not computed).
     """
 
     method: str
@@ -183,6 +190,17 @@ class Estimate:
     wall_time_s: float
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    action_information_share: np.ndarray | None = None
+    action_identifiable: np.ndarray | None = None
+    beta: float = float("nan")
+    beta_std: float = float("nan")
+
+    def __post_init__(self) -> None:
+        n_actions = self.probs.shape[1] if np.ndim(self.probs) == 3 else N_ACTIONS
+        if self.action_information_share is None:
+            self.action_information_share = np.repeat(np.asarray(self.information_share, dtype=np.float64)[:, None], n_actions, axis=1)
+        if self.action_identifiable is None:
+            self.action_identifiable = np.repeat(np.asarray(self.identifiable, dtype=bool)[:, None], n_actions, axis=1)
 
     @classmethod
     def from_fit(
@@ -203,14 +221,17 @@ class Estimate:
         t0: float,
         message: str = "",
         extra: dict[str, Any] | None = None,
+        beta: float | None = None,
+        beta_std: float = float("nan"),
     ) -> Estimate:
         """The one way an estimator builds its Estimate.
 
         Give ``theta`` (probs = softmax(theta)) or ``probs`` (theta = their centred
         logits), or both.  ``uncertainty`` None means not computed (NaN).  The
-        identifiable flag is :func:`~.uncertainty.identifiable_tile_types` of the
-        information share at ``problem.config.identifiable_share``; ``wall_time_s`` is
-        the time since ``t0`` (``time.perf_counter()``).
+        identifiable flags are :func:`~.uncertainty.identifiability` of the
+        per-(tile type, action) information share at ``problem.config.identifiable_share``;
+        ``beta`` None is ``problem.config.beta``; ``wall_time_s`` is the time since
+        ``t0`` (``time.perf_counter()``).
         """
         if theta is None:
             if probs is None:
@@ -219,6 +240,8 @@ class Estimate:
         elif probs is None:
             probs = outcome_probs(theta)
         uncertainty = Uncertainty.not_computed(probs.shape) if uncertainty is None else uncertainty
+        action_share = uncertainty.per_action_share()
+        flags = identifiability(action_share, problem.config.identifiable_share)
         return cls(
             method=method,
             tile_names=problem.tile_map.tile_names,
@@ -226,7 +249,7 @@ class Estimate:
             probs=probs,
             prob_std=uncertainty.prob_std,
             information_share=uncertainty.information_share,
-            identifiable=identifiable_tile_types(uncertainty.information_share, problem.config.identifiable_share),
+            identifiable=flags.tile_types,
             reward=reward,
             Q=Q,
             V=V,
@@ -237,6 +260,10 @@ class Estimate:
             wall_time_s=time.perf_counter() - t0,
             message=message,
             extra=extra or {},
+            action_information_share=action_share,
+            action_identifiable=flags.actions,
+            beta=float(problem.config.beta if beta is None else beta),
+            beta_std=float(beta_std),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -251,6 +278,12 @@ class Estimate:
             "prob_std": np.where(np.isfinite(self.prob_std), self.prob_std, -1.0).tolist(),
             "information_share": self.information_share.tolist(),
             "identifiable": {n: bool(v) for n, v in zip(self.tile_names, self.identifiable)},
+            "action_information_share": np.nan_to_num(np.asarray(self.action_information_share), nan=-1.0).tolist(),
+            "action_identifiable": {
+                n: {a: bool(v) for a, v in zip(ACTIONS, row)} for n, row in zip(self.tile_names, np.asarray(self.action_identifiable))
+            },
+            "beta": self.beta if np.isfinite(self.beta) else None,
+            "beta_std": self.beta_std if np.isfinite(self.beta_std) else None,
             "log_likelihood": dict(self.log_likelihood),
             "iterations": self.iterations,
             "converged": self.converged,

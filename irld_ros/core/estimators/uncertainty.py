@@ -14,13 +14,18 @@ Probabilities follow by the delta method, ``Cov(p[k, a]) = J_p Sigma_ka J_p^T`` 
 the softmax Jacobian ``J_p = diag(p) - p p^T``.
 
 The prior alone has information ``c * J_p`` per (k, a) (Dirichlet pseudo-counts c), so
-its probability covariance is ``J_p / c``.  The *information share* of tile type k is
-``1 - tr Cov_post(p_k) / tr Cov_prior(p_k)``: 0 when the data say nothing about it (the
-posterior is the prior), near 1 when the data pin it down.
+its probability covariance is ``J_p / c``.  The *information share* of (tile type k,
+action a) is ``1 - tr Cov_post(p_ka) / tr Cov_prior(p_ka)``, and that of tile type k the
+same ratio of the traces summed over its actions: 0 when the data say nothing (the
+posterior is the prior), near 1 when the data pin the dynamics down.
 
-Identifiability (:func:`identifiable_tile_types`): tile type k is identifiable when its
-information share is at least ``EstimatorConfig.identifiable_share``; a share that was
-not computed (NaN) never is.  Every estimator's flag comes from that one function,
+Identifiability (:func:`identifiability`, the one rule): (tile type k, action a) is
+identifiable when its information share is at least ``EstimatorConfig.identifiable_share``;
+a share that was not computed (NaN) never is.  Tile type k is identifiable when every one
+of its four moves (up, right, down, left) is: a tile type whose "left" the data never
+inform is not identified, however well its other actions are.  (Stay is left out of the
+tile-type flag: it never moves, and what a planner reads from a tile type, the capability
+map, summarises the four moves.)  Every estimator's flags come from that one function,
 through :meth:`~.base.Estimate.from_fit`.
 """
 
@@ -44,25 +49,54 @@ class Uncertainty(NamedTuple):
         prob_std: (K, A, O) posterior standard deviation of each outcome probability.
         information_share: (K,) share of each tile type's posterior information that
             comes from the data (module docstring).
+        action_share: (K, A) the same share per (tile type, action); None where an
+            estimator knows only the per-tile-type share (every action then gets it).
     """
 
     prob_std: np.ndarray
     information_share: np.ndarray
+    action_share: np.ndarray | None = None
 
     @staticmethod
     def not_computed(shape: tuple[int, ...]) -> Uncertainty:
-        """NaN everywhere, for probabilities of ``shape`` (K, A, O): no tile type is identifiable."""
-        return Uncertainty(np.full(shape, np.nan), np.full(shape[0], np.nan))
+        """NaN everywhere, for probabilities of ``shape`` (K, A, O): nothing is identifiable."""
+        return Uncertainty(np.full(shape, np.nan), np.full(shape[0], np.nan), np.full(shape[:2], np.nan))
+
+    def per_action_share(self) -> np.ndarray:
+        """(K, A) information share per (tile type, action): ``action_share``, or the tile
+        type's share for each of its actions where only that is known."""
+        if self.action_share is not None:
+            return np.asarray(self.action_share, dtype=np.float64)
+        share = np.asarray(self.information_share, dtype=np.float64)
+        return np.repeat(share[:, None], self.prob_std.shape[1], axis=1)
 
 
-def identifiable_tile_types(information_share: np.ndarray, threshold: float) -> np.ndarray:
-    """The identifiability rule: ``identifiable[k] = information_share[k] >= threshold``.
+N_MOVES = 4
+"""The actions that move (up, right, down, left): actions ``0 .. N_MOVES - 1``."""
 
-    ``threshold`` is ``EstimatorConfig.identifiable_share``; a NaN share (uncertainty not
-    computed) is never identifiable, whatever the threshold.  Returns (K,) bool.
+
+class Identifiability(NamedTuple):
+    """What the data identify.
+
+    Attributes:
+        actions: (K, A) bool, (tile type, action) identifiable.
+        tile_types: (K,) bool, every move of the tile type identifiable.
     """
-    share = np.asarray(information_share, dtype=np.float64)
-    return np.isfinite(share) & (share >= threshold)
+
+    actions: np.ndarray
+    tile_types: np.ndarray
+
+
+def identifiability(action_share: np.ndarray, threshold: float) -> Identifiability:
+    """The identifiability rule (module docstring).
+
+    ``actions[k, a] = action_share[k, a] >= threshold`` (``threshold`` is
+    ``EstimatorConfig.identifiable_share``; a NaN share, uncertainty not computed, is
+    never identifiable), and ``tile_types[k] = all(actions[k, :N_MOVES])``.
+    """
+    share = np.asarray(action_share, dtype=np.float64)
+    actions = np.isfinite(share) & (share >= threshold)
+    return Identifiability(actions, np.asarray(actions[:, :N_MOVES].all(axis=1)))
 
 
 def finite_difference_hessian(grad: Callable[[np.ndarray], np.ndarray], x: np.ndarray, *, step: float = 1e-4) -> np.ndarray:
@@ -119,7 +153,7 @@ def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: Diric
         prior: the Dirichlet prior that is part of J.
 
     Returns:
-        :class:`Uncertainty` ``(prob_std (K, A, O), information_share (K,))``.
+        :class:`Uncertainty` ``(prob_std (K, A, O), information_share (K,), action_share (K, A))``.
     """
     K, A, O = probs.shape
     Jp = softmax_jacobians(probs)
@@ -134,7 +168,9 @@ def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: Diric
     if prior.strength > 0:
         var_prior = np.diagonal(Jp, axis1=-2, axis2=-1) / prior.strength
         share = 1.0 - var_post.sum(axis=(1, 2)) / np.maximum(var_prior.sum(axis=(1, 2)), 1e-300)
+        action_share = 1.0 - var_post.sum(axis=2) / np.maximum(var_prior.sum(axis=2), 1e-300)
     else:
-        info = np.abs(np.diagonal(neg_hessian)).reshape(K, A * O).sum(axis=1)
-        share = (info > 1e-9).astype(float)
-    return Uncertainty(prob_std, np.clip(share, 0.0, 1.0))
+        info = np.abs(np.diagonal(neg_hessian)).reshape(K, A, O).sum(axis=2)
+        action_share = (info > 1e-9).astype(float)
+        share = (info.sum(axis=1) > 1e-9).astype(float)
+    return Uncertainty(prob_std, np.clip(share, 0.0, 1.0), np.clip(action_share, 0.0, 1.0))
