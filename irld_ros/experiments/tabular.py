@@ -78,6 +78,10 @@ def score(
         "prob_std": np.nan_to_num(estimate.prob_std, nan=-1.0).tolist(),
         "information_share": {n: float(v) for n, v in zip(tile_map.tile_names, np.nan_to_num(estimate.information_share, nan=0.0))},
         "identifiable": {n: bool(v) for n, v in zip(tile_map.tile_names, estimate.identifiable)},
+        "action_information_share": np.nan_to_num(np.asarray(estimate.action_information_share), nan=0.0).tolist(),
+        "action_identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
+        "beta": estimate.beta,
+        "beta_std": estimate.beta_std if np.isfinite(estimate.beta_std) else None,
         "observed_tile_types": [n for n, o in zip(tile_map.tile_names, observed) if o],
     }
     R_true = tile_map.reward_of_state
