@@ -52,7 +52,7 @@ REJECTION_REASONS: dict[str, str] = {
     POSE_NOT_FINITE: "a pose with a NaN or infinite coordinate or orientation",
     POSE_OFF_MAP: "a pose outside the grid",
     WRONG_FRAME: "a pose or action whose header.frame_id is not the map's frame",
-    ACTION_NOT_FINITE: "an action whose velocity is not finite",
+    ACTION_NOT_FINITE: "an action whose velocity is not finite or faster than core.bounds.MAX_SPEED (1000 m/s)",
     OUT_OF_ORDER: "a message stamped earlier than the previous one on its topic",
     IN_FUTURE: "a message stamped more than max_future ahead of the node's clock",
     DUPLICATE: "a message with the same stamp as the previous one on its topic",

@@ -3,9 +3,11 @@ it is refused with one sentence naming the value and the bound (irld_ros.core.bo
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,3 +181,11 @@ def test_geometry_needs_a_finite_origin(origin):
 def test_points_whose_cell_overflows_are_off_the_grid():
     g = GridGeometry(3, 3, resolution=1e-300)
     assert g.cell_of(1e300, 0.0) is None and g.cell_of(0.0, 0.0) == (2, 0)
+
+
+def test_docs_list_every_bound_with_its_value():
+    text = (Path(__file__).resolve().parents[2] / "docs" / "interfaces.md").read_text()
+    rows = dict(re.findall(r"^\| `(MAX_[A-Z_]+)` \| ([0-9.]+) \|", text, flags=re.M))
+    constants = {name: value for name, value in vars(bounds).items() if name.startswith("MAX_")}
+    assert set(rows) == set(constants)
+    assert all(float(rows[name]) == value for name, value in constants.items()), rows
