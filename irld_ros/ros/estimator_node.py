@@ -85,7 +85,7 @@ def spin_node(make_node, args: list[str] | None) -> int:
             return start_up_error(str(exc))
     except RuntimeError as exc:
         if rclpy.ok() and str(exc).startswith("Unexpected QoS override"):
-            return start_up_error(f"{exc} (a qos_overrides reliability is reliable or best_effort)")
+            return start_up_error(f"{exc} (reliability: reliable or best_effort; history: keep_last or keep_all)")
         if rclpy.ok():
             raise
     except Exception:

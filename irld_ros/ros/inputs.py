@@ -19,8 +19,9 @@ from typing import Any
 
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import QoSPolicyKind
+from rclpy.qos import HistoryPolicy, QoSPolicyKind, QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.subscription import Subscription
 from std_msgs.msg import String
@@ -36,7 +37,16 @@ from ..node.settings import NodeSettings, parse_occupancy_tiles
 from . import convert
 
 LATCHED = convert.rclpy_qos(I.LATCHED)
-READER_OVERRIDES = QoSOverridingOptions(policy_kinds=[QoSPolicyKind[p.upper()] for p in I.READER_OVERRIDES])
+
+
+def check_reader_qos(qos: QoSProfile) -> SetParametersResult:
+    """Accept an input reader's QoS after its overrides: a keep_last depth of at least 1."""
+    if qos.history == HistoryPolicy.KEEP_LAST and qos.depth < 1:
+        return SetParametersResult(successful=False, reason=f"depth must be >= 1, got {qos.depth}")
+    return SetParametersResult(successful=True)
+
+
+READER_OVERRIDES = QoSOverridingOptions(policy_kinds=[QoSPolicyKind[p.upper()] for p in I.READER_OVERRIDES], callback=check_reader_qos)
 """The standard ``qos_overrides`` parameters of the pose, action and episode readers
 (reliability, history, depth; read-only, set at start-up).  rclpy applies them to the
 QoSProfile object it is given, so each reader gets a profile of its own."""

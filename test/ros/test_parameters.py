@@ -105,6 +105,8 @@ BAD_START_UPS = [
     (["-p", "method:=magic"], "estimator: error: method must be one of"),
     (["-p", "map_file:="], "estimator: error: cannot parse the ROS argument '-p map_file:='"),
     (["-p", "map_file:=missing.yaml"], "estimator: error: map_file 'missing.yaml'"),
+    (["-p", "qos_overrides./human/pose.subscription.reliability:=bogus"], "estimator: error: Unexpected QoS override"),
+    (["-p", "qos_overrides./human/pose.subscription.depth:=-3"], "estimator: error: Provided QoS overrides for subscription `/human/pose`"),
 ]
 
 
