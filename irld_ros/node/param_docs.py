@@ -37,6 +37,9 @@ YAML_HEADER = """\
 # the key /person1/estimator, which loads only into a node of that exact name: change it
 # to /** to load a dump into another node.
 # Meaning, units, ranges and when a change applies: the README's parameter table.
+# QoS of the input readers (pose and action best effort, episode reliable): the standard
+# qos_overrides.<topic>.subscription.{reliability,history,depth}, e.g.
+# qos_overrides./person1/human/pose.subscription.reliability: "reliable" (docs/interfaces.md).
 """
 
 LAYOUT = "transition-layout"

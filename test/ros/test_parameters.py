@@ -17,7 +17,7 @@ import pytest
 import rclpy
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
-from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import Log, ParameterType
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -44,9 +44,12 @@ def remote(tmp_path_factory):
     spinner = Spinner()
     overrides = [Parameter("beta", value=5), Parameter("state_dir", value=str(tmp_path_factory.mktemp("state")))]
     node = spinner.add(EstimatorNode("typed", context=spinner.context, parameter_overrides=overrides))
-    client = AsyncParameterClient(spinner.node("param_client"), "/typed")
+    probe = spinner.node("param_client")
+    client = AsyncParameterClient(probe, "/typed")
     assert client.wait_for_services(timeout_sec=10.0), "parameter services of /typed"
-    yield node, client
+    logged: list[str] = []
+    probe.create_subscription(Log, "/rosout", lambda m: logged.append(m.msg) if m.name == "typed" else None, 100)
+    yield node, client, logged
     spinner.close()
 
 
@@ -59,7 +62,7 @@ def get(client: AsyncParameterClient, name: str):
 
 
 def test_an_integer_start_up_value_of_a_double_stays_a_double(remote):
-    _, client = remote
+    _, client, _ = remote
     assert get(client, "beta") == (ParameterType.PARAMETER_DOUBLE, 5.0)
     described = call(client.describe_parameters(["beta", "max_iter"]), "describe").descriptors
     assert [d.type for d in described] == [ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER]
@@ -67,15 +70,19 @@ def test_an_integer_start_up_value_of_a_double_stays_a_double(remote):
 
 
 def test_setting_an_integer_for_a_double_converts_it(remote):
-    node, client = remote
+    node, client, logged = remote
     result = call(client.set_parameters([Parameter("beta", value=4)]), "set beta 4").results[0]
     assert result.successful, result.reason
     assert get(client, "beta") == (ParameterType.PARAMETER_DOUBLE, 4.0)  # ros2 param get: "Double value is: 4.0"
     assert node.runtime.config.beta == 4.0
+    wait_for(lambda: "parameter beta=4.0 applies at the next update" in logged, 10, "the change in the node's log", detail=lambda: logged)
+    result = call(client.set_parameters([Parameter("episode_gap", value=30)]), "set episode_gap 30").results[0]
+    assert result.successful and node.runtime.settings.episode_gap == 30.0
+    wait_for(lambda: "parameter episode_gap=30.0 applies at once" in logged, 10, "the change in the node's log", detail=lambda: logged)
 
 
 def test_setting_a_wrong_type_is_refused_and_keeps_the_type(remote):
-    _, client = remote
+    _, client, _ = remote
     result = call(client.set_parameters([Parameter("max_iter", value=2.5)]), "set max_iter 2.5").results[0]
     assert not result.successful and "INTEGER" in result.reason
     result = call(client.set_parameters([Parameter("beta", value="four")]), "set beta four").results[0]
