@@ -9,6 +9,8 @@ timers of ``docs/node.md`` to the parts that own the node's state:
   ``make_estimator(method).fit`` -- the very code the offline CLI runs -- warm-started
   from the previous estimate; requests coalesce, updates never overlap, a reset or a
   new map supersedes a running update;
+- :class:`~irld_ros.node.storage.NodeStorage`: the locked state directory, the map's
+  transition log and estimate snapshot;
 - :class:`~irld_ros.ros.outputs.Outputs`: the latched estimate topics and /diagnostics.
 
 Threads: subscription, service and timer callbacks run in the executor; updates run in
@@ -38,17 +40,9 @@ from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
 from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
-from ..node.persistence import (
-    SNAPSHOT_NAME,
-    StateDir,
-    TransitionLog,
-    map_fingerprint,
-    read_snapshot,
-    remove_snapshot,
-    write_map,
-    write_snapshot,
-)
+from ..node.persistence import StateDir
 from ..node.settings import NodeSettings
+from ..node.storage import NodeStorage
 from ..node.throttle import RejectionLog
 from ..node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker
 from .inputs import LATCHED, InputReaders
@@ -84,14 +78,11 @@ class EstimatorRuntime:
 
     def __init__(self, node: Node, config: EstimatorConfig, settings: NodeSettings, *, active: bool = True) -> None:
         # first: a state directory that is refused (or held by another node) leaves nothing behind
-        self.state = StateDir.of_node(node.get_fully_qualified_name(), settings.state_dir).acquire()
-        self.state_dir = self.state.path
+        self.storage = NodeStorage(StateDir.of_node(node.get_fully_qualified_name(), settings.state_dir), node.get_logger())
+        self.state, self.state_dir = self.storage.state, self.storage.path
         self.node, self.log = node, node.get_logger()
         self.config, self.settings = config, settings
         self.map_error = ""
-        self.snapshot_error = ""
-        self._log_error = ""
-        self.fingerprint = b""
         self.lifecycle_state = "active" if active else "inactive"
         self._lock = threading.RLock()
         self._last_period_update = time.monotonic()
@@ -152,7 +143,7 @@ class EstimatorRuntime:
         for srv in self._services:
             self.node.destroy_service(srv)
         self.outputs.close()
-        self.state.release()
+        self.storage.release()
 
     def apply(self, config: EstimatorConfig, settings: NodeSettings) -> None:
         """New parameter values (validated); they take effect at the next update."""
@@ -175,7 +166,7 @@ class EstimatorRuntime:
     def _set_map_if_new(self, tile_map: TileMap, geometry: GridGeometry) -> None:
         """A map from the topics: switch to it unless it is the current one."""
         with self._lock:
-            if self.ingest.tile_map is not None and map_fingerprint(tile_map) == self.fingerprint and geometry == self.ingest.geometry:
+            if self.ingest.tile_map is not None and self.storage.is_current(tile_map) and geometry == self.ingest.geometry:
                 return
             self._set_map(tile_map, geometry)
 
@@ -184,18 +175,13 @@ class EstimatorRuntime:
         with self._lock:
             self.worker.supersede()
             self.ingest.close()
-            self.map_error, self.fingerprint = "", map_fingerprint(tile_map)
+            self.map_error = ""
             self.map_load_time = self.node.get_clock().now().to_msg()
-            store = TransitionLog(self.state_dir, self.fingerprint)
-            records = store.open()
-            for note in store.notes:  # what opening repaired: a torn tail, damage, a log set aside
-                self.log.warning(note)
+            store, records = self.storage.open_log(tile_map)
             self.ingest.switch_map(tile_map, geometry, store, records)
-            self._report_log_error()
+            self.storage.report_log_error(store)
             self.current.clear()
-            snap = read_snapshot(self.state_dir, self.fingerprint)
-            if snap is not None:
-                self.current.restore(snap, str(self.state_dir / SNAPSHOT_NAME))
+            self.storage.restore(self.current)
             self.ingest.fitted_through(self.current.seq)
             self.log.info(
                 f"map {tile_map.name!r} ({tile_map.shape[0]} x {tile_map.shape[1]}, tile types {', '.join(tile_map.tile_names)}); "
@@ -213,7 +199,7 @@ class EstimatorRuntime:
                 self.log.warning(line)
             if self.ingest.store is not None and self.ingest.store.pending:
                 self.ingest.sync_log()  # retry the failed write (at most every TransitionLog.retry_period)
-            self._report_log_error()
+            self.storage.report_log_error(self.ingest.store)
             if self.ingest.tile_map is None or not self.active:
                 return
             self.ingest.end_episode_after_gap(self.node.get_clock().now().nanoseconds)
@@ -226,17 +212,7 @@ class EstimatorRuntime:
     def _sync_log(self) -> None:
         with self._lock:
             self.ingest.sync_log()
-            self._report_log_error()
-
-    def _report_log_error(self) -> None:
-        """Log when writing the transition log starts or stops failing (diagnostics say it meanwhile)."""
-        store = self.ingest.store
-        error = "" if store is None else store.error
-        if error and error != self._log_error:
-            self.log.error(f"{error}; accepted transitions are kept in memory and written when it succeeds")
-        elif self._log_error and not error:
-            self.log.info(f"transition log written again: {self.state_dir}")
-        self._log_error = error
+            self.storage.report_log_error(self.ingest.store)
 
     # ------------------------------------------------------------ updates
 
@@ -263,14 +239,7 @@ class EstimatorRuntime:
                 self.log.error(f"update failed: {result.error}")
             return
         self.ingest.fitted_through(result.job.last_seq)
-        snap = self.current.snapshot(fingerprint=self.fingerprint, config=result.job.config)
-        try:
-            if snap is not None:
-                write_snapshot(self.state_dir, snap)
-            self.snapshot_error = ""
-        except OSError as exc:
-            self.snapshot_error = f"cannot write {self.state_dir / SNAPSHOT_NAME}: {exc.strerror}"
-            self.log.error(self.snapshot_error)
+        self.storage.write_snapshot(self.current, result.job.config)
         self._publish_estimate()
 
     # ------------------------------------------------------------ outputs
@@ -297,7 +266,7 @@ class EstimatorRuntime:
                 map_error=self.map_error,
                 map_rejection=self.inputs.map_rejection,
                 lifecycle_state=self.lifecycle_state,
-                snapshot_error=self.snapshot_error,
+                snapshot_error=self.storage.snapshot_error,
             )
 
     def _publish_diagnostics(self) -> None:
@@ -313,7 +282,7 @@ class EstimatorRuntime:
                 return False, "no map yet, nothing to reset"
             self.worker.supersede(cancel_request=True)
             n = self.ingest.reset()
-            remove_snapshot(self.state_dir)
+            self.storage.remove_snapshot()
             self.current.clear("reset")
             self._publish_estimate()
         return True, f"cleared {n} transitions and the estimate"
@@ -337,15 +306,4 @@ class EstimatorRuntime:
             tm, store = self.ingest.tile_map, self.ingest.store
             if tm is None or store is None:
                 return False, "no map yet, nothing to save"
-            store.sync(force=True)
-            self._report_log_error()
-            if store.error:
-                return False, f"{store.error}; {store.pending} accepted transitions are kept in memory"
-            try:
-                saved = [str(store.path), str(write_map(self.state_dir, tm))]
-                snap = self.current.snapshot(fingerprint=self.fingerprint, config=self.config)
-                if snap is not None:
-                    saved.append(str(write_snapshot(self.state_dir, snap)))
-            except OSError as exc:
-                return False, f"cannot save in {self.state_dir}: {exc.strerror}"
-            return True, f"saved {len(self.ingest.buffer)} transitions: " + ", ".join(saved)
+            return self.storage.save(tm, store, self.current, self.config, len(self.ingest.buffer))

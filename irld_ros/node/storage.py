@@ -1,0 +1,112 @@
+"""What the estimator node keeps on disk for its current map, and how writing it goes.
+
+:class:`NodeStorage` owns the node's locked :class:`~irld_ros.node.persistence.StateDir`
+and, per map, the fingerprint its files are tied to: it opens the map's transition log
+(logging what opening repaired), restores the estimate snapshot, writes a new snapshot
+after each update, answers ``~/save`` and logs when writing starts or stops failing.
+The formats and their crash safety are :mod:`irld_ros.node.persistence`'s.  No rclpy:
+the logger is anything with ``info`` / ``warning`` / ``error`` (rclpy's or Python's).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from ..core.config import EstimatorConfig
+from ..core.gridworld import TileMap
+from .buffers import TransitionRecord
+from .persistence import (
+    SNAPSHOT_NAME,
+    StateDir,
+    TransitionLog,
+    map_fingerprint,
+    read_snapshot,
+    remove_snapshot,
+    write_map,
+    write_snapshot,
+)
+from .worker import CurrentEstimate
+
+
+class Logger(Protocol):
+    def info(self, message: str) -> object: ...
+    def warning(self, message: str) -> object: ...
+    def error(self, message: str) -> object: ...
+
+
+class NodeStorage:
+    """The state directory (acquired, so locked, on construction) and the current map's files in it."""
+
+    def __init__(self, state: StateDir, log: Logger) -> None:
+        self.state = state.acquire()
+        self.path = state.path
+        self.fingerprint = b""
+        """SHA-256 of the current map (:func:`~irld_ros.node.persistence.map_fingerprint`); b"" before one."""
+        self.snapshot_error = ""
+        """Why the last snapshot could not be written ('' when it was)."""
+        self._log = log
+        self._log_error = ""
+
+    def release(self) -> None:
+        """Unlock the state directory."""
+        self.state.release()
+
+    def is_current(self, tile_map: TileMap) -> bool:
+        """``tile_map`` is the map the files are for."""
+        return bool(self.fingerprint) and map_fingerprint(tile_map) == self.fingerprint
+
+    def open_log(self, tile_map: TileMap) -> tuple[TransitionLog, list[TransitionRecord]]:
+        """Open ``tile_map``'s transition log: the log and the records it restores."""
+        self.fingerprint = map_fingerprint(tile_map)
+        store = TransitionLog(self.path, self.fingerprint)
+        records = store.open()
+        for note in store.notes:  # what opening repaired: a torn tail, damage, a log set aside
+            self._log.warning(note)
+        return store, records
+
+    def restore(self, current: CurrentEstimate) -> None:
+        """Take the map's estimate snapshot into ``current``, if there is one."""
+        snap = read_snapshot(self.path, self.fingerprint)
+        if snap is not None:
+            current.restore(snap, str(self.path / SNAPSHOT_NAME))
+
+    def write_snapshot(self, current: CurrentEstimate, config: EstimatorConfig) -> None:
+        """Write the snapshot of ``current`` (after an update); a failure is logged and kept in :attr:`snapshot_error`."""
+        snap = current.snapshot(fingerprint=self.fingerprint, config=config)
+        try:
+            if snap is not None:
+                write_snapshot(self.path, snap)
+            self.snapshot_error = ""
+        except OSError as exc:
+            self.snapshot_error = f"cannot write {self.path / SNAPSHOT_NAME}: {exc.strerror}"
+            self._log.error(self.snapshot_error)
+
+    def remove_snapshot(self) -> None:
+        """Delete the snapshot (reset)."""
+        remove_snapshot(self.path)
+
+    def report_log_error(self, store: TransitionLog | None) -> None:
+        """Log when writing the transition log starts or stops failing (diagnostics say it meanwhile)."""
+        error = "" if store is None else store.error
+        if error and error != self._log_error:
+            self._log.error(f"{error}; accepted transitions are kept in memory and written when it succeeds")
+        elif self._log_error and not error:
+            self._log.info(f"transition log written again: {self.path}")
+        self._log_error = error
+
+    def save(
+        self, tile_map: TileMap, store: TransitionLog, current: CurrentEstimate, config: EstimatorConfig, n_buffered: int
+    ) -> tuple[bool, str]:
+        """``~/save``: fsync the log (retrying a failed write now), write the map and the snapshot."""
+        store.sync(force=True)
+        self.report_log_error(store)
+        if store.error:
+            return False, f"{store.error}; {store.pending} accepted transitions are kept in memory"
+        try:
+            saved = [str(store.path), str(write_map(self.path, tile_map))]
+            snap = current.snapshot(fingerprint=self.fingerprint, config=config)
+            if snap is not None:
+                saved.append(str(write_snapshot(self.path, snap)))
+        except OSError as exc:
+            return False, f"cannot save in {self.path}: {exc.strerror}"
+        return True, f"saved {n_buffered} transitions: " + ", ".join(saved)
