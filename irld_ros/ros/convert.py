@@ -99,26 +99,11 @@ def grid_to_tile_map(
         MapError: naming the problem (empty, too large or inconsistent grid, an unmapped
             value, a non-positive resolution, or the goal off the grid).
     """
-    H, W = int(msg.info.height), int(msg.info.width)
-    check_cells(H, W, "map OccupancyGrid", MapError)
-    if len(msg.data) != H * W:
-        raise MapError(f"map OccupancyGrid has {len(msg.data)} data values for a {H} x {W} grid")
-    if not (math.isfinite(msg.info.resolution) and msg.info.resolution > 0):
-        raise MapError(f"map OccupancyGrid resolution must be > 0 m/cell, got {msg.info.resolution!r}")
+    tiles, names = grid_tiles(msg, value_to_tile)
+    H, W = tiles.shape
     r, c = goal
     if not (0 <= r < H and 0 <= c < W):
         raise MapError(f"goal cell {list(goal)} is outside the {H} x {W} map")
-    values = np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]  # TileMap rows top first
-    present = set(np.unique(values).tolist())
-    names = list(dict.fromkeys(name for v, name in value_to_tile.items() if v in present))
-    lut = np.full(256, -1, dtype=np.int64)  # the int8 value's byte -> tile-type index
-    for v, name in value_to_tile.items():
-        if v in present:
-            lut[v & 0xFF] = names.index(name)
-    tiles = lut[values.view(np.uint8)]
-    if (tiles < 0).any():
-        bad = int(values.reshape(-1)[np.argmax(tiles.reshape(-1) < 0)])
-        raise MapError(f"map OccupancyGrid has value {bad} that occupancy_tiles does not map (it maps {sorted(value_to_tile)})")
     rewards = np.zeros((H, W))
     rewards[r, c] = float(goal_reward)
     starts = None if goal_reward > 0 else np.delete(np.argwhere(np.ones((H, W), dtype=bool)), r * W + c, axis=0)
@@ -132,6 +117,35 @@ def grid_to_tile_map(
         legend={n: chr(ord("A") + i) for i, n in enumerate(names)},
         source="map topic",
     )
+
+
+def grid_tiles(msg: OccupancyGrid, value_to_tile: dict[int, str]) -> tuple[np.ndarray, list[str]]:
+    """Tile-type index per TileMap cell (rows top first; int (H, W)) and the tile-type names
+    of an OccupancyGrid (see :func:`grid_to_tile_map`): the checks that need no goal, the
+    cell bound first.
+
+    Raises:
+        MapError: empty, too large or inconsistent grid, a non-positive resolution or an
+            unmapped value.
+    """
+    H, W = int(msg.info.height), int(msg.info.width)
+    check_cells(H, W, "map OccupancyGrid", MapError)
+    if len(msg.data) != H * W:
+        raise MapError(f"map OccupancyGrid has {len(msg.data)} data values for a {H} x {W} grid")
+    if not (math.isfinite(msg.info.resolution) and msg.info.resolution > 0):
+        raise MapError(f"map OccupancyGrid resolution must be > 0 m/cell, got {msg.info.resolution!r}")
+    values = np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]  # TileMap rows top first
+    present = set(np.unique(values).tolist())
+    names = list(dict.fromkeys(name for v, name in value_to_tile.items() if v in present))
+    lut = np.full(256, -1, dtype=np.int64)  # the int8 value's byte -> tile-type index
+    for v, name in value_to_tile.items():
+        if v in present:
+            lut[v & 0xFF] = names.index(name)
+    tiles = lut[values.view(np.uint8)]
+    if (tiles < 0).any():
+        bad = int(values.reshape(-1)[np.argmax(tiles.reshape(-1) < 0)])
+        raise MapError(f"map OccupancyGrid has value {bad} that occupancy_tiles does not map (it maps {sorted(value_to_tile)})")
+    return tiles, names
 
 
 def _grid_msg(values: np.ndarray, geometry: GridGeometry, stamp: Time | None, map_load_time: Time | None = None) -> OccupancyGrid:

@@ -225,9 +225,10 @@ class InputReaders:
     def _map_from_topics(self, latest: str) -> None:
         """Build the map once both a grid and a goal came; a map equal to the current one is ignored.
 
-        When the pair does not make a valid map, only the message that just came
-        (``latest``: "map" or "goal") is forgotten, so a valid one that follows pairs with
-        the other, latched one; the reason is kept for diagnostics (:attr:`map_rejection`).
+        When the pair does not make a valid map, only one message is forgotten, so a valid
+        one that follows pairs with the other, latched one: the grid if it is bad on its own
+        (:func:`convert.grid_tiles`), else the message that just came (``latest``: "map" or
+        "goal").  The reason is kept for diagnostics (:attr:`map_rejection`).
         """
         if self._grid_msg is None or self._goal_msg is None or self._on_new_map is None:
             return
@@ -235,9 +236,15 @@ class InputReaders:
             tile_map, geometry = map_from_topics(self._grid_msg, self._goal_msg, self._settings())
         except IRLDError as exc:
             self.ingest.rejected[I.INVALID_MAP] += 1
-            self.map_rejection = f"rejected {latest} message: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
+            try:
+                convert.grid_tiles(self._grid_msg, parse_occupancy_tiles(self._settings().occupancy_tiles))
+                convert.geometry_of_grid(self._grid_msg)
+                bad = latest
+            except IRLDError:
+                bad = "map"
+            self.map_rejection = f"rejected {bad} message: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
             self.node.get_logger().warning(self.map_rejection)
-            if latest == "map":
+            if bad == "map":
                 self._grid_msg = None
             else:
                 self._goal_msg = None
