@@ -120,6 +120,7 @@ class BagDemonstrations:
         stats: what the pairing kept and dropped.
         truth: the ground-truth record if the bag carries one.
         topics: relative name -> recorded topic name actually used.
+        pairing: the pairing settings used.
     """
 
     tile_map: TileMap
@@ -128,6 +129,7 @@ class BagDemonstrations:
     stats: PairingStats
     truth: BagTruth | None
     topics: dict[str, str] = field(default_factory=dict)
+    pairing: PairingSettings = field(default_factory=PairingSettings)
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -239,7 +241,7 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
             f"bag {source!r} yields no usable transitions: {stats.summary()} "
             f"(pairing_tolerance {pairing.pairing_tolerance:g} s, episode_gap {pairing.episode_gap:g} s)"
         )
-    return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used)
+    return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing)
 
 
 def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: Counter[str]) -> int | None:

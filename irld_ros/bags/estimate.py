@@ -19,6 +19,7 @@ from ..core.config import EstimatorConfig
 from ..core.errors import BagError
 from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
 from ..core.gridworld import TileMap
+from ..core.pairing import PairingSettings
 from .demonstrations import BagDemonstrations, read_demonstrations
 
 MODEL_KEYS = ("beta", "gamma", "backup")
@@ -43,16 +44,20 @@ def estimate_bag(
     *,
     tile_map: TileMap | None = None,
     figures: Path | None = None,
+    pairing: PairingSettings | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Estimate the dynamics from a bag; the JSON-ready result.
+
+    ``pairing`` defaults to the node's pairing parameters (:class:`PairingSettings`);
+    ``overrides`` are EstimatorConfig fields.
 
     Returns:
         ``{"bag", "method", "config", "data", "estimate", "timing", "metrics"}``; ``metrics``
         is None when the bag has no ground truth.
     """
     t0 = time.perf_counter()
-    demos = read_demonstrations(path, tile_map=tile_map)
+    demos = read_demonstrations(path, tile_map=tile_map, pairing=pairing)
     t_read = time.perf_counter() - t0
     if figures is not None and (demos.truth is None or demos.truth.true_probs is None):
         write_figures(None, figures)  # fails before the fit: figures need the ground truth
@@ -92,6 +97,7 @@ def estimate_bag(
             "transitions": len(demos.transitions),
             "episodes": demos.transitions.n_episodes,
             "pairing": vars(demos.stats),
+            "pairing_settings": vars(demos.pairing),
             "topics": demos.topics,
             "geometry": vars(demos.geometry),
         },

@@ -8,9 +8,15 @@ includes the metrics of ``irld-ros experiment``.
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
 
 from ..core.config import METHODS, field_info
-from .flags import InputPath, MapSpec, OutputPath, config_number
+from ..core.pairing import PairingSettings
+from ..node.settings import setting_info
+from .flags import InputPath, MapSpec, Number, OutputPath, config_number
+
+PAIRING_NAMES = tuple(f.name for f in fields(PairingSettings))
+"""The pairing flags: the node parameters of these names, with their ranges and defaults."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +53,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=field_info("uncertainty")["choices"],
         help=field_info("uncertainty")["help"] + " (default: laplace)",
     )
+    for name in PAIRING_NAMES:
+        info = setting_info(name)
+        p.add_argument(
+            "--" + name.replace("_", "-"),
+            type=Number(name, integer=isinstance(info["default"], int), lo=info["lo"], hi=info["hi"]),
+            default=None,
+            help=info["help"] + (f" [{info['unit']}]" if info["unit"] else "") + f" (default: {info['default']}, the node's)",
+        )
     p.set_defaults(func=run)
 
 
@@ -66,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         backup=args.backup,
         prior_strength=args.prior_strength,
         uncertainty=args.uncertainty,
+        pairing=PairingSettings(**{name: getattr(args, name) for name in PAIRING_NAMES if getattr(args, name) is not None}),
     )
     est = result["estimate"]
     data = result["data"]
