@@ -9,11 +9,21 @@ thesis's Algorithm 1 starts from theta <- MLE) or from a warm start; a warm star
 that carries its Laplace Hessian (``extra["neg_hessian"]``) also whitens the L-BFGS
 coordinates with it, so an online update after a few new transitions takes a handful
 of iterations.
+
+With ``estimate_beta`` the rationality is a parameter too: L-BFGS runs over
+``(theta, u = log beta)`` with the exact dJ/dbeta of :mod:`.objective` and a log-normal
+prior ``u ~ N(log config.beta, BETA_PRIOR_LOG_STD^2)``; beta is identified by the
+behaviour on observed tiles, since the reward is known.  Its Laplace standard deviation
+comes from the joint observed information (theta block, the cross column and the
+curvature in u by central differences of the exact gradient), and the dynamics'
+uncertainty is then the marginal one (the Schur complement), so an uncertain beta
+widens the intervals of everything it trades off against.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 from scipy.optimize import OptimizeResult
@@ -22,9 +32,9 @@ from ..demos import Transitions
 from ..dynamics import logits_from_probs, outcome_probs
 from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
-from .fitting import assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
+from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
 from .mle import count_estimate
-from .objective import EDObjective
+from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 
 
 def lse_continuation(problem: IRLDProblem) -> IRLDProblem:
@@ -43,8 +53,9 @@ class EDEstimator:
     name = "ed"
 
     def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
-        """Maximise eq. 2.10 + log prior over theta; the reward is the map's."""
+        """Maximise eq. 2.10 + log prior over theta (and log beta); the reward is the map's."""
         t0 = time.perf_counter()
+        joint = problem.config.estimate_beta
         stats = SufficientStats.from_transitions(problem.tile_map, data)
         if warm_start is None and problem.config.backup == "boltzmann":
             warm_start = self.fit(lse_continuation(problem), data)
@@ -63,14 +74,33 @@ class EDEstimator:
             starts = cold_starts(problem, stats)
             Q0 = None
         H_prev = warm_start.extra.get("neg_hessian") if warm and warm_start is not None and warm_start.method == self.name else None
-        runs = [self._maximize(problem, stats, theta0, Q0, H_prev) for theta0 in starts]
+        log_beta0 = None
+        if joint:
+            previous = warm_start.beta if warm and warm_start is not None else float("nan")
+            log_beta0 = float(np.log(previous if np.isfinite(previous) and previous > 0 else problem.config.beta))
+        runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0) for theta0 in starts]
         start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
         objective, res = runs[int(np.argmax(start_values))]
-        theta = res.x.reshape(starts[0].shape)
+        n = starts[0].size
+        theta = res.x[:n].reshape(starts[0].shape)
+        fitted = problem
+        neg_hessian: Callable[[np.ndarray], np.ndarray] = objective.neg_hessian
+        beta_info: dict[str, float] = {}
+        if joint:
+            beta_hat = float(np.exp(np.clip(res.x[n], -LOG_BETA_BOUND, LOG_BETA_BOUND)))
+            objective.beta = beta_hat
+            fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=beta_hat))
+
+            def joint_neg_hessian(t: np.ndarray) -> np.ndarray:
+                H, beta_info["log_beta_var"] = marginal_neg_hessian(objective, t, beta_hat)
+                return H
+
+            neg_hessian = joint_neg_hessian
+
         final = objective(theta, need_grad=False)
-        return assemble_estimate(
+        estimate = assemble_estimate(
             self.name,
-            problem,
+            fitted,
             theta,
             grad_theta=lambda t: objective(t).grad_theta,
             terms=final.terms,
@@ -87,27 +117,105 @@ class EDEstimator:
                 "start_values": start_values,
                 "explored_at_transitions": explored_at,
             },
-            neg_hessian=objective.neg_hessian,
+            neg_hessian=neg_hessian,
         )
+        if joint and np.isfinite(beta_info.get("log_beta_var", np.nan)):
+            # delta method: std(beta) = beta * std(log beta)
+            estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))
+        return estimate
 
     @staticmethod
     def _maximize(
-        problem: IRLDProblem, stats: SufficientStats, theta0: np.ndarray, Q0: np.ndarray | None, H_prev: np.ndarray | None
+        problem: IRLDProblem,
+        stats: SufficientStats,
+        theta0: np.ndarray,
+        Q0: np.ndarray | None,
+        H_prev: np.ndarray | None,
+        log_beta0: float | None = None,
     ) -> tuple[EDObjective, OptimizeResult]:
-        """L-BFGS on J from ``theta0``; returns the objective (with its warm-start state) and the result."""
+        """L-BFGS on J from ``theta0`` (and ``u = log beta`` from ``log_beta0`` if given: the
+        result's ``x`` is then ``theta`` flat followed by u); returns the objective (with its
+        warm-start state) and the result."""
         objective = EDObjective(problem, stats, Q0=Q0)
         shape = theta0.shape
+        n = theta0.size
+        u0 = float(np.log(problem.config.beta))
 
         def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
-            out = objective(x.reshape(shape))
-            return out.value, out.grad_theta.reshape(-1)
+            if log_beta0 is None:
+                out = objective(x.reshape(shape))
+                return out.value, out.grad_theta.reshape(-1)
+            u = float(np.clip(x[n], -LOG_BETA_BOUND, LOG_BETA_BOUND))
+            beta = float(np.exp(u))
+            out = objective(x[:n].reshape(shape), beta=beta)
+            prior, prior_grad = log_beta_prior(u, u0)
+            # dJ/du = beta dJ/dbeta (chain rule through beta = exp(u))
+            return out.value + prior, np.append(out.grad_theta.reshape(-1), beta * out.grad_beta + prior_grad)
 
         scale: np.ndarray | None = None
-        if H_prev is not None and np.shape(H_prev) == (theta0.size, theta0.size):
+        if H_prev is not None and np.shape(H_prev) == (n, n):
             scale = hessian_preconditioner(np.asarray(H_prev))  # the last fit's curvature: a few steps
         if scale is None:
             scale = stats_preconditioner(stats, theta0, problem.prior.strength)
-        return objective, lbfgs_maximize(fun, theta0.reshape(-1), max_iter=problem.config.max_iter, scale=scale)
+        x0: np.ndarray = theta0.reshape(-1)
+        if log_beta0 is not None:
+            d_u = float(np.sqrt(PRECONDITIONER_FLOOR + stats.n_transitions * LOG_BETA_CURVATURE_PER_TRANSITION))
+            if np.ndim(scale) == 2:
+                L = np.zeros((n + 1, n + 1))
+                L[:n, :n] = scale
+                L[n, n] = d_u
+                scale = L
+            else:
+                scale = np.append(scale, d_u)
+            x0 = np.append(x0, log_beta0)
+        return objective, lbfgs_maximize(fun, x0, max_iter=problem.config.max_iter, scale=scale)
+
+
+BETA_PRIOR_LOG_STD = 1.5
+"""Standard deviation of the log-normal prior on beta (``estimate_beta``): a factor of
+about 4.5 either way of ``config.beta`` per standard deviation, so the behaviour decides."""
+LOG_BETA_BOUND = 8.0
+"""``|log beta|`` is kept within this (beta in about [3e-4, 3e3]) while optimising."""
+LOG_BETA_CURVATURE_PER_TRANSITION = 0.1
+"""Preconditioner of u = log beta: an expected curvature of this much per transition."""
+LOG_BETA_STEP = 1e-4
+"""Central-difference step in u = log beta for the joint observed information."""
+
+
+def log_beta_prior(u: float, u0: float) -> tuple[float, float]:
+    """``log N(u; u0, BETA_PRIOR_LOG_STD^2)`` up to a constant, and its derivative in u."""
+    z = (u - u0) / BETA_PRIOR_LOG_STD
+    return -0.5 * z * z, -z / BETA_PRIOR_LOG_STD
+
+
+def marginal_neg_hessian(objective: EDObjective, theta: np.ndarray, beta: float) -> tuple[np.ndarray, float]:
+    """The observed information of theta with u = log beta integrated out, and Var(u).
+
+    With the joint information ``[[H_tt, h], [h^T, h_uu]]`` (``H_tt`` from
+    :meth:`~.objective.EDObjective.neg_hessian` at ``beta``, ``h`` and ``h_uu`` by central
+    differences of the exact gradient in u, the prior on u included), the marginal
+    information of theta is the Schur complement ``H_tt - h h^T / h_uu`` and
+    ``Var(u) = 1 / (h_uu - h^T pinv(H_tt) h)`` (NaN when that is not positive).
+    """
+    u = float(np.log(beta))
+    H_tt = objective.neg_hessian(theta)
+
+    def grad_u(v: float) -> tuple[np.ndarray, float]:
+        b = float(np.exp(v))
+        out = objective(
+            theta, beta=b, update_warm_start=False, vi_tol=PROBE_VI_TOL, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS
+        )
+        return out.grad_theta.reshape(-1), b * out.grad_beta + log_beta_prior(v, float(np.log(objective.problem.config.beta)))[1]
+
+    g_plus, gu_plus = grad_u(u + LOG_BETA_STEP)
+    g_minus, gu_minus = grad_u(u - LOG_BETA_STEP)
+    h = -(g_plus - g_minus) / (2 * LOG_BETA_STEP)
+    h_uu = -(gu_plus - gu_minus) / (2 * LOG_BETA_STEP)
+    if not np.isfinite(h_uu) or h_uu <= 0:
+        return H_tt, float("nan")
+    schur_u = h_uu - float(h @ np.linalg.pinv(H_tt, rcond=1e-10, hermitian=True) @ h)
+    var_u = 1.0 / schur_u if schur_u > 0 else float("nan")
+    return H_tt - np.outer(h, h) / h_uu, var_u
 
 
 REEXPLORE_GROWTH = 2.0

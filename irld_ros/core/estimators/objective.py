@@ -7,6 +7,18 @@
 pi_theta comes from the soft Bellman fixed point under T_theta, so dJ/dtheta goes
 through Q* by the adjoint of :mod:`irld_ros.core.implicit`.
 
+The rationality beta enters twice: in the policy ``pi = softmax(beta Q*)`` and in the
+backup that defines Q*.  With the same adjoint ``nu`` ((I - gamma P_w)^T nu = c), its
+exact derivative is
+
+    dJ/dbeta = sum_{s,a} N[s,a] (Q*[s,a] - E_pi Q*[s])  +  gamma * sum_s nu[s] dB/dbeta[s]
+
+where ``dB/dbeta`` is the derivative of the backup at fixed Q: ``(E_pi Q - V) / beta``
+for log-sum-exp (2.4) and mellowmax (2.5), ``Var_pi(Q)`` for the Boltzmann backup (2.3)
+(:func:`backup_beta_derivative`).  A perturbation b of the value equation
+``V = B(Q) + b`` moves J by ``gamma nu^T b``, as a reward perturbation moves it by
+``sum_a lambda``.
+
 Cost of one evaluation (value + exact gradient): one warm-started Newton solve of the
 soft Bellman equation (usually one or two sparse solves near the optimum) and one sparse
 adjoint solve, all in the tile-grouped layout of :class:`~irld_ros.core.planning.BellmanKernel`.
@@ -55,9 +67,17 @@ def action_log_likelihood(pi: np.ndarray, stats: SufficientStats, beta: float) -
     return value, g_Q
 
 
+def backup_beta_derivative(Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str) -> np.ndarray:
+    """``dB/dbeta[i]`` of the soft backup at fixed action-major ``Q[a, i]`` (module docstring); (S,)."""
+    mean_Q = np.einsum("as,as->s", pi, Q)
+    if backup == "boltzmann":
+        return np.einsum("as,as->s", pi, Q * Q) - mean_Q**2
+    return (mean_Q - V) / beta
+
+
 @dataclass
 class ObjectiveValue:
-    """J and its gradients at one theta (and reward)."""
+    """J and its gradients at one theta (and reward); ``grad_beta`` = dJ/dbeta."""
 
     value: float
     terms: dict[str, float]
@@ -65,6 +85,7 @@ class ObjectiveValue:
     grad_R: np.ndarray | None
     vi: SoftVIResult
     adjoint: AdjointResult | None
+    grad_beta: float = float("nan")
 
 
 PROBE_VI_TOL = 1e-12
@@ -84,6 +105,7 @@ class EDObjective:
     and in :func:`~irld_ros.core.implicit.adjoint_in_layout`.
 
     Attributes:
+        beta: the rationality of an evaluation that names none (``config.beta`` at first).
         Q: (S, A) Q* of the last evaluation (state order), or the warm start given.
         nu: (S,) adjoint of the last gradient (state order), or None.
         evaluations: calls so far; backups, krylov_iterations: work done so far.
@@ -92,6 +114,7 @@ class EDObjective:
     def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None) -> None:
         self.problem = problem
         self.stats = stats
+        self.beta = float(problem.config.beta)
         self.Q = Q0
         self.nu: np.ndarray | None = None
         self.evaluations = 0
@@ -136,8 +159,8 @@ class EDObjective:
         assert self._V is not None
         V_star = self._V
         Q_star = kernel.q_values(V_star, None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order])
-        V_soft, pi_star = kernel.soft(Q_star, c.beta, c.backup)
-        fwd = forward_value_sensitivities(kernel, Q=Q_star, V=V_soft, pi=pi_star, beta=c.beta, backup=c.backup)
+        V_soft, pi_star = kernel.soft(Q_star, self.beta, c.backup)
+        fwd = forward_value_sensitivities(kernel, Q=Q_star, V=V_soft, pi=pi_star, beta=self.beta, backup=c.backup)
         x0 = theta.reshape(-1)
 
         def grad(t: np.ndarray) -> np.ndarray:
@@ -171,9 +194,12 @@ class EDObjective:
         vi_tol: float | None = None,
         adjoint_rtol: float = 1e-11,
         vi_max_iter: int = 100_000,
+        beta: float | None = None,
     ) -> ObjectiveValue:
-        """Evaluate J (eq. 2.10 + log prior) and, if asked, its exact gradient.
+        """Evaluate J (eq. 2.10 + log prior) and, if asked, its exact gradient (in theta,
+        the reward and beta).
 
+        ``beta`` None is :attr:`beta`.
         ``update_warm_start=False`` evaluates without moving the warm start (used for
         finite-difference probes around the optimum); ``V0`` (layout order) overrides
         the warm start of the soft Bellman solve, ``vi_precond`` / ``adjoint_precond``
@@ -181,6 +207,7 @@ class EDObjective:
         tighten them (see :meth:`neg_hessian`).
         """
         pb, c = self.problem, self.problem.config
+        beta = self.beta if beta is None else float(beta)
         self.evaluations += 1
         probs = outcome_probs(theta)
         l_T, g_T = transition_log_likelihood(probs, self.stats)
@@ -190,7 +217,7 @@ class EDObjective:
         R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
         sol = solve_kernel(
             kernel,
-            beta=c.beta,
+            beta=beta,
             backup=c.backup,
             tol=c.vi_tol if vi_tol is None else vi_tol,
             max_iter=vi_max_iter,
@@ -210,15 +237,16 @@ class EDObjective:
         grad = g_T + g_prior
         grad_R = None
         adjoint = None
+        grad_beta = float("nan")
         if need_grad:
-            g_Q = c.beta * (self._N - self._N_s * sol.pi)
+            g_Q = beta * (self._N - self._N_s * sol.pi)
             adj = adjoint_in_layout(
                 kernel,
                 Q=sol.Q,
                 V=sol.V,
                 pi=sol.pi,
                 g_Q=g_Q,
-                beta=c.beta,
+                beta=beta,
                 backup=c.backup,
                 nu0=self._nu,
                 precond_t=adjoint_precond,
@@ -233,5 +261,9 @@ class EDObjective:
             self.nu = adjoint.nu
             grad = grad + softmax_backward(probs, adj.grad_p)
             grad_R = adjoint.grad_R
+            # dJ/dbeta = sum N (Q - E_pi Q) + gamma nu^T dB/dbeta   (module docstring)
+            mean_Q = np.einsum("as,as->s", sol.pi, sol.Q)
+            direct = float(np.sum(self._N * (sol.Q - mean_Q)))
+            grad_beta = direct + c.gamma * float(adj.nu @ backup_beta_derivative(sol.Q, sol.V, sol.pi, beta, c.backup))
         terms["total"] = terms["action"] + terms["transition"] + terms["prior"]
-        return ObjectiveValue(terms["total"], terms, grad, grad_R, vi, adjoint)
+        return ObjectiveValue(terms["total"], terms, grad, grad_R, vi, adjoint, grad_beta)

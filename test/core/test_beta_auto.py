@@ -1,0 +1,70 @@
+"""beta: auto (``estimate_beta``): the exact dJ/dbeta through the soft Bellman fixed point,
+and a joint fit that recovers a person's rationality with its own uncertainty."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
+from irld_ros.core.estimators.objective import EDObjective
+from irld_ros.core.metrics import dynamics_error
+from irld_ros.core.planning import BACKUPS
+from irld_ros.core.scenarios import PersonModel
+
+
+@pytest.mark.parametrize("backup", BACKUPS)
+@pytest.mark.parametrize("beta", [0.7, 2.0, 8.0])
+def test_dj_dbeta_matches_central_differences(backup, beta):
+    scenario = PersonModel(map="designed", demos=8).scenario(3)
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(backup=backup, vi_tol=1e-12))
+    stats = SufficientStats.from_transitions(scenario.tile_map, scenario.simulation.transitions)
+    theta = np.random.default_rng(1).normal(size=(scenario.tile_map.n_tile_types, 5, 5))
+    objective = EDObjective(problem, stats)
+    exact = objective(theta, beta=beta).grad_beta
+    h = 1e-5 * beta
+    numeric = (objective(theta, beta=beta + h, need_grad=False).value - objective(theta, beta=beta - h, need_grad=False).value) / (2 * h)
+    assert exact == pytest.approx(numeric, rel=1e-6, abs=1e-6)
+
+
+def test_the_configured_beta_is_the_one_an_evaluation_without_beta_uses(problem, designed):
+    _, _, data = designed
+    stats = SufficientStats.from_transitions(problem.tile_map, data)
+    theta = np.random.default_rng(0).normal(size=(problem.tile_map.n_tile_types, 5, 5))
+    objective = EDObjective(problem, stats)
+    assert objective(theta).value == pytest.approx(objective(theta, beta=problem.config.beta).value, rel=1e-9)
+    assert objective(theta).value != objective(theta, beta=2 * problem.config.beta).value
+
+
+@pytest.mark.parametrize("true_beta", [2.0, 10.0])
+def test_estimate_beta_recovers_a_misspecified_person_on_the_designed_map(true_beta):
+    scenario = PersonModel(map="designed", demos=50, beta=true_beta).scenario(1)
+    data = scenario.simulation.transitions
+    observed = SufficientStats.from_transitions(scenario.tile_map, data).observed
+    fixed = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=5.0)), data)
+    auto = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=5.0, estimate_beta=True)), data)
+    assert auto.beta == pytest.approx(true_beta, rel=0.3)
+    assert np.isfinite(auto.beta_std) and 0 < auto.beta_std < auto.beta
+    assert abs(auto.beta - true_beta) < 3 * auto.beta_std
+    assert (
+        dynamics_error(auto.probs, scenario.true_probs, observed)["observed"]
+        < dynamics_error(fixed.probs, scenario.true_probs, observed)["observed"]
+    )
+    assert np.isnan(fixed.beta_std) and fixed.beta == 5.0
+    d = auto.to_dict()
+    assert d["beta"] == auto.beta and d["beta_std"] == auto.beta_std
+    # the induced policy is the one under the estimated beta
+    np.testing.assert_allclose(
+        auto.pi, IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=auto.beta)).solve(auto.probs).pi, atol=1e-6
+    )
+
+
+def test_a_warm_started_auto_fit_starts_from_the_previous_beta():
+    scenario = PersonModel(map="designed", demos=30, beta=2.0).scenario(2)
+    data = scenario.simulation.transitions
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=True))
+    first = make_estimator("ed").fit(problem, data)
+    again = make_estimator("ed").fit(problem, data, warm_start=first)
+    assert again.beta == pytest.approx(first.beta, rel=0.02)
+    assert again.iterations <= first.iterations
