@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from irld_ros.node.settings import CONFIG_NAMES, SETTING_NAMES
+
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 DOCS = sorted((ROOT / "docs").glob("*.md"))
@@ -118,3 +120,12 @@ def test_readme_and_docs_point_to_existing_files_and_names():
 def test_no_pointer_outside_the_repository():
     for path in [README, *DOCS]:
         assert "../shared/thesis" not in path.read_text(), f"{path.name} points at the thesis outside the repository"
+
+
+def test_parameters_set_in_examples_exist():
+    known = set(CONFIG_NAMES) | set(SETTING_NAMES)
+    for path in [README, *DOCS]:
+        for name in re.findall(r"-p ([\w.]+):=", path.read_text()):
+            assert name in known or name.startswith("qos_overrides."), f"{path.name}: example sets unknown parameter {name!r}"
+    for name in re.findall(r"`(\w+):=", README.read_text() + "".join(p.read_text() for p in DOCS)):
+        assert name in known, f"an example sets unknown parameter {name!r}"
