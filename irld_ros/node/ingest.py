@@ -14,7 +14,7 @@ received pose or action and an accepted transition (s, a, s'):
 
 Every refusal is counted in :attr:`Ingest.rejected` under a reason of
 :mod:`irld_ros.interfaces`; every message in :attr:`Ingest.received`.  Stamps and
-clocks are integer nanoseconds.  No rclpy: :mod:`irld_ros.ros.runtime` hands in plain
+clocks are integer nanoseconds.  No rclpy: :mod:`irld_ros.ros.inputs` hands in plain
 values taken from the messages.
 """
 
