@@ -56,6 +56,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="silence between episodes (s; default: %(default)s)",
     )
     p.add_argument(
+        "--period-jitter",
+        type=Number("period jitter", lo=0.0, hi=0.5),
+        default=SimulationSettings.period_jitter,
+        help="irregular rate: each sample period drawn from [1 - j, 1 + j] / sample rate (default: %(default)s)",
+    )
+    p.add_argument(
+        "--action-jitter",
+        type=Number("action jitter", lo=0.0),
+        default=SimulationSettings.action_jitter_s,
+        help="each action stamped up to this before or after its pose (s; default: %(default)s)",
+    )
+    p.add_argument(
         "--resolution",
         type=Number("resolution", lo=0.0, open_lo=True),
         default=SimulationSettings.resolution,
@@ -76,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
         pose_noise=args.pose_noise,
         drop_rate=args.drop_rate,
         episode_gap_s=args.episode_gap,
+        period_jitter=args.period_jitter,
+        action_jitter_s=args.action_jitter,
         resolution=args.resolution,
     ).validate()
     report = simulate_to_bag(settings, args.out, compression=args.compression)
