@@ -76,16 +76,11 @@ class PairingSettings:
     applied instead)"""
 
     def __post_init__(self) -> None:
-        for name, lo, strict in (("stay_speed", 0.0, False), ("pairing_tolerance", 0.0, False), ("episode_gap", 0.0, True)):
+        for name, unit, strict in (("stay_speed", "m/s", False), ("pairing_tolerance", "s", False), ("episode_gap", "s", True)):
             value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-                or value < lo
-                or (strict and value == lo)
-            ):
-                raise ParameterError(f"{name} must be a finite number {'>' if strict else '>='} {lo:g} (s or m/s), got {value!r}")
+            number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+            if not number or value < 0 or (strict and value == 0):
+                raise ParameterError(f"{name} must be a finite number {'>' if strict else '>='} 0 ({unit}), got {value!r}")
         if isinstance(self.max_pending, bool) or not isinstance(self.max_pending, int) or self.max_pending < 1:
             raise ParameterError(f"max_pending must be an integer >= 1, got {self.max_pending!r}")
 
