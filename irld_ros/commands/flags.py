@@ -283,5 +283,27 @@ class Remapping:
         return text
 
 
-TYPES = (Number, NumberList, NameList, InputPath, OutputPath, MapSpec, TopicName, Remapping)
+class Parsed:
+    """argparse type: ``parse(text)``, a parser of the core whose IRLDError becomes the one sentence.
+
+    ``bad`` lists values it refuses, which the CLI contract test feeds it.
+    """
+
+    def __init__(self, parse: Any, *, name: str, bad: tuple[str, ...]) -> None:
+        self.parse = parse
+        self.bad = tuple(bad)
+        self.__name__ = name
+
+    def __call__(self, text: str) -> Any:
+        """``parse(text)``; ArgumentTypeError with its sentence when it refuses ``text``."""
+        try:
+            return self.parse(text)
+        except IRLDError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    def __repr__(self) -> str:
+        return f"Parsed({self.__name__!r})"
+
+
+TYPES = (Number, NumberList, NameList, InputPath, OutputPath, MapSpec, TopicName, Remapping, Parsed)
 """Every flag type of this module (the CLI contract test requires one of them for any typed flag)."""

@@ -71,6 +71,8 @@ def bad_values(action: argparse.Action, tmp_path: Path) -> list[str]:
         values = ["a b", "1abc", "/"] + ([] if t.namespace else [""])
     elif isinstance(t, flags.Remapping):
         values = ["a", ":=b", "a:="]
+    elif isinstance(t, flags.Parsed):
+        values = list(t.bad)
     if action.choices is not None:
         values.append("not-a-choice")
     return values
@@ -153,10 +155,12 @@ def test_every_bad_flag_value_is_one_sentence_and_exit_2(command, dest, no_work,
         argv = [command, *argv_with(sub, action, value, tmp_path)]
         code = cli.main(argv)
         err = capsys.readouterr().err
-        why = "the command started its work" if no_work else None
-        why = (
-            why or (f"exit code {code}, not 2" if code != 2 else None) or check_one_sentence(err, prog=sub.prog, action=action, value=value)
-        )
+        if no_work:
+            why = "the command started its work"
+        elif code != 2:
+            why = f"exit code {code}, not 2"
+        else:
+            why = check_one_sentence(err, prog=sub.prog, action=action, value=value)
         if why:
             failures.append(f"irld-ros {' '.join(argv)[:300]}: {why[:500]}")
         no_work.clear()
@@ -182,8 +186,10 @@ def test_every_typed_flag_declares_its_domain():
     for name, sub in subcommands(cli.build_parser()).items():
         for action in value_actions(sub):
             comma = "comma-separated" in (action.help or "")
-            if (action.type is not None and not isinstance(action.type, flags.TYPES)) or (
-                comma and not isinstance(action.type, (flags.NumberList, flags.NameList))
+            if (
+                (action.type is not None and not isinstance(action.type, flags.TYPES))
+                or (comma and not isinstance(action.type, (flags.NumberList, flags.NameList)))
+                or (isinstance(action.type, flags.Parsed) and not action.type.bad)
             ):
                 untyped.append(f"irld-ros {name} {action.option_strings or action.dest}: type {action.type!r}")
     assert not untyped, "\n".join(untyped)
@@ -243,9 +249,10 @@ def test_every_bad_benchmark_flag_value_is_one_sentence_and_exit_2(name, capsys,
             with pytest.raises(SystemExit) as exit_info:  # parse_args, before any work
                 module.main(argv)
             err = capsys.readouterr().err
-            why = (f"exit code {exit_info.value.code}, not 2" if exit_info.value.code != 2 else None) or check_one_sentence(
-                err, prog=parser.prog, action=action, value=value
-            )
+            if exit_info.value.code != 2:
+                why = f"exit code {exit_info.value.code}, not 2"
+            else:
+                why = check_one_sentence(err, prog=parser.prog, action=action, value=value)
             if why:
                 failures.append(f"{name} {' '.join(argv)[:300]}: {why[:500]}")
     assert not failures, "\n".join(failures)
