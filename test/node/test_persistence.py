@@ -35,6 +35,8 @@ from irld_ros.node.persistence import (
     write_map,
     write_snapshot,
 )
+from irld_ros.node.persistence import files as persistence_files
+from irld_ros.node.persistence import log as persistence_log
 
 FP = bytes(range(32))
 OTHER_FP = bytes([7]) * 32
@@ -294,7 +296,7 @@ def test_set_aside_names_never_collide(tmp_path, monkeypatch):
     stale = sorted(tmp_path.glob("transitions.log.stale-*"))
     assert len(stale) == 4
     assert sorted(len(decode_records(p.read_bytes())[0]) for p in stale) == [10, 20, 30, 40]
-    monkeypatch.setattr(P.time, "time_ns", lambda: 1_700_000_000_123_456_789)  # a clock that stands still
+    monkeypatch.setattr(persistence_files.time, "time_ns", lambda: 1_700_000_000_123_456_789)  # a clock that stands still
     for fp in (OTHER_FP, FP, OTHER_FP):
         TransitionLog(tmp_path, fp).open()
     names = [p.name for p in tmp_path.glob("transitions.log.stale-*")]
@@ -312,7 +314,7 @@ def test_set_aside_works_without_hard_links(tmp_path, monkeypatch):
     damaged = bytearray(original)
     damaged[_offset(5) + 30] ^= 1
     (tmp_path / P.LOG_NAME).write_bytes(damaged)
-    monkeypatch.setattr(P.os, "link", no_links)
+    monkeypatch.setattr(persistence_files.os, "link", no_links)
     log = TransitionLog(tmp_path, FP)
     assert len(log.open()) == 19 and log.damaged_copy is not None and log.damaged_copy.read_bytes() == bytes(damaged)
     log.close()
@@ -375,7 +377,7 @@ def test_failed_atomic_write_leaves_no_temporary_and_the_old_file(tmp_path, monk
     def failing_fsync(fd: int) -> None:
         raise OSError(errno.EIO, "Input/output error")
 
-    monkeypatch.setattr(P.os, "fsync", failing_fsync)
+    monkeypatch.setattr(persistence_files.os, "fsync", failing_fsync)
     with pytest.raises(OSError):
         atomic_write(tmp_path / "estimate.json", b"new")
     monkeypatch.undo()
@@ -506,14 +508,14 @@ def _mutations(data: bytes, rng: random.Random):
             yield kind, data[: at + k] + data[at : at + k] + data[at + k :], (at, n)
         else:  # many length tags: the worst case of resynchronisation
             k = rng.randrange(1, 200)
-            yield kind, data[:at] + P._LENGTH_TAG * k + data[at:], (at, n)
+            yield kind, data[:at] + persistence_log._LENGTH_TAG * k + data[at:], (at, n)
 
 
 @pytest.mark.timeout(60)
 def test_fuzzed_logs_give_only_intact_records(tmp_path, monkeypatch):
     n = 300
     original = _write_log(tmp_path, _records(n))
-    monkeypatch.setattr(P.os, "fsync", lambda fd: None)  # durability is not under test here, only content
+    monkeypatch.setattr(persistence_files.os, "fsync", lambda fd: None)  # durability is not under test here, only content
     rng = random.Random(12)
     kinds = set()
     for i, (kind, data, (lo, hi)) in enumerate(_mutations(original, rng)):

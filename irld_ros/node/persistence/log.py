@@ -1,0 +1,350 @@
+"""The transition log: framed, checksummed records, recovered record by record on open
+(see :mod:`irld_ros.node.persistence`).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import struct
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+from ...core.errors import StateDirError
+from ..buffers import TransitionRecord
+from .files import _NOFOLLOW, LOG_NAME, TMP_SUFFIX, _link_aside, _move_aside, _read_regular, _unlink, atomic_write
+
+
+@dataclass(frozen=True)
+class LogScan:
+    """What :func:`scan_records` found in a log's bytes."""
+
+    records: list[TransitionRecord]
+    """Every record whose checksum holds, in file order."""
+    end: int
+    """Offset just after the last intact record (``HEADER_SIZE`` when there is none)."""
+    skipped_bytes: int
+    """Damaged bytes: between intact records, or a tail of at least one record's size."""
+    skipped_records: int
+    """Records lost in the damaged bytes: the gap in ``seq`` between the intact records
+    around a damaged stretch (a log's sequence numbers are consecutive), or, where that
+    gap is not known (before the first or after the last intact record, or ``seq`` not
+    increasing), the stretch's length in records rounded up."""
+    torn_bytes: int
+    """A tail shorter than one record after the last intact record: a write cut short."""
+
+
+MAGIC = b"IRLDLOG1"
+HEADER_SIZE = len(MAGIC) + 32
+_PAYLOAD = struct.Struct("<qqqqqq")
+_PREFIX = struct.Struct("<II")
+_RECORD = struct.Struct("<IIqqqqqq")
+RECORD_SIZE = _RECORD.size
+"""Bytes of one framed record (56)."""
+_LENGTH_TAG = struct.pack("<I", _PAYLOAD.size)
+
+
+def encode_record(r: TransitionRecord) -> bytes:
+    """Length-prefixed, checksummed bytes of one record."""
+    payload = _PAYLOAD.pack(r.seq, r.s, r.a, r.s_next, r.episode, r.stamp_ns)
+    return _PREFIX.pack(len(payload), zlib.crc32(payload)) + payload
+
+
+def _record_at(data: memoryview, offset: int) -> TransitionRecord | None:
+    length, crc, *fields = _RECORD.unpack_from(data, offset)
+    if length != _PAYLOAD.size or zlib.crc32(data[offset + _PREFIX.size : offset + RECORD_SIZE]) != crc:
+        return None
+    return TransitionRecord(*fields)
+
+
+def _slots(n_bytes: int) -> int:
+    return -(-n_bytes // RECORD_SIZE)
+
+
+def scan_records(data: bytes) -> LogScan:
+    """Recover every intact record of a log's bytes (header not checked), resynchronising
+    after damage on the next offset whose length field reads 48 and whose CRC holds (a
+    false match needs a CRC-32 collision, odds 2**-32 per candidate offset).
+
+    Time is linear in ``len(data)`` (candidate offsets are found with ``bytes.find``);
+    memory is the records returned.
+    """
+    records: list[TransitionRecord] = []
+    view = memoryview(data)
+    n = len(data)
+    last_start = n - RECORD_SIZE  # the last offset where a whole record fits
+    offset = end = HEADER_SIZE
+    skipped_bytes = skipped_records = 0
+    while offset <= last_start:
+        record = _record_at(view, offset)
+        if record is None:
+            probe = offset
+            while record is None:
+                probe = data.find(_LENGTH_TAG, probe + 1, last_start + len(_LENGTH_TAG))
+                if probe < 0:
+                    break
+                record = _record_at(view, probe)
+            if record is None:
+                break
+            skipped_bytes += probe - offset
+            gap = record.seq - records[-1].seq - 1 if records else -1
+            skipped_records += gap if gap >= 0 else _slots(probe - offset)
+            offset = probe
+        records.append(record)
+        offset += RECORD_SIZE
+        end = offset
+    tail = max(n - end, 0)
+    torn = tail if tail < RECORD_SIZE else 0
+    if not torn:
+        skipped_bytes += tail
+        skipped_records += _slots(tail)
+    return LogScan(records, end, skipped_bytes, skipped_records, torn)
+
+
+def decode_records(data: bytes) -> tuple[list[TransitionRecord], int]:
+    """Intact records of a log's bytes and the offset just after the last intact one."""
+    scan = scan_records(data)
+    return scan.records, scan.end
+
+
+def _header_problem(data: bytes, fingerprint: bytes) -> tuple[str, str] | None:
+    """(set-aside kind, what is wrong) with a log's header, or None if it is this map's."""
+    if not data:
+        return "damaged", "is empty"
+    if len(data) < HEADER_SIZE or data[: len(MAGIC)] != MAGIC:
+        return "damaged", f"has no valid header (it does not start with {MAGIC.decode()} and a map fingerprint)"
+    if data[len(MAGIC) : HEADER_SIZE] != fingerprint:
+        return "stale", "was written for another map"
+    return None
+
+
+class TransitionLog:
+    """The append-only transition log of one state directory.
+
+    Attributes after :meth:`open`: ``notes`` (sentences saying what opening repaired),
+    ``torn_bytes``, ``skipped_records`` / ``skipped_bytes`` (damage that was skipped),
+    ``damaged_copy`` (the damaged file, kept), ``moved_aside`` (a whole log set aside).
+    While writes fail, ``error`` says why and ``pending`` counts the records held in memory.
+    """
+
+    RETRY_PERIOD = 1.0
+    """Seconds between attempts to write after a failure (a sync with ``force`` tries at once)."""
+
+    def __init__(self, directory: str | Path, fingerprint: bytes, *, retry_period: float | None = None) -> None:
+        self.directory = Path(directory)
+        self.path = self.directory / LOG_NAME
+        self.fingerprint = fingerprint
+        self.retry_period = self.RETRY_PERIOD if retry_period is None else retry_period
+        self.notes: list[str] = []
+        self.torn_bytes = 0
+        self.skipped_records = 0
+        self.skipped_bytes = 0
+        self.damaged_copy: Path | None = None
+        self.moved_aside: Path | None = None
+        self._fd: int | None = None
+        self._is_open = False
+        self._dirty = False
+        self._pending = bytearray()  # encoded records not yet handed to the kernel
+        self._replace: bytes | None = None  # a whole new content that could not be written yet
+        self._write_error = ""
+        self._sync_error = ""
+        self._retry_at = 0.0
+
+    @property
+    def header(self) -> bytes:
+        return MAGIC + self.fingerprint
+
+    @property
+    def error(self) -> str:
+        """Why records are not on disk (empty while every write succeeds)."""
+        return self._write_error or self._sync_error
+
+    @property
+    def pending(self) -> int:
+        """Accepted records held only in memory because writing them failed."""
+        n = _slots(len(self._pending))
+        if self._replace is not None:
+            n += (len(self._replace) - HEADER_SIZE) // RECORD_SIZE
+        return n
+
+    def open(self) -> list[TransitionRecord]:
+        """Open (creating if needed) and return every intact record, oldest first."""
+        self._is_open = True
+        try:
+            _unlink(self.path.with_name(LOG_NAME + TMP_SUFFIX))
+        except OSError:
+            pass
+        records: list[TransitionRecord] = []
+        data = self._read_existing()
+        if data is not None:
+            problem = _header_problem(data, self.fingerprint)
+            if problem is not None:
+                self._set_aside(*problem)
+            else:
+                scan = scan_records(data)
+                records = scan.records
+                rewritten = scan.skipped_bytes > 0 and self._recover(scan, len(data))
+                if scan.torn_bytes and not rewritten:
+                    self._cut_torn_tail(scan)
+        if os.path.lexists(self.path):
+            self._open_fd()
+        else:
+            self._replace = self.header
+            self._flush(force=True)
+        return records
+
+    def _read_existing(self) -> bytes | None:
+        """The log's bytes; None when there is none or it was set aside (not a regular file)."""
+        try:
+            return _read_regular(self.path)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            kind, what = ("link", "is a symbolic link") if exc.errno == errno.ELOOP else ("damaged", f"cannot be read ({exc.strerror})")
+            self._set_aside(kind, what)
+            return None
+
+    def _set_aside(self, kind: str, what: str) -> None:
+        try:
+            self.moved_aside = _move_aside(self.path, kind)
+        except OSError as exc:
+            raise StateDirError(f"{str(self.path)!r} {what} and cannot be moved aside: {exc.strerror}") from None
+        self.notes.append(f"{self.path} {what}; moved it to {self.moved_aside} and started a new log")
+
+    def _recover(self, scan: LogScan, size: int) -> bool:
+        """Keep the damaged file aside and rewrite the log with the intact records; True if done."""
+        self.skipped_records, self.skipped_bytes = scan.skipped_records, scan.skipped_bytes
+        what = (
+            f"{self.path} is damaged: skipped {scan.skipped_records} record(s) ({scan.skipped_bytes} of {size} bytes) "
+            f"whose checksum fails and recovered the {len(scan.records)} intact ones"
+        )
+        copy: Path | None = None
+        try:
+            copy = _link_aside(self.path, "damaged")
+            atomic_write(self.path, self.header + b"".join(encode_record(r) for r in scan.records))
+        except OSError as exc:
+            if copy is not None:
+                try:
+                    _unlink(copy)  # the damaged file is still in place
+                except OSError:
+                    pass
+            self.notes.append(f"{what}; could not rewrite it ({exc.strerror}), so it stays in place and new records follow it")
+            return False
+        self.damaged_copy = copy
+        self.notes.append(f"{what}; kept the damaged file as {copy}")
+        return True
+
+    def _cut_torn_tail(self, scan: LogScan) -> None:
+        self.torn_bytes = scan.torn_bytes
+        try:
+            fd = os.open(self.path, os.O_WRONLY | _NOFOLLOW)
+            try:
+                os.ftruncate(fd, scan.end)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:  # new records then follow the torn bytes, which the next open skips
+            self.notes.append(f"could not cut a torn last record ({scan.torn_bytes} bytes) off {self.path}: {exc.strerror}")
+            return
+        self.notes.append(f"cut a torn last record ({scan.torn_bytes} bytes, a write cut short) off {self.path}")
+
+    def _open_fd(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | _NOFOLLOW)
+
+    def _fail(self, exc: OSError) -> None:
+        self._write_error = f"cannot write {self.path}: {exc.strerror or exc}"
+        self._retry_at = time.monotonic() + self.retry_period
+
+    def _flush(self, *, force: bool = False) -> bool:
+        """Hand everything pending to the kernel; True when nothing is left pending."""
+        if self._replace is None and not self._pending:
+            return True
+        if self._write_error and not force and time.monotonic() < self._retry_at:
+            return False
+        try:
+            if self._replace is not None:
+                atomic_write(self.path, self._replace + self._pending)
+                self._replace = None
+                self._pending.clear()
+                self._dirty = False
+                self._open_fd()
+            elif self._fd is not None:
+                while self._pending:
+                    written = os.write(self._fd, self._pending)
+                    del self._pending[:written]
+                    self._dirty = True
+            else:
+                return False  # closed
+        except OSError as exc:
+            self._fail(exc)
+            return False
+        self._write_error = ""
+        return True
+
+    def append(self, records: list[TransitionRecord]) -> None:
+        """Hand records to the kernel now (one write); fsync happens in :meth:`sync`.
+
+        Never raises on a failed write: the records stay pending (see :attr:`error`)."""
+        if not records or not self._is_open:
+            return
+        data = b"".join(encode_record(r) for r in records)
+        if self._pending or self._replace is not None or self._fd is None:
+            self._pending += data
+            self._flush()
+            return
+        try:  # the usual case: nothing pending, one write
+            written = os.write(self._fd, data)
+        except OSError as exc:
+            written = 0
+            self._fail(exc)
+        self._dirty = self._dirty or written > 0
+        if written < len(data):
+            self._pending += data[written:]
+            self._flush()
+
+    def sync(self, *, force: bool = False) -> None:
+        """Write what is pending, then fsync if records were written since the last sync.
+
+        ``force`` retries a failed write at once instead of after ``retry_period``."""
+        if not self._flush(force=force):
+            return
+        if self._fd is not None and self._dirty:
+            try:
+                os.fsync(self._fd)
+            except OSError as exc:
+                self._sync_error = f"cannot fsync {self.path}: {exc.strerror or exc}"
+                return
+            self._dirty = False
+        self._sync_error = ""
+
+    def rewrite(self, records: list[TransitionRecord]) -> None:
+        """Atomically replace the log by exactly ``records`` (reset, compaction).
+
+        On a failed write an empty log is made by truncating in place (it needs no space);
+        otherwise the new content stays pending."""
+        content = self.header + b"".join(encode_record(r) for r in records)
+        self._pending.clear()
+        self._replace = content
+        if self._flush(force=True) or records or self._fd is None:
+            return
+        try:
+            os.ftruncate(self._fd, HEADER_SIZE)
+            os.fsync(self._fd)
+        except OSError:
+            return
+        self._replace = None
+        self._dirty = False
+        self._write_error = ""
+
+    def close(self) -> None:
+        """Write what is pending, fsync and close (a failed write stays in :attr:`error`)."""
+        self.sync(force=True)
+        self._is_open = False
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
