@@ -22,7 +22,8 @@ an alpha channel counts as a further channel, ``1 - alpha``), ``occ = 1 - shade`
 Arrays here are in *image* order: ``values[0]`` is the top row, as in
 :class:`irld_ros.core.gridworld.TileMap`; an OccupancyGrid's ``data`` is the same rows
 bottom first.  Images are decoded with Pillow; the pixel count is checked against
-:data:`MAX_IMAGE_PIXELS` before any pixel is decoded.
+:data:`MAX_IMAGE_PIXELS` before any pixel is decoded, and the YAML is read within the bounds of
+:mod:`irld_ros.core.bounds`.
 """
 
 from __future__ import annotations
@@ -33,8 +34,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from ..bounds import load_yaml, read_text, shorten
 from ..errors import MapError
 
 MODES: tuple[str, ...] = ("trinary", "scale", "raw")
@@ -44,8 +45,6 @@ FREE = 0
 UNKNOWN = -1
 MAX_IMAGE_PIXELS = 64_000_000
 """Largest map image accepted (pixels; a 8000 x 8000 image), checked from the header before decoding."""
-MAX_YAML_BYTES = 1 << 20
-"""Largest map YAML file accepted (bytes)."""
 
 
 @dataclass(frozen=True)
@@ -94,15 +93,10 @@ def read_nav2_yaml(path: str | Path) -> dict[str, Any]:
     """The map_server YAML as checked settings: image path, mode, resolution, origin, negate,
     thresholds.  Raise MapError naming the file and the key."""
     p = Path(path)
-    source = str(p)
-    try:
-        if p.stat().st_size > MAX_YAML_BYTES:
-            raise _fail(source, f"the map YAML is {p.stat().st_size} bytes, more than the {MAX_YAML_BYTES} accepted")
-        doc = yaml.safe_load(p.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise _fail(source, "the nav2 map YAML file does not exist") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise _fail(source, f"cannot read the nav2 map YAML ({str(exc).splitlines()[0]})") from None
+    source = shorten(str(p))
+    if not p.is_file():
+        raise _fail(source, "the nav2 map YAML file does not exist")
+    doc = load_yaml(read_text(p, "nav2 map YAML", MapError), source, MapError)
     if not isinstance(doc, dict):
         raise _fail(source, f"a nav2 map YAML must be a mapping, got {type(doc).__name__}")
     image = doc.get("image")
@@ -205,11 +199,11 @@ def load_nav2_map(path: str | Path) -> Nav2Map:
 
 def is_nav2_yaml(path: str | Path) -> bool:
     """Whether a YAML file is a nav2 map (has an ``image`` key) rather than an irld_ros grid map."""
+    p = Path(path)
+    if p.suffix.lower() not in (".yaml", ".yml") or not p.is_file():
+        return False
     try:
-        p = Path(path)
-        if p.suffix.lower() not in (".yaml", ".yml") or p.stat().st_size > MAX_YAML_BYTES:
-            return False
-        doc = yaml.safe_load(p.read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        doc = load_yaml(read_text(p, "map YAML", MapError), str(p), MapError)
+    except MapError:
         return False
     return isinstance(doc, dict) and "image" in doc and "tiles" not in doc
