@@ -6,10 +6,11 @@ import argparse
 from pathlib import Path
 
 from ..core.config import METHODS, field_info
+from ..core.dynamics import parse_slip
 from ..core.estimators.base import TABULAR_METHODS
 from ..core.gridworld import LAND_SLIP
 from ..core.scenarios import BUILTIN_MAPS, PersonModel
-from .flags import MapSpec, NameList, Number, OutputPath, config_number, count
+from .flags import MapSpec, NameList, OutputPath, Parsed, config_number, count
 
 
 def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = PersonModel.demos) -> None:
@@ -22,9 +23,10 @@ def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = PersonMo
     )
     p.add_argument(
         "--slip",
-        type=Number("slip", lo=0.0, hi=1.0),
+        type=Parsed(parse_slip, name="slip", bad=("x", "1.5", "land=2", "=0.2", "land")),
         default=None,
-        help=f"slip of land in the true dynamics (default: the map's dynamics section, else {LAND_SLIP:g}); pits stay stuck",
+        help="slip of the true dynamics: a number sets every slip-type tile (pits stay stuck), tile=slip pairs "
+        f"(land=0.1,mud=0.5) set exactly those tile types (default: the map's dynamics section, else {LAND_SLIP:g} for land)",
     )
     p.add_argument("--beta", type=config_number("beta"), default=field_info("beta")["default"], help=field_info("beta")["help"])
     p.add_argument("--gamma", type=config_number("gamma"), default=field_info("gamma")["default"], help=field_info("gamma")["help"])

@@ -15,7 +15,7 @@ import numpy as np
 
 from .dynamics import state_outcome_probs
 from .errors import DemonstrationError, ParameterError
-from .gridworld import N_ACTIONS, TileMap, successors
+from .gridworld import N_ACTIONS, STAY, TileMap, successors
 from .planning import soft_value_iteration
 
 
@@ -187,6 +187,16 @@ def simulate_demos(
         ep = len(parts)
         parts.append(Transitions(np.array(ss), np.array(aa), np.array(nn), np.full(length, ep)))
     return Simulation(Transitions.concatenate(parts), rejected, pi)
+
+
+def avoided_tile_types(tile_map: TileMap, true_probs: np.ndarray) -> tuple[str, ...]:
+    """The tile types the simulated person never enters: the map's ``avoid`` list, or,
+    where the map does not give one, every tile type on which each action stays with
+    probability 1 under the true dynamics ``p[k, a, o]`` (a trap: the thesis's pits)."""
+    if tile_map.avoid is not None:
+        return tuple(tile_map.avoid)
+    stuck = np.all(np.isclose(np.asarray(true_probs)[:, :, STAY], 1.0), axis=1)
+    return tuple(name for name, is_stuck in zip(tile_map.tile_names, stuck) if is_stuck)
 
 
 def entry_probability(tile_map: TileMap, true_probs: np.ndarray, pi: np.ndarray, *, length: int, tile_types: tuple[str, ...]) -> float:

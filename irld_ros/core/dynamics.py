@@ -14,6 +14,7 @@ action stays.  Any tile type may instead give a full 5 x 5 action x outcome tabl
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,18 +100,58 @@ def table_from_spec(spec: Any, tile_name: str) -> np.ndarray:
     raise MapError(f"dynamics of {tile_name!r} must be 'stuck', {{slip: x}} or {{table: 5x5}}, got {spec!r}")
 
 
-def true_dynamics(tile_map: TileMap, *, slip: float | None = None) -> np.ndarray:
+SlipSetting = float | Mapping[str, float]
+"""A slip override of the true dynamics: one slip for every slip-type tile, or a slip per named tile type."""
+
+
+def parse_slip(text: str) -> SlipSetting:
+    """``"0.3"`` (every slip-type tile) or ``"land=0.3,mud=0.5"`` (exactly those tile types).
+
+    Raises:
+        ParameterError: naming the bad item.
+    """
+    text = str(text).strip()
+    if "=" not in text:
+        try:
+            return check_slip(float(text))
+        except ValueError:
+            raise ParameterError(
+                f"slip must be a probability in [0, 1] or tile=slip pairs such as land=0.2,mud=0.5, got {text!r}"
+            ) from None
+    slips: dict[str, float] = {}
+    for item in text.split(","):
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ParameterError(f"slip item {item.strip()!r} must be tile=slip, e.g. land=0.2")
+        try:
+            slips[name] = check_slip(float(value))
+        except ValueError:
+            raise ParameterError(f"slip of {name!r} must be a probability in [0, 1], got {value.strip()!r}") from None
+    return slips
+
+
+def true_dynamics(tile_map: TileMap, *, slip: SlipSetting | None = None) -> np.ndarray:
     """The true outcome probabilities ``p[k, a, o]`` of a map; shape (K, 5, 5).
 
-    Uses the map's ``dynamics`` section.  ``slip`` (if given) overrides the slip of
-    every slip-type tile; tile types missing from the section default to land with
-    ``slip`` (:data:`~.gridworld.LAND_SLIP` if None) for "land" and stuck for "pit".
+    Uses the map's ``dynamics`` section.  A number ``slip`` overrides the slip of every
+    slip-type tile (and of tile types missing from the section, but "pit"); a mapping
+    ``{tile type: slip}`` sets exactly the tile types it names, whatever the section says
+    (a name not in the map is a MapError).  Tile types missing from the section default
+    to land with :data:`~.gridworld.LAND_SLIP` for "land" and stuck for "pit".
     """
     spec = dict(tile_map.dynamics_spec or {})
+    if isinstance(slip, Mapping):
+        unknown = [n for n in slip if n not in tile_map.tile_names]
+        if unknown:
+            raise MapError(f"slip names tile types {unknown} that are not in the map {list(tile_map.tile_names)}")
     tables = []
     for name in tile_map.tile_names:
         entry = spec.get(name)
-        if slip is not None and (entry is None or (isinstance(entry, dict) and "slip" in entry)) and name != "pit":
+        if isinstance(slip, Mapping):
+            if name in slip:
+                entry = {"slip": slip[name]}
+        elif slip is not None and (entry is None or (isinstance(entry, dict) and "slip" in entry)) and name != "pit":
             entry = {"slip": slip}
         if entry is None:
             if name == "land":

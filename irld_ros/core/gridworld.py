@@ -18,6 +18,7 @@ The YAML map format (all keys but ``tiles`` and ``legend`` optional)::
       land: {slip: 0.2}
       pit: stuck
       mud: {table: [[...5 outcome probs...], ...5 actions]}
+    avoid: [pit]                                           # tile types the simulated person never enters
     name: my_map                                           # optional label
 
 Either ``rewards`` or ``goals`` (or both) must give some cell a reward; a map whose
@@ -65,6 +66,9 @@ class TileMap:
             (``"stuck"``, ``{"slip": x}`` or ``{"table": 5x5}``), or None if unknown.
         name: a label for tables and figures.
         legend: tile-type name -> map character, for writing the map back to YAML.
+        avoid: tile types the simulated person never enters (episodes that do are
+            redrawn, :func:`~irld_ros.core.demos.simulate_demos`), or None if the map
+            does not say (:func:`~irld_ros.core.demos.avoided_tile_types` then decides).
     """
 
     tiles: np.ndarray
@@ -75,6 +79,7 @@ class TileMap:
     dynamics_spec: dict[str, Any] | None = None
     name: str = "map"
     legend: dict[str, str] = field(default_factory=dict)
+    avoid: tuple[str, ...] | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -142,7 +147,7 @@ def successors(tile_map: TileMap) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- YAML
 
-MAP_KEYS = ("tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "name")
+MAP_KEYS = ("tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "avoid", "name")
 """The keys of the YAML map format."""
 
 
@@ -273,7 +278,15 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
     if isinstance(name, (dict, list)) or name is None:
         raise _fail(source, f"'name' must be a string, got {short_repr(name)}")
     legend = {name: ch for ch, name in reversed(list(data["legend"].items()))}
-    return build_map(tiles, names, rewards, starts=starts, wrap=wrap, dynamics_spec=spec, name=str(name), legend=legend, source=source)
+    avoid = data.get("avoid")
+    if avoid is not None:
+        if not isinstance(avoid, list) or not all(isinstance(n, str) for n in avoid):
+            raise _fail(source, f"'avoid' must be a list of tile-type names, got {short_repr(avoid)}")
+        unknown_types = [n for n in avoid if n not in names]
+        if unknown_types:
+            raise _fail(source, f"'avoid' names tile types {short_repr(unknown_types)} that are not in the legend {short_repr(names)}")
+    tile_map = build_map(tiles, names, rewards, starts=starts, wrap=wrap, dynamics_spec=spec, name=str(name), legend=legend, source=source)
+    return tile_map if avoid is None else replace(tile_map, avoid=tuple(avoid))
 
 
 def build_map(
@@ -395,6 +408,8 @@ def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
     if not np.array_equal(tile_map.starts, default_starts(tile_map.rewards)):
         data["starts"] = tile_map.starts.tolist()
     data["wrap"] = tile_map.wrap
+    if tile_map.avoid is not None:
+        data["avoid"] = list(tile_map.avoid)
     if tile_map.dynamics_spec is not None:
         data["dynamics"] = tile_map.dynamics_spec
     return data

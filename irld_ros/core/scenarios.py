@@ -9,8 +9,8 @@ import numpy as np
 
 from .bounds import short_repr
 from .config import EstimatorConfig
-from .demos import Simulation, entry_probability, simulate_demos
-from .dynamics import state_outcome_probs, true_dynamics
+from .demos import Simulation, avoided_tile_types, entry_probability, simulate_demos
+from .dynamics import SlipSetting, state_outcome_probs, true_dynamics
 from .errors import MapError
 from .gridworld import LAND_SLIP, TileMap, designed_map, load_map, random_tile_map, successors, unreachable_map
 from .planning import soft_value_iteration
@@ -31,8 +31,9 @@ class PersonModel:
 
     map: str = "designed"
     """built-in map name (designed, random, unreachable) or a map YAML path"""
-    slip: float | None = None
-    """land slip of the true dynamics; None = the map's own dynamics section"""
+    slip: SlipSetting | None = None
+    """slip of the true dynamics: a number for every slip-type tile, or {tile type: slip}
+    for exactly those; None = the map's own dynamics section"""
     beta: float = DEFAULTS.beta
     """rationality coefficient of the simulated person (eq. 2.1)"""
     gamma: float = DEFAULTS.gamma
@@ -48,12 +49,15 @@ class PersonModel:
         """The map (drawn from ``seed`` for ``random``), its true dynamics and demonstrations.
 
         Demonstrations come from ``np.random.default_rng(10_000 + seed)``; episodes that
-        enter a pit are redrawn (the thesis's "demonstrations never enter pits").
+        enter a tile type the person avoids (:func:`~.demos.avoided_tile_types`: the map's
+        ``avoid``, else the stuck tile types) are redrawn (the thesis's "demonstrations
+        never enter pits").
         """
-        slip = LAND_SLIP if self.slip is None else self.slip
-        tile_map = resolve_map(self.map, seed=seed, slip=slip, beta=self.beta, gamma=self.gamma, backup=self.backup, length=self.length)
+        tile_map = resolve_map(
+            self.map, seed=seed, slip=land_slip(self.slip), beta=self.beta, gamma=self.gamma, backup=self.backup, length=self.length
+        )
         true_probs = true_dynamics(tile_map, slip=self.slip)
-        reject = ("pit",) if "pit" in tile_map.tile_names else ()
+        reject = avoided_tile_types(tile_map, true_probs)
         simulation = simulate_demos(
             tile_map,
             true_probs,
@@ -75,6 +79,15 @@ class Scenario:
     tile_map: TileMap
     true_probs: np.ndarray
     simulation: Simulation
+
+
+def land_slip(slip: SlipSetting | None) -> float:
+    """The land slip a built-in map is generated with: ``slip``'s, else :data:`LAND_SLIP`."""
+    if slip is None:
+        return LAND_SLIP
+    if isinstance(slip, (int, float)):
+        return float(slip)
+    return float(slip.get("land", LAND_SLIP))
 
 
 MAX_PIT_ENTRY = 0.02
@@ -105,7 +118,7 @@ def random_map(seed: int, *, beta: float, gamma: float, backup: str, length: int
             backup=backup,
             tol=1e-8,
         )
-        if entry_probability(tile_map, probs, vi.pi, length=length, tile_types=("pit",)) <= MAX_PIT_ENTRY:
+        if entry_probability(tile_map, probs, vi.pi, length=length, tile_types=avoided_tile_types(tile_map, probs)) <= MAX_PIT_ENTRY:
             return tile_map
     raise MapError(f"no random map with pit-entry probability <= {MAX_PIT_ENTRY} found in {max_tries} draws for seed {seed}")
 
