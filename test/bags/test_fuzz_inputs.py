@@ -117,6 +117,7 @@ def _same_demonstrations(a, b) -> bool:
     return all(np.array_equal(getattr(a.transitions, f), getattr(b.transitions, f)) for f in ("s", "a", "s_next", "episode"))
 
 
+@pytest.mark.slow
 def test_byte_mutated_bags(tmp_path, traced):
     rng = np.random.default_rng(7)
     data = DESIGNED.read_bytes()
@@ -140,6 +141,7 @@ def test_byte_mutated_bags(tmp_path, traced):
     assert outcomes["error"] > 0, outcomes
 
 
+@pytest.mark.slow
 def test_mutated_bag_metadata_files(tmp_path, traced):
     rng = np.random.default_rng(11)
     bag = tmp_path / "bag"
