@@ -133,6 +133,7 @@ def test_the_cli_entry_point_reports_the_same_sentence(tmp_path):
     assert run.returncode == 2 and run.stderr.strip() == "estimator: error: gamma must be < 1, got 1.0", run.stderr
 
 
+@pytest.mark.slow
 def test_the_lifecycle_node_refuses_configure_on_a_missing_map_file(tmp_path):
     log = tmp_path / "node.log"
     ns = f"/lc_{os.getpid()}"
