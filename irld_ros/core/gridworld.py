@@ -19,6 +19,8 @@ The YAML map format (all keys but ``tiles`` and ``legend`` optional)::
       pit: stuck
       mud: {table: [[...5 outcome probs...], ...5 actions]}
     avoid: [pit]                                           # tile types the simulated person never enters
+    cells: [".....", ".###.", ...]                         # optional: '.' world, '#' wall, '?' outside (never entered)
+    closed: [[2, 1, right], ...]                           # optional: moves a wall between two cells closes
     name: my_map                                           # optional label
 
 Either ``rewards`` or ``goals`` (or both) must give some cell a reward; a map whose
@@ -46,6 +48,9 @@ ACTIONS: tuple[str, ...] = ("up", "right", "down", "left", "stay")
 N_ACTIONS = len(ACTIONS)
 N_OUTCOMES = len(ACTIONS)
 STAY = 4
+CELL_KINDS: tuple[str, ...] = ("world", "wall", "outside")
+"""Kinds of a cell (:attr:`TileMap.kind`): part of the person's world, a wall, outside the map."""
+WORLD, WALL, OUTSIDE = 0, 1, 2
 MOVES: np.ndarray = np.array([(-1, 0), (0, 1), (1, 0), (0, -1), (0, 0)], dtype=np.int64)
 """``MOVES[o] = (d_row, d_col)`` of relative outcome ``o``; up is toward row 0."""
 LAND_SLIP = 0.2
@@ -69,6 +74,15 @@ class TileMap:
         avoid: tile types the simulated person never enters (episodes that do are
             redrawn, :func:`~irld_ros.core.demos.simulate_demos`), or None if the map
             does not say (:func:`~irld_ros.core.demos.avoided_tile_types` then decides).
+        closed: ``closed[r, c, m]``: move m (up, right, down, left) from cell (r, c) is
+            impossible (a wall between the cells, or the next cell is not part of the
+            person's world): that outcome stays in the cell, like the edge of a map
+            without wrap-around; bool (H, W, 4), or None for none (the thesis's maps).
+        kind: ``kind[r, c]`` in :data:`CELL_KINDS` order: part of the person's world, a wall,
+            outside the map (unknown); int8 (H, W), or None when every cell is in the world.
+            A wall or outside cell keeps a tile index but is never entered, started in or rewarded.
+        placement: where the grid lies in the map frame and the fine map it was built from
+            (:class:`irld_ros.core.maps.building.Placement`), or None (the node's parameters place it).
     """
 
     tiles: np.ndarray
@@ -80,6 +94,9 @@ class TileMap:
     name: str = "map"
     legend: dict[str, str] = field(default_factory=dict)
     avoid: tuple[str, ...] | None = None
+    closed: np.ndarray | None = None
+    kind: np.ndarray | None = None
+    placement: Any = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -123,13 +140,19 @@ class TileMap:
         """This map with another true-dynamics specification."""
         return replace(self, dynamics_spec=spec)
 
+    @property
+    def in_world(self) -> np.ndarray:
+        """``in_world[r, c]``: the cell is part of the person's world; bool (H, W)."""
+        return np.ones(self.shape, dtype=bool) if self.kind is None else self.kind == WORLD
+
 
 def successors(tile_map: TileMap) -> np.ndarray:
     """Next state of every (state, relative outcome).
 
     Returns:
         ``succ[s, o]``: the state reached from s by relative move o; int array (S, 5).
-        With walls, a move off the grid stays in s.
+        Without wrap-around a move off the grid stays in s, and so does a move that
+        :attr:`TileMap.closed` closes.
     """
     H, W = tile_map.shape
     rows, cols = np.divmod(np.arange(H * W), W)
@@ -142,12 +165,19 @@ def successors(tile_map: TileMap) -> np.ndarray:
         off = (r2 < 0) | (r2 >= H) | (c2 < 0) | (c2 >= W)
         r2 = np.where(off, rows[:, None], r2)
         c2 = np.where(off, cols[:, None], c2)
-    return (r2 * W + c2).astype(np.int64)
+    succ = (r2 * W + c2).astype(np.int64)
+    if tile_map.closed is not None:
+        here = np.arange(H * W)
+        moves = tile_map.closed.reshape(H * W, 4)
+        succ[:, :4] = np.where(moves, here[:, None], succ[:, :4])
+    return succ
 
 
 # ---------------------------------------------------------------------------- YAML
 
-MAP_KEYS = ("tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "avoid", "name")
+MAP_KEYS = ("tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "avoid", "cells", "closed", "name")
+CELL_CHARS = {".": WORLD, "#": WALL, "?": OUTSIDE}
+"""``cells`` characters: part of the person's world, a wall, outside the map."""
 """The keys of the YAML map format."""
 
 
@@ -187,8 +217,8 @@ def check_tile_type_name(name: str, source: str) -> None:
         raise _fail(source, f"tile-type name {short_repr(name)} contains a comma, which separates names in the node's messages")
 
 
-def _tile_indices(rows: list[str], index: dict[str, int], source: str) -> np.ndarray:
-    """``tiles[r, c]`` = tile-type index of character ``rows[r][c]``, by array lookup; int (H, W)."""
+def _tile_indices(rows: list[str], index: dict[str, int], source: str, what: str = "the legend") -> np.ndarray:
+    """``tiles[r, c]`` = index of character ``rows[r][c]`` in ``index``, by array lookup; int (H, W)."""
     height, width = len(rows), len(rows[0])
     codes = np.array(rows, dtype=f"<U{width}").view(np.uint32).reshape(height, width)
     keys = np.array(sorted(ord(ch) for ch in index), dtype=np.uint32)
@@ -197,8 +227,42 @@ def _tile_indices(rows: list[str], index: dict[str, int], source: str) -> np.nda
     known = keys[pos] == codes
     if not known.all():
         i, j = np.unravel_index(int(np.argmin(known)), known.shape)
-        raise _fail(source, f"unknown character {rows[i][j]!r} at row {i}, column {j}; the legend has {short_repr(sorted(index))}")
+        raise _fail(source, f"unknown character {rows[i][j]!r} at row {i}, column {j}; {what} has {short_repr(sorted(index))}")
     return values[pos]
+
+
+def _cell_kinds(rows: Any, shape: tuple[int, int], source: str) -> np.ndarray:
+    """``cells`` rows ('.' world, '#' wall, '?' outside) as kinds; int8 (H, W)."""
+    if not isinstance(rows, list) or len(rows) != shape[0] or not all(isinstance(r, str) and len(r) == shape[1] for r in rows):
+        raise _fail(source, f"'cells' must be {shape[0]} strings of {shape[1]} characters like 'tiles', got {short_repr(rows)}")
+    return _tile_indices(rows, CELL_CHARS, source, "'cells'").astype(np.int8)
+
+
+def _closed_moves(entries: Any, shape: tuple[int, int], source: str) -> np.ndarray:
+    """``closed`` entries ``[row, col, move]`` as a (H, W, 4) bool array."""
+    closed = np.zeros((*shape, 4), dtype=bool)
+    if not isinstance(entries, list):
+        raise _fail(source, f"'closed' must be a list of [row, col, move], got {short_repr(entries)}")
+    for entry in entries:
+        if not isinstance(entry, list) or len(entry) != 3 or entry[2] not in ACTIONS[:4]:
+            raise _fail(source, f"closed move {short_repr(entry)} must be [row, col, one of {', '.join(ACTIONS[:4])}]")
+        r, c = _cell(entry[:2], shape, source, "closed move cell")
+        closed[r, c, ACTIONS.index(entry[2])] = True
+    return closed
+
+
+def closed_into(kind: np.ndarray, closed: np.ndarray | None = None) -> np.ndarray:
+    """Closed moves with every move into a wall or outside cell (and every move of one) closed; bool (H, W, 4).
+
+    Moves off the grid are left to :func:`successors` (edge or wrap-around)."""
+    out = np.zeros((*kind.shape, 4), dtype=bool) if closed is None else closed.copy()
+    blocked = kind != WORLD
+    out[blocked] = True
+    out[1:, :, 0] |= blocked[:-1, :]
+    out[:-1, :, 2] |= blocked[1:, :]
+    out[:, :-1, 1] |= blocked[:, 1:]
+    out[:, 1:, 3] |= blocked[:, :-1]
+    return out
 
 
 def parse_map(data: Any, source: str = "map") -> TileMap:
@@ -285,7 +349,23 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
         unknown_types = [n for n in avoid if n not in names]
         if unknown_types:
             raise _fail(source, f"'avoid' names tile types {short_repr(unknown_types)} that are not in the legend {short_repr(names)}")
-    tile_map = build_map(tiles, names, rewards, starts=starts, wrap=wrap, dynamics_spec=spec, name=str(name), legend=legend, source=source)
+    kind = _cell_kinds(data["cells"], shape, source) if "cells" in data else None
+    closed = _closed_moves(data["closed"], shape, source) if "closed" in data else None
+    if kind is not None:
+        closed = closed_into(kind, closed)
+    tile_map = build_map(
+        tiles,
+        names,
+        rewards,
+        starts=starts,
+        wrap=wrap,
+        dynamics_spec=spec,
+        name=str(name),
+        legend=legend,
+        source=source,
+        closed=closed,
+        kind=kind,
+    )
     return tile_map if avoid is None else replace(tile_map, avoid=tuple(avoid))
 
 
@@ -300,13 +380,18 @@ def build_map(
     name: str = "map",
     legend: dict[str, str] | None = None,
     source: str = "map",
+    closed: np.ndarray | None = None,
+    kind: np.ndarray | None = None,
+    placement: Any = None,
 ) -> TileMap:
     """A :class:`TileMap` from arrays, checked: the bounds first, then tile indices, rewards,
     starts (default :func:`default_starts`) and a reachable goal.
 
     Args:
         tiles: tile-type index per cell, int (H, W); rewards: R per cell, float (H, W).
-        starts: (n, 2) start cells (row, col); None = every cell with reward <= 0.
+        starts: (n, 2) start cells (row, col); None = every cell with reward <= 0 (in the world).
+        closed, kind, placement: as :class:`TileMap`'s; a start or a reward outside the
+            person's world is refused.
 
     Raises:
         MapError: naming ``source`` and the first problem.
@@ -327,9 +412,30 @@ def build_map(
     rewards = np.asarray(rewards, dtype=np.float64)
     if rewards.shape != tiles.shape:
         raise _fail(source, f"rewards have shape {list(rewards.shape)}, the tiles have {list(tiles.shape)}")
-    starts = default_starts(rewards) if starts is None else np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+    in_world = np.ones(tiles.shape, dtype=bool)
+    if kind is not None:
+        kind = np.asarray(kind, dtype=np.int8)
+        if kind.shape != tiles.shape or kind.min() < WORLD or kind.max() > OUTSIDE:
+            raise _fail(source, f"cell kinds must be {list(tiles.shape)} values in 0..{OUTSIDE}")
+        in_world = kind == WORLD
+        if not in_world.any():
+            raise _fail(source, "no cell is part of the person's world (every cell is a wall or unknown)")
+        bad = np.argwhere((rewards != 0) & ~in_world)
+        if len(bad):
+            r, c = (int(v) for v in bad[0])
+            raise _fail(
+                source, f"cell ({r}, {c}) has reward {rewards[r, c]:g} but is a {CELL_KINDS[kind[r, c]]}, not part of the person's world"
+            )
+    if closed is not None:
+        closed = np.asarray(closed, dtype=bool)
+        if closed.shape != (*tiles.shape, 4):
+            raise _fail(source, f"closed moves must have shape {[*tiles.shape, 4]}, got {list(closed.shape)}")
+    starts = default_starts(rewards, in_world) if starts is None else np.asarray(starts, dtype=np.int64).reshape(-1, 2)
     if not starts.size:
         raise _fail(source, "no 'starts' given and every cell is rewarded; give 'starts'")
+    if kind is not None and not in_world[starts[:, 0], starts[:, 1]].all():
+        r, c = (int(v) for v in starts[~in_world[starts[:, 0], starts[:, 1]]][0])
+        raise _fail(source, f"start ({r}, {c}) is a {CELL_KINDS[kind[r, c]]}, not part of the person's world")
     tile_map = TileMap(
         tiles=tiles,
         tile_names=tuple(tile_names),
@@ -339,14 +445,19 @@ def build_map(
         dynamics_spec=dynamics_spec,
         name=name,
         legend=dict(legend or {}),
+        closed=closed,
+        kind=kind,
+        placement=placement,
     )
     check_goal_reachable(tile_map, source)
     return tile_map
 
 
-def default_starts(rewards: np.ndarray) -> np.ndarray:
-    """The start cells of a map that names none: every cell with ``reward <= 0``, row-major; int (n, 2) of (row, col)."""
-    cells = np.flatnonzero(rewards.reshape(-1) <= 0)
+def default_starts(rewards: np.ndarray, in_world: np.ndarray | None = None) -> np.ndarray:
+    """The start cells of a map that names none: every cell of the world with ``reward <= 0``,
+    row-major; int (n, 2) of (row, col)."""
+    free = rewards <= 0 if in_world is None else (rewards <= 0) & in_world
+    cells = np.flatnonzero(free.reshape(-1))
     return np.stack(np.divmod(cells, rewards.shape[1]), axis=1).astype(np.int64, copy=False)
 
 
@@ -365,9 +476,20 @@ def check_goal_reachable(tile_map: TileMap, source: str = "map") -> None:
 
 
 def load_map(path: str | Path) -> TileMap:
-    """Read a map YAML file in the documented format, within the bounds of :mod:`irld_ros.core.bounds`."""
+    """Read a map YAML file, within the bounds of :mod:`irld_ros.core.bounds`: the documented
+    grid format, or a building map that names a nav2 map (:mod:`irld_ros.core.maps.building`)."""
+    from .maps.building import is_building_yaml, parse_building
+
     text = read_text(path, "map file", MapError)
-    return parse_map(load_yaml(text, f"map file {shorten(str(path))!r}", MapError), source=str(path))
+    data = load_yaml(text, f"map file {shorten(str(path))!r}", MapError)
+    if is_building_yaml(data):
+        return parse_building(data, str(path), Path(path).parent)
+    if isinstance(data, dict) and "image" in data and "tiles" not in data:
+        raise _fail(
+            shorten(str(path)),
+            "this is a nav2 map_server YAML; give a building map YAML that names it ('map: <file>') with the goals in metres (docs/maps.md)",
+        )
+    return parse_map(data, source=str(path))
 
 
 def _rows_text(tile_map: TileMap, chars: dict[str, str]) -> list[str]:
@@ -405,8 +527,14 @@ def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
     else:
         cells = np.argwhere(tile_map.rewards != 0)
         data["goals"] = [{"cell": [int(r), int(c)], "reward": float(tile_map.rewards[r, c])} for r, c in cells]
-    if not np.array_equal(tile_map.starts, default_starts(tile_map.rewards)):
+    if not np.array_equal(tile_map.starts, default_starts(tile_map.rewards, tile_map.in_world)):
         data["starts"] = tile_map.starts.tolist()
+    if tile_map.kind is not None:
+        kind_chars = np.array(sorted(CELL_CHARS, key=CELL_CHARS.__getitem__))
+        data["cells"] = ["".join(row) for row in kind_chars[tile_map.kind]]
+    if tile_map.closed is not None:
+        implied = closed_into(tile_map.kind) if tile_map.kind is not None else np.zeros_like(tile_map.closed)
+        data["closed"] = [[int(r), int(c), ACTIONS[int(m)]] for r, c, m in np.argwhere(tile_map.closed & ~implied)]
     data["wrap"] = tile_map.wrap
     if tile_map.avoid is not None:
         data["avoid"] = list(tile_map.avoid)

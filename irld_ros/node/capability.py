@@ -31,8 +31,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.estimators import Estimate
-from ..core.gridworld import TileMap
-from ..interfaces import UNKNOWN
+from ..core.gridworld import OUTSIDE, WALL, TileMap
+from ..interfaces import CANNOT_MOVE, UNKNOWN
 
 
 def intended_move_probability(probs: np.ndarray) -> np.ndarray:
@@ -68,14 +68,25 @@ def tile_capability_std(estimate: Estimate | None, n_tile_types: int) -> np.ndar
     return np.where(known, np.clip(np.rint(np.nan_to_num(std)), 0, 100).astype(np.int64), UNKNOWN)
 
 
+def _with_cell_kinds(grid: np.ndarray, tile_map: TileMap, wall: int) -> np.ndarray:
+    """Walls get ``wall``, cells outside the map -1; the world's cells keep their values."""
+    if tile_map.kind is None:
+        return grid
+    return np.where(tile_map.kind == WALL, wall, np.where(tile_map.kind == OUTSIDE, UNKNOWN, grid))
+
+
 def capability_grid(tile_map: TileMap, estimate: Estimate | None) -> np.ndarray:
-    """``grid[r, c]`` capability of TileMap cell (r, c), rows top first; int (H, W)."""
-    return tile_capability(estimate, tile_map.n_tile_types)[tile_map.tiles]
+    """``grid[r, c]`` capability of TileMap cell (r, c), rows top first; int (H, W).
+
+    A wall of a building map is 100 (occupied, as nav2 marks walls) whatever the estimate
+    says, and a cell outside the map is -1."""
+    return _with_cell_kinds(tile_capability(estimate, tile_map.n_tile_types)[tile_map.tiles], tile_map, CANNOT_MOVE)
 
 
 def capability_std_grid(tile_map: TileMap, estimate: Estimate | None) -> np.ndarray:
-    """``grid[r, c]`` capability standard deviation of cell (r, c), rows top first; int (H, W)."""
-    return tile_capability_std(estimate, tile_map.n_tile_types)[tile_map.tiles]
+    """``grid[r, c]`` capability standard deviation of cell (r, c), rows top first; int (H, W);
+    0 on a wall (known), -1 outside the map."""
+    return _with_cell_kinds(tile_capability_std(estimate, tile_map.n_tile_types)[tile_map.tiles], tile_map, 0)
 
 
 def format_grid(grid: np.ndarray) -> str:

@@ -36,12 +36,13 @@ value is 100, *unknown* if -1 and *free* otherwise.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..bounds import load_yaml, read_text, short_repr, shorten
 from ..errors import MapError
 from .nav2 import OCCUPIED, UNKNOWN, Nav2Map, read_image
 
@@ -254,3 +255,161 @@ def person_grid_of(
         labels = np.where(layer >= 0, layer, labels)
     grid = coarsen(nav2.values, nav2.resolution, nav2.origin[:2], cell_size=cell_size, labels=labels, n_labels=len(names))
     return grid, names
+
+
+BUILDING_KEYS = ("map", "cell_size", "default_tile", "regions", "goals", "starts", "dynamics", "avoid", "name")
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a person grid lies in the map frame, and the fine map it was built from.
+
+    Attributes:
+        cell_size: person cell edge (m); origin: map-frame (x, y) of the grid's bottom-left corner.
+        fine: the building's nav2 map (occupancy per pixel, its resolution and origin).
+        rows, cols: person row of every image row, person column of every image column.
+    """
+
+    cell_size: float
+    origin: tuple[float, float]
+    fine: Nav2Map
+    rows: np.ndarray
+    cols: np.ndarray
+
+    def fine_values(self, coarse: np.ndarray) -> np.ndarray:
+        """A per-person-cell array spread onto the fine map's pixels (image order); (Hf, Wf)."""
+        return coarse[self.rows[:, None], self.cols[None, :]]
+
+
+def _metres(value: Any, what: str, source: str) -> tuple[float, float]:
+    ok = isinstance(value, (list, tuple)) and len(value) == 2
+    if ok:
+        ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+    if not ok:
+        raise MapError(f"{source}: {what} must be a map-frame point [x, y] in metres, got {short_repr(value)}")
+    return float(value[0]), float(value[1])
+
+
+def _cell_at(grid: PersonGrid, point: tuple[float, float], what: str, source: str) -> tuple[int, int]:
+    cell = grid.cell_of_point(*point)
+    if cell is None:
+        raise MapError(f"{source}: {what} ({point[0]:g}, {point[1]:g}) m is off the map")
+    if grid.kind[cell] != WORLD:
+        kind = "a wall" if grid.kind[cell] == WALL else "unknown space"
+        raise MapError(f"{source}: {what} ({point[0]:g}, {point[1]:g}) m is in {kind} (person cell {cell[0]}, {cell[1]})")
+    return cell
+
+
+def parse_building(data: Any, source: str, base: Path) -> Any:
+    """A :class:`~irld_ros.core.gridworld.TileMap` from the building YAML structure (module
+    docstring); relative image and map paths are relative to ``base``."""
+    from ..gridworld import build_map
+    from .nav2 import load_nav2_map
+
+    if not isinstance(data, dict) or "map" not in data:
+        raise MapError(f"{source}: a building map is a mapping with 'map' (a nav2 map YAML), got {short_repr(data)}")
+    unknown = set(data) - set(BUILDING_KEYS)
+    if unknown:
+        raise MapError(f"{source}: unknown keys {short_repr(sorted(unknown, key=str))}; expected {', '.join(BUILDING_KEYS)}")
+    if not isinstance(data["map"], str):
+        raise MapError(f"{source}: 'map' must name a nav2 map YAML file, got {short_repr(data['map'])}")
+    try:
+        nav2 = load_nav2_map(base / data["map"])
+    except MapError as exc:
+        raise MapError(f"{source}: map {short_repr(data['map'])}: {exc}") from None
+    cell_size = data.get("cell_size", DEFAULT_CELL_SIZE)
+    if isinstance(cell_size, bool) or not isinstance(cell_size, (int, float)) or not math.isfinite(cell_size) or cell_size <= 0:
+        raise MapError(f"{source}: cell_size must be a number of metres > 0, got {short_repr(cell_size)}")
+    default_tile = data.get("default_tile", "floor")
+    if not isinstance(default_tile, str) or not default_tile:
+        raise MapError(f"{source}: default_tile must be a tile-type name, got {short_repr(default_tile)}")
+    regions = data.get("regions", [])
+    if not isinstance(regions, list) or not all(isinstance(r, dict) and set(r) == {"image", "legend"} for r in regions):
+        raise MapError(f"{source}: 'regions' must be a list of {{image: file, legend: {{level: tile type}}}}, got {short_repr(regions)}")
+    for r in regions:
+        if not isinstance(r["image"], str) or not isinstance(r["legend"], dict):
+            raise MapError(f"{source}: region {short_repr(r)} needs an image file name and a legend mapping")
+    layers = [(base / r["image"], r["legend"]) for r in regions]
+    grid, region_names = person_grid_of(nav2, cell_size=float(cell_size), regions=layers, source=source)
+    names = [default_tile] + [n for n in region_names if n != default_tile]
+    to_name = np.array([names.index(n) for n in region_names] + [0], dtype=np.int64)  # NO_REGION (-1) -> default
+    tiles = to_name[grid.label]
+    rewards = np.zeros(grid.shape)
+    goals = data.get("goals", [])
+    if not isinstance(goals, list) or not goals:
+        raise MapError(f"{source}: 'goals' must list at least one {{position: [x, y], reward: r}} (IRLD needs the goal)")
+    for g in goals:
+        if not isinstance(g, dict) or set(g) != {"position", "reward"}:
+            raise MapError(f"{source}: goal {short_repr(g)} must have exactly 'position' and 'reward'")
+        reward = g["reward"]
+        if isinstance(reward, bool) or not isinstance(reward, (int, float)) or not math.isfinite(reward):
+            raise MapError(f"{source}: goal reward must be a finite number, got {short_repr(reward)}")
+        rewards[_cell_at(grid, _metres(g["position"], "goal", source), "goal", source)] += float(reward)
+    starts = None
+    if "starts" in data:
+        if not isinstance(data["starts"], list) or not data["starts"]:
+            raise MapError(f"{source}: 'starts' must be a non-empty list of [x, y] in metres, got {short_repr(data['starts'])}")
+        starts = np.array([_cell_at(grid, _metres(p, "start", source), "start", source) for p in data["starts"]], dtype=np.int64)
+    placement = Placement(grid.cell_size, grid.origin, nav2, grid.rows, grid.cols)
+    name = data.get("name", base.joinpath(source).stem if source.endswith((".yaml", ".yml")) else "building")
+    tile_map = build_map(
+        tiles,
+        names,
+        rewards,
+        starts=starts,
+        wrap=False,
+        dynamics_spec=data.get("dynamics"),
+        name=str(name),
+        source=source,
+        closed=grid.closed,
+        kind=grid.kind,
+        placement=placement,
+    )
+    avoid = data.get("avoid")
+    if avoid is not None:
+        if not isinstance(avoid, list) or not all(isinstance(n, str) and n in names for n in avoid):
+            raise MapError(f"{source}: 'avoid' must list tile types of the map {short_repr(names)}, got {short_repr(avoid)}")
+        tile_map = replace(tile_map, avoid=tuple(avoid))
+    if starts is None:
+        tile_map = replace(tile_map, starts=reaching_starts(tile_map))
+    return tile_map
+
+
+def reaching_starts(tile_map: Any) -> np.ndarray:
+    """The default starts of a building: every unrewarded world cell, not of a tile type the
+    person avoids, from which a rewarded cell can be reached (so a person never starts inside
+    a closed room); int (n, 2) of (row, col)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+
+    from ..gridworld import successors
+
+    succ = successors(tile_map)
+    S = tile_map.n_states
+    # reversed graph: an edge s' -> s for every move s -> s'
+    reverse = csr_matrix((np.ones(succ.size, dtype=np.int8), (succ.reshape(-1), np.repeat(np.arange(S), succ.shape[1]))), shape=(S, S))
+    goals = np.flatnonzero(tile_map.reward_of_state > 0)
+    reached = np.zeros(S, dtype=bool)
+    for g in goals:
+        if not reached[g]:
+            reached[breadth_first_order(reverse, int(g), directed=True, return_predecessors=False)] = True
+    free = reached & (tile_map.reward_of_state <= 0) & tile_map.in_world.reshape(-1)
+    if tile_map.avoid:
+        free &= ~np.isin(tile_map.tile_of_state, [tile_map.tile_names.index(n) for n in tile_map.avoid])
+    cells = np.flatnonzero(free)
+    if not cells.size:
+        raise MapError(f"{tile_map.name}: no unrewarded cell of the world can reach a goal")
+    return np.stack(np.divmod(cells, tile_map.shape[1]), axis=1).astype(np.int64)
+
+
+def load_building_map(path: str | Path) -> Any:
+    """Read a building YAML file (module docstring) within the bounds of :mod:`irld_ros.core.bounds`."""
+    p = Path(path)
+    source = shorten(str(p))
+    data = load_yaml(read_text(p, "building map", MapError), source, MapError)
+    return parse_building(data, str(p), p.parent)
+
+
+def is_building_yaml(data: Any) -> bool:
+    """Whether loaded YAML is a building map (it names a nav2 ``map``) rather than a core grid map."""
+    return isinstance(data, dict) and "map" in data and "tiles" not in data

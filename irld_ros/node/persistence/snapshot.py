@@ -16,12 +16,17 @@ from .files import MAP_NAME, SNAPSHOT_NAME, _read_regular, _unlink, atomic_write
 
 
 def map_fingerprint(tile_map: TileMap) -> bytes:
-    """SHA-256 of the map's tile types (names and per-cell indices), rewards and wrap (what
-    the transitions refer to), hashed from the arrays' bytes: linear in the cells."""
+    """SHA-256 of the map's tile types (names and per-cell indices), rewards, wrap and, where
+    the map has them, its cell kinds and closed moves (what the transitions refer to),
+    hashed from the arrays' bytes: linear in the cells."""
     head = {"tile_names": list(tile_map.tile_names), "shape": list(tile_map.shape), "wrap": tile_map.wrap}
     digest = hashlib.sha256(json.dumps(head, sort_keys=True).encode())
     digest.update(np.ascontiguousarray(tile_map.tiles, dtype="<i8").tobytes())
     digest.update(np.ascontiguousarray(tile_map.rewards, dtype="<f8").tobytes())
+    if tile_map.kind is not None:
+        digest.update(b"kind" + np.ascontiguousarray(tile_map.kind, dtype="<i1").tobytes())
+    if tile_map.closed is not None:
+        digest.update(b"closed" + np.packbits(tile_map.closed).tobytes())
     return digest.digest()
 
 

@@ -1,0 +1,129 @@
+"""Building maps: a nav2 map, region layers and goals in metres as a TileMap with walls."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from irld_ros.core.demos import simulate_demos
+from irld_ros.core.dynamics import true_dynamics
+from irld_ros.core.errors import MapError
+from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD, map_to_dict, parse_map, successors
+from irld_ros.core.maps.building import load_building_map
+from irld_ros.core.scenarios import resolve_map
+from irld_ros.node.capability import capability_grid
+
+NAV2 = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "nav2"
+LEGEND = {0: None, 127: "slow", 191: "stairs", 205: None, 254: None}
+
+
+def building(tmp_path: Path, **changes) -> Path:
+    doc = {
+        "map": str(NAV2 / "depot.yaml"),
+        "cell_size": 0.5,
+        "regions": [{"image": str(NAV2 / "depot_speed.pgm"), "legend": LEGEND}],
+        "goals": [{"position": [29.0, 10.5], "reward": 10}],
+        "dynamics": {"floor": {"slip": 0.1}, "slow": {"slip": 0.6}, "stairs": "stuck"},
+        "avoid": ["stairs"],
+    } | changes
+    path = tmp_path / "depot_building.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_the_depot_at_person_scale(tmp_path):
+    tile_map = resolve_map(str(building(tmp_path)))
+    assert tile_map.shape == (31, 61) and tile_map.tile_names == ("floor", "slow", "stairs") and not tile_map.wrap
+    assert tile_map.placement.cell_size == 0.5 and tile_map.placement.fine.shape == (307, 604)
+    # the goal cell: x = 29.0 m -> column 58, y = 10.5 m -> 21 cells from the bottom -> row 9
+    assert np.argwhere(tile_map.rewards > 0).tolist() == [[9, 58]]
+    # no start on the avoided stairs, and every start can reach the goal
+    stairs = tile_map.tile_names.index("stairs")
+    assert not (tile_map.tiles[tile_map.starts[:, 0], tile_map.starts[:, 1]] == stairs).any()
+    assert set(np.unique(tile_map.kind)) <= {WORLD, WALL, OUTSIDE}
+
+
+def test_closed_moves_stay_in_the_cell_and_no_walk_crosses_a_wall(tmp_path):
+    tile_map = load_building_map(building(tmp_path))
+    succ = successors(tile_map)
+    H, W = tile_map.shape
+    here = np.arange(H * W)
+    closed = tile_map.closed.reshape(-1, 4)
+    assert (succ[:, :4][closed] == np.broadcast_to(here[:, None], (H * W, 4))[closed]).all()
+    assert closed.any() and (~closed).any()
+    probs = true_dynamics(tile_map)
+    sim = simulate_demos(tile_map, probs, beta=5.0, gamma=0.9, n_demos=20, length=60, rng=np.random.default_rng(1))
+    t = sim.transitions
+    moved = t.s != t.s_next
+    assert moved.any()
+    # every observed move is one an open (not closed) outcome explains
+    assert np.all(np.any((succ[t.s] == t.s_next[:, None]) & np.c_[~closed[t.s], np.ones(len(t.s), bool)], axis=1))
+    assert not np.isin(t.s_next, np.flatnonzero(~tile_map.in_world.reshape(-1))).any()
+
+
+def test_yaml_round_trip_keeps_cells_and_closed_moves(tmp_path):
+    tile_map = load_building_map(building(tmp_path))
+    back = parse_map(yaml.safe_load(yaml.safe_dump(map_to_dict(tile_map), sort_keys=False)), "round trip")
+    np.testing.assert_array_equal(back.tiles, tile_map.tiles)
+    np.testing.assert_array_equal(back.kind, tile_map.kind)
+    np.testing.assert_array_equal(back.closed, tile_map.closed)
+    np.testing.assert_array_equal(successors(back), successors(tile_map))
+
+
+def test_walls_are_occupied_and_unknown_space_unknown_on_the_capability_map():
+    doc = {
+        "tiles": ["LLL", "LLL"],
+        "legend": {"L": "land"},
+        "goals": [{"cell": [0, 0], "reward": 5}],
+        "cells": ["..#", ".?."],
+        "wrap": False,
+    }
+    tile_map = parse_map(doc)
+    grid = capability_grid(tile_map, None)
+    assert grid.tolist() == [[-1, -1, 100], [-1, -1, -1]]
+    succ = successors(tile_map)
+    assert succ[tile_map.state_of(0, 1), 1] == tile_map.state_of(0, 1)  # into the wall: stays
+    assert succ[tile_map.state_of(1, 0), 1] == tile_map.state_of(1, 0)  # into unknown space: stays
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"goals": [{"position": [40.0, 5.0], "reward": 10}]}, r"goal \(40, 5\) m is off the map"),
+        ({"goals": []}, "'goals' must list at least one"),
+        ({"starts": [[-1.0, 2.0]]}, r"start \(-1, 2\) m is off the map"),
+        ({"cell_size": 0}, "cell_size must be a number of metres > 0, got 0"),
+        ({"map": "missing.yaml"}, "the nav2 map YAML file does not exist"),
+        ({"regions": [{"image": str(NAV2 / "depot_speed.pgm"), "legend": {0: "x"}}]}, "has label 127, which its legend does not list"),
+        ({"elevator": 1}, "unknown keys"),
+        ({"avoid": ["lava"]}, "'avoid' must list tile types of the map"),
+    ],
+)
+def test_bad_building_maps_name_the_file_and_the_value(tmp_path, changes, message):
+    path = building(tmp_path, **changes)
+    with pytest.raises(MapError, match=message) as info:
+        resolve_map(str(path))
+    assert "depot_building.yaml" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_goal_inside_a_wall_is_refused(tmp_path):
+    values_path = tmp_path / "room.pgm"
+    from PIL import Image
+
+    pixels = np.full((20, 20), 254, dtype=np.uint8)
+    pixels[:, :10] = 0  # the left half is solid wall
+    Image.fromarray(pixels).save(values_path)
+    (tmp_path / "room.yaml").write_text(
+        "image: room.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n"
+    )
+    path = building(tmp_path, map="room.yaml", regions=[], goals=[{"position": [0.2, 0.2], "reward": 1}], dynamics=None, avoid=None)
+    with pytest.raises(MapError, match=r"goal \(0.2, 0.2\) m is in a wall"):
+        resolve_map(str(path))
+
+
+def test_a_bare_nav2_yaml_as_map_says_what_to_give():
+    with pytest.raises(MapError, match="this is a nav2 map_server YAML; give a building map YAML"):
+        resolve_map(str(NAV2 / "depot.yaml"))
