@@ -15,6 +15,7 @@
     # --- estimator (same settings as the offline CLI)
     method: "ed"  # estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)
     beta: 5.0  # rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0
+    estimate_beta: false  # ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); other methods use beta as given
     gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)
     backup: "lse"  # soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)
     prior_strength: 0.01  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)
@@ -24,7 +25,8 @@
     max_iter: 500  # maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)
     multi_start: true  # ed: unobserved tile types also start as random and as blocked (cold fits, and warm fits once the data doubled); the highest J wins
     uncertainty: "laplace"  # per-parameter uncertainty: laplace (observed information) or none
-    identifiable_share: 0.5  # a tile type is identifiable when the data give at least this share of its posterior information
+    identifiable_share: 0.5  # a (tile type, action) is identifiable when the data give at least this share of its posterior information (a tile type when its four moves are)
+    identifiable_std: 1.0  # a (tile type, action) is identifiable only if no outcome probability has a Laplace std above this; in (0, 1], 1 = no limit
     reward_prior_std: 5.0  # SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards
     seed: 0  # random seed (neural networks)
     device: "cpu"  # torch device of the neural method: cpu or cuda

@@ -117,7 +117,17 @@ class EstimatorConfig:
     )
     uncertainty: str = setting("laplace", "per-parameter uncertainty: laplace (observed information) or none", choices=UNCERTAINTY_KINDS)
     identifiable_share: float = setting(
-        0.5, "a tile type is identifiable when the data give at least this share of its posterior information", lo=0.0, hi=1.0
+        0.5,
+        "a (tile type, action) is identifiable when the data give at least this share of its posterior information (a tile type when its four moves are)",
+        lo=0.0,
+        hi=1.0,
+    )
+    identifiable_std: float = setting(
+        1.0,
+        "a (tile type, action) is identifiable only if no outcome probability has a Laplace std above this; in (0, 1], 1 = no limit",
+        lo=0.0,
+        hi=1.0,
+        open_lo=True,
     )
     reward_prior_std: float = setting(
         5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True

@@ -60,6 +60,15 @@ def test_a_nan_share_is_never_identifiable_whatever_the_threshold():
     assert not identifiability(missing.per_action_share(), 0.0).actions.any()
 
 
+def test_a_std_limit_below_one_also_requires_every_outcome_std_within_it():
+    share = np.ones((1, 5))
+    std = np.full((1, 5, 5), 0.05)
+    std[0, 1, 3] = 0.2  # right: one outcome too uncertain
+    std[0, 2, 0] = np.nan  # down: not computed
+    assert identifiability(share, 0.5, prob_std=std, std_limit=0.1).actions.tolist() == [[True, False, False, True, True]]
+    assert identifiability(share, 0.5, prob_std=std, std_limit=1.0).actions.all()
+
+
 def test_a_tile_type_share_alone_is_given_to_each_of_its_actions():
     u = Uncertainty(np.zeros((2, 5, 5)), np.array([0.2, 0.8]))
     np.testing.assert_array_equal(u.per_action_share(), np.repeat([[0.2], [0.8]], 5, axis=1))
@@ -92,7 +101,7 @@ def test_every_estimator_takes_its_flags_from_the_one_rule(name, designed, monke
     actions[1, 2] = True
     flags = Identifiability(actions, np.array([False, True]))  # what no estimator would report on its own
 
-    def rule(share, threshold):
+    def rule(share, threshold, **limits):
         calls.append((np.array(share, copy=True), threshold))
         return flags
 

@@ -229,7 +229,8 @@ class Estimate:
         Give ``theta`` (probs = softmax(theta)) or ``probs`` (theta = their centred
         logits), or both.  ``uncertainty`` None means not computed (NaN).  The
         identifiable flags are :func:`~.uncertainty.identifiability` of the
-        per-(tile type, action) information share at ``problem.config.identifiable_share``;
+        per-(tile type, action) information share at ``problem.config.identifiable_share``
+        and the probabilities' std at ``problem.config.identifiable_std``;
         ``beta`` None is ``problem.config.beta``; ``wall_time_s`` is the time since
         ``t0`` (``time.perf_counter()``).
         """
@@ -241,7 +242,9 @@ class Estimate:
             probs = outcome_probs(theta)
         uncertainty = Uncertainty.not_computed(probs.shape) if uncertainty is None else uncertainty
         action_share = uncertainty.per_action_share()
-        flags = identifiability(action_share, problem.config.identifiable_share)
+        flags = identifiability(
+            action_share, problem.config.identifiable_share, prob_std=uncertainty.prob_std, std_limit=problem.config.identifiable_std
+        )
         return cls(
             method=method,
             tile_names=problem.tile_map.tile_names,

@@ -20,8 +20,12 @@ same ratio of the traces summed over its actions: 0 when the data say nothing (t
 posterior is the prior), near 1 when the data pin the dynamics down.
 
 Identifiability (:func:`identifiability`, the one rule): (tile type k, action a) is
-identifiable when its information share is at least ``EstimatorConfig.identifiable_share``;
-a share that was not computed (NaN) never is.  Tile type k is identifiable when every one
+identifiable when its information share is at least ``EstimatorConfig.identifiable_share``
+and, where ``EstimatorConfig.identifiable_std`` is below 1, none of its five outcome
+probabilities has a posterior standard deviation above that limit; a share or std that
+was not computed (NaN) never is.  The share measures information relative to the prior,
+so with a weak prior any evidence at all passes it; the std limit is an absolute
+criterion (chosen on the validation seeds of ``irld-ros calibrate``).  Tile type k is identifiable when every one
 of its four moves (up, right, down, left) is: a tile type whose "left" the data never
 inform is not identified, however well its other actions are.  (Stay is left out of the
 tile-type flag: it never moves, and what a planner reads from a tile type, the capability
@@ -87,15 +91,23 @@ class Identifiability(NamedTuple):
     tile_types: np.ndarray
 
 
-def identifiability(action_share: np.ndarray, threshold: float) -> Identifiability:
+def identifiability(
+    action_share: np.ndarray, threshold: float, *, prob_std: np.ndarray | None = None, std_limit: float = 1.0
+) -> Identifiability:
     """The identifiability rule (module docstring).
 
     ``actions[k, a] = action_share[k, a] >= threshold`` (``threshold`` is
     ``EstimatorConfig.identifiable_share``; a NaN share, uncertainty not computed, is
-    never identifiable), and ``tile_types[k] = all(actions[k, :N_MOVES])``.
+    never identifiable) and, if ``std_limit < 1`` (``EstimatorConfig.identifiable_std``),
+    ``max_o prob_std[k, a, o] <= std_limit`` (``prob_std`` (K, A, O); NaN fails);
+    ``tile_types[k] = all(actions[k, :N_MOVES])``.
     """
     share = np.asarray(action_share, dtype=np.float64)
     actions = np.isfinite(share) & (share >= threshold)
+    if std_limit < 1.0 and prob_std is not None:
+        std = np.asarray(prob_std, dtype=np.float64)
+        worst = np.where(np.isfinite(std), std, np.inf).max(axis=-1)
+        actions &= worst <= std_limit
     return Identifiability(actions, np.asarray(actions[:, :N_MOVES].all(axis=1)))
 
 

@@ -1,0 +1,469 @@
+"""Can a planner trust the flags and intervals?  A calibration study on generated people.
+
+A generated family of scenarios (:func:`calibration_scenario`) covers what the built-in
+maps do not: 3-4 tile types, a partially capable type that the person avoids (``mud``:
+the intended move happens with 0.3), a type that no route needs (``stairs``), a
+surface that slips a lot (``ice``), sometimes a "bad side" on land (one move that
+fails half the time), people with beta in {1, 2, 5, 10} and gamma in {0.8, 0.9, 0.95},
+maps with and without wrap-around, several sizes.  Each seed is fitted by every
+*variant* of the estimator:
+
+- ``ed``: the defaults, as a user without knowledge of the person runs them (beta 5,
+  gamma 0.9);
+- ``ed-auto``: the same with ``estimate_beta``;
+- ``ed-oracle``: told the person's true beta and gamma (the correctly specified fit).
+
+and every (tile type, action) pair is scored against the truth
+(:func:`score_pairs`).  A pair's *class* is ``taken`` (its tile type is in the data and
+the person pressed that action there), ``untaken`` (tile type in the data, action never
+pressed on it), ``avoided`` (tile type never entered, in the map's ``avoid`` list) or
+``unneeded`` (never entered, not avoided: no route needs it).  The summary
+(:func:`summarize`) reports per variant
+
+- the identified share of pairs and the **false-identifiable rate**: pairs flagged
+  identifiable whose TV error exceeds :data:`FALSE_IDENTIFIABLE_TV` (of all pairs);
+- the **coverage** of the Laplace intervals: the share of the true probabilities of the
+  identified pairs inside ``p_hat +- z_q std`` for each nominal level q (0.9 is the
+  headline; all levels make the reliability diagram);
+- the mean TV error per class, and the MLE's on the untaken pairs (the "no free lunch"
+  baseline: the MLE leaves an untaken action at its prior);
+- the relative error of the estimated beta.
+
+Validation seeds (:data:`VALIDATION_FIRST_SEED` ...) are for choosing; test seeds
+(:data:`TEST_FIRST_SEED` ...) are only for reporting, as in the prior study.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import norm
+from tqdm import tqdm
+
+from ..core.config import EstimatorConfig
+from ..core.demos import Simulation, simulate_demos
+from ..core.dynamics import slip_table, stuck_table, true_dynamics
+from ..core.errors import IRLDError, ParameterError
+from ..core.estimators import Estimate, IRLDProblem, make_estimator
+from ..core.estimators.uncertainty import identifiability
+from ..core.gridworld import N_ACTIONS, STAY, TileMap, build_map
+from ..core.metrics import tv_distance
+
+VARIANTS = ("ed", "ed-auto", "ed-oracle")
+"""Estimator variants of the study (module docstring)."""
+CLASSES = ("taken", "untaken", "avoided", "unneeded")
+"""Classes of (tile type, action) pairs (module docstring)."""
+FALSE_IDENTIFIABLE_TV = 0.2
+"""A pair flagged identifiable is a false claim when its TV error exceeds this."""
+LEVELS = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
+"""Nominal interval levels of the reliability diagram."""
+HEADLINE_LEVEL = 0.9
+VALIDATION_FIRST_SEED = 3000
+TEST_FIRST_SEED = 5000
+PERSON_BETAS = (1.0, 2.0, 5.0, 10.0)
+PERSON_GAMMAS = (0.8, 0.9, 0.95)
+SIZES = ((6, 7), (7, 9), (9, 11))
+QUICK_SIZES = ((5, 6), (6, 6))
+MUD_MOVE = 0.3
+"""P(intended move) on mud, the partially capable type the person avoids (the rest stays)."""
+MAX_DRAWS = 30
+"""Scenario draws per seed before giving up (a draw fails when the person cannot avoid what it must)."""
+MAX_REJECTIONS = 400
+"""Redrawn episodes per scenario draw before the draw is given up."""
+
+
+@dataclass
+class CalibrationSettings:
+    """Which seeds, which variants, how much data per seed."""
+
+    validation_seeds: int = 20
+    test_seeds: int = 20
+    variants: tuple[str, ...] = VARIANTS
+    demos: int = 30
+    length: int = 15
+    quick: bool = False
+
+    def validate(self) -> CalibrationSettings:
+        """Check the settings; one ParameterError naming the first bad one."""
+        for name in ("validation_seeds", "test_seeds"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ParameterError(f"{name.replace('_', ' ')} must be an integer >= 0, got {value!r}")
+        if self.validation_seeds + self.test_seeds == 0:
+            raise ParameterError("give at least one validation or test seed")
+        for name in ("demos", "length"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ParameterError(f"{name} must be an integer >= 1, got {value!r}")
+        if not self.variants:
+            raise ParameterError(f"give at least one variant of {', '.join(VARIANTS)}")
+        for v in self.variants:
+            if v not in VARIANTS:
+                raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {v!r}")
+        return self
+
+    def splits(self) -> dict[str, list[int]]:
+        """Seeds of each split: validation (for choosing) and test (for reporting)."""
+        return {
+            "validation": list(range(VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + self.validation_seeds)),
+            "test": list(range(TEST_FIRST_SEED, TEST_FIRST_SEED + self.test_seeds)),
+        }
+
+
+@dataclass
+class CalibrationScenario:
+    """One generated person: map, true dynamics, the person's beta and gamma, the data."""
+
+    tile_map: TileMap
+    true_probs: np.ndarray
+    beta: float
+    gamma: float
+    simulation: Simulation
+    description: str
+
+
+def partial_table(move: float) -> np.ndarray:
+    """Every move happens with ``move``, else the person stays; stay stays."""
+    table = np.zeros((N_ACTIONS, N_ACTIONS))
+    for a in range(4):
+        table[a, a] = move
+        table[a, STAY] = 1.0 - move
+    table[STAY, STAY] = 1.0
+    return table
+
+
+def _blob(rng: np.random.Generator, tiles: np.ndarray, value: int, cells: int) -> None:
+    """Paint a random connected blob of about ``cells`` cells with tile index ``value`` (in place)."""
+    H, W = tiles.shape
+    r, c = int(rng.integers(H)), int(rng.integers(W))
+    for _ in range(cells):
+        tiles[r, c] = value
+        dr, dc = ((-1, 0), (0, 1), (1, 0), (0, -1))[int(rng.integers(4))]
+        r, c = min(max(r + dr, 0), H - 1), min(max(c + dc, 0), W - 1)
+
+
+def draw_map(rng: np.random.Generator, *, quick: bool) -> tuple[TileMap, np.ndarray, str]:
+    """One map of the family, its true dynamics (K, 5, 5) and a description."""
+    H, W = (QUICK_SIZES if quick else SIZES)[int(rng.integers(len(QUICK_SIZES if quick else SIZES)))]
+    wrap = bool(rng.integers(2))
+    extras = [name for name in ("mud", "stairs", "ice") if rng.random() < 0.6][: 2 if rng.random() < 0.5 else 1]
+    if not extras:
+        extras = ["mud"]
+    names = ["land", "pit", *extras]
+    tiles = np.zeros((H, W), dtype=np.int64)
+    n = H * W
+    _blob(rng, tiles, 1, max(2, n // 10))
+    for k, _ in enumerate(extras, start=2):
+        _blob(rng, tiles, k, max(2, n // 8))
+    land = np.flatnonzero(tiles.reshape(-1) == 0)
+    if land.size < 4:
+        raise IRLDError("too little land")
+    picks = rng.choice(land, size=min(land.size, 6), replace=False)
+    rewards = np.zeros((H, W))
+    rewards[divmod(int(picks[0]), W)] = 10.0
+    starts = np.stack(np.divmod(picks[1:].astype(np.int64), W), axis=1)
+    land_table = slip_table(float(rng.choice([0.1, 0.2, 0.3])))
+    bad_side = rng.random() < 0.3
+    if bad_side:
+        a = int(rng.integers(4))
+        land_table[a] = 0.0
+        land_table[a, a] = 0.5
+        land_table[a, STAY] = 0.5
+    tables = {"land": land_table, "pit": stuck_table(), "mud": partial_table(MUD_MOVE), "stairs": slip_table(0.4), "ice": slip_table(0.5)}
+    spec = {name: {"table": tables[name].tolist()} for name in names}
+    avoid = [name for name in names if name in ("pit", "mud")]
+    tile_map = build_map(tiles, names, rewards, starts=starts, wrap=wrap, dynamics_spec=spec, name="calibration")
+    tile_map = replace(tile_map, avoid=tuple(avoid))
+    description = f"{H}x{W} {'wrap' if wrap else 'walls'} {'+'.join(names)}{' bad-side' if bad_side else ''}"
+    return tile_map, true_dynamics(tile_map), description
+
+
+def calibration_scenario(seed: int, *, demos: int, length: int, quick: bool = False) -> CalibrationScenario:
+    """The generated scenario of one seed (``np.random.default_rng(seed)``; draws that fail are redrawn)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(MAX_DRAWS):
+        try:
+            tile_map, true_probs, description = draw_map(rng, quick=quick)
+            beta = float(rng.choice(PERSON_BETAS))
+            gamma = float(rng.choice(PERSON_GAMMAS))
+            simulation = simulate_demos(
+                tile_map,
+                true_probs,
+                beta=beta,
+                gamma=gamma,
+                n_demos=demos,
+                length=length,
+                rng=rng,
+                reject_tile_types=tile_map.avoid or (),
+                max_rejections=MAX_REJECTIONS,
+            )
+        except IRLDError:
+            continue
+        return CalibrationScenario(tile_map, true_probs, beta, gamma, simulation, f"{description} beta={beta:g} gamma={gamma:g}")
+    raise ParameterError(f"no calibration scenario for seed {seed} in {MAX_DRAWS} draws")
+
+
+def variant_config(variant: str, scenario: CalibrationScenario) -> EstimatorConfig:
+    """The estimator settings of a variant (module docstring)."""
+    if variant == "ed":
+        return EstimatorConfig()
+    if variant == "ed-auto":
+        return EstimatorConfig(estimate_beta=True)
+    if variant == "ed-oracle":
+        return EstimatorConfig(beta=scenario.beta, gamma=scenario.gamma)
+    raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
+
+
+def pair_classes(scenario: CalibrationScenario) -> np.ndarray:
+    """Class (index into :data:`CLASSES`) of every (tile type, action); (K, A)."""
+    tm, data = scenario.tile_map, scenario.simulation.transitions
+    K = tm.n_tile_types
+    taken = np.zeros((K, N_ACTIONS))
+    np.add.at(taken, (tm.tile_of_state[data.s], data.a), data.weight)
+    observed = taken.sum(axis=1) > 0
+    avoided = np.array([name in (tm.avoid or ()) for name in tm.tile_names])
+    cls = np.where(observed[:, None], np.where(taken > 0, 0, 1), np.where(avoided[:, None], 2, 3))
+    return np.asarray(cls, dtype=np.int64)
+
+
+def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.ndarray) -> dict[str, Any]:
+    """Per-(tile type, action) arrays of one fit: the information share, the largest
+    outcome std (what the identifiability rule reads), the flag the fit reported, the TV
+    error, and for each nominal level whether each true probability lies inside its
+    interval (K, A, O)."""
+    tv = tv_distance(estimate.probs, scenario.true_probs)
+    std = np.asarray(estimate.prob_std, dtype=np.float64)
+    dev = np.abs(estimate.probs - scenario.true_probs)
+    inside = {}
+    for q in LEVELS:
+        z = float(norm.ppf(0.5 + q / 2))
+        inside[str(q)] = np.where(np.isfinite(std), dev <= z * std + 1e-9, False).tolist()
+    return {
+        "identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
+        "share": np.nan_to_num(np.asarray(estimate.action_information_share, dtype=np.float64), nan=-1.0).tolist(),
+        "max_std": np.where(np.isfinite(std), std, np.inf).max(axis=-1).clip(max=1e3).tolist(),
+        "tv": tv.tolist(),
+        "classes": classes.tolist(),
+        "inside": inside,
+        "beta": estimate.beta,
+        "beta_std": estimate.beta_std if np.isfinite(estimate.beta_std) else None,
+        "wall_time_s": estimate.wall_time_s,
+    }
+
+
+def study_seed(settings: CalibrationSettings, seed: int) -> dict[str, Any]:
+    """Fit every variant and the MLE on one seed and score them."""
+    scenario = calibration_scenario(seed, demos=settings.demos, length=settings.length, quick=settings.quick)
+    data = scenario.simulation.transitions
+    classes = pair_classes(scenario)
+    mle = make_estimator("mle").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(method="mle")), data)
+    fits = {}
+    for variant in settings.variants:
+        problem = IRLDProblem.create(scenario.tile_map, variant_config(variant, scenario))
+        fits[variant] = score_pairs(make_estimator("ed").fit(problem, data), scenario, classes)
+    return {
+        "seed": seed,
+        "scenario": scenario.description,
+        "tile_names": list(scenario.tile_map.tile_names),
+        "person_beta": scenario.beta,
+        "person_gamma": scenario.gamma,
+        "rejected_episodes": scenario.simulation.rejected_episodes,
+        "mle_tv": tv_distance(mle.probs, scenario.true_probs).tolist(),
+        "fits": fits,
+    }
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+def flags_at(fit: dict[str, Any], std_limit: float) -> np.ndarray:
+    """(K, A) identifiable flags of a scored fit under ``identifiable_std = std_limit``,
+    by the one rule (:func:`~irld_ros.core.estimators.uncertainty.identifiability`) at
+    the default ``identifiable_share``."""
+    share = np.asarray(fit["share"], dtype=np.float64)
+    share = np.where(share < 0, np.nan, share)
+    max_std = np.asarray(fit["max_std"], dtype=np.float64)[..., None]  # the rule reads the max over outcomes
+    return identifiability(share, EstimatorConfig().identifiable_share, prob_std=max_std, std_limit=std_limit).actions
+
+
+def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float = 1.0) -> dict[str, Any]:
+    """The module docstring's numbers for one variant over ``runs``, its pairs flagged
+    by the one rule with ``identifiable_std = std_limit`` (:func:`flags_at`)."""
+    ident, tv, cls, mle_tv = [], [], [], []
+    inside: dict[str, list[bool]] = {str(q): [] for q in LEVELS}
+    beta_rel = []
+    for r in runs:
+        fit = r["fits"][variant]
+        flags = flags_at(fit, std_limit)
+        ident.append(np.ravel(flags))
+        tv.append(np.ravel(fit["tv"]))
+        cls.append(np.ravel(fit["classes"]))
+        mle_tv.append(np.ravel(r["mle_tv"]))
+        for q in inside:
+            inside[q] += np.asarray(fit["inside"][q], dtype=bool)[flags].reshape(-1).tolist()
+        beta_rel.append(abs(fit["beta"] - r["person_beta"]) / r["person_beta"])
+    if not runs:
+        return {}
+    I, E, C, M = (np.concatenate(x) for x in (ident, tv, cls, mle_tv))
+    I = I.astype(bool)
+    false = I & (E > FALSE_IDENTIFIABLE_TV)
+    by_class: dict[str, Any] = {}
+    for c, name in enumerate(CLASSES):
+        sel = C == c
+        by_class[name] = {
+            "pairs": int(sel.sum()),
+            "identified": int((I & sel).sum()),
+            "false_identifiable": int((false & sel).sum()),
+            "mean_error": _mean(E[sel].tolist()),
+            "mean_error_identified": _mean(E[sel & I].tolist()),
+        }
+    untaken = C == CLASSES.index("untaken")
+    return {
+        "std_limit": std_limit,
+        "pairs": int(I.size),
+        "identified_share": float(I.mean()),
+        "false_identifiable_rate": float(false.mean()),
+        "false_identifiable_share_of_identified": float(false.sum() / max(I.sum(), 1)),
+        "coverage": {q: (float(np.mean(v)) if v else None) for q, v in inside.items()},
+        "classes": by_class,
+        "untaken_error": _mean(E[untaken].tolist()),
+        "untaken_error_mle": _mean(M[untaken].tolist()),
+        "avoided_error": _mean(E[(C == CLASSES.index("avoided"))].tolist()),
+        "beta_relative_error_median": float(np.median(beta_rel)),
+        "beta_relative_error_mean": float(np.mean(beta_rel)),
+        "mean_wall_time_s": float(np.mean([r["fits"][variant]["wall_time_s"] for r in runs])),
+    }
+
+
+STD_LIMITS = (1.0, 0.3, 0.2, 0.15, 0.1, 0.07, 0.05)
+"""Candidate ``identifiable_std`` limits scored on the validation seeds (1 = no limit, the default)."""
+TARGET_FALSE_RATE = 0.02
+"""The chosen limit is the loosest whose validation false-identifiable rate is at most this."""
+
+
+def choose_std_limit(runs: list[dict[str, Any]], variant: str) -> dict[str, Any]:
+    """Score every :data:`STD_LIMITS` on ``runs`` (validation) and choose the loosest with a
+    false-identifiable rate of at most :data:`TARGET_FALSE_RATE` (the tightest if none)."""
+    sweep = {str(limit): summarize(runs, variant, limit) for limit in STD_LIMITS}
+    ok = [limit for limit in STD_LIMITS if sweep[str(limit)]["false_identifiable_rate"] <= TARGET_FALSE_RATE]
+    chosen = ok[0] if ok else STD_LIMITS[-1]
+    return {
+        "chosen": chosen,
+        "sweep": {
+            k: {"identified_share": v["identified_share"], "false_identifiable_rate": v["false_identifiable_rate"]}
+            for k, v in sweep.items()
+        },
+    }
+
+
+def run_calibration(
+    settings: CalibrationSettings, out: Path | None = None, *, progress: bool = True, figures: bool = True
+) -> dict[str, Any]:
+    """Every split's seeds; results.json and reliability.png to ``out``.
+
+    Each split is summarised with the configured flags (``identifiable_std`` 1, the
+    default) and, where there are validation seeds, with the limit chosen on them
+    (:func:`choose_std_limit`, rows ``<variant>@std<limit>``): the test split's numbers
+    for that row are the held-out measure of the chosen rule.
+    """
+    settings.validate()
+    results: dict[str, Any] = {"settings": asdict(settings), "splits": {}}
+    runs_of = {}
+    for split, seeds in settings.splits().items():
+        runs_of[split] = [
+            study_seed(settings, s) for s in tqdm(seeds, desc=f"calibration {split}", disable=not progress or not seeds, unit="seed")
+        ]
+    chosen = {v: choose_std_limit(runs_of["validation"], v) for v in settings.variants} if runs_of["validation"] else {}
+    results["std_limit"] = chosen
+    for split, runs in runs_of.items():
+        summary: dict[str, Any] = {}
+        for v in settings.variants if runs else ():
+            summary[v] = summarize(runs, v)
+            if v in chosen and chosen[v]["chosen"] < 1.0:
+                summary[f"{v}@std{chosen[v]['chosen']:g}"] = summarize(runs, v, chosen[v]["chosen"])
+        results["splits"][split] = {"seeds": settings.splits()[split], "runs": runs, "summary": summary}
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = out / "results.json.tmp"
+        tmp.write_text(json.dumps(results, indent=1))
+        tmp.replace(out / "results.json")
+        if figures:
+            plot_reliability(results, out / "reliability.png")
+    return results
+
+
+def plot_reliability(results: dict[str, Any], path: Path) -> None:
+    """Reliability diagram (empirical vs nominal coverage of the intervals of identified
+    probabilities) and the false-identifiable rate per class, one line / bar per variant
+    and split."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
+    ax.plot([0, 1], [0, 1], "k:", lw=1, label="calibrated")
+    bars = []
+    for split, part in results["splits"].items():
+        for variant, s in part["summary"].items():
+            if not s:
+                continue
+            levels = [float(q) for q in s["coverage"]]
+            values = [np.nan if v is None else v for v in s["coverage"].values()]
+            ax.plot(levels, values, "o-" if split == "test" else "s--", label=f"{variant} ({split})")
+            bars.append((f"{variant}\n{split}", [s["classes"][c]["false_identifiable"] / max(s["pairs"], 1) for c in CLASSES]))
+    ax.set_xlabel("nominal level of the Laplace interval")
+    ax.set_ylabel("share of true probabilities inside")
+    ax.set_title("reliability of the intervals (identified pairs)", fontsize=9)
+    ax.legend(fontsize=7)
+    bottom = np.zeros(len(bars))
+    for c, name in enumerate(CLASSES):
+        heights = np.array([b[1][c] for b in bars])
+        bx.bar(range(len(bars)), heights, bottom=bottom, label=name)
+        bottom += heights
+    bx.axhline(0.02, color="k", ls=":", lw=1, label="2 % target")
+    bx.set_xticks(range(len(bars)), [b[0] for b in bars], fontsize=7)
+    bx.set_ylabel(f"share of pairs identifiable with TV > {FALSE_IDENTIFIABLE_TV}")
+    bx.set_title("false-identifiable rate by class", fontsize=9)
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """One row per (split, variant): the numbers of :func:`summarize`."""
+
+    def f(x: float | None, w: int = 6) -> str:
+        return f"{'-':>{w}}" if x is None else f"{x:{w}.3f}"
+
+    head = (
+        f"{'split':<10} {'variant':<16} {'pairs':>5} {'ident':>6} {'false':>6} {'cov90':>6} "
+        + " ".join(f"{'err ' + c[:6]:>11}" for c in CLASSES)
+        + f" {'untaken MLE':>11} {'beta rel':>8} {'fit s':>6}"
+    )
+    lines = [head]
+    for split, part in results["splits"].items():
+        for variant, s in part["summary"].items():
+            if not s:
+                continue
+            errors = " ".join(f"{f(s['classes'][c]['mean_error'], 11)}" for c in CLASSES)
+            lines.append(
+                f"{split:<10} {variant:<16} {s['pairs']:5d} {s['identified_share']:6.3f} {s['false_identifiable_rate']:6.3f} "
+                f"{f(s['coverage'][str(HEADLINE_LEVEL)])} {errors} {f(s['untaken_error_mle'], 11)} "
+                f"{s['beta_relative_error_median']:8.3f} {s['mean_wall_time_s']:6.2f}"
+            )
+    lines.append(
+        f"ident = identified share of (tile type, action) pairs; false = identifiable with TV > {FALSE_IDENTIFIABLE_TV} (share of all pairs); "
+        f"cov90 = true probabilities of identified pairs inside the 90 % interval; err = mean TV per class ({', '.join(CLASSES)}); "
+        "beta rel = median |beta_hat - beta| / beta"
+    )
+    for variant, choice in results.get("std_limit", {}).items():
+        sweep = ", ".join(f"{k}: {v['identified_share']:.2f}/{v['false_identifiable_rate']:.3f}" for k, v in choice["sweep"].items())
+        lines.append(f"{variant}: identifiable_std chosen on validation = {choice['chosen']:g}  (limit: identified/false {sweep})")
+    return "\n".join(lines)
