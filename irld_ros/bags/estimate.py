@@ -4,7 +4,7 @@ The bag's demonstrations are paired by :func:`irld_ros.bags.demonstrations.read_
 and fitted with ``make_estimator(method).fit(IRLDProblem.create(tile_map, config),
 transitions)`` -- the very entry point the ROS node calls.  The person's model (beta,
 gamma, backup) defaults to the one the bag was simulated with.  When the bag carries the
-ground truth, the result is scored with :func:`irld_ros.experiments.tabular.score`.
+ground truth, the result is scored with :func:`irld_ros.core.metrics.score`.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from ..core.config import EstimatorConfig
 from ..core.errors import BagError
 from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
 from ..core.gridworld import TileMap
+from ..core.metrics import score
 from ..core.pairing import PairingSettings
 from .demonstrations import BagDemonstrations, read_demonstrations
 
@@ -43,11 +45,40 @@ def estimate_bag(
     method: str = "ed",
     *,
     tile_map: TileMap | None = None,
-    figures: Path | None = None,
     pairing: PairingSettings | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
-    """Estimate the dynamics from a bag; the JSON-ready result.
+    """Estimate the dynamics from a bag; the JSON-ready result (:func:`run_bag`'s ``result``)."""
+    return run_bag(path, method, tile_map=tile_map, pairing=pairing, **overrides).result
+
+
+@dataclass(frozen=True)
+class BagRun:
+    """An offline estimate of a bag.
+
+    Attributes:
+        result: the JSON-ready result (see :func:`run_bag`).
+        truth: what a comparison with the ground truth needs (``tile_map``, ``true_probs``,
+            ``truth`` (the true soft-optimal solution), ``estimates``, ``transitions``), or
+            None when the bag has no ground truth.
+    """
+
+    result: dict[str, Any]
+    truth: dict[str, Any] | None
+
+
+def run_bag(
+    path: str | Path,
+    method: str = "ed",
+    *,
+    tile_map: TileMap | None = None,
+    pairing: PairingSettings | None = None,
+    need_truth: bool = False,
+    **overrides: Any,
+) -> BagRun:
+    """Estimate the dynamics from a bag, scored against its ground truth where it has one.
+
+    ``need_truth``: refuse (before the fit) a bag without ground truth.
 
     ``pairing`` defaults to the node's pairing parameters (:class:`PairingSettings`);
     ``overrides`` are EstimatorConfig fields.
@@ -59,8 +90,8 @@ def estimate_bag(
     t0 = time.perf_counter()
     demos = read_demonstrations(path, tile_map=tile_map, pairing=pairing)
     t_read = time.perf_counter() - t0
-    if figures is not None and (demos.truth is None or demos.truth.true_probs is None):
-        write_figures(None, figures)  # fails before the fit: figures need the ground truth
+    if need_truth and (demos.truth is None or demos.truth.true_probs is None):
+        raise BagError(f"bag {str(path)!r} has no 'irld_ros' record with true dynamics, which a comparison with the truth needs")
     config = bag_config(demos, method, **overrides)
     t1 = time.perf_counter()
     problem, estimate = fit_demonstrations(demos, config)
@@ -68,8 +99,6 @@ def estimate_bag(
     metrics = None
     truth_ctx = None
     if demos.truth is not None and demos.truth.true_probs is not None:
-        from ..experiments.tabular import score
-
         true_probs = demos.truth.true_probs
         truth_sol = problem.solve(true_probs)
         observed = SufficientStats.from_transitions(demos.tile_map, demos.transitions).observed
@@ -106,21 +135,7 @@ def estimate_bag(
         "metrics": metrics,
         "simulation": demos.truth.settings if demos.truth is not None else None,
     }
-    if figures is not None:
-        result["figures"] = write_figures(truth_ctx, figures)
-    return result
-
-
-def write_figures(context: dict[str, Any] | None, out: Path) -> list[str]:
-    """dynamics.png and values.png of the estimate beside the truth (needs the ground truth)."""
-    if context is None:
-        raise BagError("figures compare the estimate with the ground truth, and this bag has no 'irld_ros' record with true dynamics")
-    from ..experiments.plots import plot_dynamics, plot_values
-
-    out.mkdir(parents=True, exist_ok=True)
-    plot_dynamics(context, out / "dynamics.png")
-    plot_values(context, out / "values.png")
-    return [str(out / "dynamics.png"), str(out / "values.png")]
+    return BagRun(result, truth_ctx)
 
 
 def write_json(result: dict[str, Any], path: Path) -> None:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import fields
+from pathlib import Path
+from typing import Any
 
 from ..core.config import METHODS, field_info
 from ..core.pairing import PairingSettings
@@ -66,15 +68,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Estimate, print a summary, write the JSON and figures."""
-    from ..bags.estimate import estimate_bag, write_json
+    from ..bags.estimate import run_bag, write_json
     from ..core.scenarios import resolve_map
 
     tile_map = resolve_map(args.map) if args.map is not None else None
-    result = estimate_bag(
+    bag_run = run_bag(
         args.bag,
         args.method,
         tile_map=tile_map,
-        figures=args.figures,
+        need_truth=args.figures is not None,
         beta=args.beta,
         gamma=args.gamma,
         backup=args.backup,
@@ -82,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
         uncertainty=args.uncertainty,
         pairing=PairingSettings(**{name: getattr(args, name) for name in PAIRING_NAMES if getattr(args, name) is not None}),
     )
+    result = bag_run.result
+    if args.figures is not None and bag_run.truth is not None:
+        result["figures"] = write_figures(bag_run.truth, args.figures)
     est = result["estimate"]
     data = result["data"]
     print(
@@ -102,3 +107,13 @@ def run(args: argparse.Namespace) -> int:
     if args.figures is not None:
         print(f"figures in {args.figures}/")
     return 0
+
+
+def write_figures(truth: dict[str, Any], out: Path) -> list[str]:
+    """dynamics.png and values.png of the estimate beside the truth."""
+    from ..experiments.plots import plot_dynamics, plot_values
+
+    out.mkdir(parents=True, exist_ok=True)
+    plot_dynamics(truth, out / "dynamics.png")
+    plot_values(truth, out / "values.png")
+    return [str(out / "dynamics.png"), str(out / "values.png")]

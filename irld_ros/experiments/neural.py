@@ -30,10 +30,10 @@ from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.neural.bilevel import NeuralEstimator
 from ..core.estimators.neural.names import CHAPTER4_PRIOR_STRENGTH, FAULT_LINE_ALGORITHMS
 from ..core.gridworld import STAY
-from ..core.metrics import dynamics_error, prior_shift, tv_distance
+from ..core.metrics import dynamics_error, prior_shift, score, tv_distance
 from ..core.scenarios import PersonModel
 from .neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
-from .tabular import score, summarize
+from .tabular import summarize
 
 ALGORITHMS = FAULT_LINE_ALGORITHMS
 """Names accepted by ``--algorithms`` (BR_theta alone is a figure experiment)."""

@@ -19,9 +19,9 @@ from tqdm import tqdm
 
 from ..core.config import EstimatorConfig, field_info
 from ..core.errors import ParameterError
-from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
+from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.base import METHODS, TABULAR_METHODS
-from ..core.metrics import dynamics_error, policy_kl, prior_shift, q_error
+from ..core.metrics import score
 from ..core.scenarios import PersonModel
 
 
@@ -48,50 +48,6 @@ class ExperimentSettings(PersonModel):
     def config(self) -> EstimatorConfig:
         """The estimator settings shared by every method of this experiment."""
         return EstimatorConfig(beta=self.beta, gamma=self.gamma, backup=self.backup, prior_strength=self.prior_strength).validate()
-
-
-def score(
-    estimate: Estimate,
-    *,
-    problem: IRLDProblem,
-    true_probs: np.ndarray,
-    observed: np.ndarray,
-    Q_true: np.ndarray,
-    pi_true: np.ndarray,
-    seed: int,
-) -> dict[str, Any]:
-    """One results.json run record for an estimate against the truth."""
-    tile_map = problem.tile_map
-    record: dict[str, Any] = {
-        "method": estimate.method,
-        "seed": seed,
-        "dynamics_error": dynamics_error(estimate.probs, true_probs, observed),
-        "prior_shift": prior_shift(estimate.probs, problem.prior.mean, observed),
-        "q_error": q_error(estimate.Q, Q_true),
-        "policy_kl": policy_kl(pi_true, estimate.pi),
-        "log_likelihood": estimate.log_likelihood["total"],
-        "log_likelihood_terms": estimate.log_likelihood,
-        "wall_time_s": estimate.wall_time_s,
-        "iterations": estimate.iterations,
-        "converged": estimate.converged,
-        "theta_probs": estimate.probs.tolist(),
-        "prob_std": np.nan_to_num(estimate.prob_std, nan=-1.0).tolist(),
-        "information_share": {n: float(v) for n, v in zip(tile_map.tile_names, np.nan_to_num(estimate.information_share, nan=0.0))},
-        "identifiable": {n: bool(v) for n, v in zip(tile_map.tile_names, estimate.identifiable)},
-        "action_information_share": np.nan_to_num(np.asarray(estimate.action_information_share), nan=0.0).tolist(),
-        "action_identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
-        "beta": estimate.beta,
-        "beta_std": estimate.beta_std if np.isfinite(estimate.beta_std) else None,
-        "observed_tile_types": [n for n, o in zip(tile_map.tile_names, observed) if o],
-    }
-    R_true = tile_map.reward_of_state
-    levels = np.unique(R_true)
-    if levels.size >= 2:
-        best = R_true == levels[-1]
-        runner_up = R_true == levels[-2]
-        record["reward_best_cells"] = float(estimate.reward[best].mean())
-        record["reward_runner_up_cells"] = float(estimate.reward[runner_up].mean())
-    return record
 
 
 def run_seed(settings: ExperimentSettings, seed: int, progress: tqdm | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
