@@ -51,7 +51,7 @@ DOC_BLOCKS = {Path("docs") / "interfaces.md": (LAYOUT,)}
 OPTIONAL_BLOCKS = (Path("README.md"), Path("docs") / "node.md")
 """Files whose generated blocks are rewritten where they have the markers."""
 
-TABLE_HEADER = "| parameter | type | default | range / choices | meaning |\n|---|---|---|---|---|\n"
+TABLE_HEADER = "| parameter | type | default | range / choices | a change applies | meaning |\n|---|---|---|---|---|---|\n"
 
 
 def all_settings() -> list[tuple[str, dict[str, Any]]]:
@@ -114,11 +114,10 @@ def params_table() -> str:
     rows = []
     for name, info in all_settings():
         meaning = info["help"] + (f" [{info['unit']}]" if info.get("unit") else "") + "."
-        if info.get("read_only"):
-            meaning += " **read-only** (restart to change)."
-        else:
-            meaning += f" A change applies {info['applies']}."
-        rows.append(f"| `{name}` | {ros_type(info['default'])} | `{table_default(info['default'])}` | {value_range(info)} | {meaning} |")
+        applies = "**at restart** (read-only)" if info.get("read_only") else info["applies"].removeprefix("at the ")
+        rows.append(
+            f"| `{name}` | {ros_type(info['default'])} | `{table_default(info['default'])}` | {value_range(info)} | {applies} | {meaning} |"
+        )
     return TABLE_HEADER + "\n".join(rows) + "\n"
 
 
