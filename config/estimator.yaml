@@ -19,6 +19,7 @@
     gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)
     backup: "lse"  # soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)
     prior_strength: 0.01  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)
+    pooling_strength: 0.0  # ed/serd: precision of the partial pooling of a tile type's four moves in the relative-outcome frame (an untaken action borrows from the others); 0 = off
     prior_kind: "nominal"  # prior mean: nominal (moves as intended with prior_slip) or uniform
     prior_slip: 0.2  # slip factor of the nominal prior mean; in [0, 1]
     vi_tol: 1.0e-10  # soft value iteration tolerance (sup-norm distance to the fixed point)

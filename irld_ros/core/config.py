@@ -107,6 +107,12 @@ class EstimatorConfig:
         "Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)",
         lo=0.0,
     )
+    pooling_strength: float = setting(
+        0.0,
+        "ed/serd: precision of the partial pooling of a tile type's four moves in the relative-outcome frame "
+        "(an untaken action borrows from the others); 0 = off",
+        lo=0.0,
+    )
     prior_kind: str = setting("nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=PRIOR_KINDS)
     prior_slip: float = setting(LAND_SLIP, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
     vi_tol: float = setting(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)

@@ -11,6 +11,8 @@ maps with and without wrap-around, several sizes.  Each seed is fitted by every
 - ``ed``: the defaults, as a user without knowledge of the person runs them (beta 5,
   gamma 0.9);
 - ``ed-auto``: the same with ``estimate_beta``;
+- ``ed-pooled``: ``estimate_beta`` and partial pooling of the moves
+  (``pooling_strength`` :data:`POOLING_STRENGTH`, chosen on the validation seeds);
 - ``ed-oracle``: told the person's true beta and gamma (the correctly specified fit).
 
 and every (tile type, action) pair is scored against the truth
@@ -53,7 +55,7 @@ from ..core.estimators.uncertainty import identifiability
 from ..core.gridworld import N_ACTIONS, STAY, TileMap, build_map
 from ..core.metrics import tv_distance
 
-VARIANTS = ("ed", "ed-auto", "ed-oracle")
+VARIANTS = ("ed", "ed-auto", "ed-pooled", "ed-oracle")
 """Estimator variants of the study (module docstring)."""
 CLASSES = ("taken", "untaken", "avoided", "unneeded")
 """Classes of (tile type, action) pairs (module docstring)."""
@@ -68,6 +70,10 @@ PERSON_BETAS = (1.0, 2.0, 5.0, 10.0)
 PERSON_GAMMAS = (0.8, 0.9, 0.95)
 SIZES = ((6, 7), (7, 9), (9, 11))
 QUICK_SIZES = ((5, 6), (6, 6))
+POOLING_STRENGTH = 1.0
+"""``pooling_strength`` of the ``ed-pooled`` variant: of 0.03, 0.1, 0.3 and 1 on the
+validation seeds, the one with the highest coverage and no false claims at the chosen
+std limit, its untaken-action error within 0.03 of the MLE's."""
 MUD_MOVE = 0.3
 """P(intended move) on mud, the partially capable type the person avoids (the rest stays)."""
 MAX_DRAWS = 30
@@ -213,6 +219,8 @@ def variant_config(variant: str, scenario: CalibrationScenario) -> EstimatorConf
         return EstimatorConfig()
     if variant == "ed-auto":
         return EstimatorConfig(estimate_beta=True)
+    if variant == "ed-pooled":
+        return EstimatorConfig(estimate_beta=True, pooling_strength=POOLING_STRENGTH)
     if variant == "ed-oracle":
         return EstimatorConfig(beta=scenario.beta, gamma=scenario.gamma)
     raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
@@ -399,27 +407,25 @@ def run_calibration(
 
 def plot_reliability(results: dict[str, Any], path: Path) -> None:
     """Reliability diagram (empirical vs nominal coverage of the intervals of identified
-    probabilities) and the false-identifiable rate per class, one line / bar per variant
-    and split."""
+    probabilities) and the false-identifiable rate per class, one line / bar per variant,
+    on the test split (the validation split where there are no test seeds)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
+    split = "test" if results["splits"]["test"]["summary"] else "validation"
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.5))
     ax.plot([0, 1], [0, 1], "k:", lw=1, label="calibrated")
     bars = []
-    for split, part in results["splits"].items():
-        for variant, s in part["summary"].items():
-            if not s:
-                continue
-            levels = [float(q) for q in s["coverage"]]
-            values = [np.nan if v is None else v for v in s["coverage"].values()]
-            ax.plot(levels, values, "o-" if split == "test" else "s--", label=f"{variant} ({split})")
-            bars.append((f"{variant}\n{split}", [s["classes"][c]["false_identifiable"] / max(s["pairs"], 1) for c in CLASSES]))
+    for variant, s in results["splits"][split]["summary"].items():
+        levels = [float(q) for q in s["coverage"]]
+        values = [np.nan if v is None else v for v in s["coverage"].values()]
+        ax.plot(levels, values, "o-" if "@" in variant else "s--", label=variant)
+        bars.append((variant, [s["classes"][c]["false_identifiable"] / max(s["pairs"], 1) for c in CLASSES]))
     ax.set_xlabel("nominal level of the Laplace interval")
     ax.set_ylabel("share of true probabilities inside")
-    ax.set_title("reliability of the intervals (identified pairs)", fontsize=9)
+    ax.set_title(f"reliability of the intervals (identified pairs, {split} seeds)", fontsize=9)
     ax.legend(fontsize=7)
     bottom = np.zeros(len(bars))
     for c, name in enumerate(CLASSES):
@@ -427,9 +433,9 @@ def plot_reliability(results: dict[str, Any], path: Path) -> None:
         bx.bar(range(len(bars)), heights, bottom=bottom, label=name)
         bottom += heights
     bx.axhline(0.02, color="k", ls=":", lw=1, label="2 % target")
-    bx.set_xticks(range(len(bars)), [b[0] for b in bars], fontsize=7)
+    bx.set_xticks(range(len(bars)), [b[0] for b in bars], fontsize=7, rotation=30, ha="right")
     bx.set_ylabel(f"share of pairs identifiable with TV > {FALSE_IDENTIFIABLE_TV}")
-    bx.set_title("false-identifiable rate by class", fontsize=9)
+    bx.set_title(f"false-identifiable rate by class ({split} seeds)", fontsize=9)
     bx.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

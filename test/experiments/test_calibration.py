@@ -8,9 +8,13 @@ import numpy as np
 import pytest
 
 from irld_ros import cli
+from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.errors import ParameterError
+from irld_ros.core.estimators import IRLDProblem, make_estimator
+from irld_ros.core.metrics import tv_distance
 from irld_ros.experiments.calibration import (
     CLASSES,
+    POOLING_STRENGTH,
     TEST_FIRST_SEED,
     VALIDATION_FIRST_SEED,
     CalibrationSettings,
@@ -96,3 +100,18 @@ def test_bad_settings_are_one_sentence():
     with pytest.raises(ParameterError, match="variant must be one of"):
         CalibrationSettings(variants=("nope",)).validate()
     assert cli.main(["calibrate", "--variants", "nope"]) == 2
+
+
+def test_pooling_keeps_an_untaken_action_from_an_extreme_the_action_likelihood_alone_picks():
+    """Validation seed 3010: the person enters stairs but never presses down there; without
+    pooling ED sets stairs-down far from the truth, with pooling it borrows from the other moves."""
+    scenario = calibration_scenario(VALIDATION_FIRST_SEED + 10, demos=30, length=15)
+    k = scenario.tile_map.tile_names.index("stairs")
+    assert CLASSES[pair_classes(scenario)[k, 2]] == "untaken"
+    errors = {}
+    for strength in (0.0, POOLING_STRENGTH):
+        problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=True, pooling_strength=strength))
+        est = make_estimator("ed").fit(problem, scenario.simulation.transitions)
+        errors[strength] = float(tv_distance(est.probs[k, 2], scenario.true_probs[k, 2]))
+    assert errors[0.0] > 0.5
+    assert errors[POOLING_STRENGTH] < errors[0.0] / 2

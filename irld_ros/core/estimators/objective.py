@@ -2,7 +2,7 @@
 
     J(theta) = sum_{(s,a)} log pi_theta(a | s)          "action"      (L_pi, eq. 3.7)
              + sum_{(s,a,s')} log T_theta(s' | s, a)    "transition"  (L_T, eq. 3.6)
-             + log p(theta)                              "prior"
+             + log p(theta)                              "prior"  (Dirichlet, plus :mod:`.pooling`)
 
 pi_theta comes from the soft Bellman fixed point under T_theta, so dJ/dtheta goes
 through Q* by the adjoint of :mod:`irld_ros.core.implicit`.
@@ -35,6 +35,7 @@ from ..dynamics import LOG_FLOOR, outcome_probs
 from ..implicit import AdjointResult, adjoint_in_layout, forward_value_sensitivities, softmax_backward
 from ..planning import BellmanKernel, SoftVIResult, StateLayout, solve_kernel
 from .base import IRLDProblem, SufficientStats
+from .pooling import pooling_log_prior
 from .uncertainty import logit_hessian
 
 
@@ -211,8 +212,9 @@ class EDObjective:
         self.evaluations += 1
         probs = outcome_probs(theta)
         l_T, g_T = transition_log_likelihood(probs, self.stats)
-        l_prior = pb.prior.log_prob(probs)
-        g_prior = pb.prior.grad_logits(probs)
+        l_pool, g_pool = pooling_log_prior(theta, c.pooling_strength)
+        l_prior = pb.prior.log_prob(probs) + l_pool  # Dirichlet + partial pooling (:mod:`.pooling`)
+        g_prior = pb.prior.grad_logits(probs) + g_pool
         kernel = self.kernel(probs)
         R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
         sol = solve_kernel(

@@ -1,0 +1,49 @@
+"""Partial pooling across the moves of a tile type, in the relative-outcome frame.
+
+An action the person never takes on a tile type has no transition likelihood; the
+action likelihood alone then pushes it to whatever makes the person's choices most
+rational, typically "useless" (every outcome stays), at no cost.  The pooling prior lets
+such an action borrow from the tile type's other moves while leaving it free to differ
+where the data say so (a person with a bad side).
+
+In the relative frame an outcome of move a is named by where it goes relative to a:
+``r = 0`` intended, ``1`` the clockwise perpendicular, ``2`` back, ``3`` the
+anticlockwise perpendicular, ``4`` stay (``RELATIVE[a, r]`` is the absolute outcome).
+With ``psi[k, a, r]`` the centred logits of move a of tile type k in that frame (the
+softmax's shift removed) and ``psi_bar[k, r]`` their mean over the four moves,
+
+    log p_pool(theta) = -(lambda / 2) * sum_{k, a < 4, r} (psi[k, a, r] - psi_bar[k, r])^2
+
+a Gaussian hierarchical prior with precision ``lambda`` (``EstimatorConfig.pooling_strength``)
+around the tile type's own mean move, whose mean is left free (flat hyperprior).  Stay
+is not pooled: it never moves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..gridworld import N_OUTCOMES
+
+N_MOVES = 4
+RELATIVE: np.ndarray = np.array([[a, (a + 1) % 4, (a + 2) % 4, (a + 3) % 4, 4] for a in range(N_MOVES)], dtype=np.int64)
+"""``RELATIVE[a, r]`` = the absolute outcome of relative outcome r of move a; (4, 5)."""
+
+
+def pooling_log_prior(theta: np.ndarray, strength: float) -> tuple[float, np.ndarray]:
+    """``log p_pool(theta)`` (module docstring) and its gradient in ``theta`` (K, 5, 5)."""
+    grad = np.zeros_like(theta, dtype=np.float64)
+    if strength <= 0:
+        return 0.0, grad
+    phi = np.take_along_axis(theta[:, :N_MOVES, :], RELATIVE[None], axis=2)  # (K, 4, 5) relative frame
+    psi = phi - phi.mean(axis=2, keepdims=True)
+    d = psi - psi.mean(axis=1, keepdims=True)
+    value = -0.5 * strength * float(np.sum(d * d))
+    # d/dpsi = -lambda d (the mean's share cancels since sum_a d = 0); centring is a projection
+    g_psi = -strength * d
+    g_phi = g_psi - g_psi.mean(axis=2, keepdims=True)
+    moves = grad[:, :N_MOVES, :]
+    np.put_along_axis(moves, np.broadcast_to(RELATIVE[None], g_phi.shape), g_phi, axis=2)
+    grad[:, :N_MOVES, :] = moves
+    assert grad.shape[-1] == N_OUTCOMES
+    return value, grad
