@@ -27,6 +27,7 @@ from ..core.bounds import check_cells
 from ..core.errors import MapError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, build_map
+from ..core.maps.building import Placement
 from ..interfaces import Qos, transition_array_layout
 
 # ------------------------------------------------------------------ time
@@ -201,6 +202,21 @@ def capability_msg(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None,
     the time the map was loaded (``map_load_time``; ``stamp`` where it is not given).
     """
     return _grid_msg(np.asarray(grid, dtype=np.int64), geometry, stamp, map_load_time)
+
+
+def capability_fine_msg(
+    grid: np.ndarray, placement: Placement, frame_id: str, stamp: Time | None, *, map_load_time: Time | None = None
+) -> OccupancyGrid:
+    """A building map's capability grid on its nav2 map's pixels (:meth:`Placement.fine_capability`:
+    occupied 100, unknown -1), with that map's resolution, origin and yaw, in ``frame_id``:
+    the grid a nav2 costmap's static layer reads (docs/maps.md)."""
+    fine = placement.fine
+    H, W = fine.shape
+    geometry = GridGeometry(H, W, resolution=fine.resolution, origin_x=fine.origin[0], origin_y=fine.origin[1], frame_id=frame_id)
+    msg = _grid_msg(placement.fine_capability(grid), geometry, stamp, map_load_time)
+    yaw = float(fine.origin[2])
+    msg.info.origin.orientation.z, msg.info.origin.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+    return msg
 
 
 MAX_MARKER_CUBES = 65_536

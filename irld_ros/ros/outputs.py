@@ -43,6 +43,7 @@ class Outputs:
         self.std = node.create_publisher(Float64MultiArray, I.TRANSITION_PARAMETER_STD.name, LATCHED)
         self.names = node.create_publisher(String, I.TILE_TYPES.name, LATCHED)
         self.capability = node.create_publisher(OccupancyGrid, I.CAPABILITY_MAP.name, LATCHED)
+        self.capability_fine = node.create_publisher(OccupancyGrid, I.CAPABILITY_MAP_FINE.name, LATCHED)
         self.markers = node.create_publisher(MarkerArray, I.MARKERS.name, LATCHED)
         self.diagnostics = node.create_publisher(DiagnosticArray, I.DIAGNOSTICS.name, convert.rclpy_qos(I.DIAGNOSTICS.qos))
         self._closed = False
@@ -50,7 +51,7 @@ class Outputs:
     def close(self) -> None:
         """Destroy the publishers."""
         self._closed = True
-        for pub in (self.params, self.std, self.names, self.capability, self.markers, self.diagnostics):
+        for pub in (self.params, self.std, self.names, self.capability, self.capability_fine, self.markers, self.diagnostics):
             self.node.destroy_publisher(pub)
 
     def _may_publish(self) -> bool:
@@ -85,6 +86,8 @@ class Outputs:
         self.std.publish(convert.array_msg(std, tm.tile_names))
         grid = capability_grid(tm, est)
         self.capability.publish(convert.capability_msg(grid, geometry, stamp, map_load_time=map_load_time))
+        if tm.placement is not None:  # a building map: also on its nav2 map's grid (docs/maps.md)
+            self.capability_fine.publish(convert.capability_fine_msg(grid, tm.placement, geometry.frame_id, stamp, map_load_time=map_load_time))
         self.markers.publish(convert.capability_markers(grid, geometry, stamp))
 
     def publish_diagnostics(self, status: DiagnosticStatus, *, force: bool = False) -> None:

@@ -52,10 +52,14 @@ __all__ = ["LATCHED", "EstimatorRuntime", "map_from_file"]
 
 
 def map_from_file(spec: str, settings: NodeSettings) -> tuple[TileMap, GridGeometry]:
-    """The map of the ``map_file`` parameter and its geometry from the settings; IRLDError if bad."""
+    """The map of the ``map_file`` parameter and its geometry (a building map's own cell edge and
+    origin, else the settings' resolution and origin; the settings' frame); IRLDError if bad."""
     tile_map = resolve_map(spec)
     H, W = tile_map.shape
     s = settings
+    if tile_map.placement is not None:
+        p = tile_map.placement
+        return tile_map, GridGeometry(H, W, resolution=p.cell_size, origin_x=p.origin[0], origin_y=p.origin[1], frame_id=s.frame_id)
     return tile_map, GridGeometry(H, W, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
 
 

@@ -280,6 +280,15 @@ class Placement:
         """A per-person-cell array spread onto the fine map's pixels (image order); (Hf, Wf)."""
         return coarse[self.rows[:, None], self.cols[None, :]]
 
+    def fine_capability(self, coarse: np.ndarray) -> np.ndarray:
+        """A person-grid capability map on the fine map's pixels (image order), as a nav2
+        costmap reads it: every occupied pixel 100 and every unknown pixel -1 (the fine
+        map's own, so a wall thinner than a person cell stays a wall), every free pixel the
+        value of the person cell it lies in; int (Hf, Wf)."""
+        spread = self.fine_values(np.asarray(coarse, dtype=np.int64))
+        values = self.fine.values
+        return np.where(values == OCCUPIED, OCCUPIED, np.where(values == UNKNOWN, UNKNOWN, spread))
+
 
 def _metres(value: Any, what: str, source: str) -> tuple[float, float]:
     ok = isinstance(value, (list, tuple)) and len(value) == 2

@@ -1,0 +1,86 @@
+"""A building map as map_file over Fast DDS: the person grid's own geometry on ~/capability_map
+and the nav2 map's grid and frame exactly on ~/capability_map_fine."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from nav_msgs.msg import OccupancyGrid
+from rclpy.parameter import Parameter
+from ros_util import Listener, Spinner, wait_for
+
+from irld_ros import interfaces as I
+from irld_ros.core.geometry import GridGeometry
+from irld_ros.core.gridworld import WALL, load_map
+from irld_ros.core.maps.nav2 import OCCUPIED, UNKNOWN, load_nav2_map
+from irld_ros.ros.convert import grid_values
+from irld_ros.ros.estimator_node import EstimatorNode
+from irld_ros.ros.runtime import LATCHED
+
+ROOT = Path(__file__).resolve().parents[2]
+BUILDING = ROOT / "maps" / "depot_building.yaml"
+GOAL = (29.0, 10.5)  # the example's goal, map-frame metres
+
+
+def f32(x: float) -> float:
+    """What a float32 message field holds for ``x`` (MapMetaData.resolution is float32)."""
+    return float(np.float32(x))
+
+
+@pytest.mark.ros
+def test_a_building_map_file_publishes_the_person_grid_and_the_nav2_grid(tmp_path):
+    nav2 = load_nav2_map(ROOT / "maps" / "depot.yaml")
+    tile_map = load_map(BUILDING)
+    placement = tile_map.placement
+    spinner = Spinner()
+    try:
+        overrides = [
+            Parameter("map_file", value=str(BUILDING)),
+            Parameter("frame_id", value="depot"),
+            Parameter("state_dir", value=str(tmp_path)),
+        ]
+        spinner.add(EstimatorNode("building", context=spinner.context, parameter_overrides=overrides))
+        client = spinner.node("building_client")
+        listener = Listener(client, "/building")
+        fine: list[OccupancyGrid] = []
+        got = threading.Event()
+
+        def on_fine(msg: OccupancyGrid) -> None:
+            fine.append(msg)
+            got.set()
+
+        client.create_subscription(OccupancyGrid, "/building/" + I.CAPABILITY_MAP_FINE.name.removeprefix("~/"), on_fine, LATCHED)
+        wait_for(lambda: listener.capability, 15, "the person-grid capability map")
+        assert got.wait(15), "timed out after 15 s waiting for the fine capability map"
+
+        coarse = listener.capability[0]
+        H, W = tile_map.shape
+        assert (coarse.info.width, coarse.info.height) == (W, H)
+        assert coarse.info.resolution == f32(placement.cell_size)
+        assert (coarse.info.origin.position.x, coarse.info.origin.position.y) == placement.origin
+        assert coarse.header.frame_id == "depot"
+        # a pose maps to the person cell through the published geometry, as it does in the map
+        geometry = GridGeometry(
+            H, W, resolution=placement.cell_size, origin_x=coarse.info.origin.position.x, origin_y=coarse.info.origin.position.y
+        )
+        cell = geometry.cell_of(*GOAL)
+        assert cell is not None and tile_map.rewards[cell] > 0
+        assert (grid_values(coarse)[tile_map.kind == WALL] == 100).all()
+
+        msg = fine[-1]
+        Hf, Wf = nav2.shape
+        assert (msg.info.width, msg.info.height) == (Wf, Hf)
+        assert msg.info.resolution == f32(nav2.resolution)
+        assert (msg.info.origin.position.x, msg.info.origin.position.y) == nav2.origin[:2]
+        assert msg.info.origin.orientation.w == 1.0 and msg.info.origin.orientation.z == 0.0  # the depot's yaw is 0
+        assert msg.header.frame_id == "depot"
+        data = np.asarray(msg.data, dtype=np.int64)
+        expected = nav2.occupancy_grid_data
+        assert (data[expected == OCCUPIED] == 100).all() and (data[expected == UNKNOWN] == -1).all()
+        # no estimate yet: every free pixel of the world is unknown as its person cell is
+        assert set(np.unique(data[(expected != OCCUPIED) & (expected != UNKNOWN)]).tolist()) <= {-1, 100}
+    finally:
+        spinner.close()
