@@ -22,7 +22,7 @@ fi
 install -D -m 755 bin/estimator .venv/lib/irld_ros/estimator
 install -D -m 644 resource/irld_ros .venv/share/ament_index/resource_index/packages/irld_ros
 install -D -m 644 package.xml .venv/share/irld_ros/package.xml
-for f in config/*.yaml launch/*.launch.*; do [ -e "$f" ] && install -D -m 644 "$f" ".venv/share/irld_ros/$f"; done
+for f in config/*.yaml launch/*.launch.* maps/*.yaml maps/*.pgm maps/README.md; do [ -e "$f" ] && install -D -m 644 "$f" ".venv/share/irld_ros/$f"; done
 # shellcheck disable=SC1091
 source .venv/bin/activate
 export AMENT_PREFIX_PATH="$VIRTUAL_ENV"
