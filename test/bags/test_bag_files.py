@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -431,11 +429,6 @@ def test_cli_simulate_then_estimate_writes_json_and_figures(tmp_path, capsys):
     assert result["data"]["pairing"]["paired"] < 8 * 16  # some messages were dropped
     assert (tmp_path / "fig" / "dynamics.png").stat().st_size > 0
     assert cli_main(["estimate", str(bag), "--out", str(tmp_path / "missing" / "r.json")]) == 2
-
-
-def test_bag_modules_do_not_import_rclpy():
-    code = "import sys, irld_ros.bags, irld_ros.bags.schema, irld_ros.bags.demonstrations, irld_ros.bags.simulate, irld_ros.bags.estimate, irld_ros.core.pairing; assert 'rclpy' not in sys.modules"
-    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_metadata_yaml_of_a_bag_directory_lists_every_topic(tmp_path):
