@@ -2,8 +2,14 @@
 
 1. Ingest: the node (a process of its own, MLE, no updates during ingest) receives one
    long episode of pose + action pairs, a random walk on a 20 x 20 map, published at a
-   fixed rate by this process.  Reported per rate: pairs sent, received, turned into
-   transitions (accepted), lost, and the achieved rate.  Target: >= 2,000 pairs/s, no loss.
+   fixed rate by this process (1,000 .. 10,000 pairs/s), then a burst (100,000 messages
+   as fast as this process publishes).  Reported per run: pairs sent, received, turned
+   into transitions (accepted), the accepted share, the achieved rate, the longest pause
+   of the node's diagnostics and what the node reported lost (``lost.*``, ``queue.*``).
+   Each run is repeated per publisher QoS: the contract's reliable writer, a best-effort
+   writer (as sensor drivers publish) and a reliable keep_all writer with the node's
+   readers set to reliable keep_all by ``qos_overrides``; ``--baseline DIR`` runs an older
+   checkout's node too, in the same run.  Target: lossless at 5,000 pairs/s.
 2. Latency: the node runs ED (warm-started, Laplace uncertainty: the defaults) on a
    random 20 x 20 map; simulated episodes are published one at a time and the time from
    publishing an episode's last pose + action to receiving the capability map stamped
@@ -31,19 +37,23 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from irld_ros.commands.flags import Number, NumberList, OneLineParser, OutputPath, count
+from irld_ros import interfaces as I
+from irld_ros.commands.flags import InputPath, Number, NumberList, OneLineParser, OutputPath, count
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.gridworld import random_tile_map, save_map, successors
 from irld_ros.interfaces import LATCHED as LATCHED_QOS
+from irld_ros.interfaces import Qos
 from irld_ros.ros.convert import rclpy_qos, stamp_to_ns
 from irld_ros.ros.person import PersonPublisher, episodes_of
 
@@ -59,6 +69,7 @@ class Probe:
         self.node = node
         self.diag: dict[str, str] = {}
         self.maps: list[tuple[int, float]] = []
+        self.diag_times: list[float] = []
         self.lock = threading.Lock()
         node.create_subscription(OccupancyGrid, "/estimator/capability_map", self._on_map, LATCHED)
         node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
@@ -72,6 +83,17 @@ class Probe:
             if st.hardware_id == "/estimator":
                 with self.lock:
                     self.diag = {kv.key: kv.value for kv in st.values}
+                    self.diag_times.append(time.perf_counter())
+
+    def snapshot(self) -> dict[str, str]:
+        with self.lock:
+            return dict(self.diag)
+
+    def max_diag_gap(self) -> float:
+        """The longest time between two diagnostics statuses since :attr:`diag_times` was cleared (s)."""
+        with self.lock:
+            t = self.diag_times
+            return max((b - a for a, b in zip(t, t[1:])), default=float("nan"))
 
     def get(self, key: str, default: str = "0") -> str:
         with self.lock:
@@ -95,9 +117,16 @@ def wait(predicate, timeout: float, what: str) -> None:
     raise TimeoutError(f"timed out after {timeout:g} s waiting for {what}")
 
 
-def start_node(args: list[str], log: Path) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "irld_ros.ros.estimator_node", "--ros-args", *args]
-    return subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+def start_node(args: list[str], log: Path, *, src: Path | None = None) -> subprocess.Popen:
+    """The node in a process of its own; ``src``: a checkout whose irld_ros it runs (e.g. an older commit)."""
+    profile = os.environ.get("BENCH_NODE_PROFILE")  # a path: run the node under cProfile, stats written there
+    prefix = ["-m", "cProfile", "-o", f"{profile}.{log.stem}"] if profile else []
+    cmd = [sys.executable, *prefix, "-m", "irld_ros.ros.estimator_node", "--ros-args", *args]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(src), *filter(None, [env.get("PYTHONPATH")])])
+    # the working directory comes first on sys.path with -m: the checkout's own
+    return subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, env=env, cwd=src or ROOT)
 
 
 def stop_node(proc: subprocess.Popen) -> int:
@@ -117,54 +146,104 @@ def connect(person: PersonPublisher, probe: Probe) -> None:
 # ------------------------------------------------------------------ ingest
 
 
-def ingest(node: Node, work: Path, *, rates: list[float], pairs: int) -> list[dict]:
+PUBLISHERS = {
+    "reliable": I.SAMPLE_WRITER,
+    "best_effort": Qos(reliability="best_effort", durability="volatile", depth=100),
+    "reliable_keep_all": Qos(reliability="reliable", durability="volatile", history="keep_all"),
+}
+"""Publisher QoS of the ingest runs: the contract's writer, a sensor driver's (SensorDataQoS-like),
+and a writer that never drops what it has not delivered (keep_all)."""
+
+INGEST_VARIANTS = (
+    ("reliable", ()),
+    ("best_effort", ()),
+    ("reliable_keep_all", ("reliability:=reliable", "history:=keep_all")),
+)
+"""(publisher QoS, node reader overrides for pose and action) of each ingest variant."""
+
+
+def reader_overrides(policies: tuple[str, ...]) -> list[str]:
+    """``-p`` values setting the node's pose and action reader QoS (``qos_overrides``)."""
+    return [f"qos_overrides./{topic}.subscription.{p}" for topic in (I.POSE.name, I.ACTION.name) for p in policies]
+
+
+def random_walk(rng: np.random.Generator, tile_map, pairs: int) -> tuple[np.ndarray, np.ndarray]:
+    """States and actions of a walk in which every intended move happens."""
+    succ = successors(tile_map)
+    states = np.empty(pairs, dtype=np.int64)
+    actions = rng.integers(0, 5, size=pairs)
+    states[0] = tile_map.start_states[0]
+    for i in range(1, pairs):
+        states[i] = succ[states[i - 1], actions[i - 1]]
+    return states, actions
+
+
+def publish_waiting(pub, msg) -> int:
+    """Publish ``msg``; a keep_all writer whose history is full refuses (rcl error) until the reader
+    acknowledges: wait and publish again.  How many times it was refused."""
+    for refused in range(10_000):
+        try:
+            pub.publish(msg)
+            return refused
+        except RCLError:
+            time.sleep(0.001)
+    raise TimeoutError("the writer stayed full for 10 s")
+
+
+def ingest(
+    node: Node,
+    work: Path,
+    *,
+    rates: list[float],
+    pairs: int,
+    burst: int,
+    publisher: str,
+    overrides: tuple[str, ...],
+    code: str,
+    src: Path | None,
+) -> list[dict]:
+    """One node (code ``src``, None: this tree), one publisher QoS: a run per rate, then the burst."""
     rng = np.random.default_rng(0)
     tile_map = random_tile_map(rng, shape=(20, 20), n_goals=3, n_starts=20)
     map_file = work / "ingest_map.yaml"
     save_map(tile_map, map_file)
-    proc = start_node(
-        [
-            "-p",
-            f"map_file:={map_file}",
-            "-p",
-            "method:=mle",
-            "-p",
-            f"state_dir:={work / 'ingest_state'}",
-            "-p",
-            "update_on_episode_end:=false",
-            "-p",
-            "diagnostics_period:=0.2",
-            "-p",
-            f"max_transitions:={10 * pairs}",
-        ],
-        work / "ingest_node.log",
-    )
+    slug = f"{code}_{publisher}"
+    params = [
+        f"map_file:={map_file}",
+        "method:=mle",
+        f"state_dir:={work / ('ingest_state_' + slug)}",
+        "update_on_episode_end:=false",
+        "diagnostics_period:=0.2",
+        f"max_transitions:={10 * max(pairs, burst)}",
+        *(f"{o.split(':=')[0]}:={o.split(':=')[1]}" for o in reader_overrides(overrides)),
+    ]
+    proc = start_node([arg for p in params for arg in ("-p", p)], work / f"ingest_node_{slug}.log", src=src)
     probe = Probe(node)
     person = PersonPublisher(node, tile_map, GridGeometry(20, 20))
+    qos = rclpy_qos(PUBLISHERS[publisher])
+    pose_pub, action_pub = node.create_publisher(PoseStamped, I.POSE.name, qos), node.create_publisher(TwistStamped, I.ACTION.name, qos)
     rows = []
     try:
         connect(person, probe)
-        succ = successors(tile_map)
-        for rate in rates:
+        wait(lambda: min(pose_pub.get_subscription_count(), action_pub.get_subscription_count()) > 0, 30, "the node's readers")
+        for rate, n in [*((r, pairs) for r in rates), *([(float("inf"), burst)] if burst else [])]:
             probe.trigger("/estimator/reset")
             wait(lambda: probe.get("accepted_transitions", "-1") == "0", 10, "the reset in diagnostics")
-            states = np.empty(pairs, dtype=np.int64)
-            actions = rng.integers(0, 5, size=pairs)
-            states[0] = tile_map.start_states[0]
-            for i in range(1, pairs):
-                states[i] = succ[states[i - 1], actions[i - 1]]  # a walk in which every intended move happens
-            t0_ns = node.get_clock().now().nanoseconds - int(pairs * 0.01e9) - int(2e9)
+            states, actions = random_walk(rng, tile_map, n)
+            t0_ns = node.get_clock().now().nanoseconds - int(n * 0.01e9) - int(2e9)
             msgs = [person.messages(int(s), int(a), t0_ns + i * 10_000_000) for i, (s, a) in enumerate(zip(states, actions))]
             base_pose = int(probe.get("received.pose"))
             person.episode.publish(String(data="start"))
+            time.sleep(0.05)
+            probe.diag_times.clear()
+            blocked = 0
             t_start = time.perf_counter()
             for i, (pose, twist) in enumerate(msgs):
                 if rate != float("inf"):
                     ahead = t_start + i / rate - time.perf_counter()
                     if ahead > 0:
                         time.sleep(ahead)
-                person.pose.publish(pose)
-                person.action.publish(twist)
+                blocked += publish_waiting(pose_pub, pose) + publish_waiting(action_pub, twist)
             elapsed = time.perf_counter() - t_start
             time.sleep(0.01)
             person.episode.publish(String(data="end"))
@@ -173,28 +252,41 @@ def ingest(node: Node, work: Path, *, rates: list[float], pairs: int) -> list[di
                 now = int(probe.get("received.pose"))
                 if now != last:
                     last, stable_since = now, time.monotonic()
-                if now - base_pose >= pairs and int(probe.get("accepted_transitions")) >= pairs - 1:
+                if now - base_pose >= n and int(probe.get("accepted_transitions")) >= n - 1:
                     break
                 time.sleep(0.05)
             time.sleep(0.3)
             received = int(probe.get("received.pose")) - base_pose
             accepted = int(probe.get("accepted_transitions"))
             row = {
+                "code": code,
+                "publisher": publisher,
+                "reader_overrides": list(overrides),
                 "target_rate": rate,
-                "pairs_sent": pairs,
+                "burst": rate == float("inf"),
+                "pairs_sent": n,
                 "pairs_received": received,
                 "transitions_accepted": accepted,
-                "transitions_expected": pairs - 1,
-                "lost_pairs": pairs - received,
-                "achieved_rate": pairs / elapsed,
+                "transitions_expected": n - 1,
+                "accepted_share": accepted / (n - 1),
+                "lost_pairs": n - received,
+                "achieved_rate": n / elapsed,
                 "publish_s": elapsed,
+                "diagnostics_max_gap_s": probe.max_diag_gap(),
+                "publish_blocked": blocked,
+                "reported_lost": {k: v for k, v in probe.snapshot().items() if k.startswith(("lost.", "queue.", "rejected."))},
             }
             rows.append(row)
+            what = f"burst of {2 * n} messages" if row["burst"] else f"target {rate:>7} pairs/s"
             print(
-                f"  ingest target {rate:>7} pairs/s: achieved {row['achieved_rate']:7.0f}/s, received {received}/{pairs}, accepted {accepted}/{pairs - 1}"
+                f"  [{code}, {publisher}] {what}: achieved {row['achieved_rate']:7.0f}/s, received {received}/{n}, "
+                f"accepted {accepted}/{n - 1} ({100 * row['accepted_share']:.1f} %), diagnostics gap {row['diagnostics_max_gap_s']:.2f} s, "
+                f"reported {row['reported_lost']}"
             )
     finally:
         rc = stop_node(proc)
+        node.destroy_publisher(pose_pub)
+        node.destroy_publisher(action_pub)
         print(f"  ingest node exit code {rc}")
     return rows
 
@@ -281,8 +373,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--rates",
         type=NumberList(Number("ingest rate", lo=0.0, open_lo=True, allow_inf=True), "ingest rate"),
-        default="1000,2000,3000,4000,inf",
-        help="comma-separated ingest rates in pairs/s (default 1000,2000,3000,4000,inf)",
+        default="1000,2000,5000,10000",
+        help="comma-separated ingest rates in pairs/s (default 1000,2000,5000,10000)",
+    )
+    parser.add_argument(
+        "--burst", type=count("burst pairs"), default=50_000, help="pairs of the unpaced burst (default 50000: 100,000 messages)"
+    )
+    parser.add_argument(
+        "--variants",
+        default=",".join(v for v, _ in INGEST_VARIANTS),
+        help="comma-separated publisher QoS of the ingest runs (default: " + ",".join(v for v, _ in INGEST_VARIANTS) + ")",
+    )
+    parser.add_argument(
+        "--baseline",
+        type=InputPath("baseline checkout"),
+        help="a checkout of an older commit (git worktree add DIR COMMIT): its node is run too, side by side, with the reliable publisher",
     )
     parser.add_argument("--episodes", type=count("episodes"), default=15, help="episodes of the latency run (default 15)")
     parser.add_argument("--length", type=count("length"), default=30, help="steps per episode (default 30)")
@@ -311,7 +416,22 @@ def main(argv: list[str] | None = None) -> int:
             results["ingest"], results["latency"] = [], []
             if args.only != "latency":
                 print("ingest (MLE node, no updates while ingesting):")
-                results["ingest"] = ingest(node, work, rates=list(args.rates), pairs=args.pairs)
+                wanted = args.variants.split(",")
+                runs = [("this", pub, ov, None) for pub, ov in INGEST_VARIANTS if pub in wanted]
+                if args.baseline is not None:
+                    runs.insert(0, ("baseline", "reliable", (), args.baseline))
+                for code, pub, ov, src in runs:
+                    results["ingest"] += ingest(
+                        node,
+                        work,
+                        rates=list(args.rates),
+                        pairs=args.pairs,
+                        burst=args.burst,
+                        publisher=pub,
+                        overrides=ov,
+                        code=code,
+                        src=src,
+                    )
             for unc, extra, variant in LATENCY_VARIANTS if args.only != "ingest" else ():
                 print(f"latency (ED warm-started, uncertainty={unc}, {variant}):")
                 results["latency"].append(
@@ -326,11 +446,14 @@ def main(argv: list[str] | None = None) -> int:
         results[skipped] = json.loads(args.out.read_text()).get(skipped, [])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=1))
-    print("\n| ingest target (pairs/s) | achieved | received / sent | transitions accepted / expected |")
-    print("|---|---|---|---|")
+    print("\n| code | publisher | target (pairs/s) | achieved | received / sent | accepted / expected | share | diagnostics gap |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results["ingest"]:
+        target = f"burst {2 * r['pairs_sent']} msgs" if r.get("burst") else f"{r['target_rate']:g}"
         print(
-            f"| {r['target_rate']:g} | {r['achieved_rate']:.0f} | {r['pairs_received']} / {r['pairs_sent']} | {r['transitions_accepted']} / {r['transitions_expected']} |"
+            f"| {r.get('code', 'this')} | {r.get('publisher', 'reliable')} | {target} | {r['achieved_rate']:.0f} | {r['pairs_received']} / {r['pairs_sent']} "
+            f"| {r['transitions_accepted']} / {r['transitions_expected']} | {100 * r['transitions_accepted'] / r['transitions_expected']:.1f} % "
+            f"| {r.get('diagnostics_max_gap_s', float('nan')):.2f} s |"
         )
     print("\n| latency, 20x20 ED | cold (1st episode) | warm median | warm p90 | warm max |")
     print("|---|---|---|---|---|")

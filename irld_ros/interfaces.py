@@ -118,6 +118,9 @@ SERVICE_UPDATE_NOW = "~/update_now"
 SERVICE_SAVE = "~/save"
 SERVICES: tuple[str, ...] = (SERVICE_RESET, SERVICE_UPDATE_NOW, SERVICE_SAVE)
 """std_srvs/srv/Trigger services of the node."""
+SERVICE_QOS = Qos(reliability="reliable", durability="volatile", depth=1000)
+"""The node's services: deeper than rclpy's default of 10, so that many clients calling at
+once each get an answer (a keep_last request reader drops what it has no room for)."""
 
 # ------------------------------------------------------------- rejection reasons
 # Counted in /diagnostics as "rejected.<reason>"; defined in core, whose pairing counts them.

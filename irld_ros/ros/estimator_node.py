@@ -21,7 +21,7 @@ import tempfile
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos_overriding_options import InvalidQosOverridesError
@@ -30,6 +30,10 @@ from rclpy.utilities import remove_ros_args
 from ..core.errors import IRLDError, MapError
 from . import parameters as P
 from .runtime import EstimatorRuntime
+
+SPIN_THREADS = 3
+"""Executor threads: one per callback group of the runtime (inputs, services, timers), so a
+service call is answered while a burst of input is being taken."""
 
 
 class EstimatorNode(Node):
@@ -63,7 +67,7 @@ class EstimatorNode(Node):
 
 
 def spin_node(make_node, args: list[str] | None) -> int:
-    """Init rclpy with ``args``, build the node, spin until SIGINT / SIGTERM; exit code.
+    """Init rclpy with ``args``, build the node, spin it in a multi-threaded executor until SIGINT / SIGTERM; exit code.
 
     A bad start-up value (a ROS argument rcl cannot parse, a parameter of the wrong type
     or out of range, a map_file that does not load, a bad QoS override) ends in one line
@@ -74,10 +78,12 @@ def spin_node(make_node, args: list[str] | None) -> int:
             rclpy.init(args=args)
     except RCLError as exc:
         return start_up_error(ros_args_error(exc))
-    node = None
+    node = executor = None
     try:
         node = make_node()
-        rclpy.spin(node)
+        executor = MultiThreadedExecutor(num_threads=SPIN_THREADS)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (IRLDError, ParameterException, InvalidQosOverridesError) as exc:
@@ -94,6 +100,8 @@ def spin_node(make_node, args: list[str] | None) -> int:
         # SIGINT / SIGTERM arrived while the node was being built or a callback ran:
         # the context is gone, which is a clean shutdown, not an error
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)  # callbacks still running end before the node goes
         if node is not None:
             try:
                 node.destroy_node()

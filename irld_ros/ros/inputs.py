@@ -6,13 +6,16 @@ values the node needs from its message (header stamp in ns, map-frame point, act
 index, DDS source timestamp) and hands them to the ingest under the node's lock.
 
 Bursts are drained: one executor wake-up takes every pose and action already queued in
-the readers (:func:`take_queued_message`), so the node keeps up with thousands of pairs
-per second, and episode commands, which travel on their own topic, are applied in
-publication order relative to the samples (see :meth:`InputReaders._drain`).
+the readers (:func:`take_queued_message`), as serialized bytes whose few used fields
+:mod:`irld_ros.ros.wire` reads, so the node keeps up with thousands of pairs per second;
+episode commands, which travel on their own topic, are applied in publication order
+relative to the samples (see :meth:`InputReaders._take_queued`).  What the readers can
+tell of samples lost before they were taken is counted in :class:`~irld_ros.ros.loss.ReaderLoss`.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -20,6 +23,7 @@ from typing import Any
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import CallbackGroup
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSPolicyKind, QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -29,12 +33,13 @@ from std_msgs.msg import String
 from .. import interfaces as I
 from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.errors import IRLDError
-from ..core.geometry import GridGeometry
+from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap
 from ..core.pairing import PairedSample
 from ..node.ingest import Ingest
 from ..node.settings import NodeSettings, parse_occupancy_tiles
-from . import convert
+from . import convert, wire
+from .loss import ReaderLoss
 
 LATCHED = convert.rclpy_qos(I.LATCHED)
 
@@ -95,6 +100,10 @@ def map_from_topics(grid: OccupancyGrid, goal: PoseStamped, settings: NodeSettin
 class InputReaders:
     """The node's input subscriptions, feeding ``ingest`` under ``lock``.
 
+    Poses and actions are read as serialized bytes (``raw=True``) and their values taken
+    by :mod:`irld_ros.ros.wire`.  The lock is taken per message, never for a whole burst,
+    so a service or timer callback running in another thread waits for one message at most.
+
     Args:
         node: the rclpy node.
         ingest: where admitted values go.
@@ -102,6 +111,7 @@ class InputReaders:
         settings: a callable giving the current node settings (they change at run time).
         on_map: called with a map built from the map and goal topics (None: map_file is
             set and no map topics are read).
+        callback_group: the group of every input subscription (None: the node's default).
     """
 
     def __init__(
@@ -111,25 +121,35 @@ class InputReaders:
         lock: threading.RLock,
         settings: Callable[[], NodeSettings],
         on_map: Callable[[TileMap, GridGeometry], None] | None,
+        callback_group: CallbackGroup | None = None,
     ) -> None:
         self.node, self.ingest, self._lock, self._settings, self._on_new_map = node, ingest, lock, settings, on_map
-        self._draining = False
         self._grid_msg: OccupancyGrid | None = None
         self._goal_msg: PoseStamped | None = None
         self.map_rejection = ""
         """Why the last map or goal message did not make a map ('' once one did)."""
-        overrides = {"qos_overriding_options": READER_OVERRIDES}  # qos_overrides.<topic>.subscription.<policy>
+        self.loss = ReaderLoss()
+        group = {"callback_group": callback_group}
+        overrides = {"qos_overriding_options": READER_OVERRIDES, **group}  # qos_overrides.<topic>.subscription.<policy>
         reader, episode = convert.rclpy_qos(I.SAMPLE_READER), convert.rclpy_qos(I.EPISODE_QOS)
-        self.pose = node.create_subscription(PoseStamped, I.POSE.name, self._on_pose, reader, **overrides)
+        self.pose = node.create_subscription(
+            PoseStamped, I.POSE.name, self._on_pose, reader, raw=True, event_callbacks=self.loss.events("pose"), **overrides
+        )
         self.action = node.create_subscription(
-            TwistStamped, I.ACTION.name, self._on_action, convert.rclpy_qos(I.SAMPLE_READER), **overrides
+            TwistStamped,
+            I.ACTION.name,
+            self._on_action,
+            convert.rclpy_qos(I.SAMPLE_READER),
+            raw=True,
+            event_callbacks=self.loss.events("action"),
+            **overrides,
         )
         self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, episode, **overrides)
         self._subs = [self.pose, self.action, self.episode]
         if on_map is not None:
             self._subs += [
-                node.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED),
-                node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED),
+                node.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED, **group),
+                node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED, **group),
             ]
 
     def close(self) -> None:
@@ -140,75 +160,87 @@ class InputReaders:
     def _now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
+    def queue_depths(self) -> dict[str, str]:
+        """The pose and action readers' history after ``qos_overrides``: ``keep_all`` or ``keep_last <depth>``."""
+        out = {}
+        for name, sub in (("pose", self.pose), ("action", self.action)):
+            qos = sub.qos_profile
+            out[name] = "keep_all" if qos.history == HistoryPolicy.KEEP_ALL else f"keep_last {qos.depth}"
+        return out
+
     # ------------------------------------------------------------ samples
 
-    def _on_pose(self, msg: PoseStamped, info: dict) -> None:
-        stamp, p = convert.stamp_to_ns(msg.header.stamp), msg.pose.position
-        point = (p.x, p.y) if convert.pose_is_finite(msg) else None
+    def _on_pose(self, data: bytes, info: dict) -> None:
         with self._lock:
-            state = self.ingest.admit_pose(msg.header.frame_id, stamp, point, now_ns=self._now_ns())
-            if state is None:
-                return
-            self._on_paired(self.ingest.pair_pose(stamp, state, source_ns(info)))
-            self._take_queued()
+            self._pose(data, info, self._now_ns())
+        self._take_queued(1)
 
-    def _on_action(self, msg: TwistStamped, info: dict) -> None:
-        stamp = convert.stamp_to_ns(msg.header.stamp)
-        action = convert.twist_to_action(msg, stay_speed=self._settings().stay_speed)
+    def _on_action(self, data: bytes, info: dict) -> None:
         with self._lock:
-            action = self.ingest.admit_action(msg.header.frame_id, stamp, action, now_ns=self._now_ns())
-            if action is None:
-                return
-            self._on_paired(self.ingest.pair_action(stamp, action, source_ns(info)))
-            self._take_queued()
+            self._action(data, info, self._now_ns())
+        self._take_queued(1)
+
+    def _pose(self, data: bytes, info: dict, now_ns: int) -> None:
+        """One serialized pose, the lock held."""
+        self.loss.taken("pose", info)
+        frame_id, stamp, (x, y, *rest) = wire.pose_values(data)
+        point = (x, y) if all(math.isfinite(v) for v in (x, y, *rest)) else None
+        state = self.ingest.admit_pose(frame_id, stamp, point, now_ns=now_ns)
+        if state is not None:
+            self._on_paired(self.ingest.pair_pose(stamp, state, source_ns(info)), now_ns)
+
+    def _action(self, data: bytes, info: dict, now_ns: int) -> None:
+        """One serialized action, the lock held."""
+        self.loss.taken("action", info)
+        frame_id, stamp, (vx, vy, vz, *_) = wire.twist_values(data)
+        action = action_of_velocity(vx, vy, stay_speed=self._settings().stay_speed) if math.isfinite(vz) else None
+        action = self.ingest.admit_action(frame_id, stamp, action, now_ns=now_ns)
+        if action is not None:
+            self._on_paired(self.ingest.pair_action(stamp, action, source_ns(info)), now_ns)
 
     def _on_episode(self, msg: String, info: dict) -> None:
-        """An episode "start" / "end", applied in publication order (see :meth:`_drain`)."""
+        """An episode "start" / "end", applied in publication order (see :meth:`_take_queued`)."""
         with self._lock:
-            if self.ingest.hold_command(msg.data, source_ns(info)):
-                self._take_queued()
+            held = self.ingest.hold_command(msg.data, source_ns(info))
+        if held:
+            self._take_queued(0)
 
-    def _on_paired(self, sample: PairedSample | None) -> None:
+    def _on_paired(self, sample: PairedSample | None, now_ns: int) -> None:
         if sample is None:
             return
         self._poll_commands()  # a command published before this sample may still be queued
-        self.ingest.add_sample(sample, now_ns=self._now_ns())
+        self.ingest.add_sample(sample, now_ns=now_ns)
 
     def _poll_commands(self) -> None:
         """Hold every episode command already queued in its reader (without applying it)."""
         while (taken := take_queued_message(self.episode)) is not None:
             self.ingest.hold_command(taken[0].data, source_ns(taken[1]))
 
-    def _take_queued(self) -> None:
-        """Handle every pose and action already queued, then any held episode command."""
-        if self._draining:
-            return
-        self._draining = True
-        try:
-            self._drain()
-        finally:
-            self._draining = False
-        if self.ingest.has_held_commands:
-            self.ingest.apply_held_commands()
-
-    def _drain(self) -> None:
-        """Take and handle every pose and action already queued in the DDS readers.
+    def _take_queued(self, taken: int) -> None:
+        """Take and handle every pose and action already queued in the DDS readers, then any held command.
 
         "start"/"end" travel on their own topic, so the executor may take one while the
         last samples of its episode still wait in the pose/action readers, or take a
         sample before the command published just before it.  So before a command is
         applied the queued samples are handled, and before each sample the queued
         commands are taken; a command applies just before the first sample published
-        after it (by DDS source timestamp).
+        after it (by DDS source timestamp).  ``taken``: messages the caller already handled.
         """
         for _ in range(10 * self._settings().max_pending + 1000):  # bounded: new messages keep coming
             pose, action = take_queued_message(self.pose), take_queued_message(self.action)  # alternate: pairs form as they come
-            if pose is not None:
-                self.pose.callback(*pose)
-            if action is not None:
-                self.action.callback(*action)
             if pose is None and action is None:
                 break
+            with self._lock:
+                now_ns = self._now_ns()
+                if pose is not None:
+                    self._pose(*pose, now_ns)
+                if action is not None:
+                    self._action(*action, now_ns)
+            taken += (pose is not None) + (action is not None)
+        self.loss.drained(taken)
+        with self._lock:
+            if self.ingest.has_held_commands:
+                self.ingest.apply_held_commands()
 
     # ------------------------------------------------------------ map and goal
 

@@ -13,9 +13,12 @@ timers of ``docs/node.md`` to the parts that own the node's state:
   transition log and estimate snapshot;
 - :class:`~irld_ros.ros.outputs.Outputs`: the latched estimate topics and /diagnostics.
 
-Threads: subscription, service and timer callbacks run in the executor; updates run in
-the worker, so input keeps flowing while an estimate is computed.  One lock guards the
-state; the worker copies its job and applies its result under it.  Services answer
+Threads: subscription, service and timer callbacks run in the executor, in three callback
+groups (inputs, services, timers) that a multi-threaded executor runs side by side;
+updates run in the worker, so input keeps flowing while an estimate is computed.  One
+lock guards the state, taken per message by the inputs; the worker copies its job and
+applies its result under it.  A restored or switched-to map whose buffer holds
+transitions the restored estimate did not use is updated at once.  Services answer
 through :meth:`EstimatorRuntime.reset`, :meth:`~EstimatorRuntime.update_now` and
 :meth:`~EstimatorRuntime.save`, each giving (success, message).
 """
@@ -28,6 +31,8 @@ from collections.abc import Callable
 from typing import Any
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import KeyValue
+from rclpy.callback_groups import CallbackGroup, MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.service import Service
 from std_srvs.srv import Trigger
@@ -45,6 +50,7 @@ from ..node.settings import NodeSettings
 from ..node.storage import NodeStorage
 from ..node.throttle import RejectionLog
 from ..node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker
+from .convert import rclpy_qos
 from .inputs import LATCHED, InputReaders
 from .outputs import Outputs, diagnostic_status
 
@@ -63,14 +69,14 @@ def map_from_file(spec: str, settings: NodeSettings) -> tuple[TileMap, GridGeome
     return tile_map, GridGeometry(H, W, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
 
 
-def trigger_service(node: Node, name: str, handler: Callable[[], tuple[bool, str]]) -> Service:
-    """A std_srvs/Trigger service of ``node`` answering ``handler()``'s (success, message)."""
+def trigger_service(node: Node, name: str, handler: Callable[[], tuple[bool, str]], group: CallbackGroup | None = None) -> Service:
+    """A std_srvs/Trigger service of ``node`` answering ``handler()``'s (success, message), QoS :data:`~irld_ros.interfaces.SERVICE_QOS`."""
 
     def callback(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = handler()
         return response
 
-    return node.create_service(Trigger, name, callback)
+    return node.create_service(Trigger, name, callback, qos_profile=rclpy_qos(I.SERVICE_QOS), callback_group=group)
 
 
 class EstimatorRuntime:
@@ -99,15 +105,15 @@ class EstimatorRuntime:
         self.outputs = Outputs(node)
         self.ingest.active = self.outputs.active = active
         on_map = None if settings.map_file else self._set_map_if_new
-        self.inputs = InputReaders(node, self.ingest, self._lock, lambda: self.settings, on_map)
+        inputs, services, timers = (MutuallyExclusiveCallbackGroup() for _ in range(3))  # see the module docstring
+        self.inputs = InputReaders(node, self.ingest, self._lock, lambda: self.settings, on_map, callback_group=inputs)
         self._services = [
-            trigger_service(node, I.SERVICE_RESET, self.reset),
-            trigger_service(node, I.SERVICE_UPDATE_NOW, self.update_now),
-            trigger_service(node, I.SERVICE_SAVE, self.save),
+            trigger_service(node, I.SERVICE_RESET, self.reset, services),
+            trigger_service(node, I.SERVICE_UPDATE_NOW, self.update_now, services),
+            trigger_service(node, I.SERVICE_SAVE, self.save, services),
         ]
-        self._timers = [node.create_timer(settings.diagnostics_period, self._publish_diagnostics), node.create_timer(0.1, self._tick)]
-        if settings.log_sync_period > 0:
-            self._timers.append(node.create_timer(settings.log_sync_period, self._sync_log))
+        periodic = [(settings.diagnostics_period, self._publish_diagnostics), (0.1, self._tick), (settings.log_sync_period, self._sync_log)]
+        self._timers = [node.create_timer(t, f, callback_group=timers) for t, f in periodic if t > 0]
         self.worker.start()
         if settings.map_file:
             self._load_map_file(settings.map_file)
@@ -123,6 +129,7 @@ class EstimatorRuntime:
             self.lifecycle_state = "active"
             self.ingest.active = self.outputs.active = True
             self._publish_estimate()
+            self._update_if_unfitted()
         self._publish_diagnostics()
 
     def deactivate(self) -> None:
@@ -192,7 +199,13 @@ class EstimatorRuntime:
                 f"{len(records)} transitions restored from {store.path}"
             )
             self._publish_estimate()
+            self._update_if_unfitted()
             self.ingest.check_count_trigger()
+
+    def _update_if_unfitted(self) -> None:
+        """Ask for an update when the buffer holds transitions the current (restored) estimate did not use."""
+        if self.active and self.ingest.new_since_update > 0:
+            self.worker.request()
 
     # ------------------------------------------------------------ timers
 
@@ -258,9 +271,9 @@ class EstimatorRuntime:
             self._publish_estimate()
 
     def diagnostics(self) -> Any:
-        """The node's DiagnosticStatus (see :func:`irld_ros.ros.outputs.diagnostic_status`)."""
+        """The node's DiagnosticStatus (:func:`~irld_ros.ros.outputs.diagnostic_status`, :meth:`~irld_ros.ros.loss.ReaderLoss.values`)."""
         with self._lock:
-            return diagnostic_status(
+            status = diagnostic_status(
                 self.node,
                 ingest=self.ingest,
                 worker=self.worker,
@@ -272,6 +285,11 @@ class EstimatorRuntime:
                 lifecycle_state=self.lifecycle_state,
                 snapshot_error=self.storage.snapshot_error,
             )
+            loss = self.inputs.loss.values(self.inputs.queue_depths()) | {
+                "queue.pairing_overflow": self.ingest.rejected[I.PENDING_OVERFLOW]
+            }
+        status.values += [KeyValue(key=k, value=str(v)) for k, v in loss.items()]
+        return status
 
     def _publish_diagnostics(self) -> None:
         if self.outputs.active:

@@ -1,0 +1,71 @@
+"""The values the node reads from a pose or action message, taken from its serialized (CDR) bytes.
+
+The node subscribes to ``human/pose`` and ``human/action`` with ``raw=True``: rclpy then
+hands over the message as it came off the wire, and building the nested Python message
+objects (Header, Time, Pose, Point, Quaternion ...), most of the cost of taking a sample,
+is skipped.  :func:`pose_values` and :func:`twist_values` read exactly the fields the node
+uses from the bytes of ``geometry_msgs/PoseStamped`` and ``geometry_msgs/TwistStamped``:
+
+    header: int32 sec, uint32 nanosec, string frame_id (uint32 length incl. NUL, bytes)
+    then 7 (pose: position x y z, orientation x y z w) or 6 (twist: linear x y z,
+    angular x y z) float64, aligned to 8 bytes (XCDR1) or 4 (XCDR2) from the payload start
+
+after the 4-byte encapsulation header (representation id: 0/1 = CDR big/little endian,
+6/7 = plain CDR2 big/little endian).  Bytes in any other representation, or too short,
+are deserialized by rclpy (:func:`rclpy.serialization.deserialize_message`) instead, so
+the values are the same either way.
+"""
+
+from __future__ import annotations
+
+import struct
+
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.serialization import deserialize_message
+
+_ALIGN = {0: 8, 1: 8, 6: 4, 7: 4}
+"""Alignment of float64 per CDR representation id (XCDR1: 8, XCDR2: 4)."""
+
+Values = tuple[str, int, tuple[float, ...]]
+"""(header.frame_id, header stamp in ns, the float64 fields in order)."""
+
+
+def decode_stamped(data: bytes, n_doubles: int) -> Values | None:
+    """(frame_id, stamp_ns, doubles) of a serialized Header + ``n_doubles`` float64; None if not plain CDR."""
+    if len(data) < 16:
+        return None
+    rep = (data[0] << 8) | data[1]
+    align = _ALIGN.get(rep)
+    if align is None:
+        return None
+    end = "<" if rep & 1 else ">"
+    sec, nanosec, length = struct.unpack_from(end + "iII", data, 4)
+    start = 16 + length  # offsets below count from the payload start (byte 4)
+    offset = start - 4
+    offset += -offset % align
+    if length < 1 or 4 + offset + 8 * n_doubles > len(data):
+        return None
+    frame_id = data[16 : start - 1].decode("utf-8", errors="replace")
+    return frame_id, sec * 1_000_000_000 + nanosec, struct.unpack_from(f"{end}{n_doubles}d", data, 4 + offset)
+
+
+def pose_values(data: bytes) -> Values:
+    """(frame_id, stamp_ns, (px, py, pz, qx, qy, qz, qw)) of a serialized PoseStamped."""
+    values = decode_stamped(data, 7)
+    if values is None:
+        msg = deserialize_message(data, PoseStamped)
+        p, q = msg.pose.position, msg.pose.orientation
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        values = msg.header.frame_id, stamp, (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    return values
+
+
+def twist_values(data: bytes) -> Values:
+    """(frame_id, stamp_ns, (lx, ly, lz, ax, ay, az)) of a serialized TwistStamped."""
+    values = decode_stamped(data, 6)
+    if values is None:
+        msg = deserialize_message(data, TwistStamped)
+        v, w = msg.twist.linear, msg.twist.angular
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        values = msg.header.frame_id, stamp, (v.x, v.y, v.z, w.x, w.y, w.z)
+    return values
