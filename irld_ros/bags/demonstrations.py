@@ -1,7 +1,8 @@
 """What ``irld_ros`` keeps in a bag: the demonstration topics and the ground-truth record.
 
 Topics (docs/interfaces.md): ``human/pose`` (PoseStamped), ``human/action``
-(TwistStamped), ``human/episode`` (String "start"/"end"), ``map`` (OccupancyGrid,
+(TwistStamped; optional: a bag without it is a pose-only track, read with
+``pose_only``), ``human/episode`` (String "start"/"end"), ``map`` (OccupancyGrid,
 latched), ``goal`` (PoseStamped, latched).  :func:`read_demonstrations` turns them
 into :class:`~irld_ros.core.demos.Transitions` with the shared pairing rule of
 :mod:`irld_ros.core.pairing` and the grid geometry.
@@ -19,7 +20,7 @@ import hashlib
 import json
 import math
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,7 @@ from ..core.demos import Transitions
 from ..core.errors import BagError, IRLDError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, parse_map, successors
-from ..core.pairing import EpisodeAssembler, PairingSettings, PairingStats, SamplePairer, to_transitions
+from ..core.pairing import EpisodeAssembler, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
 from ..interfaces import ACTION_NOT_FINITE, INPUTS, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME, Qos
 from .reader import BagReader
 from .schema import canonical_type
@@ -166,8 +167,9 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
 
     Args:
         tile_map: the map; default the bag's ``irld_ros`` record (BagError if neither).
-        pairing: stay speed, pairing tolerance, episode gap, queue bound; default
-            :class:`~irld_ros.core.pairing.PairingSettings` (the node's defaults).
+        pairing: stay speed, pairing tolerance, episode gap, step period, pose_only, queue
+            bound; default :class:`~irld_ros.core.pairing.PairingSettings` (the node's
+            defaults); ``pose_only`` is set for a bag without ``human/action``.
 
     Raises:
         BagError: unreadable bag, missing topic, wrong message type, or no usable
@@ -182,17 +184,15 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
         tile_map = truth.tile_map
     pairing = pairing if pairing is not None else PairingSettings()
     used: dict[str, str] = {}
-    for name in ("human/pose", "human/action"):
-        info = bag.find_topic(name)
-        if info is None:
-            raise BagError(f"bag {source!r} has no {name!r} topic; it has {sorted(bag.topics) or 'no topics'}")
-        _check_type(bag, info.name, info.type, TOPICS[name][0])
-        used[name] = info.name
-    for name in ("human/episode", "map"):
+    for name in ("human/pose", "human/action", "human/episode", "map"):
         info = bag.find_topic(name)
         if info is not None:
             _check_type(bag, info.name, info.type, TOPICS[name][0])
             used[name] = info.name
+        elif name == "human/pose":
+            raise BagError(f"bag {source!r} has no {name!r} topic; it has {sorted(bag.topics) or 'no topics'}")
+    if "human/action" not in used and not pairing.pose_only:
+        pairing = replace(pairing, pose_only=True)  # a pose-only track: the actions are unobserved
 
     geometry = truth.geometry if truth is not None and truth.tile_map.shape == tile_map.shape else None
     if geometry is None and "map" in used:
@@ -204,7 +204,7 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
 
     events: list[tuple[int, str, Any]] = []
     for m in bag.messages([used[n] for n in ("human/pose", "human/action", "human/episode") if n in used], decode=True):
-        kind = "pose" if m.topic == used["human/pose"] else "action" if m.topic == used["human/action"] else "episode"
+        kind = "pose" if m.topic == used["human/pose"] else "action" if m.topic == used.get("human/action") else "episode"
         events.append((m.log_time_ns, kind, m.msg))
     events.sort(key=lambda e: e[0])  # stable: files and topics interleaved by log time
 
@@ -213,25 +213,28 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
     pairer = SamplePairer(pairing, rejected=rejected)
     assembler = EpisodeAssembler(successors(tile_map), pairing, rejected=rejected)
     formed = []
+
+    def add(samples: list[PairedSample]) -> None:
+        for sample in samples:
+            transition, _ = assembler.add(sample)
+            if transition is not None:
+                formed.append(transition)
+
     for published, (_, kind, msg) in enumerate(events):
-        sample = None
         if kind == "episode":
-            assembler.command(str(msg.data), published)
+            if assembler.command(str(msg.data), published):
+                add(pairer.release(published))  # as the node, which applies a command once its reader is drained
         elif kind == "pose":
             stats.poses += 1
             state = _admit_pose(msg, geometry, tile_map, rejected)
             if state is not None:
-                sample = pairer.add_pose(_stamp_ns(msg), state, published)
+                add(pairer.add_pose(_stamp_ns(msg), state, published))
         else:
             stats.actions += 1
             action = _admit_action(msg, geometry, pairing.stay_speed, rejected)
             if action is not None:
-                sample = pairer.add_action(_stamp_ns(msg), action, published)
-        if sample is not None:
-            transition, _ = assembler.add(sample)
-            if transition is not None:
-                formed.append(transition)
-    pairer.flush()
+                add(pairer.add_action(_stamp_ns(msg), action, published))
+    add(pairer.flush())
     transitions = to_transitions(formed)
     stats.paired, stats.transitions, stats.gap_splits = pairer.paired, len(transitions), assembler.gap_splits
     stats.episodes = transitions.n_episodes

@@ -8,7 +8,11 @@ seen at cell s_t (``human/pose``, the cell centre plus Gaussian noise) and shows
 intended action a_t (``human/action``, one cell per sample period in the action's
 direction, zero for stay), both with the same header stamp.  The last action is the
 person's next intended action, drawn from the policy and never executed
-(docs/interfaces.md).  Episodes are bracketed by ``human/episode`` "start"/"end" and
+(docs/interfaces.md), or, without ``final_action``, not sent.  A tracker faster than
+the steps (``pose_rate``, a multiple of ``sample_rate``) sends ``pose_rate /
+sample_rate`` poses (each with the step's action) per step: between the steps at s_t and
+s_{t+1} the person walks in a straight line from one cell centre to the next (a move
+across a wrapping edge jumps halfway), so the pose at each step time is the step's cell.  Episodes are bracketed by ``human/episode`` "start"/"end" and
 separated by ``episode_gap_s`` of silence.  Each pose or action message is dropped
 independently with probability ``drop_rate``.  Timing may be irregular: each sample
 period drawn from ``(1 +- period_jitter) / sample_rate``, each action stamped up to
@@ -48,7 +52,13 @@ class SimulationSettings(PersonModel):
     seed: int = 0
     """seed of the map (random) and the demonstrations, as in ``irld-ros experiment``"""
     sample_rate: float = 2.0
-    """poses (and actions) per second (Hz)"""
+    """the person's steps per second, each seen as one pose (and action) (Hz)"""
+    pose_rate: float = 0.0
+    """poses (and actions) per second of a tracker faster than the steps, a multiple of
+    sample_rate (Hz); 0 = sample_rate, one pose per step"""
+    final_action: bool = True
+    """after an episode's last pose its next intended action is sent too; False: the last
+    pose has none"""
     pose_noise: float = 0.0
     """standard deviation of Gaussian noise on each pose coordinate (m)"""
     drop_rate: float = 0.0
@@ -87,9 +97,23 @@ class SimulationSettings(PersonModel):
             raise ParameterError(
                 f"action jitter must be >= 0 s and below a quarter of the shortest sample period ({shortest / 4:g} s), got {self.action_jitter_s!r}"
             )
+        if self.pose_rate != 0:
+            positive("pose rate", self.pose_rate)
+            ratio = self.pose_rate / self.sample_rate
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ParameterError(
+                    f"pose rate {self.pose_rate!r} Hz must be 0 or a multiple of the sample rate ({self.sample_rate!r} Hz)"
+                )
+            if self.period_jitter > 0:
+                raise ParameterError(f"period jitter {self.period_jitter!r} needs a pose rate of 0 (one pose per step)")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ParameterError(f"seed must be an integer >= 0, got {self.seed!r}")
         return self
+
+    @property
+    def poses_per_step(self) -> int:
+        """Poses sent per step (``pose_rate / sample_rate``, 1 without a pose rate)."""
+        return 1 if self.pose_rate == 0 else int(round(self.pose_rate / self.sample_rate))
 
     @property
     def speed(self) -> float:
@@ -200,26 +224,38 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
             actions = list(data.a[rows]) + [int(obs_rng.choice(N_ACTIONS, p=sim.pi[states[-1]]))]
             bag.write("/human/episode", {"data": "start"}, log_time_ns=t - period_ns // 4)
             last = t
-            for state, action in zip(states, actions):
-                x, y = geometry.cell_center(*divmod(int(state), W))
-                if s.pose_noise > 0:
-                    x, y = x + float(obs_rng.normal(0.0, s.pose_noise)), y + float(obs_rng.normal(0.0, s.pose_noise))
-                vx, vy = velocity_of_action(int(action), speed=s.speed)
-                drop_pose, drop_action = obs_rng.random(2) < s.drop_rate
-                t_action = t + (int(round(obs_rng.uniform(-1.0, 1.0) * s.action_jitter_s * 1e9)) if s.action_jitter_s > 0 else 0)
-                if drop_pose:
-                    dropped += 1
-                else:
-                    bag.write("/human/pose", _pose(t, geometry.frame_id, x, y), log_time_ns=t)
-                if drop_action:
-                    dropped += 1
-                else:
-                    twist = {
-                        "header": _header(t_action, geometry.frame_id),
-                        "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
-                    }
-                    bag.write("/human/action", twist, log_time_ns=t_action)
-                last = t
+            n_sub = s.poses_per_step
+            for step, (state, action) in enumerate(zip(states, actions)):
+                r0, c0 = divmod(int(state), W)
+                r1, c1 = divmod(int(states[step + 1]), W) if step + 1 < len(states) else (r0, c0)
+                for sub in range(n_sub if step + 1 < len(states) else 1):
+                    f = sub / n_sub
+                    if abs(r1 - r0) + abs(c1 - c0) > 1:  # across a wrapping edge: a jump halfway
+                        f = 0.0 if f < 0.5 else 1.0
+                    x0, y0 = geometry.cell_center(r0, c0)
+                    x1, y1 = geometry.cell_center(r1, c1)
+                    x, y = x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+                    ts = t + (period_ns * sub) // n_sub
+                    if s.pose_noise > 0:
+                        x, y = x + float(obs_rng.normal(0.0, s.pose_noise)), y + float(obs_rng.normal(0.0, s.pose_noise))
+                    vx, vy = velocity_of_action(int(action), speed=s.speed)
+                    drop_pose, drop_action = obs_rng.random(2) < s.drop_rate
+                    t_action = ts + (int(round(obs_rng.uniform(-1.0, 1.0) * s.action_jitter_s * 1e9)) if s.action_jitter_s > 0 else 0)
+                    if not s.final_action and step + 1 == len(states):
+                        drop_action = True
+                    elif drop_action:
+                        dropped += 1
+                    if drop_pose:
+                        dropped += 1
+                    else:
+                        bag.write("/human/pose", _pose(ts, geometry.frame_id, x, y), log_time_ns=ts)
+                    if not drop_action:
+                        twist = {
+                            "header": _header(t_action, geometry.frame_id),
+                            "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
+                        }
+                        bag.write("/human/action", twist, log_time_ns=t_action)
+                    last = ts
                 t += (
                     period_ns
                     if s.period_jitter == 0

@@ -57,6 +57,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     for name in PAIRING_NAMES:
         info = setting_info(name)
+        if isinstance(info["default"], bool):
+            p.add_argument("--" + name.replace("_", "-"), action="store_true", default=None, help=info["help"] + " (default: off)")
+            continue
         p.add_argument(
             "--" + name.replace("_", "-"),
             type=Number(name, integer=isinstance(info["default"], int), lo=info["lo"], hi=info["hi"]),

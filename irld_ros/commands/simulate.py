@@ -35,8 +35,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--sample-rate",
         type=Number("sample rate", lo=0.0, open_lo=True),
         default=SimulationSettings.sample_rate,
-        help="poses and actions per second (Hz; default: %(default)s)",
+        help="the person's steps per second, one pose and action each (Hz; default: %(default)s)",
     )
+    p.add_argument(
+        "--pose-rate",
+        type=Number("pose rate", lo=0.0),
+        default=SimulationSettings.pose_rate,
+        help="poses and actions per second of a tracker faster than the steps, a multiple of the sample rate"
+        " (Hz; default: %(default)s = the sample rate); read it with --step-period 1/sample rate",
+    )
+    p.add_argument("--no-final-action", action="store_true", help="send no action after an episode's last pose")
     p.add_argument(
         "--pose-noise",
         type=Number("pose noise", lo=0.0),
@@ -85,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
         **model_settings(args),
         seed=args.seed,
         sample_rate=args.sample_rate,
+        pose_rate=args.pose_rate,
+        final_action=not args.no_final_action,
         pose_noise=args.pose_noise,
         drop_rate=args.drop_rate,
         episode_gap_s=args.episode_gap,

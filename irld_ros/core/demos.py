@@ -18,13 +18,18 @@ from .errors import DemonstrationError, ParameterError
 from .gridworld import N_ACTIONS, STAY, TileMap, successors
 from .planning import soft_value_iteration
 
+UNOBSERVED_ACTION = -1
+"""The action of a transition whose intended action was not observed (a pose-only
+tracker): the likelihood marginalises it (:mod:`irld_ros.core.estimators.latent`)."""
+
 
 @dataclass(frozen=True)
 class Transitions:
     """Observed transitions, one row each.
 
     Attributes:
-        s: (N,) state indices; a: (N,) action indices (0..4); s_next: (N,) next states.
+        s: (N,) state indices; a: (N,) action indices (0..4, or :data:`UNOBSERVED_ACTION`);
+        s_next: (N,) next states.
         episode: (N,) episode id of each transition (non-decreasing not required).
         weight: (N,) non-negative weight per transition (1 = fully counted).
     """
@@ -94,10 +99,13 @@ def check_transitions(tile_map: TileMap, data: Transitions) -> np.ndarray:
         if bad.size:
             i = int(bad[0])
             raise DemonstrationError(f"transition {i}: state {name}={int(values[i])} is out of range; the map has {S} states (0..{S - 1})")
-    bad = np.flatnonzero((data.a < 0) | (data.a >= N_ACTIONS))
+    bad = np.flatnonzero(((data.a < 0) & (data.a != UNOBSERVED_ACTION)) | (data.a >= N_ACTIONS))
     if bad.size:
         i = int(bad[0])
-        raise DemonstrationError(f"transition {i}: action {int(data.a[i])} is not one of 0..{N_ACTIONS - 1} (up, right, down, left, stay)")
+        raise DemonstrationError(
+            f"transition {i}: action {int(data.a[i])} is not one of 0..{N_ACTIONS - 1} (up, right, down, left, stay)"
+            f" or {UNOBSERVED_ACTION} (not observed)"
+        )
     bad = np.flatnonzero(~np.isfinite(data.weight) | (data.weight < 0))
     if bad.size:
         i = int(bad[0])

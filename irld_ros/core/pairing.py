@@ -7,16 +7,30 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
    header stamps differ by at most ``pairing_tolerance``, whatever the order in which the
    two topics arrive.  Each topic is expected in stamp order (one reliable publisher per
    topic keeps it): a message stamped earlier than the previous one on its topic is
-   rejected as out of order, one with the same stamp as a duplicate.  A pose or action
-   that can no longer find a partner is dropped and counted; at most ``max_pending`` of
-   each wait.
-2. Episodes (:class:`EpisodeAssembler`).  A transition (s, a, s') joins two consecutive
-   paired samples of one episode, s' being the later sample's state, so an episode of L
-   transitions has L + 1 paired samples.  An episode ends where consecutive paired
-   stamps are more than ``episode_gap`` apart (a lost message or a pause must never join
-   two cells that are not one sample apart), where no single move joins the two states
-   (a noisy pose in the wrong cell), and at an explicit "start" or "end" command.
-3. Commands by publication time.  "start" / "end" travel on their own topic, so they may
+   rejected as out of order, one with the same stamp as a duplicate.  An action that can
+   no longer find a pose is dropped and counted; a pose that can no longer find an action
+   (or that was still waiting when an episode command published after it applies) is
+   counted and goes on as a sample whose action is unobserved (:data:`UNOBSERVED`): it
+   still completes the transition that leads to it, as the last pose of an episode, with
+   no action after it, completes the episode's last transition.  At most ``max_pending``
+   of each wait.  With ``pose_only`` (a person tracker, no intended actions) every pose is
+   at once a sample with the action unobserved and actions are ignored.
+2. Steps (:class:`EpisodeAssembler`).  With ``step_period`` 0 every sample is a step (a
+   stream at the person's own step rate).  With ``step_period`` P > 0 (a tracker at any
+   rate faster than the person's steps) the first sample of an episode, at t0, is step 0
+   and a later sample stamped t is step ``j = floor((t - t0 + pairing_tolerance) / P)``:
+   the first sample of each j is the step, later ones of the same j are skipped, and a
+   skipped j (no sample near a step time) ends the episode as a time gap does.  So one
+   step is taken per P whatever the sample rate, at the stamps t0 + j P (within the
+   tolerance).
+3. Episodes (:class:`EpisodeAssembler`).  A transition (s, a, s') joins two consecutive
+   steps of one episode, s and a from the earlier, s' from the later, so an episode of L
+   transitions has L + 1 steps; it is formed when a is observed or with ``pose_only``.
+   An episode ends where consecutive samples are more than ``episode_gap`` apart (a lost
+   message or a pause must never join two cells that are not one step apart), where no
+   single move joins the states of two steps (a noisy pose in the wrong cell), and at an
+   explicit "start" or "end" command.
+4. Commands by publication time.  "start" / "end" travel on their own topic, so they may
    reach a subscriber before or after the samples published around them.  A command is
    therefore held and applied just before the first paired sample published after it
    (:meth:`EpisodeAssembler.add`).  The node orders by DDS source timestamp; the bag
@@ -38,7 +52,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .demos import Transitions, empty_transitions
+from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
 from .errors import ParameterError
 from .rejections import (
     ACTION_NOT_FINITE,
@@ -52,6 +66,9 @@ from .rejections import (
     POSE_OFF_MAP,
     POSE_WITHOUT_ACTION,
 )
+
+UNOBSERVED = UNOBSERVED_ACTION
+"""The action of a sample whose pose came without one (-1, :data:`~irld_ros.core.demos.UNOBSERVED_ACTION`)."""
 
 EPISODE_COMMANDS = ("start", "end")
 """The commands of the ``human/episode`` topic (case and surrounding blanks ignored)."""
@@ -67,22 +84,37 @@ class PairingSettings:
     pairing_tolerance: float = 0.005
     """largest header-stamp difference of a pose and the action paired with it (s)"""
     episode_gap: float = 0.75
-    """consecutive paired samples further apart than this end the episode (s); about 1.5
-    sample periods (here of the 2 Hz of ``irld-ros simulate``), so that a lost sample never
-    joins two cells that are not one sample apart"""
+    """consecutive samples further apart than this end the episode (s); about 1.5 step
+    periods of a stream at the person's step rate (here the 2 Hz of ``irld-ros simulate``),
+    so that a lost sample never joins two cells that are not one step apart; a faster
+    tracker stream keeps its samples much closer than this"""
+    step_period: float = 0.0
+    """time between the person's steps (s): a faster stream (a person tracker at 10-30 Hz)
+    is thinned to one step per step_period, at the stamps t0 + j step_period from the
+    episode's first sample t0 (within pairing_tolerance); 0 = every sample is a step"""
+    pose_only: bool = False
+    """poses come without intended actions (a person tracker): every pose is a sample whose
+    action is unobserved, which the estimator marginalises; actions received are ignored"""
     max_pending: int = 1000
     """bound of each pairing queue (poses or actions waiting for their partner) and of the
     held episode commands; beyond it the oldest is dropped and counted (a held command is
     applied instead)"""
 
     def __post_init__(self) -> None:
-        for name, unit, strict in (("stay_speed", "m/s", False), ("pairing_tolerance", "s", False), ("episode_gap", "s", True)):
+        for name, unit, strict in (
+            ("stay_speed", "m/s", False),
+            ("pairing_tolerance", "s", False),
+            ("episode_gap", "s", True),
+            ("step_period", "s", False),
+        ):
             value = getattr(self, name)
             number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
             if not number or value < 0 or (strict and value == 0):
                 raise ParameterError(f"{name} must be a finite number {'>' if strict else '>='} 0 ({unit}), got {value!r}")
         if isinstance(self.max_pending, bool) or not isinstance(self.max_pending, int) or self.max_pending < 1:
             raise ParameterError(f"max_pending must be an integer >= 1, got {self.max_pending!r}")
+        if not isinstance(self.pose_only, bool):
+            raise ParameterError(f"pose_only must be true or false, got {self.pose_only!r}")
 
     @classmethod
     def of(cls, settings: Any) -> PairingSettings:
@@ -99,10 +131,16 @@ class PairingSettings:
         """``episode_gap`` in ns."""
         return int(round(self.episode_gap * 1e9))
 
+    @property
+    def step_ns(self) -> int:
+        """``step_period`` in ns (0: every sample is a step)."""
+        return int(round(self.step_period * 1e9))
+
 
 @dataclass(frozen=True)
 class PairedSample:
-    """A pose and the action paired with it: the person in ``state`` intends ``action``."""
+    """A pose and the action paired with it: the person in ``state`` intends ``action``
+    (:data:`UNOBSERVED` for a pose without one)."""
 
     stamp_ns: int
     """header stamp of the pose"""
@@ -126,11 +164,14 @@ class Transition(NamedTuple):
 class SamplePairer:
     """Pairs poses and actions whose header stamps differ by at most the tolerance (rule 1).
 
-    Samples come out in stamp order.  A pose (action) that can no longer be paired --
-    older than the next partner by more than the tolerance, or older than a pair just
-    formed -- is dropped and counted as :data:`~irld_ros.core.rejections.POSE_WITHOUT_ACTION`
-    (:data:`~irld_ros.core.rejections.ACTION_WITHOUT_POSE`).  Of several partners within the
-    tolerance the oldest is taken.
+    Samples come out in stamp order, as lists: :meth:`add_pose`, :meth:`add_action`,
+    :meth:`release` and :meth:`flush` return every sample their message completes, oldest
+    first.  A pose that can no longer be paired -- older than the next action by more
+    than the tolerance, or older than a pair just formed -- comes out with the action
+    :data:`UNOBSERVED` and is counted as :data:`~irld_ros.core.rejections.POSE_WITHOUT_ACTION`;
+    such an action is dropped and counted as :data:`~irld_ros.core.rejections.ACTION_WITHOUT_POSE`.
+    Of several partners within the tolerance the oldest is taken.  With ``pose_only``
+    every pose comes out at once, unpaired and uncounted, and actions are ignored.
 
     Attributes:
         rejected: counts by reason (shared with the caller).
@@ -142,6 +183,7 @@ class SamplePairer:
         self.paired = 0
         self._tolerance_ns = settings.tolerance_ns
         self._max_pending = settings.max_pending
+        self._pose_only = settings.pose_only
         self._poses: deque[tuple[int, int, int]] = deque()
         self._actions: deque[tuple[int, int, int]] = deque()
         self._last_pose_ns: int | None = None
@@ -156,6 +198,7 @@ class SamplePairer:
         """Apply new settings (effective for the next message)."""
         self._tolerance_ns = settings.tolerance_ns
         self._max_pending = settings.max_pending
+        self._pose_only = settings.pose_only
 
     def clear(self) -> None:
         """Forget everything pending and the stamp history (after a reset or a new map)."""
@@ -163,39 +206,52 @@ class SamplePairer:
         self._actions.clear()
         self._last_pose_ns = self._last_action_ns = None
 
-    def flush(self) -> None:
-        """The streams ended: count everything still pending as without a partner."""
-        for queue, reason in ((self._poses, POSE_WITHOUT_ACTION), (self._actions, ACTION_WITHOUT_POSE)):
-            if queue:
-                self.rejected[reason] += len(queue)
-        self._poses.clear()
+    def flush(self) -> list[PairedSample]:
+        """The streams ended: the poses still waiting, unpaired; the waiting actions dropped (both counted)."""
+        if self._actions:
+            self.rejected[ACTION_WITHOUT_POSE] += len(self._actions)
         self._actions.clear()
+        return self.release(None)
 
-    def add_pose(self, stamp_ns: int, state: int, source_ns: int = 0) -> PairedSample | None:
-        """A pose in ``state`` published at ``source_ns``; the paired sample if its action is already here."""
+    def release(self, before: int | None) -> list[PairedSample]:
+        """The waiting poses published before ``before`` (all if None), unpaired (counted):
+        an episode command published after them applies next."""
+        out = []
+        while self._poses and (before is None or self._poses[0][2] < before):
+            out.append(self._unpaired(self._poses.popleft()))
+        return out
+
+    def add_pose(self, stamp_ns: int, state: int, source_ns: int = 0) -> list[PairedSample]:
+        """A pose in ``state`` published at ``source_ns``; the samples it completes."""
         if not self._in_order(stamp_ns, self._last_pose_ns):
-            return None
+            return []
         self._last_pose_ns = stamp_ns
-        match = self._take_partner(stamp_ns, self._actions, ACTION_WITHOUT_POSE)
+        if self._pose_only:
+            return [PairedSample(stamp_ns, state, UNOBSERVED, source_ns)]
+        match = self._take_partner(stamp_ns, self._actions, [])
         if match is None:
             self._push(self._poses, (stamp_ns, state, source_ns))
-            return None
-        self._expire(self._poses, stamp_ns, POSE_WITHOUT_ACTION)
+            return []
+        out = self._expire(self._poses, stamp_ns)
         self.paired += 1
-        return PairedSample(stamp_ns, state, match[1], source_ns)
+        return [*out, PairedSample(stamp_ns, state, match[1], source_ns)]
 
-    def add_action(self, stamp_ns: int, action: int, source_ns: int = 0) -> PairedSample | None:
-        """An intended action; the paired sample (published when its pose was) if its pose is already here."""
-        if not self._in_order(stamp_ns, self._last_action_ns):
-            return None
+    def add_action(self, stamp_ns: int, action: int, source_ns: int = 0) -> list[PairedSample]:
+        """An intended action; the samples it completes (its own published when its pose was)."""
+        if self._pose_only or not self._in_order(stamp_ns, self._last_action_ns):
+            return []
         self._last_action_ns = stamp_ns
-        match = self._take_partner(stamp_ns, self._poses, POSE_WITHOUT_ACTION)
+        out: list[PairedSample] = []
+        match = self._take_partner(stamp_ns, self._poses, out)
         if match is None:
             self._push(self._actions, (stamp_ns, action, source_ns))
-            return None
-        self._expire(self._actions, stamp_ns, ACTION_WITHOUT_POSE)
+            return out
+        while self._actions and self._actions[0][0] < stamp_ns:
+            # waiting actions older than a pair just formed would come out of stamp order
+            self._actions.popleft()
+            self.rejected[ACTION_WITHOUT_POSE] += 1
         self.paired += 1
-        return PairedSample(match[0], match[1], action, match[2])
+        return [*out, PairedSample(match[0], match[1], action, match[2])]
 
     def _in_order(self, stamp_ns: int, last_ns: int | None) -> bool:
         if last_ns is None or stamp_ns > last_ns:
@@ -203,21 +259,30 @@ class SamplePairer:
         self.rejected[DUPLICATE if stamp_ns == last_ns else OUT_OF_ORDER] += 1
         return False
 
-    def _take_partner(self, stamp_ns: int, queue: deque[tuple[int, int, int]], reason: str) -> tuple[int, int, int] | None:
+    def _unpaired(self, pose: tuple[int, int, int]) -> PairedSample:
+        self.rejected[POSE_WITHOUT_ACTION] += 1
+        return PairedSample(pose[0], pose[1], UNOBSERVED, pose[2])
+
+    def _take_partner(self, stamp_ns: int, queue: deque[tuple[int, int, int]], released: list[PairedSample]) -> tuple[int, int, int] | None:
         # Partners older than stamp - tolerance can pair with neither this message nor any
-        # later one on this (stamp-ordered) topic.
+        # later one on this (stamp-ordered) topic: poses go on unpaired, actions are dropped.
+        poses = queue is self._poses
         while queue and queue[0][0] < stamp_ns - self._tolerance_ns:
-            queue.popleft()
-            self.rejected[reason] += 1
+            item = queue.popleft()
+            if poses:
+                released.append(self._unpaired(item))
+            else:
+                self.rejected[ACTION_WITHOUT_POSE] += 1
         if queue and abs(queue[0][0] - stamp_ns) <= self._tolerance_ns:
             return queue.popleft()
         return None
 
-    def _expire(self, queue: deque[tuple[int, int, int]], stamp_ns: int, reason: str) -> None:
-        # Waiting messages older than a pair just formed would come out of stamp order.
+    def _expire(self, queue: deque[tuple[int, int, int]], stamp_ns: int) -> list[PairedSample]:
+        # Waiting poses older than a pair just formed would come out of stamp order.
+        out = []
         while queue and queue[0][0] < stamp_ns:
-            queue.popleft()
-            self.rejected[reason] += 1
+            out.append(self._unpaired(queue.popleft()))
+        return out
 
     def _push(self, queue: deque[tuple[int, int, int]], item: tuple[int, int, int]) -> None:
         queue.append(item)
@@ -227,18 +292,18 @@ class SamplePairer:
 
 
 class EpisodeAssembler:
-    """Consecutive paired samples of one episode -> transitions (s, a, s') (rules 2 and 3).
+    """Consecutive samples of one episode -> steps -> transitions (s, a, s') (rules 2-4).
 
     Args:
         succ: the map's successor table ``succ[s, o]`` (S, 5) (:func:`~irld_ros.core.gridworld.successors`).
-        settings: the episode gap and the bound of held commands.
+        settings: the episode gap, the step period, the tolerance, the bound of held commands.
         rejected: counts by reason (shared with the caller).
         next_episode: id of the first episode opened.
 
     Attributes:
         episode: id of the open (or last) episode.
         episodes_seen: episodes opened so far.
-        gap_splits: episodes ended by a time gap.
+        gap_splits: episodes ended by a time gap (or a step with no sample).
     """
 
     def __init__(self, succ: np.ndarray, settings: PairingSettings, *, rejected: Counter[str], next_episode: int = 0) -> None:
@@ -247,14 +312,20 @@ class EpisodeAssembler:
         self.episode = int(next_episode) - 1
         self.episodes_seen = 0
         self.gap_splits = 0
-        self._gap_ns = settings.gap_ns
-        self._max_held = settings.max_pending
+        self.configure(settings)
         self._last: PairedSample | None = None
+        """the last step of the open episode"""
+        self._last_stamp_ns = 0
+        self._t0_ns = 0
+        self._step = 0
         self._held: deque[tuple[int, str]] = deque()
 
     def configure(self, settings: PairingSettings) -> None:
         """Apply new settings (effective for the next sample)."""
         self._gap_ns = settings.gap_ns
+        self._step_ns = settings.step_ns
+        self._tolerance_ns = settings.tolerance_ns
+        self._pose_only = settings.pose_only
         self._max_held = settings.max_pending
 
     @property
@@ -266,6 +337,11 @@ class EpisodeAssembler:
     def held_commands(self) -> int:
         """Episode commands waiting for the first sample published after them."""
         return len(self._held)
+
+    def newest_held(self, before: int | None = None) -> int | None:
+        """Publication time of the newest held command published before ``before`` (any if None)."""
+        times = [t for t, _ in self._held if before is None or t < before]
+        return max(times) if times else None
 
     def start(self) -> None:
         """An episode start, applied now: the next sample opens a new episode."""
@@ -283,7 +359,7 @@ class EpisodeAssembler:
         self._last = None
 
     def command(self, text: str, published: int) -> bool:
-        """Hold an episode command published at ``published`` (rule 3); False (and counted) if
+        """Hold an episode command published at ``published`` (rule 4); False (and counted) if
         it is neither "start" nor "end".  Beyond ``max_pending`` held commands the oldest is
         applied at once."""
         command = text.strip().lower()
@@ -309,28 +385,40 @@ class EpisodeAssembler:
         return self.end()
 
     def add(self, sample: PairedSample) -> tuple[Transition | None, bool]:
-        """Add the next paired sample (in stamp order); returns ``(transition or None, an episode ended)``.
+        """Add the next sample (in stamp order); returns ``(transition or None, an episode ended)``.
 
         Held commands published before the sample apply first.
         """
         ended = self.apply_commands(sample.source_ns) > 0
         last = self._last
-        if last is not None and sample.stamp_ns - last.stamp_ns > self._gap_ns:
+        if last is not None and sample.stamp_ns - self._last_stamp_ns > self._gap_ns:
             ended, last = True, None
             self.gap_splits += 1
+        self._last_stamp_ns = sample.stamp_ns
+        if last is not None and self._step_ns > 0:
+            step = (sample.stamp_ns - self._t0_ns + self._tolerance_ns) // self._step_ns
+            if step <= self._step:
+                return None, ended  # between two steps
+            if step > self._step + 1:  # no sample near a step time
+                ended, last = True, None
+                self.gap_splits += 1
+            self._step = step
         self._last = sample
         if last is None:
-            self._open()
+            self._open(sample)
             return None, ended
         if sample.state not in self.succ[last.state]:
             self.rejected[IMPOSSIBLE_MOVE] += 1
-            self._open()
+            self._open(sample)
             return None, True
+        if last.action == UNOBSERVED and not self._pose_only:
+            return None, ended  # the pose before had no action: this one only continues the episode
         return Transition(last.state, last.action, sample.state, self.episode, sample.stamp_ns), ended
 
-    def _open(self) -> None:
+    def _open(self, sample: PairedSample) -> None:
         self.episode += 1
         self.episodes_seen += 1
+        self._t0_ns, self._step = sample.stamp_ns, 0
 
 
 @dataclass

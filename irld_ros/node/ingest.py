@@ -27,7 +27,7 @@ from .. import interfaces as I
 from ..core.demos import Transitions
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap, successors
-from ..core.pairing import EpisodeAssembler, PairedSample, PairingSettings, SamplePairer
+from ..core.pairing import UNOBSERVED, EpisodeAssembler, PairedSample, PairingSettings, SamplePairer
 from .buffers import TransitionBuffer, TransitionRecord
 from .persistence import TransitionLog
 from .settings import NodeSettings
@@ -181,13 +181,21 @@ class Ingest:
 
     # ------------------------------------------------------------ pairing and episodes
 
-    def pair_pose(self, stamp_ns: int, state: int, source_ns: int) -> PairedSample | None:
-        """An admitted pose; the paired sample if its action is already here."""
-        return self._pairer.add_pose(stamp_ns, state, source_ns)
+    def pair_pose(self, stamp_ns: int, state: int, source_ns: int, *, now_ns: int | None = None) -> PairedSample | None:
+        """An admitted pose; the paired sample (with ``pose_only`` the pose's own sample) if its
+        action is already here.  Poses that lost their action are added here, first."""
+        return self._newest(self._pairer.add_pose(stamp_ns, state, source_ns), now_ns)
 
-    def pair_action(self, stamp_ns: int, action: int, source_ns: int) -> PairedSample | None:
-        """An admitted action; the paired sample if its pose is already here."""
-        return self._pairer.add_action(stamp_ns, action, source_ns)
+    def pair_action(self, stamp_ns: int, action: int, source_ns: int, *, now_ns: int | None = None) -> PairedSample | None:
+        """An admitted action; the paired sample if its pose is already here (poses that lost
+        their action added here, first)."""
+        return self._newest(self._pairer.add_action(stamp_ns, action, source_ns), now_ns)
+
+    def _newest(self, samples: list[PairedSample], now_ns: int | None) -> PairedSample | None:
+        paired = bool(samples) and (samples[-1].action != UNOBSERVED or self.settings.pose_only)
+        for sample in samples[:-1] if paired else samples:
+            self.add_sample(sample, now_ns=self._last_sample_clock_ns if now_ns is None else now_ns)
+        return samples[-1] if paired else None
 
     def hold_command(self, text: str, source_ns: int) -> bool:
         """An episode command published at ``source_ns``; True if held (it applies later)."""
@@ -200,6 +208,10 @@ class Ingest:
     def apply_held_commands(self, before_source_ns: int | None = None) -> None:
         """Apply held episode commands published before ``before_source_ns`` (all if None)."""
         assert self._assembler is not None
+        newest = self._assembler.newest_held(before_source_ns)
+        if newest is not None:  # poses published before the command no longer wait for their action
+            for sample in self._pairer.release(newest):
+                self.add_sample(sample, now_ns=self._last_sample_clock_ns)
         if self._assembler.apply_commands(before_source_ns):
             self._episode_ended()
 

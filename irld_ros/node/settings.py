@@ -75,11 +75,19 @@ class NodeSettings:
     )
     episode_gap: float = setting(
         PairingSettings.episode_gap,
-        "a gap between consecutive paired samples longer than this ends the episode; about 1.5 sample periods, so a lost sample never joins two cells that are not one sample apart",
+        "a longer gap between consecutive samples ends the episode; about 1.5 step periods, so a lost sample never joins cells not one step apart",
         lo=1e-3,
         hi=1e6,
         unit="s",
     )
+    step_period: float = setting(
+        PairingSettings.step_period,
+        "time between the person's steps: a faster pose stream is thinned to one step per period; 0 = every sample is a step",
+        lo=0.0,
+        hi=3600.0,
+        unit="s",
+    )
+    pose_only: bool = setting(PairingSettings.pose_only, "poses without actions (a tracker): the action is marginalised")
     max_future: float = setting(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
     stay_speed: float = setting(PairingSettings.stay_speed, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
     diagnostics_period: float = setting(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")

@@ -16,7 +16,7 @@ from irld_ros.bags import BagWriter, Qos
 from irld_ros.bags.demonstrations import TOPICS, read_demonstrations
 from irld_ros.core.errors import BagError
 from irld_ros.core.gridworld import designed_map
-from irld_ros.core.pairing import PairingSettings
+from irld_ros.core.pairing import UNOBSERVED, PairingSettings
 from irld_ros.interfaces import (
     ACTION_NOT_FINITE,
     ACTION_WITHOUT_POSE,
@@ -110,13 +110,41 @@ def test_a_start_without_an_end_also_opens_a_new_episode(tmp_path):
     assert [e for *_, e in _triples(demos)] == [0, 1]
 
 
-def test_a_lost_sample_splits_the_episode_at_the_time_gap(tmp_path):
-    bag = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).pose(S, (0, 1))  # the action at 1 s was lost
+def test_a_lost_pose_splits_the_episode_at_the_time_gap(tmp_path):
+    bag = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).action(S, 1)  # the pose at 1 s was lost
     demos = bag.sample(3 * S // 2, (0, 2), 1).sample(2 * S, (0, 3), 4).read(tmp_path)
     assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 2), 1, st(0, 3), 1)]
-    assert demos.stats.gap_splits == 1 and demos.stats.rejected == {POSE_WITHOUT_ACTION: 1}
+    assert demos.stats.gap_splits == 1 and demos.stats.rejected == {ACTION_WITHOUT_POSE: 1}
     joined = bag.read(tmp_path, episode_gap=1.5)  # a longer gap joins two samples 1 s apart: a false transition
     assert (st(0, 1), 1, st(0, 2), 0) in _triples(joined)
+
+
+def test_a_lost_action_costs_only_the_transition_it_starts(tmp_path):
+    bag = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).pose(S, (0, 2))  # the action at 1 s was lost
+    demos = bag.sample(3 * S // 2, (0, 3), 1).sample(2 * S, (0, 4), 4).read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 1), 1, st(0, 2), 0), (st(0, 3), 1, st(0, 4), 0)]
+    assert demos.stats.gap_splits == 0 and demos.stats.rejected == {POSE_WITHOUT_ACTION: 1}
+
+
+def test_the_last_pose_of_an_episode_completes_its_last_transition(tmp_path):
+    """A writer that sends no action after the last pose (a tracker): L + 1 poses, L actions, L transitions."""
+    bag = Bag().command("start").sample(0, (0, 0), 1).sample(S // 2, (0, 1), 1).pose(S, (0, 2)).command("end")
+    bag.command("start").sample(3 * S, (2, 2), 2).pose(7 * S // 2, (3, 2)).command("end")
+    demos = bag.read(tmp_path)
+    assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(0, 1), 1, st(0, 2), 0), (st(2, 2), 2, st(3, 2), 1)]
+
+
+def test_a_bag_without_actions_is_a_pose_only_track(tmp_path):
+    bag = Bag().command("start").pose(0, (0, 0)).pose(S // 2, (0, 1)).pose(S, (1, 1)).command("end")
+    path = tmp_path / "poses.mcap"
+    with BagWriter(path) as writer:
+        for name in ("human/pose", "human/episode"):
+            writer.add_topic("/" + name, TOPICS[name][0], Qos())
+        for i, (topic, msg) in enumerate(bag.messages):
+            writer.write(topic, msg, log_time_ns=i + 1)
+    demos = read_demonstrations(path, tile_map=MAP)
+    assert _triples(demos) == [(st(0, 0), UNOBSERVED, st(0, 1), 0), (st(0, 1), UNOBSERVED, st(1, 1), 0)]
+    assert demos.pairing.pose_only and demos.stats.rejected == {}
 
 
 def test_impossible_moves_split_the_episode_and_are_counted(tmp_path):
@@ -143,7 +171,7 @@ def test_samples_are_admitted_as_the_node_admits_them(tmp_path):
     }
     assert demos.stats.summary() == (
         "6 poses (2 off the grid), 6 actions (1 unusable), 2 paired samples, 1 poses and 3 actions without a partner, "
-        "1 episodes (0 ended by a time gap), 1 transitions (0 impossible moves dropped); also rejected: wrong_frame_id 1"
+        "1 episodes (1 ended by a time gap), 1 transitions (0 impossible moves dropped); also rejected: wrong_frame_id 1"
     )
 
 
@@ -176,8 +204,8 @@ def test_stats_go_into_the_result_as_reason_counts(tmp_path):
         "actions": 2,
         "paired": 2,
         "episodes": 1,
-        "transitions": 1,
+        "transitions": 2,
         "gap_splits": 0,
         "rejected": {POSE_WITHOUT_ACTION: 1},
     }
-    assert np.array_equal(demos.transitions.weight, [1.0])
+    assert np.array_equal(demos.transitions.weight, [1.0, 1.0])

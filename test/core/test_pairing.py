@@ -9,7 +9,7 @@ import pytest
 
 from irld_ros.core.errors import ParameterError
 from irld_ros.core.gridworld import designed_map, successors
-from irld_ros.core.pairing import EpisodeAssembler, PairedSample, PairingSettings, SamplePairer, Transition, to_transitions
+from irld_ros.core.pairing import UNOBSERVED, EpisodeAssembler, PairedSample, PairingSettings, SamplePairer, Transition, to_transitions
 from irld_ros.interfaces import (
     ACTION_WITHOUT_POSE,
     BAD_EPISODE_COMMAND,
@@ -49,13 +49,20 @@ def test_settings_check_their_values():
         PairingSettings(pairing_tolerance=-0.1)
     with pytest.raises(ParameterError, match=r"max_pending must be an integer >= 1, got 2.5"):
         PairingSettings(max_pending=2.5)
+    with pytest.raises(ParameterError, match=r"step_period must be a finite number >= 0 \(s\), got -1"):
+        PairingSettings(step_period=-1)
+    with pytest.raises(ParameterError, match=r"pose_only must be true or false, got 1"):
+        PairingSettings(pose_only=1)
 
 
 def test_settings_of_an_object_with_the_same_attribute_names():
     class Node:
         stay_speed, pairing_tolerance, episode_gap, max_pending, other = 0.2, 0.01, 3.0, 7, "ignored"
+        step_period, pose_only = 0.5, True
 
-    assert PairingSettings.of(Node()) == PairingSettings(stay_speed=0.2, pairing_tolerance=0.01, episode_gap=3.0, max_pending=7)
+    assert PairingSettings.of(Node()) == PairingSettings(
+        stay_speed=0.2, pairing_tolerance=0.01, episode_gap=3.0, max_pending=7, step_period=0.5, pose_only=True
+    )
 
 
 def test_every_counted_reason_is_an_interface_reason():
@@ -82,20 +89,20 @@ def test_pairing_is_by_stamp_not_arrival_order():
         pairer.add_action(10 * MS + MS // 2, 3),
         pairer.add_action(20 * MS, 4),
     ]
-    assert out[:2] == [None, None]
-    assert out[2:] == [PairedSample(10 * MS, 1, 3, 100), PairedSample(20 * MS, 2, 4, 101)]  # published when the pose was
+    assert out[:2] == [[], []]
+    assert out[2:] == [[PairedSample(10 * MS, 1, 3, 100)], [PairedSample(20 * MS, 2, 4, 101)]]  # published when the pose was
     assert not rejected and pairer.paired == 2 and pairer.pending == (0, 0)
 
 
 def test_tolerance_bounds_the_stamp_difference():
     pairer, rejected = _pairer(pairing_tolerance=0.002)
-    assert pairer.add_pose(0, 1) is None
-    assert pairer.add_action(2 * MS + 1, 0) is None  # 1 ns beyond the tolerance
+    assert pairer.add_pose(0, 1) == []
+    assert pairer.add_action(2 * MS + 1, 0) == [PairedSample(0, 1, UNOBSERVED)]  # 1 ns beyond the tolerance: goes on unpaired
     assert rejected == {POSE_WITHOUT_ACTION: 1}
-    assert pairer.add_pose(4 * MS + 1, 2) == PairedSample(4 * MS + 1, 2, 0)  # exactly the tolerance
+    assert pairer.add_pose(4 * MS + 1, 2) == [PairedSample(4 * MS + 1, 2, 0)]  # exactly the tolerance
     exact, _ = _pairer(pairing_tolerance=0.0)
     exact.add_pose(0, 1)
-    assert exact.add_action(1, 0) is None
+    assert exact.add_action(1, 0) == [PairedSample(0, 1, UNOBSERVED)]
 
 
 def test_duplicates_and_out_of_order_stamps_are_rejected_per_topic():
@@ -107,14 +114,19 @@ def test_duplicates_and_out_of_order_stamps_are_rejected_per_topic():
     pairer.add_action(30 * MS, 0)
     pairer.add_action(29 * MS, 0)
     assert rejected == {DUPLICATE: 2, OUT_OF_ORDER: 2, POSE_WITHOUT_ACTION: 1}
-    assert pairer.add_pose(30 * MS, 7) == PairedSample(30 * MS, 7, 0)
+    assert pairer.add_pose(30 * MS, 7) == [PairedSample(30 * MS, 7, 0)]
 
 
 def test_waiting_samples_older_than_a_new_pair_expire():
     pairer, rejected = _pairer(pairing_tolerance=0.002)
     for t in (0, 100, 200):
         pairer.add_pose(t * MS, 1)
-    assert pairer.add_action(200 * MS, 4) == PairedSample(200 * MS, 1, 4)  # the poses at 0 and 100 ms lost their actions
+    # the poses at 0 and 100 ms lost their actions: they come out first, unpaired
+    assert pairer.add_action(200 * MS, 4) == [
+        PairedSample(0, 1, UNOBSERVED),
+        PairedSample(100 * MS, 1, UNOBSERVED),
+        PairedSample(200 * MS, 1, 4),
+    ]
     assert rejected == {POSE_WITHOUT_ACTION: 2} and pairer.pending == (0, 0)
 
 
@@ -133,8 +145,23 @@ def test_flush_counts_what_never_found_a_partner():
     pairer.add_pose(0, 1)
     pairer.add_action(S, 0)
     pairer.add_pose(2 * S, 1)
-    pairer.flush()
+    assert pairer.flush() == [PairedSample(2 * S, 1, UNOBSERVED)]
     assert rejected == {POSE_WITHOUT_ACTION: 2, ACTION_WITHOUT_POSE: 1} and pairer.pending == (0, 0)
+
+
+def test_release_hands_on_the_poses_published_before_a_command():
+    pairer, rejected = _pairer()
+    pairer.add_pose(0, 1, 10)
+    pairer.add_pose(S, 2, 20)
+    assert pairer.release(15) == [PairedSample(0, 1, UNOBSERVED, 10)] and pairer.pending == (1, 0)
+    assert rejected == {POSE_WITHOUT_ACTION: 1}
+
+
+def test_pose_only_poses_are_samples_at_once_and_actions_are_ignored():
+    pairer, rejected = _pairer(pose_only=True)
+    assert pairer.add_pose(0, 1) == [PairedSample(0, 1, UNOBSERVED)]
+    assert pairer.add_action(0, 3) == [] and pairer.add_pose(0, 1) == []
+    assert rejected == {DUPLICATE: 1} and pairer.pending == (0, 0) and pairer.flush() == []
 
 
 # ------------------------------------------------------------------ episodes
@@ -209,6 +236,41 @@ def test_restart_forgets_held_commands_and_the_open_episode():
     assert asm.held_commands == 0 and not asm.in_episode
 
 
+def test_the_last_pose_without_an_action_completes_the_last_transition():
+    asm, _ = _assembler()
+    samples = [PairedSample(0, st(0, 0), 1), PairedSample(S // 2, st(0, 1), 1), PairedSample(S, st(0, 2), UNOBSERVED)]
+    out = [asm.add(s)[0] for s in samples]
+    assert out[1:] == [Transition(st(0, 0), 1, st(0, 1), 0, S // 2), Transition(st(0, 1), 1, st(0, 2), 0, S)]
+
+
+def test_a_pose_without_action_only_continues_the_episode_unless_pose_only():
+    samples = [PairedSample(0, st(0, 0), 1), PairedSample(S // 2, st(0, 1), UNOBSERVED), PairedSample(S, st(0, 2), 4)]
+    asm, _ = _assembler()
+    assert [asm.add(s)[0] for s in samples] == [None, Transition(st(0, 0), 1, st(0, 1), 0, S // 2), None]
+    asm, _ = _assembler(pose_only=True)
+    assert [asm.add(s)[0] for s in samples][2] == Transition(st(0, 1), UNOBSERVED, st(0, 2), 0, S)
+
+
+def test_a_tracker_stream_is_thinned_to_one_step_per_step_period():
+    # 20 Hz poses, steps of 0.5 s: the person is in cell i for [i/2, (i+1)/2) s
+    asm, _ = _assembler(step_period=0.5)
+    out = []
+    for k in range(31):
+        t = k * S // 20 + (MS if k % 3 == 0 else 0)  # a stamp a little late now and then
+        tr, _ = asm.add(PairedSample(t, st(0, k // 10), 1))
+        out += [tr] if tr is not None else []
+    assert [(tr.s, tr.s_next) for tr in out] == [(st(0, 0), st(0, 1)), (st(0, 1), st(0, 2)), (st(0, 2), st(0, 3))]
+    assert [tr.stamp_ns for tr in out] == [S // 2, S, 3 * S // 2 + MS]
+
+
+def test_a_step_with_no_sample_near_its_time_ends_the_episode():
+    asm, _ = _assembler(step_period=0.5)
+    asm.add(PairedSample(0, st(0, 0), 1))
+    assert asm.add(PairedSample(S // 2, st(0, 1), 1))[0] is not None
+    tr, ended = asm.add(PairedSample(S + S // 2 + 10 * MS, st(0, 3), 1))  # the step at 1 s has no sample: 2 cells apart
+    assert tr is None and ended and asm.gap_splits == 1 and asm.episode == 1
+
+
 def test_episode_ids_continue_from_next_episode():
     rejected: Counter = Counter()
     asm = EpisodeAssembler(SUCC, PairingSettings(), rejected=rejected, next_episode=7)
@@ -247,8 +309,8 @@ def _run(poses, actions, commands, order, settings):
         if topic == "episode":
             asm.command(item[1], published=item[0])
             continue
-        sample = pairer.add_pose(item[0], item[1], item[0]) if topic == "pose" else pairer.add_action(item[0], item[1], item[0])
-        if sample is not None:
+        samples = pairer.add_pose(item[0], item[1], item[0]) if topic == "pose" else pairer.add_action(item[0], item[1], item[0])
+        for sample in samples:
             tr, _ = asm.add(sample)
             if tr is not None:
                 out.append(tr)
@@ -263,7 +325,8 @@ def test_the_transitions_do_not_depend_on_how_the_topics_interleave():
     settings = PairingSettings(pairing_tolerance=0.002)
     by_time = sorted([(p[0], "pose") for p in poses] + [(a[0], "action") for a in actions] + [(c[0], "episode") for c in commands])
     expected, rejected = _run(poses, actions, commands, [topic for _, topic in by_time], settings)
-    assert len(expected) == 5 * 8 - 4  # each lost sample costs the two transitions it is part of
+    # a lost pose costs the two transitions it is part of, a lost action only the one it starts
+    assert len(expected) == 5 * 8 - 3
     assert rejected == {POSE_WITHOUT_ACTION: 1, ACTION_WITHOUT_POSE: 1}
     for trial in range(30):
         order = ["pose"] * len(poses) + ["action"] * len(actions)
