@@ -48,7 +48,9 @@
     max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest are dropped (and counted)
     forgetting_factor: 1.0  # weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget
     pairing_tolerance: 0.005  # largest header-stamp difference of a pose and the action paired with it
-    episode_gap: 0.75  # a gap between consecutive paired samples longer than this ends the episode; about 1.5 sample periods, so a lost sample never joins two cells that are not one sample apart
+    episode_gap: 0.75  # a longer gap between consecutive samples ends the episode; about 1.5 step periods, so a lost sample never joins cells not one step apart
+    step_period: 0.0  # time between the person's steps: a faster pose stream is thinned to one step per period; 0 = every sample is a step
+    pose_only: false  # poses without actions (a tracker): the action is marginalised
     max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected
     stay_speed: 0.05  # an intended speed below this is the action 'stay'
     diagnostics_period: 1.0  # seconds between /diagnostics messages (read-only)
