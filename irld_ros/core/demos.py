@@ -81,8 +81,11 @@ def empty_transitions() -> Transitions:
     return Transitions(z, z, z, z, np.zeros(0))
 
 
-def check_transitions(tile_map: TileMap, data: Transitions) -> np.ndarray:
+def check_transitions(tile_map: TileMap, data: Transitions, *, allow_unobserved: bool = False) -> np.ndarray:
     """Validate demonstrations against a map; return the outcome mask of each row.
+
+    An unobserved action (:data:`UNOBSERVED_ACTION`) is accepted only with
+    ``allow_unobserved`` (the likelihoods that marginalise it).
 
     Returns:
         ``mask[i, o]`` = True where relative outcome o leads from s_i to s'_i; (N, 5).
@@ -105,6 +108,12 @@ def check_transitions(tile_map: TileMap, data: Transitions) -> np.ndarray:
         raise DemonstrationError(
             f"transition {i}: action {int(data.a[i])} is not one of 0..{N_ACTIONS - 1} (up, right, down, left, stay)"
             f" or {UNOBSERVED_ACTION} (not observed)"
+        )
+    bad = np.flatnonzero(data.a == UNOBSERVED_ACTION) if not allow_unobserved else np.zeros(0, dtype=np.int64)
+    if bad.size:
+        i = int(bad[0])
+        raise DemonstrationError(
+            f"transition {i}: the action is not observed ({UNOBSERVED_ACTION}); only the ed method marginalises unobserved actions"
         )
     bad = np.flatnonzero(~np.isfinite(data.weight) | (data.weight < 0))
     if bad.size:

@@ -33,6 +33,7 @@ from ..dynamics import logits_from_probs, outcome_probs
 from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
+from .latent import make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 
@@ -56,7 +57,7 @@ class EDEstimator:
         """Maximise eq. 2.10 + log prior over theta (and log beta); the reward is the map's."""
         t0 = time.perf_counter()
         joint = problem.config.estimate_beta
-        stats = SufficientStats.from_transitions(problem.tile_map, data)
+        stats = sufficient_stats(problem.tile_map, data)  # unobserved actions marginalised (:mod:`.latent`)
         if warm_start is None and problem.config.backup == "boltzmann":
             warm_start = self.fit(lse_continuation(problem), data)
         warm = warm_start is not None and warm_start.theta.shape == (problem.tile_map.n_tile_types, 5, 5)
@@ -136,7 +137,7 @@ class EDEstimator:
         """L-BFGS on J from ``theta0`` (and ``u = log beta`` from ``log_beta0`` if given: the
         result's ``x`` is then ``theta`` flat followed by u); returns the objective (with its
         warm-start state) and the result."""
-        objective = EDObjective(problem, stats, Q0=Q0)
+        objective = make_objective(problem, stats, Q0=Q0)
         shape = theta0.shape
         n = theta0.size
         u0 = float(np.log(problem.config.beta))
