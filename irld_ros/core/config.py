@@ -89,10 +89,15 @@ class EstimatorConfig:
     method: str = setting(
         "ed", "estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)", choices=METHODS
     )
-    beta: float = setting(5.0, "rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0", lo=0.0, open_lo=True)
+    beta: float = setting(
+        5.0,
+        "rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0; with estimate_beta the start and prior centre of its estimate",
+        lo=0.0,
+        open_lo=True,
+    )
     estimate_beta: bool = setting(
-        False,
-        "ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); other methods use beta as given",
+        True,
+        "ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given",
     )
     gamma: float = setting(
         0.9, "discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)", lo=0.0, hi=1.0, open_lo=True, open_hi=True

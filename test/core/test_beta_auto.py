@@ -42,7 +42,7 @@ def test_estimate_beta_recovers_a_misspecified_person_on_the_designed_map(true_b
     scenario = PersonModel(map="designed", demos=50, beta=true_beta).scenario(1)
     data = scenario.simulation.transitions
     observed = SufficientStats.from_transitions(scenario.tile_map, data).observed
-    fixed = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=5.0)), data)
+    fixed = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=5.0, estimate_beta=False)), data)
     auto = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=5.0, estimate_beta=True)), data)
     assert auto.beta == pytest.approx(true_beta, rel=0.3)
     assert np.isfinite(auto.beta_std) and 0 < auto.beta_std < auto.beta
@@ -68,3 +68,13 @@ def test_a_warm_started_auto_fit_starts_from_the_previous_beta():
     again = make_estimator("ed").fit(problem, data, warm_start=first)
     assert again.beta == pytest.approx(first.beta, rel=0.02)
     assert again.iterations <= first.iterations
+
+
+def test_beta_is_estimated_by_default_and_given_beta_is_kept_when_asked():
+    assert EstimatorConfig().estimate_beta
+    scenario = PersonModel(map="designed", demos=20, beta=2.0).scenario(0)
+    data = scenario.simulation.transitions
+    given = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=False)), data)
+    assert given.beta == 5.0 and np.isnan(given.beta_std)
+    mle = make_estimator("mle").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(method="mle")), data)
+    assert mle.beta == 5.0  # only ED estimates beta

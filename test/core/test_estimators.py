@@ -144,8 +144,9 @@ def test_ed_multi_start_escapes_an_optimum_the_prior_start_stalls_in():
     scenario = PersonModel(map="random").scenario(100)
     data = scenario.simulation.transitions
     train = with_weights(data, episode_folds(data.episode, 5, np.random.default_rng(100)) != 2)
-    single = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(prior_strength=0.3, multi_start=False)), train)
-    multi = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(prior_strength=0.3)), train)
+    fixed = {"prior_strength": 0.3, "estimate_beta": False}  # the stall is one of J at the given beta
+    single = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(**fixed, multi_start=False)), train)
+    multi = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(**fixed)), train)
     assert len(single.extra["start_values"]) == 1 and len(multi.extra["start_values"]) == 3
     assert multi.log_likelihood["total"] > single.log_likelihood["total"] + 5.0
     assert multi.log_likelihood["total"] == pytest.approx(max(multi.extra["start_values"]))
