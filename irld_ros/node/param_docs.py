@@ -51,7 +51,7 @@ DOC_BLOCKS = {Path("docs") / "interfaces.md": (LAYOUT,)}
 OPTIONAL_BLOCKS = (Path("README.md"), Path("docs") / "node.md")
 """Files whose generated blocks are rewritten where they have the markers."""
 
-TABLE_HEADER = "| parameter | type | default | range / choices | a change applies | meaning |\n|---|---|---|---|---|---|\n"
+TABLE_HEADER = "| parameter | default | range / choices | a change applies | meaning |\n|---|---|---|---|---|\n"
 
 
 def all_settings() -> list[tuple[str, dict[str, Any]]]:
@@ -77,17 +77,6 @@ def params_yaml() -> str:
     return "\n".join(lines) + "\n"
 
 
-def ros_type(default: Any) -> str:
-    """The ROS parameter type of a default value."""
-    if isinstance(default, bool):
-        return "bool"
-    if isinstance(default, int):
-        return "int"
-    if isinstance(default, float):
-        return "double"
-    return "string"
-
-
 def value_range(info: dict[str, Any]) -> str:
     """``[lo, hi]`` / ``(lo, hi)`` / choices, as in the table."""
     if info.get("choices"):
@@ -101,7 +90,7 @@ def value_range(info: dict[str, Any]) -> str:
 
 
 def table_default(default: Any) -> str:
-    """A default as the table shows it."""
+    """A default as the table shows it; its form gives the ROS type (``"ed"`` string, ``5.0`` double, ``500`` int, ``true`` bool)."""
     if isinstance(default, bool):
         return "true" if default else "false"
     if isinstance(default, str):
@@ -115,9 +104,7 @@ def params_table() -> str:
     for name, info in all_settings():
         meaning = info["help"] + (f" [{info['unit']}]" if info.get("unit") else "") + "."
         applies = "**at restart** (read-only)" if info.get("read_only") else info["applies"].removeprefix("at the ")
-        rows.append(
-            f"| `{name}` | {ros_type(info['default'])} | `{table_default(info['default'])}` | {value_range(info)} | {applies} | {meaning} |"
-        )
+        rows.append(f"| `{name}` | `{table_default(info['default'])}` | {value_range(info)} | {applies} | {meaning} |")
     return TABLE_HEADER + "\n".join(rows) + "\n"
 
 
