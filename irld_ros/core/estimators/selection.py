@@ -50,15 +50,16 @@ def held_out_log_likelihood(problem: IRLDProblem, data: Transitions, folds: np.n
     """``CV`` of the module docstring for one problem (one prior strength).
 
     The held-out score is the data terms only, action and transition, under the
-    fitted dynamics and the fitted reward (the map's, except for SERD); the prior is
-    not part of the prediction.
+    fitted dynamics, the fitted reward (the map's, except for SERD) and the fitted beta
+    (the configured one unless ``estimate_beta``); the prior is not part of the prediction.
     """
     total = 0.0
     estimator = make_estimator(problem.config.method)
     for k in np.unique(folds):
         estimate = estimator.fit(problem, with_weights(data, folds != k))
         test = SufficientStats.from_transitions(problem.tile_map, with_weights(data, folds == k))
-        terms = EDObjective(problem, test)(estimate.theta, estimate.reward, need_grad=False).terms
+        beta = estimate.beta if np.isfinite(estimate.beta) else None  # the fit's beta (estimated with estimate_beta)
+        terms = EDObjective(problem, test)(estimate.theta, estimate.reward, need_grad=False, beta=beta).terms
         total += terms["action"] + terms["transition"]
     return float(total)
 
