@@ -24,9 +24,10 @@ pressed on it), ``avoided`` (tile type never entered, in the map's ``avoid`` lis
 
 - the identified share of pairs and the **false-identifiable rate**: pairs flagged
   identifiable whose TV error exceeds :data:`FALSE_IDENTIFIABLE_TV` (of all pairs);
-- the **coverage** of the Laplace intervals: the share of the true probabilities of the
-  identified pairs inside ``p_hat +- z_q std`` for each nominal level q (0.9 is the
-  headline; all levels make the reliability diagram);
+- the **coverage** of the Laplace intervals
+  (:meth:`~irld_ros.core.estimators.base.Estimate.interval`): the share of the true
+  probabilities of the identified pairs inside the interval of each nominal level q (0.9
+  is the headline; all levels make the reliability diagram);
 - the mean TV error per class, and the MLE's on the untaken pairs (the "no free lunch"
   baseline: the MLE leaves an untaken action at its prior);
 - the relative error of the estimated beta.
@@ -43,7 +44,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import norm
 from tqdm import tqdm
 
 from ..core.config import EstimatorConfig
@@ -245,11 +245,11 @@ def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.n
     interval (K, A, O)."""
     tv = tv_distance(estimate.probs, scenario.true_probs)
     std = np.asarray(estimate.prob_std, dtype=np.float64)
-    dev = np.abs(estimate.probs - scenario.true_probs)
     inside = {}
     for q in LEVELS:
-        z = float(norm.ppf(0.5 + q / 2))
-        inside[str(q)] = np.where(np.isfinite(std), dev <= z * std + 1e-9, False).tolist()
+        lower, upper = estimate.interval(q)
+        truth = scenario.true_probs
+        inside[str(q)] = (np.isfinite(lower) & (lower - 1e-9 <= truth) & (truth <= upper + 1e-9)).tolist()
     return {
         "identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
         "share": np.nan_to_num(np.asarray(estimate.action_information_share, dtype=np.float64), nan=-1.0).tolist(),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from irld_ros.core.estimators import Estimate
 from irld_ros.core.gridworld import designed_map
@@ -60,3 +61,10 @@ def test_the_capability_std_is_the_four_moves_std_in_percent_and_unknown_where_t
     # 100 * sqrt(4 * 0.1^2) / 4 = 5
     assert tile_capability_std(est, 2).tolist() == [5, UNKNOWN]
     assert tile_capability_std(None, 2).tolist() == [UNKNOWN, UNKNOWN]
+
+
+def test_the_interval_of_a_probability_is_p_plus_minus_z_std_inside_0_1():
+    est = estimate(np.ones((2, 5), dtype=bool), prob_std=0.1)
+    lower, upper = est.interval(0.9)
+    assert upper[0, 0, 0] == 1.0 and lower[0, 0, 0] == pytest.approx(1.0 - 0.1644854, abs=1e-6)
+    assert lower[0, 0, 1] == 0.0 and upper[0, 0, 1] == pytest.approx(0.1644854, abs=1e-6)

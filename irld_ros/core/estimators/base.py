@@ -202,6 +202,15 @@ class Estimate:
         if self.action_identifiable is None:
             self.action_identifiable = np.repeat(np.asarray(self.identifiable, dtype=bool)[:, None], n_actions, axis=1)
 
+    def interval(self, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+        """Central ``level`` Laplace interval of each outcome probability,
+        ``clip(p +- z prob_std, 0, 1)`` with z the normal quantile; ``(lower, upper)``,
+        (K, A, O) each, NaN where the std is."""
+        from scipy.stats import norm
+
+        half = float(norm.ppf(0.5 + level / 2)) * np.asarray(self.prob_std, dtype=np.float64)
+        return np.clip(self.probs - half, 0.0, 1.0), np.clip(self.probs + half, 0.0, 1.0)
+
     @classmethod
     def from_fit(
         cls,
