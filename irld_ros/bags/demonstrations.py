@@ -29,11 +29,12 @@ import yaml
 
 from ..core.bounds import load_yaml, shorten
 from ..core.demos import Transitions
-from ..core.errors import BagError, IRLDError
+from ..core.errors import BagError, IRLDError, ParameterError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, parse_map, successors
+from ..core.observation import NoisyEpisode
 from ..core.pairing import EpisodeAssembler, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
-from ..interfaces import ACTION_NOT_FINITE, INPUTS, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME, Qos
+from ..interfaces import ACTION_NOT_FINITE, IMPOSSIBLE_MOVE, INPUTS, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME, Qos
 from .reader import BagReader
 from .schema import canonical_type
 
@@ -122,6 +123,10 @@ class BagDemonstrations:
         truth: the ground-truth record if the bag carries one.
         topics: relative name -> recorded topic name actually used.
         pairing: the pairing settings used.
+        episodes: with an observation model (``pose_noise_std`` > 0), the poses of each
+            run of consecutive steps and their actions, for
+            :func:`~irld_ros.core.observation.fit_with_pose_noise`; else empty.
+        pose_noise_std: the observation model's pose noise (m); 0 = exact poses.
     """
 
     tile_map: TileMap
@@ -131,6 +136,8 @@ class BagDemonstrations:
     truth: BagTruth | None
     topics: dict[str, str] = field(default_factory=dict)
     pairing: PairingSettings = field(default_factory=PairingSettings)
+    episodes: list[NoisyEpisode] = field(default_factory=list)
+    pose_noise_std: float = 0.0
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -156,7 +163,9 @@ def _geometry_of_grid(msg: Any, tile_map: TileMap) -> GridGeometry:
     )
 
 
-def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pairing: PairingSettings | None = None) -> BagDemonstrations:
+def read_demonstrations(
+    path: str | Path, *, tile_map: TileMap | None = None, pairing: PairingSettings | None = None, pose_noise_std: float = 0.0
+) -> BagDemonstrations:
     """Transitions from a bag's ``human/pose``, ``human/action`` and ``human/episode``.
 
     The messages are taken in log-time order, the order in which ``irld-ros replay``
@@ -170,6 +179,10 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
         pairing: stay speed, pairing tolerance, episode gap, step period, pose_only, queue
             bound; default :class:`~irld_ros.core.pairing.PairingSettings` (the node's
             defaults); ``pose_only`` is set for a bag without ``human/action``.
+        pose_noise_std: > 0: the poses are noisy with this standard deviation (m); the
+            steps are kept whatever their nearest cells (no impossible-move splits) and
+            their poses returned as ``episodes``, while ``transitions`` keeps the steps
+            whose nearest cells one move joins (counted as impossible moves otherwise).
 
     Raises:
         BagError: unreadable bag, missing topic, wrong message type, or no usable
@@ -211,14 +224,24 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
     stats = PairingStats()
     rejected: Counter[str] = Counter()
     pairer = SamplePairer(pairing, rejected=rejected)
-    assembler = EpisodeAssembler(successors(tile_map), pairing, rejected=rejected)
+    if isinstance(pose_noise_std, bool) or not isinstance(pose_noise_std, (int, float)) or not pose_noise_std >= 0:
+        raise ParameterError(f"pose_noise_std must be a finite number >= 0 (m), got {pose_noise_std!r}")
+    noisy = pose_noise_std > 0
+    succ = successors(tile_map)
+    assembler = EpisodeAssembler(succ, pairing, rejected=rejected, check_moves=not noisy)
     formed = []
+    points: dict[int, tuple[float, float]] = {}
+    steps: list[tuple[int, int, int]] = []  # (stamp of s, action, stamp of s') of each transition
 
     def add(samples: list[PairedSample]) -> None:
         for sample in samples:
+            before = assembler.last_step
             transition, _ = assembler.add(sample)
             if transition is not None:
                 formed.append(transition)
+                if noisy:
+                    assert before is not None
+                    steps.append((before.stamp_ns, transition.a, sample.stamp_ns))
 
     for published, (_, kind, msg) in enumerate(events):
         if kind == "episode":
@@ -228,6 +251,8 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
             stats.poses += 1
             state = _admit_pose(msg, geometry, tile_map, rejected)
             if state is not None:
+                if noisy:
+                    points[_stamp_ns(msg)] = (float(msg.pose.position.x), float(msg.pose.position.y))
                 add(pairer.add_pose(_stamp_ns(msg), state, published))
         else:
             stats.actions += 1
@@ -235,6 +260,12 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
             if action is not None:
                 add(pairer.add_action(_stamp_ns(msg), action, published))
     add(pairer.flush())
+    episodes: list[NoisyEpisode] = []
+    if noisy:
+        episodes = _noisy_episodes(steps, points)
+        possible = [t for t in formed if t.s_next in succ[t.s]]
+        rejected[IMPOSSIBLE_MOVE] += len(formed) - len(possible)
+        formed = possible
     transitions = to_transitions(formed)
     stats.paired, stats.transitions, stats.gap_splits = pairer.paired, len(transitions), assembler.gap_splits
     stats.episodes = transitions.n_episodes
@@ -244,7 +275,21 @@ def read_demonstrations(path: str | Path, *, tile_map: TileMap | None = None, pa
             f"bag {source!r} yields no usable transitions: {stats.summary()} "
             f"(pairing_tolerance {pairing.pairing_tolerance:g} s, episode_gap {pairing.episode_gap:g} s)"
         )
-    return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing)
+    return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing, episodes, float(pose_noise_std))
+
+
+def _noisy_episodes(steps: list[tuple[int, int, int]], points: dict[int, tuple[float, float]]) -> list[NoisyEpisode]:
+    """Runs of consecutive steps (each transition's s the last one's s') as pose sequences."""
+    runs: list[list[tuple[int, int, int]]] = []
+    for step in steps:
+        if runs and runs[-1][-1][2] == step[0]:
+            runs[-1].append(step)
+        else:
+            runs.append([step])
+    return [
+        NoisyEpisode(np.array([points[run[0][0]]] + [points[t] for *_, t in run]), np.array([a for _, a, _ in run], dtype=np.int64))
+        for run in runs
+    ]
 
 
 def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: Counter[str]) -> int | None:

@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from ..core.config import EstimatorConfig
+from ..core.demos import observed_tile_types
 from ..core.errors import BagError
-from ..core.estimators import Estimate, IRLDProblem, SufficientStats, make_estimator
+from ..core.estimators import Estimate, IRLDProblem, make_estimator
 from ..core.gridworld import TileMap
 from ..core.metrics import score
+from ..core.observation import fit_with_pose_noise
 from ..core.pairing import PairingSettings
 from .demonstrations import BagDemonstrations, read_demonstrations
 
@@ -35,9 +37,15 @@ def bag_config(demos: BagDemonstrations, method: str, **overrides: Any) -> Estim
 
 
 def fit_demonstrations(demos: BagDemonstrations, config: EstimatorConfig) -> tuple[IRLDProblem, Estimate]:
-    """The node's entry point on a bag's transitions."""
+    """The node's entry point on a bag's transitions; with a pose noise, EM over the cells
+    (:func:`~irld_ros.core.observation.fit_with_pose_noise`) around the same fit."""
     problem = IRLDProblem.create(demos.tile_map, config)
-    return problem, make_estimator(config.method).fit(problem, demos.transitions)
+    estimator = make_estimator(config.method)
+    if demos.pose_noise_std > 0:
+        return problem, fit_with_pose_noise(
+            estimator, problem, demos.episodes, geometry=demos.geometry, pose_noise_std=demos.pose_noise_std
+        )
+    return problem, estimator.fit(problem, demos.transitions)
 
 
 def estimate_bag(
@@ -74,6 +82,7 @@ def run_bag(
     tile_map: TileMap | None = None,
     pairing: PairingSettings | None = None,
     need_truth: bool = False,
+    pose_noise_std: float = 0.0,
     **overrides: Any,
 ) -> BagRun:
     """Estimate the dynamics from a bag, scored against its ground truth where it has one.
@@ -81,14 +90,15 @@ def run_bag(
     ``need_truth``: refuse (before the fit) a bag without ground truth.
 
     ``pairing`` defaults to the node's pairing parameters (:class:`PairingSettings`);
-    ``overrides`` are EstimatorConfig fields.
+    ``pose_noise_std`` > 0 (m) fits with the pose observation model; ``overrides`` are
+    EstimatorConfig fields.
 
     Returns:
         ``{"bag", "method", "config", "data", "estimate", "timing", "metrics"}``; ``metrics``
         is None when the bag has no ground truth.
     """
     t0 = time.perf_counter()
-    demos = read_demonstrations(path, tile_map=tile_map, pairing=pairing)
+    demos = read_demonstrations(path, tile_map=tile_map, pairing=pairing, pose_noise_std=pose_noise_std)
     t_read = time.perf_counter() - t0
     if need_truth and (demos.truth is None or demos.truth.true_probs is None):
         raise BagError(f"bag {str(path)!r} has no 'irld_ros' record with true dynamics, which a comparison with the truth needs")
@@ -101,7 +111,7 @@ def run_bag(
     if demos.truth is not None and demos.truth.true_probs is not None:
         true_probs = demos.truth.true_probs
         truth_sol = problem.solve(true_probs)
-        observed = SufficientStats.from_transitions(demos.tile_map, demos.transitions).observed
+        observed = observed_tile_types(demos.tile_map, demos.transitions)
         metrics = score(
             estimate,
             problem=problem,
@@ -129,6 +139,8 @@ def run_bag(
             "pairing_settings": vars(demos.pairing),
             "topics": demos.topics,
             "geometry": vars(demos.geometry),
+            "pose_noise_std": demos.pose_noise_std,
+            "noisy_steps": sum(len(e.actions) for e in demos.episodes),
         },
         "estimate": estimate.to_dict(),
         "timing": {"read_s": t_read, "fit_s": t_fit, "total_s": time.perf_counter() - t0},

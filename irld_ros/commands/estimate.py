@@ -66,6 +66,13 @@ def register(sub: argparse._SubParsersAction) -> None:
             default=None,
             help=info["help"] + (f" [{info['unit']}]" if info["unit"] else "") + f" (default: {info['default']}, the node's)",
         )
+    p.add_argument(
+        "--pose-noise-std",
+        type=Number("pose noise std", lo=0.0),
+        default=0.0,
+        help="standard deviation of the poses' Gaussian noise [m]: > 0 fits with the cells hidden (forward-backward and EM,"
+        " docs/model.md) instead of the nearest cell (default: 0, exact poses)",
+    )
     p.set_defaults(func=run)
 
 
@@ -86,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         prior_strength=args.prior_strength,
         uncertainty=args.uncertainty,
         pairing=PairingSettings(**{name: getattr(args, name) for name in PAIRING_NAMES if getattr(args, name) is not None}),
+        pose_noise_std=args.pose_noise_std,
     )
     result = bag_run.result
     if args.figures is not None and bag_run.truth is not None:

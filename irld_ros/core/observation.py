@@ -4,7 +4,8 @@ Observation model: the person in cell s is seen at the pose ``y = centre(s) + e`
 ``e ~ N(0, pose_noise_std^2 I)`` (metres).  The cells s_0..s_L of an episode are a
 Markov chain with ``P(s_{t+1} | s_t) = T_theta(s_{t+1} | s_t, a_t)`` where the action
 a_t is observed, and ``sum_a pi_theta(a | s_t) T_theta(s_{t+1} | s_t, a)`` where it is
-not (:mod:`irld_ros.core.estimators.latent`).  The candidate cells of a pose are those
+not (:mod:`irld_ros.core.estimators.latent`); an observed action also weighs its cell by
+``pi_theta(a_t | s_t)`` (the complete-data likelihood of eq. 2.10).  The candidate cells of a pose are those
 within ``CANDIDATE_RADIUS`` standard deviations of it (at least the nearest cell), so
 forward-backward costs O(L C^2) for C candidates per pose.
 
@@ -119,7 +120,8 @@ def expected_transitions(
 ) -> Transitions:
     """The E-step: each episode's posterior pairs ``xi_t(s, s')`` under the dynamics
     ``probs`` (K, 5, 5) and policy ``pi`` (S, 5), as transitions weighted by ``xi``
-    (weights below :data:`MIN_WEIGHT` left out, each step's weights renormalised)."""
+    (weights below :data:`MIN_WEIGHT` and pairs no single move joins left out, each
+    step's weights renormalised)."""
     if not np.isfinite(pose_noise_std) or pose_noise_std <= 0:
         raise ParameterError(f"pose_noise_std must be a finite number > 0 (m), got {pose_noise_std!r}")
     succ = successors(tile_map)
@@ -128,16 +130,24 @@ def expected_transitions(
     rows: list[tuple[np.ndarray, ...]] = []
     for e, ep in enumerate(episodes):
         cand = [candidates(p, geometry, tile_map, pose_noise_std) for p in np.asarray(ep.points, dtype=np.float64)]
-        moves = []
+        moves, possible = [], []
         for t in range(len(cand) - 1):
             s, s2 = cand[t][0], cand[t + 1][0]
             a = int(ep.actions[t])
             out = marginal[s] if a == UNOBSERVED_ACTION else P[s, a]  # (C, O)
             hit = succ[s][:, :, None] == s2[None, None, :]  # (C, O, C')
             moves.append(np.einsum("co,coj->cj", out, hit) + MOVE_FLOOR)
-        _, xi, _ = forward_backward([c[1] for c in cand], moves)
+            possible.append(hit.any(axis=1))
+        # an observed action is evidence about the cell it was chosen in: pi(a_t | s_t)
+        log_obs = [
+            c[1] + (np.log(np.maximum(pi[c[0], int(ep.actions[t])], 1e-300)) if t < len(ep.actions) and ep.actions[t] >= 0 else 0.0)
+            for t, c in enumerate(cand)
+        ]
+        _, xi, _ = forward_backward(log_obs, moves)
         for t, x in enumerate(xi):
-            i, j = np.nonzero(x >= MIN_WEIGHT)
+            i, j = np.nonzero((x >= MIN_WEIGHT) & possible[t])
+            if i.size == 0:
+                continue  # only moves no single step makes explain this pair of poses: no transition
             rows.append(
                 (cand[t][0][i], np.full(i.size, int(ep.actions[t])), cand[t + 1][0][j], np.full(i.size, e), x[i, j] / x[i, j].sum())
             )

@@ -299,6 +299,8 @@ class EpisodeAssembler:
         settings: the episode gap, the step period, the tolerance, the bound of held commands.
         rejected: counts by reason (shared with the caller).
         next_episode: id of the first episode opened.
+        check_moves: split where no single move joins two steps' states (off where an
+            observation model explains noisy poses, :mod:`irld_ros.core.observation`).
 
     Attributes:
         episode: id of the open (or last) episode.
@@ -306,8 +308,11 @@ class EpisodeAssembler:
         gap_splits: episodes ended by a time gap (or a step with no sample).
     """
 
-    def __init__(self, succ: np.ndarray, settings: PairingSettings, *, rejected: Counter[str], next_episode: int = 0) -> None:
+    def __init__(
+        self, succ: np.ndarray, settings: PairingSettings, *, rejected: Counter[str], next_episode: int = 0, check_moves: bool = True
+    ) -> None:
         self.succ = np.asarray(succ)
+        self.check_moves = check_moves
         self.rejected = rejected
         self.episode = int(next_episode) - 1
         self.episodes_seen = 0
@@ -332,6 +337,11 @@ class EpisodeAssembler:
     def in_episode(self) -> bool:
         """Whether a sample of an open episode is held."""
         return self._last is not None
+
+    @property
+    def last_step(self) -> PairedSample | None:
+        """The last step of the open episode (the s of the next transition), or None."""
+        return self._last
 
     @property
     def held_commands(self) -> int:
@@ -407,7 +417,7 @@ class EpisodeAssembler:
         if last is None:
             self._open(sample)
             return None, ended
-        if sample.state not in self.succ[last.state]:
+        if self.check_moves and sample.state not in self.succ[last.state]:
             self.rejected[IMPOSSIBLE_MOVE] += 1
             self._open(sample)
             return None, True

@@ -351,13 +351,13 @@ def test_writer_rejects_types_that_are_not_installed_and_leaves_no_file(tmp_path
     assert list(tmp_path.iterdir()) == []
 
 
-def test_missing_action_topic(tmp_path):
+def test_missing_action_topic_reads_a_pose_only_track(tmp_path):
     path = _bag_with(
         tmp_path / "poses.mcap",
         {"/human/pose": "geometry_msgs/msg/PoseStamped"},
         lambda b: b.write("/human/pose", _pose(0, 0.5, 0.5), log_time_ns=1),
     )
-    with pytest.raises(BagError, match=r"has no 'human/action' topic; it has \['/human/pose'\]"):
+    with pytest.raises(BagError, match=r"yields no usable transitions: 1 poses .* 0 actions"):  # one pose: no transition
         read_demonstrations(path, tile_map=designed_map())
 
 
