@@ -360,17 +360,22 @@ def fault_lines_table(root: Path) -> str:
 
 
 def node_ingest(root: Path) -> str:
-    """Ingest over DDS (``benchmarks/bench_node.py``)."""
+    """Ingest over DDS (``benchmarks/bench_node.py``): per node code and publisher QoS, each rate and the burst."""
     rows = [
         [
-            "unpaced" if r["target_rate"] == float("inf") else f"{r['target_rate']:.0f}",
+            "before" if r["code"] == "baseline" else "now",
+            r["publisher"].replace("_", " "),
+            f"burst of {2 * r['pairs_sent']:,} messages" if r["burst"] else f"{r['target_rate']:.0f}",
             f"{r['achieved_rate']:.0f}",
             f"{r['pairs_received']} / {r['pairs_sent']}",
             f"{r['transitions_accepted']} / {r['transitions_expected']}",
+            f"{100 * r['transitions_accepted'] / r['transitions_expected']:.1f} %",
+            f"{r['diagnostics_max_gap_s']:.2f} s",
         ]
         for r in load(root, "benchmarks/results/node.json")["ingest"]
     ]
-    return table(["target (pairs/s)", "achieved", "pairs received / sent", "transitions accepted / expected"], rows)
+    head = ["node", "publisher", "target (pairs/s)", "achieved", "pairs received / sent", "transitions accepted / expected", "accepted"]
+    return table([*head, "longest diagnostics pause"], rows)
 
 
 def node_latency(root: Path) -> str:
