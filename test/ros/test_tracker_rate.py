@@ -37,7 +37,9 @@ def spinner():
     s.close()
 
 
-def test_a_20_hz_tracker_stream_is_ingested_without_loss(spinner, tmp_path):
+@pytest.mark.parametrize("pose_only", [False, True])
+def test_a_20_hz_tracker_stream_is_ingested_without_loss(spinner, tmp_path, pose_only):
+    """With ``pose_only`` the node ignores the actions: the same steps, the actions unobserved (-1)."""
     from rclpy.parameter import Parameter
 
     from irld_ros.ros.estimator_node import EstimatorNode
@@ -46,9 +48,10 @@ def test_a_20_hz_tracker_stream_is_ingested_without_loss(spinner, tmp_path):
     report = simulate_to_bag(
         SimulationSettings(map="designed", seed=5, demos=4, length=8, pose_rate=20.0, final_action=False, episode_gap_s=1.0), bag
     )
-    offline = read_demonstrations(bag, pairing=PairingSettings(step_period=0.5))
+    offline = read_demonstrations(bag, pairing=PairingSettings(step_period=0.5, pose_only=pose_only))
     truth = report.simulation.transitions
-    expected = list(zip(truth.s.tolist(), truth.a.tolist(), truth.s_next.tolist(), truth.episode.tolist()))
+    actions = [-1] * len(truth) if pose_only else truth.a.tolist()
+    expected = list(zip(truth.s.tolist(), actions, truth.s_next.tolist(), truth.episode.tolist()))
     d = offline.transitions
     assert list(zip(d.s.tolist(), d.a.tolist(), d.s_next.tolist(), d.episode.tolist())) == expected
 
@@ -59,6 +62,7 @@ def test_a_20_hz_tracker_stream_is_ingested_without_loss(spinner, tmp_path):
         Parameter("map_file", value=str(map_file)),
         Parameter("state_dir", value=str(state_dir)),
         Parameter("step_period", value=0.5),
+        Parameter("pose_only", value=pose_only),
         Parameter("update_on_episode_end", value=False),
         Parameter("diagnostics_period", value=0.2),
     ]
