@@ -15,7 +15,7 @@
     # --- estimator (same settings as the offline CLI)
     method: "ed"  # estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)
     beta: 5.0  # rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0; with estimate_beta the start and prior centre of its estimate
-    estimate_beta: true  # ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given
+    estimate_beta: false  # ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given
     gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)
     backup: "lse"  # soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)
     prior_strength: 0.01  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)

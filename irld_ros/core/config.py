@@ -96,7 +96,7 @@ class EstimatorConfig:
         open_lo=True,
     )
     estimate_beta: bool = setting(
-        True,
+        False,
         "ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given",
     )
     gamma: float = setting(

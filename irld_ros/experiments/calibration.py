@@ -8,10 +8,10 @@ fails half the time), people with beta in {1, 2, 5, 10} and gamma in {0.8, 0.9, 
 maps with and without wrap-around, several sizes.  Each seed is fitted by every
 *variant* of the estimator:
 
-- ``ed``: the defaults, as a user without knowledge of the person runs them (beta
-  estimated from 5, gamma 0.9);
-- ``ed-beta5``: beta given as 5 (``estimate_beta`` false);
-- ``ed-pooled``: the defaults and partial pooling of the moves (``pooling_strength``
+- ``ed``: the defaults, as a user without knowledge of the person runs them (beta 5,
+  gamma 0.9);
+- ``ed-auto``: the same with beta estimated (``estimate_beta``);
+- ``ed-pooled``: ``estimate_beta`` and partial pooling of the moves (``pooling_strength``
   :data:`POOLING_STRENGTH`, chosen on the validation seeds);
 - ``ed-oracle``: told the person's true beta and gamma (the correctly specified fit).
 
@@ -55,7 +55,7 @@ from ..core.estimators.uncertainty import identifiability
 from ..core.gridworld import N_ACTIONS, STAY, TileMap, build_map
 from ..core.metrics import tv_distance
 
-VARIANTS = ("ed", "ed-beta5", "ed-pooled", "ed-oracle")
+VARIANTS = ("ed", "ed-auto", "ed-pooled", "ed-oracle")
 """Estimator variants of the study (module docstring)."""
 CLASSES = ("taken", "untaken", "avoided", "unneeded")
 """Classes of (tile type, action) pairs (module docstring)."""
@@ -217,10 +217,10 @@ def variant_config(variant: str, scenario: CalibrationScenario) -> EstimatorConf
     """The estimator settings of a variant (module docstring)."""
     if variant == "ed":
         return EstimatorConfig()
-    if variant == "ed-beta5":
-        return EstimatorConfig(beta=5.0, estimate_beta=False)
+    if variant == "ed-auto":
+        return EstimatorConfig(estimate_beta=True)
     if variant == "ed-pooled":
-        return EstimatorConfig(pooling_strength=POOLING_STRENGTH)
+        return EstimatorConfig(estimate_beta=True, pooling_strength=POOLING_STRENGTH)
     if variant == "ed-oracle":
         return EstimatorConfig(beta=scenario.beta, gamma=scenario.gamma, estimate_beta=False)
     raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
