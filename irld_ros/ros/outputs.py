@@ -24,7 +24,7 @@ from visualization_msgs.msg import MarkerArray
 
 from .. import interfaces as I
 from ..core.geometry import GridGeometry
-from ..core.gridworld import TileMap
+from ..core.gridworld import ACTIONS, TileMap
 from ..node.capability import capability_grid
 from ..node.ingest import Ingest
 from ..node.worker import CurrentEstimate, UpdateWorker
@@ -154,6 +154,11 @@ def diagnostic_status(
         for name, share, ident in zip(est.tile_names, est.information_share, est.identifiable):
             values[f"information_share.{name}"] = f"{share:.4f}"
             values[f"identifiable.{name}"] = bool(ident)
+        for name, row in zip(est.tile_names, np.asarray(est.action_identifiable, dtype=bool)):
+            values[f"unidentified_actions.{name}"] = ",".join(a for a, ok in zip(ACTIONS, row) if not ok)
+        values["beta"] = f"{est.beta:.4f}"
+        if np.isfinite(est.beta_std):
+            values["beta_std"] = f"{est.beta_std:.4f}"
     values |= {f"received.{k}": v for k, v in sorted(ingest.received.items())}
     values |= {f"rejected.{k}": v for k, v in sorted(ingest.rejected.items())}
     if map_rejection:
