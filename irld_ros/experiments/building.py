@@ -15,7 +15,8 @@ Per seed (:func:`score_region`), for the tile type the person avoids:
   occupied pixel of the nav2 map is 100 on the fine map;
 - what the data say about the region: ``episodes_beside`` (episodes with a step from a cell
   that has a move into the region) and ``steps_beside``; ``J_gap``: J at the estimate minus J
-  at the estimate with the region's dynamics replaced by the truth (floored at 1e-6), i.e.
+  at the estimate with the region's dynamics replaced by the truth (floored at 1e-6), both
+  at the estimate's beta, i.e.
   how many nats of evidence separate the estimate from the truth; ``start_values``: J at the
   optimum of each start of ED's multi-start.
 """
@@ -61,6 +62,8 @@ def score_region(tile_map: TileMap, true_probs: np.ndarray, transitions: Any, es
     k = tile_map.tile_names.index(name)
     stats = SufficientStats.from_transitions(tile_map, transitions)
     objective = EDObjective(problem, stats)
+    if np.isfinite(estimate.beta):  # J at the estimate's own beta (estimate_beta fits it)
+        objective.beta = float(estimate.beta)
     at_truth = np.array(estimate.theta, copy=True)
     at_truth[k] = logits_from_probs(np.maximum(true_probs, TRUTH_FLOOR))[k]
     J_estimate = objective(estimate.theta, need_grad=False).value
