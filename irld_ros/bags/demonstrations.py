@@ -182,7 +182,8 @@ def read_demonstrations(
         pose_noise_std: > 0: the poses are noisy with this standard deviation (m); the
             steps are kept whatever their nearest cells (no impossible-move splits) and
             their poses returned as ``episodes``, while ``transitions`` keeps the steps
-            whose nearest cells one move joins (counted as impossible moves otherwise).
+            whose nearest cells one move joins (counted as impossible moves otherwise); on
+            a wrapping map a pose just off the grid is taken into it.
 
     Raises:
         BagError: unreadable bag, missing topic, wrong message type, or no usable
@@ -249,7 +250,7 @@ def read_demonstrations(
                 add(pairer.release(published))  # as the node, which applies a command once its reader is drained
         elif kind == "pose":
             stats.poses += 1
-            state = _admit_pose(msg, geometry, tile_map, rejected)
+            state = _admit_pose(msg, geometry, tile_map, rejected, wrap=noisy and tile_map.wrap)
             if state is not None:
                 if noisy:
                     points[_stamp_ns(msg)] = (float(msg.pose.position.x), float(msg.pose.position.y))
@@ -292,8 +293,10 @@ def _noisy_episodes(steps: list[tuple[int, int, int]], points: dict[int, tuple[f
     ]
 
 
-def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: Counter[str]) -> int | None:
-    """The state of a pose as the node admits it (frame, finite, on the grid); None, counted, if refused."""
+def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: Counter[str], *, wrap: bool = False) -> int | None:
+    """The state of a pose as the node admits it (frame, finite, on the grid); None, counted, if refused.
+
+    ``wrap``: a pose off the grid of a wrapping map is taken into it (noisy poses near an edge)."""
     p, q = msg.pose.position, msg.pose.orientation
     if msg.header.frame_id != geometry.frame_id:
         rejected[WRONG_FRAME] += 1
@@ -301,7 +304,11 @@ def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: C
     if not all(math.isfinite(float(v)) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
         rejected[POSE_NOT_FINITE] += 1
         return None
-    cell = geometry.cell_of(float(p.x), float(p.y))
+    x, y = float(p.x), float(p.y)
+    if wrap:
+        x = geometry.origin_x + (x - geometry.origin_x) % (geometry.width * geometry.resolution)
+        y = geometry.origin_y + (y - geometry.origin_y) % (geometry.height * geometry.resolution)
+    cell = geometry.cell_of(x, y)
     if cell is None:
         rejected[POSE_OFF_MAP] += 1
         return None

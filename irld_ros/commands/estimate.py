@@ -101,7 +101,9 @@ def run(args: argparse.Namespace) -> int:
     est = result["estimate"]
     data = result["data"]
     print(
-        f"{args.bag}: {data['transitions']} transitions in {data['episodes']} episodes; method {args.method}: fit {result['timing']['fit_s']:.2f} s, {est['iterations']} iterations, converged {est['converged']}"
+        f"{args.bag}: {data['transitions']} transitions in {data['episodes']} episodes"
+        + (f" ({data['noisy_steps']} noisy steps fitted by EM)" if data.get("noisy_steps") else "")
+        + f"; method {args.method}: fit {result['timing']['fit_s']:.2f} s, {est['iterations']} iterations, converged {est['converged']}"
     )
     print("log-likelihood: " + ", ".join(f"{k} {v:.2f}" for k, v in est["log_likelihood"].items()))
     print("identifiable: " + ", ".join(f"{k}: {'yes' if v else 'no'}" for k, v in est["identifiable"].items()))

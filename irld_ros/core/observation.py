@@ -12,7 +12,9 @@ forward-backward costs O(L C^2) for C candidates per pose.
 :func:`expected_transitions` is the E-step: the posterior ``xi_t(s, s')`` of each
 consecutive pair of cells, as weighted transitions (s, a_t, s') that any estimator
 taking :class:`~irld_ros.core.demos.Transitions` weights fits (the M-step).
-:func:`fit_with_pose_noise` alternates the two from the nearest-cell fit.
+:func:`fit_with_pose_noise` alternates the two from the nearest-cell fit (which keeps
+the tile types a person avoids avoided in the first E-step; from the prior mean, noise
+near an avoided tile type would make it look walkable).
 """
 
 from __future__ import annotations
@@ -57,16 +59,22 @@ def candidates(point: np.ndarray, geometry: GridGeometry, tile_map: TileMap, std
     row_from_bottom = (float(point[1]) - geometry.origin_y) / res
     reach = max(1, int(np.ceil(CANDIDATE_RADIUS * std / res)))
     r0, c0 = H - 1 - int(np.floor(row_from_bottom)), int(np.floor(col))
-    rows = np.arange(r0 - reach, r0 + reach + 1)
-    cols = np.arange(c0 - reach, c0 + reach + 1)
-    rr, cc = np.meshgrid(rows[(rows >= 0) & (rows < H)], cols[(cols >= 0) & (cols < W)], indexing="ij")
+    rows: np.ndarray = np.arange(r0 - reach, r0 + reach + 1)
+    cols: np.ndarray = np.arange(c0 - reach, c0 + reach + 1)
+    if not tile_map.wrap:  # on a wrapping map a cell across the edge is a candidate too
+        rows, cols = rows[(rows >= 0) & (rows < H)], cols[(cols >= 0) & (cols < W)]
+    rr, cc = np.meshgrid(rows, cols, indexing="ij")
     rr, cc = rr.reshape(-1), cc.reshape(-1)
     cx = geometry.origin_x + (cc + 0.5) * res
     cy = geometry.origin_y + (H - 1 - rr + 0.5) * res
     d2 = (cx - point[0]) ** 2 + (cy - point[1]) ** 2
     keep = d2 <= max((CANDIDATE_RADIUS * std) ** 2, float(np.min(d2)) if d2.size else 0.0)
-    states = rr[keep] * W + cc[keep]
-    return states.astype(np.int64), -0.5 * d2[keep] / std**2
+    states, log_obs = (rr[keep] % H) * W + cc[keep] % W, -0.5 * d2[keep] / std**2
+    if tile_map.wrap and np.unique(states).size < states.size:  # a map narrower than the radius: one entry per cell
+        order = np.argsort(-log_obs)
+        states, first = np.unique(states[order], return_index=True)
+        log_obs = log_obs[order][first]
+    return states.astype(np.int64), log_obs
 
 
 def forward_backward(log_obs: list[np.ndarray], moves: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray], float]:
@@ -109,48 +117,59 @@ def forward_backward(log_obs: list[np.ndarray], moves: list[np.ndarray]) -> tupl
     return gamma, xi, log_c
 
 
-def expected_transitions(
-    episodes: list[NoisyEpisode],
-    *,
-    tile_map: TileMap,
-    geometry: GridGeometry,
-    probs: np.ndarray,
-    pi: np.ndarray,
-    pose_noise_std: float,
-) -> Transitions:
+@dataclass
+class PoseChain:
+    """What the E-step of one episode needs that does not depend on theta: per pose t the
+    candidate states ``states[t]`` and their ``log_obs[t]``, per transition t the outcome
+    hits ``hits[t]`` (C_t, 5, C_{t+1}) (outcome o of candidate i reaches candidate j) and the
+    actions."""
+
+    states: list[np.ndarray]
+    log_obs: list[np.ndarray]
+    hits: list[np.ndarray]
+    actions: np.ndarray
+
+
+def pose_chains(episodes: list[NoisyEpisode], *, tile_map: TileMap, geometry: GridGeometry, pose_noise_std: float) -> list[PoseChain]:
+    """The :class:`PoseChain` of each episode (computed once for every EM round)."""
+    if isinstance(pose_noise_std, bool) or not np.isfinite(pose_noise_std) or pose_noise_std <= 0:
+        raise ParameterError(f"pose_noise_std must be a finite number > 0 (m), got {pose_noise_std!r}")
+    succ = successors(tile_map)
+    chains = []
+    for ep in episodes:
+        cand = [candidates(p, geometry, tile_map, pose_noise_std) for p in np.asarray(ep.points, dtype=np.float64)]
+        hits = [succ[s][:, :, None] == s2[None, None, :] for (s, _), (s2, _) in zip(cand, cand[1:])]
+        chains.append(PoseChain([c[0] for c in cand], [c[1] for c in cand], hits, np.asarray(ep.actions, dtype=np.int64)))
+    return chains
+
+
+def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> Transitions:
     """The E-step: each episode's posterior pairs ``xi_t(s, s')`` under the dynamics
     ``probs`` (K, 5, 5) and policy ``pi`` (S, 5), as transitions weighted by ``xi``
     (weights below :data:`MIN_WEIGHT` and pairs no single move joins left out, each
     step's weights renormalised)."""
-    if not np.isfinite(pose_noise_std) or pose_noise_std <= 0:
-        raise ParameterError(f"pose_noise_std must be a finite number > 0 (m), got {pose_noise_std!r}")
-    succ = successors(tile_map)
     P = state_outcome_probs(probs, tile_map.tile_of_state)  # (S, A, O)
     marginal = np.einsum("sa,sao->so", pi, P)
+    log_pi = np.log(np.maximum(pi, 1e-300))
     rows: list[tuple[np.ndarray, ...]] = []
-    for e, ep in enumerate(episodes):
-        cand = [candidates(p, geometry, tile_map, pose_noise_std) for p in np.asarray(ep.points, dtype=np.float64)]
-        moves, possible = [], []
-        for t in range(len(cand) - 1):
-            s, s2 = cand[t][0], cand[t + 1][0]
-            a = int(ep.actions[t])
+    for e, chain in enumerate(chains):
+        moves = []
+        for t, hit in enumerate(chain.hits):
+            s, a = chain.states[t], int(chain.actions[t])
             out = marginal[s] if a == UNOBSERVED_ACTION else P[s, a]  # (C, O)
-            hit = succ[s][:, :, None] == s2[None, None, :]  # (C, O, C')
             moves.append(np.einsum("co,coj->cj", out, hit) + MOVE_FLOOR)
-            possible.append(hit.any(axis=1))
         # an observed action is evidence about the cell it was chosen in: pi(a_t | s_t)
         log_obs = [
-            c[1] + (np.log(np.maximum(pi[c[0], int(ep.actions[t])], 1e-300)) if t < len(ep.actions) and ep.actions[t] >= 0 else 0.0)
-            for t, c in enumerate(cand)
+            lo + (log_pi[s, int(chain.actions[t])] if t < len(chain.actions) and chain.actions[t] >= 0 else 0.0)
+            for t, (s, lo) in enumerate(zip(chain.states, chain.log_obs))
         ]
         _, xi, _ = forward_backward(log_obs, moves)
         for t, x in enumerate(xi):
-            i, j = np.nonzero((x >= MIN_WEIGHT) & possible[t])
+            i, j = np.nonzero((x >= MIN_WEIGHT) & chain.hits[t].any(axis=1))
             if i.size == 0:
                 continue  # only moves no single step makes explain this pair of poses: no transition
-            rows.append(
-                (cand[t][0][i], np.full(i.size, int(ep.actions[t])), cand[t + 1][0][j], np.full(i.size, e), x[i, j] / x[i, j].sum())
-            )
+            actions = np.full(i.size, int(chain.actions[t]))
+            rows.append((chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), x[i, j] / x[i, j].sum()))
     if not rows:
         z = np.zeros(0, dtype=np.int64)
         return Transitions(z, z, z, z, np.zeros(0))
@@ -158,13 +177,27 @@ def expected_transitions(
     return Transitions(*columns)
 
 
-def nearest_cells(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> list[np.ndarray]:
-    """The nearest cell of every pose (the exact-pose reading), per episode."""
-    out = []
-    for ep in episodes:
-        cells = [geometry.cell_of(float(x), float(y)) for x, y in ep.points]
-        out.append(np.array([tile_map.state_of(*c) if c is not None else -1 for c in cells], dtype=np.int64))
-    return out
+def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> Transitions:
+    """Each pose's nearest cell (the exact-pose reading; on a wrapping map a pose off the grid
+    wraps into it), the consecutive pairs one move joins as transitions."""
+    succ = successors(tile_map)
+    H, W = tile_map.shape
+    rows = []
+    for e, ep in enumerate(episodes):
+        u = np.floor((np.asarray(ep.points)[:, 0] - geometry.origin_x) / geometry.resolution).astype(np.int64)
+        v = np.floor((np.asarray(ep.points)[:, 1] - geometry.origin_y) / geometry.resolution).astype(np.int64)
+        r, c = H - 1 - v, u
+        if tile_map.wrap:
+            r, c = r % H, c % W
+        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+        s = np.where(inside, r * W + c, -1)
+        for t in range(len(s) - 1):
+            if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] in succ[s[t]]:
+                rows.append((s[t], int(ep.actions[t]), s[t + 1], e))
+    if not rows:
+        z = np.zeros(0, dtype=np.int64)
+        return Transitions(z, z, z, z, np.zeros(0))
+    return Transitions(*(np.array(col, dtype=np.int64) for col in zip(*rows)))
 
 
 def fit_with_pose_noise(
@@ -174,19 +207,15 @@ def fit_with_pose_noise(
     *,
     geometry: GridGeometry,
     pose_noise_std: float,
-    iterations: int = 3,
+    iterations: int = 2,
 ) -> Estimate:
-    """EM over the dynamics with the cells hidden: E-step :func:`expected_transitions` under
-    the last estimate (first: the prior mean dynamics and its policy), M-step
-    ``estimator.fit`` on the weighted transitions, warm-started; ``iterations`` rounds."""
-    probs = problem.prior.mean
-    pi = problem.solve(probs).pi
-    estimate = None
+    """EM over the dynamics with the cells hidden, from the nearest-cell fit
+    (:func:`nearest_transitions`): ``iterations`` rounds of the E-step
+    :func:`expected_transitions` under the last estimate and the M-step ``estimator.fit``
+    on the weighted transitions, warm-started."""
+    chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=pose_noise_std)
+    estimate = estimator.fit(problem, nearest_transitions(episodes, problem.tile_map, geometry))
     for _ in range(iterations):
-        data = expected_transitions(
-            episodes, tile_map=problem.tile_map, geometry=geometry, probs=probs, pi=pi, pose_noise_std=pose_noise_std
-        )
+        data = expected_transitions(chains, tile_map=problem.tile_map, probs=estimate.probs, pi=estimate.pi)
         estimate = estimator.fit(problem, data, warm_start=estimate)
-        probs, pi = estimate.probs, estimate.pi
-    assert estimate is not None
     return estimate

@@ -12,7 +12,7 @@ from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators.base import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.metrics import tile_tv
-from irld_ros.core.observation import NoisyEpisode, expected_transitions, fit_with_pose_noise, forward_backward
+from irld_ros.core.observation import NoisyEpisode, candidates, fit_with_pose_noise, forward_backward, pose_chains
 from irld_ros.core.scenarios import PersonModel
 
 
@@ -45,7 +45,7 @@ def test_em_over_noisy_poses_recovers_the_noise_free_fit():
         centres = np.array([geometry.cell_center(*tm.cell_of(int(s))) for s in states])
         episodes.append(NoisyEpisode(centres + rng.normal(0.0, 0.3, centres.shape), d.a[rows]))
     problem = IRLDProblem.create(tm, EstimatorConfig(beta=person.beta, gamma=person.gamma, backup=person.backup))
-    estimate = fit_with_pose_noise(make_estimator("ed"), problem, episodes, geometry=geometry, pose_noise_std=0.3, iterations=2)
+    estimate = fit_with_pose_noise(make_estimator("ed"), problem, episodes, geometry=geometry, pose_noise_std=0.3)
     error = dict(zip(tm.tile_names, tile_tv(estimate.probs, sc.true_probs)))
     assert error["land"] <= 0.06 and error["pit"] <= 0.10
 
@@ -53,6 +53,12 @@ def test_em_over_noisy_poses_recovers_the_noise_free_fit():
 def test_the_noise_must_be_positive():
     tm = PersonModel(map="designed").scenario(0).tile_map
     with pytest.raises(ParameterError, match=r"pose_noise_std must be a finite number > 0 \(m\), got 0"):
-        expected_transitions(
-            [], tile_map=tm, geometry=GridGeometry(*tm.shape), probs=np.zeros((2, 5, 5)), pi=np.zeros((49, 5)), pose_noise_std=0
-        )
+        pose_chains([], tile_map=tm, geometry=GridGeometry(*tm.shape), pose_noise_std=0)
+
+
+def test_on_a_wrapping_map_a_cell_across_the_edge_is_a_candidate():
+    tm = PersonModel(map="designed").scenario(0).tile_map  # 7 x 7, wraps
+    states, log_obs = candidates(np.array([0.1, 3.5]), GridGeometry(*tm.shape), tm, 0.3)
+    near = dict(zip(states.tolist(), log_obs.tolist()))
+    assert tm.state_of(3, 6) in near and tm.state_of(3, 0) in near  # x = 0.1: col 0, and col 6 across the edge
+    assert near[tm.state_of(3, 0)] > near[tm.state_of(3, 6)]
