@@ -262,11 +262,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--length", type=int, default=40, help="steps per demonstration (default: %(default)s)")
     p.add_argument("--seeds", type=int, default=10, help="seeds (default: %(default)s)")
     p.add_argument("--identifiable-std", type=float, default=None, help="the estimator's identifiable_std (default: the estimator's)")
+    p.add_argument(
+        "--estimate-beta", choices=("true", "false"), default=None, help="the estimator's estimate_beta (default: the estimator's)"
+    )
     p.add_argument("--out", type=Path, default=Path("out/building"), help="output directory for results.json (default: %(default)s)")
     p.add_argument("--figure", type=Path, default=None, help="write the first seed's figure here (e.g. docs/figures/depot_capability.png)")
     args = p.parse_args(argv)
     settings = ExperimentSettings(map=args.map, demos=args.demos, length=args.length, seeds=args.seeds, methods=("ed",)).validate()
-    config = {} if args.identifiable_std is None else {"identifiable_std": args.identifiable_std}
+    config: dict[str, Any] = {} if args.identifiable_std is None else {"identifiable_std": args.identifiable_std}
+    if args.estimate_beta is not None:
+        config["estimate_beta"] = args.estimate_beta == "true"
     results = run_building(settings, args.out, figure=args.figure, **config)
     print(f"{'seed':>4} {'error':>6} {'ident':>5} {'walls':>5} {'beside':>6} {'J gap':>7}  region {results['runs'][0]['region']}")
     for r in results["runs"]:
