@@ -81,3 +81,13 @@ def test_only_ed_takes_unobserved_actions(scenario):
     problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(method="mle"))
     with pytest.raises(DemonstrationError, match=r"transition 0: the action is not observed \(-1\); only the ed method"):
         make_estimator("mle").fit(problem, data)
+
+
+def test_the_laplace_step_uses_the_marginal_likelihoods_information(scenario):
+    """The fit's observed information is -d2J/dtheta2 of the marginal, not of the observed-action terms alone."""
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=False))
+    data = _hide(scenario.simulation.transitions, 2)
+    estimate = make_estimator("ed").fit(problem, data)
+    objective = LatentEDObjective(problem, LatentStats.from_transitions(scenario.tile_map, data))
+    H = objective.neg_hessian(estimate.theta)
+    assert np.allclose(estimate.extra["neg_hessian"], H, atol=1e-3 * np.abs(H).max())
