@@ -136,20 +136,34 @@ class ForwardSensitivities:
     solve_t: Callable[[np.ndarray], np.ndarray]
 
 
+LU_MAX_STATES = 2**17
+"""Above this many states :func:`forward_value_sensitivities` (``method="auto"``) solves by
+BiCGSTAB instead of a sparse LU: the LU's fill grows faster than S (about 150 non-zeros
+per row at 512^2 cells, time ~S^1.7), a Krylov solve costs tens of sparse mat-vecs."""
+KRYLOV_RTOL = 1e-11
+"""Relative residual of each Krylov solve of :func:`forward_value_sensitivities`."""
+SENSITIVITY_METHODS = ("auto", "lu", "krylov")
+
+
 def forward_value_sensitivities(
-    kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str
+    kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str, method: str = "lu"
 ) -> ForwardSensitivities:
     """``dV*/dtheta_j`` for every logit ``theta_j = theta[k, b, o']`` by forward mode.
 
-    Herman et al.'s soft-Q gradient (eq. 2.13-2.14) with one shared sparse LU: the
-    direct term of eq. 2.13 is non-zero only on the states of tile type k and action b,
+    Herman et al.'s soft-Q gradient (eq. 2.13-2.14): the direct term of eq. 2.13 is
+    non-zero only on the states of tile type k and action b,
 
         D_j[a, i] = [a = b, i in k] gamma p[k, b, o'] (V(succ[i, o']) - sum_o p[k, b, o] V(succ[i, o])),
 
     and eq. 2.14 makes ``dV_j = w . dQ_j`` solve ``(I - gamma P_w) dV_j = sum_a w D_j``.
-    All P = K * A * O right-hand sides go through one factorisation, so the result is
-    dense in the parameters: memory S * P (used for the uncertainty, not for gradients).
+    ``method``: "lu" puts all P = K * A * O right-hand sides through one sparse LU
+    (COLAMD ordering); "krylov" solves each by BiCGSTAB to :data:`KRYLOV_RTOL` (memory
+    and time linear in S); "auto" takes the LU up to :data:`LU_MAX_STATES` states.  The
+    result is dense in the parameters: memory S * P (used for the uncertainty, not for
+    gradients).
     """
+    if method not in SENSITIVITY_METHODS:
+        raise ValueError(f"method must be one of {', '.join(SENSITIVITY_METHODS)}, got {method!r}")
     gamma = kernel.gamma
     A_n, O = kernel.tables.shape[1], kernel.tables.shape[2]
     G = kernel.tables.shape[0]
@@ -169,6 +183,8 @@ def forward_value_sensitivities(
             D[sl, cols] = d
             rhs[sl, cols] = w[b, sl][:, None] * d
     M = kernel.system_matrix(w)
+    if method == "auto":
+        method = "lu" if S <= LU_MAX_STATES else "krylov"
     if S <= DENSE_MAX_STATES:
         dense = M.toarray()
         dV = np.linalg.solve(dense, rhs)
@@ -178,7 +194,7 @@ def forward_value_sensitivities(
 
         def solve_t(x: np.ndarray) -> np.ndarray:
             return np.asarray(np.linalg.solve(dense.T, x))
-    else:
+    elif method == "lu":
         lu = spla.splu(sp.csc_matrix(M), permc_spec="COLAMD")
         dV = lu.solve(rhs)
 
@@ -187,6 +203,28 @@ def forward_value_sensitivities(
 
         def solve_t(x: np.ndarray) -> np.ndarray:
             return np.asarray(lu.solve(x, trans="T"))
+    else:
+        M_t = M.T.tocsr()
+
+        def krylov(A: sp.csr_matrix, x: np.ndarray) -> np.ndarray:
+            x = np.asarray(x, dtype=np.float64)
+            cols = x.reshape(S, -1)
+            out = np.zeros_like(cols)
+            for j in range(cols.shape[1]):
+                b = cols[:, j]
+                norm = float(np.linalg.norm(b))
+                if norm > 0:
+                    out[:, j] = solve_linear(A, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
+            return out.reshape(x.shape)
+
+        dV = krylov(M, rhs)
+        del rhs
+
+        def solve(x: np.ndarray) -> np.ndarray:
+            return krylov(M, x)
+
+        def solve_t(x: np.ndarray) -> np.ndarray:
+            return krylov(M_t, x)
 
     return ForwardSensitivities(D, dV, solve, solve_t)
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -501,3 +502,108 @@ def _soft_value_iteration(
     if Q0 is not None:
         V0 = soft_value(np.asarray(Q0, dtype=np.float64), beta, backup)[kernel.layout.order]
     return solve_kernel(kernel, beta=beta, backup=backup, tol=tol, max_iter=max_iter, V0=V0, solver=solver).in_states(kernel)
+
+
+# ------------------------------------------------------------------ several tasks
+
+
+def task_union_kernel(R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: float) -> BellmanKernel:
+    """One kernel over T copies of a map, copy t rewarded by ``R[t]`` (T, S).
+
+    The copies are disjoint (copy t's successors stay in copy t), so the union's soft
+    Bellman fixed point is the T tasks' fixed points side by side; states of one outcome
+    table from every copy are contiguous, so a backup of all T tasks is still one gather
+    and one GEMM per tile type, and a Newton step one sparse solve.
+    """
+    R = np.atleast_2d(np.asarray(R, dtype=np.float64))
+    T, S = R.shape
+    tables, group = group_outcome_tables(np.asarray(P, dtype=np.float64))
+    offsets = (S * np.arange(T, dtype=np.int64))[:, None, None]
+    succ_union = (np.asarray(succ, dtype=np.int64)[None] + offsets).reshape(T * S, -1)
+    layout = StateLayout.from_groups(np.tile(group, T), succ_union, tables.shape[0])
+    return BellmanKernel(layout, tables, R.reshape(-1), gamma)
+
+
+def soft_value_iteration_tasks(
+    R: np.ndarray,
+    P: np.ndarray,
+    succ: np.ndarray,
+    *,
+    beta: float,
+    gamma: float,
+    backup: str = "lse",
+    tol: float = 1e-10,
+    max_iter: int = 100_000,
+    solver: str = "auto",
+) -> list[SoftVIResult]:
+    """:func:`soft_value_iteration` for T reward maps ``R[t]`` (T, S) on one map, in one solve.
+
+    The tasks are solved together on :func:`task_union_kernel` (one Newton iteration
+    for all of them, each to ``tol``); result t equals ``soft_value_iteration(R[t], ...)``
+    up to ``tol``.  The returned counts (backups, Newton steps) are the joint solve's.
+    """
+    check_beta_gamma(beta, gamma)
+    check_backup(backup)
+    if solver not in SOLVERS:
+        raise ParameterError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    R = np.atleast_2d(np.asarray(R, dtype=np.float64))
+    T, S = R.shape
+    with single_threaded_blas():
+        kernel = task_union_kernel(R, P, succ, gamma)
+        joint = solve_kernel(kernel, beta=beta, backup=backup, tol=tol, max_iter=max_iter, solver=solver).in_states(kernel)
+    A = joint.Q.shape[1]
+    Q, V, pi = joint.Q.reshape(T, S, A), joint.V.reshape(T, S), joint.pi.reshape(T, S, A)
+    return [
+        SoftVIResult(
+            Q[t],
+            V[t],
+            pi[t],
+            joint.iterations,
+            joint.converged,
+            float(np.max(np.abs(V[t] - soft_value(Q[t], beta, backup)))),
+            joint.newton_steps,
+            joint.krylov_iterations,
+        )
+        for t in range(T)
+    ]
+
+
+class TorchBellmanKernel:
+    """The backup of a :class:`BellmanKernel` in torch on ``device`` (the GPU path).
+
+    Same layout and arrays as the numpy kernel (layout order, action-major Q); V may
+    carry leading batch axes (several tasks or probes at once): ``V[..., i]``.
+    """
+
+    def __init__(self, kernel: BellmanKernel, device: str = "cpu") -> None:
+        import torch
+
+        self.torch = torch
+        self.device = torch.device(device)
+        self.succ_t = torch.as_tensor(kernel.layout.succ_t, device=self.device)
+        self.gp = [torch.as_tensor(g, dtype=torch.float64, device=self.device) for g in kernel.gp]
+        self.slices = kernel.slices
+        self.R = torch.as_tensor(kernel.R, dtype=torch.float64, device=self.device)
+        self.n_actions = kernel.n_actions
+
+    def q_values(self, V: Any) -> Any:
+        """``Q[..., a, i] = R[i] + gamma sum_o p[a, o] V[..., succ_t[o, i]]`` (eq. 2.8)."""
+        torch = self.torch
+        V = torch.as_tensor(V, dtype=torch.float64, device=self.device)
+        Vn = V[..., self.succ_t]  # (..., O, S)
+        Q = torch.empty(V.shape[:-1] + (self.n_actions, V.shape[-1]), dtype=torch.float64, device=self.device)
+        for gp, sl in zip(self.gp, self.slices):
+            Q[..., :, sl] = gp @ Vn[..., :, sl]
+        return Q + self.R
+
+    def soft(self, Q: Any, beta: float, backup: str) -> tuple[Any, Any]:
+        """``(V[..., i], pi[..., a, i])`` of action-major Q under a backup (eq. 2.1, 2.3-2.5)."""
+        torch = self.torch
+        Q = torch.as_tensor(Q, dtype=torch.float64, device=self.device)
+        pi = torch.softmax(beta * Q, dim=-2)
+        if backup == "boltzmann":
+            return (pi * Q).sum(dim=-2), pi
+        V = torch.logsumexp(beta * Q, dim=-2) / beta
+        if backup == "mellowmax":
+            V = V - float(np.log(self.n_actions)) / beta
+        return V, pi

@@ -22,6 +22,7 @@ widens the intervals of everything it trades off against.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 
@@ -33,6 +34,7 @@ from ..dynamics import logits_from_probs, outcome_probs
 from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
+from .laplace import adjoint_neg_hessian
 from .latent import make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
@@ -85,7 +87,7 @@ class EDEstimator:
         n = starts[0].size
         theta = res.x[:n].reshape(starts[0].shape)
         fitted = problem
-        neg_hessian: Callable[[np.ndarray], np.ndarray] = objective.neg_hessian
+        neg_hessian: Callable[[np.ndarray], np.ndarray] = functools.partial(adjoint_neg_hessian, objective)
         beta_info: dict[str, float] = {}
         if joint:
             beta_hat = float(np.exp(np.clip(res.x[n], -LOG_BETA_BOUND, LOG_BETA_BOUND)))
@@ -193,13 +195,13 @@ def marginal_neg_hessian(objective: EDObjective, theta: np.ndarray, beta: float)
     """The observed information of theta with u = log beta integrated out, and Var(u).
 
     With the joint information ``[[H_tt, h], [h^T, h_uu]]`` (``H_tt`` from
-    :meth:`~.objective.EDObjective.neg_hessian` at ``beta``, ``h`` and ``h_uu`` by central
+    :func:`~.laplace.adjoint_neg_hessian` at ``beta``, ``h`` and ``h_uu`` by central
     differences of the exact gradient in u, the prior on u included), the marginal
     information of theta is the Schur complement ``H_tt - h h^T / h_uu`` and
     ``Var(u) = 1 / (h_uu - h^T pinv(H_tt) h)`` (NaN when that is not positive).
     """
     u = float(np.log(beta))
-    H_tt = objective.neg_hessian(theta)
+    H_tt = adjoint_neg_hessian(objective, theta)
 
     def grad_u(v: float) -> tuple[np.ndarray, float]:
         b = float(np.exp(v))

@@ -1,0 +1,193 @@
+"""The observed information of ED's J by second-order adjoints (the Laplace step's Hessian).
+
+``H = -d^2 J / d theta^2`` splits into the action likelihood ``L_pi``, which depends on
+theta through the soft Bellman fixed point Q*, and the closed-form terms (the transition
+likelihood ``L_T`` and the log prior), which do not.
+
+Action likelihood.  Its gradient (:mod:`.objective`, eq. 2.12-2.14) is
+
+    g_Q = beta (N - N_s pi),   (I - gamma P_w)^T nu = c(g_Q),   lam = g_Q + gamma w nu,
+    dJ/dp[k, a, o] = gamma sum_{i in k} lam[a, i] V(succ[o, i]),   dJ/dtheta = softmax_backward(p, dJ/dp).
+
+Column j of its Hessian is the directional derivative of that chain along
+``theta_j = theta[k, b, o']`` (forward mode through the adjoint): with
+``dp = p[k, b, o'] (e_o' - p[k, b])`` on row (k, b),
+
+    dV_j, dQ_j          forward sensitivities (:func:`~irld_ros.core.implicit.forward_value_sensitivities`)
+    dpi = beta pi (dQ - E_pi dQ),   dg_Q = -beta N_s dpi,
+    dw  = dpi  (LSE, mellowmax)  or  dpi (1 + beta (Q - V)) + beta pi (dQ - dV)  (Boltzmann),
+    (I - gamma P_w)^T dnu = dc + gamma * sum_{i, o: succ[o, i] = s'} dP_w[o, i] nu[i],
+    dlam = dg_Q + gamma (dw nu + w dnu),
+    d(dJ/dp)[k', a, o] = gamma sum_{i in k'} (dlam[a, i] V(succ[o, i]) + lam[a, i] dV_j(succ[o, i])),
+
+and the softmax chain rule's own derivative.  All ``P = K * A * O`` forward systems and
+all P adjoint systems share ONE factorisation of ``I - gamma P_w`` (the one the forward
+sensitivities already make), so the Hessian costs one factorisation, 2P triangular
+solves and O(S P) vector work, where finite differences of the gradient cost
+``K * 20 + 1`` further evaluations.  It is the exact observed information (no
+finite-difference truncation); it agrees with :meth:`~.objective.EDObjective.neg_hessian`
+up to that method's O(step) error.
+
+Closed-form terms.  ``L_T`` and the prior need no fixed point: their Hessian is the
+central difference of their closed-form gradient (2P cheap evaluations, error
+O(step^2); exact for the quadratic pooling prior).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..dynamics import outcome_probs
+from ..implicit import ForwardSensitivities, forward_value_sensitivities
+from ..planning import BellmanKernel
+from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, transition_log_likelihood
+from .pooling import pooling_log_prior
+
+CLOSED_FORM_STEP = 1e-5
+"""Central-difference step in the logits for the Hessian of the closed-form terms."""
+
+
+def closed_form_gradient(objective: EDObjective, theta: np.ndarray) -> np.ndarray:
+    """dJ/dtheta of the terms without the fixed point: ``L_T`` + Dirichlet + pooling (K, A, O)."""
+    probs = outcome_probs(theta)
+    _, g_T = transition_log_likelihood(probs, objective.stats)
+    _, g_pool = pooling_log_prior(theta, objective.problem.config.pooling_strength)
+    return g_T + objective.problem.prior.grad_logits(probs) + g_pool
+
+
+def closed_form_hessian(objective: EDObjective, theta: np.ndarray, step: float = CLOSED_FORM_STEP) -> np.ndarray:
+    """``d^2 (L_T + log prior) / d theta^2`` (P, P) by central differences of :func:`closed_form_gradient`."""
+    x = theta.reshape(-1)
+    H = np.empty((x.size, x.size))
+    for j in range(x.size):
+        e = np.zeros(x.size)
+        e[j] = step
+        plus = closed_form_gradient(objective, (x + e).reshape(theta.shape))
+        minus = closed_form_gradient(objective, (x - e).reshape(theta.shape))
+        H[:, j] = ((plus - minus) / (2 * step)).reshape(-1)
+    return H
+
+
+def _propagate(kernel: BellmanKernel, x: np.ndarray) -> np.ndarray:
+    """``gamma sum_o p[g(i), a, o] x(succ[o, i])``: the backup's linear part; (A, S)."""
+    xn = np.take(x, kernel.layout.succ_t)
+    out = np.empty((kernel.n_actions, x.size))
+    for gp, sl in zip(kernel.gp, kernel.slices):
+        np.matmul(gp, xn[:, sl], out=out[:, sl])
+    return out
+
+
+def _scatter_to_successors(kernel: BellmanKernel, values: np.ndarray) -> np.ndarray:
+    """``out[s'] = sum_{i, o: succ[o, i] = s'} values[o, i]``; (S,)."""
+    succ_t = kernel.layout.succ_t
+    return np.bincount(succ_t.reshape(-1), weights=values.reshape(-1), minlength=succ_t.shape[1])
+
+
+def policy_hessian(
+    kernel: BellmanKernel,
+    *,
+    Q: np.ndarray,
+    V: np.ndarray,
+    pi: np.ndarray,
+    N: np.ndarray,
+    beta: float,
+    backup: str,
+    fwd: ForwardSensitivities | None = None,
+    method: str = "auto",
+) -> np.ndarray:
+    """``d^2 L_pi / d theta^2`` (P, P) at the fixed point, by the second-order adjoint (module docstring).
+
+    ``Q``, ``pi``, ``N`` (action counts) action-major (A, S) and ``V`` (S,) in the
+    kernel's layout; ``fwd`` the forward sensitivities at that point (computed by
+    ``method`` if None: one sparse LU, or Krylov solves on large maps).
+    Column ``j = (k * A + b) * O + o'`` is the derivative along ``theta[k, b, o']``.
+    """
+    gamma = kernel.gamma
+    p = kernel.tables
+    G, A_n, O = p.shape
+    n_par = G * A_n * O
+    if fwd is None:
+        fwd = forward_value_sensitivities(kernel, Q=Q, V=V, pi=pi, beta=beta, backup=backup, method=method)
+    N_s = N.sum(axis=0)
+    w = kernel.weights(Q, V, pi, beta, backup)
+    g_Q = beta * (N - N_s * pi)
+    c = _scatter_to_successors(kernel, kernel.weighted_outcomes(g_Q))
+    nu = np.asarray(fwd.solve_t(c)).reshape(-1)
+    lam = g_Q + gamma * w * nu
+    V_next = np.take(V, kernel.layout.succ_t)  # (O, S)
+    grad_p = np.stack([gamma * (lam[:, sl] @ V_next[:, sl].T) for sl in kernel.slices])  # (G, A, O)
+    boltzmann_gain = 1.0 + beta * (Q - V) if backup == "boltzmann" else None
+
+    def tangents(j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(dp row (O,), dV (S,), dg_Q (A, S), dw (A, S))`` along column j."""
+        k, b, o = np.unravel_index(j, (G, A_n, O))
+        sl = kernel.slices[k]
+        dp = -p[k, b, o] * p[k, b]
+        dp[o] += p[k, b, o]
+        dV = fwd.dV[:, j]
+        dQ = _propagate(kernel, dV)
+        dQ[b, sl] += fwd.D[sl, j]
+        dpi = beta * pi * (dQ - np.einsum("as,as->s", pi, dQ))
+        dw = dpi if boltzmann_gain is None else dpi * boltzmann_gain + beta * pi * (dQ - dV)
+        return dp, dV, -beta * N_s * dpi, dw
+
+    # pass 1: the adjoint systems' right-hand sides r_j, (I - gamma P_w)^T dnu_j = r_j
+    r = np.zeros((V.size, n_par))
+    for j in range(n_par):
+        k, b, _ = np.unravel_index(j, (G, A_n, O))
+        sl = kernel.slices[k]
+        if sl.stop <= sl.start:
+            continue
+        dp, _, dg, dw = tangents(j)
+        dc = kernel.weighted_outcomes(dg)
+        dc[:, sl] += np.outer(dp, g_Q[b, sl])
+        dcw = kernel.weighted_outcomes(dw)
+        dcw[:, sl] += np.outer(dp, w[b, sl])
+        dc += gamma * dcw * nu
+        r[:, j] = _scatter_to_successors(kernel, dc)
+    # pass 2: every term but dnu's; dnu enters column j of H only as J_p U^T dnu_j with
+    # U[i, m] = gamma^2 w[a, i] V(succ[o, i]) on the states of m = (k', a, o), and U J_p is
+    # gamma times the forward right-hand sides, so that term is gamma dV^T r_j: no adjoint solves.
+    centred = grad_p - np.sum(p * grad_p, axis=-1, keepdims=True)
+    H = gamma * (fwd.dV.T @ r)
+    for j in range(n_par):
+        k, b, _ = np.unravel_index(j, (G, A_n, O))
+        if kernel.slices[k].stop <= kernel.slices[k].start:
+            continue
+        dp, dV, dg, dw = tangents(j)
+        dlam = dg + gamma * dw * nu
+        dVn = np.take(dV, kernel.layout.succ_t)
+        dgp = np.stack([gamma * (dlam[:, s] @ V_next[:, s].T + lam[:, s] @ dVn[:, s].T) for s in kernel.slices])
+        dp_full = np.zeros_like(p)
+        dp_full[k, b] = dp
+        # d/dtheta_j of p * (g - sum_o p g)
+        col = dp_full * centred + p * (dgp - np.sum(dp_full * grad_p + p * dgp, axis=-1, keepdims=True))
+        H[:, j] += col.reshape(-1)
+    return H
+
+
+def adjoint_neg_hessian(objective: EDObjective, theta: np.ndarray, R: np.ndarray | None = None, *, method: str = "auto") -> np.ndarray:
+    """Observed information ``-d^2 J / d theta^2`` (P, P) of an ED objective at ``theta``.
+
+    The fixed point is solved to ``PROBE_VI_TOL`` (as the finite-difference route does),
+    then the action likelihood's Hessian comes from :func:`policy_hessian` and the
+    closed-form terms' from :func:`closed_form_hessian`; symmetrised.  An objective of
+    another likelihood (a subclass, e.g. with unobserved actions) keeps its own
+    :meth:`~.objective.EDObjective.neg_hessian` (finite differences of its exact gradient).
+    """
+    if type(objective) is not EDObjective:
+        return objective.neg_hessian(theta, R)
+    c = objective.problem.config
+    out = objective(theta, R, need_grad=False)
+    V_scale = float(np.max(np.abs(out.vi.V)))
+    tol = min(c.vi_tol, max(PROBE_VI_TOL, 1e3 * np.finfo(float).eps * V_scale * c.gamma / (1.0 - c.gamma)))
+    out = objective(theta, R, need_grad=False, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS)
+    kernel = objective.kernel(outcome_probs(theta))
+    order = objective.layout.order
+    R_layout = None if R is None else np.asarray(R, dtype=np.float64)[order]
+    Q = kernel.q_values(kernel.from_states(out.vi.V), R_layout)
+    V, pi = kernel.soft(Q, objective.beta, c.backup)
+    N = np.ascontiguousarray(np.asarray(objective.stats.action_counts, dtype=np.float64)[order].T)
+    H = policy_hessian(kernel, Q=Q, V=V, pi=pi, N=N, beta=objective.beta, backup=c.backup, method=method)
+    H += closed_form_hessian(objective, theta)
+    return -0.5 * (H + H.T)

@@ -1,0 +1,55 @@
+"""The Laplace step's observed information by second-order adjoints."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.demos import simulate_demos
+from irld_ros.core.dynamics import logits_from_probs, true_dynamics
+from irld_ros.core.estimators import IRLDProblem, SufficientStats
+from irld_ros.core.estimators.laplace import adjoint_neg_hessian
+from irld_ros.core.estimators.objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
+from irld_ros.core.estimators.uncertainty import finite_difference_hessian
+from irld_ros.core.gridworld import random_tile_map
+from irld_ros.core.planning import BACKUPS
+from irld_ros.core.scenarios import PersonModel
+
+
+def _objective(backup: str, name: str = "random") -> tuple[EDObjective, np.ndarray]:
+    sc = PersonModel(map=name, backup=backup, demos=20).scenario(1)
+    problem = IRLDProblem.create(sc.tile_map, EstimatorConfig(backup=backup))
+    stats = SufficientStats.from_transitions(sc.tile_map, sc.simulation.transitions)
+    return EDObjective(problem, stats), logits_from_probs(0.9 * sc.true_probs + 0.02)
+
+
+@pytest.mark.parametrize("backup", BACKUPS)
+def test_adjoint_hessian_equals_central_differences_of_the_exact_gradient(backup: str) -> None:
+    objective, theta = _objective(backup)
+    H = adjoint_neg_hessian(objective, theta)
+
+    def grad(x: np.ndarray) -> np.ndarray:
+        return objective(
+            x.reshape(theta.shape),
+            vi_tol=PROBE_VI_TOL,
+            adjoint_rtol=PROBE_ADJOINT_RTOL,
+            vi_max_iter=PROBE_MAX_BACKUPS,
+            update_warm_start=False,
+        ).grad_theta.reshape(-1)
+
+    reference = -finite_difference_hessian(grad, theta.reshape(-1), step=1e-4)
+    assert np.abs(H - reference).max() <= 1e-6 * np.abs(reference).max()
+    # the finite-difference route of the objective agrees to its O(step) error
+    assert np.abs(H - objective.neg_hessian(theta)).max() <= 1e-4 * np.abs(reference).max()
+
+
+def test_krylov_and_lu_sensitivities_give_the_same_hessian() -> None:
+    m = random_tile_map(np.random.default_rng(3), shape=(16, 16), n_goals=2, n_starts=16)  # 256 states: sparse solvers
+    probs = true_dynamics(m)
+    sim = simulate_demos(m, probs, beta=5.0, gamma=0.9, n_demos=20, length=20, rng=np.random.default_rng(4))
+    objective = EDObjective(IRLDProblem.create(m, EstimatorConfig()), SufficientStats.from_transitions(m, sim.transitions))
+    theta = logits_from_probs(0.9 * probs + 0.02)
+    lu = adjoint_neg_hessian(objective, theta, method="lu")
+    krylov = adjoint_neg_hessian(objective, theta, method="krylov")
+    assert np.abs(lu - krylov).max() <= 1e-8 * np.abs(lu).max()
