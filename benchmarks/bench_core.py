@@ -14,7 +14,10 @@ Measures, in one run on one machine:
    where its predicted time or memory exceeds the budget;
 4. full ED estimates to convergence vs size (100 episodes) and vs the number of
    episodes (10, 100, 1000), each in a fresh process so its peak RSS is its own;
-5. one warm-started online ED update on 32^2 after appending 10 episodes;
+   and at 512^2 (``--large``: also 1024^2) with 100 episodes per 4096 cells;
+5. one warm-started online ED update on 32^2 after appending 10 episodes, and warm
+   updates after one new episode at 32^2 ... 256^2 (``--large``: 1024^2), and 5 tasks'
+   soft VI in one solve vs one task at 64^2;
 6. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
 
 Wall-clock and CPU seconds are both recorded: the machine is shared, and the load
@@ -24,6 +27,7 @@ Run (inside ``source scripts/env.sh``)::
 
     python benchmarks/bench_core.py           # full run, a few minutes
     python benchmarks/bench_core.py --quick   # sizes up to 32^2, every method, < 1 min
+    python benchmarks/bench_core.py --large   # also the 1024^2 rows (minutes, several GB)
 
 Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``),
 ``benchmarks/results/scaling.png`` and ``benchmarks/RESULTS.md`` (full run only);
@@ -127,8 +131,14 @@ def backup_bytes(S: int, A: int = 5, O: int = 5) -> dict[str, int]:
     P (S A O float64), succ (S O int64), R and V (S each), write Q (S A) and V (S).
     ``compulsory``: what any kernel must stream when P is shared per tile type (as in
     ours) -- succ, R, V read, V written; Q need not be stored by a fused kernel.
+    ``streamed``: what our kernel must stream per backup -- six int32 indices per state
+    (the successors and the CSR column of its row), V read, Q written: 72 B/state.
     """
-    return {"model": S * (A * O * 8 + O * 8 + 8 + 8 + A * 8 + 8), "compulsory": S * (O * 8 + 8 + 8 + 8)}
+    return {
+        "model": S * (A * O * 8 + O * 8 + 8 + 8 + A * 8 + 8),
+        "compulsory": S * (O * 8 + 8 + 8 + 8),
+        "streamed": S * (6 * 4 + 8 + A * 8),
+    }
 
 
 # ------------------------------------------------------------------ 2. soft VI
@@ -191,6 +201,7 @@ def backup_kernel_row(n: int, bandwidth: float) -> dict:
     nbytes = backup_bytes(n * n)
     bound_model = nbytes["model"] / (bandwidth * 1e9)
     bound_comp = nbytes["compulsory"] / (bandwidth * 1e9)
+    bound_streamed = nbytes["streamed"] / (bandwidth * 1e9)
     return {
         "cells": n * n,
         "backup": "lse",
@@ -202,6 +213,9 @@ def backup_kernel_row(n: int, bandwidth: float) -> dict:
         "bound_compulsory_us": bound_comp * 1e6,
         "ratio_to_model_bound": t_ours / bound_model,
         "ratio_to_compulsory_bound": t_ours / bound_comp,
+        "bytes_streamed": nbytes["streamed"],
+        "bound_streamed_us": bound_streamed * 1e6,
+        "ratio_to_streamed_bound": t_ours / bound_streamed,
     }
 
 
@@ -345,7 +359,21 @@ def online_child(n: int, first: int, appended: int, rounds: int) -> dict:
         "updates": updates,
         "seconds": float(np.median([u["seconds"] for u in updates])),
         "cpu_seconds": float(np.median([u["cpu_seconds"] for u in updates])),
+        "peak_rss_mb": peak_rss_mb(),
     }
+
+
+def tasks_child(n: int, n_tasks: int) -> dict:
+    """Soft VI of ``n_tasks`` reward maps on n x n in one solve vs one task (fresh process)."""
+    from irld_ros.core.planning import soft_value_iteration_tasks
+
+    m = make_map(n)
+    P = state_outcome_probs(true_dynamics(m), m.tile_of_state)
+    succ = successors(m)
+    R = np.stack([np.roll(m.reward_of_state, 37 * t) for t in range(n_tasks)])
+    one = min(timed(lambda: soft_value_iteration(R[0], P, succ, beta=BETA, gamma=GAMMA))[1] for _ in range(3))
+    joint = min(timed(lambda: soft_value_iteration_tasks(R, P, succ, beta=BETA, gamma=GAMMA))[1] for _ in range(3))
+    return {"cells": n * n, "tasks": n_tasks, "one_task_s": one, "tasks_s": joint, "ratio": joint / one, "peak_rss_mb": peak_rss_mb()}
 
 
 # ------------------------------------------------------------------ 6. node
@@ -493,6 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The flags; a bad value is one sentence and exit code 2 before any work."""
     parser = OneLineParser(prog="benchmarks/bench_core.py", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="sizes up to 32^2, every method, under a minute")
+    parser.add_argument("--large", action="store_true", help="also the 1024^2 fit and warm-update rows (several minutes, several GB)")
     parser.add_argument(
         "--out",
         type=OutputPath("JSON", is_file=True),
@@ -575,6 +604,9 @@ def main(argv: list[str] | None = None) -> int:
     for n in sizes:
         fits.append(isolated(fit_child, n, 100))
         print(f"[bench] ED fit {n}x{n} done ({time.perf_counter() - t_start:.0f} s)", flush=True)
+    for n in [] if quick else [512, *([1024] if args.large else [])]:
+        fits.append(isolated(fit_child, n, 100 * n * n // 4096))
+        print(f"[bench] ED fit {n}x{n} ({100 * n * n // 4096} episodes) done ({time.perf_counter() - t_start:.0f} s)", flush=True)
     n_demo = 32 if quick else 64
     for episodes in (10, 1000) if not quick else (10,):
         fits.append(isolated(fit_child, n_demo, episodes))
@@ -591,6 +623,14 @@ def main(argv: list[str] | None = None) -> int:
         results["online_update"]["updates"],
         ["transitions", "seconds", "cpu_seconds", "iterations"],
     )
+
+    results["online_scale"] = []
+    for n in [32] if quick else [32, 128, 256, *([1024] if args.large else [])]:
+        row = isolated(online_child, n, max(1, 100 * n * n // 4096), 1, 3 if quick else 5)
+        results["online_scale"].append(row)
+        print(f"[bench] warm update {n}x{n} (one new episode) median {row['seconds'] * 1e3:.0f} ms", flush=True)
+    results["tasks"] = [isolated(tasks_child, 32 if quick else 64, 5)]
+    print_table("5 tasks in one solve vs one task", results["tasks"], ["cells", "tasks", "one_task_s", "tasks_s", "ratio"])
 
     results["node"] = node_block()
     results["total_seconds"] = time.perf_counter() - t_start

@@ -221,7 +221,9 @@ def write_results_md(
         "Bound = bytes touched per backup / copy bandwidth.  *Model* bytes: what `soft_value_iteration` is given, the per-state",
         "sparse model (P: S x 5 x 5 float64, succ: S x 5 int64, R, V read; Q and V written) -- 296 bytes per state.  *Compulsory*",
         "bytes: what any kernel must stream when P is shared per tile type, as ours is (succ, R, V read; V written; a fused kernel",
-        "need not store Q) -- 64 bytes per state.  `naive_numpy_us` is the straightforward per-state einsum backup.\n",
+        "need not store Q) -- 64 bytes per state.  *Streamed* bytes: what our kernel itself must stream -- six int32 indices",
+        "per state (successors and the CSR column), V read, Q written -- 72 bytes per state.  `naive_numpy_us` is the",
+        "straightforward per-state einsum backup.\n",
         _table(
             results["backup_kernel"],
             [
@@ -232,6 +234,8 @@ def write_results_md(
                 ("x model", "ratio_to_model_bound"),
                 ("compulsory bound (us)", "bound_compulsory_us"),
                 ("x compulsory", "ratio_to_compulsory_bound"),
+                ("streamed bound (us)", "bound_streamed_us"),
+                ("x streamed", "ratio_to_streamed_bound"),
             ],
         ),
         "## Soft value iteration to convergence\n",
@@ -295,8 +299,33 @@ def write_results_md(
             results["online_update"]["updates"],
             [("transitions", "transitions"), ("seconds", "seconds"), ("CPU s", "cpu_seconds"), ("L-BFGS its", "iterations")],
         ),
-        "## Node (from benchmarks/bench_node.py)\n",
     ]
+    if results.get("online_scale"):
+        lines += [
+            "## Warm update vs map size (one new episode)\n",
+            "Fit on 100 episodes per 4096 cells, then 5 times: append one episode and refit warm-started (Laplace included);",
+            "median seconds, each size in a fresh process (peak RSS its own).\n",
+            _table(
+                results["online_scale"],
+                [
+                    ("cells", "cells"),
+                    ("first episodes", "first_episodes"),
+                    ("median s", "seconds"),
+                    ("CPU s", "cpu_seconds"),
+                    ("peak RSS MB", "peak_rss_mb"),
+                ],
+            ),
+        ]
+    if results.get("tasks"):
+        lines += [
+            "## Several tasks in one solve\n",
+            "Soft VI of 5 reward maps on one map by `soft_value_iteration_tasks` (one union kernel, one Newton iteration) vs one task.\n",
+            _table(
+                results["tasks"],
+                [("cells", "cells"), ("tasks", "tasks"), ("one task s", "one_task_s"), ("all tasks s", "tasks_s"), ("ratio", "ratio")],
+            ),
+        ]
+    lines.append("## Node (from benchmarks/bench_node.py)\n")
     if node.get("ingest_pairs_per_s") is None and node.get("update_latency_ms") is None:
         lines.append(f"Not available: {node.get('reason', 'no node results')}.\n")
     else:
