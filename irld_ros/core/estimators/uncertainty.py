@@ -11,7 +11,12 @@ evaluations, where central differences of every logit take ``2 * K * 25`` (each 
 warm-starts from the optimum's Q* and adjoint, so it costs about one sparse solve).
 It is the observed information, not a Gauss-Newton / Fisher approximation.
 Probabilities follow by the delta method, ``Cov(p[k, a]) = J_p Sigma_ka J_p^T`` with
-the softmax Jacobian ``J_p = diag(p) - p p^T``.
+the softmax Jacobian ``J_p = diag(p) - p p^T``.  Where H has negative eigenvalues (the
+fit stopped at a saddle of J, not a maximum) the Gaussian approximation does not hold:
+along a direction of negative curvature only the prior's curvature is counted, so the
+probabilities it moves get at least the variance the prior alone would give them there
+(infinite without a prior), never the negative variance that clipping would turn into
+certainty.
 
 The prior alone has information ``c * J_p`` per (k, a) (Dirichlet pseudo-counts c), so
 its probability covariance is ``J_p / c``.  The *information share* of (tile type k,
@@ -156,6 +161,39 @@ def softmax_jacobians(probs: np.ndarray) -> np.ndarray:
     return probs[..., :, None] * eye - probs[..., :, None] * probs[..., None, :]
 
 
+NEGATIVE_CURVATURE_RTOL = 1e-10
+"""An eigenvalue of ``-d^2 J / d theta^2`` below ``-NEGATIVE_CURVATURE_RTOL * max |eigenvalue|``
+is negative curvature (J does not curve down along it), not round-off."""
+
+
+def _covariance(neg_hessian: np.ndarray, Jp: np.ndarray, prior_strength: float) -> tuple[np.ndarray, np.ndarray]:
+    """The logit covariance of the Laplace approximation and the extra probability variance
+    of the directions along which it fails, (K, A, O).
+
+    At a maximum of J the observed information is positive semi-definite (its null space is
+    the logits' shift, which no probability sees).  Along an eigenvector v with negative
+    eigenvalue (the fit stopped where J does not curve down) the Gaussian approximation does
+    not hold, and the data pin nothing down there: v is given the curvature of the prior
+    alone, ``c * sum_ka v_ka^T J_p v_ka`` (Dirichlet pseudo-counts c), so the probabilities it
+    moves get the variance ``(J_p v)^2 / (c v^T J_p v)`` -- infinite without a prior --
+    instead of a negative one that the clipping at 0 would turn into certainty.
+    """
+    K, A, O = Jp.shape[:3]
+    w, vectors = np.linalg.eigh(0.5 * (neg_hessian + neg_hessian.T))
+    scale = float(np.max(np.abs(w))) if w.size else 0.0
+    keep = w > 1e-10 * scale
+    cov = (vectors[:, keep] / w[keep]) @ vectors[:, keep].T
+    extra = np.zeros((K, A, O))
+    negative = w < -NEGATIVE_CURVATURE_RTOL * scale
+    if negative.any():
+        directions = vectors[:, negative].reshape(K, A, O, -1)
+        moved = np.einsum("kaij,kajn->kain", Jp, directions)
+        prior_curvature = prior_strength * np.einsum("kain,kain->n", directions, moved)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            extra = np.where(moved**2 > 0, moved**2 / np.maximum(prior_curvature, 0.0), 0.0).sum(axis=3)
+    return cov, extra
+
+
 def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: DirichletPrior) -> Uncertainty:
     """Posterior std of each probability and the information share per tile type.
 
@@ -169,20 +207,24 @@ def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: Diric
     """
     K, A, O = probs.shape
     Jp = softmax_jacobians(probs)
-    cov_theta = np.linalg.pinv(neg_hessian, rcond=1e-10, hermitian=True)
+    cov_theta, extra = _covariance(neg_hessian, Jp, prior.strength)
     blocks = cov_theta.reshape(K, A, O, K, A, O)
     var_post = np.zeros((K, A, O))
     for k in range(K):
         for a in range(A):
             cov_p = Jp[k, a] @ blocks[k, a, :, k, a, :] @ Jp[k, a].T
             var_post[k, a] = np.clip(np.diag(cov_p), 0.0, None)
-    prob_std = np.sqrt(var_post)
+    var_post = var_post + extra
+    uninformed = ~np.isfinite(var_post).all(axis=2)
     if prior.strength > 0:
         var_prior = np.diagonal(Jp, axis1=-2, axis2=-1) / prior.strength
-        share = 1.0 - var_post.sum(axis=(1, 2)) / np.maximum(var_prior.sum(axis=(1, 2)), 1e-300)
-        action_share = 1.0 - var_post.sum(axis=2) / np.maximum(var_prior.sum(axis=2), 1e-300)
+        with np.errstate(invalid="ignore"):
+            share = 1.0 - var_post.sum(axis=(1, 2)) / np.maximum(var_prior.sum(axis=(1, 2)), 1e-300)
+            action_share = 1.0 - var_post.sum(axis=2) / np.maximum(var_prior.sum(axis=2), 1e-300)
     else:
         info = np.abs(np.diagonal(neg_hessian)).reshape(K, A, O).sum(axis=2)
-        action_share = (info > 1e-9).astype(float)
-        share = (info.sum(axis=1) > 1e-9).astype(float)
+        action_share = ((info > 1e-9) & ~uninformed).astype(float)
+        share = ((info.sum(axis=1) > 1e-9) & ~uninformed.any(axis=1)).astype(float)
+    share, action_share = np.nan_to_num(share, nan=0.0, neginf=0.0), np.nan_to_num(action_share, nan=0.0, neginf=0.0)
+    prob_std = np.sqrt(var_post)
     return Uncertainty(prob_std, np.clip(share, 0.0, 1.0), np.clip(action_share, 0.0, 1.0))
