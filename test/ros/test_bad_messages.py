@@ -210,14 +210,21 @@ def test_transition_flood_beyond_the_buffer_bound_is_bounded(setup):
     wait_for(future.done, 10, "set max_transitions")
     assert future.result().results[0].successful
     before = _rejected(listener, "buffer_overflow_dropped_oldest")
+    diag = listener.fresh_diag()
+    assert diag["buffered_transitions"] == str(n)  # full: every transition beyond it drops the oldest
+    accepted_before = int(diag["accepted_transitions"])
     sim = simulate_demos(
         setup["tile_map"], true_dynamics(setup["tile_map"]), beta=5.0, gamma=0.9, n_demos=2, length=10, rng=np.random.default_rng(9)
     )
     person.publish_all(sim.transitions, episode_gap_s=0.1, start_ns=client.get_clock().now().nanoseconds)
-    wait_for(lambda: listener.diag().get("accepted_transitions") == str(n + 20), 10, "the flood accepted", detail=listener.diag)
+    # the 20 transitions of the flood (and any the poses left pending by the bad-sample test complete)
+    wait_for(
+        lambda: int(listener.diag().get("accepted_transitions", 0)) >= accepted_before + 20, 10, "the flood accepted", detail=listener.diag
+    )
     diag = listener.fresh_diag()
+    accepted = int(diag["accepted_transitions"]) - accepted_before
     assert diag["buffered_transitions"] == str(n)
-    assert _rejected(listener, "buffer_overflow_dropped_oldest") == before + 20
+    assert _rejected(listener, "buffer_overflow_dropped_oldest") == before + accepted
 
 
 def test_invalid_map_file_refuses_to_start_with_the_reason(setup, tmp_path):
