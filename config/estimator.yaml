@@ -38,7 +38,7 @@
     resolution: 1.0  # cell edge length when the map comes from map_file (read-only)
     origin_x: 0.0  # map-frame x of the grid's bottom-left corner when the map comes from map_file (read-only)
     origin_y: 0.0  # map-frame y of the grid's bottom-left corner when the map comes from map_file (read-only)
-    occupancy_tiles: "0:land,100:pit,-1:unknown"  # OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected; the map's tile types are the names of the values its cells have, in this order (nav2's unknown cells, -1, are the tile type 'unknown' by default) (read-only)
+    occupancy_tiles: "0:land,100:pit"  # OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected; the map's tile types are the names of the values its cells have, in this order; unknown cells (-1) not mapped here are outside the person's world (read-only)
     goal_reward: 10.0  # reward per step in the goal cell of a map from the 'map' + 'goal' topics
     grid_wrap: false  # a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not) (read-only)
     update_period: 0.0  # seconds between periodic updates when new transitions arrived; 0 = no periodic updates

@@ -42,9 +42,9 @@ class NodeSettings:
         0.0, "map-frame y of the grid's bottom-left corner when the map comes from map_file", lo=-1e9, hi=1e9, read_only=True, unit="m"
     )
     occupancy_tiles: str = setting(
-        "0:land,100:pit,-1:unknown",
+        "0:land,100:pit",
         "OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected; the map's tile types"
-        " are the names of the values its cells have, in this order (nav2's unknown cells, -1, are the tile type 'unknown' by default)",
+        " are the names of the values its cells have, in this order; unknown cells (-1) not mapped here are outside the person's world",
         read_only=True,
     )
     goal_reward: float = setting(10.0, "reward per step in the goal cell of a map from the 'map' + 'goal' topics", lo=1e-9, hi=1e9)

@@ -26,9 +26,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.bounds import check_cells
 from ..core.errors import MapError
 from ..core.geometry import GridGeometry, action_of_velocity
-from ..core.gridworld import TileMap, build_map
+from ..core.gridworld import OUTSIDE, WORLD, TileMap, build_map, closed_into
 from ..core.maps.building import Placement
-from ..interfaces import Qos, transition_array_layout
+from ..interfaces import UNKNOWN, Qos, transition_array_layout
 
 # ------------------------------------------------------------------ time
 
@@ -90,9 +90,11 @@ def grid_to_tile_map(
     """A TileMap from an OccupancyGrid: values -> tile types, reward ``goal_reward`` at ``goal``.
 
     The tile types are the names ``value_to_tile`` gives the values the grid has, in the
-    mapping's order (a name of a value no cell has is no tile type of the map).
+    mapping's order (a name of a value no cell has is no tile type of the map).  Unknown
+    cells (-1) that ``value_to_tile`` does not map are outside the person's world: never
+    entered, a move into one stays (:attr:`TileMap.kind`).
 
-    Every cell but the goal is a start.  The grid's size is checked against
+    Every cell of the world but the goal is a start.  The grid's size is checked against
     :data:`~irld_ros.core.bounds.MAX_CELLS` before any per-cell work, and the cells are
     converted by array lookup.
 
@@ -100,14 +102,16 @@ def grid_to_tile_map(
         MapError: naming the problem (empty, too large or inconsistent grid, an unmapped
             value, a non-positive resolution, or the goal off the grid).
     """
-    tiles, names = grid_tiles(msg, value_to_tile)
+    tiles, names, kind = grid_tiles(msg, value_to_tile)
     H, W = tiles.shape
     r, c = goal
     if not (0 <= r < H and 0 <= c < W):
         raise MapError(f"goal cell {list(goal)} is outside the {H} x {W} map")
     rewards = np.zeros((H, W))
     rewards[r, c] = float(goal_reward)
-    starts = None if goal_reward > 0 else np.delete(np.argwhere(np.ones((H, W), dtype=bool)), r * W + c, axis=0)
+    in_world = np.ones((H, W), dtype=bool) if kind is None else kind == WORLD
+    in_world[r, c] = False
+    starts = None if goal_reward > 0 else np.argwhere(in_world)
     return build_map(
         tiles,
         names,
@@ -117,13 +121,15 @@ def grid_to_tile_map(
         name="map_topic",
         legend={n: chr(ord("A") + i) for i, n in enumerate(names)},
         source="map topic",
+        kind=kind,
+        closed=None if kind is None else closed_into(kind),
     )
 
 
-def grid_tiles(msg: OccupancyGrid, value_to_tile: dict[int, str]) -> tuple[np.ndarray, list[str]]:
-    """Tile-type index per TileMap cell (rows top first; int (H, W)) and the tile-type names
-    of an OccupancyGrid (see :func:`grid_to_tile_map`): the checks that need no goal, the
-    cell bound first.
+def grid_tiles(msg: OccupancyGrid, value_to_tile: dict[int, str]) -> tuple[np.ndarray, list[str], np.ndarray | None]:
+    """Tile-type index per TileMap cell (rows top first; int (H, W)), the tile-type names and
+    the cell kinds (None when every cell is in the world) of an OccupancyGrid (see
+    :func:`grid_to_tile_map`): the checks that need no goal, the cell bound first.
 
     Raises:
         MapError: empty, too large or inconsistent grid, a non-positive resolution or an
@@ -137,16 +143,24 @@ def grid_tiles(msg: OccupancyGrid, value_to_tile: dict[int, str]) -> tuple[np.nd
         raise MapError(f"map OccupancyGrid resolution must be > 0 m/cell, got {msg.info.resolution!r}")
     values = np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]  # TileMap rows top first
     present = set(np.unique(values).tolist())
+    outside = UNKNOWN in present and UNKNOWN not in value_to_tile
+    if outside and present == {UNKNOWN}:
+        raise MapError("map OccupancyGrid has only unknown cells (-1): no cell is part of the person's world")
     names = list(dict.fromkeys(name for v, name in value_to_tile.items() if v in present))
     lut = np.full(256, -1, dtype=np.int64)  # the int8 value's byte -> tile-type index
     for v, name in value_to_tile.items():
         if v in present:
             lut[v & 0xFF] = names.index(name)
     tiles = lut[values.view(np.uint8)]
+    kind = None
+    if outside:
+        unknown = values == UNKNOWN
+        kind = np.where(unknown, OUTSIDE, WORLD).astype(np.int8)
+        tiles[unknown] = 0
     if (tiles < 0).any():
         bad = int(values.reshape(-1)[np.argmax(tiles.reshape(-1) < 0)])
         raise MapError(f"map OccupancyGrid has value {bad} that occupancy_tiles does not map (it maps {sorted(value_to_tile)})")
-    return tiles, names
+    return tiles, names, kind
 
 
 def _grid_msg(values: np.ndarray, geometry: GridGeometry, stamp: Time | None, map_load_time: Time | None = None) -> OccupancyGrid:

@@ -1,4 +1,4 @@
-"""Maps: nav2's unknown cells (-1) under the default occupancy_tiles, and the capability map's load time."""
+"""Maps: nav2's unknown cells (-1) outside the person's world under the default occupancy_tiles, and the capability map's load time."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ from rclpy.parameter import Parameter
 from ros_util import Listener, Spinner, call_trigger, wait_for
 
 from irld_ros.core.errors import MapError
+from irld_ros.core.gridworld import OUTSIDE, WORLD, successors
+from irld_ros.node.capability import capability_grid
 from irld_ros.node.settings import NodeSettings, parse_occupancy_tiles
 from irld_ros.ros.convert import grid_to_tile_map
 from irld_ros.ros.estimator_node import EstimatorNode
@@ -33,15 +35,23 @@ def tile_map(values: list[list[int]], mapping: dict[int, str] = DEFAULT):
     return grid_to_tile_map(grid(values), value_to_tile=mapping, goal=(0, 0), goal_reward=10.0, wrap=False)
 
 
-def test_a_nav2_map_with_unknown_cells_loads_under_the_default_mapping():
+def test_unknown_cells_of_a_nav2_map_are_outside_the_persons_world_by_default():
     tm = tile_map([[0, 0, -1], [0, 100, -1], [0, 0, -1]])
-    assert tm.tile_names == ("land", "pit", "unknown")
-    assert [tm.tile_names[t] for t in tm.tiles[:, 2]] == ["unknown"] * 3
+    assert tm.tile_names == ("land", "pit")
+    assert tm.kind[:, 2].tolist() == [OUTSIDE] * 3 and (tm.kind[:, :2] == WORLD).all()
     assert tm.tile_names[tm.tiles[1, 1]] == "pit"
+    succ = successors(tm)
+    assert succ[tm.state_of(0, 1), 1] == tm.state_of(0, 1)  # a move into unknown space stays
+    assert not any(tm.kind[r, c] == OUTSIDE for r, c in tm.starts)
+    assert capability_grid(tm, None)[:, 2].tolist() == [-1, -1, -1]
+    # mapped explicitly, -1 is a tile type like any other
+    assert tile_map([[0, -1], [0, 0]], {0: "land", -1: "unknown"}).tile_names == ("land", "unknown")
+    with pytest.raises(MapError, match="only unknown cells"):
+        tile_map([[-1, -1], [-1, -1]])
 
 
 def test_the_tile_types_are_those_the_grid_has():
-    assert tile_map([[0, 0], [100, 0]]).tile_names == ("land", "pit")  # no unknown cell: no 'unknown' tile type
+    assert tile_map([[0, 0], [100, 0]]).tile_names == ("land", "pit")
     assert tile_map([[0, 0], [0, 0]]).tile_names == ("land",)
 
 
