@@ -10,19 +10,24 @@ nav2's lifecycle nodes do:
 - activate: accept input and run updates; publish the latest estimate and diagnostics;
 - deactivate: publish one last diagnostics status (``lifecycle_state`` inactive), then
   refuse input (counted as ``rejected.node_inactive``) and updates and publish nothing;
-- cleanup / shutdown: stop the worker, close the log, destroy the entities.
+- cleanup / shutdown: stop the worker, close the log, destroy the entities; shutdown
+  then ends the process (exit code 0).
 
 Every transition is logged.
 """
 
 from __future__ import annotations
 
+import rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
 from ..core.errors import IRLDError
 from . import parameters as P
 from .runtime import EstimatorRuntime
+
+SHUTDOWN_DELAY_S = 0.2
+"""Time between the shutdown transition and the end of the process: its answer goes out first."""
 
 
 class LifecycleEstimatorNode(LifecycleNode):
@@ -79,10 +84,16 @@ class LifecycleEstimatorNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Release everything before the node goes."""
+        """Release everything, then end the process (as nav2's nodes do) once the transition's
+        answer is on its way."""
         self._release()
-        self.get_logger().info("shut down")
+        self.get_logger().info("shut down: the process ends")
+        self._end_timer = self.create_timer(SHUTDOWN_DELAY_S, self._end_process)
         return TransitionCallbackReturn.SUCCESS
+
+    def _end_process(self) -> None:
+        self.destroy_timer(self._end_timer)
+        rclpy.try_shutdown(context=self.context)  # the executor stops spinning; main exits 0
 
     def _release(self) -> None:
         if self.runtime is not None:
