@@ -93,11 +93,22 @@ TRANSITION_PARAMETERS = Topic("~/transition_parameters", "std_msgs/msg/Float64Mu
 TRANSITION_PARAMETER_STD = Topic("~/transition_parameter_std", "std_msgs/msg/Float64MultiArray", LATCHED)
 TILE_TYPES = Topic("~/tile_types", "std_msgs/msg/String", LATCHED)
 CAPABILITY_MAP = Topic("~/capability_map", "nav_msgs/msg/OccupancyGrid", LATCHED)
+CAPABILITY_STD = Topic("~/capability_std", "nav_msgs/msg/OccupancyGrid", LATCHED)
+"""Laplace standard deviation of each cell's capability value, 0-100 like the value; -1 where the value is -1."""
 CAPABILITY_MAP_FINE = Topic("~/capability_map_fine", "nav_msgs/msg/OccupancyGrid", LATCHED)
 """The capability map on a building map's nav2 grid and frame (only for a building map; docs/maps.md)."""
 MARKERS = Topic("~/markers", "visualization_msgs/msg/MarkerArray", LATCHED)
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
-OUTPUTS: tuple[Topic, ...] = (TRANSITION_PARAMETERS, TRANSITION_PARAMETER_STD, TILE_TYPES, CAPABILITY_MAP, CAPABILITY_MAP_FINE, MARKERS, DIAGNOSTICS)
+OUTPUTS: tuple[Topic, ...] = (
+    TRANSITION_PARAMETERS,
+    TRANSITION_PARAMETER_STD,
+    TILE_TYPES,
+    CAPABILITY_MAP,
+    CAPABILITY_STD,
+    CAPABILITY_MAP_FINE,
+    MARKERS,
+    DIAGNOSTICS,
+)
 
 
 def transition_array_layout(tile_names: tuple[str, ...]) -> list[tuple[str, int, int]]:

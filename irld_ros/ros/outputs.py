@@ -1,7 +1,7 @@
 """The estimator node's outputs: the latched estimate topics and /diagnostics.
 
 :class:`Outputs` owns the publishers of ``docs/node.md``: transition parameters, their
-standard deviations, the tile types, the capability map and its markers (all latched,
+standard deviations, the tile types, the capability map, its uncertainty and its markers (all latched,
 as nav2's map_server publishes maps) and the diagnostics.  It publishes only while
 :attr:`Outputs.active`: a lifecycle node opens the gate on activate and closes it on
 deactivate, as nav2's lifecycle publishers do; a plain node keeps it open.
@@ -25,7 +25,7 @@ from visualization_msgs.msg import MarkerArray
 from .. import interfaces as I
 from ..core.geometry import GridGeometry
 from ..core.gridworld import ACTIONS, TileMap
-from ..node.capability import capability_grid
+from ..node.capability import capability_grid, capability_std_grid
 from ..node.ingest import Ingest
 from ..node.worker import CurrentEstimate, UpdateWorker
 from . import convert
@@ -43,6 +43,7 @@ class Outputs:
         self.std = node.create_publisher(Float64MultiArray, I.TRANSITION_PARAMETER_STD.name, LATCHED)
         self.names = node.create_publisher(String, I.TILE_TYPES.name, LATCHED)
         self.capability = node.create_publisher(OccupancyGrid, I.CAPABILITY_MAP.name, LATCHED)
+        self.capability_std = node.create_publisher(OccupancyGrid, I.CAPABILITY_STD.name, LATCHED)
         self.capability_fine = node.create_publisher(OccupancyGrid, I.CAPABILITY_MAP_FINE.name, LATCHED)
         self.markers = node.create_publisher(MarkerArray, I.MARKERS.name, LATCHED)
         self.diagnostics = node.create_publisher(DiagnosticArray, I.DIAGNOSTICS.name, convert.rclpy_qos(I.DIAGNOSTICS.qos))
@@ -51,7 +52,16 @@ class Outputs:
     def close(self) -> None:
         """Destroy the publishers."""
         self._closed = True
-        for pub in (self.params, self.std, self.names, self.capability, self.capability_fine, self.markers, self.diagnostics):
+        for pub in (
+            self.params,
+            self.std,
+            self.names,
+            self.capability,
+            self.capability_std,
+            self.capability_fine,
+            self.markers,
+            self.diagnostics,
+        ):
             self.node.destroy_publisher(pub)
 
     def _may_publish(self) -> bool:
@@ -86,8 +96,11 @@ class Outputs:
         self.std.publish(convert.array_msg(std, tm.tile_names))
         grid = capability_grid(tm, est)
         self.capability.publish(convert.capability_msg(grid, geometry, stamp, map_load_time=map_load_time))
+        self.capability_std.publish(convert.capability_msg(capability_std_grid(tm, est), geometry, stamp, map_load_time=map_load_time))
         if tm.placement is not None:  # a building map: also on its nav2 map's grid (docs/maps.md)
-            self.capability_fine.publish(convert.capability_fine_msg(grid, tm.placement, geometry.frame_id, stamp, map_load_time=map_load_time))
+            self.capability_fine.publish(
+                convert.capability_fine_msg(grid, tm.placement, geometry.frame_id, stamp, map_load_time=map_load_time)
+            )
         self.markers.publish(convert.capability_markers(grid, geometry, stamp))
 
     def publish_diagnostics(self, status: DiagnosticStatus, *, force: bool = False) -> None:

@@ -91,12 +91,14 @@ class Listener:
         self.params: list[Float64MultiArray] = []
         self.std: list[Float64MultiArray] = []
         self.capability: list[OccupancyGrid] = []
+        self.capability_std: list[OccupancyGrid] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.markers: list[MarkerArray] = []
         self._lock = threading.Lock()
         node.create_subscription(Float64MultiArray, f"{ns}/transition_parameters", lambda m: self._add(self.params, m), LATCHED)
         node.create_subscription(Float64MultiArray, f"{ns}/transition_parameter_std", lambda m: self._add(self.std, m), LATCHED)
         node.create_subscription(OccupancyGrid, f"{ns}/capability_map", lambda m: self._add(self.capability, m), LATCHED)
+        node.create_subscription(OccupancyGrid, f"{ns}/capability_std", lambda m: self._add(self.capability_std, m), LATCHED)
         node.create_subscription(MarkerArray, f"{ns}/markers", lambda m: self._add(self.markers, m), LATCHED)
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: self._add(self.diagnostics, m), 10)
 

@@ -141,6 +141,19 @@ def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
     assert diag["identifiable.pit"] == "true"
     markers = listener.markers[-1].markers
     assert len(markers) == 1 and len(markers[0].points) == 49 and markers[0].header.frame_id == "map"
+    # the uncertainty of every published value, on the same grid: -1 exactly where the value is
+    wait_for(
+        lambda: listener.capability_std and listener.capability_std[-1].header.stamp == listener.capability[-1].header.stamp,
+        10,
+        "~/capability_std",
+    )
+    std_grid = grid_values(listener.capability_std[-1])
+    assert ((std_grid == -1) == (grid == -1)).all()
+    sd = ref["prob_std"]
+    moves = np.arange(4)
+    expected = np.clip(np.rint(100 * np.sqrt((sd[:, moves, moves] ** 2).sum(axis=1)) / 4), 0, 100)
+    tile = np.array([[1 if (r, c) in PIT_RING else 0 for c in range(7)] for r in range(7)])
+    assert (std_grid == np.where(grid == -1, -1, expected[tile])).all()
 
 
 def test_late_joiner_receives_the_estimate(world):
