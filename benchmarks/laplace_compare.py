@@ -1,7 +1,9 @@
 """Side by side in one process: the Laplace step by finite differences of the exact
-gradient (``EDObjective.neg_hessian``) vs the second-order adjoint
-(:func:`irld_ros.core.estimators.laplace.adjoint_neg_hessian`) on the built-in maps' seeds
-(cold fits and online sequences) and bench_core's random maps (fit times).
+gradient (``EDObjective.neg_hessian``), by the second-order adjoint
+(:func:`irld_ros.core.estimators.laplace.adjoint_neg_hessian`) and the adjoint with the
+online updates' lag (:func:`~irld_ros.core.estimators.laplace.lagged_neg_hessian`, what ED
+uses) on the built-in maps' seeds (cold fits; online sequences, whose flags are compared
+with a full recompute on the same data) and bench_core's random maps (fit times).
 
     python benchmarks/laplace_compare.py [--seeds N] [--sizes 64 128]
 """
@@ -22,23 +24,31 @@ from bench_core import make_demos, make_map  # noqa: E402
 
 from irld_ros.core.config import EstimatorConfig  # noqa: E402
 from irld_ros.core.demos import Transitions  # noqa: E402
-from irld_ros.core.estimators import IRLDProblem, ed  # noqa: E402
+from irld_ros.core.estimators import (  # noqa: E402
+    IRLDProblem,
+    SufficientStats,  # noqa: E402
+    ed,
+)
 from irld_ros.core.estimators.ed import EDEstimator  # noqa: E402
+from irld_ros.core.estimators.objective import EDObjective  # noqa: E402
+from irld_ros.core.estimators.uncertainty import identifiability, laplace_uncertainty  # noqa: E402
 from irld_ros.core.scenarios import PersonModel  # noqa: E402
 
+LAGGED = ed.lagged_neg_hessian
 ROUTES = {
-    "finite_differences": lambda objective, theta, R=None, **_: objective.neg_hessian(theta, R),
-    "adjoint": ed.adjoint_neg_hessian,
+    "finite_differences": lambda objective, theta, previous: (objective.neg_hessian(theta), {}),
+    "adjoint": lambda objective, theta, previous: (ed.adjoint_neg_hessian(objective, theta), {}),
+    "adjoint_lagged": LAGGED,
 }
 
 
 def fit(route: str, problem: IRLDProblem, data: Transitions, warm=None):  # type: ignore[no-untyped-def]
     """An ED fit with the Laplace Hessian of ``route``."""
-    ed.adjoint_neg_hessian = ROUTES[route]
+    ed.lagged_neg_hessian = ROUTES[route]
     try:
         return EDEstimator().fit(problem, data, warm_start=warm)
     finally:
-        ed.adjoint_neg_hessian = ROUTES["adjoint"]
+        ed.lagged_neg_hessian = LAGGED
 
 
 def summary(est) -> dict:  # type: ignore[no-untyped-def]
@@ -48,6 +58,15 @@ def summary(est) -> dict:  # type: ignore[no-untyped-def]
         "std": np.asarray(est.prob_std),
         "flags": np.asarray(est.action_identifiable),
     }
+
+
+def same_point_flags(problem: IRLDProblem, data: Transitions, est) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The flags of a full (unlagged) Laplace recompute at the estimate's own logits and data."""
+    objective = EDObjective(problem, SufficientStats.from_transitions(problem.tile_map, data))
+    H = ed.adjoint_neg_hessian(objective, est.theta)
+    u = laplace_uncertainty(H, est.probs, problem.prior)
+    c = problem.config
+    return identifiability(u.per_action_share(), c.identifiable_share, prob_std=u.prob_std, std_limit=c.identifiable_std).actions
 
 
 def main() -> int:
@@ -62,7 +81,7 @@ def main() -> int:
             sc = PersonModel(map=name).scenario(seed)
             problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
             data = sc.simulation.transitions
-            a, b = (summary(fit(r, problem, data)) for r in ROUTES)
+            a, b = (summary(fit(r, problem, data)) for r in ("finite_differences", "adjoint"))
             out["cold"].append(
                 {
                     "map": name,
@@ -76,14 +95,17 @@ def main() -> int:
             # online sequence: one episode at a time, warm-started, flags of each route
             episodes = np.unique(data.episode)
             warm = {r: None for r in ROUTES}
-            diffs: dict[str, list[int]] = {"routes": [], **{f"{r}_vs_recompute": [] for r in ROUTES}}
+            diffs: dict[str, list[int]] = {"routes": [], "lag_vs_same_point": [], **{f"{r}_vs_recompute": [] for r in ROUTES}}
             for step, e in enumerate(episodes[: args.online_steps]):
                 keep = data.episode <= e
                 sub = Transitions(data.s[keep], data.a[keep], data.s_next[keep], data.episode[keep], data.weight[keep])
                 for r in ROUTES:
                     warm[r] = fit(r, problem, sub, warm[r])
-                    if not np.array_equal(warm[r].action_identifiable, fit(r, problem, sub).action_identifiable):
+                    recompute = fit("adjoint" if r == "adjoint_lagged" else r, problem, sub)
+                    if not np.array_equal(warm[r].action_identifiable, recompute.action_identifiable):
                         diffs[f"{r}_vs_recompute"].append(step)
+                if not np.array_equal(same_point_flags(problem, sub, warm["adjoint_lagged"]), warm["adjoint_lagged"].action_identifiable):
+                    diffs["lag_vs_same_point"].append(step)
                 if not np.array_equal(warm["finite_differences"].action_identifiable, warm["adjoint"].action_identifiable):
                     diffs["routes"].append(step)
             out["online"].append(
@@ -95,7 +117,7 @@ def main() -> int:
         data = make_demos(m, max(1, 100 * n * n // 4096))
         problem = IRLDProblem.create(m, EstimatorConfig())
         row = {"cells": n * n}
-        for r in ROUTES:
+        for r in ("finite_differences", "adjoint"):
             t = time.perf_counter()
             fit(r, problem, data)
             row[f"{r}_fit_s"] = time.perf_counter() - t

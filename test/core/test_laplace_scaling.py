@@ -53,3 +53,28 @@ def test_krylov_and_lu_sensitivities_give_the_same_hessian() -> None:
     lu = adjoint_neg_hessian(objective, theta, method="lu")
     krylov = adjoint_neg_hessian(objective, theta, method="krylov")
     assert np.abs(lu - krylov).max() <= 1e-8 * np.abs(lu).max()
+
+
+def test_online_updates_reuse_the_action_information_until_the_data_grow() -> None:
+    from irld_ros.core.demos import Transitions
+    from irld_ros.core.estimators.ed import EDEstimator
+    from irld_ros.core.estimators.laplace import LAG_GROWTH
+
+    sc = PersonModel(map="designed", demos=40).scenario(0)
+    problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
+    data = sc.simulation.transitions
+
+    def first(n_episodes: int) -> Transitions:
+        keep = data.episode < n_episodes
+        return Transitions(data.s[keep], data.a[keep], data.s_next[keep], data.episode[keep], data.weight[keep])
+
+    cold = EDEstimator().fit(problem, first(30))
+    assert cold.extra["laplace_refreshed"]
+    small = EDEstimator().fit(problem, first(31), warm_start=cold)
+    assert not small.extra["laplace_refreshed"]
+    assert small.extra["action_information_transitions"] == cold.extra["action_information_transitions"]
+    big = EDEstimator().fit(problem, first(int(30 * LAG_GROWTH) + 2), warm_start=small)
+    assert big.extra["laplace_refreshed"]
+    # the lagged information differs from a recompute only in the action likelihood's lag
+    full = EDEstimator().fit(problem, first(31))
+    assert np.array_equal(small.action_identifiable, full.action_identifiable)

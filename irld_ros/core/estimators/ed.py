@@ -22,7 +22,6 @@ widens the intervals of everything it trades off against.
 
 from __future__ import annotations
 
-import functools
 import time
 from collections.abc import Callable
 
@@ -34,7 +33,7 @@ from ..dynamics import logits_from_probs, outcome_probs
 from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
-from .laplace import adjoint_neg_hessian
+from .laplace import adjoint_neg_hessian, lagged_neg_hessian
 from .latent import make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
@@ -87,7 +86,15 @@ class EDEstimator:
         n = starts[0].size
         theta = res.x[:n].reshape(starts[0].shape)
         fitted = problem
-        neg_hessian: Callable[[np.ndarray], np.ndarray] = functools.partial(adjoint_neg_hessian, objective)
+        laplace_info: dict[str, object] = {}
+        earlier = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else None
+
+        def lagged(t: np.ndarray) -> np.ndarray:  # an online update reuses H_pi for a while (laplace.py)
+            H, info = lagged_neg_hessian(objective, t, earlier)
+            laplace_info.update(info)
+            return H
+
+        neg_hessian: Callable[[np.ndarray], np.ndarray] = lagged
         beta_info: dict[str, float] = {}
         if joint:
             beta_hat = float(np.exp(np.clip(res.x[n], -LOG_BETA_BOUND, LOG_BETA_BOUND)))
@@ -122,6 +129,7 @@ class EDEstimator:
             },
             neg_hessian=neg_hessian,
         )
+        estimate.extra.update(laplace_info)
         if joint and np.isfinite(beta_info.get("log_beta_var", np.nan)):
             # delta method: std(beta) = beta * std(log beta)
             estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))

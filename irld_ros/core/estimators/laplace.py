@@ -191,3 +191,62 @@ def adjoint_neg_hessian(objective: EDObjective, theta: np.ndarray, R: np.ndarray
     H = policy_hessian(kernel, Q=Q, V=V, pi=pi, N=N, beta=objective.beta, backup=c.backup, method=method)
     H += closed_form_hessian(objective, theta)
     return -0.5 * (H + H.T)
+
+
+LAG_GROWTH = 1.25
+"""A warm fit reuses the last fit's action-likelihood information until the transitions
+have grown by this factor since it was computed ..."""
+LAG_MOVE = 1.0
+"""... and while the estimate has moved by at most this Mahalanobis distance (in the
+current information) from the logits it was computed at."""
+
+
+def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict | None) -> tuple[np.ndarray, dict[str, object]]:
+    """The observed information for a warm online update, with the action likelihood's part lagged.
+
+    ``H = H_pi + H_closed``: the closed-form part (transition likelihood and prior) is
+    always recomputed at ``theta`` on the current data (cheap, exact); the action
+    likelihood's ``H_pi`` (the part through the fixed point, the costly one) is
+    ``previous["action_information"]`` while the data have grown by less than
+    :data:`LAG_GROWTH` since it was computed and ``theta`` has moved by at most
+    :data:`LAG_MOVE` from where it was, else it is recomputed by
+    :func:`adjoint_neg_hessian`.  The lag: ``H_pi`` misses the actions of at most
+    ``LAG_GROWTH - 1`` of the data (25 %: a share can read a little low, never high, for
+    the actions they add).  ``previous`` is an earlier estimate's ``extra``; returns H
+    and the entries to put in this estimate's ``extra``.
+    """
+    n = float(objective.stats.n_transitions)
+    H_closed = closed_form_hessian(objective, theta)
+    H_closed = -0.5 * (H_closed + H_closed.T)
+    prev = previous or {}
+    H_pi = prev.get("action_information")
+    at_n = float(prev.get("action_information_transitions", 0.0))
+    at_theta = prev.get("action_information_theta")
+    reuse = (
+        type(objective) is EDObjective
+        and isinstance(H_pi, np.ndarray)
+        and H_pi.shape == (theta.size, theta.size)
+        and isinstance(at_theta, np.ndarray)
+        and at_theta.shape == theta.shape
+        and 0 < at_n <= n <= LAG_GROWTH * at_n
+    )
+    if reuse:
+        assert isinstance(H_pi, np.ndarray) and isinstance(at_theta, np.ndarray)
+        d = (theta - at_theta).reshape(-1)
+        reuse = float(d @ (H_pi + H_closed) @ d) <= LAG_MOVE**2
+    if not reuse:
+        H = adjoint_neg_hessian(objective, theta)
+        H_pi, at_n, at_theta = H - H_closed, n, np.array(theta, dtype=np.float64, copy=True)
+        return H, {
+            "action_information": H_pi,
+            "action_information_transitions": at_n,
+            "action_information_theta": at_theta,
+            "laplace_refreshed": True,
+        }
+    assert isinstance(H_pi, np.ndarray)
+    return H_pi + H_closed, {
+        "action_information": H_pi,
+        "action_information_transitions": at_n,
+        "action_information_theta": at_theta,
+        "laplace_refreshed": False,
+    }
