@@ -103,7 +103,7 @@ def params_table() -> str:
     rows = []
     for name, info in all_settings():
         meaning = info["help"] + (f" [{info['unit']}]" if info.get("unit") else "") + "."
-        applies = "**at restart** (read-only)" if info.get("read_only") else info["applies"].removeprefix("at the ")
+        applies = "**restart** (read-only)" if info.get("read_only") else info["applies"].removeprefix("at the ")
         rows.append(f"| `{name}` | `{table_default(info['default'])}` | {value_range(info)} | {applies} | {meaning} |")
     return TABLE_HEADER + "\n".join(rows) + "\n"
 
