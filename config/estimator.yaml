@@ -6,7 +6,7 @@
 # (-r __ns:=/person1, -r __node:=tracker).  `ros2 param dump /person1/estimator` writes
 # the key /person1/estimator, which loads only into a node of that exact name: change it
 # to /** to load a dump into another node.
-# Meaning, units, ranges and when a change applies: the README's parameter table.
+# Meaning, units, ranges and when a change applies: docs/parameters.md.
 # QoS of the input readers (pose and action best effort, episode reliable): the standard
 # qos_overrides.<topic>.subscription.{reliability,history,depth}, e.g.
 # qos_overrides./person1/human/pose.subscription.reliability: "reliable" (docs/interfaces.md).

@@ -1,4 +1,4 @@
-"""config/estimator.yaml, the README's parameter table and the layout table match the code."""
+"""config/estimator.yaml, docs/parameters.md and the layout table match the code."""
 
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ def test_config_yaml_is_generated_from_the_settings():
             assert loaded[name] == value, name
 
 
-def test_readme_lists_every_parameter_with_its_default():
-    assert params_table() in (ROOT / "README.md").read_text(), "run python -m irld_ros.node.param_docs --write"
+def test_parameters_doc_lists_every_parameter_with_its_default():
+    assert params_table() in (ROOT / "docs" / "parameters.md").read_text(), "run python -m irld_ros.node.param_docs --write"
 
 
 def test_config_yaml_applies_to_any_node_name():
@@ -43,7 +43,8 @@ def test_layout_tables_are_generated_from_the_published_layout():
 def test_check_mode_reports_a_stale_file(tmp_path, capsys):
     (tmp_path / "config").mkdir()
     (tmp_path / "config" / "estimator.yaml").write_text(params_yaml().replace("beta: 5.0", "beta: 4.0"))
-    (tmp_path / "README.md").write_text("# x\n\n" + params_table() + "\n")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "parameters.md").write_text("# x\n\n" + params_table())
     assert main(["--root", str(tmp_path)]) == 1
     assert "out of date" in capsys.readouterr().err
     assert main(["--root", str(tmp_path), "--write"]) == 0

@@ -1,4 +1,4 @@
-"""``config/estimator.yaml``, the README's parameter table and the layout table, generated from the code.
+"""``config/estimator.yaml``, ``docs/parameters.md`` and the layout table, generated from the code.
 
 The YAML and the parameter table are written from the field metadata of
 :class:`~irld_ros.core.config.EstimatorConfig` and :class:`~irld_ros.node.settings.NodeSettings`;
@@ -36,7 +36,7 @@ YAML_HEADER = """\
 # (-r __ns:=/person1, -r __node:=tracker).  `ros2 param dump /person1/estimator` writes
 # the key /person1/estimator, which loads only into a node of that exact name: change it
 # to /** to load a dump into another node.
-# Meaning, units, ranges and when a change applies: the README's parameter table.
+# Meaning, units, ranges and when a change applies: docs/parameters.md.
 # QoS of the input readers (pose and action best effort, episode reliable): the standard
 # qos_overrides.<topic>.subscription.{reliability,history,depth}, e.g.
 # qos_overrides./person1/human/pose.subscription.reliability: "reliable" (docs/interfaces.md).
@@ -52,6 +52,20 @@ OPTIONAL_BLOCKS = (Path("README.md"), Path("docs") / "node.md")
 """Files whose generated blocks are rewritten where they have the markers."""
 
 TABLE_HEADER = "| parameter | default | range / choices | a change applies | meaning |\n|---|---|---|---|---|\n"
+PARAMETERS_DOC = Path("docs") / "parameters.md"
+"""The generated parameter reference (the README links to it)."""
+PARAMETERS_INTRO = """\
+# Parameters of the estimator node
+
+Generated from `EstimatorConfig` (`irld_ros/core/config.py`) and `NodeSettings`
+(`irld_ros/node/settings.py`) by `python -m irld_ros.node.param_docs --write`; a test
+fails while this file is out of date.  Set them with `--ros-args -p <name>:=<value>`, a
+params file (`config/estimator.yaml`, key `/**`) or `ros2 param set` (a double stays a
+double: `ros2 param set /estimator beta 4` sets 4.0).  A bad value is refused with one
+sentence; at start-up it ends the node with `estimator: error: <reason>` and exit code 2.
+Read-only parameters apply at the next start.
+
+"""
 
 
 def all_settings() -> list[tuple[str, dict[str, Any]]]:
@@ -108,13 +122,6 @@ def params_table() -> str:
     return TABLE_HEADER + "\n".join(rows) + "\n"
 
 
-def replace_table(readme: str, table: str) -> str:
-    """``readme`` with its parameter table (from TABLE_HEADER to the first blank line) replaced."""
-    start = readme.index(TABLE_HEADER)
-    end = readme.index("\n\n", start)
-    return readme[:start] + table.rstrip("\n") + readme[end:]
-
-
 def layout_table(tile_names: tuple[str, ...] = LAYOUT_EXAMPLE) -> str:
     """The layout of ``~/transition_parameters`` as a markdown table, from the code.
 
@@ -157,11 +164,11 @@ def replace_block(text: str, name: str) -> str:
 
 def regenerated(root: Path) -> dict[Path, str]:
     """Every generated file under ``root`` and its text as it should be."""
-    yaml_path, readme_path = root / "config" / "estimator.yaml", root / "README.md"
-    out = {yaml_path: params_yaml(), readme_path: replace_table(readme_path.read_text(), params_table())}
+    yaml_path = root / "config" / "estimator.yaml"
+    out = {yaml_path: params_yaml(), root / PARAMETERS_DOC: PARAMETERS_INTRO + params_table()}
     for rel in OPTIONAL_BLOCKS:
         path = root / rel
-        text = out.get(path) or (path.read_text() if path.exists() else "")
+        text = path.read_text() if path.exists() else ""
         for name in GENERATED:
             if has_block(text, name):
                 text = replace_block(text, name)
@@ -180,23 +187,23 @@ def regenerated(root: Path) -> dict[Path, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Print, check or rewrite config/estimator.yaml, the README table and the generated blocks."""
+    """Print, check or rewrite config/estimator.yaml, docs/parameters.md and the generated blocks."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--root", type=Path, default=Path("."), help="repository root (default: .)")
-    parser.add_argument("--write", action="store_true", help="rewrite config/estimator.yaml, the README's table and docs blocks")
+    parser.add_argument("--write", action="store_true", help="rewrite config/estimator.yaml, docs/parameters.md and the docs blocks")
     args = parser.parse_args(argv)
     files = regenerated(args.root)
     if args.write:
         for path, text in files.items():
-            if path.read_text() != text:
+            if not path.exists() or path.read_text() != text:
                 path.write_text(text)
         print("wrote " + ", ".join(str(p) for p in files))
         return 0
-    stale = [str(p) for p, new in files.items() if p.read_text() != new]
+    stale = [str(p) for p, new in files.items() if not p.exists() or p.read_text() != new]
     if stale:
         print(f"out of date: {', '.join(stale)}; run python -m irld_ros.node.param_docs --write", file=sys.stderr)
         return 1
-    print("config/estimator.yaml, the README's parameter table and the generated blocks are up to date")
+    print("config/estimator.yaml, docs/parameters.md and the generated blocks are up to date")
     return 0
 
 
