@@ -1,7 +1,8 @@
 """Demonstrations: the Boltzmann-rational simulated human and transition arrays.
 
 A :class:`Transitions` holds observed (s, a, s') triples with the episode each belongs
-to, and an optional weight per transition (the node's forgetting factor).  The
+to, an optional weight per transition (the node's forgetting factor) and the task of
+its episode (an index into the map's reward maps, :mod:`irld_ros.core.tasks`).  The
 simulated person acts with pi(a|s) = softmax(beta Q*(s, a)) where Q* is the soft-optimal
 Q under the *true* dynamics (thesis eq. 2.1-2.4), and the world answers with the true
 outcome probabilities.
@@ -16,7 +17,8 @@ import numpy as np
 from .dynamics import state_outcome_probs
 from .errors import DemonstrationError, ParameterError
 from .gridworld import N_ACTIONS, STAY, TileMap, successors
-from .planning import soft_value_iteration
+from .planning import soft_value_iteration, soft_value_iteration_tasks
+from .tasks import in_union, successor_table
 
 UNOBSERVED_ACTION = -1
 """The action of a transition whose intended action was not observed (a pose-only
@@ -32,6 +34,8 @@ class Transitions:
         s_next: (N,) next states.
         episode: (N,) episode id of each transition (non-decreasing not required).
         weight: (N,) non-negative weight per transition (1 = fully counted).
+        task: (N,) task of each transition's episode, an index into the reward maps of a
+            :class:`~irld_ros.core.tasks.TaskUnionMap` (0 = the map's own reward).
     """
 
     s: np.ndarray
@@ -39,6 +43,7 @@ class Transitions:
     s_next: np.ndarray
     episode: np.ndarray
     weight: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    task: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __post_init__(self) -> None:
         n = len(self.s)
@@ -52,6 +57,12 @@ class Transitions:
         if w.size != n:
             raise DemonstrationError(f"weight has {w.size} entries for {n} transitions")
         object.__setattr__(self, "weight", w)
+        task = np.asarray(self.task, dtype=np.int64).reshape(-1)
+        if task.size == 0:
+            task = np.zeros(n, dtype=np.int64)
+        if task.size != n:
+            raise DemonstrationError(f"task has {task.size} entries for {n} transitions")
+        object.__setattr__(self, "task", task)
 
     def __len__(self) -> int:
         return int(self.s.size)
@@ -72,6 +83,7 @@ class Transitions:
             s_next=np.concatenate([p.s_next for p in parts]),
             episode=np.concatenate([p.episode for p in parts]),
             weight=np.concatenate([p.weight for p in parts]),
+            task=np.concatenate([p.task for p in parts]),
         )
 
 
@@ -79,6 +91,20 @@ def empty_transitions() -> Transitions:
     """A Transitions with no rows."""
     z = np.zeros(0, dtype=np.int64)
     return Transitions(z, z, z, z, np.zeros(0))
+
+
+def in_map_states(tile_map: TileMap, data: Transitions) -> Transitions:
+    """The transitions in the map's state indices: for a
+    :class:`~irld_ros.core.tasks.TaskUnionMap` each (s, s') of task t as ``(t S + s, t S + s')``;
+    a plain map's transitions unchanged (every task must be 0).
+
+    Raises:
+        DemonstrationError: naming the first transition whose task the map does not have.
+    """
+    s = in_union(tile_map, data.s, data.task)
+    if s is data.s:
+        return data
+    return Transitions(s, data.a, in_union(tile_map, data.s_next, data.task), data.episode, data.weight, data.task)
 
 
 def check_transitions(tile_map: TileMap, data: Transitions, *, allow_unobserved: bool = False) -> np.ndarray:
@@ -119,7 +145,7 @@ def check_transitions(tile_map: TileMap, data: Transitions, *, allow_unobserved:
     if bad.size:
         i = int(bad[0])
         raise DemonstrationError(f"transition {i}: weight (count) {float(data.weight[i])!r} must be finite and >= 0")
-    succ = successors(tile_map)
+    succ = successor_table(tile_map)
     mask = succ[data.s] == data.s_next[:, None]
     bad = np.flatnonzero(~mask.any(axis=1))
     if bad.size:
@@ -160,6 +186,7 @@ def simulate_demos(
     rng: np.random.Generator,
     reject_tile_types: tuple[str, ...] = (),
     max_rejections: int = 10_000,
+    task_rewards: np.ndarray | None = None,
 ) -> Simulation:
     """Episodes of a Boltzmann-rational person under the true dynamics.
 
@@ -167,6 +194,12 @@ def simulate_demos(
     Episodes that enter a tile type in ``reject_tile_types`` are discarded and redrawn
     (the thesis's "demonstrations never enter pits"); the number discarded is returned
     so that the survivorship bias can be reported.
+
+    With ``task_rewards`` (T, S) or (T, H, W) each episode first draws its task uniformly from the T
+    reward maps and acts on that task's soft-optimal policy (the T policies from one
+    batched solve, :func:`~irld_ros.core.planning.soft_value_iteration_tasks`); the
+    transitions carry their task, and ``pi`` is then (T * S, 5), task t's policy at
+    rows ``t S .. t S + S - 1`` (the states of :func:`~irld_ros.core.tasks.task_union_map`).
     """
     if isinstance(n_demos, bool) or not isinstance(n_demos, int) or n_demos < 1:
         raise ParameterError(f"number of demonstrations must be an integer >= 1, got {n_demos!r}")
@@ -175,13 +208,22 @@ def simulate_demos(
     succ = successors(tile_map)
     tile = tile_map.tile_of_state
     P = state_outcome_probs(true_probs, tile)
-    vi = soft_value_iteration(tile_map.reward_of_state, P, succ, beta=beta, gamma=gamma, backup=backup)
-    pi = vi.pi
+    if task_rewards is None:
+        pis = soft_value_iteration(tile_map.reward_of_state, P, succ, beta=beta, gamma=gamma, backup=backup).pi[None]
+    else:
+        R = np.atleast_2d(np.asarray(task_rewards, dtype=np.float64))
+        if R.ndim == 3 and R.shape[1:] == tile_map.shape:
+            R = R.reshape(R.shape[0], -1)
+        if R.shape[1:] != (tile_map.n_states,):
+            raise ParameterError(f"task reward maps must be (T, {tile_map.n_states}) for this map, got shape {R.shape}")
+        pis = np.stack([vi.pi for vi in soft_value_iteration_tasks(R, P, succ, beta=beta, gamma=gamma, backup=backup)])
     reject = np.array([name in reject_tile_types for name in tile_map.tile_names])
     starts = tile_map.start_states
     parts: list[Transitions] = []
     rejected = 0
     while len(parts) < n_demos:
+        task = 0 if task_rewards is None else int(rng.integers(pis.shape[0]))
+        pi = pis[task]
         s = int(rng.choice(starts))
         ss, aa, nn = [], [], []
         entered = bool(reject[tile[s]])
@@ -202,8 +244,8 @@ def simulate_demos(
                 )
             continue
         ep = len(parts)
-        parts.append(Transitions(np.array(ss), np.array(aa), np.array(nn), np.full(length, ep)))
-    return Simulation(Transitions.concatenate(parts), rejected, pi)
+        parts.append(Transitions(np.array(ss), np.array(aa), np.array(nn), np.full(length, ep), task=np.full(length, task)))
+    return Simulation(Transitions.concatenate(parts), rejected, pis.reshape(-1, N_ACTIONS))
 
 
 def avoided_tile_types(tile_map: TileMap, true_probs: np.ndarray) -> tuple[str, ...]:

@@ -17,11 +17,12 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from ..demos import Transitions, check_transitions, observed_tile_types
+from ..demos import Transitions, check_transitions, in_map_states, observed_tile_types
 from ..dynamics import DirichletPrior, logits_from_probs, make_prior, outcome_probs, state_outcome_probs
 from ..errors import ParameterError
-from ..gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap, successors
+from ..gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap
 from ..planning import SoftVIResult, check_backup, check_beta_gamma, soft_value_iteration
+from ..tasks import successor_table
 from .uncertainty import Uncertainty, identifiability
 
 if TYPE_CHECKING:
@@ -58,7 +59,7 @@ class IRLDProblem:
         check_beta_gamma(config.beta, config.gamma)
         check_backup(config.backup)
         prior = make_prior(tile_map.n_tile_types, kind=config.prior_kind, strength=config.prior_strength, slip=config.prior_slip)
-        return IRLDProblem(tile_map, config, prior, successors(tile_map))
+        return IRLDProblem(tile_map, config, prior, successor_table(tile_map))
 
     @property
     def R(self) -> np.ndarray:
@@ -131,7 +132,9 @@ class SufficientStats:
 
     @staticmethod
     def from_transitions(tile_map: TileMap, data: Transitions) -> SufficientStats:
-        """Validate demonstrations and reduce them to counts."""
+        """Validate demonstrations and reduce them to counts (in the map's states: a
+        :class:`~irld_ros.core.tasks.TaskUnionMap` counts each task in its own copy)."""
+        data = in_map_states(tile_map, data)
         mask = check_transitions(tile_map, data)
         counts, gk, ga, gmask, gcount = group_transitions(tile_map.tile_of_state[data.s], data, mask, tile_map.n_states)
         return SufficientStats(

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..demos import UNOBSERVED_ACTION, Transitions, check_transitions, observed_tile_types
+from ..demos import UNOBSERVED_ACTION, Transitions, check_transitions, in_map_states, observed_tile_types
 from ..dynamics import LOG_FLOOR, outcome_probs
 from ..gridworld import N_OUTCOMES, TileMap
 from .base import IRLDProblem, SufficientStats, group_transitions
@@ -52,7 +52,9 @@ class LatentStats(SufficientStats):
 
     @staticmethod
     def from_transitions(tile_map: TileMap, data: Transitions) -> LatentStats:
-        """Validate demonstrations (unobserved actions allowed) and reduce them to counts."""
+        """Validate demonstrations (unobserved actions allowed) and reduce them to counts
+        (in the map's states, as :meth:`~.base.SufficientStats.from_transitions`)."""
+        data = in_map_states(tile_map, data)
         mask = check_transitions(tile_map, data, allow_unobserved=True)
         seen = data.a != UNOBSERVED_ACTION
         part = Transitions(data.s[seen], data.a[seen], data.s_next[seen], data.episode[seen], data.weight[seen])
