@@ -104,7 +104,7 @@ def main() -> int:
                     recompute = fit("adjoint" if r == "adjoint_lagged" else r, problem, sub)
                     if not np.array_equal(warm[r].action_identifiable, recompute.action_identifiable):
                         diffs[f"{r}_vs_recompute"].append(step)
-                if not np.array_equal(same_point_flags(problem, sub, warm["adjoint_lagged"]), warm["adjoint_lagged"].action_identifiable):
+                if not np.array_equal(same_point_flags(problem, sub, warm["adjoint_lagged"]), warm["adjoint_lagged"].action_identifiable):  # noqa: E501
                     diffs["lag_vs_same_point"].append(step)
                 if not np.array_equal(warm["finite_differences"].action_identifiable, warm["adjoint"].action_identifiable):
                     diffs["routes"].append(step)

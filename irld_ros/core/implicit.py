@@ -136,6 +136,19 @@ class ForwardSensitivities:
     solve_t: Callable[[np.ndarray], np.ndarray]
 
 
+def _reduced(rhs: np.ndarray, O: int) -> np.ndarray:
+    """The right-hand sides without the last logit of each softmax row: (S, P) -> (S, P (O-1) / O)."""
+    return np.ascontiguousarray(rhs.reshape(rhs.shape[0], -1, O)[:, :, : O - 1].reshape(rhs.shape[0], -1))
+
+
+def _complete_rows(x: np.ndarray, O: int) -> np.ndarray:
+    """Solutions for every logit from :func:`_reduced`'s: the last of each row is minus the sum
+    of the others, since a row's right-hand sides sum to zero (a shift of all its logits
+    changes nothing)."""
+    rows = np.asarray(x).reshape(x.shape[0], -1, O - 1)
+    return np.concatenate([rows, -rows.sum(axis=2, keepdims=True)], axis=2).reshape(x.shape[0], -1)
+
+
 LU_MAX_STATES = 2**17
 """Above this many states :func:`forward_value_sensitivities` (``method="auto"``) solves by
 BiCGSTAB instead of a sparse LU: the LU's fill grows faster than S (about 150 non-zeros
@@ -156,7 +169,9 @@ def forward_value_sensitivities(
         D_j[a, i] = [a = b, i in k] gamma p[k, b, o'] (V(succ[i, o']) - sum_o p[k, b, o] V(succ[i, o])),
 
     and eq. 2.14 makes ``dV_j = w . dQ_j`` solve ``(I - gamma P_w) dV_j = sum_a w D_j``.
-    ``method``: "lu" puts all P = K * A * O right-hand sides through one sparse LU
+    A row's right-hand sides sum to zero (the softmax's shift invariance), so only
+    ``O - 1`` of each row's ``O`` are solved and the last solution is minus their sum.
+    ``method``: "lu" puts the right-hand sides through one sparse LU
     (COLAMD ordering); "krylov" solves each by BiCGSTAB to :data:`KRYLOV_RTOL` (memory
     and time linear in S); "auto" takes the LU up to :data:`LU_MAX_STATES` states.  The
     result is dense in the parameters: memory S * P (used for the uncertainty, not for
@@ -187,7 +202,7 @@ def forward_value_sensitivities(
         method = "lu" if S <= LU_MAX_STATES else "krylov"
     if S <= DENSE_MAX_STATES:
         dense = M.toarray()
-        dV = np.linalg.solve(dense, rhs)
+        dV = _complete_rows(np.linalg.solve(dense, _reduced(rhs, O)), O)
 
         def solve(x: np.ndarray) -> np.ndarray:
             return np.asarray(np.linalg.solve(dense, x))
@@ -196,7 +211,7 @@ def forward_value_sensitivities(
             return np.asarray(np.linalg.solve(dense.T, x))
     elif method == "lu":
         lu = spla.splu(sp.csc_matrix(M), permc_spec="COLAMD")
-        dV = lu.solve(rhs)
+        dV = _complete_rows(lu.solve(_reduced(rhs, O)), O)
 
         def solve(x: np.ndarray) -> np.ndarray:
             return np.asarray(lu.solve(x))
@@ -217,7 +232,7 @@ def forward_value_sensitivities(
                     out[:, j] = solve_linear(A, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
             return out.reshape(x.shape)
 
-        dV = krylov(M, rhs)
+        dV = _complete_rows(krylov(M, _reduced(rhs, O)), O)
         del rhs
 
         def solve(x: np.ndarray) -> np.ndarray:

@@ -42,6 +42,7 @@ from ..implicit import ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, transition_log_likelihood
 from .pooling import pooling_log_prior
+from .uncertainty import laplace_uncertainty
 
 CLOSED_FORM_STEP = 1e-5
 """Central-difference step in the logits for the Hessian of the closed-form terms."""
@@ -198,7 +199,25 @@ LAG_GROWTH = 1.25
 have grown by this factor since it was computed ..."""
 LAG_MOVE = 1.0
 """... and while the estimate has moved by at most this Mahalanobis distance (in the
-current information) from the logits it was computed at."""
+current information) from the logits it was computed at ..."""
+LAG_SHARE_MARGIN = 0.1
+"""... and while no (tile type, action)'s lagged information share lies within this of
+``identifiable_share`` (nor, with ``identifiable_std`` < 1, its largest std within
+this fraction of that limit): a flag the lag could flip is recomputed."""
+
+
+def near_a_flag_threshold(objective: EDObjective, theta: np.ndarray, neg_hessian: np.ndarray) -> bool:
+    """Whether an identifiability flag of ``neg_hessian``'s Laplace uncertainty is within the
+    lag's margin of its threshold (:data:`LAG_SHARE_MARGIN`; the rule is :func:`~.uncertainty.identifiability`)."""
+    c = objective.problem.config
+    u = laplace_uncertainty(neg_hessian, outcome_probs(theta), objective.problem.prior)
+    share = u.per_action_share()
+    if np.any(~np.isfinite(share)) or np.any(np.abs(share - c.identifiable_share) < LAG_SHARE_MARGIN):
+        return True
+    if c.identifiable_std < 1.0:
+        worst = np.max(u.prob_std, axis=-1)
+        return bool(np.any(~np.isfinite(worst)) or np.any(np.abs(worst - c.identifiable_std) < LAG_SHARE_MARGIN * c.identifiable_std))
+    return False
 
 
 def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict | None) -> tuple[np.ndarray, dict[str, object]]:
@@ -208,9 +227,9 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
     always recomputed at ``theta`` on the current data (cheap, exact); the action
     likelihood's ``H_pi`` (the part through the fixed point, the costly one) is
     ``previous["action_information"]`` while the data have grown by less than
-    :data:`LAG_GROWTH` since it was computed and ``theta`` has moved by at most
-    :data:`LAG_MOVE` from where it was, else it is recomputed by
-    :func:`adjoint_neg_hessian`.  The lag: ``H_pi`` misses the actions of at most
+    :data:`LAG_GROWTH` since it was computed, ``theta`` has moved by at most
+    :data:`LAG_MOVE` from where it was and no flag is near its threshold
+    (:func:`near_a_flag_threshold`), else it is recomputed by :func:`adjoint_neg_hessian`.  The lag: ``H_pi`` misses the actions of at most
     ``LAG_GROWTH - 1`` of the data (25 %: a share can read a little low, never high, for
     the actions they add).  ``previous`` is an earlier estimate's ``extra``; returns H
     and the entries to put in this estimate's ``extra``.
@@ -233,7 +252,7 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
     if reuse:
         assert isinstance(H_pi, np.ndarray) and isinstance(at_theta, np.ndarray)
         d = (theta - at_theta).reshape(-1)
-        reuse = float(d @ (H_pi + H_closed) @ d) <= LAG_MOVE**2
+        reuse = float(d @ (H_pi + H_closed) @ d) <= LAG_MOVE**2 and not near_a_flag_threshold(objective, theta, H_pi + H_closed)
     if not reuse:
         H = adjoint_neg_hessian(objective, theta)
         H_pi, at_n, at_theta = H - H_closed, n, np.array(theta, dtype=np.float64, copy=True)
