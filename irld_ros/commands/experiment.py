@@ -10,6 +10,7 @@ from ..core.dynamics import parse_slip
 from ..core.estimators.base import TABULAR_METHODS
 from ..core.gridworld import LAND_SLIP
 from ..core.scenarios import BUILTIN_MAPS, PersonModel
+from ..core.tasks import parse_goals
 from .flags import MapSpec, NameList, OutputPath, Parsed, config_number, count
 
 
@@ -73,6 +74,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=field_info("prior_strength")["help"],
     )
     p.add_argument(
+        "--goals-per-episode",
+        type=Parsed(parse_goals, name="goals", bad=("3", "3,x", "1,2,3", "-1,0", "3,3:inf")),
+        default=(),
+        help="goals 'row,col[:reward]' separated by ';' (reward default 10, added to the map's rewards): "
+        "each episode draws its goal from them and the fit pools the episodes (default: every episode has the map's reward)",
+    )
+    p.add_argument(
         "--out",
         type=OutputPath("output directory"),
         default=Path("out/experiment"),
@@ -88,7 +96,11 @@ def run(args: argparse.Namespace) -> int:
     from ..experiments.tabular import ExperimentSettings, format_table, run_experiment
 
     settings = ExperimentSettings(
-        **model_settings(args), seeds=args.seeds, methods=args.methods, prior_strength=args.prior_strength
+        **model_settings(args),
+        seeds=args.seeds,
+        methods=args.methods,
+        prior_strength=args.prior_strength,
+        goals_per_episode=args.goals_per_episode,
     ).validate()
     results = run_experiment(settings, args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))

@@ -14,6 +14,7 @@ from .dynamics import SlipSetting, state_outcome_probs, true_dynamics
 from .errors import MapError
 from .gridworld import LAND_SLIP, TileMap, designed_map, load_map, random_tile_map, successors, unreachable_map
 from .planning import soft_value_iteration
+from .tasks import goal_task_rewards, task_union_map
 
 BUILTIN_MAPS = ("designed", "random", "unreachable")
 
@@ -45,19 +46,22 @@ class PersonModel:
     length: int = 15
     """steps per demonstration"""
 
-    def scenario(self, seed: int) -> Scenario:
+    def scenario(self, seed: int, goals: tuple[tuple[int, int, float], ...] = ()) -> Scenario:
         """The map (drawn from ``seed`` for ``random``), its true dynamics and demonstrations.
 
         Demonstrations come from ``np.random.default_rng(10_000 + seed)``; episodes that
         enter a tile type the person avoids (:func:`~.demos.avoided_tile_types`: the map's
         ``avoid``, else the stuck tile types) are redrawn (the thesis's "demonstrations
-        never enter pits").
+        never enter pits").  With ``goals`` ((row, col, reward) each) every episode draws
+        its goal from them (:func:`~.tasks.goal_task_rewards`), and the scenario's map is
+        their :func:`~.tasks.task_union_map`.
         """
         tile_map = resolve_map(
             self.map, seed=seed, slip=land_slip(self.slip), beta=self.beta, gamma=self.gamma, backup=self.backup, length=self.length
         )
         true_probs = true_dynamics(tile_map, slip=self.slip)
         reject = avoided_tile_types(tile_map, true_probs)
+        task_rewards = goal_task_rewards(tile_map, list(goals)) if goals else None
         simulation = simulate_demos(
             tile_map,
             true_probs,
@@ -68,8 +72,9 @@ class PersonModel:
             length=self.length,
             rng=np.random.default_rng(10_000 + seed),
             reject_tile_types=reject,
+            task_rewards=task_rewards,
         )
-        return Scenario(tile_map, true_probs, simulation)
+        return Scenario(tile_map if task_rewards is None else task_union_map(tile_map, task_rewards), true_probs, simulation)
 
 
 @dataclass

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import DemonstrationError, MapError
+from .errors import DemonstrationError, MapError, ParameterError
 from .gridworld import TileMap, successors
 
 
@@ -155,3 +155,33 @@ def split_tasks(tile_map: TaskUnionMap, X: np.ndarray) -> np.ndarray:
     """A per-union-state array (T * S, ...) as (T, S, ...): e.g. an estimate's Q, V or pi per task."""
     X = np.asarray(X)
     return X.reshape(tile_map.n_tasks, tile_map.cells, *X.shape[1:])
+
+
+GOAL_REWARD = 10.0
+"""Reward of a goal given without one (:func:`parse_goals`), the designed map's goal reward."""
+
+
+def parse_goals(text: str) -> tuple[tuple[int, int, float], ...]:
+    """``"3,3;0,3:5"`` -> ``((3, 3, GOAL_REWARD), (0, 3, 5.0))``: goals ``row,col[:reward]``
+    separated by ``;`` (the cells are checked against a map by :func:`goal_task_rewards`).
+
+    Raises:
+        ParameterError: naming the first bad goal.
+    """
+    goals = []
+    for item in str(text).split(";"):
+        cell, _, reward_text = item.strip().partition(":")
+        parts = cell.split(",")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            r, c = int(parts[0]), int(parts[1])
+            reward = float(reward_text) if reward_text.strip() else GOAL_REWARD
+            if r < 0 or c < 0 or not np.isfinite(reward):
+                raise ValueError
+        except ValueError:
+            raise ParameterError(
+                f"goal {item.strip()!r} must be row,col or row,col:reward (non-negative integers, a finite reward)"
+            ) from None
+        goals.append((r, c, reward))
+    return tuple(goals)

@@ -32,6 +32,9 @@ class ExperimentSettings(PersonModel):
     seeds: int = 10
     methods: tuple[str, ...] = TABULAR_METHODS
     prior_strength: float = field(default_factory=lambda: float(field_info("prior_strength")["default"]))
+    goals_per_episode: tuple[tuple[int, int, float], ...] = ()
+    """goals (row, col, reward) each episode draws its own from (:func:`~irld_ros.core.tasks.goal_task_rewards`);
+    empty = every episode has the map's reward"""
 
     def validate(self) -> ExperimentSettings:
         """Check the settings; one ParameterError naming the first bad one."""
@@ -52,7 +55,7 @@ class ExperimentSettings(PersonModel):
 
 def run_seed(settings: ExperimentSettings, seed: int, progress: tqdm | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """All methods on one seed; returns run records and what the figures need."""
-    scenario = settings.scenario(seed)
+    scenario = settings.scenario(seed, settings.goals_per_episode)
     tile_map, true_probs, sim = scenario.tile_map, scenario.true_probs, scenario.simulation
     config = settings.config()
     truth_problem = IRLDProblem.create(tile_map, config)
@@ -132,7 +135,7 @@ def run_experiment(settings: ExperimentSettings, out: Path | None = None, *, pro
         tmp = out / "results.json.tmp"
         tmp.write_text(json.dumps(results, indent=1))
         tmp.replace(out / "results.json")
-        if figures and first_context is not None:
+        if figures and first_context is not None and not settings.goals_per_episode:  # the figures draw one task
             from .plots import plot_dynamics, plot_errors, plot_values
 
             plot_dynamics(first_context, out / "dynamics.png")
@@ -148,7 +151,8 @@ def format_table(results: dict[str, Any]) -> str:
         return "   -  " if x is None else f"{x:6.3f}"
 
     lines = [
-        f"map={results['settings']['map']}  seeds={results['settings']['seeds']}  demos={results['settings']['demos']}",
+        f"map={results['settings']['map']}  seeds={results['settings']['seeds']}  demos={results['settings']['demos']}"
+        + (f"  goals per episode={len(results['settings']['goals_per_episode'])}" if results["settings"].get("goals_per_episode") else ""),
         f"{'method':<8} {'dyn err obs':>11} {'dyn err unobs':>13} {'prior shift unobs':>17} {'Q error':>8} {'policy KL':>9} {'time s':>7} {'identifiable':>14}",
     ]
     for method, s in results["summary"].items():
