@@ -123,8 +123,38 @@ def targets(results: dict) -> list[dict]:
             {
                 "target": "soft Bellman backup at 64^2 within 3x of the memory-streaming bound",
                 "measured": f"{kern['kernel_us']:.0f} us per backup; model bound {kern['bound_model_us']:.0f} us "
-                f"({kern['ratio_to_model_bound']:.1f}x); compulsory bound {kern['bound_compulsory_us']:.0f} us ({kern['ratio_to_compulsory_bound']:.1f}x)",
-                "met": f"{'yes' if kern['ratio_to_model_bound'] <= 3 else 'no'} (model bytes); {'yes' if kern['ratio_to_compulsory_bound'] <= 3 else 'no'} (compulsory bytes)",
+                f"({kern['ratio_to_model_bound']:.1f}x); compulsory bound {kern['bound_compulsory_us']:.0f} us ({kern['ratio_to_compulsory_bound']:.1f}x); "
+                f"streamed bound (72 B/state) {kern.get('bound_streamed_us', float('nan')):.0f} us ({kern.get('ratio_to_streamed_bound', float('nan')):.1f}x)",
+                "met": f"{'yes' if kern['ratio_to_model_bound'] <= 3 else 'no'} (model bytes); {'yes' if kern['ratio_to_compulsory_bound'] <= 3 else 'no'} (compulsory bytes); "
+                f"{'yes' if kern.get('ratio_to_streamed_bound', float('inf')) <= 3 else 'no'} (streamed bytes)",
+            }
+        )
+    for n, limit in ((1024, 60.0),):
+        r = _find(results["ed_fit"], cells=n * n)
+        if r:
+            out.append(
+                {
+                    "target": f"{n}^2 cells, 100 episodes per 4096 cells: ED fit with uncertainty <= {limit:.0f} s and <= 4 GB peak RSS",
+                    "measured": f"{r['seconds']:.1f} s ({r['cpu_seconds']:.1f} CPU s), peak RSS {r['peak_rss_mb']:.0f} MB, {r['transitions']} transitions",
+                    "met": "yes" if r["seconds"] <= limit and r["peak_rss_mb"] <= 4000 else "no",
+                }
+            )
+    for row in results.get("online_scale", []):
+        limit_s = {32 * 32: 0.025, 128 * 128: 0.150, 256 * 256: 0.500}.get(row["cells"])
+        if limit_s is not None:
+            out.append(
+                {
+                    "target": f"warm update (one new episode) at {int(round(row['cells'] ** 0.5))}^2: median <= {limit_s * 1e3:.0f} ms",
+                    "measured": f"{row['seconds'] * 1e3:.0f} ms ({row['cpu_seconds'] * 1e3:.0f} ms CPU)",
+                    "met": "yes" if row["seconds"] <= limit_s else "no",
+                }
+            )
+    for row in results.get("tasks", []):
+        out.append(
+            {
+                "target": f"{row['tasks']} tasks at {int(round(row['cells'] ** 0.5))}^2 (soft VI in one solve) <= 3x one task",
+                "measured": f"{row['ratio']:.2f}x ({row['tasks_s'] * 1e3:.0f} ms vs {row['one_task_s'] * 1e3:.0f} ms)",
+                "met": "yes" if row["ratio"] <= 3 else "no",
             }
         )
     for cells, limit in ((64 * 64, 2.0), (128 * 128, 15.0)):

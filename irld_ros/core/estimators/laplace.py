@@ -200,7 +200,7 @@ have grown by this factor since it was computed ..."""
 LAG_MOVE = 1.0
 """... and while the estimate has moved by at most this Mahalanobis distance (in the
 current information) from the logits it was computed at ..."""
-LAG_SHARE_MARGIN = 0.1
+LAG_SHARE_MARGIN = 0.2
 """... and while no (tile type, action)'s lagged information share lies within this of
 ``identifiable_share`` (nor, with ``identifiable_std`` < 1, its largest std within
 this fraction of that limit): a flag the lag could flip is recomputed."""
