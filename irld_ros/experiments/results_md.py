@@ -113,7 +113,7 @@ def chapter2_table(root: Path, name: str) -> str:
         rows += [r for r in chapter2_rows(big, f", {big['settings']['demos']} demonstrations") if r[0].startswith("ed,")]
     s = results["settings"]
     note = (
-        f"{s['seeds']} seeds, {s['demos']} demonstrations of {s['length']} steps, slip {s['slip']}, beta {s['beta']:g}, "
+        f"{s['seeds']} seeds, {s['demos']} demonstrations of {s['length']} steps, slip {s['slip'] if s['slip'] is not None else 'of the map'}, beta {s['beta']:g}, "
         f"gamma {s['gamma']:g}, {s['backup']} backup, prior strength {s['prior_strength']:g}."
     )
     return note + "\n\n" + table(CHAPTER2_HEAD, rows)
