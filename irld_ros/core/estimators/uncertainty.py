@@ -2,8 +2,9 @@
 
 At the MAP theta_hat, the posterior over logits is approximated by a Gaussian with
 covariance ``Sigma = pinv(H)``, ``H = -d^2 J / d theta^2`` (observed information of the
-likelihood plus the prior).  H is obtained by finite differences of the *exact*
-gradient.  :func:`logit_hessian` (used by the estimators) exploits that J depends on
+likelihood plus the prior).  ED computes H by second-order adjoints through the fixed
+point (:mod:`.laplace`); the other estimators by finite differences of the *exact*
+gradient.  :func:`logit_hessian` (the finite-difference route) exploits that J depends on
 each softmax row ``theta[k, a, :]`` only up to a constant shift, so ``H 1_{k,a} = 0``
 exactly: it probes 4 of the 5 logits of every (k, a) with one-sided differences and
 completes the fifth column from the null direction: ``K * 20 + 1`` gradient
