@@ -28,6 +28,10 @@ import numpy as np
 from .errors import DemonstrationError, MapError, ParameterError
 from .gridworld import TileMap, successors
 
+UNKNOWN_TASK = -1
+"""The task of an episode whose goal is known only to be one of the map's tasks (the
+candidates): the likelihood marginalises it (:mod:`irld_ros.core.estimators.candidates`)."""
+
 
 @dataclass(frozen=True)
 class TaskUnionMap(TileMap):

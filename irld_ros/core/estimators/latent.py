@@ -31,7 +31,9 @@ import numpy as np
 from ..demos import UNOBSERVED_ACTION, Transitions, check_transitions, in_map_states, observed_tile_types
 from ..dynamics import LOG_FLOOR, outcome_probs
 from ..gridworld import N_OUTCOMES, TileMap
+from ..tasks import UNKNOWN_TASK
 from .base import IRLDProblem, SufficientStats, group_transitions
+from .candidates import CandidateEDObjective, CandidateStats
 from .objective import EDObjective, ObjectiveValue
 
 
@@ -80,7 +82,10 @@ class LatentStats(SufficientStats):
 
 
 def sufficient_stats(tile_map: TileMap, data: Transitions) -> SufficientStats:
-    """:class:`LatentStats` where some action is unobserved, else plain :class:`~.base.SufficientStats`."""
+    """:class:`~.candidates.CandidateStats` where some task is unknown, :class:`LatentStats`
+    where some action is unobserved, else plain :class:`~.base.SufficientStats`."""
+    if np.any(data.task == UNKNOWN_TASK):
+        return CandidateStats.from_transitions(tile_map, data)
     if np.any(data.a == UNOBSERVED_ACTION):
         return LatentStats.from_transitions(tile_map, data)
     return SufficientStats.from_transitions(tile_map, data)
@@ -166,7 +171,9 @@ class LatentEDObjective(EDObjective):
 
 
 def make_objective(problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None) -> EDObjective:
-    """The ED objective of ``stats``: marginalising unobserved actions where there are any."""
+    """The ED objective of ``stats``: marginalising unknown tasks or unobserved actions where there are any."""
+    if isinstance(stats, CandidateStats):
+        return CandidateEDObjective(problem, stats, Q0=Q0)
     if isinstance(stats, LatentStats):
         return LatentEDObjective(problem, stats, Q0=Q0)
     return EDObjective(problem, stats, Q0=Q0)

@@ -1,0 +1,97 @@
+"""Goals known only as candidates: each episode's task marginalised over the map's tasks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import logsumexp
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions
+from irld_ros.core.errors import DemonstrationError
+from irld_ros.core.estimators.base import IRLDProblem, make_estimator
+from irld_ros.core.estimators.candidates import CandidateEDObjective, CandidateStats, goal_posterior
+from irld_ros.core.estimators.latent import make_objective, sufficient_stats
+from irld_ros.core.scenarios import PersonModel
+from irld_ros.core.tasks import UNKNOWN_TASK, parse_goals
+
+GOALS = parse_goals("3,3;0,3;3,0")
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return PersonModel(map="designed", demos=16, length=10).scenario(0, GOALS)
+
+
+def _hide(data: Transitions, every: int = 1) -> Transitions:
+    task = data.task.copy()
+    task[np.isin(data.episode, np.unique(data.episode)[::every])] = UNKNOWN_TASK
+    return Transitions(data.s, data.a, data.s_next, data.episode, data.weight, task)
+
+
+@pytest.mark.parametrize("backup", ["lse", "boltzmann"])
+def test_the_gradient_of_the_task_marginal_is_exact(scenario, backup):
+    union = scenario.tile_map
+    problem = IRLDProblem.create(union, EstimatorConfig(backup=backup, vi_tol=1e-12))
+    objective = make_objective(problem, sufficient_stats(union, _hide(scenario.simulation.transitions, 2)))
+    assert isinstance(objective, CandidateEDObjective)
+    theta = np.random.default_rng(1).normal(size=(union.n_tile_types, 5, 5))
+    out = objective(theta)
+    h = 1e-5
+
+    def value(t, **kw):
+        return objective(t, need_grad=False, update_warm_start=False, **kw).value
+
+    assert out.value == pytest.approx(value(theta), rel=1e-12)
+    numeric = np.zeros_like(theta)
+    for idx in np.ndindex(theta.shape):
+        e = np.zeros_like(theta)
+        e[idx] = h
+        numeric[idx] = (value(theta + e) - value(theta - e)) / (2 * h)
+    assert np.max(np.abs(out.grad_theta - numeric)) < 1e-6 * max(1.0, np.max(np.abs(numeric)))
+    b = objective.beta
+    assert out.grad_beta == pytest.approx((value(theta, beta=b + h) - value(theta, beta=b - h)) / (2 * h), rel=1e-6)
+
+
+def test_the_marginal_is_the_log_mean_over_candidates_of_the_known_task_likelihoods(scenario):
+    union, data = scenario.tile_map, scenario.simulation.transitions
+    episode = data.episode == 0
+    one = Transitions(data.s[episode], data.a[episode], data.s_next[episode], data.episode[episode], data.weight[episode])
+    theta = np.random.default_rng(2).normal(size=(union.n_tile_types, 5, 5))
+    problem = IRLDProblem.create(union, EstimatorConfig(vi_tol=1e-12))
+    known = []
+    for g in range(3):
+        part = Transitions(one.s, one.a, one.s_next, one.episode, one.weight, np.full(len(one), g))
+        known.append(make_objective(problem, sufficient_stats(union, part))(theta, need_grad=False).value)
+    hidden = Transitions(one.s, one.a, one.s_next, one.episode, one.weight, np.full(len(one), UNKNOWN_TASK))
+    marginal = make_objective(problem, sufficient_stats(union, hidden))(theta, need_grad=False).value
+    assert marginal == pytest.approx(logsumexp(known) - np.log(3), rel=1e-12)
+
+
+def test_the_posterior_finds_the_true_goal_and_the_fit_matches_the_known_goal_fit(scenario):
+    union, data = scenario.tile_map, scenario.simulation.transitions
+    hidden = _hide(data)
+    known_fit = make_estimator("ed").fit(IRLDProblem.create(union), data)
+    hidden_fit = make_estimator("ed").fit(IRLDProblem.create(union), hidden)
+    ids, W = goal_posterior(union, hidden, hidden_fit)
+    truth = np.array([data.task[data.episode == e][0] for e in ids])
+    assert np.allclose(W.sum(axis=1), 1.0)
+    assert np.mean(W[np.arange(ids.size), truth] >= 0.9) >= 0.9
+    pit = union.tile_names.index("pit")
+    err = [np.abs(f.probs[pit] - scenario.true_probs[pit]).sum(axis=1).mean() / 2 for f in (known_fit, hidden_fit)]
+    assert err[1] <= 1.5 * err[0] + 0.01
+
+
+def test_unknown_tasks_that_cannot_be_marginalised_are_one_clear_error(scenario):
+    union, data = scenario.tile_map, scenario.simulation.transitions
+    hidden = _hide(data)
+    with pytest.raises(DemonstrationError, match="the task is unknown .-1. but the map has no candidate tasks"):
+        CandidateStats.from_transitions(union.base(), hidden)
+    a = hidden.a.copy()
+    a[3] = UNOBSERVED_ACTION
+    with pytest.raises(DemonstrationError, match="transition 3: the task is unknown, so the action must be observed"):
+        sufficient_stats(union, Transitions(hidden.s, a, hidden.s_next, hidden.episode, hidden.weight, hidden.task))
+    task = data.task.copy()
+    task[0] = UNKNOWN_TASK
+    with pytest.raises(DemonstrationError, match="episode 0: the task is unknown in some of its steps only"):
+        sufficient_stats(union, Transitions(data.s, data.a, data.s_next, data.episode, data.weight, task))
