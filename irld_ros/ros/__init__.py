@@ -1,5 +1,7 @@
-"""Everything that imports rclpy: the estimator node, its lifecycle variant, conversions.
+"""The rclpy wiring of the estimator: the plain and lifecycle nodes, their subscriptions,
+publishers, services and parameters, message conversions, replay, record and the demo.
 
-``settings``, ``buffers``, ``persistence`` and ``capability`` are ROS-free and importable
-without rclpy; import the node modules explicitly (``irld_ros.ros.estimator_node``).
+The node's logic without rclpy (settings, ingest, the update worker, persistence, the
+capability map) is in :mod:`irld_ros.node`; import the node modules explicitly
+(``irld_ros.ros.estimator_node``).
 """
