@@ -25,7 +25,7 @@ class NodeSettings:
 
     map_file: str = setting(
         "",
-        "map YAML file (the core's format) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics",
+        "map YAML file (the core's grid format, or a building map naming a nav2 map: docs/maps.md) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics",
         read_only=True,
     )
     state_dir: str = setting(
@@ -34,12 +34,28 @@ class NodeSettings:
         read_only=True,
     )
     frame_id: str = setting("map", "frame of poses, actions and outputs when the map comes from map_file", read_only=True)
-    resolution: float = setting(1.0, "cell edge length when the map comes from map_file", lo=1e-6, read_only=True, unit="m")
+    resolution: float = setting(
+        1.0,
+        "cell edge length when the map comes from a grid map_file (a building map gives its own cell_size)",
+        lo=1e-6,
+        read_only=True,
+        unit="m",
+    )
     origin_x: float = setting(
-        0.0, "map-frame x of the grid's bottom-left corner when the map comes from map_file", lo=-1e9, hi=1e9, read_only=True, unit="m"
+        0.0,
+        "map-frame x of the grid's bottom-left corner when the map comes from a grid map_file (a building map gives its own)",
+        lo=-1e9,
+        hi=1e9,
+        read_only=True,
+        unit="m",
     )
     origin_y: float = setting(
-        0.0, "map-frame y of the grid's bottom-left corner when the map comes from map_file", lo=-1e9, hi=1e9, read_only=True, unit="m"
+        0.0,
+        "map-frame y of the grid's bottom-left corner when the map comes from a grid map_file (a building map gives its own)",
+        lo=-1e9,
+        hi=1e9,
+        read_only=True,
+        unit="m",
     )
     occupancy_tiles: str = setting(
         "0:land,100:pit",
