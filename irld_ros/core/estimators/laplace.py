@@ -20,10 +20,13 @@ Column j of its Hessian is the directional derivative of that chain along
     dlam = dg_Q + gamma (dw nu + w dnu),
     d(dJ/dp)[k', a, o] = gamma sum_{i in k'} (dlam[a, i] V(succ[o, i]) + lam[a, i] dV_j(succ[o, i])),
 
-and the softmax chain rule's own derivative.  All ``P = K * A * O`` forward systems and
-all P adjoint systems share ONE factorisation of ``I - gamma P_w`` (the one the forward
-sensitivities already make), so the Hessian costs one factorisation, 2P triangular
-solves and O(S P) vector work, where finite differences of the gradient cost
+and the softmax chain rule's own derivative.  The adjoint tangents dnu need no solves:
+dnu_j enters column j only as ``J_p U^T dnu_j`` with ``U[i, m] = gamma^2 w[a, i]
+V(succ[o, i])`` on the states of ``m = (k', a, o)``, and ``U J_p`` is gamma times the
+forward right-hand sides, so that term is ``gamma dV^T r_j`` (r_j the right-hand side of
+dnu_j's system).  The Hessian thus costs the forward sensitivities (one sparse LU and
+``K * A * (O - 1)`` triangular solves, or as many Krylov solves on large maps), one
+adjoint solve and O(S P) vector work, where finite differences of the gradient cost
 ``K * 20 + 1`` further evaluations.  It is the exact observed information (no
 finite-difference truncation); it agrees with :meth:`~.objective.EDObjective.neg_hessian`
 up to that method's O(step) error.
