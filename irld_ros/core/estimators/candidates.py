@@ -137,11 +137,6 @@ class CandidateEDObjective(EDObjective):
     def __init__(self, problem: IRLDProblem, stats: CandidateStats, *, Q0: np.ndarray | None = None) -> None:
         super().__init__(problem, stats, Q0=Q0)
         self.candidates = stats
-        self._N_known = np.array(self._N)
-
-    def _set_counts(self, N_hat: np.ndarray | None) -> None:
-        N = self._N_known if N_hat is None else self._N_known + np.ascontiguousarray(N_hat[self.layout.order].T)
-        self._N, self._N_s = N, N.sum(axis=0)
 
     def __call__(self, theta: np.ndarray, R: np.ndarray | None = None, *, need_grad: bool = True, **options: Any) -> ObjectiveValue:
         """J and (with ``need_grad``) its exact gradient; the options are :meth:`EDObjective.__call__`'s."""

@@ -124,8 +124,8 @@ class EDObjective:
         K = problem.tile_map.n_tile_types
         self.layout = StateLayout.from_groups(problem.tile, problem.succ, K)
         order = self.layout.order
-        self._N = np.ascontiguousarray(stats.action_counts[order].T)  # (A, S) layout order
-        self._N_s = self._N.sum(axis=0)
+        self._N_data = np.ascontiguousarray(stats.action_counts[order].T)  # (A, S) layout order
+        self._N, self._N_s = self._N_data, self._N_data.sum(axis=0)
         self._R_default = np.asarray(problem.R, dtype=np.float64)[order]
         self._V: np.ndarray | None = None
         self._nu: np.ndarray | None = None
@@ -133,6 +133,12 @@ class EDObjective:
             from ..planning import soft_value
 
             self._V = soft_value(np.asarray(Q0, dtype=np.float64), problem.config.beta, problem.config.backup)[order]
+
+    def _set_counts(self, N_hat: np.ndarray | None) -> None:
+        """Action counts N of the action likelihood: the observed ones, plus ``N_hat`` (S, A),
+        posterior counts of actions the data do not show (latent actions, hidden goals)."""
+        N = self._N_data if N_hat is None else self._N_data + np.ascontiguousarray(N_hat[self.layout.order].T)
+        self._N, self._N_s = N, N.sum(axis=0)
 
     def kernel(self, probs: np.ndarray) -> BellmanKernel:
         """The Bellman kernel of outcome probabilities ``probs`` (K, 5, 5) on this map."""
