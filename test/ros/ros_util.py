@@ -154,3 +154,54 @@ def node_process(args: list[str], *, log: Path) -> subprocess.Popen:
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "irld_ros.ros.estimator_node"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen([*cmd, *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
+
+
+REPLAY_ONLY = "import sys, irld_ros.cli as c; c.COMMANDS = ('replay',); sys.exit(c.main(sys.argv[1:]))"
+"""``irld-ros ARGS`` registering only ``replay`` (other subcommands may import heavy packages)."""
+
+
+def replay_into_node(spinner: Spinner, bag: Path, tile_map: Any, tmp_path: Path, *, rate: str, params: list | None = None, client: str):
+    """Start an EstimatorNode on ``tile_map`` (its state in ``tmp_path / "state"``), replay
+    ``bag`` into it with ``irld-ros replay --rate RATE`` and wait until the node received
+    every pose, action and episode message the bag holds.
+
+    Returns:
+        (listener, state_dir) of the node.
+    """
+    import yaml
+    from rclpy.parameter import Parameter
+
+    from irld_ros.bags import BagReader
+    from irld_ros.core.gridworld import map_to_dict
+    from irld_ros.ros.estimator_node import EstimatorNode
+
+    map_file = tmp_path / "map.yaml"
+    map_file.write_text(yaml.safe_dump(map_to_dict(tile_map), sort_keys=False))
+    state_dir = tmp_path / "state"
+    overrides = [
+        Parameter("map_file", value=str(map_file)),
+        Parameter("state_dir", value=str(state_dir)),
+        *(params or []),
+        Parameter("update_on_episode_end", value=False),
+        Parameter("diagnostics_period", value=0.2),
+    ]
+    spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
+    listener = Listener(spinner.node(client))
+    replay = subprocess.run(
+        [sys.executable, "-c", REPLAY_ONLY, "replay", str(bag), "--rate", rate, "--wait-for-subscribers", "20", "--quiet"],
+        env=dict(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert replay.returncode == 0, replay.stderr
+    topics = BagReader(bag).topics
+    sent = {kind: topics[f"/human/{kind}"].message_count for kind in ("pose", "action", "episode")}
+
+    def received() -> dict[str, int]:
+        diag = listener.diag()
+        return {kind: int(diag.get(f"received.{kind}", 0)) for kind in sent}
+
+    wait_for(lambda: received() == sent, 30, f"the node to receive every message the replay sent ({sent})", detail=received)
+    return listener, state_dir

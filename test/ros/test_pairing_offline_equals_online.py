@@ -10,25 +10,15 @@ transition log.  Every wait has a timeout.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import pytest
-import yaml
-from ros_util import Listener, Spinner, wait_for
+from ros_util import Spinner, replay_into_node
 
-from irld_ros.bags import BagReader
 from irld_ros.bags.demonstrations import read_demonstrations
 from irld_ros.bags.simulate import SimulationSettings, simulate_to_bag
-from irld_ros.core.gridworld import map_to_dict
 from irld_ros.interfaces import ACTION_WITHOUT_POSE, IMPOSSIBLE_MOVE, POSE_OFF_MAP, POSE_WITHOUT_ACTION
 from irld_ros.node.persistence import LOG_NAME, decode_records
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
-
-_BOOT = "import sys, irld_ros.cli as c; c.COMMANDS = ('replay',); sys.exit(c.main(sys.argv[1:]))"
-"""``irld-ros ARGS`` registering only ``replay`` (other subcommands may import heavy packages)."""
 
 
 @pytest.fixture(scope="module")
@@ -50,45 +40,13 @@ def spinner():
 
 
 def test_offline_transitions_equal_what_the_node_accepts_from_the_replay(irregular_bag, spinner, tmp_path):
-    from rclpy.parameter import Parameter
-
-    from irld_ros.ros.estimator_node import EstimatorNode
-
     offline = read_demonstrations(irregular_bag)
     rejected = offline.stats.rejected
     for reason in (POSE_WITHOUT_ACTION, ACTION_WITHOUT_POSE, IMPOSSIBLE_MOVE, POSE_OFF_MAP):
         assert rejected.get(reason, 0) > 0, f"the bag does not exercise {reason}: {offline.stats.summary()}"
     assert offline.stats.gap_splits > 0
 
-    map_file = tmp_path / "map.yaml"
-    map_file.write_text(yaml.safe_dump(map_to_dict(offline.tile_map), sort_keys=False))
-    state_dir = tmp_path / "state"
-    overrides = [
-        Parameter("map_file", value=str(map_file)),
-        Parameter("state_dir", value=str(state_dir)),
-        Parameter("update_on_episode_end", value=False),
-        Parameter("diagnostics_period", value=0.2),
-    ]
-    spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
-    listener = Listener(spinner.node("pairing_test_client"))
-    replay = subprocess.run(
-        [sys.executable, "-c", _BOOT, "replay", str(irregular_bag), "--rate", "10", "--wait-for-subscribers", "20", "--quiet"],
-        env=dict(os.environ),
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert replay.returncode == 0, replay.stderr
-
-    topics = BagReader(irregular_bag).topics
-    sent = {kind: topics[f"/human/{kind}"].message_count for kind in ("pose", "action", "episode")}
-
-    def received() -> dict[str, int]:
-        diag = listener.diag()
-        return {kind: int(diag.get(f"received.{kind}", 0)) for kind in sent}
-
-    wait_for(lambda: received() == sent, 30, f"the node to receive every message the replay sent ({sent})", detail=received)
+    listener, state_dir = replay_into_node(spinner, irregular_bag, offline.tile_map, tmp_path, rate="10", client="pairing_test_client")
 
     records, _ = decode_records((state_dir / LOG_NAME).read_bytes())
     online = [(r.s, r.a, r.s_next, r.episode) for r in records]
