@@ -143,18 +143,8 @@ class CandidateEDObjective(EDObjective):
         self._set_counts(None)
         first = super().__call__(theta, R, need_grad=False, **options)
         value, _, N_hat = task_marginal(first.vi.pi, self.candidates)
-        out = first
-        if need_grad:
-            if options.get("update_warm_start", True):
-                options = {**options, "V0": None}  # start at the fixed point the first solve stored
-            self._set_counts(N_hat)
-            try:
-                out = super().__call__(theta, R, need_grad=True, **options)
-            finally:
-                self._set_counts(None)
-            self.evaluations -= 1
-            # the ED value counted N_hat log pi; the marginal likelihood counts log sum_g rho_g exp(A)
-            out.terms["action"] -= float(np.sum(N_hat * np.log(np.maximum(out.vi.pi, 1e-300))))
+        # the marginal likelihood counts log sum_g rho_g exp(A) for the N_hat log pi the ED value counted
+        out = self._with_posterior_counts(theta, R, N_hat, options) if need_grad else first
         out.terms["action"] += value
         out.terms["total"] = out.terms["action"] + out.terms["transition"] + out.terms["prior"]
         out.value = out.terms["total"]

@@ -147,18 +147,9 @@ class LatentEDObjective(EDObjective):
         value, N_hat, grad_T = marginal_log_likelihood(first.vi.pi, probs, self.problem.tile, self.latent)
         out = first
         if need_grad:
-            if options.get("update_warm_start", True):
-                options = {**options, "V0": None}  # start at the fixed point the first solve stored
-            self._set_counts(N_hat)
-            try:
-                out = super().__call__(theta, R, need_grad=True, **options)
-            finally:
-                self._set_counts(None)
-            self.evaluations -= 1
-            # the ED value counted N_hat log pi; the marginal likelihood counts log P(s'|s)
-            pi_term = float(np.sum(N_hat * np.log(np.maximum(out.vi.pi, 1e-300))))
+            # the marginal likelihood counts log P(s'|s) for the N_hat log pi the ED value counted
+            out = self._with_posterior_counts(theta, R, N_hat, options)
             out.grad_theta = out.grad_theta + grad_T
-            out.terms["action"] -= pi_term
         out.terms["transition"] += value
         out.terms["total"] = out.terms["action"] + out.terms["transition"] + out.terms["prior"]
         out.value = out.terms["total"]

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -139,6 +140,23 @@ class EDObjective:
         posterior counts of actions the data do not show (latent actions, hidden goals)."""
         N = self._N_data if N_hat is None else self._N_data + np.ascontiguousarray(N_hat[self.layout.order].T)
         self._N, self._N_s = N, N.sum(axis=0)
+
+    def _with_posterior_counts(self, theta: np.ndarray, R: np.ndarray | None, N_hat: np.ndarray, options: dict[str, Any]) -> ObjectiveValue:
+        """The ED value and exact gradient with the action counts ``N + N_hat`` (posterior counts
+        of what the data do not show), solved from the fixed point the last evaluation stored,
+        with ``N_hat``'s own ``log pi`` term taken out of the action term: the gradient of a
+        marginal likelihood by Fisher's identity, whose value the caller adds.  Counts as no
+        extra evaluation."""
+        if options.get("update_warm_start", True):
+            options = {**options, "V0": None}  # start at the fixed point the first solve stored
+        self._set_counts(N_hat)
+        try:
+            out = EDObjective.__call__(self, theta, R, need_grad=True, **options)
+        finally:
+            self._set_counts(None)
+        self.evaluations -= 1
+        out.terms["action"] -= float(np.sum(N_hat * np.log(np.maximum(out.vi.pi, 1e-300))))
+        return out
 
     def kernel(self, probs: np.ndarray) -> BellmanKernel:
         """The Bellman kernel of outcome probabilities ``probs`` (K, 5, 5) on this map."""
