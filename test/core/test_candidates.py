@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from objective_checks import assert_gradient_matches_central_differences
 from scipy.special import logsumexp
 
 from irld_ros.core.config import EstimatorConfig
@@ -37,20 +38,8 @@ def test_the_gradient_of_the_task_marginal_is_exact(scenario, backup):
     assert isinstance(objective, CandidateEDObjective)
     theta = np.random.default_rng(1).normal(size=(union.n_tile_types, 5, 5))
     out = objective(theta)
-    h = 1e-5
-
-    def value(t, **kw):
-        return objective(t, need_grad=False, update_warm_start=False, **kw).value
-
-    assert out.value == pytest.approx(value(theta), rel=1e-12)
-    numeric = np.zeros_like(theta)
-    for idx in np.ndindex(theta.shape):
-        e = np.zeros_like(theta)
-        e[idx] = h
-        numeric[idx] = (value(theta + e) - value(theta - e)) / (2 * h)
-    assert np.max(np.abs(out.grad_theta - numeric)) < 1e-6 * max(1.0, np.max(np.abs(numeric)))
-    b = objective.beta
-    assert out.grad_beta == pytest.approx((value(theta, beta=b + h) - value(theta, beta=b - h)) / (2 * h), rel=1e-6)
+    assert out.value == pytest.approx(objective(theta, need_grad=False, update_warm_start=False).value, rel=1e-12)
+    assert_gradient_matches_central_differences(objective, theta, out)
 
 
 def test_the_marginal_is_the_log_mean_over_candidates_of_the_known_task_likelihoods(scenario):

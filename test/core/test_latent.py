@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from objective_checks import assert_gradient_matches_central_differences
 
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions
@@ -32,19 +33,7 @@ def test_the_gradient_of_the_marginal_likelihood_is_exact(scenario, backup):
     objective = LatentEDObjective(problem, LatentStats.from_transitions(scenario.tile_map, _hide(scenario.simulation.transitions, 2)))
     theta = np.random.default_rng(1).normal(size=(scenario.tile_map.n_tile_types, 5, 5))
     out = objective(theta)
-    h = 1e-5
-
-    def value(t, **kw):
-        return objective(t, need_grad=False, update_warm_start=False, **kw).value
-
-    numeric = np.zeros_like(theta)
-    for idx in np.ndindex(theta.shape):
-        e = np.zeros_like(theta)
-        e[idx] = h
-        numeric[idx] = (value(theta + e) - value(theta - e)) / (2 * h)
-    assert np.max(np.abs(out.grad_theta - numeric)) < 1e-6 * max(1.0, np.max(np.abs(numeric)))
-    b = objective.beta
-    assert out.grad_beta == pytest.approx((value(theta, beta=b + h) - value(theta, beta=b - h)) / (2 * h), rel=1e-6)
+    assert_gradient_matches_central_differences(objective, theta, out)
 
 
 def test_the_marginal_is_the_sum_over_actions_of_the_observed_likelihoods(scenario):

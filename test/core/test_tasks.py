@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from objective_checks import assert_gradient_matches_central_differences
 
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions, simulate_demos
@@ -72,19 +73,7 @@ def test_the_gradient_with_three_tasks_is_exact(designed, hidden):
     objective = make_objective(problem, sufficient_stats(union, data))
     theta = np.random.default_rng(1).normal(size=(tile_map.n_tile_types, 5, 5))
     out = objective(theta)
-    h = 1e-5
-
-    def value(t, **kw):
-        return objective(t, need_grad=False, update_warm_start=False, **kw).value
-
-    numeric = np.zeros_like(theta)
-    for idx in np.ndindex(theta.shape):
-        e = np.zeros_like(theta)
-        e[idx] = h
-        numeric[idx] = (value(theta + e) - value(theta - e)) / (2 * h)
-    assert np.max(np.abs(out.grad_theta - numeric)) < 1e-6 * max(1.0, np.max(np.abs(numeric)))
-    b = objective.beta
-    assert out.grad_beta == pytest.approx((value(theta, beta=b + h) - value(theta, beta=b - h)) / (2 * h), rel=1e-6)
+    assert_gradient_matches_central_differences(objective, theta, out)
 
 
 def test_the_likelihood_sums_each_tasks_episodes_under_its_own_policy(designed):
