@@ -13,6 +13,7 @@ Run::
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import os
 import re
 import sys
@@ -163,8 +164,33 @@ def ros_args_error(exc: RCLError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``ros2 run irld_ros estimator`` (``--lifecycle`` for the managed node)."""
-    argv = sys.argv if argv is None else ["estimator", *argv]
+    """Entry point of ``ros2 run irld_ros estimator`` (``--lifecycle`` for the managed node).
+
+    As the process's entry point (``argv`` None) it ends the process itself once the node
+    is destroyed and rclpy shut down (:func:`exit_process`); a fatal signal prints the
+    Python stacks of every thread on stderr (:mod:`faulthandler`).
+    """
+    if argv is None:
+        faulthandler.enable()
+        exit_process(_main(sys.argv))
+    return _main(["estimator", *argv])
+
+
+def exit_process(code: int) -> None:
+    """Flush stdout and stderr and end the process with ``code`` at once.
+
+    Everything the node keeps is closed by then (the log fsynced, the snapshot written, the
+    node destroyed, rclpy shut down); what the interpreter would still do at exit is
+    finalise rclpy's remaining handles and the executor's threads in no set order, which
+    nothing here needs.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+def _main(argv: list[str]) -> int:
     try:
         with rcl_stderr_held():
             own = remove_ros_args(args=argv)[1:]
