@@ -137,6 +137,19 @@ class PairingSettings:
         return int(round(self.step_period * 1e9))
 
 
+class ObservedPose(NamedTuple):
+    """Where a pose message put the person: map-frame (x, y) in metres and the standard
+    deviation of that position (m; 0 = taken as exact, NaN = not known)."""
+
+    x: float
+    y: float
+    std: float = 0.0
+
+
+NO_POSE = ObservedPose(math.nan, math.nan, math.nan)
+"""The pose of a transition whose poses were not kept."""
+
+
 @dataclass(frozen=True)
 class PairedSample:
     """A pose and the action paired with it: the person in ``state`` intends ``action``
@@ -149,16 +162,21 @@ class PairedSample:
     source_ns: int = 0
     """when the pose was published (DDS source timestamp, or a bag position), to order it
     against episode commands"""
+    pose: ObservedPose | None = None
+    """the observed pose itself, kept where an observation model reads it (:mod:`irld_ros.core.observation`)"""
 
 
 class Transition(NamedTuple):
-    """One transition (s, a, s') of an episode, with the stamp of the sample that gave s'."""
+    """One transition (s, a, s') of an episode, with the stamp of the sample that gave s'
+    and the observed poses of s and s' (:data:`NO_POSE` where the samples had none)."""
 
     s: int
     a: int
     s_next: int
     episode: int
     stamp_ns: int
+    pose: ObservedPose = NO_POSE
+    pose_next: ObservedPose = NO_POSE
 
 
 class SamplePairer:
@@ -184,8 +202,8 @@ class SamplePairer:
         self._tolerance_ns = settings.tolerance_ns
         self._max_pending = settings.max_pending
         self._pose_only = settings.pose_only
-        self._poses: deque[tuple[int, int, int]] = deque()
-        self._actions: deque[tuple[int, int, int]] = deque()
+        self._poses: deque[tuple[int, int, int, ObservedPose | None]] = deque()
+        self._actions: deque[tuple[int, int, int, None]] = deque()
         self._last_pose_ns: int | None = None
         self._last_action_ns: int | None = None
 
@@ -221,20 +239,21 @@ class SamplePairer:
             out.append(self._unpaired(self._poses.popleft()))
         return out
 
-    def add_pose(self, stamp_ns: int, state: int, source_ns: int = 0) -> list[PairedSample]:
-        """A pose in ``state`` published at ``source_ns``; the samples it completes."""
+    def add_pose(self, stamp_ns: int, state: int, source_ns: int = 0, pose: ObservedPose | None = None) -> list[PairedSample]:
+        """A pose in ``state`` published at ``source_ns`` (its observed ``pose`` carried along
+        if given); the samples it completes."""
         if not self._in_order(stamp_ns, self._last_pose_ns):
             return []
         self._last_pose_ns = stamp_ns
         if self._pose_only:
-            return [PairedSample(stamp_ns, state, UNOBSERVED, source_ns)]
+            return [PairedSample(stamp_ns, state, UNOBSERVED, source_ns, pose)]
         match = self._take_partner(stamp_ns, self._actions, [])
         if match is None:
-            self._push(self._poses, (stamp_ns, state, source_ns))
+            self._push(self._poses, (stamp_ns, state, source_ns, pose))
             return []
         out = self._expire(self._poses, stamp_ns)
         self.paired += 1
-        return [*out, PairedSample(stamp_ns, state, match[1], source_ns)]
+        return [*out, PairedSample(stamp_ns, state, match[1], source_ns, pose)]
 
     def add_action(self, stamp_ns: int, action: int, source_ns: int = 0) -> list[PairedSample]:
         """An intended action; the samples it completes (its own published when its pose was)."""
@@ -244,14 +263,14 @@ class SamplePairer:
         out: list[PairedSample] = []
         match = self._take_partner(stamp_ns, self._poses, out)
         if match is None:
-            self._push(self._actions, (stamp_ns, action, source_ns))
+            self._push(self._actions, (stamp_ns, action, source_ns, None))
             return out
         while self._actions and self._actions[0][0] < stamp_ns:
             # waiting actions older than a pair just formed would come out of stamp order
             self._actions.popleft()
             self.rejected[ACTION_WITHOUT_POSE] += 1
         self.paired += 1
-        return [*out, PairedSample(match[0], match[1], action, match[2])]
+        return [*out, PairedSample(match[0], match[1], action, match[2], match[3])]
 
     def _in_order(self, stamp_ns: int, last_ns: int | None) -> bool:
         if last_ns is None or stamp_ns > last_ns:
@@ -259,11 +278,11 @@ class SamplePairer:
         self.rejected[DUPLICATE if stamp_ns == last_ns else OUT_OF_ORDER] += 1
         return False
 
-    def _unpaired(self, pose: tuple[int, int, int]) -> PairedSample:
+    def _unpaired(self, pose: tuple[int, int, int, ObservedPose | None]) -> PairedSample:
         self.rejected[POSE_WITHOUT_ACTION] += 1
-        return PairedSample(pose[0], pose[1], UNOBSERVED, pose[2])
+        return PairedSample(pose[0], pose[1], UNOBSERVED, pose[2], pose[3])
 
-    def _take_partner(self, stamp_ns: int, queue: deque[tuple[int, int, int]], released: list[PairedSample]) -> tuple[int, int, int] | None:
+    def _take_partner(self, stamp_ns: int, queue: deque[Any], released: list[PairedSample]) -> tuple[int, int, int, Any] | None:
         # Partners older than stamp - tolerance can pair with neither this message nor any
         # later one on this (stamp-ordered) topic: poses go on unpaired, actions are dropped.
         poses = queue is self._poses
@@ -277,14 +296,14 @@ class SamplePairer:
             return queue.popleft()
         return None
 
-    def _expire(self, queue: deque[tuple[int, int, int]], stamp_ns: int) -> list[PairedSample]:
+    def _expire(self, queue: deque[Any], stamp_ns: int) -> list[PairedSample]:
         # Waiting poses older than a pair just formed would come out of stamp order.
         out = []
         while queue and queue[0][0] < stamp_ns:
             out.append(self._unpaired(queue.popleft()))
         return out
 
-    def _push(self, queue: deque[tuple[int, int, int]], item: tuple[int, int, int]) -> None:
+    def _push(self, queue: deque[Any], item: tuple[int, int, int, Any]) -> None:
         queue.append(item)
         while len(queue) > self._max_pending:
             queue.popleft()
@@ -423,7 +442,8 @@ class EpisodeAssembler:
             return None, True
         if last.action == UNOBSERVED and not self._pose_only:
             return None, ended  # the pose before had no action: this one only continues the episode
-        return Transition(last.state, last.action, sample.state, self.episode, sample.stamp_ns), ended
+        pose, pose_next = last.pose or NO_POSE, sample.pose or NO_POSE
+        return Transition(last.state, last.action, sample.state, self.episode, sample.stamp_ns, pose, pose_next), ended
 
     def _open(self, sample: PairedSample) -> None:
         self.episode += 1

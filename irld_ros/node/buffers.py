@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.demos import Transitions
+from ..core.pairing import NO_POSE, ObservedPose
 from ..interfaces import BUFFER_OVERFLOW
 
 
@@ -24,6 +25,7 @@ class TransitionRecord:
         s, a, s_next: state, action, next state.
         episode: episode id.
         stamp_ns: header stamp of the sample that gave s' (the newest data it holds).
+        pose, pose_next: the observed poses of s and s' (:data:`~irld_ros.core.pairing.NO_POSE` if not kept).
     """
 
     seq: int
@@ -32,6 +34,8 @@ class TransitionRecord:
     s_next: int
     episode: int
     stamp_ns: int
+    pose: ObservedPose = NO_POSE
+    pose_next: ObservedPose = NO_POSE
 
 
 class TransitionBuffer:

@@ -248,7 +248,7 @@ def test_one_flipped_byte_loses_one_record_and_keeps_the_damaged_file(tmp_path, 
         (lambda b: b[: _offset(10) + 17] + b[_offset(10) + 40 :], [10], 1),  # bytes deleted
         (lambda b: b[: _offset(10) + 9] + b[_offset(30) :], range(10, 30), 20),  # a stretch cut out
         (lambda b: b[: _offset(50)] + b"junk" + b[_offset(50) :], [], 0),  # bytes between records: none lost
-        (lambda b: b + bytes(1000), [], 18),  # a zero-filled tail after a power loss
+        (lambda b: b + bytes(1000), [], -(-1000 // RECORD_SIZE)),  # a zero-filled tail after a power loss
     ],
 )
 def test_damage_in_the_middle_keeps_every_intact_record(tmp_path, mutate, lost, skipped):
@@ -508,7 +508,7 @@ def _mutations(data: bytes, rng: random.Random):
             yield kind, data[: at + k] + data[at : at + k] + data[at + k :], (at, n)
         else:  # many length tags: the worst case of resynchronisation
             k = rng.randrange(1, 200)
-            yield kind, data[:at] + persistence_log._LENGTH_TAG * k + data[at:], (at, n)
+            yield kind, data[:at] + persistence_log._V2.length_tag * k + data[at:], (at, n)
 
 
 @pytest.mark.timeout(60)
@@ -566,3 +566,32 @@ def test_snapshot_round_trip_is_json(tmp_path):
     write_snapshot(tmp_path, {"version": 1, "map_sha256": FP.hex(), "x": [0.1, 1e-300]})
     assert json.loads((tmp_path / "estimate.json").read_text())["x"] == [0.1, 1e-300]
     assert read_snapshot(tmp_path, OTHER_FP) is None
+
+
+def test_observed_poses_round_trip_through_the_log(tmp_path):
+    from irld_ros.core.pairing import ObservedPose
+
+    records = [
+        TransitionRecord(i, i, 1, i + 1, 0, 10**9 + i, ObservedPose(0.5 + i, 2.25, 0.3), ObservedPose(1.5 + i, 2.0, 0.0)) for i in range(5)
+    ]
+    _write_log(tmp_path, records)
+    assert TransitionLog(tmp_path, FP).open() == records
+
+
+def test_a_log_of_the_older_format_is_rewritten_with_every_record(tmp_path):
+    import struct
+    import zlib
+
+    old = [_record(i) for i in range(30)]
+    payloads = [struct.pack("<qqqqqq", r.seq, r.s, r.a, r.s_next, r.episode, r.stamp_ns) for r in old]
+    data = P.log.MAGIC_V1 + FP + b"".join(struct.pack("<II", 48, zlib.crc32(p)) + p for p in payloads)
+    (tmp_path / P.LOG_NAME).write_bytes(data)
+    log = TransitionLog(tmp_path, FP)
+    assert log.open() == old  # every record, its poses not known
+    assert "older IRLDLOG1 format" in log.notes[0] and "rewrote its 30 records" in log.notes[0]
+    log.append([_record(30)])
+    log.close()
+    assert (tmp_path / P.LOG_NAME).read_bytes().startswith(MAGIC)
+    assert TransitionLog(tmp_path, FP).open() == [*old, _record(30)]
+    kept = [p for p in tmp_path.iterdir() if p.name.startswith(P.LOG_NAME + ".v1-")]
+    assert len(kept) == 1 and kept[0].read_bytes() == data

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import errno
+import math
 import os
 import struct
 import time
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ...core.errors import StateDirError
+from ...core.pairing import NO_POSE, ObservedPose
 from ..buffers import TransitionRecord
 from .files import _NOFOLLOW, LOG_NAME, TMP_SUFFIX, _link_aside, _move_aside, _read_regular, _unlink, atomic_write
 
@@ -36,37 +38,68 @@ class LogScan:
     """A tail shorter than one record after the last intact record: a write cut short."""
 
 
-MAGIC = b"IRLDLOG1"
+MAGIC = b"IRLDLOG2"
+"""The log's format: (seq, s, a, s', episode, stamp) and the observed poses of s and s'."""
+MAGIC_V1 = b"IRLDLOG1"
+"""The format before poses were kept: read, and rewritten as :data:`MAGIC`, on open."""
 HEADER_SIZE = len(MAGIC) + 32
-_PAYLOAD = struct.Struct("<qqqqqq")
 _PREFIX = struct.Struct("<II")
-_RECORD = struct.Struct("<IIqqqqqq")
-RECORD_SIZE = _RECORD.size
-"""Bytes of one framed record (56)."""
-_LENGTH_TAG = struct.pack("<I", _PAYLOAD.size)
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """One record format: its payload, framed size and the length field that starts a record."""
+
+    payload: struct.Struct
+    framed: struct.Struct
+
+    @property
+    def size(self) -> int:
+        return self.framed.size
+
+    @property
+    def length_tag(self) -> bytes:
+        return struct.pack("<I", self.payload.size)
+
+    def record(self, fields: tuple) -> TransitionRecord:
+        ints, floats = fields[:6], fields[6:]
+        if not floats:
+            return TransitionRecord(*ints)
+        return TransitionRecord(*ints, _pose(floats[:3]), _pose(floats[3:]))
+
+
+def _pose(values: tuple) -> ObservedPose:
+    """A logged pose; :data:`NO_POSE` itself where none was kept (so records compare equal)."""
+    return NO_POSE if math.isnan(values[0]) else ObservedPose(*values)
+
+
+_V2 = _Layout(struct.Struct("<qqqqqqdddddd"), struct.Struct("<IIqqqqqqdddddd"))
+_V1 = _Layout(struct.Struct("<qqqqqq"), struct.Struct("<IIqqqqqq"))
+RECORD_SIZE = _V2.size
+"""Bytes of one framed record (104)."""
 
 
 def encode_record(r: TransitionRecord) -> bytes:
     """Length-prefixed, checksummed bytes of one record."""
-    payload = _PAYLOAD.pack(r.seq, r.s, r.a, r.s_next, r.episode, r.stamp_ns)
+    payload = _V2.payload.pack(r.seq, r.s, r.a, r.s_next, r.episode, r.stamp_ns, *r.pose, *r.pose_next)
     return _PREFIX.pack(len(payload), zlib.crc32(payload)) + payload
 
 
-def _record_at(data: memoryview, offset: int) -> TransitionRecord | None:
-    length, crc, *fields = _RECORD.unpack_from(data, offset)
-    if length != _PAYLOAD.size or zlib.crc32(data[offset + _PREFIX.size : offset + RECORD_SIZE]) != crc:
+def _record_at(data: memoryview, offset: int, layout: _Layout = _V2) -> TransitionRecord | None:
+    length, crc, *fields = layout.framed.unpack_from(data, offset)
+    if length != layout.payload.size or zlib.crc32(data[offset + _PREFIX.size : offset + layout.size]) != crc:
         return None
-    return TransitionRecord(*fields)
+    return layout.record(tuple(fields))
 
 
-def _slots(n_bytes: int) -> int:
-    return -(-n_bytes // RECORD_SIZE)
+def _slots(n_bytes: int, layout: _Layout = _V2) -> int:
+    return -(-n_bytes // layout.size)
 
 
-def scan_records(data: bytes) -> LogScan:
+def scan_records(data: bytes, *, layout: _Layout = _V2) -> LogScan:
     """Recover every intact record of a log's bytes (header not checked), resynchronising
-    after damage on the next offset whose length field reads 48 and whose CRC holds (a
-    false match needs a CRC-32 collision, odds 2**-32 per candidate offset).
+    after damage on the next offset whose length field reads the payload size and whose CRC
+    holds (a false match needs a CRC-32 collision, odds 2**-32 per candidate offset).
 
     Time is linear in ``len(data)`` (candidate offsets are found with ``bytes.find``);
     memory is the records returned.
@@ -74,32 +107,33 @@ def scan_records(data: bytes) -> LogScan:
     records: list[TransitionRecord] = []
     view = memoryview(data)
     n = len(data)
-    last_start = n - RECORD_SIZE  # the last offset where a whole record fits
+    size, tag = layout.size, layout.length_tag
+    last_start = n - size  # the last offset where a whole record fits
     offset = end = HEADER_SIZE
     skipped_bytes = skipped_records = 0
     while offset <= last_start:
-        record = _record_at(view, offset)
+        record = _record_at(view, offset, layout)
         if record is None:
             probe = offset
             while record is None:
-                probe = data.find(_LENGTH_TAG, probe + 1, last_start + len(_LENGTH_TAG))
+                probe = data.find(tag, probe + 1, last_start + len(tag))
                 if probe < 0:
                     break
-                record = _record_at(view, probe)
+                record = _record_at(view, probe, layout)
             if record is None:
                 break
             skipped_bytes += probe - offset
             gap = record.seq - records[-1].seq - 1 if records else -1
-            skipped_records += gap if gap >= 0 else _slots(probe - offset)
+            skipped_records += gap if gap >= 0 else _slots(probe - offset, layout)
             offset = probe
         records.append(record)
-        offset += RECORD_SIZE
+        offset += size
         end = offset
     tail = max(n - end, 0)
-    torn = tail if tail < RECORD_SIZE else 0
+    torn = tail if tail < size else 0
     if not torn:
         skipped_bytes += tail
-        skipped_records += _slots(tail)
+        skipped_records += _slots(tail, layout)
     return LogScan(records, end, skipped_bytes, skipped_records, torn)
 
 
@@ -110,10 +144,11 @@ def decode_records(data: bytes) -> tuple[list[TransitionRecord], int]:
 
 
 def _header_problem(data: bytes, fingerprint: bytes) -> tuple[str, str] | None:
-    """(set-aside kind, what is wrong) with a log's header, or None if it is this map's."""
+    """(set-aside kind, what is wrong) with a log's header, or None if it is this map's
+    (in this format or in :data:`MAGIC_V1`'s)."""
     if not data:
         return "damaged", "is empty"
-    if len(data) < HEADER_SIZE or data[: len(MAGIC)] != MAGIC:
+    if len(data) < HEADER_SIZE or data[: len(MAGIC)] not in (MAGIC, MAGIC_V1):
         return "damaged", f"has no valid header (it does not start with {MAGIC.decode()} and a map fingerprint)"
     if data[len(MAGIC) : HEADER_SIZE] != fingerprint:
         return "stale", "was written for another map"
@@ -182,6 +217,8 @@ class TransitionLog:
             problem = _header_problem(data, self.fingerprint)
             if problem is not None:
                 self._set_aside(*problem)
+            elif data.startswith(MAGIC_V1):
+                records = self._upgrade(scan_records(data, layout=_V1))
             else:
                 scan = scan_records(data)
                 records = scan.records
@@ -235,6 +272,24 @@ class TransitionLog:
         self.damaged_copy = copy
         self.notes.append(f"{what}; kept the damaged file as {copy}")
         return True
+
+    def _upgrade(self, scan: LogScan) -> list[TransitionRecord]:
+        """Rewrite a :data:`MAGIC_V1` log in this format (its records without poses); keep the
+        old file aside.  A log that cannot be rewritten is set aside and its records kept in
+        memory, written again by the new log."""
+        self.skipped_records, self.skipped_bytes = scan.skipped_records, scan.skipped_bytes
+        try:
+            copy = _link_aside(self.path, "v1")
+            atomic_write(self.path, self.header + b"".join(encode_record(r) for r in scan.records))
+        except OSError as exc:
+            raise StateDirError(
+                f"{str(self.path)!r} is in the older {MAGIC_V1.decode()} format and cannot be rewritten: {exc.strerror}"
+            ) from None
+        damage = f", skipping {scan.skipped_records} damaged record(s)" if scan.skipped_bytes else ""
+        self.notes.append(
+            f"{self.path} was in the older {MAGIC_V1.decode()} format (no poses): rewrote its {len(scan.records)} records{damage}; kept the old file as {copy}"
+        )
+        return scan.records
 
     def _cut_torn_tail(self, scan: LogScan) -> None:
         self.torn_bytes = scan.torn_bytes
