@@ -26,7 +26,7 @@ bag.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,7 @@ import numpy as np
 from ..core.demos import Simulation
 from ..core.dynamics import table_from_spec
 from ..core.errors import MapError, ParameterError
-from ..core.geometry import GridGeometry, velocity_of_action
+from ..core.geometry import GridGeometry, map_geometry, velocity_of_action
 from ..core.gridworld import N_ACTIONS, TileMap
 from ..core.scenarios import PersonModel
 from .demonstrations import METADATA_NAME, TOPICS, BagTruth
@@ -43,6 +43,8 @@ from .writer import BagWriter
 
 T0_NS = 1_700_000_000 * 1_000_000_000
 """Bag time of the first message (ns since the epoch; 2023-11-14)."""
+DEFAULT_RESOLUTION = 1.0
+"""Cell edge (m) of a map that does not give its own (every map but a building map)."""
 
 
 @dataclass
@@ -69,8 +71,10 @@ class SimulationSettings(PersonModel):
     """irregular rate: each sample period is drawn uniformly from [1 - j, 1 + j] / sample_rate"""
     action_jitter_s: float = 0.0
     """each action is stamped (and logged) a uniform draw in [-j, j] s from its pose"""
-    resolution: float = 1.0
-    """cell edge length (m); the grid's bottom-left corner is at the map-frame origin"""
+    resolution: float | None = None
+    """cell edge length (m); None = the map's own: a building map lies where its nav2 map
+    does (its ``cell_size``, its origin; :func:`~irld_ros.core.geometry.map_geometry`), any
+    other map has 1 m cells with the grid's bottom-left corner at the map-frame origin"""
     frame_id: str = "map"
 
     def validate(self) -> SimulationSettings:
@@ -81,7 +85,8 @@ class SimulationSettings(PersonModel):
                 raise ParameterError(f"{name} must be a finite number > 0, got {value!r}")
 
         positive("sample rate", self.sample_rate)
-        positive("resolution", self.resolution)
+        if self.resolution is not None:
+            positive("resolution", self.resolution)
         positive("episode gap", self.episode_gap_s)
         if isinstance(self.pose_noise, bool) or not math.isfinite(self.pose_noise) or self.pose_noise < 0:
             raise ParameterError(f"pose noise must be a finite standard deviation >= 0 (m), got {self.pose_noise!r}")
@@ -117,8 +122,22 @@ class SimulationSettings(PersonModel):
 
     @property
     def speed(self) -> float:
-        """Intended speed of a move (m/s): one cell per sample period."""
-        return self.resolution * self.sample_rate
+        """Intended speed of a move (m/s): one cell per sample period (1 m cells while ``resolution`` is None)."""
+        return (DEFAULT_RESOLUTION if self.resolution is None else self.resolution) * self.sample_rate
+
+    def geometry(self, tile_map: TileMap) -> GridGeometry:
+        """Where ``tile_map`` lies in the map frame (:func:`~irld_ros.core.geometry.map_geometry`).
+
+        Raises:
+            ParameterError: ``resolution`` is given and differs from a building map's ``cell_size``.
+        """
+        placement = tile_map.placement
+        if self.resolution is not None and placement is not None and not math.isclose(self.resolution, placement.cell_size):
+            raise ParameterError(
+                f"resolution {self.resolution:g} m contradicts the building map's cell_size {placement.cell_size:g} m;"
+                " leave the resolution out to use the map's own"
+            )
+        return map_geometry(tile_map, resolution=DEFAULT_RESOLUTION if self.resolution is None else self.resolution, frame_id=self.frame_id)
 
 
 @dataclass
@@ -189,7 +208,8 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
     s = settings.validate()
     scenario = s.scenario(s.seed)
     tile_map, probs, sim = scenario.tile_map, scenario.true_probs, scenario.simulation
-    geometry = GridGeometry(*tile_map.shape, resolution=s.resolution, frame_id=s.frame_id)
+    geometry = s.geometry(tile_map)
+    s = replace(s, resolution=geometry.resolution)  # recorded, and the speed of a move
     obs_rng = np.random.default_rng([s.seed, 1])
     period_ns = int(round(1e9 / s.sample_rate))
     gap_ns = int(round(s.episode_gap_s * 1e9))

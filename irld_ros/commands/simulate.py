@@ -79,7 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--resolution",
         type=Number("resolution", lo=0.0, open_lo=True),
         default=SimulationSettings.resolution,
-        help="cell edge length (m; default: %(default)s); the grid's bottom-left corner is at the map-frame origin",
+        help="cell edge length (m; default: the map's own: a building map's cell_size and origin, else 1 m cells"
+        " with the grid's bottom-left corner at the map-frame origin); a value other than a building map's cell_size is refused",
     )
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="MCAP chunk compression (default: zstd)")
     p.set_defaults(func=run)

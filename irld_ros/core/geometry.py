@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -69,6 +70,26 @@ class GridGeometry:
         if not (0 <= i < self.height and 0 <= j < self.width):
             return None
         return self.height - 1 - i, j
+
+
+def map_geometry(
+    tile_map: Any, *, resolution: float = 1.0, origin_x: float = 0.0, origin_y: float = 0.0, frame_id: str = "map"
+) -> GridGeometry:
+    """Where a map's grid lies in the map frame, in ``frame_id``.
+
+    A building map (one with a ``placement``, :class:`irld_ros.core.maps.building.Placement`)
+    lies where its nav2 map does: cells of its ``cell_size`` with the grid's bottom-left
+    corner at the placement's origin, whatever ``resolution`` and ``origin_*`` say.  Any
+    other map has cells of ``resolution`` with that corner at (``origin_x``, ``origin_y``).
+    The node (``map_file``) and ``irld-ros simulate`` both place maps by this rule.
+    """
+    H, W = (int(n) for n in tile_map.shape)
+    placement = getattr(tile_map, "placement", None)
+    if placement is not None:
+        return GridGeometry(
+            H, W, resolution=placement.cell_size, origin_x=placement.origin[0], origin_y=placement.origin[1], frame_id=frame_id
+        )
+    return GridGeometry(H, W, resolution=resolution, origin_x=origin_x, origin_y=origin_y, frame_id=frame_id)
 
 
 def action_of_velocity(vx: float, vy: float, *, stay_speed: float) -> int | None:

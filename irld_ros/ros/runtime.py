@@ -41,7 +41,7 @@ from .. import interfaces as I
 from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.config import EstimatorConfig
 from ..core.errors import IRLDError
-from ..core.geometry import GridGeometry
+from ..core.geometry import GridGeometry, map_geometry
 from ..core.gridworld import TileMap
 from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
@@ -58,15 +58,12 @@ __all__ = ["LATCHED", "EstimatorRuntime", "map_from_file"]
 
 
 def map_from_file(spec: str, settings: NodeSettings) -> tuple[TileMap, GridGeometry]:
-    """The map of the ``map_file`` parameter and its geometry (a building map's own cell edge and
-    origin, else the settings' resolution and origin; the settings' frame); IRLDError if bad."""
+    """The map of the ``map_file`` parameter and its geometry (:func:`~irld_ros.core.geometry.map_geometry`:
+    a building map's own cell edge and origin, else the settings' resolution and origin; the
+    settings' frame); IRLDError if bad."""
     tile_map = resolve_map(spec)
-    H, W = tile_map.shape
     s = settings
-    if tile_map.placement is not None:
-        p = tile_map.placement
-        return tile_map, GridGeometry(H, W, resolution=p.cell_size, origin_x=p.origin[0], origin_y=p.origin[1], frame_id=s.frame_id)
-    return tile_map, GridGeometry(H, W, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
+    return tile_map, map_geometry(tile_map, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
 
 
 def trigger_service(node: Node, name: str, handler: Callable[[], tuple[bool, str]], group: CallbackGroup | None = None) -> Service:
