@@ -32,8 +32,8 @@ from ..core.demos import Transitions
 from ..core.errors import BagError, IRLDError, ParameterError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, parse_map, successors
-from ..core.observation import NoisyEpisode
-from ..core.pairing import EpisodeAssembler, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
+from ..core.observation import NoisyEpisode, episodes_of_transitions
+from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
 from ..interfaces import ACTION_NOT_FINITE, IMPOSSIBLE_MOVE, INPUTS, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME, Qos
 from .reader import BagReader
 from .schema import canonical_type
@@ -231,18 +231,12 @@ def read_demonstrations(
     succ = successors(tile_map)
     assembler = EpisodeAssembler(succ, pairing, rejected=rejected, check_moves=not noisy)
     formed = []
-    points: dict[int, tuple[float, float]] = {}
-    steps: list[tuple[int, int, int]] = []  # (stamp of s, action, stamp of s') of each transition
 
     def add(samples: list[PairedSample]) -> None:
         for sample in samples:
-            before = assembler.last_step
             transition, _ = assembler.add(sample)
             if transition is not None:
                 formed.append(transition)
-                if noisy:
-                    assert before is not None
-                    steps.append((before.stamp_ns, transition.a, sample.stamp_ns))
 
     for published, (_, kind, msg) in enumerate(events):
         if kind == "episode":
@@ -252,9 +246,8 @@ def read_demonstrations(
             stats.poses += 1
             state = _admit_pose(msg, geometry, tile_map, rejected, wrap=noisy and tile_map.wrap)
             if state is not None:
-                if noisy:
-                    points[_stamp_ns(msg)] = (float(msg.pose.position.x), float(msg.pose.position.y))
-                add(pairer.add_pose(_stamp_ns(msg), state, published))
+                pose = ObservedPose(float(msg.pose.position.x), float(msg.pose.position.y), float(pose_noise_std)) if noisy else None
+                add(pairer.add_pose(_stamp_ns(msg), state, published, pose))
         else:
             stats.actions += 1
             action = _admit_action(msg, geometry, pairing.stay_speed, rejected)
@@ -263,7 +256,7 @@ def read_demonstrations(
     add(pairer.flush())
     episodes: list[NoisyEpisode] = []
     if noisy:
-        episodes = _noisy_episodes(steps, points)
+        episodes = episodes_of_transitions(formed)
         possible = [t for t in formed if t.s_next in succ[t.s]]
         rejected[IMPOSSIBLE_MOVE] += len(formed) - len(possible)
         formed = possible
@@ -277,20 +270,6 @@ def read_demonstrations(
             f"(pairing_tolerance {pairing.pairing_tolerance:g} s, episode_gap {pairing.episode_gap:g} s)"
         )
     return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing, episodes, float(pose_noise_std))
-
-
-def _noisy_episodes(steps: list[tuple[int, int, int]], points: dict[int, tuple[float, float]]) -> list[NoisyEpisode]:
-    """Runs of consecutive steps (each transition's s the last one's s') as pose sequences."""
-    runs: list[list[tuple[int, int, int]]] = []
-    for step in steps:
-        if runs and runs[-1][-1][2] == step[0]:
-            runs[-1].append(step)
-        else:
-            runs.append([step])
-    return [
-        NoisyEpisode(np.array([points[run[0][0]]] + [points[t] for *_, t in run]), np.array([a for _, a, _ in run], dtype=np.int64))
-        for run in runs
-    ]
 
 
 def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: Counter[str], *, wrap: bool = False) -> int | None:

@@ -19,8 +19,10 @@ near an avoided tile type would make it look walkable).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,13 +44,58 @@ MOVE_FLOOR = 1e-12
 radius of its true cell (or a move the current dynamics call impossible) cannot break the chain."""
 
 
+MIN_POSE_STD = 1e-3
+"""Smallest pose standard deviation used (m): a pose taken as exact still has its nearest cell as candidate."""
+
+
 @dataclass
 class NoisyEpisode:
-    """One episode of observed poses: ``points`` (L + 1, 2) map-frame (x, y) in metres and
-    ``actions`` (L,) the intended action of each step (-1: not observed)."""
+    """One episode of observed poses: ``points`` (L + 1, 2) map-frame (x, y) in metres,
+    ``actions`` (L,) the intended action of each step (-1: not observed), optionally
+    ``stds`` (L + 1,) each pose's own standard deviation (m; NaN or 0: the model's
+    ``pose_noise_std``) and ``weights`` (L,) each step's data weight (default 1)."""
 
     points: np.ndarray
     actions: np.ndarray
+    stds: np.ndarray | None = None
+    weights: np.ndarray | None = None
+
+
+def pose_std_of_covariance(var_x: float, var_y: float) -> float:
+    """The isotropic standard deviation of a pose covariance's x and y variances,
+    ``sqrt((var_x + var_y) / 2)`` (m); NaN where they are not finite and positive (a
+    covariance left at zero, as many trackers send it, means "not known")."""
+    if not (math.isfinite(var_x) and math.isfinite(var_y)) or var_x <= 0 or var_y <= 0:
+        return math.nan
+    return math.sqrt(0.5 * (var_x + var_y))
+
+
+def episodes_of_transitions(transitions: Sequence[Any]) -> list[NoisyEpisode]:
+    """The pose sequences of accepted transitions (anything with ``a``, ``episode``, ``pose``
+    and ``pose_next``, :class:`~irld_ros.core.pairing.ObservedPose`), in order: a run of
+    transitions of one episode, each starting at the pose the one before ended at, is one
+    :class:`NoisyEpisode` (a step the pairing left without a transition starts a new run).
+    Each transition's ``weight`` attribute, if it has one, is its step's weight."""
+    runs: list[list[Any]] = []
+    for tr in transitions:
+        last = runs[-1][-1] if runs else None
+        if last is not None and last.episode == tr.episode and tuple(last.pose_next) == tuple(tr.pose):
+            runs[-1].append(tr)
+        else:
+            runs.append([tr])
+    episodes = []
+    for run in runs:
+        poses = [run[0].pose] + [tr.pose_next for tr in run]
+        weights = np.array([getattr(tr, "weight", 1.0) for tr in run], dtype=np.float64)
+        episodes.append(
+            NoisyEpisode(
+                np.array([(p.x, p.y) for p in poses], dtype=np.float64),
+                np.array([tr.a for tr in run], dtype=np.int64),
+                np.array([p.std for p in poses], dtype=np.float64),
+                None if np.all(weights == 1.0) else weights,
+            )
+        )
+    return episodes
 
 
 def candidates(point: np.ndarray, geometry: GridGeometry, tile_map: TileMap, std: float) -> tuple[np.ndarray, np.ndarray]:
@@ -121,25 +168,41 @@ def forward_backward(log_obs: list[np.ndarray], moves: list[np.ndarray]) -> tupl
 class PoseChain:
     """What the E-step of one episode needs that does not depend on theta: per pose t the
     candidate states ``states[t]`` and their ``log_obs[t]``, per transition t the outcome
-    hits ``hits[t]`` (C_t, 5, C_{t+1}) (outcome o of candidate i reaches candidate j) and the
-    actions."""
+    hits ``hits[t]`` (C_t, 5, C_{t+1}) (outcome o of candidate i reaches candidate j), the
+    actions and the steps' weights."""
 
     states: list[np.ndarray]
     log_obs: list[np.ndarray]
     hits: list[np.ndarray]
     actions: np.ndarray
+    weights: np.ndarray
+
+
+def pose_stds(episode: NoisyEpisode, pose_noise_std: float) -> np.ndarray:
+    """Each pose's standard deviation: its own where the episode has one (> 0), else
+    ``pose_noise_std``; at least :data:`MIN_POSE_STD`."""
+    n = len(episode.points)
+    own = np.full(n, np.nan) if episode.stds is None else np.asarray(episode.stds, dtype=np.float64)
+    std = np.where(np.isfinite(own) & (own > 0), own, pose_noise_std)
+    return np.maximum(std, MIN_POSE_STD)
 
 
 def pose_chains(episodes: list[NoisyEpisode], *, tile_map: TileMap, geometry: GridGeometry, pose_noise_std: float) -> list[PoseChain]:
-    """The :class:`PoseChain` of each episode (computed once for every EM round)."""
-    if isinstance(pose_noise_std, bool) or not np.isfinite(pose_noise_std) or pose_noise_std <= 0:
+    """The :class:`PoseChain` of each episode (computed once for every EM round); a pose's
+    standard deviation is :func:`pose_stds`'s, so ``pose_noise_std`` must be > 0 unless every
+    pose has its own."""
+    number = not isinstance(pose_noise_std, bool) and isinstance(pose_noise_std, (int, float)) and math.isfinite(pose_noise_std)
+    own = bool(episodes) and all(ep.stds is not None and bool(np.all(np.isfinite(ep.stds) & (np.asarray(ep.stds) > 0))) for ep in episodes)
+    if not number or pose_noise_std < 0 or (pose_noise_std == 0 and not own):
         raise ParameterError(f"pose_noise_std must be a finite number > 0 (m), got {pose_noise_std!r}")
     succ = successors(tile_map)
     chains = []
     for ep in episodes:
-        cand = [candidates(p, geometry, tile_map, pose_noise_std) for p in np.asarray(ep.points, dtype=np.float64)]
+        stds = pose_stds(ep, pose_noise_std)
+        cand = [candidates(p, geometry, tile_map, float(sd)) for p, sd in zip(np.asarray(ep.points, dtype=np.float64), stds)]
         hits = [succ[s][:, :, None] == s2[None, None, :] for (s, _), (s2, _) in zip(cand, cand[1:])]
-        chains.append(PoseChain([c[0] for c in cand], [c[1] for c in cand], hits, np.asarray(ep.actions, dtype=np.int64)))
+        weights = np.ones(len(ep.actions)) if ep.weights is None else np.asarray(ep.weights, dtype=np.float64)
+        chains.append(PoseChain([c[0] for c in cand], [c[1] for c in cand], hits, np.asarray(ep.actions, dtype=np.int64), weights))
     return chains
 
 
@@ -147,7 +210,7 @@ def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: n
     """The E-step: each episode's posterior pairs ``xi_t(s, s')`` under the dynamics
     ``probs`` (K, 5, 5) and policy ``pi`` (S, 5), as transitions weighted by ``xi``
     (weights below :data:`MIN_WEIGHT` and pairs no single move joins left out, each
-    step's weights renormalised)."""
+    step's weights renormalised to the step's own weight)."""
     P = state_outcome_probs(probs, tile_map.tile_of_state)  # (S, A, O)
     marginal = np.einsum("sa,sao->so", pi, P)
     log_pi = np.log(np.maximum(pi, 1e-300))
@@ -169,7 +232,8 @@ def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: n
             if i.size == 0:
                 continue  # only moves no single step makes explain this pair of poses: no transition
             actions = np.full(i.size, int(chain.actions[t]))
-            rows.append((chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), x[i, j] / x[i, j].sum()))
+            weight = chain.weights[t] * x[i, j] / x[i, j].sum()
+            rows.append((chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), weight))
     if not rows:
         z = np.zeros(0, dtype=np.int64)
         return Transitions(z, z, z, z, np.zeros(0))
@@ -193,11 +257,12 @@ def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometr
         s = np.where(inside, r * W + c, -1)
         for t in range(len(s) - 1):
             if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] in succ[s[t]]:
-                rows.append((s[t], int(ep.actions[t]), s[t + 1], e))
+                rows.append((s[t], int(ep.actions[t]), s[t + 1], e, 1.0 if ep.weights is None else float(ep.weights[t])))
     if not rows:
         z = np.zeros(0, dtype=np.int64)
         return Transitions(z, z, z, z, np.zeros(0))
-    return Transitions(*(np.array(col, dtype=np.int64) for col in zip(*rows)))
+    s0, a, s1, episode, weight = (np.array(col) for col in zip(*rows))
+    return Transitions(s0, a, s1, episode, weight.astype(np.float64))
 
 
 def fit_with_pose_noise(
@@ -208,13 +273,18 @@ def fit_with_pose_noise(
     geometry: GridGeometry,
     pose_noise_std: float,
     iterations: int = 2,
+    warm_start: Estimate | None = None,
 ) -> Estimate:
-    """EM over the dynamics with the cells hidden, from the nearest-cell fit
-    (:func:`nearest_transitions`): ``iterations`` rounds of the E-step
+    """EM over the dynamics with the cells hidden: ``iterations`` rounds of the E-step
     :func:`expected_transitions` under the last estimate and the M-step ``estimator.fit``
-    on the weighted transitions, warm-started."""
+    on the weighted transitions, warm-started.  The first estimate is ``warm_start`` (the
+    node's last one, so each online update is ``iterations`` more rounds) or else the
+    nearest-cell fit (:func:`nearest_transitions`)."""
     chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=pose_noise_std)
-    estimate = estimator.fit(problem, nearest_transitions(episodes, problem.tile_map, geometry))
+    if warm_start is None:
+        estimate = estimator.fit(problem, nearest_transitions(episodes, problem.tile_map, geometry))
+    else:
+        estimate = warm_start
     for _ in range(iterations):
         data = expected_transitions(chains, tile_map=problem.tile_map, probs=estimate.probs, pi=estimate.pi)
         estimate = estimator.fit(problem, data, warm_start=estimate)
