@@ -32,14 +32,14 @@
     seed: 0  # random seed (neural networks)
     device: "cpu"  # torch device of the neural method: cpu or cuda
     # --- node
-    map_file: ""  # map YAML file (the core's grid format, or a building map naming a nav2 map: docs/maps.md) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics (read-only)
+    map_file: ""  # map YAML file (the core's grid format, a building map naming a nav2 map, or a nav2 map_server YAML, whose goal comes from the 'goal' topic: docs/maps.md) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics (read-only)
     state_dir: ""  # directory of the crash-safe transition log and estimate snapshot, locked by the node while it runs; empty: $ROS_HOME/irld_ros/<namespace>/<node name> from the fully qualified node name (ROS_HOME defaults to ~/.ros) (read-only)
     frame_id: "map"  # frame of poses, actions and outputs when the map comes from map_file (read-only)
     resolution: 1.0  # cell edge length when the map comes from a grid map_file (a building map gives its own cell_size) (read-only)
     origin_x: 0.0  # map-frame x of the grid's bottom-left corner when the map comes from a grid map_file (a building map gives its own) (read-only)
     origin_y: 0.0  # map-frame y of the grid's bottom-left corner when the map comes from a grid map_file (a building map gives its own) (read-only)
     occupancy_tiles: "0:land,100:pit"  # OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected; the map's tile types are the names of the values its cells have, in this order; unknown cells (-1) not mapped here are outside the person's world (read-only)
-    goal_reward: 10.0  # reward per step in the goal cell of a map from the 'map' + 'goal' topics
+    goal_reward: 10.0  # reward per step in the goal cell of a map from the 'map' + 'goal' topics, or from a nav2 map_file + the 'goal' topic
     grid_wrap: false  # a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not) (read-only)
     update_period: 0.0  # seconds between periodic updates when new transitions arrived; 0 = no periodic updates
     update_every: 0  # update after this many new transitions; 0 = off

@@ -13,8 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from ..core.config import METHODS, field_info
+from ..core.errors import ParameterError
 from ..core.pairing import PairingSettings
 from ..node.settings import setting_info
+from .experiment import add_goal_flag
 from .flags import InputPath, MapSpec, Number, OutputPath, config_number
 
 PAIRING_NAMES = tuple(f.name for f in fields(PairingSettings))
@@ -39,6 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="write dynamics.png and values.png here (needs the bag's ground truth)",
     )
     p.add_argument("--map", type=MapSpec(), default=None, help="map (built-in name or YAML file) for bags without the irld_ros record")
+    add_goal_flag(p)
     for name in ("beta", "gamma", "prior_strength"):
         p.add_argument(
             "--" + name.replace("_", "-"),
@@ -81,7 +84,9 @@ def run(args: argparse.Namespace) -> int:
     from ..bags.estimate import run_bag, write_json
     from ..core.scenarios import resolve_map
 
-    tile_map = resolve_map(args.map) if args.map is not None else None
+    if args.goal is not None and args.map is None:
+        raise ParameterError("--goal places the goal on the --map given; give --map too")
+    tile_map = resolve_map(args.map, goal=args.goal) if args.map is not None else None
     bag_run = run_bag(
         args.bag,
         args.method,

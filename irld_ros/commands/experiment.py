@@ -9,8 +9,9 @@ from ..core.config import METHODS, field_info
 from ..core.dynamics import parse_slip
 from ..core.estimators.base import TABULAR_METHODS
 from ..core.gridworld import LAND_SLIP
+from ..core.maps.building import parse_map_goal
 from ..core.scenarios import BUILTIN_MAPS, PersonModel
-from ..core.tasks import parse_goals
+from ..core.tasks import GOAL_REWARD, parse_goals
 from .flags import MapSpec, NameList, OutputPath, Parsed, config_number, count
 
 
@@ -41,9 +42,21 @@ def add_model_flags(p: argparse.ArgumentParser, *, demos_default: int = PersonMo
         help=f"number of demonstrations (episodes) per seed (default: {demos_default})",
     )
     p.add_argument("--length", type=count("length"), default=PersonModel.length, help="steps per demonstration (default: %(default)s)")
+    add_goal_flag(p)
 
 
-MODEL_FLAGS = ("map", "slip", "beta", "gamma", "backup", "demos", "length")
+def add_goal_flag(p: argparse.ArgumentParser) -> None:
+    """``--goal X,Y[:reward]``: the goal of a nav2 or building map in map-frame metres."""
+    p.add_argument(
+        "--goal",
+        type=Parsed(lambda text: parse_map_goal(text, reward=GOAL_REWARD), name="goal", bad=("3", "1,x", "1,2,3", "1,2:0", "nan,1")),
+        default=None,
+        help=f"goal 'x,y[:reward]' in map-frame metres (reward default {GOAL_REWARD:g}) of a nav2 or building map, replacing"
+        " its goals; a bare nav2 map_server YAML as --map needs it (default: the map's own goals)",
+    )
+
+
+MODEL_FLAGS = ("map", "slip", "beta", "gamma", "backup", "demos", "length", "goal")
 """Destinations of :func:`add_model_flags`, shared by the settings of every harness."""
 
 

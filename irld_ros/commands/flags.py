@@ -20,7 +20,7 @@ from typing import Any
 
 from ..core.bounds import shorten
 from ..core.config import check_value, field_info
-from ..core.errors import IRLDError
+from ..core.errors import IRLDError, MissingGoalError
 
 MAX_PATH_CHARS = 4096
 """Longest path a path flag accepts (PATH_MAX of Linux)."""
@@ -231,6 +231,8 @@ class MapSpec:
             )
         try:
             load_map(text)
+        except MissingGoalError:
+            pass  # a nav2 map: its goal comes from --goal, checked when the command runs
         except IRLDError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
         except OSError as exc:

@@ -16,6 +16,11 @@ class MapError(IRLDError):
     """A map (YAML file, generator arguments or OccupancyGrid) is malformed."""
 
 
+class MissingGoalError(MapError):
+    """A map that takes its goal from outside (a bare nav2 map, a building map without
+    ``goals``) was given none: the CLI's ``--goal X,Y``, the node's ``goal`` topic."""
+
+
 class ParameterError(IRLDError):
     """A model or estimator parameter is outside its valid range."""
 

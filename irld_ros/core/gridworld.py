@@ -475,20 +475,26 @@ def check_goal_reachable(tile_map: TileMap, source: str = "map") -> None:
         raise _fail(source, f"no reachable goal: every cell has the same reward {best:g}, so behaviour says nothing")
 
 
-def load_map(path: str | Path) -> TileMap:
+def load_map(path: str | Path, *, goal: Any = None) -> TileMap:
     """Read a map YAML file, within the bounds of :mod:`irld_ros.core.bounds`: the documented
-    grid format, or a building map that names a nav2 map (:mod:`irld_ros.core.maps.building`)."""
-    from .maps.building import is_building_yaml, parse_building
+    grid format, a building map that names a nav2 map (:mod:`irld_ros.core.maps.building`), or a
+    bare nav2 map_server YAML, read as the building map ``{map: <that file>}`` with the defaults.
+
+    Args:
+        goal: map-frame ``(x, y, reward)`` (:data:`~irld_ros.core.maps.building.MapGoal`),
+            replacing a building map's goals; a nav2 map has none of its own (without ``goal``:
+            :class:`~irld_ros.core.errors.MissingGoalError`).  A grid map refuses it (its goals are cells).
+    """
+    from .maps.building import bare_nav2_building, is_bare_nav2_yaml, is_building_yaml, parse_building
 
     text = read_text(path, "map file", MapError)
     data = load_yaml(text, f"map file {shorten(str(path))!r}", MapError)
+    if is_bare_nav2_yaml(data):
+        data = bare_nav2_building(path)
     if is_building_yaml(data):
-        return parse_building(data, str(path), Path(path).parent)
-    if isinstance(data, dict) and "image" in data and "tiles" not in data:
-        raise _fail(
-            shorten(str(path)),
-            "this is a nav2 map_server YAML; give a building map YAML that names it ('map: <file>') with the goals in metres (docs/maps.md)",
-        )
+        return parse_building(data, str(path), Path(path).parent, goal=goal)
+    if goal is not None:
+        raise _fail(shorten(str(path)), "a goal in metres needs a nav2 or building map; a grid map's goals are cells in its YAML")
     return parse_map(data, source=str(path))
 
 

@@ -45,6 +45,9 @@ class PersonModel:
     """number of demonstrations (episodes)"""
     length: int = 15
     """steps per demonstration"""
+    goal: tuple[float, float, float] | None = None
+    """a goal (map-frame x, y in metres, reward) for a nav2 or building map, replacing its goals;
+    a bare nav2 map needs it (None = the map's own goals)"""
 
     def scenario(self, seed: int, goals: tuple[tuple[int, int, float], ...] = ()) -> Scenario:
         """The map (drawn from ``seed`` for ``random``), its true dynamics and demonstrations.
@@ -57,7 +60,14 @@ class PersonModel:
         their :func:`~.tasks.task_union_map`.
         """
         tile_map = resolve_map(
-            self.map, seed=seed, slip=land_slip(self.slip), beta=self.beta, gamma=self.gamma, backup=self.backup, length=self.length
+            self.map,
+            seed=seed,
+            slip=land_slip(self.slip),
+            beta=self.beta,
+            gamma=self.gamma,
+            backup=self.backup,
+            length=self.length,
+            goal=self.goal,
         )
         true_probs = true_dynamics(tile_map, slip=self.slip)
         reject = avoided_tile_types(tile_map, true_probs)
@@ -137,8 +147,11 @@ def resolve_map(
     gamma: float = DEFAULTS.gamma,
     backup: str = DEFAULTS.backup,
     length: int = PersonModel.length,
+    goal: tuple[float, float, float] | None = None,
 ) -> TileMap:
-    """A built-in map by name, or a map YAML file by path."""
+    """A built-in map by name, or a map YAML file by path; ``goal`` as in :func:`~.gridworld.load_map`."""
+    if goal is not None and spec in BUILTIN_MAPS:
+        raise MapError(f"a goal in metres needs a nav2 or building map; {spec!r} is a built-in grid map")
     if spec == "designed":
         return designed_map(slip=slip)
     if spec == "unreachable":
@@ -151,5 +164,5 @@ def resolve_map(
     except OSError:  # e.g. a name too long for the file system
         is_file = False
     if path.suffix in (".yaml", ".yml") or is_file:
-        return load_map(path)
+        return load_map(path, goal=goal)
     raise MapError(f"unknown map {short_repr(spec)}: give one of {', '.join(BUILTIN_MAPS)} or a path to a map YAML file")

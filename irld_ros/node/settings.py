@@ -25,7 +25,7 @@ class NodeSettings:
 
     map_file: str = setting(
         "",
-        "map YAML file (the core's grid format, or a building map naming a nav2 map: docs/maps.md) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics",
+        "map YAML file (the core's grid format, a building map naming a nav2 map, or a nav2 map_server YAML, whose goal comes from the 'goal' topic: docs/maps.md) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics",
         read_only=True,
     )
     state_dir: str = setting(
@@ -63,7 +63,12 @@ class NodeSettings:
         " are the names of the values its cells have, in this order; unknown cells (-1) not mapped here are outside the person's world",
         read_only=True,
     )
-    goal_reward: float = setting(10.0, "reward per step in the goal cell of a map from the 'map' + 'goal' topics", lo=1e-9, hi=1e9)
+    goal_reward: float = setting(
+        10.0,
+        "reward per step in the goal cell of a map from the 'map' + 'goal' topics, or from a nav2 map_file + the 'goal' topic",
+        lo=1e-9,
+        hi=1e9,
+    )
     grid_wrap: bool = setting(False, "a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not)", read_only=True)
     update_period: float = setting(
         0.0, "seconds between periodic updates when new transitions arrived; 0 = no periodic updates", lo=0.0, hi=86400.0, unit="s"
@@ -143,7 +148,7 @@ AT_RESTART = "at restart"
 
 APPLIES: dict[str, str] = {
     "forgetting_factor": AT_NEXT_UPDATE,  # a weight of the next fit's data
-    "goal_reward": AT_NEXT_MAP,  # part of the map built from the 'map' + 'goal' topics
+    "goal_reward": AT_NEXT_MAP,  # part of the map built from the 'map' (or a nav2 map_file) + 'goal' topics
 }
 """When a change of a NodeSettings field takes effect, where it is not :data:`AT_ONCE`
 (read-only fields: :data:`AT_RESTART`; EstimatorConfig fields: :data:`AT_NEXT_UPDATE`)."""

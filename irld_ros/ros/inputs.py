@@ -1,7 +1,8 @@
 """The estimator node's subscriptions: messages in, plain values to :class:`~irld_ros.node.ingest.Ingest`.
 
 :class:`InputReaders` owns the readers of the person's poses, actions and episode
-commands and, when no ``map_file`` is set, of the map and goal.  Each callback takes the
+commands and, when no ``map_file`` is set, of the map and goal (only of the goal when the
+``map_file`` is a map without one, a bare nav2 map).  Each callback takes the
 values the node needs from its message (header stamp in ns, map-frame point, action
 index, DDS source timestamp) and hands them to the ingest under the node's lock.
 
@@ -33,9 +34,10 @@ from std_msgs.msg import String
 from .. import interfaces as I
 from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.errors import IRLDError
-from ..core.geometry import GridGeometry, action_of_velocity
+from ..core.geometry import GridGeometry, action_of_velocity, map_geometry
 from ..core.gridworld import TileMap
 from ..core.pairing import PairedSample
+from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
 from ..node.settings import NodeSettings, parse_occupancy_tiles
 from . import convert, wire
@@ -79,6 +81,31 @@ def source_ns(info: dict) -> int:
     return int(info.get("source_timestamp", 0))
 
 
+def goal_point(goal: PoseStamped, frame_id: str) -> tuple[float, float]:
+    """The map-frame (x, y) of a goal message in ``frame_id``; IRLDError naming what is wrong."""
+    if goal.header.frame_id != frame_id:
+        raise IRLDError(f"goal frame_id {short_repr(goal.header.frame_id)} differs from the map's {short_repr(frame_id)}")
+    x, y = goal.pose.position.x, goal.pose.position.y
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise IRLDError(f"goal ({x:g}, {y:g}) is not a finite point on the map")
+    return x, y
+
+
+def map_from_file(spec: str, settings: NodeSettings, goal: PoseStamped | None = None) -> tuple[TileMap, GridGeometry]:
+    """The map of the ``map_file`` parameter and its geometry (:func:`~irld_ros.core.geometry.map_geometry`:
+    a building map's own cell edge and origin, else the settings' resolution and origin; the
+    settings' frame); IRLDError if bad.
+
+    ``goal``: for a map without a goal (a bare nav2 map), a message of the ``goal`` topic,
+    placed with reward ``goal_reward`` (:func:`~irld_ros.core.gridworld.load_map`); without
+    it such a map raises :class:`~irld_ros.core.errors.MissingGoalError`.
+    """
+    s = settings
+    point = None if goal is None else (*goal_point(goal, s.frame_id), s.goal_reward)
+    tile_map = resolve_map(spec, goal=point)
+    return tile_map, map_geometry(tile_map, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
+
+
 def map_from_topics(grid: OccupancyGrid, goal: PoseStamped, settings: NodeSettings) -> tuple[TileMap, GridGeometry]:
     """The map of an OccupancyGrid and a goal pose; IRLDError naming what is wrong."""
     geometry = convert.geometry_of_grid(grid)
@@ -112,6 +139,9 @@ class InputReaders:
         on_map: called with a map built from the map and goal topics (None: map_file is
             set and no map topics are read).
         callback_group: the group of every input subscription (None: the node's default).
+        map_file: a ``map_file`` without a goal (a bare nav2 map): only the goal topic is
+            read, and each goal message makes the map of that file with that goal
+            (:func:`map_from_file`); empty: the map comes from the map topic.
     """
 
     def __init__(
@@ -122,8 +152,11 @@ class InputReaders:
         settings: Callable[[], NodeSettings],
         on_map: Callable[[TileMap, GridGeometry], None] | None,
         callback_group: CallbackGroup | None = None,
+        *,
+        map_file: str = "",
     ) -> None:
         self.node, self.ingest, self._lock, self._settings, self._on_new_map = node, ingest, lock, settings, on_map
+        self.map_file = map_file
         self._grid_msg: OccupancyGrid | None = None
         self._goal_msg: PoseStamped | None = None
         self.map_rejection = ""
@@ -147,10 +180,9 @@ class InputReaders:
         self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, episode, **overrides)
         self._subs = [self.pose, self.action, self.episode]
         if on_map is not None:
-            self._subs += [
-                node.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED, **group),
-                node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED, **group),
-            ]
+            if not map_file:
+                self._subs.append(node.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED, **group))
+            self._subs.append(node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED, **group))
 
     def close(self) -> None:
         """Destroy the subscriptions."""
@@ -254,14 +286,32 @@ class InputReaders:
         self._goal_msg = msg
         self._map_from_topics("goal")
 
+    def _map_from_goal(self) -> None:
+        """The ``map_file`` with the goal that just came; a bad goal is forgotten, its reason kept."""
+        assert self._goal_msg is not None and self._on_new_map is not None
+        try:
+            tile_map, geometry = map_from_file(self.map_file, self._settings(), self._goal_msg)
+        except IRLDError as exc:
+            self.ingest.rejected[I.INVALID_MAP] += 1
+            self.map_rejection = f"rejected goal message: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
+            self.node.get_logger().warning(self.map_rejection)
+            self._goal_msg = None
+            return
+        self.map_rejection = ""
+        self._on_new_map(tile_map, geometry)
+
     def _map_from_topics(self, latest: str) -> None:
         """Build the map once both a grid and a goal came; a map equal to the current one is ignored.
 
         When the pair does not make a valid map, only one message is forgotten, so a valid
         one that follows pairs with the other, latched one: the grid if it is bad on its own
         (:func:`convert.grid_tiles`), else the message that just came (``latest``: "map" or
-        "goal").  The reason is kept for diagnostics (:attr:`map_rejection`).
+        "goal").  The reason is kept for diagnostics (:attr:`map_rejection`).  With a
+        goal-less ``map_file`` the goal alone makes the map (:meth:`_map_from_goal`).
         """
+        if self.map_file and self._goal_msg is not None and self._on_new_map is not None:
+            self._map_from_goal()
+            return
         if self._grid_msg is None or self._goal_msg is None or self._on_new_map is None:
             return
         try:

@@ -40,10 +40,9 @@ from std_srvs.srv import Trigger
 from .. import interfaces as I
 from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.config import EstimatorConfig
-from ..core.errors import IRLDError
-from ..core.geometry import GridGeometry, map_geometry
+from ..core.errors import IRLDError, MissingGoalError
+from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
-from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
 from ..node.persistence import StateDir
 from ..node.settings import NodeSettings
@@ -51,19 +50,25 @@ from ..node.storage import NodeStorage
 from ..node.throttle import RejectionLog
 from ..node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker
 from .convert import rclpy_qos
-from .inputs import LATCHED, InputReaders
+from .inputs import LATCHED, InputReaders, map_from_file
 from .outputs import Outputs, diagnostic_status
 
-__all__ = ["LATCHED", "EstimatorRuntime", "map_from_file"]
+__all__ = ["LATCHED", "EstimatorRuntime", "map_from_file", "read_map_file"]
 
 
-def map_from_file(spec: str, settings: NodeSettings) -> tuple[TileMap, GridGeometry]:
-    """The map of the ``map_file`` parameter and its geometry (:func:`~irld_ros.core.geometry.map_geometry`:
-    a building map's own cell edge and origin, else the settings' resolution and origin; the
-    settings' frame); IRLDError if bad."""
-    tile_map = resolve_map(spec)
-    s = settings
-    return tile_map, map_geometry(tile_map, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
+def read_map_file(settings: NodeSettings) -> tuple[tuple[TileMap, GridGeometry] | None, bool, str]:
+    """The map of the ``map_file`` parameter and its geometry (None when there is none, or it does
+    not load), whether it is a map without a goal (a bare nav2 map: its goal comes from the
+    goal topic), and why it does not load ('' when it does)."""
+    spec = settings.map_file
+    if not spec:
+        return None, False, ""
+    try:
+        return map_from_file(spec, settings), False, ""
+    except MissingGoalError:
+        return None, True, ""
+    except IRLDError as exc:
+        return None, False, f"map_file {short_repr(spec)}: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
 
 
 def trigger_service(node: Node, name: str, handler: Callable[[], tuple[bool, str]], group: CallbackGroup | None = None) -> Service:
@@ -89,7 +94,6 @@ class EstimatorRuntime:
         self.state, self.state_dir = self.storage.state, self.storage.path
         self.node, self.log = node, node.get_logger()
         self.config, self.settings = config, settings
-        self.map_error = ""
         self.lifecycle_state = "active" if active else "inactive"
         self._lock = threading.RLock()
         self._last_period_update = time.monotonic()
@@ -101,9 +105,15 @@ class EstimatorRuntime:
         self.ingest = Ingest(settings, on_update_due=self.worker.request)
         self.outputs = Outputs(node)
         self.ingest.active = self.outputs.active = active
-        on_map = None if settings.map_file else self._set_map_if_new
+        # a map_error ends the plain node at start-up and fails the lifecycle node's configure
+        loaded, goal_less, self.map_error = read_map_file(settings)
+        self.ingest.rejected[I.INVALID_MAP_FILE] += bool(self.map_error)
+        on_map = self._set_map_if_new if not settings.map_file or goal_less else None
         inputs, services, timers = (MutuallyExclusiveCallbackGroup() for _ in range(3))  # see the module docstring
-        self.inputs = InputReaders(node, self.ingest, self._lock, lambda: self.settings, on_map, callback_group=inputs)
+        goal_less_file = settings.map_file if goal_less else ""
+        self.inputs = InputReaders(
+            node, self.ingest, self._lock, lambda: self.settings, on_map, callback_group=inputs, map_file=goal_less_file
+        )
         self._services = [
             trigger_service(node, I.SERVICE_RESET, self.reset, services),
             trigger_service(node, I.SERVICE_UPDATE_NOW, self.update_now, services),
@@ -112,8 +122,8 @@ class EstimatorRuntime:
         periodic = [(settings.diagnostics_period, self._publish_diagnostics), (0.1, self._tick), (settings.log_sync_period, self._sync_log)]
         self._timers = [node.create_timer(t, f, callback_group=timers) for t, f in periodic if t > 0]
         self.worker.start()
-        if settings.map_file:
-            self._load_map_file(settings.map_file)
+        if loaded is not None:
+            self._set_map(*loaded)
 
     @property
     def active(self) -> bool:
@@ -160,16 +170,6 @@ class EstimatorRuntime:
             self.ingest.configure(settings)
 
     # ------------------------------------------------------------ map
-
-    def _load_map_file(self, spec: str) -> None:
-        try:
-            tile_map, geometry = map_from_file(spec, self.settings)
-        except IRLDError as exc:
-            self.ingest.rejected[I.INVALID_MAP_FILE] += 1
-            # the plain node refuses to start with it, the lifecycle node to configure (and logs it)
-            self.map_error = f"map_file {short_repr(spec)}: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
-            return
-        self._set_map(tile_map, geometry)
 
     def _set_map_if_new(self, tile_map: TileMap, geometry: GridGeometry) -> None:
         """A map from the topics: switch to it unless it is the current one."""
@@ -244,6 +244,7 @@ class EstimatorRuntime:
             stamp_ns=buffer.newest_stamp_ns,
             n_transitions=len(buffer),
             warm_start=self.current.warm_start_for(tm),
+            **self.ingest.observation_inputs(),
         )
 
     def _on_result(self, result: UpdateResult) -> None:

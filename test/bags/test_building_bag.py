@@ -79,3 +79,23 @@ def test_a_resolution_that_contradicts_the_building_cell_size_is_refused(tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "cell_size 0.5 m" in err[0]
     assert not (tmp_path / "a.mcap").exists() and not (tmp_path / "b.mcap").exists()
+
+
+NAV2 = ROOT.parent / "shared" / "fixtures" / "nav2"
+
+
+def test_a_bare_nav2_map_needs_goal_and_then_simulates_and_estimates(tmp_path, capsys):
+    depot, out = str(NAV2 / "depot.yaml"), tmp_path / "nav2.mcap"
+    assert cli_main(["simulate", "--map", depot, "--demos", "2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the map has no goal" in err[0] and "--goal X,Y" in err[0]
+    assert cli_main(["simulate", "--map", depot, "--goal", "100,10", "--demos", "2", "--out", str(out)]) == 2
+    assert "goal (100, 10) m is off the map" in capsys.readouterr().err
+    args = ["--map", depot, "--goal", "29,10.5", "--slip", "floor=0.1", "--demos", "4", "--length", "20"]
+    assert cli_main(["simulate", *args, "--out", str(out)]) == 0
+    demos = read_demonstrations(out, tile_map=load_map(NAV2 / "depot.yaml", goal=(29.0, 10.5, 10.0)))
+    assert len(demos.transitions) == 4 * 20 and demos.geometry.resolution == 0.5
+    capsys.readouterr()
+    assert cli_main(["estimate", str(out), "--map", depot, "--goal", "29,10.5", "--method", "mle"]) == 0
+    assert "80 transitions in 4 episodes" in capsys.readouterr().out
+    assert cli_main(["experiment", *args, "--seeds", "1", "--methods", "mle", "--no-figures", "--quiet", "--out", str(tmp_path / "e")]) == 0

@@ -10,9 +10,10 @@ import yaml
 
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
-from irld_ros.core.errors import MapError
-from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD, map_to_dict, parse_map, successors
-from irld_ros.core.maps.building import load_building_map
+from irld_ros.core.errors import MapError, MissingGoalError, ParameterError
+from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD, load_map, map_to_dict, parse_map, successors
+from irld_ros.core.maps.building import load_building_map, parse_map_goal
+from irld_ros.core.maps.nav2 import load_nav2_map
 from irld_ros.core.scenarios import resolve_map
 from irld_ros.node.capability import capability_grid
 
@@ -124,6 +125,57 @@ def test_a_goal_inside_a_wall_is_refused(tmp_path):
         resolve_map(str(path))
 
 
-def test_a_bare_nav2_yaml_as_map_says_what_to_give():
-    with pytest.raises(MapError, match="this is a nav2 map_server YAML; give a building map YAML"):
-        resolve_map(str(NAV2 / "depot.yaml"))
+def test_a_bare_nav2_yaml_is_the_building_map_of_that_file_with_the_defaults_and_the_given_goal(tmp_path):
+    bare = load_map(NAV2 / "depot.yaml", goal=(29.0, 10.5, 7.0))
+    (tmp_path / "b.yaml").write_text(yaml.safe_dump({"map": str(NAV2 / "depot.yaml"), "goals": [{"position": [29.0, 10.5], "reward": 7}]}))
+    same = load_map(tmp_path / "b.yaml")
+    assert bare.tile_names == ("floor",) and bare.placement.cell_size == 0.5
+    for key in ("tiles", "rewards", "kind", "closed", "starts"):
+        np.testing.assert_array_equal(getattr(bare, key), getattr(same, key))
+    assert bare.rewards.max() == 7.0 and (bare.rewards > 0).sum() == 1
+    assert {WORLD, WALL} <= set(np.unique(bare.kind).tolist())  # occupied pixels are walls
+
+
+def test_a_given_goal_replaces_a_building_map_s_goals(tmp_path):
+    tile_map = load_map(building(tmp_path), goal=(20.0, 10.0, 3.0))
+    assert tile_map.rewards.max() == 3.0 and (tile_map.rewards > 0).sum() == 1
+    ox, oy = tile_map.placement.origin
+    cell = (tile_map.shape[0] - 1 - int((10.0 - oy) // 0.5), int((20.0 - ox) // 0.5))
+    assert tile_map.rewards[cell] == 3.0
+
+
+@pytest.mark.parametrize(
+    ("goal", "message"),
+    [
+        (None, "the map has no goal, and IRLD needs one: give it in map-frame metres"),
+        ((100.0, 10.5, 10.0), r"goal \(100, 10.5\) m is off the map"),
+    ],
+)
+def test_a_bare_nav2_yaml_without_a_usable_goal_says_so_in_one_sentence(goal, message):
+    with pytest.raises(MapError, match=message) as info:
+        resolve_map(str(NAV2 / "depot.yaml"), goal=goal)
+    assert "depot.yaml" in str(info.value) and "\n" not in str(info.value)
+    assert isinstance(info.value, MissingGoalError) == (goal is None)
+
+
+def test_a_goal_in_a_wall_of_a_bare_nav2_map_is_refused():
+    nav2 = load_nav2_map(NAV2 / "depot.yaml")
+    tile_map = load_map(NAV2 / "depot.yaml", goal=(29.0, 10.5, 10.0))
+    r, c = np.argwhere(tile_map.kind == WALL)[0]
+    x = tile_map.placement.origin[0] + (c + 0.5) * 0.5
+    y = tile_map.placement.origin[1] + (tile_map.shape[0] - 1 - r + 0.5) * 0.5
+    assert nav2.resolution == 0.05
+    with pytest.raises(MapError, match=r"m is in a wall"):
+        load_map(NAV2 / "depot.yaml", goal=(x, y, 10.0))
+
+
+def test_a_goal_in_metres_on_a_grid_map_is_refused():
+    with pytest.raises(MapError, match="a goal in metres needs a nav2 or building map"):
+        resolve_map("designed", goal=(1.0, 1.0, 10.0))
+
+
+@pytest.mark.parametrize("text", ["3", "1,x", "1,2,3", "1,2:0", "nan,1", "1,2:inf"])
+def test_bad_map_goals_are_one_sentence(text):
+    with pytest.raises(ParameterError, match="must be x,y or x,y:reward"):
+        parse_map_goal(text, reward=10.0)
+    assert parse_map_goal(" 1.5,-2 ", reward=4.0) == (1.5, -2.0, 4.0) and parse_map_goal("1,2:5", reward=4.0) == (1.0, 2.0, 5.0)

@@ -9,7 +9,7 @@ The building YAML format (keys other than ``map`` optional)::
     regions:                           # label images on the map's pixel grid, applied in order
       - image: depot_speed.pgm         # any image Pillow reads, same width and height as the map
         legend: {127: slow, 191: slow, 0: ~, 205: ~, 254: ~}  # grey level (or "#rrggbb") -> tile type; ~ = no region
-    goals: [{position: [12.5, 7.0], reward: 10}]   # map-frame metres
+    goals: [{position: [12.5, 7.0], reward: 10}]   # map-frame metres; none: a goal is given from outside
     starts: [[2.0, 2.0], [25.0, 12.0]]             # map-frame metres; default: every free cell without reward
     dynamics: {floor: {slip: 0.1}, slow: {slip: 0.6}}  # optional true dynamics (simulation)
     name: depot
@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from ..bounds import load_yaml, read_text, short_repr, shorten
-from ..errors import MapError
+from ..errors import MapError, MissingGoalError, ParameterError
 from .nav2 import OCCUPIED, UNKNOWN, Nav2Map, read_image
 
 WORLD, WALL, OUTSIDE = 0, 1, 2
@@ -309,9 +309,34 @@ def _cell_at(grid: PersonGrid, point: tuple[float, float], what: str, source: st
     return cell
 
 
-def parse_building(data: Any, source: str, base: Path) -> Any:
+MapGoal = tuple[float, float, float]
+"""A goal given from outside a map: map-frame (x, y) in metres and its reward per step."""
+
+
+def parse_map_goal(text: str, *, reward: float) -> MapGoal:
+    """``"12.5,7"`` -> ``(12.5, 7.0, reward)``, ``"12.5,7:5"`` -> ``(12.5, 7.0, 5.0)``: a goal
+    ``x,y[:reward]`` in map-frame metres (the CLI's ``--goal``), ``reward`` where none is given.
+
+    Raises:
+        ParameterError: naming the text.
+    """
+    point, _, reward_text = str(text).strip().partition(":")
+    try:
+        x, y = (float(v) for v in point.split(","))
+        r = float(reward_text) if reward_text.strip() else float(reward)
+        if not all(math.isfinite(v) for v in (x, y, r)) or r <= 0:
+            raise ValueError
+    except ValueError:
+        raise ParameterError(f"goal {shorten(str(text))!r} must be x,y or x,y:reward (map-frame metres, a finite reward > 0)") from None
+    return (x, y, r)
+
+
+def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None = None) -> Any:
     """A :class:`~irld_ros.core.gridworld.TileMap` from the building YAML structure (module
-    docstring); relative image and map paths are relative to ``base``."""
+    docstring); relative image and map paths are relative to ``base``.
+
+    ``goal`` (map-frame x, y and reward) replaces the YAML's ``goals``; a map with neither
+    raises :class:`~irld_ros.core.errors.MissingGoalError` once everything else is checked."""
     from ..gridworld import build_map
     from .nav2 import load_nav2_map
 
@@ -344,7 +369,15 @@ def parse_building(data: Any, source: str, base: Path) -> Any:
     to_name = np.array([names.index(n) for n in region_names] + [0], dtype=np.int64)  # NO_REGION (-1) -> default
     tiles = to_name[grid.label]
     rewards = np.zeros(grid.shape)
-    goals = data.get("goals", [])
+    if goal is not None:
+        goals: Any = [{"position": [goal[0], goal[1]], "reward": goal[2]}]
+    elif "goals" not in data:
+        raise MissingGoalError(
+            f"{source}: the map has no goal, and IRLD needs one: give it in map-frame metres"
+            " (--goal X,Y on the command line, the goal topic to the node)"
+        )
+    else:
+        goals = data["goals"]
     if not isinstance(goals, list) or not goals:
         raise MapError(f"{source}: 'goals' must list at least one {{position: [x, y], reward: r}} (IRLD needs the goal)")
     for g in goals:
@@ -411,14 +444,27 @@ def reaching_starts(tile_map: Any) -> np.ndarray:
     return np.stack(np.divmod(cells, tile_map.shape[1]), axis=1).astype(np.int64)
 
 
-def load_building_map(path: str | Path) -> Any:
-    """Read a building YAML file (module docstring) within the bounds of :mod:`irld_ros.core.bounds`."""
+def load_building_map(path: str | Path, *, goal: MapGoal | None = None) -> Any:
+    """Read a building YAML file (module docstring) within the bounds of :mod:`irld_ros.core.bounds`;
+    ``goal`` as in :func:`parse_building`."""
     p = Path(path)
     source = shorten(str(p))
     data = load_yaml(read_text(p, "building map", MapError), source, MapError)
-    return parse_building(data, str(p), p.parent)
+    return parse_building(data, str(p), p.parent, goal=goal)
+
+
+def bare_nav2_building(path: str | Path) -> dict[str, Any]:
+    """The building map a bare nav2 map_server YAML stands for: ``{map: <that file>}``, every
+    default (``cell_size`` 0.5 m, one tile type ``default_tile`` floor; occupied pixels walls,
+    unknown pixels outside) and no goal (:func:`parse_building`'s ``goal`` gives it)."""
+    return {"map": Path(path).name}
 
 
 def is_building_yaml(data: Any) -> bool:
     """Whether loaded YAML is a building map (it names a nav2 ``map``) rather than a core grid map."""
     return isinstance(data, dict) and "map" in data and "tiles" not in data
+
+
+def is_bare_nav2_yaml(data: Any) -> bool:
+    """Whether loaded YAML is a nav2 map_server YAML itself (it has an ``image``, no ``map`` or ``tiles``)."""
+    return isinstance(data, dict) and "image" in data and "map" not in data and "tiles" not in data
