@@ -18,7 +18,9 @@ Measures, in one run on one machine:
 5. one warm-started online ED update on 32^2 after appending 10 episodes, and warm
    updates after one new episode at 32^2 ... 256^2 (``--large``: 1024^2), and 5 tasks'
    soft VI in one solve vs one task at 64^2;
-6. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
+6. a full ED fit through the observation model (pose noise 0.3 cell widths) vs the same
+   episodes' exact cells at 32^2 and 64^2;
+7. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
 
 Wall-clock and CPU seconds are both recorded: the machine is shared, and the load
 average at the start is in ``machine``.  Targets are checked in ``benchmarks/RESULTS.md``.
@@ -376,6 +378,41 @@ def tasks_child(n: int, n_tasks: int) -> dict:
     return {"cells": n * n, "tasks": n_tasks, "one_task_s": one, "tasks_s": joint, "ratio": joint / one, "peak_rss_mb": peak_rss_mb()}
 
 
+def observation_child(n: int, episodes: int, noise: float) -> dict:
+    """A full ED fit on n x n from exact cells vs from poses with Gaussian noise ``noise``
+    (cell widths) through the observation model (``fit_with_pose_noise``), same episodes."""
+    from irld_ros.core.estimators.ed import EDEstimator
+    from irld_ros.core.geometry import GridGeometry
+    from irld_ros.core.metrics import dynamics_error
+    from irld_ros.core.observation import NoisyEpisode, fit_with_pose_noise
+
+    m = make_map(n)
+    data = make_demos(m, episodes)
+    geometry, rng = GridGeometry(n, n), np.random.default_rng(7)
+    noisy = []
+    for e in np.unique(data.episode):
+        rows = np.flatnonzero(data.episode == e)
+        cells = np.divmod(np.append(data.s[rows], data.s_next[rows[-1]]), n)
+        centres = np.stack([cells[1] + 0.5, n - 1 - cells[0] + 0.5], axis=1)
+        noisy.append(NoisyEpisode(centres + rng.normal(0.0, noise, centres.shape), data.a[rows]))
+    problem = IRLDProblem.create(m, EstimatorConfig())
+    exact, exact_s, _ = timed(lambda: EDEstimator().fit(problem, data))
+    model, model_s, model_cpu = timed(lambda: fit_with_pose_noise(EDEstimator(), problem, noisy, geometry=geometry, pose_noise_std=noise))
+    observed = SufficientStats.from_transitions(m, data).observed
+    return {
+        "cells": n * n,
+        "episodes": episodes,
+        "pose_noise": noise,
+        "exact_s": exact_s,
+        "observation_model_s": model_s,
+        "observation_model_cpu_s": model_cpu,
+        "ratio": model_s / exact_s,
+        "exact_error": dynamics_error(exact.probs, true_dynamics(m), observed)["observed"],
+        "observation_model_error": dynamics_error(model.probs, true_dynamics(m), observed)["observed"],
+        "peak_rss_mb": peak_rss_mb(),
+    }
+
+
 # ------------------------------------------------------------------ 6. node
 
 
@@ -631,6 +668,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[bench] warm update {n}x{n} (one new episode) median {row['seconds'] * 1e3:.0f} ms", flush=True)
     results["tasks"] = [isolated(tasks_child, 32 if quick else 64, 5)]
     print_table("5 tasks in one solve vs one task", results["tasks"], ["cells", "tasks", "one_task_s", "tasks_s", "ratio"])
+
+    results["observation_model"] = [isolated(observation_child, n, max(10, 100 * n * n // 4096), 0.3) for n in ([16] if quick else [32, 64])]
+    print_table(
+        "observation model (pose noise 0.3 cell widths) vs exact cells, full ED fit",
+        results["observation_model"],
+        ["cells", "episodes", "exact_s", "observation_model_s", "ratio", "exact_error", "observation_model_error"],
+    )
 
     results["node"] = node_block()
     results["total_seconds"] = time.perf_counter() - t_start

@@ -51,6 +51,8 @@
     episode_gap: 0.75  # a longer gap between consecutive samples ends the episode; about 1.5 step periods, so a lost sample never joins cells not one step apart
     step_period: 0.0  # time between the person's steps: a faster pose stream is thinned to one step per period; 0 = every sample is a step
     pose_only: false  # poses without actions (a tracker): the action is marginalised
+    pose_noise_std: 0.0  # standard deviation of a pose's position (m) for the observation model: > 0 = an episode's cells are hidden and fitted by EM over the poses (docs/model.md); 0 = each pose is in its nearest cell (a pose with a covariance of its own, pose_with_covariance, uses that)
+    pose_with_covariance: false  # human/pose is geometry_msgs/PoseWithCovarianceStamped: each pose's standard deviation is sqrt((var_x + var_y) / 2) of its covariance (pose_noise_std where that is zero) and the observation model is on (read-only)
     max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected
     stay_speed: 0.05  # an intended speed below this is the action 'stay'
     diagnostics_period: 1.0  # seconds between /diagnostics messages (read-only)

@@ -82,6 +82,10 @@ class Topic:
 
 
 POSE = Topic("human/pose", "geometry_msgs/msg/PoseStamped", SAMPLE_WRITER)
+POSE_WITH_COVARIANCE_TYPE = "geometry_msgs/msg/PoseWithCovarianceStamped"
+"""The other type of ``human/pose`` (node parameter ``pose_with_covariance``; a bag may
+record either): the pose with its covariance, which sets each pose's standard deviation."""
+POSE_TYPES = (POSE.type, POSE_WITH_COVARIANCE_TYPE)
 ACTION = Topic("human/action", "geometry_msgs/msg/TwistStamped", SAMPLE_WRITER)
 EPISODE = Topic("human/episode", "std_msgs/msg/String", EPISODE_QOS)
 MAP = Topic("map", "nav_msgs/msg/OccupancyGrid", LATCHED)

@@ -1,6 +1,7 @@
 """What ``irld_ros`` keeps in a bag: the demonstration topics and the ground-truth record.
 
-Topics (docs/interfaces.md): ``human/pose`` (PoseStamped), ``human/action``
+Topics (docs/interfaces.md): ``human/pose`` (PoseStamped, or PoseWithCovarianceStamped,
+whose covariance sets each pose's standard deviation), ``human/action``
 (TwistStamped; optional: a bag without it is a pose-only track, read with
 ``pose_only``), ``human/episode`` (String "start"/"end"), ``map`` (OccupancyGrid,
 latched), ``goal`` (PoseStamped, latched).  :func:`read_demonstrations` turns them
@@ -22,6 +23,7 @@ import math
 from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -32,9 +34,19 @@ from ..core.demos import Transitions
 from ..core.errors import BagError, IRLDError, ParameterError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, parse_map, successors
-from ..core.observation import NoisyEpisode, episodes_of_transitions
+from ..core.observation import NoisyEpisode, episodes_of_transitions, pose_std_of_covariance
 from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
-from ..interfaces import ACTION_NOT_FINITE, IMPOSSIBLE_MOVE, INPUTS, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME, Qos
+from ..interfaces import (
+    ACTION_NOT_FINITE,
+    IMPOSSIBLE_MOVE,
+    INPUTS,
+    POSE_NOT_FINITE,
+    POSE_OFF_MAP,
+    POSE_TYPES,
+    POSE_WITH_COVARIANCE_TYPE,
+    WRONG_FRAME,
+    Qos,
+)
 from .reader import BagReader
 from .schema import canonical_type
 
@@ -123,7 +135,7 @@ class BagDemonstrations:
         truth: the ground-truth record if the bag carries one.
         topics: relative name -> recorded topic name actually used.
         pairing: the pairing settings used.
-        episodes: with an observation model (``pose_noise_std`` > 0), the poses of each
+        episodes: with an observation model (``pose_noise_std`` > 0, or poses with covariances), the poses of each
             run of consecutive steps and their actions, for
             :func:`~irld_ros.core.observation.fit_with_pose_noise`; else empty.
         pose_noise_std: the observation model's pose noise (m); 0 = exact poses.
@@ -144,13 +156,13 @@ def _stamp_ns(msg: Any) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _check_type(bag: BagReader, name: str, recorded: str, want: str) -> None:
+def _check_type(bag: BagReader, name: str, recorded: str, *want: str) -> None:
     try:
-        ok = canonical_type(recorded) == want
+        ok = canonical_type(recorded) in want
     except BagError:
         ok = False
     if not ok:
-        raise BagError(f"bag {str(bag.path)!r}: topic {name!r} has message type {recorded!r}; expected {want}")
+        raise BagError(f"bag {str(bag.path)!r}: topic {name!r} has message type {recorded!r}; expected {' or '.join(want)}")
 
 
 def _geometry_of_grid(msg: Any, tile_map: TileMap) -> GridGeometry:
@@ -183,7 +195,11 @@ def read_demonstrations(
             steps are kept whatever their nearest cells (no impossible-move splits) and
             their poses returned as ``episodes``, while ``transitions`` keeps the steps
             whose nearest cells one move joins (counted as impossible moves otherwise); on
-            a wrapping map a pose just off the grid is taken into it.
+            a wrapping map a pose just off the grid is taken into it.  A
+            PoseWithCovarianceStamped ``human/pose`` turns the observation model on too,
+            each pose with the standard deviation of its covariance
+            (:func:`~irld_ros.core.observation.pose_std_of_covariance`; ``pose_noise_std``
+            where that is zero), as the node does (``pose_with_covariance``).
 
     Raises:
         BagError: unreadable bag, missing topic, wrong message type, or no usable
@@ -201,7 +217,7 @@ def read_demonstrations(
     for name in ("human/pose", "human/action", "human/episode", "map"):
         info = bag.find_topic(name)
         if info is not None:
-            _check_type(bag, info.name, info.type, TOPICS[name][0])
+            _check_type(bag, info.name, info.type, *(POSE_TYPES if name == "human/pose" else (TOPICS[name][0],)))
             used[name] = info.name
         elif name == "human/pose":
             raise BagError(f"bag {source!r} has no {name!r} topic; it has {sorted(bag.topics) or 'no topics'}")
@@ -227,7 +243,8 @@ def read_demonstrations(
     pairer = SamplePairer(pairing, rejected=rejected)
     if isinstance(pose_noise_std, bool) or not isinstance(pose_noise_std, (int, float)) or not pose_noise_std >= 0:
         raise ParameterError(f"pose_noise_std must be a finite number >= 0 (m), got {pose_noise_std!r}")
-    noisy = pose_noise_std > 0
+    covariance = "human/pose" in used and canonical_type(bag.topics[used["human/pose"]].type) == POSE_WITH_COVARIANCE_TYPE
+    noisy = pose_noise_std > 0 or covariance  # the node's rule (NodeSettings.observation_model)
     succ = successors(tile_map)
     assembler = EpisodeAssembler(succ, pairing, rejected=rejected, check_moves=not noisy)
     formed = []
@@ -244,9 +261,13 @@ def read_demonstrations(
                 add(pairer.release(published))  # as the node, which applies a command once its reader is drained
         elif kind == "pose":
             stats.poses += 1
+            std = math.nan  # not known: the observation model's pose_noise_std
+            if covariance:
+                std = pose_std_of_covariance(float(msg.pose.covariance[0]), float(msg.pose.covariance[7]))
+                msg = SimpleNamespace(header=msg.header, pose=msg.pose.pose)
             state = _admit_pose(msg, geometry, tile_map, rejected, wrap=noisy and tile_map.wrap)
             if state is not None:
-                pose = ObservedPose(float(msg.pose.position.x), float(msg.pose.position.y), float(pose_noise_std)) if noisy else None
+                pose = ObservedPose(float(msg.pose.position.x), float(msg.pose.position.y), std) if noisy else None
                 add(pairer.add_pose(_stamp_ns(msg), state, published, pose))
         else:
             stats.actions += 1
@@ -283,11 +304,7 @@ def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: C
     if not all(math.isfinite(float(v)) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
         rejected[POSE_NOT_FINITE] += 1
         return None
-    x, y = float(p.x), float(p.y)
-    if wrap:
-        x = geometry.origin_x + (x - geometry.origin_x) % (geometry.width * geometry.resolution)
-        y = geometry.origin_y + (y - geometry.origin_y) % (geometry.height * geometry.resolution)
-    cell = geometry.cell_of(x, y)
+    cell = geometry.cell_of(float(p.x), float(p.y), wrap=wrap)
     if cell is None:
         rejected[POSE_OFF_MAP] += 1
         return None

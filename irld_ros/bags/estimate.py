@@ -37,11 +37,12 @@ def bag_config(demos: BagDemonstrations, method: str, **overrides: Any) -> Estim
 
 
 def fit_demonstrations(demos: BagDemonstrations, config: EstimatorConfig) -> tuple[IRLDProblem, Estimate]:
-    """The node's entry point on a bag's transitions; with a pose noise, EM over the cells
+    """The node's entry point on a bag's transitions; with the observation model (a pose
+    noise, or poses with covariances), EM over the cells
     (:func:`~irld_ros.core.observation.fit_with_pose_noise`) around the same fit."""
     problem = IRLDProblem.create(demos.tile_map, config)
     estimator = make_estimator(config.method)
-    if demos.pose_noise_std > 0:
+    if demos.episodes:
         return problem, fit_with_pose_noise(
             estimator, problem, demos.episodes, geometry=demos.geometry, pose_noise_std=demos.pose_noise_std
         )

@@ -60,12 +60,17 @@ class GridGeometry:
         y = self.origin_y + (self.height - 1 - row + 0.5) * self.resolution
         return x, y
 
-    def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
-        """TileMap cell (row, col) containing map-frame point (x, y); None if off the grid or not finite."""
+    def cell_of(self, x: float, y: float, *, wrap: bool = False) -> tuple[int, int] | None:
+        """TileMap cell (row, col) containing map-frame point (x, y); None if off the grid or not finite.
+
+        ``wrap``: the grid wraps around (a thesis map) and a point off it is taken into it,
+        as the observation model reads a noisy pose near an edge."""
         u = (x - self.origin_x) / self.resolution
         v = (y - self.origin_y) / self.resolution
         if not (math.isfinite(u) and math.isfinite(v)):
             return None
+        if wrap:
+            u, v = u % self.width, v % self.height
         j, i = math.floor(u), math.floor(v)
         if not (0 <= i < self.height and 0 <= j < self.width):
             return None

@@ -70,23 +70,25 @@ def pose_std_of_covariance(var_x: float, var_y: float) -> float:
     return math.sqrt(0.5 * (var_x + var_y))
 
 
-def episodes_of_transitions(transitions: Sequence[Any]) -> list[NoisyEpisode]:
+def episodes_of_transitions(transitions: Sequence[Any], *, weights: np.ndarray | None = None) -> list[NoisyEpisode]:
     """The pose sequences of accepted transitions (anything with ``a``, ``episode``, ``pose``
     and ``pose_next``, :class:`~irld_ros.core.pairing.ObservedPose`), in order: a run of
     transitions of one episode, each starting at the pose the one before ended at, is one
     :class:`NoisyEpisode` (a step the pairing left without a transition starts a new run).
-    Each transition's ``weight`` attribute, if it has one, is its step's weight."""
-    runs: list[list[Any]] = []
-    for tr in transitions:
-        last = runs[-1][-1] if runs else None
+    ``weights`` (N,) are the transitions' data weights (default 1)."""
+    runs: list[list[int]] = []
+    for i, tr in enumerate(transitions):
+        last = transitions[runs[-1][-1]] if runs else None
         if last is not None and last.episode == tr.episode and tuple(last.pose_next) == tuple(tr.pose):
-            runs[-1].append(tr)
+            runs[-1].append(i)
         else:
-            runs.append([tr])
+            runs.append([i])
+    w_all = np.ones(len(transitions)) if weights is None else np.asarray(weights, dtype=np.float64)
     episodes = []
-    for run in runs:
+    for idx in runs:
+        run = [transitions[i] for i in idx]
         poses = [run[0].pose] + [tr.pose_next for tr in run]
-        weights = np.array([getattr(tr, "weight", 1.0) for tr in run], dtype=np.float64)
+        weights = w_all[idx]
         episodes.append(
             NoisyEpisode(
                 np.array([(p.x, p.y) for p in poses], dtype=np.float64),

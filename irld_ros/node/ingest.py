@@ -5,7 +5,8 @@ received pose or action and an accepted transition (s, a, s'):
 
 1. admission (:meth:`Ingest.admit_pose`, :meth:`Ingest.admit_action`): the node is
    active, a map is known, the frame is the map's, the stamp is not more than
-   ``max_future`` ahead of the node's clock, the values are finite and on the map;
+   ``max_future`` ahead of the node's clock, the values are finite and on the map (with
+   the observation model, a pose just off a wrapping map is taken into it);
 2. pairing of poses with actions by header stamp and episodes (explicit "start" / "end"
    commands, held until the first sample published after them, time gaps, impossible
    moves): the one rule of :mod:`irld_ros.core.pairing`, which the bag reader uses too;
@@ -22,12 +23,14 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
+from typing import Any
 
 from .. import interfaces as I
 from ..core.demos import Transitions
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap, successors
-from ..core.pairing import UNOBSERVED, EpisodeAssembler, PairedSample, PairingSettings, SamplePairer
+from ..core.observation import episodes_of_transitions
+from ..core.pairing import UNOBSERVED, EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, SamplePairer
 from .buffers import TransitionBuffer, TransitionRecord
 from .persistence import TransitionLog
 from .settings import NodeSettings
@@ -71,6 +74,7 @@ class Ingest:
         self.buffer.set_bound(settings.max_transitions)
         if self._assembler is not None:
             self._assembler.configure(PairingSettings.of(settings))
+            self._assembler.check_moves = not settings.observation_model
 
     # ------------------------------------------------------------ state
 
@@ -102,7 +106,11 @@ class Ingest:
         self.accepted = records[-1].seq + 1 if records else 0
         next_episode = max((r.episode for r in records), default=-1) + 1
         self._assembler = EpisodeAssembler(
-            successors(tile_map), PairingSettings.of(self.settings), rejected=self.rejected, next_episode=next_episode
+            successors(tile_map),
+            PairingSettings.of(self.settings),
+            rejected=self.rejected,
+            next_episode=next_episode,
+            check_moves=not self.settings.observation_model,
         )
         self.new_since_update = len(self.buffer)
 
@@ -113,6 +121,16 @@ class Ingest:
     def transitions(self) -> Transitions:
         """The buffer as core :class:`Transitions`, weighted by ``forgetting_factor``."""
         return self.buffer.transitions(forgetting_factor=self.settings.forgetting_factor)
+
+    def observation_inputs(self) -> dict[str, Any]:
+        """With the observation model on, an update's ``pose_episodes`` (the buffer's poses,
+        :func:`~irld_ros.core.observation.episodes_of_transitions`, weighted by the forgetting
+        factor), ``geometry`` and ``pose_noise_std`` (:class:`~irld_ros.node.worker.UpdateJob`); {} when off."""
+        if not self.settings.observation_model:
+            return {}
+        weights = self.buffer.transitions(forgetting_factor=self.settings.forgetting_factor).weight
+        episodes = tuple(episodes_of_transitions(self.buffer.records(), weights=weights))
+        return {"pose_episodes": episodes, "geometry": self.geometry, "pose_noise_std": self.settings.pose_noise_std}
 
     def reset(self) -> int:
         """Drop every transition (buffer and log) and start a new episode; how many were buffered."""
@@ -163,7 +181,7 @@ class Ingest:
         if point is None:
             self.rejected[I.POSE_NOT_FINITE] += 1
             return None
-        cell = self.geometry.cell_of(*point)
+        cell = self.geometry.cell_of(*point, wrap=self.settings.observation_model and self.tile_map.wrap)
         if cell is None:
             self.rejected[I.POSE_OFF_MAP] += 1
             return None
@@ -181,10 +199,12 @@ class Ingest:
 
     # ------------------------------------------------------------ pairing and episodes
 
-    def pair_pose(self, stamp_ns: int, state: int, source_ns: int, *, now_ns: int | None = None) -> PairedSample | None:
-        """An admitted pose; the paired sample (with ``pose_only`` the pose's own sample) if its
-        action is already here.  Poses that lost their action are added here, first."""
-        return self._newest(self._pairer.add_pose(stamp_ns, state, source_ns), now_ns)
+    def pair_pose(
+        self, stamp_ns: int, state: int, source_ns: int, *, pose: ObservedPose | None = None, now_ns: int | None = None
+    ) -> PairedSample | None:
+        """An admitted pose (its observed ``pose`` kept with its transitions); the paired sample (with ``pose_only``
+        the pose's own sample) if its action is already here.  Poses that lost their action are added here, first."""
+        return self._newest(self._pairer.add_pose(stamp_ns, state, source_ns, pose), now_ns)
 
     def pair_action(self, stamp_ns: int, action: int, source_ns: int, *, now_ns: int | None = None) -> PairedSample | None:
         """An admitted action; the paired sample if its pose is already here (poses that lost
@@ -217,12 +237,9 @@ class Ingest:
 
     def end_episode_after_gap(self, now_ns: int) -> None:
         """An episode that got no sample for longer than ``episode_gap`` (node clock) has ended
-        as far as the update trigger goes (once per pause).
-
-        The episode itself is left to the stamps: the next sample continues it if its stamp
-        is within ``episode_gap`` of the last one (a sample that was only late on its way),
-        as the bag reader decides, and opens a new one otherwise.
-        """
+        as far as the update trigger goes (once per pause).  The episode itself is left to the
+        stamps, as in the bag reader: the next sample continues it if stamped within
+        ``episode_gap`` of the last one (it was only late on its way), else opens a new one."""
         if self._assembler is None or not self.active or self._idle_reported:
             return
         if self._assembler.in_episode and now_ns - self._last_sample_clock_ns > int(self.settings.episode_gap * 1e9):

@@ -109,6 +109,21 @@ class NodeSettings:
         unit="s",
     )
     pose_only: bool = setting(PairingSettings.pose_only, "poses without actions (a tracker): the action is marginalised")
+    pose_noise_std: float = setting(
+        0.0,
+        "standard deviation of a pose's position (m) for the observation model: > 0 = an episode's cells are hidden and"
+        " fitted by EM over the poses (docs/model.md); 0 = each pose is in its nearest cell (a pose with a covariance of"
+        " its own, pose_with_covariance, uses that)",
+        lo=0.0,
+        hi=1e3,
+        unit="m",
+    )
+    pose_with_covariance: bool = setting(
+        False,
+        "human/pose is geometry_msgs/PoseWithCovarianceStamped: each pose's standard deviation is sqrt((var_x + var_y) / 2)"
+        " of its covariance (pose_noise_std where that is zero) and the observation model is on",
+        read_only=True,
+    )
     max_future: float = setting(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
     stay_speed: float = setting(PairingSettings.stay_speed, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
     diagnostics_period: float = setting(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")
@@ -120,6 +135,11 @@ class NodeSettings:
         read_only=True,
         unit="s",
     )
+
+    @property
+    def observation_model(self) -> bool:
+        """Poses are noisy observations of hidden cells (:mod:`irld_ros.core.observation`)."""
+        return self.pose_noise_std > 0 or self.pose_with_covariance
 
     def validate(self) -> NodeSettings:
         """Check every field; raise ParameterError naming the first bad one."""

@@ -32,7 +32,9 @@ from ..core.config import EstimatorConfig
 from ..core.demos import Transitions
 from ..core.errors import IRLDError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
+from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
+from ..core.observation import NoisyEpisode, fit_with_pose_noise
 from .persistence import estimate_from_snapshot, estimate_to_snapshot
 
 _log = logging.getLogger(__name__)
@@ -51,6 +53,10 @@ class UpdateJob:
         stamp_ns: header stamp of the newest transition in ``data`` (ns).
         n_transitions: number of transitions in ``data``.
         warm_start: the previous estimate, if it has this map's tile types.
+        pose_episodes: with the observation model (``pose_noise_std``, ``pose_with_covariance``),
+            the buffer's poses as episodes; empty: the transitions' cells are taken as exact.
+        geometry: the map's geometry (where the poses are), with ``pose_episodes``.
+        pose_noise_std: the observation model's standard deviation of a pose without its own (m).
     """
 
     generation: int
@@ -61,6 +67,9 @@ class UpdateJob:
     stamp_ns: int
     n_transitions: int
     warm_start: Estimate | None = None
+    pose_episodes: tuple[NoisyEpisode, ...] = ()
+    geometry: GridGeometry | None = None
+    pose_noise_std: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -82,10 +91,29 @@ class UpdateResult:
     latency_s: float = math.nan
 
 
+ONLINE_EM_ROUNDS = 1
+"""EM rounds of an update warm-started from the last estimate, with the observation model
+(the offline fit runs two from the nearest-cell fit): online, EM goes on across updates."""
+
+
 def fit_job(job: UpdateJob) -> Estimate:
-    """Run the job's estimator: ``make_estimator(method).fit(problem, data, warm_start)``."""
+    """Run the job's estimator: ``make_estimator(method).fit(problem, data, warm_start)``;
+    with pose episodes, EM over the hidden cells around the same fit
+    (:func:`~irld_ros.core.observation.fit_with_pose_noise`)."""
     problem = IRLDProblem.create(job.tile_map, job.config)
-    return make_estimator(job.config.method).fit(problem, job.data, warm_start=job.warm_start)
+    estimator = make_estimator(job.config.method)
+    if job.pose_episodes:
+        assert job.geometry is not None
+        return fit_with_pose_noise(
+            estimator,
+            problem,
+            list(job.pose_episodes),
+            geometry=job.geometry,
+            pose_noise_std=job.pose_noise_std,
+            iterations=ONLINE_EM_ROUNDS if job.warm_start is not None else 2,
+            warm_start=job.warm_start,
+        )
+    return estimator.fit(problem, job.data, warm_start=job.warm_start)
 
 
 def failure_message(exc: BaseException) -> str:

@@ -21,7 +21,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import CallbackGroup
@@ -36,7 +36,8 @@ from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry, action_of_velocity, map_geometry
 from ..core.gridworld import TileMap
-from ..core.pairing import PairedSample
+from ..core.observation import pose_std_of_covariance
+from ..core.pairing import ObservedPose, PairedSample
 from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
 from ..node.settings import NodeSettings, parse_occupancy_tiles
@@ -165,8 +166,10 @@ class InputReaders:
         group = {"callback_group": callback_group}
         overrides = {"qos_overriding_options": READER_OVERRIDES, **group}  # qos_overrides.<topic>.subscription.<policy>
         reader, episode = convert.rclpy_qos(I.SAMPLE_READER), convert.rclpy_qos(I.EPISODE_QOS)
+        self._covariance = settings().pose_with_covariance  # read-only: the pose topic's type for the node's life
+        pose_type = PoseWithCovarianceStamped if self._covariance else PoseStamped
         self.pose = node.create_subscription(
-            PoseStamped, I.POSE.name, self._on_pose, reader, raw=True, event_callbacks=self.loss.events("pose"), **overrides
+            pose_type, I.POSE.name, self._on_pose, reader, raw=True, event_callbacks=self.loss.events("pose"), **overrides
         )
         self.action = node.create_subscription(
             TwistStamped,
@@ -215,11 +218,18 @@ class InputReaders:
     def _pose(self, data: bytes, info: dict, now_ns: int) -> None:
         """One serialized pose, the lock held."""
         self.loss.taken("pose", info)
-        frame_id, stamp, (x, y, *rest) = wire.pose_values(data)
+        std = math.nan  # not known: the observation model's pose_noise_std
+        if self._covariance:
+            frame_id, stamp, values = wire.pose_covariance_values(data)
+            (x, y, *rest), covariance = values[:7], values[7:]
+            std = pose_std_of_covariance(covariance[0], covariance[7])
+        else:
+            frame_id, stamp, (x, y, *rest) = wire.pose_values(data)
         point = (x, y) if all(math.isfinite(v) for v in (x, y, *rest)) else None
         state = self.ingest.admit_pose(frame_id, stamp, point, now_ns=now_ns)
         if state is not None:
-            self._on_paired(self.ingest.pair_pose(stamp, state, source_ns(info)), now_ns)
+            pose = ObservedPose(x, y, std)
+            self._on_paired(self.ingest.pair_pose(stamp, state, source_ns(info), pose=pose), now_ns)
 
     def _action(self, data: bytes, info: dict, now_ns: int) -> None:
         """One serialized action, the lock held."""

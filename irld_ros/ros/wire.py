@@ -4,11 +4,13 @@ The node subscribes to ``human/pose`` and ``human/action`` with ``raw=True``: rc
 hands over the message as it came off the wire, and building the nested Python message
 objects (Header, Time, Pose, Point, Quaternion ...), most of the cost of taking a sample,
 is skipped.  :func:`pose_values` and :func:`twist_values` read exactly the fields the node
-uses from the bytes of ``geometry_msgs/PoseStamped`` and ``geometry_msgs/TwistStamped``:
+uses from the bytes of ``geometry_msgs/PoseStamped`` and ``geometry_msgs/TwistStamped``
+(and :func:`pose_covariance_values`, ``geometry_msgs/PoseWithCovarianceStamped``):
 
     header: int32 sec, uint32 nanosec, string frame_id (uint32 length incl. NUL, bytes)
-    then 7 (pose: position x y z, orientation x y z w) or 6 (twist: linear x y z,
-    angular x y z) float64, aligned to 8 bytes (XCDR1) or 4 (XCDR2) from the payload start
+    then 7 (pose: position x y z, orientation x y z w), 7 + 36 (the pose and its 6 x 6
+    covariance) or 6 (twist: linear x y z, angular x y z) float64, aligned to 8 bytes
+    (XCDR1) or 4 (XCDR2) from the payload start
 
 after the 4-byte encapsulation header (representation id: 0/1 = CDR big/little endian,
 6/7 = plain CDR2 big/little endian).  Bytes in any other representation, or too short,
@@ -20,7 +22,7 @@ from __future__ import annotations
 
 import struct
 
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from rclpy.serialization import deserialize_message
 
 _ALIGN = {0: 8, 1: 8, 6: 4, 7: 4}
@@ -57,6 +59,19 @@ def pose_values(data: bytes) -> Values:
         p, q = msg.pose.position, msg.pose.orientation
         stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         values = msg.header.frame_id, stamp, (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    return values
+
+
+def pose_covariance_values(data: bytes) -> Values:
+    """(frame_id, stamp_ns, (px, py, pz, qx, qy, qz, qw, c0, ..., c35)) of a serialized
+    PoseWithCovarianceStamped: the pose, then its row-major 6 x 6 covariance (x, y, z, rot x,
+    rot y, rot z), so the x and y variances are ``c0`` and ``c7``."""
+    values = decode_stamped(data, 7 + 36)
+    if values is None:
+        msg = deserialize_message(data, PoseWithCovarianceStamped)
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        values = msg.header.frame_id, stamp, (p.x, p.y, p.z, q.x, q.y, q.z, q.w, *map(float, msg.pose.covariance))
     return values
 
 

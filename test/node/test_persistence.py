@@ -36,7 +36,7 @@ from irld_ros.node.persistence import (
     write_snapshot,
 )
 from irld_ros.node.persistence import files as persistence_files
-from irld_ros.node.persistence import log as persistence_log
+from irld_ros.node.persistence import records as persistence_records
 
 FP = bytes(range(32))
 OTHER_FP = bytes([7]) * 32
@@ -508,7 +508,7 @@ def _mutations(data: bytes, rng: random.Random):
             yield kind, data[: at + k] + data[at : at + k] + data[at + k :], (at, n)
         else:  # many length tags: the worst case of resynchronisation
             k = rng.randrange(1, 200)
-            yield kind, data[:at] + persistence_log._V2.length_tag * k + data[at:], (at, n)
+            yield kind, data[:at] + persistence_records._V2.length_tag * k + data[at:], (at, n)
 
 
 @pytest.mark.timeout(60)
@@ -584,7 +584,7 @@ def test_a_log_of_the_older_format_is_rewritten_with_every_record(tmp_path):
 
     old = [_record(i) for i in range(30)]
     payloads = [struct.pack("<qqqqqq", r.seq, r.s, r.a, r.s_next, r.episode, r.stamp_ns) for r in old]
-    data = P.log.MAGIC_V1 + FP + b"".join(struct.pack("<II", 48, zlib.crc32(p)) + p for p in payloads)
+    data = persistence_records.MAGIC_V1 + FP + b"".join(struct.pack("<II", 48, zlib.crc32(p)) + p for p in payloads)
     (tmp_path / P.LOG_NAME).write_bytes(data)
     log = TransitionLog(tmp_path, FP)
     assert log.open() == old  # every record, its poses not known

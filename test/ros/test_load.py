@@ -51,6 +51,24 @@ def test_wire_values_equal_rclpy_deserialization():
         np.testing.assert_array_equal(got_twist[2], v[7:])
 
 
+def test_pose_with_covariance_values_equal_rclpy_deserialization():
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    rng = np.random.default_rng(1)
+    for i in range(100):
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id, msg.header.stamp.sec, msg.header.stamp.nanosec = "m" * (i % 9), i, 7 * i
+        v = [float(x) for x in rng.normal(size=7 + 36)]
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        p.x, p.y, p.z, q.x, q.y, q.z, q.w = v[:7]
+        msg.pose.covariance = v[7:]
+        got = wire.pose_covariance_values(serialize_message(msg))
+        assert got[:2] == ("m" * (i % 9), i * 1_000_000_000 + 7 * i)
+        np.testing.assert_array_equal(got[2], v)
+    data = serialize_message(msg)
+    np.testing.assert_array_equal(wire.pose_covariance_values(b"\x00\x09" + data[2:])[2], v)  # via rclpy
+
+
 def test_other_representations_are_deserialized_by_rclpy():
     pose = PoseStamped()
     pose.header.frame_id, pose.pose.position.x = "map", 1.5

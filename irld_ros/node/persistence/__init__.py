@@ -58,7 +58,8 @@ in the core's YAML format, written atomically too.
 """
 
 from .files import LOCK_NAME, LOG_NAME, MAP_NAME, SNAPSHOT_NAME, TEMPORARIES, TMP_SUFFIX, atomic_write
-from .log import HEADER_SIZE, MAGIC, RECORD_SIZE, LogScan, TransitionLog, decode_records, encode_record, scan_records
+from .log import TransitionLog
+from .records import HEADER_SIZE, MAGIC, RECORD_SIZE, LogScan, decode_records, encode_record, scan_records
 from .snapshot import (
     SNAPSHOT_VERSION,
     estimate_from_snapshot,
