@@ -41,6 +41,8 @@
     occupancy_tiles: "0:land,100:pit"  # OccupancyGrid value -> tile-type name, as 'value:name,...'; a grid with any other value is rejected; the map's tile types are the names of the values its cells have, in this order; unknown cells (-1) not mapped here are outside the person's world (read-only)
     goal_reward: 10.0  # reward per step in the goal cell of a map from the 'map' + 'goal' topics, or from a nav2 map_file + the 'goal' topic
     grid_wrap: false  # a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not) (read-only)
+    region_tiles: "0:floor"  # 'regions' OccupancyGrid value -> tile-type name, as 'value:name,...' (a regions grid with any other value is rejected); once a regions message came, the 'map' topic is read as nav2 occupancy (100 wall, -1 unknown, else free) and the person grid built as for a building map (docs/maps.md) (read-only)
+    cell_size: 0.0  # person cell edge of a map from the 'map' + 'regions' topics (coarsened as a building map); 0 = the map's own resolution (read-only)
     update_period: 0.0  # seconds between periodic updates when new transitions arrived; 0 = no periodic updates
     update_every: 0  # update after this many new transitions; 0 = off
     update_on_episode_end: true  # update when an episode ends ('end' on human/episode, or a time gap)

@@ -90,7 +90,10 @@ ACTION = Topic("human/action", "geometry_msgs/msg/TwistStamped", SAMPLE_WRITER)
 EPISODE = Topic("human/episode", "std_msgs/msg/String", EPISODE_QOS)
 MAP = Topic("map", "nav_msgs/msg/OccupancyGrid", LATCHED)
 GOAL = Topic("goal", "geometry_msgs/msg/PoseStamped", LATCHED)
-INPUTS: tuple[Topic, ...] = (POSE, ACTION, EPISODE, MAP, GOAL)
+REGIONS = Topic("regions", "nav_msgs/msg/OccupancyGrid", LATCHED)
+"""Tile types on the ``map`` topic's grid (values -> tile types by ``region_tiles``); once one
+came, ``map`` is read as nav2 occupancy and the person grid is built as for a building map."""
+INPUTS: tuple[Topic, ...] = (POSE, ACTION, EPISODE, MAP, GOAL, REGIONS)
 """Every demonstration topic, as the node reads them and bags record them."""
 
 TRANSITION_PARAMETERS = Topic("~/transition_parameters", "std_msgs/msg/Float64MultiArray", LATCHED)

@@ -38,6 +38,7 @@ from ..core.errors import MapError, ParameterError
 from ..core.geometry import GridGeometry, map_geometry, velocity_of_action
 from ..core.gridworld import N_ACTIONS, TileMap
 from ..core.scenarios import PersonModel
+from ..interfaces import REGIONS
 from .demonstrations import METADATA_NAME, TOPICS, BagTruth
 from .writer import BagWriter
 
@@ -231,7 +232,8 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
     t = T0_NS
     with BagWriter(out, compression=compression) as bag:
         for name, (type_name, qos) in TOPICS.items():
-            bag.add_topic("/" + name, type_name, qos)
+            if name != REGIONS.name:  # the simulated map's tile types are on /map itself
+                bag.add_topic("/" + name, type_name, qos)
         bag.add_metadata(METADATA_NAME, truth.to_record())
         best = int(np.argmax(tile_map.reward_of_state))
         gx, gy = geometry.cell_center(*tile_map.cell_of(best))

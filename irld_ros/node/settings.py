@@ -70,6 +70,21 @@ class NodeSettings:
         hi=1e9,
     )
     grid_wrap: bool = setting(False, "a map from the 'map' topic wraps around at its edges (thesis maps do; rooms do not)", read_only=True)
+    region_tiles: str = setting(
+        "0:floor",
+        "'regions' OccupancyGrid value -> tile-type name, as 'value:name,...' (a regions grid with any other value is rejected);"
+        " once a regions message came, the 'map' topic is read as nav2 occupancy (100 wall, -1 unknown, else free) and the"
+        " person grid built as for a building map (docs/maps.md)",
+        read_only=True,
+    )
+    cell_size: float = setting(
+        0.0,
+        "person cell edge of a map from the 'map' + 'regions' topics (coarsened as a building map); 0 = the map's own resolution",
+        lo=0.0,
+        hi=1e3,
+        read_only=True,
+        unit="m",
+    )
     update_period: float = setting(
         0.0, "seconds between periodic updates when new transitions arrived; 0 = no periodic updates", lo=0.0, hi=86400.0, unit="s"
     )
@@ -200,12 +215,13 @@ def setting_info(name: str) -> dict[str, Any]:
 def check_setting(name: str, value: Any) -> None:
     """Validate one NodeSettings value; raise ParameterError with the reason."""
     check_value(name, value, setting_info(name))
-    if name == "occupancy_tiles":
-        parse_occupancy_tiles(value)
+    if name in ("occupancy_tiles", "region_tiles"):
+        parse_occupancy_tiles(value, what=name)
 
 
-def parse_occupancy_tiles(text: str) -> dict[int, str]:
-    """``"0:land,100:pit"`` -> ``{0: "land", 100: "pit"}``; raise ParameterError if malformed."""
+def parse_occupancy_tiles(text: str, *, what: str = "occupancy_tiles") -> dict[int, str]:
+    """``"0:land,100:pit"`` -> ``{0: "land", 100: "pit"}`` (``occupancy_tiles``, ``region_tiles``);
+    raise ParameterError naming ``what`` if malformed."""
     mapping: dict[int, str] = {}
     for item in (part.strip() for part in text.split(",")):
         if not item:
@@ -216,10 +232,10 @@ def parse_occupancy_tiles(text: str) -> dict[int, str]:
         except ValueError:
             v = None
         if not sep or v is None or not -1 <= v <= 100 or not name.strip():
-            raise ParameterError(f"occupancy_tiles entry {item!r} must be 'value:name' with an integer value in -1..100")
+            raise ParameterError(f"{what} entry {item!r} must be 'value:name' with an integer value in -1..100")
         if v in mapping:
-            raise ParameterError(f"occupancy_tiles maps value {v} twice")
+            raise ParameterError(f"{what} maps value {v} twice")
         mapping[v] = name.strip()
     if not mapping:
-        raise ParameterError(f"occupancy_tiles must map at least one value to a tile type, got {text!r}")
+        raise ParameterError(f"{what} must map at least one value to a tile type, got {text!r}")
     return mapping

@@ -1,7 +1,8 @@
 """ROS messages <-> core types.
 
 - poses -> cells and TwistStamped -> actions by :class:`GridGeometry` (docs/interfaces.md);
-- nav_msgs/OccupancyGrid + goal <-> :class:`TileMap`;
+- nav_msgs/OccupancyGrid + goal <-> :class:`TileMap` (values as tile types), or a ``map``
+  OccupancyGrid read as nav2 occupancy + a ``regions`` OccupancyGrid -> a building map;
 - an :class:`Estimate` -> std_msgs/Float64MultiArray with a labelled layout;
 - the capability grid -> nav_msgs/OccupancyGrid and visualization_msgs/MarkerArray.
 
@@ -27,7 +28,8 @@ from ..core.bounds import check_cells
 from ..core.errors import MapError
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import OUTSIDE, WORLD, TileMap, build_map, closed_into
-from ..core.maps.building import Placement
+from ..core.maps.building import Placement, building_tile_map
+from ..core.maps.nav2 import OCCUPIED, Nav2Map
 from ..interfaces import UNKNOWN, Qos, transition_array_layout
 
 # ------------------------------------------------------------------ time
@@ -135,13 +137,7 @@ def grid_tiles(msg: OccupancyGrid, value_to_tile: dict[int, str]) -> tuple[np.nd
         MapError: empty, too large or inconsistent grid, a non-positive resolution or an
             unmapped value.
     """
-    H, W = int(msg.info.height), int(msg.info.width)
-    check_cells(H, W, "map OccupancyGrid", MapError)
-    if len(msg.data) != H * W:
-        raise MapError(f"map OccupancyGrid has {len(msg.data)} data values for a {H} x {W} grid")
-    if not (math.isfinite(msg.info.resolution) and msg.info.resolution > 0):
-        raise MapError(f"map OccupancyGrid resolution must be > 0 m/cell, got {msg.info.resolution!r}")
-    values = np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]  # TileMap rows top first
+    values = checked_values(msg, "map")
     present = set(np.unique(values).tolist())
     outside = UNKNOWN in present and UNKNOWN not in value_to_tile
     if outside and present == {UNKNOWN}:
@@ -161,6 +157,109 @@ def grid_tiles(msg: OccupancyGrid, value_to_tile: dict[int, str]) -> tuple[np.nd
         bad = int(values.reshape(-1)[np.argmax(tiles.reshape(-1) < 0)])
         raise MapError(f"map OccupancyGrid has value {bad} that occupancy_tiles does not map (it maps {sorted(value_to_tile)})")
     return tiles, names, kind
+
+
+def checked_values(msg: OccupancyGrid, what: str) -> np.ndarray:
+    """The values of the ``what`` OccupancyGrid, rows top first (int8 (H, W)), after the checks
+    that need nothing else: the cell bound first, the data length, a resolution > 0.
+
+    Raises:
+        MapError: naming ``what`` and the problem.
+    """
+    H, W = int(msg.info.height), int(msg.info.width)
+    check_cells(H, W, f"{what} OccupancyGrid", MapError)
+    if len(msg.data) != H * W:
+        raise MapError(f"{what} OccupancyGrid has {len(msg.data)} data values for a {H} x {W} grid")
+    if not (math.isfinite(msg.info.resolution) and msg.info.resolution > 0):
+        raise MapError(f"{what} OccupancyGrid resolution must be > 0 m/cell, got {msg.info.resolution!r}")
+    return np.asarray(msg.data, dtype=np.int8).reshape(H, W)[::-1]
+
+
+def nav2_map_of_grid(msg: OccupancyGrid) -> Nav2Map:
+    """A ``map`` OccupancyGrid read as nav2 occupancy (:mod:`irld_ros.core.maps.nav2` codes:
+    100 wall, -1 unknown, 0..99 free): values in image order, resolution, origin (x, y and
+    the yaw of its orientation), as map_server publishes a map file.  The float32
+    resolution is read as the shortest decimal that rounds to it (0.05, not
+    0.0500000007), the map file's own value, so the person grid is the one the file makes.
+
+    Raises:
+        MapError: as :func:`checked_values`, or a value outside -1..100.
+    """
+    values = checked_values(msg, "map")
+    bad = (values < -1) | (values > OCCUPIED)
+    if bad.any():
+        raise MapError(f"map OccupancyGrid has value {int(values[bad][0])}, not a nav2 occupancy (-1 unknown, 0..100)")
+    o = msg.info.origin
+    yaw = 2.0 * math.atan2(float(o.orientation.z), float(o.orientation.w))
+    resolution = float(np.format_float_positional(np.float32(msg.info.resolution), unique=True))
+    return Nav2Map(values, resolution, (float(o.position.x), float(o.position.y), yaw), "raw", "map topic")
+
+
+def region_labels_of_grid(msg: OccupancyGrid, value_to_tile: dict[int, str]) -> tuple[np.ndarray, list[str]]:
+    """Region label per cell of a ``regions`` OccupancyGrid (rows top first; int (H, W), an index
+    into the names) and the tile-type names: those ``value_to_tile`` gives the values the grid
+    has, in the mapping's order.
+
+    Raises:
+        MapError: as :func:`checked_values`, or a value ``value_to_tile`` does not map.
+    """
+    values = checked_values(msg, "regions")
+    present = set(np.unique(values).tolist())
+    missing = sorted(present - set(value_to_tile))
+    if missing:
+        raise MapError(f"regions OccupancyGrid has value {missing[0]} that region_tiles does not map (it maps {sorted(value_to_tile)})")
+    names = list(dict.fromkeys(name for v, name in value_to_tile.items() if v in present))
+    lut = np.zeros(256, dtype=np.int64)  # the int8 value's byte -> tile-type index
+    for v, name in value_to_tile.items():
+        if v in present:
+            lut[v & 0xFF] = names.index(name)
+    return lut[values.view(np.uint8)], names
+
+
+def grids_to_building_map(
+    grid: OccupancyGrid,
+    regions: OccupancyGrid,
+    *,
+    value_to_tile: dict[int, str],
+    goal: tuple[float, float],
+    goal_reward: float,
+    cell_size: float,
+) -> TileMap:
+    """The person-scale map of a ``map`` OccupancyGrid (nav2 occupancy, :func:`nav2_map_of_grid`)
+    and a ``regions`` OccupancyGrid on the same grid (values -> tile types by ``value_to_tile``,
+    :func:`region_labels_of_grid`), coarsened to ``cell_size`` (0: the map's resolution) by the
+    building maps' rule (:func:`~irld_ros.core.maps.building.building_tile_map`), with reward
+    ``goal_reward`` at the map-frame point ``goal``; placed on the map's grid, so
+    ``~/capability_map_fine`` is on it.
+
+    Raises:
+        MapError: naming the problem (either grid bad, the grids differ in size, resolution,
+            origin or frame, an unmapped region value, a goal in a wall, unknown or off the map).
+    """
+    nav2 = nav2_map_of_grid(grid)
+    labels, names = region_labels_of_grid(regions, value_to_tile)
+    if labels.shape != nav2.shape:
+        raise MapError(
+            f"regions OccupancyGrid is {labels.shape[1]} x {labels.shape[0]} cells, the map is {nav2.shape[1]} x {nav2.shape[0]}"
+        )
+    a, b = grid.info, regions.info
+    same = (a.resolution, a.origin.position.x, a.origin.position.y) == (b.resolution, b.origin.position.x, b.origin.position.y)
+    if not same or grid.header.frame_id != regions.header.frame_id:
+        raise MapError(
+            f"regions OccupancyGrid lies elsewhere than the map (resolution {b.resolution:g} m at ({b.origin.position.x:g},"
+            f" {b.origin.position.y:g}) in {regions.header.frame_id!r}, the map's {a.resolution:g} m at"
+            f" ({a.origin.position.x:g}, {a.origin.position.y:g}) in {grid.header.frame_id!r})"
+        )
+    return building_tile_map(
+        nav2,
+        labels,
+        names,
+        cell_size=cell_size if cell_size > 0 else nav2.resolution,
+        default_tile=names[0],
+        goals=[(goal[0], goal[1], goal_reward)],
+        name="map_topic",
+        source="map topic",
+    )
 
 
 def _grid_msg(values: np.ndarray, geometry: GridGeometry, stamp: Time | None, map_load_time: Time | None = None) -> OccupancyGrid:

@@ -1,8 +1,8 @@
 """The estimator node's subscriptions: messages in, plain values to :class:`~irld_ros.node.ingest.Ingest`.
 
 :class:`InputReaders` owns the readers of the person's poses, actions and episode
-commands and, when no ``map_file`` is set, of the map and goal (only of the goal when the
-``map_file`` is a map without one, a bare nav2 map).  Each callback takes the
+commands and, when no ``map_file`` is set, of the map, goal and regions (only of the goal
+when the ``map_file`` is a map without one, a bare nav2 map).  Each callback takes the
 values the node needs from its message (header stamp in ns, map-frame point, action
 index, DDS source timestamp) and hands them to the ingest under the node's lock.
 
@@ -107,9 +107,26 @@ def map_from_file(spec: str, settings: NodeSettings, goal: PoseStamped | None = 
     return tile_map, map_geometry(tile_map, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
 
 
-def map_from_topics(grid: OccupancyGrid, goal: PoseStamped, settings: NodeSettings) -> tuple[TileMap, GridGeometry]:
-    """The map of an OccupancyGrid and a goal pose; IRLDError naming what is wrong."""
+def map_from_topics(
+    grid: OccupancyGrid, goal: PoseStamped, settings: NodeSettings, regions: OccupancyGrid | None = None
+) -> tuple[TileMap, GridGeometry]:
+    """The map of an OccupancyGrid and a goal pose; IRLDError naming what is wrong.
+
+    Without ``regions`` the grid's values are tile types (``occupancy_tiles``); with a
+    ``regions`` OccupancyGrid the grid is nav2 occupancy and the map a person grid of
+    ``cell_size`` (:func:`convert.grids_to_building_map`), placed on the grid."""
     geometry = convert.geometry_of_grid(grid)
+    if regions is not None:
+        s = settings
+        tile_map = convert.grids_to_building_map(
+            grid,
+            regions,
+            value_to_tile=parse_occupancy_tiles(s.region_tiles, what="region_tiles"),
+            goal=goal_point(goal, geometry.frame_id),
+            goal_reward=s.goal_reward,
+            cell_size=s.cell_size,
+        )
+        return tile_map, map_geometry(tile_map, frame_id=geometry.frame_id)
     if goal.header.frame_id != geometry.frame_id:
         raise IRLDError(f"goal frame_id {short_repr(goal.header.frame_id)} differs from the map's {short_repr(geometry.frame_id)}")
     cell = convert.pose_to_cell(goal, geometry)
@@ -160,6 +177,9 @@ class InputReaders:
         self.map_file = map_file
         self._grid_msg: OccupancyGrid | None = None
         self._goal_msg: PoseStamped | None = None
+        self._regions_msg: OccupancyGrid | None = None
+        self._regions_seen = False
+        """A regions message came: the map topic is read as nav2 occupancy from then on."""
         self.map_rejection = ""
         """Why the last map or goal message did not make a map ('' once one did)."""
         self.loss = ReaderLoss()
@@ -185,6 +205,7 @@ class InputReaders:
         if on_map is not None:
             if not map_file:
                 self._subs.append(node.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED, **group))
+                self._subs.append(node.create_subscription(OccupancyGrid, I.REGIONS.name, self._on_regions, LATCHED, **group))
             self._subs.append(node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED, **group))
 
     def close(self) -> None:
@@ -296,6 +317,29 @@ class InputReaders:
         self._goal_msg = msg
         self._map_from_topics("goal")
 
+    def _on_regions(self, msg: OccupancyGrid) -> None:
+        self.ingest.received["regions"] += 1
+        self._regions_msg, self._regions_seen = msg, True
+        self._map_from_topics("regions")
+
+    def _bad_alone(self) -> str:
+        """The latched message that is bad on its own: "map", "regions", or "" for neither."""
+        s = self._settings()
+        try:
+            convert.geometry_of_grid(self._grid_msg)
+            if self._regions_seen:
+                convert.nav2_map_of_grid(self._grid_msg)
+            else:
+                convert.grid_tiles(self._grid_msg, parse_occupancy_tiles(s.occupancy_tiles))
+        except IRLDError:
+            return "map"
+        try:
+            if self._regions_msg is not None:
+                convert.region_labels_of_grid(self._regions_msg, parse_occupancy_tiles(s.region_tiles, what="region_tiles"))
+        except IRLDError:
+            return "regions"
+        return ""
+
     def _map_from_goal(self) -> None:
         """The ``map_file`` with the goal that just came; a bad goal is forgotten, its reason kept."""
         assert self._goal_msg is not None and self._on_new_map is not None
@@ -313,33 +357,28 @@ class InputReaders:
     def _map_from_topics(self, latest: str) -> None:
         """Build the map once both a grid and a goal came; a map equal to the current one is ignored.
 
-        When the pair does not make a valid map, only one message is forgotten, so a valid
-        one that follows pairs with the other, latched one: the grid if it is bad on its own
-        (:func:`convert.grid_tiles`), else the message that just came (``latest``: "map" or
-        "goal").  The reason is kept for diagnostics (:attr:`map_rejection`).  With a
-        goal-less ``map_file`` the goal alone makes the map (:meth:`_map_from_goal`).
+        When the messages do not make a valid map, only one is forgotten, so a valid one that
+        follows pairs with the other, latched ones: one bad on its own (:meth:`_bad_alone`),
+        else the message that just came (``latest``: "map", "goal" or "regions").  The reason
+        is kept for diagnostics (:attr:`map_rejection`).  Once a regions message came, a map
+        needs one (a forgotten one is waited for).  With a goal-less ``map_file`` the goal
+        alone makes the map (:meth:`_map_from_goal`).
         """
         if self.map_file and self._goal_msg is not None and self._on_new_map is not None:
             self._map_from_goal()
             return
         if self._grid_msg is None or self._goal_msg is None or self._on_new_map is None:
             return
+        if self._regions_seen and self._regions_msg is None:
+            return
         try:
-            tile_map, geometry = map_from_topics(self._grid_msg, self._goal_msg, self._settings())
+            tile_map, geometry = map_from_topics(self._grid_msg, self._goal_msg, self._settings(), self._regions_msg)
         except IRLDError as exc:
             self.ingest.rejected[I.INVALID_MAP] += 1
-            try:
-                convert.grid_tiles(self._grid_msg, parse_occupancy_tiles(self._settings().occupancy_tiles))
-                convert.geometry_of_grid(self._grid_msg)
-                bad = latest
-            except IRLDError:
-                bad = "map"
+            bad = self._bad_alone() or latest
             self.map_rejection = f"rejected {bad} message: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
             self.node.get_logger().warning(self.map_rejection)
-            if bad == "map":
-                self._grid_msg = None
-            else:
-                self._goal_msg = None
+            setattr(self, {"map": "_grid_msg", "goal": "_goal_msg", "regions": "_regions_msg"}[bad], None)
             return
         self.map_rejection = ""
         self._on_new_map(tile_map, geometry)

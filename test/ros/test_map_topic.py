@@ -1,4 +1,5 @@
-"""Maps: nav2's unknown cells (-1) outside the person's world under the default occupancy_tiles, and the capability map's load time."""
+"""Maps: nav2's unknown cells (-1) outside the person's world under the default occupancy_tiles, the capability map's load time,
+and a map OccupancyGrid read as nav2 occupancy with a regions OccupancyGrid (the building maps' rule)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ from rclpy.clock import Clock
 from rclpy.parameter import Parameter
 from ros_util import Listener, Spinner, call_trigger, wait_for
 
-from irld_ros.core.errors import MapError
-from irld_ros.core.gridworld import OUTSIDE, WORLD, successors
+from irld_ros.core.errors import MapError, ParameterError
+from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD, successors
 from irld_ros.node.capability import capability_grid
-from irld_ros.node.settings import NodeSettings, parse_occupancy_tiles
-from irld_ros.ros.convert import grid_to_tile_map
+from irld_ros.node.settings import NodeSettings, check_setting, parse_occupancy_tiles
+from irld_ros.ros.convert import grid_to_tile_map, grids_to_building_map, nav2_map_of_grid
 from irld_ros.ros.estimator_node import EstimatorNode
 
 DEFAULT = parse_occupancy_tiles(NodeSettings().occupancy_tiles)
@@ -87,3 +88,62 @@ def test_the_capability_maps_load_time_is_when_the_map_was_loaded(tmp_path):
         assert stamp_ns(again.header.stamp) > loaded
     finally:
         spinner.close()
+
+
+# ------------------------------------------------------------ map + regions topics
+
+
+def regions_pair(values: list[list[int]], labels: list[list[int]], *, cell_size: float = 0.0, goal=(0.5, 2.5)):
+    return grids_to_building_map(
+        grid(values), grid(labels), value_to_tile={0: "floor", 7: "mud"}, goal=goal, goal_reward=10.0, cell_size=cell_size
+    )
+
+
+def test_with_regions_the_map_is_nav2_occupancy_and_the_regions_tile_types():
+    tm = regions_pair([[0, 0, 100], [0, 100, -1], [0, 0, 0]], [[0, 7, 7], [0, 7, 0], [7, 7, 0]])
+    assert tm.tile_names == ("floor", "mud") and tm.shape == (3, 3)
+    assert tm.kind.tolist() == [[WORLD, WORLD, WALL], [WORLD, WALL, OUTSIDE], [WORLD, WORLD, WORLD]]
+    assert tm.tile_names[tm.tiles[0, 1]] == "mud" and tm.tile_names[tm.tiles[2, 2]] == "floor"
+    assert tm.rewards[0, 0] == 10.0 and tm.placement.cell_size == 1.0 and tm.placement.fine.shape == (3, 3)
+    assert capability_grid(tm, None)[1].tolist() == [-1, 100, -1]  # wall 100, unknown -1
+
+
+def test_a_coarser_cell_size_coarsens_the_map_by_the_building_rule():
+    walls = np.zeros((4, 4), dtype=int)
+    walls[:, 1] = 100  # a wall one pixel thin between columns 0 and 2
+    tm = regions_pair(walls.tolist(), np.zeros((4, 4), dtype=int).tolist(), cell_size=2.0, goal=(3.0, 3.0))
+    assert tm.shape == (2, 2) and (tm.kind == WORLD).all()
+    assert tm.closed[0, 0, 1] and tm.closed[0, 1, 3]  # the thin wall closes the move between the cells
+
+
+@pytest.mark.parametrize(
+    ("labels", "kwargs", "message"),
+    [
+        ([[0, 3], [0, 0]], {}, r"regions OccupancyGrid has value 3 that region_tiles does not map \(it maps \[0, 7\]\)"),
+        ([[0, 0, 0], [0, 0, 0]], {}, "regions OccupancyGrid is 3 x 2 cells, the map is 2 x 2"),
+        ([[0, 0], [0, 0]], {"goal": (1.5, 1.5)}, r"goal \(1.5, 1.5\) m is in a wall"),
+        ([[0, 0], [0, 0]], {"goal": (9.0, 0.5)}, r"goal \(9, 0.5\) m is off the map"),
+        ([[0, 0], [0, 0]], {"cell_size": 0.5}, "map topic: cell_size 0.5 m must be at least the map's resolution 1.0 m"),
+    ],
+)
+def test_bad_regions_are_one_sentence(labels, kwargs, message):
+    with pytest.raises(MapError, match=message) as info:
+        regions_pair([[0, 100], [0, 0]], labels, **kwargs)
+    assert "\n" not in str(info.value)
+
+
+def test_regions_on_another_grid_or_a_map_value_outside_nav2_occupancy_are_refused():
+    moved = grid([[0, 0], [0, 0]])
+    moved.info.origin.position.x = 0.5
+    with pytest.raises(MapError, match="regions OccupancyGrid lies elsewhere than the map"):
+        grids_to_building_map(grid([[0, 0], [0, 0]]), moved, value_to_tile={0: "floor"}, goal=(0.5, 0.5), goal_reward=1.0, cell_size=0)
+    with pytest.raises(MapError, match="map OccupancyGrid has value 120, not a nav2 occupancy"):
+        regions_pair([[0, 120], [0, 0]], [[0, 0], [0, 0]])
+    with pytest.raises(ParameterError, match="region_tiles entry 'x' must be 'value:name'"):
+        check_setting("region_tiles", "x")
+
+
+def test_the_float32_resolution_is_read_as_the_map_files_decimal():
+    msg = grid([[0, 0], [0, 0]])
+    msg.info.resolution = float(np.float32(0.05))
+    assert nav2_map_of_grid(msg).resolution == 0.05

@@ -244,15 +244,22 @@ def region_labels(path: Path, legend: dict[Any, Any], names: list[str], shape: t
     return lookup_values[np.searchsorted(lookup_keys, code)]
 
 
-def person_grid_of(
-    nav2: Nav2Map, *, cell_size: float, regions: list[tuple[Path, dict[Any, Any]]], source: str
-) -> tuple[PersonGrid, list[str]]:
-    """The person grid of a nav2 map with region layers; the region tile-type names in label order."""
+def region_layers(nav2: Nav2Map, regions: list[tuple[Path, dict[Any, Any]]], source: str) -> tuple[np.ndarray, list[str]]:
+    """Region label per pixel of a nav2 map (a later layer's label wins; NO_REGION where none;
+    int (Hf, Wf)) and the region tile-type names in label order."""
     names: list[str] = []
     labels: np.ndarray = np.full(nav2.shape, NO_REGION, dtype=np.int64)
     for path, legend in regions:
         layer = region_labels(path, legend, names, nav2.shape, source)
         labels = np.where(layer >= 0, layer, labels)
+    return labels, names
+
+
+def person_grid_of(
+    nav2: Nav2Map, *, cell_size: float, regions: list[tuple[Path, dict[Any, Any]]], source: str
+) -> tuple[PersonGrid, list[str]]:
+    """The person grid of a nav2 map with region layers; the region tile-type names in label order."""
+    labels, names = region_layers(nav2, regions, source)
     grid = coarsen(nav2.values, nav2.resolution, nav2.origin[:2], cell_size=cell_size, labels=labels, n_labels=len(names))
     return grid, names
 
@@ -337,7 +344,6 @@ def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None =
 
     ``goal`` (map-frame x, y and reward) replaces the YAML's ``goals``; a map with neither
     raises :class:`~irld_ros.core.errors.MissingGoalError` once everything else is checked."""
-    from ..gridworld import build_map
     from .nav2 import load_nav2_map
 
     if not isinstance(data, dict) or "map" not in data:
@@ -363,56 +369,114 @@ def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None =
     for r in regions:
         if not isinstance(r["image"], str) or not isinstance(r["legend"], dict):
             raise MapError(f"{source}: region {short_repr(r)} needs an image file name and a legend mapping")
-    layers = [(base / r["image"], r["legend"]) for r in regions]
-    grid, region_names = person_grid_of(nav2, cell_size=float(cell_size), regions=layers, source=source)
-    names = [default_tile] + [n for n in region_names if n != default_tile]
-    to_name = np.array([names.index(n) for n in region_names] + [0], dtype=np.int64)  # NO_REGION (-1) -> default
-    tiles = to_name[grid.label]
-    rewards = np.zeros(grid.shape)
-    if goal is not None:
-        goals: Any = [{"position": [goal[0], goal[1]], "reward": goal[2]}]
-    elif "goals" not in data:
-        raise MissingGoalError(
-            f"{source}: the map has no goal, and IRLD needs one: give it in map-frame metres"
-            " (--goal X,Y on the command line, the goal topic to the node)"
-        )
-    else:
-        goals = data["goals"]
+    labels, region_names = region_layers(nav2, [(base / r["image"], r["legend"]) for r in regions], source)
+    goals = [goal] if goal is not None else _goals(data["goals"], source) if "goals" in data else None
+    starts = None
+    if "starts" in data:
+        if not isinstance(data["starts"], list) or not data["starts"]:
+            raise MapError(f"{source}: 'starts' must be a non-empty list of [x, y] in metres, got {short_repr(data['starts'])}")
+        starts = [_metres(p, "start", source) for p in data["starts"]]
+    avoid = data.get("avoid")
+    if avoid is not None and not (isinstance(avoid, list) and all(isinstance(n, str) for n in avoid)):
+        raise MapError(f"{source}: 'avoid' must list tile types of the map, got {short_repr(avoid)}")
+    return building_tile_map(
+        nav2,
+        labels,
+        region_names,
+        cell_size=float(cell_size),
+        default_tile=default_tile,
+        goals=goals,
+        starts=starts,
+        dynamics=data.get("dynamics"),
+        avoid=avoid,
+        name=str(data.get("name", base.joinpath(source).stem if source.endswith((".yaml", ".yml")) else "building")),
+        source=source,
+    )
+
+
+def _goals(goals: Any, source: str) -> list[MapGoal]:
+    """The YAML's ``goals`` as (x, y, reward) in map-frame metres."""
     if not isinstance(goals, list) or not goals:
         raise MapError(f"{source}: 'goals' must list at least one {{position: [x, y], reward: r}} (IRLD needs the goal)")
+    out = []
     for g in goals:
         if not isinstance(g, dict) or set(g) != {"position", "reward"}:
             raise MapError(f"{source}: goal {short_repr(g)} must have exactly 'position' and 'reward'")
         reward = g["reward"]
         if isinstance(reward, bool) or not isinstance(reward, (int, float)) or not math.isfinite(reward):
             raise MapError(f"{source}: goal reward must be a finite number, got {short_repr(reward)}")
-        rewards[_cell_at(grid, _metres(g["position"], "goal", source), "goal", source)] += float(reward)
-    starts = None
-    if "starts" in data:
-        if not isinstance(data["starts"], list) or not data["starts"]:
-            raise MapError(f"{source}: 'starts' must be a non-empty list of [x, y] in metres, got {short_repr(data['starts'])}")
-        starts = np.array([_cell_at(grid, _metres(p, "start", source), "start", source) for p in data["starts"]], dtype=np.int64)
-    placement = Placement(grid.cell_size, grid.origin, nav2, grid.rows, grid.cols)
-    name = data.get("name", base.joinpath(source).stem if source.endswith((".yaml", ".yml")) else "building")
+        out.append((*_metres(g["position"], "goal", source), float(reward)))
+    return out
+
+
+def building_tile_map(
+    nav2: Nav2Map,
+    labels: np.ndarray,
+    region_names: list[str],
+    *,
+    cell_size: float,
+    default_tile: str,
+    goals: list[MapGoal] | None,
+    starts: list[tuple[float, float]] | None = None,
+    dynamics: Any = None,
+    avoid: list[str] | None = None,
+    name: str,
+    source: str,
+) -> Any:
+    """The person-scale :class:`~irld_ros.core.gridworld.TileMap` of a fine occupancy map and its
+    region labels: :func:`coarsen` (module docstring), each cell's tile type its majority region
+    label (``default_tile`` where none), goals and starts in map-frame metres, placed on the fine
+    map (:class:`Placement`).  A building YAML and the node's ``map`` + ``regions`` topics both
+    make their maps here.
+
+    Args:
+        nav2: the fine map (occupancy -1..100 per pixel, resolution, origin).
+        labels: region label per pixel (index into ``region_names``, NO_REGION for none); int (Hf, Wf).
+        goals: (x, y, reward) each; None: the map has none, and once the grid is built
+            :class:`~irld_ros.core.errors.MissingGoalError` says so.
+        starts: (x, y) each, None = :func:`reaching_starts`.
+        dynamics, avoid, name: as in the building YAML.
+
+    Raises:
+        MapError: naming ``source`` and the first problem (a goal or start in a wall, in
+            unknown space or off the map, an ``avoid`` not among the tile types, ...).
+    """
+    from ..gridworld import build_map
+
+    try:
+        grid = coarsen(nav2.values, nav2.resolution, nav2.origin[:2], cell_size=cell_size, labels=labels, n_labels=len(region_names))
+    except MapError as exc:
+        raise MapError(f"{source}: {exc}") from None
+    names = [default_tile] + [n for n in region_names if n != default_tile]
+    to_name = np.array([names.index(n) for n in region_names] + [0], dtype=np.int64)  # NO_REGION (-1) -> default
+    tiles = to_name[grid.label]
+    if goals is None:
+        raise MissingGoalError(
+            f"{source}: the map has no goal, and IRLD needs one: give it in map-frame metres"
+            " (--goal X,Y on the command line, the goal topic to the node)"
+        )
+    rewards = np.zeros(grid.shape)
+    for x, y, reward in goals:
+        rewards[_cell_at(grid, (x, y), "goal", source)] += float(reward)
+    start_cells = None if starts is None else np.array([_cell_at(grid, p, "start", source) for p in starts], dtype=np.int64)
     tile_map = build_map(
         tiles,
         names,
         rewards,
-        starts=starts,
+        starts=start_cells,
         wrap=False,
-        dynamics_spec=data.get("dynamics"),
-        name=str(name),
+        dynamics_spec=dynamics,
+        name=name,
         source=source,
         closed=grid.closed,
         kind=grid.kind,
-        placement=placement,
+        placement=Placement(grid.cell_size, grid.origin, nav2, grid.rows, grid.cols),
     )
-    avoid = data.get("avoid")
     if avoid is not None:
-        if not isinstance(avoid, list) or not all(isinstance(n, str) and n in names for n in avoid):
+        if not all(n in names for n in avoid):
             raise MapError(f"{source}: 'avoid' must list tile types of the map {short_repr(names)}, got {short_repr(avoid)}")
         tile_map = replace(tile_map, avoid=tuple(avoid))
-    if starts is None:
+    if start_cells is None:
         tile_map = replace(tile_map, starts=reaching_starts(tile_map))
     return tile_map
 
