@@ -267,6 +267,11 @@ def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometr
     return Transitions(s0, a, s1, episode, weight.astype(np.float64))
 
 
+EM_PARTIAL_MAX_ITER = 30
+"""Optimiser iterations of an M-step before the last one (generalised EM: such an M-step
+need only raise the objective, Neal & Hinton 1998); the last M-step runs to convergence."""
+
+
 def fit_with_pose_noise(
     estimator: Estimator,
     problem: IRLDProblem,
@@ -281,13 +286,20 @@ def fit_with_pose_noise(
     :func:`expected_transitions` under the last estimate and the M-step ``estimator.fit``
     on the weighted transitions, warm-started.  The first estimate is ``warm_start`` (the
     node's last one, so each online update is ``iterations`` more rounds) or else the
-    nearest-cell fit (:func:`nearest_transitions`)."""
+    nearest-cell fit (:func:`nearest_transitions`).  Every fit but the last is partial
+    (at most :data:`EM_PARTIAL_MAX_ITER` iterations, no uncertainty step): only the last
+    estimate is returned, with its uncertainty."""
     chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=pose_noise_std)
+    config = problem.config
+    partial = type(problem).create(
+        problem.tile_map, config.with_updates(max_iter=min(config.max_iter, EM_PARTIAL_MAX_ITER), uncertainty="none")
+    )
     if warm_start is None:
-        estimate = estimator.fit(problem, nearest_transitions(episodes, problem.tile_map, geometry))
+        quick = type(problem).create(problem.tile_map, config.with_updates(uncertainty="none"))
+        estimate = estimator.fit(quick, nearest_transitions(episodes, problem.tile_map, geometry))
     else:
         estimate = warm_start
-    for _ in range(iterations):
+    for i in range(iterations):
         data = expected_transitions(chains, tile_map=problem.tile_map, probs=estimate.probs, pi=estimate.pi)
-        estimate = estimator.fit(problem, data, warm_start=estimate)
+        estimate = estimator.fit(problem if i == iterations - 1 else partial, data, warm_start=estimate)
     return estimate
