@@ -128,8 +128,10 @@ def diagnostic_status(
     lifecycle_state: str,
     map_rejection: str = "",
     snapshot_error: str = "",
+    waiting_for: str = "a map (map_file parameter, or the map and goal topics)",
 ) -> DiagnosticStatus:
-    """The node's DiagnosticStatus: lifecycle state, buffer, episodes, last update, rejections."""
+    """The node's DiagnosticStatus: lifecycle state, buffer, episodes, last update, rejections
+    (``waiting_for``: what the node needs while it has no map)."""
     tm, est = ingest.tile_map, current.estimate
     values: dict[str, object] = {
         "lifecycle_state": lifecycle_state,
@@ -187,7 +189,7 @@ def diagnostic_status(
     elif tm is None and map_rejection:
         level, message = DiagnosticStatus.WARN, f"waiting for a valid map; {map_rejection}"
     elif tm is None:
-        level, message = DiagnosticStatus.WARN, "waiting for a map (map_file parameter, or the map and goal topics)"
+        level, message = DiagnosticStatus.WARN, f"waiting for {waiting_for}"
     elif current.last_result.startswith("failed"):
         level, message = DiagnosticStatus.ERROR, f"last update {current.last_result}"
     elif est is None:

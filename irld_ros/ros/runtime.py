@@ -282,6 +282,7 @@ class EstimatorRuntime:
                 map_rejection=self.inputs.map_rejection,
                 lifecycle_state=self.lifecycle_state,
                 snapshot_error=self.storage.snapshot_error,
+                **({"waiting_for": f"a goal on the 'goal' topic for map_file {self.inputs.map_file!r}"} if self.inputs.map_file else {}),
             )
             loss = self.inputs.loss.values(self.inputs.queue_depths()) | {
                 "queue.pairing_overflow": self.ingest.rejected[I.PENDING_OVERFLOW]
