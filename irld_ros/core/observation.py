@@ -53,12 +53,14 @@ class NoisyEpisode:
     """One episode of observed poses: ``points`` (L + 1, 2) map-frame (x, y) in metres,
     ``actions`` (L,) the intended action of each step (-1: not observed), optionally
     ``stds`` (L + 1,) each pose's own standard deviation (m; NaN or 0: the model's
-    ``pose_noise_std``) and ``weights`` (L,) each step's data weight (default 1)."""
+    ``pose_noise_std``), ``weights`` (L,) each step's data weight (default 1) and ``task``
+    the episode's task (:mod:`irld_ros.core.tasks`; 0 on a plain map)."""
 
     points: np.ndarray
     actions: np.ndarray
     stds: np.ndarray | None = None
     weights: np.ndarray | None = None
+    task: int = 0
 
 
 def pose_std_of_covariance(var_x: float, var_y: float) -> float:
@@ -79,7 +81,13 @@ def episodes_of_transitions(transitions: Sequence[Any], *, weights: np.ndarray |
     runs: list[list[int]] = []
     for i, tr in enumerate(transitions):
         last = transitions[runs[-1][-1]] if runs else None
-        if last is not None and last.episode == tr.episode and tuple(last.pose_next) == tuple(tr.pose):
+        joins = (
+            last is not None
+            and last.episode == tr.episode
+            and getattr(last, "task", 0) == getattr(tr, "task", 0)
+            and tuple(last.pose_next) == tuple(tr.pose)
+        )
+        if joins:
             runs[-1].append(i)
         else:
             runs.append([i])
@@ -95,6 +103,7 @@ def episodes_of_transitions(transitions: Sequence[Any], *, weights: np.ndarray |
                 np.array([tr.a for tr in run], dtype=np.int64),
                 np.array([p.std for p in poses], dtype=np.float64),
                 None if np.all(weights == 1.0) else weights,
+                int(getattr(run[0], "task", 0)),
             )
         )
     return episodes
@@ -178,6 +187,7 @@ class PoseChain:
     hits: list[np.ndarray]
     actions: np.ndarray
     weights: np.ndarray
+    task: int = 0
 
 
 def pose_stds(episode: NoisyEpisode, pose_noise_std: float) -> np.ndarray:
@@ -204,28 +214,31 @@ def pose_chains(episodes: list[NoisyEpisode], *, tile_map: TileMap, geometry: Gr
         cand = [candidates(p, geometry, tile_map, float(sd)) for p, sd in zip(np.asarray(ep.points, dtype=np.float64), stds)]
         hits = [succ[s][:, :, None] == s2[None, None, :] for (s, _), (s2, _) in zip(cand, cand[1:])]
         weights = np.ones(len(ep.actions)) if ep.weights is None else np.asarray(ep.weights, dtype=np.float64)
-        chains.append(PoseChain([c[0] for c in cand], [c[1] for c in cand], hits, np.asarray(ep.actions, dtype=np.int64), weights))
+        chains.append(PoseChain([c[0] for c in cand], [c[1] for c in cand], hits, np.asarray(ep.actions, dtype=np.int64), weights, ep.task))
     return chains
 
 
 def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> Transitions:
     """The E-step: each episode's posterior pairs ``xi_t(s, s')`` under the dynamics
-    ``probs`` (K, 5, 5) and policy ``pi`` (S, 5), as transitions weighted by ``xi``
-    (weights below :data:`MIN_WEIGHT` and pairs no single move joins left out, each
-    step's weights renormalised to the step's own weight)."""
-    P = state_outcome_probs(probs, tile_map.tile_of_state)  # (S, A, O)
+    ``probs`` (K, 5, 5) and policy ``pi`` (S, 5) (a task union's: the episode's task's
+    rows, :mod:`irld_ros.core.tasks`), as transitions weighted by ``xi`` (weights below
+    :data:`MIN_WEIGHT` and pairs no single move joins left out, each step's weights
+    renormalised to the step's own weight), of the episode's task."""
+    P = state_outcome_probs(probs, tile_map.tile_of_state)  # (S, A, O), union states for a task union
     marginal = np.einsum("sa,sao->so", pi, P)
     log_pi = np.log(np.maximum(pi, 1e-300))
+    cells = int(np.asarray(tile_map.tiles).size)
     rows: list[tuple[np.ndarray, ...]] = []
     for e, chain in enumerate(chains):
+        off = chain.task * cells  # the episode's task's copy of the states
         moves = []
         for t, hit in enumerate(chain.hits):
-            s, a = chain.states[t], int(chain.actions[t])
+            s, a = chain.states[t] + off, int(chain.actions[t])
             out = marginal[s] if a == UNOBSERVED_ACTION else P[s, a]  # (C, O)
             moves.append(np.einsum("co,coj->cj", out, hit) + MOVE_FLOOR)
         # an observed action is evidence about the cell it was chosen in: pi(a_t | s_t)
         log_obs = [
-            lo + (log_pi[s, int(chain.actions[t])] if t < len(chain.actions) and chain.actions[t] >= 0 else 0.0)
+            lo + (log_pi[s + off, int(chain.actions[t])] if t < len(chain.actions) and chain.actions[t] >= 0 else 0.0)
             for t, (s, lo) in enumerate(zip(chain.states, chain.log_obs))
         ]
         _, xi, _ = forward_backward(log_obs, moves)
@@ -235,12 +248,12 @@ def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: n
                 continue  # only moves no single step makes explain this pair of poses: no transition
             actions = np.full(i.size, int(chain.actions[t]))
             weight = chain.weights[t] * x[i, j] / x[i, j].sum()
-            rows.append((chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), weight))
+            rows.append((chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), weight, np.full(i.size, chain.task)))
     if not rows:
         z = np.zeros(0, dtype=np.int64)
         return Transitions(z, z, z, z, np.zeros(0))
-    columns = [np.concatenate(c) for c in zip(*rows)]
-    return Transitions(*columns)
+    cols = [np.concatenate(c) for c in zip(*rows)]
+    return Transitions(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5])
 
 
 def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> Transitions:
@@ -259,12 +272,12 @@ def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometr
         s = np.where(inside, r * W + c, -1)
         for t in range(len(s) - 1):
             if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] in succ[s[t]]:
-                rows.append((s[t], int(ep.actions[t]), s[t + 1], e, 1.0 if ep.weights is None else float(ep.weights[t])))
+                rows.append((s[t], int(ep.actions[t]), s[t + 1], e, 1.0 if ep.weights is None else float(ep.weights[t]), ep.task))
     if not rows:
         z = np.zeros(0, dtype=np.int64)
         return Transitions(z, z, z, z, np.zeros(0))
-    s0, a, s1, episode, weight = (np.array(col) for col in zip(*rows))
-    return Transitions(s0, a, s1, episode, weight.astype(np.float64))
+    s0, a, s1, episode, weight, task = (np.array(col) for col in zip(*rows))
+    return Transitions(s0, a, s1, episode, weight.astype(np.float64), task)
 
 
 EM_PARTIAL_MAX_ITER = 30

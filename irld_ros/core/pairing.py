@@ -36,6 +36,11 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
    (:meth:`EpisodeAssembler.add`).  The node orders by DDS source timestamp; the bag
    reader by position in log-time order, the order in which a replay publishes.
 
+5. Tasks (:attr:`EpisodeAssembler.task`).  The owner sets the task of the episodes to
+   come when the goal changes (the node on a ``goal`` message, the bag reader at a
+   recorded one); an episode's transitions all carry the task that was set when its first
+   step came, so a goal published mid-episode applies from the next episode.
+
 So a bag read offline and the same bag replayed into the node give the same transitions.
 Everything is plain Python on integer nanosecond stamps and state indices (row * width +
 col); rejections are counted under the reason names of :mod:`irld_ros.core.rejections`
@@ -167,8 +172,9 @@ class PairedSample:
 
 
 class Transition(NamedTuple):
-    """One transition (s, a, s') of an episode, with the stamp of the sample that gave s'
-    and the observed poses of s and s' (:data:`NO_POSE` where the samples had none)."""
+    """One transition (s, a, s') of an episode, with the stamp of the sample that gave s',
+    the observed poses of s and s' (:data:`NO_POSE` where the samples had none) and the
+    task of its episode."""
 
     s: int
     a: int
@@ -177,6 +183,7 @@ class Transition(NamedTuple):
     stamp_ns: int
     pose: ObservedPose = NO_POSE
     pose_next: ObservedPose = NO_POSE
+    task: int = 0
 
 
 class SamplePairer:
@@ -325,6 +332,10 @@ class EpisodeAssembler:
         episode: id of the open (or last) episode.
         episodes_seen: episodes opened so far.
         gap_splits: episodes ended by a time gap (or a step with no sample).
+        task: the task (an index into the owner's goals or reward maps) of the episodes
+            opened from now on: an episode keeps the task that was set when it opened
+            (rule 5, :class:`Transition` ``task``), so a goal that changes mid-episode
+            applies from the next episode on.
     """
 
     def __init__(
@@ -336,6 +347,8 @@ class EpisodeAssembler:
         self.episode = int(next_episode) - 1
         self.episodes_seen = 0
         self.gap_splits = 0
+        self.task = 0
+        self._episode_task = 0
         self.configure(settings)
         self._last: PairedSample | None = None
         """the last step of the open episode"""
@@ -443,9 +456,10 @@ class EpisodeAssembler:
         if last.action == UNOBSERVED and not self._pose_only:
             return None, ended  # the pose before had no action: this one only continues the episode
         pose, pose_next = last.pose or NO_POSE, sample.pose or NO_POSE
-        return Transition(last.state, last.action, sample.state, self.episode, sample.stamp_ns, pose, pose_next), ended
+        return Transition(last.state, last.action, sample.state, self.episode, sample.stamp_ns, pose, pose_next, self._episode_task), ended
 
     def _open(self, sample: PairedSample) -> None:
+        self._episode_task = self.task
         self.episode += 1
         self.episodes_seen += 1
         self._t0_ns, self._step = sample.stamp_ns, 0
@@ -510,8 +524,8 @@ class PairingStats:
 
 
 def to_transitions(transitions: Sequence[Transition]) -> Transitions:
-    """Transitions formed by an :class:`EpisodeAssembler` as one :class:`Transitions`."""
+    """Transitions formed by an :class:`EpisodeAssembler` as one :class:`Transitions` (with their tasks)."""
     if not transitions:
         return empty_transitions()
-    arr = np.array([t[:4] for t in transitions], dtype=np.int64)
-    return Transitions(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3])
+    arr = np.array([(*t[:4], t.task) for t in transitions], dtype=np.int64)
+    return Transitions(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], task=arr[:, 4])

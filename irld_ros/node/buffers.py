@@ -26,6 +26,7 @@ class TransitionRecord:
         episode: episode id.
         stamp_ns: header stamp of the sample that gave s' (the newest data it holds).
         pose, pose_next: the observed poses of s and s' (:data:`~irld_ros.core.pairing.NO_POSE` if not kept).
+        task: the task of its episode (an index into the node's :class:`~irld_ros.node.tasks.TaskTable`).
     """
 
     seq: int
@@ -36,6 +37,7 @@ class TransitionRecord:
     stamp_ns: int
     pose: ObservedPose = NO_POSE
     pose_next: ObservedPose = NO_POSE
+    task: int = 0
 
 
 class TransitionBuffer:
@@ -89,6 +91,6 @@ class TransitionBuffer:
         if n == 0:
             z = np.zeros(0, dtype=np.int64)
             return Transitions(z, z, z, z, np.zeros(0))
-        arr = np.array([(r.s, r.a, r.s_next, r.episode) for r in rec], dtype=np.int64)
+        arr = np.array([(r.s, r.a, r.s_next, r.episode, r.task) for r in rec], dtype=np.int64)
         weight = np.ones(n) if forgetting_factor == 1.0 else forgetting_factor ** np.arange(n - 1, -1, -1, dtype=np.float64)
-        return Transitions(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], weight)
+        return Transitions(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], weight, arr[:, 4])

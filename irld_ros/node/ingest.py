@@ -23,13 +23,11 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
 
 from .. import interfaces as I
 from ..core.demos import Transitions
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap, successors
-from ..core.observation import episodes_of_transitions
 from ..core.pairing import UNOBSERVED, EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, SamplePairer
 from .buffers import TransitionBuffer, TransitionRecord
 from .persistence import TransitionLog
@@ -114,6 +112,16 @@ class Ingest:
         )
         self.new_since_update = len(self.buffer)
 
+    @property
+    def task(self) -> int:
+        """The task of the episodes that begin from now on (rule 5 of :mod:`irld_ros.core.pairing`)."""
+        return self._assembler.task if self._assembler is not None else 0
+
+    def set_task(self, task: int) -> None:
+        """Set :attr:`task`."""
+        if self._assembler is not None:
+            self._assembler.task = int(task)
+
     def fitted_through(self, last_seq: int) -> None:
         """The current estimate used the transitions up to ``last_seq``."""
         self.new_since_update = sum(1 for r in self.buffer.records() if r.seq > last_seq)
@@ -121,16 +129,6 @@ class Ingest:
     def transitions(self) -> Transitions:
         """The buffer as core :class:`Transitions`, weighted by ``forgetting_factor``."""
         return self.buffer.transitions(forgetting_factor=self.settings.forgetting_factor)
-
-    def observation_inputs(self) -> dict[str, Any]:
-        """With the observation model on, an update's ``pose_episodes`` (the buffer's poses,
-        :func:`~irld_ros.core.observation.episodes_of_transitions`, weighted by the forgetting
-        factor), ``geometry`` and ``pose_noise_std`` (:class:`~irld_ros.node.worker.UpdateJob`); {} when off."""
-        if not self.settings.observation_model:
-            return {}
-        weights = self.buffer.transitions(forgetting_factor=self.settings.forgetting_factor).weight
-        episodes = tuple(episodes_of_transitions(self.buffer.records(), weights=weights))
-        return {"pose_episodes": episodes, "geometry": self.geometry, "pose_noise_std": self.settings.pose_noise_std}
 
     def reset(self) -> int:
         """Drop every transition (buffer and log) and start a new episode; how many were buffered."""

@@ -10,9 +10,13 @@ the logger is anything with ``info`` / ``warning`` / ``error`` (rclpy's or Pytho
 
 from __future__ import annotations
 
-from typing import Protocol
+from dataclasses import replace
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
 
 from ..core.config import EstimatorConfig
+from ..core.errors import IRLDError
 from ..core.gridworld import TileMap
 from .buffers import TransitionRecord
 from .persistence import (
@@ -25,7 +29,11 @@ from .persistence import (
     write_map,
     write_snapshot,
 )
+from .tasks import TASKS_NAME, TaskTable
 from .worker import CurrentEstimate
+
+if TYPE_CHECKING:
+    from .ingest import Ingest
 
 
 class Logger(Protocol):
@@ -41,7 +49,9 @@ class NodeStorage:
         self.state = state.acquire()
         self.path = state.path
         self.fingerprint = b""
-        """SHA-256 of the current map (:func:`~irld_ros.node.persistence.map_fingerprint`); b"" before one."""
+        """SHA-256 of the current map without its goals (:func:`~irld_ros.node.persistence.map_fingerprint`); b"" before one."""
+        self.tasks = TaskTable()
+        """The current map's tasks (:mod:`irld_ros.node.tasks`)."""
         self.snapshot_error = ""
         """Why the last snapshot could not be written ('' when it was)."""
         self._log = log
@@ -52,17 +62,69 @@ class NodeStorage:
         self.state.release()
 
     def is_current(self, tile_map: TileMap) -> bool:
-        """``tile_map`` is the map the files are for."""
+        """``tile_map`` is the map the files are for, whatever its goal."""
         return bool(self.fingerprint) and map_fingerprint(tile_map) == self.fingerprint
 
     def open_log(self, tile_map: TileMap) -> tuple[TransitionLog, list[TransitionRecord]]:
-        """Open ``tile_map``'s transition log: the log and the records it restores."""
+        """Open ``tile_map``'s transition log and task table: the log and the records it restores
+        (records of a task the table lacks, its file lost, are kept as the map's goal's, with a warning)."""
         self.fingerprint = map_fingerprint(tile_map)
-        store = TransitionLog(self.path, self.fingerprint)
+        store = TransitionLog(self.path, self.fingerprint, v1_fingerprint=map_fingerprint(tile_map, with_rewards=True))
         records = store.open()
         for note in store.notes:  # what opening repaired: a torn tail, damage, a log set aside
             self._log.warning(note)
+        self.tasks = TaskTable.load(self.path, self.fingerprint, tile_map.n_states)
+        if store.upgraded and not len(self.tasks):
+            self.tasks.add(tile_map.rewards)  # an IRLDLOG1 log was for this very goal: its task 0
+            self._save_tasks()
+        unknown = {r.task for r in records} - set(range(len(self.tasks)))
+        if unknown:  # tasks.json lost or damaged: those episodes are taken as the map's goal's
+            current = self.task_of(tile_map)
+            records = [replace(r, task=current) if r.task in unknown else r for r in records]
+            store.rewrite(records)
+            self._log.warning(
+                f"{self.path / TASKS_NAME} lacks the goals of {len(unknown)} logged task(s); their transitions are kept as task {current}, the goal of this map"
+            )
         return store, records
+
+    def task_of(self, tile_map: TileMap) -> int:
+        """The task of ``tile_map``'s goal (its rewards), added to the table (and saved) if new;
+        IRLDError if the table is full or cannot be written."""
+        found = self.tasks.find(tile_map.rewards)
+        if found is not None:
+            return found
+        task = self.tasks.add(tile_map.rewards)
+        self._save_tasks()
+        return task
+
+    def switch_goal(self, ingest: Ingest, tile_map: TileMap) -> None:
+        """``tile_map`` is the current map with another goal: the episodes that begin from now
+        on are of its task (added if new); every buffered and logged transition is kept."""
+        if ingest.tile_map is None or np.array_equal(tile_map.rewards, ingest.tile_map.rewards):
+            return
+        if self.start_task(ingest, tile_map):
+            ingest.tile_map = tile_map
+            n = len(ingest.buffer)
+            self._log.info(
+                f"new goal: episodes from now on are task {ingest.task} of {len(self.tasks)}; the {n} buffered transitions are kept"
+            )
+
+    def start_task(self, ingest: Ingest, tile_map: TileMap) -> bool:
+        """The episodes that begin from now on are of the task of ``tile_map``'s goal (added if
+        new); False, logged, if the table cannot take it (then they keep the last task)."""
+        try:
+            ingest.set_task(self.task_of(tile_map))
+        except IRLDError as exc:
+            self._log.error(f"the goal is not kept as a task: {exc}")
+            return False
+        return True
+
+    def _save_tasks(self) -> None:
+        try:
+            self.tasks.save(self.path, self.fingerprint)
+        except OSError as exc:
+            self.tasks.rewards.pop()
+            raise IRLDError(f"cannot write {self.path / 'tasks.json'}: {exc.strerror}") from None
 
     def restore(self, current: CurrentEstimate) -> None:
         """Take the map's estimate snapshot into ``current``, if there is one."""

@@ -47,6 +47,7 @@ from ..node.ingest import Ingest
 from ..node.persistence import StateDir
 from ..node.settings import NodeSettings
 from ..node.storage import NodeStorage
+from ..node.tasks import update_inputs
 from ..node.throttle import RejectionLog
 from ..node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker
 from .convert import rclpy_qos
@@ -172,9 +173,10 @@ class EstimatorRuntime:
     # ------------------------------------------------------------ map
 
     def _set_map_if_new(self, tile_map: TileMap, geometry: GridGeometry) -> None:
-        """A map from the topics: switch to it unless it is the current one."""
+        """A map from the topics: switch to it unless it is the current one (then its goal may be new)."""
         with self._lock:
             if self.ingest.tile_map is not None and self.storage.is_current(tile_map) and geometry == self.ingest.geometry:
+                self.storage.switch_goal(self.ingest, tile_map)  # a new goal on the same map: a new task
                 return
             self._set_map(tile_map, geometry)
 
@@ -187,6 +189,7 @@ class EstimatorRuntime:
             self.map_load_time = self.node.get_clock().now().to_msg()
             store, records = self.storage.open_log(tile_map)
             self.ingest.switch_map(tile_map, geometry, store, records)
+            self.storage.start_task(self.ingest, tile_map)
             self.storage.report_log_error(store)
             self.current.clear()
             self.storage.restore(self.current)
@@ -237,14 +240,12 @@ class EstimatorRuntime:
             return None
         return UpdateJob(
             generation=self.worker.generation,
-            tile_map=tm,
             config=self.config,
-            data=self.ingest.transitions(),
             last_seq=buffer.last_seq,
             stamp_ns=buffer.newest_stamp_ns,
             n_transitions=len(buffer),
             warm_start=self.current.warm_start_for(tm),
-            **self.ingest.observation_inputs(),
+            **update_inputs(self.ingest, self.storage.tasks),
         )
 
     def _on_result(self, result: UpdateResult) -> None:
@@ -285,7 +286,8 @@ class EstimatorRuntime:
                 **({"waiting_for": f"a goal on the 'goal' topic for map_file {self.inputs.map_file!r}"} if self.inputs.map_file else {}),
             )
             loss = self.inputs.loss.values(self.inputs.queue_depths()) | {
-                "queue.pairing_overflow": self.ingest.rejected[I.PENDING_OVERFLOW]
+                "queue.pairing_overflow": self.ingest.rejected[I.PENDING_OVERFLOW],
+                "tasks": len(self.storage.tasks),
             }
         status.values += [KeyValue(key=k, value=str(v)) for k, v in loss.items()]
         return status

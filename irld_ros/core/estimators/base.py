@@ -72,8 +72,11 @@ class IRLDProblem:
         return self.tile_map.tile_of_state
 
     def solve(self, probs: np.ndarray, *, R: np.ndarray | None = None, Q0: np.ndarray | None = None) -> SoftVIResult:
-        """Soft value iteration under outcome probabilities ``probs`` (K, 5, 5)."""
+        """Soft value iteration under outcome probabilities ``probs`` (K, 5, 5), from ``Q0`` when
+        it has this problem's states (a warm start from a map with other tasks starts cold)."""
         c = self.config
+        if Q0 is not None and np.shape(Q0) != (self.tile_map.n_states, N_ACTIONS):
+            Q0 = None
         return soft_value_iteration(
             self.R if R is None else R,
             state_outcome_probs(probs, self.tile),

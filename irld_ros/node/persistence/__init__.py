@@ -16,15 +16,17 @@ files of ``/a/b``'s directory inside it.)
 Transition log ``transitions.log`` (append-only, little-endian)::
 
     header  : b"IRLDLOG2" + 32-byte SHA-256 of the map (see :func:`map_fingerprint`)
-    record* : u32 payload length (96) | u32 CRC-32 of the payload | payload
-    payload : i64 seq | i64 s | i64 a | i64 s_next | i64 episode | i64 stamp_ns
+    record* : u32 payload length (104) | u32 CRC-32 of the payload | payload
+    payload : i64 seq | i64 s | i64 a | i64 s_next | i64 episode | i64 stamp_ns | i64 task
               | f64 x | f64 y | f64 std | f64 x_next | f64 y_next | f64 std_next
 
 ``x, y, std`` is the observed pose of s (map frame, m) and its standard deviation, and
 ``x_next, y_next, std_next`` that of s' (NaN where none was kept), so the observation
-model (``pose_noise_std``) can refit from the log.  A log of the older ``IRLDLOG1``
-format (records without the poses) is rewritten in this one on open, the old file kept
-aside as ``transitions.log.v1-<time>``.
+model (``pose_noise_std``) can refit from the log; ``task`` is the episode's task, an
+index into the goals of ``tasks.json`` (:mod:`irld_ros.node.tasks`).  A log of the older
+``IRLDLOG1`` format (records without poses or task, its map fingerprint counting the
+goal) is rewritten in this one on open, its records task 0, the old file kept aside as
+``transitions.log.v1-<time>``.
 
 Each record is handed to the kernel with one ``write`` as soon as the transition is
 accepted, so a process killed with SIGKILL loses none; ``fsync`` runs every

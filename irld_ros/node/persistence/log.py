@@ -15,14 +15,15 @@ from .files import _NOFOLLOW, LOG_NAME, TMP_SUFFIX, _link_aside, _move_aside, _r
 from .records import _V1, HEADER_SIZE, MAGIC, MAGIC_V1, RECORD_SIZE, LogScan, _slots, encode_record, scan_records
 
 
-def _header_problem(data: bytes, fingerprint: bytes) -> tuple[str, str] | None:
-    """(set-aside kind, what is wrong) with a log's header, or None if it is this map's
-    (in this format or in :data:`MAGIC_V1`'s)."""
+def _header_problem(data: bytes, fingerprint: bytes, v1_fingerprint: bytes | None = None) -> tuple[str, str] | None:
+    """(set-aside kind, what is wrong) with a log's header, or None if it is this map's (in
+    this format, or in :data:`MAGIC_V1`'s with ``v1_fingerprint``, default ``fingerprint``)."""
     if not data:
         return "damaged", "is empty"
     if len(data) < HEADER_SIZE or data[: len(MAGIC)] not in (MAGIC, MAGIC_V1):
         return "damaged", f"has no valid header (it does not start with {MAGIC.decode()} and a map fingerprint)"
-    if data[len(MAGIC) : HEADER_SIZE] != fingerprint:
+    want = v1_fingerprint if data.startswith(MAGIC_V1) and v1_fingerprint is not None else fingerprint
+    if data[len(MAGIC) : HEADER_SIZE] != want:
         return "stale", "was written for another map"
     return None
 
@@ -39,10 +40,14 @@ class TransitionLog:
     RETRY_PERIOD = 1.0
     """Seconds between attempts to write after a failure (a sync with ``force`` tries at once)."""
 
-    def __init__(self, directory: str | Path, fingerprint: bytes, *, retry_period: float | None = None) -> None:
+    def __init__(
+        self, directory: str | Path, fingerprint: bytes, *, retry_period: float | None = None, v1_fingerprint: bytes | None = None
+    ) -> None:
         self.directory = Path(directory)
         self.path = self.directory / LOG_NAME
         self.fingerprint = fingerprint
+        self.v1_fingerprint = v1_fingerprint
+        """The map's fingerprint as a :data:`MAGIC_V1` log has it (it counted the goal); default ``fingerprint``."""
         self.retry_period = self.RETRY_PERIOD if retry_period is None else retry_period
         self.notes: list[str] = []
         self.torn_bytes = 0
@@ -50,6 +55,8 @@ class TransitionLog:
         self.skipped_bytes = 0
         self.damaged_copy: Path | None = None
         self.moved_aside: Path | None = None
+        self.upgraded = False
+        """Opening rewrote a :data:`MAGIC_V1` log in this format."""
         self._fd: int | None = None
         self._is_open = False
         self._dirty = False
@@ -86,7 +93,7 @@ class TransitionLog:
         records: list[TransitionRecord] = []
         data = self._read_existing()
         if data is not None:
-            problem = _header_problem(data, self.fingerprint)
+            problem = _header_problem(data, self.fingerprint, self.v1_fingerprint)
             if problem is not None:
                 self._set_aside(*problem)
             elif data.startswith(MAGIC_V1):
@@ -146,21 +153,9 @@ class TransitionLog:
         return True
 
     def _upgrade(self, scan: LogScan) -> list[TransitionRecord]:
-        """Rewrite a :data:`MAGIC_V1` log in this format (its records without poses); keep the
-        old file aside.  A log that cannot be rewritten is set aside and its records kept in
-        memory, written again by the new log."""
         self.skipped_records, self.skipped_bytes = scan.skipped_records, scan.skipped_bytes
-        try:
-            copy = _link_aside(self.path, "v1")
-            atomic_write(self.path, self.header + b"".join(encode_record(r) for r in scan.records))
-        except OSError as exc:
-            raise StateDirError(
-                f"{str(self.path)!r} is in the older {MAGIC_V1.decode()} format and cannot be rewritten: {exc.strerror}"
-            ) from None
-        damage = f", skipping {scan.skipped_records} damaged record(s)" if scan.skipped_bytes else ""
-        self.notes.append(
-            f"{self.path} was in the older {MAGIC_V1.decode()} format (no poses): rewrote its {len(scan.records)} records{damage}; kept the old file as {copy}"
-        )
+        self.notes.append(rewrite_v1(self.path, self.header, scan))
+        self.upgraded = True
         return scan.records
 
     def _cut_torn_tail(self, scan: LogScan) -> None:
@@ -275,3 +270,16 @@ class TransitionLog:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+
+def rewrite_v1(path: Path, header: bytes, scan: LogScan) -> str:
+    """Rewrite a :data:`MAGIC_V1` log at ``path`` in this format under ``header`` (its records
+    without poses, task 0), the old file kept aside; the sentence saying so.  A log that
+    cannot be rewritten raises StateDirError (the node does not start; nothing is changed)."""
+    try:
+        copy = _link_aside(path, "v1")
+        atomic_write(path, header + b"".join(encode_record(r) for r in scan.records))
+    except OSError as exc:
+        raise StateDirError(f"{str(path)!r} is in the older {MAGIC_V1.decode()} format and cannot be rewritten: {exc.strerror}") from None
+    damage = f", skipping {scan.skipped_records} damaged record(s)" if scan.skipped_bytes else ""
+    return f"{path} was in the older {MAGIC_V1.decode()} format (no poses): rewrote its {len(scan.records)} records{damage}; kept the old file as {copy}"

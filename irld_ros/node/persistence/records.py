@@ -32,7 +32,7 @@ class LogScan:
 
 
 MAGIC = b"IRLDLOG2"
-"""The log's format: (seq, s, a, s', episode, stamp) and the observed poses of s and s'."""
+"""The log's format: (seq, s, a, s', episode, stamp, task) and the observed poses of s and s'."""
 MAGIC_V1 = b"IRLDLOG1"
 """The format before poses were kept: read, and rewritten as :data:`MAGIC`, on open."""
 HEADER_SIZE = len(MAGIC) + 32
@@ -45,6 +45,7 @@ class _Layout:
 
     payload: struct.Struct
     framed: struct.Struct
+    n_ints: int
 
     @property
     def size(self) -> int:
@@ -55,10 +56,11 @@ class _Layout:
         return struct.pack("<I", self.payload.size)
 
     def record(self, fields: tuple) -> TransitionRecord:
-        ints, floats = fields[:6], fields[6:]
+        ints, floats = fields[: self.n_ints], fields[self.n_ints :]
         if not floats:
             return TransitionRecord(*ints)
-        return TransitionRecord(*ints, _pose(floats[:3]), _pose(floats[3:]))
+        seq, s, a, s_next, episode, stamp_ns, task = ints
+        return TransitionRecord(seq, s, a, s_next, episode, stamp_ns, _pose(floats[:3]), _pose(floats[3:]), task)
 
 
 def _pose(values: tuple) -> ObservedPose:
@@ -66,15 +68,15 @@ def _pose(values: tuple) -> ObservedPose:
     return NO_POSE if math.isnan(values[0]) else ObservedPose(*values)
 
 
-_V2 = _Layout(struct.Struct("<qqqqqqdddddd"), struct.Struct("<IIqqqqqqdddddd"))
-_V1 = _Layout(struct.Struct("<qqqqqq"), struct.Struct("<IIqqqqqq"))
+_V2 = _Layout(struct.Struct("<qqqqqqqdddddd"), struct.Struct("<IIqqqqqqqdddddd"), 7)
+_V1 = _Layout(struct.Struct("<qqqqqq"), struct.Struct("<IIqqqqqq"), 6)
 RECORD_SIZE = _V2.size
-"""Bytes of one framed record (104)."""
+"""Bytes of one framed record (112)."""
 
 
 def encode_record(r: TransitionRecord) -> bytes:
     """Length-prefixed, checksummed bytes of one record."""
-    payload = _V2.payload.pack(r.seq, r.s, r.a, r.s_next, r.episode, r.stamp_ns, *r.pose, *r.pose_next)
+    payload = _V2.payload.pack(r.seq, r.s, r.a, r.s_next, r.episode, r.stamp_ns, r.task, *r.pose, *r.pose_next)
     return _PREFIX.pack(len(payload), zlib.crc32(payload)) + payload
 
 

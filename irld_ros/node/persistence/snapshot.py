@@ -15,14 +15,17 @@ from ...core.gridworld import TileMap, map_to_dict
 from .files import MAP_NAME, SNAPSHOT_NAME, _read_regular, _unlink, atomic_write
 
 
-def map_fingerprint(tile_map: TileMap) -> bytes:
-    """SHA-256 of the map's tile types (names and per-cell indices), rewards, wrap and, where
-    the map has them, its cell kinds and closed moves (what the transitions refer to),
-    hashed from the arrays' bytes: linear in the cells."""
+def map_fingerprint(tile_map: TileMap, *, with_rewards: bool = False) -> bytes:
+    """SHA-256 of the map's tile types (names and per-cell indices), wrap and, where the map
+    has them, its cell kinds and closed moves: what the transitions refer to, not the goals
+    (each episode's goal is its task, :mod:`irld_ros.node.tasks`), hashed from the arrays'
+    bytes, linear in the cells.  ``with_rewards``: the rewards too, the fingerprint of logs
+    of the ``IRLDLOG1`` format."""
     head = {"tile_names": list(tile_map.tile_names), "shape": list(tile_map.shape), "wrap": tile_map.wrap}
     digest = hashlib.sha256(json.dumps(head, sort_keys=True).encode())
     digest.update(np.ascontiguousarray(tile_map.tiles, dtype="<i8").tobytes())
-    digest.update(np.ascontiguousarray(tile_map.rewards, dtype="<f8").tobytes())
+    if with_rewards:
+        digest.update(np.ascontiguousarray(tile_map.rewards, dtype="<f8").tobytes())
     if tile_map.kind is not None:
         digest.update(b"kind" + np.ascontiguousarray(tile_map.kind, dtype="<i1").tobytes())
     if tile_map.closed is not None:
