@@ -4,7 +4,9 @@ Topics (docs/interfaces.md): ``human/pose`` (PoseStamped, or PoseWithCovarianceS
 whose covariance sets each pose's standard deviation), ``human/action``
 (TwistStamped; optional: a bag without it is a pose-only track, read with
 ``pose_only``), ``human/episode`` (String "start"/"end"), ``map`` (OccupancyGrid,
-latched), ``goal`` (PoseStamped, latched).  :func:`read_demonstrations` turns them
+latched), ``goal`` (PoseStamped, latched; a bag whose episodes have their own goals has
+one before each episode: an episode's task is the goal in effect when it began, rule 5 of
+:mod:`irld_ros.core.pairing`, and the fit pools the tasks).  :func:`read_demonstrations` turns them
 into :class:`~irld_ros.core.demos.Transitions` with the shared pairing rule of
 :mod:`irld_ros.core.pairing` and the grid geometry.
 
@@ -36,6 +38,7 @@ from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, parse_map, successors
 from ..core.observation import NoisyEpisode, episodes_of_transitions, pose_std_of_covariance
 from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
+from ..core.tasks import GOAL_REWARD, goal_task_rewards, task_union_map
 from ..interfaces import (
     ACTION_NOT_FINITE,
     IMPOSSIBLE_MOVE,
@@ -214,7 +217,7 @@ def read_demonstrations(
         tile_map = truth.tile_map
     pairing = pairing if pairing is not None else PairingSettings()
     used: dict[str, str] = {}
-    for name in ("human/pose", "human/action", "human/episode", "map"):
+    for name in ("human/pose", "human/action", "human/episode", "map", "goal"):
         info = bag.find_topic(name)
         if info is not None:
             _check_type(bag, info.name, info.type, *(POSE_TYPES if name == "human/pose" else (TOPICS[name][0],)))
@@ -233,9 +236,9 @@ def read_demonstrations(
         geometry = GridGeometry(*tile_map.shape)
 
     events: list[tuple[int, str, Any]] = []
-    for m in bag.messages([used[n] for n in ("human/pose", "human/action", "human/episode") if n in used], decode=True):
-        kind = "pose" if m.topic == used["human/pose"] else "action" if m.topic == used.get("human/action") else "episode"
-        events.append((m.log_time_ns, kind, m.msg))
+    kinds = {used[n]: n.removeprefix("human/") for n in ("human/pose", "human/action", "human/episode", "goal") if n in used}
+    for m in bag.messages(list(kinds), decode=True):
+        events.append((m.log_time_ns, kinds[m.topic], m.msg))
     events.sort(key=lambda e: e[0])  # stable: files and topics interleaved by log time
 
     stats = PairingStats()
@@ -255,8 +258,13 @@ def read_demonstrations(
             if transition is not None:
                 formed.append(transition)
 
+    goals: dict[tuple[int, int], int] = {}  # goal cell -> task, in order of appearance
     for published, (_, kind, msg) in enumerate(events):
-        if kind == "episode":
+        if kind == "goal":  # the task of the episodes that begin from now on (rule 5 of core.pairing)
+            cell = geometry.cell_of(float(msg.pose.position.x), float(msg.pose.position.y))
+            if cell is not None:
+                assembler.task = goals.setdefault(cell, len(goals))
+        elif kind == "episode":
             if assembler.command(str(msg.data), published):
                 add(pairer.release(published))  # as the node, which applies a command once its reader is drained
         elif kind == "pose":
@@ -282,6 +290,8 @@ def read_demonstrations(
         rejected[IMPOSSIBLE_MOVE] += len(formed) - len(possible)
         formed = possible
     transitions = to_transitions(formed)
+    if len(goals) > 1:  # goals per episode: the fit pools them on their task union
+        tile_map = task_union_map(tile_map, goal_task_rewards(tile_map, _goal_rewards(goals, truth)))
     stats.paired, stats.transitions, stats.gap_splits = pairer.paired, len(transitions), assembler.gap_splits
     stats.episodes = transitions.n_episodes
     stats.rejected = {reason: n for reason, n in sorted(rejected.items()) if n}
@@ -309,6 +319,13 @@ def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: C
         rejected[POSE_OFF_MAP] += 1
         return None
     return tile_map.state_of(*cell)
+
+
+def _goal_rewards(goals: dict[tuple[int, int], int], truth: BagTruth | None) -> list[tuple[int, int, float]]:
+    """(row, col, reward) of each goal cell in task order: the reward the simulation recorded
+    for it (``goals_per_episode``), else :data:`~irld_ros.core.tasks.GOAL_REWARD`."""
+    recorded = {(int(r), int(c)): float(w) for r, c, w in (truth.settings.get("goals_per_episode") or [] if truth is not None else [])}
+    return [(r, c, recorded.get((r, c), GOAL_REWARD)) for (r, c), _ in sorted(goals.items(), key=lambda item: item[1])]
 
 
 def _admit_action(msg: Any, geometry: GridGeometry, stay_speed: float, rejected: Counter[str]) -> int | None:

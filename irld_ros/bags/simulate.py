@@ -38,6 +38,7 @@ from ..core.errors import MapError, ParameterError
 from ..core.geometry import GridGeometry, map_geometry, velocity_of_action
 from ..core.gridworld import N_ACTIONS, TileMap
 from ..core.scenarios import PersonModel
+from ..core.tasks import TaskUnionMap
 from ..interfaces import REGIONS
 from .demonstrations import METADATA_NAME, TOPICS, BagTruth
 from .writer import BagWriter
@@ -77,6 +78,9 @@ class SimulationSettings(PersonModel):
     does (its ``cell_size``, its origin; :func:`~irld_ros.core.geometry.map_geometry`), any
     other map has 1 m cells with the grid's bottom-left corner at the map-frame origin"""
     frame_id: str = "map"
+    goals_per_episode: tuple[tuple[int, int, float], ...] = ()
+    """goals (row, col, reward): each episode draws one (:meth:`PersonModel.scenario`), and
+    a ``goal`` message before the episode says which; () = the map's reward, one ``goal``"""
 
     def validate(self) -> SimulationSettings:
         """One ParameterError naming the first bad setting."""
@@ -207,8 +211,10 @@ def _grid(tile_map: TileMap, geometry: GridGeometry, stamp_ns: int) -> dict[str,
 def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compression: str = "zstd") -> SimulationReport:
     """Simulate the person and write the bag (atomically: no file is left on failure)."""
     s = settings.validate()
-    scenario = s.scenario(s.seed)
+    scenario = s.scenario(s.seed, s.goals_per_episode)
     tile_map, probs, sim = scenario.tile_map, scenario.true_probs, scenario.simulation
+    if isinstance(tile_map, TaskUnionMap):  # goals per episode: the bag holds the map itself
+        tile_map = tile_map.base()
     geometry = s.geometry(tile_map)
     s = replace(s, resolution=geometry.resolution)  # recorded, and the speed of a move
     obs_rng = np.random.default_rng([s.seed, 1])
@@ -242,8 +248,12 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
         t += period_ns
         for ep in range(int(data.episode.max()) + 1 if len(data) else 0):
             rows = np.flatnonzero(data.episode == ep)
+            if s.goals_per_episode:  # the episode's goal, before its start marker (the task rule of core.pairing)
+                gx, gy = geometry.cell_center(*s.goals_per_episode[int(data.task[rows[0]])][:2])
+                bag.write("/goal", _pose(t - period_ns // 2, geometry.frame_id, gx, gy), log_time_ns=t - period_ns // 2)
             states = list(data.s[rows]) + [int(data.s_next[rows[-1]])]
-            actions = list(data.a[rows]) + [int(obs_rng.choice(N_ACTIONS, p=sim.pi[states[-1]]))]
+            last_state = int(data.task[rows[0]]) * tile_map.n_states + states[-1]  # the episode's task's policy
+            actions = list(data.a[rows]) + [int(obs_rng.choice(N_ACTIONS, p=sim.pi[last_state]))]
             bag.write("/human/episode", {"data": "start"}, log_time_ns=t - period_ns // 4)
             last = t
             n_sub = s.poses_per_step

@@ -60,6 +60,17 @@ MODEL_FLAGS = ("map", "slip", "beta", "gamma", "backup", "demos", "length", "goa
 """Destinations of :func:`add_model_flags`, shared by the settings of every harness."""
 
 
+def add_goals_per_episode_flag(p: argparse.ArgumentParser) -> None:
+    """``--goals-per-episode 'row,col[:reward];...'``: each episode draws its goal from them (experiment and simulate)."""
+    p.add_argument(
+        "--goals-per-episode",
+        type=Parsed(parse_goals, name="goals", bad=("3", "3,x", "1,2,3", "-1,0", "3,3:inf")),
+        default=(),
+        help="goals 'row,col[:reward]' separated by ';' (reward default 10, added to the map's rewards): "
+        "each episode draws its goal from them and the fit pools the episodes (default: every episode has the map's reward)",
+    )
+
+
 def model_settings(args: argparse.Namespace) -> dict[str, object]:
     """The values of :func:`add_model_flags` as keyword arguments for a settings class."""
     return {name: getattr(args, name) for name in MODEL_FLAGS}
@@ -86,13 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=field_info("prior_strength")["default"],
         help=field_info("prior_strength")["help"],
     )
-    p.add_argument(
-        "--goals-per-episode",
-        type=Parsed(parse_goals, name="goals", bad=("3", "3,x", "1,2,3", "-1,0", "3,3:inf")),
-        default=(),
-        help="goals 'row,col[:reward]' separated by ';' (reward default 10, added to the map's rewards): "
-        "each episode draws its goal from them and the fit pools the episodes (default: every episode has the map's reward)",
-    )
+    add_goals_per_episode_flag(p)
     p.add_argument(
         "--out",
         type=OutputPath("output directory"),

@@ -1,7 +1,8 @@
 """``irld-ros simulate``: a Boltzmann-rational simulated person written to a bag.
 
 The bag holds ``human/pose``, ``human/action``, ``human/episode``, ``map`` (latched
-OccupancyGrid), ``goal`` (latched) and the ground truth in the ``irld_ros`` metadata
+OccupancyGrid), ``goal`` (latched; with ``--goals-per-episode`` one before each episode,
+its goal) and the ground truth in the ``irld_ros`` metadata
 record, so that ``irld-ros estimate BAG`` can score an estimate with nothing but the bag.
 """
 
@@ -9,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from .experiment import add_model_flags, model_settings
+from .experiment import add_goals_per_episode_flag, add_model_flags, model_settings
 from .flags import Number, OutputPath, count
 
 
@@ -83,6 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         " with the grid's bottom-left corner at the map-frame origin); a value other than a building map's cell_size is refused",
     )
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="MCAP chunk compression (default: zstd)")
+    add_goals_per_episode_flag(p)
     p.set_defaults(func=run)
 
 
@@ -102,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         period_jitter=args.period_jitter,
         action_jitter_s=args.action_jitter,
         resolution=args.resolution,
+        goals_per_episode=args.goals_per_episode,
     ).validate()
     report = simulate_to_bag(settings, args.out, compression=args.compression)
     size = sum(f.stat().st_size for f in ([report.path] if report.path.is_file() else report.path.iterdir()))
