@@ -30,7 +30,14 @@ from .gridworld import TileMap, successors
 
 UNKNOWN_TASK = -1
 """The task of an episode whose goal is known only to be one of the map's tasks (the
-candidates): the likelihood marginalises it (:mod:`irld_ros.core.estimators.candidates`)."""
+candidates): the likelihood marginalises it (:mod:`irld_ros.core.estimators.candidates`).
+On a map with :attr:`TaskUnionMap.candidate_sets`, task ``-(1 + k)`` is an episode for one
+of the tasks of set k (:func:`candidate_task`)."""
+
+
+def candidate_task(k: int) -> int:
+    """The task code of an episode whose goal is one of candidate set ``k``: ``-(1 + k)`` (set 0 is :data:`UNKNOWN_TASK`)."""
+    return -(1 + int(k))
 
 
 @dataclass(frozen=True)
@@ -43,9 +50,13 @@ class TaskUnionMap(TileMap):
 
     Attributes:
         task_rewards: (T, S) reward map of each task.
+        candidate_sets: the candidates of the episodes whose goal is hidden: an episode of
+            task :func:`candidate_task` (k) is, with equal prior probability, for one of the
+            tasks ``candidate_sets[k]``; () = every task is a candidate of task -1.
     """
 
     task_rewards: np.ndarray = field(default_factory=lambda: np.zeros((1, 0)))
+    candidate_sets: tuple[tuple[int, ...], ...] = ()
 
     @property
     def n_tasks(self) -> int:
@@ -78,11 +89,13 @@ class TaskUnionMap(TileMap):
         return TileMap(**fields)
 
 
-def task_union_map(tile_map: TileMap, task_rewards: np.ndarray) -> TaskUnionMap:
-    """The task union of ``tile_map`` with reward maps ``task_rewards`` (T, S) or (T, H, W).
+def task_union_map(tile_map: TileMap, task_rewards: np.ndarray, candidate_sets: tuple[tuple[int, ...], ...] = ()) -> TaskUnionMap:
+    """The task union of ``tile_map`` with reward maps ``task_rewards`` (T, S) or (T, H, W)
+    and the ``candidate_sets`` of its hidden-goal episodes (:class:`TaskUnionMap`).
 
     Raises:
-        MapError: the reward maps do not fit the map, or are not finite.
+        MapError: the reward maps do not fit the map, or are not finite, or a candidate set
+            is empty or names a task the map does not have.
     """
     if isinstance(tile_map, TaskUnionMap):
         tile_map = tile_map.base()
@@ -96,8 +109,12 @@ def task_union_map(tile_map: TileMap, task_rewards: np.ndarray) -> TaskUnionMap:
         )
     if not np.all(np.isfinite(R)):
         raise MapError("task reward maps must be finite")
+    sets = tuple(tuple(int(t) for t in c) for c in candidate_sets)
+    for k, c in enumerate(sets):
+        if not c or min(c) < 0 or max(c) >= R.shape[0]:
+            raise MapError(f"candidate set {k} {list(c)} must name one or more of the {R.shape[0]} tasks")
     fields = {name: getattr(tile_map, name) for name in TileMap.__dataclass_fields__}
-    return TaskUnionMap(**fields, task_rewards=R)
+    return TaskUnionMap(**fields, task_rewards=R, candidate_sets=sets)
 
 
 def goal_task_rewards(tile_map: TileMap, goals: list[tuple[int, int, float]]) -> np.ndarray:

@@ -84,3 +84,38 @@ def test_unknown_tasks_that_cannot_be_marginalised_are_one_clear_error(scenario)
     task[0] = UNKNOWN_TASK
     with pytest.raises(DemonstrationError, match="episode 0: the task is unknown in some of its steps only"):
         sufficient_stats(union, Transitions(data.s, data.a, data.s_next, data.episode, data.weight, task))
+
+
+def test_each_episode_is_marginalised_over_its_own_candidate_set(scenario):
+    from dataclasses import replace
+
+    from irld_ros.core.tasks import candidate_task
+
+    union = replace(scenario.tile_map, candidate_sets=((0, 1), (1, 2)))
+    data = scenario.simulation.transitions
+    episode = data.episode == 0
+    one = Transitions(data.s[episode], data.a[episode], data.s_next[episode], data.episode[episode], data.weight[episode])
+    theta = np.random.default_rng(3).normal(size=(union.n_tile_types, 5, 5))
+    problem = IRLDProblem.create(union, EstimatorConfig(vi_tol=1e-12))
+    known = [
+        make_objective(
+            problem, sufficient_stats(union, Transitions(one.s, one.a, one.s_next, one.episode, one.weight, np.full(len(one), g)))
+        )(theta, need_grad=False).value
+        for g in range(3)
+    ]
+    for k, members in enumerate(union.candidate_sets):
+        hidden = Transitions(one.s, one.a, one.s_next, one.episode, one.weight, np.full(len(one), candidate_task(k)))
+        value = make_objective(problem, sufficient_stats(union, hidden))(theta, need_grad=False).value
+        assert value == pytest.approx(logsumexp([known[g] for g in members]) - np.log(2), rel=1e-12)
+    # two episodes of the two sets: the exact gradient, and no posterior outside an episode's set
+    task = np.where(data.episode == 0, candidate_task(0), np.where(data.episode == 1, candidate_task(1), data.task))
+    mixed = Transitions(data.s, data.a, data.s_next, data.episode, data.weight, task)
+    objective = make_objective(problem, sufficient_stats(union, mixed))
+    out = objective(theta)
+    assert_gradient_matches_central_differences(objective, theta, out)
+    estimate = make_estimator("ed").fit(problem, mixed)
+    ids, W = goal_posterior(union, mixed, estimate)
+    assert ids.tolist() == [0, 1] and W[0, 2] == 0.0 and W[1, 0] == 0.0
+    np.testing.assert_allclose(W.sum(axis=1), 1.0)
+    with pytest.raises(DemonstrationError, match="name no one candidate set"):
+        sufficient_stats(union, Transitions(one.s, one.a, one.s_next, one.episode, one.weight, np.full(len(one), candidate_task(2))))

@@ -3,7 +3,8 @@
 A robot often knows the destinations (rooms, stations, the dock) but not which one an
 episode is for.  An episode whose task is :data:`~irld_ros.core.tasks.UNKNOWN_TASK`
 enters the likelihood (eq. 2.10) through its marginal over the T candidate tasks of a
-:class:`~irld_ros.core.tasks.TaskUnionMap`, with a uniform prior rho_g = 1 / T:
+:class:`~irld_ros.core.tasks.TaskUnionMap`, with a uniform prior rho_g = 1 / T (or, on a
+map with ``candidate_sets``, uniform over the set its task code names, zero elsewhere):
 
     log p(e) = sum_{i in e} log T_theta(s'_i | s_i, a_i)
              + log sum_g rho_g exp(A_{e,g}),   A_{e,g} = sum_{i in e} log pi_theta^{R_g}(a_i | s_i),
@@ -46,6 +47,8 @@ class CandidateStats(SufficientStats):
         hidden_s, hidden_a, hidden_w: (M,) cell state, action and weight of each such step.
         hidden_episode: (M,) index 0..E-1 of its episode; episode_ids: (E,) their episode ids.
         n_tasks: T candidates; n_cells: S states of one copy.
+        log_prior: (E, T) log rho of each episode's tasks: uniform over its candidate set
+            (:attr:`~irld_ros.core.tasks.TaskUnionMap.candidate_sets`), -inf elsewhere.
     """
 
     hidden_s: np.ndarray
@@ -55,6 +58,7 @@ class CandidateStats(SufficientStats):
     episode_ids: np.ndarray
     n_tasks: int
     n_cells: int
+    log_prior: np.ndarray
 
     @staticmethod
     def from_transitions(tile_map: TileMap, data: Transitions) -> CandidateStats:
@@ -65,10 +69,10 @@ class CandidateStats(SufficientStats):
                 unknown task and an unobserved action in one transition, or an episode
                 whose task is unknown in some steps only.
         """
-        hidden = data.task == UNKNOWN_TASK
+        hidden = data.task <= UNKNOWN_TASK
         if not isinstance(tile_map, TaskUnionMap):
             i = int(np.flatnonzero(hidden)[0])
-            raise DemonstrationError(f"transition {i}: the task is unknown ({UNKNOWN_TASK}) but the map has no candidate tasks")
+            raise DemonstrationError(f"transition {i}: the task is unknown ({int(data.task[i])}) but the map has no candidate tasks")
         both = np.flatnonzero(hidden & (data.a == UNOBSERVED_ACTION))
         if both.size:
             raise DemonstrationError(f"transition {int(both[0])}: the task is unknown, so the action must be observed")
@@ -83,6 +87,7 @@ class CandidateStats(SufficientStats):
         counts, *_ = group_transitions(tile_map.tile_of_state[part.s], part, mask[seen], tile_map.n_states)
         _, gk, ga, gmask, gcount = group_transitions(tile_map.tile_of_state[union.s], union, mask, tile_map.n_states)
         ids, inverse = np.unique(data.episode[hidden], return_inverse=True)
+        log_prior = candidate_log_prior(tile_map, data.episode[hidden], data.task[hidden], ids)
         return CandidateStats(
             action_counts=counts,
             group_k=gk,
@@ -98,7 +103,30 @@ class CandidateStats(SufficientStats):
             episode_ids=ids,
             n_tasks=tile_map.n_tasks,
             n_cells=tile_map.cells,
+            log_prior=log_prior,
         )
+
+
+def candidate_log_prior(tile_map: TaskUnionMap, episode: np.ndarray, task: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(E, T) log rho of the hidden-goal episodes ``ids``: uniform over the candidate set
+    their task code names (:func:`~irld_ros.core.tasks.candidate_task`), every task for
+    :data:`~irld_ros.core.tasks.UNKNOWN_TASK` on a map without sets.
+
+    Raises:
+        DemonstrationError: an episode with two task codes, or a code naming no candidate set.
+    """
+    T = tile_map.n_tasks
+    sets = tile_map.candidate_sets or (tuple(range(T)),)
+    out = np.full((ids.size, T), -np.inf)
+    for e, episode_id in enumerate(ids):
+        codes = np.unique(task[episode == episode_id])
+        k = -1 - int(codes[0])
+        if codes.size > 1 or k >= len(sets):
+            raise DemonstrationError(
+                f"episode {int(episode_id)}: task code(s) {codes.tolist()} name no one candidate set of the {len(sets)}"
+            )
+        out[e, list(sets[k])] = -np.log(len(sets[k]))
+    return out
 
 
 def episode_task_log_likelihoods(pi: np.ndarray, stats: CandidateStats) -> np.ndarray:
@@ -112,10 +140,10 @@ def episode_task_log_likelihoods(pi: np.ndarray, stats: CandidateStats) -> np.nd
 
 
 def task_marginal(pi: np.ndarray, stats: CandidateStats) -> tuple[float, np.ndarray, np.ndarray]:
-    """``sum_e log sum_g rho_g exp(A[e, g])`` (rho uniform), the posterior ``W`` (E, T) and
+    """``sum_e log sum_g rho_g exp(A[e, g])`` (rho uniform over each episode's candidates), the posterior ``W`` (E, T) and
     the posterior action counts ``N_hat`` (T * S, A): each step of episode e counted as
     ``W[e, g]`` of a step in copy g (module docstring)."""
-    A = episode_task_log_likelihoods(pi, stats) - np.log(stats.n_tasks)
+    A = episode_task_log_likelihoods(pi, stats) + stats.log_prior
     lse = logsumexp(A, axis=1)
     W = np.exp(A - lse[:, None])
     N_hat = np.zeros(pi.shape)

@@ -84,7 +84,7 @@ class LatentStats(SufficientStats):
 def sufficient_stats(tile_map: TileMap, data: Transitions) -> SufficientStats:
     """:class:`~.candidates.CandidateStats` where some task is unknown, :class:`LatentStats`
     where some action is unobserved, else plain :class:`~.base.SufficientStats`."""
-    if np.any(data.task == UNKNOWN_TASK):
+    if np.any(data.task <= UNKNOWN_TASK):  # a hidden goal: UNKNOWN_TASK or another candidate set's code
         return CandidateStats.from_transitions(tile_map, data)
     if np.any(data.a == UNOBSERVED_ACTION):
         return LatentStats.from_transitions(tile_map, data)
