@@ -225,3 +225,11 @@ def test_no_class_is_over_250_lines():
             if isinstance(node, ast.ClassDef) and (n := node.end_lineno - node.lineno + 1) > MAX_CLASS_LINES:
                 long[f"{path.relative_to(ROOT)}::{node.name}"] = n
     assert not long, f"classes over {MAX_CLASS_LINES} lines: {long}"
+
+
+def test_test_modules_have_unique_names():
+    """pytest imports test modules by basename (no packages under test/): two with one name cannot both be collected."""
+    from collections import Counter
+
+    names = Counter(p.name for p in (ROOT / "test").rglob("test_*.py"))
+    assert not [n for n, k in names.items() if k > 1], "test modules with the same name: " + ", ".join(n for n, k in names.items() if k > 1)
