@@ -90,10 +90,14 @@ ACTION = Topic("human/action", "geometry_msgs/msg/TwistStamped", SAMPLE_WRITER)
 EPISODE = Topic("human/episode", "std_msgs/msg/String", EPISODE_QOS)
 MAP = Topic("map", "nav_msgs/msg/OccupancyGrid", LATCHED)
 GOAL = Topic("goal", "geometry_msgs/msg/PoseStamped", LATCHED)
+GOAL_CANDIDATES = Topic("goal_candidates", "geometry_msgs/msg/PoseArray", LATCHED)
+"""Candidate goals (map frame): the goal of the episodes that begin after it is hidden among
+them (marginalised, :mod:`irld_ros.node.tasks`) until a ``goal`` message names it; read
+where ``goal`` is (the map topics, or a goal-less ``map_file``)."""
 REGIONS = Topic("regions", "nav_msgs/msg/OccupancyGrid", LATCHED)
 """Tile types on the ``map`` topic's grid (values -> tile types by ``region_tiles``); once one
 came, ``map`` is read as nav2 occupancy and the person grid is built as for a building map."""
-INPUTS: tuple[Topic, ...] = (POSE, ACTION, EPISODE, MAP, GOAL, REGIONS)
+INPUTS: tuple[Topic, ...] = (POSE, ACTION, EPISODE, MAP, GOAL, REGIONS, GOAL_CANDIDATES)
 """Every demonstration topic, as the node reads them and bags record them."""
 
 TRANSITION_PARAMETERS = Topic("~/transition_parameters", "std_msgs/msg/Float64MultiArray", LATCHED)
@@ -105,6 +109,9 @@ CAPABILITY_STD = Topic("~/capability_std", "nav_msgs/msg/OccupancyGrid", LATCHED
 CAPABILITY_MAP_FINE = Topic("~/capability_map_fine", "nav_msgs/msg/OccupancyGrid", LATCHED)
 """The capability map on a building map's nav2 grid and frame (only for a building map; docs/maps.md)."""
 MARKERS = Topic("~/markers", "visualization_msgs/msg/MarkerArray", LATCHED)
+GOAL_POSTERIOR = Topic("~/goal_posterior", "std_msgs/msg/Float64MultiArray", LATCHED)
+"""While the goal is hidden among ``goal_candidates``: per buffered episode of that set, its
+id and the posterior of each candidate (:func:`irld_ros.ros.convert.goal_posterior_msg`)."""
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
 OUTPUTS: tuple[Topic, ...] = (
     TRANSITION_PARAMETERS,
@@ -114,6 +121,7 @@ OUTPUTS: tuple[Topic, ...] = (
     CAPABILITY_STD,
     CAPABILITY_MAP_FINE,
     MARKERS,
+    GOAL_POSTERIOR,
     DIAGNOSTICS,
 )
 

@@ -39,7 +39,7 @@ from ..core.geometry import GridGeometry, map_geometry, velocity_of_action
 from ..core.gridworld import N_ACTIONS, TileMap
 from ..core.scenarios import PersonModel
 from ..core.tasks import TaskUnionMap
-from ..interfaces import REGIONS
+from ..interfaces import GOAL_CANDIDATES, REGIONS
 from .demonstrations import METADATA_NAME, TOPICS, BagTruth
 from .writer import BagWriter
 
@@ -238,7 +238,7 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
     t = T0_NS
     with BagWriter(out, compression=compression) as bag:
         for name, (type_name, qos) in TOPICS.items():
-            if name != REGIONS.name:  # the simulated map's tile types are on /map itself
+            if name not in (REGIONS.name, GOAL_CANDIDATES.name):  # tile types are on /map itself; every goal is known
                 bag.add_topic("/" + name, type_name, qos)
         bag.add_metadata(METADATA_NAME, truth.to_record())
         best = int(np.argmax(tile_map.reward_of_state))

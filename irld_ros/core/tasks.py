@@ -158,6 +158,8 @@ def task_of_transitions(task: np.ndarray, n_tasks: int) -> np.ndarray:
     bad = np.flatnonzero((task < 0) | (task >= n_tasks))
     if bad.size:
         i = int(bad[0])
+        if task[i] < 0:
+            raise DemonstrationError(f"transition {i}: its goal is hidden among candidates (task {int(task[i])}), which only method ed marginalises")
         what = "the map has one task (0)" if n_tasks == 1 else f"the map has {n_tasks} tasks (0..{n_tasks - 1})"
         raise DemonstrationError(f"transition {i}: task {int(task[i])} is out of range; {what}")
     return task

@@ -18,6 +18,7 @@ import numpy as np
 from ..core.config import EstimatorConfig
 from ..core.errors import IRLDError
 from ..core.gridworld import TileMap
+from ..core.tasks import candidate_task
 from .buffers import TransitionRecord
 from .persistence import (
     SNAPSHOT_NAME,
@@ -77,7 +78,8 @@ class NodeStorage:
         if store.upgraded and not len(self.tasks):
             self.tasks.add(tile_map.rewards)  # an IRLDLOG1 log was for this very goal: its task 0
             self._save_tasks()
-        unknown = {r.task for r in records} - set(range(len(self.tasks)))
+        known = set(range(len(self.tasks))) | {candidate_task(k) for k in range(len(self.tasks.candidate_sets))}
+        unknown = {r.task for r in records} - known
         if unknown:  # tasks.json lost or damaged: those episodes are taken as the map's goal's
             current = self.task_of(tile_map)
             records = [replace(r, task=current) if r.task in unknown else r for r in records]
@@ -97,10 +99,14 @@ class NodeStorage:
         self._save_tasks()
         return task
 
-    def switch_goal(self, ingest: Ingest, tile_map: TileMap) -> None:
+    def switch_goal(self, ingest: Ingest, tile_map: TileMap, candidates: list[TileMap] | None = None) -> None:
         """``tile_map`` is the current map with another goal: the episodes that begin from now
-        on are of its task (added if new); every buffered and logged transition is kept."""
-        if ingest.tile_map is None or np.array_equal(tile_map.rewards, ingest.tile_map.rewards):
+        on are of its task (added if new), or with ``candidates`` of their candidate set
+        (:meth:`switch_candidates`); every buffered and logged transition is kept."""
+        if candidates:
+            self.switch_candidates(ingest, candidates)
+            return
+        if ingest.tile_map is None or (np.array_equal(tile_map.rewards, ingest.tile_map.rewards) and ingest.task >= 0):
             return
         if self.start_task(ingest, tile_map):
             ingest.tile_map = tile_map
@@ -119,12 +125,29 @@ class NodeStorage:
             return False
         return True
 
+    def switch_candidates(self, ingest: Ingest, candidates: list[TileMap]) -> None:
+        """The goal of the episodes that begin from now on is one of ``candidates`` (the
+        current map with each candidate goal): their candidate set's code (tasks and set added
+        if new); a table that cannot take them is logged and the last task kept."""
+        before = TaskTable(list(self.tasks.rewards), list(self.tasks.candidate_sets))
+        try:
+            code = self.tasks.add_candidates([m.rewards for m in candidates])
+            if len(self.tasks) != len(before) or len(self.tasks.candidate_sets) != len(before.candidate_sets):
+                self.tasks.save(self.path, self.fingerprint)
+        except (IRLDError, OSError) as exc:
+            self.tasks = before
+            reason = exc if isinstance(exc, IRLDError) else f"cannot write {self.path / TASKS_NAME}: {exc.strerror}"
+            self._log.error(f"goal candidates ignored: {reason}")
+            return
+        ingest.set_task(code)
+        self._log.info(f"goal candidates: episodes from now on have a hidden goal among {len(candidates)} candidates (task code {code})")
+
     def _save_tasks(self) -> None:
         try:
             self.tasks.save(self.path, self.fingerprint)
         except OSError as exc:
             self.tasks.rewards.pop()
-            raise IRLDError(f"cannot write {self.path / 'tasks.json'}: {exc.strerror}") from None
+            raise IRLDError(f"cannot write {self.path / TASKS_NAME}: {exc.strerror}") from None
 
     def restore(self, current: CurrentEstimate) -> None:
         """Take the map's estimate snapshot into ``current``, if there is one."""

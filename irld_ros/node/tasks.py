@@ -5,12 +5,17 @@ An episode's task is the goal that was active when it began (rule 5 of
 :mod:`irld_ros.core.pairing`), so a new ``goal`` message, or a map file whose goal was
 edited, adds a task and never resets the person's data: the transition log and the
 snapshot are keyed by the map without its goals (:func:`~irld_ros.node.persistence.map_fingerprint`).
+A ``goal_candidates`` message makes the goal of the episodes that begin after it hidden
+among its candidates: each candidate is a task, the set is a candidate set, and the
+episodes carry its code :func:`~irld_ros.core.tasks.candidate_task` (k), marginalised over
+the set alone (:mod:`irld_ros.core.estimators.candidates`); a ``goal`` message makes the
+goal known again.
 
-:class:`TaskTable` holds the distinct reward maps seen on the map, task 0 first, and is
-kept beside the log as ``tasks.json`` (written atomically when a task is added, before any
-transition of it is logged).  An update fits the tasks the buffered transitions use
-(:meth:`TaskTable.fit_map`): one task, the map with that task's rewards; several, their
-task union.  No rclpy.
+:class:`TaskTable` holds the distinct reward maps seen on the map, task 0 first, and the
+candidate sets, and is kept beside the log as ``tasks.json`` (written atomically when a
+task or set is added, before any transition of it is logged).  An update fits the tasks
+the buffered transitions use (:meth:`TaskTable.fit_map`): one known task, the map with that
+task's rewards; otherwise their task union, with the candidate sets used.  No rclpy.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import numpy as np
 from ..core.errors import IRLDError
 from ..core.gridworld import TileMap
 from ..core.observation import episodes_of_transitions
-from ..core.tasks import task_union_map
+from ..core.tasks import candidate_task, task_union_map
 from .persistence.files import _read_regular, atomic_write
 
 if TYPE_CHECKING:
@@ -34,15 +39,22 @@ if TYPE_CHECKING:
 TASKS_NAME = "tasks.json"
 """The task table's file in the state directory."""
 MAX_TASKS = 256
-"""Distinct goals one map's table holds; a goal beyond them is refused (one sentence)."""
+"""Distinct goals (and as many candidate sets) one map's table holds; beyond them a new one is refused (one sentence)."""
 TASKS_VERSION = 1
 
 
-class TaskTable:
-    """The reward maps (S,) of one map's tasks, task t = ``rewards[t]``."""
+def set_of_code(code: int) -> int:
+    """The candidate set k of task code ``-(1 + k)`` (:func:`~irld_ros.core.tasks.candidate_task`)."""
+    return -1 - int(code)
 
-    def __init__(self, rewards: list[np.ndarray] | None = None) -> None:
+
+class TaskTable:
+    """The reward maps (S,) of one map's tasks, task t = ``rewards[t]``, and its candidate
+    sets, set k = ``candidate_sets[k]`` (task indices, in the order the candidates came)."""
+
+    def __init__(self, rewards: list[np.ndarray] | None = None, candidate_sets: list[tuple[int, ...]] | None = None) -> None:
         self.rewards: list[np.ndarray] = [np.asarray(r, dtype=np.float64).reshape(-1) for r in rewards or []]
+        self.candidate_sets: list[tuple[int, ...]] = [tuple(c) for c in candidate_sets or []]
 
     def __len__(self) -> int:
         return len(self.rewards)
@@ -62,27 +74,44 @@ class TaskTable:
         self.rewards.append(np.asarray(rewards, dtype=np.float64).reshape(-1).copy())
         return len(self.rewards) - 1
 
-    def fit_map(self, tile_map: TileMap, task: np.ndarray) -> tuple[TileMap, np.ndarray]:
-        """The map an update fits for transitions of tasks ``task`` (N,), and the renumbering
-        (len(self),) of the table's tasks into that map's: the tasks used, in table order; one
-        task gives ``tile_map`` with that task's rewards, several their task union
-        (:func:`~irld_ros.core.tasks.task_union_map`)."""
-        used = np.unique(task) if len(task) else np.zeros(1, dtype=np.int64)
-        if used[0] < 0 or used[-1] >= len(self.rewards):
-            raise IRLDError(f"transitions of task {int(used[-1])} but the task table has {len(self.rewards)} tasks")
-        renumber = np.zeros(len(self.rewards), dtype=np.int64)
-        renumber[used] = np.arange(used.size)
-        if used.size == 1:
-            rewards = self.rewards[int(used[0])].reshape(tile_map.shape)
-            return (tile_map if np.array_equal(rewards, tile_map.rewards) else replace(tile_map, rewards=rewards)), renumber
-        return task_union_map(tile_map, np.stack([self.rewards[int(t)] for t in used])), renumber
+    def add_candidates(self, rewards: list[np.ndarray]) -> int:
+        """The task code of candidate goals ``rewards`` (each a task, added if new; the set
+        added if new); IRLDError beyond :data:`MAX_TASKS` tasks or sets."""
+        members = tuple(dict.fromkeys(self.add(r) for r in rewards))
+        if members not in self.candidate_sets:
+            if len(self.candidate_sets) >= MAX_TASKS:
+                raise IRLDError(f"this map already has {MAX_TASKS} candidate sets, the most one person's state keeps; reset to start over")
+            self.candidate_sets.append(members)
+        return candidate_task(self.candidate_sets.index(members))
+
+    def fit_map(self, tile_map: TileMap, task: np.ndarray) -> tuple[TileMap, dict[int, int]]:
+        """The map an update fits for transitions of task codes ``task`` (N,), and each code's
+        code in that map (tasks >= 0 and candidate sets' codes < 0): the known tasks and the
+        members of the sets used, in table order.  One known task and no hidden goal gives
+        ``tile_map`` with that task's rewards; otherwise their task union
+        (:func:`~irld_ros.core.tasks.task_union_map`) with the sets used, renumbered."""
+        codes = np.unique(task) if len(task) else np.zeros(1, dtype=np.int64)
+        sets = [set_of_code(c) for c in codes if c < 0]
+        if any(k >= len(self.candidate_sets) for k in sets) or (codes[-1] >= len(self.rewards)):
+            raise IRLDError(
+                f"transitions of task codes {codes.tolist()} but the task table has {len(self.rewards)} tasks and {len(self.candidate_sets)} candidate sets"
+            )
+        used = sorted({int(c) for c in codes if c >= 0} | {t for k in sets for t in self.candidate_sets[k]})
+        renumber = {t: i for i, t in enumerate(used)}
+        out = renumber | {candidate_task(k): candidate_task(i) for i, k in enumerate(sets)}
+        if len(used) == 1 and not sets:
+            rewards = self.rewards[used[0]].reshape(tile_map.shape)
+            return (tile_map if np.array_equal(rewards, tile_map.rewards) else replace(tile_map, rewards=rewards)), out
+        candidate_sets = tuple(tuple(renumber[t] for t in self.candidate_sets[k]) for k in sets)
+        return task_union_map(tile_map, np.stack([self.rewards[t] for t in used]), candidate_sets), out
 
     # ------------------------------------------------------------ the file
 
     def to_dict(self, fingerprint: bytes) -> dict[str, Any]:
-        """``tasks.json``: each task's non-zero rewards as flat state indices and values."""
+        """``tasks.json``: each task's non-zero rewards as flat state indices and values, and the candidate sets."""
         tasks = [{"states": np.flatnonzero(r).tolist(), "rewards": r[r != 0].tolist()} for r in self.rewards]
-        return {"version": TASKS_VERSION, "map_sha256": fingerprint.hex(), "tasks": tasks}
+        sets = [list(c) for c in self.candidate_sets]
+        return {"version": TASKS_VERSION, "map_sha256": fingerprint.hex(), "tasks": tasks, "candidate_sets": sets}
 
     def save(self, directory: str | Path, fingerprint: bytes) -> Path:
         """Atomically write ``tasks.json``; returns its path (``OSError`` if it cannot)."""
@@ -108,26 +137,34 @@ class TaskTable:
                 if not np.all(np.isfinite(r)):
                     return cls()
                 rewards.append(r)
+            sets = [tuple(int(t) for t in c) for c in d.get("candidate_sets", [])[:MAX_TASKS]]
         except (KeyError, TypeError, ValueError, IndexError):
             return cls()
-        return cls(rewards)
+        if any(not c or min(c) < 0 or max(c) >= len(rewards) for c in sets):
+            return cls()
+        return cls(rewards, sets)
 
 
 def update_inputs(ingest: Ingest, tasks: TaskTable) -> dict[str, Any]:
     """What an update fits (:class:`~irld_ros.node.worker.UpdateJob`'s ``tile_map`` and
-    ``data``, and with the observation model on ``pose_episodes``, ``geometry`` and
-    ``pose_noise_std``): the buffer's transitions, weighted by the forgetting factor, on the
-    map of the tasks they use (:meth:`TaskTable.fit_map`), tasks renumbered to match; the
-    observation model's episodes are the buffer's poses
-    (:func:`~irld_ros.core.observation.episodes_of_transitions`)."""
+    ``data``; with the observation model on ``pose_episodes``, ``geometry`` and
+    ``pose_noise_std``; and while the goal is hidden among candidates, ``goal_candidates``:
+    the fitted code of the current set and its members in the order they came): the
+    buffer's transitions, weighted by the forgetting factor, on the map of the tasks they use
+    (:meth:`TaskTable.fit_map`), task codes renumbered to match; the observation model's
+    episodes are the buffer's poses (:func:`~irld_ros.core.observation.episodes_of_transitions`)."""
     assert ingest.tile_map is not None
     data = ingest.transitions()
-    tile_map, renumber = tasks.fit_map(ingest.tile_map, data.task)
-    out: dict[str, Any] = {"tile_map": tile_map, "data": replace(data, task=renumber[data.task])}
+    tile_map, codes = tasks.fit_map(ingest.tile_map, data.task)
+    recode = np.vectorize(codes.__getitem__, otypes=[np.int64])
+    out: dict[str, Any] = {"tile_map": tile_map, "data": replace(data, task=recode(data.task) if len(data) else data.task)}
+    if ingest.task < 0 and ingest.task in codes:
+        members = tuple(codes[t] for t in tasks.candidate_sets[set_of_code(ingest.task)])
+        out["goal_candidates"] = (codes[ingest.task], members)
     s = ingest.settings
     if s.observation_model:
         episodes = episodes_of_transitions(ingest.buffer.records(), weights=data.weight)
         for ep in episodes:
-            ep.task = int(renumber[ep.task])
+            ep.task = codes[ep.task]
         out |= {"pose_episodes": tuple(episodes), "geometry": ingest.geometry, "pose_noise_std": s.pose_noise_std}
     return out

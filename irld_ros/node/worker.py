@@ -28,13 +28,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ..core.config import EstimatorConfig
 from ..core.demos import Transitions
 from ..core.errors import IRLDError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
+from ..core.estimators.candidates import goal_posterior
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
 from ..core.observation import NoisyEpisode, fit_with_pose_noise
+from ..core.tasks import TaskUnionMap
 from .persistence import estimate_from_snapshot, estimate_to_snapshot
 
 _log = logging.getLogger(__name__)
@@ -57,6 +61,9 @@ class UpdateJob:
             the buffer's poses as episodes; empty: the transitions' cells are taken as exact.
         geometry: the map's geometry (where the poses are), with ``pose_episodes``.
         pose_noise_std: the observation model's standard deviation of a pose without its own (m).
+        goal_candidates: while the goal is hidden among candidates, the task code of their
+            set in ``tile_map`` and its member tasks in the order the candidates came: the fit
+            then also gives those episodes' goal posterior (:func:`candidate_posterior`).
     """
 
     generation: int
@@ -70,6 +77,7 @@ class UpdateJob:
     pose_episodes: tuple[NoisyEpisode, ...] = ()
     geometry: GridGeometry | None = None
     pose_noise_std: float = 0.0
+    goal_candidates: tuple[int, tuple[int, ...]] | None = None
 
 
 @dataclass(frozen=True)
@@ -99,7 +107,26 @@ ONLINE_EM_ROUNDS = 1
 def fit_job(job: UpdateJob) -> Estimate:
     """Run the job's estimator: ``make_estimator(method).fit(problem, data, warm_start)``;
     with pose episodes, EM over the hidden cells around the same fit
-    (:func:`~irld_ros.core.observation.fit_with_pose_noise`)."""
+    (:func:`~irld_ros.core.observation.fit_with_pose_noise`); with goal candidates, their
+    posterior in ``extra["goal_posterior"]``."""
+    estimate = _fit(job)
+    if job.goal_candidates is not None:
+        estimate.extra["goal_posterior"] = candidate_posterior(job, estimate)
+    return estimate
+
+
+def candidate_posterior(job: UpdateJob, estimate: Estimate) -> dict[str, list]:
+    """The goal posterior of the buffered episodes of the current candidate set at the
+    estimate (:func:`~irld_ros.core.estimators.candidates.goal_posterior`): ``episodes``
+    (their ids) and ``posterior`` (one row each, the candidates in the order they came)."""
+    assert job.goal_candidates is not None and isinstance(job.tile_map, TaskUnionMap)
+    code, members = job.goal_candidates
+    ids, W = goal_posterior(job.tile_map, job.data, estimate)
+    mine = np.isin(ids, np.unique(job.data.episode[job.data.task == code]))
+    return {"episodes": ids[mine].tolist(), "posterior": W[mine][:, list(members)].tolist()}
+
+
+def _fit(job: UpdateJob) -> Estimate:
     problem = IRLDProblem.create(job.tile_map, job.config)
     estimator = make_estimator(job.config.method)
     if job.pose_episodes:

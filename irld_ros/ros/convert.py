@@ -295,6 +295,19 @@ def _layout(tile_names: tuple[str, ...]) -> MultiArrayLayout:
     return MultiArrayLayout(dim=dims, data_offset=0)
 
 
+def goal_posterior_msg(episodes: list[int], posterior: list[list[float]]) -> Float64MultiArray:
+    """``~/goal_posterior``: one row per episode of the current candidate set, its id and the
+    posterior probability of each candidate (in the ``goal_candidates`` order);
+    dims ``episode`` (E) and ``episode_id,candidates`` (1 + G), row-major."""
+    rows = [[float(e), *p] for e, p in zip(episodes, posterior)]
+    width = 1 + (len(posterior[0]) if posterior else 0)
+    dims = [
+        MultiArrayDimension(label="episode", size=len(rows), stride=len(rows) * width),
+        MultiArrayDimension(label="episode_id,candidates", size=width, stride=width),
+    ]
+    return Float64MultiArray(layout=MultiArrayLayout(dim=dims, data_offset=0), data=[v for r in rows for v in r])
+
+
 def array_msg(values: np.ndarray, tile_names: tuple[str, ...]) -> Float64MultiArray:
     """A (K, 5, 5) array as Float64MultiArray with the labelled layout."""
     return Float64MultiArray(layout=_layout(tile_names), data=np.asarray(values, dtype=np.float64).reshape(-1).tolist())

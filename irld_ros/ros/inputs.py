@@ -22,7 +22,6 @@ from collections.abc import Callable
 from typing import Any
 
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
-from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import CallbackGroup
 from rclpy.node import Node
@@ -32,19 +31,17 @@ from rclpy.subscription import Subscription
 from std_msgs.msg import String
 
 from .. import interfaces as I
-from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
-from ..core.errors import IRLDError
-from ..core.geometry import GridGeometry, action_of_velocity, map_geometry
+from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap
 from ..core.observation import pose_std_of_covariance
 from ..core.pairing import ObservedPose, PairedSample
-from ..core.scenarios import resolve_map
 from ..node.ingest import Ingest
-from ..node.settings import NodeSettings, parse_occupancy_tiles
+from ..node.settings import NodeSettings
 from . import convert, wire
 from .loss import ReaderLoss
+from .map_inputs import LATCHED, MapReaders
 
-LATCHED = convert.rclpy_qos(I.LATCHED)
+__all__ = ["LATCHED", "InputReaders"]
 
 
 def check_reader_qos(qos: QoSProfile) -> SetParametersResult:
@@ -82,66 +79,6 @@ def source_ns(info: dict) -> int:
     return int(info.get("source_timestamp", 0))
 
 
-def goal_point(goal: PoseStamped, frame_id: str) -> tuple[float, float]:
-    """The map-frame (x, y) of a goal message in ``frame_id``; IRLDError naming what is wrong."""
-    if goal.header.frame_id != frame_id:
-        raise IRLDError(f"goal frame_id {short_repr(goal.header.frame_id)} differs from the map's {short_repr(frame_id)}")
-    x, y = goal.pose.position.x, goal.pose.position.y
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise IRLDError(f"goal ({x:g}, {y:g}) is not a finite point on the map")
-    return x, y
-
-
-def map_from_file(spec: str, settings: NodeSettings, goal: PoseStamped | None = None) -> tuple[TileMap, GridGeometry]:
-    """The map of the ``map_file`` parameter and its geometry (:func:`~irld_ros.core.geometry.map_geometry`:
-    a building map's own cell edge and origin, else the settings' resolution and origin; the
-    settings' frame); IRLDError if bad.
-
-    ``goal``: for a map without a goal (a bare nav2 map), a message of the ``goal`` topic,
-    placed with reward ``goal_reward`` (:func:`~irld_ros.core.gridworld.load_map`); without
-    it such a map raises :class:`~irld_ros.core.errors.MissingGoalError`.
-    """
-    s = settings
-    point = None if goal is None else (*goal_point(goal, s.frame_id), s.goal_reward)
-    tile_map = resolve_map(spec, goal=point)
-    return tile_map, map_geometry(tile_map, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
-
-
-def map_from_topics(
-    grid: OccupancyGrid, goal: PoseStamped, settings: NodeSettings, regions: OccupancyGrid | None = None
-) -> tuple[TileMap, GridGeometry]:
-    """The map of an OccupancyGrid and a goal pose; IRLDError naming what is wrong.
-
-    Without ``regions`` the grid's values are tile types (``occupancy_tiles``); with a
-    ``regions`` OccupancyGrid the grid is nav2 occupancy and the map a person grid of
-    ``cell_size`` (:func:`convert.grids_to_building_map`), placed on the grid."""
-    geometry = convert.geometry_of_grid(grid)
-    if regions is not None:
-        s = settings
-        tile_map = convert.grids_to_building_map(
-            grid,
-            regions,
-            value_to_tile=parse_occupancy_tiles(s.region_tiles, what="region_tiles"),
-            goal=goal_point(goal, geometry.frame_id),
-            goal_reward=s.goal_reward,
-            cell_size=s.cell_size,
-        )
-        return tile_map, map_geometry(tile_map, frame_id=geometry.frame_id)
-    if goal.header.frame_id != geometry.frame_id:
-        raise IRLDError(f"goal frame_id {short_repr(goal.header.frame_id)} differs from the map's {short_repr(geometry.frame_id)}")
-    cell = convert.pose_to_cell(goal, geometry)
-    if cell is None:
-        raise IRLDError(f"goal ({goal.pose.position.x:g}, {goal.pose.position.y:g}) is not a finite point on the map")
-    tile_map = convert.grid_to_tile_map(
-        grid,
-        value_to_tile=parse_occupancy_tiles(settings.occupancy_tiles),
-        goal=cell,
-        goal_reward=settings.goal_reward,
-        wrap=settings.grid_wrap,
-    )
-    return tile_map, geometry
-
-
 class InputReaders:
     """The node's input subscriptions, feeding ``ingest`` under ``lock``.
 
@@ -173,15 +110,7 @@ class InputReaders:
         *,
         map_file: str = "",
     ) -> None:
-        self.node, self.ingest, self._lock, self._settings, self._on_new_map = node, ingest, lock, settings, on_map
-        self.map_file = map_file
-        self._grid_msg: OccupancyGrid | None = None
-        self._goal_msg: PoseStamped | None = None
-        self._regions_msg: OccupancyGrid | None = None
-        self._regions_seen = False
-        """A regions message came: the map topic is read as nav2 occupancy from then on."""
-        self.map_rejection = ""
-        """Why the last map or goal message did not make a map ('' once one did)."""
+        self.node, self.ingest, self._lock, self._settings = node, ingest, lock, settings
         self.loss = ReaderLoss()
         group = {"callback_group": callback_group}
         overrides = {"qos_overriding_options": READER_OVERRIDES, **group}  # qos_overrides.<topic>.subscription.<policy>
@@ -202,15 +131,12 @@ class InputReaders:
         )
         self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, episode, **overrides)
         self._subs = [self.pose, self.action, self.episode]
-        if on_map is not None:
-            if not map_file:
-                self._subs.append(node.create_subscription(OccupancyGrid, I.MAP.name, self._on_map, LATCHED, **group))
-                self._subs.append(node.create_subscription(OccupancyGrid, I.REGIONS.name, self._on_regions, LATCHED, **group))
-            self._subs.append(node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED, **group))
+        self.maps = MapReaders(node, ingest, lock, settings, on_map, callback_group, map_file=map_file)
+        """The map, goal, regions and goal candidates readers (:mod:`irld_ros.ros.map_inputs`)."""
 
     def close(self) -> None:
         """Destroy the subscriptions."""
-        for sub in self._subs:
+        for sub in self._subs + self.maps.subs:
             self.node.destroy_subscription(sub)
 
     def _now_ns(self) -> int:
@@ -304,81 +230,3 @@ class InputReaders:
         with self._lock:
             if self.ingest.has_held_commands:
                 self.ingest.apply_held_commands()
-
-    # ------------------------------------------------------------ map and goal
-
-    def _on_map(self, msg: OccupancyGrid) -> None:
-        self.ingest.received["map"] += 1
-        self._grid_msg = msg
-        self._map_from_topics("map")
-
-    def _on_goal(self, msg: PoseStamped) -> None:
-        self.ingest.received["goal"] += 1
-        self._goal_msg = msg
-        self._map_from_topics("goal")
-
-    def _on_regions(self, msg: OccupancyGrid) -> None:
-        self.ingest.received["regions"] += 1
-        self._regions_msg, self._regions_seen = msg, True
-        self._map_from_topics("regions")
-
-    def _bad_alone(self) -> str:
-        """The latched message that is bad on its own: "map", "regions", or "" for neither."""
-        s = self._settings()
-        try:
-            convert.geometry_of_grid(self._grid_msg)
-            if self._regions_seen:
-                convert.nav2_map_of_grid(self._grid_msg)
-            else:
-                convert.grid_tiles(self._grid_msg, parse_occupancy_tiles(s.occupancy_tiles))
-        except IRLDError:
-            return "map"
-        try:
-            if self._regions_msg is not None:
-                convert.region_labels_of_grid(self._regions_msg, parse_occupancy_tiles(s.region_tiles, what="region_tiles"))
-        except IRLDError:
-            return "regions"
-        return ""
-
-    def _map_from_goal(self) -> None:
-        """The ``map_file`` with the goal that just came; a bad goal is forgotten, its reason kept."""
-        assert self._goal_msg is not None and self._on_new_map is not None
-        try:
-            tile_map, geometry = map_from_file(self.map_file, self._settings(), self._goal_msg)
-        except IRLDError as exc:
-            self.ingest.rejected[I.INVALID_MAP] += 1
-            self.map_rejection = f"rejected goal message: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
-            self.node.get_logger().warning(self.map_rejection)
-            self._goal_msg = None
-            return
-        self.map_rejection = ""
-        self._on_new_map(tile_map, geometry)
-
-    def _map_from_topics(self, latest: str) -> None:
-        """Build the map once both a grid and a goal came; a map equal to the current one is ignored.
-
-        When the messages do not make a valid map, only one is forgotten, so a valid one that
-        follows pairs with the other, latched ones: one bad on its own (:meth:`_bad_alone`),
-        else the message that just came (``latest``: "map", "goal" or "regions").  The reason
-        is kept for diagnostics (:attr:`map_rejection`).  Once a regions message came, a map
-        needs one (a forgotten one is waited for).  With a goal-less ``map_file`` the goal
-        alone makes the map (:meth:`_map_from_goal`).
-        """
-        if self.map_file and self._goal_msg is not None and self._on_new_map is not None:
-            self._map_from_goal()
-            return
-        if self._grid_msg is None or self._goal_msg is None or self._on_new_map is None:
-            return
-        if self._regions_seen and self._regions_msg is None:
-            return
-        try:
-            tile_map, geometry = map_from_topics(self._grid_msg, self._goal_msg, self._settings(), self._regions_msg)
-        except IRLDError as exc:
-            self.ingest.rejected[I.INVALID_MAP] += 1
-            bad = self._bad_alone() or latest
-            self.map_rejection = f"rejected {bad} message: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
-            self.node.get_logger().warning(self.map_rejection)
-            setattr(self, {"map": "_grid_msg", "goal": "_goal_msg", "regions": "_regions_msg"}[bad], None)
-            return
-        self.map_rejection = ""
-        self._on_new_map(tile_map, geometry)

@@ -46,6 +46,7 @@ class Outputs:
         self.capability_std = node.create_publisher(OccupancyGrid, I.CAPABILITY_STD.name, LATCHED)
         self.capability_fine = node.create_publisher(OccupancyGrid, I.CAPABILITY_MAP_FINE.name, LATCHED)
         self.markers = node.create_publisher(MarkerArray, I.MARKERS.name, LATCHED)
+        self.goal_posterior = node.create_publisher(Float64MultiArray, I.GOAL_POSTERIOR.name, LATCHED)
         self.diagnostics = node.create_publisher(DiagnosticArray, I.DIAGNOSTICS.name, convert.rclpy_qos(I.DIAGNOSTICS.qos))
         self._closed = False
 
@@ -60,6 +61,7 @@ class Outputs:
             self.capability_std,
             self.capability_fine,
             self.markers,
+            self.goal_posterior,
             self.diagnostics,
         ):
             self.node.destroy_publisher(pub)
@@ -102,6 +104,8 @@ class Outputs:
                 convert.capability_fine_msg(grid, tm.placement, geometry.frame_id, stamp, map_load_time=map_load_time)
             )
         self.markers.publish(convert.capability_markers(grid, geometry, stamp))
+        if est is not None and "goal_posterior" in est.extra:
+            self.goal_posterior.publish(convert.goal_posterior_msg(**est.extra["goal_posterior"]))
 
     def publish_diagnostics(self, status: DiagnosticStatus, *, force: bool = False) -> None:
         """Publish one status on /diagnostics (``force``: also while inactive, for the last one on deactivate)."""

@@ -51,7 +51,8 @@ from ..node.tasks import update_inputs
 from ..node.throttle import RejectionLog
 from ..node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker
 from .convert import rclpy_qos
-from .inputs import LATCHED, InputReaders, map_from_file
+from .inputs import LATCHED, InputReaders
+from .map_inputs import map_from_file
 from .outputs import Outputs, diagnostic_status
 
 __all__ = ["LATCHED", "EstimatorRuntime", "map_from_file", "read_map_file"]
@@ -172,11 +173,11 @@ class EstimatorRuntime:
 
     # ------------------------------------------------------------ map
 
-    def _set_map_if_new(self, tile_map: TileMap, geometry: GridGeometry) -> None:
+    def _set_map_if_new(self, tile_map: TileMap, geometry: GridGeometry, candidates: list[TileMap] | None = None) -> None:
         """A map from the topics: switch to it unless it is the current one (then its goal may be new)."""
         with self._lock:
             if self.ingest.tile_map is not None and self.storage.is_current(tile_map) and geometry == self.ingest.geometry:
-                self.storage.switch_goal(self.ingest, tile_map)  # a new goal on the same map: a new task
+                self.storage.switch_goal(self.ingest, tile_map, candidates)  # a new goal (or candidates) on the same map: a new task
                 return
             self._set_map(tile_map, geometry)
 
@@ -280,10 +281,10 @@ class EstimatorRuntime:
                 method=self.config.method,
                 state_dir=self.state_dir,
                 map_error=self.map_error,
-                map_rejection=self.inputs.map_rejection,
+                map_rejection=self.inputs.maps.map_rejection,
                 lifecycle_state=self.lifecycle_state,
                 snapshot_error=self.storage.snapshot_error,
-                **({"waiting_for": f"a goal on the 'goal' topic for map_file {self.inputs.map_file!r}"} if self.inputs.map_file else {}),
+                waiting_for=self.inputs.maps.waiting_for(),
             )
             loss = self.inputs.loss.values(self.inputs.queue_depths()) | {
                 "queue.pairing_overflow": self.ingest.rejected[I.PENDING_OVERFLOW],

@@ -136,7 +136,7 @@ def test_written_bag_has_ros2_profile_qos_and_statistics(sim_bag):
         summary = reader.get_summary()
         assert summary.statistics.message_count == 30 * 32 + 60 + 2
         channels = {c.topic: c for c in summary.channels.values()}
-        assert set(channels) == {"/" + t for t in TOPICS if t != "regions"}  # a simulated map has no regions layer
+        assert set(channels) == {"/" + t for t in TOPICS if t not in ("regions", "goal_candidates")}  # no regions layer, known goals
         for c in channels.values():
             assert c.message_encoding == "cdr"
             assert summary.schemas[c.schema_id].encoding == "ros2msg"

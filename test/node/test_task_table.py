@@ -30,14 +30,14 @@ def test_a_goal_is_a_task_once_and_the_fit_uses_the_tasks_the_data_have():
     table = T.TaskTable()
     assert [table.add(_goal(tm, c)) for c in [(0, 0), (6, 6), (0, 0), (3, 3)]] == [0, 1, 0, 2]
     data = Transitions([1, 2, 3], [0, 1, 2], [2, 3, 4], [0, 1, 1], task=[2, 0, 2])
-    fitted, renumber = table.fit_map(tm, data.task)
+    fitted, codes = table.fit_map(tm, data.task)
     assert isinstance(fitted, TaskUnionMap) and fitted.n_tasks == 2
-    assert renumber[[0, 2]].tolist() == [0, 1]
+    assert codes == {0: 0, 2: 1}
     np.testing.assert_array_equal(fitted.task_rewards[1], _goal(tm, (3, 3)).reshape(-1))
-    one, renumber = table.fit_map(tm, np.array([1, 1]))
-    assert not isinstance(one, TaskUnionMap) and renumber[1] == 0
+    one, codes = table.fit_map(tm, np.array([1, 1]))
+    assert not isinstance(one, TaskUnionMap) and codes == {1: 0}
     np.testing.assert_array_equal(one.rewards, _goal(tm, (6, 6)))
-    with pytest.raises(IRLDError, match="task 5 but the task table has 3 tasks"):
+    with pytest.raises(IRLDError, match=r"task codes \[5\] but the task table has 3 tasks and 0 candidate sets"):
         table.fit_map(tm, np.array([5]))
 
 
@@ -100,3 +100,18 @@ def test_logged_tasks_whose_goals_were_lost_are_kept_as_the_maps_goal(tmp_path):
         store.close()
     finally:
         storage.release()
+
+
+def test_candidate_sets_are_tasks_and_a_code_the_fit_marginalises():
+    tm = designed_map()
+    table = T.TaskTable()
+    table.add(_goal(tm, (0, 0)))
+    code = table.add_candidates([_goal(tm, (6, 6)), _goal(tm, (0, 0)), _goal(tm, (3, 3))])
+    assert code == -1 and table.candidate_sets == [(1, 0, 2)] and len(table) == 3
+    assert table.add_candidates([_goal(tm, (6, 6)), _goal(tm, (0, 0)), _goal(tm, (3, 3))]) == -1  # the same set
+    assert table.add_candidates([_goal(tm, (3, 3)), _goal(tm, (1, 1))]) == -2
+    fitted, codes = table.fit_map(tm, np.array([0, -2, -2]))  # task 0 known, set 1 = tasks (2, 3) hidden
+    assert isinstance(fitted, TaskUnionMap) and fitted.n_tasks == 3
+    assert codes == {0: 0, 2: 1, 3: 2, -2: -1} and fitted.candidate_sets == ((1, 2),)
+    hidden_only, codes = table.fit_map(tm, np.array([-1]))
+    assert hidden_only.n_tasks == 3 and hidden_only.candidate_sets == ((1, 0, 2),) and codes[-1] == -1

@@ -1,6 +1,6 @@
 """A bare nav2 map_server YAML as map_file over Fast DDS: the node waits for the latched goal
 topic, builds the building map of that file with the goal, refuses a goal in a wall in one
-sentence (diagnostics), and a new goal replaces the reward."""
+sentence (diagnostics), and a new goal is a new task of the same map."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def test_a_nav2_map_file_takes_its_goal_from_the_goal_topic(tmp_path):
         listener = Listener(client, "/nav2_file")
         goal_pub = client.create_publisher(PoseStamped, "goal", LATCHED)
         wait_for(lambda: listener.diag(), 15, "diagnostics of the node")
-        assert "waiting for a goal on the 'goal' topic for map_file" in listener.diag()["_message"] and not listener.capability
+        assert "waiting for a goal on the 'goal' topic (or goal_candidates) for map_file" in listener.diag()["_message"] and not listener.capability
 
         goal_pub.publish(goal(wall_x, wall_y))
         wait_for(lambda: "last_map_rejection" in listener.diag(), 15, "the goal in a wall to be rejected", detail=listener.diag)
@@ -70,9 +70,8 @@ def test_a_nav2_map_file_takes_its_goal_from_the_goal_topic(tmp_path):
         np.testing.assert_array_equal(tm.rewards, expected.rewards)
         assert tm.tile_names == ("floor",)
 
-        n = len(listener.capability)
-        goal_pub.publish(goal(20.0, 10.0))
-        wait_for(lambda: len(listener.capability) > n, 15, "the capability map after a new goal", detail=listener.diag)
+        goal_pub.publish(goal(20.0, 10.0))  # a new goal on the same map: a new task, nothing reset
+        wait_for(lambda: listener.diag().get("tasks") == "2", 15, "the new goal's task", detail=listener.diag)
         moved = node.runtime.ingest.tile_map.rewards
         assert moved[geometry.cell_of(20.0, 10.0)] == 4.0 and moved[geometry.cell_of(29.0, 10.5)] == 0.0
         assert "last_map_rejection" not in listener.fresh_diag()
