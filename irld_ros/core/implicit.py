@@ -109,8 +109,8 @@ def adjoint_in_layout(
     # c[s'] = sum_{s, o: succ[s, o] = s'} sum_a P[s, a, o] g[s, a]
     c = np.bincount(succ_t.reshape(-1), weights=kernel.weighted_outcomes(g_Q).reshape(-1), minlength=S)
     if np.any(c):
-        A = kernel.system_matrix(w)
-        nu, iterations = solve_linear(A.T, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)), precond=precond_t)
+        A_t = kernel.system_matrix_transpose(w)
+        nu, iterations = solve_linear(A_t, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)), precond=precond_t)
     else:
         nu, iterations = np.zeros(S), 0
     lam = g_Q + gamma * w * nu

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -156,6 +157,20 @@ class StateLayout:
         """Number of states S."""
         return int(self.order.size)
 
+    @cached_property
+    def csr_transpose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(entry, indices, indptr)``: the CSR structure of ``(I - gamma P_w)^T``, whose
+        data are the system matrix's data taken at ``entry``.  Row j lists the entries of
+        column j in the order of their rows, so its mat-vec adds the same products in the
+        same order as the transposed (CSC) mat-vec of the system matrix, streamed by rows."""
+        S = self.n_states
+        entry = np.argsort(self.csr_indices, kind="stable")
+        width = self.csr_indices.size // max(S, 1)
+        indices = (entry // width).astype(self.csr_indices.dtype)
+        counts = np.bincount(self.csr_indices, minlength=S)
+        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(self.csr_indptr.dtype)
+        return entry, indices, indptr
+
 
 def group_outcome_tables(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distinct per-state outcome tables: ``(tables (G, A, O), group (S,))``.
@@ -255,14 +270,27 @@ class BellmanKernel:
             np.matmul(t.T, w[:, sl], out=out[:, sl])
         return out
 
+    def system_data(self, w: np.ndarray) -> np.ndarray:
+        """The entries of ``I - gamma P_w`` row by row: 1, then ``-gamma c[o, i]`` of
+        :meth:`weighted_outcomes` for the five successors; (S * 6,), the CSR data of
+        :attr:`StateLayout.csr_indices`."""
+        S, O = w.shape[1], self.tables.shape[2]
+        data = np.empty((S, 1 + O))
+        data[:, 0] = 1.0
+        data[:, 1:] = (-self.gamma) * self.weighted_outcomes(w).T
+        return data.reshape(-1)
+
     def system_matrix(self, w: np.ndarray) -> sp.csr_matrix:
         """``I - gamma P_w`` (S x S, CSR with six entries per row) for weights ``w``."""
         S = w.shape[1]
-        indices, indptr = self.layout.csr_indices, self.layout.csr_indptr
-        data = np.empty((S, indices.size // S))
-        data[:, 0] = 1.0
-        data[:, 1:] = (-self.gamma) * self.weighted_outcomes(w).T
-        return sp.csr_matrix((data.reshape(-1), indices, indptr), shape=(S, S))
+        return sp.csr_matrix((self.system_data(w), self.layout.csr_indices, self.layout.csr_indptr), shape=(S, S))
+
+    def system_matrix_transpose(self, w: np.ndarray) -> sp.csr_matrix:
+        """``(I - gamma P_w)^T`` as CSR (:attr:`StateLayout.csr_transpose`), for the adjoint
+        solves: a row-streamed mat-vec instead of the transposed matrix's column scatter."""
+        S = w.shape[1]
+        entry, indices, indptr = self.layout.csr_transpose
+        return sp.csr_matrix((self.system_data(w)[entry], indices, indptr), shape=(S, S))
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> float:

@@ -28,13 +28,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from ..dynamics import LOG_FLOOR, outcome_probs
-from ..implicit import AdjointResult, adjoint_in_layout, forward_value_sensitivities, softmax_backward
-from ..planning import BellmanKernel, SoftVIResult, StateLayout, solve_kernel
+from ..implicit import AdjointResult, KernelAdjoint, adjoint_in_layout, forward_value_sensitivities, softmax_backward
+from ..planning import BellmanKernel, KernelSolution, SoftVIResult, StateLayout, solve_kernel
 from .base import IRLDProblem, SufficientStats
 from .pooling import pooling_log_prior
 from .uncertainty import logit_hessian
@@ -79,15 +80,34 @@ def backup_beta_derivative(Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: f
 
 @dataclass
 class ObjectiveValue:
-    """J and its gradients at one theta (and reward); ``grad_beta`` = dJ/dbeta."""
+    """J and its gradients at one theta (and reward); ``grad_beta`` = dJ/dbeta.
+
+    ``solution`` and ``kernel_adjoint`` are in the kernel's layout; :attr:`vi` and
+    :attr:`adjoint` are the same in state order, converted on first use (an L-BFGS
+    evaluation needs neither).
+    """
 
     value: float
     terms: dict[str, float]
     grad_theta: np.ndarray
     grad_R: np.ndarray | None
-    vi: SoftVIResult
-    adjoint: AdjointResult | None
+    solution: KernelSolution
+    kernel: BellmanKernel
+    kernel_adjoint: KernelAdjoint | None
     grad_beta: float = float("nan")
+
+    @cached_property
+    def vi(self) -> SoftVIResult:
+        """The soft Bellman fixed point in state order."""
+        return self.solution.in_states(self.kernel)
+
+    @cached_property
+    def adjoint(self) -> AdjointResult | None:
+        """The adjoint in state order (None without a gradient)."""
+        adj, kernel = self.kernel_adjoint, self.kernel
+        if adj is None:
+            return None
+        return AdjointResult(adj.grad_p, kernel.to_states(adj.grad_R), kernel.to_states(adj.lam), kernel.to_states(adj.nu), adj.iterations)
 
 
 PROBE_VI_TOL = 1e-12
@@ -109,7 +129,6 @@ class EDObjective:
     Attributes:
         beta: the rationality of an evaluation that names none (``config.beta`` at first).
         Q: (S, A) Q* of the last evaluation (state order), or the warm start given.
-        nu: (S,) adjoint of the last gradient (state order), or None.
         evaluations: calls so far; backups, krylov_iterations: work done so far.
     """
 
@@ -117,8 +136,8 @@ class EDObjective:
         self.problem = problem
         self.stats = stats
         self.beta = float(problem.config.beta)
-        self.Q = Q0
-        self.nu: np.ndarray | None = None
+        self._Q = Q0
+        self._last: ObjectiveValue | None = None
         self.evaluations = 0
         self.backups = 0
         self.krylov_iterations = 0
@@ -134,6 +153,17 @@ class EDObjective:
             from ..planning import soft_value
 
             self._V = soft_value(np.asarray(Q0, dtype=np.float64), problem.config.beta, problem.config.backup)[order]
+
+    @property
+    def Q(self) -> np.ndarray | None:
+        """(S, A) Q* of the last evaluation that moved the warm start (state order), or the warm start given."""
+        if self._last is not None:
+            self._Q, self._last = self._last.vi.Q, None
+        return self._Q
+
+    @Q.setter
+    def Q(self, Q: np.ndarray | None) -> None:
+        self._Q, self._last = Q, None
 
     def _set_counts(self, N_hat: np.ndarray | None) -> None:
         """Action counts N of the action likelihood: the observed ones, plus ``N_hat`` (S, A),
@@ -253,16 +283,14 @@ class EDObjective:
         )
         self.backups += sol.backups
         self.krylov_iterations += sol.krylov_iterations
-        vi = sol.in_states(kernel)
         if update_warm_start:
             self._V = sol.V
-            self.Q = vi.Q
         # L_pi = sum N log pi;  dL_pi/dQ(s, b) = beta (N[s, b] - N[s] pi(b|s))   (eq. 2.12)
         l_pi = float(np.sum(self._N * np.log(np.maximum(sol.pi, 1e-300))))
         terms = {"transition": l_T, "prior": l_prior, "action": l_pi}
         grad = g_T + g_prior
         grad_R = None
-        adjoint = None
+        adj = None
         grad_beta = float("nan")
         if need_grad:
             g_Q = beta * (self._N - self._N_s * sol.pi)
@@ -281,15 +309,14 @@ class EDObjective:
             self.krylov_iterations += adj.iterations
             if update_warm_start:
                 self._nu = adj.nu
-            adjoint = AdjointResult(
-                adj.grad_p, kernel.to_states(adj.grad_R), kernel.to_states(adj.lam), kernel.to_states(adj.nu), adj.iterations
-            )
-            self.nu = adjoint.nu
             grad = grad + softmax_backward(probs, adj.grad_p)
-            grad_R = adjoint.grad_R
+            grad_R = kernel.to_states(adj.grad_R)
             # dJ/dbeta = sum N (Q - E_pi Q) + gamma nu^T dB/dbeta   (module docstring)
             mean_Q = np.einsum("as,as->s", sol.pi, sol.Q)
             direct = float(np.sum(self._N * (sol.Q - mean_Q)))
             grad_beta = direct + c.gamma * float(adj.nu @ backup_beta_derivative(sol.Q, sol.V, sol.pi, beta, c.backup))
         terms["total"] = terms["action"] + terms["transition"] + terms["prior"]
-        return ObjectiveValue(terms["total"], terms, grad, grad_R, vi, adjoint, grad_beta)
+        out = ObjectiveValue(terms["total"], terms, grad, grad_R, sol, kernel, adj, grad_beta)
+        if update_warm_start:
+            self._last = out
+        return out
