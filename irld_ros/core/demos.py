@@ -200,6 +200,9 @@ def simulate_demos(
     batched solve, :func:`~irld_ros.core.planning.soft_value_iteration_tasks`); the
     transitions carry their task, and ``pi`` is then (T * S, 5), task t's policy at
     rows ``t S .. t S + S - 1`` (the states of :func:`~irld_ros.core.tasks.task_union_map`).
+    The tasks are drawn from their own stream (:func:`task_stream`), so the starts, actions
+    and outcomes use the same draws as without tasks: T copies of one reward map give the
+    very episodes of that reward map alone.
     """
     if isinstance(n_demos, bool) or not isinstance(n_demos, int) or n_demos < 1:
         raise ParameterError(f"number of demonstrations must be an integer >= 1, got {n_demos!r}")
@@ -221,8 +224,9 @@ def simulate_demos(
     starts = tile_map.start_states
     parts: list[Transitions] = []
     rejected = 0
+    tasks = None if task_rewards is None else task_stream(rng)
     while len(parts) < n_demos:
-        task = 0 if task_rewards is None else int(rng.integers(pis.shape[0]))
+        task = 0 if tasks is None else int(tasks.integers(pis.shape[0]))
         pi = pis[task]
         s = int(rng.choice(starts))
         ss, aa, nn = [], [], []
@@ -246,6 +250,16 @@ def simulate_demos(
         ep = len(parts)
         parts.append(Transitions(np.array(ss), np.array(aa), np.array(nn), np.full(length, ep), task=np.full(length, task)))
     return Simulation(Transitions.concatenate(parts), rejected, pis.reshape(-1, N_ACTIONS))
+
+
+def task_stream(rng: np.random.Generator) -> np.random.Generator:
+    """The generator of the episodes' task draws in :func:`simulate_demos`: a child of
+    ``rng`` (``Generator.spawn``, which leaves ``rng``'s own stream where it is), or ``rng``
+    itself where it cannot spawn (a generator built without a seed sequence)."""
+    try:
+        return rng.spawn(1)[0]
+    except (AttributeError, TypeError, ValueError):
+        return rng
 
 
 def avoided_tile_types(tile_map: TileMap, true_probs: np.ndarray) -> tuple[str, ...]:

@@ -21,7 +21,7 @@ GOALS = parse_goals("3,3;0,3;3,0")
 
 @pytest.fixture(scope="module")
 def scenario():
-    return PersonModel(map="designed", demos=16, length=10).scenario(0, GOALS)
+    return PersonModel(map="designed", demos=30, length=10).scenario(0, GOALS)  # 10 per goal: the error bound held for seeds 0-9
 
 
 def _hide(data: Transitions, every: int = 1) -> Transitions:

@@ -60,6 +60,24 @@ def test_a_one_task_union_fits_exactly_like_the_map():
     assert plain.log_likelihood == union.log_likelihood
 
 
+def test_copies_of_one_reward_map_give_its_episodes_and_its_likelihood():
+    tile_map = designed_map()
+    probs = true_dynamics(tile_map)
+    kw = dict(beta=5.0, gamma=0.9, n_demos=20, length=10, reject_tile_types=("pit",))
+    one = simulate_demos(tile_map, probs, rng=np.random.default_rng(4), **kw).transitions
+    copies = np.repeat(tile_map.reward_of_state[None], 3, axis=0)
+    three = simulate_demos(tile_map, probs, rng=np.random.default_rng(4), task_rewards=copies, **kw).transitions
+    for k in ("s", "a", "s_next", "episode"):  # the task draws do not move the episodes' draws
+        np.testing.assert_array_equal(getattr(three, k), getattr(one, k))
+    assert set(np.unique(three.task)) == {0, 1, 2}
+    union = task_union_map(tile_map, copies)
+    theta = np.random.default_rng(2).normal(size=(tile_map.n_tile_types, 5, 5))
+    J_one = make_objective(IRLDProblem.create(tile_map), sufficient_stats(tile_map, one))(theta)
+    J_three = make_objective(IRLDProblem.create(union), sufficient_stats(union, three))(theta)
+    assert J_three.value == pytest.approx(J_one.value, rel=1e-12)
+    np.testing.assert_allclose(J_three.grad_theta, J_one.grad_theta, rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize("hidden", [False, True])
 def test_the_gradient_with_three_tasks_is_exact(designed, hidden):
     tile_map, _, rewards, sim = designed
@@ -126,7 +144,7 @@ def test_a_goal_that_identifies_a_tile_type_lets_the_pooled_fit_identify_it():
     rewards[0, 2, 1] = rewards[1, 2, 9] = 10.0
     mud = tile_map.tile_names.index("mud")
     rng = np.random.default_rng(5)
-    kw = dict(beta=5.0, gamma=0.9, n_demos=30, length=16)
+    kw = dict(beta=5.0, gamma=0.9, n_demos=60, length=16)  # 30 episodes per goal: the error bound holds for every seed 0-19
     left = simulate_demos(tile_map, probs, rng=rng, task_rewards=rewards[:1], **kw).transitions
     both = simulate_demos(tile_map, probs, rng=rng, task_rewards=rewards, **kw).transitions
     union = task_union_map(tile_map, rewards)
@@ -140,10 +158,12 @@ def test_a_goal_that_identifies_a_tile_type_lets_the_pooled_fit_identify_it():
 
 def test_a_task_the_map_does_not_have_is_one_clear_error(designed):
     tile_map, _, rewards, sim = designed
-    with pytest.raises(DemonstrationError, match="task 2 is out of range; the map has one task"):
-        SufficientStats.from_transitions(tile_map, sim.transitions)
-    with pytest.raises(DemonstrationError, match=r"task 2 is out of range; the map has 2 tasks \(0..1\)"):
-        SufficientStats.from_transitions(task_union_map(tile_map, rewards[:2]), sim.transitions)
+    d = sim.transitions
+    data = Transitions(d.s, d.a, d.s_next, d.episode, d.weight, np.where(d.episode == d.episode[0], 2, 0))  # the first episode's task is 2
+    with pytest.raises(DemonstrationError, match="transition 0: task 2 is out of range; the map has one task"):
+        SufficientStats.from_transitions(tile_map, data)
+    with pytest.raises(DemonstrationError, match=r"transition 0: task 2 is out of range; the map has 2 tasks \(0..1\)"):
+        SufficientStats.from_transitions(task_union_map(tile_map, rewards[:2]), data)
     with pytest.raises(MapError, match="outside the 7 x 7 map"):
         goal_task_rewards(tile_map, [(7, 0, 1.0)])
     with pytest.raises(MapError, match="task reward maps must be"):
