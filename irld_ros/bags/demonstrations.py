@@ -38,7 +38,7 @@ from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, parse_map, successors
 from ..core.observation import NoisyEpisode, episodes_of_transitions, pose_std_of_covariance
 from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
-from ..core.tasks import GOAL_REWARD, goal_task_rewards, task_union_map
+from ..core.tasks import GOAL_REWARD, UNKNOWN_TASK, candidate_union, goal_task_rewards, task_union_map
 from ..interfaces import (
     ACTION_NOT_FINITE,
     IMPOSSIBLE_MOVE,
@@ -292,6 +292,10 @@ def read_demonstrations(
     transitions = to_transitions(formed)
     if len(goals) > 1:  # goals per episode: the fit pools them on their task union
         tile_map = task_union_map(tile_map, goal_task_rewards(tile_map, _goal_rewards(goals, truth)))
+    elif tile_map.candidates:  # a map of candidate goals and no goal per episode: every goal hidden among them
+        tile_map = candidate_union(tile_map)
+        transitions = replace(transitions, task=np.full(len(transitions), UNKNOWN_TASK))
+        episodes = [replace(ep, task=UNKNOWN_TASK) for ep in episodes]  # which the observation model refuses
     stats.paired, stats.transitions, stats.gap_splits = pairer.paired, len(transitions), assembler.gap_splits
     stats.episodes = transitions.n_episodes
     stats.rejected = {reason: n for reason, n in sorted(rejected.items()) if n}

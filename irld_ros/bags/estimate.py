@@ -16,10 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..core.config import EstimatorConfig
 from ..core.demos import observed_tile_types
 from ..core.errors import BagError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
+from ..core.estimators.candidates import goal_posterior
 from ..core.gridworld import TileMap
 from ..core.metrics import score
 from ..core.observation import fit_with_pose_noise
@@ -148,7 +151,23 @@ def run_bag(
         "metrics": metrics,
         "simulation": demos.truth.settings if demos.truth is not None else None,
     }
+    if np.any(demos.transitions.task < 0):
+        result["goal_posterior"] = hidden_goal_report(demos, estimate)
     return BagRun(result, truth_ctx)
+
+
+def hidden_goal_report(demos: BagDemonstrations, estimate: Estimate) -> dict[str, Any]:
+    """The goal posterior of each episode whose goal is hidden among the map's candidates
+    (:func:`~irld_ros.core.estimators.candidates.goal_posterior`), and, where the bag
+    records each episode's true goal (``episode_tasks``, simulated bags), the share of
+    episodes whose true goal has posterior >= 0.9."""
+    ids, W = goal_posterior(demos.tile_map, demos.transitions, estimate)
+    report: dict[str, Any] = {"episodes": ids.tolist(), "posterior": W.tolist()}
+    true = (demos.truth.settings.get("episode_tasks") if demos.truth is not None else None) or None
+    if true is not None and len(true) > int(ids.max()):
+        p_true = W[np.arange(len(ids)), np.asarray(true)[ids]]
+        report |= {"true_goal": [int(true[e]) for e in ids], "share_true_goal_at_least_0.9": float(np.mean(p_true >= 0.9))}
+    return report
 
 
 def write_json(result: dict[str, Any], path: Path) -> None:

@@ -226,6 +226,11 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
         tile_map=tile_map.with_dynamics(_true_spec(tile_map, probs)),
         true_probs=probs,
         settings=asdict(s)
+        | (
+            {"episode_tasks": [int(t) for t in data.task[np.r_[0, np.flatnonzero(np.diff(data.episode)) + 1]]]}
+            if tile_map.candidates and len(data)
+            else {}
+        )
         | {
             "speed": s.speed,
             "stay_speed": 0.5 * s.speed,

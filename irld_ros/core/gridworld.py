@@ -12,6 +12,7 @@ The YAML map format (all keys but ``tiles`` and ``legend`` optional)::
     legend: {L: land, P: pit, M: mud}                      # char -> tile-type name
     rewards: [[0, 0, 0, 0, 0], ...]                        # per-cell reward, H x W
     goals: [{cell: [2, 2], reward: 10}]                    # added to rewards (row, col)
+    # a goal with `candidate: true` is a candidate: each episode's goal is one of them, not known which
     starts: [[0, 0], [4, 4]]                               # start cells (row, col)
     wrap: true                                             # false: the edge is a wall
     dynamics:                                              # true dynamics per tile type
@@ -23,7 +24,9 @@ The YAML map format (all keys but ``tiles`` and ``legend`` optional)::
     closed: [[2, 1, right], ...]                           # optional: moves a wall between two cells closes
     name: my_map                                           # optional label
 
-Either ``rewards`` or ``goals`` (or both) must give some cell a reward; a map whose
+Either ``rewards`` or ``goals`` (or both) must give some cell a reward (candidates count);
+candidate goals (:attr:`TileMap.candidates`) are not added to ``rewards``: the task of
+candidate g is ``rewards`` plus g's reward at its cell (:func:`~irld_ros.core.tasks.candidate_union`).  A map whose
 positive rewards cannot be reached from any start is rejected.  Every map is within the
 bounds of :mod:`irld_ros.core.bounds` (at most ``MAX_CELLS`` cells and ``MAX_TILE_TYPES``
 tile types, names of at most ``MAX_NAME_CHARS``, a YAML file within the node and alias
@@ -83,6 +86,8 @@ class TileMap:
             A wall or outside cell keeps a tile index but is never entered, started in or rewarded.
         placement: where the grid lies in the map frame and the fine map it was built from
             (:class:`irld_ros.core.maps.building.Placement`), or None (the node's parameters place it).
+        candidates: candidate goals ((row, col, reward) each): every episode's goal is one of
+            them, which one not known (:func:`~irld_ros.core.tasks.candidate_union`); () = none.
     """
 
     tiles: np.ndarray
@@ -97,6 +102,7 @@ class TileMap:
     closed: np.ndarray | None = None
     kind: np.ndarray | None = None
     placement: Any = None
+    candidates: tuple[tuple[int, int, float], ...] = ()
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -176,6 +182,7 @@ def successors(tile_map: TileMap) -> np.ndarray:
 # ---------------------------------------------------------------------------- YAML
 
 MAP_KEYS = ("tiles", "legend", "rewards", "goals", "starts", "wrap", "dynamics", "avoid", "cells", "closed", "name")
+GOAL_KEYS = ("cell", "reward", "candidate")
 CELL_CHARS = {".": WORLD, "#": WALL, "?": OUTSIDE}
 """``cells`` characters: part of the person's world, a wall, outside the map."""
 """The keys of the YAML map format."""
@@ -308,14 +315,20 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
     goals = data.get("goals", [])
     if not isinstance(goals, list):
         raise _fail(source, f"'goals' must be a list of {{cell: [row, col], reward: r}}, got {short_repr(goals)}")
+    candidates: list[tuple[int, int, float]] = []
     for g in goals:
-        if not isinstance(g, dict) or "cell" not in g or "reward" not in g:
-            raise _fail(source, f"goal {short_repr(g)} must have 'cell' and 'reward'")
+        if not isinstance(g, dict) or "cell" not in g or "reward" not in g or set(g) - set(GOAL_KEYS):
+            raise _fail(source, f"goal {short_repr(g)} must have 'cell' and 'reward' (and may have 'candidate')")
         r, c = _cell(g["cell"], shape, source, "goal cell")
         reward = g["reward"]
         if isinstance(reward, bool) or not isinstance(reward, (int, float)) or not np.isfinite(reward):
             raise _fail(source, f"goal reward must be a finite number, got {short_repr(reward)}")
-        rewards[r, c] += float(reward)
+        if not isinstance(g.get("candidate", False), bool):
+            raise _fail(source, f"goal 'candidate' must be true or false, got {short_repr(g['candidate'])}")
+        if g.get("candidate", False):
+            candidates.append((r, c, float(reward)))
+        else:
+            rewards[r, c] += float(reward)
     if "rewards" not in data and not goals:
         raise _fail(source, "missing rewards: give 'rewards' (H x W) or 'goals'; IRLD needs the goal")
 
@@ -356,7 +369,7 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
     tile_map = build_map(
         tiles,
         names,
-        rewards,
+        with_candidates(rewards, candidates),  # checked (and the default starts drawn) with the candidates rewarded
         starts=starts,
         wrap=wrap,
         dynamics_spec=spec,
@@ -366,7 +379,17 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
         closed=closed,
         kind=kind,
     )
+    if candidates:
+        tile_map = replace(tile_map, rewards=rewards, candidates=tuple(candidates))
     return tile_map if avoid is None else replace(tile_map, avoid=tuple(avoid))
+
+
+def with_candidates(rewards: np.ndarray, candidates: list[tuple[int, int, float]]) -> np.ndarray:
+    """``rewards`` with each candidate goal's reward added at its cell (a map's checks and default starts)."""
+    out = np.array(rewards, dtype=np.float64)
+    for r, c, reward in candidates:
+        out[r, c] += reward
+    return out
 
 
 def build_map(
@@ -533,6 +556,8 @@ def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
     else:
         cells = np.argwhere(tile_map.rewards != 0)
         data["goals"] = [{"cell": [int(r), int(c)], "reward": float(tile_map.rewards[r, c])} for r, c in cells]
+    if tile_map.candidates:
+        data.setdefault("goals", []).extend({"cell": [r, c], "reward": w, "candidate": True} for r, c, w in tile_map.candidates)
     if not np.array_equal(tile_map.starts, default_starts(tile_map.rewards, tile_map.in_world)):
         data["starts"] = tile_map.starts.tolist()
     if tile_map.kind is not None:

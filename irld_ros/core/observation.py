@@ -207,6 +207,11 @@ def pose_chains(episodes: list[NoisyEpisode], *, tile_map: TileMap, geometry: Gr
     own = bool(episodes) and all(ep.stds is not None and bool(np.all(np.isfinite(ep.stds) & (np.asarray(ep.stds) > 0))) for ep in episodes)
     if not number or pose_noise_std < 0 or (pose_noise_std == 0 and not own):
         raise ParameterError(f"pose_noise_std must be a finite number > 0 (m), got {pose_noise_std!r}")
+    hidden = [i for i, ep in enumerate(episodes) if ep.task < 0]
+    if hidden:
+        raise ParameterError(
+            f"episode {hidden[0]} has a hidden goal (task {episodes[hidden[0]].task}): the observation model needs each episode's goal"
+        )
     succ = successors(tile_map)
     chains = []
     for ep in episodes:

@@ -57,7 +57,8 @@ class PersonModel:
         ``avoid``, else the stuck tile types) are redrawn (the thesis's "demonstrations
         never enter pits").  With ``goals`` ((row, col, reward) each) every episode draws
         its goal from them (:func:`~.tasks.goal_task_rewards`), and the scenario's map is
-        their :func:`~.tasks.task_union_map`.
+        their :func:`~.tasks.task_union_map`; a map with candidate goals draws them from its
+        candidates (the fit of ``experiment`` then knows each episode's goal).
         """
         tile_map = resolve_map(
             self.map,
@@ -71,6 +72,7 @@ class PersonModel:
         )
         true_probs = true_dynamics(tile_map, slip=self.slip)
         reject = avoided_tile_types(tile_map, true_probs)
+        goals = goals or tile_map.candidates  # a map of candidate goals: each episode is toward one of them
         task_rewards = goal_task_rewards(tile_map, list(goals)) if goals else None
         simulation = simulate_demos(
             tile_map,

@@ -138,6 +138,21 @@ def goal_task_rewards(tile_map: TileMap, goals: list[tuple[int, int, float]]) ->
     return out
 
 
+def candidate_union(tile_map: TileMap) -> TaskUnionMap:
+    """The task union of a map's candidate goals (:attr:`~.gridworld.TileMap.candidates`):
+    task g is the map's rewards plus candidate g's reward at its cell
+    (:func:`goal_task_rewards`), and one candidate set holds them all, so an episode of task
+    :data:`UNKNOWN_TASK` is for one of them.
+
+    Raises:
+        MapError: the map has no candidates.
+    """
+    if not tile_map.candidates:
+        raise MapError(f"{tile_map.name}: the map has no candidate goals")
+    G = len(tile_map.candidates)
+    return task_union_map(tile_map, goal_task_rewards(tile_map, list(tile_map.candidates)), (tuple(range(G)),))
+
+
 def successor_table(tile_map: TileMap) -> np.ndarray:
     """``succ[s, o]`` of the map's states: :func:`~.gridworld.successors`, or for a
     :class:`TaskUnionMap` the map's table in each copy, offset by ``t * S``; (n_states, 5)."""
@@ -159,7 +174,9 @@ def task_of_transitions(task: np.ndarray, n_tasks: int) -> np.ndarray:
     if bad.size:
         i = int(bad[0])
         if task[i] < 0:
-            raise DemonstrationError(f"transition {i}: its goal is hidden among candidates (task {int(task[i])}), which only method ed marginalises")
+            raise DemonstrationError(
+                f"transition {i}: its goal is hidden among candidates (task {int(task[i])}), which only method ed marginalises"
+            )
         what = "the map has one task (0)" if n_tasks == 1 else f"the map has {n_tasks} tasks (0..{n_tasks - 1})"
         raise DemonstrationError(f"transition {i}: task {int(task[i])} is out of range; {what}")
     return task

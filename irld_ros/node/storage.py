@@ -30,7 +30,7 @@ from .persistence import (
     write_map,
     write_snapshot,
 )
-from .tasks import TASKS_NAME, TaskTable
+from .tasks import TASKS_NAME, TaskTable, candidate_maps
 from .worker import CurrentEstimate
 
 if TYPE_CHECKING:
@@ -114,6 +114,14 @@ class NodeStorage:
             self._log.info(
                 f"new goal: episodes from now on are task {ingest.task} of {len(self.tasks)}; the {n} buffered transitions are kept"
             )
+
+    def start_map_task(self, ingest: Ingest, tile_map: TileMap) -> None:
+        """A map was switched to: its goal's task, or for a map of candidate goals their set
+        (:func:`~irld_ros.node.tasks.candidate_maps`), for the episodes that begin from now on."""
+        if tile_map.candidates:
+            self.switch_candidates(ingest, candidate_maps(tile_map))
+        else:
+            self.start_task(ingest, tile_map)
 
     def start_task(self, ingest: Ingest, tile_map: TileMap) -> bool:
         """The episodes that begin from now on are of the task of ``tile_map``'s goal (added if

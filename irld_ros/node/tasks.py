@@ -30,7 +30,7 @@ import numpy as np
 from ..core.errors import IRLDError
 from ..core.gridworld import TileMap
 from ..core.observation import episodes_of_transitions
-from ..core.tasks import candidate_task, task_union_map
+from ..core.tasks import candidate_task, goal_task_rewards, task_union_map
 from .persistence.files import _read_regular, atomic_write
 
 if TYPE_CHECKING:
@@ -143,6 +143,13 @@ class TaskTable:
         if any(not c or min(c) < 0 or max(c) >= len(rewards) for c in sets):
             return cls()
         return cls(rewards, sets)
+
+
+def candidate_maps(tile_map: TileMap) -> list[TileMap]:
+    """``tile_map`` with each of its candidate goals (:attr:`~irld_ros.core.gridworld.TileMap.candidates`)
+    as its rewards: the tasks of a map file's candidates (:func:`~irld_ros.core.tasks.goal_task_rewards`)."""
+    rewards = goal_task_rewards(tile_map, list(tile_map.candidates))
+    return [replace(tile_map, rewards=r.reshape(tile_map.shape), candidates=()) for r in rewards]
 
 
 def update_inputs(ingest: Ingest, tasks: TaskTable) -> dict[str, Any]:

@@ -190,7 +190,7 @@ class EstimatorRuntime:
             self.map_load_time = self.node.get_clock().now().to_msg()
             store, records = self.storage.open_log(tile_map)
             self.ingest.switch_map(tile_map, geometry, store, records)
-            self.storage.start_task(self.ingest, tile_map)
+            self.storage.start_map_task(self.ingest, tile_map)
             self.storage.report_log_error(store)
             self.current.clear()
             self.storage.restore(self.current)

@@ -111,3 +111,40 @@ def test_hidden_goals_among_candidates_get_their_posterior(tmp_path):
     assert len(records) == n and {r.task for r in records} == {-1}
     table = json.loads((state / TASKS_NAME).read_text())
     assert [t["states"] for t in table["tasks"]] == [[r * W + c] for r, c in CANDIDATES] and table["candidate_sets"] == [[0, 1, 2]]
+
+
+def test_a_map_file_of_candidate_goals_hides_every_episodes_goal(tmp_path):
+    import yaml
+
+    from irld_ros.core.gridworld import map_to_dict
+
+    tile_map = designed_map()
+    data = map_to_dict(tile_map)
+    data.pop("rewards", None)
+    data.pop("goals", None)
+    data["goals"] = [{"cell": list(c), "reward": 10, "candidate": True} for c in CANDIDATES]
+    map_file = tmp_path / "candidates.yaml"
+    map_file.write_text(yaml.safe_dump(data, sort_keys=False))
+    sim = simulate_demos(
+        tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=6, length=15, rng=np.random.default_rng(3)
+    )  # the map's own goal: any episode will do, the test is where its goal goes
+    spinner = Spinner()
+    try:
+        overrides = [Parameter("map_file", value=str(map_file)), Parameter("state_dir", value=str(tmp_path / "state"))]
+        overrides += [Parameter("update_on_episode_end", value=False), Parameter("diagnostics_period", value=0.1)]
+        node = spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
+        assert node.runtime.ingest.task == -1  # the episodes to come: hidden among the file's candidates
+        client = spinner.node("candidates_file_client")
+        listener = Listener(client)
+        got = threading.Event()
+        client.create_subscription(Float64MultiArray, "/estimator/goal_posterior", lambda m: got.set(), LATCHED)
+        person = PersonPublisher(client, tile_map, GridGeometry(*tile_map.shape))
+        assert person.wait_for_subscribers(30.0) and person.handshake(listener.heard_episode_command, 30.0)
+        person.publish_all(sim.transitions, episode_gap_s=2.0, dt_s=0.01)
+        n = len(sim.transitions)
+        wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 30, "every transition", detail=listener.diag)
+        assert listener.diag()["tasks"] == "3"
+        assert call_trigger(client, "/estimator/update_now", timeout=30).success
+        assert got.wait(120), f"no goal posterior; {listener.diag()}"
+    finally:
+        spinner.close()

@@ -9,7 +9,8 @@ The building YAML format (keys other than ``map`` optional)::
     regions:                           # label images on the map's pixel grid, applied in order
       - image: depot_speed.pgm         # any image Pillow reads, same width and height as the map
         legend: {127: slow, 191: slow, 0: ~, 205: ~, 254: ~}  # grey level (or "#rrggbb") -> tile type; ~ = no region
-    goals: [{position: [12.5, 7.0], reward: 10}]   # map-frame metres; none: a goal is given from outside
+    goals: [{position: [12.5, 7.0], reward: 10}]   # map-frame metres; none: a goal is given from outside;
+                                                   # candidate: true marks a candidate goal (each episode is toward one of them)
     starts: [[2.0, 2.0], [25.0, 12.0]]             # map-frame metres; default: every free cell without reward
     dynamics: {floor: {slip: 0.1}, slow: {slip: 0.6}}  # optional true dynamics (simulation)
     name: depot
@@ -370,7 +371,9 @@ def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None =
         if not isinstance(r["image"], str) or not isinstance(r["legend"], dict):
             raise MapError(f"{source}: region {short_repr(r)} needs an image file name and a legend mapping")
     labels, region_names = region_layers(nav2, [(base / r["image"], r["legend"]) for r in regions], source)
-    goals = [goal] if goal is not None else _goals(data["goals"], source) if "goals" in data else None
+    goals, candidates = _goals(data["goals"], source) if "goals" in data else (None, [])
+    if goal is not None:
+        goals, candidates = [goal], []
     starts = None
     if "starts" in data:
         if not isinstance(data["starts"], list) or not data["starts"]:
@@ -386,6 +389,7 @@ def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None =
         cell_size=float(cell_size),
         default_tile=default_tile,
         goals=goals,
+        candidates=candidates,
         starts=starts,
         dynamics=data.get("dynamics"),
         avoid=avoid,
@@ -394,19 +398,23 @@ def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None =
     )
 
 
-def _goals(goals: Any, source: str) -> list[MapGoal]:
-    """The YAML's ``goals`` as (x, y, reward) in map-frame metres."""
+def _goals(goals: Any, source: str) -> tuple[list[MapGoal] | None, list[MapGoal]]:
+    """The YAML's ``goals`` as (x, y, reward) in map-frame metres: the goals (None if every one
+    is a candidate) and the candidate goals (``candidate: true``)."""
     if not isinstance(goals, list) or not goals:
         raise MapError(f"{source}: 'goals' must list at least one {{position: [x, y], reward: r}} (IRLD needs the goal)")
-    out = []
+    out: list[MapGoal] = []
+    candidates: list[MapGoal] = []
     for g in goals:
-        if not isinstance(g, dict) or set(g) != {"position", "reward"}:
-            raise MapError(f"{source}: goal {short_repr(g)} must have exactly 'position' and 'reward'")
+        if not isinstance(g, dict) or not {"position", "reward"} <= set(g) <= {"position", "reward", "candidate"}:
+            raise MapError(f"{source}: goal {short_repr(g)} must have exactly 'position' and 'reward' (and may have 'candidate')")
         reward = g["reward"]
         if isinstance(reward, bool) or not isinstance(reward, (int, float)) or not math.isfinite(reward):
             raise MapError(f"{source}: goal reward must be a finite number, got {short_repr(reward)}")
-        out.append((*_metres(g["position"], "goal", source), float(reward)))
-    return out
+        if not isinstance(g.get("candidate", False), bool):
+            raise MapError(f"{source}: goal 'candidate' must be true or false, got {short_repr(g['candidate'])}")
+        (candidates if g.get("candidate", False) else out).append((*_metres(g["position"], "goal", source), float(reward)))
+    return out or (None if candidates else out), candidates
 
 
 def building_tile_map(
@@ -417,6 +425,7 @@ def building_tile_map(
     cell_size: float,
     default_tile: str,
     goals: list[MapGoal] | None,
+    candidates: list[MapGoal] | tuple[()] = (),
     starts: list[tuple[float, float]] | None = None,
     dynamics: Any = None,
     avoid: list[str] | None = None,
@@ -433,7 +442,8 @@ def building_tile_map(
         nav2: the fine map (occupancy -1..100 per pixel, resolution, origin).
         labels: region label per pixel (index into ``region_names``, NO_REGION for none); int (Hf, Wf).
         goals: (x, y, reward) each; None: the map has none, and once the grid is built
-            :class:`~irld_ros.core.errors.MissingGoalError` says so.
+            :class:`~irld_ros.core.errors.MissingGoalError` says so (unless it has candidates).
+        candidates: candidate goals (x, y, reward) each (:attr:`~irld_ros.core.gridworld.TileMap.candidates`).
         starts: (x, y) each, None = :func:`reaching_starts`.
         dynamics, avoid, name: as in the building YAML.
 
@@ -441,7 +451,7 @@ def building_tile_map(
         MapError: naming ``source`` and the first problem (a goal or start in a wall, in
             unknown space or off the map, an ``avoid`` not among the tile types, ...).
     """
-    from ..gridworld import build_map
+    from ..gridworld import build_map, with_candidates
 
     try:
         grid = coarsen(nav2.values, nav2.resolution, nav2.origin[:2], cell_size=cell_size, labels=labels, n_labels=len(region_names))
@@ -450,19 +460,20 @@ def building_tile_map(
     names = [default_tile] + [n for n in region_names if n != default_tile]
     to_name = np.array([names.index(n) for n in region_names] + [0], dtype=np.int64)  # NO_REGION (-1) -> default
     tiles = to_name[grid.label]
-    if goals is None:
+    if goals is None and not candidates:
         raise MissingGoalError(
             f"{source}: the map has no goal, and IRLD needs one: give it in map-frame metres"
             " (--goal X,Y on the command line, the goal topic to the node)"
         )
     rewards = np.zeros(grid.shape)
-    for x, y, reward in goals:
+    for x, y, reward in goals or []:
         rewards[_cell_at(grid, (x, y), "goal", source)] += float(reward)
+    candidate_cells = [(*_cell_at(grid, (x, y), "candidate goal", source), float(w)) for x, y, w in candidates]
     start_cells = None if starts is None else np.array([_cell_at(grid, p, "start", source) for p in starts], dtype=np.int64)
     tile_map = build_map(
         tiles,
         names,
-        rewards,
+        with_candidates(rewards, candidate_cells),
         starts=start_cells,
         wrap=False,
         dynamics_spec=dynamics,
@@ -478,6 +489,8 @@ def building_tile_map(
         tile_map = replace(tile_map, avoid=tuple(avoid))
     if start_cells is None:
         tile_map = replace(tile_map, starts=reaching_starts(tile_map))
+    if candidate_cells:
+        tile_map = replace(tile_map, rewards=rewards, candidates=tuple((int(r), int(c), w) for r, c, w in candidate_cells))
     return tile_map
 
 
