@@ -17,7 +17,9 @@ Measures, in one run on one machine:
    and at 512^2 (``--large``: also 1024^2) with 100 episodes per 4096 cells;
 5. one warm-started online ED update on 32^2 after appending 10 episodes, and warm
    updates after one new episode at 32^2 ... 256^2 (``--large``: 1024^2), and 5 tasks'
-   soft VI in one solve vs one task at 64^2;
+   soft VI in one solve vs one task at 64^2, and a full ED fit (Laplace) whose episodes
+   draw their task from 5 reward maps vs one whose episodes share one, at 64^2, each fit
+   in its own process, alternately (``--tasks-only``: just these rows);
 6. a full ED fit through the observation model (pose noise 0.3 cell widths) vs the same
    episodes' exact cells at 32^2 and 64^2;
 7. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
@@ -30,8 +32,9 @@ Run (inside ``source scripts/env.sh``)::
     python benchmarks/bench_core.py           # full run, a few minutes
     python benchmarks/bench_core.py --quick   # sizes up to 32^2, every method, < 1 min
     python benchmarks/bench_core.py --large   # also the 1024^2 rows (minutes, several GB)
+    python benchmarks/bench_core.py --tasks-only  # the several-task rows only (about a minute)
 
-Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``),
+Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``, ``--tasks-only``: ``core_tasks.json``),
 ``benchmarks/results/scaling.png`` and ``benchmarks/RESULTS.md`` (full run only);
 ``--out PATH`` writes the JSON to PATH and a full run's scaling.png and RESULTS.md beside it.
 """
@@ -365,6 +368,12 @@ def online_child(n: int, first: int, appended: int, rounds: int) -> dict:
     }
 
 
+def task_rewards(tile_map: TileMap, n_tasks: int) -> np.ndarray:
+    """``n_tasks`` reward maps of one map: its rewards rolled by 37 t cells (the goals move,
+    the tile types stay); (n_tasks, S)."""
+    return np.stack([np.roll(tile_map.reward_of_state, 37 * t) for t in range(n_tasks)])
+
+
 def tasks_child(n: int, n_tasks: int) -> dict:
     """Soft VI of ``n_tasks`` reward maps on n x n in one solve vs one task (fresh process)."""
     from irld_ros.core.planning import soft_value_iteration_tasks
@@ -372,10 +381,96 @@ def tasks_child(n: int, n_tasks: int) -> dict:
     m = make_map(n)
     P = state_outcome_probs(true_dynamics(m), m.tile_of_state)
     succ = successors(m)
-    R = np.stack([np.roll(m.reward_of_state, 37 * t) for t in range(n_tasks)])
+    R = task_rewards(m, n_tasks)
     one = min(timed(lambda: soft_value_iteration(R[0], P, succ, beta=BETA, gamma=GAMMA))[1] for _ in range(3))
     joint = min(timed(lambda: soft_value_iteration_tasks(R, P, succ, beta=BETA, gamma=GAMMA))[1] for _ in range(3))
     return {"cells": n * n, "tasks": n_tasks, "one_task_s": one, "tasks_s": joint, "ratio": joint / one, "peak_rss_mb": peak_rss_mb()}
+
+
+def task_fit_child(n: int, n_tasks: int, episodes: int, copies: bool = False) -> dict:
+    """A full ED estimate (defaults: Laplace uncertainty) on n x n from ``episodes`` episodes,
+    each drawing its task from the first ``n_tasks`` of :func:`task_rewards` (fresh process);
+    ``copies``: from ``n_tasks`` copies of the first (the one-task episodes and, up to
+    rounding, the one-task fit, solved on ``n_tasks`` times the states).
+
+    The episodes come from one seed whatever ``n_tasks`` is (the tasks are drawn from their
+    own stream, so the starts and the action and outcome draws are shared) and avoid the
+    pits, so that every fit has the same unobserved tile type and the same starts.
+    """
+    from irld_ros.core.estimators.ed import EDEstimator
+    from irld_ros.core.tasks import task_union_map
+
+    m = make_map(n)
+    R = np.repeat(task_rewards(m, 1), n_tasks, axis=0) if copies else task_rewards(m, n_tasks)
+    sim = simulate_demos(
+        m,
+        true_dynamics(m),
+        beta=BETA,
+        gamma=GAMMA,
+        n_demos=episodes,
+        length=LENGTH,
+        rng=np.random.default_rng(1),
+        task_rewards=R,
+        reject_tile_types=("pit",),
+    )
+    problem = IRLDProblem.create(task_union_map(m, R), EstimatorConfig())
+    est, wall, cpu = timed(lambda: EDEstimator().fit(problem, sim.transitions))
+    evaluations = int(est.extra["evaluations"])
+    return {
+        "fit": f"{n_tasks} copies of one task" if copies else "one task" if n_tasks == 1 else f"{n_tasks} tasks",
+        "cells": n * n,
+        "tasks": n_tasks,
+        "episodes": episodes,
+        "tasks_with_episodes": int(np.unique(sim.transitions.task).size),
+        "transitions": len(sim.transitions),
+        "seconds": wall,
+        "cpu_seconds": cpu,
+        "iterations": est.iterations,
+        "evaluations": evaluations,
+        "backups": int(est.extra["backups"]),
+        "krylov_iterations": int(est.extra["krylov_iterations"]),
+        "ms_per_evaluation": 1e3 * wall / max(evaluations, 1),
+        "converged": est.converged,
+        "peak_rss_mb": peak_rss_mb(),
+    }
+
+
+def task_fit_rows(n: int, n_tasks: int, episodes: int, repeats: int) -> list[dict]:
+    """:func:`task_fit_child` for one task, ``n_tasks`` tasks and ``n_tasks`` copies of one
+    task, in turn, ``repeats`` times each (every fit in its own process); per case the
+    fastest fit, with its ratio to the fastest one-task fit (``ratio``, also per L-BFGS
+    evaluation)."""
+    cases = [(1, False), (n_tasks, False), (n_tasks, True)]
+    runs: dict[tuple[int, bool], list[dict]] = {case: [] for case in cases}
+    for _ in range(repeats):
+        for T, copies in cases:
+            runs[T, copies].append(isolated(task_fit_child, n, T, episodes, copies))
+    rows = []
+    for fits in runs.values():
+        row = dict(min(fits, key=lambda r: r["seconds"]))
+        row["repeats"] = len(fits)
+        row["all_seconds"] = [r["seconds"] for r in fits]
+        rows.append(row)
+    one = rows[0]
+    for row in rows:
+        row["ratio"] = row["seconds"] / one["seconds"]
+        row["cpu_ratio"] = row["cpu_seconds"] / one["cpu_seconds"]
+        row["ratio_per_evaluation"] = row["ms_per_evaluation"] / one["ms_per_evaluation"]
+    return rows
+
+
+TASK_FIT_KEYS = [
+    "fit",
+    "cells",
+    "seconds",
+    "cpu_seconds",
+    "evaluations",
+    "krylov_iterations",
+    "ms_per_evaluation",
+    "ratio",
+    "cpu_ratio",
+    "ratio_per_evaluation",
+]
 
 
 def observation_child(n: int, episodes: int, noise: float) -> dict:
@@ -536,13 +631,12 @@ class ReportPaths(NamedTuple):
     results_md: Path
 
 
-def report_paths(out: Path | None, *, quick: bool) -> ReportPaths:
+def report_paths(out: Path | None, *, quick: bool, tasks_only: bool = False) -> ReportPaths:
     """The repository's report files by default; with ``--out``, scaling.png and RESULTS.md beside the JSON."""
     if out is None:
         results = ROOT / "benchmarks" / "results"
-        return ReportPaths(
-            results / ("core_quick.json" if quick else "core.json"), results / "scaling.png", ROOT / "benchmarks" / "RESULTS.md"
-        )
+        name = "core_tasks.json" if tasks_only else "core_quick.json" if quick else "core.json"
+        return ReportPaths(results / name, results / "scaling.png", ROOT / "benchmarks" / "RESULTS.md")
     return ReportPaths(out, out.parent / "scaling.png", out.parent / "RESULTS.md")
 
 
@@ -560,6 +654,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quick", action="store_true", help="sizes up to 32^2, every method, under a minute")
     parser.add_argument("--large", action="store_true", help="also the 1024^2 fit and warm-update rows (several minutes, several GB)")
     parser.add_argument(
+        "--tasks-only", action="store_true", help="only the several-task rows (soft VI and full ED fits of 5 tasks vs one), printed"
+    )
+    parser.add_argument(
         "--out",
         type=OutputPath("JSON", is_file=True),
         default=None,
@@ -569,13 +666,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def tasks_block(results: dict[str, Any], *, quick: bool) -> None:
+    """The several-task rows (item 5's last two), printed."""
+    n = 32 if quick else 64
+    results["tasks"] = [isolated(tasks_child, n, 5)]
+    print_table("5 tasks in one solve vs one task", results["tasks"], ["cells", "tasks", "one_task_s", "tasks_s", "ratio"])
+    results["task_fit"] = task_fit_rows(n, 5, 100, 1 if quick else 2)
+    print_table(
+        f"full ED fit, episodes' tasks drawn from 5 reward maps vs one ({n}^2, 100 episodes, fastest of each)",
+        results["task_fit"],
+        TASK_FIT_KEYS,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; see the module docstring."""
     parser = build_parser()
     args = parser.parse_args(argv)
     quick = args.quick
     sizes = [16, 32] if quick else [16, 32, 64, 128, 256]
-    paths = report_paths(args.out, quick=quick)
+    paths = report_paths(args.out, quick=quick, tasks_only=args.tasks_only)
     out = paths.json
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -586,6 +696,16 @@ def main(argv: list[str] | None = None) -> int:
 
     from irld_ros.core.blas import single_threaded_blas
 
+    if args.tasks_only:
+        print(f"[bench] load average {results['machine']['load_average_1_5_15']}")
+        tasks_block(results, quick=quick)
+        results["machine"]["load_average_at_end"] = list(os.getloadavg())
+        results["total_seconds"] = time.perf_counter() - t_start
+        out.write_text(json.dumps(results, indent=1, default=float))
+        print(
+            f"\n[bench] load average at the end {results['machine']['load_average_at_end']}; wrote {shown(out)} in {results['total_seconds']:.0f} s"
+        )
+        return 0
     bw = bandwidth_gb_s(64 * 2**20 if quick else 256 * 2**20)
     results["machine"]["copy_bandwidth_gb_s"] = bw
     print(f"[bench] copy bandwidth {bw:.1f} GB/s; load average {results['machine']['load_average_1_5_15']}")
@@ -666,10 +786,11 @@ def main(argv: list[str] | None = None) -> int:
         row = isolated(online_child, n, max(1, 100 * n * n // 4096), 1, 3 if quick else 5)
         results["online_scale"].append(row)
         print(f"[bench] warm update {n}x{n} (one new episode) median {row['seconds'] * 1e3:.0f} ms", flush=True)
-    results["tasks"] = [isolated(tasks_child, 32 if quick else 64, 5)]
-    print_table("5 tasks in one solve vs one task", results["tasks"], ["cells", "tasks", "one_task_s", "tasks_s", "ratio"])
+    tasks_block(results, quick=quick)
 
-    results["observation_model"] = [isolated(observation_child, n, max(10, 100 * n * n // 4096), 0.3) for n in ([16] if quick else [32, 64])]
+    results["observation_model"] = [
+        isolated(observation_child, n, max(10, 100 * n * n // 4096), 0.3) for n in ([16] if quick else [32, 64])
+    ]
     print_table(
         "observation model (pose noise 0.3 cell widths) vs exact cells, full ED fit",
         results["observation_model"],

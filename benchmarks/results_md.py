@@ -157,6 +157,16 @@ def targets(results: dict) -> list[dict]:
                 "met": "yes" if row["ratio"] <= 3 else "no",
             }
         )
+    task_fit = results.get("task_fit", [])
+    for row in task_fit[1:2]:
+        one = task_fit[0]
+        out.append(
+            {
+                "target": f"{row['tasks']} tasks at {int(round(row['cells'] ** 0.5))}^2, a full ED fit <= 3x the one-task fit",
+                "measured": f"{row['ratio']:.2f}x ({row['seconds']:.2f} s vs {one['seconds']:.2f} s; {row['ratio_per_evaluation']:.2f}x per L-BFGS evaluation)",
+                "met": "yes" if row["ratio"] <= 3 else "no",
+            }
+        )
     for cells, limit in ((64 * 64, 2.0), (128 * 128, 15.0)):
         r = _find(results["ed_fit"], cells=cells, episodes=100)
         if r:
@@ -353,6 +363,26 @@ def write_results_md(
             _table(
                 results["tasks"],
                 [("cells", "cells"), ("tasks", "tasks"), ("one task s", "one_task_s"), ("all tasks s", "tasks_s"), ("ratio", "ratio")],
+            ),
+        ]
+    if results.get("task_fit"):
+        lines += [
+            "## A full ED fit with several tasks\n",
+            "ED with Laplace uncertainty, 100 episodes whose tasks are drawn from 5 reward maps vs the same "
+            "number drawn with one (same map and seed, pits avoided), and the one-task episodes on 5 copies of its reward map "
+            "(the same fit on 5 times the states); each fit in its own process, in turn; the fastest of each.\n",
+            _table(
+                results["task_fit"],
+                [
+                    ("fit", "fit"),
+                    ("cells", "cells"),
+                    ("s", "seconds"),
+                    ("CPU s", "cpu_seconds"),
+                    ("evaluations", "evaluations"),
+                    ("Krylov iterations", "krylov_iterations"),
+                    ("ms / evaluation", "ms_per_evaluation"),
+                    ("ratio", "ratio"),
+                ],
             ),
         ]
     lines.append("## Node (from benchmarks/bench_node.py)\n")
