@@ -6,7 +6,10 @@ markers) and, with ``inputs``, the demonstration topics too.  Topics are discove
 while recording (a publisher may appear late); each is subscribed with a QoS that
 matches all its publishers' offers (transient_local when they all are, so latched
 results are captured) and recorded with those offers in ``offered_qos_profiles``.
-Messages are written as received (raw CDR) with the receive time as log time.  The
+Messages are written as received (raw CDR) with the publisher's send time (the DDS
+source timestamp) as log and publish time, so the bag keeps the order in which they were
+sent even where DDS delivers two topics out of order (an episode marker overtaking the last
+pose); the receive time is used where the middleware gives no source timestamp.  The
 bag is finished on SIGINT / SIGTERM or after ``duration_s``; until then it is a hidden
 ``.part`` file.
 """
@@ -72,10 +75,17 @@ def _offer(info: Any) -> Qos:
 
 
 def request_qos(offers: list[Qos]) -> Qos:
-    """rosbag2's rule: reliable / transient_local only when every publisher offers it."""
+    """rosbag2's rule: reliable / transient_local only when every publisher offers it; the
+    history keep_all, so that a recorder slower than a burst for a while loses nothing a
+    reliable writer still holds."""
     reliable = bool(offers) and all(o.reliability == "reliable" for o in offers)
     latched = bool(offers) and all(o.durability == "transient_local" for o in offers)
-    return Qos(reliability="reliable" if reliable else "best_effort", durability="transient_local" if latched else "volatile", depth=100)
+    return Qos(
+        reliability="reliable" if reliable else "best_effort",
+        durability="transient_local" if latched else "volatile",
+        history="keep_all",
+        depth=100,
+    )
 
 
 class Recorder:
@@ -108,8 +118,9 @@ class Recorder:
         return new
 
     def _callback(self, topic: str) -> Any:
-        def on_message(data: bytes) -> None:
-            self.writer.write(topic, data, log_time_ns=time.time_ns())
+        def on_message(data: bytes, info: dict) -> None:
+            sent = int(info.get("source_timestamp") or 0) if isinstance(info, dict) else 0
+            self.writer.write(topic, data, log_time_ns=sent if sent > 0 else time.time_ns())
             self.counts[topic] += 1
 
         return on_message
