@@ -22,7 +22,10 @@ Measures, in one run on one machine:
    in its own process, alternately (``--tasks-only``: just these rows);
 6. a full ED fit through the observation model (pose noise 0.3 cell widths) vs the same
    episodes' exact cells at 32^2 and 64^2;
-7. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
+7. with ``--imitation-python PATH`` (an interpreter where ``imitation`` 1.0.x is installed,
+   its own venv), the contender: imitation's ``mce_partition_fh`` on the same maps (dense
+   transitions, horizon H with gamma^H < 1e-13) against our soft VI, time and max |dV|;
+8. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
 
 Wall-clock and CPU seconds are both recorded: the machine is shared, and the load
 average at the start is in ``machine``.  Targets are checked in ``benchmarks/RESULTS.md``.
@@ -508,7 +511,92 @@ def observation_child(n: int, episodes: int, noise: float) -> dict:
     }
 
 
-# ------------------------------------------------------------------ 6. node
+IMITATION_SCRIPT = """
+import json, sys, time
+from types import SimpleNamespace
+import numpy as np
+import imitation
+from imitation.algorithms.mce_irl import mce_partition_fh
+d = np.load(sys.argv[1])
+T, R, H, gamma = d["T"], d["R"], int(d["H"]), float(d["gamma"])
+env = SimpleNamespace(horizon=H, state_dim=T.shape[0], action_dim=T.shape[1], transition_matrix=T, reward_matrix=R)
+best = float("inf")
+for _ in range(int(sys.argv[3])):
+    t0 = time.perf_counter()
+    V, Q, pi = mce_partition_fh(env, discount=gamma)
+    best = min(best, time.perf_counter() - t0)
+np.save(sys.argv[2], V[0])
+print(json.dumps({"seconds": best, "version": imitation.__version__}))
+"""
+"""Runs ``imitation``'s finite-horizon soft Bellman recursion (``mce_partition_fh``) in its own interpreter."""
+IMITATION_DENSE_LIMIT_BYTES = 2 * 2**30
+"""Largest dense transition tensor (S x A x S float64) handed to the contender."""
+
+
+def imitation_row(n: int, python: str, *, gamma: float = GAMMA, repeats: int = 2) -> dict:
+    """Soft values of one map by ``imitation`` 1.0.x (dense T, horizon H with gamma^H < 1e-13,
+    beta 1) and by ours (soft VI to 1e-12, beta 1, lse) side by side: seconds to the values,
+    per backup, and the largest difference of V."""
+    import subprocess
+    import tempfile
+
+    m = make_map(n)
+    S = m.n_states
+    row: dict[str, Any] = {"cells": S, "contender": "imitation mce_partition_fh"}
+    if S * 5 * S * 8 > IMITATION_DENSE_LIMIT_BYTES:
+        return row | {
+            "skipped": f"its dense transition tensor needs {S * 5 * S * 8 / 2**30:.1f} GiB (limit {IMITATION_DENSE_LIMIT_BYTES / 2**30:.0f})"
+        }
+    P = state_outcome_probs(true_dynamics(m), m.tile_of_state)
+    succ = successors(m)
+    H = int(np.ceil(np.log(1e-13) / np.log(gamma)))
+    ours = None
+    best = float("inf")
+    for _ in range(repeats):
+        ours, wall, _ = timed(lambda: soft_value_iteration(m.reward_of_state, P, succ, beta=1.0, gamma=gamma, backup="lse", tol=1e-12))
+        best = min(best, wall)
+    assert ours is not None
+    T = np.zeros((S, 5, S))
+    np.add.at(T, (np.arange(S)[:, None, None], np.arange(5)[None, :, None], succ[:, None, :]), P)
+    with tempfile.TemporaryDirectory() as tmp:
+        np.savez(Path(tmp) / "mdp.npz", T=T, R=m.reward_of_state, H=H, gamma=gamma)
+        del T
+        run = subprocess.run(
+            [python, "-c", IMITATION_SCRIPT, str(Path(tmp) / "mdp.npz"), str(Path(tmp) / "V.npy"), str(repeats)],
+            capture_output=True,
+            text=True,
+            timeout=3600,
+            check=False,
+        )
+        if run.returncode != 0:
+            return row | {
+                "skipped": f"the contender failed: {run.stderr.strip().splitlines()[-1] if run.stderr.strip() else run.returncode}"
+            }
+        theirs = json.loads(run.stdout.strip().splitlines()[-1])
+        V = np.load(Path(tmp) / "V.npy")
+    return row | {
+        "imitation_version": theirs["version"],
+        "horizon": H,
+        "imitation_s": theirs["seconds"],
+        "imitation_per_backup_us": theirs["seconds"] / H * 1e6,
+        "ours_s": best,
+        "ours_backups": int(ours.iterations),
+        "speedup": theirs["seconds"] / best,
+        "max_abs_dV": float(np.max(np.abs(V - ours.V))),
+    }
+
+
+def imitation_block(results: dict[str, Any], python: str, *, quick: bool) -> None:
+    """The contender rows (item 7), printed."""
+    results["imitation"] = [imitation_row(n, python) for n in ([16] if quick else [16, 32, 64, 128])]
+    print_table(
+        "soft values: imitation's mce_partition_fh (its own interpreter) vs ours",
+        results["imitation"],
+        ["cells", "horizon", "imitation_s", "ours_s", "ours_backups", "speedup", "max_abs_dV", "skipped"],
+    )
+
+
+# ------------------------------------------------------------------ 8. node
 
 
 def node_block() -> dict:
@@ -631,11 +719,11 @@ class ReportPaths(NamedTuple):
     results_md: Path
 
 
-def report_paths(out: Path | None, *, quick: bool, tasks_only: bool = False) -> ReportPaths:
+def report_paths(out: Path | None, *, quick: bool, tasks_only: bool = False, contender_only: bool = False) -> ReportPaths:
     """The repository's report files by default; with ``--out``, scaling.png and RESULTS.md beside the JSON."""
     if out is None:
         results = ROOT / "benchmarks" / "results"
-        name = "core_tasks.json" if tasks_only else "core_quick.json" if quick else "core.json"
+        name = "core_contender.json" if contender_only else "core_tasks.json" if tasks_only else "core_quick.json" if quick else "core.json"
         return ReportPaths(results / name, results / "scaling.png", ROOT / "benchmarks" / "RESULTS.md")
     return ReportPaths(out, out.parent / "scaling.png", out.parent / "RESULTS.md")
 
@@ -656,6 +744,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--tasks-only", action="store_true", help="only the several-task rows (soft VI and full ED fits of 5 tasks vs one), printed"
     )
+    parser.add_argument(
+        "--imitation-python",
+        default=None,
+        help="a Python interpreter with imitation 1.0.x installed (its own venv, not the project's): adds the contender rows",
+    )
+    parser.add_argument("--contender-only", action="store_true", help="only the contender rows (needs --imitation-python), printed")
     parser.add_argument(
         "--out",
         type=OutputPath("JSON", is_file=True),
@@ -685,7 +779,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     quick = args.quick
     sizes = [16, 32] if quick else [16, 32, 64, 128, 256]
-    paths = report_paths(args.out, quick=quick, tasks_only=args.tasks_only)
+    paths = report_paths(args.out, quick=quick, tasks_only=args.tasks_only, contender_only=args.contender_only)
     out = paths.json
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -696,9 +790,16 @@ def main(argv: list[str] | None = None) -> int:
 
     from irld_ros.core.blas import single_threaded_blas
 
-    if args.tasks_only:
+    if args.contender_only and not args.imitation_python:
+        parser.error("--contender-only needs --imitation-python PATH")
+    if args.imitation_python and not (Path(args.imitation_python).is_file() and os.access(args.imitation_python, os.X_OK)):
+        parser.error(f"--imitation-python {args.imitation_python!r} is not an executable file")
+    if args.tasks_only or args.contender_only:
         print(f"[bench] load average {results['machine']['load_average_1_5_15']}")
-        tasks_block(results, quick=quick)
+        if args.tasks_only:
+            tasks_block(results, quick=quick)
+        if args.imitation_python:
+            imitation_block(results, args.imitation_python, quick=quick)
         results["machine"]["load_average_at_end"] = list(os.getloadavg())
         results["total_seconds"] = time.perf_counter() - t_start
         out.write_text(json.dumps(results, indent=1, default=float))
@@ -797,6 +898,8 @@ def main(argv: list[str] | None = None) -> int:
         ["cells", "episodes", "exact_s", "observation_model_s", "ratio", "exact_error", "observation_model_error"],
     )
 
+    if args.imitation_python:
+        imitation_block(results, args.imitation_python, quick=quick)
     results["node"] = node_block()
     results["total_seconds"] = time.perf_counter() - t_start
     out.write_text(json.dumps(results, indent=1, default=float))

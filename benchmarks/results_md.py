@@ -385,6 +385,45 @@ def write_results_md(
                 ],
             ),
         ]
+    if results.get("observation_model"):
+        lines += [
+            "## The observation model\n",
+            "A full ED fit from poses with Gaussian noise (0.3 cell widths) through the observation model "
+            "(`fit_with_pose_noise`: the nearest-cell fit, then two EM rounds) vs the same episodes' exact cells; "
+            "error is the observed tile types' mean TV to the truth.\n",
+            _table(
+                results["observation_model"],
+                [
+                    ("cells", "cells"),
+                    ("episodes", "episodes"),
+                    ("exact s", "exact_s"),
+                    ("model s", "observation_model_s"),
+                    ("ratio", "ratio"),
+                    ("exact error", "exact_error"),
+                    ("model error", "observation_model_error"),
+                ],
+            ),
+        ]
+    if results.get("imitation"):
+        lines += [
+            "## Contender: imitation's soft Bellman recursion\n",
+            "`imitation` 1.0.x `mce_partition_fh` (run in its own interpreter: `--imitation-python`) on the same maps with "
+            "dense transitions and a horizon H with gamma^H < 1e-13, against our soft VI to 1e-12 (beta 1, lse); the time to the "
+            "soft values and the largest difference of V.\n",
+            _table(
+                results["imitation"],
+                [
+                    ("cells", "cells"),
+                    ("H", "horizon"),
+                    ("imitation s", "imitation_s"),
+                    ("ours s", "ours_s"),
+                    ("our backups", "ours_backups"),
+                    ("speedup", "speedup"),
+                    ("max abs dV", "max_abs_dV"),
+                    ("skipped", "skipped"),
+                ],
+            ),
+        ]
     lines.append("## Node (from benchmarks/bench_node.py)\n")
     if node.get("ingest_pairs_per_s") is None and node.get("update_latency_ms") is None:
         lines.append(f"Not available: {node.get('reason', 'no node results')}.\n")
