@@ -27,7 +27,9 @@ tile type, action-major arrays), where the sum over ``tile(s) = k`` is one small
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,8 +155,15 @@ LU_MAX_STATES = 2**17
 """Above this many states :func:`forward_value_sensitivities` (``method="auto"``) solves by
 BiCGSTAB instead of a sparse LU: the LU's fill grows faster than S (about 150 non-zeros
 per row at 512^2 cells, time ~S^1.7), a Krylov solve costs tens of sparse mat-vecs."""
-KRYLOV_RTOL = 1e-11
-"""Relative residual of each Krylov solve of :func:`forward_value_sensitivities`."""
+KRYLOV_RTOL = 1e-8
+"""Relative residual of each Krylov solve of :func:`forward_value_sensitivities`: the
+sensitivities feed the Laplace uncertainty, not the gradient, and at 1e-8 the published
+standard deviations move by under 1e-7 of themselves against 1e-11 (measured at 512^2),
+for a fifth fewer iterations."""
+KRYLOV_THREADS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)))
+"""Worker threads over the independent right-hand sides of the Krylov solves (numpy's
+vector loops and scipy's sparse mat-vec release the GIL; the solves are bound by memory
+bandwidth, so more than a few threads gain nothing)."""
 SENSITIVITY_METHODS = ("auto", "lu", "krylov")
 
 
@@ -173,7 +182,7 @@ def forward_value_sensitivities(
     ``O - 1`` of each row's ``O`` are solved and the last solution is minus their sum.
     ``method``: "lu" puts the right-hand sides through one sparse LU
     (COLAMD ordering); "krylov" solves each by BiCGSTAB to :data:`KRYLOV_RTOL` (memory
-    and time linear in S); "auto" takes the LU up to :data:`LU_MAX_STATES` states.  The
+    and time linear in S; :data:`KRYLOV_THREADS` at a time); "auto" takes the LU up to :data:`LU_MAX_STATES` states.  The
     result is dense in the parameters: memory S * P (used for the uncertainty, not for
     gradients).
     """
@@ -225,11 +234,19 @@ def forward_value_sensitivities(
             x = np.asarray(x, dtype=np.float64)
             cols = x.reshape(S, -1)
             out = np.zeros_like(cols)
-            for j in range(cols.shape[1]):
-                b = cols[:, j]
+
+            def one(j: int) -> None:
+                b = np.ascontiguousarray(cols[:, j])
                 norm = float(np.linalg.norm(b))
                 if norm > 0:
                     out[:, j] = solve_linear(A, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
+
+            if KRYLOV_THREADS > 1 and cols.shape[1] > 1:
+                with ThreadPoolExecutor(max_workers=KRYLOV_THREADS) as pool:
+                    list(pool.map(one, range(cols.shape[1])))
+            else:
+                for j in range(cols.shape[1]):
+                    one(j)
             return out.reshape(x.shape)
 
         dV = _complete_rows(krylov(M, _reduced(rhs, O)), O)

@@ -55,6 +55,24 @@ def test_krylov_and_lu_sensitivities_give_the_same_hessian() -> None:
     assert np.abs(lu - krylov).max() <= 1e-8 * np.abs(lu).max()
 
 
+def test_krylov_worker_threads_change_nothing(monkeypatch) -> None:
+    from irld_ros.core import implicit
+
+    m = random_tile_map(np.random.default_rng(5), shape=(16, 16), n_goals=2, n_starts=16)
+    probs = true_dynamics(m)
+    sim = simulate_demos(m, probs, beta=5.0, gamma=0.9, n_demos=10, length=20, rng=np.random.default_rng(6))
+    theta = logits_from_probs(0.9 * probs + 0.02)
+
+    def hessian(threads: int) -> np.ndarray:
+        monkeypatch.setattr(implicit, "KRYLOV_THREADS", threads)
+        objective = EDObjective(IRLDProblem.create(m, EstimatorConfig()), SufficientStats.from_transitions(m, sim.transitions))
+        return adjoint_neg_hessian(objective, theta, method="krylov")
+
+    one, three = hessian(1), hessian(3)
+    assert np.abs(one).max() > 0
+    assert np.array_equal(one, three)
+
+
 def test_online_updates_reuse_the_action_information_until_the_data_grow() -> None:
     from irld_ros.core.demos import Transitions
     from irld_ros.core.estimators.ed import EDEstimator
