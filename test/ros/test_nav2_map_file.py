@@ -51,7 +51,10 @@ def test_a_nav2_map_file_takes_its_goal_from_the_goal_topic(tmp_path):
         listener = Listener(client, "/nav2_file")
         goal_pub = client.create_publisher(PoseStamped, "goal", LATCHED)
         wait_for(lambda: listener.diag(), 15, "diagnostics of the node")
-        assert "waiting for a goal on the 'goal' topic (or goal_candidates) for map_file" in listener.diag()["_message"] and not listener.capability
+        assert (
+            "waiting for a goal on the 'goal' topic (or goal_candidates) for map_file" in listener.diag()["_message"]
+            and not listener.capability
+        )
 
         goal_pub.publish(goal(wall_x, wall_y))
         wait_for(lambda: "last_map_rejection" in listener.diag(), 15, "the goal in a wall to be rejected", detail=listener.diag)
