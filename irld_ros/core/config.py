@@ -144,7 +144,12 @@ class EstimatorConfig:
         5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True
     )
     seed: int = setting(0, "random seed (neural networks)", lo=0)
-    device: str = setting("cpu", f"torch device of the neural method: {' or '.join(DEVICES)}", choices=DEVICES)
+    device: str = setting(
+        "cpu",
+        "where the solves run: cpu = ed/serd in numpy, neural in torch on the CPU; torch-cpu = ed/serd in torch on CPU tensors "
+        "(the GPU path, for tests); cuda = ed/serd soft Bellman and adjoint solves and the neural networks on the GPU (the Laplace sensitivities stay numpy)",
+        choices=DEVICES,
+    )
 
     def validate(self) -> EstimatorConfig:
         """Check every field against its range; raise ParameterError naming the first bad one."""

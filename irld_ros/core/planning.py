@@ -40,7 +40,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -594,44 +593,3 @@ def soft_value_iteration_tasks(
         )
         for t in range(T)
     ]
-
-
-class TorchBellmanKernel:
-    """The backup of a :class:`BellmanKernel` in torch on ``device`` (the GPU path).
-
-    Same layout and arrays as the numpy kernel (layout order, action-major Q); V may
-    carry leading batch axes (several tasks or probes at once): ``V[..., i]``.
-    """
-
-    def __init__(self, kernel: BellmanKernel, device: str = "cpu") -> None:
-        import torch
-
-        self.torch = torch
-        self.device = torch.device(device)
-        self.succ_t = torch.as_tensor(kernel.layout.succ_t, device=self.device)
-        self.gp = [torch.as_tensor(g, dtype=torch.float64, device=self.device) for g in kernel.gp]
-        self.slices = kernel.slices
-        self.R = torch.as_tensor(kernel.R, dtype=torch.float64, device=self.device)
-        self.n_actions = kernel.n_actions
-
-    def q_values(self, V: Any) -> Any:
-        """``Q[..., a, i] = R[i] + gamma sum_o p[a, o] V[..., succ_t[o, i]]`` (eq. 2.8)."""
-        torch = self.torch
-        V = torch.as_tensor(V, dtype=torch.float64, device=self.device)
-        Vn = V[..., self.succ_t]  # (..., O, S)
-        Q = torch.empty(V.shape[:-1] + (self.n_actions, V.shape[-1]), dtype=torch.float64, device=self.device)
-        for gp, sl in zip(self.gp, self.slices):
-            Q[..., :, sl] = gp @ Vn[..., :, sl]
-        return Q + self.R
-
-    def soft(self, Q: Any, beta: float, backup: str) -> tuple[Any, Any]:
-        """``(V[..., i], pi[..., a, i])`` of action-major Q under a backup (eq. 2.1, 2.3-2.5)."""
-        torch = self.torch
-        Q = torch.as_tensor(Q, dtype=torch.float64, device=self.device)
-        pi = torch.softmax(beta * Q, dim=-2)
-        if backup == "boltzmann":
-            return (pi * Q).sum(dim=-2), pi
-        V = torch.logsumexp(beta * Q, dim=-2) / beta
-        if backup == "mellowmax":
-            V = V - float(np.log(self.n_actions)) / beta
-        return V, pi

@@ -7,7 +7,7 @@ import pytest
 
 from irld_ros.core.dynamics import state_outcome_probs, true_dynamics
 from irld_ros.core.gridworld import random_tile_map, successors
-from irld_ros.core.planning import BACKUPS, BellmanKernel, TorchBellmanKernel, soft_value_iteration, soft_value_iteration_tasks
+from irld_ros.core.planning import BACKUPS, BellmanKernel, soft_value_iteration, soft_value_iteration_tasks
 
 
 def _model(n: int = 12, seed: int = 0):  # type: ignore[no-untyped-def]
@@ -31,6 +31,8 @@ def test_tasks_in_one_solve_equal_separate_solves(backup: str) -> None:
 
 def test_torch_backup_matches_numpy() -> None:
     pytest.importorskip("torch")
+    from irld_ros.core.planning_torch import TorchBellmanKernel
+
     m, P, succ = _model(10)
     kernel = BellmanKernel.from_model(m.reward_of_state, P, succ, 0.9)
     tk = TorchBellmanKernel(kernel, device="cpu")

@@ -124,12 +124,16 @@ class EDObjective:
 
     The object owns the warm-start state (V* and nu of the last call, in the kernel's
     layout) and the state layout, built once; its maths is in the pure functions above
-    and in :func:`~irld_ros.core.implicit.adjoint_in_layout`.
+    and in :func:`~irld_ros.core.implicit.adjoint_in_layout`.  With ``config.device``
+    "torch-cpu" or "cuda" the soft Bellman solve and the adjoint run in torch on that device
+    (:attr:`torch`, a :class:`~irld_ros.core.planning_torch.TorchPlanner`, numpy in and out);
+    a call with a preconditioner (a probe of :meth:`neg_hessian`) stays numpy.
 
     Attributes:
         beta: the rationality of an evaluation that names none (``config.beta`` at first).
         Q: (S, A) Q* of the last evaluation (state order), or the warm start given.
         evaluations: calls so far; backups, krylov_iterations: work done so far.
+        torch: the torch path's planner, None on device "cpu".
     """
 
     def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None) -> None:
@@ -149,6 +153,11 @@ class EDObjective:
         self._R_default = np.asarray(problem.R, dtype=np.float64)[order]
         self._V: np.ndarray | None = None
         self._nu: np.ndarray | None = None
+        self.torch: Any = None
+        if problem.config.device != "cpu":
+            from ..planning_torch import TorchPlanner
+
+            self.torch = TorchPlanner(self.layout, problem.config.device)
         if Q0 is not None:
             from ..planning import soft_value
 
@@ -271,7 +280,8 @@ class EDObjective:
         g_prior = pb.prior.grad_logits(probs) + g_pool
         kernel = self.kernel(probs)
         R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
-        sol = solve_kernel(
+        torch_path = self.torch is not None and vi_precond is None and adjoint_precond is None  # preconditioned probes stay numpy
+        sol = (self.torch.solve_kernel if torch_path else solve_kernel)(
             kernel,
             beta=beta,
             backup=c.backup,
@@ -294,7 +304,7 @@ class EDObjective:
         grad_beta = float("nan")
         if need_grad:
             g_Q = beta * (self._N - self._N_s * sol.pi)
-            adj = adjoint_in_layout(
+            adj = (self.torch.adjoint_in_layout if torch_path else adjoint_in_layout)(
                 kernel,
                 Q=sol.Q,
                 V=sol.V,

@@ -41,8 +41,8 @@ ARCHITECTURES = ("concat", "tile_heads")
 
 
 def resolve_device(name: str) -> torch.device:
-    """The torch device for ``EstimatorConfig.device`` ("cpu" or "cuda")."""
-    if name == "cpu":
+    """The torch device for ``EstimatorConfig.device`` ("cpu" or "torch-cpu": the CPU, or "cuda")."""
+    if name in ("cpu", "torch-cpu"):
         return torch.device("cpu")
     if name == "cuda":
         if not torch.cuda.is_available():
