@@ -14,7 +14,7 @@ Measures, in one run on one machine:
    where its predicted time or memory exceeds the budget;
 4. full ED estimates to convergence vs size (100 episodes) and vs the number of
    episodes (10, 100, 1000), each in a fresh process so its peak RSS is its own;
-   and at 512^2 (``--large``: also 1024^2) with 100 episodes per 4096 cells;
+   and at 512^2 (``--large``: also 1024^2, ``--huge``: 2048^2) with 100 episodes per 4096 cells;
 5. one warm-started online ED update on 32^2 after appending 10 episodes, and warm
    updates after one new episode at 32^2 ... 256^2 (``--large``: 1024^2), and 5 tasks'
    soft VI in one solve vs one task at 64^2, and a full ED fit (Laplace) whose episodes
@@ -25,7 +25,11 @@ Measures, in one run on one machine:
 7. with ``--imitation-python PATH`` (an interpreter where ``imitation`` 1.0.x is installed,
    its own venv), the contender: imitation's ``mce_partition_fh`` on the same maps (dense
    transitions, horizon H with gamma^H < 1e-13) against our soft VI, time and max |dV|;
-8. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py).
+8. the node's figures, merged from ``benchmarks/results/node.json`` (bench_node.py);
+9. with ``--device DEVICE`` (torch-cpu or cuda) only the device rows: soft VI, one ED value
+   + gradient and a full ED fit (``uncertainty: none``) through the numpy path and the
+   torch path on DEVICE side by side at 64^2 ... 512^2 (``--large``: 1024^2; ``--quick``:
+   32^2, 64^2), each row naming the device that produced it (``device_rows.py``).
 
 Wall-clock and CPU seconds are both recorded: the machine is shared, and the load
 average at the start is in ``machine``.  Targets are checked in ``benchmarks/RESULTS.md``.
@@ -36,8 +40,10 @@ Run (inside ``source scripts/env.sh``)::
     python benchmarks/bench_core.py --quick   # sizes up to 32^2, every method, < 1 min
     python benchmarks/bench_core.py --large   # also the 1024^2 rows (minutes, several GB)
     python benchmarks/bench_core.py --tasks-only  # the several-task rows only (about a minute)
+    python benchmarks/bench_core.py --device cuda  # numpy against the torch path on the GPU only
 
-Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``, ``--tasks-only``: ``core_tasks.json``),
+Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``, ``--tasks-only``: ``core_tasks.json``,
+``--device``: ``core_device.json``),
 ``benchmarks/results/scaling.png`` and ``benchmarks/RESULTS.md`` (full run only);
 ``--out PATH`` writes the JSON to PATH and a full run's scaling.png and RESULTS.md beside it.
 """
@@ -719,11 +725,19 @@ class ReportPaths(NamedTuple):
     results_md: Path
 
 
-def report_paths(out: Path | None, *, quick: bool, tasks_only: bool = False, contender_only: bool = False) -> ReportPaths:
+def report_paths(
+    out: Path | None, *, quick: bool, tasks_only: bool = False, contender_only: bool = False, device: bool = False
+) -> ReportPaths:
     """The repository's report files by default; with ``--out``, scaling.png and RESULTS.md beside the JSON."""
     if out is None:
         results = ROOT / "benchmarks" / "results"
-        name = "core_contender.json" if contender_only else "core_tasks.json" if tasks_only else "core_quick.json" if quick else "core.json"
+        flags = [
+            (device, "core_device.json"),
+            (contender_only, "core_contender.json"),
+            (tasks_only, "core_tasks.json"),
+            (quick, "core_quick.json"),
+        ]
+        name = next((file for on, file in flags if on), "core.json")
         return ReportPaths(results / name, results / "scaling.png", ROOT / "benchmarks" / "RESULTS.md")
     return ReportPaths(out, out.parent / "scaling.png", out.parent / "RESULTS.md")
 
@@ -741,6 +755,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="benchmarks/bench_core.py", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="sizes up to 32^2, every method, under a minute")
     parser.add_argument("--large", action="store_true", help="also the 1024^2 fit and warm-update rows (several minutes, several GB)")
+    parser.add_argument("--huge", action="store_true", help="with --large: also the 2048^2 fit row (about 6 minutes, 12 GB)")
     parser.add_argument(
         "--tasks-only", action="store_true", help="only the several-task rows (soft VI and full ED fits of 5 tasks vs one), printed"
     )
@@ -750,6 +765,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a Python interpreter with imitation 1.0.x installed (its own venv, not the project's): adds the contender rows",
     )
     parser.add_argument("--contender-only", action="store_true", help="only the contender rows (needs --imitation-python), printed")
+    parser.add_argument(
+        "--device",
+        choices=("torch-cpu", "cuda"),
+        default=None,
+        help="only the device rows: soft VI, an ED gradient and an ED fit, numpy against the torch path on this device (64^2 ... 512^2)",
+    )
     parser.add_argument(
         "--out",
         type=OutputPath("JSON", is_file=True),
@@ -773,13 +794,30 @@ def tasks_block(results: dict[str, Any], *, quick: bool) -> None:
     )
 
 
+def device_block(results: dict[str, Any], device: str, *, quick: bool, large: bool) -> None:
+    """The device rows (item 9), printed."""
+    import torch
+    from device_rows import KEYS, device_rows, warm_up
+
+    results["machine"]["torch"] = torch.__version__
+    results["machine"]["gpu"] = torch.cuda.get_device_name() if device == "cuda" else None
+    warm_up(device, make_map)
+    results["device"] = []
+    for n in [32, 64] if quick else [64, 128, 256, 512, *([1024] if large else [])]:
+        results["device"] += device_rows(n, device, make_map, make_demos, repeats=2 if n <= 128 else 1)
+        print(f"[bench] device rows {n}x{n} done", flush=True)
+    print_table(f"numpy (cpu) against the torch path on {device} ({results['device'][0]['device']})", results["device"], KEYS)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; see the module docstring."""
     parser = build_parser()
     args = parser.parse_args(argv)
     quick = args.quick
     sizes = [16, 32] if quick else [16, 32, 64, 128, 256]
-    paths = report_paths(args.out, quick=quick, tasks_only=args.tasks_only, contender_only=args.contender_only)
+    paths = report_paths(
+        args.out, quick=quick, tasks_only=args.tasks_only, contender_only=args.contender_only, device=args.device is not None
+    )
     out = paths.json
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -794,8 +832,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--contender-only needs --imitation-python PATH")
     if args.imitation_python and not (Path(args.imitation_python).is_file() and os.access(args.imitation_python, os.X_OK)):
         parser.error(f"--imitation-python {args.imitation_python!r} is not an executable file")
-    if args.tasks_only or args.contender_only:
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            parser.error("--device cuda: torch sees no CUDA device on this machine; use --device torch-cpu")
+    if args.tasks_only or args.contender_only or args.device:
         print(f"[bench] load average {results['machine']['load_average_1_5_15']}")
+        if args.device:
+            device_block(results, args.device, quick=quick, large=args.large)
         if args.tasks_only:
             tasks_block(results, quick=quick)
         if args.imitation_python:
@@ -862,7 +907,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in sizes:
         fits.append(isolated(fit_child, n, 100))
         print(f"[bench] ED fit {n}x{n} done ({time.perf_counter() - t_start:.0f} s)", flush=True)
-    for n in [] if quick else [512, *([1024] if args.large else [])]:
+    for n in [] if quick else [512, *([1024] if args.large else []), *([2048] if args.large and args.huge else [])]:
         fits.append(isolated(fit_child, n, 100 * n * n // 4096))
         print(f"[bench] ED fit {n}x{n} ({100 * n * n // 4096} episodes) done ({time.perf_counter() - t_start:.0f} s)", flush=True)
     n_demo = 32 if quick else 64
