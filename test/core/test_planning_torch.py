@@ -30,17 +30,21 @@ def _problem(n: int, *, wrap: bool = True, device: str = "cpu", seed: int = 3): 
     return m, sim.transitions, IRLDProblem.create(m, EstimatorConfig(device=device))
 
 
+DEVICES = ["torch-cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="torch sees no CUDA device"))]
+
+
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("backup", BACKUPS)
 @pytest.mark.parametrize(
     ("n", "wrap"),
     [(10, True), (18, False)],
     ids=["100 cells dense", "324 cells walled Krylov"],
 )
-def test_torch_fixed_point_and_adjoint_equal_the_numpy_ones(backup: str, n: int, wrap: bool) -> None:
+def test_torch_fixed_point_and_adjoint_equal_the_numpy_ones(backup: str, n: int, wrap: bool, device: str) -> None:
     m = random_tile_map(np.random.default_rng(0), shape=(n, n), n_goals=3, n_starts=8, wrap=wrap)
     P = state_outcome_probs(true_dynamics(m), m.tile_of_state)
     kernel = BellmanKernel.from_model(m.reward_of_state, P, successors(m), 0.9)
-    planner = TorchPlanner(kernel.layout, "torch-cpu")
+    planner = TorchPlanner(kernel.layout, device)
     options = {"beta": 5.0, "backup": backup, "tol": 1e-10, "max_iter": 100_000}
     ref, out = solve_kernel(kernel, **options), planner.solve_kernel(kernel, **options)
     assert out.converged and ref.converged
