@@ -168,7 +168,15 @@ SENSITIVITY_METHODS = ("auto", "lu", "krylov")
 
 
 def forward_value_sensitivities(
-    kernel: BellmanKernel, *, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str, method: str = "lu"
+    kernel: BellmanKernel,
+    *,
+    Q: np.ndarray,
+    V: np.ndarray,
+    pi: np.ndarray,
+    beta: float,
+    backup: str,
+    method: str = "lu",
+    device: str = "cpu",
 ) -> ForwardSensitivities:
     """``dV*/dtheta_j`` for every logit ``theta_j = theta[k, b, o']`` by forward mode.
 
@@ -184,7 +192,10 @@ def forward_value_sensitivities(
     (COLAMD ordering); "krylov" solves each by BiCGSTAB to :data:`KRYLOV_RTOL` (memory
     and time linear in S; :data:`KRYLOV_THREADS` at a time); "auto" takes the LU up to :data:`LU_MAX_STATES` states.  The
     result is dense in the parameters: memory S * P (used for the uncertainty, not for
-    gradients).
+    gradients).  ``device`` "torch-cpu" or "cuda" (``EstimatorConfig.device``) puts the
+    Krylov branch on that torch device: all columns by one batched BiCGSTAB
+    (:func:`~.implicit_torch.torch_krylov`, to the same :data:`KRYLOV_RTOL`), and
+    ``solve`` / ``solve_t`` by the same; the dense and LU branches stay numpy.
     """
     if method not in SENSITIVITY_METHODS:
         raise ValueError(f"method must be one of {', '.join(SENSITIVITY_METHODS)}, got {method!r}")
@@ -249,14 +260,20 @@ def forward_value_sensitivities(
                     one(j)
             return out.reshape(x.shape)
 
-        dV = _complete_rows(krylov(M, _reduced(rhs, O)), O)
+        if device != "cpu":
+            from .implicit_torch import torch_krylov  # torch only on a torch device
+
+            solve_columns = torch_krylov(device, KRYLOV_RTOL, threads=KRYLOV_THREADS)
+        else:
+            solve_columns = krylov
+        dV = _complete_rows(solve_columns(M, _reduced(rhs, O)), O)
         del rhs
 
         def solve(x: np.ndarray) -> np.ndarray:
-            return krylov(M, x)
+            return solve_columns(M, x)
 
         def solve_t(x: np.ndarray) -> np.ndarray:
-            return krylov(M_t, x)
+            return solve_columns(M_t, x)
 
     return ForwardSensitivities(D, dV, solve, solve_t)
 

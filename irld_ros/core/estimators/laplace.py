@@ -98,12 +98,14 @@ def policy_hessian(
     backup: str,
     fwd: ForwardSensitivities | None = None,
     method: str = "auto",
+    device: str = "cpu",
 ) -> np.ndarray:
     """``d^2 L_pi / d theta^2`` (P, P) at the fixed point, by the second-order adjoint (module docstring).
 
     ``Q``, ``pi``, ``N`` (action counts) action-major (A, S) and ``V`` (S,) in the
     kernel's layout; ``fwd`` the forward sensitivities at that point (computed by
-    ``method`` if None: one sparse LU, or Krylov solves on large maps).
+    ``method`` if None: one sparse LU, or Krylov solves on large maps, those on the torch
+    device ``device`` unless it is "cpu").
     Column ``j = (k * A + b) * O + o'`` is the derivative along ``theta[k, b, o']``.
     """
     gamma = kernel.gamma
@@ -111,7 +113,7 @@ def policy_hessian(
     G, A_n, O = p.shape
     n_par = G * A_n * O
     if fwd is None:
-        fwd = forward_value_sensitivities(kernel, Q=Q, V=V, pi=pi, beta=beta, backup=backup, method=method)
+        fwd = forward_value_sensitivities(kernel, Q=Q, V=V, pi=pi, beta=beta, backup=backup, method=method, device=device)
     N_s = N.sum(axis=0)
     w = kernel.weights(Q, V, pi, beta, backup)
     g_Q = beta * (N - N_s * pi)
@@ -175,7 +177,8 @@ def adjoint_neg_hessian(objective: EDObjective, theta: np.ndarray, R: np.ndarray
 
     The fixed point is solved to ``PROBE_VI_TOL`` (as the finite-difference route does),
     then the action likelihood's Hessian comes from :func:`policy_hessian` and the
-    closed-form terms' from :func:`closed_form_hessian`; symmetrised.  An objective of
+    closed-form terms' from :func:`closed_form_hessian`; symmetrised.  On a torch
+    ``config.device`` the forward sensitivities' Krylov solves (large maps) run there.  An objective of
     another likelihood (a subclass, e.g. with unobserved actions) keeps its own
     :meth:`~.objective.EDObjective.neg_hessian` (finite differences of its exact gradient).
     """
@@ -192,7 +195,7 @@ def adjoint_neg_hessian(objective: EDObjective, theta: np.ndarray, R: np.ndarray
     Q = kernel.q_values(kernel.from_states(out.vi.V), R_layout)
     V, pi = kernel.soft(Q, objective.beta, c.backup)
     N = np.ascontiguousarray(np.asarray(objective.stats.action_counts, dtype=np.float64)[order].T)
-    H = policy_hessian(kernel, Q=Q, V=V, pi=pi, N=N, beta=objective.beta, backup=c.backup, method=method)
+    H = policy_hessian(kernel, Q=Q, V=V, pi=pi, N=N, beta=objective.beta, backup=c.backup, method=method, device=c.device)
     H += closed_form_hessian(objective, theta)
     return -0.5 * (H + H.T)
 
