@@ -605,6 +605,18 @@ def imitation_block(results: dict[str, Any], python: str, *, quick: bool) -> Non
 # ------------------------------------------------------------------ 8. node
 
 
+def merge_contender(results: dict[str, Any]) -> None:
+    """The contender rows of the last ``--contender-only`` run (benchmarks/results/core_contender.json),
+    when this run has no ``--imitation-python``: the report names their file and start time."""
+    path = ROOT / "benchmarks" / "results" / "core_contender.json"
+    if not path.exists():
+        return
+    raw = json.loads(path.read_text())
+    if raw.get("imitation"):
+        results["imitation"] = raw["imitation"]
+        results["imitation_source"] = f"{shown(path)}, run started {raw.get('machine', {}).get('started_utc', '?')} UTC"
+
+
 def node_block() -> dict:
     """Summary of benchmarks/results/node.json (bench_node.py), or null with a reason."""
     path = ROOT / "benchmarks" / "results" / "node.json"
@@ -945,6 +957,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.imitation_python:
         imitation_block(results, args.imitation_python, quick=quick)
+    elif not quick:
+        merge_contender(results)
     results["node"] = node_block()
     results["total_seconds"] = time.perf_counter() - t_start
     out.write_text(json.dumps(results, indent=1, default=float))

@@ -409,7 +409,9 @@ def write_results_md(
             "## Contender: imitation's soft Bellman recursion\n",
             "`imitation` 1.0.x `mce_partition_fh` (run in its own interpreter: `--imitation-python`) on the same maps with "
             "dense transitions and a horizon H with gamma^H < 1e-13, against our soft VI to 1e-12 (beta 1, lse); the time to the "
-            "soft values and the largest difference of V.\n",
+            "soft values and the largest difference of V"
+            + (f" (rows from {results['imitation_source']}: `--contender-only`)" if results.get("imitation_source") else "")
+            + ".\n",
             _table(
                 results["imitation"],
                 [
