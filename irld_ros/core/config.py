@@ -147,7 +147,8 @@ class EstimatorConfig:
     device: str = setting(
         "cpu",
         "where the solves run: cpu = ed/serd in numpy, neural in torch on the CPU; torch-cpu = ed/serd in torch on CPU tensors "
-        "(the GPU path, for tests); cuda = ed/serd soft Bellman and adjoint solves and the neural networks on the GPU (the Laplace sensitivities stay numpy)",
+        "(the GPU path, for tests); cuda = ed/serd soft Bellman and adjoint solves, the Laplace sensitivities' Krylov solves (large maps) "
+        "and the neural networks on the GPU",
         choices=DEVICES,
     )
 

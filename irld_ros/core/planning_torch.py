@@ -22,9 +22,11 @@ adjoint's mat-vec streams rows instead of scattering into columns; on CPU tensor
 Arrays cross the boundary as numpy (:class:`TorchPlanner` takes and returns what
 :func:`~.planning.solve_kernel` and :func:`~.implicit.adjoint_in_layout` do), so the
 objective around them is unchanged; results agree with the numpy path to the solver
-tolerances (measured: V to 1e-13 relative, the gradient to 2e-10 at 128^2 and 256^2).  Not here: the
-preconditioned solves and the forward sensitivities of the Laplace step, which stay
-numpy (:meth:`~.estimators.objective.EDObjective.neg_hessian`).
+tolerances (measured: V to 1e-13 relative, the gradient to 2e-10 at 128^2 and 256^2).  The
+Laplace step's forward sensitivities on large maps (their Krylov branch) run on the same
+devices by a batched BiCGSTAB in :mod:`.implicit_torch`; the preconditioned solves (the
+probes of :meth:`~.estimators.objective.EDObjective.neg_hessian`) and the sensitivities'
+dense and LU branches stay numpy.
 """
 
 from __future__ import annotations
