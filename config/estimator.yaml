@@ -15,11 +15,11 @@
     # --- estimator (same settings as the offline CLI)
     method: "ed"  # estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)
     beta: 5.0  # rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0; with estimate_beta the start and prior centre of its estimate
-    estimate_beta: false  # ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given
+    estimate_beta: true  # ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given
     gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)
     backup: "lse"  # soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)
     prior_strength: 0.01  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)
-    pooling_strength: 0.0  # ed/serd: precision of the partial pooling of a tile type's four moves in the relative-outcome frame (an untaken action borrows from the others); 0 = off
+    pooling_strength: 1.0  # ed/serd: precision of the partial pooling of a tile type's four moves in the relative-outcome frame (an untaken action borrows from the others); 0 = off
     prior_kind: "nominal"  # prior mean: nominal (moves as intended with prior_slip) or uniform
     prior_slip: 0.2  # slip factor of the nominal prior mean; in [0, 1]
     vi_tol: 1.0e-10  # soft value iteration tolerance (sup-norm distance to the fixed point)
@@ -27,7 +27,8 @@
     multi_start: true  # ed: unobserved tile types also start as random and as blocked (cold fits, and warm fits once the data doubled); the highest J wins
     uncertainty: "laplace"  # per-parameter uncertainty: laplace (observed information) or none
     identifiable_share: 0.5  # a (tile type, action) is identifiable when the data give at least this share of its posterior information (a tile type when its four moves are)
-    identifiable_std: 1.0  # a (tile type, action) is identifiable only if no outcome probability has a Laplace std above this; in (0, 1], 1 = no limit
+    identifiable_std: 0.1  # a (tile type, action) is identifiable only if the Laplace std of its intended outcome's probability (identifiable_outcomes) is at most this; in (0, 1], 1 = no limit (0.1: chosen by irld-ros calibrate)
+    identifiable_outcomes: "intended"  # which outcome probabilities identifiable_std limits: intended (the action's intended outcome, what the capability map summarises) or all (every outcome, stricter)
     reward_prior_std: 5.0  # SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards
     seed: 0  # random seed (neural networks)
     device: "cpu"  # where the solves run: cpu = ed/serd in numpy, neural in torch on the CPU; torch-cpu = ed/serd in torch on CPU tensors (the GPU path, for tests); cuda = ed/serd soft Bellman and adjoint solves, the Laplace sensitivities' Krylov solves (large maps) and the neural networks on the GPU

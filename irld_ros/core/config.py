@@ -15,7 +15,7 @@ from .dynamics import PRIOR_KINDS
 from .errors import ParameterError
 from .estimators.base import METHODS
 from .estimators.neural.names import DEVICES
-from .estimators.uncertainty import UNCERTAINTY_KINDS
+from .estimators.uncertainty import IDENTIFIABLE_OUTCOMES, UNCERTAINTY_KINDS
 from .gridworld import LAND_SLIP
 from .planning import BACKUPS
 
@@ -96,7 +96,7 @@ class EstimatorConfig:
         open_lo=True,
     )
     estimate_beta: bool = setting(
-        False,
+        True,
         "ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given",
     )
     gamma: float = setting(
@@ -113,7 +113,7 @@ class EstimatorConfig:
         lo=0.0,
     )
     pooling_strength: float = setting(
-        0.0,
+        1.0,
         "ed/serd: precision of the partial pooling of a tile type's four moves in the relative-outcome frame "
         "(an untaken action borrows from the others); 0 = off",
         lo=0.0,
@@ -134,11 +134,18 @@ class EstimatorConfig:
         hi=1.0,
     )
     identifiable_std: float = setting(
-        1.0,
-        "a (tile type, action) is identifiable only if no outcome probability has a Laplace std above this; in (0, 1], 1 = no limit",
+        0.1,
+        "a (tile type, action) is identifiable only if the Laplace std of its intended outcome's probability "
+        "(identifiable_outcomes) is at most this; in (0, 1], 1 = no limit (0.1: chosen by irld-ros calibrate)",
         lo=0.0,
         hi=1.0,
         open_lo=True,
+    )
+    identifiable_outcomes: str = setting(
+        "intended",
+        "which outcome probabilities identifiable_std limits: intended (the action's intended outcome, what the capability map "
+        "summarises) or all (every outcome, stricter)",
+        choices=IDENTIFIABLE_OUTCOMES,
     )
     reward_prior_std: float = setting(
         5.0, "SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards", lo=0.0, open_lo=True

@@ -8,12 +8,12 @@ fails half the time), people with beta in {1, 2, 5, 10} and gamma in {0.8, 0.9, 
 maps with and without wrap-around, several sizes.  Each seed is fitted by every
 *variant* of the estimator:
 
-- ``ed``: the defaults, as a user without knowledge of the person runs them (beta 5,
-  gamma 0.9);
-- ``ed-auto``: the same with beta estimated (``estimate_beta``);
-- ``ed-pooled``: ``estimate_beta`` and partial pooling of the moves (``pooling_strength``
-  :data:`POOLING_STRENGTH`, chosen on the validation seeds);
-- ``ed-oracle``: told the person's true beta and gamma (the correctly specified fit).
+- ``ed``: the defaults, as a user without knowledge of the person runs them (beta
+  estimated from 5, partial pooling of the moves, gamma 0.9, ``identifiable_std``);
+- ``ed-thesis``: the thesis's settings (beta 5 given, no pooling);
+- ``ed-unpooled``: the defaults without partial pooling (``pooling_strength`` 0);
+- ``ed-oracle``: the defaults told the person's true beta and gamma (the correctly
+  specified fit).
 
 and every (tile type, action) pair is scored against the truth
 (:func:`score_pairs`).  A pair's *class* is ``taken`` (its tile type is in the data and
@@ -51,11 +51,11 @@ from ..core.demos import Simulation, simulate_demos
 from ..core.dynamics import slip_table, stuck_table, true_dynamics
 from ..core.errors import IRLDError, ParameterError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
-from ..core.estimators.uncertainty import identifiability
+from ..core.estimators.uncertainty import identifiability, rule_std
 from ..core.gridworld import N_ACTIONS, STAY, TileMap, build_map
 from ..core.metrics import tv_distance
 
-VARIANTS = ("ed", "ed-auto", "ed-pooled", "ed-oracle")
+VARIANTS = ("ed", "ed-thesis", "ed-unpooled", "ed-oracle")
 """Estimator variants of the study (module docstring)."""
 CLASSES = ("taken", "untaken", "avoided", "unneeded")
 """Classes of (tile type, action) pairs (module docstring)."""
@@ -70,10 +70,6 @@ PERSON_BETAS = (1.0, 2.0, 5.0, 10.0)
 PERSON_GAMMAS = (0.8, 0.9, 0.95)
 SIZES = ((6, 7), (7, 9), (9, 11))
 QUICK_SIZES = ((5, 6), (6, 6))
-POOLING_STRENGTH = 1.0
-"""``pooling_strength`` of the ``ed-pooled`` variant: of 0.03, 0.1, 0.3 and 1 on the
-validation seeds, the one with the highest coverage and no false claims at the chosen
-std limit, its untaken-action error within 0.03 of the MLE's."""
 MUD_MOVE = 0.3
 """P(intended move) on mud, the partially capable type the person avoids (the rest stays)."""
 MAX_DRAWS = 30
@@ -217,10 +213,10 @@ def variant_config(variant: str, scenario: CalibrationScenario) -> EstimatorConf
     """The estimator settings of a variant (module docstring)."""
     if variant == "ed":
         return EstimatorConfig()
-    if variant == "ed-auto":
-        return EstimatorConfig(estimate_beta=True)
-    if variant == "ed-pooled":
-        return EstimatorConfig(estimate_beta=True, pooling_strength=POOLING_STRENGTH)
+    if variant == "ed-thesis":
+        return EstimatorConfig(estimate_beta=False, pooling_strength=0.0)
+    if variant == "ed-unpooled":
+        return EstimatorConfig(pooling_strength=0.0)
     if variant == "ed-oracle":
         return EstimatorConfig(beta=scenario.beta, gamma=scenario.gamma, estimate_beta=False)
     raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
@@ -253,7 +249,8 @@ def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.n
     return {
         "identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
         "share": np.nan_to_num(np.asarray(estimate.action_information_share, dtype=np.float64), nan=-1.0).tolist(),
-        "max_std": np.where(np.isfinite(std), std, np.inf).max(axis=-1).clip(max=1e3).tolist(),
+        "max_std": rule_std(std, "all").clip(max=1e3).tolist(),
+        "intended_std": rule_std(std, "intended").clip(max=1e3).tolist(),
         "tv": tv.tolist(),
         "classes": classes.tolist(),
         "inside": inside,
@@ -292,16 +289,19 @@ def _mean(values: list[float]) -> float | None:
 def flags_at(fit: dict[str, Any], std_limit: float) -> np.ndarray:
     """(K, A) identifiable flags of a scored fit under ``identifiable_std = std_limit``,
     by the one rule (:func:`~irld_ros.core.estimators.uncertainty.identifiability`) at
-    the default ``identifiable_share``."""
+    the default ``identifiable_share`` and ``identifiable_outcomes``."""
+    c = EstimatorConfig()
     share = np.asarray(fit["share"], dtype=np.float64)
     share = np.where(share < 0, np.nan, share)
-    max_std = np.asarray(fit["max_std"], dtype=np.float64)[..., None]  # the rule reads the max over outcomes
-    return identifiability(share, EstimatorConfig().identifiable_share, prob_std=max_std, std_limit=std_limit).actions
+    limited = np.asarray(fit["max_std" if c.identifiable_outcomes == "all" else "intended_std"], dtype=np.float64)
+    return identifiability(share, c.identifiable_share, limited_std=limited, std_limit=std_limit).actions
 
 
-def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float = 1.0) -> dict[str, Any]:
+def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float | None = None) -> dict[str, Any]:
     """The module docstring's numbers for one variant over ``runs``, its pairs flagged
-    by the one rule with ``identifiable_std = std_limit`` (:func:`flags_at`)."""
+    by the one rule with ``identifiable_std = std_limit`` (:func:`flags_at`; None: the
+    configured default)."""
+    std_limit = EstimatorConfig().identifiable_std if std_limit is None else std_limit
     ident, tv, cls, mle_tv = [], [], [], []
     inside: dict[str, list[bool]] = {str(q): [] for q in LEVELS}
     beta_rel = []
@@ -349,7 +349,7 @@ def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float = 1.0) 
 
 
 STD_LIMITS = (1.0, 0.3, 0.2, 0.15, 0.1, 0.07, 0.05)
-"""Candidate ``identifiable_std`` limits scored on the validation seeds (1 = no limit, the default)."""
+"""Candidate ``identifiable_std`` limits scored on the validation seeds (1 = no limit)."""
 TARGET_FALSE_RATE = 0.02
 """The chosen limit is the loosest whose validation false-identifiable rate is at most this."""
 
@@ -374,8 +374,8 @@ def run_calibration(
 ) -> dict[str, Any]:
     """Every split's seeds; results.json and reliability.png to ``out``.
 
-    Each split is summarised with the configured flags (``identifiable_std`` 1, the
-    default) and, where there are validation seeds, with the limit chosen on them
+    Each split is summarised with the configured flags (the default ``identifiable_std``)
+    and, where there are validation seeds, with the limit chosen on them
     (:func:`choose_std_limit`, rows ``<variant>@std<limit>``): the test split's numbers
     for that row are the held-out measure of the chosen rule.
     """
@@ -392,7 +392,7 @@ def run_calibration(
         summary: dict[str, Any] = {}
         for v in settings.variants if runs else ():
             summary[v] = summarize(runs, v)
-            if v in chosen and chosen[v]["chosen"] < 1.0:
+            if v in chosen and chosen[v]["chosen"] != EstimatorConfig().identifiable_std:
                 summary[f"{v}@std{chosen[v]['chosen']:g}"] = summarize(runs, v, chosen[v]["chosen"])
         results["splits"][split] = {"seeds": settings.splits()[split], "runs": runs, "summary": summary}
     if out is not None:

@@ -70,11 +70,13 @@ def test_a_warm_started_auto_fit_starts_from_the_previous_beta():
     assert again.iterations <= first.iterations
 
 
-def test_beta_is_given_by_default_and_only_ed_estimates_it():
-    assert not EstimatorConfig().estimate_beta
+def test_beta_is_estimated_by_default_and_only_ed_estimates_it():
+    assert EstimatorConfig().estimate_beta
     scenario = PersonModel(map="designed", demos=20, beta=2.0).scenario(0)
     data = scenario.simulation.transitions
-    given = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig()), data)
+    given = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=False)), data)
     assert given.beta == 5.0 and np.isnan(given.beta_std)
+    estimated = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig()), data)
+    assert estimated.beta != 5.0 and np.isfinite(estimated.beta_std)
     mle = make_estimator("mle").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(method="mle", estimate_beta=True)), data)
     assert mle.beta == 5.0 and np.isnan(mle.beta_std)

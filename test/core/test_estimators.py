@@ -103,8 +103,8 @@ def test_ed_leaves_unreachable_dynamics_at_the_prior():
     ed = make_estimator("ed").fit(problem, sim.transitions)
     observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
     assert prior_shift(ed.probs, problem.prior.mean, observed)["unobserved"] <= 0.02
-    assert not ed.identifiable[1]
-    assert ed.identifiable[0]
+    assert not ed.identifiable[1] and not ed.action_identifiable[1].any()
+    assert ed.action_identifiable[0, [0, 2, 3, 4]].all()  # land's rarely pressed "right" is the one move with std > identifiable_std
 
 
 def test_walls_merge_outcomes_into_one_transition_probability():
@@ -144,7 +144,7 @@ def test_ed_multi_start_escapes_an_optimum_the_prior_start_stalls_in():
     scenario = PersonModel(map="random").scenario(100)
     data = scenario.simulation.transitions
     train = with_weights(data, episode_folds(data.episode, 5, np.random.default_rng(100)) != 2)
-    fixed = {"prior_strength": 0.3, "estimate_beta": False}  # the stall is one of J at the given beta
+    fixed = {"prior_strength": 0.3, "estimate_beta": False, "pooling_strength": 0.0}  # the stall is one of J at the given beta, unpooled
     single = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(**fixed, multi_start=False)), train)
     multi = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(**fixed)), train)
     assert len(single.extra["start_values"]) == 1 and len(multi.extra["start_values"]) == 3

@@ -60,12 +60,16 @@ def test_a_nan_share_is_never_identifiable_whatever_the_threshold():
     assert not identifiability(missing.per_action_share(), 0.0).actions.any()
 
 
-def test_a_std_limit_below_one_also_requires_every_outcome_std_within_it():
+def test_a_std_limit_below_one_also_requires_the_limited_outcome_stds_within_it():
     share = np.ones((1, 5))
     std = np.full((1, 5, 5), 0.05)
-    std[0, 1, 3] = 0.2  # right: one outcome too uncertain
-    std[0, 2, 0] = np.nan  # down: not computed
-    assert identifiability(share, 0.5, prob_std=std, std_limit=0.1).actions.tolist() == [[True, False, False, True, True]]
+    std[0, 1, 3] = 0.2  # right: an unintended outcome too uncertain
+    std[0, 2, 0] = np.nan  # down: an unintended outcome not computed
+    std[0, 3, 3] = 0.2  # left: its intended outcome too uncertain
+    assert identifiability(share, 0.5, prob_std=std, std_limit=0.1, outcomes="all").actions.tolist() == [[True, False, False, False, True]]
+    assert identifiability(share, 0.5, prob_std=std, std_limit=0.1).actions.tolist() == [[True, True, True, False, True]]
+    std[0, 0, 0] = np.nan  # up: its intended outcome not computed
+    assert identifiability(share, 0.5, prob_std=std, std_limit=0.1).actions.tolist() == [[False, True, True, False, True]]
     assert identifiability(share, 0.5, prob_std=std, std_limit=1.0).actions.all()
 
 

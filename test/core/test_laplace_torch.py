@@ -91,11 +91,12 @@ def test_a_torch_fit_reports_the_numpy_uncertainty(monkeypatch, device: str) -> 
     monkeypatch.setattr(implicit, "LU_MAX_STATES", 100)  # 576 states on the Krylov branch
     calls = _count_batched_solves(monkeypatch)
     m, data = _map(24, 3)
-    fits = {dev: EDEstimator().fit(IRLDProblem.create(m, EstimatorConfig(device=dev)), data) for dev in ("cpu", device)}
+    given = {"estimate_beta": False}  # the Laplace step at the given beta, not the beta-marginal one
+    fits = {dev: EDEstimator().fit(IRLDProblem.create(m, EstimatorConfig(device=dev, **given)), data) for dev in ("cpu", device)}
     ref, out = fits["cpu"], fits[device]
     assert calls
     # at the torch fit's own estimate, its Laplace step is numpy's
-    objective = EDObjective(IRLDProblem.create(m, EstimatorConfig()), SufficientStats.from_transitions(m, data))
+    objective = EDObjective(IRLDProblem.create(m, EstimatorConfig(**given)), SufficientStats.from_transitions(m, data))
     H = adjoint_neg_hessian(objective, out.theta)
     assert _rel(out.extra["neg_hessian"], H) <= 1e-8
     u = laplace_uncertainty(H, out.probs, objective.problem.prior)

@@ -185,7 +185,8 @@ def test_bilevel_leaves_unreachable_dynamics_at_the_prior():
     sim = simulate_demos(
         tile_map, probs, beta=5.0, gamma=0.9, n_demos=12, length=15, rng=np.random.default_rng(0), reject_tile_types=("pit",)
     )
-    problem = IRLDProblem.create(tile_map, EstimatorConfig(max_iter=40))
+    # the share rule alone: 12 demonstrations leave land moves with stds above the default limit
+    problem = IRLDProblem.create(tile_map, EstimatorConfig(max_iter=40, identifiable_std=1.0))
     est = NeuralEstimator(BilevelSettings(joint_steps=20)).fit(problem, sim.transitions)
     # Laplace on the tile-level head: land informed by the data, pits not
     assert np.all(np.isfinite(est.prob_std))

@@ -100,7 +100,7 @@ def test_unknown_solver_is_rejected():
 @pytest.mark.parametrize("backup", BACKUPS)
 def test_sparse_adjoint_matches_dense_forward_and_unrolled_gradients(designed, backup):
     tile_map, _, data = designed
-    problem = IRLDProblem.create(tile_map, EstimatorConfig(backup=backup, vi_tol=1e-12))
+    problem = IRLDProblem.create(tile_map, EstimatorConfig(backup=backup, vi_tol=1e-12, pooling_strength=0.0))
     stats = SufficientStats.from_transitions(tile_map, data)
     theta = np.random.default_rng(1).normal(scale=0.7, size=(2, 5, 5))
     ours = EDObjective(problem, stats)(theta)
@@ -116,7 +116,7 @@ def test_sparse_adjoint_matches_dense_forward_and_unrolled_gradients(designed, b
 
 def test_sparse_adjoint_matches_dense_forward_on_a_walled_random_map(random16):
     m, _, data = random16
-    problem = IRLDProblem.create(m, EstimatorConfig(vi_tol=1e-12))
+    problem = IRLDProblem.create(m, EstimatorConfig(vi_tol=1e-12, pooling_strength=0.0))
     stats = SufficientStats.from_transitions(m, data)
     theta = np.random.default_rng(2).normal(scale=0.5, size=(2, 5, 5))
     ours = EDObjective(problem, stats)(theta).grad_theta
@@ -127,7 +127,7 @@ def test_sparse_adjoint_matches_dense_forward_on_a_walled_random_map(random16):
 def test_implicit_gradient_in_state_order_matches_the_objective(designed):
     # the public implicit_gradient (state order, other callers) and the layout path agree
     tile_map, _, data = designed
-    problem = IRLDProblem.create(tile_map, EstimatorConfig(vi_tol=1e-12))
+    problem = IRLDProblem.create(tile_map, EstimatorConfig(vi_tol=1e-12, pooling_strength=0.0))
     stats = SufficientStats.from_transitions(tile_map, data)
     theta = np.random.default_rng(5).normal(scale=0.5, size=(2, 5, 5))
     out = EDObjective(problem, stats)(theta)

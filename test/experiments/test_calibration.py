@@ -14,7 +14,6 @@ from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.metrics import tv_distance
 from irld_ros.experiments.calibration import (
     CLASSES,
-    POOLING_STRENGTH,
     TEST_FIRST_SEED,
     VALIDATION_FIRST_SEED,
     CalibrationSettings,
@@ -27,18 +26,18 @@ from irld_ros.experiments.calibration import (
 
 def test_the_quick_run_writes_results_and_a_reliability_diagram(tmp_path, capsys):
     out = tmp_path / "cal"
-    assert cli.main(["calibrate", "--quick", "--variants", "ed,ed-auto", "--out", str(out), "--quiet"]) == 0
+    assert cli.main(["calibrate", "--quick", "--variants", "ed,ed-thesis", "--out", str(out), "--quiet"]) == 0
     results = json.loads((out / "results.json").read_text())
     assert (out / "reliability.png").stat().st_size > 0
     assert results["splits"]["validation"]["seeds"] == [VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + 1]
     assert results["splits"]["test"]["seeds"] == [TEST_FIRST_SEED, TEST_FIRST_SEED + 1]
     for split in ("validation", "test"):
-        for variant in ("ed", "ed-auto"):
+        for variant in ("ed", "ed-thesis"):
             s = results["splits"][split]["summary"][variant]
             assert 0.0 <= s["false_identifiable_rate"] <= s["identified_share"] <= 1.0
             assert set(s["classes"]) == set(CLASSES)
             assert sum(c["pairs"] for c in s["classes"].values()) == s["pairs"]
-    assert set(results["std_limit"]) == {"ed", "ed-auto"}
+    assert set(results["std_limit"]) == {"ed", "ed-thesis"}
     table = capsys.readouterr().out
     assert "false" in table and "cov90" in table and "identifiable_std chosen on validation" in table
 
@@ -109,9 +108,10 @@ def test_pooling_keeps_an_untaken_action_from_an_extreme_the_action_likelihood_a
     k = scenario.tile_map.tile_names.index("stairs")
     assert CLASSES[pair_classes(scenario)[k, 2]] == "untaken"
     errors = {}
-    for strength in (0.0, POOLING_STRENGTH):
+    pooled = EstimatorConfig().pooling_strength
+    for strength in (0.0, pooled):
         problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=True, pooling_strength=strength))
         est = make_estimator("ed").fit(problem, scenario.simulation.transitions)
         errors[strength] = float(tv_distance(est.probs[k, 2], scenario.true_probs[k, 2]))
     assert errors[0.0] > 0.5
-    assert errors[POOLING_STRENGTH] < errors[0.0] / 2
+    assert errors[pooled] < errors[0.0] / 2

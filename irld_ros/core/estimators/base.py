@@ -245,7 +245,8 @@ class Estimate:
         logits), or both.  ``uncertainty`` None means not computed (NaN).  The
         identifiable flags are :func:`~.uncertainty.identifiability` of the
         per-(tile type, action) information share at ``problem.config.identifiable_share``
-        and the probabilities' std at ``problem.config.identifiable_std``;
+        and the probabilities' std at ``problem.config.identifiable_std`` (of the outcomes
+        ``identifiable_outcomes`` names);
         ``beta`` None is ``problem.config.beta``; ``wall_time_s`` is the time since
         ``t0`` (``time.perf_counter()``).
         """
@@ -257,8 +258,9 @@ class Estimate:
             probs = outcome_probs(theta)
         uncertainty = Uncertainty.not_computed(probs.shape) if uncertainty is None else uncertainty
         action_share = uncertainty.per_action_share()
+        c = problem.config
         flags = identifiability(
-            action_share, problem.config.identifiable_share, prob_std=uncertainty.prob_std, std_limit=problem.config.identifiable_std
+            action_share, c.identifiable_share, prob_std=uncertainty.prob_std, std_limit=c.identifiable_std, outcomes=c.identifiable_outcomes
         )
         return cls(
             method=method,

@@ -102,7 +102,7 @@ class EDEstimator:
             fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=beta_hat))
 
             def joint_neg_hessian(t: np.ndarray) -> np.ndarray:
-                H, beta_info["log_beta_var"] = marginal_neg_hessian(objective, t, beta_hat)
+                H, beta_info["log_beta_var"] = marginal_neg_hessian(objective, t, beta_hat, lagged(t))
                 return H
 
             neg_hessian = joint_neg_hessian
@@ -199,17 +199,18 @@ def log_beta_prior(u: float, u0: float) -> tuple[float, float]:
     return -0.5 * z * z, -z / BETA_PRIOR_LOG_STD
 
 
-def marginal_neg_hessian(objective: EDObjective, theta: np.ndarray, beta: float) -> tuple[np.ndarray, float]:
+def marginal_neg_hessian(objective: EDObjective, theta: np.ndarray, beta: float, H_tt: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """The observed information of theta with u = log beta integrated out, and Var(u).
 
     With the joint information ``[[H_tt, h], [h^T, h_uu]]`` (``H_tt`` from
     :func:`~.laplace.adjoint_neg_hessian` at ``beta``, ``h`` and ``h_uu`` by central
-    differences of the exact gradient in u, the prior on u included), the marginal
+    differences of the exact gradient in u, the prior on u included; ``H_tt`` given, e.g. the
+    lagged one of a warm update, is used as is), the marginal
     information of theta is the Schur complement ``H_tt - h h^T / h_uu`` and
     ``Var(u) = 1 / (h_uu - h^T pinv(H_tt) h)`` (NaN when that is not positive).
     """
     u = float(np.log(beta))
-    H_tt = adjoint_neg_hessian(objective, theta)
+    H_tt = adjoint_neg_hessian(objective, theta) if H_tt is None else H_tt
 
     def grad_u(v: float) -> tuple[np.ndarray, float]:
         b = float(np.exp(v))

@@ -45,7 +45,7 @@ from ..implicit import ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, transition_log_likelihood
 from .pooling import pooling_log_prior
-from .uncertainty import laplace_uncertainty
+from .uncertainty import laplace_uncertainty, rule_std
 
 CLOSED_FORM_STEP = 1e-5
 """Central-difference step in the logits for the Hessian of the closed-form terms."""
@@ -206,10 +206,12 @@ have grown by this factor since it was computed ..."""
 LAG_MOVE = 1.0
 """... and while the estimate has moved by at most this Mahalanobis distance (in the
 current information) from the logits it was computed at ..."""
+LAG_LOG_BETA = 0.05
+"""... and while beta (``estimate_beta``) has moved by at most this in log (5 %) since ..."""
 LAG_SHARE_MARGIN = 0.2
 """... and while no (tile type, action)'s lagged information share lies within this of
 ``identifiable_share`` (nor, with ``identifiable_std`` < 1, its largest std within
-this fraction of that limit): a flag the lag could flip is recomputed."""
+this fraction of that limit, for the std the rule reads): a flag the lag could flip is recomputed."""
 
 
 def near_a_flag_threshold(objective: EDObjective, theta: np.ndarray, neg_hessian: np.ndarray) -> bool:
@@ -221,7 +223,7 @@ def near_a_flag_threshold(objective: EDObjective, theta: np.ndarray, neg_hessian
     if np.any(~np.isfinite(share)) or np.any(np.abs(share - c.identifiable_share) < LAG_SHARE_MARGIN):
         return True
     if c.identifiable_std < 1.0:
-        worst = np.max(u.prob_std, axis=-1)
+        worst = rule_std(u.prob_std, c.identifiable_outcomes)
         return bool(np.any(~np.isfinite(worst)) or np.any(np.abs(worst - c.identifiable_std) < LAG_SHARE_MARGIN * c.identifiable_std))
     return False
 
@@ -234,7 +236,8 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
     likelihood's ``H_pi`` (the part through the fixed point, the costly one) is
     ``previous["action_information"]`` while the data have grown by less than
     :data:`LAG_GROWTH` since it was computed, ``theta`` has moved by at most
-    :data:`LAG_MOVE` from where it was and no flag is near its threshold
+    :data:`LAG_MOVE` from where it was, beta (the objective's) by at most
+    :data:`LAG_LOG_BETA` in log, and no flag is near its threshold
     (:func:`near_a_flag_threshold`), else it is recomputed by :func:`adjoint_neg_hessian`.  The lag: ``H_pi`` misses the actions of at most
     ``LAG_GROWTH - 1`` of the data (25 %: a share can read a little low, never high, for
     the actions they add).  ``previous`` is an earlier estimate's ``extra``; returns H
@@ -247,6 +250,7 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
     H_pi = prev.get("action_information")
     at_n = float(prev.get("action_information_transitions", 0.0))
     at_theta = prev.get("action_information_theta")
+    at_beta = float(prev.get("action_information_beta", objective.beta))
     reuse = (
         type(objective) is EDObjective
         and isinstance(H_pi, np.ndarray)
@@ -254,6 +258,8 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
         and isinstance(at_theta, np.ndarray)
         and at_theta.shape == theta.shape
         and 0 < at_n <= n <= LAG_GROWTH * at_n
+        and at_beta > 0
+        and abs(float(np.log(objective.beta / at_beta))) <= LAG_LOG_BETA
     )
     if reuse:
         assert isinstance(H_pi, np.ndarray) and isinstance(at_theta, np.ndarray)
@@ -266,6 +272,7 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
             "action_information": H_pi,
             "action_information_transitions": at_n,
             "action_information_theta": at_theta,
+            "action_information_beta": float(objective.beta),
             "laplace_refreshed": True,
         }
     assert isinstance(H_pi, np.ndarray)
@@ -273,5 +280,6 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
         "action_information": H_pi,
         "action_information_transitions": at_n,
         "action_information_theta": at_theta,
+        "action_information_beta": at_beta,
         "laplace_refreshed": False,
     }

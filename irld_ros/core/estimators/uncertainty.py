@@ -27,9 +27,11 @@ posterior is the prior), near 1 when the data pin the dynamics down.
 
 Identifiability (:func:`identifiability`, the one rule): (tile type k, action a) is
 identifiable when its information share is at least ``EstimatorConfig.identifiable_share``
-and, where ``EstimatorConfig.identifiable_std`` is below 1, none of its five outcome
-probabilities has a posterior standard deviation above that limit; a share or std that
-was not computed (NaN) never is.  The share measures information relative to the prior,
+and, where ``EstimatorConfig.identifiable_std`` is below 1, the posterior standard
+deviation of the probability that the action has its intended outcome (``p[k, a, a]``,
+what the capability map summarises; with ``identifiable_outcomes: all``, of every one of
+its five outcomes) is at most that limit (:func:`rule_std`); a share or std that was not
+computed (NaN) never is.  The share measures information relative to the prior,
 so with a weak prior any evidence at all passes it; the std limit is an absolute
 criterion (chosen on the validation seeds of ``irld-ros calibrate``).  Tile type k is identifiable when every one
 of its four moves (up, right, down, left) is: a tile type whose "left" the data never
@@ -97,23 +99,50 @@ class Identifiability(NamedTuple):
     tile_types: np.ndarray
 
 
+IDENTIFIABLE_OUTCOMES = ("intended", "all")
+"""Which outcome probabilities ``identifiable_std`` limits (:func:`rule_std`)."""
+
+
+def rule_std(prob_std: np.ndarray, outcomes: str = "intended") -> np.ndarray:
+    """The std that the identifiability rule limits, per (tile type, action); (K, A).
+
+    ``outcomes="intended"``: the std of ``p[k, a, a]``, the probability that action a has
+    its intended outcome (what the capability map summarises); ``"all"``: the largest
+    std over the five outcomes.  A std that was not computed (NaN) reads as infinite.
+    """
+    if outcomes not in IDENTIFIABLE_OUTCOMES:
+        raise ValueError(f"outcomes must be one of {', '.join(IDENTIFIABLE_OUTCOMES)}, got {outcomes!r}")
+    std = np.asarray(prob_std, dtype=np.float64)
+    std = np.where(np.isfinite(std), std, np.inf)
+    if outcomes == "all":
+        return np.asarray(std.max(axis=-1))
+    a = np.arange(std.shape[1])
+    return np.asarray(std[:, a, a])
+
+
 def identifiability(
-    action_share: np.ndarray, threshold: float, *, prob_std: np.ndarray | None = None, std_limit: float = 1.0
+    action_share: np.ndarray,
+    threshold: float,
+    *,
+    prob_std: np.ndarray | None = None,
+    std_limit: float = 1.0,
+    outcomes: str = "intended",
+    limited_std: np.ndarray | None = None,
 ) -> Identifiability:
     """The identifiability rule (module docstring).
 
     ``actions[k, a] = action_share[k, a] >= threshold`` (``threshold`` is
     ``EstimatorConfig.identifiable_share``; a NaN share, uncertainty not computed, is
     never identifiable) and, if ``std_limit < 1`` (``EstimatorConfig.identifiable_std``),
-    ``max_o prob_std[k, a, o] <= std_limit`` (``prob_std`` (K, A, O); NaN fails);
-    ``tile_types[k] = all(actions[k, :N_MOVES])``.
+    ``rule_std(prob_std, outcomes)[k, a] <= std_limit`` (``prob_std`` (K, A, O),
+    ``outcomes`` ``EstimatorConfig.identifiable_outcomes``; or that (K, A) std given
+    directly as ``limited_std``; NaN fails); ``tile_types[k] = all(actions[k, :N_MOVES])``.
     """
     share = np.asarray(action_share, dtype=np.float64)
     actions = np.isfinite(share) & (share >= threshold)
-    if std_limit < 1.0 and prob_std is not None:
-        std = np.asarray(prob_std, dtype=np.float64)
-        worst = np.where(np.isfinite(std), std, np.inf).max(axis=-1)
-        actions &= worst <= std_limit
+    if std_limit < 1.0 and (prob_std is not None or limited_std is not None):
+        std = rule_std(prob_std, outcomes) if limited_std is None else np.asarray(limited_std, dtype=np.float64)
+        actions &= np.where(np.isfinite(std), std, np.inf) <= std_limit
     return Identifiability(actions, np.asarray(actions[:, :N_MOVES].all(axis=1)))
 
 
