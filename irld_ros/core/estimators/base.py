@@ -260,7 +260,11 @@ class Estimate:
         action_share = uncertainty.per_action_share()
         c = problem.config
         flags = identifiability(
-            action_share, c.identifiable_share, prob_std=uncertainty.prob_std, std_limit=c.identifiable_std, outcomes=c.identifiable_outcomes
+            action_share,
+            c.identifiable_share,
+            prob_std=uncertainty.prob_std,
+            std_limit=c.identifiable_std,
+            outcomes=c.identifiable_outcomes,
         )
         return cls(
             method=method,

@@ -199,7 +199,9 @@ def log_beta_prior(u: float, u0: float) -> tuple[float, float]:
     return -0.5 * z * z, -z / BETA_PRIOR_LOG_STD
 
 
-def marginal_neg_hessian(objective: EDObjective, theta: np.ndarray, beta: float, H_tt: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+def marginal_neg_hessian(
+    objective: EDObjective, theta: np.ndarray, beta: float, H_tt: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
     """The observed information of theta with u = log beta integrated out, and Var(u).
 
     With the joint information ``[[H_tt, h], [h^T, h_uu]]`` (``H_tt`` from

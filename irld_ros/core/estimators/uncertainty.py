@@ -141,7 +141,7 @@ def identifiability(
     share = np.asarray(action_share, dtype=np.float64)
     actions = np.isfinite(share) & (share >= threshold)
     if std_limit < 1.0 and (prob_std is not None or limited_std is not None):
-        std = rule_std(prob_std, outcomes) if limited_std is None else np.asarray(limited_std, dtype=np.float64)
+        std = np.asarray(limited_std, dtype=np.float64) if limited_std is not None else rule_std(np.asarray(prob_std), outcomes)
         actions &= np.where(np.isfinite(std), std, np.inf) <= std_limit
     return Identifiability(actions, np.asarray(actions[:, :N_MOVES].all(axis=1)))
 
