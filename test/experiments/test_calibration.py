@@ -71,7 +71,7 @@ def test_pairs_are_classed_by_what_the_data_show():
 
 
 def test_a_tighter_std_limit_never_flags_more_pairs():
-    fit = {"share": [[0.9, 0.9, -1.0, 0.2, 0.9]], "max_std": [[0.01, 0.2, 0.01, 0.01, 0.5]]}
+    fit = {"share": [[0.9, 0.9, -1.0, 0.2, 0.9]], "max_std": [[0.3] * 5], "intended_std": [[0.01, 0.2, 0.01, 0.01, 0.5]]}
     assert flags_at(fit, 1.0).tolist() == [[True, True, False, False, True]]
     assert flags_at(fit, 0.1).tolist() == [[True, False, False, False, False]]
     run = {

@@ -34,6 +34,8 @@ def _args(state, method: str) -> list[str]:
         f"state_dir:={state}",
         "-p",
         "diagnostics_period:=0.1",
+        # ED at the thesis's settings (beta given, no pooling): an update slow enough to be caught running
+        *(["-p", "estimate_beta:=false", "-p", "pooling_strength:=0.0"] if method == "ed" else []),
     ]
 
 

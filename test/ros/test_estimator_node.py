@@ -421,7 +421,7 @@ def test_entry_point_accepts_ros_args_and_params_file(tmp_path):
 def test_demo_command_runs_the_node_end_to_end(tmp_path):
     """`irld-ros demo` (the README's main job), with MLE and fewer episodes to keep it short."""
     proc = subprocess.run(
-        [sys.executable, "-m", "irld_ros", "demo", "--method", "mle", "--demos", "10", "--out", str(tmp_path)],
+        [sys.executable, "-m", "irld_ros", "demo", "--method", "mle", "--demos", "40", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         timeout=120,
