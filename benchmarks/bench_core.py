@@ -239,7 +239,7 @@ def backup_kernel_row(n: int, bandwidth: float) -> dict:
 def _gradient_problem(n: int, episodes: int = 100) -> tuple[IRLDProblem, SufficientStats, np.ndarray]:
     m = make_map(n)
     data = make_demos(m, episodes)
-    problem = IRLDProblem.create(m, EstimatorConfig())
+    problem = IRLDProblem.create(m, EstimatorConfig(pooling_strength=0.0))  # the references implement eq. 2.10 without pooling
     stats = SufficientStats.from_transitions(m, data)
     theta = logits_from_probs(problem.prior.mean) + np.random.default_rng(2).normal(scale=0.3, size=problem.prior.mean.shape)
     return problem, stats, theta
