@@ -102,7 +102,19 @@ class EDEstimator:
             fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=beta_hat))
 
             def joint_neg_hessian(t: np.ndarray) -> np.ndarray:
-                H, beta_info["log_beta_var"] = marginal_neg_hessian(objective, t, beta_hat, lagged(t))
+                H_tt = lagged(t)
+                # the beta coupling is action-likelihood information too: lagged with H_pi
+                h_prev, h_uu_prev = (earlier or {}).get("beta_coupling"), (earlier or {}).get("beta_curvature")
+                coupling = (h_prev, h_uu_prev) if isinstance(h_prev, np.ndarray) and isinstance(h_uu_prev, float) else None
+                lag = laplace_info.get("laplace_refreshed") is False and coupling is not None and coupling[0].shape == (t.size,)
+                H, beta_info["log_beta_var"], (h, h_uu) = marginal_neg_hessian(
+                    objective,
+                    t,
+                    beta_hat,
+                    H_tt,
+                    coupling if lag else None,
+                )
+                laplace_info.update(beta_coupling=h, beta_curvature=float(h_uu))
                 return H
 
             neg_hessian = joint_neg_hessian
@@ -200,19 +212,26 @@ def log_beta_prior(u: float, u0: float) -> tuple[float, float]:
 
 
 def marginal_neg_hessian(
-    objective: EDObjective, theta: np.ndarray, beta: float, H_tt: np.ndarray | None = None
-) -> tuple[np.ndarray, float]:
+    objective: EDObjective,
+    theta: np.ndarray,
+    beta: float,
+    H_tt: np.ndarray | None = None,
+    coupling: tuple[np.ndarray, float] | None = None,
+) -> tuple[np.ndarray, float, tuple[np.ndarray, float]]:
     """The observed information of theta with u = log beta integrated out, and Var(u).
 
     With the joint information ``[[H_tt, h], [h^T, h_uu]]`` (``H_tt`` from
     :func:`~.laplace.adjoint_neg_hessian` at ``beta``, ``h`` and ``h_uu`` by central
-    differences of the exact gradient in u, the prior on u included; ``H_tt`` given, e.g. the
-    lagged one of a warm update, is used as is), the marginal
+    differences of the exact gradient in u, the prior on u included; ``H_tt`` and
+    ``coupling = (h, h_uu)`` given, e.g. the lagged ones of a warm update, are used as
+    they are), the marginal
     information of theta is the Schur complement ``H_tt - h h^T / h_uu`` and
     ``Var(u) = 1 / (h_uu - h^T pinv(H_tt) h)`` (NaN when that is not positive).
     """
     u = float(np.log(beta))
     H_tt = adjoint_neg_hessian(objective, theta) if H_tt is None else H_tt
+    if coupling is not None:
+        return _marginal(H_tt, np.asarray(coupling[0]), float(coupling[1]))
 
     def grad_u(v: float) -> tuple[np.ndarray, float]:
         b = float(np.exp(v))
@@ -225,11 +244,16 @@ def marginal_neg_hessian(
     g_minus, gu_minus = grad_u(u - LOG_BETA_STEP)
     h = -(g_plus - g_minus) / (2 * LOG_BETA_STEP)
     h_uu = -(gu_plus - gu_minus) / (2 * LOG_BETA_STEP)
+    return _marginal(H_tt, h, float(h_uu))
+
+
+def _marginal(H_tt: np.ndarray, h: np.ndarray, h_uu: float) -> tuple[np.ndarray, float, tuple[np.ndarray, float]]:
+    """:func:`marginal_neg_hessian`'s Schur complements from the joint information's blocks."""
     if not np.isfinite(h_uu) or h_uu <= 0:
-        return H_tt, float("nan")
+        return H_tt, float("nan"), (h, h_uu)
     schur_u = h_uu - float(h @ np.linalg.pinv(H_tt, rcond=1e-10, hermitian=True) @ h)
     var_u = 1.0 / schur_u if schur_u > 0 else float("nan")
-    return H_tt - np.outer(h, h) / h_uu, var_u
+    return H_tt - np.outer(h, h) / h_uu, var_u, (h, h_uu)
 
 
 REEXPLORE_GROWTH = 2.0
