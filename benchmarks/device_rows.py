@@ -3,9 +3,14 @@
 At each size, on one map and in one process, alternately: soft value iteration to 1e-10
 (lse, Newton) through :func:`irld_ros.core.planning.solve_kernel` (numpy) and
 :class:`irld_ros.core.planning_torch.TorchPlanner` (torch on DEVICE); one exact ED value
-+ gradient, cold; and a full ED fit (``EDEstimator().fit``, 100 episodes per 4096 cells,
-``uncertainty: none``, since the Laplace step stays numpy on every device), each the
-fastest of ``repeats``.  A fit's probabilities agree only to where L-BFGS stops: on these
++ gradient, cold; a full ED fit (``EDEstimator().fit``, 100 episodes per 4096 cells,
+``uncertainty: none``: the Laplace step has rows of its own); and, where the map is on
+the Krylov branch of the Laplace step (more than ``LU_MAX_STATES`` states: 512^2 and up),
+its forward sensitivities (:func:`irld_ros.core.implicit.forward_value_sensitivities`,
+per-column BiCGSTAB on ``KRYLOV_THREADS`` threads against one batched BiCGSTAB in torch
+on as many threads) and the whole observed information
+(:func:`irld_ros.core.estimators.laplace.adjoint_neg_hessian`, fixed point included),
+each the fastest of ``repeats``.  A fit's probabilities agree only to where L-BFGS stops: on these
 maps that moves by ~1e-4 when the numpy path's own ``vi_tol`` goes from 1e-10 to 1e-11.  Every row names what produced it: ``device`` is the GPU's
 name (``torch.cuda.get_device_name``) or "cpu", ``path`` numpy or torch.
 """
@@ -20,9 +25,10 @@ import numpy as np
 
 from irld_ros.core.blas import single_threaded_blas
 from irld_ros.core.config import EstimatorConfig
-from irld_ros.core.dynamics import logits_from_probs, state_outcome_probs, true_dynamics
+from irld_ros.core.dynamics import logits_from_probs, outcome_probs, state_outcome_probs, true_dynamics
 from irld_ros.core.estimators import IRLDProblem, SufficientStats
 from irld_ros.core.gridworld import TileMap, successors
+from irld_ros.core.implicit import KRYLOV_THREADS, LU_MAX_STATES, forward_value_sensitivities
 from irld_ros.core.planning import BellmanKernel, solve_kernel
 
 BETA, GAMMA, TOL = 5.0, 0.9, 1e-10
@@ -123,6 +129,34 @@ def device_rows(n: int, device: str, make_map: Callable[[int], TileMap], make_de
             J=[max(e.extra.get("start_values", [np.nan])) for e in (e_np, e_torch)],
         )
     )
+    if n * n > LU_MAX_STATES:  # the Laplace step's Krylov branch
+        rows += laplace_rows(n, device, planner.name, m, stats, theta, repeats=repeats)
+    return rows
+
+
+def laplace_rows(n: int, device: str, name: str, m: TileMap, stats: Any, theta: np.ndarray, *, repeats: int) -> list[dict]:
+    """The Laplace step on the Krylov branch of n x n, numpy against torch on ``device``: the
+    forward sensitivities at the fixed point of ``theta``, then ``adjoint_neg_hessian`` there."""
+    from irld_ros.core.estimators.laplace import adjoint_neg_hessian
+    from irld_ros.core.estimators.objective import EDObjective
+
+    def objective(dev: str) -> EDObjective:
+        return EDObjective(IRLDProblem.create(m, EstimatorConfig(device=dev)), stats)
+
+    kernel = BellmanKernel.from_model(m.reward_of_state, state_outcome_probs(outcome_probs(theta), m.tile_of_state), successors(m), GAMMA)
+    sol = solve_kernel(kernel, beta=BETA, backup="lse", tol=TOL, max_iter=100_000)
+    args = {"Q": sol.Q, "V": sol.V, "pi": sol.pi, "beta": BETA, "backup": "lse", "method": "auto"}
+    with single_threaded_blas():
+        f_np, t_np = fastest(lambda: forward_value_sensitivities(kernel, **args), repeats)
+    f_torch, t_torch = fastest(lambda: forward_value_sensitivities(kernel, **args, device=device), repeats)
+    diff = (_rel(f_torch.dV, f_np.dV), "dV, rel")
+    columns = f_np.dV.shape[1] * 4 // 5  # the reduced columns solved (O - 1 of each row's O)
+    rows = [_row(n, "Laplace: forward sensitivities (Krylov)", t_np, t_torch, diff, device, name, columns=columns, threads=KRYLOV_THREADS)]
+    del f_np, f_torch
+    with single_threaded_blas():
+        H_np, t_np = fastest(lambda: adjoint_neg_hessian(objective("cpu"), theta), repeats)
+    H_torch, t_torch = fastest(lambda: adjoint_neg_hessian(objective(device), theta), repeats)
+    rows.append(_row(n, "Laplace: adjoint_neg_hessian", t_np, t_torch, (_rel(H_torch, H_np), "H, rel"), device, name))
     return rows
 
 

@@ -66,11 +66,6 @@ def csr_tensor(A: sp.csr_matrix, device: torch.device) -> torch.Tensor:
         return torch.sparse_csr_tensor(crow, col, values, size=A.shape, check_invariants=False)
 
 
-def _colsum(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """``sum_i x[i, j] y[i, j]`` per column; (m,)."""
-    return (x * y).sum(dim=0)
-
-
 def batched_bicgstab(
     A: torch.Tensor, B: torch.Tensor, *, rtol: float, max_iter: int | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -79,7 +74,10 @@ def batched_bicgstab(
     ``A`` (S, S) sparse CSR, ``B`` (S, m) dense, on one device.  Column j stops at
     ``||B_j - A X_j|| <= rtol ||B_j||`` (a zero column at once, its solution zero).  Returns
     ``(X (S, m), failed (m,) bool, iterations)``: a failed column broke down or ran out of
-    iterations, and its X column is the last finite iterate (zero if none).
+    iterations, and its X column is the last finite iterate (zero if none).  Every update
+    is in place and the products and column dots write into buffers kept across
+    iterations: on CPU tensors a fresh (S, m) result costs more than the product itself
+    (page faults; at 512^2 x 40 columns ``A @ P`` took 76 ms, ``addmm(out=)`` 17 ms).
     """
     S, m = B.shape
     max_iter = max_iter or (2 * S + 200)
@@ -92,21 +90,34 @@ def batched_bicgstab(
     R_hat = B.clone()
     P = torch.zeros_like(B)
     V = torch.zeros_like(B)
+    T = torch.empty_like(B)
+    W = torch.empty_like(B)  # the column dots' products
     rho, alpha, omega = (torch.ones(m, dtype=DTYPE, device=B.device) for _ in range(3))
     it = 0
 
-    def retire(done: torch.Tensor, bad: torch.Tensor) -> torch.Tensor:
-        """Write the columns in ``done | bad`` out (``bad`` ones flagged failed) and return the mask of those kept."""
-        nonlocal X, R, R_hat, P, V, rho, alpha, omega, atol2, live
-        out = done | bad
-        idx = live[out]
-        X_out[:, idx] = X[:, out]
-        failed[live[bad]] = True
-        keep = ~out
-        k = torch.nonzero(keep).reshape(-1)
+    def dot(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``sum_i x[i, j] y[i, j]`` per working column; (m,)."""
+        return torch.mul(x, y, out=W).sum(dim=0)
+
+    on = torch.ones(m, dtype=torch.bool, device=B.device)  # working columns not yet retired
+
+    def retire(done: torch.Tensor, bad: torch.Tensor) -> None:
+        """Write the working columns in ``done | bad`` out (``bad`` ones flagged failed) and
+        switch them off; compact the iterates once a quarter of the width is off (a column
+        gather of every iterate costs several iterations' vector work, and an off column's
+        arithmetic touches no other column)."""
+        nonlocal X, R, R_hat, P, V, T, W, rho, alpha, omega, atol2, live, on
+        out = (done | bad) & on
+        X_out[:, live[out]] = X[:, out]
+        failed[live[bad & on]] = True
+        on = on & ~out
+        n_on = int(on.sum())
+        if n_on == 0 or 4 * n_on > 3 * on.numel():
+            return
+        k = torch.nonzero(on).reshape(-1)
         X, R, R_hat, P, V = (Z.index_select(1, k) for Z in (X, R, R_hat, P, V))
-        rho, alpha, omega, atol2, live = (z[k] for z in (rho, alpha, omega, atol2, live))
-        return keep
+        T, W = torch.empty_like(X), torch.empty_like(X)
+        rho, alpha, omega, atol2, live, on = (z[k] for z in (rho, alpha, omega, atol2, live, on))
 
     def settle(rr: torch.Tensor, *extra_bad: torch.Tensor) -> bool:
         """Retire the columns with ``rr <= atol2`` (done) or a breakdown; whether any are left."""
@@ -114,44 +125,44 @@ def batched_bicgstab(
         bad = ~torch.isfinite(rr) & ~done
         for e in extra_bad:
             bad = bad | (e & ~done)
-        if bool((done | bad).any()):
+        if bool(((done | bad) & on).any()):
             retire(done, bad)
-        return live.numel() > 0
+        return bool(on.any())
 
     while it < max_iter:
-        if not settle(_colsum(R, R)):
+        if not settle(dot(R, R)):
             return X_out, failed, it
         it += 1
-        rho_new = _colsum(R_hat, R)
+        rho_new = dot(R_hat, R)
         broken = (rho_new == 0) | (omega == 0)
-        if bool(broken.any()):  # out of the batch, to the numpy solver
-            rho_new = rho_new[retire(torch.zeros_like(broken), broken)]
-            if live.numel() == 0:
+        if bool((broken & on).any()):  # out of the batch, to the numpy solver
+            retire(torch.zeros_like(broken), broken)
+            if not bool(on.any()):
                 return X_out, failed, it
+            rho_new = dot(R_hat, R)  # at the width retire left
         beta = (rho_new / rho) * (alpha / omega)
         P.addcmul_(V, omega, value=-1.0).mul_(beta).add_(R)  # P = R + beta (P - omega V)
-        V = A @ P
-        denom = _colsum(R_hat, V)
+        torch.addmm(V, A, P, beta=0.0, out=V)  # V = A P
+        denom = dot(R_hat, V)
         zero = denom == 0
         alpha = torch.where(zero, 0.0, rho_new / denom.masked_fill(zero, 1.0))  # a zero denominator: no step, then out
         R.addcmul_(V, alpha, value=-1.0)  # R is now the half-step residual s
         X.addcmul_(P, alpha)
         rho = rho_new
-        if not settle(_colsum(R, R), zero):
+        if not settle(dot(R, R), zero):
             return X_out, failed, it
-        T = A @ R
-        tt = _colsum(T, T)
+        torch.addmm(T, A, R, beta=0.0, out=T)  # T = A s
+        tt = dot(T, T)
         zero = tt == 0
-        omega = torch.where(zero, 0.0, _colsum(T, R) / tt.masked_fill(zero, 1.0))
+        omega = torch.where(zero, 0.0, dot(T, R) / tt.masked_fill(zero, 1.0))
         X.addcmul_(R, omega)
         R.addcmul_(T, omega, value=-1.0)
-        del T
-        if bool(zero.any()):
+        if bool((zero & on).any()):
             retire(torch.zeros_like(zero), zero)
-            if live.numel() == 0:
+            if not bool(on.any()):
                 return X_out, failed, it
     # out of iterations: what is left is flagged failed
-    retire(torch.zeros(live.numel(), dtype=torch.bool, device=B.device), torch.ones(live.numel(), dtype=torch.bool, device=B.device))
+    retire(torch.zeros_like(on), on.clone())
     return X_out, failed, it
 
 
