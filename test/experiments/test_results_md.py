@@ -42,7 +42,8 @@ def test_a_changed_result_makes_the_table_stale_until_rewritten(repo_copy, capsy
     assert main(["--root", str(repo_copy)]) == 1
     assert "out of date: docs/results.md" in capsys.readouterr().err
     assert main(["--root", str(repo_copy), "--write"]) == 0
-    assert "| ed | 0.016 | 0.123 |" in (repo_copy / "docs/results.md").read_text()
+    observed = results["summary"]["ed"]["dynamics_error"]["observed"]
+    assert f"| ed | {observed:.3f} | 0.123 |" in (repo_copy / "docs/results.md").read_text()
     assert main(["--root", str(repo_copy)]) == 0
 
 
