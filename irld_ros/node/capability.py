@@ -11,7 +11,8 @@ outcome a.  A cell is -1 ("unknown", the OccupancyGrid convention) when there is
 estimate yet or any of the four moves that its value summarises is not identified:
 ``Estimate.action_identifiable[k, a]`` False for some a in {up, right, down, left}, i.e.
 the data so far give less than ``identifiable_share`` of the posterior information about
-that (tile type, action) (:func:`~irld_ros.core.estimators.uncertainty.identifiability`;
+that (tile type, action) or the Laplace std of its intended-outcome probability exceeds
+``identifiable_std`` (:func:`~irld_ros.core.estimators.uncertainty.identifiability`;
 it requires ``uncertainty: laplace``; with ``none`` every cell is -1).  That is the
 tile-type flag ``Estimate.identifiable[k]``: a value is published only when every move
 it averages is identified, so a tile type whose "left" the person never pressed stays
