@@ -80,7 +80,10 @@ class EDEstimator:
         if joint:
             previous = warm_start.beta if warm and warm_start is not None else float("nan")
             log_beta0 = float(np.log(previous if np.isfinite(previous) and previous > 0 else problem.config.beta))
-        runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0) for theta0 in starts]
+        prev_extra = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else {}
+        h_prev, h_uu_prev = prev_extra.get("beta_coupling"), prev_extra.get("beta_curvature")
+        coupling = (h_prev, h_uu_prev) if joint and isinstance(h_prev, np.ndarray) and isinstance(h_uu_prev, float) else None
+        runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0, coupling) for theta0 in starts]
         start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
         objective, res = runs[int(np.argmax(start_values))]
         n = starts[0].size
@@ -155,10 +158,13 @@ class EDEstimator:
         Q0: np.ndarray | None,
         H_prev: np.ndarray | None,
         log_beta0: float | None = None,
+        coupling: tuple[np.ndarray, float] | None = None,
     ) -> tuple[EDObjective, OptimizeResult]:
         """L-BFGS on J from ``theta0`` (and ``u = log beta`` from ``log_beta0`` if given: the
         result's ``x`` is then ``theta`` flat followed by u); returns the objective (with its
-        warm-start state) and the result."""
+        warm-start state) and the result.  ``H_prev`` (the last fit's information of theta,
+        marginal over u) and ``coupling`` (its ``(h, h_uu)``, :func:`marginal_neg_hessian`)
+        precondition a warm fit with the last fit's joint curvature."""
         objective = make_objective(problem, stats, Q0=Q0)
         shape = theta0.shape
         n = theta0.size
@@ -183,7 +189,23 @@ class EDEstimator:
         x0: np.ndarray = theta0.reshape(-1)
         if log_beta0 is not None:
             d_u = float(np.sqrt(PRECONDITIONER_FLOOR + stats.n_transitions * LOG_BETA_CURVATURE_PER_TRANSITION))
-            if np.ndim(scale) == 2:
+            joint = None
+            if (
+                coupling is not None
+                and H_prev is not None
+                and np.shape(H_prev) == (n, n)
+                and np.shape(coupling[0]) == (n,)
+                and coupling[1] > 0
+            ):
+                h, h_uu = np.asarray(coupling[0]), float(coupling[1])
+                J = np.empty((n + 1, n + 1))
+                J[:n, :n] = np.asarray(H_prev) + np.outer(h, h) / h_uu  # undo the Schur complement
+                J[:n, n] = J[n, :n] = h
+                J[n, n] = h_uu
+                joint = hessian_preconditioner(J)
+            if joint is not None:
+                scale = joint
+            elif np.ndim(scale) == 2:
                 L = np.zeros((n + 1, n + 1))
                 L[:n, :n] = scale
                 L[n, n] = d_u

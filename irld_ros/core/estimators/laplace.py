@@ -60,15 +60,25 @@ def closed_form_gradient(objective: EDObjective, theta: np.ndarray) -> np.ndarra
 
 
 def closed_form_hessian(objective: EDObjective, theta: np.ndarray, step: float = CLOSED_FORM_STEP) -> np.ndarray:
-    """``d^2 (L_T + log prior) / d theta^2`` (P, P) by central differences of :func:`closed_form_gradient`."""
-    x = theta.reshape(-1)
-    H = np.empty((x.size, x.size))
-    for j in range(x.size):
-        e = np.zeros(x.size)
-        e[j] = step
-        plus = closed_form_gradient(objective, (x + e).reshape(theta.shape))
-        minus = closed_form_gradient(objective, (x - e).reshape(theta.shape))
-        H[:, j] = ((plus - minus) / (2 * step)).reshape(-1)
+    """``d^2 (L_T + log prior) / d theta^2`` (P, P) by central differences of :func:`closed_form_gradient`.
+
+    The terms are separate per tile type (the transition likelihood and the Dirichlet per
+    (tile type, action), the pooling per tile type), so the Hessian is block diagonal with
+    one (A O) x (A O) block per tile type, and one pair of differences moving logit (a, o)
+    of every tile type at once gives that column of every block: 2 A O gradients whatever K.
+    """
+    K = theta.shape[0]
+    m = theta[0].size
+    blocks = np.empty((K, m, m))
+    for j in range(m):
+        e = np.zeros_like(theta)
+        e.reshape(K, m)[:, j] = step
+        plus = closed_form_gradient(objective, theta + e).reshape(K, m)
+        minus = closed_form_gradient(objective, theta - e).reshape(K, m)
+        blocks[:, :, j] = (plus - minus) / (2 * step)
+    H = np.zeros((K * m, K * m))
+    for k in range(K):
+        H[k * m : (k + 1) * m, k * m : (k + 1) * m] = blocks[k]
     return H
 
 
