@@ -34,8 +34,9 @@ def _args(state, method: str) -> list[str]:
         f"state_dir:={state}",
         "-p",
         "diagnostics_period:=0.1",
-        # ED at the thesis's settings (beta given, no pooling): an update slow enough to be caught running
-        *(["-p", "estimate_beta:=false", "-p", "pooling_strength:=0.0"] if method == "ed" else []),
+        # ED with beta given, no pooling and no Dirichlet prior: an update of several seconds on this
+        # small map (a flat prior leaves L-BFGS a long way to go), slow enough to be caught running
+        *(["-p", "estimate_beta:=false", "-p", "pooling_strength:=0.0", "-p", "prior_strength:=0.0"] if method == "ed" else []),
     ]
 
 
