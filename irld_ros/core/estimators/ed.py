@@ -75,22 +75,20 @@ class EDEstimator:
         else:
             starts = cold_starts(problem, stats)
             Q0 = None
-        H_prev = warm_start.extra.get("neg_hessian") if warm and warm_start is not None and warm_start.method == self.name else None
+        earlier = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else None
+        H_prev = earlier.get("neg_hessian") if earlier is not None else None
+        coupling = beta_coupling(earlier)
         log_beta0 = None
         if joint:
             previous = warm_start.beta if warm and warm_start is not None else float("nan")
             log_beta0 = float(np.log(previous if np.isfinite(previous) and previous > 0 else problem.config.beta))
-        prev_extra = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else {}
-        h_prev, h_uu_prev = prev_extra.get("beta_coupling"), prev_extra.get("beta_curvature")
-        coupling = (h_prev, h_uu_prev) if joint and isinstance(h_prev, np.ndarray) and isinstance(h_uu_prev, float) else None
-        runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0, coupling) for theta0 in starts]
+        runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0, coupling if joint else None) for theta0 in starts]
         start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
         objective, res = runs[int(np.argmax(start_values))]
         n = starts[0].size
         theta = res.x[:n].reshape(starts[0].shape)
         fitted = problem
         laplace_info: dict[str, object] = {}
-        earlier = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else None
 
         def lagged(t: np.ndarray) -> np.ndarray:  # an online update reuses H_pi for a while (laplace.py)
             H, info = lagged_neg_hessian(objective, t, earlier)
@@ -107,8 +105,6 @@ class EDEstimator:
             def joint_neg_hessian(t: np.ndarray) -> np.ndarray:
                 H_tt = lagged(t)
                 # the beta coupling is action-likelihood information too: lagged with H_pi
-                h_prev, h_uu_prev = (earlier or {}).get("beta_coupling"), (earlier or {}).get("beta_curvature")
-                coupling = (h_prev, h_uu_prev) if isinstance(h_prev, np.ndarray) and isinstance(h_uu_prev, float) else None
                 lag = laplace_info.get("laplace_refreshed") is False and coupling is not None and coupling[0].shape == (t.size,)
                 H, beta_info["log_beta_var"], (h, h_uu) = marginal_neg_hessian(
                     objective,
@@ -231,6 +227,13 @@ def log_beta_prior(u: float, u0: float) -> tuple[float, float]:
     """``log N(u; u0, BETA_PRIOR_LOG_STD^2)`` up to a constant, and its derivative in u."""
     z = (u - u0) / BETA_PRIOR_LOG_STD
     return -0.5 * z * z, -z / BETA_PRIOR_LOG_STD
+
+
+def beta_coupling(extra: dict | None) -> tuple[np.ndarray, float] | None:
+    """``(h, h_uu)`` of an earlier estimate's joint information (:func:`marginal_neg_hessian`,
+    kept in its ``extra``), or None if it has none."""
+    h, h_uu = (extra or {}).get("beta_coupling"), (extra or {}).get("beta_curvature")
+    return (h, h_uu) if isinstance(h, np.ndarray) and isinstance(h_uu, float) else None
 
 
 def marginal_neg_hessian(

@@ -34,6 +34,7 @@ from torch.nn.utils.parametrizations import weight_norm
 
 from ...errors import ParameterError
 from ...gridworld import N_ACTIONS, N_OUTCOMES, TileMap
+from ...planning_torch import TORCH_DEVICES, torch_device
 from .names import DEVICES
 
 DTYPE = torch.float64
@@ -42,12 +43,10 @@ ARCHITECTURES = ("concat", "tile_heads")
 
 def resolve_device(name: str) -> torch.device:
     """The torch device for ``EstimatorConfig.device`` ("cpu" or "torch-cpu": the CPU, or "cuda")."""
-    if name in ("cpu", "torch-cpu"):
+    if name == "cpu":
         return torch.device("cpu")
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise ParameterError("device 'cuda' was requested but torch sees no CUDA device; use device 'cpu'")
-        return torch.device("cuda")
+    if name in TORCH_DEVICES:
+        return torch_device(name)
     raise ParameterError(f"device must be one of {', '.join(DEVICES)}, got {name!r}")
 
 
