@@ -9,8 +9,10 @@ from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import Transitions, simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
+from irld_ros.core.estimators.ed import keep_prior_where_uninformed
 from irld_ros.core.gridworld import designed_map, parse_map, unreachable_map
 from irld_ros.core.metrics import dynamics_error, policy_kl, prior_shift, q_error, tv_distance
+from irld_ros.core.scenarios import PersonModel
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +107,38 @@ def test_ed_leaves_unreachable_dynamics_at_the_prior():
     assert prior_shift(ed.probs, problem.prior.mean, observed)["unobserved"] <= 0.02
     assert not ed.identifiable[1] and not ed.action_identifiable[1].any()
     assert ed.action_identifiable[0, [0, 2, 3, 4]].all()  # land's rarely pressed "right" is the one move with std > identifiable_std
+
+
+def test_ed_keeps_the_prior_where_the_data_are_silent_even_when_an_alternative_start_wins():
+    # unreachable map, the thesis table's seed 5: the "random outcomes" start wins by 0.07 nats of
+    # stopping noise elsewhere, and without the rule the pit kept 0.07 TV of that start
+    scenario = PersonModel(map="unreachable", slip=0.2, beta=5.0, gamma=0.9, backup="lse", demos=50, length=15).scenario(5)
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig())
+    ed = make_estimator("ed").fit(problem, scenario.simulation.transitions)
+    observed = SufficientStats.from_transitions(scenario.tile_map, scenario.simulation.transitions).observed
+    assert int(np.argmax(ed.extra["start_values"])) != 0
+    assert ed.extra["prior_kept"] == ["pit"]
+    assert prior_shift(ed.probs, problem.prior.mean, observed)["unobserved"] < 1e-6
+
+
+def test_an_avoided_pit_keeps_its_fit_and_is_not_set_back_to_the_prior(fits):
+    assert fits["ed"].extra["prior_kept"] == []
+    assert fits["ed"].probs[1, :4, 4].min() > 0.9  # the designed map's pits stay traps
+
+
+def test_keep_prior_where_uninformed_resets_only_what_the_value_ignores():
+    prior = np.zeros((2, 5, 5))
+    theta = np.ones((2, 5, 5))
+    theta[:, :, 0] = 3.0
+
+    def value(t):  # tile type 0 is informed (its fit is the optimum), tile type 1 only through a flat prior
+        return -float(np.sum((t[0] - theta[0]) ** 2)) - 1e-3 * float(np.sum((t[1] - t[1].mean(axis=-1, keepdims=True)) ** 2))
+
+    reset, kept = keep_prior_where_uninformed(value, theta, prior, np.array([True, True]))
+    assert kept == [1]
+    np.testing.assert_array_equal(reset[0], theta[0])
+    np.testing.assert_array_equal(reset[1], prior[1])
+    assert keep_prior_where_uninformed(value, theta, prior, np.array([True, False]))[1] == []
 
 
 def test_walls_merge_outcomes_into_one_transition_probability():

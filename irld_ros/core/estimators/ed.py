@@ -118,6 +118,12 @@ class EDEstimator:
 
             neg_hessian = joint_neg_hessian
 
+        theta, kept_prior = keep_prior_where_uninformed(
+            lambda t: objective(t, need_grad=False, update_warm_start=False).value,
+            theta,
+            logits_from_probs(problem.prior.mean),
+            ~np.asarray(stats.observed, dtype=bool),
+        )
         final = objective(theta, need_grad=False)
         estimate = assemble_estimate(
             self.name,
@@ -137,6 +143,7 @@ class EDEstimator:
                 "krylov_iterations": sum(o.krylov_iterations for o, _ in runs),
                 "start_values": start_values,
                 "explored_at_transitions": explored_at,
+                "prior_kept": [problem.tile_map.tile_names[k] for k in kept_prior],
             },
             neg_hessian=neg_hessian,
         )
@@ -279,6 +286,46 @@ def _marginal(H_tt: np.ndarray, h: np.ndarray, h_uu: float) -> tuple[np.ndarray,
     schur_u = h_uu - float(h @ np.linalg.pinv(H_tt, rcond=1e-10, hermitian=True) @ h)
     var_u = 1.0 / schur_u if schur_u > 0 else float("nan")
     return H_tt - np.outer(h, h) / h_uu, var_u, (h, h_uu)
+
+
+UNINFORMED_RTOL = 1e-9
+""":func:`keep_prior_where_uninformed` keeps the prior's logits of a tile type if J drops by no
+more than this, relative to ``max(1, |J|)`` (the solves' own noise is about 1e-12)."""
+
+
+def keep_prior_where_uninformed(
+    value: Callable[[np.ndarray], float], theta: np.ndarray, prior_logits: np.ndarray, unobserved: np.ndarray
+) -> tuple[np.ndarray, list[int]]:
+    """``theta`` with each unobserved tile type that the data do not inform set back to the
+    prior mean, and the tile types so set.
+
+    A tile type that no behaviour informs (unreachable, or far from every route) leaves J
+    flat in its logits but for the prior's gentle curvature; L-BFGS stops on the whitened
+    gradient there, so a run from an alternative start can stop well away from the prior
+    mode and still win the comparison of starts by the noise of the other runs' stopping
+    points (the unreachable map: 0.07 nats, the pit 0.07 TV from the prior).  For each
+    unobserved tile type k whose logits differ from the prior's, ``theta[k]`` takes the
+    prior's (the MAP of J where the data are silent) if ``value`` (J at fixed beta) drops
+    by no more than :data:`UNINFORMED_RTOL`: the data cannot tell, so the estimate stays at
+    the prior.  Where the person's behaviour does inform k (an avoided pit), going back
+    costs nats of the action likelihood and k keeps its fit.
+    """
+    theta = np.array(theta, dtype=np.float64, copy=True)
+    candidates = [
+        k for k in np.flatnonzero(unobserved) if not np.allclose(outcome_probs(theta[k]), outcome_probs(prior_logits[k]), atol=1e-6)
+    ]
+    if not candidates:
+        return theta, []
+    best = value(theta)
+    kept = []
+    for k in candidates:
+        trial = theta.copy()
+        trial[k] = prior_logits[k]
+        v = value(trial)
+        if v >= best - UNINFORMED_RTOL * max(1.0, abs(best)):
+            theta, best = trial, max(best, v)
+            kept.append(int(k))
+    return theta, kept
 
 
 REEXPLORE_GROWTH = 2.0
