@@ -136,7 +136,7 @@ class EDEstimator:
             converged=bool(res.success),
             message=str(res.message),
             t0=t0,
-            Q0=final.vi.Q,
+            vi=final.vi,
             extra={
                 "evaluations": sum(o.evaluations for o, _ in runs),
                 "backups": sum(o.backups for o, _ in runs),

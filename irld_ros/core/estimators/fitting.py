@@ -25,6 +25,7 @@ import scipy.optimize
 
 from ..blas import single_threaded_blas
 from ..dynamics import outcome_probs
+from ..planning import SoftVIResult
 from .base import Estimate, IRLDProblem, SufficientStats
 from .uncertainty import laplace_uncertainty, logit_hessian
 
@@ -122,12 +123,37 @@ def lbfgs_maximize(
         options = {"maxiter": max_iter, "gtol": GTOL_WHITENED, "ftol": FTOL, "maxcor": 20}
     else:
         options = {"maxiter": max_iter, "gtol": GTOL_UNSCALED, "ftol": FTOL_UNSCALED, "maxcor": 20}
+    y0 = to_y(x0)
     with single_threaded_blas():
-        res = scipy.optimize.minimize(neg, to_y(x0), jac=True, method="L-BFGS-B", options=options)
-    res.x = to_x(res.x)
+        first = neg(y0)
+        c = newton_first_step_scale(first[1]) if scale is not None and np.ndim(scale) == 2 else 1.0
+        z0 = y0 / c
+
+        def neg_z(z: np.ndarray) -> tuple[float, np.ndarray]:  # L-BFGS runs in z = y / c
+            value, grad = first if np.array_equal(z, z0) else neg(c * z)
+            return value, c * grad
+
+        options["gtol"] *= c
+        res = scipy.optimize.minimize(neg_z, z0, jac=True, method="L-BFGS-B", options=options)
+    res.x = to_x(c * res.x)
     if "jac" in res:
-        res.jac = grad_x(res.jac)
+        res.jac = grad_x(res.jac / c)
     return res
+
+
+def newton_first_step_scale(grad_y: np.ndarray) -> float:
+    """The scale c of coordinates ``z = y / c`` in which L-BFGS's first step is the Newton step.
+
+    L-BFGS-B's first iteration has no curvature pairs yet and tries a step of unit length
+    along the gradient.  In coordinates whitened by the previous estimate's Hessian
+    (H_y ~ I) the Newton step is the gradient itself, typically 0.02-0.05 long after one
+    new episode, so the unit step overshoots and the line search spends one or two more
+    evaluations backtracking.  With ``c = ||g_y||`` (for ``0 < ||g_y|| < 1``; 1 otherwise)
+    the unit step in z is the step ``g_y`` in y; from the second iteration on L-BFGS
+    scales itself by its curvature pairs, and the stopping rule is scaled with c.
+    """
+    norm = float(np.linalg.norm(grad_y))
+    return norm if np.isfinite(norm) and 0.0 < norm < 1.0 else 1.0
 
 
 def assemble_estimate(
@@ -145,17 +171,20 @@ def assemble_estimate(
     Q0: np.ndarray | None = None,
     extra: dict | None = None,
     neg_hessian: Callable[[np.ndarray], np.ndarray] | None = None,
+    vi: SoftVIResult | None = None,
 ) -> Estimate:
     """Estimate with the induced Q / V / pi and Laplace uncertainty at ``theta``.
 
     ``grad_theta`` is the exact gradient of J in theta (the reward held fixed); the
     observed information is its finite-difference Jacobian (:func:`logit_hessian`),
     or ``neg_hessian(theta)`` where the caller has a faster route to the same matrix
-    (:meth:`~.objective.EDObjective.neg_hessian`).
+    (:meth:`~.objective.EDObjective.neg_hessian`).  ``vi``: the soft Bellman fixed point at
+    ``theta`` and ``reward`` where the caller has it (else solved here, from ``Q0``).
     """
     with single_threaded_blas():
         probs = outcome_probs(theta)
-        vi = problem.solve(probs, R=reward, Q0=Q0)
+        if vi is None:
+            vi = problem.solve(probs, R=reward, Q0=Q0)
         uncertainty = None
         if problem.config.uncertainty == "laplace":
             H = neg_hessian(theta) if neg_hessian is not None else -logit_hessian(grad_theta, theta)
