@@ -656,11 +656,11 @@ def node_block() -> dict:
 
 def machine_info() -> dict:
     """The machine, the software and the load at the start."""
-    cpu = ""
+    cpu, flags = "", set()
     try:
-        cpu = next(
-            line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name")
-        )
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        cpu = next(line.split(":", 1)[1].strip() for line in lines if line.startswith("model name"))
+        flags = set(next(line.split(":", 1)[1].split() for line in lines if line.startswith("flags")))
     except (OSError, StopIteration):
         pass
     import scipy
@@ -668,6 +668,8 @@ def machine_info() -> dict:
     return {
         "cpu": cpu,
         "cpus": os.cpu_count(),
+        # numpy's exp / log loops (the soft backup) are several times faster with AVX-512 than with AVX2 alone
+        "simd": [f for f in ("avx512f", "avx2", "avx") if f in flags],
         "memory_gib": round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1),
         "python": platform.python_version(),
         "numpy": np.__version__,

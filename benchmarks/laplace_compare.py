@@ -61,12 +61,20 @@ def summary(est) -> dict:  # type: ignore[no-untyped-def]
 
 
 def same_point_flags(problem: IRLDProblem, data: Transitions, est) -> np.ndarray:  # type: ignore[no-untyped-def]
-    """The flags of a full (unlagged) Laplace recompute at the estimate's own logits and data."""
+    """The flags of a full (unlagged) Laplace recompute at the estimate's own logits, beta and
+    data, as ED computes them: the theta block at the estimate's beta, and with
+    ``estimate_beta`` the information marginal over log beta (``ed.marginal_neg_hessian``)."""
     objective = EDObjective(problem, SufficientStats.from_transitions(problem.tile_map, data))
-    H = ed.adjoint_neg_hessian(objective, est.theta)
-    u = laplace_uncertainty(H, est.probs, problem.prior)
     c = problem.config
-    return identifiability(u.per_action_share(), c.identifiable_share, prob_std=u.prob_std, std_limit=c.identifiable_std).actions
+    if c.estimate_beta:
+        objective.beta = est.beta
+    H = ed.adjoint_neg_hessian(objective, est.theta)
+    if c.estimate_beta:
+        H = ed.marginal_neg_hessian(objective, est.theta, est.beta, H)[0]
+    u = laplace_uncertainty(H, est.probs, problem.prior)
+    return identifiability(
+        u.per_action_share(), c.identifiable_share, prob_std=u.prob_std, std_limit=c.identifiable_std, outcomes=c.identifiable_outcomes
+    ).actions
 
 
 def main() -> int:

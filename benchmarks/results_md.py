@@ -248,7 +248,8 @@ def write_results_md(
         f"`{json_name}`, cost growth in `{figure_name}`.  `--quick` runs",
         "sizes up to 32^2 with every method in under a minute.\n",
         "## Machine\n",
-        f"- CPU: {m.get('cpu')} ({m.get('cpus')} cores), {m.get('memory_gib')} GiB; Python {m.get('python')}, numpy {m.get('numpy')}, scipy {m.get('scipy')}",
+        f"- CPU: {m.get('cpu')} ({m.get('cpus')} cores; SIMD {', '.join(m.get('simd', [])) or 'not recorded'}), {m.get('memory_gib')} GiB; "
+        f"Python {m.get('python')}, numpy {m.get('numpy')}, scipy {m.get('scipy')}",
         f"- copy bandwidth (best of 5, 256 MiB, read + write): {m.get('copy_bandwidth_gb_s', 0):.1f} GB/s",
         f"- load average at the start (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in m.get('load_average_1_5_15', []))}: the machine is shared with",
         "  other sessions, so wall-clock times are inflated; CPU seconds of the benchmark process are given beside them.",
