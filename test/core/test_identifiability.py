@@ -10,7 +10,14 @@ from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators import Estimate, IRLDProblem, make_estimator
 from irld_ros.core.estimators import base as estimators_base
 from irld_ros.core.estimators.base import METHODS
-from irld_ros.core.estimators.uncertainty import Identifiability, Uncertainty, identifiability, laplace_uncertainty, softmax_jacobians
+from irld_ros.core.estimators.uncertainty import (
+    MAX_PROB_STD,
+    Identifiability,
+    Uncertainty,
+    identifiability,
+    laplace_uncertainty,
+    softmax_jacobians,
+)
 from irld_ros.experiments import neural_thesis
 from irld_ros.experiments.neural_thesis import ThesisEstimator, algorithm_settings
 
@@ -95,6 +102,25 @@ def test_an_action_the_data_never_inform_has_share_zero_and_the_others_keep_thei
     np.testing.assert_allclose(u.action_share.reshape(-1)[1:], 0.0, atol=1e-6)
     flags = identifiability(u.action_share, 0.5)
     assert flags.actions.sum() == 1 and not flags.tile_types.any()
+
+
+def test_no_probability_is_reported_with_a_std_above_one_half(problem):
+    """Prior strength 0.01 alone on every logit: the linearised std of the prior-mean
+    probabilities is about sqrt(p (1 - p) / 0.01), up to 5, which no probability in [0, 1]
+    can have; the pinned (land, up) keeps its small std."""
+    K = problem.tile_map.n_tile_types
+    probs = problem.prior.mean
+    Jp = softmax_jacobians(probs)
+    H = np.zeros((K * 25, K * 25))
+    H[:5, :5] = 1e6 * Jp[0, 0]
+    for k in range(K):
+        for a in range(5):
+            i = (k * 5 + a) * 5
+            H[i : i + 5, i : i + 5] += 0.01 * Jp[k, a]
+    u = laplace_uncertainty(H, probs, problem.prior.__class__(mean=probs, strength=0.01))
+    assert u.prob_std.max() == MAX_PROB_STD
+    assert u.prob_std[0, 0].max() < 1e-2
+    assert (u.prob_std[1] == MAX_PROB_STD).any()
 
 
 @pytest.mark.parametrize("name", ESTIMATORS)

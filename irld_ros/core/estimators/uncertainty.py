@@ -196,6 +196,12 @@ NEGATIVE_CURVATURE_RTOL = 1e-10
 is negative curvature (J does not curve down along it), not round-off."""
 
 
+MAX_PROB_STD = 0.5
+"""No probability has a larger standard deviation (all its mass at 0 and 1 alike): the
+linearised Laplace std of a weakly informed probability, which can exceed it (a flat
+direction in the logits mapped through the softmax Jacobian), is reported as this."""
+
+
 def _covariance(neg_hessian: np.ndarray, Jp: np.ndarray, prior_strength: float) -> tuple[np.ndarray, np.ndarray]:
     """The logit covariance of the Laplace approximation and the extra probability variance
     of the directions along which it fails, (K, A, O).
@@ -256,5 +262,5 @@ def laplace_uncertainty(neg_hessian: np.ndarray, probs: np.ndarray, prior: Diric
         action_share = ((info > 1e-9) & ~uninformed).astype(float)
         share = ((info.sum(axis=1) > 1e-9) & ~uninformed.any(axis=1)).astype(float)
     share, action_share = np.nan_to_num(share, nan=0.0, neginf=0.0), np.nan_to_num(action_share, nan=0.0, neginf=0.0)
-    prob_std = np.sqrt(var_post)
+    prob_std = np.minimum(np.sqrt(var_post), MAX_PROB_STD)
     return Uncertainty(prob_std, np.clip(share, 0.0, 1.0), np.clip(action_share, 0.0, 1.0))
