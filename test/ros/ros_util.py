@@ -156,6 +156,16 @@ def node_process(args: list[str], *, log: Path) -> subprocess.Popen:
     return subprocess.Popen([*cmd, *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
 
 
+def started_node(args: list[str], listener: Listener, procs: list[subprocess.Popen], *, log: Path) -> subprocess.Popen:
+    """:func:`node_process`, appended to ``procs`` (for the caller's cleanup), once its first
+    /diagnostics status has reached ``listener``."""
+    seen = listener.status_count()
+    proc = node_process(args, log=log)
+    procs.append(proc)
+    wait_for(lambda: listener.status_count() > seen, 60, f"the diagnostics of the node of {log.name}")
+    return proc
+
+
 REPLAY_ONLY = "import sys, irld_ros.cli as c; c.COMMANDS = ('replay',); sys.exit(c.main(sys.argv[1:]))"
 """``irld-ros ARGS`` registering only ``replay`` (other subcommands may import heavy packages)."""
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
-from ros_util import Listener, Spinner, call_trigger, node_process, wait_for
+from ros_util import Listener, Spinner, call_trigger, started_node, wait_for
 
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
@@ -69,11 +69,7 @@ def test_ten_goal_changes_and_a_sigkill_keep_every_transition(tmp_path):
         map_pub.publish(_grid(tile_map))
 
         def start(log: str):
-            seen = listener.status_count()
-            proc = node_process(args, log=tmp_path / log)
-            procs.append(proc)
-            wait_for(lambda: listener.status_count() > seen, 60, f"the diagnostics of the node of {log}")
-            return proc
+            return started_node(args, listener, procs, log=tmp_path / log)
 
         proc = start("node1.log")
         expected: list[tuple[int, int, int, int]] = []  # (s, a, s', task) of every published transition

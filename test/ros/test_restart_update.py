@@ -12,7 +12,7 @@ import signal
 
 import numpy as np
 import pytest
-from ros_util import Listener, Spinner, call_trigger, node_process, wait_for
+from ros_util import Listener, Spinner, call_trigger, started_node, wait_for
 
 from irld_ros.core.demos import Transitions, simulate_demos
 from irld_ros.core.dynamics import true_dynamics
@@ -41,11 +41,7 @@ def test_restart_updates_when_the_buffer_outgrew_the_snapshot(tmp_path):
         person = PersonPublisher(client, tile_map, GridGeometry(*tile_map.shape))
 
         def start(log: str):
-            seen = listener.status_count()
-            proc = node_process(args, log=tmp_path / log)
-            procs.append(proc)
-            wait_for(lambda: listener.status_count() > seen, 60, f"the diagnostics of the node of {log}")
-            return proc
+            return started_node(args, listener, procs, log=tmp_path / log)
 
         def stop(proc, log: str) -> None:
             proc.send_signal(signal.SIGINT)
