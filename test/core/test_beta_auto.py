@@ -80,3 +80,26 @@ def test_beta_is_estimated_by_default_and_only_ed_estimates_it():
     assert estimated.beta != 5.0 and np.isfinite(estimated.beta_std)
     mle = make_estimator("mle").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(method="mle", estimate_beta=True)), data)
     assert mle.beta == 5.0 and np.isnan(mle.beta_std)
+
+
+def test_a_cold_fit_on_little_data_escapes_the_nearly_random_person_optimum():
+    # random map, seed 0, its first 10 episodes: every joint start slid to beta ~0.8, J 6.5 nats
+    # below the optimum at beta ~18 that fitting theta at the configured beta first reaches
+    from irld_ros.core.demos import Transitions
+
+    scenario = PersonModel(map="random").scenario(0)
+    data = scenario.simulation.transitions
+    keep = data.episode < np.unique(data.episode)[10]
+    first = Transitions(data.s[keep], data.a[keep], data.s_next[keep], data.episode[keep], data.weight[keep])
+    est = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig()), first)
+    values = est.extra["start_values"]
+    assert len(values) == 4 and int(np.argmax(values)) == 3  # the three starts, then the restart, which wins
+    assert values[3] > max(values[:3]) + 5.0
+    assert est.beta > 5.0
+
+
+def test_a_person_who_is_nearly_random_keeps_the_low_beta():
+    scenario = PersonModel(map="designed", demos=50, beta=0.5).scenario(2)
+    est = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig()), scenario.simulation.transitions)
+    assert len(est.extra["start_values"]) == 4  # the restart at the configured beta was tried and lost
+    assert est.beta == pytest.approx(0.5, rel=0.3)

@@ -83,9 +83,11 @@ class EDEstimator:
             previous = warm_start.beta if warm and warm_start is not None else float("nan")
             log_beta0 = float(np.log(previous if np.isfinite(previous) and previous > 0 else problem.config.beta))
         runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0, coupling if joint else None) for theta0 in starts]
+        n = starts[0].size
+        if joint and not warm and log_beta0 is not None:
+            runs += fixed_beta_restart(problem, stats, starts, runs, log_beta0)
         start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
         objective, res = runs[int(np.argmax(start_values))]
-        n = starts[0].size
         theta = res.x[:n].reshape(starts[0].shape)
         fitted = problem
         laplace_info: dict[str, object] = {}
@@ -286,6 +288,33 @@ def _marginal(H_tt: np.ndarray, h: np.ndarray, h_uu: float) -> tuple[np.ndarray,
     schur_u = h_uu - float(h @ np.linalg.pinv(H_tt, rcond=1e-10, hermitian=True) @ h)
     var_u = 1.0 / schur_u if schur_u > 0 else float("nan")
     return H_tt - np.outer(h, h) / h_uu, var_u, (h, h_uu)
+
+
+LOW_BETA_RESTART = 2.0
+"""A cold joint fit whose beta ends below the configured beta / this also tries
+:func:`fixed_beta_restart`."""
+
+
+def fixed_beta_restart(
+    problem: IRLDProblem, stats: SufficientStats, starts: list[np.ndarray], runs: list[tuple[EDObjective, OptimizeResult]], log_beta0: float
+) -> list[tuple[EDObjective, OptimizeResult]]:
+    """One more joint run, from the best theta at the configured beta, where every joint run
+    ended at a low beta (below ``config.beta / LOW_BETA_RESTART``); [] otherwise.
+
+    J is multimodal in (theta, beta) jointly: on little data every start can slide to a
+    "nearly random person" optimum (beta < 1), where the avoidance that the trap dynamics
+    would explain is put down to chance (random map, seed 0, 10 episodes: beta 0.79 and
+    J 6.5 nats below the optimum at beta 18 that the warm online path reaches).  The
+    restart first fits theta from every start with beta held at ``config.beta``, then frees
+    beta from the best of those; the fit keeps whichever run reaches the higher J, so a
+    person who is nearly random keeps the low beta.
+    """
+    n = starts[0].size
+    if max(float(res.x[n]) for _, res in runs) >= log_beta0 - float(np.log(LOW_BETA_RESTART)):
+        return []
+    fixed = [EDEstimator._maximize(problem, stats, theta0, None, None) for theta0 in starts]
+    _, best = max(fixed, key=lambda run: -float(run[1].fun))
+    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), None, None, log_beta0)]
 
 
 UNINFORMED_RTOL = 1e-9
