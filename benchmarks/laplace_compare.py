@@ -5,7 +5,14 @@ online updates' lag (:func:`~irld_ros.core.estimators.laplace.lagged_neg_hessian
 uses) on the built-in maps' seeds (cold fits; online sequences, whose flags are compared
 with a full recompute on the same data) and bench_core's random maps (fit times).
 
-    python benchmarks/laplace_compare.py [--seeds N] [--sizes 64 128]
+    python benchmarks/laplace_compare.py [--seeds N] [--online-steps N] [--sizes 64,128 | --no-timing] [--out PATH]
+
+Prints a JSON line per (map, seed) and per size; writes them all to
+``benchmarks/results/laplace_compare.json``.  ``flag_differences_at`` lists the online steps
+(0 = after the first episode) where two flag sets differ: ``lag_vs_same_point`` the lagged
+information against an unlagged recompute at the same estimate, ``*_vs_recompute`` a warm
+estimate against a cold fit of the same episodes, ``routes`` the two Hessian routes' warm
+estimates.
 """
 
 from __future__ import annotations
@@ -18,10 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_core import make_demos, make_map  # noqa: E402
 
+from irld_ros.commands.flags import NumberList, OneLineParser, OutputPath, count  # noqa: E402
 from irld_ros.core.config import EstimatorConfig  # noqa: E402
 from irld_ros.core.demos import Transitions  # noqa: E402
 from irld_ros.core.estimators import (  # noqa: E402
@@ -77,12 +86,30 @@ def same_point_flags(problem: IRLDProblem, data: Transitions, est) -> np.ndarray
     ).actions
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--sizes", type=int, nargs="*", default=[64])
-    parser.add_argument("--online-steps", type=int, default=10)
-    args = parser.parse_args()
+def build_parser() -> argparse.ArgumentParser:
+    """The flags; a bad value is one sentence and exit code 2 before any work."""
+    parser = OneLineParser(prog="benchmarks/laplace_compare.py", description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=count("seeds"), default=5, help="seeds per built-in map (default: 5)")
+    parser.add_argument("--online-steps", type=count("online steps"), default=10, help="episodes of each online sequence (default: 10)")
+    parser.add_argument(
+        "--sizes",
+        type=NumberList(count("size", lo=8), "sizes"),
+        default=(64,),
+        help="bench_core map sizes n (n x n) of the fit-time rows (default: 64)",
+    )
+    parser.add_argument("--no-timing", action="store_true", help="skip the fit-time rows")
+    parser.add_argument(
+        "--out",
+        type=OutputPath("JSON", is_file=True),
+        default=ROOT / "benchmarks" / "results" / "laplace_compare.json",
+        help="JSON output (default: benchmarks/results/laplace_compare.json)",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the comparison, print a line per row, write the JSON."""
+    args = build_parser().parse_args(argv)
     out: dict = {"cold": [], "online": [], "timing": []}
     for name in ("designed", "random", "unreachable"):
         for seed in range(args.seeds):
@@ -120,7 +147,7 @@ def main() -> int:
                 {"map": name, "seed": seed, "steps": int(min(len(episodes), args.online_steps)), "flag_differences_at": diffs}
             )
             print(json.dumps(out["cold"][-1]), json.dumps(out["online"][-1]), flush=True)
-    for n in args.sizes:
+    for n in [] if args.no_timing else [int(x) for x in args.sizes]:
         m = make_map(n)
         data = make_demos(m, max(1, 100 * n * n // 4096))
         problem = IRLDProblem.create(m, EstimatorConfig())
@@ -131,6 +158,14 @@ def main() -> int:
             row[f"{r}_fit_s"] = time.perf_counter() - t
         out["timing"].append(row)
         print(json.dumps(row), flush=True)
+    out["settings"] = {"seeds": args.seeds, "online_steps": args.online_steps, "config": "EstimatorConfig() defaults"}
+    out["totals"] = {
+        "online_steps": sum(row["steps"] for row in out["online"]),
+        **{key: sum(len(row["flag_differences_at"][key]) for row in out["online"]) for key in out["online"][0]["flag_differences_at"]},
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=1))
+    print(json.dumps(out["totals"]), f"wrote {args.out}", flush=True)
     return 0
 
 
