@@ -14,6 +14,7 @@ from irld_ros.core.estimators.uncertainty import (
     MAX_PROB_STD,
     Identifiability,
     Uncertainty,
+    ambiguous_pairs,
     identifiability,
     laplace_uncertainty,
     softmax_jacobians,
@@ -196,3 +197,42 @@ def test_from_fit_derives_probs_from_theta_and_theta_from_probs(problem):
     np.testing.assert_allclose(b.probs, a.probs)
     np.testing.assert_allclose(b.theta, theta - theta.mean(axis=-1, keepdims=True), atol=1e-12)
     assert np.isnan(a.prob_std).all() and not a.identifiable.any()
+
+
+def test_a_pair_that_an_as_likely_optimum_puts_elsewhere_is_ambiguous():
+    best = np.full((2, 5, 5), 0.2)
+    near = best.copy()
+    near[1, 0, 0] += 0.25  # (1, up): intended outcome 0.25 away, more than 2 x 0.1
+    near[1, 2, 3] += 0.25  # (1, down): a non-intended outcome moves
+    near[0, 1, 1] += 0.15  # (0, right): within 2 x 0.1
+    np.testing.assert_array_equal(np.argwhere(ambiguous_pairs(best, [near], 0.1)), [[1, 0]])
+    np.testing.assert_array_equal(np.argwhere(ambiguous_pairs(best, [near], 0.1, "all")), [[1, 0], [1, 2]])
+    assert not ambiguous_pairs(best, [], 0.1).any()
+    share = np.ones((2, 5))
+    flags = identifiability(share, 0.5, prob_std=np.zeros((2, 5, 5)), std_limit=0.1, ambiguous=ambiguous_pairs(best, [near], 0.1))
+    assert not flags.actions[1, 0] and flags.actions.sum() == 9 and flags.tile_types.tolist() == [True, False]
+
+
+def test_an_avoided_pit_that_as_likely_optima_disagree_on_is_not_published_early():
+    # random map, seed 3, after 7 episodes: the best start puts the never-entered pit at
+    # P(intended) 0.99 with a Laplace std of 0.07; the "random" and "blocked" starts end
+    # 0.7 nats lower at 0.21 and 0.16 -- the data cannot tell, so the capability map must not say "passable"
+    from irld_ros.core.demos import Transitions
+    from irld_ros.core.scenarios import PersonModel
+    from irld_ros.node.capability import tile_capability
+
+    scenario = PersonModel(map="random").scenario(3)
+    data = scenario.simulation.transitions
+    episodes = np.unique(data.episode)
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig())
+    warm = None
+    for n in range(1, 8):  # the node's warm path; the alternative starts run at 1, 2 and 4 episodes
+        keep = data.episode <= episodes[n - 1]
+        sub = Transitions(data.s[keep], data.a[keep], data.s_next[keep], data.episode[keep], data.weight[keep])
+        warm = make_estimator("ed").fit(problem, sub, warm_start=warm)
+        cold = make_estimator("ed").fit(problem, sub)
+    for est in (warm, cold):
+        pit = scenario.tile_map.tile_names.index("pit")
+        assert np.asarray(est.extra["ambiguous_pairs"])[pit, :4].all()
+        assert not est.action_identifiable[pit, :4].any()
+        assert tile_capability(est, scenario.tile_map.n_tile_types)[pit] == -1

@@ -238,6 +238,7 @@ class Estimate:
         extra: dict[str, Any] | None = None,
         beta: float | None = None,
         beta_std: float = float("nan"),
+        ambiguous: np.ndarray | None = None,
     ) -> Estimate:
         """The one way an estimator builds its Estimate.
 
@@ -246,7 +247,8 @@ class Estimate:
         identifiable flags are :func:`~.uncertainty.identifiability` of the
         per-(tile type, action) information share at ``problem.config.identifiable_share``
         and the probabilities' std at ``problem.config.identifiable_std`` (of the outcomes
-        ``identifiable_outcomes`` names);
+        ``identifiable_outcomes`` names), less the pairs ``ambiguous`` names (optima of J as
+        likely as this one that disagree on them, :func:`~.uncertainty.ambiguous_pairs`);
         ``beta`` None is ``problem.config.beta``; ``wall_time_s`` is the time since
         ``t0`` (``time.perf_counter()``).
         """
@@ -265,6 +267,7 @@ class Estimate:
             prob_std=uncertainty.prob_std,
             std_limit=c.identifiable_std,
             outcomes=c.identifiable_outcomes,
+            ambiguous=ambiguous,
         )
         return cls(
             method=method,

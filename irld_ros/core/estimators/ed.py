@@ -37,6 +37,7 @@ from .laplace import adjoint_neg_hessian, lagged_neg_hessian
 from .latent import make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
+from .uncertainty import AMBIGUITY_NATS, ambiguous_pairs
 
 
 def lse_continuation(problem: IRLDProblem) -> IRLDProblem:
@@ -87,7 +88,9 @@ class EDEstimator:
         if joint and not warm and log_beta0 is not None:
             runs += fixed_beta_restart(problem, stats, starts, runs, log_beta0)
         start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
-        objective, res = runs[int(np.argmax(start_values))]
+        best = int(np.argmax(start_values))
+        objective, res = runs[best]
+        ambiguous = self._ambiguity(problem, runs, start_values, best, n, starts[0].shape, earlier, explored_at, stats.n_transitions)
         theta = res.x[:n].reshape(starts[0].shape)
         fitted = problem
         laplace_info: dict[str, object] = {}
@@ -146,7 +149,9 @@ class EDEstimator:
                 "start_values": start_values,
                 "explored_at_transitions": explored_at,
                 "prior_kept": [problem.tile_map.tile_names[k] for k in kept_prior],
+                "ambiguous_pairs": None if ambiguous is None else ambiguous.tolist(),
             },
+            ambiguous=ambiguous,
             neg_hessian=neg_hessian,
         )
         estimate.extra.update(laplace_info)
@@ -154,6 +159,38 @@ class EDEstimator:
             # delta method: std(beta) = beta * std(log beta)
             estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))
         return estimate
+
+    @staticmethod
+    def _ambiguity(
+        problem: IRLDProblem,
+        runs: list[tuple[EDObjective, OptimizeResult]],
+        values: list[float],
+        best: int,
+        n: int,
+        shape: tuple[int, ...],
+        earlier: dict | None,
+        explored_at: float,
+        n_transitions: float,
+    ) -> np.ndarray | None:
+        """The pairs that runs from other starts, within AMBIGUITY_NATS of the best J, put
+        elsewhere (:func:`~.uncertainty.ambiguous_pairs`); a warm fit that did not try the
+        other starts keeps the last such finding (the data have not grown enough to look
+        again).  None where the std limit is off or nothing was compared."""
+        c = problem.config
+        if c.identifiable_std >= 1.0:
+            return None
+        if len(runs) > 1:
+            best_probs = outcome_probs(runs[best][1].x[:n].reshape(shape))
+            others = [
+                outcome_probs(res.x[:n].reshape(shape))
+                for i, (_, res) in enumerate(runs)
+                if i != best and values[i] >= values[best] - AMBIGUITY_NATS
+            ]
+            return ambiguous_pairs(best_probs, others, c.identifiable_std, c.identifiable_outcomes)
+        carried = (earlier or {}).get("ambiguous_pairs")
+        if carried is not None and explored_at < n_transitions and np.shape(carried) == shape[:2]:
+            return np.asarray(carried, dtype=bool)
+        return None
 
     @staticmethod
     def _maximize(

@@ -172,6 +172,7 @@ def assemble_estimate(
     extra: dict | None = None,
     neg_hessian: Callable[[np.ndarray], np.ndarray] | None = None,
     vi: SoftVIResult | None = None,
+    ambiguous: np.ndarray | None = None,
 ) -> Estimate:
     """Estimate with the induced Q / V / pi and Laplace uncertainty at ``theta``.
 
@@ -179,7 +180,8 @@ def assemble_estimate(
     observed information is its finite-difference Jacobian (:func:`logit_hessian`),
     or ``neg_hessian(theta)`` where the caller has a faster route to the same matrix
     (:meth:`~.objective.EDObjective.neg_hessian`).  ``vi``: the soft Bellman fixed point at
-    ``theta`` and ``reward`` where the caller has it (else solved here, from ``Q0``).
+    ``theta`` and ``reward`` where the caller has it (else solved here, from ``Q0``);
+    ``ambiguous``: pairs no flag may claim (:func:`~.uncertainty.ambiguous_pairs`).
     """
     with single_threaded_blas():
         probs = outcome_probs(theta)
@@ -206,4 +208,5 @@ def assemble_estimate(
         t0=t0,
         message=message,
         extra=extra,
+        ambiguous=ambiguous,
     )

@@ -120,6 +120,29 @@ def rule_std(prob_std: np.ndarray, outcomes: str = "intended") -> np.ndarray:
     return np.asarray(std[:, a, a])
 
 
+AMBIGUITY_NATS = 1.92
+"""Optima of J within this many nats of the best are ones the data do not tell apart (half
+the 95 % chi-square quantile with one degree of freedom: a likelihood-ratio interval)."""
+
+
+def ambiguous_pairs(best: np.ndarray, alternatives: list[np.ndarray], std_limit: float, outcomes: str = "intended") -> np.ndarray:
+    """(K, A) bool: the (tile type, action) pairs whose outcome probabilities (those
+    ``outcomes`` names, as :func:`rule_std`) differ by more than ``2 * std_limit`` between
+    the best optimum ``best`` (K, A, O) and one of ``alternatives``, optima of J the data do
+    not tell from it (within :data:`AMBIGUITY_NATS`).
+
+    The Laplace std is local: at an extreme probability of a weakly pinned tile type (one
+    never entered, a few episodes in) it can be small while another optimum, as likely,
+    puts the probability far away.  Such a pair is not identified, whatever its std.
+    """
+    ambiguous = np.zeros(best.shape[:2], dtype=bool)
+    a = np.arange(best.shape[1])
+    for other in alternatives:
+        d = np.abs(np.asarray(other, dtype=np.float64) - best)
+        ambiguous |= (d.max(axis=-1) if outcomes == "all" else d[:, a, a]) > 2.0 * std_limit
+    return ambiguous
+
+
 def identifiability(
     action_share: np.ndarray,
     threshold: float,
@@ -128,6 +151,7 @@ def identifiability(
     std_limit: float = 1.0,
     outcomes: str = "intended",
     limited_std: np.ndarray | None = None,
+    ambiguous: np.ndarray | None = None,
 ) -> Identifiability:
     """The identifiability rule (module docstring).
 
@@ -136,13 +160,16 @@ def identifiability(
     never identifiable) and, if ``std_limit < 1`` (``EstimatorConfig.identifiable_std``),
     ``rule_std(prob_std, outcomes)[k, a] <= std_limit`` (``prob_std`` (K, A, O),
     ``outcomes`` ``EstimatorConfig.identifiable_outcomes``; or that (K, A) std given
-    directly as ``limited_std``; NaN fails); ``tile_types[k] = all(actions[k, :N_MOVES])``.
+    directly as ``limited_std``; NaN fails), and not ``ambiguous[k, a]``
+    (:func:`ambiguous_pairs`); ``tile_types[k] = all(actions[k, :N_MOVES])``.
     """
     share = np.asarray(action_share, dtype=np.float64)
     actions = np.isfinite(share) & (share >= threshold)
     if std_limit < 1.0 and (prob_std is not None or limited_std is not None):
         std = np.asarray(limited_std, dtype=np.float64) if limited_std is not None else rule_std(np.asarray(prob_std), outcomes)
         actions &= np.where(np.isfinite(std), std, np.inf) <= std_limit
+    if ambiguous is not None:
+        actions &= ~np.asarray(ambiguous, dtype=bool)
     return Identifiability(actions, np.asarray(actions[:, :N_MOVES].all(axis=1)))
 
 
