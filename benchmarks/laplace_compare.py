@@ -71,8 +71,9 @@ def summary(est) -> dict:  # type: ignore[no-untyped-def]
 
 def same_point_flags(problem: IRLDProblem, data: Transitions, est) -> np.ndarray:  # type: ignore[no-untyped-def]
     """The flags of a full (unlagged) Laplace recompute at the estimate's own logits, beta and
-    data, as ED computes them: the theta block at the estimate's beta, and with
-    ``estimate_beta`` the information marginal over log beta (``ed.marginal_neg_hessian``)."""
+    data, as ED computes them: the theta block at the estimate's beta, with
+    ``estimate_beta`` the information marginal over log beta (``ed.marginal_neg_hessian``),
+    and the estimate's ambiguous pairs (from its other starts) left out."""
     objective = EDObjective(problem, SufficientStats.from_transitions(problem.tile_map, data))
     c = problem.config
     if c.estimate_beta:
@@ -81,8 +82,14 @@ def same_point_flags(problem: IRLDProblem, data: Transitions, est) -> np.ndarray
     if c.estimate_beta:
         H = ed.marginal_neg_hessian(objective, est.theta, est.beta, H)[0]
     u = laplace_uncertainty(H, est.probs, problem.prior)
+    ambiguous = est.extra.get("ambiguous_pairs")  # the other starts' finding, not the Hessian's
     return identifiability(
-        u.per_action_share(), c.identifiable_share, prob_std=u.prob_std, std_limit=c.identifiable_std, outcomes=c.identifiable_outcomes
+        u.per_action_share(),
+        c.identifiable_share,
+        prob_std=u.prob_std,
+        std_limit=c.identifiable_std,
+        outcomes=c.identifiable_outcomes,
+        ambiguous=None if ambiguous is None else np.asarray(ambiguous, dtype=bool),
     ).actions
 
 
