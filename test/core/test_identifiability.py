@@ -86,18 +86,25 @@ def test_a_tile_type_share_alone_is_given_to_each_of_its_actions():
     np.testing.assert_array_equal(u.per_action_share(), np.repeat([[0.2], [0.8]], 5, axis=1))
 
 
-def test_an_action_the_data_never_inform_has_share_zero_and_the_others_keep_theirs(problem):
-    """Laplace on a Hessian whose only information is on (land, up): that action's share
-    is near 1, every other (tile type, action) has share 0."""
-    K = problem.tile_map.n_tile_types
-    probs = problem.prior.mean
+def land_up_pinned_hessian(probs: np.ndarray, prior_strength: float) -> np.ndarray:
+    """A Laplace information whose only data term pins (land, up) down (1e6 x its softmax
+    curvature), plus a Dirichlet prior of ``prior_strength`` on every (tile type, action)."""
+    K = probs.shape[0]
     Jp = softmax_jacobians(probs)
     H = np.zeros((K * 25, K * 25))
-    H[:5, :5] = 1e6 * Jp[0, 0]  # the data: (land, up) pinned down
+    H[:5, :5] = 1e6 * Jp[0, 0]
     for k in range(K):
         for a in range(5):
             i = (k * 5 + a) * 5
-            H[i : i + 5, i : i + 5] += problem.prior.strength * Jp[k, a]
+            H[i : i + 5, i : i + 5] += prior_strength * Jp[k, a]
+    return H
+
+
+def test_an_action_the_data_never_inform_has_share_zero_and_the_others_keep_theirs(problem):
+    """Laplace on a Hessian whose only information is on (land, up): that action's share
+    is near 1, every other (tile type, action) has share 0."""
+    probs = problem.prior.mean
+    H = land_up_pinned_hessian(probs, problem.prior.strength)  # the data: (land, up) pinned down
     u = laplace_uncertainty(H, probs, problem.prior)
     assert u.action_share[0, 0] > 0.99
     np.testing.assert_allclose(u.action_share.reshape(-1)[1:], 0.0, atol=1e-6)
@@ -109,15 +116,8 @@ def test_no_probability_is_reported_with_a_std_above_one_half(problem):
     """Prior strength 0.01 alone on every logit: the linearised std of the prior-mean
     probabilities is about sqrt(p (1 - p) / 0.01), up to 5, which no probability in [0, 1]
     can have; the pinned (land, up) keeps its small std."""
-    K = problem.tile_map.n_tile_types
     probs = problem.prior.mean
-    Jp = softmax_jacobians(probs)
-    H = np.zeros((K * 25, K * 25))
-    H[:5, :5] = 1e6 * Jp[0, 0]
-    for k in range(K):
-        for a in range(5):
-            i = (k * 5 + a) * 5
-            H[i : i + 5, i : i + 5] += 0.01 * Jp[k, a]
+    H = land_up_pinned_hessian(probs, 0.01)
     u = laplace_uncertainty(H, probs, problem.prior.__class__(mean=probs, strength=0.01))
     assert u.prob_std.max() == MAX_PROB_STD
     assert u.prob_std[0, 0].max() < 1e-2

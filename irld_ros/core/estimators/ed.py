@@ -85,12 +85,14 @@ class EDEstimator:
             log_beta0 = float(np.log(previous if np.isfinite(previous) and previous > 0 else problem.config.beta))
         runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0, coupling if joint else None) for theta0 in starts]
         n = starts[0].size
+        spent = list(runs)  # every run whose work the estimate reports
         if joint and not warm and log_beta0 is not None:
-            runs += fixed_beta_restart(problem, stats, starts, runs, log_beta0)
+            restart, fixed = fixed_beta_restart(problem, stats, starts, runs, log_beta0)
+            runs += restart
+            spent += restart + fixed
         start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
         best = int(np.argmax(start_values))
         objective, res = runs[best]
-        ambiguous = self._ambiguity(problem, runs, start_values, best, n, starts[0].shape, earlier, explored_at, stats.n_transitions)
         theta = res.x[:n].reshape(starts[0].shape)
         fitted = problem
         laplace_info: dict[str, object] = {}
@@ -129,6 +131,14 @@ class EDEstimator:
             logits_from_probs(problem.prior.mean),
             ~np.asarray(stats.observed, dtype=bool),
         )
+        alternatives = [
+            outcome_probs(r.x[:n].reshape(theta.shape))
+            for i, (_, r) in enumerate(runs)
+            if i != best and start_values[i] >= start_values[best] - AMBIGUITY_NATS
+        ]
+        # a warm fit that did not try the other starts (the data have not grown enough) keeps the last finding
+        carried = earlier.get("ambiguous_pairs") if earlier is not None and len(runs) == 1 and explored_at < stats.n_transitions else None
+        ambiguous = ambiguity(problem, outcome_probs(theta), alternatives, carried)
         final = objective(theta, need_grad=False)
         estimate = assemble_estimate(
             self.name,
@@ -143,9 +153,9 @@ class EDEstimator:
             t0=t0,
             vi=final.vi,
             extra={
-                "evaluations": sum(o.evaluations for o, _ in runs),
-                "backups": sum(o.backups for o, _ in runs),
-                "krylov_iterations": sum(o.krylov_iterations for o, _ in runs),
+                "evaluations": sum(o.evaluations for o, _ in spent),
+                "backups": sum(o.backups for o, _ in spent),
+                "krylov_iterations": sum(o.krylov_iterations for o, _ in spent),
                 "start_values": start_values,
                 "explored_at_transitions": explored_at,
                 "prior_kept": [problem.tile_map.tile_names[k] for k in kept_prior],
@@ -159,38 +169,6 @@ class EDEstimator:
             # delta method: std(beta) = beta * std(log beta)
             estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))
         return estimate
-
-    @staticmethod
-    def _ambiguity(
-        problem: IRLDProblem,
-        runs: list[tuple[EDObjective, OptimizeResult]],
-        values: list[float],
-        best: int,
-        n: int,
-        shape: tuple[int, ...],
-        earlier: dict | None,
-        explored_at: float,
-        n_transitions: float,
-    ) -> np.ndarray | None:
-        """The pairs that runs from other starts, within AMBIGUITY_NATS of the best J, put
-        elsewhere (:func:`~.uncertainty.ambiguous_pairs`); a warm fit that did not try the
-        other starts keeps the last such finding (the data have not grown enough to look
-        again).  None where the std limit is off or nothing was compared."""
-        c = problem.config
-        if c.identifiable_std >= 1.0:
-            return None
-        if len(runs) > 1:
-            best_probs = outcome_probs(runs[best][1].x[:n].reshape(shape))
-            others = [
-                outcome_probs(res.x[:n].reshape(shape))
-                for i, (_, res) in enumerate(runs)
-                if i != best and values[i] >= values[best] - AMBIGUITY_NATS
-            ]
-            return ambiguous_pairs(best_probs, others, c.identifiable_std, c.identifiable_outcomes)
-        carried = (earlier or {}).get("ambiguous_pairs")
-        if carried is not None and explored_at < n_transitions and np.shape(carried) == shape[:2]:
-            return np.asarray(carried, dtype=bool)
-        return None
 
     @staticmethod
     def _maximize(
@@ -332,11 +310,28 @@ LOW_BETA_RESTART = 2.0
 :func:`fixed_beta_restart`."""
 
 
+def ambiguity(problem: IRLDProblem, best: np.ndarray, alternatives: list[np.ndarray], carried: list | None) -> np.ndarray | None:
+    """The pairs no flag of the estimate with probabilities ``best`` may claim: those that
+    the optima of other starts within AMBIGUITY_NATS (``alternatives``) put elsewhere
+    (:func:`~.uncertainty.ambiguous_pairs`), or, where no other start ran, the last fit's
+    finding ``carried`` (its ``extra["ambiguous_pairs"]``).  None where the std limit is
+    off or there is nothing to go on."""
+    c = problem.config
+    if c.identifiable_std >= 1.0:
+        return None
+    if alternatives:
+        return ambiguous_pairs(best, alternatives, c.identifiable_std, c.identifiable_outcomes)
+    if carried is not None and np.shape(carried) == best.shape[:2]:
+        return np.asarray(carried, dtype=bool)
+    return None
+
+
 def fixed_beta_restart(
     problem: IRLDProblem, stats: SufficientStats, starts: list[np.ndarray], runs: list[tuple[EDObjective, OptimizeResult]], log_beta0: float
-) -> list[tuple[EDObjective, OptimizeResult]]:
+) -> tuple[list[tuple[EDObjective, OptimizeResult]], list[tuple[EDObjective, OptimizeResult]]]:
     """One more joint run, from the best theta at the configured beta, where every joint run
-    ended at a low beta (below ``config.beta / LOW_BETA_RESTART``); [] otherwise.
+    ended at a low beta (below ``config.beta / LOW_BETA_RESTART``); ([], []) otherwise.
+    Returns that run (to compare with the others) and the fixed-beta runs it took.
 
     J is multimodal in (theta, beta) jointly: on little data every start can slide to a
     "nearly random person" optimum (beta < 1), where the avoidance that the trap dynamics
@@ -348,10 +343,10 @@ def fixed_beta_restart(
     """
     n = starts[0].size
     if max(float(res.x[n]) for _, res in runs) >= log_beta0 - float(np.log(LOW_BETA_RESTART)):
-        return []
+        return [], []
     fixed = [EDEstimator._maximize(problem, stats, theta0, None, None) for theta0 in starts]
     _, best = max(fixed, key=lambda run: -float(run[1].fun))
-    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), None, None, log_beta0)]
+    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), None, None, log_beta0)], fixed
 
 
 UNINFORMED_RTOL = 1e-9

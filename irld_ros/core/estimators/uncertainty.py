@@ -110,14 +110,21 @@ def rule_std(prob_std: np.ndarray, outcomes: str = "intended") -> np.ndarray:
     its intended outcome (what the capability map summarises); ``"all"``: the largest
     std over the five outcomes.  A std that was not computed (NaN) reads as infinite.
     """
+    std = np.asarray(prob_std, dtype=np.float64)
+    return rule_outcomes(np.where(np.isfinite(std), std, np.inf), outcomes)
+
+
+def rule_outcomes(values: np.ndarray, outcomes: str = "intended") -> np.ndarray:
+    """Per (tile type, action), the value (K, A, O) -> (K, A) the rule reads: that of the
+    intended outcome ``[k, a, a]`` (``outcomes="intended"``) or the largest over the five
+    outcomes (``"all"``)."""
     if outcomes not in IDENTIFIABLE_OUTCOMES:
         raise ValueError(f"outcomes must be one of {', '.join(IDENTIFIABLE_OUTCOMES)}, got {outcomes!r}")
-    std = np.asarray(prob_std, dtype=np.float64)
-    std = np.where(np.isfinite(std), std, np.inf)
+    values = np.asarray(values)
     if outcomes == "all":
-        return np.asarray(std.max(axis=-1))
-    a = np.arange(std.shape[1])
-    return np.asarray(std[:, a, a])
+        return np.asarray(values.max(axis=-1))
+    a = np.arange(values.shape[1])
+    return np.asarray(values[:, a, a])
 
 
 AMBIGUITY_NATS = 1.92
@@ -127,7 +134,7 @@ the 95 % chi-square quantile with one degree of freedom: a likelihood-ratio inte
 
 def ambiguous_pairs(best: np.ndarray, alternatives: list[np.ndarray], std_limit: float, outcomes: str = "intended") -> np.ndarray:
     """(K, A) bool: the (tile type, action) pairs whose outcome probabilities (those
-    ``outcomes`` names, as :func:`rule_std`) differ by more than ``2 * std_limit`` between
+    ``outcomes`` names, :func:`rule_outcomes`) differ by more than ``2 * std_limit`` between
     the best optimum ``best`` (K, A, O) and one of ``alternatives``, optima of J the data do
     not tell from it (within :data:`AMBIGUITY_NATS`).
 
@@ -136,10 +143,8 @@ def ambiguous_pairs(best: np.ndarray, alternatives: list[np.ndarray], std_limit:
     puts the probability far away.  Such a pair is not identified, whatever its std.
     """
     ambiguous = np.zeros(best.shape[:2], dtype=bool)
-    a = np.arange(best.shape[1])
     for other in alternatives:
-        d = np.abs(np.asarray(other, dtype=np.float64) - best)
-        ambiguous |= (d.max(axis=-1) if outcomes == "all" else d[:, a, a]) > 2.0 * std_limit
+        ambiguous |= rule_outcomes(np.abs(np.asarray(other, dtype=np.float64) - best), outcomes) > 2.0 * std_limit
     return ambiguous
 
 
