@@ -668,7 +668,7 @@ def machine_info() -> dict:
     return {
         "cpu": cpu,
         "cpus": os.cpu_count(),
-        # numpy's exp / log loops (the soft backup) are several times faster with AVX-512 than with AVX2 alone
+        # the widest SIMD numpy can use sets the speed of its exp / log loops (the soft backup)
         "simd": [f for f in ("avx512f", "avx2", "avx") if f in flags],
         "memory_gib": round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1),
         "python": platform.python_version(),
