@@ -44,6 +44,18 @@ def test_adjoint_hessian_equals_central_differences_of_the_exact_gradient(backup
     assert np.abs(H - objective.neg_hessian(theta)).max() <= 1e-4 * np.abs(reference).max()
 
 
+@pytest.mark.parametrize("backup", BACKUPS)
+def test_the_hessian_by_blocks_of_states_does_not_depend_on_the_block(backup: str, monkeypatch) -> None:
+    from irld_ros.core.estimators import laplace
+
+    objective, theta = _objective(backup)
+    whole = adjoint_neg_hessian(objective, theta)
+    monkeypatch.setattr(laplace, "STATE_BLOCK", 7)  # blocks that end inside every tile type's states
+    blocked = adjoint_neg_hessian(objective, theta)
+    assert np.abs(whole).max() > 0
+    assert np.abs(whole - blocked).max() <= 1e-10 * np.abs(whole).max()
+
+
 def test_krylov_and_lu_sensitivities_give_the_same_hessian() -> None:
     m = random_tile_map(np.random.default_rng(3), shape=(16, 16), n_goals=2, n_starts=16)  # 256 states: sparse solvers
     probs = true_dynamics(m)

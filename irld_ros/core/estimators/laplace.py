@@ -4,32 +4,33 @@
 theta through the soft Bellman fixed point Q*, and the closed-form terms (the transition
 likelihood ``L_T`` and the log prior), which do not.
 
-Action likelihood.  Its gradient (:mod:`.objective`, eq. 2.12-2.14) is
+Action likelihood.  Write the fixed point as ``Q = F(Q, theta)`` with
+``F[a, i] = R[i] + gamma sum_o p[k(i), a, o] V(succ[o, i])`` (eq. 2.8) and
+``L_pi(Q) = sum N log pi``.  With the first-order adjoint of the gradient
+(:mod:`.objective`, eq. 2.12-2.14),
 
     g_Q = beta (N - N_s pi),   (I - gamma P_w)^T nu = c(g_Q),   lam = g_Q + gamma w nu,
-    dJ/dp[k, a, o] = gamma sum_{i in k} lam[a, i] V(succ[o, i]),   dJ/dtheta = softmax_backward(p, dJ/dp).
 
-Column j of its Hessian is the directional derivative of that chain along
-``theta_j = theta[k, b, o']`` (forward mode through the adjoint): with
-``dp = p[k, b, o'] (e_o' - p[k, b])`` on row (k, b),
+the Lagrangian ``L_pi(Q) + lam . (F(Q, theta) - Q)`` gives the Hessian of ``L_pi(Q*(theta))``
+exactly as (``dQ = dQ*/dtheta``, forward mode, eq. 2.13-2.14)
 
-    dV_j, dQ_j          forward sensitivities (:func:`~irld_ros.core.implicit.forward_value_sensitivities`)
-    dpi = beta pi (dQ - E_pi dQ),   dg_Q = -beta N_s dpi,
-    dw  = dpi  (LSE, mellowmax)  or  dpi (1 + beta (Q - V)) + beta pi (dQ - dV)  (Boltzmann),
-    (I - gamma P_w)^T dnu = dc + gamma * sum_{i, o: succ[o, i] = s'} dP_w[o, i] nu[i],
-    dlam = dg_Q + gamma (dw nu + w dnu),
-    d(dJ/dp)[k', a, o] = gamma sum_{i in k'} (dlam[a, i] V(succ[o, i]) + lam[a, i] dV_j(succ[o, i])),
+    d^2 L_pi = dQ^T T dQ  +  B + B^T  +  C,
 
-and the softmax chain rule's own derivative.  The adjoint tangents dnu need no solves:
-dnu_j enters column j only as ``J_p U^T dnu_j`` with ``U[i, m] = gamma^2 w[a, i]
-V(succ[o, i])`` on the states of ``m = (k', a, o)``, and ``U J_p`` is gamma times the
-forward right-hand sides, so that term is ``gamma dV^T r_j`` (r_j the right-hand side of
-dnu_j's system).  The Hessian thus costs the forward sensitivities (one sparse LU and
-``K * A * (O - 1)`` triangular solves, or as many Krylov solves on large maps), one
-adjoint solve and O(S P) vector work, where finite differences of the gradient cost
-``K * 20 + 1`` further evaluations.  It is the exact observed information (no
-finite-difference truncation); it agrees with :meth:`~.objective.EDObjective.neg_hessian`
-up to that method's O(step) error.
+* ``T`` block diagonal per state, ``T_s = rho_s Hess V_s - beta^2 N_s (diag pi_s - pi_s pi_s^T)``
+  with ``rho = gamma nu`` (the weight of state s in ``lam . F_QQ``) and ``Hess V_s`` the
+  backup's (LSE, mellowmax: ``beta (diag pi - pi pi^T)``; Boltzmann:
+  ``beta (diag(w + pi) - w pi^T - pi w^T)``);
+* ``B = J_p^T E``, ``E[(k, a, o), j] = gamma sum_{i in k} lam[a, i] dV_j(succ[o, i])``
+  (theta and Q through p times V) and ``J_p`` the softmax Jacobian per (tile type, action) row;
+* ``C[j, m] = sum grad_p d^2 p / dtheta_j dtheta_m`` within a row, ``grad_p[k, a, o] =
+  gamma sum_{i in k} lam[a, i] V(succ[o, i])`` (eq. 2.13).
+
+The Hessian thus costs the forward sensitivities (one sparse LU and ``K * A * (O - 1)``
+triangular solves, or as many Krylov solves on large maps), one adjoint solve and GEMMs
+over blocks of states (``dQ`` is formed block by block, never whole), where finite
+differences of the gradient cost ``K * 20 + 1`` further evaluations.  It is the exact
+observed information (no finite-difference truncation); it agrees with
+:meth:`~.objective.EDObjective.neg_hessian` up to that method's O(step) error.
 
 Closed-form terms.  ``L_T`` and the prior need no fixed point: their Hessian is the
 central difference of their closed-form gradient (2P cheap evaluations, error
@@ -82,19 +83,37 @@ def closed_form_hessian(objective: EDObjective, theta: np.ndarray, step: float =
     return H
 
 
-def _propagate(kernel: BellmanKernel, x: np.ndarray) -> np.ndarray:
-    """``gamma sum_o p[g(i), a, o] x(succ[o, i])``: the backup's linear part; (A, S)."""
-    xn = np.take(x, kernel.layout.succ_t)
-    out = np.empty((kernel.n_actions, x.size))
-    for gp, sl in zip(kernel.gp, kernel.slices):
-        np.matmul(gp, xn[:, sl], out=out[:, sl])
-    return out
+STATE_BLOCK = 2048
+"""States per block of :func:`policy_hessian`'s GEMMs: ``dQ`` of a block is (A, block, P)
+(4 MB at 50 parameters), so the blocks stay in cache and nothing S x A x P is held."""
 
 
 def _scatter_to_successors(kernel: BellmanKernel, values: np.ndarray) -> np.ndarray:
     """``out[s'] = sum_{i, o: succ[o, i] = s'} values[o, i]``; (S,)."""
     succ_t = kernel.layout.succ_t
     return np.bincount(succ_t.reshape(-1), weights=values.reshape(-1), minlength=succ_t.shape[1])
+
+
+def value_hessian(
+    kernel: BellmanKernel, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(d, x)`` with ``d^2 V(i) / dQ(., i)^2 = diag(d_i) - (x_i pi_i^T + pi_i x_i^T)``; each (A, S).
+
+    LSE and mellowmax (eq. 2.3, 2.5): ``beta (diag pi - pi pi^T)``; Boltzmann (eq. 2.4, ``w``
+    of :meth:`~.planning.BellmanKernel.weights`): ``beta (diag(w + pi) - w pi^T - pi w^T)``.
+    """
+    if backup == "boltzmann":
+        w = kernel.weights(Q, V, pi, beta, backup)
+        return beta * (w + pi), beta * w
+    return beta * pi, 0.5 * beta * pi
+
+
+def softmax_curvature(p: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``sum_o g_o d^2 p_o / dtheta_j dtheta_m`` (O, O) of one softmax row ``p = softmax(theta)``."""
+    gp = g * p
+    gbar = float(gp.sum())
+    J = np.diag(p) - np.outer(p, p)
+    return np.diag(gp) - np.outer(gp, p) - np.outer(p, gp) + gbar * np.outer(p, p) - gbar * J
 
 
 def policy_hessian(
@@ -110,7 +129,7 @@ def policy_hessian(
     method: str = "auto",
     device: str = "cpu",
 ) -> np.ndarray:
-    """``d^2 L_pi / d theta^2`` (P, P) at the fixed point, by the second-order adjoint (module docstring).
+    """``d^2 L_pi / d theta^2`` (P, P) at the fixed point, by the Lagrangian's second order (module docstring).
 
     ``Q``, ``pi``, ``N`` (action counts) action-major (A, S) and ``V`` (S,) in the
     kernel's layout; ``fwd`` the forward sensitivities at that point (computed by
@@ -127,58 +146,41 @@ def policy_hessian(
     N_s = N.sum(axis=0)
     w = kernel.weights(Q, V, pi, beta, backup)
     g_Q = beta * (N - N_s * pi)
-    c = _scatter_to_successors(kernel, kernel.weighted_outcomes(g_Q))
-    nu = np.asarray(fwd.solve_t(c)).reshape(-1)
-    lam = g_Q + gamma * w * nu
-    V_next = np.take(V, kernel.layout.succ_t)  # (O, S)
-    grad_p = np.stack([gamma * (lam[:, sl] @ V_next[:, sl].T) for sl in kernel.slices])  # (G, A, O)
-    boltzmann_gain = 1.0 + beta * (Q - V) if backup == "boltzmann" else None
-
-    def tangents(j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(dp row (O,), dV (S,), dg_Q (A, S), dw (A, S))`` along column j."""
-        k, b, o = np.unravel_index(j, (G, A_n, O))
-        sl = kernel.slices[k]
-        dp = -p[k, b, o] * p[k, b]
-        dp[o] += p[k, b, o]
-        dV = fwd.dV[:, j]
-        dQ = _propagate(kernel, dV)
-        dQ[b, sl] += fwd.D[sl, j]
-        dpi = beta * pi * (dQ - np.einsum("as,as->s", pi, dQ))
-        dw = dpi if boltzmann_gain is None else dpi * boltzmann_gain + beta * pi * (dQ - dV)
-        return dp, dV, -beta * N_s * dpi, dw
-
-    # pass 1: the adjoint systems' right-hand sides r_j, (I - gamma P_w)^T dnu_j = r_j
-    r = np.zeros((V.size, n_par))
-    for j in range(n_par):
-        k, b, _ = np.unravel_index(j, (G, A_n, O))
-        sl = kernel.slices[k]
-        if sl.stop <= sl.start:
-            continue
-        dp, _, dg, dw = tangents(j)
-        dc = kernel.weighted_outcomes(dg)
-        dc[:, sl] += np.outer(dp, g_Q[b, sl])
-        dcw = kernel.weighted_outcomes(dw)
-        dcw[:, sl] += np.outer(dp, w[b, sl])
-        dc += gamma * dcw * nu
-        r[:, j] = _scatter_to_successors(kernel, dc)
-    # pass 2: every term but dnu's; dnu enters column j of H only as J_p U^T dnu_j with
-    # U[i, m] = gamma^2 w[a, i] V(succ[o, i]) on the states of m = (k', a, o), and U J_p is
-    # gamma times the forward right-hand sides, so that term is gamma dV^T r_j: no adjoint solves.
-    centred = grad_p - np.sum(p * grad_p, axis=-1, keepdims=True)
-    H = gamma * (fwd.dV.T @ r)
-    for j in range(n_par):
-        k, b, _ = np.unravel_index(j, (G, A_n, O))
-        if kernel.slices[k].stop <= kernel.slices[k].start:
-            continue
-        dp, dV, dg, dw = tangents(j)
-        dlam = dg + gamma * dw * nu
-        dVn = np.take(dV, kernel.layout.succ_t)
-        dgp = np.stack([gamma * (dlam[:, s] @ V_next[:, s].T + lam[:, s] @ dVn[:, s].T) for s in kernel.slices])
-        dp_full = np.zeros_like(p)
-        dp_full[k, b] = dp
-        # d/dtheta_j of p * (g - sum_o p g)
-        col = dp_full * centred + p * (dgp - np.sum(dp_full * grad_p + p * dgp, axis=-1, keepdims=True))
-        H[:, j] += col.reshape(-1)
+    nu = np.asarray(fwd.solve_t(_scatter_to_successors(kernel, kernel.weighted_outcomes(g_Q)))).reshape(-1)
+    rho = gamma * nu
+    lam = g_Q + w * rho
+    hess_d, hess_x = value_hessian(kernel, Q, V, pi, beta, backup)
+    curv = beta * beta * N_s
+    d = rho * hess_d - curv * pi  # T_s = diag(d_s) - (x_s pi_s^T + pi_s x_s^T)
+    x = rho * hess_x - 0.5 * curv * pi
+    succ_t = kernel.layout.succ_t
+    V_next = np.take(V, succ_t)  # (O, S)
+    H = np.zeros((n_par, n_par))
+    E = np.zeros((G, A_n, O, n_par))
+    grad_p = np.zeros((G, A_n, O))
+    for k, sl in enumerate(kernel.slices):
+        gp = gamma * p[k]
+        grad_p[k] = gamma * (lam[:, sl] @ V_next[:, sl].T)
+        for start in range(sl.start, sl.stop, STATE_BLOCK):
+            blk = slice(start, min(start + STATE_BLOCK, sl.stop))
+            dVn = fwd.dV[succ_t[:, blk]]  # (O, block, P)
+            dQ = np.tensordot(gp, dVn, axes=(1, 0))  # (A, block, P): dQ_j = D_j + gamma P dV_j
+            for a in range(A_n):
+                cols = slice((k * A_n + a) * O, (k * A_n + a + 1) * O)
+                dQ[a, :, cols] += fwd.D[blk, cols]
+            H += dQ.reshape(-1, n_par).T @ (dQ * d[:, blk, None]).reshape(-1, n_par)
+            XU = np.einsum("ac,acp->cp", x[:, blk], dQ).T @ np.einsum("ac,acp->cp", pi[:, blk], dQ)
+            H -= XU + XU.T
+            for o in range(O):
+                E[k, :, o, :] += gamma * (lam[:, blk] @ dVn[o])
+    for k in range(G):
+        for a in range(A_n):
+            row = slice((k * A_n + a) * O, (k * A_n + a + 1) * O)
+            pr = p[k, a]
+            B = (np.diag(pr) - np.outer(pr, pr)) @ E[k, a]  # J_p^T E on the row's logits
+            H[row, :] += B
+            H[:, row] += B.T
+            H[row, row] += softmax_curvature(pr, grad_p[k, a])
     return H
 
 
