@@ -13,6 +13,7 @@ from irld_ros.core.estimators.laplace import adjoint_neg_hessian
 from irld_ros.core.estimators.objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from irld_ros.core.estimators.uncertainty import finite_difference_hessian
 from irld_ros.core.gridworld import random_tile_map
+from irld_ros.core.implicit import KRYLOV_RTOL
 from irld_ros.core.planning import BACKUPS
 from irld_ros.core.scenarios import PersonModel
 
@@ -64,7 +65,7 @@ def test_krylov_and_lu_sensitivities_give_the_same_hessian() -> None:
     theta = logits_from_probs(0.9 * probs + 0.02)
     lu = adjoint_neg_hessian(objective, theta, method="lu")
     krylov = adjoint_neg_hessian(objective, theta, method="krylov")
-    assert np.abs(lu - krylov).max() <= 1e-8 * np.abs(lu).max()
+    assert np.abs(lu - krylov).max() <= KRYLOV_RTOL * np.abs(lu).max()
 
 
 def test_krylov_worker_threads_change_nothing(monkeypatch) -> None:
