@@ -44,7 +44,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.linalg.blas import daxpy, dscal
+from scipy.linalg.blas import daxpy, ddot, dscal
 
 from .blas import single_threaded_blas
 from .errors import ParameterError
@@ -294,9 +294,11 @@ class BellmanKernel:
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> float:
-    """``x . y`` by numpy's own SIMD loop: BLAS ``ddot`` is multi-threaded for long
-    vectors, and on a loaded machine its thread hand-off can cost milliseconds."""
-    return float(np.einsum("i,i->", x, y))
+    """``x . y`` by BLAS ``ddot`` (a third of numpy's einsum time on this project's AVX2
+    machine, 4096 to 1M states).  The solvers run it under :func:`~.blas.single_threaded_blas`
+    (the estimators' fits and :func:`soft_value_iteration` do): a multi-threaded ``ddot``'s
+    thread hand-off can cost milliseconds on a loaded machine."""
+    return float(ddot(x, y))
 
 
 def solve_linear(

@@ -62,7 +62,7 @@ def test_batched_krylov_sensitivities_equal_the_per_column_ones(backup: str, wra
     ref = forward_value_sensitivities(kernel, **args)
     out = forward_value_sensitivities(kernel, **args, device=device)
     assert np.array_equal(out.D, ref.D)
-    assert _rel(out.dV, ref.dV) <= 1e-8
+    assert _rel(out.dV, ref.dV) <= KRYLOV_RTOL  # both within the Krylov tolerance of the solution
     x = np.random.default_rng(2).normal(size=(sol.V.size, 3))
     M = kernel.system_matrix(kernel.weights(sol.Q, sol.V, sol.pi, 5.0, backup))
     for solve, A in ((out.solve, M), (out.solve_t, M.T.tocsr())):
@@ -83,7 +83,7 @@ def test_torch_sensitivities_give_the_numpy_hessian_on_the_krylov_branch(monkeyp
     lu = adjoint_neg_hessian(EDObjective(IRLDProblem.create(m, EstimatorConfig()), stats), theta, method="lu")
     assert _rel(H["cpu"], lu) > 0  # the numpy reference really took the Krylov branch, the torch one batched solves
     assert len(calls) == 2  # the sensitivities (one block) and the adjoint nu
-    assert _rel(H[device], H["cpu"]) <= 1e-8
+    assert _rel(H[device], H["cpu"]) <= KRYLOV_RTOL
 
 
 @pytest.mark.parametrize("device", DEVICES)
