@@ -52,7 +52,8 @@ In the order the profile said they mattered:
 3. **BLAS threads** -- OpenBLAS split 5 x 5 GEMMs, 50-dimensional L-BFGS updates and
    long dot products over both cores; on this shared machine the hand-offs made the
    designed-map fit 4x slower (8.3 s vs 2.1 s).  ``core/blas.py`` pins OpenBLAS to one
-   thread during fits (restored after); Krylov dot products use numpy's own SIMD loop.
+   thread during fits (restored after); the Krylov dot products and vector updates are
+   BLAS ``ddot`` / ``daxpy`` on that one thread.
 4. **Stopping rule and preconditioning of L-BFGS** -- the tolerances scale with the data
    (J is a sum over N transitions; ``ftol = 1e-13`` was absurd) and L-BFGS runs in
    coordinates whitened by the closed-form curvature of the transition likelihood +
@@ -92,6 +93,32 @@ Tried and rejected (measured):
   per backup), but the fit time is dominated by sparse mat-vecs and Krylov vector
   updates in scipy / numpy, and a new compiled dependency (plus JIT warm-up in the
   node's cold start) did not pay for the remaining factor.
+
+## The uncertainty step on large maps (issue 17; this AVX2 machine, 2026-12-23)
+
+A 1024^2 fit (768k transitions) took 76.6 s under the profiler: the Laplace step 47 s
+(forward sensitivities' 40 Krylov solves 21 s, the Hessian's per-column tangent passes
+15 s), L-BFGS 29 s (8 evaluations).  Changed, side by side on this machine:
+
+| what | before | after |
+|---|---|---|
+| action-likelihood Hessian after the sensitivities, 1024^2 | 15.3 s (two passes of dense tangents per column) | 3.7 s (the Lagrangian's second order as GEMMs over blocks of 2048 states; equal to 1e-13 relative) |
+| same, 512^2 | 2.4 s | 0.9 s |
+| one BiCGSTAB solve to 1e-8, 1024^2 | 0.79 s (numpy temporaries) | 0.65 s (in-place BLAS axpys) |
+| dot product of two vectors, 4096 / 1M states | 4.4 / 573 us (numpy einsum) | 0.9 / 345 us (BLAS ddot) |
+| sensitivities' Krylov iterations per column, 1024^2 | 31 (relative residual 1e-8) | 25 (1e-6: the Hessian moves by 1e-7 of itself) |
+| full 1024^2 fit, isolated | 79.5 s (bench_core, this morning) | 53.1 s (before the ddot change), 3.08 GB |
+
+Tried and not kept: a batched BiCGSTAB over all columns in torch on CPU tensors (512^2
+sensitivities 9.0 s against 5.6 s for numpy's per-column solves on two threads; scipy's
+sparse @ dense with 8 columns took 78 ms against 8 x 5.9 ms mat-vecs); Neumann-polynomial
+preconditioners of degree 1-4 (iterations 25 -> 14-7, mat-vecs 50 -> 56-70, no faster);
+Jacobi (32 -> 31 iterations); SuperLU's ILU (4 iterations, but 315 s to factor at 512^2).
+
+Several tasks: a fit's cost per L-BFGS evaluation is about a + b S (a = 5 ms of
+per-call work, b = 1.9 us per state at 64^2 on this machine), so 5 tasks (5 S states)
+cost (a + 5 b S) / (a + b S), about 3.4x per evaluation, and every saving in the
+per-state work (as above) raises that ratio: the 5-task line is not met.
 """
 
 
