@@ -115,10 +115,16 @@ sparse @ dense with 8 columns took 78 ms against 8 x 5.9 ms mat-vecs); Neumann-p
 preconditioners of degree 1-4 (iterations 25 -> 14-7, mat-vecs 50 -> 56-70, no faster);
 Jacobi (32 -> 31 iterations); SuperLU's ILU (4 iterations, but 315 s to factor at 512^2).
 
-Several tasks: a fit's cost per L-BFGS evaluation is about a + b S (a = 5 ms of
-per-call work, b = 1.9 us per state at 64^2 on this machine), so 5 tasks (5 S states)
-cost (a + 5 b S) / (a + b S), about 3.4x per evaluation, and every saving in the
-per-state work (as above) raises that ratio: the 5-task line is not met.
+Several tasks: the union solve is now bound by its work per state, not per call.  Side by
+side (64^2, min of 10, LSE to 1e-10): one task's soft VI 10.1 ms, the 5-task union 47.1 ms,
+the 5 tasks one after another 49.6 ms; before the ``ddot`` change one task took 24 ms and
+the union 69 ms (2.83x).  Batching saved per-call work, and that is what this change cut.
+A fit's cost per L-BFGS evaluation is likewise about a + b S (a = 5 ms per call, b S =
+7.6 ms over the states, from the one-task fit's 12.7 ms and the 5-copies fit's 43.2 ms
+per evaluation), so 5 tasks cost (a + 5 b S) / (a + b S) = 3.4x per evaluation, and the
+5-task data take 183 L-BFGS evaluations against 144.  3x would need b S <= 0.52 a at
+those counts (a third of today's per-state work, the per-call work unchanged): neither
+5-task line is met.
 """
 
 
