@@ -57,6 +57,42 @@ def test_the_hessian_by_blocks_of_states_does_not_depend_on_the_block(backup: st
     assert np.abs(whole - blocked).max() <= 1e-10 * np.abs(whole).max()
 
 
+@pytest.mark.parametrize("backup", BACKUPS)
+def test_the_log_beta_row_equals_central_differences_in_log_beta(backup: str) -> None:
+    from irld_ros.core.estimators.ed import BETA_PRIOR_LOG_STD, marginal_neg_hessian
+
+    objective, theta = _objective(backup)
+    objective.beta = 3.7
+    joint = adjoint_neg_hessian(objective, theta, log_beta=True)
+    P = theta.size
+    assert joint.shape == (P + 1, P + 1)
+    assert np.abs(joint[:P, :P] - adjoint_neg_hessian(objective, theta)).max() <= 1e-10 * np.abs(joint).max()
+    _, _, (h, h_uu) = marginal_neg_hessian(objective, theta, objective.beta)  # central differences of the exact gradient in u
+    assert np.abs(joint[:P, P] - h).max() <= 1e-6 * np.abs(h).max()
+    assert abs(joint[P, P] + 1.0 / BETA_PRIOR_LOG_STD**2 - h_uu) <= 1e-6 * abs(h_uu)
+
+
+def test_a_joint_fit_takes_the_log_beta_row_from_the_hessian_recompute(monkeypatch) -> None:
+    from irld_ros.core.estimators import ed
+
+    objective, _ = _objective("lse")
+    calls: list[int] = []
+    differenced = ed.marginal_neg_hessian
+
+    def spy(objective, theta, beta, H_tt=None, coupling=None):  # type: ignore[no-untyped-def]
+        calls.append(coupling is None)
+        return differenced(objective, theta, beta, H_tt, coupling)
+
+    monkeypatch.setattr(ed, "marginal_neg_hessian", spy)
+    sc = PersonModel(map="random", demos=20).scenario(1)
+    est = ed.EDEstimator().fit(IRLDProblem.create(sc.tile_map, EstimatorConfig()), sc.simulation.transitions)
+    assert calls == [False]  # given the u row, not differenced
+    objective.beta = est.beta
+    reference = differenced(objective, est.theta, est.beta)[2]
+    assert np.abs(est.extra["beta_coupling"] - reference[0]).max() <= 1e-5 * np.abs(reference[0]).max()
+    assert abs(est.extra["beta_curvature"] - reference[1]) <= 1e-5 * abs(reference[1])
+
+
 def test_krylov_and_lu_sensitivities_give_the_same_hessian() -> None:
     m = random_tile_map(np.random.default_rng(3), shape=(16, 16), n_goals=2, n_starts=16)  # 256 states: sparse solvers
     probs = true_dynamics(m)

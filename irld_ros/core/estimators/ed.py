@@ -97,8 +97,10 @@ class EDEstimator:
         fitted = problem
         laplace_info: dict[str, object] = {}
 
-        def lagged(t: np.ndarray) -> np.ndarray:  # an online update reuses H_pi for a while (laplace.py)
-            H, info = lagged_neg_hessian(objective, t, earlier)
+        def lagged(
+            t: np.ndarray, log_beta_curvature: float | None = None
+        ) -> np.ndarray:  # an online update reuses H_pi for a while (laplace.py)
+            H, info = lagged_neg_hessian(objective, t, earlier, log_beta_curvature=log_beta_curvature)
             laplace_info.update(info)
             return H
 
@@ -110,15 +112,17 @@ class EDEstimator:
             fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=beta_hat))
 
             def joint_neg_hessian(t: np.ndarray) -> np.ndarray:
-                H_tt = lagged(t)
-                # the beta coupling is action-likelihood information too: lagged with H_pi
+                H_tt = lagged(t, 1.0 / BETA_PRIOR_LOG_STD**2)
+                # the beta coupling is action-likelihood information too: lagged with H_pi, or
+                # computed with it (laplace.policy_hessian's u column) when it is refreshed
                 lag = laplace_info.get("laplace_refreshed") is False and coupling is not None and coupling[0].shape == (t.size,)
+                fresh = beta_coupling(laplace_info) if laplace_info.get("laplace_refreshed") else None
                 H, beta_info["log_beta_var"], (h, h_uu) = marginal_neg_hessian(
                     objective,
                     t,
                     beta_hat,
                     H_tt,
-                    coupling if lag else None,
+                    coupling if lag else fresh,
                 )
                 laplace_info.update(beta_coupling=h, beta_curvature=float(h_uu))
                 return H

@@ -44,7 +44,7 @@ import numpy as np
 from ..dynamics import outcome_probs
 from ..implicit import ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
-from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, transition_log_likelihood
+from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, backup_beta_derivative, transition_log_likelihood
 from .pooling import pooling_log_prior
 from .uncertainty import laplace_uncertainty, rule_std
 
@@ -108,6 +108,24 @@ def value_hessian(
     return beta * pi, 0.5 * beta * pi
 
 
+def value_beta_derivatives(
+    Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(dV/dbeta, d^2V/dbeta^2, dw/dbeta)`` of the backup at fixed action-major ``Q``; (S,), (S,), (A, S).
+
+    With ``z = Q - E_pi Q``: LSE and mellowmax ``dV = (E_pi Q - V) / beta`` (eq. 2.3, 2.5),
+    ``d^2V = Var_pi Q / beta - 2 (E_pi Q - V) / beta^2``, ``dw = pi z``; Boltzmann (eq. 2.4)
+    ``dV = Var_pi Q``, ``d^2V = E_pi z^3``, ``dw = pi (z (2 + beta z) - beta Var_pi Q)``.
+    """
+    mean_Q = np.einsum("as,as->s", pi, Q)
+    z = Q - mean_Q
+    var = np.einsum("as,as->s", pi, z * z)
+    dV = backup_beta_derivative(Q, V, pi, beta, backup)
+    if backup == "boltzmann":
+        return dV, np.einsum("as,as->s", pi, z * z * z), pi * (z * (2.0 + beta * z) - beta * var)
+    return dV, var / beta - 2.0 * (mean_Q - V) / beta**2, pi * z
+
+
 def softmax_curvature(p: np.ndarray, g: np.ndarray) -> np.ndarray:
     """``sum_o g_o d^2 p_o / dtheta_j dtheta_m`` (O, O) of one softmax row ``p = softmax(theta)``."""
     gp = g * p
@@ -128,8 +146,13 @@ def policy_hessian(
     fwd: ForwardSensitivities | None = None,
     method: str = "auto",
     device: str = "cpu",
+    log_beta: bool = False,
 ) -> np.ndarray:
     """``d^2 L_pi / d theta^2`` (P, P) at the fixed point, by the Lagrangian's second order (module docstring).
+
+    ``log_beta``: also along ``u = log beta``, (P + 1, P + 1) with u last: beta enters the
+    Lagrangian through ``L_pi`` and the backup (:func:`value_beta_derivatives`), and its
+    forward sensitivity solves ``(I - gamma P_w) dV_beta = dV/dbeta`` (one more solve).
 
     ``Q``, ``pi``, ``N`` (action counts) action-major (A, S) and ``V`` (S,) in the
     kernel's layout; ``fwd`` the forward sensitivities at that point (computed by
@@ -155,8 +178,15 @@ def policy_hessian(
     x = rho * hess_x - 0.5 * curv * pi
     succ_t = kernel.layout.succ_t
     V_next = np.take(V, succ_t)  # (O, S)
-    H = np.zeros((n_par, n_par))
-    E = np.zeros((G, A_n, O, n_par))
+    n_col = n_par + 1 if log_beta else n_par
+    if log_beta:
+        dV_b, d2V_b, dw_b = value_beta_derivatives(Q, V, pi, beta, backup)
+        y = np.asarray(fwd.solve(dV_b)).reshape(-1)  # dV*/dbeta
+        z = Q - np.einsum("as,as->s", pi, Q)
+        L_Qb = (N - N_s * pi) - beta * N_s * pi * z + rho * dw_b  # d^2 Lagrangian / dQ dbeta
+    H = np.zeros((n_col, n_col))
+    E = np.zeros((G, A_n, O, n_col))
+    L_Qb_dQ = np.zeros(n_col)
     grad_p = np.zeros((G, A_n, O))
     for k, sl in enumerate(kernel.slices):
         gp = gamma * p[k]
@@ -164,28 +194,47 @@ def policy_hessian(
         for start in range(sl.start, sl.stop, STATE_BLOCK):
             blk = slice(start, min(start + STATE_BLOCK, sl.stop))
             dVn = fwd.dV[succ_t[:, blk]]  # (O, block, P)
+            if log_beta:
+                dVn = np.concatenate([dVn, y[succ_t[:, blk]][:, :, None]], axis=2)
             dQ = np.tensordot(gp, dVn, axes=(1, 0))  # (A, block, P): dQ_j = D_j + gamma P dV_j
             for a in range(A_n):
                 cols = slice((k * A_n + a) * O, (k * A_n + a + 1) * O)
                 dQ[a, :, cols] += fwd.D[blk, cols]
-            H += dQ.reshape(-1, n_par).T @ (dQ * d[:, blk, None]).reshape(-1, n_par)
+            H += dQ.reshape(-1, n_col).T @ (dQ * d[:, blk, None]).reshape(-1, n_col)
             XU = np.einsum("ac,acp->cp", x[:, blk], dQ).T @ np.einsum("ac,acp->cp", pi[:, blk], dQ)
             H -= XU + XU.T
             for o in range(O):
                 E[k, :, o, :] += gamma * (lam[:, blk] @ dVn[o])
+            if log_beta:
+                L_Qb_dQ += np.einsum("acp,ac->p", dQ, L_Qb[:, blk])
     for k in range(G):
         for a in range(A_n):
             row = slice((k * A_n + a) * O, (k * A_n + a + 1) * O)
             pr = p[k, a]
-            B = (np.diag(pr) - np.outer(pr, pr)) @ E[k, a]  # J_p^T E on the row's logits
+            B = (np.diag(pr) - np.outer(pr, pr)) @ E[k, a]  # J_p^T E on the row's logits (the u column: p times dV*/dbeta)
             H[row, :] += B
             H[:, row] += B.T
             H[row, row] += softmax_curvature(pr, grad_p[k, a])
+    if log_beta:
+        H[:n_par, n_par] += L_Qb_dQ[:n_par]
+        H[n_par, :n_par] += L_Qb_dQ[:n_par]
+        var = np.einsum("as,as->s", pi, z * z)
+        H[n_par, n_par] += -float(N_s @ var) + float(rho @ d2V_b) + 2.0 * L_Qb_dQ[n_par]
+        g_b = float(np.sum(N * z)) + float(rho @ dV_b)  # dL_pi / dbeta
+        # to u = log beta: d/du = beta d/dbeta
+        H[n_par, :n_par] *= beta
+        H[:n_par, n_par] *= beta
+        H[n_par, n_par] = beta * beta * H[n_par, n_par] + beta * g_b
     return H
 
 
-def adjoint_neg_hessian(objective: EDObjective, theta: np.ndarray, R: np.ndarray | None = None, *, method: str = "auto") -> np.ndarray:
+def adjoint_neg_hessian(
+    objective: EDObjective, theta: np.ndarray, R: np.ndarray | None = None, *, method: str = "auto", log_beta: bool = False
+) -> np.ndarray:
     """Observed information ``-d^2 J / d theta^2`` (P, P) of an ED objective at ``theta``.
+
+    ``log_beta``: of theta and ``u = log beta`` jointly, (P + 1, P + 1) with u last
+    (:func:`policy_hessian`'s; no prior on u: the caller adds its own).
 
     The fixed point is solved to ``PROBE_VI_TOL`` (as the finite-difference route does),
     then the action likelihood's Hessian comes from :func:`policy_hessian` and the
@@ -207,8 +256,10 @@ def adjoint_neg_hessian(objective: EDObjective, theta: np.ndarray, R: np.ndarray
     Q = kernel.q_values(kernel.from_states(out.vi.V), R_layout)
     V, pi = kernel.soft(Q, objective.beta, c.backup)
     N = np.ascontiguousarray(np.asarray(objective.stats.action_counts, dtype=np.float64)[order].T)
-    H = policy_hessian(kernel, Q=Q, V=V, pi=pi, N=N, beta=objective.beta, backup=c.backup, method=method, device=c.device)
-    H += closed_form_hessian(objective, theta)
+    H = policy_hessian(
+        kernel, Q=Q, V=V, pi=pi, N=N, beta=objective.beta, backup=c.backup, method=method, device=c.device, log_beta=log_beta
+    )
+    H[: theta.size, : theta.size] += closed_form_hessian(objective, theta)
     return -0.5 * (H + H.T)
 
 
@@ -240,7 +291,9 @@ def near_a_flag_threshold(objective: EDObjective, theta: np.ndarray, neg_hessian
     return False
 
 
-def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict | None) -> tuple[np.ndarray, dict[str, object]]:
+def lagged_neg_hessian(
+    objective: EDObjective, theta: np.ndarray, previous: dict | None, *, log_beta_curvature: float | None = None
+) -> tuple[np.ndarray, dict[str, object]]:
     """The observed information for a warm online update, with the action likelihood's part lagged.
 
     ``H = H_pi + H_closed``: the closed-form part (transition likelihood and prior) is
@@ -253,7 +306,10 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
     (:func:`near_a_flag_threshold`), else it is recomputed by :func:`adjoint_neg_hessian`.  The lag: ``H_pi`` misses the actions of at most
     ``LAG_GROWTH - 1`` of the data (25 %: a share can read a little low, never high, for
     the actions they add).  ``previous`` is an earlier estimate's ``extra``; returns H
-    and the entries to put in this estimate's ``extra``.
+    and the entries to put in this estimate's ``extra``.  ``log_beta_curvature`` (the
+    curvature of the prior on ``u = log beta``, with ``estimate_beta``): a recompute then
+    also gives the joint information's u row, ``extra["beta_coupling"]`` (P,) and
+    ``extra["beta_curvature"]`` (prior included; :func:`~.ed.marginal_neg_hessian`'s ``h``, ``h_uu``).
     """
     n = float(objective.stats.n_transitions)
     H_closed = closed_form_hessian(objective, theta)
@@ -278,7 +334,14 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
         d = (theta - at_theta).reshape(-1)
         reuse = float(d @ (H_pi + H_closed) @ d) <= LAG_MOVE**2 and not near_a_flag_threshold(objective, theta, H_pi + H_closed)
     if not reuse:
-        H = adjoint_neg_hessian(objective, theta)
+        u_row: dict[str, object] = {}
+        if log_beta_curvature is not None and type(objective) is EDObjective:
+            J = adjoint_neg_hessian(objective, theta, log_beta=True)
+            P = theta.size
+            H = J[:P, :P]
+            u_row = {"beta_coupling": J[:P, P].copy(), "beta_curvature": float(J[P, P] + log_beta_curvature)}
+        else:
+            H = adjoint_neg_hessian(objective, theta)
         H_pi, at_n, at_theta = H - H_closed, n, np.array(theta, dtype=np.float64, copy=True)
         return H, {
             "action_information": H_pi,
@@ -286,6 +349,7 @@ def lagged_neg_hessian(objective: EDObjective, theta: np.ndarray, previous: dict
             "action_information_theta": at_theta,
             "action_information_beta": float(objective.beta),
             "laplace_refreshed": True,
+            **u_row,
         }
     assert isinstance(H_pi, np.ndarray)
     return H_pi + H_closed, {
