@@ -45,8 +45,9 @@ from irld_ros.core.scenarios import PersonModel  # noqa: E402
 
 LAGGED = ed.lagged_neg_hessian
 ROUTES = {
-    "finite_differences": lambda objective, theta, previous: (objective.neg_hessian(theta), {}),
-    "adjoint": lambda objective, theta, previous: (ed.adjoint_neg_hessian(objective, theta), {}),
+    # without the log-beta row (no log_beta_curvature use): ED then differences it in u
+    "finite_differences": lambda objective, theta, previous, **_: (objective.neg_hessian(theta), {}),
+    "adjoint": lambda objective, theta, previous, **_: (ed.adjoint_neg_hessian(objective, theta), {}),
     "adjoint_lagged": LAGGED,
 }
 
