@@ -165,4 +165,5 @@ def test_the_closed_form_hessian_by_blocks_equals_every_column_differenced() -> 
         minus = closed_form_gradient(objective, (x - e).reshape(theta.shape))
         full[:, j] = ((plus - minus) / (2 * CLOSED_FORM_STEP)).reshape(-1)
     assert np.abs(full).max() > 1.0
-    assert np.array_equal(closed_form_hessian(objective, theta), full)
+    # the pooling prior's block is exact where its differences carry rounding
+    assert np.abs(closed_form_hessian(objective, theta) - full).max() <= 1e-7 * np.abs(full).max()

@@ -30,3 +30,21 @@ def test_moves_alike_in_the_relative_frame_cost_nothing():
     assert value == pytest.approx(0.0, abs=1e-9)
     np.testing.assert_allclose(grad, 0.0, atol=1e-9)
     assert RELATIVE[3].tolist() == [3, 0, 1, 2, 4]  # left: intended left, clockwise = up, back = right
+
+
+def test_the_pooling_hessian_block_is_the_priors_curvature_on_every_tile_type() -> None:
+    from irld_ros.core.estimators.pooling import pooling_hessian_block
+
+    theta = np.random.default_rng(7).normal(size=(3, 5, 5))
+    x = theta.reshape(-1)
+    step = 1e-3  # the prior is quadratic: central differences are exact up to rounding
+    H = np.empty((x.size, x.size))
+    for j in range(x.size):
+        e = np.zeros(x.size)
+        e[j] = step
+        plus = pooling_log_prior((x + e).reshape(theta.shape), 2.5)[1].reshape(-1)
+        minus = pooling_log_prior((x - e).reshape(theta.shape), 2.5)[1].reshape(-1)
+        H[:, j] = (plus - minus) / (2 * step)
+    expected = np.kron(np.eye(3), 2.5 * pooling_hessian_block())
+    assert np.abs(pooling_hessian_block()).max() > 0.5
+    assert np.abs(H - expected).max() <= 1e-9

@@ -45,23 +45,28 @@ from ..dynamics import outcome_probs
 from ..implicit import ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, backup_beta_derivative, transition_log_likelihood
-from .pooling import pooling_log_prior
+from .pooling import pooling_hessian_block, pooling_log_prior
 from .uncertainty import laplace_uncertainty, rule_std
 
 CLOSED_FORM_STEP = 1e-5
 """Central-difference step in the logits for the Hessian of the closed-form terms."""
 
 
-def closed_form_gradient(objective: EDObjective, theta: np.ndarray) -> np.ndarray:
-    """dJ/dtheta of the terms without the fixed point: ``L_T`` + Dirichlet + pooling (K, A, O)."""
+def closed_form_gradient(objective: EDObjective, theta: np.ndarray, *, pooling: bool = True) -> np.ndarray:
+    """dJ/dtheta of the terms without the fixed point: ``L_T`` + Dirichlet + pooling (K, A, O)
+    (``pooling=False``: without the pooling prior)."""
     probs = outcome_probs(theta)
     _, g_T = transition_log_likelihood(probs, objective.stats)
-    _, g_pool = pooling_log_prior(theta, objective.problem.config.pooling_strength)
-    return g_T + objective.problem.prior.grad_logits(probs) + g_pool
+    g = g_T + objective.problem.prior.grad_logits(probs)
+    if pooling:
+        g = g + pooling_log_prior(theta, objective.problem.config.pooling_strength)[1]
+    return g
 
 
 def closed_form_hessian(objective: EDObjective, theta: np.ndarray, step: float = CLOSED_FORM_STEP) -> np.ndarray:
-    """``d^2 (L_T + log prior) / d theta^2`` (P, P) by central differences of :func:`closed_form_gradient`.
+    """``d^2 (L_T + log prior) / d theta^2`` (P, P): central differences of :func:`closed_form_gradient`
+    for the transition likelihood and the Dirichlet, the pooling prior's constant block
+    (:func:`~.pooling.pooling_hessian_block`) added.
 
     The terms are separate per tile type (the transition likelihood and the Dirichlet per
     (tile type, action), the pooling per tile type), so the Hessian is block diagonal with
@@ -74,9 +79,12 @@ def closed_form_hessian(objective: EDObjective, theta: np.ndarray, step: float =
     for j in range(m):
         e = np.zeros_like(theta)
         e.reshape(K, m)[:, j] = step
-        plus = closed_form_gradient(objective, theta + e).reshape(K, m)
-        minus = closed_form_gradient(objective, theta - e).reshape(K, m)
+        plus = closed_form_gradient(objective, theta + e, pooling=False).reshape(K, m)
+        minus = closed_form_gradient(objective, theta - e, pooling=False).reshape(K, m)
         blocks[:, :, j] = (plus - minus) / (2 * step)
+    strength = objective.problem.config.pooling_strength
+    if strength > 0:
+        blocks += strength * pooling_hessian_block()
     H = np.zeros((K * m, K * m))
     for k in range(K):
         H[k * m : (k + 1) * m, k * m : (k + 1) * m] = blocks[k]

@@ -21,6 +21,8 @@ is not pooled: it never moves.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ..gridworld import N_OUTCOMES
@@ -47,3 +49,21 @@ def pooling_log_prior(theta: np.ndarray, strength: float) -> tuple[float, np.nda
     grad[:, :N_MOVES, :] = moves
     assert grad.shape[-1] == N_OUTCOMES
     return value, grad
+
+
+@lru_cache(maxsize=1)
+def pooling_hessian_block() -> np.ndarray:
+    """``d^2 log p_pool / d theta[k]^2`` (25, 25) of one tile type at strength 1.
+
+    The prior is quadratic, so its Hessian is this constant block times the strength, the
+    same for every tile type and none between them; its columns are the gradient of
+    :func:`pooling_log_prior` at the unit logits (the gradient is linear and 0 at 0).
+    """
+    m = N_OUTCOMES * N_OUTCOMES
+    block = np.empty((m, m))
+    for j in range(m):
+        e = np.zeros((1, N_OUTCOMES, N_OUTCOMES))
+        e.reshape(-1)[j] = 1.0
+        block[:, j] = pooling_log_prior(e, 1.0)[1].reshape(-1)
+    block.setflags(write=False)
+    return block
