@@ -46,7 +46,7 @@ from ..implicit import ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, backup_beta_derivative, transition_log_likelihood
 from .pooling import pooling_hessian_block, pooling_log_prior
-from .uncertainty import laplace_uncertainty, rule_std
+from .uncertainty import laplace_uncertainty, rule_std, softmax_jacobians
 
 CLOSED_FORM_STEP = 1e-5
 """Central-difference step in the logits for the Hessian of the closed-form terms."""
@@ -138,8 +138,7 @@ def softmax_curvature(p: np.ndarray, g: np.ndarray) -> np.ndarray:
     """``sum_o g_o d^2 p_o / dtheta_j dtheta_m`` (O, O) of one softmax row ``p = softmax(theta)``."""
     gp = g * p
     gbar = float(gp.sum())
-    J = np.diag(p) - np.outer(p, p)
-    return np.diag(gp) - np.outer(gp, p) - np.outer(p, gp) + gbar * np.outer(p, p) - gbar * J
+    return np.diag(gp) - np.outer(gp, p) - np.outer(p, gp) + gbar * np.outer(p, p) - gbar * softmax_jacobians(p)
 
 
 def policy_hessian(
@@ -215,11 +214,12 @@ def policy_hessian(
                 E[k, :, o, :] += gamma * (lam[:, blk] @ dVn[o])
             if log_beta:
                 L_Qb_dQ += np.einsum("acp,ac->p", dQ, L_Qb[:, blk])
+    J_p = softmax_jacobians(p)  # (G, A, O, O), symmetric
     for k in range(G):
         for a in range(A_n):
             row = slice((k * A_n + a) * O, (k * A_n + a + 1) * O)
             pr = p[k, a]
-            B = (np.diag(pr) - np.outer(pr, pr)) @ E[k, a]  # J_p^T E on the row's logits (the u column: p times dV*/dbeta)
+            B = J_p[k, a] @ E[k, a]  # J_p^T E on the row's logits (the u column: p times dV*/dbeta)
             H[row, :] += B
             H[:, row] += B.T
             H[row, row] += softmax_curvature(pr, grad_p[k, a])
