@@ -37,6 +37,7 @@ import scipy.optimize
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from irld_ros.commands.flags import OneLineParser, OutputPath, count  # noqa: E402
 from irld_ros.core.dynamics import logits_from_probs, outcome_probs  # noqa: E402
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, fitting  # noqa: E402
 from irld_ros.core.estimators.latent import make_objective, sufficient_stats  # noqa: E402
@@ -179,17 +180,29 @@ def print_rows(rows: list[dict]) -> None:
         print(f"{r['fit']:<42} {r['case']:<26} {r['episodes']:>8} {r['mean']:8.4f} {r['median']:8.4f} {paired:>20} {r['mean_fit_s']:6.2f}")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=int, default=60, help="seeds per case (default 60)")
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "multigoal_study.json")
-    args = parser.parse_args()
+def build_parser() -> argparse.ArgumentParser:
+    """The flags; a bad value is one sentence and exit code 2 before any work."""
+    parser = OneLineParser(prog="benchmarks/multigoal_study.py", description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=count("seeds", lo=2), default=60, help="seeds per case (default: 60)")
+    parser.add_argument(
+        "--out",
+        type=OutputPath("JSON", is_file=True),
+        default=ROOT / "benchmarks" / "results" / "multigoal_study.json",
+        help="JSON output (default: benchmarks/results/multigoal_study.json)",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the study, print the table, write the JSON."""
+    args = build_parser().parse_args(argv)
     rows = study(args.seeds)
     print_rows(rows)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"seeds": args.seeds, "rows": rows}, indent=1))
     print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
