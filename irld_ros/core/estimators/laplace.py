@@ -116,18 +116,23 @@ def value_hessian(
     return beta * pi, 0.5 * beta * pi
 
 
+def policy_moments(Q: np.ndarray, pi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(E_pi Q, z = Q - E_pi Q, Var_pi Q)`` per state of action-major ``Q``, ``pi``; (S,), (A, S), (S,)."""
+    mean_Q = np.einsum("as,as->s", pi, Q)
+    z = Q - mean_Q
+    return mean_Q, z, np.einsum("as,as->s", pi, z * z)
+
+
 def value_beta_derivatives(
     Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(dV/dbeta, d^2V/dbeta^2, dw/dbeta)`` of the backup at fixed action-major ``Q``; (S,), (S,), (A, S).
 
-    With ``z = Q - E_pi Q``: LSE and mellowmax ``dV = (E_pi Q - V) / beta`` (eq. 2.3, 2.5),
-    ``d^2V = Var_pi Q / beta - 2 (E_pi Q - V) / beta^2``, ``dw = pi z``; Boltzmann (eq. 2.4)
-    ``dV = Var_pi Q``, ``d^2V = E_pi z^3``, ``dw = pi (z (2 + beta z) - beta Var_pi Q)``.
+    With ``z = Q - E_pi Q`` (:func:`policy_moments`): LSE and mellowmax ``dV = (E_pi Q - V) / beta``
+    (eq. 2.3, 2.5), ``d^2V = Var_pi Q / beta - 2 (E_pi Q - V) / beta^2``, ``dw = pi z``; Boltzmann
+    (eq. 2.4) ``dV = Var_pi Q``, ``d^2V = E_pi z^3``, ``dw = pi (z (2 + beta z) - beta Var_pi Q)``.
     """
-    mean_Q = np.einsum("as,as->s", pi, Q)
-    z = Q - mean_Q
-    var = np.einsum("as,as->s", pi, z * z)
+    mean_Q, z, var = policy_moments(Q, pi)
     dV = backup_beta_derivative(Q, V, pi, beta, backup)
     if backup == "boltzmann":
         return dV, np.einsum("as,as->s", pi, z * z * z), pi * (z * (2.0 + beta * z) - beta * var)
@@ -189,7 +194,7 @@ def policy_hessian(
     if log_beta:
         dV_b, d2V_b, dw_b = value_beta_derivatives(Q, V, pi, beta, backup)
         y = np.asarray(fwd.solve(dV_b)).reshape(-1)  # dV*/dbeta
-        z = Q - np.einsum("as,as->s", pi, Q)
+        _, z, var = policy_moments(Q, pi)
         L_Qb = (N - N_s * pi) - beta * N_s * pi * z + rho * dw_b  # d^2 Lagrangian / dQ dbeta
     H = np.zeros((n_col, n_col))
     E = np.zeros((G, A_n, O, n_col))
@@ -226,7 +231,6 @@ def policy_hessian(
     if log_beta:
         H[:n_par, n_par] += L_Qb_dQ[:n_par]
         H[n_par, :n_par] += L_Qb_dQ[:n_par]
-        var = np.einsum("as,as->s", pi, z * z)
         H[n_par, n_par] += -float(N_s @ var) + float(rho @ d2V_b) + 2.0 * L_Qb_dQ[n_par]
         g_b = float(np.sum(N * z)) + float(rho @ dV_b)  # dL_pi / dbeta
         # to u = log beta: d/du = beta d/dbeta
