@@ -149,6 +149,7 @@ def test_online_updates_reuse_the_action_information_until_the_data_grow() -> No
 
 def test_the_closed_form_hessian_by_blocks_equals_every_column_differenced() -> None:
     from irld_ros.core.estimators.laplace import CLOSED_FORM_STEP, closed_form_gradient, closed_form_hessian
+    from irld_ros.core.estimators.pooling import pooling_log_prior
     from irld_ros.experiments.calibration import calibration_scenario
 
     sc = calibration_scenario(3001, demos=30, length=15)  # 3 tile types, pooling on by default
@@ -156,13 +157,19 @@ def test_the_closed_form_hessian_by_blocks_equals_every_column_differenced() -> 
         IRLDProblem.create(sc.tile_map, EstimatorConfig()), SufficientStats.from_transitions(sc.tile_map, sc.simulation.transitions)
     )
     theta = np.random.default_rng(0).normal(size=(sc.tile_map.n_tile_types, 5, 5))
+    strength = objective.problem.config.pooling_strength
+    assert strength > 0
+
+    def gradient(t: np.ndarray) -> np.ndarray:  # every closed-form term, the pooling prior's too
+        return closed_form_gradient(objective, t) + pooling_log_prior(t, strength)[1]
+
     x = theta.reshape(-1)
     full = np.empty((x.size, x.size))
     for j in range(x.size):
         e = np.zeros(x.size)
         e[j] = CLOSED_FORM_STEP
-        plus = closed_form_gradient(objective, (x + e).reshape(theta.shape))
-        minus = closed_form_gradient(objective, (x - e).reshape(theta.shape))
+        plus = gradient((x + e).reshape(theta.shape))
+        minus = gradient((x - e).reshape(theta.shape))
         full[:, j] = ((plus - minus) / (2 * CLOSED_FORM_STEP)).reshape(-1)
     assert np.abs(full).max() > 1.0
     # the pooling prior's block is exact where its differences carry rounding

@@ -45,22 +45,19 @@ from ..dynamics import outcome_probs
 from ..implicit import ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, backup_beta_derivative, transition_log_likelihood
-from .pooling import pooling_hessian_block, pooling_log_prior
+from .pooling import pooling_hessian_block
 from .uncertainty import laplace_uncertainty, rule_std, softmax_jacobians
 
 CLOSED_FORM_STEP = 1e-5
 """Central-difference step in the logits for the Hessian of the closed-form terms."""
 
 
-def closed_form_gradient(objective: EDObjective, theta: np.ndarray, *, pooling: bool = True) -> np.ndarray:
-    """dJ/dtheta of the terms without the fixed point: ``L_T`` + Dirichlet + pooling (K, A, O)
-    (``pooling=False``: without the pooling prior)."""
+def closed_form_gradient(objective: EDObjective, theta: np.ndarray) -> np.ndarray:
+    """dJ/dtheta of the non-quadratic terms without the fixed point: ``L_T`` + Dirichlet
+    (K, A, O); the pooling prior, quadratic, has its constant Hessian block instead."""
     probs = outcome_probs(theta)
     _, g_T = transition_log_likelihood(probs, objective.stats)
-    g = g_T + objective.problem.prior.grad_logits(probs)
-    if pooling:
-        g = g + pooling_log_prior(theta, objective.problem.config.pooling_strength)[1]
-    return g
+    return g_T + objective.problem.prior.grad_logits(probs)
 
 
 def closed_form_hessian(objective: EDObjective, theta: np.ndarray, step: float = CLOSED_FORM_STEP) -> np.ndarray:
@@ -79,8 +76,8 @@ def closed_form_hessian(objective: EDObjective, theta: np.ndarray, step: float =
     for j in range(m):
         e = np.zeros_like(theta)
         e.reshape(K, m)[:, j] = step
-        plus = closed_form_gradient(objective, theta + e, pooling=False).reshape(K, m)
-        minus = closed_form_gradient(objective, theta - e, pooling=False).reshape(K, m)
+        plus = closed_form_gradient(objective, theta + e).reshape(K, m)
+        minus = closed_form_gradient(objective, theta - e).reshape(K, m)
         blocks[:, :, j] = (plus - minus) / (2 * step)
     strength = objective.problem.config.pooling_strength
     if strength > 0:
