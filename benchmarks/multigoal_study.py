@@ -28,7 +28,7 @@ import contextlib
 import json
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -113,7 +113,9 @@ def ed_errors(s: ExperimentSettings, seeds: int, gtol: float | None) -> tuple[li
     return errors, times
 
 
-def per_scenario(s: ExperimentSettings, seeds: int, measure) -> tuple[list[float], list[float]]:  # type: ignore[no-untyped-def]
+def per_scenario(
+    s: ExperimentSettings, seeds: int, measure: Callable[[ExperimentSettings, Scenario], float]
+) -> tuple[list[float], list[float]]:
     """``measure(settings, scenario)`` per seed, with its time."""
     values, times = [], []
     for seed in range(seeds):
@@ -137,7 +139,7 @@ def row(case: str, goals: str, demos: int, fit: str, values: list[float], times:
         "mean_fit_s": float(np.mean(times)),
         "per_seed": values,
     }
-    if reference is not None and reference is not values:
+    if reference is not None:
         d = v - np.asarray(reference)
         out["paired_vs_one_goal"] = float(d.mean())
         out["paired_se"] = float(d.std(ddof=1) / np.sqrt(d.size))
@@ -145,30 +147,18 @@ def row(case: str, goals: str, demos: int, fit: str, values: list[float], times:
 
 
 def study(seeds: int) -> list[dict]:
-    """Every row of the module docstring, one goal first in each group."""
-    rows = []
-    for fit, gtol in (("ED, default stopping rule", None), (f"ED, converged (GTOL_WHITENED {CONVERGED_GTOL:g})", CONVERGED_GTOL)):
-        one = ed_errors(settings("", 50), seeds, gtol)
-        rows.append(row("one goal", "", 50, fit, *one, None))
-        rows.append(row("three goals", GOALS, 50, fit, *ed_errors(settings(GOALS, 50), seeds, gtol), one[0]))
-    rows.append(
-        row(
-            "three goals, 3x episodes",
-            GOALS,
-            150,
-            "ED, default stopping rule",
-            *ed_errors(settings(GOALS, 150), seeds, None),
-            rows[0]["per_seed"],
-        )
-    )
-    fit = "pit only (land, beta at the truth)"
-    one = per_scenario(settings("", 50), seeds, pit_only_fit)
-    rows.append(row("one goal", "", 50, fit, *one, None))
-    rows.append(row("three goals", GOALS, 50, fit, *per_scenario(settings(GOALS, 50), seeds, pit_only_fit), one[0]))
-    fit = f"evidence against a {LEAK:g} leak (nats)"
-    one = per_scenario(settings("", 50), seeds, leak_evidence)
-    rows.append(row("one goal", "", 50, fit, *one, None))
-    rows.append(row("three goals", GOALS, 50, fit, *per_scenario(settings(GOALS, 50), seeds, leak_evidence), one[0]))
+    """Every row of the module docstring, one goal first in each pair."""
+
+    def pair(fit: str, measure: Callable[[str, int], tuple[list[float], list[float]]]) -> list[dict]:
+        one = measure("", 50)
+        return [row("one goal", "", 50, fit, *one, None), row("three goals", GOALS, 50, fit, *measure(GOALS, 50), one[0])]
+
+    rows = pair("ED, default stopping rule", lambda g, n: ed_errors(settings(g, n), seeds, None))
+    rows += pair(f"ED, converged (GTOL_WHITENED {CONVERGED_GTOL:g})", lambda g, n: ed_errors(settings(g, n), seeds, CONVERGED_GTOL))
+    three_x = ed_errors(settings(GOALS, 150), seeds, None)
+    rows.append(row("three goals, 3x episodes", GOALS, 150, "ED, default stopping rule", *three_x, rows[0]["per_seed"]))
+    rows += pair("pit only (land, beta at the truth)", lambda g, n: per_scenario(settings(g, n), seeds, pit_only_fit))
+    rows += pair(f"evidence against a {LEAK:g} leak (nats)", lambda g, n: per_scenario(settings(g, n), seeds, leak_evidence))
     return rows
 
 
