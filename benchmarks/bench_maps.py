@@ -21,7 +21,7 @@ Run (inside ``source scripts/env.sh``)::
     python benchmarks/bench_maps.py --no-campus
 
 Prints a table and writes ``benchmarks/results/maps.json`` (``--out PATH``: there).  The
-nav2 fixtures are read from ``../shared/fixtures/nav2`` (relative to the repository), or
+nav2 fixtures are read from ``test/fixtures/nav2`` (in the repository), or
 ``--fixtures``.
 """
 
@@ -240,7 +240,7 @@ NOTE_KEYS = ("nav2_read_s", "coarsen_s", "grid_build_s", "episodes", "transition
 def main(argv: list[str] | None = None) -> int:
     """Run the rows, print the table, write the JSON."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--fixtures", type=Path, default=ROOT.parent / "shared" / "fixtures" / "nav2", help="nav2 fixture directory")
+    p.add_argument("--fixtures", type=Path, default=ROOT / "test" / "fixtures" / "nav2", help="nav2 fixture directory")
     p.add_argument("--episodes", type=int, default=100, help="warehouse demonstrations (default: %(default)s)")
     p.add_argument("--length", type=int, default=60, help="steps per demonstration (default: %(default)s)")
     p.add_argument("--campus-episodes", type=int, default=200, help="campus demonstrations (default: %(default)s)")

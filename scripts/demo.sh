@@ -1,4 +1,6 @@
 #!/usr/bin/env bash
 # Set up (or reuse) .venv and run the main job on the bundled default.
-source "$(dirname "$0")/env.sh"
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/env.sh
 exec irld-ros demo "$@"

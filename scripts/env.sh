@@ -1,30 +1,15 @@
-# Sourced by scripts/demo.sh and scripts/test.sh: create or reuse .venv, install the
-# pinned requirements and irld_ros itself (idempotent: skipped when nothing changed).
-set -euo pipefail
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-cd "$ROOT"
-PY="${PYTHON:-python3.11}"
-command -v "$PY" >/dev/null 2>&1 || PY=python3
-if [ ! -x .venv/bin/python ]; then
-  echo "[irld_ros] creating .venv with $PY"
-  "$PY" -m venv .venv
+# Sourced by scripts/demo.sh and scripts/test.sh, or by hand (`source scripts/env.sh`):
+# set up .venv (scripts/setup.sh), then activate it in the calling shell. The caller's
+# shell options and working directory are left as they were; a failed set-up returns 1.
+_irld_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+if ! bash "$_irld_root/scripts/setup.sh"; then
+  echo "[irld_ros] set-up failed (see the lines above)" >&2
+  unset _irld_root
+  return 1
 fi
-STAMP=.venv/.irld_ros_installed
-WANT="$(cat requirements.txt setup.py setup.cfg | sha256sum | cut -d' ' -f1)"
-if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
-  echo "[irld_ros] installing pinned requirements into .venv"
-  .venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements.txt 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
-  .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e . 2> >(grep -v "is ignored: it is neither a file nor a directory" >&2)
-  echo "$WANT" > "$STAMP"
-fi
-# An editable install skips setup.py's data_files; mirror the ament layout into the
-# venv prefix so ament_index finds the package and `lib/irld_ros/estimator` exists.
-install -D -m 755 bin/estimator .venv/lib/irld_ros/estimator
-install -D -m 644 resource/irld_ros .venv/share/ament_index/resource_index/packages/irld_ros
-install -D -m 644 package.xml .venv/share/irld_ros/package.xml
-for f in config/*.yaml launch/*.launch.* maps/*.yaml maps/*.pgm maps/README.md; do [ -e "$f" ] && install -D -m 644 "$f" ".venv/share/irld_ros/$f"; done
 # shellcheck disable=SC1091
-source .venv/bin/activate
+source "$_irld_root/.venv/bin/activate"
+unset _irld_root
 export AMENT_PREFIX_PATH="$VIRTUAL_ENV"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Set up (or reuse) .venv and run every check: ruff, mypy on core/, the full pytest suite.
-source "$(dirname "$0")/env.sh"
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/env.sh
 # A ROS domain of its own per run so parallel runs on one machine never cross-talk.
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( (RANDOM % 100) + 101 ))}"
 echo "[irld_ros] ruff"; ruff check irld_ros test benchmarks launch

@@ -24,7 +24,7 @@ from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.gridworld import designed_map
 from irld_ros.core.pairing import PairingSettings
 
-FIXTURES = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "rosbag2"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "rosbag2"
 S = 1_000_000_000
 
 

@@ -81,7 +81,7 @@ def test_a_resolution_that_contradicts_the_building_cell_size_is_refused(tmp_pat
     assert not (tmp_path / "a.mcap").exists() and not (tmp_path / "b.mcap").exists()
 
 
-NAV2 = ROOT.parent / "shared" / "fixtures" / "nav2"
+NAV2 = ROOT / "test" / "fixtures" / "nav2"
 
 
 def test_a_bare_nav2_map_needs_goal_and_then_simulates_and_estimates(tmp_path, capsys):

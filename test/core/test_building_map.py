@@ -17,7 +17,7 @@ from irld_ros.core.maps.nav2 import load_nav2_map
 from irld_ros.core.scenarios import resolve_map
 from irld_ros.node.capability import capability_grid
 
-NAV2 = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "nav2"
+NAV2 = Path(__file__).resolve().parents[1] / "fixtures" / "nav2"
 LEGEND = {0: None, 127: "slow", 191: "stairs", 205: None, 254: None}
 
 

@@ -13,7 +13,7 @@ from PIL import Image
 from irld_ros.core.errors import MapError
 from irld_ros.core.maps.nav2 import MAX_IMAGE_PIXELS, is_nav2_yaml, load_nav2_map
 
-NAV2 = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "nav2"
+NAV2 = Path(__file__).resolve().parents[1] / "fixtures" / "nav2"
 
 
 def nav2_cell(pixel: tuple[int, ...], has_alpha: bool, mode: str, negate: bool, free: float, occupied: float) -> int:

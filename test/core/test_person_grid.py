@@ -12,7 +12,7 @@ from irld_ros.core.errors import MapError
 from irld_ros.core.maps.building import NO_REGION, OUTSIDE, WALL, WORLD, coarse_axes, coarsen, person_grid_of
 from irld_ros.core.maps.nav2 import load_nav2_map
 
-NAV2 = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "nav2"
+NAV2 = Path(__file__).resolve().parents[1] / "fixtures" / "nav2"
 UP, RIGHT, DOWN, LEFT = range(4)
 
 

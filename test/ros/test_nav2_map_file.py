@@ -20,7 +20,7 @@ from irld_ros.ros.runtime import LATCHED
 
 pytestmark = pytest.mark.ros
 
-NAV2 = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "nav2"
+NAV2 = Path(__file__).resolve().parents[1] / "fixtures" / "nav2"
 DEPOT = NAV2 / "depot.yaml"
 
 

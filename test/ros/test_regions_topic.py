@@ -28,7 +28,7 @@ from irld_ros.ros.runtime import LATCHED
 
 pytestmark = pytest.mark.ros
 
-NAV2 = Path(__file__).resolve().parents[3] / "shared" / "fixtures" / "nav2"
+NAV2 = Path(__file__).resolve().parents[1] / "fixtures" / "nav2"
 GOAL = (29.0, 10.5)
 SLOW = 50
 """The regions grid's value of the speed mask's zones (grey 127 and 191)."""
