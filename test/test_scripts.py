@@ -23,7 +23,7 @@ def run_interactive(script: str, cwd: Path) -> subprocess.CompletedProcess:
 
 
 def test_sourcing_env_sh_keeps_the_callers_options_and_directory(tmp_path):
-    script = f"{SHELL_STATE}; source {ROOT / 'scripts' / 'env.sh'} >/dev/null; {SHELL_STATE}; ls /nonexistent-dir 2>/dev/null; echo still-here; [ -n \"$VIRTUAL_ENV\" ] && echo activated"
+    script = f'{SHELL_STATE}; source {ROOT / "scripts" / "env.sh"} >/dev/null; {SHELL_STATE}; ls /nonexistent-dir 2>/dev/null; echo still-here; [ -n "$VIRTUAL_ENV" ] && echo activated'
     done = run_interactive(script, tmp_path)
     lines = done.stdout.splitlines()
     assert len(lines) >= 4, f"the shell ended early: stdout {done.stdout!r}, stderr {done.stderr[-2000:]!r}"
