@@ -87,15 +87,10 @@ def spin_node(make_node, args: list[str] | None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (IRLDError, ParameterException, InvalidQosOverridesError) as exc:
-        if rclpy.ok():
-            return start_up_error(str(exc))
-    except RuntimeError as exc:
-        if rclpy.ok() and str(exc).startswith("Unexpected QoS override"):
-            return start_up_error(f"{exc} (reliability: reliable or best_effort; history: keep_last or keep_all)")
-        if rclpy.ok():
-            raise
-    except Exception:
+    except Exception as exc:
+        reason = start_up_reason(exc)
+        if rclpy.ok() and reason is not None:
+            return start_up_error(reason)
         if rclpy.ok():
             raise
         # SIGINT / SIGTERM arrived while the node was being built or a callback ran:
@@ -111,6 +106,16 @@ def spin_node(make_node, args: list[str] | None) -> int:
                     raise
         rclpy.try_shutdown()
     return 0
+
+
+def start_up_reason(exc: Exception) -> str | None:
+    """The one-sentence reason of a bad start-up value (a parameter, a QoS override, the map
+    file) that building or configuring the node raised; None for any other exception."""
+    if isinstance(exc, IRLDError | ParameterException | InvalidQosOverridesError):
+        return str(exc)
+    if isinstance(exc, RuntimeError) and str(exc).startswith("Unexpected QoS override"):
+        return f"{exc} (reliability: reliable or best_effort; history: keep_last or keep_all)"
+    return None
 
 
 def start_up_error(reason: str) -> int:

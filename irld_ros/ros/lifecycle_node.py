@@ -6,10 +6,13 @@ nav2's lifecycle nodes do:
 
 - configure: validate the parameters, load the map, open the state directory, restore
   transitions and the last estimate, create topics, services and timers (FAILURE with
-  the reason logged if a parameter or the map file is bad); nothing is published yet;
+  the reason logged if a parameter, a start-up value included, or the map file is bad:
+  the process stays up for a corrected value and another configure); nothing is
+  published yet;
 - activate: accept input and run updates; publish the latest estimate and diagnostics;
 - deactivate: publish one last diagnostics status (``lifecycle_state`` inactive), then
-  refuse input (counted as ``rejected.node_inactive``) and updates and publish nothing;
+  refuse input (counted as ``rejected.node_inactive``), updates and ``~/reset``, and
+  publish nothing (``~/save`` still writes the state);
 - cleanup / shutdown: stop the worker, close the log, destroy the entities; shutdown
   then ends the process (exit code 0).
 
@@ -22,8 +25,8 @@ import rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
-from ..core.errors import IRLDError
 from . import parameters as P
+from .estimator_node import start_up_reason
 from .runtime import EstimatorRuntime
 
 SHUTDOWN_DELAY_S = 0.2
@@ -35,12 +38,16 @@ class LifecycleEstimatorNode(LifecycleNode):
 
     def __init__(self, node_name: str = "estimator", **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        P.declare_all(self)
+        self.refused: dict[str, str] = {}
+        """Start-up values refused at declaration (name -> reason): configure fails while any is left."""
+        P.declare_all(self, refused=self.refused)
         self.runtime: EstimatorRuntime | None = None
         self.add_on_set_parameters_callback(P.on_set_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
     def _apply_parameters(self, params: list[Parameter]) -> None:
+        for p in params:
+            self.refused.pop(p.name, None)  # set to a valid value since
         line = P.change_log(params)
         if self.runtime is not None and line is not None:
             self.runtime.apply(*P.read_settings(self))
@@ -49,11 +56,23 @@ class LifecycleEstimatorNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Validate parameters, load the map, restore state, create the entities (inactive)."""
         self.get_logger().info("configuring")
+        if self.refused:
+            reasons = "; ".join(self.refused.values())
+            fix = (
+                "restart the node with a valid value"
+                if any(P.is_read_only(n) for n in self.refused)
+                else "set a valid value, then configure again"
+            )
+            self.get_logger().error(f"configure failed: {reasons} ({fix})")
+            return TransitionCallbackReturn.FAILURE
         try:
             config, settings = P.read_settings(self)
-            runtime = EstimatorRuntime(self, config, settings, active=False)  # StateDirError: state_dir refused or locked
-        except IRLDError as exc:
-            self.get_logger().error(f"configure failed: {exc}")
+            runtime = EstimatorRuntime(self, config, settings, active=False)
+        except Exception as exc:
+            reason = start_up_reason(exc)  # StateDirError: state_dir refused or locked
+            if reason is None:
+                raise
+            self.get_logger().error(f"configure failed: {reason}")
             return TransitionCallbackReturn.FAILURE
         if runtime.map_error:
             self.get_logger().error(f"configure failed: {runtime.map_error}")

@@ -12,7 +12,8 @@ parameter into an integer one: at start-up (``-p beta:=5``, a params file) the o
 is converted and checked before the parameter is declared, so a bad start-up value ends
 in the project's own sentence (:class:`ParameterError`), not rclpy's; at run time
 (``ros2 param set /estimator beta 4``) a pre-set callback converts it, so ``ros2 param
-get`` answers "Double value is: 4.0".
+get`` answers "Double value is: 4.0".  A number sent as a string for a double (what
+``ros2 param load`` sends for ``1e-10`` from the node's own dump) is taken as the double.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def descriptor(name: str) -> ParameterDescriptor:
     if meta.get("unit"):
         text += f" [{meta['unit']}]"
     text += f"; a change applies {meta['applies']}"
-    d = ParameterDescriptor(name=name, description=text, type=parameter_type(default), read_only=bool(meta["read_only"]))
+    d = ParameterDescriptor(name=name, description=text, type=parameter_type(default), read_only=is_read_only(name))
     if meta.get("choices"):
         d.additional_constraints = "one of: " + ", ".join(meta["choices"])
     lo, hi = meta.get("lo"), meta.get("hi")
@@ -77,6 +78,11 @@ def descriptor(name: str) -> ParameterDescriptor:
     return d
 
 
+def is_read_only(name: str) -> bool:
+    """Whether a change of ``name`` needs a restart (declared read-only)."""
+    return bool(parameter_info(name)["read_only"])
+
+
 def parameter_override(node: Node, name: str) -> Parameter | None:
     """The start-up value of ``name`` (``-p name:=value`` or a params file), or None.
 
@@ -87,15 +93,48 @@ def parameter_override(node: Node, name: str) -> Parameter | None:
     return getattr(node, "_parameter_overrides", {}).get(name)
 
 
-def declare_all(node: Node) -> None:
+QOS_OVERRIDES_PREFIX = "qos_overrides."
+
+
+def unmatched_qos_overrides(node: Node) -> list[str]:
+    """One sentence per start-up ``qos_overrides.<topic>.<entity>.<policy>`` value whose topic
+    and entity (``subscription`` / ``publisher``) is none of ``node``'s: rclpy applies an
+    override only under the topic's full name after remapping and namespacing, and ignores
+    any other in silence."""
+    entities = {
+        "subscription": {s.topic_name for s in node.subscriptions},
+        "publisher": {p.topic_name for p in node.publishers},
+    }
+    out = []
+    for key in sorted(getattr(node, "_parameter_overrides", {})):
+        if not key.startswith(QOS_OVERRIDES_PREFIX):
+            continue
+        parts = key[len(QOS_OVERRIDES_PREFIX) :].rsplit(".", 2)
+        if len(parts) != 3:
+            out.append(f"QoS override {key!r} is not of the form qos_overrides.<topic>.<subscription|publisher>.<policy>; it is ignored")
+            continue
+        topic, entity, _ = parts
+        known = entities.get(entity)
+        if known is not None and topic not in known:
+            out.append(
+                f"QoS override {key!r} matches no {entity} of this node, so it is ignored: the {entity}s are on "
+                f"{', '.join(sorted(known)) or 'no topic'} (an override is keyed by the topic's full name after remapping and namespacing)"
+            )
+    return out
+
+
+def declare_all(node: Node, *, refused: dict[str, str] | None = None) -> None:
     """Declare every parameter with its type, default and descriptor, start-up values applied.
 
     A start-up value is converted to the declared type (an integer for a double) and
-    validated first, so a bad one raises :class:`ParameterError` naming the value.  Also
-    registers the pre-set callback that converts integers set for doubles at run time.
+    validated first, so a bad one raises :class:`ParameterError` naming the value.  With
+    ``refused`` (the lifecycle node, whose configure reports it) a bad start-up value is
+    not raised: the parameter is declared with its default and ``refused[name]`` holds the
+    reason.  Also registers the pre-set callback that converts values set for doubles at
+    run time (:func:`as_declared_types`).
 
     Raises:
-        ParameterError: a start-up value of the wrong type or out of range.
+        ParameterError: a start-up value of the wrong type or out of range (without ``refused``).
     """
     for name in CONFIG_NAMES + SETTING_NAMES:
         override = parameter_override(node, name)
@@ -103,28 +142,47 @@ def declare_all(node: Node) -> None:
             node.declare_parameter(name, parameter_info(name)["default"], descriptor(name))
             continue
         value = coerce(name, override.value)
-        check_value(name, value)
+        try:
+            check_value(name, value)
+        except ParameterError as exc:
+            if refused is None:
+                raise
+            refused[name] = str(exc)
+            value = parameter_info(name)["default"]
         node.declare_parameter(name, value, descriptor(name), ignore_override=True)
     node.add_pre_set_parameters_callback(as_declared_types)
 
 
 def coerce(name: str, value: Any) -> Any:
-    """A parameter value as the dataclass field's type (an integer given for a double)."""
+    """A parameter value as the dataclass field's type: an integer given for a double, or
+    a number written as a string for a double.
+
+    The string case is how ``ros2 param load`` and ``ros2 param set`` send a double whose
+    Python ``str`` has no decimal point (``1e-10``, as a dump of ``vi_tol`` holds it):
+    rclpy's ``get_parameter_value`` re-reads ``str(value)`` as YAML 1.1, which takes
+    ``1e-10`` for a string.
+    """
     default = parameter_info(name)["default"]
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if isinstance(default, float) and isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
     return value
 
 
 def as_declared_types(params: list[Parameter]) -> list[Parameter]:
-    """Pre-set callback: an integer set for one of our double parameters becomes a double.
+    """Pre-set callback: an integer or a number string set for one of our double parameters
+    becomes a double (:func:`coerce`).
 
     Other values pass unchanged (a wrong type is then refused by rclpy with the expected
     type, or by :func:`on_set_parameters` with the reason).
     """
     out = []
     for p in params:
-        if (p.name in CONFIG_NAMES or p.name in SETTING_NAMES) and p.type_ == Parameter.Type.INTEGER:
+        if (p.name in CONFIG_NAMES or p.name in SETTING_NAMES) and p.type_ in (Parameter.Type.INTEGER, Parameter.Type.STRING):
             value = coerce(p.name, p.value)
             if isinstance(value, float):
                 p = Parameter(p.name, Parameter.Type.DOUBLE, value)

@@ -54,6 +54,7 @@ from .convert import rclpy_qos
 from .inputs import LATCHED, InputReaders
 from .map_inputs import map_from_file
 from .outputs import Outputs, diagnostic_status
+from .parameters import unmatched_qos_overrides
 
 __all__ = ["LATCHED", "EstimatorRuntime", "map_from_file", "read_map_file"]
 
@@ -124,6 +125,8 @@ class EstimatorRuntime:
         periodic = [(settings.diagnostics_period, self._publish_diagnostics), (0.1, self._tick), (settings.log_sync_period, self._sync_log)]
         self._timers = [node.create_timer(t, f, callback_group=timers) for t, f in periodic if t > 0]
         self.worker.start()
+        for line in unmatched_qos_overrides(node):
+            self.log.warning(line)
         if loaded is not None:
             self._set_map(*loaded)
 
@@ -265,11 +268,6 @@ class EstimatorRuntime:
         if self.ingest.tile_map is not None and self.ingest.geometry is not None:
             self.outputs.publish_estimate(self.ingest.tile_map, self.ingest.geometry, self.current, map_load_time=self.map_load_time)
 
-    def republish(self) -> None:
-        """Publish the latest estimate again."""
-        with self._lock:
-            self._publish_estimate()
-
     def diagnostics(self) -> Any:
         """The node's DiagnosticStatus (:func:`~irld_ros.ros.outputs.diagnostic_status`, :meth:`~irld_ros.ros.loss.ReaderLoss.values`)."""
         with self._lock:
@@ -300,8 +298,10 @@ class EstimatorRuntime:
     # ------------------------------------------------------------ services (~/reset, ~/update_now, ~/save)
 
     def reset(self) -> tuple[bool, str]:
-        """Drop every transition and the estimate; a running update is superseded."""
+        """Drop every transition and the estimate; a running update is superseded (refused while inactive)."""
         with self._lock:
+            if not self.active:
+                return False, "node is not active: activate it to reset"
             if self.ingest.tile_map is None or self.ingest.store is None:
                 return False, "no map yet, nothing to reset"
             self.worker.supersede(cancel_request=True)
@@ -316,7 +316,7 @@ class EstimatorRuntime:
         with self._lock:
             n = len(self.ingest.buffer)
             if not self.active:
-                return False, "node is not active"
+                return False, "node is not active: activate it to update"
             if self.ingest.tile_map is None:
                 return False, "no map yet"
             if n == 0:

@@ -15,17 +15,18 @@ from pathlib import Path
 
 import pytest
 import rclpy
+import yaml
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
 from rcl_interfaces.msg import Log, ParameterType
 from rclpy.context import Context
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_dict_from_yaml_file, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from ros_util import ROOT, Spinner, wait_for
+from ros_util import ROOT, Spinner, call_trigger, wait_for
 
 from irld_ros.node.param_docs import params_yaml
 from irld_ros.ros.estimator_node import EstimatorNode
-from irld_ros.ros.parameters import change_log
+from irld_ros.ros.parameters import change_log, unmatched_qos_overrides
 
 pytestmark = pytest.mark.ros
 
@@ -93,6 +94,34 @@ def test_setting_a_wrong_type_is_refused_and_keeps_the_type(remote):
     assert get(client, "beta") == (ParameterType.PARAMETER_DOUBLE, 4.0)
 
 
+def ros2_param_dump(client: AsyncParameterClient, node_name: str) -> str:
+    """The YAML ``ros2 param dump`` writes: every parameter, dotted names nested, ``yaml.dump``ed."""
+    names = sorted(call(client.list_parameters(), "list").result.names)
+    values = call(client.get_parameters(names), "get all").values
+    tree: dict = {}
+    for name, value in zip(names, values):
+        *parents, leaf = name.split(".")
+        branch = tree
+        for part in parents:
+            branch = branch.setdefault(part, {})
+        branch[leaf] = parameter_value_to_python(value)
+    return yaml.dump({node_name: {"ros__parameters": tree}}, default_flow_style=False)
+
+
+def test_the_nodes_own_dump_loads_back_as_ros2_param_load_reads_it(remote, tmp_path):
+    """``ros2 param load`` re-reads each value's ``str`` as YAML (``1e-10`` is a string there): every parameter still loads."""
+    _, client, _ = remote
+    dump = tmp_path / "dump.yaml"
+    dump.write_text(ros2_param_dump(client, "/typed"))
+    assert "vi_tol: 1.0e-10" in dump.read_text()
+    loaded = parameter_dict_from_yaml_file(str(dump))
+    assert loaded["vi_tol"].value.type == ParameterType.PARAMETER_STRING  # the upstream parsing this must survive
+    results = call(client.load_parameter_file(str(dump)), "load the dump").results  # what ros2 param load calls
+    refused = {name: r.reason for name, r in zip(loaded, results) if not r.successful}
+    assert all("read-only" in reason for reason in refused.values()), refused  # qos_overrides.*, state_dir, ...: fixed at start-up
+    assert "vi_tol" not in refused and get(client, "vi_tol") == (ParameterType.PARAMETER_DOUBLE, 1e-10)
+
+
 def test_the_change_log_says_when_each_parameter_applies():
     line = change_log([Parameter("episode_gap", value=0.5), Parameter("beta", value=4.0), Parameter("use_sim_time", value=True)])
     assert line == "parameters episode_gap=0.5 applies at once; beta=4.0 applies at the next update"
@@ -133,24 +162,93 @@ def test_the_cli_entry_point_reports_the_same_sentence(tmp_path):
     assert run.returncode == 2 and run.stderr.strip() == "estimator: error: gamma must be < 1, got 1.0", run.stderr
 
 
-@pytest.mark.slow
-def test_the_lifecycle_node_refuses_configure_on_a_missing_map_file(tmp_path):
+LIFECYCLE_BAD_VALUES = [
+    (["-p", "map_file:=missing.yaml"], "configure failed: map_file 'missing.yaml'"),
+    (["-p", "gamma:=1.0"], "configure failed: gamma must be < 1, got 1.0"),
+    (["-p", "beta:=-1.0"], "configure failed: beta must be > 0, got -1.0"),
+    (["-p", "method:=bogus"], "configure failed: method must be one of"),
+    (["-p", "qos_overrides.{ns}/human/pose.subscription.reliability:=bogus"], "configure failed: Unexpected QoS override"),
+]
+
+
+def lifecycle_process(args: list[str], tmp_path: Path) -> tuple[subprocess.Popen, Path, str]:
+    """A lifecycle node process with ``args`` in a namespace of its own, its log file and namespace."""
     log = tmp_path / "node.log"
-    ns = f"/lc_{os.getpid()}"
-    args = ["--lifecycle", "--ros-args", "-r", f"__ns:={ns}", "-p", "map_file:=missing.yaml", "-p", f"state_dir:={tmp_path}"]
-    proc = subprocess.Popen([str(EXE), *args], stdout=log.open("w"), stderr=subprocess.STDOUT, cwd=tmp_path)
+    ns = f"/lc_{os.getpid()}_{abs(hash(tuple(args))) % 10_000}"
+    args = [a.format(ns=ns) for a in args]
+    cmd = [str(EXE), "--lifecycle", "--ros-args", "-r", f"__ns:={ns}", *args, "-p", f"state_dir:={tmp_path}"]
+    return subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, cwd=tmp_path), log, ns
+
+
+def transition(client, tid: int) -> bool:
+    """Ask the lifecycle node for transition ``tid``; whether it succeeded."""
+    return call(client.call_async(ChangeState.Request(transition=Transition(id=tid))), f"transition {tid}", timeout=20.0).success
+
+
+@pytest.mark.parametrize(("args", "line"), LIFECYCLE_BAD_VALUES, ids=[a[1] for a, _ in LIFECYCLE_BAD_VALUES])
+@pytest.mark.slow
+def test_the_lifecycle_node_fails_configure_on_a_bad_value_and_stays_up(args, line, tmp_path):
+    """Under nav2's lifecycle manager a bad value is a failed configure with the reason, never a vanished process."""
+    proc, log, ns = lifecycle_process(args, tmp_path)
     spinner = Spinner()
     try:
         client = spinner.node("lc_client").create_client(ChangeState, f"{ns}/estimator/change_state")
-        assert client.wait_for_service(timeout_sec=30.0), "change_state of the lifecycle node"
-        response = call(client.call_async(ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE))), "configure")
-        assert response.success is False
-        wait_for(lambda: "configure failed: map_file 'missing.yaml'" in log.read_text(), 10, "the reason in the node's log")
+        assert client.wait_for_service(timeout_sec=30.0), f"change_state of the lifecycle node: {log.read_text()}"
+        assert transition(client, Transition.TRANSITION_CONFIGURE) is False
+        wait_for(lambda: line in log.read_text(), 10, "the reason in the node's log", detail=log.read_text)
+        assert proc.poll() is None, f"the node exited: {log.read_text()}"
     finally:
         proc.terminate()
         rc = proc.wait(timeout=20)
         spinner.close()
     assert rc == 0 and "Traceback" not in log.read_text(), log.read_text()
+
+
+@pytest.mark.slow
+def test_a_corrected_value_lets_configure_succeed_and_reset_is_refused_while_inactive(tmp_path):
+    proc, log, ns = lifecycle_process(["-p", "map_file:=designed", "-p", "gamma:=1.0"], tmp_path)
+    spinner = Spinner()
+    try:
+        node = spinner.node("lc_fix_client")
+        client = node.create_client(ChangeState, f"{ns}/estimator/change_state")
+        assert client.wait_for_service(timeout_sec=30.0), f"change_state of the lifecycle node: {log.read_text()}"
+        assert transition(client, Transition.TRANSITION_CONFIGURE) is False
+        params = AsyncParameterClient(node, f"{ns}/estimator")
+        assert params.wait_for_services(timeout_sec=10.0)
+        assert call(params.set_parameters([Parameter("gamma", value=0.9)]), "set gamma").results[0].successful
+        assert transition(client, Transition.TRANSITION_CONFIGURE) is True, log.read_text()
+        answer = call_trigger(node, f"{ns}/estimator/reset")
+        assert answer.success is False and "not active" in answer.message
+        assert transition(client, Transition.TRANSITION_ACTIVATE) is True
+        answer = call_trigger(node, f"{ns}/estimator/reset")
+        assert answer.success is True, answer.message
+    finally:
+        proc.terminate()
+        rc = proc.wait(timeout=20)
+        spinner.close()
+    assert rc == 0 and "Traceback" not in log.read_text(), log.read_text()
+
+
+def test_a_qos_override_for_a_topic_the_node_does_not_have_is_reported_once(tmp_path):
+    """Written for ``/human/pose`` while the node's namespace makes it ``/person9/human/pose``: said at start-up."""
+    spinner = Spinner()
+    try:
+        logged: list[str] = []
+        probe = spinner.node("qos_probe")
+        probe.create_subscription(Log, "/rosout", lambda m: logged.append(m.msg) if m.name.endswith("qos_check") else None, 100)
+        overrides = [
+            Parameter("state_dir", value=str(tmp_path)),
+            Parameter("qos_overrides./human/pose.subscription.reliability", value="reliable"),
+            Parameter("qos_overrides./person9/human/action.subscription.reliability", value="reliable"),
+        ]
+        node = spinner.add(EstimatorNode("qos_check", namespace="/person9", context=spinner.context, parameter_overrides=overrides))
+        lines = unmatched_qos_overrides(node)
+        assert len(lines) == 1 and "'qos_overrides./human/pose.subscription.reliability' matches no subscription" in lines[0], lines
+        assert "/person9/human/pose" in lines[0]
+        wait_for(lambda: any("matches no subscription" in m for m in logged), 10, "the warning on /rosout", detail=lambda: logged)
+        assert sum("matches no subscription" in m for m in logged) == 1
+    finally:
+        spinner.close()
 
 
 def test_the_shipped_params_file_applies_under_any_namespace(tmp_path, monkeypatch):
