@@ -9,10 +9,11 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
    topic keeps it): a message stamped earlier than the previous one on its topic is
    rejected as out of order, one with the same stamp as a duplicate.  An action that can
    no longer find a pose is dropped and counted; a pose that can no longer find an action
-   (or that was still waiting when an episode command published after it applies) is
-   counted and goes on as a sample whose action is unobserved (:data:`UNOBSERVED`): it
-   still completes the transition that leads to it, as the last pose of an episode, with
-   no action after it, completes the episode's last transition.  At most ``max_pending``
+   (or that was still waiting when an episode command published after it applies) goes
+   on as a sample whose action is unobserved (:data:`UNOBSERVED`): it still completes the
+   transition that leads to it, as the last pose of an episode, with no action after it,
+   completes the episode's last transition.  It is counted (rule 3) only where its
+   missing action costs a transition: where another step of its episode follows it.  At most ``max_pending``
    of each wait.  With ``pose_only`` (a person tracker, no intended actions) every pose is
    at once a sample with the action unobserved and actions are ignored.
 2. Steps (:class:`EpisodeAssembler`).  With ``step_period`` 0 every sample is a step (a
@@ -25,7 +26,9 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
    tolerance).
 3. Episodes (:class:`EpisodeAssembler`).  A transition (s, a, s') joins two consecutive
    steps of one episode, s and a from the earlier, s' from the later, so an episode of L
-   transitions has L + 1 steps; it is formed when a is observed or with ``pose_only``.
+   transitions has L + 1 steps; it is formed when a is observed or with ``pose_only``;
+   a step whose action is unobserved followed by another step of its episode loses that
+   transition, counted as :data:`~irld_ros.core.rejections.POSE_WITHOUT_ACTION`.
    An episode ends where consecutive samples are more than ``episode_gap`` apart (a lost
    message or a pause must never join two cells that are not one step apart), where no
    single move joins the states of two steps (a noisy pose in the wrong cell), and at an
@@ -193,8 +196,9 @@ class SamplePairer:
     :meth:`release` and :meth:`flush` return every sample their message completes, oldest
     first.  A pose that can no longer be paired -- older than the next action by more
     than the tolerance, or older than a pair just formed -- comes out with the action
-    :data:`UNOBSERVED` and is counted as :data:`~irld_ros.core.rejections.POSE_WITHOUT_ACTION`;
-    such an action is dropped and counted as :data:`~irld_ros.core.rejections.ACTION_WITHOUT_POSE`.
+    :data:`UNOBSERVED` (the :class:`EpisodeAssembler` counts it where that loses a
+    transition); such an action is dropped and counted as
+    :data:`~irld_ros.core.rejections.ACTION_WITHOUT_POSE`.
     Of several partners within the tolerance the oldest is taken.  With ``pose_only``
     every pose comes out at once, unpaired and uncounted, and actions are ignored.
 
@@ -232,15 +236,15 @@ class SamplePairer:
         self._last_pose_ns = self._last_action_ns = None
 
     def flush(self) -> list[PairedSample]:
-        """The streams ended: the poses still waiting, unpaired; the waiting actions dropped (both counted)."""
+        """The streams ended: the poses still waiting, unpaired; the waiting actions dropped (counted)."""
         if self._actions:
             self.rejected[ACTION_WITHOUT_POSE] += len(self._actions)
         self._actions.clear()
         return self.release(None)
 
     def release(self, before: int | None) -> list[PairedSample]:
-        """The waiting poses published before ``before`` (all if None), unpaired (counted):
-        an episode command published after them applies next."""
+        """The waiting poses published before ``before`` (all if None), unpaired: an episode
+        command published after them applies next."""
         out = []
         while self._poses and (before is None or self._poses[0][2] < before):
             out.append(self._unpaired(self._poses.popleft()))
@@ -286,7 +290,6 @@ class SamplePairer:
         return False
 
     def _unpaired(self, pose: tuple[int, int, int, ObservedPose | None]) -> PairedSample:
-        self.rejected[POSE_WITHOUT_ACTION] += 1
         return PairedSample(pose[0], pose[1], UNOBSERVED, pose[2], pose[3])
 
     def _take_partner(self, stamp_ns: int, queue: deque[Any], released: list[PairedSample]) -> tuple[int, int, int, Any] | None:
@@ -454,7 +457,8 @@ class EpisodeAssembler:
             self._open(sample)
             return None, True
         if last.action == UNOBSERVED and not self._pose_only:
-            return None, ended  # the pose before had no action: this one only continues the episode
+            self.rejected[POSE_WITHOUT_ACTION] += 1  # the pose before had no action: its transition is lost
+            return None, ended
         pose, pose_next = last.pose or NO_POSE, sample.pose or NO_POSE
         return Transition(last.state, last.action, sample.state, self.episode, sample.stamp_ns, pose, pose_next, self._episode_task), ended
 
@@ -498,7 +502,7 @@ class PairingStats:
 
     @property
     def unpaired_poses(self) -> int:
-        """Poses without an action."""
+        """Poses without an action followed by another step of their episode (each a lost transition)."""
         return self.rejected.get(POSE_WITHOUT_ACTION, 0)
 
     @property
@@ -517,7 +521,8 @@ class PairingStats:
         others = ", ".join(f"{reason} {n}" for reason, n in sorted(self.rejected.items()) if n and reason not in named)
         return (
             f"{self.poses} poses ({self.off_grid_poses} off the grid), {self.actions} actions ({self.invalid_actions} unusable), "
-            f"{self.paired} paired samples, {self.unpaired_poses} poses and {self.unpaired_actions} actions without a partner, "
+            f"{self.paired} paired samples, {self.unpaired_actions} actions without a pose, "
+            f"{self.unpaired_poses} transitions lost to a pose without its action, "
             f"{self.episodes} episodes ({self.gap_splits} ended by a time gap), {self.transitions} transitions "
             f"({self.impossible} impossible moves dropped)" + (f"; also rejected: {others}" if others else "")
         )

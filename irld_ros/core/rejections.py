@@ -56,7 +56,7 @@ REJECTION_REASONS: dict[str, str] = {
     OUT_OF_ORDER: "a message stamped earlier than the previous one on its topic",
     IN_FUTURE: "a message stamped more than max_future ahead of the node's clock",
     DUPLICATE: "a message with the same stamp as the previous one on its topic",
-    POSE_WITHOUT_ACTION: "a pose whose action never came within pairing_tolerance",
+    POSE_WITHOUT_ACTION: "a pose whose action never came within pairing_tolerance, followed by another step of its episode (that transition is lost)",
     ACTION_WITHOUT_POSE: "an action whose pose never came within pairing_tolerance",
     PENDING_OVERFLOW: "a sample dropped because max_pending samples already waited for a partner",
     IMPOSSIBLE_MOVE: "two consecutive cells that no single move joins (the episode is split there)",

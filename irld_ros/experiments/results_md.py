@@ -419,7 +419,7 @@ def sample_bags(root: Path) -> str:
                 str(dropped),
             ]
         )
-    return table(["bag", "map", "messages", "bag time", "transitions read", "samples without a partner"], rows)
+    return table(["bag", "map", "messages", "bag time", "transitions read", "samples rejected"], rows)
 
 
 def bags_estimate(root: Path) -> str:

@@ -25,6 +25,7 @@ from collections import Counter
 from collections.abc import Callable
 
 from .. import interfaces as I
+from ..core.bounds import short_repr
 from ..core.demos import Transitions
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap, successors
@@ -50,6 +51,8 @@ class Ingest:
         """Input is accepted (a lifecycle node clears it while inactive)."""
         self.received: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
+        self.rejection_details: dict[str, str] = {}
+        """Reason -> what the latest input refused for it had (the log line names it)."""
         self.tile_map: TileMap | None = None
         self.geometry: GridGeometry | None = None
         self.store: TransitionLog | None = None
@@ -164,6 +167,7 @@ class Ingest:
             return False
         if frame_id != self.geometry.frame_id:
             self.rejected[I.WRONG_FRAME] += 1
+            self.rejection_details[I.WRONG_FRAME] = f"frame_id {short_repr(frame_id)}, expected {self.geometry.frame_id!r}"
             return False
         if stamp_ns > now_ns + int(self.settings.max_future * 1e9):
             self.rejected[I.IN_FUTURE] += 1

@@ -34,35 +34,38 @@ class RejectionLog:
     last_logged: dict[str, float] = field(default_factory=dict)
     logged_count: dict[str, int] = field(default_factory=dict)
 
-    def lines(self, counts: Mapping[str, int], now: float) -> list[str]:
+    def lines(self, counts: Mapping[str, int], now: float, details: Mapping[str, str] | None = None) -> list[str]:
         """The lines to log now for the rejection counts ``counts`` (reason -> count so far).
 
         Called periodically (the node's tick) with its counter: every reason whose count
         grew since its last line gets :meth:`line`, so rejections that arrived within a
-        period are reported once it is over, even when no more come.
+        period are reported once it is over, even when no more come.  ``details`` (reason
+        -> what the latest rejected input had, e.g. its frame and the expected one) are
+        added to their reason's line.
         """
         out = []
         for reason, count in counts.items():
             if count > self.logged_count.get(reason, 0):
-                text = self.line(reason, count, now)
+                text = self.line(reason, count, now, (details or {}).get(reason, ""))
                 if text is not None:
                     out.append(text)
         return out
 
-    def line(self, reason: str, count: int, now: float) -> str | None:
+    def line(self, reason: str, count: int, now: float, detail: str = "") -> str | None:
         """The line to log for one more rejection of ``reason`` (its total now ``count``), or None.
 
         Args:
             reason: a key of :data:`irld_ros.interfaces.REJECTION_REASONS`.
             count: how many inputs were rejected for ``reason`` so far, this one included.
             now: the current time [s] on a monotonic clock.
+            detail: what the latest rejected input had ('' = nothing to add).
         """
         last = self.last_logged.get(reason)
         if last is not None and now - last < self.period_s:
             return None
         new = count - self.logged_count.get(reason, 0)
         self.last_logged[reason], self.logged_count[reason] = now, count
-        what = REJECTION_REASONS.get(reason, reason)
+        what = REJECTION_REASONS.get(reason, reason) + (f" (the latest: {detail})" if detail else "")
         if last is None:
             return f"rejected an input: {what} ({reason}, {count} in all; /diagnostics counts rejected.{reason}, logged at most every {self.period_s:g} s)"
         return f"rejected {new} more input{'s' if new != 1 else ''} in {now - last:.0f} s: {what} ({reason}, {count} in all)"

@@ -137,6 +137,8 @@ class MapReaders:
         self.subs.append(node.create_subscription(PoseStamped, I.GOAL.name, self._on_goal, LATCHED, **group))
         self.candidates = CandidateReader(self, LATCHED, callback_group)
         self.subs.append(self.candidates.sub)
+        topics = ", ".join(sub.topic_name for sub in self.subs)
+        node.get_logger().info(f"no map yet: waiting for {self.waiting_for()} (subscribed to {topics})")
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         self.ingest.received["map"] += 1

@@ -216,7 +216,7 @@ class EstimatorRuntime:
     def _tick(self) -> None:
         """Rejections logged (throttled), episode end by time gap (node clock), the periodic update trigger."""
         with self._lock:
-            for line in self.rejection_log.lines(self.ingest.rejected, time.monotonic()):
+            for line in self.rejection_log.lines(self.ingest.rejected, time.monotonic(), self.ingest.rejection_details):
                 self.log.warning(line)
             if self.ingest.store is not None and self.ingest.store.pending:
                 self.ingest.sync_log()  # retry the failed write (at most every TransitionLog.retry_period)

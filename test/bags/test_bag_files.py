@@ -373,7 +373,7 @@ def test_no_usable_transitions_reports_the_counts(tmp_path):
         write,
     )
     with pytest.raises(
-        BagError, match=r"yields no usable transitions: 5 poses .* 0 paired samples, 5 poses and 5 actions without a partner"
+        BagError, match=r"yields no usable transitions: 5 poses .* 0 paired samples, 5 actions without a pose"
     ):
         read_demonstrations(path, tile_map=designed_map())
     pairing = PairingSettings(pairing_tolerance=0.02, episode_gap=1.5)  # samples 1 s apart

@@ -167,10 +167,10 @@ def test_samples_are_admitted_as_the_node_admits_them(tmp_path):
         POSE_OFF_MAP: 1,
         ACTION_NOT_FINITE: 1,
         ACTION_WITHOUT_POSE: 3,
-        POSE_WITHOUT_ACTION: 1,
-    }
+    }  # the pose at 2.5 s lost its action, but no step of its episode follows it: no transition lost
     assert demos.stats.summary() == (
-        "6 poses (2 off the grid), 6 actions (1 unusable), 2 paired samples, 1 poses and 3 actions without a partner, "
+        "6 poses (2 off the grid), 6 actions (1 unusable), 2 paired samples, 3 actions without a pose, "
+        "0 transitions lost to a pose without its action, "
         "1 episodes (1 ended by a time gap), 1 transitions (0 impossible moves dropped); also rejected: wrong_frame_id 1"
     )
 
@@ -192,7 +192,7 @@ def test_pairing_settings_apply_tolerance_and_stay_speed(tmp_path):
     assert _triples(slow)[1][1] == 4
     with pytest.raises(
         BagError,
-        match=r"yields no usable transitions: 3 poses .* 0 paired samples, 3 poses and 3 actions without a partner.*pairing_tolerance 0.002 s",
+        match=r"yields no usable transitions: 3 poses .* 0 paired samples, 3 actions without a pose, 2 transitions lost to a pose without its action.*pairing_tolerance 0.002 s",
     ):
         bag.read(tmp_path, pairing_tolerance=0.002)
 
@@ -206,6 +206,6 @@ def test_stats_go_into_the_result_as_reason_counts(tmp_path):
         "episodes": 1,
         "transitions": 2,
         "gap_splits": 0,
-        "rejected": {POSE_WITHOUT_ACTION: 1},
+        "rejected": {},  # the last pose has no action and completes the episode's last transition: nothing lost
     }
     assert np.array_equal(demos.transitions.weight, [1.0, 1.0])

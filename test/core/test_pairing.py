@@ -98,7 +98,7 @@ def test_tolerance_bounds_the_stamp_difference():
     pairer, rejected = _pairer(pairing_tolerance=0.002)
     assert pairer.add_pose(0, 1) == []
     assert pairer.add_action(2 * MS + 1, 0) == [PairedSample(0, 1, UNOBSERVED)]  # 1 ns beyond the tolerance: goes on unpaired
-    assert rejected == {POSE_WITHOUT_ACTION: 1}
+    assert rejected == {}  # the assembler counts it where it costs a transition
     assert pairer.add_pose(4 * MS + 1, 2) == [PairedSample(4 * MS + 1, 2, 0)]  # exactly the tolerance
     exact, _ = _pairer(pairing_tolerance=0.0)
     exact.add_pose(0, 1)
@@ -113,7 +113,7 @@ def test_duplicates_and_out_of_order_stamps_are_rejected_per_topic():
     pairer.add_action(30 * MS, 0)  # the pose at 10 ms can no longer pair
     pairer.add_action(30 * MS, 0)
     pairer.add_action(29 * MS, 0)
-    assert rejected == {DUPLICATE: 2, OUT_OF_ORDER: 2, POSE_WITHOUT_ACTION: 1}
+    assert rejected == {DUPLICATE: 2, OUT_OF_ORDER: 2}
     assert pairer.add_pose(30 * MS, 7) == [PairedSample(30 * MS, 7, 0)]
 
 
@@ -127,7 +127,7 @@ def test_waiting_samples_older_than_a_new_pair_expire():
         PairedSample(100 * MS, 1, UNOBSERVED),
         PairedSample(200 * MS, 1, 4),
     ]
-    assert rejected == {POSE_WITHOUT_ACTION: 2} and pairer.pending == (0, 0)
+    assert rejected == {} and pairer.pending == (0, 0)
 
 
 def test_pairing_queues_are_bounded():
@@ -146,7 +146,7 @@ def test_flush_counts_what_never_found_a_partner():
     pairer.add_action(S, 0)
     pairer.add_pose(2 * S, 1)
     assert pairer.flush() == [PairedSample(2 * S, 1, UNOBSERVED)]
-    assert rejected == {POSE_WITHOUT_ACTION: 2, ACTION_WITHOUT_POSE: 1} and pairer.pending == (0, 0)
+    assert rejected == {ACTION_WITHOUT_POSE: 1} and pairer.pending == (0, 0)
 
 
 def test_release_hands_on_the_poses_published_before_a_command():
@@ -154,7 +154,7 @@ def test_release_hands_on_the_poses_published_before_a_command():
     pairer.add_pose(0, 1, 10)
     pairer.add_pose(S, 2, 20)
     assert pairer.release(15) == [PairedSample(0, 1, UNOBSERVED, 10)] and pairer.pending == (1, 0)
-    assert rejected == {POSE_WITHOUT_ACTION: 1}
+    assert rejected == {}
 
 
 def test_pose_only_poses_are_samples_at_once_and_actions_are_ignored():
@@ -245,8 +245,12 @@ def test_the_last_pose_without_an_action_completes_the_last_transition():
 
 def test_a_pose_without_action_only_continues_the_episode_unless_pose_only():
     samples = [PairedSample(0, st(0, 0), 1), PairedSample(S // 2, st(0, 1), UNOBSERVED), PairedSample(S, st(0, 2), 4)]
-    asm, _ = _assembler()
+    asm, rejected = _assembler()
     assert [asm.add(s)[0] for s in samples] == [None, Transition(st(0, 0), 1, st(0, 1), 0, S // 2), None]
+    assert rejected == {POSE_WITHOUT_ACTION: 1}  # the transition from (0, 1) is lost
+    asm, rejected = _assembler()
+    assert [asm.add(s)[0] for s in samples[:2]] == [None, Transition(st(0, 0), 1, st(0, 1), 0, S // 2)]
+    assert asm.end() and rejected == {}  # a last pose without action: nothing lost
     asm, _ = _assembler(pose_only=True)
     assert [asm.add(s)[0] for s in samples][2] == Transition(st(0, 1), UNOBSERVED, st(0, 2), 0, S)
 

@@ -12,6 +12,7 @@ from irld_ros.core.gridworld import designed_map
 from irld_ros.node.ingest import Ingest
 from irld_ros.node.persistence import TransitionLog, decode_records, map_fingerprint
 from irld_ros.node.settings import NodeSettings
+from irld_ros.node.throttle import RejectionLog
 
 MS = 1_000_000
 NOW = 1_000_000 * 1_000_000_000  # the node's clock (ns)
@@ -213,3 +214,21 @@ def test_new_settings_apply_to_the_next_message(tmp_path):
     sample = ing.pair_action(NOW - 10**9 + 12 * MS, RIGHT, 4)
     assert sample is not None and sample.stamp_ns == NOW - 10**9 + 10 * MS
     assert ing.buffer.bound == 1
+
+
+def test_a_wrong_frame_rejection_logs_the_frame_that_came_and_the_expected_one(tmp_path):
+    feed = Feed(tmp_path)
+    assert feed.ingest.admit_pose("odom", NOW, (0.5, 0.5), now_ns=NOW) is None
+    (line,) = RejectionLog().lines(feed.ingest.rejected, 0.0, feed.ingest.rejection_details)
+    assert "wrong_frame_id" in line and "frame_id 'odom', expected 'map'" in line, line
+
+
+def test_a_last_pose_without_action_completes_the_episode_and_is_no_rejection(tmp_path):
+    feed = Feed(tmp_path)
+    feed.walk(ROW0[:3])
+    t = NOW - 10**9 + 3 * 10 * MS
+    feed.pose(ROW0[3], t, 7)  # the last pose: no action follows it
+    assert feed.ingest.accepted == 2  # the last pose waits for its action
+    assert feed.ingest.hold_command("end", 8)
+    feed.ingest.apply_held_commands()
+    assert feed.ingest.accepted == 3 and not feed.ingest.rejected, dict(feed.ingest.rejected)
