@@ -372,9 +372,7 @@ def test_no_usable_transitions_reports_the_counts(tmp_path):
         {"/human/pose": "geometry_msgs/msg/PoseStamped", "/human/action": "geometry_msgs/msg/TwistStamped"},
         write,
     )
-    with pytest.raises(
-        BagError, match=r"yields no usable transitions: 5 poses .* 0 paired samples, 5 actions without a pose"
-    ):
+    with pytest.raises(BagError, match=r"yields no usable transitions: 5 poses .* 0 paired samples, 5 actions without a pose"):
         read_demonstrations(path, tile_map=designed_map())
     pairing = PairingSettings(pairing_tolerance=0.02, episode_gap=1.5)  # samples 1 s apart
     assert len(read_demonstrations(path, tile_map=designed_map(), pairing=pairing).transitions) == 4
