@@ -48,12 +48,12 @@
     update_every: 0  # update after this many new transitions; 0 = off
     update_on_episode_end: true  # update when an episode ends ('end' on human/episode, or a time gap)
     max_transitions: 100000  # bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)
-    max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest are dropped (and counted)
+    max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner) and of the held episode commands; beyond it the oldest is dropped and counted (a held command is applied instead)
     forgetting_factor: 1.0  # weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget
     pairing_tolerance: 0.005  # largest header-stamp difference of a pose and the action paired with it
-    episode_gap: 0.75  # a longer gap between consecutive samples ends the episode; about 1.5 step periods, so a lost sample never joins cells not one step apart
-    step_period: 0.0  # time between the person's steps: a faster pose stream is thinned to one step per period; 0 = every sample is a step
-    pose_only: false  # poses without actions (a tracker): the action is marginalised
+    episode_gap: 0.75  # a longer gap between consecutive samples ends the episode; about 1.5 step periods of a stream at the person's step rate (the 2 Hz of irld-ros simulate), so that a lost sample never joins two cells that are not one step apart
+    step_period: 0.0  # time between the person's steps: a faster pose stream (a person tracker at 10-30 Hz) is thinned to one step per period, at the stamps t0 + j step_period from the episode's first sample t0 (within pairing_tolerance); 0 = every sample is a step
+    pose_only: false  # poses without actions (a person tracker): every pose is a sample whose action is unobserved, which the estimator marginalises; actions received are ignored
     pose_noise_std: 0.0  # standard deviation of a pose's position (m) for the observation model: > 0 = an episode's cells are hidden and fitted by EM over the poses (docs/model.md); 0 = each pose is in its nearest cell (a pose with a covariance of its own, pose_with_covariance, uses that)
     pose_with_covariance: false  # human/pose is geometry_msgs/PoseWithCovarianceStamped: each pose's standard deviation is sqrt((var_x + var_y) / 2) of its covariance (pose_noise_std where that is zero) and the observation model is on (read-only)
     max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected

@@ -8,19 +8,14 @@ includes the metrics of ``irld-ros experiment``.
 from __future__ import annotations
 
 import argparse
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from ..core.config import METHODS, field_info
+from ..core.config import METHODS, field_info, settings_info
 from ..core.errors import ParameterError
-from ..core.pairing import PairingSettings
-from ..node.settings import setting_info
+from ..core.pairing import PAIRING_NAMES, PairingSettings
 from .experiment import add_goal_flag
 from .flags import InputPath, MapSpec, Number, OutputPath, config_number
-
-PAIRING_NAMES = tuple(f.name for f in fields(PairingSettings))
-"""The pairing flags: the node parameters of these names, with their ranges and defaults."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,7 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=field_info("uncertainty")["help"] + " (default: laplace)",
     )
     for name in PAIRING_NAMES:
-        info = setting_info(name)
+        info = settings_info(PairingSettings, name, "pairing setting")
         if isinstance(info["default"], bool):
             p.add_argument("--" + name.replace("_", "-"), action="store_true", default=None, help=info["help"] + " (default: off)")
             continue

@@ -60,8 +60,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .config import check_value, setting, settings_info
 from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
-from .errors import ParameterError
 from .rejections import (
     ACTION_NOT_FINITE,
     ACTION_WITHOUT_POSE,
@@ -84,45 +84,48 @@ EPISODE_COMMANDS = ("start", "end")
 
 @dataclass(frozen=True)
 class PairingSettings:
-    """How poses and actions become transitions: the node's parameters of the same names
-    take their defaults from here, and the bag reader uses them as they are."""
+    """How poses and actions become transitions.  The one declaration of these settings:
+    the node's parameters and the CLI flags of the same names take their defaults, help
+    texts and ranges from here (:func:`pairing_setting`), and the bag reader uses them as
+    they are."""
 
-    stay_speed: float = 0.05
-    """an intended speed below this is the action 'stay' (m/s)"""
-    pairing_tolerance: float = 0.005
-    """largest header-stamp difference of a pose and the action paired with it (s)"""
-    episode_gap: float = 0.75
-    """consecutive samples further apart than this end the episode (s); about 1.5 step
-    periods of a stream at the person's step rate (here the 2 Hz of ``irld-ros simulate``),
-    so that a lost sample never joins two cells that are not one step apart; a faster
-    tracker stream keeps its samples much closer than this"""
-    step_period: float = 0.0
-    """time between the person's steps (s): a faster stream (a person tracker at 10-30 Hz)
-    is thinned to one step per step_period, at the stamps t0 + j step_period from the
-    episode's first sample t0 (within pairing_tolerance); 0 = every sample is a step"""
-    pose_only: bool = False
-    """poses come without intended actions (a person tracker): every pose is a sample whose
-    action is unobserved, which the estimator marginalises; actions received are ignored"""
-    max_pending: int = 1000
-    """bound of each pairing queue (poses or actions waiting for their partner) and of the
-    held episode commands; beyond it the oldest is dropped and counted (a held command is
-    applied instead)"""
+    stay_speed: float = setting(0.05, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
+    pairing_tolerance: float = setting(
+        0.005, "largest header-stamp difference of a pose and the action paired with it", lo=0.0, hi=10.0, unit="s"
+    )
+    episode_gap: float = setting(
+        0.75,
+        "a longer gap between consecutive samples ends the episode; about 1.5 step periods of a stream at the person's step"
+        " rate (the 2 Hz of irld-ros simulate), so that a lost sample never joins two cells that are not one step apart",
+        lo=1e-3,
+        hi=1e6,
+        unit="s",
+    )
+    step_period: float = setting(
+        0.0,
+        "time between the person's steps: a faster pose stream (a person tracker at 10-30 Hz) is thinned to one step per"
+        " period, at the stamps t0 + j step_period from the episode's first sample t0 (within pairing_tolerance);"
+        " 0 = every sample is a step",
+        lo=0.0,
+        hi=3600.0,
+        unit="s",
+    )
+    pose_only: bool = setting(
+        False,
+        "poses without actions (a person tracker): every pose is a sample whose action is unobserved, which the"
+        " estimator marginalises; actions received are ignored",
+    )
+    max_pending: int = setting(
+        1000,
+        "bound of each pairing queue (poses or actions waiting for their partner) and of the held episode commands;"
+        " beyond it the oldest is dropped and counted (a held command is applied instead)",
+        lo=1,
+        hi=1_000_000,
+    )
 
     def __post_init__(self) -> None:
-        for name, unit, strict in (
-            ("stay_speed", "m/s", False),
-            ("pairing_tolerance", "s", False),
-            ("episode_gap", "s", True),
-            ("step_period", "s", False),
-        ):
-            value = getattr(self, name)
-            number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
-            if not number or value < 0 or (strict and value == 0):
-                raise ParameterError(f"{name} must be a finite number {'>' if strict else '>='} 0 ({unit}), got {value!r}")
-        if isinstance(self.max_pending, bool) or not isinstance(self.max_pending, int) or self.max_pending < 1:
-            raise ParameterError(f"max_pending must be an integer >= 1, got {self.max_pending!r}")
-        if not isinstance(self.pose_only, bool):
-            raise ParameterError(f"pose_only must be true or false, got {self.pose_only!r}")
+        for f in fields(self):
+            check_value(f.name, getattr(self, f.name), settings_info(PairingSettings, f.name, "pairing setting"))
 
     @classmethod
     def of(cls, settings: Any) -> PairingSettings:
@@ -143,6 +146,17 @@ class PairingSettings:
     def step_ns(self) -> int:
         """``step_period`` in ns (0: every sample is a step)."""
         return int(round(self.step_period * 1e9))
+
+
+PAIRING_NAMES: tuple[str, ...] = tuple(f.name for f in fields(PairingSettings))
+"""The pairing settings' names, in declaration order."""
+
+
+def pairing_setting(name: str) -> Any:
+    """A dataclass field with the default, help, range and unit of :class:`PairingSettings`'
+    field ``name``, for a settings class that includes the pairing settings (the node's)."""
+    info = settings_info(PairingSettings, name, "pairing setting")
+    return field(default=info["default"], metadata={k: v for k, v in info.items() if k not in ("default", "type")})
 
 
 class ObservedPose(NamedTuple):

@@ -16,7 +16,7 @@ from typing import Any
 
 from ..core.config import EstimatorConfig, check_value, field_info, setting, settings_info
 from ..core.errors import ParameterError
-from ..core.pairing import PairingSettings
+from ..core.pairing import pairing_setting
 
 
 @dataclass(frozen=True)
@@ -93,37 +93,14 @@ class NodeSettings:
     max_transitions: int = setting(
         100_000, "bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)", lo=1, hi=100_000_000
     )
-    max_pending: int = setting(
-        PairingSettings.max_pending,
-        "bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest are dropped (and counted)",
-        lo=1,
-        hi=1_000_000,
-    )
+    max_pending: int = pairing_setting("max_pending")
     forgetting_factor: float = setting(
         1.0, "weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget", lo=0.5, hi=1.0
     )
-    pairing_tolerance: float = setting(
-        PairingSettings.pairing_tolerance,
-        "largest header-stamp difference of a pose and the action paired with it",
-        lo=0.0,
-        hi=10.0,
-        unit="s",
-    )
-    episode_gap: float = setting(
-        PairingSettings.episode_gap,
-        "a longer gap between consecutive samples ends the episode; about 1.5 step periods, so a lost sample never joins cells not one step apart",
-        lo=1e-3,
-        hi=1e6,
-        unit="s",
-    )
-    step_period: float = setting(
-        PairingSettings.step_period,
-        "time between the person's steps: a faster pose stream is thinned to one step per period; 0 = every sample is a step",
-        lo=0.0,
-        hi=3600.0,
-        unit="s",
-    )
-    pose_only: bool = setting(PairingSettings.pose_only, "poses without actions (a tracker): the action is marginalised")
+    pairing_tolerance: float = pairing_setting("pairing_tolerance")
+    episode_gap: float = pairing_setting("episode_gap")
+    step_period: float = pairing_setting("step_period")
+    pose_only: bool = pairing_setting("pose_only")
     pose_noise_std: float = setting(
         0.0,
         "standard deviation of a pose's position (m) for the observation model: > 0 = an episode's cells are hidden and"
@@ -140,7 +117,7 @@ class NodeSettings:
         read_only=True,
     )
     max_future: float = setting(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
-    stay_speed: float = setting(PairingSettings.stay_speed, "an intended speed below this is the action 'stay'", lo=0.0, hi=1e6, unit="m/s")
+    stay_speed: float = pairing_setting("stay_speed")
     diagnostics_period: float = setting(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")
     log_sync_period: float = setting(
         0.05,

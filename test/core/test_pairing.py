@@ -43,13 +43,13 @@ def _assembler(**settings) -> tuple[EpisodeAssembler, Counter]:
 
 def test_settings_check_their_values():
     assert PairingSettings().tolerance_ns == 5 * MS and PairingSettings(episode_gap=1.5).gap_ns == 1500 * MS
-    with pytest.raises(ParameterError, match=r"episode_gap must be a finite number > 0 .*got 0"):
+    with pytest.raises(ParameterError, match=r"episode_gap must be >= 0.001, got 0"):
         PairingSettings(episode_gap=0)
-    with pytest.raises(ParameterError, match=r"pairing_tolerance must be a finite number >= 0 .*got -0.1"):
+    with pytest.raises(ParameterError, match=r"pairing_tolerance must be >= 0, got -0.1"):
         PairingSettings(pairing_tolerance=-0.1)
-    with pytest.raises(ParameterError, match=r"max_pending must be an integer >= 1, got 2.5"):
+    with pytest.raises(ParameterError, match=r"max_pending must be an integer, got 2.5"):
         PairingSettings(max_pending=2.5)
-    with pytest.raises(ParameterError, match=r"step_period must be a finite number >= 0 \(s\), got -1"):
+    with pytest.raises(ParameterError, match=r"step_period must be >= 0, got -1"):
         PairingSettings(step_period=-1)
     with pytest.raises(ParameterError, match=r"pose_only must be true or false, got 1"):
         PairingSettings(pose_only=1)
