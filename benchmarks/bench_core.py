@@ -1,4 +1,4 @@
-"""Side-by-side benchmark of the tabular core (issue 6): soft VI, ED gradients, ED fits.
+"""Side-by-side benchmark of the tabular core: soft VI, ED gradients, ED fits.
 
 Measures, in one run on one machine:
 

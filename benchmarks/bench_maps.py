@@ -1,4 +1,4 @@
-"""Building-scale cost (issue 16): nav2 maps coarsened to person grids, and ED on them.
+"""Building-scale cost: nav2 maps coarsened to person grids, and ED on them.
 
 Rows, each in a fresh (spawned) process so its peak RSS is its own:
 
@@ -43,7 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_core import isolated, machine_info, peak_rss_mb, timed  # noqa: E402
 
 TARGETS = {"warehouse load": 2.0, "warehouse cold fit": 10.0, "warehouse warm update": 0.5}
-"""Issue 16's targets (seconds) per row; the campus row's target is peak RSS <= 24 GiB."""
+"""The targets (seconds) per row; the campus row's target is peak RSS <= 24 GiB."""
 CAMPUS_RSS_LIMIT_MB = 24 * 1024
 CELL_SIZE = 0.5
 

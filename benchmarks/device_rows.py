@@ -10,9 +10,9 @@ its forward sensitivities (:func:`irld_ros.core.implicit.forward_value_sensitivi
 per-column BiCGSTAB on ``KRYLOV_THREADS`` threads against one batched BiCGSTAB in torch
 on as many threads) and the whole observed information
 (:func:`irld_ros.core.estimators.laplace.adjoint_neg_hessian`, fixed point included),
-each the fastest of ``repeats``.  A fit's probabilities agree only to where L-BFGS stops: on these
-maps that moves by ~1e-4 when the numpy path's own ``vi_tol`` goes from 1e-10 to 1e-11.  Every row names what produced it: ``device`` is the GPU's
-name (``torch.cuda.get_device_name``) or "cpu", ``path`` numpy or torch.
+each the fastest of ``repeats``.  A fit's probabilities agree only to where L-BFGS stops,
+which moves with the numpy path's own ``vi_tol`` too.  Every row names what produced it:
+``device`` is the GPU's name (``torch.cuda.get_device_name``) or "cpu", ``path`` numpy or torch.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Where the designed map's multi-goal pit error comes from (issue 14's first line).
+"""Where the designed map's multi-goal pit error comes from.
 
 On the designed map (50 episodes of 15 steps, beta estimated, the defaults), per seed:
 

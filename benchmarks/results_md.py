@@ -1,131 +1,19 @@
-"""Write ``benchmarks/RESULTS.md`` from the JSON of ``bench_core.py`` (tables + targets)."""
+"""Write ``benchmarks/RESULTS.md`` from the JSON of ``bench_core.py`` (tables + targets).
+
+A full ``bench_core.py`` run calls :func:`write_results_md`; ``python benchmarks/results_md.py``
+rewrites RESULTS.md from the stored ``benchmarks/results/core.json`` without running anything.
+"""
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 from typing import Any
 
-NOTES = """\
-## Caveats
+from irld_ros.commands.flags import OneLineParser
 
-- The machine is shared with other sessions.  This run started at a load average of
-  about 3 and wall-clock matched CPU time; two earlier full runs the same evening ran at
-  load 6-8, where wall-clock was about 2x CPU time: 64^2 fit 1.9-3.4 s wall (0.9-1.6 s
-  CPU), 128^2 5.8-5.9 s, 256^2 18-21 s, online update median 89-159 ms wall (56-65 ms
-  CPU).  So under heavy load the 64^2 and online targets hold in CPU time, not always in
-  wall-clock.
-- The copy bandwidth is measured in the same run (under load it read 8-9 GB/s, which
-  makes the bound looser); idle it is 21-24 GB/s, as here.
-
-## Before / after (same machine, loaded; wall-clock)
-
-| what | before | after |
-|---|---|---|
-| designed 7 x 7 ED fit, 50 demos (Laplace included) | 7-20 s, 483 L-BFGS iterations | 0.25-1.0 s, 124 iterations, same estimate (pit error 0.042 -> 0.041 TV) |
-| soft VI to 1e-10, 64^2, LSE | 0.20-0.30 s (263 einsum backups) | 0.014-0.027 s (11 backups, 10 Newton steps) |
-| soft VI to 1e-10, 128^2, LSE | 1.1-2.3 s | 0.10-0.21 s |
-| Laplace Hessian | 100 gradient evaluations | 41 probes at ~1/3 the cost each |
-| ED fit 64^2, 100 episodes | 9.0 s (after the solver rewrite, before preconditioning) | 1.9 s (0.9 s CPU) |
-
-## What was changed, and what was tried (issue 6)
-
-Before this work (same machine, designed 7 x 7 map, 50 demos): one ED fit took 7-20 s
-(483 L-BFGS iterations, 568 objective evaluations, each a soft VI of ~180 einsum
-backups warm-started), soft VI on 128^2 took 1.1-2.3 s, and the Laplace step took
-2 * K * 25 = 100 gradient evaluations.  After: the designed-map fit takes 0.4-0.5 s with
-the same answer (unobserved pit dynamics error 0.042 TV, information share 0.997 / 0.938).
-
-In the order the profile said they mattered:
-
-1. **einsum path search** -- ``np.einsum(..., optimize=True)`` spent 75 % of every
-   backup choosing a contraction order.  The backup now runs in a tile-grouped,
-   action-major layout (``planning.BellmanKernel``): one gather of V at the five
-   successors, one (5 x 5) x (5 x S_k) GEMM per tile type, and a log-sum-exp over five
-   contiguous rows (a ``max(axis=1)`` over a length-5 axis was 170 us alone at 64^2).
-2. **Newton / soft policy iteration** -- each Newton step solves the linearised soft
-   Bellman equation ``(I - gamma P_w) dV = T(V) - V`` (five non-zeros per row) with a lean
-   BiCGSTAB; for LSE / mellowmax this is exactly soft policy iteration (global,
-   quadratic convergence).  Cold solves take ~10 Newton steps and ~70 Krylov iterations
-   instead of ~260 backups; warm solves 1-3 steps.  Boltzmann (not a contraction) keeps
-   the damped iteration and only polishes with Newton below a residual of 1e-2, with a
-   fallback if a step does not help, so it reaches the same fixed point.
-3. **BLAS threads** -- OpenBLAS split 5 x 5 GEMMs, 50-dimensional L-BFGS updates and
-   long dot products over both cores; on this shared machine the hand-offs made the
-   designed-map fit 4x slower (8.3 s vs 2.1 s).  ``core/blas.py`` pins OpenBLAS to one
-   thread during fits (restored after); the Krylov dot products and vector updates are
-   BLAS ``ddot`` / ``daxpy`` on that one thread.
-4. **Stopping rule and preconditioning of L-BFGS** -- the tolerances scale with the data
-   (J is a sum over N transitions; ``ftol = 1e-13`` was absurd) and L-BFGS runs in
-   coordinates whitened by the closed-form curvature of the transition likelihood +
-   prior (diagonal), stopping at a whitened gradient of 1e-2.  32^2: 238 -> 72 iterations
-   for the same optimum (TV 4e-4).  A warm start that carries its Laplace Hessian whitens
-   with it (full Cholesky): an online update takes ~6 iterations.
-5. **Laplace uncertainty** -- still the observed information by finite differences of
-   the exact gradient, but one-sided along 4 of 5 logits per (k, a) (the fifth column
-   follows from the softmax null direction): K * 20 + 1 = 41 gradients instead of 100;
-   each probe starts from the forward-mode prediction V* + h dV*/dtheta_j (one shared
-   sparse LU for all j) and preconditions its adjoint with that LU.  Agrees with the old
-   central-difference Hessian to 1e-6 relative.
-
-Tried and rejected (measured):
-
-- *Recycling one sparse LU across L-BFGS evaluations as the preconditioner of every
-  solve*: Krylov iterations fell 12x (12987 -> 1046 at 64^2) but the fit got slower
-  (5.1 s vs 4.5 s): SuperLU's fill on the wrap-around grid (300k non-zeros for 24k in A)
-  makes one triangular solve cost as much as ~12 mat-vecs, and the matrices drift.
-- *Jacobi preconditioning* of BiCGSTAB: no change in iterations (24 -> 25, 35 -> 36).
-  *Incomplete LU* (SuperLU ILU, drop 1e-2..1e-4): iterations halve (37 -> 18-21) but each
-  application costs more than the two saved mat-vecs (64^2: 7.3 ms vs 2.5 ms per solve).
-- *Looser inexact-Newton forcing* (inner tolerance ``min(0.1 r, 10 r^2)`` instead of
-  ``min(0.01 r, r^2)``): Krylov iterations -6 %, fit time unchanged.
-- *A looser L-BFGS stop* (whitened gradient 0.1): 2x fewer iterations at 64^2 but the
-  likelihood falls 0.1-0.2 nats and the estimate moves 7e-3 TV; 3e-2 (used) loses
-  < 0.01 nats and 2e-3 TV for 18 % fewer iterations.
-- *Gauss-Newton / Fisher information* for the uncertainty (forward mode, one LU): 6x
-  cheaper, but on the designed map it gives the pit an information share of 0.33
-  against 0.94 for the observed information -- it would flip the pit to "not
-  identifiable".  The Laplace step keeps the observed information.
-- *float32*: not used.  The fixed-point tolerance (1e-10), the gradient check
-  (relative 1e-5) and the finite-difference Hessian (probe step 1e-6) all need float64,
-  and at 64^2 the backup is already within the model-streaming bound, so halving the
-  bytes would not change the fit time, which is spent in Krylov solves.
-- *numba*: not added.  A fused backup would approach the compulsory bound (~4x faster
-  per backup), but the fit time is dominated by sparse mat-vecs and Krylov vector
-  updates in scipy / numpy, and a new compiled dependency (plus JIT warm-up in the
-  node's cold start) did not pay for the remaining factor.
-
-## The uncertainty step on large maps (issue 17; this AVX2 machine, 2026-12-23)
-
-A 1024^2 fit (768k transitions) took 76.6 s under the profiler: the Laplace step 47 s
-(forward sensitivities' 40 Krylov solves 21 s, the Hessian's per-column tangent passes
-15 s), L-BFGS 29 s (8 evaluations).  Changed, side by side on this machine:
-
-| what | before | after |
-|---|---|---|
-| action-likelihood Hessian after the sensitivities, 1024^2 | 15.3 s (two passes of dense tangents per column) | 3.7 s (the Lagrangian's second order as GEMMs over blocks of 2048 states; equal to 1e-13 relative) |
-| same, 512^2 | 2.4 s | 0.9 s |
-| one BiCGSTAB solve to 1e-8, 1024^2 | 0.79 s (numpy temporaries) | 0.65 s (in-place BLAS axpys) |
-| dot product of two vectors, 4096 / 1M states | 4.4 / 573 us (numpy einsum) | 0.9 / 345 us (BLAS ddot) |
-| sensitivities' Krylov iterations per column, 1024^2 | 31 (relative residual 1e-8) | 25 (1e-6: the Hessian moves by 1e-7 of itself) |
-| full 1024^2 fit, isolated | 79.5 s (bench_core, this morning) | 53.1 s (before the ddot change), 3.08 GB |
-
-Tried and not kept: a batched BiCGSTAB over all columns in torch on CPU tensors (512^2
-sensitivities 9.0 s against 5.6 s for numpy's per-column solves on two threads; scipy's
-sparse @ dense with 8 columns took 78 ms against 8 x 5.9 ms mat-vecs); Neumann-polynomial
-preconditioners of degree 1-4 (iterations 25 -> 14-7, mat-vecs 50 -> 56-70, no faster);
-Jacobi (32 -> 31 iterations); SuperLU's ILU (4 iterations, but 315 s to factor at 512^2).
-
-Several tasks: the union solve is now bound by its work per state, not per call.  Side by
-side (64^2, min of 10, LSE to 1e-10): one task's soft VI 10.1 ms, the 5-task union 47.1 ms,
-the 5 tasks one after another 49.6 ms; before the ``ddot`` change one task took 24 ms and
-the union 69 ms (2.83x).  Batching saved per-call work, and that is what this change cut.
-A fit's cost per L-BFGS evaluation is likewise about a + b S (a = 5 ms per call, b S =
-7.6 ms over the states, from the one-task fit's 12.7 ms and the 5-copies fit's 43.2 ms
-per evaluation), so 5 tasks cost (a + 5 b S) / (a + b S) = 3.4x per evaluation, and the
-5-task data take 183 L-BFGS evaluations against 144.  3x would need b S <= 0.52 a at
-those counts (a third of today's per-state work, the per-call work unchanged): neither
-5-task line is met.
-"""
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -148,7 +36,7 @@ def _find(rows: list[dict], **match: Any) -> dict | None:
 
 
 def targets(results: dict) -> list[dict]:
-    """The issue's targets with the measured value and whether each is met."""
+    """The targets with the measured value and whether each is met."""
     out = []
     kern = _find(results["backup_kernel"], cells=64 * 64)
     if kern:
@@ -243,7 +131,7 @@ def targets(results: dict) -> list[dict]:
             {
                 "target": "(context) vs forward mode with one shared sparse LU at 32^2",
                 "measured": f"{lu['ratio_to_sparse_adjoint']:.1f}x wall",
-                "met": "n/a: the strongest forward-mode baseline, not the issue's",
+                "met": "n/a: context, the strongest forward-mode baseline",
             }
         )
     ours = [r for r in results["ed_gradient"] if r["method"] == "sparse_adjoint"]
@@ -276,10 +164,11 @@ def write_results_md(
     m = results["machine"]
     node = results.get("node") or {}
     lines = [
-        "# Core performance (issue 6)\n",
+        "# Core performance\n",
         "Generated by `python benchmarks/bench_core.py` (inside `source scripts/env.sh`); raw numbers in",
         f"`{json_name}`, cost growth in `{figure_name}`.  `--quick` runs",
-        "sizes up to 32^2 with every method in under a minute.\n",
+        "sizes up to 32^2 with every method in under a minute; `python benchmarks/results_md.py` rewrites this file",
+        "from the stored JSON.\n",
         "## Machine\n",
         f"- CPU: {m.get('cpu')} ({m.get('cpus')} cores; SIMD {', '.join(m.get('simd', [])) or 'not recorded'}), {m.get('memory_gib')} GiB; "
         f"Python {m.get('python')}, numpy {m.get('numpy')}, scipy {m.get('scipy')}",
@@ -472,5 +361,16 @@ def write_results_md(
             f"inside the node cold {_fmt(inner.get('cold'))} ms, warm {_fmt(inner.get('warm'))} ms.\n"
         )
     lines.append(f"![cost growth]({figure_link})\n")
-    lines.append(NOTES)
     path.write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Rewrite ``benchmarks/RESULTS.md`` from ``benchmarks/results/core.json``."""
+    OneLineParser(prog="benchmarks/results_md.py", description=__doc__.splitlines()[0]).parse_args(argv)
+    results = json.loads((ROOT / "benchmarks" / "results" / "core.json").read_text())
+    write_results_md(results, ROOT / "benchmarks" / "RESULTS.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -3,7 +3,7 @@
 The tabular solvers call BLAS on tiny operands (5 x 5 GEMMs, 25 * K-dimensional L-BFGS
 updates, dot products of state vectors).  OpenBLAS hands such calls to a second thread
 anyway, and on a loaded machine every hand-off can cost milliseconds, far more than the
-operation itself (timings in ``benchmarks/RESULTS.md``).  :func:`single_threaded_blas`
+operation itself.  :func:`single_threaded_blas`
 sets the thread count of every OpenBLAS that numpy and scipy loaded to one for the
 duration of a block and restores it after; where no OpenBLAS is found (another BLAS,
 another OS) it does nothing.

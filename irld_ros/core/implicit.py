@@ -153,14 +153,13 @@ def _complete_rows(x: np.ndarray, O: int) -> np.ndarray:
 
 LU_MAX_STATES = 2**17
 """Above this many states :func:`forward_value_sensitivities` (``method="auto"``) solves by
-BiCGSTAB instead of a sparse LU: the LU's fill grows faster than S (about 150 non-zeros
-per row at 512^2 cells, time ~S^1.7), a Krylov solve costs tens of sparse mat-vecs."""
+BiCGSTAB instead of a sparse LU: the LU's fill (and its time) grows faster than S, while a
+Krylov solve costs tens of sparse mat-vecs."""
 KRYLOV_RTOL = 1e-6
 """Relative residual of each Krylov solve of :func:`forward_value_sensitivities`: the
-sensitivities feed the Laplace uncertainty, not the gradient; at 1e-6 the Hessian moves by
-1e-7 of itself against 1e-11 and the published standard deviations by 1e-7 of themselves
-(1.8e-10 absolute; information shares by 3e-14), measured at 512^2 cells, for a fifth
-fewer iterations than at 1e-8 (25 against 31 at 1024^2)."""
+sensitivities feed the Laplace uncertainty, not the gradient, so they need no tighter
+solve: the Hessian from Krylov sensitivities agrees with the sparse LU's to this relative
+tolerance (``test/core/test_laplace_scaling.py``)."""
 KRYLOV_THREADS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)))
 """Worker threads over the independent right-hand sides of the Krylov solves (numpy's
 vector loops and scipy's sparse mat-vec release the GIL; the solves are bound by memory

@@ -77,7 +77,7 @@ def batched_bicgstab(
     iterations, and its X column is the last finite iterate (zero if none).  Every update
     is in place and the products and column dots write into buffers kept across
     iterations: on CPU tensors a fresh (S, m) result costs more than the product itself
-    (page faults; at 512^2 x 40 columns ``A @ P`` took 76 ms, ``addmm(out=)`` 17 ms).
+    (page faults).
     """
     S, m = B.shape
     max_iter = max_iter or (2 * S + 200)

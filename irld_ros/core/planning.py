@@ -294,8 +294,8 @@ class BellmanKernel:
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> float:
-    """``x . y`` by BLAS ``ddot`` (a third of numpy's einsum time on this project's AVX2
-    machine, 4096 to 1M states).  The solvers run it under :func:`~.blas.single_threaded_blas`
+    """``x . y`` by BLAS ``ddot`` (cheaper than numpy's einsum for state vectors).  The
+    solvers run it under :func:`~.blas.single_threaded_blas`
     (the estimators' fits and :func:`soft_value_iteration` do): a multi-threaded ``ddot``'s
     thread hand-off can cost milliseconds on a loaded machine."""
     return float(ddot(x, y))
@@ -317,7 +317,7 @@ def solve_linear(
     implementation (van der Vorst 1992, right-preconditioned by ``precond`` ~ A^-1 if
     given): two sparse mat-vecs and a few vector updates per iteration, without the
     per-call overhead of a generic LinearOperator; the updates are in-place BLAS axpys
-    (one pass over each vector, no temporaries: a fifth less time per solve at 1024^2).
+    (one pass over each vector, no temporaries).
     """
     S = b.shape[0]
     if S <= DENSE_MAX_STATES:

@@ -16,13 +16,12 @@ BiCGSTAB; the gradient by one adjoint solve ``(I - gamma P_w)^T nu = c`` and eq.
 equations of :mod:`.implicit`).  Both systems are torch sparse CSR tensors on the
 numpy path's structure (:attr:`~.planning.StateLayout.csr_indices`, six entries per row,
 and the transpose's rows from :attr:`~.planning.StateLayout.csr_transpose`), so the
-adjoint's mat-vec streams rows instead of scattering into columns; on CPU tensors
-``torch.mv`` on them took 0.3 ms at 256^2 against 0.42 ms for a matrix-free gather.
+adjoint's mat-vec streams rows instead of scattering into columns.
 
 Arrays cross the boundary as numpy (:class:`TorchPlanner` takes and returns what
 :func:`~.planning.solve_kernel` and :func:`~.implicit.adjoint_in_layout` do), so the
 objective around them is unchanged; results agree with the numpy path to the solver
-tolerances (measured: V to 1e-13 relative, the gradient to 2e-10 at 128^2 and 256^2).  The
+tolerances.  The
 Laplace step's forward sensitivities on large maps (their Krylov branch) run on the same
 devices by a batched BiCGSTAB in :mod:`.implicit_torch`; the preconditioned solves (the
 probes of :meth:`~.estimators.objective.EDObjective.neg_hessian`) and the sensitivities'
@@ -71,8 +70,7 @@ def device_name(device: torch.device) -> str:
 def one_cpu_thread(device: torch.device) -> Iterator[None]:
     """On CPU tensors, torch single-threaded inside the block (restored after), as the numpy
     path keeps BLAS (:mod:`.blas`): the operands are vectors of S and 5 x 5 matmuls, and on a
-    loaded machine a second intra-op thread costs far more than it gains (a 128^2 gather went
-    from 0.08 to 8 ms with two threads on two busy cores).  Does nothing on a GPU."""
+    loaded machine a second intra-op thread costs far more than it gains.  Does nothing on a GPU."""
     if device.type != "cpu":
         yield
         return
@@ -182,7 +180,7 @@ class TorchBellmanKernel:
 
 
 def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """``x[..., idx]`` by ``index_select`` on the flattened index (several times faster on CPU tensors than advanced indexing)."""
+    """``x[..., idx]`` by ``index_select`` on the flattened index (faster on CPU tensors than advanced indexing)."""
     return x.index_select(-1, idx.reshape(-1)).view(x.shape[:-1] + idx.shape)
 
 

@@ -339,11 +339,10 @@ def fixed_beta_restart(
 
     J is multimodal in (theta, beta) jointly: on little data every start can slide to a
     "nearly random person" optimum (beta < 1), where the avoidance that the trap dynamics
-    would explain is put down to chance (random map, seed 0, 10 episodes: beta 0.79 and
-    J 6.5 nats below the optimum at beta 18 that the warm online path reaches).  The
-    restart first fits theta from every start with beta held at ``config.beta``, then frees
-    beta from the best of those; the fit keeps whichever run reaches the higher J, so a
-    person who is nearly random keeps the low beta.
+    would explain is put down to chance, nats of J below the optimum at a higher beta that
+    the warm online path reaches.  The restart first fits theta from every start with beta
+    held at ``config.beta``, then frees beta from the best of those; the fit keeps whichever
+    run reaches the higher J, so a person who is nearly random keeps the low beta.
     """
     n = starts[0].size
     if max(float(res.x[n]) for _, res in runs) >= log_beta0 - float(np.log(LOW_BETA_RESTART)):
@@ -368,7 +367,7 @@ def keep_prior_where_uninformed(
     flat in its logits but for the prior's gentle curvature; L-BFGS stops on the whitened
     gradient there, so a run from an alternative start can stop well away from the prior
     mode and still win the comparison of starts by the noise of the other runs' stopping
-    points (the unreachable map: 0.07 nats, the pit 0.07 TV from the prior).  For each
+    points (the unreachable map's pits).  For each
     unobserved tile type k whose logits differ from the prior's, ``theta[k]`` takes the
     prior's (the MAP of J where the data are silent) if ``value`` (J at fixed beta) drops
     by no more than :data:`UNINFORMED_RTOL`: the data cannot tell, so the estimate stays at

@@ -146,7 +146,7 @@ def newton_first_step_scale(grad_y: np.ndarray) -> float:
 
     L-BFGS-B's first iteration has no curvature pairs yet and tries a step of unit length
     along the gradient.  In coordinates whitened by the previous estimate's Hessian
-    (H_y ~ I) the Newton step is the gradient itself, typically 0.02-0.05 long after one
+    (H_y ~ I) the Newton step is the gradient itself, typically far shorter than 1 after one
     new episode, so the unit step overshoots and the line search spends one or two more
     evaluations backtracking.  With ``c = ||g_y||`` (for ``0 < ||g_y|| < 1``; 1 otherwise)
     the unit step in z is the step ``g_y`` in y; from the second iteration on L-BFGS

@@ -104,7 +104,7 @@ def value_hessian(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(d, x)`` with ``d^2 V(i) / dQ(., i)^2 = diag(d_i) - (x_i pi_i^T + pi_i x_i^T)``; each (A, S).
 
-    LSE and mellowmax (eq. 2.3, 2.5): ``beta (diag pi - pi pi^T)``; Boltzmann (eq. 2.4, ``w``
+    LSE and mellowmax (eq. 2.4, 2.5): ``beta (diag pi - pi pi^T)``; Boltzmann (eq. 2.3, ``w``
     of :meth:`~.planning.BellmanKernel.weights`): ``beta (diag(w + pi) - w pi^T - pi w^T)``.
     """
     if backup == "boltzmann":
@@ -126,8 +126,8 @@ def value_beta_derivatives(
     """``(dV/dbeta, d^2V/dbeta^2, dw/dbeta)`` of the backup at fixed action-major ``Q``; (S,), (S,), (A, S).
 
     With ``z = Q - E_pi Q`` (:func:`policy_moments`): LSE and mellowmax ``dV = (E_pi Q - V) / beta``
-    (eq. 2.3, 2.5), ``d^2V = Var_pi Q / beta - 2 (E_pi Q - V) / beta^2``, ``dw = pi z``; Boltzmann
-    (eq. 2.4) ``dV = Var_pi Q``, ``d^2V = E_pi z^3``, ``dw = pi (z (2 + beta z) - beta Var_pi Q)``.
+    (eq. 2.4, 2.5), ``d^2V = Var_pi Q / beta - 2 (E_pi Q - V) / beta^2``, ``dw = pi z``; Boltzmann
+    (eq. 2.3) ``dV = Var_pi Q``, ``d^2V = E_pi z^3``, ``dw = pi (z (2 + beta z) - beta Var_pi Q)``.
     """
     mean_Q, z, var = policy_moments(Q, pi)
     dV = backup_beta_derivative(Q, V, pi, beta, backup)
