@@ -73,7 +73,8 @@ from irld_ros.core.config import EstimatorConfig  # noqa: E402
 from irld_ros.core.demos import Transitions, simulate_demos  # noqa: E402
 from irld_ros.core.dynamics import logits_from_probs, state_outcome_probs, true_dynamics  # noqa: E402
 from irld_ros.core.estimators import IRLDProblem, SufficientStats  # noqa: E402
-from irld_ros.core.gridworld import TileMap, random_tile_map, successors  # noqa: E402
+from irld_ros.core.gridworld import TileMap, successors  # noqa: E402
+from irld_ros.core.maps.thesis import random_tile_map  # noqa: E402
 from irld_ros.core.planning import BACKUPS, BellmanKernel, bellman_backup, soft_value, soft_value_iteration  # noqa: E402
 
 BETA, GAMMA, LENGTH = 5.0, 0.9, 30

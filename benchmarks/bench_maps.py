@@ -50,7 +50,8 @@ CELL_SIZE = 0.5
 
 def warehouse_yaml(fixtures: Path, directory: Path) -> Path:
     """A building YAML over the warehouse nav2 map with one goal at a world cell near its middle."""
-    from irld_ros.core.maps.building import WORLD, coarsen
+    from irld_ros.core.gridworld import WORLD
+    from irld_ros.core.maps.building import coarsen
     from irld_ros.core.maps.nav2 import load_nav2_map
 
     nav2 = load_nav2_map(fixtures / "warehouse.yaml")
@@ -89,8 +90,8 @@ def demos(tile_map: Any, episodes: int, length: int, seed: int) -> Any:
 
 def load_child(fixtures: str) -> dict:
     """Row 1: nav2 read, coarsening and the whole load_map of the warehouse building, best of 3."""
-    from irld_ros.core.gridworld import load_map
     from irld_ros.core.maps.building import coarsen
+    from irld_ros.core.maps.load import load_map
     from irld_ros.core.maps.nav2 import load_nav2_map
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -119,7 +120,7 @@ def fit_child(fixtures: str, episodes: int, length: int) -> list[dict]:
     from irld_ros.core.demos import Transitions
     from irld_ros.core.estimators import IRLDProblem
     from irld_ros.core.estimators.ed import EDEstimator
-    from irld_ros.core.gridworld import load_map
+    from irld_ros.core.maps.load import load_map
 
     with tempfile.TemporaryDirectory() as tmp:
         tile_map = load_map(warehouse_yaml(Path(fixtures), Path(tmp)))
@@ -180,8 +181,8 @@ def campus_child(episodes: int, length: int) -> dict:
     from irld_ros.core.config import EstimatorConfig
     from irld_ros.core.estimators import IRLDProblem
     from irld_ros.core.estimators.ed import EDEstimator
-    from irld_ros.core.gridworld import build_map
     from irld_ros.core.maps.building import coarsen
+    from irld_ros.core.maps.checks import build_map
 
     values = campus_values()
     grid, build_s, _ = timed(lambda: coarsen(values, CAMPUS_RESOLUTION, (0.0, 0.0), cell_size=CELL_SIZE))

@@ -51,7 +51,9 @@ from irld_ros.commands.flags import InputPath, Number, NumberList, OneLineParser
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import random_tile_map, save_map, successors
+from irld_ros.core.gridworld import successors
+from irld_ros.core.maps.grid_yaml import save_map
+from irld_ros.core.maps.thesis import random_tile_map
 from irld_ros.interfaces import LATCHED as LATCHED_QOS
 from irld_ros.interfaces import Qos
 from irld_ros.ros.convert import rclpy_qos, stamp_to_ns

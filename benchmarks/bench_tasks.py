@@ -22,7 +22,7 @@ from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.estimators import IRLDProblem, SufficientStats
 from irld_ros.core.estimators.ed import EDEstimator
-from irld_ros.core.gridworld import random_tile_map
+from irld_ros.core.maps.thesis import random_tile_map
 from irld_ros.core.metrics import dynamics_error
 from irld_ros.core.tasks import task_union_map
 

@@ -137,7 +137,7 @@ def device_rows(n: int, device: str, make_map: Callable[[int], TileMap], make_de
 def laplace_rows(n: int, device: str, name: str, m: TileMap, stats: Any, theta: np.ndarray, *, repeats: int) -> list[dict]:
     """The Laplace step on the Krylov branch of n x n, numpy against torch on ``device``: the
     forward sensitivities at the fixed point of ``theta``, then ``adjoint_neg_hessian`` there."""
-    from irld_ros.core.estimators.laplace import adjoint_neg_hessian
+    from irld_ros.core.estimators.laplace import adjoint_neg_hessian, krylov_solver
     from irld_ros.core.estimators.objective import EDObjective
 
     def objective(dev: str) -> EDObjective:
@@ -148,7 +148,7 @@ def laplace_rows(n: int, device: str, name: str, m: TileMap, stats: Any, theta: 
     args = {"Q": sol.Q, "V": sol.V, "pi": sol.pi, "beta": BETA, "backup": "lse", "method": "auto"}
     with single_threaded_blas():
         f_np, t_np = fastest(lambda: forward_value_sensitivities(kernel, **args), repeats)
-    f_torch, t_torch = fastest(lambda: forward_value_sensitivities(kernel, **args, device=device), repeats)
+    f_torch, t_torch = fastest(lambda: forward_value_sensitivities(kernel, **args, column_solver=krylov_solver(device)), repeats)
     diff = (_rel(f_torch.dV, f_np.dV), "dV, rel")
     columns = f_np.dV.shape[1] * 4 // 5  # the reduced columns solved (O - 1 of each row's O)
     rows = [_row(n, "Laplace: forward sensitivities (Krylov)", t_np, t_torch, diff, device, name, columns=columns, threads=KRYLOV_THREADS)]

@@ -9,7 +9,7 @@ from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.estimators import IRLDProblem
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 
 
 @pytest.fixture(scope="session")

@@ -1,9 +1,13 @@
 """The package's structure: layers import only downwards, no import cycle, modules and classes of a readable size.
 
 Every module is found by walking ``irld_ros/``, so a new module is covered without
-editing this file.  Imports are read with ``ast`` (every ``import`` statement, including
-those inside functions), and the rclpy-free layers are also imported in a fresh
-interpreter to catch what they pull in through third-party packages.
+editing this file.  Imports are read with ``ast`` from the whole tree of each module:
+module level, inside functions and methods, and under ``if TYPE_CHECKING:``, so an import
+moved into a function to dodge a cycle or a layer is still seen.  Only imports of
+irld_ros modules count for cycles; what a layer may import of ROS is checked anywhere in
+it (a lazy import of torch or matplotlib is no concern of these tests).  The rclpy-free
+layers are also imported in a fresh interpreter to catch what they pull in through
+third-party packages.
 """
 
 from __future__ import annotations
@@ -73,42 +77,28 @@ def resolve(importer: str, is_package: bool, level: int, module: str | None) -> 
     return ".".join(base + ([module] if module else []))
 
 
-def is_type_checking(node: ast.If) -> bool:
-    """``if TYPE_CHECKING:`` / ``if typing.TYPE_CHECKING:``."""
-    test = node.test
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
-
-
-def imports(name: str, *, module_level: bool) -> list[tuple[str, int]]:
-    """(imported module, line) of every import in module ``name``.
+def source_imports(source: str, name: str, *, is_package: bool = False) -> list[tuple[str, int]]:
+    """(imported module, line) of every import statement anywhere in ``source``, the text of
+    module ``name``: module level, in functions and classes, under ``if TYPE_CHECKING:``.
 
     ``from X import y`` names ``X.y`` when that is a module of irld_ros, else ``X``.
-    ``module_level``: only the imports run when the module is imported (not inside a
-    function or an ``if TYPE_CHECKING:`` block).
     """
-    path = ALL[name]
-    tree = ast.parse(path.read_text(), filename=str(path))
-    is_package = path.name == "__init__.py"
     found: list[tuple[str, int]] = []
-
-    def visit(node: ast.AST) -> None:
-        for child in ast.iter_child_nodes(node):
-            if module_level and isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
-                continue
-            if module_level and isinstance(child, ast.If) and is_type_checking(child):
-                visit(ast.Module(body=child.orelse, type_ignores=[]))
-                continue
-            if isinstance(child, ast.Import):
-                found.extend((alias.name, child.lineno) for alias in child.names)
-            elif isinstance(child, ast.ImportFrom):
-                base = resolve(name, is_package, child.level, child.module)
-                for alias in child.names:
-                    sub = f"{base}.{alias.name}"
-                    found.append((sub if sub in ALL else base, child.lineno))
-            visit(child)
-
-    visit(tree)
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found.extend((alias.name, node.lineno) for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = resolve(name, is_package, node.level, node.module)
+            for alias in node.names:
+                sub = f"{base}.{alias.name}"
+                found.append((sub if sub in ALL else base, node.lineno))
     return sorted(set(found), key=lambda item: (item[1], item[0]))
+
+
+def imports(name: str) -> list[tuple[str, int]]:
+    """(imported module, line) of every import in module ``name`` (:func:`source_imports`)."""
+    path = ALL[name]
+    return source_imports(path.read_text(), name, is_package=path.name == "__init__.py")
 
 
 def top_level(imported: str) -> str:
@@ -128,7 +118,7 @@ def test_every_layer_is_found():
 def test_core_imports_nothing_above_it_and_no_ros(name):
     bad = [
         f"{ALL[name].relative_to(ROOT)}:{line} imports {imported}"
-        for imported, line in imports(name, module_level=False)
+        for imported, line in imports(name)
         if (top_level(imported) == "irld_ros" and not imported.startswith("irld_ros.core")) or top_level(imported) in ROS_PACKAGES
     ]
     assert not bad, "\n".join(bad)
@@ -141,7 +131,7 @@ RCLPY_FREE = sorted(set(modules("core")) | set(modules("bags")) | set(modules("n
 def test_rclpy_free_layers_never_import_ros(name):
     bad = [
         f"{ALL[name].relative_to(ROOT)}:{line} imports {imported}"
-        for imported, line in imports(name, module_level=False)
+        for imported, line in imports(name)
         if (top_level(imported) in ROS_PACKAGES and top_level(imported) not in RCLPY_FREE_MAY_USE)
         or imported.startswith(("irld_ros.ros", "irld_ros.commands", "irld_ros.cli"))
     ]
@@ -168,9 +158,25 @@ def test_importing_every_rclpy_free_module_loads_no_ros_and_core_loads_nothing_a
 # ------------------------------------------------------------------ (b) no import cycle
 
 
+def packages_run(importer: str, imported: str) -> set[str]:
+    """The irld_ros packages whose ``__init__`` importing ``imported`` from ``importer`` runs first:
+    those above ``imported`` that are not above ``importer`` (its own are loaded already)."""
+    own = {importer.rsplit(".", i)[0] for i in range(importer.count(".") + 1)}
+    above = {imported.rsplit(".", i)[0] for i in range(1, imported.count(".") + 1)}
+    return {p for p in above - own if p in ALL}
+
+
 def import_graph() -> dict[str, set[str]]:
-    """Module -> the irld_ros modules it imports when it is imported."""
-    return {name: {imported for imported, _ in imports(name, module_level=True) if imported in ALL and imported != name} for name in ALL}
+    """Module -> the irld_ros modules it imports anywhere (module level, in a function, under
+    ``TYPE_CHECKING``), and the packages whose ``__init__`` those imports run."""
+    graph: dict[str, set[str]] = {}
+    for name in ALL:
+        edges: set[str] = set()
+        for imported, _ in imports(name):
+            if imported in ALL:
+                edges |= {imported} | packages_run(name, imported)
+        graph[name] = edges - {name}
+    return graph
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -194,6 +200,38 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         if start not in state and (cycle := visit(start)):
             return cycle
     return None
+
+
+def test_imports_are_read_in_functions_and_type_checking_blocks():
+    source = (
+        "import numpy\n"
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n"
+        "    from .gridworld import TileMap\n"
+        "def f():\n"
+        "    import torch\n"
+        "    from .maps import building\n"
+        "class C:\n"
+        "    def g(self):\n"
+        "        from . import config\n"
+    )
+    assert source_imports(source, "irld_ros.core.demos") == [
+        ("numpy", 1),
+        ("typing", 2),
+        ("irld_ros.core.gridworld", 4),
+        ("torch", 6),
+        ("irld_ros.core.maps.building", 7),
+        ("irld_ros.core.config", 10),
+    ]
+
+
+def test_an_import_runs_the_init_of_every_package_above_the_module_but_the_importers_own():
+    assert packages_run("irld_ros.core.config", "irld_ros.core.estimators.neural.names") == {
+        "irld_ros.core.estimators",
+        "irld_ros.core.estimators.neural",
+    }
+    assert packages_run("irld_ros.core.estimators.mle", "irld_ros.core.estimators.base") == set()
+    assert packages_run("irld_ros.ros.runtime", "irld_ros.core.gridworld") == {"irld_ros.core"}
 
 
 def test_find_cycle_reports_a_cycle_and_accepts_a_tree():

@@ -35,7 +35,8 @@ from ..core.bounds import load_yaml, shorten
 from ..core.demos import Transitions
 from ..core.errors import BagError, IRLDError, ParameterError
 from ..core.geometry import GridGeometry, action_of_velocity
-from ..core.gridworld import TileMap, parse_map, successors
+from ..core.gridworld import TileMap, successors
+from ..core.maps.grid_yaml import parse_map
 from ..core.observation import NoisyEpisode, episodes_of_transitions, pose_std_of_covariance
 from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
 from ..core.tasks import GOAL_REWARD, UNKNOWN_TASK, candidate_union, goal_task_rewards, task_union_map
@@ -77,7 +78,7 @@ class BagTruth:
 
     def to_record(self) -> dict[str, str]:
         """The metadata record's string entries."""
-        from ..core.gridworld import map_to_dict
+        from ..core.maps.grid_yaml import map_to_dict
 
         rec = {
             "map_yaml": yaml.safe_dump(map_to_dict(self.tile_map), sort_keys=False),

@@ -11,8 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..core.config import EstimatorConfig
-from ..core.estimators.base import TABULAR_METHODS
+from ..core.config import TABULAR_METHODS, EstimatorConfig
 from ..core.scenarios import PersonModel
 from .flags import Number, OutputPath, count
 

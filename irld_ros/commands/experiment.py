@@ -5,11 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..core.config import METHODS, field_info
+from ..core.config import METHODS, TABULAR_METHODS, field_info
 from ..core.dynamics import parse_slip
-from ..core.estimators.base import TABULAR_METHODS
-from ..core.gridworld import LAND_SLIP
 from ..core.maps.building import parse_map_goal
+from ..core.maps.thesis import LAND_SLIP
 from ..core.scenarios import BUILTIN_MAPS, PersonModel
 from ..core.tasks import GOAL_REWARD, parse_goals
 from .flags import MapSpec, NameList, OutputPath, Parsed, config_number, count

@@ -220,7 +220,7 @@ class MapSpec:
 
     def __call__(self, text: str) -> str:
         """``text`` itself; ArgumentTypeError when it names no map or the file is not a valid map."""
-        from ..core.gridworld import load_map
+        from ..core.maps.load import load_map
         from ..core.scenarios import BUILTIN_MAPS
 
         if text in BUILTIN_MAPS:

@@ -11,7 +11,7 @@ from .flags import NumberList, OutputPath, config_number, count
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``prior-study`` subcommand."""
-    from ..core.estimators.base import TABULAR_METHODS
+    from ..core.config import TABULAR_METHODS
     from ..experiments.prior import DEFAULT_STRENGTHS, PriorStudySettings
 
     p = sub.add_parser(

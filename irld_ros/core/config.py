@@ -13,11 +13,22 @@ from typing import Any
 
 from .dynamics import PRIOR_KINDS
 from .errors import ParameterError
-from .estimators.base import METHODS
-from .estimators.neural.names import DEVICES
-from .estimators.uncertainty import IDENTIFIABLE_OUTCOMES, UNCERTAINTY_KINDS
-from .gridworld import LAND_SLIP
+from .maps.thesis import LAND_SLIP
 from .planning import BACKUPS
+
+TABULAR_METHODS = ("mle", "ed", "serd")
+"""The estimators of tabular logits theta[k, a, o] (thesis Chapter 2)."""
+METHODS = TABULAR_METHODS + ("neural",)
+"""Values of :attr:`EstimatorConfig.method`: the estimators :func:`~irld_ros.core.estimators.methods.make_estimator` builds."""
+UNCERTAINTY_KINDS = ("laplace", "none")
+"""Values of :attr:`EstimatorConfig.uncertainty`: the Laplace approximation
+(:mod:`irld_ros.core.estimators.uncertainty`), or none."""
+IDENTIFIABLE_OUTCOMES = ("intended", "all")
+"""Which outcome probabilities ``identifiable_std`` limits (:func:`~irld_ros.core.estimators.uncertainty.rule_std`)."""
+DEVICES = ("cpu", "torch-cpu", "cuda")
+"""Values of :attr:`EstimatorConfig.device`: the neural method's torch device (torch-cpu is cpu there;
+:func:`~irld_ros.core.estimators.neural.nets.resolve_device`) and where ed/serd solve the soft Bellman
+and adjoint systems: cpu in numpy, torch-cpu and cuda in torch (:mod:`irld_ros.core.planning_torch`)."""
 
 
 def setting(

@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from .errors import MapError, ParameterError
-from .gridworld import LAND_SLIP, N_ACTIONS, N_OUTCOMES, STAY, TileMap
+from .gridworld import N_ACTIONS, N_OUTCOMES, STAY, TileMap
+from .maps.thesis import LAND_SLIP
 
 LOG_FLOOR = 1e-12
 
@@ -138,7 +139,7 @@ def true_dynamics(tile_map: TileMap, *, slip: SlipSetting | None = None) -> np.n
     slip-type tile (and of tile types missing from the section, but "pit"); a mapping
     ``{tile type: slip}`` sets exactly the tile types it names, whatever the section says
     (a name not in the map is a MapError).  Tile types missing from the section default
-    to land with :data:`~.gridworld.LAND_SLIP` for "land" and stuck for "pit".
+    to land with :data:`~.maps.thesis.LAND_SLIP` for "land" and stuck for "pit".
     """
     spec = dict(tile_map.dynamics_spec or {})
     if isinstance(slip, Mapping):

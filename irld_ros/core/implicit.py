@@ -165,6 +165,9 @@ KRYLOV_THREADS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sche
 vector loops and scipy's sparse mat-vec release the GIL; the solves are bound by memory
 bandwidth, so more than a few threads gain nothing)."""
 SENSITIVITY_METHODS = ("auto", "lu", "krylov")
+ColumnSolver = Callable[[sp.csr_matrix, np.ndarray], np.ndarray]
+"""``(A, X) -> A^-1 X``, X (S,) or (S, m): a Krylov solver of :func:`forward_value_sensitivities`
+(:func:`~.implicit_torch.torch_krylov` on a torch device)."""
 
 
 def forward_value_sensitivities(
@@ -176,7 +179,7 @@ def forward_value_sensitivities(
     beta: float,
     backup: str,
     method: str = "lu",
-    device: str = "cpu",
+    column_solver: ColumnSolver | None = None,
 ) -> ForwardSensitivities:
     """``dV*/dtheta_j`` for every logit ``theta_j = theta[k, b, o']`` by forward mode.
 
@@ -192,10 +195,11 @@ def forward_value_sensitivities(
     (COLAMD ordering); "krylov" solves each by BiCGSTAB to :data:`KRYLOV_RTOL` (memory
     and time linear in S; :data:`KRYLOV_THREADS` at a time); "auto" takes the LU up to :data:`LU_MAX_STATES` states.  The
     result is dense in the parameters: memory S * P (used for the uncertainty, not for
-    gradients).  ``device`` "torch-cpu" or "cuda" (``EstimatorConfig.device``) puts the
-    Krylov branch on that torch device: all columns by one batched BiCGSTAB
-    (:func:`~.implicit_torch.torch_krylov`, to the same :data:`KRYLOV_RTOL`), and
-    ``solve`` / ``solve_t`` by the same; the dense and LU branches stay numpy.
+    gradients).  ``column_solver`` replaces the Krylov branch's
+    per-column BiCGSTAB, in ``solve`` / ``solve_t`` too: on a torch device
+    (:func:`~.estimators.laplace.krylov_solver`) all columns by one batched BiCGSTAB
+    (:func:`~.implicit_torch.torch_krylov`, to the same :data:`KRYLOV_RTOL`); the dense
+    and LU branches stay numpy.
     """
     if method not in SENSITIVITY_METHODS:
         raise ValueError(f"method must be one of {', '.join(SENSITIVITY_METHODS)}, got {method!r}")
@@ -260,12 +264,7 @@ def forward_value_sensitivities(
                     one(j)
             return out.reshape(x.shape)
 
-        if device != "cpu":
-            from .implicit_torch import torch_krylov  # torch only on a torch device
-
-            solve_columns = torch_krylov(device, KRYLOV_RTOL, threads=KRYLOV_THREADS)
-        else:
-            solve_columns = krylov
+        solve_columns = krylov if column_solver is None else column_solver
         dV = _complete_rows(solve_columns(M, _reduced(rhs, O)), O)
         del rhs
 

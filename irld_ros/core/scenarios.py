@@ -12,7 +12,9 @@ from .config import EstimatorConfig
 from .demos import Simulation, avoided_tile_types, entry_probability, simulate_demos
 from .dynamics import SlipSetting, state_outcome_probs, true_dynamics
 from .errors import MapError
-from .gridworld import LAND_SLIP, TileMap, designed_map, load_map, random_tile_map, successors, unreachable_map
+from .gridworld import TileMap, successors
+from .maps.load import load_map
+from .maps.thesis import LAND_SLIP, designed_map, random_tile_map, unreachable_map
 from .planning import soft_value_iteration
 from .tasks import goal_task_rewards, task_union_map
 
@@ -151,7 +153,7 @@ def resolve_map(
     length: int = PersonModel.length,
     goal: tuple[float, float, float] | None = None,
 ) -> TileMap:
-    """A built-in map by name, or a map YAML file by path; ``goal`` as in :func:`~.gridworld.load_map`."""
+    """A built-in map by name, or a map YAML file by path; ``goal`` as in :func:`~.maps.load.load_map`."""
     if goal is not None and spec in BUILTIN_MAPS:
         raise MapError(f"a goal in metres needs a nav2 or building map; {spec!r} is a built-in grid map")
     if spec == "designed":

@@ -52,7 +52,8 @@ from ..core.dynamics import slip_table, stuck_table, true_dynamics
 from ..core.errors import IRLDError, ParameterError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
 from ..core.estimators.uncertainty import identifiability, rule_std
-from ..core.gridworld import N_ACTIONS, STAY, TileMap, build_map
+from ..core.gridworld import N_ACTIONS, STAY, TileMap
+from ..core.maps.checks import build_map
 from ..core.metrics import tv_distance
 
 VARIANTS = ("ed", "ed-thesis", "ed-unpooled", "ed-oracle")

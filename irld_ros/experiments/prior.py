@@ -18,10 +18,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..core.config import EstimatorConfig
+from ..core.config import TABULAR_METHODS, EstimatorConfig
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
-from ..core.estimators.base import TABULAR_METHODS
 from ..core.estimators.selection import score_prior_strengths
 from ..core.metrics import dynamics_error, tile_tv
 from ..core.scenarios import PersonModel

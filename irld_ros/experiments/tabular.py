@@ -17,10 +17,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..core.config import EstimatorConfig, field_info
+from ..core.config import METHODS, TABULAR_METHODS, EstimatorConfig, field_info
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
-from ..core.estimators.base import METHODS, TABULAR_METHODS
 from ..core.metrics import score
 from ..core.scenarios import PersonModel
 

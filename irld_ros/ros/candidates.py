@@ -11,7 +11,7 @@ any map wait for it; with no ``goal`` at all the first candidate makes the map.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from geometry_msgs.msg import PoseArray, PoseStamped
 
@@ -20,15 +20,37 @@ from ..core.bounds import MAX_MESSAGE_CHARS, shorten
 from ..core.errors import IRLDError
 
 if TYPE_CHECKING:
-    from rclpy.callback_groups import CallbackGroup
+    import threading
+    from collections.abc import Callable
 
-    from .map_inputs import MapReaders
+    from rclpy.callback_groups import CallbackGroup
+    from rclpy.node import Node
+
+    from ..core.geometry import GridGeometry
+    from ..core.gridworld import TileMap
+    from ..node.ingest import Ingest
+
+
+class MapInputs(Protocol):
+    """What a :class:`CandidateReader` uses of its owner, :class:`~irld_ros.ros.map_inputs.MapReaders`
+    (which imports this module)."""
+
+    node: Node
+    ingest: Ingest
+    _lock: threading.RLock
+    _on_new_map: Callable[..., None] | None
+
+    def map_with_goal(self, goal: PoseStamped) -> tuple[TileMap, GridGeometry]: ...
+
+    def waiting_for_map_messages(self) -> bool: ...
+
+    def reject(self, what: str, reason: str) -> None: ...
 
 
 class CandidateReader:
     """The ``goal_candidates`` subscription of :class:`~irld_ros.ros.map_inputs.MapReaders`."""
 
-    def __init__(self, inputs: MapReaders, qos: Any, group: CallbackGroup | None) -> None:
+    def __init__(self, inputs: MapInputs, qos: Any, group: CallbackGroup | None) -> None:
         self.inputs = inputs
         self.pending: PoseArray | None = None
         """Candidates that came before a map could be made, and no goal after them."""

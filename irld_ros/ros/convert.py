@@ -27,8 +27,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.bounds import check_cells
 from ..core.errors import MapError
 from ..core.geometry import GridGeometry, action_of_velocity
-from ..core.gridworld import OUTSIDE, WORLD, TileMap, build_map, closed_into
+from ..core.gridworld import OUTSIDE, WORLD, TileMap, closed_into
 from ..core.maps.building import Placement, building_tile_map
+from ..core.maps.checks import build_map
 from ..core.maps.nav2 import OCCUPIED, Nav2Map
 from ..interfaces import UNKNOWN, Qos, transition_array_layout
 

@@ -36,7 +36,8 @@ from ..core.demos import simulate_demos
 from ..core.dynamics import true_dynamics
 from ..core.errors import IRLDError
 from ..core.geometry import GridGeometry
-from ..core.gridworld import ACTIONS, designed_map
+from ..core.gridworld import ACTIONS
+from ..core.maps.thesis import designed_map
 from ..core.scenarios import PersonModel
 from ..node.capability import format_grid, plot_grid
 from .convert import array_of_msg, grid_values

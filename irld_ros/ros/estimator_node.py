@@ -21,14 +21,12 @@ import tempfile
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos_overriding_options import InvalidQosOverridesError
 from rclpy.utilities import remove_ros_args
 
-from ..core.errors import IRLDError, MapError
+from ..core.errors import MapError
 from . import parameters as P
 from .runtime import EstimatorRuntime
 
@@ -88,7 +86,7 @@ def spin_node(make_node, args: list[str] | None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
-        reason = start_up_reason(exc)
+        reason = P.start_up_reason(exc)
         if rclpy.ok() and reason is not None:
             return start_up_error(reason)
         if rclpy.ok():
@@ -106,16 +104,6 @@ def spin_node(make_node, args: list[str] | None) -> int:
                     raise
         rclpy.try_shutdown()
     return 0
-
-
-def start_up_reason(exc: Exception) -> str | None:
-    """The one-sentence reason of a bad start-up value (a parameter, a QoS override, the map
-    file) that building or configuring the node raised; None for any other exception."""
-    if isinstance(exc, IRLDError | ParameterException | InvalidQosOverridesError):
-        return str(exc)
-    if isinstance(exc, RuntimeError) and str(exc).startswith("Unexpected QoS override"):
-        return f"{exc} (reliability: reliable or best_effort; history: keep_last or keep_all)"
-    return None
 
 
 def start_up_error(reason: str) -> int:

@@ -26,7 +26,6 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.parameter import Parameter
 
 from . import parameters as P
-from .estimator_node import start_up_reason
 from .runtime import EstimatorRuntime
 
 SHUTDOWN_DELAY_S = 0.2
@@ -69,7 +68,7 @@ class LifecycleEstimatorNode(LifecycleNode):
             config, settings = P.read_settings(self)
             runtime = EstimatorRuntime(self, config, settings, active=False)
         except Exception as exc:
-            reason = start_up_reason(exc)  # StateDirError: state_dir refused or locked
+            reason = P.start_up_reason(exc)  # StateDirError: state_dir refused or locked
             if reason is None:
                 raise
             self.get_logger().error(f"configure failed: {reason}")

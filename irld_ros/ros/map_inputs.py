@@ -50,7 +50,7 @@ def map_from_file(spec: str, settings: NodeSettings, goal: PoseStamped | None = 
     settings' frame); IRLDError if bad.
 
     ``goal``: for a map without a goal (a bare nav2 map), a message of the ``goal`` topic,
-    placed with reward ``goal_reward`` (:func:`~irld_ros.core.gridworld.load_map`); without
+    placed with reward ``goal_reward`` (:func:`~irld_ros.core.maps.load.load_map`); without
     it such a map raises :class:`~irld_ros.core.errors.MissingGoalError`.
     """
     s = settings

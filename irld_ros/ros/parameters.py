@@ -22,11 +22,13 @@ import sys
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos_overriding_options import InvalidQosOverridesError
 
 from ..core.config import EstimatorConfig, check_field
-from ..core.errors import ParameterError
+from ..core.errors import IRLDError, ParameterError
 from ..core.estimators import make_estimator
 from ..node.settings import CONFIG_NAMES, SETTING_NAMES, NodeSettings, applies, check_setting, parameter_info
 
@@ -223,6 +225,16 @@ def validate_parameters(params: list[Parameter]) -> str | None:
             check_value(p.name, p.value)
         except ParameterError as exc:
             return str(exc)
+    return None
+
+
+def start_up_reason(exc: Exception) -> str | None:
+    """The one-sentence reason of a bad start-up value (a parameter, a QoS override, the map
+    file) that building or configuring the node raised; None for any other exception."""
+    if isinstance(exc, IRLDError | ParameterException | InvalidQosOverridesError):
+        return str(exc)
+    if isinstance(exc, RuntimeError) and str(exc).startswith("Unexpected QoS override"):
+        return f"{exc} (reliability: reliable or best_effort; history: keep_last or keep_all)"
     return None
 
 

@@ -21,7 +21,7 @@ from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.errors import BagError
 from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.pairing import PairingSettings
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "rosbag2"

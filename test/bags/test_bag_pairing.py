@@ -15,7 +15,7 @@ import pytest
 from irld_ros.bags import BagWriter, Qos
 from irld_ros.bags.demonstrations import TOPICS, read_demonstrations
 from irld_ros.core.errors import BagError
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.pairing import UNOBSERVED, PairingSettings
 from irld_ros.interfaces import (
     ACTION_NOT_FINITE,

@@ -13,7 +13,8 @@ from irld_ros.bags.simulate import SimulationSettings, simulate_to_bag
 from irld_ros.cli import main as cli_main
 from irld_ros.core.errors import ParameterError
 from irld_ros.core.geometry import GridGeometry, map_geometry
-from irld_ros.core.gridworld import designed_map, load_map
+from irld_ros.core.maps.load import load_map
+from irld_ros.core.maps.thesis import designed_map
 
 ROOT = Path(__file__).resolve().parents[2]
 BUILDING = ROOT / "maps" / "depot_building.yaml"

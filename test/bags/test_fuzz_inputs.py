@@ -22,7 +22,10 @@ from irld_ros.bags import BagReader
 from irld_ros.bags.demonstrations import read_demonstrations
 from irld_ros.bags.estimate import estimate_bag
 from irld_ros.core.errors import IRLDError
-from irld_ros.core.gridworld import TileMap, designed_map, load_map, map_to_dict
+from irld_ros.core.gridworld import TileMap
+from irld_ros.core.maps.grid_yaml import map_to_dict
+from irld_ros.core.maps.load import load_map
+from irld_ros.core.maps.thesis import designed_map
 
 DESIGNED = Path(__file__).resolve().parents[2] / "bags" / "designed.mcap"
 PEAK_BYTES = 256 * 2**20

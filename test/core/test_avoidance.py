@@ -8,7 +8,8 @@ import pytest
 from irld_ros.core.demos import avoided_tile_types
 from irld_ros.core.dynamics import parse_slip, slip_table, stuck_table, true_dynamics
 from irld_ros.core.errors import MapError, ParameterError
-from irld_ros.core.gridworld import load_map, map_to_dict, parse_map, save_map
+from irld_ros.core.maps.grid_yaml import map_to_dict, parse_map, save_map
+from irld_ros.core.maps.load import load_map
 from irld_ros.core.scenarios import PersonModel
 
 ROOM = {

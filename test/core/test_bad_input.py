@@ -13,7 +13,7 @@ from irld_ros.core.demos import Transitions, simulate_demos
 from irld_ros.core.dynamics import check_slip, true_dynamics
 from irld_ros.core.errors import DemonstrationError, IRLDError, ParameterError
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 
 
 @pytest.fixture

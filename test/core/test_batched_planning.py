@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from irld_ros.core.dynamics import state_outcome_probs, true_dynamics
-from irld_ros.core.gridworld import random_tile_map, successors
+from irld_ros.core.gridworld import successors
+from irld_ros.core.maps.thesis import random_tile_map
 from irld_ros.core.planning import BACKUPS, BellmanKernel, soft_value_iteration, soft_value_iteration_tasks
 
 

@@ -11,8 +11,10 @@ import yaml
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.errors import MapError, MissingGoalError, ParameterError
-from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD, load_map, map_to_dict, parse_map, successors
+from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD, successors
 from irld_ros.core.maps.building import load_building_map, parse_map_goal
+from irld_ros.core.maps.grid_yaml import map_to_dict, parse_map
+from irld_ros.core.maps.load import load_map
 from irld_ros.core.maps.nav2 import load_nav2_map
 from irld_ros.core.scenarios import resolve_map
 from irld_ros.node.capability import capability_grid

@@ -10,9 +10,10 @@ from scipy.special import logsumexp
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions
 from irld_ros.core.errors import DemonstrationError
-from irld_ros.core.estimators.base import IRLDProblem, make_estimator
+from irld_ros.core.estimators.base import IRLDProblem
 from irld_ros.core.estimators.candidates import CandidateEDObjective, CandidateStats, goal_posterior
 from irld_ros.core.estimators.latent import make_objective, sufficient_stats
+from irld_ros.core.estimators.methods import make_estimator
 from irld_ros.core.scenarios import PersonModel
 from irld_ros.core.tasks import UNKNOWN_TASK, parse_goals
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from irld_ros.core.estimators import Estimate
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.interfaces import UNKNOWN
 from irld_ros.node.capability import capability_grid, tile_capability, tile_capability_std
 

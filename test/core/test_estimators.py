@@ -10,7 +10,8 @@ from irld_ros.core.demos import Transitions, simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
 from irld_ros.core.estimators.ed import keep_prior_where_uninformed
-from irld_ros.core.gridworld import designed_map, parse_map, unreachable_map
+from irld_ros.core.maps.grid_yaml import parse_map
+from irld_ros.core.maps.thesis import designed_map, unreachable_map
 from irld_ros.core.metrics import dynamics_error, policy_kl, prior_shift, q_error, tv_distance
 from irld_ros.core.scenarios import PersonModel
 

@@ -6,16 +6,10 @@ import numpy as np
 import pytest
 
 from irld_ros.core.errors import MapError
-from irld_ros.core.gridworld import (
-    designed_map,
-    load_map,
-    map_to_dict,
-    parse_map,
-    random_tile_map,
-    save_map,
-    successors,
-    unreachable_map,
-)
+from irld_ros.core.gridworld import successors
+from irld_ros.core.maps.grid_yaml import map_to_dict, parse_map, save_map
+from irld_ros.core.maps.load import load_map
+from irld_ros.core.maps.thesis import designed_map, random_tile_map, unreachable_map
 
 EXAMPLE = {
     "tiles": ["LLLLL", "LPPPL", "LPLPL", "LPPPL", "LLLLL"],

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.config import METHODS, EstimatorConfig
 from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators import Estimate, IRLDProblem, make_estimator
 from irld_ros.core.estimators import base as estimators_base
-from irld_ros.core.estimators.base import METHODS
 from irld_ros.core.estimators.uncertainty import (
     MAX_PROB_STD,
     Identifiability,

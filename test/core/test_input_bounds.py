@@ -16,7 +16,9 @@ import yaml
 from irld_ros.core import bounds
 from irld_ros.core.errors import BagError, MapError, ParameterError
 from irld_ros.core.geometry import GridGeometry, action_of_velocity
-from irld_ros.core.gridworld import build_map, load_map, map_to_dict, parse_map, save_map
+from irld_ros.core.maps.checks import build_map
+from irld_ros.core.maps.grid_yaml import map_to_dict, parse_map, save_map
+from irld_ros.core.maps.load import load_map
 from irld_ros.core.scenarios import resolve_map
 
 SMALL = {"tiles": ["LLL", "LPL"], "legend": {"L": "land", "P": "pit"}, "goals": [{"cell": [0, 2], "reward": 1}]}

@@ -12,8 +12,8 @@ from irld_ros.core.estimators import IRLDProblem, SufficientStats
 from irld_ros.core.estimators.laplace import adjoint_neg_hessian
 from irld_ros.core.estimators.objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from irld_ros.core.estimators.uncertainty import finite_difference_hessian
-from irld_ros.core.gridworld import random_tile_map
 from irld_ros.core.implicit import KRYLOV_RTOL
+from irld_ros.core.maps.thesis import random_tile_map
 from irld_ros.core.planning import BACKUPS
 from irld_ros.core.scenarios import PersonModel
 

@@ -13,11 +13,12 @@ from irld_ros.core.demos import simulate_demos  # noqa: E402
 from irld_ros.core.dynamics import logits_from_probs, state_outcome_probs, true_dynamics  # noqa: E402
 from irld_ros.core.estimators import IRLDProblem, SufficientStats  # noqa: E402
 from irld_ros.core.estimators.ed import EDEstimator  # noqa: E402
-from irld_ros.core.estimators.laplace import adjoint_neg_hessian  # noqa: E402
+from irld_ros.core.estimators.laplace import adjoint_neg_hessian, krylov_solver  # noqa: E402
 from irld_ros.core.estimators.objective import EDObjective  # noqa: E402
 from irld_ros.core.estimators.uncertainty import laplace_uncertainty  # noqa: E402
-from irld_ros.core.gridworld import random_tile_map, successors  # noqa: E402
+from irld_ros.core.gridworld import successors  # noqa: E402
 from irld_ros.core.implicit import KRYLOV_RTOL, forward_value_sensitivities  # noqa: E402
+from irld_ros.core.maps.thesis import random_tile_map  # noqa: E402
 from irld_ros.core.planning import BACKUPS, BellmanKernel, solve_kernel  # noqa: E402
 
 DEVICES = ["torch-cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="torch sees no CUDA device"))]
@@ -60,7 +61,7 @@ def test_batched_krylov_sensitivities_equal_the_per_column_ones(backup: str, wra
     kernel, sol = _fixed_point(18, backup, wrap=wrap)  # 324 states: above the dense size
     args = {"Q": sol.Q, "V": sol.V, "pi": sol.pi, "beta": 5.0, "backup": backup, "method": "krylov"}
     ref = forward_value_sensitivities(kernel, **args)
-    out = forward_value_sensitivities(kernel, **args, device=device)
+    out = forward_value_sensitivities(kernel, **args, column_solver=krylov_solver(device))
     assert np.array_equal(out.D, ref.D)
     assert _rel(out.dV, ref.dV) <= KRYLOV_RTOL  # both within the Krylov tolerance of the solution
     x = np.random.default_rng(2).normal(size=(sol.V.size, 3))

@@ -10,8 +10,9 @@ from objective_checks import assert_gradient_matches_central_differences
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions
 from irld_ros.core.errors import DemonstrationError
-from irld_ros.core.estimators.base import IRLDProblem, SufficientStats, make_estimator
+from irld_ros.core.estimators.base import IRLDProblem, SufficientStats
 from irld_ros.core.estimators.latent import LatentEDObjective, LatentStats, sufficient_stats
+from irld_ros.core.estimators.methods import make_estimator
 from irld_ros.core.metrics import tile_tv
 from irld_ros.core.scenarios import PersonModel
 

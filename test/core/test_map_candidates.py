@@ -8,8 +8,9 @@ import pytest
 import yaml
 
 from irld_ros.core.errors import MapError
-from irld_ros.core.gridworld import designed_map, map_to_dict, parse_map
 from irld_ros.core.maps.building import load_building_map
+from irld_ros.core.maps.grid_yaml import map_to_dict, parse_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.tasks import UNKNOWN_TASK, candidate_union
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]

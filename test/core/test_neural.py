@@ -27,7 +27,8 @@ from irld_ros.core.estimators.neural.bilevel import (
 )
 from irld_ros.core.estimators.neural.data import per_state_log_likelihood_np
 from irld_ros.core.estimators.neural.nets import DTYPE, TransitionNet, load_networks, resolve_device, save_networks, state_action_features
-from irld_ros.core.gridworld import parse_map, save_map, unreachable_map
+from irld_ros.core.maps.grid_yaml import parse_map, save_map
+from irld_ros.core.maps.thesis import unreachable_map
 from irld_ros.core.metrics import prior_shift
 from irld_ros.experiments.neural_thesis import (
     THESIS_ALGORITHMS,

@@ -9,7 +9,8 @@ import pytest
 
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.errors import ParameterError
-from irld_ros.core.estimators.base import IRLDProblem, make_estimator
+from irld_ros.core.estimators.base import IRLDProblem
+from irld_ros.core.estimators.methods import make_estimator
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.metrics import tile_tv
 from irld_ros.core.observation import NoisyEpisode, candidates, fit_with_pose_noise, forward_backward, pose_chains

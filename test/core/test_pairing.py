@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from irld_ros.core.errors import ParameterError
-from irld_ros.core.gridworld import designed_map, successors
+from irld_ros.core.gridworld import successors
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.pairing import UNOBSERVED, EpisodeAssembler, PairedSample, PairingSettings, SamplePairer, Transition, to_transitions
 from irld_ros.interfaces import (
     ACTION_WITHOUT_POSE,

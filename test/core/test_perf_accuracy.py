@@ -25,8 +25,9 @@ from irld_ros.core.estimators import IRLDProblem, SufficientStats
 from irld_ros.core.estimators.ed import EDEstimator
 from irld_ros.core.estimators.objective import EDObjective
 from irld_ros.core.estimators.uncertainty import finite_difference_hessian, laplace_uncertainty
-from irld_ros.core.gridworld import designed_map, random_tile_map, successors
+from irld_ros.core.gridworld import successors
 from irld_ros.core.implicit import forward_value_sensitivities, implicit_gradient
+from irld_ros.core.maps.thesis import designed_map, random_tile_map
 from irld_ros.core.metrics import tv_distance
 from irld_ros.core.planning import (
     BACKUPS,

@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from irld_ros.core.errors import MapError
-from irld_ros.core.maps.building import NO_REGION, OUTSIDE, WALL, WORLD, coarse_axes, coarsen, person_grid_of
+from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD
+from irld_ros.core.maps.building import NO_REGION, coarse_axes, coarsen, person_grid_of
 from irld_ros.core.maps.nav2 import load_nav2_map
 
 NAV2 = Path(__file__).resolve().parents[1] / "fixtures" / "nav2"

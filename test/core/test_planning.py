@@ -7,7 +7,9 @@ import pytest
 
 from irld_ros.core.dynamics import make_prior, outcome_probs, slip_table, stuck_table, table_from_spec, true_dynamics
 from irld_ros.core.errors import MapError, ParameterError
-from irld_ros.core.gridworld import designed_map, parse_map, successors
+from irld_ros.core.gridworld import successors
+from irld_ros.core.maps.grid_yaml import parse_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.planning import BACKUPS, bellman_backup, policy, soft_value, soft_value_iteration
 
 

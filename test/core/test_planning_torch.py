@@ -14,8 +14,9 @@ from irld_ros.core.errors import ParameterError  # noqa: E402
 from irld_ros.core.estimators import IRLDProblem, SufficientStats  # noqa: E402
 from irld_ros.core.estimators.ed import EDEstimator  # noqa: E402
 from irld_ros.core.estimators.objective import EDObjective  # noqa: E402
-from irld_ros.core.gridworld import random_tile_map, successors  # noqa: E402
+from irld_ros.core.gridworld import successors  # noqa: E402
 from irld_ros.core.implicit import adjoint_in_layout  # noqa: E402
+from irld_ros.core.maps.thesis import random_tile_map  # noqa: E402
 from irld_ros.core.planning import BACKUPS, BellmanKernel, solve_kernel  # noqa: E402
 from irld_ros.core.planning_torch import TorchPlanner, torch_device  # noqa: E402
 

@@ -10,10 +10,12 @@ from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions, simulate_demos
 from irld_ros.core.dynamics import outcome_probs, true_dynamics
 from irld_ros.core.errors import DemonstrationError, MapError
-from irld_ros.core.estimators.base import IRLDProblem, SufficientStats, make_estimator
+from irld_ros.core.estimators.base import IRLDProblem, SufficientStats
 from irld_ros.core.estimators.latent import make_objective, sufficient_stats
+from irld_ros.core.estimators.methods import make_estimator
 from irld_ros.core.estimators.pooling import pooling_log_prior
-from irld_ros.core.gridworld import designed_map, parse_map
+from irld_ros.core.maps.grid_yaml import parse_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.tasks import goal_task_rewards, split_tasks, task_union_map
 
 GOALS = [(3, 3, 10.0), (0, 3, 10.0), (3, 0, 10.0)]

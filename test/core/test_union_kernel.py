@@ -8,7 +8,7 @@ from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import outcome_probs, true_dynamics
 from irld_ros.core.estimators.base import IRLDProblem
 from irld_ros.core.estimators.latent import make_objective, sufficient_stats
-from irld_ros.core.gridworld import parse_map
+from irld_ros.core.maps.grid_yaml import parse_map
 from irld_ros.core.planning import BellmanKernel, StateLayout
 from irld_ros.core.tasks import successor_table, task_union_map
 

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from irld_ros.core.gridworld import WALL, load_map
+from irld_ros.core.gridworld import WALL
+from irld_ros.core.maps.load import load_map
 from irld_ros.core.maps.nav2 import OCCUPIED, UNKNOWN
 from irld_ros.experiments.building import closed_segments, main
 from irld_ros.node.capability import capability_grid

@@ -8,7 +8,8 @@ import sys
 
 import yaml
 
-from irld_ros.core.gridworld import designed_map, map_to_dict
+from irld_ros.core.maps.grid_yaml import map_to_dict
+from irld_ros.core.maps.thesis import designed_map
 
 
 def test_experiment_writes_results_and_figures(tmp_path, results_run_keys):

@@ -9,7 +9,7 @@ import pytest
 
 from irld_ros.core.errors import ParameterError
 from irld_ros.core.estimators import Estimate
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.pairing import PairingSettings
 from irld_ros.interfaces import BUFFER_OVERFLOW
 from irld_ros.node import buffers as B

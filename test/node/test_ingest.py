@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from irld_ros import interfaces as I
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.node.ingest import Ingest
 from irld_ros.node.persistence import TransitionLog, decode_records, map_fingerprint
 from irld_ros.node.settings import NodeSettings

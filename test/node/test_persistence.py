@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 
 from irld_ros.core.errors import StateDirError
-from irld_ros.core.gridworld import designed_map, load_map
+from irld_ros.core.maps.load import load_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.node import persistence as P
 from irld_ros.node.buffers import TransitionRecord
 from irld_ros.node.persistence import (

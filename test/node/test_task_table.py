@@ -11,7 +11,7 @@ import pytest
 
 from irld_ros.core.demos import Transitions
 from irld_ros.core.errors import IRLDError
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.tasks import TaskUnionMap
 from irld_ros.node import tasks as T
 from irld_ros.node.persistence import LOG_NAME, StateDir, map_fingerprint

@@ -15,7 +15,7 @@ from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import Transitions
 from irld_ros.core.errors import IRLDError
 from irld_ros.core.estimators import Estimate
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.node.worker import CurrentEstimate, UpdateJob, UpdateResult, UpdateWorker, failure_message, fit_job
 
 TIMEOUT = 10.0

@@ -182,7 +182,7 @@ def replay_into_node(spinner: Spinner, bag: Path, tile_map: Any, tmp_path: Path,
     from rclpy.parameter import Parameter
 
     from irld_ros.bags import BagReader
-    from irld_ros.core.gridworld import map_to_dict
+    from irld_ros.core.maps.grid_yaml import map_to_dict
     from irld_ros.ros.estimator_node import EstimatorNode
 
     map_file = tmp_path / "map.yaml"

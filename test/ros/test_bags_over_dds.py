@@ -24,7 +24,7 @@ from irld_ros.bags import BagReader, parse_qos
 from irld_ros.bags.demonstrations import read_demonstrations, read_truth
 from irld_ros.bags.estimate import estimate_bag
 from irld_ros.bags.simulate import SimulationSettings, simulate_to_bag
-from irld_ros.core.gridworld import map_to_dict
+from irld_ros.core.maps.grid_yaml import map_to_dict
 
 pytestmark = pytest.mark.ros
 

@@ -30,7 +30,7 @@ from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import Transitions
 from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import load_map
+from irld_ros.core.maps.load import load_map
 from irld_ros.node.persistence import MAGIC, decode_records
 from irld_ros.ros.convert import array_of_msg, grid_values
 from irld_ros.ros.estimator_node import EstimatorNode
@@ -50,7 +50,7 @@ def _offline_fit_process(data: Transitions, config: EstimatorConfig, out: Path) 
         "from irld_ros.core.config import EstimatorConfig\n"
         "from irld_ros.core.demos import Transitions\n"
         "from irld_ros.core.estimators import IRLDProblem, make_estimator\n"
-        "from irld_ros.core.gridworld import designed_map\n"
+        "from irld_ros.core.maps.thesis import designed_map\n"
         f"d = np.load({str(out / 'data.npz')!r})\n"
         f"cfg = EstimatorConfig(**json.loads({json.dumps(config.to_dict())!r}))\n"
         "e = make_estimator(cfg.method).fit(IRLDProblem.create(designed_map(), cfg), Transitions(d['s'], d['a'], d['s_next'], d['episode']))\n"

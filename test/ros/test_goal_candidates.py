@@ -24,7 +24,7 @@ from std_msgs.msg import Float64MultiArray
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.node.persistence import LOG_NAME, decode_records
 from irld_ros.node.tasks import TASKS_NAME
 from irld_ros.ros.estimator_node import EstimatorNode
@@ -116,7 +116,7 @@ def test_hidden_goals_among_candidates_get_their_posterior(tmp_path):
 def test_a_map_file_of_candidate_goals_hides_every_episodes_goal(tmp_path):
     import yaml
 
-    from irld_ros.core.gridworld import map_to_dict
+    from irld_ros.core.maps.grid_yaml import map_to_dict
 
     tile_map = designed_map()
     data = map_to_dict(tile_map)

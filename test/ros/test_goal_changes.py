@@ -21,7 +21,7 @@ from ros_util import Listener, Spinner, call_trigger, started_node, wait_for
 from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.tasks import goal_task_rewards
 from irld_ros.node.persistence import LOG_NAME, decode_records
 from irld_ros.node.tasks import TASKS_NAME

@@ -22,7 +22,8 @@ from std_msgs.msg import String
 
 from irld_ros import interfaces as I
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map, successors
+from irld_ros.core.gridworld import successors
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.interfaces import Qos
 from irld_ros.ros import wire
 from irld_ros.ros.convert import rclpy_qos

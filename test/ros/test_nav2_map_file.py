@@ -13,7 +13,8 @@ from rclpy.parameter import Parameter
 from ros_util import Listener, Spinner, wait_for
 
 from irld_ros.core.geometry import map_geometry
-from irld_ros.core.gridworld import WALL, load_map
+from irld_ros.core.gridworld import WALL
+from irld_ros.core.maps.load import load_map
 from irld_ros.ros.convert import grid_values
 from irld_ros.ros.estimator_node import EstimatorNode
 from irld_ros.ros.runtime import LATCHED

@@ -20,7 +20,8 @@ from rclpy.parameter import Parameter
 from ros_util import Listener, Spinner, wait_for
 
 from irld_ros import interfaces as I
-from irld_ros.core.gridworld import WALL, load_map
+from irld_ros.core.gridworld import WALL
+from irld_ros.core.maps.load import load_map
 from irld_ros.core.maps.nav2 import OCCUPIED, UNKNOWN, load_nav2_map
 from irld_ros.ros.convert import grid_values
 from irld_ros.ros.estimator_node import EstimatorNode

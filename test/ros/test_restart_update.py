@@ -17,7 +17,7 @@ from ros_util import Listener, Spinner, call_trigger, started_node, wait_for
 from irld_ros.core.demos import Transitions, simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.ros.person import PersonPublisher
 
 

@@ -20,7 +20,8 @@ from std_srvs.srv import Trigger
 
 from irld_ros import interfaces as I
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map, successors
+from irld_ros.core.gridworld import successors
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.ros.convert import rclpy_qos
 from irld_ros.ros.person import PersonPublisher
 

@@ -22,7 +22,7 @@ from irld_ros.core.demos import Transitions, simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.errors import StateDirError
 from irld_ros.core.geometry import GridGeometry
-from irld_ros.core.gridworld import designed_map
+from irld_ros.core.maps.thesis import designed_map
 from irld_ros.node.persistence import LOG_NAME, StateDir, decode_records
 from irld_ros.ros.estimator_node import EstimatorNode
 from irld_ros.ros.lifecycle_node import LifecycleEstimatorNode

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+from ..config import EstimatorConfig
 from ..demos import Transitions, check_transitions, in_map_states, observed_tile_types
 from ..dynamics import DirichletPrior, logits_from_probs, make_prior, outcome_probs, state_outcome_probs
 from ..errors import ParameterError
@@ -24,14 +25,6 @@ from ..gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap
 from ..planning import SoftVIResult, check_backup, check_beta_gamma, soft_value_iteration
 from ..tasks import successor_table
 from .uncertainty import Uncertainty, identifiability
-
-if TYPE_CHECKING:
-    from ..config import EstimatorConfig
-
-TABULAR_METHODS = ("mle", "ed", "serd")
-"""The estimators of tabular logits theta[k, a, o] (thesis Chapter 2)."""
-METHODS = TABULAR_METHODS + ("neural",)
-"""The estimators :func:`make_estimator` builds (``EstimatorConfig.method``)."""
 
 
 @dataclass(frozen=True)
@@ -53,8 +46,6 @@ class IRLDProblem:
     @staticmethod
     def create(tile_map: TileMap, config: EstimatorConfig | None = None) -> IRLDProblem:
         """Validate the settings and build the problem for a map."""
-        from ..config import EstimatorConfig  # config imports METHODS from this module
-
         config = (config or EstimatorConfig()).validate()
         check_beta_gamma(config.beta, config.gamma)
         check_backup(config.backup)
@@ -327,26 +318,3 @@ class Estimator(Protocol):
     def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
         """Estimate the dynamics from demonstrations, optionally warm-started."""
         ...
-
-
-def make_estimator(method: str) -> Estimator:
-    """The estimator for a method name, one of :data:`METHODS`."""
-    if method == "mle":
-        from .mle import MLEEstimator
-
-        return MLEEstimator()
-    if method == "ed":
-        from .ed import EDEstimator
-
-        return EDEstimator()
-    if method == "serd":
-        from .serd import SERDEstimator
-
-        return SERDEstimator()
-    if method == "neural":
-        try:
-            from .neural.bilevel import NeuralEstimator
-        except ImportError as exc:
-            raise ParameterError(f"method 'neural' is not available: {exc}") from None
-        return NeuralEstimator()
-    raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {method!r}")

@@ -42,7 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..dynamics import outcome_probs
-from ..implicit import ForwardSensitivities, forward_value_sensitivities
+from ..implicit import KRYLOV_RTOL, KRYLOV_THREADS, ColumnSolver, ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, backup_beta_derivative, transition_log_likelihood
 from .pooling import pooling_hessian_block
@@ -143,6 +143,17 @@ def softmax_curvature(p: np.ndarray, g: np.ndarray) -> np.ndarray:
     return np.diag(gp) - np.outer(gp, p) - np.outer(p, gp) + gbar * np.outer(p, p) - gbar * softmax_jacobians(p)
 
 
+def krylov_solver(device: str) -> ColumnSolver | None:
+    """The forward sensitivities' Krylov solver on ``device`` (``EstimatorConfig.device``): None
+    (numpy's BiCGSTAB per column) on "cpu", else one batched BiCGSTAB on that torch device
+    (:func:`~irld_ros.core.implicit_torch.torch_krylov`, to the same relative residual)."""
+    if device == "cpu":
+        return None
+    from ..implicit_torch import torch_krylov  # torch only on a torch device
+
+    return torch_krylov(device, KRYLOV_RTOL, threads=KRYLOV_THREADS)
+
+
 def policy_hessian(
     kernel: BellmanKernel,
     *,
@@ -174,7 +185,9 @@ def policy_hessian(
     G, A_n, O = p.shape
     n_par = G * A_n * O
     if fwd is None:
-        fwd = forward_value_sensitivities(kernel, Q=Q, V=V, pi=pi, beta=beta, backup=backup, method=method, device=device)
+        fwd = forward_value_sensitivities(
+            kernel, Q=Q, V=V, pi=pi, beta=beta, backup=backup, method=method, column_solver=krylov_solver(device)
+        )
     N_s = N.sum(axis=0)
     w = kernel.weights(Q, V, pi, beta, backup)
     g_Q = beta * (N - N_s * pi)

@@ -23,7 +23,8 @@ import numpy as np
 
 from ..demos import Transitions
 from ..errors import ParameterError
-from .base import IRLDProblem, SufficientStats, make_estimator
+from .base import IRLDProblem, SufficientStats
+from .methods import make_estimator
 from .objective import EDObjective
 
 

@@ -48,10 +48,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..config import IDENTIFIABLE_OUTCOMES
 from ..dynamics import DirichletPrior
-
-UNCERTAINTY_KINDS = ("laplace", "none")
-"""Values of ``EstimatorConfig.uncertainty``: the Laplace approximation of this module, or none."""
 
 
 class Uncertainty(NamedTuple):
@@ -97,10 +95,6 @@ class Identifiability(NamedTuple):
 
     actions: np.ndarray
     tile_types: np.ndarray
-
-
-IDENTIFIABLE_OUTCOMES = ("intended", "all")
-"""Which outcome probabilities ``identifiable_std`` limits (:func:`rule_std`)."""
 
 
 def rule_std(prob_std: np.ndarray, outcomes: str = "intended") -> np.ndarray:

@@ -45,10 +45,10 @@ import numpy as np
 
 from ..bounds import load_yaml, read_text, short_repr, shorten
 from ..errors import MapError, MissingGoalError, ParameterError
-from .nav2 import OCCUPIED, UNKNOWN, Nav2Map, read_image
+from ..gridworld import OUTSIDE, WALL, WORLD, TileMap, successors
+from .checks import build_map, with_candidates
+from .nav2 import OCCUPIED, UNKNOWN, Nav2Map, load_nav2_map, read_image
 
-WORLD, WALL, OUTSIDE = 0, 1, 2
-"""Cell kinds of a person grid: part of the person's world, a wall, outside the map (unknown)."""
 DEFAULT_CELL_SIZE = 0.5
 """Person-scale cell edge (m): about one step."""
 MIN_FREE_SHARE = 0.5
@@ -339,14 +339,12 @@ def parse_map_goal(text: str, *, reward: float) -> MapGoal:
     return (x, y, r)
 
 
-def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None = None) -> Any:
+def parse_building(data: Any, source: str, base: Path, *, goal: MapGoal | None = None) -> TileMap:
     """A :class:`~irld_ros.core.gridworld.TileMap` from the building YAML structure (module
     docstring); relative image and map paths are relative to ``base``.
 
     ``goal`` (map-frame x, y and reward) replaces the YAML's ``goals``; a map with neither
     raises :class:`~irld_ros.core.errors.MissingGoalError` once everything else is checked."""
-    from .nav2 import load_nav2_map
-
     if not isinstance(data, dict) or "map" not in data:
         raise MapError(f"{source}: a building map is a mapping with 'map' (a nav2 map YAML), got {short_repr(data)}")
     unknown = set(data) - set(BUILDING_KEYS)
@@ -431,7 +429,7 @@ def building_tile_map(
     avoid: list[str] | None = None,
     name: str,
     source: str,
-) -> Any:
+) -> TileMap:
     """The person-scale :class:`~irld_ros.core.gridworld.TileMap` of a fine occupancy map and its
     region labels: :func:`coarsen` (module docstring), each cell's tile type its majority region
     label (``default_tile`` where none), goals and starts in map-frame metres, placed on the fine
@@ -451,8 +449,6 @@ def building_tile_map(
         MapError: naming ``source`` and the first problem (a goal or start in a wall, in
             unknown space or off the map, an ``avoid`` not among the tile types, ...).
     """
-    from ..gridworld import build_map, with_candidates
-
     try:
         grid = coarsen(nav2.values, nav2.resolution, nav2.origin[:2], cell_size=cell_size, labels=labels, n_labels=len(region_names))
     except MapError as exc:
@@ -494,14 +490,12 @@ def building_tile_map(
     return tile_map
 
 
-def reaching_starts(tile_map: Any) -> np.ndarray:
+def reaching_starts(tile_map: TileMap) -> np.ndarray:
     """The default starts of a building: every unrewarded world cell, not of a tile type the
     person avoids, from which a rewarded cell can be reached (so a person never starts inside
     a closed room); int (n, 2) of (row, col)."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import breadth_first_order
-
-    from ..gridworld import successors
 
     succ = successors(tile_map)
     S = tile_map.n_states
@@ -521,7 +515,7 @@ def reaching_starts(tile_map: Any) -> np.ndarray:
     return np.stack(np.divmod(cells, tile_map.shape[1]), axis=1).astype(np.int64)
 
 
-def load_building_map(path: str | Path, *, goal: MapGoal | None = None) -> Any:
+def load_building_map(path: str | Path, *, goal: MapGoal | None = None) -> TileMap:
     """Read a building YAML file (module docstring) within the bounds of :mod:`irld_ros.core.bounds`;
     ``goal`` as in :func:`parse_building`."""
     p = Path(path)

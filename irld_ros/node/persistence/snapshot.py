@@ -11,7 +11,8 @@ import numpy as np
 import yaml
 
 from ...core.estimators import Estimate
-from ...core.gridworld import TileMap, map_to_dict
+from ...core.gridworld import TileMap
+from ...core.maps.grid_yaml import map_to_dict
 from .files import MAP_NAME, SNAPSHOT_NAME, _read_regular, _unlink, atomic_write
 
 

@@ -1,11 +1,6 @@
-"""Names of the neural IRLD algorithms and devices, importable without torch (for CLI start-up)."""
+"""Names of the neural IRLD algorithms, importable without torch (for CLI start-up)."""
 
 from __future__ import annotations
-
-DEVICES = ("cpu", "torch-cpu", "cuda")
-"""``EstimatorConfig.device``: the neural method's torch device (torch-cpu is cpu there; :func:`.nets.resolve_device`)
-and where ed/serd solve the soft Bellman and adjoint systems: cpu in numpy, torch-cpu and cuda in torch
-(:mod:`irld_ros.core.planning_torch`)."""
 
 THESIS_ALGORITHMS = ("A.0", "A.1", "A.2", "B.0", "B.1", "B.LQ", "BR_theta")
 """The thesis's Chapter 4 algorithms (plus BR_theta alone, Fig. 4.9)."""

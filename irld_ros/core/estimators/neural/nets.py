@@ -32,10 +32,10 @@ import torch
 from torch import nn
 from torch.nn.utils.parametrizations import weight_norm
 
+from ...config import DEVICES
 from ...errors import ParameterError
 from ...gridworld import N_ACTIONS, N_OUTCOMES, TileMap
 from ...planning_torch import TORCH_DEVICES, torch_device
-from .names import DEVICES
 
 DTYPE = torch.float64
 ARCHITECTURES = ("concat", "tile_heads")
