@@ -42,7 +42,7 @@ def fixture_tests(root: Path) -> list[str]:
     return sorted(
         p.relative_to(root).as_posix()
         for p in (root / "test").rglob("test_*.py")
-        if '"fixtures"' in p.read_text() and p.parent.name != "ros"
+        if '"fixtures" / ' in p.read_text() and p.parent.name != "ros" and p.name != Path(__file__).name
     )
 
 
