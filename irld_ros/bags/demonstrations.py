@@ -21,11 +21,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -34,23 +32,20 @@ import yaml
 from ..core.bounds import load_yaml, shorten
 from ..core.demos import Transitions
 from ..core.errors import BagError, IRLDError, ParameterError
-from ..core.geometry import GridGeometry, action_of_velocity
+from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap, successors
 from ..core.maps.grid_yaml import parse_map
-from ..core.observation import NoisyEpisode, episodes_of_transitions, pose_std_of_covariance
-from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, PairingStats, SamplePairer, to_transitions
+from ..core.observation import NoisyEpisode, episodes_of_transitions
+from ..core.pairing import PairingSettings, PairingStats, Transition, to_transitions
 from ..core.tasks import GOAL_REWARD, UNKNOWN_TASK, candidate_union, goal_task_rewards, task_union_map
 from ..interfaces import (
-    ACTION_NOT_FINITE,
     IMPOSSIBLE_MOVE,
     INPUTS,
-    POSE_NOT_FINITE,
-    POSE_OFF_MAP,
     POSE_TYPES,
     POSE_WITH_COVARIANCE_TYPE,
-    WRONG_FRAME,
     Qos,
 )
+from ..node.stream import SampleStream
 from .reader import BagReader
 from .schema import canonical_type
 
@@ -242,48 +237,31 @@ def read_demonstrations(
         events.append((m.log_time_ns, kinds[m.topic], m.msg))
     events.sort(key=lambda e: e[0])  # stable: files and topics interleaved by log time
 
-    stats = PairingStats()
-    rejected: Counter[str] = Counter()
-    pairer = SamplePairer(pairing, rejected=rejected)
     if isinstance(pose_noise_std, bool) or not isinstance(pose_noise_std, (int, float)) or not pose_noise_std >= 0:
         raise ParameterError(f"pose_noise_std must be a finite number >= 0 (m), got {pose_noise_std!r}")
     covariance = "human/pose" in used and canonical_type(bag.topics[used["human/pose"]].type) == POSE_WITH_COVARIANCE_TYPE
     noisy = pose_noise_std > 0 or covariance  # the node's rule (NodeSettings.observation_model)
-    succ = successors(tile_map)
-    assembler = EpisodeAssembler(succ, pairing, rejected=rejected, check_moves=not noisy)
-    formed = []
-
-    def add(samples: list[PairedSample]) -> None:
-        for sample in samples:
-            transition, _ = assembler.add(sample)
-            if transition is not None:
-                formed.append(transition)
-
+    rejected: Counter[str] = Counter()
+    stream = SampleStream(tile_map, geometry, pairing, rejected=rejected, observation_model=noisy)
+    stats = PairingStats()
+    formed: list[Transition] = []
     goals: dict[tuple[int, int], int] = {}  # goal cell -> task, in order of appearance
     for published, (_, kind, msg) in enumerate(events):
         if kind == "goal":  # the task of the episodes that begin from now on (rule 5 of core.pairing)
             cell = geometry.cell_of(float(msg.pose.position.x), float(msg.pose.position.y))
             if cell is not None:
-                assembler.task = goals.setdefault(cell, len(goals))
+                stream.task = goals.setdefault(cell, len(goals))
         elif kind == "episode":
-            if assembler.command(str(msg.data), published):
-                add(pairer.release(published))  # as the node, which applies a command once its reader is drained
+            if stream.hold_command(str(msg.data), published):
+                formed += stream.apply_held_commands()  # as the node, which applies a command once its reader is drained
         elif kind == "pose":
             stats.poses += 1
-            std = math.nan  # not known: the observation model's pose_noise_std
-            if covariance:
-                std = pose_std_of_covariance(float(msg.pose.covariance[0]), float(msg.pose.covariance[7]))
-                msg = SimpleNamespace(header=msg.header, pose=msg.pose.pose)
-            state = _admit_pose(msg, geometry, tile_map, rejected, wrap=noisy and tile_map.wrap)
-            if state is not None:
-                pose = ObservedPose(float(msg.pose.position.x), float(msg.pose.position.y), std) if noisy else None
-                add(pairer.add_pose(_stamp_ns(msg), state, published, pose))
+            formed += stream.pose(msg.header.frame_id, _stamp_ns(msg), pose_values(msg), published)
         else:
             stats.actions += 1
-            action = _admit_action(msg, geometry, pairing.stay_speed, rejected)
-            if action is not None:
-                add(pairer.add_action(_stamp_ns(msg), action, published))
-    add(pairer.flush())
+            formed += stream.action(msg.header.frame_id, _stamp_ns(msg), twist_values(msg), published)
+    formed += stream.flush()
+    succ = successors(tile_map)
     episodes: list[NoisyEpisode] = []
     if noisy:
         episodes = episodes_of_transitions(formed)
@@ -297,7 +275,7 @@ def read_demonstrations(
         tile_map = candidate_union(tile_map)
         transitions = replace(transitions, task=np.full(len(transitions), UNKNOWN_TASK))
         episodes = [replace(ep, task=UNKNOWN_TASK) for ep in episodes]  # which the observation model refuses
-    stats.paired, stats.transitions, stats.gap_splits = pairer.paired, len(transitions), assembler.gap_splits
+    stats.paired, stats.transitions, stats.gap_splits = stream.paired, len(transitions), stream.gap_splits
     stats.episodes = transitions.n_episodes
     stats.rejected = {reason: n for reason, n in sorted(rejected.items()) if n}
     if len(transitions) == 0:
@@ -308,24 +286,6 @@ def read_demonstrations(
     return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing, episodes, float(pose_noise_std))
 
 
-def _admit_pose(msg: Any, geometry: GridGeometry, tile_map: TileMap, rejected: Counter[str], *, wrap: bool = False) -> int | None:
-    """The state of a pose as the node admits it (frame, finite, on the grid); None, counted, if refused.
-
-    ``wrap``: a pose off the grid of a wrapping map is taken into it (noisy poses near an edge)."""
-    p, q = msg.pose.position, msg.pose.orientation
-    if msg.header.frame_id != geometry.frame_id:
-        rejected[WRONG_FRAME] += 1
-        return None
-    if not all(math.isfinite(float(v)) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
-        rejected[POSE_NOT_FINITE] += 1
-        return None
-    cell = geometry.cell_of(float(p.x), float(p.y), wrap=wrap)
-    if cell is None:
-        rejected[POSE_OFF_MAP] += 1
-        return None
-    return tile_map.state_of(*cell)
-
-
 def _goal_rewards(goals: dict[tuple[int, int], int], truth: BagTruth | None) -> list[tuple[int, int, float]]:
     """(row, col, reward) of each goal cell in task order: the reward the simulation recorded
     for it (``goals_per_episode``), else :data:`~irld_ros.core.tasks.GOAL_REWARD`."""
@@ -333,13 +293,17 @@ def _goal_rewards(goals: dict[tuple[int, int], int], truth: BagTruth | None) -> 
     return [(r, c, recorded.get((r, c), GOAL_REWARD)) for (r, c), _ in sorted(goals.items(), key=lambda item: item[1])]
 
 
-def _admit_action(msg: Any, geometry: GridGeometry, stay_speed: float, rejected: Counter[str]) -> int | None:
-    """The action of a twist as the node admits it (frame, finite velocity); None, counted, if refused."""
-    if msg.header.frame_id != geometry.frame_id:
-        rejected[WRONG_FRAME] += 1
-        return None
-    v = msg.twist.linear
-    action = action_of_velocity(float(v.x), float(v.y), stay_speed=stay_speed)
-    if action is None:
-        rejected[ACTION_NOT_FINITE] += 1
-    return action
+def pose_values(msg: Any) -> tuple[float, ...]:
+    """The float64 of a PoseStamped (position, orientation) or a PoseWithCovarianceStamped (and its
+    covariance), in :meth:`~irld_ros.node.stream.SampleStream.pose`'s order."""
+    inner = msg.pose.pose if hasattr(msg.pose, "covariance") else msg.pose
+    p, q = inner.position, inner.orientation
+    values = (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    covariance = tuple(msg.pose.covariance) if inner is not msg.pose else ()
+    return tuple(float(v) for v in values + covariance)
+
+
+def twist_values(msg: Any) -> tuple[float, ...]:
+    """The float64 of a TwistStamped (linear, angular), in :meth:`~irld_ros.node.stream.SampleStream.action`'s order."""
+    v, w = msg.twist.linear, msg.twist.angular
+    return tuple(float(x) for x in (v.x, v.y, v.z, w.x, w.y, w.z))

@@ -1,16 +1,14 @@
 """Offline estimation from a bag: ``irld-ros estimate`` (no DDS).
 
 The bag's demonstrations are paired by :func:`irld_ros.bags.demonstrations.read_demonstrations`
-and fitted with ``make_estimator(method).fit(IRLDProblem.create(tile_map, config),
-transitions)`` -- the very entry point the ROS node calls.  The person's model (beta,
+and fitted by :func:`irld_ros.core.fit.fit_dynamics` -- the very entry point the ROS
+node's updates call.  The person's model (beta,
 gamma, backup) defaults to the one the bag was simulated with.  When the bag carries the
 ground truth, the result is scored with :func:`irld_ros.core.metrics.score`.
 """
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,11 +19,11 @@ import numpy as np
 from ..core.config import EstimatorConfig
 from ..core.demos import observed_tile_types
 from ..core.errors import BagError
-from ..core.estimators import Estimate, IRLDProblem, make_estimator
+from ..core.estimators import Estimate, IRLDProblem
 from ..core.estimators.candidates import goal_posterior
+from ..core.fit import fit_dynamics
 from ..core.gridworld import TileMap
 from ..core.metrics import score
-from ..core.observation import fit_with_pose_noise
 from ..core.pairing import PairingSettings
 from .demonstrations import BagDemonstrations, read_demonstrations
 
@@ -40,16 +38,16 @@ def bag_config(demos: BagDemonstrations, method: str, **overrides: Any) -> Estim
 
 
 def fit_demonstrations(demos: BagDemonstrations, config: EstimatorConfig) -> tuple[IRLDProblem, Estimate]:
-    """The node's entry point on a bag's transitions; with the observation model (a pose
-    noise, or poses with covariances), EM over the cells
-    (:func:`~irld_ros.core.observation.fit_with_pose_noise`) around the same fit."""
-    problem = IRLDProblem.create(demos.tile_map, config)
-    estimator = make_estimator(config.method)
-    if demos.episodes:
-        return problem, fit_with_pose_noise(
-            estimator, problem, demos.episodes, geometry=demos.geometry, pose_noise_std=demos.pose_noise_std
-        )
-    return problem, estimator.fit(problem, demos.transitions)
+    """The node's fit entry (:func:`~irld_ros.core.fit.fit_dynamics`) on a bag's transitions,
+    or with the observation model (a pose noise, or poses with covariances) on its pose episodes."""
+    return fit_dynamics(
+        demos.tile_map,
+        config,
+        demos.transitions,
+        pose_episodes=demos.episodes,
+        geometry=demos.geometry,
+        pose_noise_std=demos.pose_noise_std,
+    )
 
 
 def estimate_bag(
@@ -168,15 +166,3 @@ def hidden_goal_report(demos: BagDemonstrations, estimate: Estimate) -> dict[str
         p_true = W[np.arange(len(ids)), np.asarray(true)[ids]]
         report |= {"true_goal": [int(true[e]) for e in ids], "share_true_goal_at_least_0.9": float(np.mean(p_true >= 0.9))}
     return report
-
-
-def write_json(result: dict[str, Any], path: Path) -> None:
-    """Write the result atomically (a partial file never appears at ``path``)."""
-    if path.parent and not path.parent.is_dir():
-        raise BagError(f"cannot write {str(path)!r}: directory {str(path.parent)!r} does not exist")
-    tmp = path.with_name(f".{path.name}.part")
-    try:
-        tmp.write_text(json.dumps(result, indent=1, default=float))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)

@@ -76,7 +76,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Estimate, print a summary, write the JSON and figures."""
-    from ..bags.estimate import run_bag, write_json
+    from ..bags.estimate import run_bag
+    from ..core.json_file import write_json
     from ..core.scenarios import resolve_map
 
     if args.goal is not None and args.map is None:
@@ -115,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
             f"vs ground truth: dynamics TV observed {fmt(de['observed'])}, unobserved {fmt(de['unobserved'])}; Q error {m['q_error']:.3f}; policy KL {m['policy_kl']:.4f}"
         )
     if args.out is not None:
-        write_json(result, args.out)
+        write_json(args.out, result)
         print(f"wrote {args.out}")
     if args.figures is not None:
         print(f"figures in {args.figures}/")

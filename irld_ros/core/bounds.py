@@ -15,7 +15,9 @@ rules, libyaml when available).  User strings echoed in messages go through
 
 from __future__ import annotations
 
+import os
 import reprlib
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -106,11 +108,14 @@ def check_name(name: str, what: str, error: type[IRLDError]) -> None:
 
 
 def read_text(path: str | Path, what: str, error: type[IRLDError]) -> str:
-    """The UTF-8 text of a user file of at most :data:`MAX_YAML_BYTES`, or one sentence why not."""
+    """The UTF-8 text of a regular user file of at most :data:`MAX_YAML_BYTES`, or one sentence
+    why not (a FIFO, device or socket is refused before it is opened, so it cannot block)."""
     name = shorten(str(path))
     chunks: list[bytes] = []
     size = 0
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise error(f"{what} {name!r} is not a regular file (a directory, FIFO, device or socket)")
         with open(path, "rb") as fh:
             while size <= MAX_YAML_BYTES and (chunk := fh.read(1 << 20)):
                 chunks.append(chunk)

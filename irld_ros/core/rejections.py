@@ -26,6 +26,7 @@ __all__ = [
     "INVALID_MAP_FILE",
     "INVALID_GOAL",
     "BAD_EPISODE_COMMAND",
+    "MALFORMED",
     "REJECTION_REASONS",
 ]
 
@@ -47,6 +48,7 @@ INVALID_MAP = "invalid_map"
 INVALID_MAP_FILE = "invalid_map_file"
 INVALID_GOAL = "invalid_goal"
 BAD_EPISODE_COMMAND = "bad_episode_command"
+MALFORMED = "malformed"
 
 REJECTION_REASONS: dict[str, str] = {
     POSE_NOT_FINITE: "a pose with a NaN or infinite coordinate or orientation",
@@ -67,5 +69,6 @@ REJECTION_REASONS: dict[str, str] = {
     INVALID_MAP_FILE: "a map_file that does not load",
     INVALID_GOAL: "a goal message that is not a finite point on the map",
     BAD_EPISODE_COMMAND: "an episode marker that is neither 'start' nor 'end'",
+    MALFORMED: "a pose, action or episode message whose bytes are not a message of its type (truncated or garbage)",
 }
 """Every rejection reason and what it means (docs and log lines)."""

@@ -38,7 +38,6 @@ Validation seeds (:data:`VALIDATION_FIRST_SEED` ...) are for choosing; test seed
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -53,6 +52,7 @@ from ..core.errors import IRLDError, ParameterError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
 from ..core.estimators.uncertainty import identifiability, rule_std
 from ..core.gridworld import N_ACTIONS, STAY, TileMap
+from ..core.json_file import write_json
 from ..core.maps.checks import build_map
 from ..core.metrics import tv_distance
 
@@ -398,9 +398,7 @@ def run_calibration(
         results["splits"][split] = {"seeds": settings.splits()[split], "runs": runs, "summary": summary}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / "results.json.tmp"
-        tmp.write_text(json.dumps(results, indent=1))
-        tmp.replace(out / "results.json")
+        write_json(out / "results.json", results)
         if figures:
             plot_reliability(results, out / "reliability.png")
     return results

@@ -30,6 +30,7 @@ from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.neural.bilevel import NeuralEstimator
 from ..core.estimators.neural.names import CHAPTER4_PRIOR_STRENGTH, FAULT_LINE_ALGORITHMS
 from ..core.gridworld import STAY
+from ..core.json_file import write_json
 from ..core.metrics import dynamics_error, prior_shift, score, tv_distance
 from ..core.scenarios import PersonModel
 from .neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
@@ -294,9 +295,7 @@ def run_fault_lines(settings: FaultLineSettings, out: Path | None = None, *, pro
         results["br_theta_only_run"] = extra_runs["br_theta_only"]
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / "results.json.tmp"
-        tmp.write_text(json.dumps(results, indent=None, separators=(",", ":")))
-        tmp.replace(out / "results.json")
+        write_json(out / "results.json", results, compact=True)
         if figures:
             from .neural_plots import plot_all
 

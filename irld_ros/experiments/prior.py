@@ -10,7 +10,6 @@ strength chosen is the one with the highest pooled held-out log-likelihood.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from ..core.config import TABULAR_METHODS, EstimatorConfig
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.estimators.selection import score_prior_strengths
+from ..core.json_file import write_json
 from ..core.metrics import dynamics_error, tile_tv
 from ..core.scenarios import PersonModel
 
@@ -119,9 +119,7 @@ def run_prior_study(
     results = {"settings": asdict(settings), "runs": runs, "summary": summarize(settings, runs)}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / "results.json.tmp"
-        tmp.write_text(json.dumps(results, indent=1))
-        tmp.replace(out / "results.json")
+        write_json(out / "results.json", results)
         if figures:
             from .plots import plot_prior_study
 

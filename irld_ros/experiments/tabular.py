@@ -9,7 +9,6 @@ summary of means per method.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from tqdm import tqdm
 from ..core.config import METHODS, TABULAR_METHODS, EstimatorConfig, field_info
 from ..core.errors import ParameterError
 from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
+from ..core.json_file import write_json
 from ..core.metrics import score
 from ..core.scenarios import PersonModel
 
@@ -131,9 +131,7 @@ def run_experiment(settings: ExperimentSettings, out: Path | None = None, *, pro
     results = {"settings": asdict(settings), "runs": runs, "summary": summarize(runs)}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / "results.json.tmp"
-        tmp.write_text(json.dumps(results, indent=1))
-        tmp.replace(out / "results.json")
+        write_json(out / "results.json", results)
         if figures and first_context is not None and not settings.goals_per_episode:  # the figures draw one task
             from .plots import plot_dynamics, plot_errors, plot_values
 

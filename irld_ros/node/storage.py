@@ -22,11 +22,14 @@ from ..core.tasks import candidate_task
 from .buffers import TransitionRecord
 from .persistence import (
     SNAPSHOT_NAME,
+    SnapshotDamaged,
     StateDir,
     TransitionLog,
+    check_snapshot,
     map_fingerprint,
     read_snapshot,
     remove_snapshot,
+    set_aside,
     write_map,
     write_snapshot,
 )
@@ -55,6 +58,8 @@ class NodeStorage:
         """The current map's tasks (:mod:`irld_ros.node.tasks`)."""
         self.snapshot_error = ""
         """Why the last snapshot could not be written ('' when it was)."""
+        self.snapshot_set_aside = ""
+        """The untrusted snapshot set aside when the map was opened, and why ('' when none was)."""
         self._log = log
         self._log_error = ""
 
@@ -70,7 +75,9 @@ class NodeStorage:
         """Open ``tile_map``'s transition log and task table: the log and the records it restores
         (records of a task the table lacks, its file lost, are kept as the map's goal's, with a warning)."""
         self.fingerprint = map_fingerprint(tile_map)
-        store = TransitionLog(self.path, self.fingerprint, v1_fingerprint=map_fingerprint(tile_map, with_rewards=True))
+        store = TransitionLog(
+            self.path, self.fingerprint, v1_fingerprint=map_fingerprint(tile_map, with_rewards=True), n_states=tile_map.n_states
+        )
         records = store.open()
         for note in store.notes:  # what opening repaired: a torn tail, damage, a log set aside
             self._log.warning(note)
@@ -157,11 +164,30 @@ class NodeStorage:
             self.tasks.rewards.pop()
             raise IRLDError(f"cannot write {self.path / TASKS_NAME}: {exc.strerror}") from None
 
-    def restore(self, current: CurrentEstimate) -> None:
-        """Take the map's estimate snapshot into ``current``, if there is one."""
-        snap = read_snapshot(self.path, self.fingerprint)
-        if snap is not None:
-            current.restore(snap, str(self.path / SNAPSHOT_NAME))
+    def restore(self, current: CurrentEstimate, tile_map: TileMap) -> None:
+        """Take the map's estimate snapshot into ``current``, if there is one it can trust.
+
+        A snapshot that fails its checksum or is no usable estimate of ``tile_map``
+        (:func:`~irld_ros.node.persistence.check_snapshot`) is set aside (a copy kept beside
+        it, the file removed) with a warning, and :attr:`snapshot_set_aside` says so: the
+        estimate is then refitted from the transition log, never published as it was.
+        """
+        path = self.path / SNAPSHOT_NAME
+        try:
+            snap = read_snapshot(self.path, self.fingerprint)
+            problem = "" if snap is None else check_snapshot(snap, n_tile_types=tile_map.n_tile_types, n_states=tile_map.n_states)
+        except SnapshotDamaged as exc:
+            snap, problem = None, str(exc)
+        if not problem:
+            if snap is not None:
+                current.restore(snap, str(path))
+            return
+        try:
+            kept = set_aside(path, "untrusted")
+            self.snapshot_set_aside = f"{path} set aside as {kept}: {problem}"
+        except OSError as exc:
+            self.snapshot_set_aside = f"{path} ignored ({problem}) and could not be set aside: {exc.strerror}"
+        self._log.warning(f"{self.snapshot_set_aside}; the estimate is refitted from the transition log")
 
     def write_snapshot(self, current: CurrentEstimate, config: EstimatorConfig) -> None:
         """Write the snapshot of ``current`` (after an update); a failure is logged and kept in :attr:`snapshot_error`."""

@@ -33,11 +33,12 @@ import numpy as np
 from ..core.config import EstimatorConfig
 from ..core.demos import Transitions
 from ..core.errors import IRLDError
-from ..core.estimators import Estimate, IRLDProblem, make_estimator
+from ..core.estimators import Estimate
 from ..core.estimators.candidates import goal_posterior
+from ..core.fit import fit_dynamics
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
-from ..core.observation import NoisyEpisode, fit_with_pose_noise
+from ..core.observation import NoisyEpisode
 from ..core.tasks import TaskUnionMap
 from .persistence import estimate_from_snapshot, estimate_to_snapshot
 
@@ -99,17 +100,18 @@ class UpdateResult:
     latency_s: float = math.nan
 
 
-ONLINE_EM_ROUNDS = 1
-"""EM rounds of an update warm-started from the last estimate, with the observation model
-(the offline fit runs two from the nearest-cell fit): online, EM goes on across updates."""
-
-
 def fit_job(job: UpdateJob) -> Estimate:
-    """Run the job's estimator: ``make_estimator(method).fit(problem, data, warm_start)``;
-    with pose episodes, EM over the hidden cells around the same fit
-    (:func:`~irld_ros.core.observation.fit_with_pose_noise`); with goal candidates, their
-    posterior in ``extra["goal_posterior"]``."""
-    estimate = _fit(job)
+    """Run the job's fit (:func:`~irld_ros.core.fit.fit_dynamics`, the offline CLI's entry
+    too); with goal candidates, their posterior in ``extra["goal_posterior"]``."""
+    _, estimate = fit_dynamics(
+        job.tile_map,
+        job.config,
+        job.data,
+        pose_episodes=job.pose_episodes,
+        geometry=job.geometry,
+        pose_noise_std=job.pose_noise_std,
+        warm_start=job.warm_start,
+    )
     if job.goal_candidates is not None:
         estimate.extra["goal_posterior"] = candidate_posterior(job, estimate)
     return estimate
@@ -124,23 +126,6 @@ def candidate_posterior(job: UpdateJob, estimate: Estimate) -> dict[str, list]:
     ids, W = goal_posterior(job.tile_map, job.data, estimate)
     mine = np.isin(ids, np.unique(job.data.episode[job.data.task == code]))
     return {"episodes": ids[mine].tolist(), "posterior": W[mine][:, list(members)].tolist()}
-
-
-def _fit(job: UpdateJob) -> Estimate:
-    problem = IRLDProblem.create(job.tile_map, job.config)
-    estimator = make_estimator(job.config.method)
-    if job.pose_episodes:
-        assert job.geometry is not None
-        return fit_with_pose_noise(
-            estimator,
-            problem,
-            list(job.pose_episodes),
-            geometry=job.geometry,
-            pose_noise_std=job.pose_noise_std,
-            iterations=ONLINE_EM_ROUNDS if job.warm_start is not None else 2,
-            warm_start=job.warm_start,
-        )
-    return estimator.fit(problem, job.data, warm_start=job.warm_start)
 
 
 def failure_message(exc: BaseException) -> str:

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, PoseStamped, TwistStamped
+from geometry_msgs.msg import Point
 from nav_msgs.msg import MapMetaData, OccupancyGrid
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
@@ -26,7 +26,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.bounds import check_cells
 from ..core.errors import MapError
-from ..core.geometry import GridGeometry, action_of_velocity
+from ..core.geometry import GridGeometry
 from ..core.gridworld import OUTSIDE, WORLD, TileMap, closed_into
 from ..core.maps.building import Placement, building_tile_map
 from ..core.maps.checks import build_map
@@ -47,26 +47,6 @@ def ns_to_stamp(ns: int) -> Time:
 
 
 # ------------------------------------------------------------------ inputs
-
-
-def pose_to_cell(msg: PoseStamped, geometry: GridGeometry) -> tuple[int, int] | None:
-    """TileMap cell of a pose's position; None if not finite or off the grid."""
-    p = msg.pose.position
-    return geometry.cell_of(p.x, p.y)
-
-
-def pose_is_finite(msg: PoseStamped) -> bool:
-    """All position and orientation fields are finite."""
-    p, q = msg.pose.position, msg.pose.orientation
-    return all(math.isfinite(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w))
-
-
-def twist_to_action(msg: TwistStamped, *, stay_speed: float) -> int | None:
-    """Action index of an intended velocity (linear.x, linear.y); None if not finite."""
-    v = msg.twist.linear
-    if not math.isfinite(v.z):
-        return None
-    return action_of_velocity(v.x, v.y, stay_speed=stay_speed)
 
 
 def geometry_of_grid(msg: OccupancyGrid) -> GridGeometry:

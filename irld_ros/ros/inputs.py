@@ -16,7 +16,6 @@ tell of samples lost before they were taken is counted in :class:`~irld_ros.ros.
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -31,23 +30,26 @@ from rclpy.subscription import Subscription
 from std_msgs.msg import String
 
 from .. import interfaces as I
-from ..core.geometry import GridGeometry, action_of_velocity
+from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
-from ..core.observation import pose_std_of_covariance
-from ..core.pairing import ObservedPose, PairedSample
 from ..node.ingest import Ingest
 from ..node.settings import NodeSettings
 from . import convert, wire
 from .loss import ReaderLoss
 from .map_inputs import LATCHED, MapReaders
+from .sim_clock import clock_now_ns
 
 __all__ = ["LATCHED", "InputReaders"]
 
 
+MAX_READER_DEPTH = 1_000_000
+"""Largest keep_last depth of an input reader (samples held by DDS, a memory bound)."""
+
+
 def check_reader_qos(qos: QoSProfile) -> SetParametersResult:
-    """Accept an input reader's QoS after its overrides: a keep_last depth of at least 1."""
-    if qos.history == HistoryPolicy.KEEP_LAST and qos.depth < 1:
-        return SetParametersResult(successful=False, reason=f"depth must be >= 1, got {qos.depth}")
+    """Accept an input reader's QoS after its overrides: a keep_last depth of 1 to :data:`MAX_READER_DEPTH`."""
+    if qos.history == HistoryPolicy.KEEP_LAST and not 1 <= qos.depth <= MAX_READER_DEPTH:
+        return SetParametersResult(successful=False, reason=f"depth must be an integer from 1 to {MAX_READER_DEPTH}, got {qos.depth}")
     return SetParametersResult(successful=True)
 
 
@@ -129,7 +131,7 @@ class InputReaders:
             event_callbacks=self.loss.events("action"),
             **overrides,
         )
-        self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, episode, **overrides)
+        self.episode = node.create_subscription(String, I.EPISODE.name, self._on_episode, episode, raw=True, **overrides)
         self._subs = [self.pose, self.action, self.episode]
         self.maps = MapReaders(node, ingest, lock, settings, on_map, callback_group, map_file=map_file)
         """The map, goal, regions and goal candidates readers (:mod:`irld_ros.ros.map_inputs`)."""
@@ -140,7 +142,7 @@ class InputReaders:
             self.node.destroy_subscription(sub)
 
     def _now_ns(self) -> int:
-        return self.node.get_clock().now().nanoseconds
+        return clock_now_ns(self.node, take_queued_message)  # with use_sim_time: the newest /clock received, applied first
 
     def queue_depths(self) -> dict[str, str]:
         """The pose and action readers' history after ``qos_overrides``: ``keep_all`` or ``keep_last <depth>``."""
@@ -165,45 +167,44 @@ class InputReaders:
     def _pose(self, data: bytes, info: dict, now_ns: int) -> None:
         """One serialized pose, the lock held."""
         self.loss.taken("pose", info)
-        std = math.nan  # not known: the observation model's pose_noise_std
-        if self._covariance:
-            frame_id, stamp, values = wire.pose_covariance_values(data)
-            (x, y, *rest), covariance = values[:7], values[7:]
-            std = pose_std_of_covariance(covariance[0], covariance[7])
-        else:
-            frame_id, stamp, (x, y, *rest) = wire.pose_values(data)
-        point = (x, y) if all(math.isfinite(v) for v in (x, y, *rest)) else None
-        state = self.ingest.admit_pose(frame_id, stamp, point, now_ns=now_ns)
-        if state is not None:
-            pose = ObservedPose(x, y, std)
-            self._on_paired(self.ingest.pair_pose(stamp, state, source_ns(info), pose=pose), now_ns)
+        self._poll_commands()  # a command published before this sample may still be queued
+        taken = wire.pose_covariance_values(data) if self._covariance else wire.pose_values(data)
+        if taken is None:
+            self.ingest.reject_malformed("pose")
+            return
+        frame_id, stamp, values = taken
+        self.ingest.take_pose(frame_id, stamp, values, source_ns(info), now_ns=now_ns)
 
     def _action(self, data: bytes, info: dict, now_ns: int) -> None:
         """One serialized action, the lock held."""
         self.loss.taken("action", info)
-        frame_id, stamp, (vx, vy, vz, *_) = wire.twist_values(data)
-        action = action_of_velocity(vx, vy, stay_speed=self._settings().stay_speed) if math.isfinite(vz) else None
-        action = self.ingest.admit_action(frame_id, stamp, action, now_ns=now_ns)
-        if action is not None:
-            self._on_paired(self.ingest.pair_action(stamp, action, source_ns(info)), now_ns)
+        self._poll_commands()
+        taken = wire.twist_values(data)
+        if taken is None:
+            self.ingest.reject_malformed("action")
+            return
+        frame_id, stamp, values = taken
+        self.ingest.take_action(frame_id, stamp, values, source_ns(info), now_ns=now_ns)
 
-    def _on_episode(self, msg: String, info: dict) -> None:
+    def _on_episode(self, data: bytes, info: dict) -> None:
         """An episode "start" / "end", applied in publication order (see :meth:`_take_queued`)."""
         with self._lock:
-            held = self.ingest.hold_command(msg.data, source_ns(info))
+            held = self._command(data, info)
         if held:
             self._take_queued(0)
-
-    def _on_paired(self, sample: PairedSample | None, now_ns: int) -> None:
-        if sample is None:
-            return
-        self._poll_commands()  # a command published before this sample may still be queued
-        self.ingest.add_sample(sample, now_ns=now_ns)
 
     def _poll_commands(self) -> None:
         """Hold every episode command already queued in its reader (without applying it)."""
         while (taken := take_queued_message(self.episode)) is not None:
-            self.ingest.hold_command(taken[0].data, source_ns(taken[1]))
+            self._command(*taken)
+
+    def _command(self, data: bytes, info: dict) -> bool:
+        """One serialized episode command, the lock held; True if held."""
+        text = wire.string_value(data)
+        if text is None:
+            self.ingest.reject_malformed("episode")
+            return False
+        return self.ingest.hold_command(text, source_ns(info))
 
     def _take_queued(self, taken: int) -> None:
         """Take and handle every pose and action already queued in the DDS readers, then any held command.

@@ -79,11 +79,9 @@ def map_from_topics(
             cell_size=s.cell_size,
         )
         return tile_map, map_geometry(tile_map, frame_id=geometry.frame_id)
-    if goal.header.frame_id != geometry.frame_id:
-        raise IRLDError(f"goal frame_id {short_repr(goal.header.frame_id)} differs from the map's {short_repr(geometry.frame_id)}")
-    cell = convert.pose_to_cell(goal, geometry)
+    cell = geometry.cell_of(*goal_point(goal, geometry.frame_id))
     if cell is None:
-        raise IRLDError(f"goal ({goal.pose.position.x:g}, {goal.pose.position.y:g}) is not a finite point on the map")
+        raise IRLDError(f"goal ({goal.pose.position.x:g}, {goal.pose.position.y:g}) lies off the map")
     tile_map = convert.grid_to_tile_map(
         grid,
         value_to_tile=parse_occupancy_tiles(settings.occupancy_tiles),

@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 import pytest
+from hand_bag import MS, HandBag, S
 
-from irld_ros.bags import BagWriter, Qos
-from irld_ros.bags.demonstrations import TOPICS, read_demonstrations
+from irld_ros.bags.demonstrations import read_demonstrations
 from irld_ros.core.errors import BagError
 from irld_ros.core.maps.thesis import designed_map
 from irld_ros.core.pairing import UNOBSERVED, PairingSettings
@@ -29,49 +29,14 @@ from irld_ros.interfaces import (
     WRONG_FRAME,
 )
 
-MS = 1_000_000
-S = 1000 * MS
 MAP = designed_map()  # 7 x 7, wraps; cell (r, c) has its centre at x = c + 0.5, y = 6.5 - r
-VELOCITY = {0: (0.0, 1.0), 1: (1.0, 0.0), 2: (0.0, -1.0), 3: (-1.0, 0.0), 4: (0.0, 0.0)}
 
 
-class Bag:
-    """Messages of a hand-built bag, written in log-time order (log time = position)."""
-
-    def __init__(self) -> None:
-        self.messages: list[tuple[str, dict]] = []
-
-    def pose(self, t: int, cell: tuple[float, float], frame: str = "map") -> Bag:
-        r, c = cell
-        position = {"x": c + 0.5, "y": 6.5 - r, "z": 0.0}
-        self.messages.append(("/human/pose", {"header": _header(t, frame), "pose": {"position": position, "orientation": {"w": 1.0}}}))
-        return self
-
-    def action(self, t: int, a: int, frame: str = "map", speed: float = 1.0) -> Bag:
-        vx, vy = VELOCITY[a]
-        linear = {"x": vx * speed, "y": vy * speed, "z": 0.0}
-        self.messages.append(("/human/action", {"header": _header(t, frame), "twist": {"linear": linear, "angular": {}}}))
-        return self
-
-    def sample(self, t: int, cell: tuple[float, float], a: int) -> Bag:
-        return self.pose(t, cell).action(t, a)
-
-    def command(self, text: str) -> Bag:
-        self.messages.append(("/human/episode", {"data": text}))
-        return self
+class Bag(HandBag):
+    """A hand-built bag read with the designed map."""
 
     def read(self, tmp_path, **pairing):
-        path = tmp_path / "hand.mcap"
-        with BagWriter(path) as bag:
-            for name in ("human/pose", "human/action", "human/episode"):
-                bag.add_topic("/" + name, TOPICS[name][0], Qos())
-            for i, (topic, msg) in enumerate(self.messages):
-                bag.write(topic, msg, log_time_ns=i + 1)
-        return read_demonstrations(path, tile_map=MAP, pairing=PairingSettings(**pairing))
-
-
-def _header(t: int, frame: str) -> dict:
-    return {"stamp": {"sec": t // S, "nanosec": t % S}, "frame_id": frame}
+        return read_demonstrations(self.write(tmp_path / "hand.mcap"), tile_map=MAP, pairing=PairingSettings(**pairing))
 
 
 def _triples(demos) -> list[tuple[int, int, int, int]]:
@@ -136,12 +101,7 @@ def test_the_last_pose_of_an_episode_completes_its_last_transition(tmp_path):
 
 def test_a_bag_without_actions_is_a_pose_only_track(tmp_path):
     bag = Bag().command("start").pose(0, (0, 0)).pose(S // 2, (0, 1)).pose(S, (1, 1)).command("end")
-    path = tmp_path / "poses.mcap"
-    with BagWriter(path) as writer:
-        for name in ("human/pose", "human/episode"):
-            writer.add_topic("/" + name, TOPICS[name][0], Qos())
-        for i, (topic, msg) in enumerate(bag.messages):
-            writer.write(topic, msg, log_time_ns=i + 1)
+    path = bag.write(tmp_path / "poses.mcap", topics=("human/pose", "human/episode"))
     demos = read_demonstrations(path, tile_map=MAP)
     assert _triples(demos) == [(st(0, 0), UNOBSERVED, st(0, 1), 0), (st(0, 1), UNOBSERVED, st(1, 1), 0)]
     assert demos.pairing.pose_only and demos.stats.rejected == {}

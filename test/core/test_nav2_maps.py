@@ -121,3 +121,16 @@ def test_missing_key_and_oversized_image_are_refused_before_decoding(tmp_path, m
     (tmp_path / "m.png").write_bytes(b"not an image")
     with pytest.raises(MapError, match="cannot be read"):
         load_nav2_map(path)
+
+
+def test_an_image_is_bounded_by_its_decoded_bytes_not_its_pixels_alone(tmp_path):
+    """A 6000 x 6000 RGB PNG is a few hundred KB on disk and 824 MiB of float64 channels: refused before decoding."""
+    from PIL import Image
+
+    Image.new("RGB", (6000, 6000), (255, 255, 255)).save(tmp_path / "big.png")
+    (tmp_path / "big.yaml").write_text(
+        "image: big.png\nmode: trinary\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n"
+    )
+    assert (tmp_path / "big.png").stat().st_size < 2_000_000
+    with pytest.raises(MapError, match=r"6000 x 6000 pixels, 3 channels\) decodes to 824 MiB, more than the 768 MiB accepted"):
+        load_nav2_map(tmp_path / "big.yaml")

@@ -6,8 +6,10 @@ in ``tmp_path`` and feeds it the plain values the ROS callbacks take from messag
 
 from __future__ import annotations
 
+import math
+
 from irld_ros import interfaces as I
-from irld_ros.core.geometry import GridGeometry
+from irld_ros.core.geometry import GridGeometry, velocity_of_action
 from irld_ros.core.maps.thesis import designed_map
 from irld_ros.node.ingest import Ingest
 from irld_ros.node.persistence import TransitionLog, decode_records, map_fingerprint
@@ -39,18 +41,10 @@ class Feed:
         self.ingest.switch_map(TILE_MAP, GEOMETRY, store, store.open())
 
     def pose(self, cell: tuple[int, int], stamp_ns: int, source_ns: int = 0) -> None:
-        state = self.ingest.admit_pose("map", stamp_ns, GEOMETRY.cell_center(*cell), now_ns=NOW)
-        assert state is not None, dict(self.ingest.rejected)
-        self.sample(self.ingest.pair_pose(stamp_ns, state, source_ns))
+        self.ingest.take_pose("map", stamp_ns, pose_values(GEOMETRY.cell_center(*cell)), source_ns, now_ns=NOW)
 
     def action(self, action: int, stamp_ns: int, source_ns: int = 0) -> None:
-        a = self.ingest.admit_action("map", stamp_ns, action, now_ns=NOW)
-        assert a is not None, dict(self.ingest.rejected)
-        self.sample(self.ingest.pair_action(stamp_ns, a, source_ns))
-
-    def sample(self, sample) -> None:
-        if sample is not None:
-            self.ingest.add_sample(sample, now_ns=NOW)
+        self.ingest.take_action("map", stamp_ns, twist_values(action), source_ns, now_ns=NOW)
 
     def walk(self, cells, *, t0_ns: int = NOW - 10**9, dt_ns: int = 10 * MS, source0: int = 1) -> list[int]:
         """Poses along ``cells`` moving right, each paired with its action; the source stamps used."""
@@ -66,9 +60,21 @@ class Feed:
         return decode_records((self.directory / "transitions.log").read_bytes())[0]
 
 
+def pose_values(point: tuple[float, float] | None) -> tuple[float, ...]:
+    """A pose message's float64 at map-frame ``point`` (None: NaN)."""
+    x, y = point if point is not None else (math.nan, math.nan)
+    return (x, y, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def twist_values(action: int | None) -> tuple[float, ...]:
+    """A twist message's float64 of ``action`` at 1 m/s (None: NaN)."""
+    vx, vy = velocity_of_action(action, speed=1.0) if action is not None else (math.nan, 0.0)
+    return (vx, vy, 0.0, 0.0, 0.0, 0.0)
+
+
 def test_admission_refuses_with_the_reason_in_check_order(tmp_path):
     ing = Ingest(NodeSettings(), on_update_due=lambda: None)
-    assert ing.admit_pose("map", NOW, (0.5, 0.5), now_ns=NOW) is None  # before any map
+    ing.take_pose("map", NOW, pose_values((0.5, 0.5)), 0, now_ns=NOW)  # before any map
     assert ing.rejected == {I.NO_MAP: 1}
     feed = Feed(tmp_path, max_future=1.0)
     ing = feed.ingest
@@ -82,15 +88,16 @@ def test_admission_refuses_with_the_reason_in_check_order(tmp_path):
     ]
     for (frame, stamp, point), reason in cases:
         before = ing.rejected[reason]
-        assert ing.admit_pose(frame, stamp, point, now_ns=NOW) is None
+        ing.take_pose(frame, stamp, pose_values(point), 0, now_ns=NOW)
         assert ing.rejected[reason] == before + 1, reason
-    assert ing.admit_action("map", NOW, None, now_ns=NOW) is None
+    ing.take_action("map", NOW, twist_values(None), 0, now_ns=NOW)
     assert ing.rejected[I.ACTION_NOT_FINITE] == 1
-    assert ing.admit_pose("map", NOW + 10**9, GEOMETRY.cell_center(0, 3), now_ns=NOW) == TILE_MAP.state_of(0, 3)  # at max_future
-    assert ing.admit_action("map", NOW, STAY, now_ns=NOW) == STAY
+    ing.take_pose("map", NOW + 10**9, pose_values(GEOMETRY.cell_center(0, 3)), 1, now_ns=NOW)  # at max_future: admitted
+    ing.take_action("map", NOW + 10**9, twist_values(STAY), 2, now_ns=NOW)
+    assert ing.pending == (0, 0) and sum(ing.rejected.values()) == len(cases) + 1  # the pair at max_future was admitted
     ing.active = False
-    assert ing.admit_pose("odom", NOW, None, now_ns=NOW) is None  # inactive comes first
-    assert ing.admit_action("map", NOW, STAY, now_ns=NOW) is None
+    ing.take_pose("odom", NOW, pose_values(None), 3, now_ns=NOW)  # inactive comes first
+    ing.take_action("map", NOW, twist_values(STAY), 4, now_ns=NOW)
     assert not ing.hold_command("start", 0)
     assert ing.rejected[I.INACTIVE] == 3
     assert ing.received == {"pose": len(cases) + 2, "action": 3, "episode": 1}
@@ -105,7 +112,7 @@ def test_paired_samples_become_logged_and_buffered_transitions(tmp_path):
     assert [(r.seq, r.s, r.a, r.s_next) for r in records] == [(i, s[i], RIGHT, s[i + 1]) for i in range(3)]
     assert len({r.episode for r in records}) == 1 and ing.episodes == 1
     assert records[-1].stamp_ns == NOW - 10**9 + 3 * 10 * MS
-    assert feed.log() == records, "every accepted transition is in the log at once"
+    assert repr(feed.log()) == repr(records), "every accepted transition is in the log at once"  # repr: NaN stds compare equal
     assert ing.accepted == ing.new_since_update == 3 and ing.pending == (0, 0)
     assert feed.due == 0
     data = ing.transitions()
@@ -204,21 +211,23 @@ def test_a_new_map_restores_the_log_and_continues_its_numbering(tmp_path):
 
 
 def test_new_settings_apply_to_the_next_message(tmp_path):
-    feed = Feed(tmp_path, pairing_tolerance=0.0)
+    feed = Feed(tmp_path, pairing_tolerance=0.0, update_on_episode_end=False)
     ing = feed.ingest
-    state = ing.admit_pose("map", NOW - 10**9, GEOMETRY.cell_center(0, 0), now_ns=NOW)
-    assert ing.pair_pose(NOW - 10**9, state, 1) is None
-    assert ing.pair_action(NOW - 10**9 + 2 * MS, RIGHT, 2) is None  # 2 ms apart: no pair at tolerance 0
+    feed.pose(ROW0[0], NOW - 10**9, 1)
+    feed.action(RIGHT, NOW - 10**9 + 2 * MS, 2)  # 2 ms apart: no pair at tolerance 0
+    assert ing.pending == (0, 1)  # the pose went on unpaired
     ing.configure(ing.settings.with_updates(pairing_tolerance=0.005, max_transitions=1))
-    assert ing.pair_pose(NOW - 10**9 + 10 * MS, state, 3) is None
-    sample = ing.pair_action(NOW - 10**9 + 12 * MS, RIGHT, 4)
-    assert sample is not None and sample.stamp_ns == NOW - 10**9 + 10 * MS
+    feed.pose(ROW0[1], NOW - 10**9 + 10 * MS, 3)
+    feed.action(RIGHT, NOW - 10**9 + 12 * MS, 4)  # 2 ms apart: a pair at tolerance 5 ms
+    feed.pose(ROW0[2], NOW - 10**9 + 20 * MS, 5)
+    feed.action(RIGHT, NOW - 10**9 + 20 * MS, 6)
+    assert [(r.s, r.s_next) for r in ing.buffer.records()] == [(TILE_MAP.state_of(*ROW0[1]), TILE_MAP.state_of(*ROW0[2]))]
     assert ing.buffer.bound == 1
 
 
 def test_a_wrong_frame_rejection_logs_the_frame_that_came_and_the_expected_one(tmp_path):
     feed = Feed(tmp_path)
-    assert feed.ingest.admit_pose("odom", NOW, (0.5, 0.5), now_ns=NOW) is None
+    feed.ingest.take_pose("odom", NOW, pose_values((0.5, 0.5)), 1, now_ns=NOW)
     (line,) = RejectionLog().lines(feed.ingest.rejected, 0.0, feed.ingest.rejection_details)
     assert "wrong_frame_id" in line and "frame_id 'odom', expected 'map'" in line, line
 

@@ -12,6 +12,7 @@ import random
 import subprocess
 import sys
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -25,6 +26,7 @@ from irld_ros.node.persistence import (
     HEADER_SIZE,
     MAGIC,
     RECORD_SIZE,
+    SNAPSHOT_VERSION,
     StateDir,
     TransitionLog,
     atomic_write,
@@ -340,7 +342,7 @@ def test_planted_symlinks_are_replaced_never_written_through(tmp_path):
     (state / "transitions.log.tmp").symlink_to(outside["logtmp"])
     assert read_snapshot(state, FP) is None  # not read through the link either
     write_map(state, designed_map())
-    write_snapshot(state, {"version": 1, "map_sha256": FP.hex()})
+    write_snapshot(state, {"version": SNAPSHOT_VERSION, "map_sha256": FP.hex()})
     log = TransitionLog(state, FP)
     log.open()
     log.append(_records(3))
@@ -352,7 +354,7 @@ def test_planted_symlinks_are_replaced_never_written_through(tmp_path):
     for name in ("map.yaml", "estimate.json", "transitions.log"):
         assert (state / name).is_file() and not (state / name).is_symlink()
     assert load_map(state / "map.yaml").tile_names == designed_map().tile_names
-    assert read_snapshot(state, FP) == {"version": 1, "map_sha256": FP.hex()}
+    assert read_snapshot(state, FP) == {"version": SNAPSHOT_VERSION, "map_sha256": FP.hex()}
     assert decode_records((state / "transitions.log").read_bytes())[0] == _records(3)
     assert not (state / "estimate.json.tmp").exists() and not (state / "transitions.log.tmp").exists()
 
@@ -466,12 +468,12 @@ def test_reset_and_compaction_on_a_full_disk(tmp_path):
 
 def test_snapshot_on_a_full_disk_fails_cleanly(tmp_path):
     with _tmpfs(tmp_path / "small", "size=64k") as small:
-        write_snapshot(small, {"version": 1, "map_sha256": FP.hex(), "n": 1})
+        write_snapshot(small, {"version": SNAPSHOT_VERSION, "map_sha256": FP.hex(), "n": 1})
         filler = _fill(small)
         with pytest.raises(OSError) as info:
-            write_snapshot(small, {"version": 1, "map_sha256": FP.hex(), "pad": "x" * 20_000})
+            write_snapshot(small, {"version": SNAPSHOT_VERSION, "map_sha256": FP.hex(), "pad": "x" * 20_000})
         assert info.value.errno == errno.ENOSPC
-        assert read_snapshot(small, FP) == {"version": 1, "map_sha256": FP.hex(), "n": 1}
+        assert read_snapshot(small, FP) == {"version": SNAPSHOT_VERSION, "map_sha256": FP.hex(), "n": 1}
         assert not (small / "estimate.json.tmp").exists()
         filler.unlink()
 
@@ -564,7 +566,7 @@ def test_scan_of_arbitrary_bytes_never_raises():
 
 
 def test_snapshot_round_trip_is_json(tmp_path):
-    write_snapshot(tmp_path, {"version": 1, "map_sha256": FP.hex(), "x": [0.1, 1e-300]})
+    write_snapshot(tmp_path, {"version": SNAPSHOT_VERSION, "map_sha256": FP.hex(), "x": [0.1, 1e-300]})
     assert json.loads((tmp_path / "estimate.json").read_text())["x"] == [0.1, 1e-300]
     assert read_snapshot(tmp_path, OTHER_FP) is None
 
@@ -596,3 +598,19 @@ def test_a_log_of_the_older_format_is_rewritten_with_every_record(tmp_path):
     assert TransitionLog(tmp_path, FP).open() == [*old, _record(30)]
     kept = [p for p in tmp_path.iterdir() if p.name.startswith(P.LOG_NAME + ".v1-")]
     assert len(kept) == 1 and kept[0].read_bytes() == data
+
+
+def test_records_with_a_valid_checksum_but_impossible_content_are_skipped_like_damaged_ones(tmp_path):
+    """A state outside the map or an action that is none of the five: skipped and counted on opening, the file kept."""
+    good = _records(10)
+    impossible = [replace(_record(10), s=49), replace(_record(11), a=9), replace(_record(12), s_next=-1)]
+    _write_log(tmp_path, good + impossible + _records(3, first=13))
+    log = TransitionLog(tmp_path, FP, n_states=49)
+    restored = log.open()
+    log.close()
+    assert [r.seq for r in restored] == list(range(10)) + [13, 14, 15]
+    assert log.skipped_records == 3 and log.damaged_copy is not None and log.damaged_copy.exists()
+    assert any("impossible for the map" in note for note in log.notes), log.notes
+    reopened = TransitionLog(tmp_path, FP, n_states=49)
+    assert [r.seq for r in reopened.open()] == [r.seq for r in restored] and reopened.skipped_records == 0
+    reopened.close()

@@ -249,7 +249,7 @@ def test_reset_supersedes_a_running_update(world):
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 20, f"{n} accepted transitions again")
     superseded = int(listener.diag()["superseded_updates"])
     assert call_trigger(client, "/estimator/update_now").success  # a cold ED fit on 750 transitions
-    assert node.runtime.worker.wait_running(10), "the update never started"
+    assert node.runtime.controller.worker.wait_running(10), "the update never started"
     n_maps = len(listener.capability)
     assert call_trigger(client, "/estimator/reset").success
     world["published"] = world["estimated"] = False
@@ -298,17 +298,17 @@ def test_lifecycle_node_publishes_and_accepts_only_while_active(world, tmp_path)
     assert transition(Transition.TRANSITION_CONFIGURE)
     runtime = node.runtime
     response = call_trigger(client, "/managed/update_now")
-    assert not response.success and response.message == "node is not active"
+    assert not response.success and response.message == "node is not active: activate it to update"
 
     person = PersonPublisher(client, world["map"], GridGeometry(7, 7))
     assert person.wait_for_subscribers()
-    inactive = lambda: runtime.ingest.rejected[I.INACTIVE]  # noqa: E731 - the node publishes no diagnostics while inactive
+    inactive = lambda: runtime.controller.ingest.rejected[I.INACTIVE]  # noqa: E731 - the node publishes no diagnostics while inactive
     assert person.handshake(lambda: inactive() > 0), "the node never heard us"
     ep = world["sim"].transitions
     one = Transitions(ep.s[:15], ep.a[:15], ep.s_next[:15], ep.episode[:15])
     refused = inactive()
     person.publish_all(one)  # inactive: refused and counted (16 poses, 16 actions, start, end)
-    wait_for(lambda: inactive() >= refused + 34, 10, "inactive rejections", detail=lambda: dict(runtime.ingest.rejected))
+    wait_for(lambda: inactive() >= refused + 34, 10, "inactive rejections", detail=lambda: dict(runtime.controller.ingest.rejected))
     wait_for(lambda: runtime.outputs.capability.get_subscription_count() > 0, 10, "our capability map subscription to match")
     estimator_statuses_pass(5)
     assert listener.capability == [] and listener.params == [] and listener.markers == [], "published while inactive"
@@ -328,7 +328,7 @@ def test_lifecycle_node_publishes_and_accepts_only_while_active(world, tmp_path)
     assert listener.diag()["_message"].startswith("node is inactive")
     n_status, n_maps = listener.status_count(), len(listener.capability)
     response = call_trigger(client, "/managed/update_now")
-    assert not response.success and response.message == "node is not active"
+    assert not response.success and response.message == "node is not active: activate it to update"
     estimator_statuses_pass(5)
     assert listener.status_count() == n_status and len(listener.capability) == n_maps, "published while inactive"
 

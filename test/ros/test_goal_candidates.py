@@ -104,7 +104,7 @@ def test_hidden_goals_among_candidates_get_their_posterior(tmp_path):
         goal = PoseStamped()
         goal.header.frame_id, goal.pose = "map", _pose(geometry, CANDIDATES[1])
         client.create_publisher(PoseStamped, "goal", LATCHED).publish(goal)
-        wait_for(lambda: node.runtime.ingest.task == 1, 15, "the goal made known (candidate 1's task)")
+        wait_for(lambda: node.runtime.controller.ingest.task == 1, 15, "the goal made known (candidate 1's task)")
     finally:
         spinner.close()
     records, _ = decode_records((state / LOG_NAME).read_bytes())
@@ -133,7 +133,7 @@ def test_a_map_file_of_candidate_goals_hides_every_episodes_goal(tmp_path):
         overrides = [Parameter("map_file", value=str(map_file)), Parameter("state_dir", value=str(tmp_path / "state"))]
         overrides += [Parameter("update_on_episode_end", value=False), Parameter("diagnostics_period", value=0.1)]
         node = spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
-        assert node.runtime.ingest.task == -1  # the episodes to come: hidden among the file's candidates
+        assert node.runtime.controller.ingest.task == -1  # the episodes to come: hidden among the file's candidates
         client = spinner.node("candidates_file_client")
         listener = Listener(client)
         got = threading.Event()

@@ -70,13 +70,13 @@ def test_a_nav2_map_file_takes_its_goal_from_the_goal_topic(tmp_path):
         assert (msg.info.width, msg.info.height) == (W, H) and msg.info.resolution == 0.5
         assert (msg.info.origin.position.x, msg.info.origin.position.y) == (geometry.origin_x, geometry.origin_y)
         assert (grid_values(msg)[expected.kind == WALL] == 100).all()
-        tm = node.runtime.ingest.tile_map
+        tm = node.runtime.controller.ingest.tile_map
         np.testing.assert_array_equal(tm.rewards, expected.rewards)
         assert tm.tile_names == ("floor",)
 
         goal_pub.publish(goal(20.0, 10.0))  # a new goal on the same map: a new task, nothing reset
         wait_for(lambda: listener.diag().get("tasks") == "2", 15, "the new goal's task", detail=listener.diag)
-        moved = node.runtime.ingest.tile_map.rewards
+        moved = node.runtime.controller.ingest.tile_map.rewards
         assert moved[geometry.cell_of(20.0, 10.0)] == 4.0 and moved[geometry.cell_of(29.0, 10.5)] == 0.0
         assert "last_map_rejection" not in listener.fresh_diag()
     finally:

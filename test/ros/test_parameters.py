@@ -75,10 +75,10 @@ def test_setting_an_integer_for_a_double_converts_it(remote):
     result = call(client.set_parameters([Parameter("beta", value=4)]), "set beta 4").results[0]
     assert result.successful, result.reason
     assert get(client, "beta") == (ParameterType.PARAMETER_DOUBLE, 4.0)  # ros2 param get: "Double value is: 4.0"
-    assert node.runtime.config.beta == 4.0
+    assert node.runtime.controller.config.beta == 4.0
     wait_for(lambda: "parameter beta=4.0 applies at the next update" in logged, 10, "the change in the node's log", detail=lambda: logged)
     result = call(client.set_parameters([Parameter("episode_gap", value=30)]), "set episode_gap 30").results[0]
-    assert result.successful and node.runtime.settings.episode_gap == 30.0
+    assert result.successful and node.runtime.controller.settings.episode_gap == 30.0
     wait_for(lambda: "parameter episode_gap=30.0 applies at once" in logged, 10, "the change in the node's log", detail=lambda: logged)
 
 
@@ -143,6 +143,9 @@ BAD_START_UPS = [
     (["-p", "map_file:=missing.yaml"], "estimator: error: map_file 'missing.yaml'"),
     (["-p", "qos_overrides./human/pose.subscription.reliability:=bogus"], "estimator: error: Unexpected QoS override"),
     (["-p", "qos_overrides./human/pose.subscription.depth:=-3"], "estimator: error: Provided QoS overrides for subscription `/human/pose`"),
+    (["-p", "qos_overrides./human/pose.subscription.depth:=99999999999"], "estimator: error: Provided QoS overrides for subscription"),
+    (["-p", "state_dir:=~nosuchuser_irld/x"], "estimator: error: state_dir '~nosuchuser_irld/x': its home directory is not known"),
+    (["-p", "map_file:=/dev/null"], "estimator: error: map_file '/dev/null': map file '/dev/null' is not a regular file"),
 ]
 
 
@@ -150,7 +153,7 @@ BAD_START_UPS = [
 @pytest.mark.slow
 def test_a_bad_start_up_value_ends_in_one_sentence(args, line, tmp_path):
     assert EXE.exists(), "source scripts/env.sh installs .venv/lib/irld_ros/estimator"
-    run = start_up(["--ros-args", *args, "-p", f"state_dir:={tmp_path}"], tmp_path)
+    run = start_up(["--ros-args", "-p", f"state_dir:={tmp_path}", *args], tmp_path)  # args last: a bad state_dir wins
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2, run.stdout + run.stderr
     assert len(lines) == 1 and lines[0].startswith(line), run.stderr

@@ -109,13 +109,13 @@ def test_map_and_regions_topics_make_the_building_person_grid(tmp_path):
         regions_pub.publish(occupancy_grid(np.zeros((10, 12)), nav2))
         reason = rejected(2)
         assert "regions OccupancyGrid is 12 x 10 cells, the map is 604 x 307" in reason
-        assert not listener.capability and not fine and node.runtime.ingest.tile_map is None
+        assert not listener.capability and not fine and node.runtime.controller.ingest.tile_map is None
 
         regions_pub.publish(occupancy_grid(regions, nav2))
         wait_for(lambda: listener.capability, 15, "the person-grid capability map", detail=listener.diag)
         assert got_fine.wait(15), "timed out after 15 s waiting for the fine capability map"
 
-        tm = node.runtime.ingest.tile_map
+        tm = node.runtime.controller.ingest.tile_map
         assert tm.tile_names == expected.tile_names == ("floor", "slow")
         for key in ("tiles", "kind", "closed", "rewards"):
             np.testing.assert_array_equal(getattr(tm, key), getattr(expected, key), err_msg=key)

@@ -142,7 +142,7 @@ def test_a_locked_state_dir_refuses_the_node_and_fails_configure(tmp_path):
             assert node.on_configure(None) == TransitionCallbackReturn.FAILURE and node.runtime is None
             held.release()
             assert node.on_configure(None) == TransitionCallbackReturn.SUCCESS
-            assert node.runtime is not None and node.runtime.state.locked
+            assert node.runtime is not None and node.runtime.controller.storage.state.locked
         finally:
             node.destroy_node()
         with StateDir(tmp_path / "state") as again:  # destroying the node released the lock

@@ -45,6 +45,9 @@ FREE = 0
 UNKNOWN = -1
 MAX_IMAGE_PIXELS = 64_000_000
 """Largest map image accepted (pixels; a 8000 x 8000 image), checked from the header before decoding."""
+MAX_DECODED_BYTES = 768 * 2**20
+"""Largest decoded image accepted: pixels x channels x 8 bytes (its float64 channels), checked
+from the header before decoding, so a small compressed file cannot take gigabytes."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +144,15 @@ def read_image(path: Path, source: str) -> tuple[np.ndarray, np.ndarray | None]:
             if width * height > MAX_IMAGE_PIXELS:
                 raise _fail(source, f"image {path.name!r} has {width} x {height} pixels, more than the {MAX_IMAGE_PIXELS} accepted")
             has_alpha = img.mode in ("RGBA", "LA", "PA") or (img.mode == "P" and "transparency" in img.info)
-            converted = img.convert("RGBA" if has_alpha else ("L" if img.mode in ("1", "L", "I;16", "I", "F") else "RGB"))
+            mode = "RGBA" if has_alpha else ("L" if img.mode in ("1", "L", "I;16", "I", "F") else "RGB")
+            decoded = width * height * len(mode) * 8
+            if decoded > MAX_DECODED_BYTES:
+                raise _fail(
+                    source,
+                    f"image {path.name!r} ({width} x {height} pixels, {len(mode)} channels) decodes to {decoded / 2**20:.0f} MiB,"
+                    f" more than the {MAX_DECODED_BYTES // 2**20} MiB accepted",
+                )
+            converted = img.convert(mode)
             data = np.asarray(converted, dtype=np.float64) / 255.0
     except FileNotFoundError:
         raise _fail(source, f"image {str(path)!r} does not exist") from None

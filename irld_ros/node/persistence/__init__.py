@@ -55,15 +55,20 @@ a save) are removed when the state directory is opened.
 
 Estimate snapshot ``estimate.json``: the last published estimate with the sequence
 number of the newest transition it used, written atomically after each update, so it is
-either the old or the new snapshot, never a torn one.  ``map.yaml`` (``~/save``): the map
+either the old or the new snapshot, never a torn one.  It carries the SHA-256 of its
+content and the fingerprint of its map; one that fails either check, or whose content is
+not a usable estimate of the map (:func:`check_snapshot`), is set aside, never published,
+and the estimate refitted from the log.  ``map.yaml`` (``~/save``): the map
 in the core's YAML format, written atomically too.
 """
 
-from .files import LOCK_NAME, LOG_NAME, MAP_NAME, SNAPSHOT_NAME, TEMPORARIES, TMP_SUFFIX, atomic_write
+from .files import LOCK_NAME, LOG_NAME, MAP_NAME, SNAPSHOT_NAME, TEMPORARIES, TMP_SUFFIX, atomic_write, set_aside
 from .log import TransitionLog
 from .records import HEADER_SIZE, MAGIC, RECORD_SIZE, LogScan, decode_records, encode_record, scan_records
 from .snapshot import (
     SNAPSHOT_VERSION,
+    SnapshotDamaged,
+    check_snapshot,
     estimate_from_snapshot,
     estimate_to_snapshot,
     map_fingerprint,
@@ -84,11 +89,13 @@ __all__ = [
     "RECORD_SIZE",
     "SNAPSHOT_NAME",
     "SNAPSHOT_VERSION",
+    "SnapshotDamaged",
     "StateDir",
     "TEMPORARIES",
     "TMP_SUFFIX",
     "TransitionLog",
     "atomic_write",
+    "check_snapshot",
     "decode_records",
     "default_state_dir",
     "encode_record",
@@ -98,6 +105,7 @@ __all__ = [
     "read_snapshot",
     "remove_snapshot",
     "scan_records",
+    "set_aside",
     "write_map",
     "write_snapshot",
 ]

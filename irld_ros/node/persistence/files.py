@@ -79,6 +79,14 @@ def _aside_candidates(path: Path, kind: str):
         n += 1
 
 
+def set_aside(path: Path, kind: str) -> Path:
+    """Move ``path``'s file to a never-colliding name beside it (``<name>.<kind>-<time>``),
+    kept for a person to look at; returns the new name (``OSError`` if it cannot)."""
+    kept = _link_aside(path, kind)
+    _unlink(path)
+    return kept
+
+
 def _link_aside(path: Path, kind: str) -> Path:
     """Give ``path``'s file a second, never-colliding name beside it (a hard link, or a
     byte copy where the file system has none); returns it."""

@@ -12,7 +12,7 @@ from pathlib import Path
 from ...core.errors import StateDirError
 from ..buffers import TransitionRecord
 from .files import _NOFOLLOW, LOG_NAME, TMP_SUFFIX, _link_aside, _move_aside, _read_regular, _unlink, atomic_write
-from .records import _V1, HEADER_SIZE, MAGIC, MAGIC_V1, RECORD_SIZE, LogScan, _slots, encode_record, scan_records
+from .records import _V1, HEADER_SIZE, MAGIC, MAGIC_V1, RECORD_SIZE, LogScan, _slots, encode_record, scan_records, without_impossible
 
 
 def _header_problem(data: bytes, fingerprint: bytes, v1_fingerprint: bytes | None = None) -> tuple[str, str] | None:
@@ -41,7 +41,13 @@ class TransitionLog:
     """Seconds between attempts to write after a failure (a sync with ``force`` tries at once)."""
 
     def __init__(
-        self, directory: str | Path, fingerprint: bytes, *, retry_period: float | None = None, v1_fingerprint: bytes | None = None
+        self,
+        directory: str | Path,
+        fingerprint: bytes,
+        *,
+        retry_period: float | None = None,
+        v1_fingerprint: bytes | None = None,
+        n_states: int | None = None,
     ) -> None:
         self.directory = Path(directory)
         self.path = self.directory / LOG_NAME
@@ -49,6 +55,8 @@ class TransitionLog:
         self.v1_fingerprint = v1_fingerprint
         """The map's fingerprint as a :data:`MAGIC_V1` log has it (it counted the goal); default ``fingerprint``."""
         self.retry_period = self.RETRY_PERIOD if retry_period is None else retry_period
+        self.n_states = n_states
+        """States of the map (None: not checked): a record whose states are not the map's is impossible."""
         self.notes: list[str] = []
         self.torn_bytes = 0
         self.skipped_records = 0
@@ -99,7 +107,7 @@ class TransitionLog:
             elif data.startswith(MAGIC_V1):
                 records = self._upgrade(scan_records(data, layout=_V1))
             else:
-                scan = scan_records(data)
+                scan = without_impossible(scan_records(data), self.n_states)
                 records = scan.records
                 rewritten = scan.skipped_bytes > 0 and self._recover(scan, len(data))
                 if scan.torn_bytes and not rewritten:
@@ -134,7 +142,7 @@ class TransitionLog:
         self.skipped_records, self.skipped_bytes = scan.skipped_records, scan.skipped_bytes
         what = (
             f"{self.path} is damaged: skipped {scan.skipped_records} record(s) ({scan.skipped_bytes} of {size} bytes) "
-            f"whose checksum fails and recovered the {len(scan.records)} intact ones"
+            f"whose checksum fails or whose content is impossible for the map, and recovered the {len(scan.records)} intact ones"
         )
         copy: Path | None = None
         try:

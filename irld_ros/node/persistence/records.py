@@ -6,8 +6,9 @@ from __future__ import annotations
 import math
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+from ...core.demos import UNOBSERVED_ACTION
 from ...core.pairing import NO_POSE, ObservedPose
 from ..buffers import TransitionRecord
 
@@ -130,6 +131,23 @@ def scan_records(data: bytes, *, layout: _Layout = _V2) -> LogScan:
         skipped_bytes += tail
         skipped_records += _slots(tail, layout)
     return LogScan(records, end, skipped_bytes, skipped_records, torn)
+
+
+def possible_record(r: TransitionRecord, n_states: int | None) -> bool:
+    """A record whose content can be a transition of a map of ``n_states`` states (None: any
+    number): states in range, an action of the five or unobserved, counts not negative."""
+    states_ok = n_states is None or (0 <= r.s < n_states and 0 <= r.s_next < n_states)
+    return states_ok and UNOBSERVED_ACTION <= r.a < 5 and r.seq >= 0 and r.episode >= 0
+
+
+def without_impossible(scan: LogScan, n_states: int | None) -> LogScan:
+    """``scan`` with the records whose checksum holds but whose content is impossible
+    (:func:`possible_record`) counted as damaged, as records with a failed checksum are."""
+    ok = [r for r in scan.records if possible_record(r, n_states)]
+    bad = len(scan.records) - len(ok)
+    if not bad:
+        return scan
+    return replace(scan, records=ok, skipped_records=scan.skipped_records + bad, skipped_bytes=scan.skipped_bytes + bad * RECORD_SIZE)
 
 
 def decode_records(data: bytes) -> tuple[list[TransitionRecord], int]:

@@ -34,7 +34,8 @@ def map_fingerprint(tile_map: TileMap, *, with_rewards: bool = False) -> bytes:
     return digest.digest()
 
 
-SNAPSHOT_VERSION = 1
+SNAPSHOT_VERSION = 2
+"""Version 2 carries a ``sha256`` of its content; a version-1 snapshot is not read (the estimate is refitted from the log)."""
 
 
 def _array(x: np.ndarray) -> list[Any]:
@@ -101,10 +102,16 @@ def estimate_from_snapshot(d: dict[str, Any]) -> Estimate:
     )
 
 
+def snapshot_digest(snapshot: dict[str, Any]) -> str:
+    """SHA-256 (hex) of a snapshot's entries but ``sha256`` itself, in canonical JSON."""
+    body = {k: v for k, v in snapshot.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
 def write_snapshot(directory: str | Path, snapshot: dict[str, Any]) -> Path:
-    """Atomically write ``estimate.json``; returns its path (``OSError`` if it cannot)."""
+    """Atomically write ``estimate.json`` with its ``sha256`` (:func:`snapshot_digest`); returns its path (``OSError`` if it cannot)."""
     path = Path(directory) / SNAPSHOT_NAME
-    atomic_write(path, json.dumps(snapshot).encode())
+    atomic_write(path, json.dumps(snapshot | {"sha256": snapshot_digest(snapshot)}).encode())
     return path
 
 
@@ -115,16 +122,54 @@ def write_map(directory: str | Path, tile_map: TileMap) -> Path:
     return path
 
 
+class SnapshotDamaged(Exception):
+    """``estimate.json`` is there but cannot be trusted (the reason is the message)."""
+
+
 def read_snapshot(directory: str | Path, fingerprint: bytes) -> dict[str, Any] | None:
-    """The snapshot of this map, or None if there is none (or it is for another map, or is
-    not a regular file)."""
+    """The snapshot of this map, or None if there is none (or it is for another map or
+    version, or is not a regular file).
+
+    Raises:
+        SnapshotDamaged: it is not JSON, or its ``sha256`` is missing or does not match
+            its entries (a file edited or corrupted since the node wrote it).
+    """
     try:
-        d = json.loads(_read_regular(Path(directory) / SNAPSHOT_NAME))
-    except (OSError, ValueError):
+        text = _read_regular(Path(directory) / SNAPSHOT_NAME)
+    except OSError:
         return None
-    if not isinstance(d, dict) or d.get("version") != SNAPSHOT_VERSION or d.get("map_sha256") != fingerprint.hex():
+    try:
+        d = json.loads(text)
+    except (ValueError, RecursionError):
+        raise SnapshotDamaged("it is not JSON") from None
+    if not isinstance(d, dict):
+        raise SnapshotDamaged("it is not a JSON object")
+    if d.get("version") != SNAPSHOT_VERSION or d.get("map_sha256") != fingerprint.hex():
         return None
-    return d
+    if d.get("sha256") != snapshot_digest(d):
+        raise SnapshotDamaged("its sha256 does not match its content (edited or corrupted since it was written)")
+    return {k: v for k, v in d.items() if k != "sha256"}
+
+
+def check_snapshot(d: dict[str, Any], *, n_tile_types: int, n_states: int) -> str:
+    """Why a snapshot's estimate is unusable for a map of ``n_tile_types`` and ``n_states``
+    ('' when it is usable): missing or mistyped entries, wrong shapes, probabilities that
+    are not finite, outside [0, 1] or do not sum to 1 over the outcomes."""
+    try:
+        est = estimate_from_snapshot(d)
+        int(d["last_seq"]), int(d["stamp_ns"]), int(d["n_transitions"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        return f"an entry is missing or malformed ({type(exc).__name__}: {exc})"
+    if est.probs.shape != (n_tile_types, 5, 5) or est.prob_std.shape != est.probs.shape:
+        return f"its probabilities have shape {list(est.probs.shape)}, the map needs [{n_tile_types}, 5, 5]"
+    if len(est.tile_names) != n_tile_types or est.identifiable.shape != (n_tile_types,):
+        return f"it names {len(est.tile_names)} tile types, the map has {n_tile_types}"
+    if est.Q.shape != (n_states, 5) or est.pi.shape != (n_states, 5) or est.V.shape != (n_states,):
+        return f"its values are for {est.Q.shape[0] if est.Q.ndim else 0} states, the map has {n_states}"
+    p = est.probs
+    if not np.all(np.isfinite(p)) or np.any(p < 0) or np.any(p > 1) or not np.allclose(p.sum(axis=2), 1.0, atol=1e-6):
+        return "its probabilities are not finite, outside [0, 1] or do not sum to 1 over the outcomes"
+    return ""
 
 
 def remove_snapshot(directory: str | Path) -> None:

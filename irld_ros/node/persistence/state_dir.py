@@ -33,7 +33,7 @@ class StateDir:
     """
 
     def __init__(self, path: str | Path, *, owner: str = "") -> None:
-        self.path = Path(path).expanduser().absolute()
+        self.path = _expanded(path).absolute()
         self.owner = owner
         """Who holds the lock (the node's fully qualified name), written into the lock file."""
         self._lock_fd: int | None = None
@@ -41,7 +41,7 @@ class StateDir:
     @classmethod
     def of_node(cls, fully_qualified_name: str, state_dir: str = "") -> StateDir:
         """The state directory of a node: ``state_dir`` if given, else :func:`default_state_dir`."""
-        path = Path(state_dir).expanduser() if state_dir else default_state_dir(fully_qualified_name)
+        path = _expanded(state_dir) if state_dir else default_state_dir(fully_qualified_name)
         return cls(path, owner=fully_qualified_name)
 
     @property
@@ -160,3 +160,11 @@ def _read_only(path: Path) -> bool:
 
 def _reason(exc: OSError) -> str:
     return "read-only file system" if exc.errno == errno.EROFS else (exc.strerror or str(exc)).lower()
+
+
+def _expanded(path: str | Path) -> Path:
+    """``path`` with a leading ``~`` or ``~user`` expanded; StateDirError if that home is unknown."""
+    try:
+        return Path(path).expanduser()
+    except RuntimeError:
+        raise StateDirError(f"state_dir {str(path)!r}: its home directory is not known (no such user, or no HOME)") from None

@@ -1,0 +1,50 @@
+"""The one fit entry: the node's updates and ``irld-ros estimate`` call :func:`fit_dynamics`.
+
+A fit is ``make_estimator(config.method).fit(IRLDProblem.create(tile_map, config), data,
+warm_start=...)`` (thesis Chapter 2); with pose episodes (noisy poses, the observation
+model of :mod:`irld_ros.core.observation`) it is EM over the hidden cells around the very
+same fit: :data:`EM_ROUNDS` rounds from the nearest-cell fit, or :data:`WARM_EM_ROUNDS`
+from a warm start (online, EM goes on across updates).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from .config import EstimatorConfig
+from .demos import Transitions
+from .estimators import Estimate, IRLDProblem, make_estimator
+from .geometry import GridGeometry
+from .gridworld import TileMap
+from .observation import NoisyEpisode, fit_with_pose_noise
+
+EM_ROUNDS = 2
+"""EM rounds of a fit from the nearest-cell estimate."""
+WARM_EM_ROUNDS = 1
+"""EM rounds of a fit warm-started from the last estimate."""
+
+
+def fit_dynamics(
+    tile_map: TileMap,
+    config: EstimatorConfig,
+    data: Transitions,
+    *,
+    pose_episodes: Sequence[NoisyEpisode] = (),
+    geometry: GridGeometry | None = None,
+    pose_noise_std: float = 0.0,
+    warm_start: Estimate | None = None,
+) -> tuple[IRLDProblem, Estimate]:
+    """The problem of ``tile_map`` under ``config`` and its estimate from ``data`` (the
+    transitions), or, with ``pose_episodes``, by EM over their hidden cells
+    (:func:`~irld_ros.core.observation.fit_with_pose_noise`; ``geometry`` places the poses)."""
+    problem = IRLDProblem.create(tile_map, config)
+    estimator = make_estimator(config.method)
+    if not pose_episodes:
+        return problem, estimator.fit(problem, data, warm_start=warm_start)
+    if geometry is None:
+        raise ValueError("a fit over pose episodes needs the grid geometry that places the poses")
+    rounds = WARM_EM_ROUNDS if warm_start is not None else EM_ROUNDS
+    estimate = fit_with_pose_noise(
+        estimator, problem, list(pose_episodes), geometry=geometry, pose_noise_std=pose_noise_std, iterations=rounds, warm_start=warm_start
+    )
+    return problem, estimate
