@@ -249,6 +249,7 @@ def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.n
         inside[str(q)] = (np.isfinite(lower) & (lower - 1e-9 <= truth) & (truth <= upper + 1e-9)).tolist()
     return {
         "identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
+        "ambiguity_gap": estimate.extra.get("ambiguity_gap") or np.zeros(tv.shape).tolist(),
         "share": np.nan_to_num(np.asarray(estimate.action_information_share, dtype=np.float64), nan=-1.0).tolist(),
         "max_std": rule_std(std, "all").clip(max=1e3).tolist(),
         "intended_std": rule_std(std, "intended").clip(max=1e3).tolist(),
@@ -290,25 +291,30 @@ def _mean(values: list[float]) -> float | None:
 def flags_at(fit: dict[str, Any], std_limit: float) -> np.ndarray:
     """(K, A) identifiable flags of a scored fit under ``identifiable_std = std_limit``,
     by the one rule (:func:`~irld_ros.core.estimators.uncertainty.identifiability`) at
-    the default ``identifiable_share`` and ``identifiable_outcomes``."""
+    the default ``identifiable_share`` and ``identifiable_outcomes``, its ambiguity clause
+    included (the other starts' optima further than ``2 * std_limit``,
+    :func:`~irld_ros.core.estimators.uncertainty.ambiguous_pairs`).  At the fit's own limit
+    these are the flags it published (a test holds it to that)."""
     c = EstimatorConfig()
     share = np.asarray(fit["share"], dtype=np.float64)
     share = np.where(share < 0, np.nan, share)
     limited = np.asarray(fit["max_std" if c.identifiable_outcomes == "all" else "intended_std"], dtype=np.float64)
-    return identifiability(share, c.identifiable_share, limited_std=limited, std_limit=std_limit).actions
+    ambiguous = np.asarray(fit["ambiguity_gap"], dtype=np.float64) > 2.0 * std_limit if std_limit < 1.0 else None
+    return identifiability(share, c.identifiable_share, limited_std=limited, std_limit=std_limit, ambiguous=ambiguous).actions
 
 
 def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float | None = None) -> dict[str, Any]:
-    """The module docstring's numbers for one variant over ``runs``, its pairs flagged
-    by the one rule with ``identifiable_std = std_limit`` (:func:`flags_at`; None: the
-    configured default)."""
+    """The module docstring's numbers for one variant over ``runs``: with ``std_limit`` None
+    the flags each fit published; else its pairs flagged by the one rule with
+    ``identifiable_std = std_limit`` (:func:`flags_at`, for choosing the limit)."""
+    published = std_limit is None  # the flags each fit published, not re-derived
     std_limit = EstimatorConfig().identifiable_std if std_limit is None else std_limit
     ident, tv, cls, mle_tv = [], [], [], []
     inside: dict[str, list[bool]] = {str(q): [] for q in LEVELS}
     beta_rel = []
     for r in runs:
         fit = r["fits"][variant]
-        flags = flags_at(fit, std_limit)
+        flags = np.asarray(fit["identifiable"], dtype=bool) if published else flags_at(fit, std_limit)
         ident.append(np.ravel(flags))
         tv.append(np.ravel(fit["tv"]))
         cls.append(np.ravel(fit["classes"]))

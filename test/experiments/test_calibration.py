@@ -20,6 +20,7 @@ from irld_ros.experiments.calibration import (
     calibration_scenario,
     flags_at,
     pair_classes,
+    study_seed,
     summarize,
 )
 
@@ -71,9 +72,15 @@ def test_pairs_are_classed_by_what_the_data_show():
 
 
 def test_a_tighter_std_limit_never_flags_more_pairs():
-    fit = {"share": [[0.9, 0.9, -1.0, 0.2, 0.9]], "max_std": [[0.3] * 5], "intended_std": [[0.01, 0.2, 0.01, 0.01, 0.5]]}
+    fit = {
+        "share": [[0.9, 0.9, -1.0, 0.2, 0.9]],
+        "max_std": [[0.3] * 5],
+        "intended_std": [[0.01, 0.2, 0.01, 0.01, 0.5]],
+        "ambiguity_gap": [[0.0] * 5],
+    }
     assert flags_at(fit, 1.0).tolist() == [[True, True, False, False, True]]
     assert flags_at(fit, 0.1).tolist() == [[True, False, False, False, False]]
+    assert flags_at(fit | {"ambiguity_gap": [[0.25, 0, 0, 0, 0]]}, 0.1).tolist() == [[False] * 5]  # another optimum 0.25 away
     run = {
         "person_beta": 2.0,
         "mle_tv": [[0.0] * 5],
@@ -88,6 +95,7 @@ def test_a_tighter_std_limit_never_flags_more_pairs():
             }
         },
     }
+    run["fits"]["ed"]["identifiable"] = flags_at(fit, EstimatorConfig().identifiable_std).tolist()
     loose, tight = summarize([run], "ed", 1.0), summarize([run], "ed", 0.1)
     assert loose["identified_share"] == pytest.approx(0.6) and tight["identified_share"] == pytest.approx(0.2)
     assert loose["false_identifiable_rate"] == pytest.approx(0.2) == tight["false_identifiable_rate"]
@@ -115,3 +123,19 @@ def test_pooling_keeps_an_untaken_action_from_an_extreme_the_action_likelihood_a
         errors[strength] = float(tv_distance(est.probs[k, 2], scenario.true_probs[k, 2]))
     assert errors[0.0] > 0.5
     assert errors[pooled] < errors[0.0] / 2
+
+
+def test_the_harness_scores_the_flags_the_estimator_published():
+    """One rule: re-flagging a fit at its own identifiable_std, the ambiguity clause included, gives its published flags.
+    On these 6-demonstration seeds the clause decides a pair (seed 5004): without it the re-derived flags would differ."""
+    settings = CalibrationSettings(demos=6, validation_seeds=0, test_seeds=5, variants=("ed",)).validate()
+    c = EstimatorConfig()
+    without_clause = 0
+    for seed in settings.splits()["test"]:
+        fit = study_seed(settings, seed)["fits"]["ed"]
+        published = np.asarray(fit["identifiable"], dtype=bool)
+        np.testing.assert_array_equal(flags_at(fit, c.identifiable_std), published)
+        without_clause += int(
+            (flags_at(fit | {"ambiguity_gap": np.zeros_like(published, dtype=float)}, c.identifiable_std) != published).sum()
+        )
+    assert without_clause > 0, "no pair here needs the ambiguity clause: the test would not see it missing"

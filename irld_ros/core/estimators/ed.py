@@ -37,7 +37,7 @@ from .laplace import adjoint_neg_hessian, lagged_neg_hessian
 from .latent import make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
-from .uncertainty import AMBIGUITY_NATS, ambiguous_pairs
+from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs
 
 
 def lse_continuation(problem: IRLDProblem) -> IRLDProblem:
@@ -164,6 +164,9 @@ class EDEstimator:
                 "explored_at_transitions": explored_at,
                 "prior_kept": [problem.tile_map.tile_names[k] for k in kept_prior],
                 "ambiguous_pairs": None if ambiguous is None else ambiguous.tolist(),
+                "ambiguity_gap": ambiguity_gap(outcome_probs(theta), alternatives, problem.config.identifiable_outcomes).tolist()
+                if alternatives
+                else None,
             },
             ambiguous=ambiguous,
             neg_hessian=neg_hessian,

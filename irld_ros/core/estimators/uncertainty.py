@@ -126,20 +126,27 @@ AMBIGUITY_NATS = 1.92
 the 95 % chi-square quantile with one degree of freedom: a likelihood-ratio interval)."""
 
 
+def ambiguity_gap(best: np.ndarray, alternatives: list[np.ndarray], outcomes: str = "intended") -> np.ndarray:
+    """(K, A): the largest difference, over ``alternatives`` (optima of J the data do not
+    tell from the best, within :data:`AMBIGUITY_NATS`), of the outcome probabilities that
+    ``outcomes`` names (:func:`rule_outcomes`) from the best optimum ``best`` (K, A, O);
+    0 where there is no alternative."""
+    gap = np.zeros(best.shape[:2], dtype=np.float64)
+    for other in alternatives:
+        gap = np.maximum(gap, rule_outcomes(np.abs(np.asarray(other, dtype=np.float64) - best), outcomes))
+    return gap
+
+
 def ambiguous_pairs(best: np.ndarray, alternatives: list[np.ndarray], std_limit: float, outcomes: str = "intended") -> np.ndarray:
-    """(K, A) bool: the (tile type, action) pairs whose outcome probabilities (those
-    ``outcomes`` names, :func:`rule_outcomes`) differ by more than ``2 * std_limit`` between
-    the best optimum ``best`` (K, A, O) and one of ``alternatives``, optima of J the data do
-    not tell from it (within :data:`AMBIGUITY_NATS`).
+    """(K, A) bool: the (tile type, action) pairs whose outcome probabilities differ by more
+    than ``2 * std_limit`` between the best optimum and one of ``alternatives``
+    (:func:`ambiguity_gap`).
 
     The Laplace std is local: at an extreme probability of a weakly pinned tile type (one
     never entered, a few episodes in) it can be small while another optimum, as likely,
     puts the probability far away.  Such a pair is not identified, whatever its std.
     """
-    ambiguous = np.zeros(best.shape[:2], dtype=bool)
-    for other in alternatives:
-        ambiguous |= rule_outcomes(np.abs(np.asarray(other, dtype=np.float64) - best), outcomes) > 2.0 * std_limit
-    return ambiguous
+    return ambiguity_gap(best, alternatives, outcomes) > 2.0 * std_limit
 
 
 def identifiability(
