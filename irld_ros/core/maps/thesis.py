@@ -17,6 +17,22 @@ LAND_SLIP = 0.2
 """The thesis's slip factor of land: the intended move happens with 1 - slip (Chapter 2)."""
 
 
+def land_and_pits(name: str, rows: list[str], rewards: np.ndarray, starts: list[list[int]], *, wrap: bool, slip: float) -> TileMap:
+    """A thesis map of land ('L', slipping with ``slip``) and pits ('P', stuck), in the YAML grid format's terms."""
+    legend = {"L": "land", "P": "pit"}
+    dynamics = {"land": {"slip": slip}, "pit": "stuck"}
+    data = {
+        "name": name,
+        "tiles": rows,
+        "legend": legend,
+        "rewards": rewards.tolist(),
+        "starts": starts,
+        "wrap": wrap,
+        "dynamics": dynamics,
+    }
+    return parse_map(data, source=name)
+
+
 def designed_map(*, slip: float = LAND_SLIP) -> TileMap:
     """The thesis's designed map (Fig. 2.1): a high-reward centre ringed by pits.
 
@@ -36,18 +52,7 @@ def designed_map(*, slip: float = LAND_SLIP) -> TileMap:
         for c in range(7)
         if rows[r][c] == "L" and (r, c) != (3, 3) and rewards[r, c] == 0 and not (1 <= r <= 5 and 1 <= c <= 5)
     ]
-    return parse_map(
-        {
-            "name": "designed",
-            "tiles": rows,
-            "legend": {"L": "land", "P": "pit"},
-            "rewards": rewards.tolist(),
-            "starts": starts,
-            "wrap": True,
-            "dynamics": {"land": {"slip": slip}, "pit": "stuck"},
-        },
-        source="designed",
-    )
+    return land_and_pits("designed", rows, rewards, starts, wrap=True, slip=slip)
 
 
 def unreachable_map(*, slip: float = LAND_SLIP) -> TileMap:
@@ -62,18 +67,7 @@ def unreachable_map(*, slip: float = LAND_SLIP) -> TileMap:
     rewards = np.zeros((5, 16))
     rewards[2, 1] = 10.0
     starts = [[r, c] for r in range(5) for c in range(5) if (r, c) != (2, 1)]
-    return parse_map(
-        {
-            "name": "unreachable",
-            "tiles": rows,
-            "legend": {"L": "land", "P": "pit"},
-            "rewards": rewards.tolist(),
-            "starts": starts,
-            "wrap": False,
-            "dynamics": {"land": {"slip": slip}, "pit": "stuck"},
-        },
-        source="unreachable",
-    )
+    return land_and_pits("unreachable", rows, rewards, starts, wrap=False, slip=slip)
 
 
 def clustered_tiles(

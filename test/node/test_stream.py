@@ -1,0 +1,76 @@
+"""The one stream of samples (irld_ros.node.stream): admission in order, then the pairing rules."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import pytest
+
+from irld_ros import interfaces as I
+from irld_ros.core.geometry import GridGeometry
+from irld_ros.core.maps.thesis import designed_map
+from irld_ros.core.pairing import PairingSettings
+from irld_ros.node.stream import POSE_WITH_COVARIANCE_VALUES, SampleStream
+
+MAP = designed_map()
+GEOMETRY = GridGeometry(7, 7)
+S = 1_000_000_000
+
+
+def stream(**options) -> tuple[SampleStream, Counter]:
+    rejected: Counter = Counter()
+    return SampleStream(MAP, GEOMETRY, PairingSettings(), rejected=rejected, **options), rejected
+
+
+def pose(x: float, y: float = 6.5, z: float = 0.0) -> tuple[float, ...]:
+    return (x, y, z, 0.0, 0.0, 0.0, 1.0)
+
+
+def right(linear_z: float = 0.0, angular_z: float = 0.0) -> tuple[float, ...]:
+    return (1.0, 0.0, linear_z, 0.0, 0.0, angular_z)
+
+
+@pytest.mark.parametrize(
+    ("values", "reason"),
+    [
+        (right(linear_z=math.nan), I.ACTION_NOT_FINITE),
+        (right(angular_z=math.inf), I.ACTION_NOT_FINITE),
+        ((1e9, 0, 0, 0, 0, 0), I.ACTION_NOT_FINITE),
+    ],
+    ids=["nan_linear_z", "inf_angular", "too_fast"],
+)
+def test_an_action_with_any_non_finite_value_or_an_impossible_speed_is_refused(values, reason):
+    s, rejected = stream()
+    assert s.action("map", 0, values, 1) == [] and rejected == {reason: 1}
+
+
+def test_admission_checks_frame_then_time_then_values_then_the_map():
+    s, rejected = stream(max_future_ns=S)
+    assert s.pose("odom", 5 * S, pose(math.nan), 1, now_ns=0) == []  # the frame first
+    assert s.pose("map", 5 * S, pose(math.nan), 2, now_ns=0) == []  # then the clock
+    assert s.pose("map", 0, pose(0.5, z=math.nan), 3, now_ns=0) == []  # any value not finite
+    assert s.pose("map", 0, pose(99.0), 4, now_ns=0) == []  # off the map
+    assert rejected == {I.WRONG_FRAME: 1, I.IN_FUTURE: 1, I.POSE_NOT_FINITE: 1, I.POSE_OFF_MAP: 1}
+    assert "frame_id 'odom', expected 'map'" in s.details[I.WRONG_FRAME]
+
+
+def test_a_bag_without_a_clock_skips_only_the_time_check():
+    s, rejected = stream(max_future_ns=S)
+    s.pose("map", 10**18, pose(0.5), 1)
+    s.action("map", 10**18, right(), 2)
+    assert rejected == {} and s.paired == 1
+
+
+def test_paired_samples_make_transitions_and_a_covariance_sets_the_pose_std():
+    s, rejected = stream(observation_model=True)
+    covariance = [0.0] * 36
+    covariance[0] = covariance[7] = 0.04  # var_x = var_y = 0.04 m^2: std 0.2 m
+    out = []
+    for i, x in enumerate((0.5, 1.5, 2.5)):
+        values = (*pose(x), *covariance)
+        assert len(values) == POSE_WITH_COVARIANCE_VALUES
+        out += s.pose("map", i * S // 2, values, 2 * i)
+        out += s.action("map", i * S // 2, right(), 2 * i + 1)
+    assert [(t.s, t.s_next) for t in out] == [(MAP.state_of(0, 0), MAP.state_of(0, 1)), (MAP.state_of(0, 1), MAP.state_of(0, 2))]
+    assert out[0].pose.std == pytest.approx(0.2) and rejected == {}
