@@ -2,6 +2,9 @@
 
 Each topic is offered with its recorded QoS (the latched map reaches late joiners);
 ``--clock`` also publishes the bag time on /clock for nodes with ``use_sim_time``.
+Publishing starts once every volatile topic has a subscriber (or the wait ends: the
+topics without one are named and the replay goes on); at the end a line per topic gives
+the messages sent and, where an irld estimator node took them, how many it counted.
 ROS arguments go after ``--ros-args``.
 """
 
@@ -39,21 +42,33 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="publish the bag time on /clock, at HZ while waiting (default when given: 100)",
     )
     p.add_argument(
-        "--delay", type=Number("delay", lo=0.0), default=0.2, help="pause after creating the publishers, for discovery (s; default: 0.2)"
-    )
-    p.add_argument(
         "--wait-for-subscribers",
         type=Number("wait for subscribers", lo=0.0),
-        default=0.0,
+        default=10.0,
         metavar="S",
-        help="wait up to S seconds for a subscriber on every volatile topic before starting (default: 0 = no wait)",
+        help="wait up to S seconds for a subscriber on every volatile topic (and /clock) before starting; "
+        "those still without one are named and the replay goes on (default: 10; 0 = no wait and no delivery count)",
+    )
+    p.add_argument(
+        "--delay",
+        type=Number("delay", lo=0.0),
+        default=0.5,
+        metavar="S",
+        help="pause after that wait, before the first message, so both ends of every match know of it (s; default: 0.5)",
+    )
+    p.add_argument(
+        "--max-message-rate",
+        type=Number("message rate limit", lo=0.0, open_lo=True, allow_inf=True),
+        default=500.0,
+        metavar="N",
+        help="at most N messages per wall second, whatever --rate: a burst is spread out (default: 500; inf = no limit)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run, accepts_ros_args=True)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Replay the bag and print what was published."""
+    """Replay the bag; print what was published per topic and what the subscribing estimator nodes counted."""
     from ..ros.replay import ReplayOptions, parse_remaps, replay
 
     options = ReplayOptions(
@@ -64,9 +79,12 @@ def run(args: argparse.Namespace) -> int:
         clock_hz=args.clock,
         wait_for_subscribers_s=args.wait_for_subscribers,
         delay_s=args.delay,
+        max_message_rate=args.max_message_rate,
         progress=None if args.quiet else sys.stderr,
     )
     stats = replay(args.bag, options, ros_args=args.extra_args)
     speed = "inf" if math.isinf(stats.speed) else f"{stats.speed:.1f}"
     print(f"replayed {stats.messages} messages of {args.bag} ({stats.bag_s:.1f} s of bag time) in {stats.wall_s:.2f} s: x{speed} real time")
+    print("\n".join(stats.table()))
+    print(stats.verdict())
     return 0

@@ -2,10 +2,24 @@
 
 Messages are published as recorded (raw CDR, no decoding) in log-time order; message i
 goes out ``(t_i - t_0) / rate`` seconds after the first (``rate = inf``: as fast as
-possible).  Each topic is offered with its recorded QoS (:func:`irld_ros.bags.playback_qos`),
+possible), but at most ``max_message_rate`` messages per wall second: each message gets
+the next slot of a schedule ``1 / max_message_rate`` apart (after a late wake-up up to
+:data:`CATCH_UP` go out together), which holds every topic back together, so the order
+of the messages is kept.  Each topic is offered with its recorded QoS (:func:`irld_ros.bags.playback_qos`),
 so the latched ``map`` and ``goal`` reach late subscribers.  With ``clock_hz`` the bag
 time is also published on ``/clock`` (rosgraph_msgs/Clock) for nodes with
-``use_sim_time``: before every message and at ``clock_hz`` while waiting.
+``use_sim_time``: the bag's start before the first message, the message's log time
+before every message and, at ``clock_hz``, the time reached while waiting.
+
+Before the first message (:meth:`Replayer.wait_for_subscribers`) the replay waits up to
+``wait_for_subscribers_s`` until every volatile topic (and ``/clock``) has a matched
+subscription, then ``delay_s`` more, so that both ends of every match know each other:
+a sample published before that is lost to a volatile subscriber.  Topics still without
+a subscriber when the wait ends are named in one line and the replay goes on, as
+``ros2 bag play`` would.
+
+At the end the replay waits for its reliable subscribers' acknowledgements and counts
+what the subscribed estimator nodes took (:mod:`irld_ros.ros.delivery`).
 """
 
 from __future__ import annotations
@@ -13,6 +27,7 @@ from __future__ import annotations
 import importlib
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +36,13 @@ from typing import Any, TextIO
 from ..bags import BagReader, canonical_type, playback_qos
 from ..core.errors import BagError
 from .convert import rclpy_qos
+from .delivery import DIAGNOSTICS_WAIT_S, FINAL_WAIT_S, DeliveryCheck, ReplayStats, node_names
+
+ACK_WAIT_S = 5.0
+"""After the last message: how long reliable subscribers get to acknowledge every sample, all
+topics together (Fast DDS asks for acknowledgements every few seconds)."""
+CATCH_UP = 10
+"""Messages the rate limit lets out at once to catch up with its schedule after a late wake-up."""
 
 
 def message_class(type_name: str) -> Any:
@@ -56,9 +78,14 @@ class ReplayOptions:
         remap: recorded topic -> published topic (absolute names).
         clock_hz: publish /clock at this rate (Hz) while waiting; None = no /clock.
         wait_for_subscribers_s: before starting, wait up to this long until every
-            volatile topic has a subscriber (0 = do not wait).
-        delay_s: pause after creating the publishers (discovery), before the first message.
+            volatile topic (and /clock) has a matched subscriber (0 = do not wait, and
+            check no delivery).
+        delay_s: pause after that wait, before the first message (both ends of a match
+            learn of it at slightly different times).
+        max_message_rate: at most this many messages per wall second (> 0; inf = no
+            limit), whatever the rate: a burst in the bag is spread out.
         progress: where the progress line goes (None = silent).
+        warnings: where the line naming topics without a subscriber goes (None = silent).
     """
 
     rate: float = 1.0
@@ -66,9 +93,11 @@ class ReplayOptions:
     topics: list[str] | None = None
     remap: dict[str, str] = field(default_factory=dict)
     clock_hz: float | None = None
-    wait_for_subscribers_s: float = 0.0
-    delay_s: float = 0.2
+    wait_for_subscribers_s: float = 10.0
+    delay_s: float = 0.5
+    max_message_rate: float = 500.0
     progress: TextIO | None = sys.stderr
+    warnings: TextIO | None = sys.stderr
 
     def validate(self) -> ReplayOptions:
         """BagError naming the first bad option."""
@@ -76,24 +105,11 @@ class ReplayOptions:
             raise BagError(f"replay rate must be > 0 (a multiple of real time, inf = as fast as possible), got {self.rate!r}")
         if self.clock_hz is not None and not (0 < self.clock_hz < math.inf):
             raise BagError(f"clock rate must be a finite number of Hz > 0, got {self.clock_hz!r}")
-        if self.wait_for_subscribers_s < 0 or self.delay_s < 0:
+        if not (self.wait_for_subscribers_s >= 0 and self.delay_s >= 0):
             raise BagError("waits must be >= 0 s")
+        if not (self.max_message_rate > 0):
+            raise BagError(f"message rate limit must be > 0 messages per second (inf = no limit), got {self.max_message_rate!r}")
         return self
-
-
-@dataclass
-class ReplayStats:
-    """What a replay did: messages published, bag seconds covered, wall seconds spent."""
-
-    messages: int = 0
-    bag_s: float = 0.0
-    wall_s: float = 0.0
-    loops: int = 0
-
-    @property
-    def speed(self) -> float:
-        """Achieved bag seconds per wall second (multiple of real time)."""
-        return self.bag_s / self.wall_s if self.wall_s > 0 else math.inf
 
 
 def _select(bag: BagReader, topics: list[str] | None) -> list[str]:
@@ -109,7 +125,10 @@ def _select(bag: BagReader, topics: list[str] | None) -> list[str]:
 
 
 class Replayer:
-    """Publishers for a bag's topics on an rclpy node, and the timed publishing loop."""
+    """Publishers for a bag's topics on an rclpy node, and the timed publishing loop.
+
+    The node must be spun by the caller (it receives /diagnostics for the delivery check).
+    """
 
     def __init__(self, node: Any, bag: BagReader, options: ReplayOptions) -> None:
         self.node = node
@@ -117,14 +136,17 @@ class Replayer:
         self.options = options.validate()
         self.topics = _select(bag, options.topics)
         self.publishers: dict[str, Any] = {}
-        self.volatile: list[Any] = []
+        self.names: dict[str, str] = {}
+        """Recorded topic -> published topic."""
+        self.volatile: list[str] = []
+        """Recorded topics published volatile (a late subscriber misses what came before)."""
         for name in self.topics:
             info = bag.topics[name]
             qos = playback_qos(info.offered_qos_profiles)
-            pub = node.create_publisher(message_class(info.type), options.remap.get(name, name), rclpy_qos(qos))
-            self.publishers[name] = pub
+            self.names[name] = options.remap.get(name, name)
+            self.publishers[name] = node.create_publisher(message_class(info.type), self.names[name], rclpy_qos(qos))
             if qos.durability != "transient_local":
-                self.volatile.append(pub)
+                self.volatile.append(name)
         self.clock_pub = None
         if options.clock_hz is not None:
             from rclpy.qos import QoSProfile
@@ -132,30 +154,61 @@ class Replayer:
 
             self._clock_type = Clock
             self.clock_pub = node.create_publisher(Clock, "/clock", QoSProfile(depth=10))
+        self.check = DeliveryCheck(node) if options.wait_for_subscribers_s > 0 else None
+        self._slot = -math.inf
+        self._clock_ns = bag.start_ns
 
-    def wait_for_subscribers(self, timeout_s: float) -> bool:
-        """Wait until every volatile topic has a subscriber (True) or the timeout passes (False)."""
+    def _waited_for(self) -> dict[str, Any]:
+        out = {self.names[n]: self.publishers[n] for n in self.volatile}
+        if self.clock_pub is not None:
+            out["/clock"] = self.clock_pub
+        return out
+
+    def unmatched(self) -> list[str]:
+        """The volatile topics (and /clock) that have no matched subscriber now."""
+        return sorted(t for t, p in self._waited_for().items() if p.get_subscription_count() == 0)
+
+    def wait_for_subscribers(self, timeout_s: float) -> list[str]:
+        """Wait up to ``timeout_s`` until every volatile topic (and /clock) has a matched subscriber; those still without one."""
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if all(p.get_subscription_count() > 0 for p in self.volatile):
-                return True
+        while (missing := self.unmatched()) and time.monotonic() < deadline:
+            self._clock(self.bag.start_ns)
             time.sleep(0.02)
-        return all(p.get_subscription_count() > 0 for p in self.volatile)
+        return missing
 
     def _clock(self, t_ns: int) -> None:
         if self.clock_pub is not None:
+            self._clock_ns = int(t_ns)
             msg = self._clock_type()
             msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
             self.clock_pub.publish(msg)
 
+    def _say(self, line: str, end: str = "\n") -> None:
+        if self.options.progress is not None:
+            print(line, end=end, file=self.options.progress, flush=True)
+
     def run(self) -> ReplayStats:
-        """Publish the bag (once, or forever with ``loop``); returns what was done."""
+        """Wait for subscribers, publish the bag (once, or forever with ``loop``), count what was delivered."""
         o = self.options
-        if o.wait_for_subscribers_s > 0 and not self.wait_for_subscribers(o.wait_for_subscribers_s):
-            missing = [n for n, p in self.publishers.items() if p in self.volatile and p.get_subscription_count() == 0]
-            raise BagError(f"no subscriber appeared within {o.wait_for_subscribers_s:g} s for {missing}")
-        time.sleep(o.delay_s)
         stats = ReplayStats()
+        if o.wait_for_subscribers_s > 0:
+            stats.unmatched = self.wait_for_subscribers(o.wait_for_subscribers_s)
+            if stats.unmatched and o.warnings is not None:
+                print(
+                    f"[replay] no subscriber on {', '.join(stats.unmatched)} after {o.wait_for_subscribers_s:g} s; "
+                    "publishing anyway (what they miss is lost)",
+                    file=o.warnings,
+                    flush=True,
+                )
+        self._clock(self.bag.start_ns)
+        settle_end = time.monotonic() + o.delay_s
+        if self.check is not None:
+            stats.counted = True
+            topics = [self.names[n] for n in self.topics]
+            self.check.take_baseline(topics, o.delay_s + DIAGNOSTICS_WAIT_S, lambda: self._clock(self.bag.start_ns))
+        while time.monotonic() < settle_end:
+            self._clock(self.bag.start_ns)
+            time.sleep(min(0.02, max(0.0, settle_end - time.monotonic())))
         total = sum(self.bag.topics[n].message_count for n in self.topics)
         duration = (self.bag.end_ns - self.bag.start_ns) / 1e9
         wall0 = time.monotonic()
@@ -165,51 +218,64 @@ class Replayer:
             if not o.loop:
                 break
         stats.wall_s = time.monotonic() - wall0
-        for pub in self.publishers.values():  # let reliable subscribers receive the tail before the publishers go
-            if pub.get_subscription_count() > 0:
-                pub.wait_for_all_acked(_duration(2.0))
-        if o.progress is not None:
-            print(
-                f"\r[replay] done: {stats.messages} messages, {stats.bag_s:.1f} s of bag time in {stats.wall_s:.2f} s (x{stats.speed:.1f} real time)",
-                file=o.progress,
-            )
+        self._say(
+            f"\r[replay] done: {stats.messages} messages, {stats.bag_s:.1f} s of bag time in {stats.wall_s:.2f} s (x{stats.speed:.1f} real time)"
+        )
+        self._finish(stats)
         return stats
+
+    def _finish(self, stats: ReplayStats) -> None:
+        """Acknowledgements of reliable subscribers, subscribers per topic, the nodes' counts."""
+        from rclpy.qos import ReliabilityPolicy
+
+        end_ns, wall_end, rate = self._clock_ns, time.monotonic(), self.options.rate
+        deadline = wall_end + ACK_WAIT_S
+        for name, pub in self.publishers.items():
+            topic = self.names[name]
+            infos = self.node.get_subscriptions_info_by_topic(topic)
+            stats.subscribers[topic] = node_names(infos)
+            if any(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos):
+                stats.acked[topic] = bool(pub.wait_for_all_acked(_duration(max(0.0, deadline - time.monotonic()))))
+
+        def keep_clock_moving() -> None:  # nodes on sim time publish their status on sim-time timers
+            self._clock(end_ns + int((time.monotonic() - wall_end) * (rate if math.isfinite(rate) else 1.0) * 1e9))
+
+        if self.check is not None:
+            stats.deliveries = self.check.deliveries(stats.sent, FINAL_WAIT_S, keep_clock_moving)
+
+    def _wait_until(self, target: float, t0: int, start: float, next_ns: int) -> None:
+        """Sleep until monotonic ``target``, publishing on /clock at ``clock_hz`` the bag time reached
+        (never past ``next_ns``, the next message's log time: a late message does not turn the clock back)."""
+        o = self.options
+        period = 1.0 / o.clock_hz if o.clock_hz else 0.05
+        while (now := time.monotonic()) < target:
+            if self.clock_pub is not None and math.isfinite(o.rate):
+                self._clock(min(next_ns, t0 + int((now - start) * o.rate * 1e9)))
+            time.sleep(min(period, target - now))
 
     def _pass(self, stats: ReplayStats, total: int, duration: float) -> None:
         o = self.options
         start = time.monotonic()
         t0: int | None = None
         last_print = 0.0
-        period = 1.0 / o.clock_hz if o.clock_hz else None
+        gap = 1.0 / o.max_message_rate
         n = 0
         for m in self.bag.messages(self.topics):
             if t0 is None:
                 t0 = m.log_time_ns
             offset = (m.log_time_ns - t0) / 1e9
-            if math.isfinite(o.rate):
-                target = start + offset / o.rate
-                while True:
-                    now = time.monotonic()
-                    if now >= target:
-                        break
-                    if period is not None:
-                        self._clock(t0 + int((now - start) * o.rate * 1e9))
-                        time.sleep(min(period, target - now))
-                    else:
-                        time.sleep(min(0.05, target - now))
+            target = start + offset / o.rate if math.isfinite(o.rate) else -math.inf
+            # the limit's slots are 1/N apart; a late one (a sleep that overran) is caught up, by CATCH_UP slots at most
+            self._slot = max(target, self._slot + gap, time.monotonic() - CATCH_UP * gap)
+            self._wait_until(self._slot, t0, start, m.log_time_ns)
             self._clock(m.log_time_ns)
             self.publishers[m.topic].publish(m.data)
             n += 1
             stats.messages += 1
-            now = time.monotonic()
-            if o.progress is not None and now - last_print > 0.2:
+            stats.sent[self.names[m.topic]] += 1
+            if o.progress is not None and (now := time.monotonic()) - last_print > 0.2:
                 last_print = now
-                print(
-                    f"\r[replay] {offset:7.1f} / {duration:.1f} s bag time  {n}/{total} messages  pass {stats.loops + 1}",
-                    end="",
-                    file=o.progress,
-                    flush=True,
-                )
+                self._say(f"\r[replay] {offset:7.1f} / {duration:.1f} s bag time  {n}/{total} messages  pass {stats.loops + 1}", end="")
         if t0 is not None:
             stats.bag_s += duration
 
@@ -221,15 +287,31 @@ def _duration(seconds: float) -> Any:
 
 
 def replay(path: str | Path, options: ReplayOptions, *, ros_args: list[str] | None = None) -> ReplayStats:
-    """Replay a bag in a node of its own (``irld_replay``) and shut down."""
+    """Replay a bag in a node of its own (``irld_replay``, spun in a thread for /diagnostics) and shut down."""
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     bag = BagReader(path)
     rclpy.init(args=["irld-ros", *(ros_args or [])], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("irld_replay")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=_spin, args=(executor,), daemon=True)
     try:
-        return Replayer(node, bag, options).run()
+        replayer = Replayer(node, bag, options)
+        spinner.start()
+        return replayer.run()
     finally:
+        executor.shutdown(timeout_sec=2.0)
+        if spinner.is_alive():
+            spinner.join(timeout=5.0)  # the spin thread ends before the node and context go
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _spin(executor: Any) -> None:
+    try:
+        executor.spin()
+    except Exception:  # noqa: BLE001 - shutdown races end the spin thread
+        pass
