@@ -62,8 +62,13 @@ not sent again; for a lossless link from a reliable writer set the node's standa
 ``human/action``): the node honours ``qos_overrides`` for reliability, history and depth
 of its three input readers (:data:`READER_OVERRIDES`)."""
 EPISODE_QOS = Qos(reliability="reliable", durability="volatile", depth=10)
-"""Episode markers ("start" / "end"): reliable (a lost marker would merge or split
-episodes); a best-effort publisher needs ``qos_overrides./<ns>/human/episode.subscription.reliability:=best_effort``."""
+"""Episode markers ("start" / "end"), as a publisher offers them: reliable (a lost marker
+would merge or split episodes)."""
+EPISODE_READER = Qos(reliability="reliable", durability="volatile", depth=1000)
+"""The node's reader of episode markers: reliable, and as deep as the sample readers, so a
+burst of markers (one-step episodes, a replay at full speed) waits in the reader instead
+of replacing its oldest; a best-effort publisher needs
+``qos_overrides./<ns>/human/episode.subscription.reliability:=best_effort``."""
 READER_OVERRIDES = ("history", "depth", "reliability")
 """The QoS policies of the node's input readers (pose, action, episode) that the standard
 ``qos_overrides.<topic>.subscription.<policy>`` parameters may set at start-up."""

@@ -116,7 +116,7 @@ class InputReaders:
         self.loss = ReaderLoss()
         group = {"callback_group": callback_group}
         overrides = {"qos_overriding_options": READER_OVERRIDES, **group}  # qos_overrides.<topic>.subscription.<policy>
-        reader, episode = convert.rclpy_qos(I.SAMPLE_READER), convert.rclpy_qos(I.EPISODE_QOS)
+        reader, episode = convert.rclpy_qos(I.SAMPLE_READER), convert.rclpy_qos(I.EPISODE_READER)
         self._covariance = settings().pose_with_covariance  # read-only: the pose topic's type for the node's life
         pose_type = PoseWithCovarianceStamped if self._covariance else PoseStamped
         self.pose = node.create_subscription(

@@ -1,0 +1,73 @@
+"""Episode markers are never lost in a burst: 1,000 one-step episodes published as fast as
+rclpy can, and every "start" / "end" reaches the node, so no two episodes merge into a
+false transition ("stayed but moved").  The node runs as its own process."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_util import Listener, Spinner, started_node, wait_for
+from std_msgs.msg import String
+
+from irld_ros.core.maps.thesis import designed_map
+from irld_ros.node.persistence import LOG_NAME, decode_records
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+EPISODES = 1000
+MAP = designed_map()
+S = 1_000_000_000
+
+
+def stamped(msg, t_ns: int):
+    msg.header.frame_id = "map"
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, S)
+    return msg
+
+
+def test_a_thousand_one_step_episodes_make_no_false_transition(tmp_path):
+    ns = f"/markers_{os.getpid()}"
+    state = tmp_path / "state"
+    spinner = Spinner()
+    procs: list = []
+    try:
+        node = spinner.node("one_step_person")
+        listener = Listener(node, f"{ns}/estimator")
+        lossless = [f"qos_overrides.{ns}/human/{t}.subscription.reliability:=reliable" for t in ("pose", "action")]
+        args = ["--ros-args", "-r", f"__ns:={ns}", "-p", "map_file:=designed", "-p", f"state_dir:={state}", "-p", "diagnostics_period:=0.2"]
+        args += ["-p", "update_on_episode_end:=false", *(a for q in lossless for a in ("-p", q))]
+        started_node(args, listener, procs, log=tmp_path / "node.log")
+        qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+        pose_pub = node.create_publisher(PoseStamped, f"{ns}/human/pose", qos)
+        action_pub = node.create_publisher(TwistStamped, f"{ns}/human/action", qos)
+        episode_pub = node.create_publisher(String, f"{ns}/human/episode", qos)
+        for pub in (pose_pub, action_pub, episode_pub):
+            wait_for(lambda pub=pub: pub.get_subscription_count() > 0, 20, f"the node's subscription to {pub.topic_name}")
+        t0 = time.time_ns() - 2000 * S  # stamps in the node's past
+        for i in range(EPISODES):
+            r, c = 0, i % 7  # along the top row: episode i+1 starts one cell right of episode i
+            x, y = c + 0.5, 6.5 - r
+            episode_pub.publish(String(data="start"))
+            for step in range(2):  # two samples in the same cell, "stay": one transition (A, stay, A)
+                t = t0 + i * S + step * S // 2
+                pose = stamped(PoseStamped(), t)
+                pose.pose.position.x, pose.pose.position.y, pose.pose.orientation.w = x, y, 1.0
+                pose_pub.publish(pose)
+                action_pub.publish(stamped(TwistStamped(), t))
+            episode_pub.publish(String(data="end"))
+        wait_for(lambda: listener.diag().get("received.episode") == str(2 * EPISODES), 60, "every marker at the node", detail=listener.diag)
+        wait_for(lambda: int(listener.diag().get("accepted_transitions", "0")) >= EPISODES - 5, 30, "the transitions", detail=listener.diag)
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=20)
+        spinner.close()
+    records, _ = decode_records((state / LOG_NAME).read_bytes())
+    false = [(r.s, r.a, r.s_next) for r in records if r.s != r.s_next]
+    assert not false, f"{len(false)} of {len(records)} transitions join two episodes: {false[:5]}"
+    assert len(records) == EPISODES
