@@ -159,7 +159,7 @@ KRYLOV_RTOL = 1e-6
 """Relative residual of each Krylov solve of :func:`forward_value_sensitivities`: the
 sensitivities feed the Laplace uncertainty, not the gradient, so they need no tighter
 solve: the Hessian from Krylov sensitivities agrees with the sparse LU's to this relative
-tolerance (``test/core/test_laplace_scaling.py``)."""
+tolerance (``test/core/test_laplace.py``)."""
 KRYLOV_THREADS = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)))
 """Worker threads over the independent right-hand sides of the Krylov solves (numpy's
 vector loops and scipy's sparse mat-vec release the GIL; the solves are bound by memory
