@@ -114,3 +114,21 @@ def diagnostic_report(
     if damage and level != ERROR:
         level, message = WARN, f"{damage}; {message}"
     return DiagnosticReport(level, message, values)
+
+
+class LossWatch:
+    """Says so while samples are being lost: a report whose ``lost.*`` counts grew since the
+    last report it saw goes WARN (if it was OK) with how many were lost meanwhile, and is OK
+    again once a period passes without loss.  The counts stay in the values either way."""
+
+    def __init__(self) -> None:
+        self.last_total: int | None = None
+
+    def apply(self, report: DiagnosticReport) -> DiagnosticReport:
+        """``report`` with the loss since the last one applied (in place; returned)."""
+        total = sum(int(v) for k, v in report.values.items() if k.startswith("lost.") and str(v).isdigit())
+        new = total - (self.last_total if self.last_total is not None else total)
+        self.last_total = total
+        if new > 0 and report.level == OK:
+            report.level, report.message = WARN, f"losing samples: {new} lost since the last status (lost.*); {report.message}"
+        return report

@@ -32,7 +32,7 @@ from ..core.errors import IRLDError, MissingGoalError
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
 from ..node.controller import EstimatorController
-from ..node.diagnostics import DiagnosticReport
+from ..node.diagnostics import DiagnosticReport, LossWatch
 from ..node.persistence import StateDir
 from ..node.settings import NodeSettings
 from ..node.storage import NodeStorage
@@ -79,7 +79,7 @@ class EstimatorRuntime:
     def __init__(self, node: Node, config: EstimatorConfig, settings: NodeSettings, *, active: bool = True) -> None:
         # first: a state directory that is refused (or held by another node) leaves nothing behind
         storage = NodeStorage(StateDir.of_node(node.get_fully_qualified_name(), settings.state_dir), node.get_logger())
-        self.node, self.outputs = node, Outputs(node)
+        self.node, self.outputs, self._loss = node, Outputs(node), LossWatch()
         loaded, goal_less, map_error = read_map_file(settings)  # ends the plain node, fails the lifecycle node's configure
         clock_ns = lambda: node.get_clock().now().nanoseconds  # noqa: E731
         self.controller = c = EstimatorController(
@@ -138,7 +138,7 @@ class EstimatorRuntime:
         report = self.controller.report(map_rejection=maps.map_rejection, waiting_for=maps.waiting_for())
         with self.controller.lock:
             report.values |= self.inputs.loss.values(self.inputs.queue_depths())
-        return report
+        return self._loss.apply(report)
 
     def _publish_diagnostics(self) -> None:
         if self.outputs.active:
