@@ -51,7 +51,7 @@ def test_the_fixture_tests_pass_in_a_fresh_clone_with_nothing_beside_it(tmp_path
     tracked_files()
     clone = tmp_path / "alone" / "irld_ros"
     subprocess.run(["git", "clone", "--quiet", str(ROOT), str(clone)], check=True, timeout=120)
-    assert not (clone.parent / "shared").exists()
+    assert list(clone.parent.iterdir()) == [clone]  # nothing beside the clone
     tests = fixture_tests(clone)
     assert len(tests) >= 5, f"expected the nav2 / rosbag2 fixture tests in the clone, found {tests}"
     env = {**os.environ, "PYTHONPATH": str(clone)}  # the clone's irld_ros before the editable install's
@@ -63,7 +63,7 @@ def test_the_fixture_tests_pass_in_a_fresh_clone_with_nothing_beside_it(tmp_path
         text=True,
         timeout=600,
     )
-    assert done.returncode == 0, f"fixture tests failed in a clone without ../shared:\n{done.stdout[-4000:]}\n{done.stderr[-2000:]}"
+    assert done.returncode == 0, f"fixture tests failed in a clone with nothing beside it:\n{done.stdout[-4000:]}\n{done.stderr[-2000:]}"
     assert re.search(r"\d+ passed", done.stdout)
     imported = subprocess.run(
         [sys.executable, "-c", "import irld_ros; print(irld_ros.__file__)"], cwd=clone, env=env, capture_output=True, text=True, check=True

@@ -215,3 +215,31 @@ def replay_into_node(spinner: Spinner, bag: Path, tile_map: Any, tmp_path: Path,
 
     wait_for(lambda: received() == sent, 30, f"the node to receive every message the replay sent ({sent})", detail=received)
     return listener, state_dir
+
+
+def pose_msg(t_ns: int, x: float, y: float, frame_id: str = "map") -> Any:
+    """A PoseStamped at map-frame (x, y), stamped ``t_ns``."""
+    from geometry_msgs.msg import PoseStamped
+
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.orientation.w = float(x), float(y), 1.0
+    return msg
+
+
+def twist_msg(t_ns: int, vx: float, vy: float = 0.0, frame_id: str = "map") -> Any:
+    """A TwistStamped of intended velocity (vx, vy), stamped ``t_ns``."""
+    from geometry_msgs.msg import TwistStamped
+
+    msg = TwistStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    msg.twist.linear.x, msg.twist.linear.y = float(vx), float(vy)
+    return msg
+
+
+def wait_for_subscribers(*publishers: Any, timeout: float = 20.0) -> None:
+    """Wait until each publisher has a subscriber (the node's reader matched)."""
+    for pub in publishers:
+        wait_for(lambda pub=pub: pub.get_subscription_count() > 0, timeout, f"the node's subscription to {pub.topic_name}")

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import QoSProfile
-from ros_util import ROOT, Listener, Spinner, started_node, wait_for
+from ros_util import ROOT, Listener, Spinner, started_node, wait_for, wait_for_subscribers
 from std_msgs.msg import String
 
 pytestmark = pytest.mark.ros
@@ -36,8 +37,8 @@ def test_the_readme_by_hand_example_logs_no_warning(tmp_path):
         pose_pub = node.create_publisher(PoseStamped, f"{ns}/human/pose", qos)
         action_pub = node.create_publisher(TwistStamped, f"{ns}/human/action", qos)
         episode_pub = node.create_publisher(String, f"{ns}/human/episode", qos)
-        for pub in (pose_pub, action_pub, episode_pub):
-            wait_for(lambda pub=pub: pub.get_subscription_count() > 0, 20, f"the node's subscription to {pub.topic_name}")
+        wait_for_subscribers(pose_pub, action_pub, episode_pub)
+        time.sleep(1.0)  # discovery is two-sided: the node's best-effort reader may match our writer a little later
         for sec, x in ((1, 0.5), (2, 1.5), (3, 2.5)):  # the bottom row's cells, left to right; no action after the last pose
             pose = PoseStamped()
             pose.header.stamp.sec, pose.header.frame_id = sec, "map"

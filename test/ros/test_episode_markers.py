@@ -10,7 +10,7 @@ import time
 import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_util import Listener, Spinner, started_node, wait_for
+from ros_util import Listener, Spinner, pose_msg, started_node, twist_msg, wait_for, wait_for_subscribers
 from std_msgs.msg import String
 
 from irld_ros.core.maps.thesis import designed_map
@@ -21,12 +21,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 EPISODES = 1000
 MAP = designed_map()
 S = 1_000_000_000
-
-
-def stamped(msg, t_ns: int):
-    msg.header.frame_id = "map"
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, S)
-    return msg
 
 
 def test_a_thousand_one_step_episodes_make_no_false_transition(tmp_path):
@@ -45,8 +39,7 @@ def test_a_thousand_one_step_episodes_make_no_false_transition(tmp_path):
         pose_pub = node.create_publisher(PoseStamped, f"{ns}/human/pose", qos)
         action_pub = node.create_publisher(TwistStamped, f"{ns}/human/action", qos)
         episode_pub = node.create_publisher(String, f"{ns}/human/episode", qos)
-        for pub in (pose_pub, action_pub, episode_pub):
-            wait_for(lambda pub=pub: pub.get_subscription_count() > 0, 20, f"the node's subscription to {pub.topic_name}")
+        wait_for_subscribers(pose_pub, action_pub, episode_pub)
         t0 = time.time_ns() - 2000 * S  # stamps in the node's past
         for i in range(EPISODES):
             r, c = 0, i % 7  # along the top row: episode i+1 starts one cell right of episode i
@@ -54,10 +47,8 @@ def test_a_thousand_one_step_episodes_make_no_false_transition(tmp_path):
             episode_pub.publish(String(data="start"))
             for step in range(2):  # two samples in the same cell, "stay": one transition (A, stay, A)
                 t = t0 + i * S + step * S // 2
-                pose = stamped(PoseStamped(), t)
-                pose.pose.position.x, pose.pose.position.y, pose.pose.orientation.w = x, y, 1.0
-                pose_pub.publish(pose)
-                action_pub.publish(stamped(TwistStamped(), t))
+                pose_pub.publish(pose_msg(t, x, y))
+                action_pub.publish(twist_msg(t, 0.0))
             episode_pub.publish(String(data="end"))
         wait_for(lambda: listener.diag().get("received.episode") == str(2 * EPISODES), 60, "every marker at the node", detail=listener.diag)
         wait_for(lambda: int(listener.diag().get("accepted_transitions", "0")) >= EPISODES - 5, 30, "the transitions", detail=listener.diag)

@@ -13,7 +13,7 @@ import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
-from ros_util import Listener, Spinner, started_node, wait_for
+from ros_util import Listener, Spinner, pose_msg, started_node, twist_msg, wait_for, wait_for_subscribers
 from std_msgs.msg import String
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -39,22 +39,6 @@ def payloads(valid: bytes, rng: np.random.Generator, n: int) -> list[bytes]:
     return out
 
 
-def pose(t_ns: int, x: float, y: float) -> PoseStamped:
-    msg = PoseStamped()
-    msg.header.frame_id = "map"
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-    msg.pose.position.x, msg.pose.position.y, msg.pose.orientation.w = x, y, 1.0
-    return msg
-
-
-def twist(t_ns: int, vx: float) -> TwistStamped:
-    msg = TwistStamped()
-    msg.header.frame_id = "map"
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
-    msg.twist.linear.x = vx
-    return msg
-
-
 def test_malformed_payloads_are_counted_and_the_node_keeps_its_data(tmp_path):
     ns = f"/fuzz_{os.getpid()}"
     log = tmp_path / "node.log"
@@ -74,11 +58,10 @@ def test_malformed_payloads_are_counted_and_the_node_keeps_its_data(tmp_path):
         for kind, msg_type in (("pose", PoseStamped), ("action", TwistStamped), ("episode", String)):
             pubs[kind] = node.create_publisher(msg_type, f"{ns}/human/{kind}", qos)
             good_pubs[kind] = tracker.create_publisher(msg_type, f"{ns}/human/{kind}", qos)
-        for pub in [*pubs.values(), *good_pubs.values()]:
-            wait_for(lambda pub=pub: pub.get_subscription_count() > 0, 20, f"the node's subscription to {pub.topic_name}")
+        wait_for_subscribers(*pubs.values(), *good_pubs.values())
         valid = {
-            "pose": serialize_message(pose(1, 0.5, 0.5)),
-            "action": serialize_message(twist(1, 1.0)),
+            "pose": serialize_message(pose_msg(1, 0.5, 0.5)),
+            "action": serialize_message(twist_msg(1, 1.0)),
             "episode": serialize_message(String(data="noise")),  # flipped and still well-formed: a bad command, never a start
         }
         bad = {kind: payloads(valid[kind], rng, PAYLOADS) for kind in pubs}
@@ -88,10 +71,10 @@ def test_malformed_payloads_are_counted_and_the_node_keeps_its_data(tmp_path):
                 pub.publish(bad[kind][i])
             if i % 30 == 0 and good < 6:  # a good sample now and then: along the bottom row, right
                 t = t0 + good * 1_000_000_000
-                good_pubs["pose"].publish(pose(t, 0.5 + good, 0.5))
-                good_pubs["action"].publish(twist(t, 1.0))
+                good_pubs["pose"].publish(pose_msg(t, 0.5 + good, 0.5))
+                good_pubs["action"].publish(twist_msg(t, 1.0))
                 good += 1
-        good_pubs["pose"].publish(pose(t0 + good * 1_000_000_000, 0.5 + good, 0.5))  # the last pose, then the episode's end
+        good_pubs["pose"].publish(pose_msg(t0 + good * 1_000_000_000, 0.5 + good, 0.5))  # the last pose, then the episode's end
         good_pubs["episode"].publish(String(data="end"))
         wait_for(
             lambda: listener.diag().get("accepted_transitions") == str(good), 30, f"{good} good transitions accepted", detail=listener.diag
