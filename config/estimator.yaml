@@ -47,7 +47,7 @@
     update_period: 0.0  # seconds between periodic updates when new transitions arrived; 0 = no periodic updates
     update_every: 0  # update after this many new transitions; 0 = off
     update_on_episode_end: true  # update when an episode ends ('end' on human/episode, or a time gap)
-    max_transitions: 100000  # bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)
+    max_transitions: 100000  # bound of the transition buffer the updates fit; beyond it the oldest leave memory (counted), never the log on disk, and raising it brings them back
     max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner) and of the held episode commands; beyond it the oldest is dropped and counted (a held command is applied instead)
     forgetting_factor: 1.0  # weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget
     pairing_tolerance: 0.005  # largest header-stamp difference of a pose and the action paired with it

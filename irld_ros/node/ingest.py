@@ -29,7 +29,7 @@ from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
 from ..core.pairing import PairingSettings, Transition
 from .buffers import TransitionBuffer, TransitionRecord
-from .persistence import TransitionLog
+from .persistence import TransitionLog, logged_records
 from .settings import NodeSettings
 from .stream import SampleStream
 
@@ -60,17 +60,31 @@ class Ingest:
         """Buffered transitions newer than the current estimate."""
         self._stream: SampleStream | None = None
         self._episodes_ended = 0
-        self._log_records = 0
         self._last_sample_clock_ns = 0
         self._idle_reported = False
         self._on_update_due = on_update_due
 
     def configure(self, settings: NodeSettings) -> None:
         """New settings; they apply to the next message."""
+        grows = settings.max_transitions > self.buffer.bound
         self.settings = settings
         self.buffer.set_bound(settings.max_transitions)
+        if grows and self.store is not None:  # the bound only ever limited memory: older transitions come back from the log
+            self._refill_buffer()
         if self._stream is not None:
             self._stream.configure(PairingSettings.of(settings), **_stream_options(settings))
+
+    def _refill_buffer(self) -> None:
+        """The newest ``max_transitions`` of the log's records and the buffered ones (the log
+        keeps every accepted transition; the buffer bounds only what is held in memory)."""
+        assert self.store is not None
+        newest = self.buffer.records()
+        first_buffered = newest[0].seq if newest else self.accepted
+        older = [r for r in logged_records(self.store.path) if r.seq < first_buffered]
+        self.buffer.clear()
+        for r in older[-self.settings.max_transitions :] + newest:
+            self.buffer.append(r)
+        self.new_since_update = len(self.buffer)
 
     # ------------------------------------------------------------ state
 
@@ -102,7 +116,6 @@ class Ingest:
         self.buffer.clear()
         for r in records:
             self.buffer.append(r)
-        self._log_records = len(records)
         self.accepted = records[-1].seq + 1 if records else 0
         next_episode = max((r.episode for r in records), default=-1) + 1
         self._episodes_ended = 0
@@ -142,7 +155,7 @@ class Ingest:
             self._stream.restart()
         if self.store is not None:
             self.store.rewrite([])
-        self.accepted = self._log_records = self.new_since_update = 0
+        self.accepted = self.new_since_update = 0
         return n
 
     def sync_log(self) -> None:
@@ -222,12 +235,8 @@ class Ingest:
             self.store.append([record])
             if self.settings.log_sync_period == 0:
                 self.store.sync()
-            self._log_records += 1
             self.buffer.append(record)
             self.new_since_update += 1
-            if self._log_records > 2 * self.settings.max_transitions:
-                self.store.rewrite(self.buffer.records())
-                self._log_records = len(self.buffer)
             self.check_count_trigger()
         if self._stream.episodes_ended > self._episodes_ended:
             self._episodes_ended = self._stream.episodes_ended

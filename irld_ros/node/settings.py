@@ -91,7 +91,11 @@ class NodeSettings:
     update_every: int = setting(0, "update after this many new transitions; 0 = off", lo=0, hi=10_000_000)
     update_on_episode_end: bool = setting(True, "update when an episode ends ('end' on human/episode, or a time gap)")
     max_transitions: int = setting(
-        100_000, "bound of the transition buffer; beyond it the oldest transitions are dropped (and counted)", lo=1, hi=100_000_000
+        100_000,
+        "bound of the transition buffer the updates fit; beyond it the oldest leave memory (counted), never the log on disk,"
+        " and raising it brings them back",
+        lo=1,
+        hi=100_000_000,
     )
     max_pending: int = pairing_setting("max_pending")
     forgetting_factor: float = setting(

@@ -178,13 +178,17 @@ def test_update_every_counts_new_transitions_since_the_estimate(tmp_path):
     assert feed.due == 1 and feed.ingest.new_since_update == 1
 
 
-def test_the_buffer_bound_drops_the_oldest_and_the_log_is_compacted(tmp_path):
+def test_the_buffer_bound_drops_the_oldest_from_memory_never_from_the_log(tmp_path):
     feed = Feed(tmp_path, max_transitions=2, update_on_episode_end=False)
-    feed.walk(ROW0)  # 6 transitions: beyond 2 x the bound the log is rewritten
+    feed.walk(ROW0)  # 6 transitions
     ing = feed.ingest
     assert len(ing.buffer) == 2 and ing.rejected[I.BUFFER_OVERFLOW] == 4
     assert [r.seq for r in ing.buffer.records()] == [4, 5] and ing.accepted == 6
-    assert [r.seq for r in feed.log()] == [3, 4, 5]  # rewritten as the buffer (3, 4) at the 5th, then the 6th appended
+    assert [r.seq for r in feed.log()] == [0, 1, 2, 3, 4, 5]  # max_transitions bounds memory: the log keeps every one
+    ing.configure(ing.settings.with_updates(max_transitions=100))  # set back: the older ones come back from the log
+    assert [r.seq for r in ing.buffer.records()] == [0, 1, 2, 3, 4, 5] and ing.new_since_update == 6
+    ing.configure(ing.settings.with_updates(max_transitions=3))
+    assert [r.seq for r in ing.buffer.records()] == [3, 4, 5] and len(feed.log()) == 6
 
 
 def test_reset_clears_buffer_and_log(tmp_path):

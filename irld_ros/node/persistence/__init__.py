@@ -63,7 +63,7 @@ in the core's YAML format, written atomically too.
 """
 
 from .files import LOCK_NAME, LOG_NAME, MAP_NAME, SNAPSHOT_NAME, TEMPORARIES, TMP_SUFFIX, atomic_write, set_aside
-from .log import TransitionLog
+from .log import TransitionLog, logged_records
 from .records import HEADER_SIZE, MAGIC, RECORD_SIZE, LogScan, decode_records, encode_record, scan_records
 from .snapshot import (
     SNAPSHOT_VERSION,
@@ -101,6 +101,7 @@ __all__ = [
     "encode_record",
     "estimate_from_snapshot",
     "estimate_to_snapshot",
+    "logged_records",
     "map_fingerprint",
     "read_snapshot",
     "remove_snapshot",

@@ -280,6 +280,14 @@ class TransitionLog:
             self._fd = None
 
 
+def logged_records(path: Path) -> list[TransitionRecord]:
+    """The intact records of the log at ``path`` as they are on disk now (none if it cannot be read)."""
+    try:
+        return scan_records(_read_regular(path)).records
+    except OSError:
+        return []
+
+
 def rewrite_v1(path: Path, header: bytes, scan: LogScan) -> str:
     """Rewrite a :data:`MAGIC_V1` log at ``path`` in this format under ``header`` (its records
     without poses, task 0), the old file kept aside; the sentence saying so.  A log that
