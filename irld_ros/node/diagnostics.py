@@ -76,6 +76,9 @@ def diagnostic_report(
         if store.skipped_records or store.skipped_bytes:
             kept = f", the damaged file kept as {store.damaged_copy}" if store.damaged_copy is not None else ""
             damage = f"transition log was damaged: {store.skipped_records} records skipped{kept}"
+        if store.moved_aside is not None:  # a log that could not be read as this map's: kept, not in use
+            values["log_set_aside"] = str(store.moved_aside)
+            damage = f"the transition log found at start was set aside as {store.moved_aside} (not in use)"
     if write_error:
         values["write_error"] = write_error
     if est is not None:

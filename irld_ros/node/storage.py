@@ -33,7 +33,7 @@ from .persistence import (
     write_map,
     write_snapshot,
 )
-from .tasks import TASKS_NAME, TaskTable, candidate_maps
+from .tasks import TASKS_NAME, TaskTable, candidate_maps, switch_task_file
 from .worker import CurrentEstimate
 
 if TYPE_CHECKING:
@@ -81,6 +81,7 @@ class NodeStorage:
         records = store.open()
         for note in store.notes:  # what opening repaired: a torn tail, damage, a log set aside
             self._log.warning(note)
+        switch_task_file(self.path, self.fingerprint)
         self.tasks = TaskTable.load(self.path, self.fingerprint, tile_map.n_states)
         if store.upgraded and not len(self.tasks):
             self.tasks.add(tile_map.rewards)  # an IRLDLOG1 log was for this very goal: its task 0

@@ -21,6 +21,8 @@ task's rewards; otherwise their task union, with the candidate sets used.  No rc
 from __future__ import annotations
 
 import json
+import os
+import re
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -175,3 +177,24 @@ def update_inputs(ingest: Ingest, tasks: TaskTable) -> dict[str, Any]:
             ep.task = codes[ep.task]
         out |= {"pose_episodes": tuple(episodes), "geometry": ingest.geometry, "pose_noise_std": s.pose_noise_std}
     return out
+
+
+def switch_task_file(directory: str | Path, fingerprint: bytes) -> None:
+    """Keep another map's ``tasks.json`` under that map's name (``tasks.<16 hex digits>.json``)
+    and bring back this map's, as the transition log is kept and brought back
+    (:func:`~irld_ros.node.persistence.log.park`); a file that does not read as a table is left."""
+    path = Path(directory) / TASKS_NAME
+    try:
+        owner = json.loads(_read_regular(path)).get("map_sha256")
+    except (OSError, ValueError, AttributeError):
+        owner = None
+    try:
+        if isinstance(owner, str) and re.fullmatch(r"[0-9a-f]{64}", owner) and owner != fingerprint.hex():
+            kept = path.with_name(f"tasks.{owner[:16]}.json")
+            if not os.path.lexists(kept):
+                os.rename(path, kept)
+        mine = path.with_name(f"tasks.{fingerprint.hex()[:16]}.json")
+        if not os.path.lexists(path) and os.path.isfile(mine) and not os.path.islink(mine):
+            os.rename(mine, path)
+    except OSError:
+        pass  # the table is then what TaskTable.load finds: the transitions' tasks are reported as unknown, not lost

@@ -40,6 +40,7 @@ from irld_ros.node.persistence import (
 )
 from irld_ros.node.persistence import files as persistence_files
 from irld_ros.node.persistence import records as persistence_records
+from irld_ros.node.persistence.log import parked_path
 
 FP = bytes(range(32))
 OTHER_FP = bytes([7]) * 32
@@ -279,36 +280,49 @@ def test_empty_or_bad_magic_log_is_kept_aside_and_not_called_another_maps(tmp_pa
     assert decode_records((tmp_path / P.LOG_NAME).read_bytes())[0] == [_record(0)]
 
 
-def test_log_of_another_map_is_moved_aside(tmp_path):
+def test_log_of_another_map_is_kept_under_that_maps_name_and_comes_back_with_it(tmp_path):
     old = _write_log(tmp_path, _records(5), OTHER_FP)
     log = TransitionLog(tmp_path, FP)
     assert log.open() == []
-    assert log.moved_aside is not None and log.moved_aside.read_bytes() == old
-    assert log.moved_aside.name.startswith("transitions.log.stale-")
-    assert "was written for another map" in log.notes[0]
+    parked = parked_path(tmp_path / P.LOG_NAME, OTHER_FP)
+    assert log.moved_aside is None and parked.read_bytes() == old
+    assert "was written for another map" in log.notes[0] and str(parked) in log.notes[0]
+    log.append(_records(3, first=100))
     log.close()
+    back = TransitionLog(tmp_path, OTHER_FP)
+    assert back.open() == _records(5)  # the other map again: its transitions are back
+    back.close()
+    assert decode_records(parked_path(tmp_path / P.LOG_NAME, FP).read_bytes())[0] == _records(3, first=100)
+
+
+def test_switching_maps_back_and_forth_loses_no_map_s_transitions(tmp_path):
+    """Map A -> B -> A -> B -> A: each map's log comes back with all it had, nothing set aside."""
+    counts = {FP: 0, OTHER_FP: 0}
+    for i, fp in enumerate([FP, OTHER_FP, FP, OTHER_FP, FP]):
+        log = TransitionLog(tmp_path, fp)
+        assert len(log.open()) == counts[fp]
+        log.append(_records(10 * (i + 1), first=1000 * i))
+        counts[fp] += 10 * (i + 1)
+        log.close()
+    assert counts == {FP: 90, OTHER_FP: 60}
+    assert len(decode_records((tmp_path / P.LOG_NAME).read_bytes())[0]) == 90
+    assert len(decode_records(parked_path(tmp_path / P.LOG_NAME, OTHER_FP).read_bytes())[0]) == 60
+    assert not list(tmp_path.glob("transitions.log.stale-*"))
 
 
 def test_set_aside_names_never_collide(tmp_path, monkeypatch):
-    """Map A -> B -> A -> B within a second: every earlier log survives under its own name."""
-    for i, fp in enumerate([FP, OTHER_FP, FP, OTHER_FP, FP]):
-        log = TransitionLog(tmp_path, fp)
-        log.open()
-        log.append(_records(10 * (i + 1)))
-        log.close()
-    stale = sorted(tmp_path.glob("transitions.log.stale-*"))
-    assert len(stale) == 4
-    assert sorted(len(decode_records(p.read_bytes())[0]) for p in stale) == [10, 20, 30, 40]
+    """Damaged logs set aside within one clock tick: every one survives under its own name."""
     monkeypatch.setattr(persistence_files.time, "time_ns", lambda: 1_700_000_000_123_456_789)  # a clock that stands still
-    for fp in (OTHER_FP, FP, OTHER_FP):
-        TransitionLog(tmp_path, fp).open()
-    names = [p.name for p in tmp_path.glob("transitions.log.stale-*")]
-    assert len(names) == 7 and len(set(names)) == 7
+    for _ in range(3):
+        (tmp_path / P.LOG_NAME).write_bytes(b"not a log")
+        TransitionLog(tmp_path, FP).open()
+    names = [p.name for p in tmp_path.glob("transitions.log.damaged-*")]
+    assert len(names) == 3 and len(set(names)) == 3
     assert any(name.endswith(".123456789-2") for name in names)
 
 
 def test_set_aside_works_without_hard_links(tmp_path, monkeypatch):
-    """On a file system without hard links the damaged file is copied and a whole log renamed."""
+    """On a file system without hard links the damaged file is copied and a whole log renamed (here: an empty one)."""
 
     def no_links(*args, **kwargs):
         raise OSError(errno.EPERM, "Operation not permitted")
@@ -321,10 +335,10 @@ def test_set_aside_works_without_hard_links(tmp_path, monkeypatch):
     log = TransitionLog(tmp_path, FP)
     assert len(log.open()) == 19 and log.damaged_copy is not None and log.damaged_copy.read_bytes() == bytes(damaged)
     log.close()
-    other = TransitionLog(tmp_path, OTHER_FP)
-    assert other.open() == [] and other.moved_aside is not None
-    assert decode_records(other.moved_aside.read_bytes())[0] == [r for r in _records(20) if r.seq != 5]
-    other.close()
+    (tmp_path / P.LOG_NAME).write_bytes(b"")
+    again = TransitionLog(tmp_path, FP)
+    assert again.open() == [] and again.moved_aside is not None and again.moved_aside.name.startswith("transitions.log.damaged-")
+    again.close()
 
 
 # ------------------------------------------------------------------- symbolic links

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.estimators import Estimate
 from irld_ros.core.maps.thesis import designed_map
+from irld_ros.node.buffers import TransitionRecord
 from irld_ros.node.persistence import SNAPSHOT_NAME, SnapshotDamaged, StateDir, check_snapshot, map_fingerprint, read_snapshot
 from irld_ros.node.storage import NodeStorage
 from irld_ros.node.worker import CurrentEstimate
@@ -115,3 +117,29 @@ def test_a_torn_or_garbage_snapshot_is_damaged_not_a_traceback(storage):
     current = CurrentEstimate()
     storage.restore(current, TILE_MAP)
     assert current.estimate is None and "not JSON" in storage.snapshot_set_aside
+
+
+def test_another_map_and_back_brings_back_the_transitions_and_the_goals(tmp_path):
+    """A map that differs by one cell sets nothing aside for good: its log and task table are
+    kept under its own names while the other map is in use, and come back with it."""
+    tiles = TILE_MAP.tiles.copy()
+    tiles[0, 0] = 1  # a pit where there was land
+    other = replace(TILE_MAP, tiles=tiles)
+    store = NodeStorage(StateDir(tmp_path / "state"), logging.getLogger("test_storage"))
+    log, records = store.open_log(TILE_MAP)
+    assert records == []
+    store.task_of(TILE_MAP)
+    log.append([TransitionRecord(i, 1, 1, 2, 0, 1_000 + i) for i in range(273)])
+    log.close()
+    log, records = store.open_log(other)
+    assert records == [] and store.fingerprint != map_fingerprint(TILE_MAP)
+    store.task_of(replace(other, rewards=np.roll(other.rewards, 1)))  # the other map's own goal
+    log.close()
+    log, records = store.open_log(TILE_MAP)
+    assert [r.seq for r in records] == list(range(273))
+    assert len(store.tasks) == 1 and np.array_equal(store.tasks.rewards[0], TILE_MAP.rewards.reshape(-1))
+    log.close()
+    log, records = store.open_log(other)
+    assert records == [] and len(store.tasks) == 1 and store.tasks.find(np.roll(other.rewards, 1)) == 0
+    log.close()
+    store.release()

@@ -199,13 +199,15 @@ def test_corrupt_record_checksum_skips_only_that_record(tmp_path):
     assert TransitionLog(tmp_path, fp).open() == [_record(i) for i in range(5) if i != 3]
 
 
-def test_log_of_another_map_is_moved_aside(tmp_path):
+def test_log_of_another_map_is_kept_and_comes_back(tmp_path):
     log = TransitionLog(tmp_path, bytes(32))
     log.open()
     log.append([_record(0)])
     log.close()
     other = TransitionLog(tmp_path, bytes([1]) * 32)
-    assert other.open() == []
-    assert other.moved_aside is not None and other.moved_aside.exists()
+    assert other.open() == [] and other.moved_aside is None
     other.close()
+    again = TransitionLog(tmp_path, bytes(32))
+    assert again.open() == [_record(0)]
+    again.close()
     assert struct.calcsize("<II") == 8

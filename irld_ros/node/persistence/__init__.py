@@ -41,11 +41,13 @@ record.  Fewer than one record's bytes after the last intact record are a torn t
 (a write cut short) and are cut off.  Any other damage is counted
 (:attr:`TransitionLog.skipped_records`), the damaged file is kept aside
 (``transitions.log.damaged-<time>``) and the log is rewritten with the intact records.  A
-log that is empty, has no valid header, is a symbolic link, or was written for another
-map (other fingerprint) is moved aside whole (``.damaged-``, ``.link-``, ``.stale-``) and
-a new one started.  Set-aside names carry the time to the nanosecond and a counter, and a
-name that exists is never reused.  A reset, or compaction when the log holds more than
-twice the buffer bound, replaces the log atomically.
+log written for another map (other fingerprint) is kept whole under that map's name
+(``transitions.<16 hex digits of its fingerprint>.log``, :func:`~.log.park`) and comes
+back when that map does (``tasks.json`` likewise).  A log that is empty, has no valid
+header or is a symbolic link is moved aside whole (``.damaged-``, ``.link-``; ``.stale-``
+where another map's name is taken) and a new one started.  Set-aside names carry the time
+to the nanosecond and a counter, and a name that exists is never reused.  A reset
+replaces the log atomically; nothing else removes records from it.
 
 Atomic replacement (:func:`atomic_write`): write ``<name>.tmp`` (created afresh with
 ``O_EXCL``, so a planted file or symbolic link there is never written through), fsync,

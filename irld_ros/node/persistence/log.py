@@ -100,8 +100,13 @@ class TransitionLog:
             pass
         records: list[TransitionRecord] = []
         data = self._read_existing()
+        problem = None if data is None else _header_problem(data, self.fingerprint, self.v1_fingerprint)
+        if data is not None and problem is not None and problem[0] == "stale" and park(self.path, data, self.notes):
+            data = problem = None  # another map's log, kept under that map's name until it comes back
+        if data is None and unpark(self.path, self.fingerprint, self.notes):
+            data = self._read_existing()
+            problem = None if data is None else _header_problem(data, self.fingerprint, self.v1_fingerprint)
         if data is not None:
-            problem = _header_problem(data, self.fingerprint, self.v1_fingerprint)
             if problem is not None:
                 self._set_aside(*problem)
             elif data.startswith(MAGIC_V1):
@@ -140,25 +145,8 @@ class TransitionLog:
     def _recover(self, scan: LogScan, size: int) -> bool:
         """Keep the damaged file aside and rewrite the log with the intact records; True if done."""
         self.skipped_records, self.skipped_bytes = scan.skipped_records, scan.skipped_bytes
-        what = (
-            f"{self.path} is damaged: skipped {scan.skipped_records} record(s) ({scan.skipped_bytes} of {size} bytes) "
-            f"whose checksum fails or whose content is impossible for the map, and recovered the {len(scan.records)} intact ones"
-        )
-        copy: Path | None = None
-        try:
-            copy = _link_aside(self.path, "damaged")
-            atomic_write(self.path, self.header + b"".join(encode_record(r) for r in scan.records))
-        except OSError as exc:
-            if copy is not None:
-                try:
-                    _unlink(copy)  # the damaged file is still in place
-                except OSError:
-                    pass
-            self.notes.append(f"{what}; could not rewrite it ({exc.strerror}), so it stays in place and new records follow it")
-            return False
-        self.damaged_copy = copy
-        self.notes.append(f"{what}; kept the damaged file as {copy}")
-        return True
+        self.damaged_copy = recover_damaged(self.path, self.header, scan, size, self.notes)
+        return self.damaged_copy is not None
 
     def _upgrade(self, scan: LogScan) -> list[TransitionRecord]:
         self.skipped_records, self.skipped_bytes = scan.skipped_records, scan.skipped_bytes
@@ -278,6 +266,63 @@ class TransitionLog:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+
+def recover_damaged(path: Path, header: bytes, scan: LogScan, size: int, notes: list[str]) -> Path | None:
+    """Keep the damaged log at ``path`` aside and rewrite it with ``header`` and the intact
+    records of ``scan``; the copy kept (None, the log left in place, if it could not be
+    rewritten).  What happened is appended to ``notes``."""
+    what = (
+        f"{path} is damaged: skipped {scan.skipped_records} record(s) ({scan.skipped_bytes} of {size} bytes) "
+        f"whose checksum fails or whose content is impossible for the map, and recovered the {len(scan.records)} intact ones"
+    )
+    copy: Path | None = None
+    try:
+        copy = _link_aside(path, "damaged")
+        atomic_write(path, header + b"".join(encode_record(r) for r in scan.records))
+    except OSError as exc:
+        if copy is not None:
+            try:
+                _unlink(copy)  # the damaged file is still in place
+            except OSError:
+                pass
+        notes.append(f"{what}; could not rewrite it ({exc.strerror}), so it stays in place and new records follow it")
+        return None
+    notes.append(f"{what}; kept the damaged file as {copy}")
+    return copy
+
+
+def parked_path(path: Path, fingerprint: bytes) -> Path:
+    """Where the log of the map of ``fingerprint`` is kept while another map's is in use:
+    ``transitions.<first 16 hex digits of the fingerprint>.log`` beside ``path``."""
+    return path.with_name(f"transitions.{fingerprint.hex()[:16]}.log")
+
+
+def park(path: Path, data: bytes, notes: list[str]) -> bool:
+    """Keep another map's log (``data``, its bytes) under that map's name (:func:`parked_path`),
+    to come back when the map does; False (nothing moved) if that name is taken or the rename fails."""
+    target = parked_path(path, data[len(MAGIC) : HEADER_SIZE])
+    if os.path.lexists(target):
+        return False
+    try:
+        os.rename(path, target)
+    except OSError:
+        return False
+    notes.append(f"{path} was written for another map; kept it as {target}, which comes back when that map does")
+    return True
+
+
+def unpark(path: Path, fingerprint: bytes, notes: list[str]) -> bool:
+    """Bring back this map's parked log (:func:`park`) where no log is; True if it did."""
+    parked = parked_path(path, fingerprint)
+    if os.path.lexists(path) or not os.path.isfile(parked) or os.path.islink(parked):
+        return False
+    try:
+        os.rename(parked, path)
+    except OSError:
+        return False
+    notes.append(f"this map's transitions kept in {parked} are back in {path}")
+    return True
 
 
 def logged_records(path: Path) -> list[TransitionRecord]:
