@@ -73,7 +73,7 @@ def diagnostic_report(
         values["log_pending_transitions"] = store.pending  # accepted but not yet written (a failing disk)
         values["log_skipped_records"] = store.skipped_records  # lost to damage found when the log was opened
         write_error = store.error or snapshot_error
-        if store.skipped_records or store.skipped_bytes:
+        if store.skipped_records or store.skipped_bytes or store.damaged_copy is not None:
             kept = f", the damaged file kept as {store.damaged_copy}" if store.damaged_copy is not None else ""
             damage = f"transition log was damaged: {store.skipped_records} records skipped{kept}"
         if store.moved_aside is not None:  # a log that could not be read as this map's: kept, not in use

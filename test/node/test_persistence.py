@@ -628,3 +628,31 @@ def test_records_with_a_valid_checksum_but_impossible_content_are_skipped_like_d
     reopened = TransitionLog(tmp_path, FP, n_states=49)
     assert [r.seq for r in reopened.open()] == [r.seq for r in restored] and reopened.skipped_records == 0
     reopened.close()
+
+
+@pytest.mark.parametrize("where", [0, 3, 7, 8, 20, 39], ids=lambda w: f"byte{w}")
+def test_one_flipped_byte_in_the_header_restores_every_record(tmp_path, where):
+    """The 40-byte header (magic + map fingerprint) with one byte flipped is this map's, repaired; the damaged file kept."""
+    original = bytearray(_write_log(tmp_path, _records(100)))
+    original[where] ^= 0x5A
+    (tmp_path / P.LOG_NAME).write_bytes(original)
+    log = TransitionLog(tmp_path, FP)
+    assert log.open() == _records(100)
+    assert log.damaged_copy is not None and log.damaged_copy.read_bytes() == bytes(original)
+    assert any("one damaged byte in its header" in note for note in log.notes), log.notes
+    log.close()
+    again = TransitionLog(tmp_path, FP)
+    assert again.open() == _records(100) and not again.notes  # the header on disk is whole again
+    again.close()
+
+
+def test_a_header_two_bytes_off_is_another_maps_and_kept(tmp_path):
+    original = bytearray(_write_log(tmp_path, _records(10)))
+    original[10] ^= 1
+    original[30] ^= 1
+    (tmp_path / P.LOG_NAME).write_bytes(original)
+    log = TransitionLog(tmp_path, FP)
+    assert log.open() == []
+    log.close()
+    parked = parked_path(tmp_path / P.LOG_NAME, bytes(original[len(MAGIC) : HEADER_SIZE]))
+    assert parked.read_bytes() == bytes(original)

@@ -100,6 +100,10 @@ class TransitionLog:
             pass
         records: list[TransitionRecord] = []
         data = self._read_existing()
+        mended = data is not None and not data.startswith(MAGIC_V1) and one_byte_off(data[:HEADER_SIZE], self.header)
+        if mended:  # one flipped byte of this map's header, not another map's (whose fingerprint differs in ~all bytes)
+            data = self.header + data[HEADER_SIZE:]  # type: ignore[index]  # data is bytes here
+            self.notes.append(f"{self.path} had one damaged byte in its header; rebuilt it as this map's")
         problem = None if data is None else _header_problem(data, self.fingerprint, self.v1_fingerprint)
         if data is not None and problem is not None and problem[0] == "stale" and park(self.path, data, self.notes):
             data = problem = None  # another map's log, kept under that map's name until it comes back
@@ -114,7 +118,7 @@ class TransitionLog:
             else:
                 scan = without_impossible(scan_records(data), self.n_states)
                 records = scan.records
-                rewritten = scan.skipped_bytes > 0 and self._recover(scan, len(data))
+                rewritten = (scan.skipped_bytes > 0 or mended) and self._recover(scan, len(data))
                 if scan.torn_bytes and not rewritten:
                     self._cut_torn_tail(scan)
         if os.path.lexists(self.path):
@@ -290,6 +294,11 @@ def recover_damaged(path: Path, header: bytes, scan: LogScan, size: int, notes: 
         return None
     notes.append(f"{what}; kept the damaged file as {copy}")
     return copy
+
+
+def one_byte_off(found: bytes, expected: bytes) -> bool:
+    """``found`` is ``expected`` with exactly one byte changed (a flipped byte, not another header)."""
+    return len(found) == len(expected) and sum(a != b for a, b in zip(found, expected)) == 1
 
 
 def parked_path(path: Path, fingerprint: bytes) -> Path:
