@@ -18,8 +18,8 @@ from std_msgs.msg import String
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-PAYLOADS = 300
-"""Malformed payloads per topic in this test."""
+PAYLOADS = 10_000
+"""Malformed payloads per topic in this test (the acceptance count)."""
 
 
 def payloads(valid: bytes, rng: np.random.Generator, n: int) -> list[bytes]:
@@ -69,7 +69,8 @@ def test_malformed_payloads_are_counted_and_the_node_keeps_its_data(tmp_path):
         for i in range(PAYLOADS):
             for kind, pub in pubs.items():
                 pub.publish(bad[kind][i])
-            if i % 30 == 0 and good < 6:  # a good sample now and then: along the bottom row, right
+            time.sleep(0.0005)  # about 3,000 hostile messages a second: a stream, not a flood that overruns any reader
+            if i % (PAYLOADS // 6) == 0 and good < 6:  # a good sample now and then: along the bottom row, right
                 t = t0 + good * 1_000_000_000
                 good_pubs["pose"].publish(pose_msg(t, 0.5 + good, 0.5))
                 good_pubs["action"].publish(twist_msg(t, 1.0))
