@@ -30,6 +30,10 @@ from ..core.errors import MapError
 from . import parameters as P
 from .runtime import EstimatorRuntime
 
+SPIN_POLL_S = 0.5
+"""Longest wait of the executor before it checks whether rclpy was shut down: rclpy's signal
+handler shuts the context down, but the wake-up of a wait in progress was seen to be lost
+now and then (a lifecycle node left waiting after SIGTERM)."""
 SPIN_THREADS = 3
 """Executor threads: one per callback group of the runtime (inputs, services, timers), so a
 service call is answered while a burst of input is being taken."""
@@ -82,7 +86,8 @@ def spin_node(make_node, args: list[str] | None) -> int:
         node = make_node()
         executor = MultiThreadedExecutor(num_threads=SPIN_THREADS)
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():  # a bounded wait: a shutdown (SIGINT / SIGTERM) is seen within SPIN_POLL_S even if no callback wakes the wait
+            executor.spin_once(timeout_sec=SPIN_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:

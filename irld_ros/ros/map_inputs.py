@@ -21,7 +21,7 @@ from rclpy.node import Node
 
 from .. import interfaces as I
 from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
-from ..core.errors import IRLDError
+from ..core.errors import IRLDError, MissingGoalError
 from ..core.geometry import GridGeometry, map_geometry
 from ..core.gridworld import TileMap
 from ..core.scenarios import resolve_map
@@ -57,6 +57,21 @@ def map_from_file(spec: str, settings: NodeSettings, goal: PoseStamped | None = 
     point = None if goal is None else (*goal_point(goal, s.frame_id), s.goal_reward)
     tile_map = resolve_map(spec, goal=point)
     return tile_map, map_geometry(tile_map, resolution=s.resolution, origin_x=s.origin_x, origin_y=s.origin_y, frame_id=s.frame_id)
+
+
+def read_map_file(settings: NodeSettings) -> tuple[tuple[TileMap, GridGeometry] | None, bool, str]:
+    """The map of the ``map_file`` parameter and its geometry (None when there is none, or it does
+    not load), whether it is a map without a goal (a bare nav2 map: its goal comes from the
+    goal topic), and why it does not load ('' when it does)."""
+    spec = settings.map_file
+    if not spec:
+        return None, False, ""
+    try:
+        return map_from_file(spec, settings), False, ""
+    except MissingGoalError:
+        return None, True, ""
+    except IRLDError as exc:
+        return None, False, f"map_file {short_repr(spec)}: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
 
 
 def map_from_topics(

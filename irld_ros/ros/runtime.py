@@ -26,11 +26,7 @@ from rclpy.service import Service
 from std_srvs.srv import Trigger
 
 from .. import interfaces as I
-from ..core.bounds import MAX_MESSAGE_CHARS, short_repr, shorten
 from ..core.config import EstimatorConfig
-from ..core.errors import IRLDError, MissingGoalError
-from ..core.geometry import GridGeometry
-from ..core.gridworld import TileMap
 from ..node.controller import EstimatorController
 from ..node.diagnostics import DiagnosticReport, LossWatch
 from ..node.persistence import StateDir
@@ -38,26 +34,11 @@ from ..node.settings import NodeSettings
 from ..node.storage import NodeStorage
 from .convert import rclpy_qos
 from .inputs import LATCHED, InputReaders
-from .map_inputs import map_from_file
+from .map_inputs import read_map_file
 from .outputs import Outputs
 from .parameters import unmatched_qos_overrides
 
-__all__ = ["LATCHED", "EstimatorRuntime", "map_from_file", "read_map_file"]
-
-
-def read_map_file(settings: NodeSettings) -> tuple[tuple[TileMap, GridGeometry] | None, bool, str]:
-    """The map of the ``map_file`` parameter and its geometry (None when there is none, or it does
-    not load), whether it is a map without a goal (a bare nav2 map: its goal comes from the
-    goal topic), and why it does not load ('' when it does)."""
-    spec = settings.map_file
-    if not spec:
-        return None, False, ""
-    try:
-        return map_from_file(spec, settings), False, ""
-    except MissingGoalError:
-        return None, True, ""
-    except IRLDError as exc:
-        return None, False, f"map_file {short_repr(spec)}: {shorten(str(exc), MAX_MESSAGE_CHARS)}"
+__all__ = ["LATCHED", "EstimatorRuntime"]
 
 
 def trigger_service(node: Node, name: str, handler: Callable[[], tuple[bool, str]], group: CallbackGroup | None = None) -> Service:
@@ -87,9 +68,14 @@ class EstimatorRuntime:
         )
         on_map = c.set_map_if_new if not settings.map_file or goal_less else None
         inputs, services, timers = (MutuallyExclusiveCallbackGroup() for _ in range(3))  # see the module docstring
-        self.inputs = InputReaders(
-            node, c.ingest, c.lock, lambda: c.settings, on_map, callback_group=inputs, map_file=settings.map_file if goal_less else ""
-        )
+        try:  # a bad QoS override raises here: release the state directory and the worker for the next configure
+            self.inputs = InputReaders(
+                node, c.ingest, c.lock, lambda: c.settings, on_map, inputs, map_file=settings.map_file if goal_less else ""
+            )
+        except BaseException:
+            c.close()
+            self.outputs.close()
+            raise
         self._services = [
             trigger_service(node, I.SERVICE_RESET, c.reset, services),
             trigger_service(node, I.SERVICE_UPDATE_NOW, c.update_now, services),

@@ -276,3 +276,28 @@ def test_the_shipped_params_file_applies_under_any_namespace(tmp_path, monkeypat
                 node.destroy_node()
         finally:
             rclpy.try_shutdown(context=context)
+
+
+def test_a_configure_that_fails_on_a_qos_override_leaves_the_state_dir_free(tmp_path):
+    """The runtime is built up to the readers before the override fails: what it took (the state directory's lock,
+    the update worker) is released, so a corrected node can use the same state_dir at once."""
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    from irld_ros.node.persistence import StateDir
+    from irld_ros.ros.lifecycle_node import LifecycleEstimatorNode
+
+    context = Context()
+    key = "qos_overrides./lc_qos/human/pose.subscription.reliability"
+    rclpy.init(args=["--ros-args", "-p", f"{key}:=bogus"], context=context, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    try:
+        node = LifecycleEstimatorNode(
+            "estimator", namespace="/lc_qos", context=context, parameter_overrides=[Parameter("state_dir", value=str(tmp_path))]
+        )
+        try:
+            assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+            with StateDir(tmp_path) as state:
+                assert state.locked
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
