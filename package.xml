@@ -7,6 +7,7 @@
   <maintainer email="team@irld-ros.invalid">irld_ros team</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>irld_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

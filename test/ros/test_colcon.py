@@ -1,4 +1,4 @@
-"""`colcon build` of this package and the layout `ros2 run irld_ros estimator` needs.
+"""`colcon build` of this package and irld_msgs, and the layout `ros2 run irld_ros estimator` needs.
 
 There is no ros2cli here, so the test does what a user's shell and ``ros2 run`` do: it
 sources the install space's ``local_setup.bash``, finds the package prefix through the
@@ -9,6 +9,8 @@ node must import the *installed* copy, start on a map, publish its capability ma
 DDS and shut down cleanly on SIGINT.  colcon lives in its own venv (``.venv-colcon``,
 from ``requirements-colcon.txt``; it pins its own pytest) whose Python has no rclpy: the
 installed executable must not name that interpreter (setup.cfg ``[build_scripts]``).
+irld_msgs sits inside this package's folder, where colcon's crawl (which stops at a
+package) does not look: both are named with ``--paths``, as the README says.
 """
 
 from __future__ import annotations
@@ -57,7 +59,8 @@ def install_space(tmp_path_factory) -> Path:
         if (ROOT / name).is_file():
             (src / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / name, src / name)
-    build = subprocess.run([str(colcon_executable()), "build", "--packages-select", "irld_ros"], cwd=ws, capture_output=True, text=True)
+    command = [str(colcon_executable()), "build", "--paths", "src/irld_ros", "src/irld_ros/irld_msgs"]
+    build = subprocess.run([*command, "--cmake-args", "-DBUILD_TESTING=OFF"], cwd=ws, capture_output=True, text=True)
     assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
     return ws / "install"
 
@@ -69,6 +72,10 @@ def test_colcon_installs_the_ros2_run_layout(install_space):
     assert (pkg / "share" / "ament_index" / "resource_index" / "packages" / "irld_ros").is_file()
     assert (pkg / "share" / "irld_ros" / "package.xml").is_file()
     assert (pkg / "share" / "irld_ros" / "config" / "estimator.yaml").read_text() == (ROOT / "config" / "estimator.yaml").read_text()
+    msgs = install_space / "irld_msgs"
+    assert (msgs / "share" / "ament_index" / "resource_index" / "packages" / "irld_msgs").is_file()
+    assert (msgs / "share" / "irld_msgs" / "msg" / "PersonModel.msg").read_text() == (ROOT / "irld_msgs" / "msg" / "PersonModel.msg").read_text()
+    assert list(msgs.glob("lib/python3*/site-packages/irld_msgs/msg/_person_model.py"))
 
 
 def test_the_installed_executable_runs_on_the_python3_of_its_environment(install_space):
@@ -82,8 +89,9 @@ def test_ros2_run_finds_and_starts_the_installed_node(install_space, tmp_path):
     env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ["PATH"]]), PYTHONUNBUFFERED="1")
     env.pop("PYTHONPATH", None)
     lookup = (
-        "from ament_index_python.packages import get_package_prefix; import irld_ros, os; "
-        "print(os.path.join(get_package_prefix('irld_ros'), 'lib', 'irld_ros', 'estimator')); print(irld_ros.__file__)"
+        "from ament_index_python.packages import get_package_prefix; import irld_ros, irld_msgs.msg, os; "
+        "print(os.path.join(get_package_prefix('irld_ros'), 'lib', 'irld_ros', 'estimator')); print(irld_ros.__file__); "
+        "print(irld_msgs.msg.__file__)"
     )
     setup = f"source {install_space / 'local_setup.bash'}"
     found = subprocess.run(
@@ -91,6 +99,8 @@ def test_ros2_run_finds_and_starts_the_installed_node(install_space, tmp_path):
     ).stdout.split()
     assert Path(found[0]) == pkg / "lib" / "irld_ros" / "estimator"
     assert Path(found[1]).is_relative_to(site), f"the node must import the installed copy, got {found[1]}"
+    msgs_site = next((install_space / "irld_msgs").glob("lib/python3*/site-packages"))
+    assert Path(found[2]).is_relative_to(msgs_site), f"irld_msgs must come from the install space, got {found[2]}"
 
     ns = f"/colcon_{os.getpid()}"
     log = tmp_path / "node.log"
