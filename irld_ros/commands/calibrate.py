@@ -11,6 +11,7 @@ from .flags import NameList, OutputPath, count
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``calibrate`` subcommand."""
     from ..experiments.calibration import VARIANTS, CalibrationSettings
+    from ..experiments.tracker_inputs import INPUTS
 
     p = sub.add_parser(
         "calibrate",
@@ -36,6 +37,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help=f"comma-separated estimator variants: {', '.join(VARIANTS)} (default: %(default)s)",
     )
     p.add_argument(
+        "--inputs",
+        type=NameList(INPUTS, "tracker input"),
+        default=",".join(INPUTS),
+        help=f"comma-separated tracker input classes: {', '.join(INPUTS)}; the variants run on exact input, the defaults on the others (default: %(default)s)",
+    )
+    p.add_argument(
         "--demos", type=count("demos"), default=CalibrationSettings.demos, help="demonstrations per scenario (default: %(default)s)"
     )
     p.add_argument(
@@ -56,7 +63,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.quick:
         settings = CalibrationSettings(
-            validation_seeds=2, test_seeds=2, variants=tuple(args.variants), demos=10, length=args.length, quick=True
+            validation_seeds=2,
+            test_seeds=2,
+            variants=tuple(args.variants),
+            demos=10,
+            length=args.length,
+            quick=True,
+            inputs=tuple(args.inputs),
         )
     else:
         settings = CalibrationSettings(
@@ -65,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
             variants=tuple(args.variants),
             demos=args.demos,
             length=args.length,
+            inputs=tuple(args.inputs),
         )
     results = run_calibration(settings.validate(), args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))

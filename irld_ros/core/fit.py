@@ -3,8 +3,9 @@
 A fit is ``make_estimator(config.method).fit(IRLDProblem.create(tile_map, config), data,
 warm_start=...)`` (thesis Chapter 2); with pose episodes (noisy poses, the observation
 model of :mod:`irld_ros.core.observation`) it is EM over the hidden cells around the very
-same fit: :data:`EM_ROUNDS` rounds from the nearest-cell fit, or :data:`WARM_EM_ROUNDS`
-from a warm start (online, EM goes on across updates).
+same fit: up to :data:`EM_ROUNDS` rounds from the nearest-cell fit (until the evidence
+stops rising), or up to :data:`WARM_EM_ROUNDS` from a warm start (online, EM goes on across
+updates); with ``estimate_pose_noise`` the noise is estimated by the same EM.
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from .geometry import GridGeometry
 from .gridworld import TileMap
 from .observation import NoisyEpisode, fit_with_pose_noise
 
-EM_ROUNDS = 2
-"""EM rounds of a fit from the nearest-cell estimate."""
-WARM_EM_ROUNDS = 1
-"""EM rounds of a fit warm-started from the last estimate."""
+EM_ROUNDS = 12
+"""Most EM rounds of a fit from the nearest-cell estimate."""
+WARM_EM_ROUNDS = 3
+"""Most EM rounds of a fit warm-started from the last estimate."""
 
 
 def fit_dynamics(
@@ -33,10 +34,12 @@ def fit_dynamics(
     geometry: GridGeometry | None = None,
     pose_noise_std: float = 0.0,
     warm_start: Estimate | None = None,
+    estimate_pose_noise: bool = False,
 ) -> tuple[IRLDProblem, Estimate]:
     """The problem of ``tile_map`` under ``config`` and its estimate from ``data`` (the
     transitions), or, with ``pose_episodes``, by EM over their hidden cells
-    (:func:`~irld_ros.core.observation.fit_with_pose_noise`; ``geometry`` places the poses)."""
+    (:func:`~irld_ros.core.observation.fit_with_pose_noise`; ``geometry`` places the poses;
+    ``estimate_pose_noise``: ``pose_noise_std`` is only the first guess, EM estimates it)."""
     problem = IRLDProblem.create(tile_map, config)
     estimator = make_estimator(config.method)
     if not pose_episodes:
@@ -45,6 +48,13 @@ def fit_dynamics(
         raise ValueError("a fit over pose episodes needs the grid geometry that places the poses")
     rounds = WARM_EM_ROUNDS if warm_start is not None else EM_ROUNDS
     estimate = fit_with_pose_noise(
-        estimator, problem, list(pose_episodes), geometry=geometry, pose_noise_std=pose_noise_std, iterations=rounds, warm_start=warm_start
+        estimator,
+        problem,
+        list(pose_episodes),
+        geometry=geometry,
+        pose_noise_std=pose_noise_std,
+        iterations=rounds,
+        warm_start=warm_start,
+        estimate_noise=estimate_pose_noise,
     )
     return problem, estimate

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -180,7 +180,10 @@ class PoseChain:
     """What the E-step of one episode needs that does not depend on theta: per pose t the
     candidate states ``states[t]`` and their ``log_obs[t]``, per transition t the outcome
     hits ``hits[t]`` (C_t, 5, C_{t+1}) (outcome o of candidate i reaches candidate j), the
-    actions and the steps' weights."""
+    actions and the steps' weights; per pose its std (m), whether that is the model's
+    ``pose_noise_std`` (not the pose's own) and the Gaussian's log normaliser
+    ``-log(2 pi std^2)`` (with the resolution's cell area, so evidences at different
+    noise levels compare)."""
 
     states: list[np.ndarray]
     log_obs: list[np.ndarray]
@@ -188,6 +191,9 @@ class PoseChain:
     actions: np.ndarray
     weights: np.ndarray
     task: int = 0
+    stds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    model_noise: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    log_norm: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def pose_stds(episode: NoisyEpisode, pose_noise_std: float) -> np.ndarray:
@@ -219,21 +225,55 @@ def pose_chains(episodes: list[NoisyEpisode], *, tile_map: TileMap, geometry: Gr
         cand = [candidates(p, geometry, tile_map, float(sd)) for p, sd in zip(np.asarray(ep.points, dtype=np.float64), stds)]
         hits = [succ[s][:, :, None] == s2[None, None, :] for (s, _), (s2, _) in zip(cand, cand[1:])]
         weights = np.ones(len(ep.actions)) if ep.weights is None else np.asarray(ep.weights, dtype=np.float64)
-        chains.append(PoseChain([c[0] for c in cand], [c[1] for c in cand], hits, np.asarray(ep.actions, dtype=np.int64), weights, ep.task))
+        given = np.full(len(stds), np.nan) if ep.stds is None else np.asarray(ep.stds, dtype=np.float64)
+        model = ~(np.isfinite(given) & (given > 0))
+        log_norm = -np.log(2.0 * np.pi * stds**2 / geometry.resolution**2)
+        chains.append(
+            PoseChain(
+                [c[0] for c in cand],
+                [c[1] for c in cand],
+                hits,
+                np.asarray(ep.actions, dtype=np.int64),
+                weights,
+                ep.task,
+                stds,
+                model,
+                log_norm,
+            )
+        )
     return chains
 
 
+class EStep(NamedTuple):
+    """What one E-step gives: the expected transitions, ``log p(y, a | theta)`` of every
+    episode summed (:func:`forward_backward`'s evidence, observation constants included),
+    and the posterior sum of squared pose-to-centre distances over the poses that use the
+    model's noise (m^2) with their number (the noise M-step, :func:`noise_update`)."""
+
+    transitions: Transitions
+    log_evidence: float
+    squared_distance: float
+    model_poses: int
+
+
 def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> Transitions:
+    """The E-step's transitions (:func:`e_step`)."""
+    return e_step(chains, tile_map=tile_map, probs=probs, pi=pi).transitions
+
+
+def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> EStep:
     """The E-step: each episode's posterior pairs ``xi_t(s, s')`` under the dynamics
     ``probs`` (K, 5, 5) and policy ``pi`` (S, 5) (a task union's: the episode's task's
     rows, :mod:`irld_ros.core.tasks`), as transitions weighted by ``xi`` (weights below
     :data:`MIN_WEIGHT` and pairs no single move joins left out, each step's weights
-    renormalised to the step's own weight), of the episode's task."""
+    renormalised to the step's own weight), of the episode's task; with the evidence and
+    the noise statistics of :class:`EStep`."""
     P = state_outcome_probs(probs, tile_map.tile_of_state)  # (S, A, O), union states for a task union
     marginal = np.einsum("sa,sao->so", pi, P)
     log_pi = np.log(np.maximum(pi, 1e-300))
     cells = int(np.asarray(tile_map.tiles).size)
     rows: list[tuple[np.ndarray, ...]] = []
+    evidence, squared, poses = 0.0, 0.0, 0
     for e, chain in enumerate(chains):
         off = chain.task * cells  # the episode's task's copy of the states
         moves = []
@@ -246,7 +286,12 @@ def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: n
             lo + (log_pi[s + off, int(chain.actions[t])] if t < len(chain.actions) and chain.actions[t] >= 0 else 0.0)
             for t, (s, lo) in enumerate(zip(chain.states, chain.log_obs))
         ]
-        _, xi, _ = forward_backward(log_obs, moves)
+        gamma, xi, log_c = forward_backward(log_obs, moves)
+        evidence += log_c + float(np.sum(chain.log_norm))
+        for g, lo, sd, model in zip(gamma, chain.log_obs, chain.stds, chain.model_noise):
+            if model:
+                squared += float(np.sum(g * (-2.0 * sd**2 * lo)))
+                poses += 1
         for t, x in enumerate(xi):
             i, j = np.nonzero((x >= MIN_WEIGHT) & chain.hits[t].any(axis=1))
             if i.size == 0:
@@ -256,9 +301,19 @@ def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: n
             rows.append((chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), weight, np.full(i.size, chain.task)))
     if not rows:
         z = np.zeros(0, dtype=np.int64)
-        return Transitions(z, z, z, z, np.zeros(0))
+        return EStep(Transitions(z, z, z, z, np.zeros(0)), evidence, squared, poses)
     cols = [np.concatenate(c) for c in zip(*rows)]
-    return Transitions(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5])
+    return EStep(Transitions(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]), evidence, squared, poses)
+
+
+def noise_update(step: EStep, current: float) -> float:
+    """The M-step of the pose noise (m): ``sqrt(sum_t E[|y_t - centre(s_t)|^2] / (2 n))``
+    over the ``n`` poses that use the model's noise (the maximum-likelihood isotropic
+    variance of a 2-D Gaussian under the posterior of the cells), at least
+    :data:`MIN_POSE_STD`; ``current`` where no pose uses it."""
+    if step.model_poses == 0:
+        return current
+    return max(math.sqrt(step.squared_distance / (2.0 * step.model_poses)), MIN_POSE_STD)
 
 
 def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> Transitions:
@@ -288,6 +343,10 @@ def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometr
 EM_PARTIAL_MAX_ITER = 30
 """Optimiser iterations of an M-step before the last one (generalised EM: such an M-step
 need only raise the objective, Neal & Hinton 1998); the last M-step runs to convergence."""
+EM_TOL_NATS = 0.5
+"""EM stops when a round raises the evidence ``log p(y, a | theta, noise)`` by less than this."""
+INITIAL_NOISE_CELLS = 0.3
+"""Where the pose noise is estimated and no value is given: the first E-step's noise, in cell widths."""
 
 
 def fit_with_pose_noise(
@@ -299,25 +358,49 @@ def fit_with_pose_noise(
     pose_noise_std: float,
     iterations: int = 2,
     warm_start: Estimate | None = None,
+    estimate_noise: bool = False,
 ) -> Estimate:
-    """EM over the dynamics with the cells hidden: ``iterations`` rounds of the E-step
-    :func:`expected_transitions` under the last estimate and the M-step ``estimator.fit``
-    on the weighted transitions, warm-started.  The first estimate is ``warm_start`` (the
-    node's last one, so each online update is ``iterations`` more rounds) or else the
-    nearest-cell fit (:func:`nearest_transitions`).  Every fit but the last is partial
-    (at most :data:`EM_PARTIAL_MAX_ITER` iterations, no uncertainty step): only the last
-    estimate is returned, with its uncertainty."""
-    chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=pose_noise_std)
+    """EM over the dynamics with the cells hidden: rounds of the E-step :func:`e_step`
+    under the last estimate and the M-step ``estimator.fit`` on the weighted transitions,
+    warm-started, until a round raises the evidence by less than :data:`EM_TOL_NATS` or
+    after ``iterations`` rounds.  The first estimate is ``warm_start`` (the node's last
+    one) or else the nearest-cell fit (:func:`nearest_transitions`).  Every fit but the
+    last is partial (at most :data:`EM_PARTIAL_MAX_ITER` iterations, no uncertainty step):
+    the last estimate is returned, with its uncertainty, and ``extra["pose_noise_std"]``,
+    ``extra["em_rounds"]`` and ``extra["em_evidence"]`` say how it ended.
+
+    ``estimate_noise``: the noise of the poses without their own std is a parameter too,
+    updated after each E-step by :func:`noise_update` (EM over the emission variance),
+    from ``pose_noise_std`` or, where that is 0, :data:`INITIAL_NOISE_CELLS` cell widths;
+    the warm start's estimate where it has one."""
     config = problem.config
     partial = type(problem).create(
         problem.tile_map, config.with_updates(max_iter=min(config.max_iter, EM_PARTIAL_MAX_ITER), uncertainty="none")
     )
+    noise = float(pose_noise_std)
+    if estimate_noise:
+        carried = (warm_start.extra.get("pose_noise_std") if warm_start is not None else None) or 0.0
+        noise = float(carried) if carried > 0 else (noise if noise > 0 else INITIAL_NOISE_CELLS * geometry.resolution)
+    chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=noise)
     if warm_start is None:
         quick = type(problem).create(problem.tile_map, config.with_updates(uncertainty="none"))
         estimate = estimator.fit(quick, nearest_transitions(episodes, problem.tile_map, geometry))
     else:
         estimate = warm_start
-    for i in range(iterations):
-        data = expected_transitions(chains, tile_map=problem.tile_map, probs=estimate.probs, pi=estimate.pi)
-        estimate = estimator.fit(problem if i == iterations - 1 else partial, data, warm_start=estimate)
+    last = -math.inf
+    rounds = 0
+    for rounds in range(1, iterations + 1):
+        step = e_step(chains, tile_map=problem.tile_map, probs=estimate.probs, pi=estimate.pi)
+        done = rounds == iterations or step.log_evidence - last < EM_TOL_NATS
+        last = step.log_evidence
+        if estimate_noise and not done:
+            updated = noise_update(step, noise)
+            if abs(updated - noise) > 1e-3 * geometry.resolution:
+                noise = updated
+                chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=noise)
+                done = False
+        estimate = estimator.fit(problem if done else partial, step.transitions, warm_start=estimate)
+        if done:
+            break
+    estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last)
     return estimate

@@ -55,6 +55,8 @@ from ..core.gridworld import N_ACTIONS, STAY, TileMap
 from ..core.json_file import write_json
 from ..core.maps.checks import build_map
 from ..core.metrics import tv_distance
+from ..node.capability import intended_move_probability, tile_capability
+from .tracker_inputs import TrackerInput, fit_input
 
 VARIANTS = ("ed", "ed-thesis", "ed-unpooled", "ed-oracle")
 """Estimator variants of the study (module docstring)."""
@@ -62,6 +64,8 @@ CLASSES = ("taken", "untaken", "avoided", "unneeded")
 """Classes of (tile type, action) pairs (module docstring)."""
 FALSE_IDENTIFIABLE_TV = 0.2
 """A pair flagged identifiable is a false claim when its TV error exceeds this."""
+CAPABILITY_TOLERANCE = 20
+"""A published capability value (0-100) off the true one by more than this is wrong."""
 LEVELS = (0.5, 0.68, 0.8, 0.9, 0.95, 0.99)
 """Nominal interval levels of the reliability diagram."""
 HEADLINE_LEVEL = 0.9
@@ -89,6 +93,7 @@ class CalibrationSettings:
     demos: int = 30
     length: int = 15
     quick: bool = False
+    inputs: tuple[str, ...] = ("exact",)
 
     def validate(self) -> CalibrationSettings:
         """Check the settings; one ParameterError naming the first bad one."""
@@ -107,7 +112,15 @@ class CalibrationSettings:
         for v in self.variants:
             if v not in VARIANTS:
                 raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {v!r}")
+        for name in self.inputs:
+            TrackerInput.parse(name)
         return self
+
+    def fit_keys(self) -> list[str]:
+        """The fits of a seed: every variant on exact input, and the defaults (``ed``) on
+        each other input class as ``ed:<input>``."""
+        keys = list(self.variants) if "exact" in self.inputs else []
+        return keys + [input_key(name) for name in self.inputs if name != "exact"]
 
     def splits(self) -> dict[str, list[int]]:
         """Seeds of each split: validation (for choosing) and test (for reporting)."""
@@ -223,6 +236,11 @@ def variant_config(variant: str, scenario: CalibrationScenario) -> EstimatorConf
     raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
 
 
+def input_key(name: str) -> str:
+    """The key of the defaults' fit of input class ``name`` in a seed's fits."""
+    return f"ed:{name}"
+
+
 def pair_classes(scenario: CalibrationScenario) -> np.ndarray:
     """Class (index into :data:`CLASSES`) of every (tile type, action); (K, A)."""
     tm, data = scenario.tile_map, scenario.simulation.transitions
@@ -242,6 +260,9 @@ def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.n
     interval (K, A, O)."""
     tv = tv_distance(estimate.probs, scenario.true_probs)
     std = np.asarray(estimate.prob_std, dtype=np.float64)
+    K = scenario.tile_map.n_tile_types
+    true_capability = np.rint(100.0 * (1.0 - intended_move_probability(scenario.true_probs)))
+    cells = np.bincount(scenario.tile_map.tile_of_state, minlength=K)
     inside = {}
     for q in LEVELS:
         lower, upper = estimate.interval(q)
@@ -254,6 +275,9 @@ def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.n
         "max_std": rule_std(std, "all").clip(max=1e3).tolist(),
         "intended_std": rule_std(std, "intended").clip(max=1e3).tolist(),
         "tv": tv.tolist(),
+        "capability": tile_capability(estimate, K).tolist(),
+        "true_capability": true_capability.tolist(),
+        "cells": cells.tolist(),
         "classes": classes.tolist(),
         "inside": inside,
         "beta": estimate.beta,
@@ -269,9 +293,14 @@ def study_seed(settings: CalibrationSettings, seed: int) -> dict[str, Any]:
     classes = pair_classes(scenario)
     mle = make_estimator("mle").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(method="mle")), data)
     fits = {}
-    for variant in settings.variants:
-        problem = IRLDProblem.create(scenario.tile_map, variant_config(variant, scenario))
-        fits[variant] = score_pairs(make_estimator("ed").fit(problem, data), scenario, classes)
+    if "exact" in settings.inputs:
+        for variant in settings.variants:
+            config = variant_config(variant, scenario)
+            fits[variant] = score_pairs(fit_input(scenario.tile_map, config, data, "exact", seed), scenario, classes)
+    for name in settings.inputs:
+        if name != "exact":
+            config = variant_config("ed", scenario)
+            fits[input_key(name)] = score_pairs(fit_input(scenario.tile_map, config, data, name, seed), scenario, classes)
     return {
         "seed": seed,
         "scenario": scenario.description,
@@ -312,9 +341,16 @@ def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float | None 
     ident, tv, cls, mle_tv = [], [], [], []
     inside: dict[str, list[bool]] = {str(q): [] for q in LEVELS}
     beta_rel = []
+    wrong_people, published_cells, wrong_cells = 0, 0, 0
     for r in runs:
         fit = r["fits"][variant]
         flags = np.asarray(fit["identifiable"], dtype=bool) if published else flags_at(fit, std_limit)
+        wrong_people += bool(np.any(flags & (np.asarray(fit["tv"]) > FALSE_IDENTIFIABLE_TV)))
+        if published and "capability" in fit:
+            capability, cells = np.asarray(fit["capability"]), np.asarray(fit["cells"])
+            shown = capability >= 0
+            published_cells += int(cells[shown].sum())
+            wrong_cells += int(cells[shown & (np.abs(capability - np.asarray(fit["true_capability"])) > CAPABILITY_TOLERANCE)].sum())
         ident.append(np.ravel(flags))
         tv.append(np.ravel(fit["tv"]))
         cls.append(np.ravel(fit["classes"]))
@@ -344,6 +380,10 @@ def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float | None 
         "identified_share": float(I.mean()),
         "false_identifiable_rate": float(false.mean()),
         "false_identifiable_share_of_identified": float(false.sum() / max(I.sum(), 1)),
+        "people": len(runs),
+        "people_with_false_claim": wrong_people / len(runs),
+        "capability_cells_published": published_cells if published else None,
+        "capability_off_share": wrong_cells / published_cells if published and published_cells else None,
         "coverage": {q: (float(np.mean(v)) if v else None) for q, v in inside.items()},
         "classes": by_class,
         "untaken_error": _mean(E[untaken].tolist()),
@@ -393,11 +433,12 @@ def run_calibration(
         runs_of[split] = [
             study_seed(settings, s) for s in tqdm(seeds, desc=f"calibration {split}", disable=not progress or not seeds, unit="seed")
         ]
-    chosen = {v: choose_std_limit(runs_of["validation"], v) for v in settings.variants} if runs_of["validation"] else {}
+    exact = settings.variants if "exact" in settings.inputs else ()
+    chosen = {v: choose_std_limit(runs_of["validation"], v) for v in exact} if runs_of["validation"] else {}
     results["std_limit"] = chosen
     for split, runs in runs_of.items():
         summary: dict[str, Any] = {}
-        for v in settings.variants if runs else ():
+        for v in settings.fit_keys() if runs else ():
             summary[v] = summarize(runs, v)
             if v in chosen and chosen[v]["chosen"] != EstimatorConfig().identifiable_std:
                 summary[f"{v}@std{chosen[v]['chosen']:g}"] = summarize(runs, v, chosen[v]["chosen"])
@@ -454,7 +495,7 @@ def format_table(results: dict[str, Any]) -> str:
         return f"{'-':>{w}}" if x is None else f"{x:{w}.3f}"
 
     head = (
-        f"{'split':<10} {'variant':<16} {'pairs':>5} {'ident':>6} {'false':>6} {'cov90':>6} "
+        f"{'split':<10} {'variant':<24} {'pairs':>5} {'ident':>6} {'false':>6} {'f/flag':>6} {'people':>6} {'cap>20':>6} {'cov90':>6} "
         + " ".join(f"{'err ' + c[:6]:>11}" for c in CLASSES)
         + f" {'untaken MLE':>11} {'beta rel':>8} {'fit s':>6}"
     )
@@ -465,12 +506,15 @@ def format_table(results: dict[str, Any]) -> str:
                 continue
             errors = " ".join(f"{f(s['classes'][c]['mean_error'], 11)}" for c in CLASSES)
             lines.append(
-                f"{split:<10} {variant:<16} {s['pairs']:5d} {s['identified_share']:6.3f} {s['false_identifiable_rate']:6.3f} "
+                f"{split:<10} {variant:<24} {s['pairs']:5d} {s['identified_share']:6.3f} {s['false_identifiable_rate']:6.3f} "
+                f"{s['false_identifiable_share_of_identified']:6.3f} {s['people_with_false_claim']:6.3f} {f(s['capability_off_share'])} "
                 f"{f(s['coverage'][str(HEADLINE_LEVEL)])} {errors} {f(s['untaken_error_mle'], 11)} "
                 f"{s['beta_relative_error_median']:8.3f} {s['mean_wall_time_s']:6.2f}"
             )
     lines.append(
-        f"ident = identified share of (tile type, action) pairs; false = identifiable with TV > {FALSE_IDENTIFIABLE_TV} (share of all pairs); "
+        f"ident = identified share of (tile type, action) pairs; false = identifiable with TV > {FALSE_IDENTIFIABLE_TV} (share of all pairs; "
+        "f/flag: of the flagged pairs); people = share of people with at least one such claim; "
+        f"cap>20 = published capability cells off by more than {CAPABILITY_TOLERANCE}; "
         f"cov90 = true probabilities of identified pairs inside the 90 % interval; err = mean TV per class ({', '.join(CLASSES)}); "
         "beta rel = median |beta_hat - beta| / beta"
     )
