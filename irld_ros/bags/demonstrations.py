@@ -6,7 +6,13 @@ whose covariance sets each pose's standard deviation), ``human/action``
 ``pose_only``), ``human/episode`` (String "start"/"end"), ``map`` (OccupancyGrid,
 latched), ``goal`` (PoseStamped, latched; a bag whose episodes have their own goals has
 one before each episode: an episode's task is the goal in effect when it began, rule 5 of
-:mod:`irld_ros.core.pairing`, and the fit pools the tasks).  :func:`read_demonstrations` turns them
+:mod:`irld_ros.core.pairing`, and the fit pools the tasks), ``goal_candidates`` (PoseArray:
+the goal of the episodes after it hidden among them).  Tasks are kept as the node keeps them
+(:class:`~irld_ros.node.tasks.TaskTable`): before any goal message an episode is for the
+map's goal, or, on a map of candidate goals or one that lists several goals, for one of them
+unknown (:func:`~irld_ros.node.tasks.map_task`, said in :attr:`BagDemonstrations.notes`),
+never for all of them at once; the fit takes the tasks the episodes use.
+:func:`read_demonstrations` turns them
 into :class:`~irld_ros.core.demos.Transitions` with the shared pairing rule of
 :mod:`irld_ros.core.pairing` and the grid geometry.
 
@@ -37,7 +43,7 @@ from ..core.gridworld import TileMap, successors
 from ..core.maps.grid_yaml import parse_map
 from ..core.observation import NoisyEpisode, episodes_of_transitions
 from ..core.pairing import PairingSettings, PairingStats, Transition, to_transitions
-from ..core.tasks import GOAL_REWARD, UNKNOWN_TASK, candidate_union, goal_task_rewards, task_union_map
+from ..core.tasks import GOAL_REWARD, goal_task_rewards, several_goals_note
 from ..interfaces import (
     IMPOSSIBLE_MOVE,
     INPUTS,
@@ -46,6 +52,7 @@ from ..interfaces import (
     Qos,
 )
 from ..node.stream import SampleStream
+from ..node.tasks import TaskTable, map_task
 from .reader import BagReader
 from .schema import canonical_type
 
@@ -138,6 +145,8 @@ class BagDemonstrations:
             run of consecutive steps and their actions, for
             :func:`~irld_ros.core.observation.fit_with_pose_noise`; else empty.
         pose_noise_std: the observation model's pose noise (m); 0 = exact poses.
+        notes: warnings on how the bag was read, one line each (a map listing several goals
+            read as candidates, :func:`~irld_ros.core.tasks.several_goals_note`).
     """
 
     tile_map: TileMap
@@ -149,6 +158,7 @@ class BagDemonstrations:
     pairing: PairingSettings = field(default_factory=PairingSettings)
     episodes: list[NoisyEpisode] = field(default_factory=list)
     pose_noise_std: float = 0.0
+    notes: list[str] = field(default_factory=list)
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -213,7 +223,7 @@ def read_demonstrations(
         tile_map = truth.tile_map
     pairing = pairing if pairing is not None else PairingSettings()
     used: dict[str, str] = {}
-    for name in ("human/pose", "human/action", "human/episode", "map", "goal"):
+    for name in ("human/pose", "human/action", "human/episode", "map", "goal", "goal_candidates"):
         info = bag.find_topic(name)
         if info is not None:
             _check_type(bag, info.name, info.type, *(POSE_TYPES if name == "human/pose" else (TOPICS[name][0],)))
@@ -232,7 +242,9 @@ def read_demonstrations(
         geometry = GridGeometry(*tile_map.shape)
 
     events: list[tuple[int, str, Any]] = []
-    kinds = {used[n]: n.removeprefix("human/") for n in ("human/pose", "human/action", "human/episode", "goal") if n in used}
+    kinds = {
+        used[n]: n.removeprefix("human/") for n in ("human/pose", "human/action", "human/episode", "goal", "goal_candidates") if n in used
+    }
     for m in bag.messages(list(kinds), decode=True):
         events.append((m.log_time_ns, kinds[m.topic], m.msg))
     events.sort(key=lambda e: e[0])  # stable: files and topics interleaved by log time
@@ -245,12 +257,14 @@ def read_demonstrations(
     stream = SampleStream(tile_map, geometry, pairing, rejected=rejected, observation_model=noisy)
     stats = PairingStats()
     formed: list[Transition] = []
-    goals: dict[tuple[int, int], int] = {}  # goal cell -> task, in order of appearance
+    tasks = TaskTable()  # the node's table: the map's task first, then each goal and candidate set as it comes
+    stream.task = map_task(tasks, tile_map)
+    on_map_task = -1  # the episodes opened before the first goal message, which take the map's task (-1: all)
     for published, (_, kind, msg) in enumerate(events):
-        if kind == "goal":  # the task of the episodes that begin from now on (rule 5 of core.pairing)
-            cell = geometry.cell_of(float(msg.pose.position.x), float(msg.pose.position.y))
-            if cell is not None:
-                stream.task = goals.setdefault(cell, len(goals))
+        if kind in ("goal", "goal_candidates"):  # the task of the episodes that begin from now on (rule 5 of core.pairing)
+            code = _goal_code(tasks, tile_map, geometry, msg, truth)
+            if code is not None:
+                stream.task, on_map_task = code, stream.episodes_seen if on_map_task < 0 else on_map_task
         elif kind == "episode":
             if stream.hold_command(str(msg.data), published):
                 formed += stream.apply_held_commands()  # as the node, which applies a command once its reader is drained
@@ -269,12 +283,12 @@ def read_demonstrations(
         rejected[IMPOSSIBLE_MOVE] += len(formed) - len(possible)
         formed = possible
     transitions = to_transitions(formed)
-    if len(goals) > 1:  # goals per episode: the fit pools them on their task union
-        tile_map = task_union_map(tile_map, goal_task_rewards(tile_map, _goal_rewards(goals, truth)))
-    elif tile_map.candidates:  # a map of candidate goals and no goal per episode: every goal hidden among them
-        tile_map = candidate_union(tile_map)
-        transitions = replace(transitions, task=np.full(len(transitions), UNKNOWN_TASK))
-        episodes = [replace(ep, task=UNKNOWN_TASK) for ep in episodes]  # which the observation model refuses
+    note = several_goals_note(tile_map)
+    notes = [note] if note and (on_map_task < 0 or np.any(transitions.episode < on_map_task)) else []
+    tile_map, codes = tasks.fit_map(tile_map, transitions.task)  # the tasks the episodes use, as a node update fits them
+    recode = np.vectorize(codes.__getitem__, otypes=[np.int64])
+    transitions = replace(transitions, task=recode(transitions.task) if len(transitions) else transitions.task)
+    episodes = [replace(ep, task=codes[ep.task]) for ep in episodes]
     stats.paired, stats.transitions, stats.gap_splits = stream.paired, len(transitions), stream.gap_splits
     stats.episodes = transitions.n_episodes
     stats.rejected = {reason: n for reason, n in sorted(rejected.items()) if n}
@@ -283,14 +297,36 @@ def read_demonstrations(
             f"bag {source!r} yields no usable transitions: {stats.summary()} "
             f"(pairing_tolerance {pairing.pairing_tolerance:g} s, episode_gap {pairing.episode_gap:g} s)"
         )
-    return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing, episodes, float(pose_noise_std))
+    return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing, episodes, float(pose_noise_std), notes)
 
 
-def _goal_rewards(goals: dict[tuple[int, int], int], truth: BagTruth | None) -> list[tuple[int, int, float]]:
-    """(row, col, reward) of each goal cell in task order: the reward the simulation recorded
-    for it (``goals_per_episode``), else :data:`~irld_ros.core.tasks.GOAL_REWARD`."""
+def _goal_code(tasks: TaskTable, tile_map: TileMap, geometry: GridGeometry, msg: Any, truth: BagTruth | None) -> int | None:
+    """The task code of the episodes after a ``goal`` message (PoseStamped) or a ``goal_candidates``
+    message (PoseArray: their candidate set), added to ``tasks`` if new, as the node takes them;
+    None for a message with no pose or one off the grid, which changes nothing."""
+    candidates = hasattr(msg, "poses")
+    poses = list(msg.poses) if candidates else [msg.pose]
+    cells = [geometry.cell_of(float(p.position.x), float(p.position.y)) for p in poses]
+    if not cells or None in cells:
+        return None
+    rewards = [_goal_task(tile_map, cell, truth) for cell in cells if cell is not None]
+    return tasks.add_candidates(rewards) if candidates else tasks.add(rewards[0])
+
+
+def _goal_task(tile_map: TileMap, cell: tuple[int, int], truth: BagTruth | None) -> np.ndarray:
+    """The reward map (S,) of an episode whose goal is ``cell``: the map's own rewards where the
+    cell is the best of a map that lists no goals (its goal, as ``irld-ros simulate`` writes it);
+    else the map's rewards, its listed goals replaced by this one
+    (:func:`~irld_ros.core.tasks.goal_task_rewards`), rewarded as the simulation recorded it
+    (``goals_per_episode``), else as the map lists it (a goal or candidate), else
+    :data:`~irld_ros.core.tasks.GOAL_REWARD`."""
     recorded = {(int(r), int(c)): float(w) for r, c, w in (truth.settings.get("goals_per_episode") or [] if truth is not None else [])}
-    return [(r, c, recorded.get((r, c), GOAL_REWARD)) for (r, c), _ in sorted(goals.items(), key=lambda item: item[1])]
+    listed = {(int(r), int(c)): float(w) for r, c, w in tile_map.candidates + tile_map.goals}
+    own = tile_map.rewards[cell]
+    if cell not in recorded and not tile_map.goals and own > 0 and own == tile_map.rewards.max():
+        return tile_map.reward_of_state
+    reward = recorded.get(cell, listed.get(cell, GOAL_REWARD))
+    return goal_task_rewards(tile_map, [(*cell, reward)])[0]
 
 
 def pose_values(msg: Any) -> tuple[float, ...]:

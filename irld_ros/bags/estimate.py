@@ -96,8 +96,9 @@ def run_bag(
     EstimatorConfig fields.
 
     Returns:
-        ``{"bag", "method", "config", "data", "estimate", "timing", "metrics"}``; ``metrics``
-        is None when the bag has no ground truth.
+        ``{"bag", "method", "config", "data", "estimate", "timing", "metrics", "simulation",
+        "warnings"}``; ``metrics`` is None when the bag has no ground truth; ``warnings`` are the
+        reader's one-line notes (:attr:`~irld_ros.bags.demonstrations.BagDemonstrations.notes`).
     """
     t0 = time.perf_counter()
     demos = read_demonstrations(path, tile_map=tile_map, pairing=pairing, pose_noise_std=pose_noise_std)
@@ -148,6 +149,7 @@ def run_bag(
         "timing": {"read_s": t_read, "fit_s": t_fit, "total_s": time.perf_counter() - t0},
         "metrics": metrics,
         "simulation": demos.truth.settings if demos.truth is not None else None,
+        "warnings": list(demos.notes),
     }
     if np.any(demos.transitions.task < 0):
         result["goal_posterior"] = hidden_goal_report(demos, estimate)

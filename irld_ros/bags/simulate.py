@@ -13,7 +13,10 @@ the steps (``pose_rate``, a multiple of ``sample_rate``) sends ``pose_rate /
 sample_rate`` poses (each with the step's action) per step: between the steps at s_t and
 s_{t+1} the person walks in a straight line from one cell centre to the next (a move
 across a wrapping edge jumps halfway), so the pose at each step time is the step's cell.  Episodes are bracketed by ``human/episode`` "start"/"end" and
-separated by ``episode_gap_s`` of silence.  Each pose or action message is dropped
+separated by ``episode_gap_s`` of silence.  Before them the bag has the ``map`` and the
+map's ``goal``; with goals per episode, each episode's ``goal`` just before its start
+marker instead; on a map of candidate goals, a ``goal_candidates`` PoseArray of them, each
+episode's goal hidden among them.  Each pose or action message is dropped
 independently with probability ``drop_rate``.  Timing may be irregular: each sample
 period drawn from ``(1 +- period_jitter) / sample_rate``, each action stamped up to
 ``action_jitter_s`` before or after its pose.  Noise, drops and jitter use their own
@@ -39,7 +42,7 @@ from ..core.geometry import GridGeometry, map_geometry, velocity_of_action
 from ..core.gridworld import N_ACTIONS, TileMap
 from ..core.scenarios import PersonModel
 from ..core.tasks import TaskUnionMap
-from ..interfaces import GOAL_CANDIDATES, REGIONS
+from ..interfaces import GOAL, GOAL_CANDIDATES, REGIONS
 from .demonstrations import METADATA_NAME, TOPICS, BagTruth
 from .writer import BagWriter
 
@@ -242,14 +245,18 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
     dropped = 0
     t = T0_NS
     with BagWriter(out, compression=compression) as bag:
+        hidden = bool(tile_map.candidates) and not s.goals_per_episode  # each episode's goal hidden among the candidates
         for name, (type_name, qos) in TOPICS.items():
-            if name not in (REGIONS.name, GOAL_CANDIDATES.name):  # tile types are on /map itself; every goal is known
+            if name != REGIONS.name and name != (GOAL.name if hidden else GOAL_CANDIDATES.name):  # tile types are on /map itself
                 bag.add_topic("/" + name, type_name, qos)
         bag.add_metadata(METADATA_NAME, truth.to_record())
-        best = int(np.argmax(tile_map.reward_of_state))
-        gx, gy = geometry.cell_center(*tile_map.cell_of(best))
         bag.write("/map", _grid(tile_map, geometry, t), log_time_ns=t)
-        bag.write("/goal", _pose(t, geometry.frame_id, gx, gy), log_time_ns=t)
+        if hidden:
+            poses = [_pose(t, geometry.frame_id, *geometry.cell_center(r, c))["pose"] for r, c, _ in tile_map.candidates]
+            bag.write("/" + GOAL_CANDIDATES.name, {"header": _header(t, geometry.frame_id), "poses": poses}, log_time_ns=t)
+        elif not s.goals_per_episode:  # the map's goal (with goals per episode, each episode's comes before it)
+            gx, gy = geometry.cell_center(*tile_map.cell_of(int(np.argmax(tile_map.reward_of_state))))
+            bag.write("/goal", _pose(t, geometry.frame_id, gx, gy), log_time_ns=t)
         t += period_ns
         for ep in range(int(data.episode.max()) + 1 if len(data) else 0):
             rows = np.flatnonzero(data.episode == ep)

@@ -8,6 +8,7 @@ includes the metrics of ``irld-ros experiment``.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         pose_noise_std=args.pose_noise_std,
     )
     result = bag_run.result
+    for warning in result["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
     if args.figures is not None and bag_run.truth is not None:
         result["figures"] = write_figures(bag_run.truth, args.figures)
     est = result["estimate"]

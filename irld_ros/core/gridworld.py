@@ -61,6 +61,10 @@ class TileMap:
             (:class:`irld_ros.core.maps.building.Placement`), or None (the node's parameters place it).
         candidates: candidate goals ((row, col, reward) each): every episode's goal is one of
             them, which one not known (:func:`~irld_ros.core.tasks.candidate_union`); () = none.
+        goals: the goals the map lists ((row, col, reward) each), already added to ``rewards``:
+            an episode's own goal replaces them (:func:`~irld_ros.core.tasks.goal_task_rewards`),
+            and of several, with no goal per episode, each episode's goal is one of them, which
+            one not known (:func:`~irld_ros.core.tasks.goals_as_candidates`); () = the map does not list them.
     """
 
     tiles: np.ndarray
@@ -76,6 +80,7 @@ class TileMap:
     kind: np.ndarray | None = None
     placement: Any = None
     candidates: tuple[tuple[int, int, float], ...] = ()
+    goals: tuple[tuple[int, int, float], ...] = ()
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -16,7 +16,7 @@ from .gridworld import TileMap, successors
 from .maps.load import load_map
 from .maps.thesis import LAND_SLIP, designed_map, random_tile_map, unreachable_map
 from .planning import soft_value_iteration
-from .tasks import goal_task_rewards, task_union_map
+from .tasks import goal_task_rewards, goals_as_candidates, task_union_map
 
 BUILTIN_MAPS = ("designed", "random", "unreachable")
 
@@ -58,9 +58,10 @@ class PersonModel:
         enter a tile type the person avoids (:func:`~.demos.avoided_tile_types`: the map's
         ``avoid``, else the stuck tile types) are redrawn (the thesis's "demonstrations
         never enter pits").  With ``goals`` ((row, col, reward) each) every episode draws
-        its goal from them (:func:`~.tasks.goal_task_rewards`), and the scenario's map is
-        their :func:`~.tasks.task_union_map`; a map with candidate goals draws them from its
-        candidates (the fit of ``experiment`` then knows each episode's goal).
+        its goal from them (:func:`~.tasks.goal_task_rewards`: in place of the goals the map
+        lists), and the scenario's map is their :func:`~.tasks.task_union_map`; a map with
+        candidate goals, or listing several goals (:func:`~.tasks.goals_as_candidates`), draws
+        them from its candidates (the fit of ``experiment`` then knows each episode's goal).
         """
         tile_map = resolve_map(
             self.map,
@@ -74,6 +75,8 @@ class PersonModel:
         )
         true_probs = true_dynamics(tile_map, slip=self.slip)
         reject = avoided_tile_types(tile_map, true_probs)
+        if not goals:
+            tile_map = goals_as_candidates(tile_map)  # a map listing several goals: each episode is toward one of them
         goals = goals or tile_map.candidates  # a map of candidate goals: each episode is toward one of them
         task_rewards = goal_task_rewards(tile_map, list(goals)) if goals else None
         simulation = simulate_demos(

@@ -21,7 +21,7 @@ gradient and its Laplace step apply unchanged; with one task the union is the ma
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -117,9 +117,18 @@ def task_union_map(tile_map: TileMap, task_rewards: np.ndarray, candidate_sets: 
     return TaskUnionMap(**fields, task_rewards=R, candidate_sets=sets)
 
 
+def goal_free_rewards(tile_map: TileMap) -> np.ndarray:
+    """The map's rewards without the goals it lists (:attr:`~.gridworld.TileMap.goals`); (H, W)."""
+    rewards = np.array(tile_map.rewards, dtype=np.float64)
+    for r, c, reward in tile_map.goals:
+        rewards[r, c] -= reward
+    return rewards
+
+
 def goal_task_rewards(tile_map: TileMap, goals: list[tuple[int, int, float]]) -> np.ndarray:
-    """One reward map per goal: the map's rewards plus ``reward`` at the goal cell (as a
-    map YAML ``goals`` entry is added to ``rewards``); ``goals`` = [(row, col, reward)]; (T, S).
+    """One reward map per goal: the map's rewards, the goals it lists replaced by ``reward``
+    at the goal cell (:func:`goal_free_rewards`; a map that lists none keeps all its rewards);
+    ``goals`` = [(row, col, reward)]; (T, S).
 
     Raises:
         MapError: a goal cell outside the grid, or a non-finite reward.
@@ -127,7 +136,7 @@ def goal_task_rewards(tile_map: TileMap, goals: list[tuple[int, int, float]]) ->
     if not goals:
         raise MapError("a set of goals needs at least one goal")
     H, W = tile_map.shape
-    base = tile_map.rewards.reshape(-1).astype(np.float64)
+    base = goal_free_rewards(tile_map).reshape(-1)
     out = np.repeat(base[None], len(goals), axis=0)
     for t, (r, c, reward) in enumerate(goals):
         if not (0 <= int(r) < H and 0 <= int(c) < W):
@@ -136,6 +145,26 @@ def goal_task_rewards(tile_map: TileMap, goals: list[tuple[int, int, float]]) ->
             raise MapError(f"goal reward must be a finite number, got {reward!r}")
         out[t, int(r) * W + int(c)] += float(reward)
     return out
+
+
+def goals_as_candidates(tile_map: TileMap) -> TileMap:
+    """A map that lists several goals (:attr:`~.gridworld.TileMap.goals`), read where no
+    episode says its own: every episode's goal is one of them, which one not known, so they
+    become its candidates (after any it has) and leave its rewards; any other map unchanged."""
+    if len(tile_map.goals) < 2:
+        return tile_map
+    goals = tuple(g for g in tile_map.goals if g not in tile_map.candidates)
+    return replace(tile_map, rewards=goal_free_rewards(tile_map), goals=(), candidates=tile_map.candidates + goals)
+
+
+def several_goals_note(tile_map: TileMap) -> str:
+    """The one line that says a map's listed goals are taken as candidates (:func:`goals_as_candidates`); '' if they are not."""
+    if len(tile_map.goals) < 2:
+        return ""
+    return (
+        f"{tile_map.name}: the map lists {len(tile_map.goals)} goals and no episode says which it is for: each episode's"
+        " goal is taken as hidden among them (candidates), not as one reward; mark them 'candidate: true' or record a goal per episode"
+    )
 
 
 def candidate_union(tile_map: TileMap) -> TaskUnionMap:

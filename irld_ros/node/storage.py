@@ -18,7 +18,7 @@ import numpy as np
 from ..core.config import EstimatorConfig
 from ..core.errors import IRLDError
 from ..core.gridworld import TileMap
-from ..core.tasks import candidate_task
+from ..core.tasks import candidate_task, goals_as_candidates, several_goals_note
 from .buffers import TransitionRecord
 from .persistence import (
     SNAPSHOT_NAME,
@@ -124,8 +124,13 @@ class NodeStorage:
             )
 
     def start_map_task(self, ingest: Ingest, tile_map: TileMap) -> None:
-        """A map was switched to: its goal's task, or for a map of candidate goals their set
-        (:func:`~irld_ros.node.tasks.candidate_maps`), for the episodes that begin from now on."""
+        """A map was switched to: its goal's task, or for a map of candidate goals, or one that
+        lists several goals (:func:`~irld_ros.core.tasks.goals_as_candidates`, said in one
+        warning), their set (:func:`~irld_ros.node.tasks.candidate_maps`), for the episodes
+        that begin from now on: the bag reader's rule (:func:`~irld_ros.node.tasks.map_task`)."""
+        if note := several_goals_note(tile_map):
+            self._log.warning(note)
+        tile_map = goals_as_candidates(tile_map)
         if tile_map.candidates:
             self.switch_candidates(ingest, candidate_maps(tile_map))
         else:

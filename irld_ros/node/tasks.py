@@ -32,7 +32,7 @@ import numpy as np
 from ..core.errors import IRLDError
 from ..core.gridworld import TileMap
 from ..core.observation import episodes_of_transitions
-from ..core.tasks import candidate_task, goal_task_rewards, task_union_map
+from ..core.tasks import candidate_task, goal_task_rewards, goals_as_candidates, task_union_map
 from .persistence.files import _read_regular, atomic_write
 
 if TYPE_CHECKING:
@@ -103,7 +103,7 @@ class TaskTable:
         out = renumber | {candidate_task(k): candidate_task(i) for i, k in enumerate(sets)}
         if len(used) == 1 and not sets:
             rewards = self.rewards[used[0]].reshape(tile_map.shape)
-            return (tile_map if np.array_equal(rewards, tile_map.rewards) else replace(tile_map, rewards=rewards)), out
+            return (tile_map if np.array_equal(rewards, tile_map.rewards) else replace(tile_map, rewards=rewards, goals=())), out
         candidate_sets = tuple(tuple(renumber[t] for t in self.candidate_sets[k]) for k in sets)
         return task_union_map(tile_map, np.stack([self.rewards[t] for t in used]), candidate_sets), out
 
@@ -151,7 +151,18 @@ def candidate_maps(tile_map: TileMap) -> list[TileMap]:
     """``tile_map`` with each of its candidate goals (:attr:`~irld_ros.core.gridworld.TileMap.candidates`)
     as its rewards: the tasks of a map file's candidates (:func:`~irld_ros.core.tasks.goal_task_rewards`)."""
     rewards = goal_task_rewards(tile_map, list(tile_map.candidates))
-    return [replace(tile_map, rewards=r.reshape(tile_map.shape), candidates=()) for r in rewards]
+    return [replace(tile_map, rewards=r.reshape(tile_map.shape), candidates=(), goals=()) for r in rewards]
+
+
+def map_task(tasks: TaskTable, tile_map: TileMap) -> int:
+    """The task code of the episodes on ``tile_map`` before any goal message, added to
+    ``tasks`` if new, as the node starts a map (:meth:`~irld_ros.node.storage.NodeStorage.start_map_task`):
+    the task of its goal; for a map of candidate goals, or one that lists several goals
+    (:func:`~irld_ros.core.tasks.goals_as_candidates`), their candidate set's code."""
+    tile_map = goals_as_candidates(tile_map)
+    if tile_map.candidates:
+        return tasks.add_candidates([m.rewards for m in candidate_maps(tile_map)])
+    return tasks.add(tile_map.rewards)
 
 
 def update_inputs(ingest: Ingest, tasks: TaskTable) -> dict[str, Any]:

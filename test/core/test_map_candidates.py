@@ -11,7 +11,7 @@ from irld_ros.core.errors import MapError
 from irld_ros.core.maps.building import load_building_map
 from irld_ros.core.maps.grid_yaml import map_to_dict, parse_map
 from irld_ros.core.maps.thesis import designed_map
-from irld_ros.core.tasks import UNKNOWN_TASK, candidate_union
+from irld_ros.core.tasks import UNKNOWN_TASK, candidate_union, goal_task_rewards, goals_as_candidates, several_goals_note
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 CELLS = [(3, 3), (0, 3), (3, 0)]
@@ -70,3 +70,26 @@ def test_a_bag_on_a_candidate_map_hides_every_goal_and_reports_its_posterior(tmp
     report = run_bag(bag).result["goal_posterior"]
     assert len(report["episodes"]) == 20 and np.allclose(np.sum(report["posterior"], axis=1), 1.0)
     assert report["share_true_goal_at_least_0.9"] >= 0.9
+
+
+def _listed(n_goals: int) -> dict:
+    data = _candidate_map_data()
+    data["goals"] = [{"cell": list(c), "reward": 10} for c in CELLS[:n_goals]]
+    return data
+
+
+def test_a_map_listing_several_goals_keeps_them_apart_and_an_episode_goal_replaces_them():
+    m = parse_map(_listed(3), "listed.yaml")
+    assert m.goals == tuple((r, c, 10.0) for r, c in CELLS) and np.count_nonzero(m.rewards) == 3  # the map's reward: all three
+    assert parse_map(map_to_dict(m), "again.yaml").goals == m.goals and np.array_equal(parse_map(map_to_dict(m), "a").rewards, m.rewards)
+    task = goal_task_rewards(m, [(*CELLS[1], 5.0)])[0]  # an episode's own goal, in place of the three
+    assert np.flatnonzero(task).tolist() == [m.state_of(*CELLS[1])] and task.max() == 5.0
+    hidden = goals_as_candidates(m)
+    assert hidden.candidates == m.goals and hidden.goals == () and not hidden.rewards.any()
+    assert candidate_union(hidden).candidate_sets == ((0, 1, 2),) and "lists 3 goals" in several_goals_note(m)
+
+
+def test_a_map_with_one_goal_is_its_goal():
+    m = parse_map(_listed(1), "one.yaml")
+    assert goals_as_candidates(m) is m and several_goals_note(m) == ""
+    np.testing.assert_array_equal(goal_task_rewards(m, [(*CELLS[0], 10.0)])[0], m.reward_of_state)

@@ -115,3 +115,35 @@ def test_candidate_sets_are_tasks_and_a_code_the_fit_marginalises():
     assert codes == {0: 0, 2: 1, 3: 2, -2: -1} and fitted.candidate_sets == ((1, 2),)
     hidden_only, codes = table.fit_map(tm, np.array([-1]))
     assert hidden_only.n_tasks == 3 and hidden_only.candidate_sets == ((1, 0, 2),) and codes[-1] == -1
+
+
+def _corners_map():
+    """A 4 x 4 land map that lists three goals and no candidate."""
+    from irld_ros.core.maps.grid_yaml import parse_map
+
+    goals = [{"cell": list(c), "reward": 10} for c in [(0, 3), (3, 3), (3, 0)]]
+    return parse_map({"tiles": ["LLLL"] * 4, "legend": {"L": "land"}, "wrap": False, "goals": goals}, "corners.yaml")
+
+
+def test_a_map_file_listing_several_goals_starts_a_hidden_goal_among_them_as_the_bag_reader_does(tmp_path, caplog):
+    from irld_ros.core.geometry import GridGeometry
+    from irld_ros.node.ingest import Ingest
+    from irld_ros.node.settings import NodeSettings
+
+    tm = _corners_map()
+    ingest = Ingest(NodeSettings(), on_update_due=lambda: None)
+    storage = NodeStorage(StateDir(tmp_path), logging.getLogger("test"))
+    try:
+        store, records = storage.open_log(tm)
+        ingest.switch_map(tm, GridGeometry(4, 4), store, records)
+        with caplog.at_level(logging.WARNING, logger="test"):
+            storage.start_map_task(ingest, tm)
+        assert ingest.task == -1 and storage.tasks.candidate_sets == [(0, 1, 2)]
+        assert [r for r in caplog.messages if "lists 3 goals" in r and "candidates" in r]
+        reader_table = T.TaskTable()
+        assert T.map_task(reader_table, tm) == ingest.task  # the bag reader's start on the same map
+        assert all(np.array_equal(a, b) for a, b in zip(reader_table.rewards, storage.tasks.rewards))
+        assert all(np.count_nonzero(r) == 1 for r in storage.tasks.rewards)  # one goal each, never the three merged
+        store.close()
+    finally:
+        storage.release()

@@ -462,8 +462,9 @@ def building_tile_map(
             " (--goal X,Y on the command line, the goal topic to the node)"
         )
     rewards = np.zeros(grid.shape)
-    for x, y, reward in goals or []:
-        rewards[_cell_at(grid, (x, y), "goal", source)] += float(reward)
+    goal_cells = [(*_cell_at(grid, (x, y), "goal", source), float(w)) for x, y, w in goals or []]
+    for r, c, reward in goal_cells:
+        rewards[r, c] += reward
     candidate_cells = [(*_cell_at(grid, (x, y), "candidate goal", source), float(w)) for x, y, w in candidates]
     start_cells = None if starts is None else np.array([_cell_at(grid, p, "start", source) for p in starts], dtype=np.int64)
     tile_map = build_map(
@@ -487,7 +488,7 @@ def building_tile_map(
         tile_map = replace(tile_map, starts=reaching_starts(tile_map))
     if candidate_cells:
         tile_map = replace(tile_map, rewards=rewards, candidates=tuple((int(r), int(c), w) for r, c, w in candidate_cells))
-    return tile_map
+    return replace(tile_map, goals=tuple((int(r), int(c), w) for r, c, w in goal_cells))
 
 
 def reaching_starts(tile_map: TileMap) -> np.ndarray:

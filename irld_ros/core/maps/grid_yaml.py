@@ -20,7 +20,10 @@ The format (all keys but ``tiles`` and ``legend`` optional)::
 
 Either ``rewards`` or ``goals`` (or both) must give some cell a reward (candidates count);
 candidate goals (:attr:`~irld_ros.core.gridworld.TileMap.candidates`) are not added to ``rewards``: the task of
-candidate g is ``rewards`` plus g's reward at its cell (:func:`~irld_ros.core.tasks.candidate_union`).  A map whose
+candidate g is ``rewards`` plus g's reward at its cell (:func:`~irld_ros.core.tasks.candidate_union`).  The other
+goals are added to ``rewards`` and kept as :attr:`~irld_ros.core.gridworld.TileMap.goals`: an episode's own goal
+replaces them, and several with no goal per episode are read as candidates
+(:func:`~irld_ros.core.tasks.goals_as_candidates`).  A map whose
 positive rewards cannot be reached from any start is rejected.  Every map is within the
 bounds of :mod:`irld_ros.core.bounds` (at most ``MAX_CELLS`` cells and ``MAX_TILE_TYPES``
 tile types, names of at most ``MAX_NAME_CHARS``, a YAML file within the node and alias
@@ -156,6 +159,7 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
     if not isinstance(goals, list):
         raise _fail(source, f"'goals' must be a list of {{cell: [row, col], reward: r}}, got {short_repr(goals)}")
     candidates: list[tuple[int, int, float]] = []
+    listed: list[tuple[int, int, float]] = []
     for g in goals:
         if not isinstance(g, dict) or "cell" not in g or "reward" not in g or set(g) - set(GOAL_KEYS):
             raise _fail(source, f"goal {short_repr(g)} must have 'cell' and 'reward' (and may have 'candidate')")
@@ -169,6 +173,7 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
             candidates.append((r, c, float(reward)))
         else:
             rewards[r, c] += float(reward)
+            listed.append((r, c, float(reward)))
     if "rewards" not in data and not goals:
         raise _fail(source, "missing rewards: give 'rewards' (H x W) or 'goals'; IRLD needs the goal")
 
@@ -221,6 +226,8 @@ def parse_map(data: Any, source: str = "map") -> TileMap:
     )
     if candidates:
         tile_map = replace(tile_map, rewards=rewards, candidates=tuple(candidates))
+    if listed:
+        tile_map = replace(tile_map, goals=tuple(listed))
     return tile_map if avoid is None else replace(tile_map, avoid=tuple(avoid))
 
 
@@ -240,9 +247,11 @@ non-zero rewards as ``goals``, so that the file stays within
 def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
     """The documented YAML structure of a map (inverse of :func:`parse_map`).
 
-    ``starts`` is left out when it is the default (every cell with reward <= 0), and a
-    map of more than :data:`DENSE_REWARD_CELLS` cells gives its rewards as ``goals``, so
-    a map built from an OccupancyGrid stays small.
+    ``starts`` is left out when it is the default (every cell with reward <= 0), the goals
+    the map lists (:attr:`~irld_ros.core.gridworld.TileMap.goals`) are written as ``goals``
+    and the rest of its rewards as ``rewards``, and a map of more than
+    :data:`DENSE_REWARD_CELLS` cells gives its rewards as ``goals``, so a map built from an
+    OccupancyGrid stays small.
     """
     chars = dict(tile_map.legend)
     for name in tile_map.tile_names:
@@ -254,11 +263,17 @@ def map_to_dict(tile_map: TileMap) -> dict[str, Any]:
         "tiles": _rows_text(tile_map, chars),
         "legend": {chars[n]: n for n in tile_map.tile_names},
     }
+    rewards = np.array(tile_map.rewards, dtype=np.float64)
+    for r, c, w in tile_map.goals:
+        rewards[r, c] -= w
+    goals = [{"cell": [int(r), int(c)], "reward": float(w)} for r, c, w in tile_map.goals]
     if tile_map.n_states <= DENSE_REWARD_CELLS:
-        data["rewards"] = tile_map.rewards.tolist()
+        data["rewards"] = rewards.tolist()
+        if goals:
+            data["goals"] = goals
     else:
-        cells = np.argwhere(tile_map.rewards != 0)
-        data["goals"] = [{"cell": [int(r), int(c)], "reward": float(tile_map.rewards[r, c])} for r, c in cells]
+        goals = [{"cell": [int(r), int(c)], "reward": float(tile_map.rewards[r, c])} for r, c in np.argwhere(tile_map.rewards != 0)]
+        data["goals"] = goals
     if tile_map.candidates:
         data.setdefault("goals", []).extend({"cell": [r, c], "reward": w, "candidate": True} for r, c, w in tile_map.candidates)
     if not np.array_equal(tile_map.starts, default_starts(tile_map.rewards, tile_map.in_world)):
