@@ -12,10 +12,10 @@ from irld_ros.core.demos import simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.errors import MapError, MissingGoalError, ParameterError
 from irld_ros.core.gridworld import OUTSIDE, WALL, WORLD, successors
-from irld_ros.core.maps.building import load_building_map, parse_map_goal
+from irld_ros.core.maps.building import load_building_map, parse_map_goal, region_layers
 from irld_ros.core.maps.grid_yaml import map_to_dict, parse_map
 from irld_ros.core.maps.load import load_map
-from irld_ros.core.maps.nav2 import load_nav2_map
+from irld_ros.core.maps.nav2 import OCCUPIED, UNKNOWN, load_nav2_map
 from irld_ros.core.scenarios import resolve_map
 from irld_ros.node.capability import capability_grid
 
@@ -181,3 +181,74 @@ def test_bad_map_goals_are_one_sentence(text):
     with pytest.raises(ParameterError, match="must be x,y or x,y:reward"):
         parse_map_goal(text, reward=10.0)
     assert parse_map_goal(" 1.5,-2 ", reward=4.0) == (1.5, -2.0, 4.0) and parse_map_goal("1,2:5", reward=4.0) == (1.0, 2.0, 5.0)
+
+
+def _estimate(tile_map, values: dict[str, float], unknown: tuple[str, ...] = ()):
+    """An estimate-like object whose tile types make each intended move with ``values[name]`` (else stay)."""
+    from types import SimpleNamespace
+
+    K = tile_map.n_tile_types
+    probs = np.zeros((K, 5, 5))
+    probs[:, :, 4] = 1.0
+    for name, p in values.items():
+        k = tile_map.tile_names.index(name)
+        for a in range(4):
+            probs[k, a] = 0.0
+            probs[k, a, a], probs[k, a, 4] = p, 1.0 - p
+    known = np.ones((K, 5), dtype=bool)
+    for name in unknown:
+        known[tile_map.tile_names.index(name)] = False
+    return SimpleNamespace(probs=probs, action_identifiable=known)
+
+
+def _strips_building(tmp_path: Path) -> tuple[Path, np.ndarray]:
+    """A 6 m x 4 m room at 0.05 m pixels, 0.5 m person cells, floor and stairs labelled: a stairs
+    block from x = 2.0 m to 3.65 m (0.15 m into a floor cell) and a 0.15 m stairs strip alone."""
+    from PIL import Image
+
+    occupancy = np.full((80, 120), 254, np.uint8)
+    occupancy[[0, -1], :] = occupancy[:, [0, -1]] = 0
+    Image.fromarray(occupancy).save(tmp_path / "room.pgm")
+    (tmp_path / "room.yaml").write_text(
+        "image: room.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n"
+    )
+    regions = np.full((80, 120), 200, np.uint8)
+    regions[:, 40:73] = regions[:, 97:100] = 100
+    Image.fromarray(regions).save(tmp_path / "regions.pgm")
+    doc = {
+        "map": "room.yaml",
+        "cell_size": 0.5,
+        "regions": [{"image": "regions.pgm", "legend": {200: "floor", 100: "stairs"}}],
+        "goals": [{"position": [0.75, 2.0], "reward": 10}],
+    }
+    (tmp_path / "strips.yaml").write_text(yaml.safe_dump(doc))
+    return tmp_path / "strips.yaml", regions == 100
+
+
+@pytest.mark.parametrize("where", ["strips", "depot"])
+def test_no_pixel_of_the_fine_map_looks_more_capable_than_its_own_region(tmp_path, where):
+    # Before, a person cell part stairs, part floor took the floor's value on every pixel: 468 of the
+    # strips room's 2,808 stairs pixels (16.7 %) and 100 of the depot's 24,893 showed the floor's 8.
+    if where == "strips":
+        path, stairs_px = _strips_building(tmp_path)
+    else:
+        legend = {0: "floor", 127: "slow", 191: "stairs", 205: "floor", 254: "floor"}
+        path = building(tmp_path, regions=[{"image": str(NAV2 / "depot_speed.pgm"), "legend": legend}], dynamics=None, avoid=None)
+        labels, names = region_layers(load_nav2_map(NAV2 / "depot.yaml"), [(NAV2 / "depot_speed.pgm", legend)], "depot")
+        stairs_px = labels == names.index("stairs")
+    tm = load_map(path)
+    placement = tm.placement
+    free = (placement.fine.values != OCCUPIED) & (placement.fine.values != UNKNOWN)
+    stairs_px &= free
+    mixed = stairs_px & (placement.fine_values(tm.tiles) != tm.tile_names.index("stairs"))
+    assert mixed.any(), "some stairs pixels lie in person cells of another tile type"
+    floor_only = {"floor": 0.92}
+    fine = placement.fine_capability(capability_grid(tm, _estimate(tm, floor_only)))
+    assert (fine[stairs_px] == 100).all() and (fine[free & ~stairs_px & (placement.fine_tiles == 0)] == 8).all()
+    assert (fine[placement.fine.values == OCCUPIED] == 100).all() and (fine[placement.fine.values == UNKNOWN] == -1).all()
+    # unknown stays unknown: stairs not identified -> every stairs pixel -1, the floor's value on none
+    fine = placement.fine_capability(capability_grid(tm, _estimate(tm, floor_only, unknown=("stairs",))))
+    assert (fine[stairs_px] == -1).all() and (fine[free & ~stairs_px & (placement.fine_tiles == 0)] == 8).all()
+    # floor not identified -> the floor pixels of stairs cells are -1, not the stairs' 100
+    fine = placement.fine_capability(capability_grid(tm, _estimate(tm, floor_only, unknown=("floor",))))
+    assert (fine[free & (placement.fine_tiles == 0)] == -1).all() and (fine[stairs_px] == 100).all()

@@ -276,6 +276,9 @@ class Placement:
         cell_size: person cell edge (m); origin: map-frame (x, y) of the grid's bottom-left corner.
         fine: the building's nav2 map (occupancy per pixel, its resolution and origin).
         rows, cols: person row of every image row, person column of every image column.
+        fine_tiles: the tile type of every free pixel's own region where its person cell is
+            in the world, -1 elsewhere; int16 (Hf, Wf), or None (every pixel takes its cell's value).
+        cell_tiles: the tile type of every person cell in the world, -1 elsewhere; int16 (H, W), or None.
     """
 
     cell_size: float
@@ -283,17 +286,41 @@ class Placement:
     fine: Nav2Map
     rows: np.ndarray
     cols: np.ndarray
+    fine_tiles: np.ndarray | None = None
+    cell_tiles: np.ndarray | None = None
 
     def fine_values(self, coarse: np.ndarray) -> np.ndarray:
         """A per-person-cell array spread onto the fine map's pixels (image order); (Hf, Wf)."""
         return coarse[self.rows[:, None], self.cols[None, :]]
 
+    def tile_values(self, coarse: np.ndarray) -> np.ndarray:
+        """The value of each tile type in a per-person-cell grid of per-tile-type values (a
+        capability map): the value of its world cells (the largest, the most restrictive, if
+        they differ), -1 where one of them is -1 or no world cell has the type (no data are
+        about it); int (K,) for the K tile types of :attr:`fine_tiles` and :attr:`cell_tiles`."""
+        assert self.fine_tiles is not None and self.cell_tiles is not None
+        K = int(max(self.fine_tiles.max(initial=-1), self.cell_tiles.max(initial=-1))) + 1
+        t, v = self.cell_tiles.reshape(-1).astype(np.int64), np.asarray(coarse, dtype=np.int64).reshape(-1)
+        world = t >= 0
+        largest = np.full(K, UNKNOWN - 1, dtype=np.int64)
+        np.maximum.at(largest, t[world], v[world])
+        unknown = np.zeros(K, dtype=bool)
+        np.logical_or.at(unknown, t[world], v[world] < 0)
+        return np.where(unknown | (largest < 0), UNKNOWN, largest)
+
     def fine_capability(self, coarse: np.ndarray) -> np.ndarray:
         """A person-grid capability map on the fine map's pixels (image order), as a nav2
         costmap reads it: every occupied pixel 100 and every unknown pixel -1 (the fine
-        map's own, so a wall thinner than a person cell stays a wall), every free pixel the
-        value of the person cell it lies in; int (Hf, Wf)."""
-        spread = self.fine_values(np.asarray(coarse, dtype=np.int64))
+        map's own, so a wall thinner than a person cell stays a wall), every free pixel of a
+        world cell the value of its own region's tile type (:meth:`tile_values`; -1 where
+        that type is unknown), so a stairs strip thinner than a person cell never shows the
+        floor's value, and any other free pixel the value of the person cell it lies in
+        (a wall cell's 100, an outside cell's -1); int (Hf, Wf)."""
+        coarse = np.asarray(coarse, dtype=np.int64)
+        spread = self.fine_values(coarse)
+        if self.fine_tiles is not None and self.cell_tiles is not None:
+            own = self.tile_values(coarse)[np.maximum(self.fine_tiles, 0)]
+            spread = np.where(self.fine_tiles >= 0, own, spread)
         values = self.fine.values
         return np.where(values == OCCUPIED, OCCUPIED, np.where(values == UNKNOWN, UNKNOWN, spread))
 
@@ -478,7 +505,7 @@ def building_tile_map(
         source=source,
         closed=grid.closed,
         kind=grid.kind,
-        placement=Placement(grid.cell_size, grid.origin, nav2, grid.rows, grid.cols),
+        placement=Placement(grid.cell_size, grid.origin, nav2, grid.rows, grid.cols, *_tiles_of_pixels(nav2, grid, to_name[labels], tiles)),
     )
     if avoid is not None:
         if not all(n in names for n in avoid):
@@ -489,6 +516,14 @@ def building_tile_map(
     if candidate_cells:
         tile_map = replace(tile_map, rewards=rewards, candidates=tuple((int(r), int(c), w) for r, c, w in candidate_cells))
     return replace(tile_map, goals=tuple((int(r), int(c), w) for r, c, w in goal_cells))
+
+
+def _tiles_of_pixels(nav2: Nav2Map, grid: PersonGrid, pixel_tiles: np.ndarray, tiles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:attr:`Placement.fine_tiles` and :attr:`Placement.cell_tiles` of a building's pixel and cell tile types."""
+    in_world = grid.kind[grid.rows[:, None], grid.cols[None, :]] == WORLD
+    free = (nav2.values != OCCUPIED) & (nav2.values != UNKNOWN)
+    fine_tiles = np.where(free & in_world, pixel_tiles, -1).astype(np.int16)
+    return fine_tiles, np.where(grid.kind == WORLD, tiles, -1).astype(np.int16)
 
 
 def reaching_starts(tile_map: TileMap) -> np.ndarray:
