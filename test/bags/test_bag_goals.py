@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import yaml
 
+from irld_ros import cli
 from irld_ros.bags import BagReader, BagWriter
 from irld_ros.bags.demonstrations import METADATA_NAME, read_demonstrations, read_truth
 from irld_ros.bags.estimate import bag_config, fit_demonstrations, run_bag
@@ -104,7 +105,7 @@ def _without_goal_messages(src, dst, tile_map):
     return dst
 
 
-def test_a_map_listing_several_goals_without_goals_per_episode_hides_each_goal_among_them_and_says_so(tmp_path):
+def test_a_map_listing_several_goals_without_goals_per_episode_hides_each_goal_among_them_and_says_so(tmp_path, capsys):
     # Before, the three goals were one merged reward for every episode: beta 0.63 / 0.56 / 0.66 for a true 5; now 7.5 / 8.0 / 3.2.
     listed = _listed_map_file(tmp_path)
     report = simulate_to_bag(SimulationSettings(map=str(listed), seed=2, demos=40, beta=TRUE_BETA), tmp_path / "hidden.mcap")
@@ -117,6 +118,8 @@ def test_a_map_listing_several_goals_without_goals_per_episode_hides_each_goal_a
     assert 0.5 < _beta(demos) / TRUE_BETA < 2.0
     result = run_bag(bag).result
     assert result["warnings"] == demos.notes and result["goal_posterior"]["share_true_goal_at_least_0.9"] > 0.8
+    assert cli.main(["estimate", str(bag)]) == 0
+    assert capsys.readouterr().err == f"warning: {demos.notes[0]}\n"  # the one line irld-ros estimate prints
 
 
 def test_a_map_of_candidate_goals_writes_them_as_goal_candidates_and_no_goal_at_cell_0_0(tmp_path):
