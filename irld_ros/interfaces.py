@@ -105,9 +105,10 @@ came, ``map`` is read as nav2 occupancy and the person grid is built as for a bu
 INPUTS: tuple[Topic, ...] = (POSE, ACTION, EPISODE, MAP, GOAL, REGIONS, GOAL_CANDIDATES)
 """Every demonstration topic, as the node reads them and bags record them."""
 
-TRANSITION_PARAMETERS = Topic("~/transition_parameters", "std_msgs/msg/Float64MultiArray", LATCHED)
-TRANSITION_PARAMETER_STD = Topic("~/transition_parameter_std", "std_msgs/msg/Float64MultiArray", LATCHED)
-TILE_TYPES = Topic("~/tile_types", "std_msgs/msg/String", LATCHED)
+PERSON_MODEL = Topic("~/person_model", "irld_msgs/msg/PersonModel", LATCHED)
+"""The estimate after each fit, one consistent message: P(outcome | tile type, action) with its
+std, the identifiable flags, beta, gamma, backup, the data used (``irld_msgs/msg/PersonModel.msg``;
+fields from :func:`irld_ros.node.person_model.person_model_fields`)."""
 CAPABILITY_MAP = Topic("~/capability_map", "nav_msgs/msg/OccupancyGrid", LATCHED)
 CAPABILITY_STD = Topic("~/capability_std", "nav_msgs/msg/OccupancyGrid", LATCHED)
 """Laplace standard deviation of each cell's capability value, 0-100 like the value; -1 where the value is -1."""
@@ -119,9 +120,7 @@ GOAL_POSTERIOR = Topic("~/goal_posterior", "std_msgs/msg/Float64MultiArray", LAT
 id and the posterior of each candidate (:func:`irld_ros.ros.convert.goal_posterior_msg`)."""
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS)
 OUTPUTS: tuple[Topic, ...] = (
-    TRANSITION_PARAMETERS,
-    TRANSITION_PARAMETER_STD,
-    TILE_TYPES,
+    PERSON_MODEL,
     CAPABILITY_MAP,
     CAPABILITY_STD,
     CAPABILITY_MAP_FINE,
@@ -131,17 +130,22 @@ OUTPUTS: tuple[Topic, ...] = (
 )
 
 
-def transition_array_layout(tile_names: tuple[str, ...]) -> list[tuple[str, int, int]]:
-    """(label, size, stride) of the three dimensions of ``~/transition_parameters``.
+def person_model_layout(tile_names: tuple[str, ...]) -> list[tuple[str, int, str]]:
+    """(field, length, index) of the array fields of ``~/person_model`` for a map of ``tile_names``.
 
-    ``std_msgs/MultiArrayLayout`` convention: ``dim[i].stride`` is the number of elements
-    one step of every dimension from ``i`` on spans, so ``dim[0].stride`` is the whole
-    array and ``data[k * dim[1].stride + a * dim[2].stride + o]`` = P(o | k, a).
+    Row-major over (tile type k, action a, outcome o): ``probs[(k * A + a) * O + o]`` =
+    P(o | k, a), with A = O = 5 (:data:`~irld_ros.core.gridworld.ACTIONS`).
     """
-    actions = ",".join(ACTIONS)
-    n = len(ACTIONS)
-    K = len(tile_names)
-    return [("tile_type:" + ",".join(tile_names), K, K * n * n), ("action:" + actions, n, n * n), ("outcome:" + actions, n, n)]
+    K, A = len(tile_names), len(ACTIONS)
+    return [
+        ("tile_types", K, "k"),
+        ("actions", A, "a"),
+        ("outcomes", A, "o"),
+        ("probs", K * A * A, f"(k * {A} + a) * {A} + o"),
+        ("prob_std", K * A * A, f"(k * {A} + a) * {A} + o"),
+        ("action_identifiable", K * A, f"k * {A} + a"),
+        ("identifiable", K, "k"),
+    ]
 
 
 SERVICE_RESET = "~/reset"
@@ -149,6 +153,14 @@ SERVICE_UPDATE_NOW = "~/update_now"
 SERVICE_SAVE = "~/save"
 SERVICES: tuple[str, ...] = (SERVICE_RESET, SERVICE_UPDATE_NOW, SERVICE_SAVE)
 """std_srvs/srv/Trigger services of the node."""
+SERVICE_GET_CAPABILITY = ("~/get_capability", "irld_msgs/srv/GetCapability")
+"""Points (map frame) or cells -> capability value, its std, tile type, known (:func:`irld_ros.node.queries.capability_at`)."""
+SERVICE_EVALUATE_PATH = ("~/evaluate_path", "irld_msgs/srv/EvaluatePath")
+"""A nav_msgs/Path -> per-step P(intended move), completion probability, expected steps (:func:`irld_ros.node.queries.evaluate_path`)."""
+SERVICE_GET_CAPABILITY_MAP = ("~/get_capability_map", "nav_msgs/srv/GetMap")
+"""The current ``~/capability_map``, as nav2's map_server answers ``map_server/map``."""
+QUERY_SERVICES: tuple[tuple[str, str], ...] = (SERVICE_GET_CAPABILITY, SERVICE_EVALUATE_PATH, SERVICE_GET_CAPABILITY_MAP)
+"""The services a planner calls: (name, type)."""
 SERVICE_QOS = Qos(reliability="reliable", durability="volatile", depth=1000)
 """The node's services: deeper than rclpy's default of 10, so that many clients calling at
 once each get an answer (a keep_last request reader drops what it has no room for)."""

@@ -32,9 +32,9 @@ for f in config/*.yaml launch/*.launch.* maps/*.yaml maps/*.pgm maps/README.md; 
   if [ -e "$f" ]; then install -D -m 644 "$f" ".venv/share/irld_ros/$f"; fi
 done
 # irld_msgs (ament_cmake, rosidl) into the venv prefix, as colcon would install it; rebuilt
-# when its files or the requirements (the generators' versions) change.
+# when its files or the pinned ROS packages (the generators, the messages it uses) change.
 MSGS_STAMP=.venv/.irld_msgs_installed
-MSGS_WANT="$( (cat requirements.txt; find irld_msgs -type f -print0 | LC_ALL=C sort -z | xargs -0 cat) | sha256sum | cut -d' ' -f1)"
+MSGS_WANT="$( (grep -E '^(ros-|catkin-pkg)' requirements.txt; find irld_msgs -type f -print0 | LC_ALL=C sort -z | xargs -0 cat) | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$MSGS_STAMP" ] || [ "$(cat "$MSGS_STAMP")" != "$MSGS_WANT" ]; then
   command -v cmake >/dev/null 2>&1 || { echo "[irld_ros] building irld_msgs needs cmake and a C/C++ compiler (apt-get install cmake g++)" >&2; exit 1; }
   echo "[irld_ros] building irld_msgs into .venv"
@@ -52,3 +52,4 @@ if [ ! -f "$MSGS_STAMP" ] || [ "$(cat "$MSGS_STAMP")" != "$MSGS_WANT" ]; then
   fi
   echo "$MSGS_WANT" > "$MSGS_STAMP"
 fi
+[ "$(stat -c %Y.%s irld_ros/core/kernels.py)" = "$(cat .venv/.irld_ros_kernels 2>/dev/null)" ] || { .venv/bin/python -m irld_ros.core.kernels --warm && stat -c %Y.%s irld_ros/core/kernels.py > .venv/.irld_ros_kernels; } || echo "[irld_ros] warming the numba kernels failed: fits compile them on first use" >&2

@@ -7,7 +7,7 @@ from pathlib import Path
 import yaml
 
 from irld_ros.core.config import EstimatorConfig
-from irld_ros.interfaces import transition_array_layout
+from irld_ros.interfaces import person_model_layout
 from irld_ros.node.param_docs import NODE_KEY, layout_table, main, markers, params_table, params_yaml
 from irld_ros.node.settings import NodeSettings
 
@@ -31,13 +31,13 @@ def test_config_yaml_applies_to_any_node_name():
 
 
 def test_layout_tables_are_generated_from_the_published_layout():
-    start, end = markers("transition-layout")
+    start, end = markers("person-model-layout")
     for path in (ROOT / "docs" / "interfaces.md", ROOT / "README.md", ROOT / "docs" / "node.md"):
         text = path.read_text()
         if path.name == "interfaces.md" or start in text:
             assert f"{start}\n{layout_table()}{end}" in text, f"run python -m irld_ros.node.param_docs --write ({path.name})"
-    assert [stride for _, _, stride in transition_array_layout(("land", "pit"))] == [50, 25, 5]
-    assert "| `dim[0]` | `tile_type:land,pit` | 2 | 50 |" in layout_table()
+    assert [size for _, size, _ in person_model_layout(("land", "pit"))] == [2, 5, 5, 50, 50, 10, 2]
+    assert "| `probs` | 50 | `probs[(k * 5 + a) * 5 + o]` |" in layout_table()
 
 
 def test_check_mode_reports_a_stale_file(tmp_path, capsys):

@@ -25,6 +25,7 @@ from ..core.fit import fit_dynamics
 from ..core.gridworld import TileMap
 from ..core.metrics import score
 from ..core.pairing import PairingSettings
+from ..node.person_model import fit_status, person_model_fields
 from .demonstrations import BagDemonstrations, read_demonstrations
 
 MODEL_KEYS = ("beta", "gamma", "backup")
@@ -96,8 +97,10 @@ def run_bag(
     EstimatorConfig fields.
 
     Returns:
-        ``{"bag", "method", "config", "data", "estimate", "timing", "metrics", "simulation",
-        "warnings"}``; ``metrics`` is None when the bag has no ground truth; ``warnings`` are the
+        ``{"bag", "method", "config", "data", "estimate", "person_model", "timing", "metrics",
+        "simulation", "warnings"}``; ``person_model`` has the fields of the node's ``~/person_model``
+        (:func:`~irld_ros.node.person_model.person_model_fields`); ``metrics`` is None when the
+        bag has no ground truth; ``warnings`` are the
         reader's one-line notes (:attr:`~irld_ros.bags.demonstrations.BagDemonstrations.notes`).
     """
     t0 = time.perf_counter()
@@ -146,6 +149,16 @@ def run_bag(
             "noisy_steps": sum(len(e.actions) for e in demos.episodes),
         },
         "estimate": estimate.to_dict(),
+        "person_model": person_model_fields(
+            estimate,
+            tile_names=demos.tile_map.tile_names,
+            sequence=len(demos.transitions) - 1,
+            status=fit_status(method, len(demos.transitions), estimate.iterations, estimate.converged),
+            gamma=config.gamma,
+            backup=config.backup,
+            n_transitions=len(demos.transitions),
+            n_episodes=demos.transitions.n_episodes,
+        ),
         "timing": {"read_s": t_read, "fit_s": t_fit, "total_s": time.perf_counter() - t0},
         "metrics": metrics,
         "simulation": demos.truth.settings if demos.truth is not None else None,

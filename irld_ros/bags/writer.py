@@ -28,9 +28,18 @@ from typing import Any
 import yaml
 
 from ..core.errors import BagError
+from ..interfaces import LATCHED, PERSON_MODEL
+from ..node.person_model import FIELDS
 from .schema import Qos, canonical_type, message_definition, type_hash
 
 ROS_DISTRO = "jazzy"
+
+
+def person_model_message(fields: dict[str, Any], *, frame_id: str, stamp_ns: int) -> dict[str, Any]:
+    """An ``irld_msgs/msg/PersonModel`` as :meth:`BagWriter.write` takes it: ``fields`` (those of
+    :func:`~irld_ros.node.person_model.person_model_fields`) under a header of ``frame_id`` and ``stamp_ns``."""
+    header = {"stamp": {"sec": int(stamp_ns) // 1_000_000_000, "nanosec": int(stamp_ns) % 1_000_000_000}, "frame_id": frame_id}
+    return {"header": header, **{name: fields[name] for name in FIELDS}}
 
 
 class BagWriter:
@@ -119,6 +128,13 @@ class BagWriter:
             short = type_name.split("/")[0] + "/" + type_name.split("/")[-1]
             self._encoders[type_name] = encoders.get(type_name) or encoders[short]
         return self._encoders[type_name]
+
+    def write_person_model(
+        self, fields: dict[str, Any], *, frame_id: str, stamp_ns: int, log_time_ns: int, topic: str = "/estimator/person_model"
+    ) -> None:
+        """Write one person model (:func:`person_model_message`) on ``topic``, latched as the node offers it."""
+        self.add_topic(topic, PERSON_MODEL.type, LATCHED)
+        self.write(topic, person_model_message(fields, frame_id=frame_id, stamp_ns=stamp_ns), log_time_ns=log_time_ns)
 
     def write(self, topic: str, message: dict[str, Any] | bytes, *, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Write one message: a dict of fields (serialized to CDR here) or CDR bytes."""

@@ -36,3 +36,8 @@ class BagError(IRLDError):
 class StateDirError(IRLDError):
     """The node's state directory cannot be used (not a real directory of this user, not
     writable, locked by another node, or a file in it cannot be set aside)."""
+
+
+class QueryError(IRLDError):
+    """A query to the node (``~/get_capability``, ``~/evaluate_path``) cannot be answered as
+    asked: another frame, a point off the map, an empty or broken path, a NaN."""

@@ -2,8 +2,8 @@
 
 The YAML and the parameter table are written from the field metadata of
 :class:`~irld_ros.core.config.EstimatorConfig` and :class:`~irld_ros.node.settings.NodeSettings`;
-the layout table of ``~/transition_parameters`` from
-:func:`irld_ros.interfaces.transition_array_layout`, the layout the node publishes.  So a
+the layout table of ``~/person_model``'s arrays from
+:func:`irld_ros.interfaces.person_model_layout`, the layout the node publishes.  So a
 changed default, help text or layout reaches the documentation by
 ``python -m irld_ros.node.param_docs --write``; a test fails while a file is out of date.
 Generated blocks other than the parameter table sit between ``<!-- generated:NAME -->``
@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from ..interfaces import transition_array_layout
+from ..interfaces import person_model_layout
 from .settings import CONFIG_NAMES, SETTING_NAMES, parameter_info
 
 NODE_KEY = "/**"
@@ -42,8 +42,8 @@ YAML_HEADER = """\
 # qos_overrides./person1/human/pose.subscription.reliability: "reliable" (docs/interfaces.md).
 """
 
-LAYOUT = "transition-layout"
-"""Name of the generated layout block (``<!-- generated:transition-layout -->``)."""
+LAYOUT = "person-model-layout"
+"""Name of the generated layout block (``<!-- generated:person-model-layout -->``)."""
 LAYOUT_EXAMPLE = ("land", "pit")
 """Tile types of the layout table's example (the designed map's)."""
 DOC_BLOCKS = {Path("docs") / "interfaces.md": (LAYOUT,)}
@@ -123,20 +123,16 @@ def params_table() -> str:
 
 
 def layout_table(tile_names: tuple[str, ...] = LAYOUT_EXAMPLE) -> str:
-    """The layout of ``~/transition_parameters`` as a markdown table, from the code.
-
-    Rows are the three ``MultiArrayDimension``s the node publishes (for ``tile_names``),
-    followed by the index rule they imply.
-    """
-    dims = transition_array_layout(tile_names)
-    rows = [f"| `dim[{i}]` | `{label}` | {size} | {stride} |" for i, (label, size, stride) in enumerate(dims)]
-    s1, s2 = dims[1][2], dims[2][2]
+    """The layout of ``~/person_model``'s arrays as a markdown table, from the code
+    (:func:`~irld_ros.interfaces.person_model_layout` for ``tile_names``)."""
+    rows = [f"| `{name}` | {size} | `{name}[{index}]` |" for name, size, index in person_model_layout(tile_names)]
     return (
-        f"With K = {len(tile_names)} tile types ({', '.join(tile_names)}); `dim[0].size` is K and `dim[0].stride` K * {s1}:\n\n"
-        "| dimension | label | size | stride |\n|---|---|---|---|\n"
+        f"With K = {len(tile_names)} tile types ({', '.join(tile_names)}), A = 5 actions and O = 5 outcomes"
+        " (up, right, down, left, stay), row-major:\n\n"
+        "| field | length | element of tile type k, action a, outcome o |\n|---|---|---|\n"
         + "\n".join(rows)
-        + f"\n\n`data[k * {s1} + a * {s2} + o]` = P(outcome o | tile type k, intended action a)"
-        " (`std_msgs/MultiArrayLayout`: `dim[i].stride` spans dimensions i and after).\n"
+        + "\n\n`probs[(k * 5 + a) * 5 + o]` = P(outcome o | tile type k, intended action a); `prob_std` its Laplace"
+        " standard deviation (NaN where not computed).\n"
     )
 
 

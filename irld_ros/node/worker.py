@@ -41,6 +41,7 @@ from ..core.gridworld import TileMap
 from ..core.observation import NoisyEpisode
 from ..core.tasks import TaskUnionMap
 from .persistence import estimate_from_snapshot, estimate_to_snapshot
+from .person_model import fit_status, person_model_fields
 
 _log = logging.getLogger(__name__)
 
@@ -286,6 +287,10 @@ class CurrentEstimate:
         self.stamp_ns = 0
         """Header stamp of that transition (ns); 0 if none."""
         self.n_transitions = 0
+        self.n_episodes = 0
+        """Episodes the estimate's transitions came from."""
+        self.gamma, self.backup = math.nan, ""
+        """The person model (discount, backup) the estimate's fit assumed."""
         self.updates = 0
         """Updates that produced an estimate."""
         self.last_result = "no update yet"
@@ -302,6 +307,9 @@ class CurrentEstimate:
         self.estimate = estimate_from_snapshot(snapshot)
         self.seq, self.stamp_ns = int(snapshot["last_seq"]), int(snapshot["stamp_ns"])
         self.n_transitions = int(snapshot["n_transitions"])
+        self.n_episodes = int(snapshot.get("n_episodes", 0))
+        config = snapshot.get("config") or {}
+        self.gamma, self.backup = float(config.get("gamma", math.nan)), str(config.get("backup", ""))
         self.last_result = f"restored from {where}"
 
     def apply(self, result: UpdateResult) -> bool:
@@ -314,12 +322,26 @@ class CurrentEstimate:
             return False
         job, est = result.job, result.estimate
         self.estimate, self.seq, self.stamp_ns, self.n_transitions = est, job.last_seq, job.stamp_ns, job.n_transitions
+        self.n_episodes, self.gamma, self.backup = job.data.n_episodes, float(job.config.gamma), job.config.backup
         self.updates += 1
-        self.last_result = (
-            f"ok: {job.config.method} on {job.n_transitions} transitions, {est.iterations} iterations, converged={est.converged}"
-        )
+        self.last_result = fit_status(job.config.method, job.n_transitions, est.iterations, est.converged)
         self.last_latency_s = result.latency_s
         return True
+
+    def person_model(self, tile_names: tuple[str, ...]) -> dict[str, Any]:
+        """The person-model fields of this estimate (:func:`~irld_ros.node.person_model.person_model_fields`):
+        the last update's result as its status; with no estimate, no transitions and no episodes."""
+        has = self.estimate is not None
+        return person_model_fields(
+            self.estimate,
+            tile_names=tile_names,
+            sequence=self.seq,
+            status=self.last_result,
+            gamma=self.gamma,
+            backup=self.backup,
+            n_transitions=self.n_transitions if has else 0,
+            n_episodes=self.n_episodes if has else 0,
+        )
 
     def warm_start_for(self, tile_map: TileMap) -> Estimate | None:
         """The estimate as a warm start on ``tile_map`` (None if it has other tile types)."""
@@ -335,6 +357,7 @@ class CurrentEstimate:
             last_seq=self.seq,
             stamp_ns=self.stamp_ns,
             n_transitions=self.n_transitions,
+            n_episodes=self.n_episodes,
             fingerprint=fingerprint,
-            config=config.to_dict(),
+            config=config.to_dict() | {"gamma": self.gamma, "backup": self.backup},
         )

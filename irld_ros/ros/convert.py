@@ -3,18 +3,15 @@
 - poses -> cells and TwistStamped -> actions by :class:`GridGeometry` (docs/interfaces.md);
 - nav_msgs/OccupancyGrid + goal <-> :class:`TileMap` (values as tile types), or a ``map``
   OccupancyGrid read as nav2 occupancy + a ``regions`` OccupancyGrid -> a building map;
-- an :class:`Estimate` -> std_msgs/Float64MultiArray with a labelled layout;
+- the person-model fields of an estimate (:func:`irld_ros.node.person_model.person_model_fields`)
+  <-> irld_msgs/PersonModel;
 - the capability grid -> nav_msgs/OccupancyGrid and visualization_msgs/MarkerArray.
-
-Layout of ``~/transition_parameters`` (and ``~/transition_parameter_std``): the
-``MultiArrayLayout`` of :func:`irld_ros.interfaces.transition_array_layout`, strides
-K * 25, 25, 5, so ``data[k * 25 + a * 5 + o]`` = P(outcome o | tile type k, intended
-action a) (the table in docs/interfaces.md is generated from it).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -24,6 +21,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 from visualization_msgs.msg import Marker, MarkerArray
 
+from irld_msgs.msg import PersonModel
+
 from ..core.bounds import check_cells
 from ..core.errors import MapError
 from ..core.geometry import GridGeometry
@@ -31,7 +30,8 @@ from ..core.gridworld import OUTSIDE, WORLD, TileMap, closed_into
 from ..core.maps.building import Placement, building_tile_map
 from ..core.maps.checks import build_map
 from ..core.maps.nav2 import OCCUPIED, Nav2Map
-from ..interfaces import UNKNOWN, Qos, transition_array_layout
+from ..interfaces import UNKNOWN, Qos
+from ..node.person_model import FIELDS
 
 # ------------------------------------------------------------------ time
 
@@ -270,12 +270,6 @@ def grid_values(msg: OccupancyGrid) -> np.ndarray:
 # ------------------------------------------------------------------ outputs
 
 
-def _layout(tile_names: tuple[str, ...]) -> MultiArrayLayout:
-    """The labelled layout of ``~/transition_parameters`` (:func:`irld_ros.interfaces.transition_array_layout`)."""
-    dims = [MultiArrayDimension(label=label, size=size, stride=stride) for label, size, stride in transition_array_layout(tile_names)]
-    return MultiArrayLayout(dim=dims, data_offset=0)
-
-
 def goal_posterior_msg(episodes: list[int], posterior: list[list[float]]) -> Float64MultiArray:
     """``~/goal_posterior``: one row per episode of the current candidate set, its id and the
     posterior probability of each candidate (in the ``goal_candidates`` order);
@@ -289,17 +283,30 @@ def goal_posterior_msg(episodes: list[int], posterior: list[list[float]]) -> Flo
     return Float64MultiArray(layout=MultiArrayLayout(dim=dims, data_offset=0), data=[v for r in rows for v in r])
 
 
-def array_msg(values: np.ndarray, tile_names: tuple[str, ...]) -> Float64MultiArray:
-    """A (K, 5, 5) array as Float64MultiArray with the labelled layout."""
-    return Float64MultiArray(layout=_layout(tile_names), data=np.asarray(values, dtype=np.float64).reshape(-1).tolist())
+def person_model_msg(fields: dict[str, Any], frame_id: str, stamp: Time | None) -> PersonModel:
+    """``~/person_model``: the person-model fields (:data:`~irld_ros.node.person_model.FIELDS`) with a header."""
+    msg = PersonModel(**{name: fields[name] for name in FIELDS})
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    return msg
 
 
-def array_of_msg(msg: Float64MultiArray) -> tuple[np.ndarray, tuple[str, ...]]:
-    """(K, 5, 5) array and tile-type names of a ``~/transition_parameters`` message."""
-    dims = msg.layout.dim
-    names = tuple(dims[0].label.partition(":")[2].split(",")) if dims else ()
-    shape = tuple(int(d.size) for d in dims)
-    return np.asarray(msg.data, dtype=np.float64).reshape(shape), names
+def fields_of_person_model(msg: Any) -> dict[str, Any]:
+    """The person-model fields of a PersonModel message (rclpy's, or a bag reader's object with
+    the same attributes), as :func:`~irld_ros.node.person_model.person_model_fields` returns them."""
+    return {name: _plain(getattr(msg, name)) for name in FIELDS}
+
+
+def _plain(value: Any) -> Any:
+    """A message field as plain Python: str, int, float, bool, or a list of them."""
+    if isinstance(value, str):
+        return value
+    if hasattr(value, "tolist"):  # array.array, numpy arrays and scalars
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def capability_msg(grid: np.ndarray, geometry: GridGeometry, stamp: Time | None, *, map_load_time: Time | None = None) -> OccupancyGrid:

@@ -29,7 +29,8 @@ from nav_msgs.msg import OccupancyGrid
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
+
+from irld_msgs.msg import PersonModel as PersonModelMsg
 
 from ..core.config import EstimatorConfig
 from ..core.demos import simulate_demos
@@ -40,7 +41,8 @@ from ..core.gridworld import ACTIONS
 from ..core.maps.thesis import designed_map
 from ..core.scenarios import PersonModel
 from ..node.capability import format_grid, plot_grid
-from .convert import array_of_msg, grid_values
+from ..node.person_model import probs_of_fields
+from .convert import fields_of_person_model, grid_values
 from .person import PersonPublisher
 from .runtime import LATCHED
 
@@ -51,11 +53,11 @@ class _Outputs:
     def __init__(self, node: Node, ns: str) -> None:
         self.lock = threading.Lock()
         self.capability: OccupancyGrid | None = None
-        self.params: Float64MultiArray | None = None
+        self.person_model: PersonModelMsg | None = None
         self.diag: dict[str, str] = {}
         self.ns = ns
         node.create_subscription(OccupancyGrid, f"{ns}/capability_map", self._set("capability"), LATCHED)
-        node.create_subscription(Float64MultiArray, f"{ns}/transition_parameters", self._set("params"), LATCHED)
+        node.create_subscription(PersonModelMsg, f"{ns}/person_model", self._set("person_model"), LATCHED)
         node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
 
     def _set(self, name: str):
@@ -153,30 +155,31 @@ def run_demo(
         _wait(
             lambda: outputs.diag.get("estimate_seq") == str(n - 1)
             and outputs.diag.get("update_running") == "false"
-            and outputs.capability is not None,
+            and outputs.capability is not None
+            and outputs.person_model is not None
+            and outputs.person_model.sequence == n - 1,
             timeout,
             "the capability map fitted on every transition",
             proc,
         )
         time.sleep(0.3)  # the latched outputs of that update are published before its diagnostics
         with outputs.lock:
-            grid, params, diag = grid_values(outputs.capability), outputs.params, dict(outputs.diag)
-        probs, names = array_of_msg(params)
+            grid, model, diag = grid_values(outputs.capability), outputs.person_model, dict(outputs.diag)
+        fields = fields_of_person_model(model)
+        probs, names = probs_of_fields(fields)[0], fields["tile_types"]
         print(
             f"\ncapability map published on {namespace}/estimator/capability_map after {time.monotonic() - t0:.1f} s "
             f"({diag.get('updates')} online updates, last: {diag.get('last_update_result')}):"
         )
         print("0 = the person reliably achieves intended moves ... 100 = cannot move, ? = not identifiable\n")
         print(format_grid(grid))
-        print("\nestimated P(intended move happens) per tile type (transition_parameters diagonal):")
+        print(f"\nestimated P(intended move happens) per tile type ({namespace}/estimator/person_model, probs diagonal):")
         for k, name in enumerate(names):
             diagonal = ", ".join(f"{ACTIONS[a]} {probs[k, a, a]:.2f}" for a in range(5))
-            print(f"  {name:>6}: {diagonal}   identifiable: {diag.get(f'identifiable.{name}')}")
+            print(f"  {name:>6}: {diagonal}   identifiable: {str(fields['identifiable'][k]).lower()}")
         png = out / "capability_map.png"
         plot_grid(grid, str(png), title=f"capability map ({method}, designed map, {n} transitions)")
-        (out / "estimate.json").write_text(
-            json.dumps({"tile_names": list(names), "probs": probs.tolist(), "capability": grid.tolist(), "diagnostics": diag}, indent=1)
-        )
+        (out / "estimate.json").write_text(json.dumps({"person_model": fields, "capability": grid.tolist(), "diagnostics": diag}, indent=1))
         print(f"\n[demo] wrote {png}, {out / 'estimate.json'}; node log {node_log}")
     finally:
         executor.shutdown(timeout_sec=2.0)

@@ -1,7 +1,7 @@
 """The estimator node's outputs: the latched estimate topics and /diagnostics.
 
-:class:`Outputs` owns the publishers of ``docs/node.md``: transition parameters, their
-standard deviations, the tile types, the capability map, its uncertainty and its markers (all latched,
+:class:`Outputs` owns the publishers of ``docs/node.md``: the person model (one
+``irld_msgs/PersonModel`` per estimate), the capability map, its uncertainty and its markers (all latched,
 as nav2's map_server publishes maps) and the diagnostics.  It publishes only while
 :attr:`Outputs.active`: a lifecycle node opens the gate on activate and closes it on
 deactivate, as nav2's lifecycle publishers do; a plain node keeps it open.
@@ -12,13 +12,14 @@ deactivate, as nav2's lifecycle publishers do; a plain node keeps it open.
 
 from __future__ import annotations
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
+
+from irld_msgs.msg import PersonModel
 
 from .. import interfaces as I
 from ..core.geometry import GridGeometry
@@ -37,9 +38,7 @@ class Outputs:
         self.node = node
         self.active = True
         """Publishing is allowed (a lifecycle node opens it only while active)."""
-        self.params = node.create_publisher(Float64MultiArray, I.TRANSITION_PARAMETERS.name, LATCHED)
-        self.std = node.create_publisher(Float64MultiArray, I.TRANSITION_PARAMETER_STD.name, LATCHED)
-        self.names = node.create_publisher(String, I.TILE_TYPES.name, LATCHED)
+        self.person_model = node.create_publisher(PersonModel, I.PERSON_MODEL.name, LATCHED)
         self.capability = node.create_publisher(OccupancyGrid, I.CAPABILITY_MAP.name, LATCHED)
         self.capability_std = node.create_publisher(OccupancyGrid, I.CAPABILITY_STD.name, LATCHED)
         self.capability_fine = node.create_publisher(OccupancyGrid, I.CAPABILITY_MAP_FINE.name, LATCHED)
@@ -52,9 +51,7 @@ class Outputs:
         """Destroy the publishers."""
         self._closed = True
         for pub in (
-            self.params,
-            self.std,
-            self.names,
+            self.person_model,
             self.capability,
             self.capability_std,
             self.capability_fine,
@@ -70,7 +67,7 @@ class Outputs:
     def publish_estimate(
         self, tile_map: TileMap, geometry: GridGeometry, current: CurrentEstimate, *, map_load_time_ns: int | None = None
     ) -> None:
-        """Publish the current estimate: NaN parameters and an unknown (-1) map if there is none.
+        """Publish the current estimate: a person model saying there is none (NaN) and an unknown (-1) map if there is none.
 
         ``map_load_time_ns``: when the map was loaded (node clock), the capability map's ``info.map_load_time``.
         """
@@ -86,15 +83,8 @@ class Outputs:
 
     def _publish_estimate(self, tm: TileMap, geometry: GridGeometry, current: CurrentEstimate, map_load_time: Time | None) -> None:
         est = current.estimate
-        if est is not None:
-            stamp = convert.ns_to_stamp(current.stamp_ns)
-            probs, std = est.probs, est.prob_std
-        else:
-            stamp = self.node.get_clock().now().to_msg()
-            probs = std = np.full((tm.n_tile_types, 5, 5), np.nan)
-        self.names.publish(String(data=",".join(tm.tile_names)))
-        self.params.publish(convert.array_msg(probs, tm.tile_names))
-        self.std.publish(convert.array_msg(std, tm.tile_names))
+        stamp = convert.ns_to_stamp(current.stamp_ns) if est is not None else self.node.get_clock().now().to_msg()
+        self.person_model.publish(convert.person_model_msg(current.person_model(tm.tile_names), geometry.frame_id, stamp))
         grid = capability_grid(tm, est)
         self.capability.publish(convert.capability_msg(grid, geometry, stamp, map_load_time=map_load_time))
         self.capability_std.publish(convert.capability_msg(capability_std_grid(tm, est), geometry, stamp, map_load_time=map_load_time))

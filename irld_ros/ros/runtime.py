@@ -8,7 +8,9 @@ that owns the node's state and rules:
   into the controller's ingest;
 - :class:`~irld_ros.ros.outputs.Outputs`: the latched estimate topics and /diagnostics;
 - the ``~/reset``, ``~/update_now`` and ``~/save`` services and the node's timers, which
-  call the controller.
+  call the controller;
+- :class:`~irld_ros.ros.queries.QueryServices`: ``~/get_capability``, ``~/evaluate_path``
+  and ``~/get_capability_map``, which answer planners from the current estimate.
 
 Threads: subscription, service and timer callbacks run in the executor, in three callback
 groups (inputs, services, timers) that a multi-threaded executor runs side by side;
@@ -37,6 +39,7 @@ from .inputs import LATCHED, InputReaders
 from .map_inputs import read_map_file
 from .outputs import Outputs
 from .parameters import unmatched_qos_overrides
+from .queries import QueryServices
 
 __all__ = ["LATCHED", "EstimatorRuntime"]
 
@@ -81,6 +84,7 @@ class EstimatorRuntime:
             trigger_service(node, I.SERVICE_UPDATE_NOW, c.update_now, services),
             trigger_service(node, I.SERVICE_SAVE, c.save, services),
         ]
+        self.queries = QueryServices(node, c, services)
         periodic = [(settings.diagnostics_period, self._publish_diagnostics), (0.1, c.tick), (settings.log_sync_period, c.sync_log)]
         self._timers = [node.create_timer(t, f, callback_group=timers) for t, f in periodic if t > 0]
         for line in unmatched_qos_overrides(node):
@@ -116,6 +120,7 @@ class EstimatorRuntime:
         self.inputs.close()
         for srv in self._services:
             self.node.destroy_service(srv)
+        self.queries.close()
         self.outputs.close()
 
     def report(self) -> DiagnosticReport:

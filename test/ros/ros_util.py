@@ -11,16 +11,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from irld_msgs.msg import PersonModel
 from irld_ros.ros.runtime import LATCHED
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -88,15 +89,13 @@ class Listener:
 
     def __init__(self, node: Node, ns: str = "/estimator") -> None:
         self.node, self.ns = node, ns
-        self.params: list[Float64MultiArray] = []
-        self.std: list[Float64MultiArray] = []
+        self.person_model: list[PersonModel] = []
         self.capability: list[OccupancyGrid] = []
         self.capability_std: list[OccupancyGrid] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.markers: list[MarkerArray] = []
         self._lock = threading.Lock()
-        node.create_subscription(Float64MultiArray, f"{ns}/transition_parameters", lambda m: self._add(self.params, m), LATCHED)
-        node.create_subscription(Float64MultiArray, f"{ns}/transition_parameter_std", lambda m: self._add(self.std, m), LATCHED)
+        node.create_subscription(PersonModel, f"{ns}/person_model", lambda m: self._add(self.person_model, m), LATCHED)
         node.create_subscription(OccupancyGrid, f"{ns}/capability_map", lambda m: self._add(self.capability, m), LATCHED)
         node.create_subscription(OccupancyGrid, f"{ns}/capability_std", lambda m: self._add(self.capability_std, m), LATCHED)
         node.create_subscription(MarkerArray, f"{ns}/markers", lambda m: self._add(self.markers, m), LATCHED)
@@ -243,3 +242,22 @@ def wait_for_subscribers(*publishers: Any, timeout: float = 20.0) -> None:
     """Wait until each publisher has a subscriber (the node's reader matched)."""
     for pub in publishers:
         wait_for(lambda pub=pub: pub.get_subscription_count() > 0, timeout, f"the node's subscription to {pub.topic_name}")
+
+
+def model_probs(msg: PersonModel) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """``(probs, prob_std, tile_types)`` of a ``~/person_model`` message, (K, 5, 5) each."""
+    shape = (len(msg.tile_types), len(msg.actions), len(msg.outcomes))
+    return np.array(msg.probs).reshape(shape), np.array(msg.prob_std).reshape(shape), tuple(msg.tile_types)
+
+
+def call_service(node: Node, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:
+    """Call service ``name`` of type ``srv_type`` from a spun node, with a timeout; the response."""
+    client = node.create_client(srv_type, name)
+    try:
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise AssertionError(f"service {name} not available after {timeout:g} s")
+        future = client.call_async(request)
+        wait_for(future.done, timeout, f"the response of {name}")
+        return future.result()
+    finally:
+        node.destroy_client(client)

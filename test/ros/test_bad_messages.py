@@ -81,7 +81,7 @@ def setup(tmp_path_factory):
     n = len(sim.transitions)
     wait_for(lambda: listener.diag().get("accepted_transitions") == str(n), 15, f"{n} accepted transitions", detail=listener.diag)
     assert call_trigger(client, "/estimator/update_now").success
-    wait_for(lambda: listener.diag().get("updates") == "1" and listener.params, 15, "the first estimate")
+    wait_for(lambda: listener.diag().get("updates") == "1" and listener.person_model, 15, "the first estimate")
     yield {
         "spinner": spinner,
         "node": node,
@@ -108,7 +108,7 @@ def _expect(listener: Listener, reason: str, before: int, count: int = 1) -> Non
 
 def test_bad_samples_are_rejected_and_counted(setup):
     listener, person, n = setup["listener"], setup["person"], setup["n"]
-    estimate_before = list(listener.params[-1].data)
+    estimate_before = list(listener.person_model[-1].probs)
     now = setup["client"].get_clock().now().nanoseconds
     state = setup["tile_map"].state_of(3, 3)
     t = now
@@ -166,13 +166,13 @@ def test_bad_samples_are_rejected_and_counted(setup):
     updates = int(diag["updates"])
     assert call_trigger(setup["client"], "/estimator/update_now").success
     wait_for(lambda: listener.diag().get("updates") == str(updates + 1), 15, "a refit on the unchanged buffer")
-    assert list(listener.params[-1].data) == estimate_before
+    assert list(listener.person_model[-1].probs) == estimate_before
 
 
 def test_invalid_maps_are_rejected_and_counted(setup):
     listener = setup["listener"]
     map_before = listener.diag()["map"]
-    estimate_before = list(listener.params[-1].data)
+    estimate_before = list(listener.person_model[-1].probs)
     bad_value = _grid()
     bad_value.data = [55] * 36
     short = _grid()
@@ -191,7 +191,7 @@ def test_invalid_maps_are_rejected_and_counted(setup):
         _expect(listener, "invalid_map", before)
     diag = listener.fresh_diag()
     assert diag["map"] == map_before and diag["buffered_transitions"] == str(setup["n"])
-    assert list(listener.params[-1].data) == estimate_before
+    assert list(listener.person_model[-1].probs) == estimate_before
 
 
 def _goal_off_map() -> PoseStamped:

@@ -7,6 +7,7 @@ timeout.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -84,7 +85,7 @@ def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinn
     spinner.add(EstimatorNode(context=spinner.context, parameter_overrides=overrides))
     client = spinner.node("bag_test_client")
     listener = Listener(client)
-    outputs = tmp_path / "outputs.mcap"  # irld-ros record of the node's outputs (default prefix /estimator/)
+    outputs = tmp_path / "outputs"  # irld-ros record of the node's outputs (default prefix /estimator/), a bag directory
     recorder = subprocess.Popen(
         _cli("record", "--out", str(outputs), "--quiet"), env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -99,19 +100,32 @@ def test_replaying_the_sample_bag_into_the_node_gives_the_offline_estimate(spinn
         _, stderr = recorder.communicate(timeout=30)
     assert recorder.returncode == 0, stderr
     bag = BagReader(outputs)
-    params = bag.topics["/estimator/transition_parameters"]
-    assert params.type == "std_msgs/msg/Float64MultiArray"
-    assert parse_qos(params.offered_qos_profiles)[0].durability == "transient_local"
-    last = [m.msg for m in bag.messages([params.name], decode=True)][-1]
+    model = bag.topics["/estimator/person_model"]
+    assert model.type == "irld_msgs/msg/PersonModel"
+    assert parse_qos(model.offered_qos_profiles)[0].durability == "transient_local"
+    last = [m.msg for m in bag.messages([model.name], decode=True)][-1]
     np.testing.assert_allclose(
-        np.array(last.data).reshape(-1, 5, 5), np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[method]
+        np.array(last.probs).reshape(-1, 5, 5), np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[method]
     )
+    assert list(last.tile_types) == offline["estimate"]["tile_names"] and last.n_transitions == offline["data"]["transitions"]
+    # an independent reader, from the definition in the bag alone: every field as the node published it
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from irld_ros.ros.convert import fields_of_person_model
+
+    with AnyReader([outputs], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if c.topic == model.name]
+        read = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)][-1]
+    published = fields_of_person_model(listener.person_model[-1])
+    assert json.dumps(fields_of_person_model(read), sort_keys=True) == json.dumps(published, sort_keys=True)
+    assert read.header.stamp.sec == listener.person_model[-1].header.stamp.sec
     assert "/estimator/capability_map" in bag.topics
 
 
 def _check_node_estimate(listener, client, offline) -> None:
     """The node accepted as many transitions as the offline read, and fits what offline fits."""
-    from irld_ros.ros.convert import array_of_msg
+    from ros_util import model_probs
 
     expected = offline["data"]["transitions"]
     wait_for(
@@ -119,14 +133,14 @@ def _check_node_estimate(listener, client, offline) -> None:
         30,
         f"the node to accept {expected} transitions (diag: {listener.diag()})",
     )
-    n = len(listener.params)
+    n = len(listener.person_model)
     assert call_trigger(client, "/estimator/update_now").success
     msg = wait_for(
-        lambda: len(listener.params) > n and np.isfinite(listener.params[-1].data).all() and listener.params[-1],
+        lambda: len(listener.person_model) > n and np.isfinite(listener.person_model[-1].probs).all() and listener.person_model[-1],
         60,
-        "an estimate on ~/transition_parameters",
+        "an estimate on ~/person_model",
     )
-    probs, names = array_of_msg(msg)
+    probs, _, names = model_probs(msg)
     assert names == tuple(offline["estimate"]["tile_names"])
     np.testing.assert_allclose(probs, np.array(offline["estimate"]["theta_probs"]), rtol=0, atol=ATOL[offline["method"]])
 

@@ -51,7 +51,9 @@ def test_the_readme_by_hand_example_logs_no_warning(tmp_path):
                 action_pub.publish(action)
         episode_pub.publish(String(data="end"))
         wait_for(lambda: listener.diag().get("accepted_transitions") == "2", 20, "both transitions accepted", detail=listener.diag)
-        wait_for(lambda: listener.diag().get("estimate_seq", "0") not in ("", "0") or listener.params, 60, "the update after the episode")
+        wait_for(
+            lambda: listener.diag().get("estimate_seq", "0") not in ("", "0") or listener.person_model, 60, "the update after the episode"
+        )
         listener.fresh_diag()  # a few node ticks later: any rejection would have been logged by now
         procs[0].send_signal(signal.SIGINT)
         assert procs[0].wait(timeout=30) == 0

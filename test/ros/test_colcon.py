@@ -74,7 +74,9 @@ def test_colcon_installs_the_ros2_run_layout(install_space):
     assert (pkg / "share" / "irld_ros" / "config" / "estimator.yaml").read_text() == (ROOT / "config" / "estimator.yaml").read_text()
     msgs = install_space / "irld_msgs"
     assert (msgs / "share" / "ament_index" / "resource_index" / "packages" / "irld_msgs").is_file()
-    assert (msgs / "share" / "irld_msgs" / "msg" / "PersonModel.msg").read_text() == (ROOT / "irld_msgs" / "msg" / "PersonModel.msg").read_text()
+    assert (msgs / "share" / "irld_msgs" / "msg" / "PersonModel.msg").read_text() == (
+        ROOT / "irld_msgs" / "msg" / "PersonModel.msg"
+    ).read_text()
     assert list(msgs.glob("lib/python3*/site-packages/irld_msgs/msg/_person_model.py"))
 
 
@@ -115,6 +117,8 @@ def test_ros2_run_finds_and_starts_the_installed_node(install_space, tmp_path):
         wait_for(lambda: listener.capability or proc.poll() is not None, 30, f"{ns}/estimator/capability_map from the installed node")
         assert proc.poll() is None, log.read_text()
         assert listener.capability[-1].info.width == 7
+        wait_for(lambda: listener.person_model, 10, f"{ns}/estimator/person_model (irld_msgs from the install space)")
+        assert listener.person_model[-1].sequence == -1 and list(listener.person_model[-1].tile_types) == ["land", "pit"]
     finally:
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=20)

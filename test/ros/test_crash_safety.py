@@ -114,19 +114,21 @@ def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
             "all transitions accepted and fitted",
             detail=listener.diag,
         )
-        published = list(listener.params[-1].data)
+        published = list(listener.person_model[-1].probs)
         kill()
         listener = start("mle")
-        wait_for(lambda: listener.params and listener.diag().get("buffered_transitions"), 20, "the republished estimate after restart")
-        assert list(listener.params[0].data) == published, "the restarted node must republish the last estimate at once"
+        wait_for(
+            lambda: listener.person_model and listener.diag().get("buffered_transitions"), 20, "the republished estimate after restart"
+        )
+        assert list(listener.person_model[0].probs) == published, "the restarted node must republish the last estimate at once"
         assert listener.diag()["buffered_transitions"] == str(n1)
         assert listener.diag()["accepted_transitions"] == str(n1)
         kill()
 
         # 2. ED (slow): SIGKILL while an update runs
         listener = start("ed")
-        wait_for(lambda: listener.params, 20, "the republished estimate")
-        assert list(listener.params[0].data) == published
+        wait_for(lambda: listener.person_model, 20, "the republished estimate")
+        assert list(listener.person_model[0].probs) == published
         second = _episodes(sim.transitions, 20, 30)
         person.publish_all(second)
         n2 = n1 + len(second)
@@ -136,11 +138,13 @@ def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
         on_disk = json.loads((state / "estimate.json").read_text())
         listener = start("ed")
         wait_for(
-            lambda: listener.params and listener.diag().get("buffered_transitions"), 20, "the republished estimate after the second restart"
+            lambda: listener.person_model and listener.diag().get("buffered_transitions"),
+            20,
+            "the republished estimate after the second restart",
         )
         # the update on all n2 transitions was running when the node died: it left no snapshot
         assert on_disk["last_seq"] < n2 - 1, "the kill came after the update finished; make the update longer"
-        first = np.array(listener.params[0].data)
+        first = np.array(listener.person_model[0].probs)
         if not np.array_equal(first, np.array(on_disk["probs"]).reshape(-1)):
             # the node republishes the snapshot at once and, since its buffer holds transitions the
             # snapshot did not use, updates at start-up; a latched subscriber may hear only that update

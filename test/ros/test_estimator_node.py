@@ -23,7 +23,7 @@ from rcl_interfaces.msg import Log
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, QoSProfile
-from ros_util import Listener, Spinner, call_trigger, wait_for
+from ros_util import Listener, Spinner, call_trigger, model_probs, wait_for
 
 from irld_ros import interfaces as I
 from irld_ros.core.config import EstimatorConfig
@@ -32,7 +32,8 @@ from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.geometry import GridGeometry
 from irld_ros.core.maps.load import load_map
 from irld_ros.node.persistence import MAGIC, decode_records
-from irld_ros.ros.convert import array_of_msg, grid_values
+from irld_ros.node.person_model import FIELDS
+from irld_ros.ros.convert import fields_of_person_model, grid_values
 from irld_ros.ros.estimator_node import EstimatorNode
 from irld_ros.ros.lifecycle_node import LifecycleEstimatorNode
 from irld_ros.ros.person import PersonPublisher
@@ -96,11 +97,11 @@ def publish_story(world) -> None:
 def request_update(world, what: str) -> None:
     """update_now, then wait for the estimate it publishes (counted in diagnostics)."""
     listener = world["listener"]
-    before, updates = len(listener.params), int(listener.diag().get("updates", "0"))
+    before, updates = len(listener.person_model), int(listener.diag().get("updates", "0"))
     response = call_trigger(world["client"], "/estimator/update_now")
     assert response.success, response.message
     wait_for(
-        lambda: len(listener.params) > before and len(listener.capability) > 0 and listener.diag().get("updates") == str(updates + 1),
+        lambda: len(listener.person_model) > before and len(listener.capability) > 0 and listener.diag().get("updates") == str(updates + 1),
         120,
         what,
     )
@@ -130,8 +131,7 @@ def test_end_to_end_capability_matches_offline_estimator(world, tmp_path):
     assert min(pits) >= 80, f"pit ring must be marked incapable, got {pits}"
     assert max(land) <= 40 and min(land) >= 0, f"land must be marked capable, got {sorted(set(land))}"
 
-    probs, names = array_of_msg(listener.params[-1])
-    std, _ = array_of_msg(listener.std[-1])
+    probs, std, names = model_probs(listener.person_model[-1])
     assert names == ("land", "pit")
     ref = np.load(tmp_path / "offline.npz")
     np.testing.assert_allclose(probs, ref["probs"], rtol=0, atol=1e-9)
@@ -160,8 +160,8 @@ def test_late_joiner_receives_the_estimate(world):
     estimated(world)
     spinner, listener = world["spinner"], world["listener"]
     late = Listener(spinner.node("late_joiner"))
-    wait_for(lambda: late.params and late.capability, 10, "the latched estimate at a late subscriber")
-    assert late.params[0].data == listener.params[-1].data
+    wait_for(lambda: late.person_model and late.capability, 10, "the latched estimate at a late subscriber")
+    assert fields_of_person_model(late.person_model[0]) == fields_of_person_model(listener.person_model[-1])
     assert late.capability[0].data == listener.capability[-1].data
     assert late.capability[0].header.frame_id == "map" and late.capability[0].info.width == 7
 
@@ -202,7 +202,7 @@ def test_parameter_client_sets_valid_and_rejects_invalid(world):
     wait_for(lambda: listener.diag().get("method") == "mle", 10, "diagnostics of the MLE update")
     cfg = EstimatorConfig(method="mle", prior_strength=5.0)
     ref = make_estimator("mle").fit(IRLDProblem.create(world["map"], cfg), sim.transitions)
-    np.testing.assert_allclose(array_of_msg(listener.params[-1])[0], ref.probs, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(model_probs(listener.person_model[-1])[0], ref.probs, rtol=0, atol=1e-9)
 
 
 def test_save_writes_log_snapshot_and_map(world):
@@ -211,7 +211,22 @@ def test_save_writes_log_snapshot_and_map(world):
     response = call_trigger(world["client"], "/estimator/save")
     assert response.success, response.message
     snap = json.loads((state / "estimate.json").read_text())
-    assert np.array_equal(np.array(snap["probs"]).reshape(-1), np.array(listener.params[-1].data))
+    msg = listener.person_model[-1]
+    assert np.array_equal(np.array(snap["probs"]).reshape(-1), np.array(msg.probs))
+    # ~/person_model is the saved estimate, field by field
+    fields = fields_of_person_model(msg)
+    assert list(fields) == list(FIELDS)
+    assert fields["tile_types"] == snap["tile_names"] and fields["method"] == snap["method"] == "mle"
+    assert fields["actions"] == fields["outcomes"] == ["up", "right", "down", "left", "stay"]
+    np.testing.assert_array_equal(fields["prob_std"], np.array(snap["prob_std"]).reshape(-1))  # NaN where NaN
+    assert fields["action_identifiable"] == np.array(snap["action_identifiable"]).reshape(-1).tolist()
+    assert fields["identifiable"] == snap["identifiable"]
+    np.testing.assert_array_equal([fields["beta"], fields["beta_std"]], [snap["beta"], snap["beta_std"]])
+    assert (fields["gamma"], fields["backup"]) == (snap["config"]["gamma"], snap["config"]["backup"]) == (0.9, EstimatorConfig.backup)
+    assert fields["converged"] == snap["converged"] and fields["sequence"] == snap["last_seq"] == len(world["sim"].transitions) - 1
+    assert fields["n_transitions"] == snap["n_transitions"] == 750 and fields["n_episodes"] == snap["n_episodes"] == 50
+    assert fields["status"].startswith("ok: mle on 750 transitions")
+    assert msg.header.frame_id == "map" and msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == snap["stamp_ns"]
     data = (state / "transitions.log").read_bytes()
     assert data.startswith(MAGIC)
     records, end = decode_records(data)
@@ -229,7 +244,7 @@ def test_reset_clears_transitions_and_estimate(world):
     assert response.success and "750" in response.message
     wait_for(lambda: len(listener.capability) > before, 10, "the capability map after reset")
     assert set(listener.capability[-1].data) == {-1}
-    assert np.isnan(listener.params[-1].data).all()
+    assert np.isnan(listener.person_model[-1].probs).all() and listener.person_model[-1].sequence == -1
     wait_for(lambda: listener.diag().get("buffered_transitions") == "0", 5, "an empty buffer in diagnostics")
     assert decode_records((state / "transitions.log").read_bytes())[0] == []
     assert not (state / "estimate.json").exists()
@@ -311,11 +326,11 @@ def test_lifecycle_node_publishes_and_accepts_only_while_active(world, tmp_path)
     wait_for(lambda: inactive() >= refused + 34, 10, "inactive rejections", detail=lambda: dict(runtime.controller.ingest.rejected))
     wait_for(lambda: runtime.outputs.capability.get_subscription_count() > 0, 10, "our capability map subscription to match")
     estimator_statuses_pass(5)
-    assert listener.capability == [] and listener.params == [] and listener.markers == [], "published while inactive"
+    assert listener.capability == [] and listener.person_model == [] and listener.markers == [], "published while inactive"
     assert listener.status_count() == 0, "diagnostics published while inactive"
 
     assert transition(Transition.TRANSITION_ACTIVATE)
-    wait_for(lambda: listener.capability and listener.params, 10, "the latched estimate after activate")
+    wait_for(lambda: listener.capability and listener.person_model, 10, "the latched estimate after activate")
     assert set(listener.capability[-1].data) == {-1}, "no estimate yet: every cell unknown"
     diag = wait_for(listener.diag, 10, "diagnostics after activate")
     assert diag["lifecycle_state"] == "active" and int(diag["rejected.node_inactive"]) >= refused + 34

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_util import Spinner, call_trigger, replay_into_node, wait_for
+from ros_util import Spinner, call_trigger, model_probs, replay_into_node, wait_for
 
 from irld_ros.bags import BagReader, BagWriter
 from irld_ros.bags.demonstrations import read_demonstrations
@@ -24,7 +24,6 @@ from irld_ros.bags.simulate import SimulationSettings, simulate_to_bag
 from irld_ros.core.metrics import tile_tv
 from irld_ros.interfaces import POSE_WITH_COVARIANCE_TYPE
 from irld_ros.node.persistence import LOG_NAME, decode_records
-from irld_ros.ros.convert import array_of_msg
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -79,11 +78,11 @@ def _offline(bag, pose_noise_std=0.0):
 
 def _node_fit(spinner, bag, tile_map, tmp_path, params):
     listener, state_dir = replay_into_node(spinner, bag, tile_map, tmp_path, rate="20", params=params, client="pose_noise_client")
-    seen = len(listener.params)
+    seen = len(listener.person_model)
     assert call_trigger(spinner.node("pose_noise_caller"), "/estimator/update_now", timeout=60).success
-    wait_for(lambda: len(listener.params) > seen, 120, "the estimate of the update", detail=listener.diag)
+    wait_for(lambda: len(listener.person_model) > seen, 120, "the estimate of the update", detail=listener.diag)
     records, _ = decode_records((state_dir / LOG_NAME).read_bytes())
-    return array_of_msg(listener.params[-1])[0], records
+    return model_probs(listener.person_model[-1])[0], records
 
 
 def test_the_node_fits_noisy_poses_as_the_offline_observation_model(noisy_bag, spinner, tmp_path):

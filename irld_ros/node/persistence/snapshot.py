@@ -43,15 +43,24 @@ def _array(x: np.ndarray) -> list[Any]:
 
 
 def estimate_to_snapshot(
-    estimate: Estimate, *, last_seq: int, stamp_ns: int, n_transitions: int, fingerprint: bytes, config: dict[str, Any]
+    estimate: Estimate,
+    *,
+    last_seq: int,
+    stamp_ns: int,
+    n_transitions: int,
+    fingerprint: bytes,
+    config: dict[str, Any],
+    n_episodes: int = 0,
 ) -> dict[str, Any]:
-    """JSON-ready snapshot of an estimate (floats round-trip exactly through JSON)."""
+    """JSON-ready snapshot of an estimate (floats round-trip exactly through JSON); ``n_episodes``:
+    the episodes its transitions came from."""
     return {
         "version": SNAPSHOT_VERSION,
         "map_sha256": fingerprint.hex(),
         "last_seq": int(last_seq),
         "stamp_ns": int(stamp_ns),
         "n_transitions": int(n_transitions),
+        "n_episodes": int(n_episodes),
         "config": config,
         "method": estimate.method,
         "tile_names": list(estimate.tile_names),
