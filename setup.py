@@ -16,6 +16,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.*")),
+        ("share/" + package_name + "/launch/rviz", glob("launch/rviz/*.rviz")),
         ("share/" + package_name + "/maps", glob("maps/*.yaml") + glob("maps/*.pgm") + ["maps/README.md"]),
         ("share/" + package_name + "/bags", glob("bags/*.mcap")),
         # pip ignores setup.cfg's script dir: install the node executable where

@@ -28,7 +28,7 @@ fi
 install -D -m 755 bin/estimator .venv/lib/irld_ros/estimator
 install -D -m 644 resource/irld_ros .venv/share/ament_index/resource_index/packages/irld_ros
 install -D -m 644 package.xml .venv/share/irld_ros/package.xml
-for f in config/*.yaml launch/*.launch.* maps/*.yaml maps/*.pgm maps/README.md; do
+for f in config/*.yaml launch/*.launch.* launch/rviz/*.rviz maps/*.yaml maps/*.pgm maps/README.md; do
   if [ -e "$f" ]; then install -D -m 644 "$f" ".venv/share/irld_ros/$f"; fi
 done
 # irld_msgs (ament_cmake, rosidl) into the venv prefix, as colcon would install it; rebuilt
