@@ -94,3 +94,42 @@ def test_launch_starts_the_node_in_a_namespace(launch_file, tmp_path):
         out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 0, out
     assert "process has finished cleanly" in out, out
+
+
+FILTER_PY = ROOT / "launch" / "capability_filter.launch.py"
+
+
+def _filter_nodes() -> dict[str, dict]:
+    """executable -> {"package", "name", "parameters"} of each Node in capability_filter.launch.py (read with ast)."""
+    out = {}
+    for node in ast.walk(ast.parse(FILTER_PY.read_text())):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", "") == "Node":
+            kw = {k.arg: k.value for k in node.keywords}
+            params = {}
+            for key, value in zip(kw["parameters"].elts[0].keys, kw["parameters"].elts[0].values):
+                params[key.value] = ast.literal_eval(value) if isinstance(value, (ast.Constant, ast.List)) else ast.unparse(value)
+            out[kw["executable"].value] = {"package": kw["package"].value, "name": kw["name"].value, "parameters": params}
+    return out
+
+
+def test_the_nav2_filter_launch_points_a_keepout_filter_info_server_at_the_capability_mask():
+    from irld_ros import interfaces as I
+
+    nodes = _filter_nodes()
+    server, manager = nodes["costmap_filter_info_server"], nodes["lifecycle_manager"]
+    assert (server["package"], manager["package"]) == ("nav2_map_server", "nav2_lifecycle_manager")
+    p = server["parameters"]
+    assert p["type"] == "KEEPOUT_FILTER" and "KEEPOUT_FILTER = 0" in FILTER_PY.read_text()  # nav2 filter_values.hpp
+    assert (p["base"], p["multiplier"]) == (0.0, 1.0)  # mask value v -> v: the capability value itself
+    assert p["mask_topic"] == "LaunchConfiguration('mask_topic')" and p["filter_info_topic"] == "LaunchConfiguration('filter_info_topic')"
+    defaults = {
+        n.args[0].value: next(k.value.value for k in n.keywords if k.arg == "default_value")
+        for n in ast.walk(ast.parse(FILTER_PY.read_text()))
+        if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "DeclareLaunchArgument"
+    }
+    assert defaults["mask_topic"] == "/estimator/" + I.CAPABILITY_MAP_FINE.name.removeprefix("~/")
+    assert manager["parameters"]["node_names"] == [server["name"]] and manager["parameters"]["autostart"] is True
+    # the mask's values and QoS are nav2's: 0 free, 100 lethal, -1 unknown, latched as map_server publishes masks
+    assert (I.FREE, I.CANNOT_MOVE, I.UNKNOWN) == (0, 100, -1)
+    assert I.CAPABILITY_MAP_FINE.qos == I.CAPABILITY_MAP.qos == I.LATCHED and I.LATCHED.durability == "transient_local"
+    assert I.CAPABILITY_MAP_FINE.type == "nav_msgs/msg/OccupancyGrid"
