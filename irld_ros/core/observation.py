@@ -33,7 +33,7 @@ from .geometry import GridGeometry
 from .gridworld import TileMap, successors
 
 if TYPE_CHECKING:
-    from .estimators.base import Estimate, Estimator, IRLDProblem
+    from .estimators.base import Estimate, Estimator, IRLDProblem  # noqa: F401
 
 CANDIDATE_RADIUS = 4.0
 """Cells whose centre is within this many pose_noise_std of a pose are its candidates."""
@@ -254,6 +254,7 @@ class EStep(NamedTuple):
     log_evidence: float
     squared_distance: float
     model_poses: int
+    certainty: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> Transitions:
@@ -267,7 +268,8 @@ def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi:
     rows, :mod:`irld_ros.core.tasks`), as transitions weighted by ``xi`` (weights below
     :data:`MIN_WEIGHT` and pairs no single move joins left out, each step's weights
     renormalised to the step's own weight), of the episode's task; with the evidence and
-    the noise statistics of :class:`EStep`."""
+    the noise statistics of :class:`EStep`; ``certainty`` (N,) is each transition's
+    posterior share of its step (1 where the step's cells are certain)."""
     P = state_outcome_probs(probs, tile_map.tile_of_state)  # (S, A, O), union states for a task union
     marginal = np.einsum("sa,sao->so", pi, P)
     log_pi = np.log(np.maximum(pi, 1e-300))
@@ -297,13 +299,43 @@ def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi:
             if i.size == 0:
                 continue  # only moves no single step makes explain this pair of poses: no transition
             actions = np.full(i.size, int(chain.actions[t]))
-            weight = chain.weights[t] * x[i, j] / x[i, j].sum()
-            rows.append((chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), weight, np.full(i.size, chain.task)))
+            share = x[i, j] / x[i, j].sum()
+            weight = chain.weights[t] * share
+            rows.append(
+                (chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), weight, np.full(i.size, chain.task), share)
+            )
     if not rows:
         z = np.zeros(0, dtype=np.int64)
         return EStep(Transitions(z, z, z, z, np.zeros(0)), evidence, squared, poses)
     cols = [np.concatenate(c) for c in zip(*rows)]
-    return EStep(Transitions(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]), evidence, squared, poses)
+    return EStep(Transitions(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]), evidence, squared, poses, cols[6])
+
+
+def missing_information(step: EStep, tile_map: TileMap) -> np.ndarray:
+    """(K, A) factor >= 1 by which the cells' uncertainty widens the variance of each
+    (tile type, action)'s probabilities: ``sum w / sum w c`` over its expected transitions,
+    with ``w`` a transition's weight and ``c`` its share of its step (:class:`EStep`).
+
+    The M-step fits the expected transitions as if they were observed, and its Laplace
+    information is the complete-data one; the information the poses carry is less by the
+    missing information (Louis 1982).  A step whose cells are certain counts fully
+    (``c = 1``); one split over n equally likely pairs of cells counts as ``1 / n`` of a
+    transition (the effective size ``1 / sum c^2`` of its split).  That is an approximation
+    of the observed information, exact where the candidate pairs are indistinguishable.  A
+    transition of unobserved action counts for every action of its tile type."""
+    K = tile_map.n_tile_types
+    full, effective = np.zeros((K, 5)), np.zeros((K, 5))
+    data = step.transitions
+    k = tile_map.tile_of_state[data.s]
+    w, c = data.weight, step.certainty
+    seen = data.a >= 0
+    np.add.at(full, (k[seen], data.a[seen]), w[seen])
+    np.add.at(effective, (k[seen], data.a[seen]), (w * c)[seen])
+    np.add.at(full, k[~seen], w[~seen, None] * np.ones(5))
+    np.add.at(effective, k[~seen], (w * c)[~seen, None] * np.ones(5))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.where(effective > 0, full / np.maximum(effective, 1e-300), 1.0)
+    return np.asarray(np.maximum(factor, 1.0))
 
 
 def noise_update(step: EStep, current: float) -> float:
@@ -381,26 +413,64 @@ def fit_with_pose_noise(
     if estimate_noise:
         carried = (warm_start.extra.get("pose_noise_std") if warm_start is not None else None) or 0.0
         noise = float(carried) if carried > 0 else (noise if noise > 0 else INITIAL_NOISE_CELLS * geometry.resolution)
-    chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=noise)
-    if warm_start is None:
-        quick = type(problem).create(problem.tile_map, config.with_updates(uncertainty="none"))
-        estimate = estimator.fit(quick, nearest_transitions(episodes, problem.tile_map, geometry))
+    path = EMPath(estimator, partial, episodes, geometry, estimate_noise)
+    if warm_start is not None:
+        runs = [path.run(warm_start.probs, warm_start.pi, warm_start, noise, iterations)]
     else:
-        estimate = warm_start
-    last = -math.inf
-    rounds = 0
-    for rounds in range(1, iterations + 1):
-        step = e_step(chains, tile_map=problem.tile_map, probs=estimate.probs, pi=estimate.pi)
-        done = rounds == iterations or step.log_evidence - last < EM_TOL_NATS
-        last = step.log_evidence
-        if estimate_noise and not done:
-            updated = noise_update(step, noise)
-            if abs(updated - noise) > 1e-3 * geometry.resolution:
-                noise = updated
-                chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=noise)
-                done = False
-        estimate = estimator.fit(problem if done else partial, step.transitions, warm_start=estimate)
-        if done:
-            break
-    estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last)
+        quick = type(problem).create(problem.tile_map, config.with_updates(uncertainty="none"))
+        nearest = estimator.fit(quick, nearest_transitions(episodes, problem.tile_map, geometry))
+        prior = problem.prior.mean
+        runs = [
+            path.run(nearest.probs, nearest.pi, nearest, noise, iterations),
+            path.run(prior, problem.solve(prior).pi, None, noise, iterations),
+        ]
+    best = max(runs, key=lambda run: run.step.log_evidence)
+    estimate = estimator.fit(problem, best.step.transitions, warm_start=best.estimate)
+    step, noise, rounds, last = best.step, best.noise, best.rounds, best.step.log_evidence
+    estimate = estimate.widened(problem, missing_information(step, problem.tile_map))
+    estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last, em_start_evidence=[r.step.log_evidence for r in runs])
     return estimate
+
+
+class EMRun(NamedTuple):
+    """Where one EM path ended: the last E-step, the estimate it was taken under (None:
+    the path's start had none), the noise and the rounds."""
+
+    step: EStep
+    estimate: Estimate | None
+    noise: float
+    rounds: int
+
+
+@dataclass
+class EMPath:
+    """EM rounds of :func:`fit_with_pose_noise` from one start, with partial M-steps."""
+
+    estimator: Estimator
+    partial: IRLDProblem
+    episodes: list[NoisyEpisode]
+    geometry: GridGeometry
+    estimate_noise: bool
+
+    def run(self, probs: np.ndarray, pi: np.ndarray, estimate: Estimate | None, noise: float, iterations: int) -> EMRun:
+        """E-steps from the dynamics ``probs`` and policy ``pi`` (``estimate`` warm-starts the
+        first M-step where given), each followed by a partial M-step, until a round raises
+        the evidence by less than :data:`EM_TOL_NATS` or ``iterations`` E-steps ran; the
+        last E-step is returned before its M-step."""
+        tile_map = self.partial.tile_map
+        chains = pose_chains(self.episodes, tile_map=tile_map, geometry=self.geometry, pose_noise_std=noise)
+        last = -math.inf
+        for rounds in range(1, iterations + 1):
+            step = e_step(chains, tile_map=tile_map, probs=probs, pi=pi)
+            done = rounds == iterations or step.log_evidence - last < EM_TOL_NATS
+            last = step.log_evidence
+            if self.estimate_noise and not done:
+                updated = noise_update(step, noise)
+                if abs(updated - noise) > 1e-3 * self.geometry.resolution:
+                    noise = updated
+                    chains = pose_chains(self.episodes, tile_map=tile_map, geometry=self.geometry, pose_noise_std=noise)
+            if done:
+                return EMRun(step, estimate, noise, rounds)
+            estimate = self.estimator.fit(self.partial, step.transitions, warm_start=estimate)
+            probs, pi = estimate.probs, estimate.pi
+        raise ParameterError("EM needs at least one round")

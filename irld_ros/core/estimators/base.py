@@ -12,7 +12,7 @@ Q / V / pi, each log-likelihood term, uncertainty and identifiability.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -24,7 +24,7 @@ from ..errors import ParameterError
 from ..gridworld import ACTIONS, N_ACTIONS, N_OUTCOMES, TileMap
 from ..planning import SoftVIResult, check_backup, check_beta_gamma, soft_value_iteration
 from ..tasks import successor_table
-from .uncertainty import Uncertainty, identifiability
+from .uncertainty import MAX_PROB_STD, Uncertainty, identifiability
 
 
 @dataclass(frozen=True)
@@ -282,6 +282,44 @@ class Estimate:
             action_identifiable=flags.actions,
             beta=float(problem.config.beta if beta is None else beta),
             beta_std=float(beta_std),
+        )
+
+    def widened(self, problem: IRLDProblem, factor: np.ndarray | None = None, withheld: np.ndarray | None = None) -> Estimate:
+        """This estimate with the posterior variance of each (tile type, action)'s
+        probabilities multiplied by ``factor`` (K, A) >= 1 (information the fit counted that
+        the data do not carry, e.g. :func:`~irld_ros.core.observation.missing_information`),
+        the information shares lowered to match (``1 - factor * (1 - share)``) and the flags
+        re-derived by the one rule (:func:`~.uncertainty.identifiability`), the pairs the fit
+        found ambiguous and those ``withheld`` (K, A) names not claimed.
+        ``extra["variance_factor"]`` and ``extra["ambiguous_pairs"]`` keep what was applied."""
+        shape = np.asarray(self.action_identifiable).shape
+        factor = np.ones(shape) if factor is None else np.maximum(np.asarray(factor, dtype=np.float64), 1.0)
+        known = self.extra.get("ambiguous_pairs")
+        ambiguous = np.zeros(shape, bool) if known is None or np.shape(known) != shape else np.asarray(known, dtype=bool)
+        if withheld is not None:
+            ambiguous = ambiguous | np.asarray(withheld, dtype=bool)
+        if (np.all(factor == 1.0) and withheld is None) or not np.isfinite(np.asarray(self.prob_std, dtype=np.float64)).any():
+            return self
+        c = problem.config
+        prob_std = np.minimum(np.asarray(self.prob_std, dtype=np.float64) * np.sqrt(factor)[:, :, None], MAX_PROB_STD)
+        action_share = np.clip(1.0 - factor * (1.0 - np.asarray(self.action_information_share, dtype=np.float64)), 0.0, 1.0)
+        share = np.clip(1.0 - factor.mean(axis=1) * (1.0 - np.asarray(self.information_share, dtype=np.float64)), 0.0, 1.0)
+        flags = identifiability(
+            action_share,
+            c.identifiable_share,
+            prob_std=prob_std,
+            std_limit=c.identifiable_std,
+            outcomes=c.identifiable_outcomes,
+            ambiguous=ambiguous,
+        )
+        return replace(
+            self,
+            prob_std=prob_std,
+            information_share=share,
+            action_information_share=action_share,
+            identifiable=flags.tile_types,
+            action_identifiable=flags.actions,
+            extra=self.extra | {"variance_factor": factor, "ambiguous_pairs": ambiguous.tolist()},
         )
 
     def to_dict(self) -> dict[str, Any]:

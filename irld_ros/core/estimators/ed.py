@@ -22,6 +22,7 @@ widens the intervals of everything it trades off against.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 
@@ -129,14 +130,22 @@ class EDEstimator:
 
             neg_hessian = joint_neg_hessian
 
+        value_at_fit = lambda t: objective(t, need_grad=False, update_warm_start=False).value  # noqa: E731
+        relabel = all_actions_latent(stats)
+        if relabel:
+            theta = canonical_labelling(value_at_fit, theta, problem.prior.mean)
         theta, kept_prior = keep_prior_where_uninformed(
-            lambda t: objective(t, need_grad=False, update_warm_start=False).value,
+            value_at_fit,
             theta,
             logits_from_probs(problem.prior.mean),
             ~np.asarray(stats.observed, dtype=bool),
         )
         alternatives = [
-            outcome_probs(r.x[:n].reshape(theta.shape))
+            outcome_probs(
+                canonical_labelling(value_at_fit, r.x[:n].reshape(theta.shape), problem.prior.mean)
+                if relabel
+                else r.x[:n].reshape(theta.shape)
+            )
             for i, (_, r) in enumerate(runs)
             if i != best and start_values[i] >= start_values[best] - AMBIGUITY_NATS
         ]
@@ -175,6 +184,16 @@ class EDEstimator:
         if joint and np.isfinite(beta_info.get("log_beta_var", np.nan)):
             # delta method: std(beta) = beta * std(log beta)
             estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))
+        boundary = boundary_ambiguity(
+            problem,
+            lambda t: objective(t, need_grad=False, update_warm_start=False).value,
+            theta,
+            np.asarray(estimate.action_identifiable, dtype=bool),
+            direct_counts(problem, stats),
+        )
+        if boundary.any():
+            estimate = estimate.widened(problem, withheld=boundary)
+        estimate.extra["boundary_withheld"] = boundary.tolist()
         return estimate
 
     @staticmethod
@@ -395,6 +414,61 @@ def keep_prior_where_uninformed(
     return theta, kept
 
 
+BOUNDARY_COUNT = 100.0
+"""A flagged pair with at least this many transitions of its own is not probed by
+:func:`boundary_ambiguity`: its counts alone bound every outcome's std by ``0.5 / sqrt(101)``."""
+BOUNDARY_MARGIN = 0.01
+""":func:`boundary_ambiguity` probes this much beyond ``2 * identifiable_std`` in TV."""
+
+
+def direct_counts(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray:
+    """(K, A) weighted number of transitions with the action observed per (tile type, action)."""
+    K = problem.tile_map.n_tile_types
+    counts = np.zeros((K, N_OUTCOMES))
+    np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
+    return counts
+
+
+def boundary_ambiguity(
+    problem: IRLDProblem, value: Callable[[np.ndarray], float], theta: np.ndarray, flags: np.ndarray, counts: np.ndarray
+) -> np.ndarray:
+    """(K, A) bool: flagged pairs whose probabilities can move by more than ``2 *
+    identifiable_std`` in TV at a cost of at most :data:`~.uncertainty.AMBIGUITY_NATS` of J
+    (``value``, at the fit's beta) -- a likelihood-ratio check where the Laplace step is blind.
+
+    The Laplace std comes from the softmax Jacobian, which vanishes as a probability
+    saturates: a pair the data barely touch, estimated at 0 or 1 (an avoided type estimated
+    stuck, an action never pressed), reads a small std however weakly J pins it.  For each
+    flagged pair with fewer than :data:`BOUNDARY_COUNT` transitions of its own, its row
+    ``p[k, a]`` is moved toward each of three hypotheses (the prior mean, "stays", uniform
+    outcomes) just past ``2 * identifiable_std`` in TV, the rest held; where J drops by no
+    more than AMBIGUITY_NATS the data do not exclude it and the pair is not claimed.  Holding
+    the rest fixed (no re-optimisation) can only find less ambiguity than the profile
+    likelihood would, never more."""
+    c = problem.config
+    out = np.zeros(flags.shape, dtype=bool)
+    if c.identifiable_std >= 1.0 or not flags.any():
+        return out
+    probs = outcome_probs(theta)
+    stays = np.zeros(N_OUTCOMES)
+    stays[STAY] = 1.0
+    targets = [problem.prior.mean, np.broadcast_to(stays, probs.shape), np.full(probs.shape, 1.0 / N_OUTCOMES)]
+    best = value(theta)
+    reach = 2.0 * c.identifiable_std + BOUNDARY_MARGIN
+    for k, a in zip(*np.nonzero(flags & (counts < BOUNDARY_COUNT))):
+        for target in targets:
+            tv = 0.5 * float(np.abs(target[k, a] - probs[k, a]).sum())
+            if tv <= reach:
+                continue
+            trial = np.array(theta, dtype=np.float64, copy=True)
+            moved = probs[k, a] + (reach / tv) * (target[k, a] - probs[k, a])
+            trial[k, a] = np.log(np.maximum(moved, 1e-300))
+            if value(trial) >= best - AMBIGUITY_NATS:
+                out[k, a] = True
+                break
+    return out
+
+
 REEXPLORE_GROWTH = 2.0
 """A warm-started fit tries the alternative start again once the data have grown by this
 factor since the last fit that tried it (so O(log N) of the updates pay for it)."""
@@ -405,22 +479,94 @@ BLOCKED_STAY_PROB = 0.96
 
 
 def alternative_starts(problem: IRLDProblem, stats: SufficientStats, theta: np.ndarray) -> list[np.ndarray]:
-    """``theta`` with the unobserved tile types set to each of two hypotheses that the
+    """``theta`` with the tile types it may be wrong about set to each hypothesis that the
     prior-mean start does not cover: "random" (uniform outcomes) and "blocked" (every
-    action stays).  None if multi_start is off or every tile type is observed; a
+    action stays) for the unobserved tile types, and, where actions are latent (pose-only
+    transitions, :mod:`.latent`), "random" and "displaced" (:func:`displaced_logits`) for
+    the tile types those transitions leave from too: with the actions hidden, J is
+    symmetric under relabelling the actions of a tile type but for the policy, and L-BFGS
+    from one start can stop at a labelling the data do not support (intended "down"
+    estimated as "left").  None if multi_start is off or there is nothing to cover; a
     hypothesis ``theta`` already holds is skipped."""
     unobserved = ~np.asarray(stats.observed, dtype=bool)
-    if not problem.config.multi_start or not unobserved.any():
+    latent = latent_tile_types(problem, stats)
+    if not problem.config.multi_start or not (unobserved.any() or latent.any()):
         return []
     blocked = np.full(N_OUTCOMES, (1.0 - BLOCKED_STAY_PROB) / (N_OUTCOMES - 1))
     blocked[STAY] = BLOCKED_STAY_PROB
+    K = problem.tile_map.n_tile_types
+    hypotheses: list[tuple[np.ndarray, np.ndarray]] = [(unobserved | latent, np.zeros((K, N_OUTCOMES, N_OUTCOMES)))]
+    if unobserved.any():
+        hypotheses.append((unobserved, np.broadcast_to(np.log(blocked), (K, N_OUTCOMES, N_OUTCOMES))))
+    if latent.any():
+        hypotheses.append((latent, displaced_logits(problem, stats)))
     starts = []
-    for logits in (np.zeros(N_OUTCOMES), np.log(blocked)):
+    for which, logits in hypotheses:
         alternative = np.array(theta, dtype=np.float64, copy=True)
-        alternative[unobserved] = logits
+        alternative[which] = logits[which]
         if not np.allclose(outcome_probs(alternative), outcome_probs(theta), atol=1e-3):
             starts.append(alternative)
     return starts
+
+
+LABELLING_TOLERANCE_NATS = 1e-6
+""":func:`canonical_labelling` keeps the fit's labelling where the prior's costs more J than this."""
+
+
+def all_actions_latent(stats: SufficientStats) -> bool:
+    """Every transition's action is unobserved (pose-only data, :mod:`.latent`)."""
+    return np.size(getattr(stats, "latent_count", ())) > 0 and np.size(stats.group_count) == 0
+
+
+def canonical_labelling(value: Callable[[np.ndarray], float], theta: np.ndarray, prior_mean: np.ndarray) -> np.ndarray:
+    """``theta`` with the action labels of each tile type permuted to the labelling the
+    prior likes best (``sum_{a,o} mean[k, a, o] log p[k, perm(a), o]``), where that raises J
+    (``value``).
+
+    With every action unobserved the likelihood is invariant under relabelling the actions
+    of any one tile type: on its cells the policy and the outcome rows permute together, so
+    ``sum_a pi(a|s) T(s'|s,a)`` and every value are unchanged.  Which label is "down" is then
+    the prior's convention (actions do what they are named), not the data's, and L-BFGS does
+    not hop between labellings: a pose-only fit can end at one where intended "down" goes
+    left.  Relabelling picks the convention; the data's claims are unchanged by it."""
+    K, A = theta.shape[:2]
+    probs = outcome_probs(theta)
+    perms = np.array(list(itertools.permutations(range(A))))
+    logp = np.log(np.maximum(probs, 1e-300))
+    out = np.array(theta, dtype=np.float64, copy=True)
+    for k in range(K):
+        score = np.einsum("ao,pao->p", prior_mean[k], logp[k][perms])
+        best = perms[int(np.argmax(score))]
+        out[k] = theta[k][best]
+    if np.array_equal(out, theta) or value(out) < value(theta) - LABELLING_TOLERANCE_NATS:
+        return np.asarray(theta)
+    return out
+
+
+def latent_tile_types(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray:
+    """(K,) bool: tile types that transitions of unobserved action leave from."""
+    out = np.zeros(problem.tile_map.n_tile_types, dtype=bool)
+    latent_s = getattr(stats, "latent_s", None)
+    if latent_s is not None and np.size(latent_s):
+        out[np.unique(problem.tile[np.asarray(latent_s)])] = True
+    return out
+
+
+def displaced_logits(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray:
+    """(K, 5, 5) the "displaced" start of a latent tile type: each action has its intended
+    outcome with probability 1/2, the rest spread as the tile type's pose-only transitions
+    were displaced (their outcome masks split evenly), so the labelling starts from the
+    actions' own names and the rates from the data."""
+    K = problem.tile_map.n_tile_types
+    seen = np.full((K, N_OUTCOMES), 1e-3)
+    latent_s = getattr(stats, "latent_s", None)
+    if latent_s is not None and np.size(latent_s):
+        mask = np.asarray(stats.latent_mask, dtype=np.float64)  # type: ignore[attr-defined]
+        share = mask / np.maximum(mask.sum(axis=1, keepdims=True), 1.0)
+        np.add.at(seen, problem.tile[np.asarray(latent_s)], np.asarray(stats.latent_count)[:, None] * share)  # type: ignore[attr-defined]
+    spread = seen / seen.sum(axis=1, keepdims=True)
+    probs = 0.5 * np.eye(N_OUTCOMES)[None, :, :] + 0.5 * spread[:, None, :]
+    return np.asarray(logits_from_probs(probs / probs.sum(axis=2, keepdims=True)))
 
 
 def cold_starts(problem: IRLDProblem, stats: SufficientStats) -> list[np.ndarray]:

@@ -1,0 +1,124 @@
+"""Trust under real trackers: EM over noisy poses, the noise estimated, the missing
+information of uncertain cells, the likelihood-ratio check at the boundary."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.demos import Transitions
+from irld_ros.core.errors import ParameterError
+from irld_ros.core.estimators import IRLDProblem
+from irld_ros.core.estimators.ed import boundary_ambiguity
+from irld_ros.core.fit import fit_dynamics
+from irld_ros.core.gridworld import STAY
+from irld_ros.core.metrics import tv_distance
+from irld_ros.core.observation import MIN_POSE_STD, EStep, missing_information, noise_update
+from irld_ros.experiments.calibration import calibration_scenario, variant_config
+from irld_ros.experiments.tracker_inputs import TrackerInput, episode_cells, fit_input, grid_geometry, noise_stream, noisy_episodes
+
+
+def test_input_classes_parse_and_bad_names_are_refused():
+    assert TrackerInput.parse("exact") == TrackerInput()
+    assert TrackerInput.parse("pose-only") == TrackerInput(actions=False)
+    assert TrackerInput.parse("noise-0.4-untold") == TrackerInput(noise=0.4, told=False)
+    assert TrackerInput.parse("pose-only-noise-0.2") == TrackerInput(actions=False, noise=0.2)
+    for bad in ("noisy", "noise-x", "noise-0", "pose-only-noise-0.4-untold"):
+        with pytest.raises(ParameterError):
+            TrackerInput.parse(bad)
+
+
+def test_noisy_episodes_are_the_simulated_cells_plus_noise():
+    sc = calibration_scenario(5000, demos=6, length=8, quick=True)
+    data = sc.simulation.transitions
+    cells = episode_cells(data)
+    assert sum(len(a) for _, a in cells) == data.s.size
+    exact = noisy_episodes(sc.tile_map, data, noise=0.0, actions=True, rng=noise_stream(5000, "exact"))
+    geo = grid_geometry(sc.tile_map)
+    for (c, a), ep in zip(cells, exact):
+        back = [geo.cell_of(x, y) for x, y in ep.points]
+        assert [r * sc.tile_map.shape[1] + col for r, col in back] == c.tolist()
+        np.testing.assert_array_equal(ep.actions, a)
+    noisy = noisy_episodes(sc.tile_map, data, noise=0.3, actions=False, rng=noise_stream(5000, "x"))
+    offsets = np.concatenate([n.points - e.points for n, e in zip(noisy, exact)])
+    assert 0.25 < offsets.std() < 0.35
+    assert all(np.all(ep.actions == -1) for ep in noisy)
+
+
+def _step(weights: list[float], certainty: list[float], a: list[int]) -> EStep:
+    n = len(weights)
+    z = np.zeros(n, dtype=np.int64)
+    return EStep(Transitions(z, np.array(a), z, z, np.array(weights)), 0.0, 0.0, 0, np.array(certainty))
+
+
+def test_a_step_split_over_two_cells_counts_as_half_a_transition():
+    sc = calibration_scenario(5000, demos=2, length=4, quick=True)
+    K = sc.tile_map.n_tile_types
+    certain = missing_information(_step([1.0, 1.0], [1.0, 1.0], [0, 0]), sc.tile_map)
+    np.testing.assert_array_equal(certain, np.ones((K, 5)))
+    split = missing_information(_step([0.5, 0.5, 1.0], [0.5, 0.5, 1.0], [1, 1, 0]), sc.tile_map)
+    k = sc.tile_map.tile_of_state[0]
+    assert split[k, 1] == pytest.approx(2.0) and split[k, 0] == pytest.approx(1.0)
+    latent = missing_information(_step([0.5, 0.5], [0.5, 0.5], [-1, -1]), sc.tile_map)
+    np.testing.assert_allclose(latent[k], 2.0)
+
+
+def test_the_noise_update_is_the_posterior_mean_squared_distance():
+    assert noise_update(EStep(_step([], [], []).transitions, 0.0, 8.0, 4), 0.3) == pytest.approx(1.0)
+    assert noise_update(EStep(_step([], [], []).transitions, 0.0, 0.0, 4), 0.3) == MIN_POSE_STD
+    assert noise_update(EStep(_step([], [], []).transitions, 0.0, 0.0, 0), 0.3) == 0.3
+
+
+def test_em_estimates_the_noise_and_leaves_the_nearest_cell_basin():
+    """Seed 5004 at 0.4 cell widths: EM from the nearest-cell fit alone ended 170 nats of
+    evidence below the truth with land's moves estimated as "up" (mean TV 0.45)."""
+    sc = calibration_scenario(5004, demos=30, length=15)
+    config = variant_config("ed", sc)
+    data = sc.simulation.transitions
+    for name in ("noise-0.4", "noise-0.4-untold"):
+        est = fit_input(sc.tile_map, config, data, name, 5004)
+        land = sc.tile_map.tile_names.index("land")
+        assert tv_distance(est.probs[land, :4], sc.true_probs[land, :4]).mean() < 0.15, name  # was 0.45
+        starts = est.extra["em_start_evidence"]
+        assert len(starts) == 2 and est.extra["em_evidence"] == max(starts)
+        if name.endswith("untold"):
+            assert 0.3 < est.extra["pose_noise_std"] < 0.5
+
+
+def test_exact_cells_estimate_no_noise():
+    sc = calibration_scenario(5001, demos=10, length=10, quick=True)
+    episodes = noisy_episodes(sc.tile_map, sc.simulation.transitions, noise=0.0, actions=True, rng=noise_stream(0, "exact"))
+    z = np.zeros(0, dtype=np.int64)
+    _, est = fit_dynamics(
+        sc.tile_map,
+        EstimatorConfig(),
+        Transitions(z, z, z, z, np.zeros(0)),
+        pose_episodes=episodes,
+        geometry=grid_geometry(sc.tile_map),
+        estimate_pose_noise=True,
+    )
+    assert est.extra["pose_noise_std"] < 0.05
+
+
+def test_the_boundary_check_withholds_a_saturated_pair_that_j_barely_pins():
+    sc = calibration_scenario(5000, demos=2, length=4, quick=True)
+    problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
+    K = sc.tile_map.n_tile_types
+    probs = np.full((K, 5, 5), 1e-4)
+    probs[:, :, STAY] = 1.0
+    theta = np.log(probs / probs.sum(axis=2, keepdims=True))
+    flags = np.zeros((K, 5), bool)
+    flags[1, :4] = True
+    counts = np.zeros((K, 5))
+    flat = boundary_ambiguity(problem, lambda t: 0.0, theta, flags, counts)
+    np.testing.assert_array_equal(flat, flags)  # J flat: nothing the Laplace std says holds
+
+    def steep(t: np.ndarray) -> float:
+        p = np.exp(t - t.max(axis=2, keepdims=True))
+        p /= p.sum(axis=2, keepdims=True)
+        return float(-1000.0 * np.abs(p - probs / probs.sum(axis=2, keepdims=True)).sum())
+
+    assert not boundary_ambiguity(problem, steep, theta, flags, counts).any()
+    many = np.full((K, 5), 500.0)
+    assert not boundary_ambiguity(problem, lambda t: 0.0, theta, flags, many).any()  # counts pin them
