@@ -38,6 +38,7 @@ from .laplace import adjoint_neg_hessian, lagged_neg_hessian
 from .latent import make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
+from .pooling import pooling_log_prior_per_type
 from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs
 
 
@@ -133,7 +134,7 @@ class EDEstimator:
         value_at_fit = lambda t: objective(t, need_grad=False, update_warm_start=False).value  # noqa: E731
         relabel = all_actions_latent(stats)
         if relabel:
-            theta = canonical_labelling(value_at_fit, theta, problem.prior.mean)
+            theta = canonical_labelling(problem, value_at_fit, theta)
         theta, kept_prior = keep_prior_where_uninformed(
             value_at_fit,
             theta,
@@ -142,9 +143,7 @@ class EDEstimator:
         )
         alternatives = [
             outcome_probs(
-                canonical_labelling(value_at_fit, r.x[:n].reshape(theta.shape), problem.prior.mean)
-                if relabel
-                else r.x[:n].reshape(theta.shape)
+                canonical_labelling(problem, value_at_fit, r.x[:n].reshape(theta.shape)) if relabel else r.x[:n].reshape(theta.shape)
             )
             for i, (_, r) in enumerate(runs)
             if i != best and start_values[i] >= start_values[best] - AMBIGUITY_NATS
@@ -518,10 +517,10 @@ def all_actions_latent(stats: SufficientStats) -> bool:
     return np.size(getattr(stats, "latent_count", ())) > 0 and np.size(stats.group_count) == 0
 
 
-def canonical_labelling(value: Callable[[np.ndarray], float], theta: np.ndarray, prior_mean: np.ndarray) -> np.ndarray:
-    """``theta`` with the action labels of each tile type permuted to the labelling the
-    prior likes best (``sum_{a,o} mean[k, a, o] log p[k, perm(a), o]``), where that raises J
-    (``value``).
+def canonical_labelling(problem: IRLDProblem, value: Callable[[np.ndarray], float], theta: np.ndarray) -> np.ndarray:
+    """``theta`` with the action labels of each tile type permuted to the labelling of
+    highest prior (the Dirichlet's and the pooling's, :mod:`.pooling`), the one part of J
+    that depends on it; J itself (``value``) confirms the change.
 
     With every action unobserved the likelihood is invariant under relabelling the actions
     of any one tile type: on its cells the policy and the outcome rows permute together, so
@@ -530,14 +529,15 @@ def canonical_labelling(value: Callable[[np.ndarray], float], theta: np.ndarray,
     not hop between labellings: a pose-only fit can end at one where intended "down" goes
     left.  Relabelling picks the convention; the data's claims are unchanged by it."""
     K, A = theta.shape[:2]
-    probs = outcome_probs(theta)
+    prior = problem.prior
     perms = np.array(list(itertools.permutations(range(A))))
-    logp = np.log(np.maximum(probs, 1e-300))
     out = np.array(theta, dtype=np.float64, copy=True)
     for k in range(K):
-        score = np.einsum("ao,pao->p", prior_mean[k], logp[k][perms])
-        best = perms[int(np.argmax(score))]
-        out[k] = theta[k][best]
+        options = theta[k][perms]  # (P, A, O): type k under every relabelling
+        logp = np.log(np.maximum(outcome_probs(options), 1e-300))
+        score = prior.strength * np.einsum("ao,pao->p", prior.mean[k], logp)
+        score = score + pooling_log_prior_per_type(options, problem.config.pooling_strength)
+        out[k] = options[int(np.argmax(score))]
     if np.array_equal(out, theta) or value(out) < value(theta) - LABELLING_TOLERANCE_NATS:
         return np.asarray(theta)
     return out

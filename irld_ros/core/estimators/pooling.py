@@ -32,6 +32,16 @@ RELATIVE: np.ndarray = np.array([[a, (a + 1) % 4, (a + 2) % 4, (a + 3) % 4, 4] f
 """``RELATIVE[a, r]`` = the absolute outcome of relative outcome r of move a; (4, 5)."""
 
 
+def pooling_log_prior_per_type(theta: np.ndarray, strength: float) -> np.ndarray:
+    """``log p_pool`` (module docstring) of each tile type's moves alone; (K,)."""
+    if strength <= 0:
+        return np.zeros(theta.shape[0])
+    phi = np.take_along_axis(theta[:, :N_MOVES, :], RELATIVE[None], axis=2)
+    psi = phi - phi.mean(axis=2, keepdims=True)
+    d = psi - psi.mean(axis=1, keepdims=True)
+    return np.asarray(-0.5 * strength * np.sum(d * d, axis=(1, 2)))
+
+
 def pooling_log_prior(theta: np.ndarray, strength: float) -> tuple[float, np.ndarray]:
     """``log p_pool(theta)`` (module docstring) and its gradient in ``theta`` (K, 5, 5)."""
     grad = np.zeros_like(theta, dtype=np.float64)
