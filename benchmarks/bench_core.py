@@ -29,7 +29,10 @@ Measures, in one run on one machine:
 9. with ``--device DEVICE`` (torch-cpu or cuda) only the device rows: soft VI, one ED value
    + gradient and a full ED fit (``uncertainty: none``) through the numpy path and the
    torch path on DEVICE side by side at 64^2 ... 512^2 (``--large``: 1024^2; ``--quick``:
-   32^2, 64^2), each row naming the device that produced it (``device_rows.py``).
+   32^2, 64^2), each row naming the device that produced it (``device_rows.py``);
+10. with ``--kernels`` only the numpy-vs-compiled rows (``kernel_rows.py``): one backup at 64^2
+   and 256^2 against the streamed bound, the 5-task vs 1-task ED fit at 64^2, the 1024^2 fit
+   with uncertainty (``--large``: and the 1024^2 warm update), each by both paths side by side.
 
 Wall-clock and CPU seconds are both recorded: the machine is shared, and the load
 average at the start is in ``machine``.  Targets are checked in ``benchmarks/RESULTS.md``.
@@ -41,9 +44,10 @@ Run (inside ``source scripts/env.sh``)::
     python benchmarks/bench_core.py --large   # also the 1024^2 rows (minutes, several GB)
     python benchmarks/bench_core.py --tasks-only  # the several-task rows only (about a minute)
     python benchmarks/bench_core.py --device cuda  # numpy against the torch path on the GPU only
+    python benchmarks/bench_core.py --kernels --large  # numpy against the compiled kernels only (minutes)
 
 Writes ``benchmarks/results/core.json`` (``--quick``: ``core_quick.json``, ``--tasks-only``: ``core_tasks.json``,
-``--device``: ``core_device.json``),
+``--device``: ``core_device.json``, ``--kernels``: ``core_kernels.json`` and ``kernels.md``),
 ``benchmarks/results/scaling.png`` and ``benchmarks/RESULTS.md`` (full run only);
 ``--out PATH`` writes the JSON to PATH and a full run's scaling.png and RESULTS.md beside it.
 """
@@ -741,12 +745,13 @@ class ReportPaths(NamedTuple):
 
 
 def report_paths(
-    out: Path | None, *, quick: bool, tasks_only: bool = False, contender_only: bool = False, device: bool = False
+    out: Path | None, *, quick: bool, tasks_only: bool = False, contender_only: bool = False, device: bool = False, kernels: bool = False
 ) -> ReportPaths:
     """The repository's report files by default; with ``--out``, scaling.png and RESULTS.md beside the JSON."""
     if out is None:
         results = ROOT / "benchmarks" / "results"
         flags = [
+            (kernels, "core_kernels.json"),
             (device, "core_device.json"),
             (contender_only, "core_contender.json"),
             (tasks_only, "core_tasks.json"),
@@ -781,6 +786,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--contender-only", action="store_true", help="only the contender rows (needs --imitation-python), printed")
     parser.add_argument(
+        "--kernels",
+        action="store_true",
+        help="only the numpy-vs-compiled rows (backup at 64^2 and 256^2, 5-task vs 1-task fit at 64^2, 1024^2 fit; "
+        "--large: also the 1024^2 warm update), printed, with benchmarks/results/kernels.md",
+    )
+    parser.add_argument(
         "--device",
         choices=("torch-cpu", "cuda"),
         default=None,
@@ -809,6 +820,34 @@ def tasks_block(results: dict[str, Any], *, quick: bool) -> None:
     )
 
 
+def kernels_block(results: dict[str, Any], *, quick: bool, large: bool) -> None:
+    """The numpy-vs-compiled rows (item 10), printed."""
+    import numba
+    from kernel_rows import BACKUP_KEYS, FIT_KEYS, TASK_KEYS, UPDATE_KEYS, backup_rows, fit_rows, task_fit_rows, warm_update_rows
+
+    from irld_ros.core.blas import single_threaded_blas
+    from irld_ros.core.kernels import warm
+
+    results["machine"]["numba"] = numba.__version__
+    results["kernel_warm_s"] = warm()
+    bw = bandwidth_gb_s(64 * 2**20 if quick else 256 * 2**20)
+    results["machine"]["copy_bandwidth_gb_s"] = bw
+    with single_threaded_blas():
+        results["kernel_backup"] = backup_rows((32,) if quick else (64, 256), bw, make_map)
+    print_table(
+        f"one soft Bellman backup (lse): numpy vs compiled vs the streamed bound ({bw:.1f} GB/s)", results["kernel_backup"], BACKUP_KEYS
+    )
+    n = 32 if quick else 64
+    results["kernel_task_fit"] = task_fit_rows(n, 100, isolated)
+    print_table(f"full ED fit at {n}^2, 5 tasks vs one, numpy vs compiled", results["kernel_task_fit"], TASK_KEYS)
+    n = 64 if quick else 1024
+    results["kernel_fit"] = fit_rows(n, isolated)
+    print_table(f"full ED fit with uncertainty at {n}^2, numpy vs compiled", results["kernel_fit"], FIT_KEYS)
+    if large:
+        results["kernel_warm_update"] = warm_update_rows(n, isolated)
+        print_table(f"warm update after one new episode at {n}^2, numpy vs compiled", results["kernel_warm_update"], UPDATE_KEYS)
+
+
 def device_block(results: dict[str, Any], device: str, *, quick: bool, large: bool) -> None:
     """The device rows (item 9), printed."""
     import torch
@@ -831,7 +870,12 @@ def main(argv: list[str] | None = None) -> int:
     quick = args.quick
     sizes = [16, 32] if quick else [16, 32, 64, 128, 256]
     paths = report_paths(
-        args.out, quick=quick, tasks_only=args.tasks_only, contender_only=args.contender_only, device=args.device is not None
+        args.out,
+        quick=quick,
+        tasks_only=args.tasks_only,
+        contender_only=args.contender_only,
+        device=args.device is not None,
+        kernels=args.kernels,
     )
     out = paths.json
     try:
@@ -852,8 +896,10 @@ def main(argv: list[str] | None = None) -> int:
 
         if not torch.cuda.is_available():
             parser.error("--device cuda: torch sees no CUDA device on this machine; use --device torch-cpu")
-    if args.tasks_only or args.contender_only or args.device:
+    if args.tasks_only or args.contender_only or args.device or args.kernels:
         print(f"[bench] load average {results['machine']['load_average_1_5_15']}")
+        if args.kernels:
+            kernels_block(results, quick=quick, large=args.large)
         if args.device:
             device_block(results, args.device, quick=quick, large=args.large)
         if args.tasks_only:
@@ -863,6 +909,10 @@ def main(argv: list[str] | None = None) -> int:
         results["machine"]["load_average_at_end"] = list(os.getloadavg())
         results["total_seconds"] = time.perf_counter() - t_start
         out.write_text(json.dumps(results, indent=1, default=float))
+        if args.kernels and not quick:
+            from kernel_rows import markdown
+
+            (out.parent / "kernels.md").write_text(markdown(results))
         print(
             f"\n[bench] load average at the end {results['machine']['load_average_at_end']}; wrote {shown(out)} in {results['total_seconds']:.0f} s"
         )

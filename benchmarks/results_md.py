@@ -176,6 +176,8 @@ def write_results_md(
         f"- load average at the start (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in m.get('load_average_1_5_15', []))}: the machine is shared with",
         "  other sessions, so wall-clock times are inflated; CPU seconds of the benchmark process are given beside them.",
         f"- run started {m.get('started_utc')} UTC, took {results.get('total_seconds', 0):.0f} s\n",
+        "The numpy path against the compiled kernels (`irld_ros.core.kernels`, `bench_core.py --kernels`): "
+        "[results/kernels.md](results/kernels.md).\n",
         "Maps: random clustered land / pit maps (`random_tile_map`, seed 0, n / 8 goals), beta = 5, gamma = 0.9,",
         "LSE backup unless stated, soft VI tolerance 1e-10, episodes of 30 steps, ED with Laplace uncertainty (the defaults).\n",
         "## Targets vs measured\n",

@@ -32,6 +32,7 @@
     reward_prior_std: 5.0  # SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards
     seed: 0  # random seed (neural networks)
     device: "cpu"  # where the solves run: cpu = ed/serd in numpy, neural in torch on the CPU; torch-cpu = ed/serd in torch on CPU tensors (the GPU path, for tests); cuda = ed/serd soft Bellman and adjoint solves, the Laplace sensitivities' Krylov solves (large maps) and the neural networks on the GPU
+    kernels: "auto"  # where ed/serd's soft Bellman backups and Krylov solves run on device cpu: numba = the compiled per-state kernels (irld_ros.core.kernels), numpy = the numpy reference, auto = numba where it imports, else numpy
     # --- node
     map_file: ""  # map YAML file (the core's grid format, a building map naming a nav2 map, or a nav2 map_server YAML, whose goal comes from the 'goal' topic: docs/maps.md) or a built-in map name (designed, random, unreachable); empty: use the 'map' OccupancyGrid and 'goal' topics (read-only)
     state_dir: ""  # directory of the crash-safe transition log and estimate snapshot, locked by the node while it runs; empty: $ROS_HOME/irld_ros/<namespace>/<node name> from the fully qualified node name (ROS_HOME defaults to ~/.ros) (read-only)

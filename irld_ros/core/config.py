@@ -14,7 +14,7 @@ from typing import Any
 from .dynamics import PRIOR_KINDS
 from .errors import ParameterError
 from .maps.thesis import LAND_SLIP
-from .planning import BACKUPS
+from .planning import BACKUPS, KERNELS
 
 TABULAR_METHODS = ("mle", "ed", "serd")
 """The estimators of tabular logits theta[k, a, o] (thesis Chapter 2)."""
@@ -168,6 +168,12 @@ class EstimatorConfig:
         "(the GPU path, for tests); cuda = ed/serd soft Bellman and adjoint solves, the Laplace sensitivities' Krylov solves (large maps) "
         "and the neural networks on the GPU",
         choices=DEVICES,
+    )
+    kernels: str = setting(
+        "auto",
+        "where ed/serd's soft Bellman backups and Krylov solves run on device cpu: numba = the compiled per-state kernels "
+        "(irld_ros.core.kernels), numpy = the numpy reference, auto = numba where it imports, else numpy",
+        choices=KERNELS,
     )
 
     def validate(self) -> EstimatorConfig:

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .planning import DENSE_MAX_STATES, BellmanKernel, StateLayout, policy, solve_linear
+from .planning import DENSE_MAX_STATES, BellmanKernel, StateLayout, compiled_solve, ell_structure, policy, solve_linear
 
 
 @dataclass
@@ -109,10 +109,9 @@ def adjoint_in_layout(
     S = V.size
     w = kernel.weights(Q, V, pi, beta, backup)
     # c[s'] = sum_{s, o: succ[s, o] = s'} sum_a P[s, a, o] g[s, a]
-    c = np.bincount(succ_t.reshape(-1), weights=kernel.weighted_outcomes(g_Q).reshape(-1), minlength=S)
+    c = kernel.scatter_outcomes(g_Q)
     if np.any(c):
-        A_t = kernel.system_matrix_transpose(w)
-        nu, iterations = solve_linear(A_t, c, x0=nu0, atol=rtol * float(np.linalg.norm(c)), precond=precond_t)
+        nu, iterations = kernel.solve_system(w, c, transpose=True, x0=nu0, atol=rtol * float(np.linalg.norm(c)), precond=precond_t)
     else:
         nu, iterations = np.zeros(S), 0
     lam = g_Q + gamma * w * nu
@@ -249,11 +248,17 @@ def forward_value_sensitivities(
             x = np.asarray(x, dtype=np.float64)
             cols = x.reshape(S, -1)
             out = np.zeros_like(cols)
+            jit = kernel.jit
+            if jit is not None:  # the compiled BiCGSTAB, on A's ELL form
+                entry, column = ell_structure(A.indices, A.indptr)
+                data = np.append(A.data, 0.0)
 
             def one(j: int) -> None:
                 b = np.ascontiguousarray(cols[:, j])
                 norm = float(np.linalg.norm(b))
-                if norm > 0:
+                if norm > 0 and jit is not None:
+                    out[:, j] = compiled_solve(jit, data, entry, column, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
+                elif norm > 0:
                     out[:, j] = solve_linear(A, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
 
             if KRYLOV_THREADS > 1 and cols.shape[1] > 1:
@@ -305,12 +310,14 @@ def implicit_gradient(
     gamma: float,
     backup: str,
     nu0: np.ndarray | None = None,
+    kernels: str | None = None,
 ) -> AdjointResult:
     """Back-propagate ``g_Q = dJ/dQ*`` (S, A) through the soft Bellman fixed point.
 
     Implements the adjoint system in this module's docstring; one sparse solve.  ``P``
     must be ``p[tile_of_state]`` for some per-tile-type ``p`` (K, A, O).  Arrays in and
-    out are in state order; the work is done by :func:`adjoint_in_layout`.
+    out are in state order; the work is done by :func:`adjoint_in_layout` (``kernels``: which
+    path, :data:`~.planning.KERNELS`).
     """
     tile = np.asarray(tile_of_state, dtype=np.int64)
     layout = StateLayout.from_groups(tile, succ, n_tile_types)
@@ -323,7 +330,7 @@ def implicit_gradient(
         raise ValueError(
             "implicit_gradient needs P = p[tile_of_state] (one outcome table per tile type); per-state dynamics need a per-state adjoint"
         )
-    kernel = BellmanKernel(layout, tables, np.zeros(tile.size), gamma)
+    kernel = BellmanKernel(layout, tables, np.zeros(tile.size), gamma, kernels=kernels)
     pi = policy(Q, beta)
     res = adjoint_in_layout(
         kernel,

@@ -37,9 +37,12 @@ contiguous rows, never a per-state einsum.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
+from types import ModuleType
 
 import numpy as np
 import scipy.sparse as sp
@@ -57,6 +60,45 @@ NEWTON_FORCING = (1e-2, 1.0)
 """Inexact Newton: solve each step to ``min(a r, b r^2) (1 - gamma)`` for residual r."""
 DENSE_MAX_STATES = 200
 """Linear systems with at most this many states are solved densely (LU beats Krylov)."""
+KERNELS = ("auto", "numpy", "numba")
+"""Where a :class:`BellmanKernel`'s passes run: numpy (the reference), the compiled kernels of
+:mod:`.kernels` (numba), or auto (numba where the package imports, else numpy)."""
+_default_kernels = ["auto"]
+_import_lock = threading.Lock()
+_compiled: list[ModuleType | None] = []
+
+
+def compiled_kernels(kernels: str | None = None) -> ModuleType | None:
+    """The compiled kernels module for a :data:`KERNELS` value, or None for the numpy path.
+    None and auto defer to the process default (:func:`use_kernels`; auto unless set: numba
+    where it imports).  Numba is imported on first use only."""
+    if kernels is not None and kernels not in KERNELS:
+        raise ParameterError(f"kernels must be one of {', '.join(KERNELS)}, got {kernels!r}")
+    name = _default_kernels[0] if kernels in (None, "auto") else kernels
+    if name == "numpy":
+        return None
+    with _import_lock:
+        if not _compiled:
+            found: ModuleType | None
+            try:
+                from . import kernels as found
+            except ImportError:
+                found = None
+            _compiled.append(found)
+    if _compiled[0] is None and name == "numba":
+        raise ParameterError("kernels numba needs the numba package (requirements.txt), which does not import here; use auto or numpy")
+    return _compiled[0]
+
+
+@contextmanager
+def use_kernels(kernels: str) -> Iterator[None]:
+    """Make ``kernels`` the process default of the kernels that name none or auto (benchmarks, tests)."""
+    compiled_kernels(kernels)
+    saved, _default_kernels[0] = _default_kernels[0], kernels
+    try:
+        yield
+    finally:
+        _default_kernels[0] = saved
 
 
 def check_beta_gamma(beta: float, gamma: float) -> None:
@@ -171,6 +213,35 @@ class StateLayout:
         indptr = np.concatenate([[0], np.cumsum(counts)]).astype(self.csr_indptr.dtype)
         return entry, indices, indptr
 
+    @cached_property
+    def ell(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(entry, column)`` (W, S) of ``I - gamma P_w`` in ELL form (:func:`ell_structure`), for the compiled solves."""
+        return ell_structure(self.csr_indices, self.csr_indptr)
+
+    @cached_property
+    def ell_transpose(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(entry, column)`` of ``(I - gamma P_w)^T`` in ELL form, ``entry`` indexing the system's CSR data."""
+        entry_t, indices, indptr = self.csr_transpose
+        entry, column = ell_structure(indices, indptr)
+        return np.append(entry_t, entry_t.size)[entry], column
+
+
+def ell_structure(indices: np.ndarray, indptr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The padded (ELL) form of a CSR structure: ``(entry[k, i], column[k, i])`` of the k-th entry of
+    row i; rows shorter than the longest are padded with entry ``nnz`` (a zero coefficient appended
+    to the data) in column i; (W, S) each (columns int32 below 2^31 states: half the index traffic
+    of a mat-vec)."""
+    S = indptr.size - 1
+    counts = np.diff(indptr).astype(np.int64)
+    W = max(int(counts.max(initial=0)), 1)
+    row = np.repeat(np.arange(S), counts)
+    pos = np.arange(indices.size) - np.asarray(indptr[:-1], dtype=np.int64)[row]
+    entry = np.full((W, S), indices.size, dtype=np.int64)
+    column = np.tile(np.arange(S, dtype=np.int32 if S < 2**31 else np.int64), (W, 1))
+    entry[pos, row] = np.arange(indices.size)
+    column[pos, row] = indices
+    return entry, column
+
 
 def group_outcome_tables(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distinct per-state outcome tables: ``(tables (G, A, O), group (S,))``.
@@ -192,15 +263,21 @@ class BellmanKernel:
     """The soft Bellman operator of one model (R, P, succ, gamma) in the fast layout.
 
     Every array here is in layout order; values are ``V[i]``, Q-values are
-    action-major ``Q[a, i]`` (:meth:`to_states` / :meth:`from_states` convert).
+    action-major ``Q[a, i]`` (:meth:`to_states` / :meth:`from_states` convert).  With
+    ``kernels`` (:data:`KERNELS`) resolving to numba, the backup, the soft-max, the system
+    data and the Krylov solves run in the compiled kernels of :mod:`.kernels`; the numpy
+    methods are the reference they are tested against.
     """
 
-    def __init__(self, layout: StateLayout, tables: np.ndarray, R: np.ndarray, gamma: float) -> None:
+    def __init__(self, layout: StateLayout, tables: np.ndarray, R: np.ndarray, gamma: float, *, kernels: str | None = None) -> None:
         """``tables[g] = p[g, a, o]`` for group g of ``layout``; ``R`` in original order."""
         self.layout = layout
-        self.tables = np.asarray(tables, dtype=np.float64)
+        self.tables = np.ascontiguousarray(tables, dtype=np.float64)
         self.gamma = float(gamma)
-        self.gp = [np.ascontiguousarray(self.gamma * t) for t in self.tables]  # gamma p_g, (A, O)
+        self.jit = compiled_kernels(kernels)
+        self.kernels = "numpy" if self.jit is None else "numba"
+        self.gp_all = np.ascontiguousarray(self.gamma * self.tables)  # gamma p_g, (G, A, O)
+        self.gp = list(self.gp_all)
         self.R = np.asarray(R, dtype=np.float64)[layout.order]
         self.n_actions = int(self.tables.shape[1])
         self.backups = 0
@@ -209,10 +286,10 @@ class BellmanKernel:
         self.slices = [slice(int(a), int(b)) for a, b in zip(layout.bounds[:-1], layout.bounds[1:])]
 
     @staticmethod
-    def from_model(R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: float) -> BellmanKernel:
+    def from_model(R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: float, *, kernels: str | None = None) -> BellmanKernel:
         """Kernel for per-state outcome probabilities ``P[s, a, o]`` (groups found)."""
         tables, group = group_outcome_tables(np.asarray(P, dtype=np.float64))
-        return BellmanKernel(StateLayout.from_groups(group, succ, tables.shape[0]), tables, R, gamma)
+        return BellmanKernel(StateLayout.from_groups(group, succ, tables.shape[0]), tables, R, gamma, kernels=kernels)
 
     # -- conversions
     def to_states(self, X: np.ndarray) -> np.ndarray:
@@ -232,6 +309,8 @@ class BellmanKernel:
     def q_values(self, V: np.ndarray, R: np.ndarray | None = None) -> np.ndarray:
         """``Q[a, i] = R[i] + gamma sum_o p[a, o] V[succ_t[o, i]]`` (eq. 2.8); (A, S)."""
         self.backups += 1
+        if self.jit is not None:
+            return self.jit.q_values(_vector(V), _vector(self.R if R is None else R), self.layout.succ_t, self.layout.bounds, self.gp_all)
         Vn = self._Vn
         np.take(V, self.layout.succ_t, out=Vn)
         Q = np.empty((self.n_actions, V.size))
@@ -242,6 +321,8 @@ class BellmanKernel:
 
     def soft(self, Q: np.ndarray, beta: float, backup: str) -> tuple[np.ndarray, np.ndarray]:
         """``(V[i], pi[a, i])`` of action-major Q under a backup (eq. 2.1, 2.3-2.5)."""
+        if self.jit is not None:
+            return self.jit.soft(np.ascontiguousarray(Q, dtype=np.float64), float(beta), *self._mode(beta, backup))
         m = Q.max(axis=0)
         Z = Q - m
         Z *= beta
@@ -257,6 +338,29 @@ class BellmanKernel:
             V -= np.log(self.n_actions) / beta
         return V, Z
 
+    def _mode(self, beta: float, backup: str) -> tuple[int, float]:
+        """The compiled kernels' backup code and mellowmax shift ``log(A) / beta``."""
+        assert self.jit is not None
+        return self.jit.MODES[backup], (float(np.log(self.n_actions) / beta) if backup == "mellowmax" else 0.0)
+
+    def soft_backup(self, V: np.ndarray, R: np.ndarray | None, beta: float, backup: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Q, T(V), pi)``: :meth:`q_values` then :meth:`soft`, one fused pass on the compiled path."""
+        if self.jit is None:
+            Q = self.q_values(V, R)
+            return (Q, *self.soft(Q, beta, backup))
+        self.backups += 1
+        R_ = _vector(self.R if R is None else R)
+        return self.jit.soft_backup(
+            _vector(V), R_, self.layout.succ_t, self.layout.bounds, self.gp_all, float(beta), *self._mode(beta, backup)
+        )
+
+    def scatter_outcomes(self, g: np.ndarray) -> np.ndarray:
+        """``c[s'] = sum_{i, o: succ_t[o, i] = s'} sum_a p[a, o] g[a, i]`` (the adjoint's right-hand side); (S,)."""
+        if self.jit is not None:
+            return self.jit.scatter_outcomes(np.ascontiguousarray(g, dtype=np.float64), self.layout.succ_t, self.layout.bounds, self.tables)
+        succ_t = self.layout.succ_t
+        return np.bincount(succ_t.reshape(-1), weights=self.weighted_outcomes(g).reshape(-1), minlength=g.shape[1])
+
     def weights(self, Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: float, backup: str) -> np.ndarray:
         """``w[a, i] = dV(i) / dQ(a, i)`` (see :func:`value_jacobian`)."""
         if backup == "boltzmann":
@@ -265,6 +369,8 @@ class BellmanKernel:
 
     def weighted_outcomes(self, w: np.ndarray) -> np.ndarray:
         """``P_w`` entries ``c[o, i] = sum_a w[a, i] p[a, o]``; (O, S)."""
+        if self.jit is not None:
+            return self.jit.weighted_outcomes(np.ascontiguousarray(w, dtype=np.float64), self.layout.bounds, self.tables, 1.0)
         out = np.empty((self.tables.shape[2], w.shape[1]))
         for t, sl in zip(self.tables, self.slices):
             np.matmul(t.T, w[:, sl], out=out[:, sl])
@@ -274,6 +380,8 @@ class BellmanKernel:
         """The entries of ``I - gamma P_w`` row by row: 1, then ``-gamma c[o, i]`` of
         :meth:`weighted_outcomes` for the five successors; (S * 6,), the CSR data of
         :attr:`StateLayout.csr_indices`."""
+        if self.jit is not None:
+            return self.jit.system_data(np.ascontiguousarray(w, dtype=np.float64), self.layout.bounds, self.tables, self.gamma)
         S, O = w.shape[1], self.tables.shape[2]
         data = np.empty((S, 1 + O))
         data[:, 0] = 1.0
@@ -292,6 +400,32 @@ class BellmanKernel:
         entry, indices, indptr = self.layout.csr_transpose
         return sp.csr_matrix((self.system_data(w)[entry], indices, indptr), shape=(S, S))
 
+    def solve_system(
+        self,
+        w: np.ndarray,
+        b: np.ndarray,
+        *,
+        transpose: bool = False,
+        x0: np.ndarray | None,
+        atol: float,
+        precond: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, int]:
+        """``(I - gamma P_w) x = b`` (``transpose``: its transpose) by :func:`solve_linear`: ``(x, Krylov iterations)``.
+        On the compiled path an unpreconditioned Krylov solve runs in :func:`.kernels.bicgstab`
+        on the CSR structure of the layout, without building a scipy matrix."""
+        S = b.shape[0]
+        if self.jit is None or precond is not None or S <= DENSE_MAX_STATES:
+            A = self.system_matrix_transpose(w) if transpose else self.system_matrix(w)
+            return solve_linear(A, b, x0=x0, atol=atol, precond=precond)
+        data = np.append(self.system_data(w), 0.0)
+        entry, column = self.layout.ell_transpose if transpose else self.layout.ell
+        return compiled_solve(self.jit, data, entry, column, b, x0=x0, atol=atol)
+
+
+def _vector(x: np.ndarray) -> np.ndarray:
+    """A C-contiguous float64 vector (the compiled kernels' argument type)."""
+    return np.ascontiguousarray(x, dtype=np.float64)
+
 
 def _dot(x: np.ndarray, y: np.ndarray) -> float:
     """``x . y`` by BLAS ``ddot`` (cheaper than numpy's einsum for state vectors).  The
@@ -299,6 +433,31 @@ def _dot(x: np.ndarray, y: np.ndarray) -> float:
     (the estimators' fits and :func:`soft_value_iteration` do): a multi-threaded ``ddot``'s
     thread hand-off can cost milliseconds on a loaded machine."""
     return float(ddot(x, y))
+
+
+def compiled_solve(
+    jit: ModuleType,
+    data: np.ndarray,
+    entry: np.ndarray,
+    column: np.ndarray,
+    b: np.ndarray,
+    *,
+    x0: np.ndarray | None,
+    atol: float,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, int]:
+    """:func:`solve_linear`'s BiCGSTAB in the compiled kernels for the matrix with CSR data ``data``
+    (a zero appended) in the ELL form ``(entry, column)`` of :func:`ell_structure`; the same
+    sparse LU fallback.  Returns ``(x, Krylov iterations)``."""
+    S = b.shape[0]
+    b = _vector(b)
+    x_start = np.zeros(S) if x0 is None else _vector(x0)
+    x, it, ok = jit.bicgstab(jit.take(data, entry), column, b, x_start, float(atol), int(max_iter or (2 * S + 200)))
+    if not ok:
+        rows = np.broadcast_to(np.arange(S), column.shape)
+        A = sp.csr_matrix((data[entry].reshape(-1), (rows.reshape(-1), column.reshape(-1))), shape=(S, S))
+        x = spla.spsolve(sp.csc_matrix(A), b)
+    return np.asarray(x, dtype=np.float64), int(it)
 
 
 def solve_linear(
@@ -452,8 +611,7 @@ def solve_kernel(
     residual = np.inf
     newton_failed = False
     while True:
-        Q = kernel.q_values(V, R)
-        TV, pi = kernel.soft(Q, beta, backup)
+        Q, TV, pi = kernel.soft_backup(V, R, beta, backup)
         diff = TV - V
         residual = float(np.max(np.abs(diff)))
         done = kernel.backups - start
@@ -466,17 +624,16 @@ def solve_kernel(
             V = V + 0.5 * diff if damped else TV
             continue
         # Newton: (I - gamma P_w) dV = T(V) - V, solved to a fraction of the current residual
-        A = kernel.system_matrix(kernel.weights(Q, TV, pi, beta, backup))
+        w = kernel.weights(Q, TV, pi, beta, backup)
         atol = max(
             min(NEWTON_FORCING[0] * residual, NEWTON_FORCING[1] * residual * residual) * (1.0 - gamma), 1e-3 * tol * (1.0 - gamma) ** 2
         )
-        dV, its = solve_linear(A, diff, x0=None if precond is not None else diff, atol=atol * np.sqrt(S), precond=precond)
+        dV, its = kernel.solve_system(w, diff, x0=None if precond is not None else diff, atol=atol * np.sqrt(S), precond=precond)
         newton_steps += 1
         krylov += its
         V_new = V + dV
         if damped:  # accept only a step that reduces the residual (the same fixed point)
-            Q_try = kernel.q_values(V_new, R)
-            T_try, _ = kernel.soft(Q_try, beta, backup)
+            _, T_try, _ = kernel.soft_backup(V_new, R, beta, backup)
             if not np.all(np.isfinite(T_try)) or float(np.max(np.abs(T_try - V_new))) > 0.5 * residual:
                 newton_failed = True
                 V = V + 0.5 * diff
@@ -496,6 +653,7 @@ def soft_value_iteration(
     max_iter: int = 100_000,
     Q0: np.ndarray | None = None,
     solver: str = "auto",
+    kernels: str | None = None,
 ) -> SoftVIResult:
     """Solve the soft Bellman equation (eq. 2.8 with 2.3/2.4/2.5) to a fixed point.
 
@@ -504,11 +662,14 @@ def soft_value_iteration(
     ``tol``.  ``Q0`` warm-starts the solve (e.g. from the previous estimate).
     ``solver="fixed_point"`` is plain (for Boltzmann damped, step 0.5) value iteration;
     the default uses Newton steps (module docstring).  ``max_iter`` bounds the backups.
+    ``kernels``: :data:`KERNELS` (None: the process default, :func:`use_kernels`).
     """
     check_beta_gamma(beta, gamma)
     check_backup(backup)
     with single_threaded_blas():
-        return _soft_value_iteration(R, P, succ, beta=beta, gamma=gamma, backup=backup, tol=tol, max_iter=max_iter, Q0=Q0, solver=solver)
+        return _soft_value_iteration(
+            R, P, succ, beta=beta, gamma=gamma, backup=backup, tol=tol, max_iter=max_iter, Q0=Q0, solver=solver, kernels=kernels
+        )
 
 
 def _soft_value_iteration(
@@ -523,10 +684,11 @@ def _soft_value_iteration(
     max_iter: int,
     Q0: np.ndarray | None,
     solver: str,
+    kernels: str | None,
 ) -> SoftVIResult:
     if solver not in SOLVERS:
         raise ParameterError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    kernel = BellmanKernel.from_model(R, P, succ, gamma)
+    kernel = BellmanKernel.from_model(R, P, succ, gamma, kernels=kernels)
     V0 = None
     if Q0 is not None:
         V0 = soft_value(np.asarray(Q0, dtype=np.float64), beta, backup)[kernel.layout.order]
@@ -536,13 +698,14 @@ def _soft_value_iteration(
 # ------------------------------------------------------------------ several tasks
 
 
-def task_union_kernel(R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: float) -> BellmanKernel:
+def task_union_kernel(R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: float, *, kernels: str | None = None) -> BellmanKernel:
     """One kernel over T copies of a map, copy t rewarded by ``R[t]`` (T, S).
 
     The copies are disjoint (copy t's successors stay in copy t), so the union's soft
     Bellman fixed point is the T tasks' fixed points side by side; states of one outcome
     table from every copy are contiguous, so a backup of all T tasks is still one gather
-    and one GEMM per tile type, and a Newton step one sparse solve.
+    and one GEMM per tile type (on the compiled path: one fused pass over all T copies), and a
+    Newton step one sparse solve.
     """
     R = np.atleast_2d(np.asarray(R, dtype=np.float64))
     T, S = R.shape
@@ -550,7 +713,7 @@ def task_union_kernel(R: np.ndarray, P: np.ndarray, succ: np.ndarray, gamma: flo
     offsets = (S * np.arange(T, dtype=np.int64))[:, None, None]
     succ_union = (np.asarray(succ, dtype=np.int64)[None] + offsets).reshape(T * S, -1)
     layout = StateLayout.from_groups(np.tile(group, T), succ_union, tables.shape[0])
-    return BellmanKernel(layout, tables, R.reshape(-1), gamma)
+    return BellmanKernel(layout, tables, R.reshape(-1), gamma, kernels=kernels)
 
 
 def soft_value_iteration_tasks(
@@ -564,6 +727,7 @@ def soft_value_iteration_tasks(
     tol: float = 1e-10,
     max_iter: int = 100_000,
     solver: str = "auto",
+    kernels: str | None = None,
 ) -> list[SoftVIResult]:
     """:func:`soft_value_iteration` for T reward maps ``R[t]`` (T, S) on one map, in one solve.
 
@@ -578,7 +742,7 @@ def soft_value_iteration_tasks(
     R = np.atleast_2d(np.asarray(R, dtype=np.float64))
     T, S = R.shape
     with single_threaded_blas():
-        kernel = task_union_kernel(R, P, succ, gamma)
+        kernel = task_union_kernel(R, P, succ, gamma, kernels=kernels)
         joint = solve_kernel(kernel, beta=beta, backup=backup, tol=tol, max_iter=max_iter, solver=solver).in_states(kernel)
     A = joint.Q.shape[1]
     Q, V, pi = joint.Q.reshape(T, S, A), joint.V.reshape(T, S), joint.pi.reshape(T, S, A)
