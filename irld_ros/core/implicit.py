@@ -243,6 +243,7 @@ def forward_value_sensitivities(
             return np.asarray(lu.solve(x, trans="T"))
     else:
         M_t = M.T.tocsr()
+        ell: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # the ELL form of M and M_t, built once each
 
         def krylov(A: sp.csr_matrix, x: np.ndarray) -> np.ndarray:
             x = np.asarray(x, dtype=np.float64)
@@ -250,8 +251,9 @@ def forward_value_sensitivities(
             out = np.zeros_like(cols)
             jit = kernel.jit
             if jit is not None:  # the compiled BiCGSTAB, on A's ELL form
-                entry, column = ell_structure(A.indices, A.indptr)
-                data = np.append(A.data, 0.0)
+                if id(A) not in ell:
+                    ell[id(A)] = (np.append(A.data, 0.0), *ell_structure(A.indices, A.indptr))
+                data, entry, column = ell[id(A)]
 
             def one(j: int) -> None:
                 b = np.ascontiguousarray(cols[:, j])
