@@ -56,6 +56,7 @@
     step_period: 0.0  # time between the person's steps: a faster pose stream (a person tracker at 10-30 Hz) is thinned to one step per period, at the stamps t0 + j step_period from the episode's first sample t0 (within pairing_tolerance); 0 = every sample is a step
     pose_only: false  # poses without actions (a person tracker): every pose is a sample whose action is unobserved, which the estimator marginalises; actions received are ignored
     pose_noise_std: 0.0  # standard deviation of a pose's position (m) for the observation model: > 0 = an episode's cells are hidden and fitted by EM over the poses (docs/model.md); 0 = each pose is in its nearest cell (a pose with a covariance of its own, pose_with_covariance, uses that)
+    estimate_pose_noise: true  # with pose_noise_std 0: where the poses show noise (consecutive poses whose nearest cells no single move joins), estimate it from them and fit by EM over the poses (docs/model.md); false = each pose is in its nearest cell
     pose_with_covariance: false  # human/pose is geometry_msgs/PoseWithCovarianceStamped: each pose's standard deviation is sqrt((var_x + var_y) / 2) of its covariance (pose_noise_std where that is zero) and the observation model is on (read-only)
     max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected
     stay_speed: 0.05  # an intended speed below this is the action 'stay'

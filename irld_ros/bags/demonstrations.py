@@ -144,7 +144,8 @@ class BagDemonstrations:
         episodes: with an observation model (``pose_noise_std`` > 0, or poses with covariances), the poses of each
             run of consecutive steps and their actions, for
             :func:`~irld_ros.core.observation.fit_with_pose_noise`; else empty.
-        pose_noise_std: the observation model's pose noise (m); 0 = exact poses.
+        pose_noise_std: the observation model's pose noise (m); 0 = exact poses, or estimated.
+        estimate_pose_noise: the noise is estimated from the poses (``pose_noise_std`` 0).
         notes: warnings on how the bag was read, one line each (a map listing several goals
             read as candidates, :func:`~irld_ros.core.tasks.several_goals_note`).
     """
@@ -159,6 +160,7 @@ class BagDemonstrations:
     episodes: list[NoisyEpisode] = field(default_factory=list)
     pose_noise_std: float = 0.0
     notes: list[str] = field(default_factory=list)
+    estimate_pose_noise: bool = False
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -185,7 +187,12 @@ def _geometry_of_grid(msg: Any, tile_map: TileMap) -> GridGeometry:
 
 
 def read_demonstrations(
-    path: str | Path, *, tile_map: TileMap | None = None, pairing: PairingSettings | None = None, pose_noise_std: float = 0.0
+    path: str | Path,
+    *,
+    tile_map: TileMap | None = None,
+    pairing: PairingSettings | None = None,
+    pose_noise_std: float = 0.0,
+    estimate_pose_noise: bool = True,
 ) -> BagDemonstrations:
     """Transitions from a bag's ``human/pose``, ``human/action`` and ``human/episode``.
 
@@ -209,6 +216,9 @@ def read_demonstrations(
             each pose with the standard deviation of its covariance
             (:func:`~irld_ros.core.observation.pose_std_of_covariance`; ``pose_noise_std``
             where that is zero), as the node does (``pose_with_covariance``).
+        estimate_pose_noise: with ``pose_noise_std`` 0, the observation model is on too and
+            its noise estimated where the poses show it (the node's default
+            ``estimate_pose_noise``, :func:`~irld_ros.core.fit.fit_dynamics`).
 
     Raises:
         BagError: unreadable bag, missing topic, wrong message type, or no usable
@@ -252,7 +262,8 @@ def read_demonstrations(
     if isinstance(pose_noise_std, bool) or not isinstance(pose_noise_std, (int, float)) or not pose_noise_std >= 0:
         raise ParameterError(f"pose_noise_std must be a finite number >= 0 (m), got {pose_noise_std!r}")
     covariance = "human/pose" in used and canonical_type(bag.topics[used["human/pose"]].type) == POSE_WITH_COVARIANCE_TYPE
-    noisy = pose_noise_std > 0 or covariance  # the node's rule (NodeSettings.observation_model)
+    estimated = bool(estimate_pose_noise) and pose_noise_std == 0  # the node's rule (NodeSettings.noise_estimated)
+    noisy = pose_noise_std > 0 or covariance or estimated  # the node's rule (NodeSettings.observation_model)
     rejected: Counter[str] = Counter()
     stream = SampleStream(tile_map, geometry, pairing, rejected=rejected, observation_model=noisy)
     stats = PairingStats()
@@ -297,7 +308,9 @@ def read_demonstrations(
             f"bag {source!r} yields no usable transitions: {stats.summary()} "
             f"(pairing_tolerance {pairing.pairing_tolerance:g} s, episode_gap {pairing.episode_gap:g} s)"
         )
-    return BagDemonstrations(tile_map, geometry, transitions, stats, truth, used, pairing, episodes, float(pose_noise_std), notes)
+    return BagDemonstrations(
+        tile_map, geometry, transitions, stats, truth, used, pairing, episodes, float(pose_noise_std), notes, estimated
+    )
 
 
 def _goal_code(tasks: TaskTable, tile_map: TileMap, geometry: GridGeometry, msg: Any, truth: BagTruth | None) -> int | None:

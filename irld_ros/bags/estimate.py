@@ -48,6 +48,7 @@ def fit_demonstrations(demos: BagDemonstrations, config: EstimatorConfig) -> tup
         pose_episodes=demos.episodes,
         geometry=demos.geometry,
         pose_noise_std=demos.pose_noise_std,
+        estimate_pose_noise=demos.estimate_pose_noise,
     )
 
 
@@ -86,6 +87,7 @@ def run_bag(
     pairing: PairingSettings | None = None,
     need_truth: bool = False,
     pose_noise_std: float = 0.0,
+    estimate_pose_noise: bool = True,
     **overrides: Any,
 ) -> BagRun:
     """Estimate the dynamics from a bag, scored against its ground truth where it has one.
@@ -93,7 +95,9 @@ def run_bag(
     ``need_truth``: refuse (before the fit) a bag without ground truth.
 
     ``pairing`` defaults to the node's pairing parameters (:class:`PairingSettings`);
-    ``pose_noise_std`` > 0 (m) fits with the pose observation model; ``overrides`` are
+    ``pose_noise_std`` > 0 (m) fits with the pose observation model, 0 with
+    ``estimate_pose_noise`` estimates the noise where the poses show it (the node's
+    default, :class:`~irld_ros.node.settings.NodeSettings`); ``overrides`` are
     EstimatorConfig fields.
 
     Returns:
@@ -104,7 +108,9 @@ def run_bag(
         reader's one-line notes (:attr:`~irld_ros.bags.demonstrations.BagDemonstrations.notes`).
     """
     t0 = time.perf_counter()
-    demos = read_demonstrations(path, tile_map=tile_map, pairing=pairing, pose_noise_std=pose_noise_std)
+    demos = read_demonstrations(
+        path, tile_map=tile_map, pairing=pairing, pose_noise_std=pose_noise_std, estimate_pose_noise=estimate_pose_noise
+    )
     t_read = time.perf_counter() - t0
     if need_truth and (demos.truth is None or demos.truth.true_probs is None):
         raise BagError(f"bag {str(path)!r} has no 'irld_ros' record with true dynamics, which a comparison with the truth needs")
@@ -146,6 +152,7 @@ def run_bag(
             "topics": demos.topics,
             "geometry": vars(demos.geometry),
             "pose_noise_std": demos.pose_noise_std,
+            "pose_noise_estimated": estimate.extra.get("pose_noise_std") if demos.estimate_pose_noise else None,
             "noisy_steps": sum(len(e.actions) for e in demos.episodes),
         },
         "estimate": estimate.to_dict(),

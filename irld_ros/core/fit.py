@@ -17,7 +17,7 @@ from .demos import Transitions
 from .estimators import Estimate, IRLDProblem, make_estimator
 from .geometry import GridGeometry
 from .gridworld import TileMap
-from .observation import NoisyEpisode, fit_with_pose_noise
+from .observation import NoisyEpisode, fit_with_pose_noise, noise_evident
 
 EM_ROUNDS = 12
 """Most EM rounds of a fit from the nearest-cell estimate."""
@@ -39,13 +39,19 @@ def fit_dynamics(
     """The problem of ``tile_map`` under ``config`` and its estimate from ``data`` (the
     transitions), or, with ``pose_episodes``, by EM over their hidden cells
     (:func:`~irld_ros.core.observation.fit_with_pose_noise`; ``geometry`` places the poses;
-    ``estimate_pose_noise``: ``pose_noise_std`` is only the first guess, EM estimates it)."""
+    ``estimate_pose_noise``: ``pose_noise_std`` is only the first guess, EM estimates it;
+    where the poses show no noise (:func:`~irld_ros.core.observation.noise_evident`) it is
+    the plain fit of ``data``, the nearest cells' transitions, at the cost of exact cells)."""
     problem = IRLDProblem.create(tile_map, config)
     estimator = make_estimator(config.method)
     if not pose_episodes:
         return problem, estimator.fit(problem, data, warm_start=warm_start)
     if geometry is None:
         raise ValueError("a fit over pose episodes needs the grid geometry that places the poses")
+    if estimate_pose_noise and not noise_evident(list(pose_episodes), tile_map, geometry):
+        estimate = estimator.fit(problem, data, warm_start=warm_start)
+        estimate.extra.update(pose_noise_std=0.0, em_rounds=0)
+        return problem, estimate
     rounds = WARM_EM_ROUNDS if warm_start is not None else EM_ROUNDS
     estimate = fit_with_pose_noise(
         estimator,

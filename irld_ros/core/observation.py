@@ -348,6 +348,33 @@ def noise_update(step: EStep, current: float) -> float:
     return max(math.sqrt(step.squared_distance / (2.0 * step.model_poses)), MIN_POSE_STD)
 
 
+def noise_evident(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> bool:
+    """Whether the poses show noise: two consecutive poses whose nearest cells no single move
+    joins (a jump no person makes), on the map.  Noise well below a cell's width almost never
+    puts a pose in another cell, and then reading each pose as its nearest cell is exact."""
+    return jumps(episodes, tile_map, geometry) > 0
+
+
+def jumps(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> int:
+    """How many consecutive pose pairs on the map have nearest cells no single move joins."""
+    succ = successors(tile_map)
+    H, W = tile_map.shape
+    count = 0
+    for ep in episodes:
+        points = np.asarray(ep.points, dtype=np.float64)
+        u = np.floor((points[:, 0] - geometry.origin_x) / geometry.resolution).astype(np.int64)
+        v = np.floor((points[:, 1] - geometry.origin_y) / geometry.resolution).astype(np.int64)
+        r, c = H - 1 - v, u
+        if tile_map.wrap:
+            r, c = r % H, c % W
+        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+        s = np.where(inside, r * W + c, -1)
+        for t in range(len(s) - 1):
+            if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] not in succ[s[t]]:
+                count += 1
+    return count
+
+
 def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> Transitions:
     """Each pose's nearest cell (the exact-pose reading; on a wrapping map a pose off the grid
     wraps into it), the consecutive pairs one move joins as transitions."""

@@ -32,7 +32,7 @@ from ..core.estimators import Estimate
 from ..core.fit import fit_dynamics
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
-from ..core.observation import NoisyEpisode
+from ..core.observation import NoisyEpisode, nearest_transitions
 
 INPUTS = ("exact", "pose-only", "noise-0.2", "noise-0.4", "noise-0.5", "noise-0.4-untold", "pose-only-noise-0.4")
 """The input classes (module docstring)."""
@@ -118,7 +118,7 @@ def fit_input(tile_map: TileMap, config: EstimatorConfig, data: Transitions, nam
     return fit_dynamics(
         tile_map,
         config,
-        _empty(),
+        nearest_transitions(episodes, tile_map, geometry) if not spec.told else _empty(),
         pose_episodes=episodes,
         geometry=geometry,
         pose_noise_std=spec.noise if spec.told else 0.0,

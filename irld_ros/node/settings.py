@@ -114,6 +114,11 @@ class NodeSettings:
         hi=1e3,
         unit="m",
     )
+    estimate_pose_noise: bool = setting(
+        True,
+        "with pose_noise_std 0: where the poses show noise (consecutive poses whose nearest cells no single move joins),"
+        " estimate it from them and fit by EM over the poses (docs/model.md); false = each pose is in its nearest cell",
+    )
     pose_with_covariance: bool = setting(
         False,
         "human/pose is geometry_msgs/PoseWithCovarianceStamped: each pose's standard deviation is sqrt((var_x + var_y) / 2)"
@@ -135,7 +140,13 @@ class NodeSettings:
     @property
     def observation_model(self) -> bool:
         """Poses are noisy observations of hidden cells (:mod:`irld_ros.core.observation`)."""
-        return self.pose_noise_std > 0 or self.pose_with_covariance
+        return self.pose_noise_std > 0 or self.pose_with_covariance or self.estimate_pose_noise
+
+    @property
+    def noise_estimated(self) -> bool:
+        """The observation model's noise is estimated from the poses (``estimate_pose_noise``
+        with ``pose_noise_std`` 0)."""
+        return self.estimate_pose_noise and self.pose_noise_std == 0
 
     def validate(self) -> NodeSettings:
         """Check every field; raise ParameterError naming the first bad one."""

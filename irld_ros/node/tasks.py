@@ -186,7 +186,12 @@ def update_inputs(ingest: Ingest, tasks: TaskTable) -> dict[str, Any]:
         episodes = episodes_of_transitions(ingest.buffer.records(), weights=data.weight)
         for ep in episodes:
             ep.task = codes[ep.task]
-        out |= {"pose_episodes": tuple(episodes), "geometry": ingest.geometry, "pose_noise_std": s.pose_noise_std}
+        out |= {
+            "pose_episodes": tuple(episodes),
+            "geometry": ingest.geometry,
+            "pose_noise_std": s.pose_noise_std,
+            "estimate_pose_noise": s.noise_estimated,
+        }
     return out
 
 

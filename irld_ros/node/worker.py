@@ -63,6 +63,8 @@ class UpdateJob:
             the buffer's poses as episodes; empty: the transitions' cells are taken as exact.
         geometry: the map's geometry (where the poses are), with ``pose_episodes``.
         pose_noise_std: the observation model's standard deviation of a pose without its own (m).
+        estimate_pose_noise: that standard deviation is estimated from the poses
+            (:func:`~irld_ros.core.fit.fit_dynamics`).
         goal_candidates: while the goal is hidden among candidates, the task code of their
             set in ``tile_map`` and its member tasks in the order the candidates came: the fit
             then also gives those episodes' goal posterior (:func:`candidate_posterior`).
@@ -79,6 +81,7 @@ class UpdateJob:
     pose_episodes: tuple[NoisyEpisode, ...] = ()
     geometry: GridGeometry | None = None
     pose_noise_std: float = 0.0
+    estimate_pose_noise: bool = False
     goal_candidates: tuple[int, tuple[int, ...]] | None = None
 
 
@@ -112,6 +115,7 @@ def fit_job(job: UpdateJob) -> Estimate:
         geometry=job.geometry,
         pose_noise_std=job.pose_noise_std,
         warm_start=job.warm_start,
+        estimate_pose_noise=job.estimate_pose_noise,
     )
     if job.goal_candidates is not None:
         estimate.extra["goal_posterior"] = candidate_posterior(job, estimate)

@@ -35,8 +35,9 @@ MAP = designed_map()  # 7 x 7, wraps; cell (r, c) has its centre at x = c + 0.5,
 class Bag(HandBag):
     """A hand-built bag read with the designed map."""
 
-    def read(self, tmp_path, **pairing):
-        return read_demonstrations(self.write(tmp_path / "hand.mcap"), tile_map=MAP, pairing=PairingSettings(**pairing))
+    def read(self, tmp_path, estimate_pose_noise=True, **pairing):
+        path = self.write(tmp_path / "hand.mcap")
+        return read_demonstrations(path, tile_map=MAP, pairing=PairingSettings(**pairing), estimate_pose_noise=estimate_pose_noise)
 
 
 def _triples(demos) -> list[tuple[int, int, int, int]]:
@@ -108,9 +109,14 @@ def test_a_bag_without_actions_is_a_pose_only_track(tmp_path):
 
 
 def test_impossible_moves_split_the_episode_and_are_counted(tmp_path):
-    demos = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 2).sample(S, (4, 4), 1).sample(3 * S // 2, (4, 5), 4).read(tmp_path)
+    bag = Bag().sample(0, (0, 0), 1).sample(S // 2, (0, 1), 2).sample(S, (4, 4), 1).sample(3 * S // 2, (4, 5), 4)
+    demos = bag.read(tmp_path, estimate_pose_noise=False)  # each pose read as its nearest cell
     assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0), (st(4, 4), 1, st(4, 5), 1)]
     assert demos.stats.impossible == 1 and demos.stats.rejected == {IMPOSSIBLE_MOVE: 1}
+    noisy = bag.read(tmp_path)  # by default a jump is evidence of pose noise: the episode keeps the step for EM
+    assert _triples(noisy) == [(st(0, 0), 1, st(0, 1), 0), (st(4, 4), 1, st(4, 5), 0)]
+    assert noisy.estimate_pose_noise and sum(len(e.actions) for e in noisy.episodes) == 3
+    assert noisy.stats.rejected == {IMPOSSIBLE_MOVE: 1}
 
 
 def test_samples_are_admitted_as_the_node_admits_them(tmp_path):
@@ -119,7 +125,7 @@ def test_samples_are_admitted_as_the_node_admits_them(tmp_path):
     bag.pose(3 * S // 2, (math.nan, 3)).action(3 * S // 2, 1)
     bag.pose(2 * S, (0, 7.5)).action(2 * S, 1)  # x = 8: off the 7 x 7 grid
     bag.pose(5 * S // 2, (0, 3)).action(5 * S // 2, 1, speed=math.inf)
-    demos = bag.read(tmp_path)
+    demos = bag.read(tmp_path, estimate_pose_noise=False)  # the node with estimate_pose_noise false
     assert _triples(demos) == [(st(0, 0), 1, st(0, 1), 0)]
     assert demos.stats.rejected == {
         WRONG_FRAME: 1,

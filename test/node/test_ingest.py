@@ -76,7 +76,7 @@ def test_admission_refuses_with_the_reason_in_check_order(tmp_path):
     ing = Ingest(NodeSettings(), on_update_due=lambda: None)
     ing.take_pose("map", NOW, pose_values((0.5, 0.5)), 0, now_ns=NOW)  # before any map
     assert ing.rejected == {I.NO_MAP: 1}
-    feed = Feed(tmp_path, max_future=1.0)
+    feed = Feed(tmp_path, max_future=1.0, estimate_pose_noise=False)  # on the wrapping map the observation model wraps a pose in
     ing = feed.ingest
     cases = [
         (("odom", NOW, (0.5, 0.5)), I.WRONG_FRAME),
@@ -120,11 +120,17 @@ def test_paired_samples_become_logged_and_buffered_transitions(tmp_path):
 
 
 def test_an_impossible_move_splits_the_episode(tmp_path):
-    feed = Feed(tmp_path, update_on_episode_end=False)
+    feed = Feed(tmp_path, update_on_episode_end=False, estimate_pose_noise=False)
     feed.walk([(0, 0), (0, 1), (0, 4), (0, 5)])  # (0, 1) -> (0, 4) is no single move
     ing = feed.ingest
     assert ing.rejected[I.IMPOSSIBLE_MOVE] == 1
     assert [r.episode for r in ing.buffer.records()] == [0, 1] and ing.episodes == 2
+
+
+def test_by_default_an_impossible_move_stays_in_the_episode_as_evidence_of_pose_noise(tmp_path):
+    feed = Feed(tmp_path, update_on_episode_end=False)
+    feed.walk([(0, 0), (0, 1), (0, 4), (0, 5)])
+    assert [r.episode for r in feed.ingest.buffer.records()] == [0, 0, 0] and feed.ingest.episodes == 1
 
 
 def test_a_held_end_applies_before_the_first_sample_published_after_it(tmp_path):
