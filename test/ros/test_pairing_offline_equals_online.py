@@ -14,6 +14,7 @@ import math
 
 import pytest
 from hand_bag import MS, HandBag, S
+from rclpy.parameter import Parameter
 from ros_util import Spinner, replay_into_node
 
 from irld_ros.bags.demonstrations import BagTruth, read_demonstrations
@@ -37,6 +38,9 @@ from irld_ros.node.persistence import LOG_NAME, decode_records
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 MAP = designed_map()
+NEAREST = [Parameter("estimate_pose_noise", value=False)]
+"""The nearest-cell reading (on the wrapping designed map the default observation model wraps
+a pose off the grid in and keeps impossible moves in their episodes, so these would not occur)."""
 
 
 @pytest.fixture(scope="module")
@@ -58,13 +62,15 @@ def spinner():
 
 
 def test_offline_transitions_equal_what_the_node_accepts_from_the_replay(irregular_bag, spinner, tmp_path):
-    offline = read_demonstrations(irregular_bag)
+    offline = read_demonstrations(irregular_bag, estimate_pose_noise=False)
     rejected = offline.stats.rejected
     for reason in (POSE_WITHOUT_ACTION, ACTION_WITHOUT_POSE, IMPOSSIBLE_MOVE, POSE_OFF_MAP):
         assert rejected.get(reason, 0) > 0, f"the bag does not exercise {reason}: {offline.stats.summary()}"
     assert offline.stats.gap_splits > 0
 
-    listener, state_dir = replay_into_node(spinner, irregular_bag, offline.tile_map, tmp_path, rate="10", client="pairing_test_client")
+    listener, state_dir = replay_into_node(
+        spinner, irregular_bag, offline.tile_map, tmp_path, rate="10", params=NEAREST, client="pairing_test_client"
+    )
 
     records, _ = decode_records((state_dir / LOG_NAME).read_bytes())
     online = [(r.s, r.a, r.s_next, r.episode) for r in records]
@@ -101,7 +107,7 @@ def test_every_bad_sample_class_is_refused_alike_offline_and_online(spinner, tmp
     """Admission and pairing are one stream (irld_ros.node.stream): the same transitions, the same counts."""
     truth = BagTruth(MAP, None, {}, GridGeometry(*MAP.shape))
     path = every_bad_sample_class().write(tmp_path / "bad.mcap", truth=truth, period_ns=20 * MS)
-    offline = read_demonstrations(path)
+    offline = read_demonstrations(path, estimate_pose_noise=False)
     expected = {
         WRONG_FRAME,
         POSE_NOT_FINITE,
@@ -117,7 +123,7 @@ def test_every_bad_sample_class_is_refused_alike_offline_and_online(spinner, tmp
     assert set(offline.stats.rejected) == expected, offline.stats.rejected
     assert offline.stats.rejected[ACTION_NOT_FINITE] == 3  # linear.z, angular and the speed
 
-    listener, state_dir = replay_into_node(spinner, path, MAP, tmp_path, rate="1", client="bad_samples_client")
+    listener, state_dir = replay_into_node(spinner, path, MAP, tmp_path, rate="1", params=NEAREST, client="bad_samples_client")
     records, _ = decode_records((state_dir / LOG_NAME).read_bytes())
     d = offline.transitions
     assert [(r.s, r.a, r.s_next, r.episode) for r in records] == list(

@@ -70,9 +70,9 @@ def spinner():
     s.close()
 
 
-def _offline(bag, pose_noise_std=0.0):
+def _offline(bag, pose_noise_std=0.0, estimate_pose_noise=True):
     """The offline ED fit of a bag (``irld-ros estimate``'s): (demonstrations, estimate)."""
-    demos = read_demonstrations(bag, pose_noise_std=pose_noise_std)
+    demos = read_demonstrations(bag, pose_noise_std=pose_noise_std, estimate_pose_noise=estimate_pose_noise)
     return demos, fit_demonstrations(demos, bag_config(demos, "ed"))[1]
 
 
@@ -87,7 +87,7 @@ def _node_fit(spinner, bag, tile_map, tmp_path, params):
 
 def test_the_node_fits_noisy_poses_as_the_offline_observation_model(noisy_bag, spinner, tmp_path):
     demos, offline = _offline(noisy_bag, NOISE)
-    exact = _offline(noisy_bag)[1]  # every pose in its nearest cell
+    exact = _offline(noisy_bag, estimate_pose_noise=False)[1]  # every pose in its nearest cell
     truth = demos.truth.true_probs
     land = demos.tile_map.tile_names.index("land")
     assert tile_tv(exact.probs, truth)[land] > 2 * tile_tv(offline.probs, truth)[land]  # the model matters here
@@ -95,6 +95,13 @@ def test_the_node_fits_noisy_poses_as_the_offline_observation_model(noisy_bag, s
     probs, records = _node_fit(spinner, noisy_bag, demos.tile_map, tmp_path, [Parameter("pose_noise_std", value=NOISE)])
     np.testing.assert_allclose(probs, offline.probs, rtol=0, atol=1e-6)
     assert all(np.isfinite(r.pose.x) and np.isfinite(r.pose_next.y) for r in records)  # the log keeps every pose
+
+
+def test_by_default_the_node_estimates_the_noise_as_the_offline_fit_does(noisy_bag, spinner, tmp_path):
+    demos, offline = _offline(noisy_bag)  # the defaults: the noise estimated from the poses
+    assert offline.extra["em_rounds"] > 0 and 0.5 * NOISE < offline.extra["pose_noise_std"] < 1.5 * NOISE
+    probs, _ = _node_fit(spinner, noisy_bag, demos.tile_map, tmp_path, [])
+    np.testing.assert_allclose(probs, offline.probs, rtol=0, atol=1e-6)
 
 
 def test_poses_with_covariance_set_their_own_noise(noisy_bag, covariance_bag, spinner, tmp_path):
