@@ -7,6 +7,19 @@ find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(nav_msgs REQUIRED)
 
+# IRLD_MSGS_PYTHON_ONLY (scripts/setup.sh sets it for the venv, where only rclpy uses the
+# types): skip the C++ generator and type supports, a third of the build.
+option(IRLD_MSGS_PYTHON_ONLY "generate the C and Python interfaces only" OFF)
+if(IRLD_MSGS_PYTHON_ONLY)
+  set(_kept "")
+  foreach(_extension ${AMENT_EXTENSIONS_rosidl_generate_idl_interfaces})
+    if(NOT _extension MATCHES "^rosidl_(generator|typesupport|typesupport_fastrtps|typesupport_introspection)_cpp:")
+      list(APPEND _kept "${_extension}")
+    endif()
+  endforeach()
+  set(AMENT_EXTENSIONS_rosidl_generate_idl_interfaces "${_kept}")
+endif()
+
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PersonModel.msg"
   "srv/GetCapability.srv"

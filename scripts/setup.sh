@@ -31,7 +31,8 @@ install -D -m 644 package.xml .venv/share/irld_ros/package.xml
 for f in config/*.yaml launch/*.launch.* launch/rviz/*.rviz maps/*.yaml maps/*.pgm maps/README.md; do
   if [ -e "$f" ]; then install -D -m 644 "$f" ".venv/share/irld_ros/$f"; fi
 done
-# irld_msgs (ament_cmake, rosidl) into the venv prefix, as colcon would install it; rebuilt
+# irld_msgs (ament_cmake, rosidl) into the venv prefix, as colcon would install it (the C and
+# Python interfaces, which rclpy uses: IRLD_MSGS_PYTHON_ONLY skips the C++ ones); rebuilt
 # when its files or the pinned ROS packages (the generators, the messages it uses) change.
 MSGS_STAMP=.venv/.irld_msgs_installed
 MSGS_WANT="$( (grep -E '^(ros-|catkin-pkg)' requirements.txt; find irld_msgs -type f -print0 | LC_ALL=C sort -z | xargs -0 cat) | sha256sum | cut -d' ' -f1)"
@@ -43,7 +44,7 @@ if [ ! -f "$MSGS_STAMP" ] || [ "$(cat "$MSGS_STAMP")" != "$MSGS_WANT" ]; then
   rm -rf "$BUILD" && mkdir -p "$BUILD"
   if ! (
     export PATH="$VENV/bin:$PATH" AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV"
-    cmake -S irld_msgs -B "$BUILD" -DCMAKE_INSTALL_PREFIX="$VENV" -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
+    cmake -S irld_msgs -B "$BUILD" -DIRLD_MSGS_PYTHON_ONLY=ON -DCMAKE_INSTALL_PREFIX="$VENV" -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
       && cmake --build "$BUILD" --parallel "$(nproc 2>/dev/null || echo 2)" && cmake --install "$BUILD"
   ) >"$BUILD.log" 2>&1; then
     tail -n 40 "$BUILD.log" >&2

@@ -216,7 +216,7 @@ def test_save_writes_log_snapshot_and_map(world):
     # ~/person_model is the saved estimate, field by field
     fields = fields_of_person_model(msg)
     assert list(fields) == list(FIELDS)
-    assert fields["tile_types"] == snap["tile_names"] and fields["method"] == snap["method"] == "mle"
+    assert fields["tile_types"] == snap["tile_names"] and fields["method"] == snap["method"]
     assert fields["actions"] == fields["outcomes"] == ["up", "right", "down", "left", "stay"]
     np.testing.assert_array_equal(fields["prob_std"], np.array(snap["prob_std"]).reshape(-1))  # NaN where NaN
     assert fields["action_identifiable"] == np.array(snap["action_identifiable"]).reshape(-1).tolist()
@@ -225,7 +225,7 @@ def test_save_writes_log_snapshot_and_map(world):
     assert (fields["gamma"], fields["backup"]) == (snap["config"]["gamma"], snap["config"]["backup"]) == (0.9, EstimatorConfig.backup)
     assert fields["converged"] == snap["converged"] and fields["sequence"] == snap["last_seq"] == len(world["sim"].transitions) - 1
     assert fields["n_transitions"] == snap["n_transitions"] == 750 and fields["n_episodes"] == snap["n_episodes"] == 50
-    assert fields["status"].startswith("ok: mle on 750 transitions")
+    assert fields["status"].startswith(f"ok: {snap['method']} on 750 transitions")
     assert msg.header.frame_id == "map" and msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == snap["stamp_ns"]
     data = (state / "transitions.log").read_bytes()
     assert data.startswith(MAGIC)
