@@ -94,6 +94,9 @@ class EstimatorController:
         self.ingest.rejected[I.INVALID_MAP_FILE] += bool(map_error)
         self.rejection_log = RejectionLog()
         self._last_period_update = time.monotonic()
+        self._full_through = -1
+        """Sequence number of the newest transition a full fit used (-1: none yet)."""
+        self._last_result_at = time.monotonic()
         self.worker.start()
 
     @property
@@ -187,6 +190,18 @@ class EstimatorController:
                 self._last_period_update = time.monotonic()
                 if self.ingest.new_since_update > 0:
                     self.worker.request()
+            self._refit_if_idle()
+
+    def _refit_if_idle(self) -> None:
+        """A full fit of the data the current estimate came from, once no transition has come
+        for ``refit_when_idle`` s after a warm-started update (the lock held)."""
+        idle = self.settings.refit_when_idle
+        if idle <= 0 or self.current.estimate is None or self.current.seq <= self._full_through:
+            return
+        if self.ingest.new_since_update > 0 or self.worker.running or self.worker.requested:
+            return
+        if time.monotonic() - self._last_result_at >= idle:
+            self.worker.request(full=True)
 
     def sync_log(self) -> None:
         """fsync the transition log (log_sync_period)."""
@@ -199,6 +214,7 @@ class EstimatorController:
     def _prepare_job(self) -> UpdateJob | None:
         """Everything a fit needs, copied under the lock (None if there is nothing to fit)."""
         tm, buffer = self.ingest.tile_map, self.ingest.buffer
+        full = self.worker.take_full()
         if tm is None or len(buffer) == 0 or not self.active:
             return None
         return UpdateJob(
@@ -207,16 +223,22 @@ class EstimatorController:
             last_seq=buffer.last_seq,
             stamp_ns=buffer.newest_stamp_ns,
             n_transitions=len(buffer),
-            warm_start=self.current.warm_start_for(tm),
+            warm_start=None if full else self.current.warm_start_for(tm),
+            full=full,
             **update_inputs(self.ingest, self.storage.tasks),
         )
 
     def _on_result(self, result: UpdateResult) -> None:
         """A finished update (under the lock): record it; a new estimate is saved and published."""
+        self._last_result_at = time.monotonic()
         if not self.current.apply(result):
             if result.error:
                 self.log.error(f"update failed: {result.error}")
+            if result.job.full and not result.superseded:
+                self._full_through = max(self._full_through, result.job.last_seq)  # not retried until new data
             return
+        if result.job.full or result.job.warm_start is None:
+            self._full_through = max(self._full_through, result.job.last_seq)
         self.ingest.fitted_through(result.job.last_seq)
         self.storage.write_snapshot(self.current, result.job.config)
         self._publish_estimate()
@@ -271,8 +293,8 @@ class EstimatorController:
                 return False, "no map yet"
             if n == 0:
                 return False, "no transitions buffered yet"
-            self.worker.request()
-        return True, f"update queued on {n} transitions"
+            self.worker.request(full=True)
+        return True, f"update queued on {n} transitions (a fit from scratch)"
 
     def save(self) -> tuple[bool, str]:
         """fsync the log; write the map and the estimate snapshot."""

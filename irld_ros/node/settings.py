@@ -89,6 +89,15 @@ class NodeSettings:
         0.0, "seconds between periodic updates when new transitions arrived; 0 = no periodic updates", lo=0.0, hi=86400.0, unit="s"
     )
     update_every: int = setting(0, "update after this many new transitions; 0 = off", lo=0, hi=10_000_000)
+    refit_when_idle: float = setting(
+        5.0,
+        "seconds without new transitions after a warm-started update before the same data are fitted from scratch, as"
+        " irld-ros estimate fits them (the published flags then do not depend on where a warm fit stopped); 0 = never"
+        " (~/update_now always fits from scratch)",
+        lo=0.0,
+        hi=86400.0,
+        unit="s",
+    )
     update_on_episode_end: bool = setting(True, "update when an episode ends ('end' on human/episode, or a time gap)")
     max_transitions: int = setting(
         100_000,

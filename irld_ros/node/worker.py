@@ -58,7 +58,8 @@ class UpdateJob:
         last_seq: sequence number of the newest transition in ``data``.
         stamp_ns: header stamp of the newest transition in ``data`` (ns).
         n_transitions: number of transitions in ``data``.
-        warm_start: the previous estimate, if it has this map's tile types.
+        warm_start: the previous estimate, if it has this map's tile types (None for a full fit).
+        full: a fit from scratch (no warm start), as ``irld-ros estimate`` fits the same data.
         pose_episodes: with the observation model (``pose_noise_std``, ``pose_with_covariance``),
             the buffer's poses as episodes; empty: the transitions' cells are taken as exact.
         geometry: the map's geometry (where the poses are), with ``pose_episodes``.
@@ -78,6 +79,7 @@ class UpdateJob:
     stamp_ns: int
     n_transitions: int
     warm_start: Estimate | None = None
+    full: bool = False
     pose_episodes: tuple[NoisyEpisode, ...] = ()
     geometry: GridGeometry | None = None
     pose_noise_std: float = 0.0
@@ -163,6 +165,7 @@ class UpdateWorker:
         self._cond = threading.Condition(lock if lock is not None else threading.RLock())
         self._generation = 0
         self._requested = False
+        self._full = False
         self._requested_at = 0.0
         self._running = False
         self._closed = False
@@ -193,13 +196,22 @@ class UpdateWorker:
         """Start the thread."""
         self._thread.start()
 
-    def request(self) -> None:
-        """Ask for an update on the newest data (coalesces with one already requested)."""
+    def request(self, *, full: bool = False) -> None:
+        """Ask for an update on the newest data (coalesces with one already requested; a
+        ``full`` request, a fit from scratch, makes the coalesced update full)."""
         with self._cond:
             if not self._requested:
                 self._requested_at = time.perf_counter()
             self._requested = True
+            self._full = self._full or full
             self._cond.notify_all()
+
+    def take_full(self) -> bool:
+        """Whether the update being prepared was asked to be full (for ``prepare``, which runs
+        with the lock held); clears the request."""
+        with self._cond:
+            full, self._full = self._full, False
+            return full
 
     def supersede(self, *, cancel_request: bool = False) -> None:
         """Discard the result of the running update (reset, new map); optionally drop a pending request."""

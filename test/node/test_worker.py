@@ -130,6 +130,14 @@ def test_supersede_can_cancel_or_keep_a_pending_request(owner):
     assert owner.results[1].job.generation == owner.worker.generation == 2
 
 
+def test_a_full_request_makes_the_coalesced_update_full():
+    worker = UpdateWorker(lambda: None, lambda r: None)
+    worker.request()
+    worker.request(full=True)
+    worker.request()
+    assert worker.take_full() and not worker.take_full()  # asked once, taken once
+
+
 def test_a_request_with_nothing_to_fit_is_dropped(owner):
     owner.worker.request()  # n_data == 0: prepare returns None
     assert owner.worker.wait_idle(TIMEOUT)
