@@ -198,6 +198,16 @@ def draw_map(rng: np.random.Generator, *, quick: bool) -> tuple[TileMap, np.ndar
     return tile_map, true_dynamics(tile_map), description
 
 
+def rejected_tile_types(tile_map: TileMap, true_probs: np.ndarray) -> tuple[str, ...]:
+    """The avoided tile types whose episodes the simulator redraws: the stuck ones (a pit,
+    as the thesis's demonstrations never enter one).  A partially passable type the person
+    avoids (mud) is avoided by the person's own policy, never by discarding the episodes that
+    enter it: discarded episodes would make the data show stronger avoidance than the true
+    dynamics explain, and the truth the flags are scored against would not be the data's."""
+    stuck = np.all(np.isclose(np.asarray(true_probs)[:, :, STAY], 1.0), axis=1)
+    return tuple(n for n in (tile_map.avoid or ()) if stuck[tile_map.tile_names.index(n)])
+
+
 def calibration_scenario(seed: int, *, demos: int, length: int, quick: bool = False) -> CalibrationScenario:
     """The generated scenario of one seed (``np.random.default_rng(seed)``; draws that fail are redrawn)."""
     rng = np.random.default_rng(seed)
@@ -214,7 +224,7 @@ def calibration_scenario(seed: int, *, demos: int, length: int, quick: bool = Fa
                 n_demos=demos,
                 length=length,
                 rng=rng,
-                reject_tile_types=tile_map.avoid or (),
+                reject_tile_types=rejected_tile_types(tile_map, true_probs),
                 max_rejections=MAX_REJECTIONS,
             )
         except IRLDError:

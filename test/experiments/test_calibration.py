@@ -20,6 +20,7 @@ from irld_ros.experiments.calibration import (
     calibration_scenario,
     flags_at,
     pair_classes,
+    rejected_tile_types,
     study_seed,
     summarize,
 )
@@ -54,8 +55,9 @@ def test_scenarios_are_fixed_by_their_seed_and_cover_the_family():
         seen_wrap.add(sc.tile_map.wrap)
         seen_types |= set(sc.tile_map.tile_names)
         assert 3 <= sc.tile_map.n_tile_types <= 4
-        avoided = [sc.tile_map.tile_names.index(n) for n in sc.tile_map.avoid]
-        assert not np.isin(sc.tile_map.tile_of_state[sc.simulation.transitions.s_next], avoided).any()
+        stuck = [sc.tile_map.tile_names.index(n) for n in rejected_tile_types(sc.tile_map, sc.true_probs)]
+        assert set(rejected_tile_types(sc.tile_map, sc.true_probs)) <= {"pit"} and "pit" in sc.tile_map.avoid
+        assert not np.isin(sc.tile_map.tile_of_state[sc.simulation.transitions.s_next], stuck).any()  # the pits only
     assert len(seen_betas) >= 3 and seen_wrap == {True, False} and {"mud", "stairs"} <= seen_types
 
 

@@ -85,3 +85,39 @@ def test_a_building_map_file_publishes_the_person_grid_and_the_nav2_grid(tmp_pat
         assert set(np.unique(data[(expected != OCCUPIED) & (expected != UNKNOWN)]).tolist()) <= {-1, 100}
     finally:
         spinner.close()
+
+
+@pytest.mark.slow
+def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives(tmp_path):
+    """Warm updates during the replay (every 150 transitions) may stop elsewhere in a flat
+    region; once the data stop, the node refits them from scratch (refit_when_idle) and
+    publishes the capability values and flags of ``irld-ros estimate`` on the same bag."""
+    from ros_util import replay_into_node
+
+    from irld_ros.bags.demonstrations import read_demonstrations
+    from irld_ros.bags.estimate import run_bag
+    from irld_ros.bags.simulate import SimulationSettings, simulate_to_bag
+    from irld_ros.node.capability import capability_grid
+
+    bag = tmp_path / "depot.mcap"
+    simulate_to_bag(SimulationSettings(map=str(BUILDING), seed=3, demos=20), bag)
+    run = run_bag(bag)
+    assert run.truth is not None
+    tile_map = read_demonstrations(bag).tile_map
+    offline = capability_grid(tile_map, run.truth["estimates"]["ed"])
+    spinner = Spinner()
+    try:
+        params = [Parameter("map_file", value=str(BUILDING)), Parameter("update_every", value=150), Parameter("refit_when_idle", value=1.0)]
+        listener, _ = replay_into_node(spinner, bag, tile_map, tmp_path, rate="20", params=params, client="building_replay_client")
+
+        def published() -> np.ndarray | None:
+            return grid_values(listener.capability[-1]).reshape(tile_map.shape) if listener.capability else None
+
+        def same() -> bool:
+            grid = published()
+            return grid is not None and bool(np.all((grid == -1) == (offline == -1)) and np.all(np.abs(grid - offline) <= 5))
+
+        wait_for(same, 120, "the node's capability map to equal the offline fit's", detail=lambda: (published(), offline))
+        assert (offline >= 0).any()  # something is known, so the comparison says something
+    finally:
+        spinner.close()
