@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .flags import NameList, OutputPath, count
+from .flags import NameList, OutputPath, add_fleet_flags, count
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -54,6 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--no-figures", action="store_true", help="skip the reliability diagram")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_fleet_flags(p)
     p.set_defaults(func=run)
 
 
@@ -80,7 +81,9 @@ def run(args: argparse.Namespace) -> int:
             length=args.length,
             inputs=tuple(args.inputs),
         )
-    results = run_calibration(settings.validate(), args.out, progress=not args.quiet, figures=not args.no_figures)
+    results = run_calibration(
+        settings.validate(), args.out, progress=not args.quiet, figures=not args.no_figures, scheduler=args.scheduler, workers=args.workers
+    )
     print(format_table(results))
     print(f"wrote {args.out / 'results.json'}" + ("" if args.no_figures else f" and {args.out / 'reliability.png'}"))
     return 0

@@ -307,5 +307,25 @@ class Parsed:
         return f"Parsed({self.__name__!r})"
 
 
+def add_fleet_flags(parser: argparse.ArgumentParser) -> None:
+    """``--scheduler ADDRESS`` and ``--workers N``: where fleet work runs (:func:`irld_ros.experiments.fleet.fleet_map`)."""
+    from ..experiments.fleet import scheduler_address
+
+    parser.add_argument(
+        "--scheduler",
+        type=Parsed(scheduler_address, name="scheduler address", bad=("", "tcp://", "host", "host:port", "a b:8786", "http://host:8786")),
+        default=None,
+        help="address of a running Dask scheduler (tcp://HOST:PORT, `dask scheduler`) to run on"
+        " (default: a LocalCluster on this machine, started for the command)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=count("workers", lo=0),
+        default=None,
+        help="LocalCluster worker processes, one thread each (default: one per core); with --scheduler, wait until"
+        " that many workers are connected; 0 = in this process, no cluster",
+    )
+
+
 TYPES = (Number, NumberList, NameList, InputPath, OutputPath, MapSpec, TopicName, Remapping, Parsed)
 """Every flag type of this module (the CLI contract test requires one of them for any typed flag)."""

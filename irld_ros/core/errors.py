@@ -41,3 +41,8 @@ class StateDirError(IRLDError):
 class QueryError(IRLDError):
     """A query to the node (``~/get_capability``, ``~/evaluate_path``) cannot be answered as
     asked: another frame, a point off the map, an empty or broken path, a NaN."""
+
+
+class FleetError(IRLDError):
+    """Fleet work (:mod:`irld_ros.experiments.fleet`) could not run as asked: a Dask
+    scheduler that cannot be reached, workers that do not come, or tasks that failed."""

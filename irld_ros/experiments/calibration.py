@@ -43,7 +43,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from ..core.config import EstimatorConfig
 from ..core.demos import Simulation, simulate_demos
@@ -427,9 +426,18 @@ def choose_std_limit(runs: list[dict[str, Any]], variant: str) -> dict[str, Any]
 
 
 def run_calibration(
-    settings: CalibrationSettings, out: Path | None = None, *, progress: bool = True, figures: bool = True
+    settings: CalibrationSettings,
+    out: Path | None = None,
+    *,
+    progress: bool = True,
+    figures: bool = True,
+    scheduler: str | None = None,
+    workers: int | None = 0,
 ) -> dict[str, Any]:
     """Every split's seeds; results.json and reliability.png to ``out``.
+
+    The seeds run on :func:`~irld_ros.experiments.fleet.fleet_map` (``scheduler``,
+    ``workers``; the default 0 = in this process); a failed seed is named after the others finish.
 
     Each split is summarised with the configured flags (the default ``identifiable_std``)
     and, where there are validation seeds, with the limit chosen on them
@@ -438,11 +446,23 @@ def run_calibration(
     """
     settings.validate()
     results: dict[str, Any] = {"settings": asdict(settings), "splits": {}}
-    runs_of = {}
-    for split, seeds in settings.splits().items():
-        runs_of[split] = [
-            study_seed(settings, s) for s in tqdm(seeds, desc=f"calibration {split}", disable=not progress or not seeds, unit="seed")
-        ]
+    from functools import partial
+
+    from .fleet import fleet_map
+
+    splits = settings.splits()
+    label = lambda seed: f"seed {seed}"  # noqa: E731
+    fleet = fleet_map(
+        partial(study_seed, settings),
+        [s for seeds in splits.values() for s in seeds],
+        scheduler=scheduler,
+        workers=workers,
+        progress=progress,
+        desc="calibration",
+        label=label,
+    )
+    runs = iter(fleet.values(label=label))
+    runs_of = {split: [next(runs) for _ in seeds] for split, seeds in splits.items()}
     exact = settings.variants if "exact" in settings.inputs else ()
     chosen = {v: choose_std_limit(runs_of["validation"], v) for v in exact} if runs_of["validation"] else {}
     results["std_limit"] = chosen

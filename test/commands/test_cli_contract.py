@@ -25,7 +25,7 @@ from irld_ros.commands import flags
 
 ROOT = Path(__file__).resolve().parents[2]
 BAG = ROOT / "bags" / "designed.mcap"
-BENCHMARKS = ("bench_core", "bench_node", "bench_bags", "laplace_compare", "multigoal_study")
+BENCHMARKS = ("bench_core", "bench_node", "bench_bags", "bench_fleet", "laplace_compare", "multigoal_study")
 
 
 # ------------------------------------------------------------------ walking the parsers
