@@ -1,0 +1,115 @@
+"""What trust under trackers costs: the default ED fit at 64^2 with actions, pose-only and from
+noisy poses, and a warm update at 128^2, through the one fit entry (``fit_dynamics``).
+
+It uses only the fit entry's long-standing arguments, so the same script times an older
+checkout side by side (``PYTHONPATH=<other checkout> python benchmarks/bench_trust.py
+--label before``): run both labels in one session, alternating, and compare the medians.
+
+    python benchmarks/bench_trust.py --label now [--repeats 3] [--out benchmarks/results]
+
+Prints a table and writes ``trust_<label>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from irld_ros.core.config import EstimatorConfig
+from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions, simulate_demos
+from irld_ros.core.dynamics import true_dynamics
+from irld_ros.core.fit import fit_dynamics
+from irld_ros.core.geometry import GridGeometry
+from irld_ros.core.gridworld import TileMap
+from irld_ros.core.maps.thesis import random_tile_map
+from irld_ros.core.observation import NoisyEpisode
+
+BETA, GAMMA, LENGTH = 5.0, 0.9, 30
+
+
+def make_map(n: int) -> TileMap:
+    """bench_core's map: a clustered random n x n land / pit map."""
+    return random_tile_map(np.random.default_rng(0), shape=(n, n), n_goals=max(2, n // 8), n_starts=max(8, n))
+
+
+def demos(tile_map: TileMap, episodes: int, seed: int = 1) -> Transitions:
+    sim = simulate_demos(
+        tile_map, true_dynamics(tile_map), beta=BETA, gamma=GAMMA, n_demos=episodes, length=LENGTH, rng=np.random.default_rng(seed)
+    )
+    return sim.transitions
+
+
+def noisy(tile_map: TileMap, data: Transitions, noise: float) -> list[NoisyEpisode]:
+    n = tile_map.shape[0]
+    rng, out = np.random.default_rng(7), []
+    for e in np.unique(data.episode):
+        rows = np.flatnonzero(data.episode == e)
+        r, c = np.divmod(np.append(data.s[rows], data.s_next[rows[-1]]), n)
+        centres = np.stack([c + 0.5, n - 1 - r + 0.5], axis=1)
+        out.append(NoisyEpisode(centres + rng.normal(0.0, noise, centres.shape), data.a[rows]))
+    return out
+
+
+def median_seconds(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def rows(repeats: int) -> list[dict]:
+    config = EstimatorConfig()
+    m64 = make_map(64)
+    d64 = demos(m64, 100)
+    pose_only = Transitions(d64.s, np.full(d64.a.shape, UNOBSERVED_ACTION), d64.s_next, d64.episode, d64.weight)
+    episodes = noisy(m64, d64, 0.3)
+    geometry = GridGeometry(64, 64)
+    empty = Transitions(*(np.zeros(0, dtype=np.int64),) * 4, np.zeros(0))
+    out = [
+        {"row": "fit 64^2, exact + actions", "seconds": median_seconds(lambda: fit_dynamics(m64, config, d64), repeats)},
+        {"row": "fit 64^2, pose-only", "seconds": median_seconds(lambda: fit_dynamics(m64, config, pose_only), repeats)},
+        {
+            "row": "fit 64^2, poses with 0.3 cell noise (told)",
+            "seconds": median_seconds(
+                lambda: fit_dynamics(m64, config, empty, pose_episodes=episodes, geometry=geometry, pose_noise_std=0.3), repeats
+            ),
+        },
+    ]
+    m128 = make_map(128)
+    d128 = demos(m128, 200)
+    keep = d128.episode < d128.episode.max()  # all but the last episode, then the update adds it
+    first = Transitions(d128.s[keep], d128.a[keep], d128.s_next[keep], d128.episode[keep], d128.weight[keep])
+    _, previous = fit_dynamics(m128, config, first)
+    out.append(
+        {
+            "row": "warm update 128^2, one more episode, exact + actions",
+            "seconds": median_seconds(lambda: fit_dynamics(m128, config, d128, warm_start=previous), repeats),
+        }
+    )
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--label", default="now")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    args = p.parse_args()
+    table = rows(args.repeats)
+    print(f"{'row':<52} {'median s':>9}   ({args.label}, {args.repeats} repeats)")
+    for r in table:
+        print(f"{r['row']:<52} {r['seconds']:9.3f}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"trust_{args.label}.json").write_text(json.dumps({"label": args.label, "repeats": args.repeats, "rows": table}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
