@@ -122,3 +122,21 @@ def test_the_boundary_check_withholds_a_saturated_pair_that_j_barely_pins():
     assert not boundary_ambiguity(problem, steep, theta, flags, counts).any()
     many = np.full((K, 5), 500.0)
     assert not boundary_ambiguity(problem, lambda t: 0.0, theta, flags, many).any()  # counts pin them
+
+
+def test_pose_only_labels_go_back_to_the_prior_convention_per_tile_type():
+    from irld_ros.core.dynamics import logits_from_probs, slip_table
+    from irld_ros.core.estimators.ed import canonical_labelling
+
+    sc = calibration_scenario(5000, demos=2, length=4, quick=True)
+    problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
+    K = sc.tile_map.n_tile_types
+    probs = np.broadcast_to(0.9 * slip_table(0.2) + 0.02, (K, 5, 5)).copy()
+    probs /= probs.sum(axis=2, keepdims=True)
+    theta = logits_from_probs(probs)
+    rotated = theta.copy()
+    rotated[0] = theta[0][[3, 0, 1, 2, 4]]  # type 0's labels rotated: "up" now goes left
+    rotated[1] = theta[1][[1, 0, 2, 3, 4]]  # type 1's swapped
+    np.testing.assert_allclose(canonical_labelling(problem, lambda t: 0.0, rotated), theta)
+    # where J says the relabelling costs (an action is observed somewhere), the fit's labels stay
+    np.testing.assert_array_equal(canonical_labelling(problem, lambda t: float(np.allclose(t, rotated)), rotated), rotated)
