@@ -3,19 +3,25 @@ separately started ``dask scheduler`` with two ``dask worker`` processes.
 
 Usage::
 
-    python benchmarks/bench_fleet.py [--bags 200] [--demos 20] [--method ed] [--out benchmarks/bench_fleet.json]
+    python benchmarks/bench_fleet.py [--bags 200] [--demos 20] [--rounds 4] [--method ed] [--out benchmarks/bench_fleet.json]
 
 The bags are ``irld-ros simulate`` bags (``simulate_to_bag``, seeds 0..N-1, the designed
 map, ``--demos`` episodes each) written to a temporary directory, generated on the fleet
 themselves (not timed).  Each configuration runs ``irld_ros.bags.estimate.estimate_bag``
-on every bag through :func:`irld_ros.experiments.fleet.fleet_map`; "wall s" runs from the
-first submission to the last result (each worker's imports and first-call warm-up
-included), "start s" is the cluster's start-up before it, "s/bag" = wall / N, "task s/bag"
-the mean of each bag's own read + fit seconds, "busy" = the tasks' seconds / (workers x
-wall): near 1, the workers waited on nothing but the CPU.  "same" says whether every bag's
-result (timings aside) equals the 1-worker run's.  Other processes using the cores slow
-each task (task s/bag grows): the load average is recorded before and after.  The
-separate clusters are two ``dask worker`` processes of ``--separate-nworkers`` workers each.
+on every bag through :func:`irld_ros.experiments.fleet.fleet_map`.  The 1- and 2-worker
+LocalClusters (:func:`~irld_ros.experiments.fleet.local_cluster`, the one the CLI starts)
+are both started and warmed first (a few bags each: imports, compiled kernels; "warm s"),
+then take turns on ``--rounds`` slices of the bags, the order alternating, so that the
+load of other processes on the shared cores falls on both alike.
+
+Columns: "wall s" from each slice's first submission to its last result, summed; "s/bag"
+= wall / N; "speed-up" = the 1-worker wall / this wall, with the per-round ratios
+beside it; "task s/bag" the mean of each bag's own seconds inside its worker; "cpu" = the
+tasks' CPU seconds / their wall seconds (below 1: a task waited for a core that another
+process held); "busy" = the tasks' seconds / (workers x wall) (near 1: the workers
+waited on nothing but their tasks).  "same" says whether every bag's result (timings
+aside) equals the 1-worker run's.  The separate clusters are two ``dask worker``
+processes of ``--separate-nworkers`` one-thread workers each.
 """
 
 from __future__ import annotations
@@ -48,6 +54,15 @@ def simulate(task: tuple[int, int, str]) -> str:
     return path
 
 
+def timed_estimate(path: str, method: str) -> tuple[dict[str, Any], float]:
+    """``estimate_bag(path, method)`` and the CPU seconds it took in its worker."""
+    from irld_ros.bags.estimate import estimate_bag
+
+    cpu0 = time.process_time()
+    result = estimate_bag(path, method)
+    return result, time.process_time() - cpu0
+
+
 def comparable(value: Any) -> Any:
     """A bag's result without its timings (``timing``, ``wall_time_s``), recursively."""
     if isinstance(value, dict):
@@ -57,32 +72,46 @@ def comparable(value: Any) -> Any:
     return value
 
 
-def run_config(name: str, bags: list[str], method: str, *, workers: int, scheduler: str | None = None) -> tuple[dict, list]:
-    """Estimate every bag on one configuration; its row and the results."""
-    from irld_ros.bags.estimate import estimate_bag
+def run_config(name: str, bags: list[str], method: str, address: str) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Estimate ``bags`` on the cluster at ``address``; its measures and the results."""
     from irld_ros.experiments.fleet import fleet_map
 
     load_before = os.getloadavg()[0]
-    t0 = time.perf_counter()
-    run = fleet_map(functools.partial(estimate_bag, method=method), bags, scheduler=scheduler, workers=workers, desc=name)
-    total = time.perf_counter() - t0
-    results = run.values(label=str)
+    run = fleet_map(functools.partial(timed_estimate, method=method), bags, scheduler=address, desc=name)
+    pairs = run.values(label=str)
+    results = [r for r, _ in pairs]
+    task_s = sum(r["timing"]["total_s"] for r in results)
     row = {
         "config": name,
         "workers": run.workers,
-        "where": "separate" if scheduler else run.where,
         "bags": len(bags),
         "wall_s": run.wall_s,
-        "start_s": total - run.wall_s,
-        "s_per_bag": run.wall_s / len(bags),
-        "fit_s_sum": sum(r["timing"]["fit_s"] for r in results),
-        "read_s_sum": sum(r["timing"]["read_s"] for r in results),
-        "task_s_per_bag": sum(r["timing"]["total_s"] for r in results) / len(bags),
-        "busy": sum(r["timing"]["total_s"] for r in results) / (run.workers * run.wall_s),
-        "load_before": load_before,
-        "load_after": os.getloadavg()[0],
+        "task_s": task_s,
+        "cpu_s": sum(c for _, c in pairs),
+        "load": [load_before, os.getloadavg()[0]],
     }
     return row, results
+
+
+def merge(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Configuration ``name``'s rounds summed."""
+    out = {"config": name, "workers": rows[0]["workers"], "rounds": len(rows)}
+    for key in ("bags", "wall_s", "task_s", "cpu_s"):
+        out[key] = sum(r[key] for r in rows)
+    out["round_wall_s"] = [r["wall_s"] for r in rows]
+    out["load"] = [x for r in rows for x in r["load"]]
+    out["s_per_bag"] = out["wall_s"] / out["bags"]
+    out["task_s_per_bag"] = out["task_s"] / out["bags"]
+    out["cpu"] = out["cpu_s"] / out["task_s"]
+    out["busy"] = out["task_s"] / (out["workers"] * out["wall_s"])
+    return out
+
+
+def warm(name: str, bags: list[str], method: str, address: str) -> float:
+    """Seconds to run ``bags`` once on a fresh cluster (imports, compiled kernels), untimed otherwise."""
+    t0 = time.perf_counter()
+    run_config(name + " warm-up", bags, method, address)
+    return time.perf_counter() - t0
 
 
 def separate_cluster(tmp: Path, n_processes: int, nworkers: int) -> tuple[list[subprocess.Popen], str]:
@@ -131,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--bags", type=count("bags"), default=200, help="simulated bags (default: %(default)s)")
     parser.add_argument("--demos", type=count("demos"), default=20, help="episodes per bag (default: %(default)s)")
+    parser.add_argument(
+        "--rounds", type=count("rounds"), default=4, help="slices the 1- and 2-worker runs alternate on (default: %(default)s)"
+    )
     parser.add_argument("--method", choices=METHODS, default="ed", help="estimator (default: %(default)s)")
     parser.add_argument(
         "--separate-nworkers",
@@ -146,42 +178,53 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    method = args.method
-    from irld_ros.experiments.fleet import fleet_map
+    from irld_ros.experiments.fleet import fleet_map, local_cluster
 
-    rows = []
+    method, rows, warm_s = args.method, [], {}
     with tempfile.TemporaryDirectory(prefix="bench_fleet_") as tmp_name:
         tmp = Path(tmp_name)
         t0 = time.perf_counter()
-        tasks = [(seed, args.demos, str(tmp / f"person_{seed:04d}.mcap")) for seed in range(args.bags)]
-        bags = fleet_map(simulate, tasks, workers=2, desc="simulate").values()
-        print(f"{args.bags} bags of {args.demos} episodes simulated in {time.perf_counter() - t0:.1f} s", flush=True)
-        reference = None
-        configs: list[tuple[str, int]] = [("local-1", 1), ("local-2", 2)]
-        for name, workers in configs:
-            row, results = run_config(name, bags, method, workers=workers)
-            reference = reference or [comparable(r) for r in results]
-            row["same"] = [comparable(r) for r in results] == reference
-            rows.append(row)
+        tasks = [(seed, args.demos, str(tmp / f"person_{seed:04d}.mcap")) for seed in range(args.bags + 4)]
+        generated = fleet_map(simulate, tasks, workers=2, desc="simulate").values()
+        warm_bags, bags = generated[args.bags :], generated[: args.bags]
+        print(f"{len(generated)} bags of {args.demos} episodes simulated in {time.perf_counter() - t0:.1f} s", flush=True)
+        slices = [bags[i :: args.rounds] for i in range(args.rounds)]
+        results: dict[str, list[Any]] = {}
+        with local_cluster(1) as one, local_cluster(2) as two:
+            clusters = {"local-1": one.scheduler_address, "local-2": two.scheduler_address}
+            warm_s = {name: warm(name, warm_bags, method, address) for name, address in clusters.items()}
+            per_round: dict[str, list[dict[str, Any]]] = {name: [] for name in clusters}
+            for r, chunk in enumerate(slices):
+                for name in list(clusters)[:: 1 if r % 2 == 0 else -1]:
+                    row, res = run_config(f"{name} round {r + 1}", chunk, method, clusters[name])
+                    per_round[name].append(row)
+                    results.setdefault(name, [None] * len(bags))
+                    for j, value in zip(range(r, len(bags), args.rounds), res):
+                        results[name][j] = comparable(value)
+        rows = [merge(name, per_round[name]) | {"warm_s": warm_s[name]} for name in clusters]
         for nworkers in map(int, args.separate_nworkers):
             procs, address = separate_cluster(tmp, 2, nworkers)
             try:
-                row, results = run_config(f"separate-2x{nworkers}", bags, method, workers=2 * nworkers, scheduler=address)
-                row["same"] = [comparable(r) for r in results] == reference
-                rows.append(row)
+                name = f"separate-2x{nworkers}"
+                w = warm(name, warm_bags, method, address)
+                row, res = run_config(name, bags, method, address)
+                rows.append(merge(name, [row]) | {"warm_s": w})
+                results[name] = [comparable(v) for v in res]
             finally:
                 stop(procs)
-    base = rows[0]["wall_s"]
+    base = rows[0]
     print(
-        f"\n{'config':<14} {'workers':>7} {'bags':>5} {'start s':>8} {'wall s':>8} {'s/bag':>7} {'speed-up':>8}"
-        f" {'task s/bag':>10} {'busy':>5} {'load':>10} {'same':>5}"
+        f"\n{'config':<14} {'workers':>7} {'bags':>5} {'warm s':>7} {'wall s':>7} {'s/bag':>6} {'speed-up':>8} {'per round':>20}"
+        f" {'task s/bag':>10} {'cpu':>5} {'busy':>5} {'load':>9} {'same':>5}"
     )
     for r in rows:
-        r["speedup"] = base / r["wall_s"]
-        load = f"{r['load_before']:.1f}->{r['load_after']:.1f}"
+        r["same"] = results[r["config"]] == results[base["config"]]
+        r["speedup"] = base["wall_s"] / r["wall_s"]
+        rounds = " ".join(f"{b / w:.2f}" for b, w in zip(base["round_wall_s"], r["round_wall_s"])) if r["rounds"] == base["rounds"] else "-"
+        load = f"{min(r['load']):.1f}-{max(r['load']):.1f}"
         print(
-            f"{r['config']:<14} {r['workers']:>7} {r['bags']:>5} {r['start_s']:8.1f} {r['wall_s']:8.1f} {r['s_per_bag']:7.3f}"
-            f" {r['speedup']:8.2f} {r['task_s_per_bag']:10.3f} {r['busy']:5.2f} {load:>10} {str(r['same']):>5}"
+            f"{r['config']:<14} {r['workers']:>7} {r['bags']:>5} {r['warm_s']:7.1f} {r['wall_s']:7.1f} {r['s_per_bag']:6.3f} {r['speedup']:8.2f}"
+            f" {rounds:>20} {r['task_s_per_bag']:10.3f} {r['cpu']:5.2f} {r['busy']:5.2f} {load:>9} {str(r['same']):>5}"
         )
     machine = {
         "python": platform.python_version(),
@@ -189,7 +232,13 @@ def main(argv: list[str] | None = None) -> int:
         "cpus": os.cpu_count(),
         "processor": platform.processor(),
     }
-    settings = {"bags": args.bags, "demos": args.demos, "method": method, "separate_nworkers": [int(n) for n in args.separate_nworkers]}
+    settings = {
+        "bags": args.bags,
+        "demos": args.demos,
+        "rounds": args.rounds,
+        "method": method,
+        "separate_nworkers": [int(n) for n in args.separate_nworkers],
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"machine": machine, "settings": settings, "fleet": rows}, indent=1))
     print(f"\nwrote {args.out}")

@@ -187,6 +187,19 @@ def _gather(client: Any, fn: Callable[[Any], Any], tasks: list[Any], desc: str, 
         future.release()
 
 
+def local_cluster(workers: int) -> Any:
+    """The LocalCluster of :func:`fleet_map`: ``workers`` processes of one thread, on 127.0.0.1."""
+    from distributed import LocalCluster
+
+    return LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address="127.0.0.1:0",  # its HTTP server (health, metrics) on a free loopback port
+        silence_logs=logging.CRITICAL,
+    )
+
+
 class _client:
     """Context manager: a Client on a fresh LocalCluster, or on the scheduler at ``address``."""
 
@@ -197,16 +210,10 @@ class _client:
         self.client: Any = None
 
     def __enter__(self) -> Any:
-        from distributed import Client, LocalCluster
+        from distributed import Client
 
         if self.address is None:
-            self.cluster = LocalCluster(
-                n_workers=self.workers or machine_workers(),
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address="127.0.0.1:0",  # its HTTP server (health, metrics) on a free loopback port
-                silence_logs=logging.CRITICAL,
-            )
+            self.cluster = local_cluster(self.workers or machine_workers())
             self.client = Client(self.cluster, set_as_default=False)
             return self.client
         try:
