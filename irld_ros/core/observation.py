@@ -358,37 +358,34 @@ def noise_evident(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: Gri
 def jumps(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> int:
     """How many consecutive pose pairs on the map have nearest cells no single move joins."""
     succ = successors(tile_map)
-    H, W = tile_map.shape
     count = 0
     for ep in episodes:
-        points = np.asarray(ep.points, dtype=np.float64)
-        u = np.floor((points[:, 0] - geometry.origin_x) / geometry.resolution).astype(np.int64)
-        v = np.floor((points[:, 1] - geometry.origin_y) / geometry.resolution).astype(np.int64)
-        r, c = H - 1 - v, u
-        if tile_map.wrap:
-            r, c = r % H, c % W
-        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-        s = np.where(inside, r * W + c, -1)
-        for t in range(len(s) - 1):
-            if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] not in succ[s[t]]:
-                count += 1
+        s = nearest_states(ep, tile_map, geometry)
+        count += sum(1 for t in range(len(s) - 1) if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] not in succ[s[t]])
     return count
+
+
+def nearest_states(episode: NoisyEpisode, tile_map: TileMap, geometry: GridGeometry) -> np.ndarray:
+    """Each pose's nearest cell's state (on a wrapping map a pose off the grid wraps into it);
+    -1 for a pose off a map that does not wrap."""
+    H, W = tile_map.shape
+    points = np.asarray(episode.points, dtype=np.float64)
+    u = np.floor((points[:, 0] - geometry.origin_x) / geometry.resolution).astype(np.int64)
+    v = np.floor((points[:, 1] - geometry.origin_y) / geometry.resolution).astype(np.int64)
+    r, c = H - 1 - v, u
+    if tile_map.wrap:
+        r, c = r % H, c % W
+    inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+    return np.asarray(np.where(inside, r * W + c, -1))
 
 
 def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometry: GridGeometry) -> Transitions:
     """Each pose's nearest cell (the exact-pose reading; on a wrapping map a pose off the grid
     wraps into it), the consecutive pairs one move joins as transitions."""
     succ = successors(tile_map)
-    H, W = tile_map.shape
     rows = []
     for e, ep in enumerate(episodes):
-        u = np.floor((np.asarray(ep.points)[:, 0] - geometry.origin_x) / geometry.resolution).astype(np.int64)
-        v = np.floor((np.asarray(ep.points)[:, 1] - geometry.origin_y) / geometry.resolution).astype(np.int64)
-        r, c = H - 1 - v, u
-        if tile_map.wrap:
-            r, c = r % H, c % W
-        inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-        s = np.where(inside, r * W + c, -1)
+        s = nearest_states(ep, tile_map, geometry)
         for t in range(len(s) - 1):
             if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] in succ[s[t]]:
                 rows.append((s[t], int(ep.actions[t]), s[t + 1], e, 1.0 if ep.weights is None else float(ep.weights[t]), ep.task))
