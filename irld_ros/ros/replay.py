@@ -304,10 +304,11 @@ def replay(path: str | Path, options: ReplayOptions, *, ros_args: list[str] | No
         return replayer.run()
     finally:
         executor.shutdown(timeout_sec=2.0)
+        rclpy.try_shutdown()  # the context's shutdown wakes a spin still waiting, whatever the load
         if spinner.is_alive():
-            spinner.join(timeout=5.0)  # the spin thread ends before the node and context go
-        node.destroy_node()
-        rclpy.try_shutdown()
+            spinner.join(timeout=5.0)  # the spin thread ends before the node goes
+        if not spinner.is_alive():
+            node.destroy_node()  # destroying a node a live spin still holds can block for ever; the process ends it
 
 
 def _spin(executor: Any) -> None:

@@ -257,6 +257,11 @@ def test_replay_loop_repeats_until_interrupted(spinner, small_bag):
         wait_for(lambda: len(markers) > 40, 30, "more than two passes of 20 episode markers")
     finally:
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=20)
+        try:
+            _, stderr = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()  # a replay left looping would publish into every later test of the session
+            proc.communicate()
+            pytest.fail("replay --loop was still running 20 s after SIGINT")
     assert proc.returncode == 130 and "interrupted" in stderr
     assert markers[:40] == ["start", "end"] * 20
