@@ -240,6 +240,13 @@ def test_record_stops_after_duration_with_a_finished_bag(tmp_path):
     assert BagReader(out).topics == {} and [p.name for p in tmp_path.iterdir()] == ["quiet.mcap"]
 
 
+def _interruptible() -> None:
+    """In the child before exec: SIGINT back to its default, so that Python turns it into
+    KeyboardInterrupt as at a terminal (a suite started in the background, ``cmd &``, has
+    SIGINT ignored, and an ignored signal stays ignored across exec)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_replay_loop_repeats_until_interrupted(spinner, small_bag):
     from std_msgs.msg import String
 
@@ -252,6 +259,7 @@ def test_replay_loop_repeats_until_interrupted(spinner, small_bag):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_interruptible,
     )
     try:
         wait_for(lambda: len(markers) > 40, 30, "more than two passes of 20 episode markers")
