@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from irld_ros.core.config import EstimatorConfig
-from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions, simulate_demos
+from irld_ros.core.demos import UNOBSERVED_ACTION, Transitions, empty_transitions, simulate_demos
 from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.fit import fit_dynamics
 from irld_ros.core.geometry import GridGeometry
@@ -71,14 +71,14 @@ def rows(repeats: int) -> list[dict]:
     pose_only = Transitions(d64.s, np.full(d64.a.shape, UNOBSERVED_ACTION), d64.s_next, d64.episode, d64.weight)
     episodes = noisy(m64, d64, 0.3)
     geometry = GridGeometry(64, 64)
-    empty = Transitions(*(np.zeros(0, dtype=np.int64),) * 4, np.zeros(0))
     out = [
         {"row": "fit 64^2, exact + actions", "seconds": median_seconds(lambda: fit_dynamics(m64, config, d64), repeats)},
         {"row": "fit 64^2, pose-only", "seconds": median_seconds(lambda: fit_dynamics(m64, config, pose_only), repeats)},
         {
             "row": "fit 64^2, poses with 0.3 cell noise (told)",
             "seconds": median_seconds(
-                lambda: fit_dynamics(m64, config, empty, pose_episodes=episodes, geometry=geometry, pose_noise_std=0.3), repeats
+                lambda: fit_dynamics(m64, config, empty_transitions(), pose_episodes=episodes, geometry=geometry, pose_noise_std=0.3),
+                repeats,
             ),
         },
     ]

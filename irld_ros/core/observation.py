@@ -9,7 +9,7 @@ not (:mod:`irld_ros.core.estimators.latent`); an observed action also weighs its
 within ``CANDIDATE_RADIUS`` standard deviations of it (at least the nearest cell), so
 forward-backward costs O(L C^2) for C candidates per pose.
 
-:func:`expected_transitions` is the E-step: the posterior ``xi_t(s, s')`` of each
+:func:`e_step` is the E-step: the posterior ``xi_t(s, s')`` of each
 consecutive pair of cells, as weighted transitions (s, a_t, s') that any estimator
 taking :class:`~irld_ros.core.demos.Transitions` weights fits (the M-step).
 :func:`fit_with_pose_noise` alternates the two from the nearest-cell fit (which keeps
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from .demos import UNOBSERVED_ACTION, Transitions
+from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
 from .dynamics import state_outcome_probs
 from .errors import ParameterError
 from .geometry import GridGeometry
@@ -257,11 +257,6 @@ class EStep(NamedTuple):
     certainty: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-def expected_transitions(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> Transitions:
-    """The E-step's transitions (:func:`e_step`)."""
-    return e_step(chains, tile_map=tile_map, probs=probs, pi=pi).transitions
-
-
 def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> EStep:
     """The E-step: each episode's posterior pairs ``xi_t(s, s')`` under the dynamics
     ``probs`` (K, 5, 5) and policy ``pi`` (S, 5) (a task union's: the episode's task's
@@ -305,8 +300,7 @@ def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi:
                 (chain.states[t][i], actions, chain.states[t + 1][j], np.full(i.size, e), weight, np.full(i.size, chain.task), share)
             )
     if not rows:
-        z = np.zeros(0, dtype=np.int64)
-        return EStep(Transitions(z, z, z, z, np.zeros(0)), evidence, squared, poses)
+        return EStep(empty_transitions(), evidence, squared, poses)
     cols = [np.concatenate(c) for c in zip(*rows)]
     return EStep(Transitions(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]), evidence, squared, poses, cols[6])
 
@@ -390,8 +384,7 @@ def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometr
             if s[t] >= 0 and s[t + 1] >= 0 and s[t + 1] in succ[s[t]]:
                 rows.append((s[t], int(ep.actions[t]), s[t + 1], e, 1.0 if ep.weights is None else float(ep.weights[t]), ep.task))
     if not rows:
-        z = np.zeros(0, dtype=np.int64)
-        return Transitions(z, z, z, z, np.zeros(0))
+        return empty_transitions()
     s0, a, s1, episode, weight, task = (np.array(col) for col in zip(*rows))
     return Transitions(s0, a, s1, episode, weight.astype(np.float64), task)
 
@@ -438,15 +431,16 @@ def fit_with_pose_noise(
         carried = (warm_start.extra.get("pose_noise_std") if warm_start is not None else None) or 0.0
         noise = float(carried) if carried > 0 else (noise if noise > 0 else INITIAL_NOISE_CELLS * geometry.resolution)
     path = EMPath(estimator, partial, episodes, geometry, estimate_noise)
+    chains = pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=noise)  # both starts' first E-steps
     if warm_start is not None:
-        runs = [path.run(warm_start.probs, warm_start.pi, warm_start, noise, iterations)]
+        runs = [path.run(warm_start.probs, warm_start.pi, warm_start, noise, chains, iterations)]
     else:
         quick = type(problem).create(problem.tile_map, config.with_updates(uncertainty="none"))
         nearest = estimator.fit(quick, nearest_transitions(episodes, problem.tile_map, geometry))
         prior = problem.prior.mean
         runs = [
-            path.run(nearest.probs, nearest.pi, nearest, noise, iterations),
-            path.run(prior, problem.solve(prior).pi, None, noise, iterations),
+            path.run(nearest.probs, nearest.pi, nearest, noise, chains, iterations),
+            path.run(prior, problem.solve(prior).pi, None, noise, chains, iterations),
         ]
     best = max(runs, key=lambda run: run.step.log_evidence)
     estimate = estimator.fit(problem, best.step.transitions, warm_start=best.estimate)
@@ -476,13 +470,15 @@ class EMPath:
     geometry: GridGeometry
     estimate_noise: bool
 
-    def run(self, probs: np.ndarray, pi: np.ndarray, estimate: Estimate | None, noise: float, iterations: int) -> EMRun:
+    def run(
+        self, probs: np.ndarray, pi: np.ndarray, estimate: Estimate | None, noise: float, chains: list[PoseChain], iterations: int
+    ) -> EMRun:
         """E-steps from the dynamics ``probs`` and policy ``pi`` (``estimate`` warm-starts the
-        first M-step where given), each followed by a partial M-step, until a round raises
-        the evidence by less than :data:`EM_TOL_NATS` or ``iterations`` E-steps ran; the
-        last E-step is returned before its M-step."""
+        first M-step where given) over ``chains`` (:func:`pose_chains` at ``noise``), each
+        followed by a partial M-step, until a round raises the evidence by less than
+        :data:`EM_TOL_NATS` or ``iterations`` E-steps ran; the last E-step is returned before
+        its M-step."""
         tile_map = self.partial.tile_map
-        chains = pose_chains(self.episodes, tile_map=tile_map, geometry=self.geometry, pose_noise_std=noise)
         last = -math.inf
         for rounds in range(1, iterations + 1):
             step = e_step(chains, tile_map=tile_map, probs=probs, pi=pi)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.config import EstimatorConfig
-from ..core.demos import UNOBSERVED_ACTION, Transitions
+from ..core.demos import UNOBSERVED_ACTION, Transitions, empty_transitions
 from ..core.errors import ParameterError
 from ..core.estimators import Estimate
 from ..core.fit import fit_dynamics
@@ -118,14 +118,9 @@ def fit_input(tile_map: TileMap, config: EstimatorConfig, data: Transitions, nam
     return fit_dynamics(
         tile_map,
         config,
-        nearest_transitions(episodes, tile_map, geometry) if not spec.told else _empty(),
+        nearest_transitions(episodes, tile_map, geometry) if not spec.told else empty_transitions(),
         pose_episodes=episodes,
         geometry=geometry,
         pose_noise_std=spec.noise if spec.told else 0.0,
         estimate_pose_noise=not spec.told,
     )[1]
-
-
-def _empty() -> Transitions:
-    z = np.zeros(0, dtype=np.int64)
-    return Transitions(z, z, z, z, np.zeros(0))

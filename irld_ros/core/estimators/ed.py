@@ -35,7 +35,7 @@ from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
 from .laplace import adjoint_neg_hessian, lagged_neg_hessian
-from .latent import make_objective, sufficient_stats
+from .latent import LatentStats, make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from .pooling import pooling_log_prior_per_type
@@ -185,7 +185,7 @@ class EDEstimator:
             estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))
         boundary = boundary_ambiguity(
             problem,
-            lambda t: objective(t, need_grad=False, update_warm_start=False).value,
+            value_at_fit,
             theta,
             np.asarray(estimate.action_identifiable, dtype=bool),
             direct_counts(problem, stats),
@@ -514,7 +514,7 @@ LABELLING_TOLERANCE_NATS = 1e-6
 
 def all_actions_latent(stats: SufficientStats) -> bool:
     """Every transition's action is unobserved (pose-only data, :mod:`.latent`)."""
-    return np.size(getattr(stats, "latent_count", ())) > 0 and np.size(stats.group_count) == 0
+    return isinstance(stats, LatentStats) and stats.latent_count.size > 0 and np.size(stats.group_count) == 0
 
 
 def canonical_labelling(problem: IRLDProblem, value: Callable[[np.ndarray], float], theta: np.ndarray) -> np.ndarray:
@@ -546,9 +546,8 @@ def canonical_labelling(problem: IRLDProblem, value: Callable[[np.ndarray], floa
 def latent_tile_types(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray:
     """(K,) bool: tile types that transitions of unobserved action leave from."""
     out = np.zeros(problem.tile_map.n_tile_types, dtype=bool)
-    latent_s = getattr(stats, "latent_s", None)
-    if latent_s is not None and np.size(latent_s):
-        out[np.unique(problem.tile[np.asarray(latent_s)])] = True
+    if isinstance(stats, LatentStats) and stats.latent_s.size:
+        out[np.unique(problem.tile[stats.latent_s])] = True
     return out
 
 
@@ -559,11 +558,10 @@ def displaced_logits(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray
     actions' own names and the rates from the data."""
     K = problem.tile_map.n_tile_types
     seen = np.full((K, N_OUTCOMES), 1e-3)
-    latent_s = getattr(stats, "latent_s", None)
-    if latent_s is not None and np.size(latent_s):
-        mask = np.asarray(stats.latent_mask, dtype=np.float64)  # type: ignore[attr-defined]
+    if isinstance(stats, LatentStats) and stats.latent_s.size:
+        mask = np.asarray(stats.latent_mask, dtype=np.float64)
         share = mask / np.maximum(mask.sum(axis=1, keepdims=True), 1.0)
-        np.add.at(seen, problem.tile[np.asarray(latent_s)], np.asarray(stats.latent_count)[:, None] * share)  # type: ignore[attr-defined]
+        np.add.at(seen, problem.tile[stats.latent_s], stats.latent_count[:, None] * share)
     spread = seen / seen.sum(axis=1, keepdims=True)
     probs = 0.5 * np.eye(N_OUTCOMES)[None, :, :] + 0.5 * spread[:, None, :]
     return np.asarray(logits_from_probs(probs / probs.sum(axis=2, keepdims=True)))
