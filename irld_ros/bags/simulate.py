@@ -12,7 +12,9 @@ person's next intended action, drawn from the policy and never executed
 the steps (``pose_rate``, a multiple of ``sample_rate``) sends ``pose_rate /
 sample_rate`` poses (each with the step's action) per step: between the steps at s_t and
 s_{t+1} the person walks in a straight line from one cell centre to the next (a move
-across a wrapping edge jumps halfway), so the pose at each step time is the step's cell.  Episodes are bracketed by ``human/episode`` "start"/"end" and
+across a wrapping edge jumps halfway), so the pose at each step time is the step's cell;
+with ``period_jitter`` too the person's steps are irregular while the tracker keeps its own
+clock (:func:`tracker_schedule`), so a pose near a step time may be part-way along a move.  Episodes are bracketed by ``human/episode`` "start"/"end" and
 separated by ``episode_gap_s`` of silence.  Before them the bag has the ``map`` and the
 map's ``goal``; with goals per episode, each episode's ``goal`` just before its start
 marker instead; on a map of candidate goals, a ``goal_candidates`` PoseArray of them, each
@@ -73,7 +75,8 @@ class SimulationSettings(PersonModel):
     episode_gap_s: float = 2.0
     """silence between episodes (s)"""
     period_jitter: float = 0.0
-    """irregular rate: each sample period is drawn uniformly from [1 - j, 1 + j] / sample_rate"""
+    """irregular steps: each step's period is drawn uniformly from [1 - j, 1 + j] / sample_rate
+    (with a pose rate, the tracker's own clock stays regular)"""
     action_jitter_s: float = 0.0
     """each action is stamped (and logged) a uniform draw in [-j, j] s from its pose"""
     resolution: float | None = None
@@ -117,8 +120,6 @@ class SimulationSettings(PersonModel):
                 raise ParameterError(
                     f"pose rate {self.pose_rate!r} Hz must be 0 or a multiple of the sample rate ({self.sample_rate!r} Hz)"
                 )
-            if self.period_jitter > 0:
-                raise ParameterError(f"period jitter {self.period_jitter!r} needs a pose rate of 0 (one pose per step)")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ParameterError(f"seed must be an integer >= 0, got {self.seed!r}")
         return self
@@ -215,7 +216,16 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
     """Simulate the person and write the bag (atomically: no file is left on failure)."""
     s = settings.validate()
     scenario = s.scenario(s.seed, s.goals_per_episode)
-    tile_map, probs, sim = scenario.tile_map, scenario.true_probs, scenario.simulation
+    return write_simulation(s, scenario.tile_map, scenario.true_probs, scenario.simulation, out, compression=compression)
+
+
+def write_simulation(
+    settings: SimulationSettings, tile_map: TileMap, probs: np.ndarray, sim: Simulation, out: str | Path, *, compression: str = "zstd"
+) -> SimulationReport:
+    """Write the episodes of ``sim`` (a person with true dynamics ``probs`` on ``tile_map``)
+    as ``settings`` observe them (the module docstring; ``settings``' person model and seed
+    are recorded, the noise and drops drawn from ``default_rng([seed, 1])``)."""
+    s = settings.validate()
     if isinstance(tile_map, TaskUnionMap):  # goals per episode: the bag holds the map itself
         tile_map = tile_map.base()
     geometry = s.geometry(tile_map)
@@ -269,44 +279,68 @@ def simulate_to_bag(settings: SimulationSettings, out: str | Path, *, compressio
             bag.write("/human/episode", {"data": "start"}, log_time_ns=t - period_ns // 4)
             last = t
             n_sub = s.poses_per_step
-            for step, (state, action) in enumerate(zip(states, actions)):
+            if n_sub > 1 and s.period_jitter > 0:  # the tracker on its own clock, the person's steps irregular
+                jitter = obs_rng.uniform(1.0 - s.period_jitter, 1.0 + s.period_jitter, len(states) - 1)
+                step_ns = t + np.concatenate([[0], np.cumsum(np.rint(period_ns * jitter).astype(np.int64))])
+                schedule = tracker_schedule(step_ns, period_ns, n_sub)
+            else:
+                schedule = [
+                    (t + step * period_ns + (period_ns * sub) // n_sub, step, sub / n_sub)
+                    for step in range(len(states))
+                    for sub in range(n_sub if step + 1 < len(states) else 1)
+                ]
+                if s.period_jitter > 0:  # one pose per step, each period drawn as the steps go
+                    schedule, ts = [], t
+                    for step in range(len(states)):
+                        schedule.append((ts, step, 0.0))
+                        ts += int(round(period_ns * obs_rng.uniform(1.0 - s.period_jitter, 1.0 + s.period_jitter)))
+            for ts, step, f in schedule:
+                state, action = states[step], actions[step]
                 r0, c0 = divmod(int(state), W)
                 r1, c1 = divmod(int(states[step + 1]), W) if step + 1 < len(states) else (r0, c0)
-                for sub in range(n_sub if step + 1 < len(states) else 1):
-                    f = sub / n_sub
-                    if abs(r1 - r0) + abs(c1 - c0) > 1:  # across a wrapping edge: a jump halfway
-                        f = 0.0 if f < 0.5 else 1.0
-                    x0, y0 = geometry.cell_center(r0, c0)
-                    x1, y1 = geometry.cell_center(r1, c1)
-                    x, y = x0 + f * (x1 - x0), y0 + f * (y1 - y0)
-                    ts = t + (period_ns * sub) // n_sub
-                    if s.pose_noise > 0:
-                        x, y = x + float(obs_rng.normal(0.0, s.pose_noise)), y + float(obs_rng.normal(0.0, s.pose_noise))
-                    vx, vy = velocity_of_action(int(action), speed=s.speed)
-                    drop_pose, drop_action = obs_rng.random(2) < s.drop_rate
-                    t_action = ts + (int(round(obs_rng.uniform(-1.0, 1.0) * s.action_jitter_s * 1e9)) if s.action_jitter_s > 0 else 0)
-                    if not s.final_action and step + 1 == len(states):
-                        drop_action = True
-                    elif drop_action:
-                        dropped += 1
-                    if drop_pose:
-                        dropped += 1
-                    else:
-                        bag.write("/human/pose", _pose(ts, geometry.frame_id, x, y), log_time_ns=ts)
-                    if not drop_action:
-                        twist = {
-                            "header": _header(t_action, geometry.frame_id),
-                            "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
-                        }
-                        bag.write("/human/action", twist, log_time_ns=t_action)
-                    last = ts
-                t += (
-                    period_ns
-                    if s.period_jitter == 0
-                    else int(round(period_ns * obs_rng.uniform(1.0 - s.period_jitter, 1.0 + s.period_jitter)))
-                )
+                if abs(r1 - r0) + abs(c1 - c0) > 1:  # across a wrapping edge: a jump halfway
+                    f = 0.0 if f < 0.5 else 1.0
+                x0, y0 = geometry.cell_center(r0, c0)
+                x1, y1 = geometry.cell_center(r1, c1)
+                x, y = x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+                if s.pose_noise > 0:
+                    x, y = x + float(obs_rng.normal(0.0, s.pose_noise)), y + float(obs_rng.normal(0.0, s.pose_noise))
+                vx, vy = velocity_of_action(int(action), speed=s.speed)
+                drop_pose, drop_action = obs_rng.random(2) < s.drop_rate
+                t_action = ts + (int(round(obs_rng.uniform(-1.0, 1.0) * s.action_jitter_s * 1e9)) if s.action_jitter_s > 0 else 0)
+                if not s.final_action and step + 1 == len(states):
+                    drop_action = True
+                elif drop_action:
+                    dropped += 1
+                if drop_pose:
+                    dropped += 1
+                else:
+                    bag.write("/human/pose", _pose(ts, geometry.frame_id, x, y), log_time_ns=ts)
+                if not drop_action:
+                    twist = {
+                        "header": _header(t_action, geometry.frame_id),
+                        "twist": {"linear": {"x": vx, "y": vy, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": 0.0}},
+                    }
+                    bag.write("/human/action", twist, log_time_ns=t_action)
+                last = ts
             bag.write("/human/episode", {"data": "end"}, log_time_ns=last + period_ns // 4)
             t = last + period_ns + gap_ns
         messages = bag.message_count
         span_ns = (bag.end_ns or T0_NS) - (bag.start_ns or T0_NS)
     return SimulationReport(Path(out), tile_map, probs, sim, messages, dropped, span_ns / 1e9)
+
+
+def tracker_schedule(step_ns: np.ndarray, period_ns: int, poses_per_step: int) -> list[tuple[int, int, float]]:
+    """``(stamp, step j, fraction f of the move from s_j to s_{j+1})`` of a tracker's poses:
+    one every ``period_ns / poses_per_step`` from the first step's time ``step_ns[0]`` to the
+    last's, the person at step j from ``step_ns[j]`` and walking on to s_{j+1} until
+    ``step_ns[j + 1]``; the last step's cell is seen once, at the first pose from its time on."""
+    last = int(step_ns[-1])
+    out: list[tuple[int, int, float]] = []
+    k = 0
+    while (ts := int(step_ns[0]) + (k * period_ns) // poses_per_step) < last:
+        j = int(np.searchsorted(step_ns, ts, side="right")) - 1
+        out.append((ts, j, (ts - int(step_ns[j])) / float(step_ns[j + 1] - step_ns[j])))
+        k += 1
+    out.append((ts, len(step_ns) - 1, 0.0))
+    return out

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..core.config import EstimatorConfig
-from ..core.demos import Simulation, simulate_demos
+from ..core.demos import Simulation, Transitions, simulate_demos
 from ..core.dynamics import slip_table, stuck_table, true_dynamics
 from ..core.errors import IRLDError, ParameterError
 from ..core.estimators import Estimate, IRLDProblem, make_estimator
@@ -55,7 +55,7 @@ from ..core.json_file import write_json
 from ..core.maps.checks import build_map
 from ..core.metrics import tv_distance
 from ..node.capability import intended_move_probability, tile_capability
-from .tracker_inputs import TrackerInput, fit_input
+from .tracker_inputs import TrackerInput, fit_input, fit_with_goals
 
 VARIANTS = ("ed", "ed-thesis", "ed-unpooled", "ed-oracle")
 """Estimator variants of the study (module docstring)."""
@@ -250,9 +250,11 @@ def input_key(name: str) -> str:
     return f"ed:{name}"
 
 
-def pair_classes(scenario: CalibrationScenario) -> np.ndarray:
-    """Class (index into :data:`CLASSES`) of every (tile type, action); (K, A)."""
-    tm, data = scenario.tile_map, scenario.simulation.transitions
+def pair_classes(scenario: CalibrationScenario, data: Transitions | None = None) -> np.ndarray:
+    """Class (index into :data:`CLASSES`) of every (tile type, action) in ``data`` (default
+    the scenario's demonstrations); (K, A)."""
+    tm = scenario.tile_map
+    data = scenario.simulation.transitions if data is None else data
     K = tm.n_tile_types
     taken = np.zeros((K, N_ACTIONS))
     np.add.at(taken, (tm.tile_of_state[data.s], data.a), data.weight)
@@ -307,9 +309,25 @@ def study_seed(settings: CalibrationSettings, seed: int) -> dict[str, Any]:
             config = variant_config(variant, scenario)
             fits[variant] = score_pairs(fit_input(scenario.tile_map, config, data, "exact", seed), scenario, classes)
     for name in settings.inputs:
-        if name != "exact":
-            config = variant_config("ed", scenario)
-            fits[input_key(name)] = score_pairs(fit_input(scenario.tile_map, config, data, name, seed), scenario, classes)
+        config = variant_config("ed", scenario)
+        if TrackerInput.parse(name).goals:
+            estimate, own = fit_with_goals(
+                scenario.tile_map,
+                config,
+                scenario.true_probs,
+                TrackerInput.parse(name),
+                seed,
+                person=(scenario.beta, scenario.gamma),
+                demos=settings.demos,
+                length=settings.length,
+                reject=rejected_tile_types(scenario.tile_map, scenario.true_probs),
+            )
+            fits[input_key(name)] = score_pairs(estimate, scenario, pair_classes(scenario, own))
+        elif name != "exact":
+            recorded = (scenario.true_probs, scenario.simulation)
+            fits[input_key(name)] = score_pairs(
+                fit_input(scenario.tile_map, config, data, name, seed, simulation=recorded), scenario, classes
+            )
     return {
         "seed": seed,
         "scenario": scenario.description,

@@ -24,7 +24,9 @@ def test_input_classes_parse_and_bad_names_are_refused():
     assert TrackerInput.parse("pose-only") == TrackerInput(actions=False)
     assert TrackerInput.parse("noise-0.4-untold") == TrackerInput(noise=0.4, told=False)
     assert TrackerInput.parse("pose-only-noise-0.2") == TrackerInput(actions=False, noise=0.2)
-    for bad in ("noisy", "noise-x", "noise-0", "pose-only-noise-0.4-untold"):
+    assert TrackerInput.parse("rate-20") == TrackerInput(rate=20.0)
+    assert TrackerInput.parse("pose-only-rate-30-noise-0.2") == TrackerInput(actions=False, noise=0.2, rate=30.0)
+    for bad in ("noisy", "noise-x", "noise-0", "pose-only-noise-0.4-untold", "rate-15", "rate-x", "rate-1", "rate-10-exact"):
         with pytest.raises(ParameterError):
             TrackerInput.parse(bad)
 
