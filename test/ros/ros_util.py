@@ -92,12 +92,14 @@ class Listener:
         self.person_model: list[PersonModel] = []
         self.capability: list[OccupancyGrid] = []
         self.capability_std: list[OccupancyGrid] = []
+        self.capability_fine: list[OccupancyGrid] = []
         self.diagnostics: list[DiagnosticArray] = []
         self.markers: list[MarkerArray] = []
         self._lock = threading.Lock()
         node.create_subscription(PersonModel, f"{ns}/person_model", lambda m: self._add(self.person_model, m), LATCHED)
         node.create_subscription(OccupancyGrid, f"{ns}/capability_map", lambda m: self._add(self.capability, m), LATCHED)
         node.create_subscription(OccupancyGrid, f"{ns}/capability_std", lambda m: self._add(self.capability_std, m), LATCHED)
+        node.create_subscription(OccupancyGrid, f"{ns}/capability_map_fine", lambda m: self._add(self.capability_fine, m), LATCHED)
         node.create_subscription(MarkerArray, f"{ns}/markers", lambda m: self._add(self.markers, m), LATCHED)
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: self._add(self.diagnostics, m), 10)
 

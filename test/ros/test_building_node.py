@@ -91,7 +91,9 @@ def test_a_building_map_file_publishes_the_person_grid_and_the_nav2_grid(tmp_pat
 def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives(tmp_path):
     """Warm updates during the replay (every 150 transitions) may stop elsewhere in a flat
     region; once the data stop, the node refits them from scratch (refit_when_idle) and
-    publishes the capability values and flags of ``irld-ros estimate`` on the same bag."""
+    publishes the capability values and flags of ``irld-ros estimate`` on the same bag, and
+    on ``~/capability_map_fine`` every free pixel of the stairs region shows the stairs'
+    value: at least 80 (the person avoids them, stuck) where offline identifies them."""
     from ros_util import replay_into_node
 
     from irld_ros.bags.demonstrations import read_demonstrations
@@ -119,5 +121,23 @@ def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives
 
         wait_for(same, 120, "the node's capability map to equal the offline fit's", detail=lambda: (published(), offline))
         assert (offline >= 0).any()  # something is known, so the comparison says something
+        placement = load_map(BUILDING).placement
+        assert placement is not None and placement.fine_tiles is not None
+        stairs = tile_map.tile_names.index("stairs")
+        assert (offline[tile_map.tiles == stairs] >= 80).all(), "offline identifies the stuck stairs (seed 3, 20 episodes)"
+        free = (placement.fine.values != OCCUPIED) & (placement.fine.values != UNKNOWN)
+        stairs_px = free & (placement.fine_tiles == stairs)
+        assert stairs_px.sum() > 1000
+
+        def fine_now() -> np.ndarray | None:
+            return grid_values(listener.capability_fine[-1]) if listener.capability_fine else None
+
+        def fine_matches() -> bool:
+            fine = fine_now()
+            return fine is not None and bool(np.array_equal(fine, placement.fine_capability(published())))
+
+        wait_for(fine_matches, 30, "the fine map of the last capability map", detail=fine_now)
+        fine = fine_now()
+        assert fine is not None and (fine[stairs_px] >= 80).all(), np.unique(fine[stairs_px])
     finally:
         spinner.close()
