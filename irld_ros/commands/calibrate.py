@@ -11,7 +11,7 @@ from .flags import NameList, OutputPath, add_fleet_flags, count
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``calibrate`` subcommand."""
     from ..experiments.calibration import VARIANTS, CalibrationSettings
-    from ..experiments.tracker_inputs import INPUTS
+    from ..experiments.tracker_inputs import INPUTS, TrackerInput
 
     p = sub.add_parser(
         "calibrate",
@@ -38,9 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--inputs",
-        type=NameList(INPUTS, "tracker input"),
+        type=NameList(INPUTS, "tracker input", pattern=TrackerInput.parse),
         default=",".join(INPUTS),
-        help=f"comma-separated tracker input classes: {', '.join(INPUTS)}; the variants run on exact input, the defaults on the others (default: %(default)s)",
+        help=f"comma-separated tracker input classes: {', '.join(INPUTS)}, or another noise, rate or number of goals in the"
+        " same pattern; the variants run on exact input, the defaults on the others (default: %(default)s)",
     )
     p.add_argument(
         "--demos", type=count("demos"), default=CalibrationSettings.demos, help="demonstrations per scenario (default: %(default)s)"

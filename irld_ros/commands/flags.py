@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ..core.bounds import shorten
 from ..core.config import check_value, field_info
-from ..core.errors import IRLDError, MissingGoalError
+from ..core.errors import IRLDError, MissingGoalError, ParameterError
 
 MAX_PATH_CHARS = 4096
 """Longest path a path flag accepts (PATH_MAX of Linux)."""
@@ -146,19 +147,28 @@ class NumberList:
 
 
 class NameList:
-    """argparse type: comma-separated names, each one of ``choices`` -> a tuple."""
+    """argparse type: comma-separated names, each one of ``choices`` (or, with ``pattern``, any
+    name it accepts: it raises ParameterError for the others) -> a tuple."""
 
-    def __init__(self, choices: tuple[str, ...], what: str) -> None:
+    def __init__(self, choices: tuple[str, ...], what: str, pattern: Callable[[str], object] | None = None) -> None:
         self.choices = tuple(choices)
         self.what = what
+        self.pattern = pattern
         self.__name__ = "name list"
 
     def __call__(self, text: str) -> tuple[str, ...]:
         """``"mle, ed"`` -> ``("mle", "ed")``."""
         items = _items(text, self.what)
         for item in items:
-            if item not in self.choices:
-                raise argparse.ArgumentTypeError(f"unknown {self.what} {item!r}; expected one of {', '.join(self.choices)}")
+            if item in self.choices:
+                continue
+            if self.pattern is not None:
+                try:
+                    self.pattern(item)
+                    continue
+                except ParameterError as exc:
+                    raise argparse.ArgumentTypeError(str(exc)) from None
+            raise argparse.ArgumentTypeError(f"unknown {self.what} {item!r}; expected one of {', '.join(self.choices)}")
         return tuple(items)
 
     def __repr__(self) -> str:

@@ -267,3 +267,14 @@ def test_bench_core_writes_its_report_beside_an_out_outside_the_repository(tmp_p
     default = bench_core.report_paths(None, quick=False)
     assert default.figure == ROOT / "benchmarks" / "results" / "scaling.png" and default.results_md == ROOT / "benchmarks" / "RESULTS.md"
     assert bench_core.shown(default.json) == "benchmarks/results/core.json"
+
+
+def test_calibrate_takes_any_tracker_class_of_the_pattern_and_names_a_bad_one():
+    from irld_ros.experiments.tracker_inputs import TrackerInput
+
+    parse = flags.NameList(("exact",), "tracker input", pattern=TrackerInput.parse)
+    assert parse("exact, rate-40-noise-0.3,goals-4-candidates") == ("exact", "rate-40-noise-0.3", "goals-4-candidates")
+    with pytest.raises(argparse.ArgumentTypeError, match=r"tracker rate must be a multiple of 2 Hz up to 60 Hz, got '15'"):
+        parse("rate-15")
+    with pytest.raises(argparse.ArgumentTypeError, match=r"goals-<2..5>"):
+        parse("goals-9")
