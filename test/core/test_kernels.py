@@ -192,3 +192,42 @@ def test_the_setting_selects_the_path_and_names_a_bad_value():
     with use_kernels("numpy"):
         assert BellmanKernel(layout, tables, R, 0.9).kernels == "numpy"
     assert BellmanKernel(layout, tables, R, 0.9).kernels == "numba"  # auto, numba installed
+
+
+def test_the_estimator_setting_reaches_every_kernel_of_a_fit(monkeypatch):
+    """ED with kernels numpy and numba: every BellmanKernel a fit builds runs where the setting
+    says, whatever the process default (here the other one); J and its gradient agree to 1e-10
+    relative at any theta.  The two fits' optima agree only to the optimiser's tolerance
+    (GTOL_WHITENED: a few hundredths of a std), as two runs of L-BFGS on J perturbed by rounding do."""
+    from irld_ros.core.demos import simulate_demos
+    from irld_ros.core.dynamics import true_dynamics
+    from irld_ros.core.estimators import IRLDProblem
+    from irld_ros.core.estimators.ed import EDEstimator, make_objective
+    from irld_ros.core.estimators.latent import sufficient_stats
+    from irld_ros.core.maps.thesis import random_tile_map
+
+    m = random_tile_map(np.random.default_rng(3), shape=(12, 12), n_goals=2, n_starts=16, wrap=True)
+    data = simulate_demos(m, true_dynamics(m), beta=5.0, gamma=0.9, n_demos=20, length=20, rng=np.random.default_rng(4)).transitions
+    built: list[str] = []
+    init = BellmanKernel.__init__
+
+    def recording_init(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        init(self, *args, **kwargs)
+        built.append(self.kernels)
+
+    monkeypatch.setattr(BellmanKernel, "__init__", recording_init)
+    fits = {}
+    for kernels, other in (("numpy", "numba"), ("numba", "numpy")):
+        built.clear()
+        with use_kernels(other):
+            fits[kernels] = EDEstimator().fit(IRLDProblem.create(m, EstimatorConfig(kernels=kernels)), data)
+        assert built and set(built) == {kernels}, (kernels, sorted(set(built)), len(built))
+        assert fits[kernels].converged
+    assert np.array_equal(fits["numba"].identifiable, fits["numpy"].identifiable)
+    assert abs(fits["numba"].log_likelihood["total"] - fits["numpy"].log_likelihood["total"]) <= 1e-2
+    stats = sufficient_stats(m, data)
+    objectives = {k: make_objective(IRLDProblem.create(m, EstimatorConfig(kernels=k)), stats) for k in ("numpy", "numba")}
+    for theta in (fits["numpy"].theta, np.random.default_rng(0).normal(size=fits["numpy"].theta.shape)):
+        ref, jit = objectives["numpy"](theta), objectives["numba"](theta)
+        assert abs(jit.value - ref.value) <= 1e-10 * abs(ref.value)
+        assert float(np.max(np.abs(jit.grad_theta - ref.grad_theta))) <= 1e-10 * float(np.max(np.abs(ref.grad_theta)))

@@ -77,6 +77,7 @@ class IRLDProblem:
             backup=c.backup,
             tol=c.vi_tol,
             Q0=Q0,
+            kernels=c.kernels,
         )
 
 

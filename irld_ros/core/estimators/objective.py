@@ -199,7 +199,8 @@ class EDObjective:
 
     def kernel(self, probs: np.ndarray) -> BellmanKernel:
         """The Bellman kernel of outcome probabilities ``probs`` (K, 5, 5) on this map."""
-        return BellmanKernel(self.layout, probs, self.problem.R, self.problem.config.gamma)
+        c = self.problem.config
+        return BellmanKernel(self.layout, probs, self.problem.R, c.gamma, kernels=c.kernels)
 
     def neg_hessian(self, theta: np.ndarray, R: np.ndarray | None = None, *, step: float = 1e-6) -> np.ndarray:
         """Observed information ``-d^2 J / d theta^2`` (P, P) by finite differences of the

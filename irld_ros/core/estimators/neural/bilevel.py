@@ -142,7 +142,9 @@ def bilevel_action_gradient(
         (L_pi value (log-likelihood, <= 0), G (S, 5, 5), the VI result, lambda (S, 5)).
     """
     c = problem.config
-    vi = soft_value_iteration(problem.R, P, problem.succ, beta=c.beta, gamma=c.gamma, backup=c.backup, tol=c.vi_tol, Q0=Q0)
+    vi = soft_value_iteration(
+        problem.R, P, problem.succ, beta=c.beta, gamma=c.gamma, backup=c.backup, tol=c.vi_tol, Q0=Q0, kernels=c.kernels
+    )
     l_pi, g_Q = action_log_likelihood(vi.pi, action_counts, c.beta)
     lam = per_state_adjoint(Q=vi.Q, V=vi.V, pi=vi.pi, P=P, succ=problem.succ, g_Q=g_Q, beta=c.beta, gamma=c.gamma, backup=c.backup)
     G = c.gamma * lam[:, :, None] * vi.V[problem.succ][:, None, :]
