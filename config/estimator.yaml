@@ -50,7 +50,7 @@
     refit_when_idle: 5.0  # seconds without new transitions after a warm-started update before the same data are fitted from scratch, as irld-ros estimate fits them (the published flags then do not depend on where a warm fit stopped); 0 = never (~/update_now always fits from scratch)
     update_on_episode_end: true  # update when an episode ends ('end' on human/episode, or a time gap)
     max_transitions: 100000  # bound of the transition buffer the updates fit; beyond it the oldest leave memory (counted), never the log on disk, and raising it brings them back
-    max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner) and of the held episode commands; beyond it the oldest is dropped and counted (a held command is applied instead)
+    max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest is dropped and counted
     forgetting_factor: 1.0  # weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget
     pairing_tolerance: 0.005  # largest header-stamp difference of a pose and the action paired with it
     episode_gap: 0.75  # a longer gap between consecutive samples ends the episode; about 1.5 step periods of a stream at the person's step rate (the 2 Hz of irld-ros simulate), so that a lost sample never joins two cells that are not one step apart
@@ -59,6 +59,7 @@
     pose_noise_std: 0.0  # standard deviation of a pose's position (m) for the observation model: > 0 = an episode's cells are hidden and fitted by EM over the poses (docs/model.md); 0 = each pose is in its nearest cell (a pose with a covariance of its own, pose_with_covariance, uses that)
     estimate_pose_noise: true  # with pose_noise_std 0: where the poses show noise (consecutive poses whose nearest cells no single move joins), estimate it from them and fit by EM over the poses (docs/model.md); false = each pose is in its nearest cell
     pose_with_covariance: false  # human/pose is geometry_msgs/PoseWithCovarianceStamped: each pose's standard deviation is sqrt((var_x + var_y) / 2) of its covariance (pose_noise_std where that is zero) and the observation model is on (read-only)
+    reorder_window: 0.2  # how long a received sample or episode command waits before it joins its episode, so that an episode command published before a sample but received after it (it travels on a topic of its own) still applies first; 0 = at once
     max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected
     stay_speed: 0.05  # an intended speed below this is the action 'stay'
     diagnostics_period: 1.0  # seconds between /diagnostics messages (read-only)

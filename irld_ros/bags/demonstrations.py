@@ -278,7 +278,7 @@ def read_demonstrations(
                 stream.task, on_map_task = code, stream.episodes_seen if on_map_task < 0 else on_map_task
         elif kind == "episode":
             if stream.hold_command(str(msg.data), published):
-                formed += stream.apply_held_commands()  # as the node, which applies a command once its reader is drained
+                formed += stream.release()  # read in log-time order: applied at once (no reorder window)
         elif kind == "pose":
             stats.poses += 1
             formed += stream.pose(msg.header.frame_id, _stamp_ns(msg), pose_values(msg), published)

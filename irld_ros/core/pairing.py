@@ -37,7 +37,13 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
    reach a subscriber before or after the samples published around them.  A command is
    therefore held and applied just before the first paired sample published after it
    (:meth:`EpisodeAssembler.add`).  The node orders by DDS source timestamp; the bag
-   reader by position in log-time order, the order in which a replay publishes.
+   reader by position in log-time order, the order in which a replay publishes.  A
+   subscriber also holds each paired sample and each command for a reorder window after
+   it received it (:class:`ReorderWindow`), so a command published before a sample but
+   received after it, within the window, still applies first; a bag is read in order
+   and needs none.  A sample that follows a lost one (a gap in its writer's sequence
+   numbers, :attr:`PairedSample.after_loss`) opens a new episode: a lost step must never
+   join two cells that are not one step apart.
 
 5. Tasks (:attr:`EpisodeAssembler.task`).  The owner sets the task of the episodes to
    come when the goal changes (the node on a ``goal`` message, the bag reader at a
@@ -52,6 +58,7 @@ col); rejections are counted under the reason names of :mod:`irld_ros.core.rejec
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import Counter, deque
 from collections.abc import Sequence
@@ -117,8 +124,7 @@ class PairingSettings:
     )
     max_pending: int = setting(
         1000,
-        "bound of each pairing queue (poses or actions waiting for their partner) and of the held episode commands;"
-        " beyond it the oldest is dropped and counted (a held command is applied instead)",
+        "bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest is dropped and counted",
         lo=1,
         hi=1_000_000,
     )
@@ -186,6 +192,8 @@ class PairedSample:
     against episode commands"""
     pose: ObservedPose | None = None
     """the observed pose itself, kept where an observation model reads it (:mod:`irld_ros.core.observation`)"""
+    after_loss: bool = False
+    """a pose published before this one on its topic was lost: this sample opens a new episode"""
 
 
 class Transition(NamedTuple):
@@ -227,8 +235,8 @@ class SamplePairer:
         self._tolerance_ns = settings.tolerance_ns
         self._max_pending = settings.max_pending
         self._pose_only = settings.pose_only
-        self._poses: deque[tuple[int, int, int, ObservedPose | None]] = deque()
-        self._actions: deque[tuple[int, int, int, None]] = deque()
+        self._poses: deque[tuple[int, int, int, ObservedPose | None, bool]] = deque()
+        self._actions: deque[tuple[int, int, int, None, bool]] = deque()
         self._last_pose_ns: int | None = None
         self._last_action_ns: int | None = None
 
@@ -264,21 +272,23 @@ class SamplePairer:
             out.append(self._unpaired(self._poses.popleft()))
         return out
 
-    def add_pose(self, stamp_ns: int, state: int, source_ns: int = 0, pose: ObservedPose | None = None) -> list[PairedSample]:
+    def add_pose(
+        self, stamp_ns: int, state: int, source_ns: int = 0, pose: ObservedPose | None = None, *, after_loss: bool = False
+    ) -> list[PairedSample]:
         """A pose in ``state`` published at ``source_ns`` (its observed ``pose`` carried along
-        if given); the samples it completes."""
+        if given; ``after_loss``: a pose before it on its topic was lost); the samples it completes."""
         if not self._in_order(stamp_ns, self._last_pose_ns):
             return []
         self._last_pose_ns = stamp_ns
         if self._pose_only:
-            return [PairedSample(stamp_ns, state, UNOBSERVED, source_ns, pose)]
+            return [PairedSample(stamp_ns, state, UNOBSERVED, source_ns, pose, after_loss)]
         match = self._take_partner(stamp_ns, self._actions, [])
         if match is None:
-            self._push(self._poses, (stamp_ns, state, source_ns, pose))
+            self._push(self._poses, (stamp_ns, state, source_ns, pose, after_loss))
             return []
         out = self._expire(self._poses, stamp_ns)
         self.paired += 1
-        return [*out, PairedSample(stamp_ns, state, match[1], source_ns, pose)]
+        return [*out, PairedSample(stamp_ns, state, match[1], source_ns, pose, after_loss)]
 
     def add_action(self, stamp_ns: int, action: int, source_ns: int = 0) -> list[PairedSample]:
         """An intended action; the samples it completes (its own published when its pose was)."""
@@ -288,14 +298,14 @@ class SamplePairer:
         out: list[PairedSample] = []
         match = self._take_partner(stamp_ns, self._poses, out)
         if match is None:
-            self._push(self._actions, (stamp_ns, action, source_ns, None))
+            self._push(self._actions, (stamp_ns, action, source_ns, None, False))
             return out
         while self._actions and self._actions[0][0] < stamp_ns:
             # waiting actions older than a pair just formed would come out of stamp order
             self._actions.popleft()
             self.rejected[ACTION_WITHOUT_POSE] += 1
         self.paired += 1
-        return [*out, PairedSample(match[0], match[1], action, match[2], match[3])]
+        return [*out, PairedSample(match[0], match[1], action, match[2], match[3], match[4])]
 
     def _in_order(self, stamp_ns: int, last_ns: int | None) -> bool:
         if last_ns is None or stamp_ns > last_ns:
@@ -303,10 +313,10 @@ class SamplePairer:
         self.rejected[DUPLICATE if stamp_ns == last_ns else OUT_OF_ORDER] += 1
         return False
 
-    def _unpaired(self, pose: tuple[int, int, int, ObservedPose | None]) -> PairedSample:
-        return PairedSample(pose[0], pose[1], UNOBSERVED, pose[2], pose[3])
+    def _unpaired(self, pose: tuple[int, int, int, ObservedPose | None, bool]) -> PairedSample:
+        return PairedSample(pose[0], pose[1], UNOBSERVED, pose[2], pose[3], pose[4])
 
-    def _take_partner(self, stamp_ns: int, queue: deque[Any], released: list[PairedSample]) -> tuple[int, int, int, Any] | None:
+    def _take_partner(self, stamp_ns: int, queue: deque[Any], released: list[PairedSample]) -> tuple[int, int, int, Any, bool] | None:
         # Partners older than stamp - tolerance can pair with neither this message nor any
         # later one on this (stamp-ordered) topic: poses go on unpaired, actions are dropped.
         poses = queue is self._poses
@@ -327,11 +337,60 @@ class SamplePairer:
             out.append(self._unpaired(queue.popleft()))
         return out
 
-    def _push(self, queue: deque[Any], item: tuple[int, int, int, Any]) -> None:
+    def _push(self, queue: deque[Any], item: tuple[int, int, int, Any, bool]) -> None:
         queue.append(item)
         while len(queue) > self._max_pending:
             queue.popleft()
             self.rejected[PENDING_OVERFLOW] += 1
+
+
+REORDER_BOUND = 100_000
+"""Most paired samples a :class:`ReorderWindow` holds; beyond it the oldest is applied at once."""
+
+
+class ReorderWindow:
+    """Paired samples waiting ``window_ns`` after they were received (rule 4).
+
+    Episode commands travel on a topic of their own, so a command published just before a
+    sample may be received just after it.  Each paired sample therefore waits here, in
+    stamp order, until ``window_ns`` has passed since it was received (and episode
+    commands wait as long in the :class:`EpisodeAssembler`): whatever was published before
+    it and received within the window is applied first.  A sample received at no known
+    time (``None``: a bag, read in log-time order) is due at once; beyond
+    :data:`REORDER_BOUND` samples the oldest is due at once.  The caller,
+    :class:`~irld_ros.node.stream.SampleStream`, takes the due samples and commands in
+    publication order (:meth:`due`, :meth:`front_source_ns`).
+    """
+
+    def __init__(self, window_ns: int, bound: int = REORDER_BOUND) -> None:
+        self.window_ns, self.bound = int(window_ns), int(bound)
+        self._samples: deque[tuple[int | None, PairedSample]] = deque()
+
+    def __len__(self) -> int:
+        return len(self._samples)
+
+    def clear(self) -> None:
+        """Forget every waiting sample (after a reset)."""
+        self._samples.clear()
+
+    def push(self, samples: Sequence[PairedSample], received_ns: int | None) -> None:
+        """Samples the pairer completed (in stamp order), received at ``received_ns``."""
+        self._samples.extend((received_ns, sample) for sample in samples)
+
+    @property
+    def front_source_ns(self) -> int | None:
+        """When the oldest waiting sample was published; None if none waits."""
+        return self._samples[0][1].source_ns if self._samples else None
+
+    def due(self, now_ns: int | None) -> PairedSample | None:
+        """The oldest waiting sample if it was received ``window_ns`` before ``now_ns`` (any
+        if ``now_ns`` is None), taken out; else None."""
+        if not self._samples:
+            return None
+        received = self._samples[0][0]
+        if now_ns is None or received is None or received + self.window_ns <= now_ns or len(self._samples) > self.bound:
+            return self._samples.popleft()[1]
+        return None
 
 
 class EpisodeAssembler:
@@ -348,7 +407,8 @@ class EpisodeAssembler:
     Attributes:
         episode: id of the open (or last) episode.
         episodes_seen: episodes opened so far.
-        gap_splits: episodes ended by a time gap (or a step with no sample).
+        gap_splits: episodes ended by a time gap, a step with no sample or a lost sample
+            (:attr:`PairedSample.after_loss`; with ``step_period`` 0, where every sample is a step).
         task: the task (an index into the owner's goals or reward maps) of the episodes
             opened from now on: an episode keeps the task that was set when it opened
             (rule 5, :class:`Transition` ``task``), so a goal that changes mid-episode
@@ -372,7 +432,12 @@ class EpisodeAssembler:
         self._last_stamp_ns = 0
         self._t0_ns = 0
         self._step = 0
-        self._held: deque[tuple[int, str]] = deque()
+        self._open_source_ns = 0
+        """when the first sample of the open episode was published"""
+        self._held: list[tuple[int, str, int | None]] = []
+        """held commands (published, command, received), in publication order"""
+        self.late_commands = 0
+        """commands that came after the first sample of an episode begun after them (no effect)"""
 
     def configure(self, settings: PairingSettings) -> None:
         """Apply new settings (effective for the next sample)."""
@@ -380,7 +445,7 @@ class EpisodeAssembler:
         self._step_ns = settings.step_ns
         self._tolerance_ns = settings.tolerance_ns
         self._pose_only = settings.pose_only
-        self._max_held = settings.max_pending
+        self._max_held = max(settings.max_pending, REORDER_BOUND)
 
     @property
     def in_episode(self) -> bool:
@@ -397,9 +462,10 @@ class EpisodeAssembler:
         """Episode commands waiting for the first sample published after them."""
         return len(self._held)
 
-    def newest_held(self, before: int | None = None) -> int | None:
-        """Publication time of the newest held command published before ``before`` (any if None)."""
-        times = [t for t, _ in self._held if before is None or t < before]
+    def newest_due(self, now_ns: int | None, window_ns: int) -> int | None:
+        """Publication time of the newest held command received at least ``window_ns`` before
+        ``now_ns`` (any if ``now_ns`` is None; one received at no known time is due at once)."""
+        times = [t for t, _, received in self._held if now_ns is None or received is None or received + window_ns <= now_ns]
         return max(times) if times else None
 
     def start(self) -> None:
@@ -417,27 +483,33 @@ class EpisodeAssembler:
         self._held.clear()
         self._last = None
 
-    def command(self, text: str, published: int) -> bool:
-        """Hold an episode command published at ``published`` (rule 4); False (and counted) if
-        it is neither "start" nor "end".  Beyond ``max_pending`` held commands the oldest is
+    def command(self, text: str, published: int, received: int | None = None) -> bool:
+        """Hold an episode command published at ``published`` and received at ``received``
+        (rule 4); False (and counted) if it is neither "start" nor "end".  Beyond
+        :data:`REORDER_BOUND` (or ``max_pending``, if larger) held commands the oldest is
         applied at once."""
         command = text.strip().lower()
         if command not in EPISODE_COMMANDS:
             self.rejected[BAD_EPISODE_COMMAND] += 1
             return False
-        self._held.append((int(published), command))
+        bisect.insort(self._held, (int(published), command, received), key=lambda c: c[0])
         while len(self._held) > self._max_held:
-            self._apply(self._held.popleft()[1])
+            self._apply(*self._held.pop(0)[:2])
         return True
 
     def apply_commands(self, before: int | None = None) -> int:
         """Apply the held commands published before ``before`` (all if None); how many ended an open episode."""
         ended = 0
         while self._held and (before is None or self._held[0][0] < before):
-            ended += self._apply(self._held.popleft()[1])
+            ended += self._apply(*self._held.pop(0)[:2])
         return ended
 
-    def _apply(self, command: str) -> bool:
+    def _apply(self, published: int, command: str) -> bool:
+        """Apply one command; a command published before the first sample of the open
+        episode concerns an episode already ended (it came late): no effect, counted."""
+        if self._last is not None and published < self._open_source_ns:
+            self.late_commands += 1
+            return False
         if command == "start":
             self.start()
             return False
@@ -450,7 +522,8 @@ class EpisodeAssembler:
         """
         ended = self.apply_commands(sample.source_ns) > 0
         last = self._last
-        if last is not None and sample.stamp_ns - self._last_stamp_ns > self._gap_ns:
+        lost_step = sample.after_loss and self._step_ns == 0  # with a step period the step times say whether a step was lost
+        if last is not None and (lost_step or sample.stamp_ns - self._last_stamp_ns > self._gap_ns):
             ended, last = True, None
             self.gap_splits += 1
         self._last_stamp_ns = sample.stamp_ns
@@ -481,6 +554,7 @@ class EpisodeAssembler:
         self.episode += 1
         self.episodes_seen += 1
         self._t0_ns, self._step = sample.stamp_ns, 0
+        self._open_source_ns = sample.source_ns
 
 
 @dataclass

@@ -58,6 +58,8 @@ def diagnostic_report(
         "episodes": ingest.episodes,
         "pending_poses": ingest.pending[0],
         "pending_actions": ingest.pending[1],
+        "reorder_waiting": ingest.waiting,
+        "late_episode_commands": ingest.late_commands,
         "updates": current.updates,
         "update_running": worker.running,
         "superseded_updates": worker.superseded,

@@ -7,8 +7,9 @@ received pose or action and an accepted transition (s, a, s'):
 2. the stream of :class:`~irld_ros.node.stream.SampleStream`: admission of a sample
    (frame, stamp, finite values, on the map), pairing of poses with actions by header
    stamp, episodes (explicit "start" / "end" commands, held until the first sample
-   published after them, time gaps, impossible moves) and tasks -- the very stream the
-   bag reader feeds;
+   published after them, time gaps, impossible moves, lost samples) and tasks -- the very
+   stream the bag reader feeds -- with every sample and command waiting ``reorder_window``
+   after it was received, so both are applied in publication order;
 3. the accepted transition: appended to the crash-safe log at once (one ``write``, so a
    SIGKILL loses none), then to the bounded buffer the updates fit.
 
@@ -20,6 +21,7 @@ values taken from the messages, one call per message.
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 
@@ -63,6 +65,8 @@ class Ingest:
         self._last_sample_clock_ns = 0
         self._idle_reported = False
         self._on_update_due = on_update_due
+        self.monotonic_ns: Callable[[], int] = time.monotonic_ns
+        """When a message is received (the reorder window's clock)."""
 
     def configure(self, settings: NodeSettings) -> None:
         """New settings; they apply to the next message."""
@@ -102,6 +106,16 @@ class Ingest:
     def has_held_commands(self) -> bool:
         """Episode commands are held, waiting for the samples published after them."""
         return self._stream is not None and self._stream.has_held_commands
+
+    @property
+    def late_commands(self) -> int:
+        """Episode commands that came after the first sample of an episode begun after them (no effect)."""
+        return self._stream.late_commands if self._stream is not None else 0
+
+    @property
+    def waiting(self) -> int:
+        """Paired samples in the reorder window."""
+        return self._stream.waiting if self._stream is not None else 0
 
     @property
     def rejection_details(self) -> dict[str, str]:
@@ -170,13 +184,19 @@ class Ingest:
 
     # ------------------------------------------------------------ messages
 
-    def take_pose(self, frame_id: str, stamp_ns: int, values: Sequence[float], source_ns: int, *, now_ns: int) -> None:
-        """A pose message's header and its float64 (:meth:`SampleStream.pose`), published at ``source_ns``."""
+    def take_pose(
+        self, frame_id: str, stamp_ns: int, values: Sequence[float], source_ns: int, *, now_ns: int, after_loss: bool = False
+    ) -> None:
+        """A pose message's header and its float64 (:meth:`SampleStream.pose`), published at
+        ``source_ns`` (``after_loss``: a pose published before it was lost)."""
         self.received["pose"] += 1
         if self._node_admits():
             assert self._stream is not None
             self._last_sample_clock_ns, self._idle_reported = now_ns, False
-            self._accept(self._stream.pose(frame_id, stamp_ns, values, source_ns, now_ns=now_ns))
+            received = self.monotonic_ns()
+            self._accept(
+                self._stream.pose(frame_id, stamp_ns, values, source_ns, now_ns=now_ns, received_ns=received, after_loss=after_loss)
+            )
 
     def take_action(self, frame_id: str, stamp_ns: int, values: Sequence[float], source_ns: int, *, now_ns: int) -> None:
         """An action message's header and its :data:`~irld_ros.node.stream.TWIST_VALUES` float64, published at ``source_ns``."""
@@ -184,7 +204,7 @@ class Ingest:
         if self._node_admits():
             assert self._stream is not None
             self._last_sample_clock_ns, self._idle_reported = now_ns, False
-            self._accept(self._stream.action(frame_id, stamp_ns, values, source_ns, now_ns=now_ns))
+            self._accept(self._stream.action(frame_id, stamp_ns, values, source_ns, now_ns=now_ns, received_ns=self.monotonic_ns()))
 
     def reject_malformed(self, kind: str) -> None:
         """A ``kind`` ("pose", "action") message whose bytes are no message of its type: counted, dropped."""
@@ -197,12 +217,12 @@ class Ingest:
         if not self._node_admits():
             return False
         assert self._stream is not None
-        return self._stream.hold_command(text, source_ns)
+        return self._stream.hold_command(text, source_ns, self.monotonic_ns())
 
-    def apply_held_commands(self, before_source_ns: int | None = None) -> None:
-        """Apply held episode commands published before ``before_source_ns`` (all if None)."""
-        assert self._stream is not None
-        self._accept(self._stream.apply_held_commands(before_source_ns))
+    def release_due(self) -> None:
+        """Apply the samples and episode commands whose reorder window has passed (:meth:`SampleStream.release`)."""
+        if self._stream is not None and self.active:
+            self._accept(self._stream.release(self.monotonic_ns()))
 
     def _node_admits(self) -> bool:
         """The node takes input: it is active and knows a map (else counted)."""
@@ -257,4 +277,8 @@ class Ingest:
 
 def _stream_options(settings: NodeSettings) -> dict:
     """The node settings' options of its :class:`~irld_ros.node.stream.SampleStream`."""
-    return {"observation_model": settings.observation_model, "max_future_ns": int(settings.max_future * 1e9)}
+    return {
+        "observation_model": settings.observation_model,
+        "max_future_ns": int(settings.max_future * 1e9),
+        "reorder_window_ns": int(settings.reorder_window * 1e9),
+    }

@@ -134,6 +134,15 @@ class NodeSettings:
         " of its covariance (pose_noise_std where that is zero) and the observation model is on",
         read_only=True,
     )
+    reorder_window: float = setting(
+        0.2,
+        "how long a received sample or episode command waits before it joins its episode, so that an episode command"
+        " published before a sample but received after it (it travels on a topic of its own) still applies first;"
+        " 0 = at once",
+        lo=0.0,
+        hi=10.0,
+        unit="s",
+    )
     max_future: float = setting(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
     stay_speed: float = pairing_setting("stay_speed")
     diagnostics_period: float = setting(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")

@@ -22,7 +22,11 @@ Admission of a sample, in this order (the first check that fails counts its reas
 Admitted samples then follow rules 1-5 of :mod:`irld_ros.core.pairing` (pairing by stamp,
 steps, episodes, commands by publication time, tasks).  Stamps and clocks are integer
 nanoseconds; "published" is the DDS source timestamp in the node and the message's
-position in log-time order in a bag.  No rclpy.
+position in log-time order in a bag.  "Received" is when the node took a message (a
+monotonic clock): paired samples and episode commands wait ``reorder_window_ns`` after it
+in a :class:`~irld_ros.core.pairing.ReorderWindow`, so that they are applied in
+publication order although they travel on separate topics (:meth:`SampleStream.release`);
+a bag passes no receipt time and is applied as it is read.  No rclpy.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from ..core.bounds import short_repr
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, successors
 from ..core.observation import pose_std_of_covariance
-from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, SamplePairer, Transition
+from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, ReorderWindow, SamplePairer, Transition
 from ..core.rejections import ACTION_NOT_FINITE, IN_FUTURE, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME
 
 POSE_VALUES = 7
@@ -60,6 +64,8 @@ class SampleStream:
         next_episode: id of the first episode opened.
         max_future_ns: a sample stamped more than this ahead of ``now_ns`` is refused
             (None: no such check).
+        reorder_window_ns: how long a received sample or command waits before it is
+            applied (:class:`~irld_ros.core.pairing.ReorderWindow`).
 
     Attributes:
         details: reason -> what the latest input refused for it had (for a log line).
@@ -76,6 +82,7 @@ class SampleStream:
         observation_model: bool = False,
         next_episode: int = 0,
         max_future_ns: int | None = None,
+        reorder_window_ns: int = 0,
     ) -> None:
         self.tile_map, self.geometry, self.rejected = tile_map, geometry, rejected
         self.details: dict[str, str] = {}
@@ -84,11 +91,16 @@ class SampleStream:
         self._assembler = EpisodeAssembler(
             successors(tile_map), settings, rejected=rejected, next_episode=next_episode, check_moves=not observation_model
         )
-        self.configure(settings, observation_model=observation_model, max_future_ns=max_future_ns)
+        self._window = ReorderWindow(reorder_window_ns)
+        self._last_received_ns: int | None = None
+        self.configure(settings, observation_model=observation_model, max_future_ns=max_future_ns, reorder_window_ns=reorder_window_ns)
 
-    def configure(self, settings: PairingSettings, *, observation_model: bool, max_future_ns: int | None) -> None:
+    def configure(
+        self, settings: PairingSettings, *, observation_model: bool, max_future_ns: int | None, reorder_window_ns: int = 0
+    ) -> None:
         """New settings; they apply to the next message."""
         self.settings, self.observation_model, self.max_future_ns = settings, observation_model, max_future_ns
+        self._window.window_ns = int(reorder_window_ns)
         self._pairer.configure(settings)
         self._assembler.configure(settings)
         self._assembler.check_moves = not observation_model
@@ -126,6 +138,11 @@ class SampleStream:
         return self._assembler.held_commands > 0
 
     @property
+    def waiting(self) -> int:
+        """Paired samples in the reorder window."""
+        return len(self._window)
+
+    @property
     def task(self) -> int:
         """The task of the episodes that begin from now on (rule 5 of :mod:`irld_ros.core.pairing`)."""
         return self._assembler.task
@@ -137,17 +154,30 @@ class SampleStream:
     def restart(self) -> None:
         """Forget every waiting sample, held command and the open episode (after a reset)."""
         self._pairer.clear()
+        self._window.clear()
         self._assembler.restart()
 
     # ------------------------------------------------------------ samples
 
-    def pose(self, frame_id: str, stamp_ns: int, values: Sequence[float], published: int, *, now_ns: int | None = None) -> list[Transition]:
+    def pose(
+        self,
+        frame_id: str,
+        stamp_ns: int,
+        values: Sequence[float],
+        published: int,
+        *,
+        now_ns: int | None = None,
+        received_ns: int | None = None,
+        after_loss: bool = False,
+    ) -> list[Transition]:
         """A pose (``values``: :data:`POSE_VALUES` float64, or :data:`POSE_WITH_COVARIANCE_VALUES`
         with its covariance, whose x and y variances give the pose's standard deviation,
-        :func:`~irld_ros.core.observation.pose_std_of_covariance`); the transitions it
-        completes (none if refused, counted)."""
+        :func:`~irld_ros.core.observation.pose_std_of_covariance`), received at
+        ``received_ns`` (``after_loss``: a pose before it on its topic was lost); the
+        transitions released by now (none if refused, counted)."""
+        self._received(received_ns)
         if not self._admitted(frame_id, stamp_ns, now_ns):
-            return []
+            return self.release(received_ns) if received_ns is not None else []
         std = math.nan  # not known: the observation model's pose_noise_std
         if len(values) == POSE_WITH_COVARIANCE_VALUES:
             std = pose_std_of_covariance(float(values[POSE_VALUES]), float(values[POSE_VALUES + 7]))
@@ -161,39 +191,79 @@ class SampleStream:
             self.rejected[POSE_OFF_MAP] += 1
             return []
         state = self.tile_map.state_of(*cell)
-        return self._assemble(self._pairer.add_pose(stamp_ns, state, published, ObservedPose(x, y, std)))
+        self._window.push(self._pairer.add_pose(stamp_ns, state, published, ObservedPose(x, y, std), after_loss=after_loss), received_ns)
+        return self.release(received_ns)
 
     def action(
-        self, frame_id: str, stamp_ns: int, values: Sequence[float], published: int, *, now_ns: int | None = None
+        self,
+        frame_id: str,
+        stamp_ns: int,
+        values: Sequence[float],
+        published: int,
+        *,
+        now_ns: int | None = None,
+        received_ns: int | None = None,
     ) -> list[Transition]:
-        """An intended velocity (``values``: :data:`TWIST_VALUES` float64, map frame); the
-        transitions it completes (none if refused, counted)."""
+        """An intended velocity (``values``: :data:`TWIST_VALUES` float64, map frame), received
+        at ``received_ns``; the transitions released by now (none if refused, counted)."""
+        self._received(received_ns)
         if not self._admitted(frame_id, stamp_ns, now_ns):
-            return []
+            return self.release(received_ns) if received_ns is not None else []
         finite = len(values) == TWIST_VALUES and all(math.isfinite(v) for v in values)
         action = action_of_velocity(float(values[0]), float(values[1]), stay_speed=self.settings.stay_speed) if finite else None
         if action is None:
             self.rejected[ACTION_NOT_FINITE] += 1
-            return []
-        return self._assemble(self._pairer.add_action(stamp_ns, action, published))
+            return self.release(received_ns) if received_ns is not None else []
+        self._window.push(self._pairer.add_action(stamp_ns, action, published), received_ns)
+        return self.release(received_ns)
 
-    def hold_command(self, text: str, published: int) -> bool:
-        """An episode command (rule 4), held until the first sample published after it; False
-        (and counted) if it is neither "start" nor "end"."""
-        return self._assembler.command(text, published)
+    def hold_command(self, text: str, published: int, received_ns: int | None = None) -> bool:
+        """An episode command (rule 4) received at ``received_ns``, held until the first sample
+        published after it or until it is due (:meth:`release`); False (and counted) if it is
+        neither "start" nor "end"."""
+        return self._assembler.command(text, published, received_ns)
 
-    def apply_held_commands(self, before: int | None = None) -> list[Transition]:
-        """Apply the held commands published before ``before`` (all if None): the poses
-        published before the newest of them no longer wait for their action; the
-        transitions that completes."""
-        newest = self._assembler.newest_held(before)
-        out = self._assemble(self._pairer.release(newest)) if newest is not None else []
-        self.episodes_ended += self._assembler.apply_commands(before)
-        return out
+    def release(self, now_ns: int | None = None) -> list[Transition]:
+        """Apply, in publication order, the paired samples and episode commands received at
+        least the reorder window before ``now_ns`` (everything if None); the transitions
+        they complete.
+
+        A due sample joins its episode after the held commands published before it.  A held
+        command with no due sample published after it applies once the window has passed
+        since it and since the last sample was received (the samples queued before it have
+        been taken, however far the node fell behind); the poses published before it that
+        still wait for their action go on unpaired first.
+        """
+        out: list[Transition] = []
+        window = self._window.window_ns
+        while True:
+            sample = self._window.due(now_ns)
+            if sample is not None:
+                out += self._assemble([sample])
+                continue
+            last = self._last_received_ns
+            quiet = now_ns is None or last is None or last + window <= now_ns
+            published = self._assembler.newest_due(now_ns, window) if quiet else None
+            front = self._window.front_source_ns
+            if published is None or (front is not None and front < published):
+                return out
+            if front is None:
+                out += self._assemble(self._pairer.release(published))
+            self.episodes_ended += self._assembler.apply_commands(published + 1)
 
     def flush(self) -> list[Transition]:
-        """The streams ended: the poses still waiting, unpaired; the transitions they complete."""
-        return self._assemble(self._pairer.flush())
+        """The streams ended: every sample and command waiting applied, then the poses still
+        waiting for their action, unpaired; the transitions they complete."""
+        return self.release(None) + self._assemble(self._pairer.flush())
+
+    def _received(self, received_ns: int | None) -> None:
+        if received_ns is not None:
+            self._last_received_ns = received_ns
+
+    @property
+    def late_commands(self) -> int:
+        """Episode commands that came after the first sample of an episode begun after them (no effect)."""
+        return self._assembler.late_commands
 
     def _admitted(self, frame_id: str, stamp_ns: int, now_ns: int | None) -> bool:
         if frame_id != self.geometry.frame_id:

@@ -165,15 +165,15 @@ class InputReaders:
         self._take_queued(1)
 
     def _pose(self, data: bytes, info: dict, now_ns: int) -> None:
-        """One serialized pose, the lock held."""
-        self.loss.taken("pose", info)
+        """One serialized pose, the lock held; one that follows a lost pose opens a new episode."""
+        lost = self.loss.taken("pose", info)
         self._poll_commands()  # a command published before this sample may still be queued
         taken = wire.pose_covariance_values(data) if self._covariance else wire.pose_values(data)
         if taken is None:
             self.ingest.reject_malformed("pose")
             return
         frame_id, stamp, values = taken
-        self.ingest.take_pose(frame_id, stamp, values, source_ns(info), now_ns=now_ns)
+        self.ingest.take_pose(frame_id, stamp, values, source_ns(info), now_ns=now_ns, after_loss=lost > 0)
 
     def _action(self, data: bytes, info: dict, now_ns: int) -> None:
         """One serialized action, the lock held."""
@@ -211,10 +211,11 @@ class InputReaders:
 
         "start"/"end" travel on their own topic, so the executor may take one while the
         last samples of its episode still wait in the pose/action readers, or take a
-        sample before the command published just before it.  So before a command is
-        applied the queued samples are handled, and before each sample the queued
-        commands are taken; a command applies just before the first sample published
-        after it (by DDS source timestamp).  ``taken``: messages the caller already handled.
+        sample before the command published just before it.  So before each sample the
+        queued commands are taken, and every sample and command waits ``reorder_window``
+        after it was taken before it is applied (:meth:`Ingest.release_due`, also on the
+        node's steady-clock timer): a command applies just before the first sample published after
+        it (by DDS source timestamp).  ``taken``: messages the caller already handled.
         """
         for _ in range(10 * self._settings().max_pending + 1000):  # bounded: new messages keep coming
             pose, action = take_queued_message(self.pose), take_queued_message(self.action)  # alternate: pairs form as they come
@@ -229,5 +230,4 @@ class InputReaders:
             taken += (pose is not None) + (action is not None)
         self.loss.drained(taken)
         with self._lock:
-            if self.ingest.has_held_commands:
-                self.ingest.apply_held_commands()
+            self.ingest.release_due()

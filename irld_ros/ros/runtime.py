@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from rclpy.callback_groups import CallbackGroup, MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.service import Service
 from std_srvs.srv import Trigger
@@ -42,6 +43,9 @@ from .parameters import unmatched_qos_overrides
 from .queries import QueryServices
 
 __all__ = ["LATCHED", "EstimatorRuntime"]
+
+REORDER_TICK_S = 0.05
+"""Period of the steady-clock timer that applies what waited out its reorder window (``reorder_window``)."""
 
 
 def trigger_service(node: Node, name: str, handler: Callable[[], tuple[bool, str]], group: CallbackGroup | None = None) -> Service:
@@ -87,6 +91,8 @@ class EstimatorRuntime:
         self.queries = QueryServices(node, c, services)
         periodic = [(settings.diagnostics_period, self._publish_diagnostics), (0.1, c.tick), (settings.log_sync_period, c.sync_log)]
         self._timers = [node.create_timer(t, f, callback_group=timers) for t, f in periodic if t > 0]
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # the reorder window is real time, whatever the node's clock
+        self._timers.append(node.create_timer(REORDER_TICK_S, c.release_due, callback_group=timers, clock=steady))
         for line in unmatched_qos_overrides(node):
             c.log.warning(line)
         if loaded is not None:

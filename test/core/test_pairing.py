@@ -10,7 +10,17 @@ import pytest
 from irld_ros.core.errors import ParameterError
 from irld_ros.core.gridworld import successors
 from irld_ros.core.maps.thesis import designed_map
-from irld_ros.core.pairing import UNOBSERVED, EpisodeAssembler, PairedSample, PairingSettings, SamplePairer, Transition, to_transitions
+from irld_ros.core.pairing import (
+    REORDER_BOUND,
+    UNOBSERVED,
+    EpisodeAssembler,
+    PairedSample,
+    PairingSettings,
+    ReorderWindow,
+    SamplePairer,
+    Transition,
+    to_transitions,
+)
 from irld_ros.interfaces import (
     ACTION_WITHOUT_POSE,
     BAD_EPISODE_COMMAND,
@@ -222,11 +232,21 @@ def test_apply_commands_applies_the_held_ones_at_once():
 
 
 def test_held_commands_are_bounded():
-    asm, _ = _assembler(max_pending=2)
+    asm, _ = _assembler(max_pending=2)  # a node far behind holds many commands taken ahead of their samples
     asm.add(PairedSample(0, st(0, 0), 1, source_ns=1))
-    for t in (2, 3, 4):
+    for t in range(2, REORDER_BOUND + 3):
         asm.command("start", published=t)
-    assert asm.held_commands == 2 and not asm.in_episode  # the oldest was applied at once
+    assert asm.held_commands == REORDER_BOUND and not asm.in_episode  # the oldest was applied at once
+
+
+def test_a_command_published_before_the_open_episode_began_has_no_effect():
+    asm, _ = _assembler()
+    asm.add(PairedSample(0, st(0, 0), 4, source_ns=10))
+    asm.command("start", published=5)  # came late: the episode it starts began at 10
+    tr, ended = asm.add(PairedSample(S // 2, st(0, 0), 4, source_ns=20))
+    assert tr is not None and not ended and asm.late_commands == 1
+    asm.command("end", published=25)
+    assert asm.add(PairedSample(S, st(0, 0), 4, source_ns=30)) == (None, True) and asm.late_commands == 1
 
 
 def test_restart_forgets_held_commands_and_the_open_episode():
@@ -274,6 +294,41 @@ def test_a_step_with_no_sample_near_its_time_ends_the_episode():
     assert asm.add(PairedSample(S // 2, st(0, 1), 1))[0] is not None
     tr, ended = asm.add(PairedSample(S + S // 2 + 10 * MS, st(0, 3), 1))  # the step at 1 s has no sample: 2 cells apart
     assert tr is None and ended and asm.gap_splits == 1 and asm.episode == 1
+
+
+def test_a_sample_after_a_lost_one_opens_a_new_episode_unless_step_times_say_no_step_was_lost():
+    asm, _ = _assembler()
+    asm.add(PairedSample(0, st(0, 0), 1))
+    assert asm.add(PairedSample(S // 2, st(0, 1), 1))[0] is not None
+    tr, ended = asm.add(PairedSample(S, st(0, 2), 1, after_loss=True))  # one step apart, but a step between was lost
+    assert tr is None and ended and asm.episode == 1 and asm.gap_splits == 1
+    tracker, _ = _assembler(step_period=0.5)  # 20 Hz samples of 0.5 s steps: a lost sample within a step loses no step
+    tracker.add(PairedSample(0, st(0, 0), 1))
+    tr, ended = tracker.add(PairedSample(S // 2 + S // 20, st(0, 1), 1, after_loss=True))
+    assert tr is not None and not ended and tracker.episode == 0
+
+
+def test_the_reorder_window_holds_each_sample_for_its_length_after_receipt():
+    window = ReorderWindow(200 * MS, bound=3)
+    window.push([PairedSample(0, 1, 1, source_ns=5)], received_ns=100 * MS)
+    window.push([PairedSample(1, 2, 1, source_ns=6)], received_ns=150 * MS)
+    assert window.front_source_ns == 5 and window.due(299 * MS) is None
+    assert window.due(300 * MS).source_ns == 5 and window.due(300 * MS) is None and window.due(350 * MS).source_ns == 6
+    window.push([PairedSample(i, 1, 1, source_ns=i) for i in range(4)], received_ns=0)
+    assert window.due(-(10**9)).source_ns == 0, "beyond the bound the oldest is due at once"
+    assert window.due(None).source_ns == 1 and len(window) == 2, "None: everything is due"
+    bag = ReorderWindow(200 * MS)
+    bag.push([PairedSample(0, 1, 1)], received_ns=None)
+    assert bag.due(0) is not None, "received at no known time (a bag): due at once"
+
+
+def test_held_commands_are_due_a_window_after_receipt_and_kept_in_publication_order():
+    asm, _ = _assembler()
+    assert asm.command("start", 30, received=100) and asm.command("end", 20, received=150)
+    assert asm.newest_due(250, window_ns=200) is None and asm.newest_due(300, window_ns=200) == 30
+    assert asm.newest_due(None, window_ns=200) == 30
+    asm.add(PairedSample(0, st(0, 0), 1, source_ns=10))
+    assert asm.apply_commands(25) == 1 and asm.held_commands == 1, "the end (published at 20) applied, the start waits"
 
 
 def test_episode_ids_continue_from_next_episode():

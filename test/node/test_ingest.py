@@ -30,7 +30,10 @@ class Feed:
     def __init__(self, directory, **settings) -> None:
         self.directory = directory
         self.due = 0
+        settings.setdefault("reorder_window", 0.0)  # applied as received; the window's own tests set it
         self.ingest = Ingest(NodeSettings().with_updates(**settings), on_update_due=self._due)
+        self.clock_ns = 0
+        self.ingest.monotonic_ns = lambda: self.clock_ns  # when each message is received
         self.open_map()
 
     def _due(self) -> None:
@@ -145,7 +148,7 @@ def test_a_held_end_applies_before_the_first_sample_published_after_it(tmp_path)
     assert feed.due == 1, "the episode end asked for an update"
     assert not ing.hold_command("restart", 20) and ing.rejected[I.BAD_EPISODE_COMMAND] == 1
     assert ing.hold_command("start", 30)
-    ing.apply_held_commands()  # no later sample: applied by the drain's end
+    ing.release_due()  # no later sample: applied by the drain's end
     feed.walk(ROW0[5:7], t0_ns=NOW - 10**9 + 60 * MS, source0=40)
     assert [r.episode for r in ing.buffer.records()][-1:] == [2]
 
@@ -249,5 +252,67 @@ def test_a_last_pose_without_action_completes_the_episode_and_is_no_rejection(tm
     feed.pose(ROW0[3], t, 7)  # the last pose: no action follows it
     assert feed.ingest.accepted == 2  # the last pose waits for its action
     assert feed.ingest.hold_command("end", 8)
-    feed.ingest.apply_held_commands()
+    feed.ingest.release_due()
     assert feed.ingest.accepted == 3 and not feed.ingest.rejected, dict(feed.ingest.rejected)
+
+
+def one_step_episodes(feed: Feed, order: list[str]) -> None:
+    """Two one-step episodes on the top row, (0, 0) stay (0, 0) and (0, 1) stay (0, 1),
+    bracketed by "end" published between them at source stamp 25; ``order`` is the order in
+    which the node receives the messages ("end" and the sample names a1 a2 b1 b2), 1 ms apart."""
+    t0 = NOW - 10**9
+    samples = {
+        "a1": (ROW0[0], t0, 10),
+        "a2": (ROW0[0], t0 + 500 * MS, 20),
+        "b1": (ROW0[1], t0 + 10**9, 30),
+        "b2": (ROW0[1], t0 + 1500 * MS, 40),
+    }
+    for name in order:
+        feed.clock_ns += MS
+        if name == "end":
+            assert feed.ingest.hold_command("end", 25)
+            continue
+        cell, t, src = samples[name]
+        feed.pose(cell, t, src)
+        feed.action(STAY, t, src + 1)
+
+
+def test_an_end_received_after_the_sample_published_after_it_still_applies_first(tmp_path):
+    """The race of two topics: "end" published before b1 but received after it.  Held for the
+    reorder window, b1 waits; the late "end" arrives within the window and applies first."""
+    for window, joined in ((0.2, 0), (0.0, 1)):  # without a window b1 joins the first episode
+        (tmp_path / str(window)).mkdir()
+        feed = Feed(tmp_path / str(window), reorder_window=window, update_on_episode_end=False)
+        one_step_episodes(feed, ["a1", "a2", "b1", "end", "b2"])
+        feed.clock_ns += 10**9  # the window has passed: the node's tick releases what waits
+        feed.ingest.release_due()
+        records = feed.ingest.buffer.records()
+        assert sum(r.s != r.s_next for r in records) == joined, records
+        if not joined:
+            assert [(r.s, r.s_next, r.episode) for r in records] == [(0, 0, 0), (1, 1, 1)]
+
+
+def test_samples_and_commands_wait_the_reorder_window_then_the_tick_applies_them(tmp_path):
+    feed = Feed(tmp_path, reorder_window=0.2)
+    one_step_episodes(feed, ["a1", "a2", "end"])
+    ing = feed.ingest
+    assert ing.accepted == 0 and ing.waiting == 2 and ing.has_held_commands and feed.due == 0
+    feed.clock_ns += 150 * MS
+    ing.release_due()
+    assert ing.accepted == 0, "still inside the window"
+    feed.clock_ns += 100 * MS
+    ing.release_due()
+    assert ing.accepted == 1 and ing.waiting == 0 and not ing.has_held_commands
+    assert feed.due == 1, "the end applied once its window passed, and asked for an update"
+
+
+def test_a_pose_after_a_lost_one_opens_a_new_episode_whatever_its_cell(tmp_path):
+    feed = Feed(tmp_path, update_on_episode_end=False)  # the observation model on: no impossible-move split
+    ing = feed.ingest
+    t0 = NOW - 10**9
+    for i, (cell, lost) in enumerate([(ROW0[0], False), (ROW0[1], False), (ROW0[3], True), (ROW0[4], False)]):
+        t = t0 + i * 500 * MS
+        ing.take_pose("map", t, pose_values(GEOMETRY.cell_center(*cell)), 2 * i, now_ns=NOW, after_loss=lost)
+        feed.action(RIGHT, t, 2 * i + 1)
+    s = [TILE_MAP.state_of(*c) for c in (ROW0[0], ROW0[1], ROW0[3], ROW0[4])]
+    assert [(r.s, r.s_next, r.episode) for r in ing.buffer.records()] == [(s[0], s[1], 0), (s[2], s[3], 1)]

@@ -124,6 +124,7 @@ def run_burst(tmp_path, *, writer: Qos, reader_overrides: list[str], pairs: int)
             return counts[-1] + int(diag.get("lost.pose.sequence_gaps", "0")) >= pairs or counts[-20:].count(counts[-1]) == 20
 
         wait_for(settled, 120, "the node to take the burst", interval=0.0)
+        wait_for(lambda: listener.fresh_diag()["reorder_waiting"] == "0", 10, "the reorder window to empty")
         return listener.fresh_diag()
     finally:
         spinner.close()
