@@ -1,5 +1,6 @@
 """What trust under trackers costs: the default ED fit at 64^2 with actions, pose-only and from
-noisy poses, and a warm update at 128^2, through the one fit entry (``fit_dynamics``).
+noisy poses (the noise told, and estimated as the node and ``irld-ros estimate`` do by default),
+and a warm update at 128^2, through the one fit entry (``fit_dynamics``).
 
 It uses only the fit entry's long-standing arguments, so the same script times an older
 checkout side by side (``PYTHONPATH=<other checkout> python benchmarks/bench_trust.py
@@ -78,6 +79,13 @@ def rows(repeats: int) -> list[dict]:
             "row": "fit 64^2, poses with 0.3 cell noise (told)",
             "seconds": median_seconds(
                 lambda: fit_dynamics(m64, config, empty_transitions(), pose_episodes=episodes, geometry=geometry, pose_noise_std=0.3),
+                repeats,
+            ),
+        },
+        {
+            "row": "fit 64^2, poses with 0.3 cell noise (estimated)",
+            "seconds": median_seconds(
+                lambda: fit_dynamics(m64, config, empty_transitions(), pose_episodes=episodes, geometry=geometry, estimate_pose_noise=True),
                 repeats,
             ),
         },

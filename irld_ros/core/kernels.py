@@ -401,6 +401,171 @@ def bicgstab(
     return x, it, ok
 
 
+# ------------------------------------------------------------------ observation model
+
+
+@numba.njit(**JIT)
+def chain_moves(
+    pose_ptr: np.ndarray,
+    episode_ptr: np.ndarray,
+    state: np.ndarray,
+    nexts: np.ndarray,
+    action: np.ndarray,
+    offset: np.ndarray,
+    tile: np.ndarray,
+    probs: np.ndarray,
+    pi: np.ndarray,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """``move[i, o]``: the probability that candidate i reaches the next pose's candidate
+    ``nexts[i, o]``, summed over the outcomes that reach it into the first of them (0 for the
+    others): ``T(s' | s, a)``, or ``sum_b pi(b | s) T(s' | s, b)`` for an unobserved action
+    (``a = -1``), as :func:`~.observation.e_step`'s moves (arguments as :func:`chain_posteriors`)."""
+    O, A = nexts.shape[1], probs.shape[1]
+    move = np.zeros((state.size, O))
+    for ep in range(episode_ptr.size - 1):
+        off = offset[ep]
+        for p in range(episode_ptr[ep], episode_ptr[ep + 1] - 1):
+            a = action[p]
+            for i in range(pose_ptr[p], pose_ptr[p + 1]):
+                s = state[i] + off
+                k = tile[s]
+                for o in range(O):
+                    j = nexts[i, o]
+                    if j < 0:
+                        continue
+                    if a >= 0:
+                        out = probs[k, a, o]
+                    else:
+                        out = 0.0
+                        for b in range(A):
+                            out += pi[s, b] * probs[k, b, o]
+                    first = o
+                    for o2 in range(o):
+                        if nexts[i, o2] == j:
+                            first = o2
+                            break
+                    move[i, first] += out
+    return move
+
+
+@numba.njit(**JIT)
+def chain_posteriors(
+    log_obs: np.ndarray,
+    pose_ptr: np.ndarray,
+    episode_ptr: np.ndarray,
+    state: np.ndarray,
+    nexts: np.ndarray,
+    action: np.ndarray,
+    offset: np.ndarray,
+    tile: np.ndarray,
+    probs: np.ndarray,
+    pi: np.ndarray,
+    floor: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:  # pragma: no cover - compiled
+    """Forward-backward over every episode's candidate cells (:func:`~.observation.forward_backward`,
+    Rabiner 1989 eq. 18-27 with per-step scaling) without forming the (C_t, C_{t+1}) move
+    matrices: a move is sparse (at most 5 successors of a candidate among the next pose's
+    candidates, :func:`chain_moves`) plus ``floor`` for every pair, so a step costs O(5 C).
+
+    Candidates of all poses are flat: pose p's are ``pose_ptr[p]:pose_ptr[p + 1]``, episode e's
+    poses ``episode_ptr[e]:episode_ptr[e + 1]``; candidate i is ``state[i]`` (plus the episode's
+    task ``offset[e]`` in ``tile`` / ``pi``), its log emission ``log_obs[i]``, and its outcome o
+    reaches the next pose's candidate ``nexts[i, o]`` (local index; -1 none, and -1 on an
+    episode's last pose); ``action[p]`` is the action taken at pose p (-1 unobserved, -2 the last
+    pose).  Returns ``gamma`` (N,) ``P(s_t | y)``, ``xi`` (N, 5) ``P(s_t, s_{t+1} | y)`` of the
+    pair candidate i and its outcome o's candidate (floor included; 0 where o reaches no
+    candidate or an earlier outcome reaches the same one), each episode's ``log p(y)`` and -1,
+    or the pose at which no candidate is one move from the last ones (then nothing else holds)."""
+    N, O = log_obs.size, nexts.shape[1]
+    move = chain_moves(pose_ptr, episode_ptr, state, nexts, action, offset, tile, probs, pi)
+    gamma = np.zeros(N)
+    xi = np.zeros((N, O))
+    log_c = np.zeros(episode_ptr.size - 1)
+    alpha = np.empty(N)
+    beta = np.empty(N)
+    e = np.empty(N)
+    for ep in range(episode_ptr.size - 1):
+        p0, p1 = episode_ptr[ep], episode_ptr[ep + 1]
+        off = offset[ep]
+        for p in range(p0, p1):  # emissions (an observed action weighs its cell by pi(a | s)), shifted by their max
+            c0, c1 = pose_ptr[p], pose_ptr[p + 1]
+            a = action[p]
+            m = -np.inf
+            for i in range(c0, c1):
+                v = log_obs[i]
+                if a >= 0:
+                    v += np.log(max(pi[state[i] + off, a], 1e-300))
+                e[i] = v
+                m = max(m, v)
+            z = 0.0
+            for i in range(c0, c1):
+                e[i] = np.exp(e[i] - m)
+                z += e[i]
+            if p == p0:
+                for i in range(c0, c1):
+                    alpha[i] = e[i] / z
+                log_c[ep] += np.log(z) + m - np.log(c1 - c0)
+                continue
+            q0 = pose_ptr[p - 1]
+            mass = 0.0
+            for i in range(q0, c0):
+                mass += alpha[i]
+            for j in range(c0, c1):
+                alpha[j] = floor * mass
+            for i in range(q0, c0):
+                for o in range(O):
+                    j = nexts[i, o]
+                    if j >= 0:
+                        alpha[c0 + j] += alpha[i] * move[i, o]
+            zz = 0.0
+            for j in range(c0, c1):
+                alpha[j] *= e[j]
+                zz += alpha[j]
+            if not zz > 0.0:
+                return gamma, xi, log_c, p
+            for j in range(c0, c1):
+                alpha[j] /= zz
+            log_c[ep] += np.log(zz) + m
+        for i in range(pose_ptr[p1 - 1], pose_ptr[p1]):
+            beta[i] = 1.0
+        for p in range(p1 - 2, p0 - 1, -1):
+            c0, c1, n1 = pose_ptr[p], pose_ptr[p + 1], pose_ptr[p + 2]
+            eb_sum = 0.0
+            for j in range(c1, n1):
+                eb_sum += e[j] * beta[j]
+            total = 0.0
+            for i in range(c0, c1):
+                b = floor * eb_sum
+                for o in range(O):
+                    j = nexts[i, o]
+                    if j >= 0:
+                        b += move[i, o] * e[c1 + j] * beta[c1 + j]
+                beta[i] = b
+                total += alpha[i] * b
+            bsum = 0.0
+            for i in range(c0, c1):  # xi of the pairs one move joins (the floor's share of all others is in total)
+                for o in range(O):
+                    j = nexts[i, o]
+                    first = j >= 0
+                    for o2 in range(o):
+                        if nexts[i, o2] == j:
+                            first = False
+                    if first:
+                        xi[i, o] = alpha[i] * (move[i, o] + floor) * e[c1 + j] * beta[c1 + j] / total
+                bsum += beta[i]
+            for i in range(c0, c1):
+                beta[i] /= bsum
+        for p in range(p0, p1):
+            c0, c1 = pose_ptr[p], pose_ptr[p + 1]
+            g = 0.0
+            for i in range(c0, c1):
+                gamma[i] = alpha[i] * beta[i]
+                g += gamma[i]
+            for i in range(c0, c1):
+                gamma[i] /= g
+    return gamma, xi, log_c, -1
+
+
 # ------------------------------------------------------------------ set-up
 
 
@@ -423,6 +588,12 @@ def warm() -> float:
     entry = np.arange(S * (1 + O), dtype=np.int64).reshape(S, 1 + O).T.copy()
     column = np.concatenate([np.arange(S)[None], succ_t]).astype(np.int32)
     bicgstab(take(data, entry), column, rng.random(S), np.zeros(S), 1e-8, 100)
+    pose_ptr, episode_ptr = np.arange(0, 9, 3, dtype=np.int64), np.array([0, 2], dtype=np.int64)
+    nexts = np.where(np.arange(6 * O).reshape(6, O) % 3 < 2, 0, -1)
+    nexts[3:] = -1
+    pi = rng.dirichlet(np.ones(A), size=S)
+    chain_posteriors(-rng.random(6), pose_ptr, episode_ptr, np.arange(6, dtype=np.int64), nexts, np.array([-1, -2], dtype=np.int64),
+                     np.zeros(1, dtype=np.int64), np.zeros(S, dtype=np.int64), tables, pi, 1e-12)  # fmt: skip
     return time.perf_counter() - t0
 
 

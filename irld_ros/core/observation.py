@@ -6,8 +6,10 @@ Markov chain with ``P(s_{t+1} | s_t) = T_theta(s_{t+1} | s_t, a_t)`` where the a
 a_t is observed, and ``sum_a pi_theta(a | s_t) T_theta(s_{t+1} | s_t, a)`` where it is
 not (:mod:`irld_ros.core.estimators.latent`); an observed action also weighs its cell by
 ``pi_theta(a_t | s_t)`` (the complete-data likelihood of eq. 2.10).  The candidate cells of a pose are those
-within ``CANDIDATE_RADIUS`` standard deviations of it (at least the nearest cell), so
-forward-backward costs O(L C^2) for C candidates per pose.
+within ``CANDIDATE_RADIUS`` standard deviations of it (at least the nearest cell), and a
+move joins a candidate to at most 5 of the next pose's, so the compiled forward-backward
+(:func:`.kernels.chain_posteriors`) costs O(5 L C) for C candidates per pose (the numpy
+reference, dense move matrices, O(L C^2)).
 
 :func:`e_step` is the E-step: the posterior ``xi_t(s, s')`` of each
 consecutive pair of cells, as weighted transitions (s, a_t, s') that any estimator
@@ -31,6 +33,7 @@ from .dynamics import state_outcome_probs
 from .errors import ParameterError
 from .geometry import GridGeometry
 from .gridworld import TileMap, successors
+from .planning import compiled_kernels
 
 if TYPE_CHECKING:
     from .estimators.base import Estimate, Estimator, IRLDProblem  # noqa: F401
@@ -111,28 +114,39 @@ def episodes_of_transitions(transitions: Sequence[Any], *, weights: np.ndarray |
 
 def candidates(point: np.ndarray, geometry: GridGeometry, tile_map: TileMap, std: float) -> tuple[np.ndarray, np.ndarray]:
     """The candidate states of one pose and ``log N(point; centre(s), std^2 I)`` of each (up to a constant)."""
+    return candidate_sets(np.asarray(point, dtype=np.float64)[None], np.array([float(std)]), geometry, tile_map)[0]
+
+
+def candidate_sets(points: np.ndarray, stds: np.ndarray, geometry: GridGeometry, tile_map: TileMap) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per pose (``points`` (n, 2), ``stds`` (n,) m) its candidate states, the cells whose centre
+    is within :data:`CANDIDATE_RADIUS` stds (at least the nearest), and their log emissions
+    ``-|y - centre(s)|^2 / (2 std^2)``; the poses of one window size at a time."""
     H, W = tile_map.shape
     res = geometry.resolution
-    col = (float(point[0]) - geometry.origin_x) / res
-    row_from_bottom = (float(point[1]) - geometry.origin_y) / res
-    reach = max(1, int(np.ceil(CANDIDATE_RADIUS * std / res)))
-    r0, c0 = H - 1 - int(np.floor(row_from_bottom)), int(np.floor(col))
-    rows: np.ndarray = np.arange(r0 - reach, r0 + reach + 1)
-    cols: np.ndarray = np.arange(c0 - reach, c0 + reach + 1)
-    if not tile_map.wrap:  # on a wrapping map a cell across the edge is a candidate too
-        rows, cols = rows[(rows >= 0) & (rows < H)], cols[(cols >= 0) & (cols < W)]
-    rr, cc = np.meshgrid(rows, cols, indexing="ij")
-    rr, cc = rr.reshape(-1), cc.reshape(-1)
-    cx = geometry.origin_x + (cc + 0.5) * res
-    cy = geometry.origin_y + (H - 1 - rr + 0.5) * res
-    d2 = (cx - point[0]) ** 2 + (cy - point[1]) ** 2
-    keep = d2 <= max((CANDIDATE_RADIUS * std) ** 2, float(np.min(d2)) if d2.size else 0.0)
-    states, log_obs = (rr[keep] % H) * W + cc[keep] % W, -0.5 * d2[keep] / std**2
-    if tile_map.wrap and np.unique(states).size < states.size:  # a map narrower than the radius: one entry per cell
-        order = np.argsort(-log_obs)
-        states, first = np.unique(states[order], return_index=True)
-        log_obs = log_obs[order][first]
-    return states.astype(np.int64), log_obs
+    points, stds = np.asarray(points, dtype=np.float64).reshape(-1, 2), np.asarray(stds, dtype=np.float64).reshape(-1)
+    reach = np.maximum(1, np.ceil(CANDIDATE_RADIUS * stds / res).astype(np.int64))
+    out: list[tuple[np.ndarray, np.ndarray]] = [(np.zeros(0, dtype=np.int64), np.zeros(0))] * len(points)
+    for R in np.unique(reach):
+        idx = np.flatnonzero(reach == R)
+        y, sd = points[idx], stds[idx, None]
+        r0 = H - 1 - np.floor((y[:, 1] - geometry.origin_y) / res).astype(np.int64)
+        c0 = np.floor((y[:, 0] - geometry.origin_x) / res).astype(np.int64)
+        dr, dc = (x.reshape(-1) for x in np.meshgrid(np.arange(-R, R + 1), np.arange(-R, R + 1), indexing="ij"))
+        rr, cc = r0[:, None] + dr[None, :], c0[:, None] + dc[None, :]
+        inside = np.ones(rr.shape, dtype=bool) if tile_map.wrap else (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+        d2 = (geometry.origin_x + (cc + 0.5) * res - y[:, :1]) ** 2 + (geometry.origin_y + (H - 1 - rr + 0.5) * res - y[:, 1:]) ** 2
+        nearest = np.min(np.where(inside, d2, np.inf), axis=1, keepdims=True)
+        keep = inside & (d2 <= np.maximum((CANDIDATE_RADIUS * sd) ** 2, np.where(np.isfinite(nearest), nearest, 0.0)))
+        states, log_obs = (rr % H) * W + cc % W, -0.5 * d2 / sd**2
+        narrow = tile_map.wrap and 2 * R + 1 > min(H, W)  # the window wraps onto itself: one entry per cell
+        for row, k in enumerate(idx):
+            st, lo = states[row][keep[row]], log_obs[row][keep[row]]
+            if narrow:
+                order = np.argsort(-lo)
+                st, first = np.unique(st[order], return_index=True)
+                lo = lo[order][first]
+            out[k] = (st.astype(np.int64), lo)
+    return out
 
 
 def forward_backward(log_obs: list[np.ndarray], moves: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray], float]:
@@ -179,21 +193,36 @@ def forward_backward(log_obs: list[np.ndarray], moves: list[np.ndarray]) -> tupl
 class PoseChain:
     """What the E-step of one episode needs that does not depend on theta: per pose t the
     candidate states ``states[t]`` and their ``log_obs[t]``, per transition t the outcome
-    hits ``hits[t]`` (C_t, 5, C_{t+1}) (outcome o of candidate i reaches candidate j), the
-    actions and the steps' weights; per pose its std (m), whether that is the model's
+    successors ``nexts[t]`` (C_t, 5) (outcome o of candidate i reaches candidate
+    ``nexts[t][i, o]`` of pose t + 1; -1 none), the actions and the steps' weights; per pose its std (m), whether that is the model's
     ``pose_noise_std`` (not the pose's own) and the Gaussian's log normaliser
     ``-log(2 pi std^2)`` (with the resolution's cell area, so evidences at different
     noise levels compare)."""
 
     states: list[np.ndarray]
     log_obs: list[np.ndarray]
-    hits: list[np.ndarray]
+    nexts: list[np.ndarray]
     actions: np.ndarray
     weights: np.ndarray
     task: int = 0
     stds: np.ndarray = field(default_factory=lambda: np.zeros(0))
     model_noise: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     log_norm: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def hits(self) -> list[np.ndarray]:
+        """Per transition t the outcome hits (C_t, 5, C_{t+1}): outcome o of candidate i reaches candidate j."""
+        return [n[:, :, None] == np.arange(len(s))[None, None, :] for n, s in zip(self.nexts, self.states[1:])]
+
+
+def next_candidates(states: np.ndarray, following: np.ndarray, succ: np.ndarray) -> np.ndarray:
+    """(C, 5): the index in ``following`` (the next pose's candidate states, distinct) of each
+    outcome's successor of ``states``; -1 where it is none of them."""
+    order = np.argsort(following, kind="stable")
+    ranked = following[order]
+    target = succ[states]
+    at = np.minimum(np.searchsorted(ranked, target), ranked.size - 1)
+    return np.where(ranked[at] == target, order[at], -1)
 
 
 def pose_stds(episode: NoisyEpisode, pose_noise_std: float) -> np.ndarray:
@@ -222,8 +251,8 @@ def pose_chains(episodes: list[NoisyEpisode], *, tile_map: TileMap, geometry: Gr
     chains = []
     for ep in episodes:
         stds = pose_stds(ep, pose_noise_std)
-        cand = [candidates(p, geometry, tile_map, float(sd)) for p, sd in zip(np.asarray(ep.points, dtype=np.float64), stds)]
-        hits = [succ[s][:, :, None] == s2[None, None, :] for (s, _), (s2, _) in zip(cand, cand[1:])]
+        cand = candidate_sets(np.asarray(ep.points, dtype=np.float64), stds, geometry, tile_map)
+        nexts = [next_candidates(s, s2, succ) for (s, _), (s2, _) in zip(cand, cand[1:])]
         weights = np.ones(len(ep.actions)) if ep.weights is None else np.asarray(ep.weights, dtype=np.float64)
         given = np.full(len(stds), np.nan) if ep.stds is None else np.asarray(ep.stds, dtype=np.float64)
         model = ~(np.isfinite(given) & (given > 0))
@@ -232,7 +261,7 @@ def pose_chains(episodes: list[NoisyEpisode], *, tile_map: TileMap, geometry: Gr
             PoseChain(
                 [c[0] for c in cand],
                 [c[1] for c in cand],
-                hits,
+                nexts,
                 np.asarray(ep.actions, dtype=np.int64),
                 weights,
                 ep.task,
@@ -257,14 +286,106 @@ class EStep(NamedTuple):
     certainty: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> EStep:
+def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray, kernels: str | None = None) -> EStep:
     """The E-step: each episode's posterior pairs ``xi_t(s, s')`` under the dynamics
     ``probs`` (K, 5, 5) and policy ``pi`` (S, 5) (a task union's: the episode's task's
     rows, :mod:`irld_ros.core.tasks`), as transitions weighted by ``xi`` (weights below
     :data:`MIN_WEIGHT` and pairs no single move joins left out, each step's weights
     renormalised to the step's own weight), of the episode's task; with the evidence and
     the noise statistics of :class:`EStep`; ``certainty`` (N,) is each transition's
-    posterior share of its step (1 where the step's cells are certain)."""
+    posterior share of its step (1 where the step's cells are certain).
+
+    ``kernels`` (:data:`~.planning.KERNELS`): numba runs the forward-backward of all
+    episodes in :func:`.kernels.chain_posteriors` (O(5 C) a step, the move matrices never
+    formed), numpy the reference :func:`e_step_reference`; they agree to rounding."""
+    jit = compiled_kernels(kernels)
+    if jit is None or not chains:
+        return e_step_reference(chains, tile_map=tile_map, probs=probs, pi=pi)
+    pack = ChainPack.of(chains, int(np.asarray(tile_map.tiles).size))
+    gamma, xi, log_c, bad = jit.chain_posteriors(
+        pack.log_obs,
+        pack.pose_ptr,
+        pack.episode_ptr,
+        pack.state,
+        pack.nexts,
+        pack.action,
+        pack.offset,
+        np.ascontiguousarray(tile_map.tile_of_state, dtype=np.int64),
+        np.ascontiguousarray(probs, dtype=np.float64),
+        np.ascontiguousarray(pi, dtype=np.float64),
+        MOVE_FLOOR,
+    )
+    if bad >= 0:
+        t = int(bad - pack.episode_ptr[np.searchsorted(pack.episode_ptr, bad, side="right") - 1])
+        raise ParameterError(f"step {t}: no candidate cell of the pose is one move from the last ones; pose_noise_std too small?")
+    evidence = float(np.sum(log_c)) + pack.log_norm
+    model = pack.model_noise[pack.pose]
+    squared = float(np.sum(gamma[model] * (-2.0 * pack.std[pack.pose[model]] ** 2 * pack.log_obs[model])))
+    poses = int(np.count_nonzero(pack.model_noise))
+    i, o = np.nonzero((xi >= MIN_WEIGHT) & (pack.nexts >= 0))
+    if i.size == 0:
+        return EStep(empty_transitions(), evidence, squared, poses)
+    p, j = pack.pose[i], pack.nexts[i, o]
+    order = np.lexsort((j, i))  # as the reference: by candidate pair (i, j) of each step
+    i, p, j, x = i[order], p[order], j[order], xi[i, o][order]
+    share = x / np.bincount(p, weights=x, minlength=pack.pose_ptr.size - 1)[p]
+    s_next = pack.state[pack.pose_ptr[p + 1] + j]
+    episode = pack.pose_episode[p]
+    tasks = pack.task[episode]
+    data = Transitions(pack.state[i], pack.action[p], s_next, episode, pack.weight[p] * share, tasks)
+    return EStep(data, evidence, squared, poses, share)
+
+
+class ChainPack(NamedTuple):
+    """:class:`PoseChain` s flat, as :func:`.kernels.chain_posteriors` takes them: per
+    candidate its ``state``, ``log_obs`` and ``nexts`` (-1 rows on an episode's last pose) and
+    ``pose``; per pose ``pose_ptr`` (its candidates), ``action`` (-2 on the last pose),
+    ``weight`` (its step's; 0 on the last), ``std``, ``model_noise`` and ``pose_episode``; per
+    episode ``episode_ptr`` (its poses), ``task`` and ``offset`` (the task's first state);
+    ``log_norm`` the Gaussians' log normalisers summed."""
+
+    state: np.ndarray
+    log_obs: np.ndarray
+    nexts: np.ndarray
+    pose: np.ndarray
+    pose_ptr: np.ndarray
+    action: np.ndarray
+    weight: np.ndarray
+    std: np.ndarray
+    model_noise: np.ndarray
+    pose_episode: np.ndarray
+    episode_ptr: np.ndarray
+    task: np.ndarray
+    offset: np.ndarray
+    log_norm: float
+
+    @staticmethod
+    def of(chains: list[PoseChain], cells: int) -> ChainPack:
+        """The pack of ``chains`` on a map of ``cells`` cells per task."""
+        sizes = np.array([len(s) for c in chains for s in c.states], dtype=np.int64)
+        n_poses = np.array([len(c.states) for c in chains], dtype=np.int64)
+        last = [np.full((len(c.states[-1]), 5), -1, dtype=np.int64) for c in chains]
+        task = np.array([c.task for c in chains], dtype=np.int64)
+        return ChainPack(
+            np.concatenate([s for c in chains for s in c.states]).astype(np.int64),
+            np.concatenate([lo for c in chains for lo in c.log_obs]).astype(np.float64),
+            np.concatenate([n for c, end in zip(chains, last) for n in (*c.nexts, end)]).astype(np.int64),
+            np.repeat(np.arange(sizes.size), sizes),
+            np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            np.concatenate([np.append(c.actions, -2) for c in chains]).astype(np.int64),
+            np.concatenate([np.append(c.weights, 0.0) for c in chains]).astype(np.float64),
+            np.concatenate([c.stds for c in chains]).astype(np.float64),
+            np.concatenate([c.model_noise for c in chains]).astype(bool),
+            np.repeat(np.arange(len(chains)), n_poses),
+            np.concatenate([[0], np.cumsum(n_poses)]).astype(np.int64),
+            task,
+            task * cells,
+            float(sum(float(np.sum(c.log_norm)) for c in chains)),
+        )
+
+
+def e_step_reference(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi: np.ndarray) -> EStep:
+    """:func:`e_step` in numpy, one episode at a time (:func:`forward_backward` on the dense move matrices)."""
     P = state_outcome_probs(probs, tile_map.tile_of_state)  # (S, A, O), union states for a task union
     marginal = np.einsum("sa,sao->so", pi, P)
     log_pi = np.log(np.maximum(pi, 1e-300))
@@ -273,8 +394,8 @@ def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi:
     evidence, squared, poses = 0.0, 0.0, 0
     for e, chain in enumerate(chains):
         off = chain.task * cells  # the episode's task's copy of the states
-        moves = []
-        for t, hit in enumerate(chain.hits):
+        moves, hits = [], chain.hits
+        for t, hit in enumerate(hits):
             s, a = chain.states[t] + off, int(chain.actions[t])
             out = marginal[s] if a == UNOBSERVED_ACTION else P[s, a]  # (C, O)
             moves.append(np.einsum("co,coj->cj", out, hit) + MOVE_FLOOR)
@@ -290,7 +411,7 @@ def e_step(chains: list[PoseChain], *, tile_map: TileMap, probs: np.ndarray, pi:
                 squared += float(np.sum(g * (-2.0 * sd**2 * lo)))
                 poses += 1
         for t, x in enumerate(xi):
-            i, j = np.nonzero((x >= MIN_WEIGHT) & chain.hits[t].any(axis=1))
+            i, j = np.nonzero((x >= MIN_WEIGHT) & hits[t].any(axis=1))
             if i.size == 0:
                 continue  # only moves no single step makes explain this pair of poses: no transition
             actions = np.full(i.size, int(chain.actions[t]))
@@ -481,7 +602,7 @@ class EMPath:
         tile_map = self.partial.tile_map
         last = -math.inf
         for rounds in range(1, iterations + 1):
-            step = e_step(chains, tile_map=tile_map, probs=probs, pi=pi)
+            step = e_step(chains, tile_map=tile_map, probs=probs, pi=pi, kernels=self.partial.config.kernels)
             done = rounds == iterations or step.log_evidence - last < EM_TOL_NATS
             last = step.log_evidence
             if self.estimate_noise and not done:

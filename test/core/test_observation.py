@@ -63,3 +63,46 @@ def test_on_a_wrapping_map_a_cell_across_the_edge_is_a_candidate():
     near = dict(zip(states.tolist(), log_obs.tolist()))
     assert tm.state_of(3, 6) in near and tm.state_of(3, 0) in near  # x = 0.1: col 0, and col 6 across the edge
     assert near[tm.state_of(3, 0)] > near[tm.state_of(3, 6)]
+
+
+@pytest.mark.parametrize("wrap", [True, False])
+def test_the_compiled_e_step_equals_the_numpy_one(wrap):
+    """:func:`e_step` with kernels numba (all episodes' forward-backward in one compiled pass,
+    sparse moves) against the numpy reference: the same transitions in the same order, weights,
+    certainties, evidence and noise statistics to 1e-12, with observed and unobserved actions,
+    poses of their own std and of the model's."""
+    pytest.importorskip("numba")
+    from irld_ros.core.demos import UNOBSERVED_ACTION
+    from irld_ros.core.dynamics import true_dynamics
+    from irld_ros.core.maps.thesis import random_tile_map
+    from irld_ros.core.observation import e_step, e_step_reference
+
+    rng = np.random.default_rng(11)
+    tm = random_tile_map(rng, shape=(12, 9), n_goals=2, n_starts=8, wrap=wrap)
+    geometry = GridGeometry(*tm.shape)
+    problem = IRLDProblem.create(tm, EstimatorConfig())
+    probs = true_dynamics(tm)
+    pi = problem.solve(probs).pi
+    episodes = []
+    for _ in range(12):
+        r, c = rng.integers(0, tm.shape[0]), rng.integers(0, tm.shape[1])
+        cells = [(r, c)]
+        for _ in range(8):
+            dr, dc = [(-1, 0), (0, 1), (1, 0), (0, -1), (0, 0)][rng.integers(5)]
+            cells.append((int(np.clip(cells[-1][0] + dr, 0, tm.shape[0] - 1)), int(np.clip(cells[-1][1] + dc, 0, tm.shape[1] - 1))))
+        centres = np.array([geometry.cell_center(*cell) for cell in cells])
+        actions = rng.integers(0, 5, size=8)
+        actions[rng.random(8) < 0.4] = UNOBSERVED_ACTION
+        stds = np.where(rng.random(9) < 0.3, 0.5, np.nan)
+        episodes.append(NoisyEpisode(centres + rng.normal(0.0, 0.4, centres.shape), actions, stds, rng.uniform(0.5, 1.5, 8)))
+    chains = pose_chains(episodes, tile_map=tm, geometry=geometry, pose_noise_std=0.4)
+    ref = e_step_reference(chains, tile_map=tm, probs=probs, pi=pi)
+    jit = e_step(chains, tile_map=tm, probs=probs, pi=pi, kernels="numba")
+    for name in ("s", "a", "s_next", "episode", "task"):
+        assert np.array_equal(getattr(jit.transitions, name), getattr(ref.transitions, name)), name
+    assert len(ref.certainty) > 100 and np.any(ref.certainty < 0.9)
+    assert np.allclose(jit.transitions.weight, ref.transitions.weight, rtol=1e-12, atol=0)
+    assert np.allclose(jit.certainty, ref.certainty, rtol=1e-12, atol=0)
+    assert jit.log_evidence == pytest.approx(ref.log_evidence, rel=1e-12)
+    assert jit.squared_distance == pytest.approx(ref.squared_distance, rel=1e-12)
+    assert jit.model_poses == ref.model_poses
