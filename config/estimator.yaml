@@ -60,7 +60,7 @@
     estimate_pose_noise: true  # with pose_noise_std 0: where the poses show noise (consecutive poses whose nearest cells no single move joins), estimate it from them and fit by EM over the poses (docs/model.md); false = each pose is in its nearest cell
     pose_with_covariance: false  # human/pose is geometry_msgs/PoseWithCovarianceStamped: each pose's standard deviation is sqrt((var_x + var_y) / 2) of its covariance (pose_noise_std where that is zero) and the observation model is on (read-only)
     reorder_window: 0.2  # how long a received sample or episode command waits before it joins its episode, so that an episode command published before a sample but received after it (it travels on a topic of its own) still applies first; 0 = at once
-    max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected
+    max_future: 1.0  # samples stamped more than this ahead of the node's clock are rejected; one stamped ahead by less waits until a sample of its topic stamped after it comes or the clock passes its stamp, so the samples before it stay in order
     stay_speed: 0.05  # an intended speed below this is the action 'stay'
     diagnostics_period: 1.0  # seconds between /diagnostics messages (read-only)
     log_sync_period: 0.05  # seconds between fsyncs of the transition log (records are written at once, so SIGKILL loses none; this bounds loss on power failure) (read-only)

@@ -192,13 +192,6 @@ class EstimatorController:
                     self.worker.request()
             self._refit_if_idle()
 
-    def release_due(self) -> None:
-        """Apply the samples and episode commands whose reorder window passed while nothing
-        came (a steady-clock timer: it runs while a sim clock stands still)."""
-        with self.lock:
-            if self.ingest.tile_map is not None and self.active:
-                self.ingest.release_due()
-
     def _refit_if_idle(self) -> None:
         """A full fit of the data the current estimate came from, once no transition has come
         for ``refit_when_idle`` s after a warm-started update (the lock held)."""

@@ -219,10 +219,11 @@ class Ingest:
         assert self._stream is not None
         return self._stream.hold_command(text, source_ns, self.monotonic_ns())
 
-    def release_due(self) -> None:
-        """Apply the samples and episode commands whose reorder window has passed (:meth:`SampleStream.release`)."""
+    def release_due(self, clock_ns: int | None = None) -> None:
+        """Apply the samples and episode commands whose reorder window has passed, and the
+        samples stamped ahead of the node's clock (``clock_ns``) that it has passed (:meth:`SampleStream.release`)."""
         if self._stream is not None and self.active:
-            self._accept(self._stream.release(self.monotonic_ns()))
+            self._accept(self._stream.release(self.monotonic_ns(), clock_ns=clock_ns))
 
     def _node_admits(self) -> bool:
         """The node takes input: it is active and knows a map (else counted)."""

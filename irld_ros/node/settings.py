@@ -143,7 +143,14 @@ class NodeSettings:
         hi=10.0,
         unit="s",
     )
-    max_future: float = setting(1.0, "samples stamped more than this ahead of the node's clock are rejected", lo=0.0, hi=1e6, unit="s")
+    max_future: float = setting(
+        1.0,
+        "samples stamped more than this ahead of the node's clock are rejected; one stamped ahead by less waits until a"
+        " sample of its topic stamped after it comes or the clock passes its stamp, so the samples before it stay in order",
+        lo=0.0,
+        hi=1e6,
+        unit="s",
+    )
     stay_speed: float = pairing_setting("stay_speed")
     diagnostics_period: float = setting(1.0, "seconds between /diagnostics messages", lo=0.01, hi=3600.0, read_only=True, unit="s")
     log_sync_period: float = setting(

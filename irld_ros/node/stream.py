@@ -12,7 +12,10 @@ Admission of a sample, in this order (the first check that fails counts its reas
 
 1. ``header.frame_id`` is the map's frame (``wrong_frame_id``);
 2. the stamp is not more than ``max_future`` ahead of the clock (``stamp_in_future``;
-   only where there is a clock: the node's, not a bag's);
+   only where there is a clock: the node's, not a bag's).  A sample stamped ahead of the
+   clock, within ``max_future``, waits (:class:`AheadOfClock`) until a sample of its topic
+   stamped after it comes or the clock has passed its stamp, so that the samples stamped
+   before it, which come after it, are not out of order;
 3. every float64 of the message is finite: a pose's position and orientation (7 values),
    a twist's linear and angular velocity (6) (``pose_not_finite``, ``action_not_finite``;
    an intended speed above :data:`~irld_ros.core.bounds.MAX_SPEED` too);
@@ -31,15 +34,25 @@ a bag passes no receipt time and is applied as it is read.  No rclpy.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from ..core.bounds import short_repr
 from ..core.geometry import GridGeometry, action_of_velocity
 from ..core.gridworld import TileMap, successors
 from ..core.observation import pose_std_of_covariance
-from ..core.pairing import EpisodeAssembler, ObservedPose, PairedSample, PairingSettings, ReorderWindow, SamplePairer, Transition
+from ..core.pairing import (
+    REORDER_BOUND,
+    EpisodeAssembler,
+    ObservedPose,
+    PairedSample,
+    PairingSettings,
+    ReorderWindow,
+    SamplePairer,
+    Transition,
+)
 from ..core.rejections import ACTION_NOT_FINITE, IN_FUTURE, POSE_NOT_FINITE, POSE_OFF_MAP, WRONG_FRAME
 
 POSE_VALUES = 7
@@ -49,6 +62,49 @@ POSE_WITH_COVARIANCE_VALUES = POSE_VALUES + 36
 (x, y, z, rot x, rot y, rot z), so the x and y variances are the 8th and 15th values."""
 TWIST_VALUES = 6
 """Float64 fields of a twist: linear x, y, z, angular x, y, z."""
+
+
+class AheadOfClock:
+    """Samples stamped ahead of the node's clock (within ``max_future``), held per topic in
+    stamp order: each is taken just before the first sample of its topic stamped after it,
+    or once the clock has passed its stamp by ``slack_ns`` (:meth:`due`).  Beyond
+    :data:`~irld_ros.core.pairing.REORDER_BOUND` held samples a new one is taken at once."""
+
+    def __init__(self, bound: int = REORDER_BOUND) -> None:
+        self.bound = bound
+        self._held: dict[str, list[tuple[int, int, Callable[[], None]]]] = {"pose": [], "action": []}
+        self._count = 0
+
+    def __len__(self) -> int:
+        return sum(len(h) for h in self._held.values())
+
+    def clear(self) -> None:
+        """Forget every held sample (after a reset)."""
+        for held in self._held.values():
+            held.clear()
+
+    def hold(self, topic: str, stamp_ns: int, take: Callable[[], None]) -> bool:
+        """Hold ``take`` (what handles the sample) of a ``topic`` sample stamped ``stamp_ns``; False if full."""
+        if len(self) >= self.bound:
+            return False
+        self._count += 1
+        heapq.heappush(self._held[topic], (stamp_ns, self._count, take))
+        return True
+
+    def before(self, topic: str, stamp_ns: int) -> list[Callable[[], None]]:
+        """The held ``topic`` samples stamped before ``stamp_ns``, taken out in stamp order."""
+        held, out = self._held[topic], []
+        while held and held[0][0] < stamp_ns:
+            out.append(heapq.heappop(held)[2])
+        return out
+
+    def due(self, clock_ns: int | None, slack_ns: int) -> list[Callable[[], None]]:
+        """The held samples stamped at least ``slack_ns`` before ``clock_ns`` (all if None), in stamp order."""
+        out = []
+        for held in self._held.values():
+            while held and (clock_ns is None or held[0][0] + slack_ns <= clock_ns):
+                out.append(heapq.heappop(held))
+        return [take for *_, take in sorted(out)]
 
 
 class SampleStream:
@@ -92,6 +148,7 @@ class SampleStream:
             successors(tile_map), settings, rejected=rejected, next_episode=next_episode, check_moves=not observation_model
         )
         self._window = ReorderWindow(reorder_window_ns)
+        self._ahead = AheadOfClock()
         self._last_received_ns: int | None = None
         self.configure(settings, observation_model=observation_model, max_future_ns=max_future_ns, reorder_window_ns=reorder_window_ns)
 
@@ -155,6 +212,7 @@ class SampleStream:
         """Forget every waiting sample, held command and the open episode (after a reset)."""
         self._pairer.clear()
         self._window.clear()
+        self._ahead.clear()
         self._assembler.restart()
 
     # ------------------------------------------------------------ samples
@@ -178,21 +236,24 @@ class SampleStream:
         self._received(received_ns)
         if not self._admitted(frame_id, stamp_ns, now_ns):
             return self.release(received_ns) if received_ns is not None else []
+        take = lambda: self._take_pose(stamp_ns, values, published, received_ns, after_loss)  # noqa: E731
+        return self._in_stamp_order("pose", stamp_ns, now_ns, take, received_ns)
+
+    def _take_pose(self, stamp_ns: int, values: Sequence[float], published: int, received_ns: int | None, after_loss: bool) -> None:
         std = math.nan  # not known: the observation model's pose_noise_std
         if len(values) == POSE_WITH_COVARIANCE_VALUES:
             std = pose_std_of_covariance(float(values[POSE_VALUES]), float(values[POSE_VALUES + 7]))
             values = values[:POSE_VALUES]
         if len(values) != POSE_VALUES or not all(math.isfinite(v) for v in values):
             self.rejected[POSE_NOT_FINITE] += 1
-            return []
+            return
         x, y = float(values[0]), float(values[1])
         cell = self.geometry.cell_of(x, y, wrap=self.observation_model and self.tile_map.wrap)
         if cell is None:
             self.rejected[POSE_OFF_MAP] += 1
-            return []
+            return
         state = self.tile_map.state_of(*cell)
         self._window.push(self._pairer.add_pose(stamp_ns, state, published, ObservedPose(x, y, std), after_loss=after_loss), received_ns)
-        return self.release(received_ns)
 
     def action(
         self,
@@ -214,7 +275,18 @@ class SampleStream:
         if action is None:
             self.rejected[ACTION_NOT_FINITE] += 1
             return self.release(received_ns) if received_ns is not None else []
-        self._window.push(self._pairer.add_action(stamp_ns, action, published), received_ns)
+        take = lambda: self._window.push(self._pairer.add_action(stamp_ns, action, published), received_ns)  # noqa: E731
+        return self._in_stamp_order("action", stamp_ns, now_ns, take, received_ns)
+
+    def _in_stamp_order(
+        self, topic: str, stamp_ns: int, now_ns: int | None, take: Callable[[], None], received_ns: int | None
+    ) -> list[Transition]:
+        """Take an admitted sample (``take``) after the held ones of its topic stamped before
+        it, or hold it while it is stamped ahead of the clock; the transitions released by now."""
+        for held in self._ahead.before(topic, stamp_ns):
+            held()
+        if now_ns is None or stamp_ns <= now_ns or not self._ahead.hold(topic, stamp_ns, take):
+            take()
         return self.release(received_ns)
 
     def hold_command(self, text: str, published: int, received_ns: int | None = None) -> bool:
@@ -223,26 +295,26 @@ class SampleStream:
         neither "start" nor "end"."""
         return self._assembler.command(text, published, received_ns)
 
-    def release(self, now_ns: int | None = None) -> list[Transition]:
-        """Apply, in publication order, the paired samples and episode commands received at
-        least the reorder window before ``now_ns`` (everything if None); the transitions
-        they complete.
-
-        A due sample joins its episode after the held commands published before it.  A held
-        command with no due sample published after it applies once the window has passed
-        since it and since the last sample was received (the samples queued before it have
-        been taken, however far the node fell behind); the poses published before it that
-        still wait for their action go on unpaired first.
-        """
+    def release(self, now_ns: int | None = None, *, clock_ns: int | None = None) -> list[Transition]:
+        """Apply, in publication order, the samples and commands received a reorder window
+        before ``now_ns`` (all if None), after the samples held ahead of the clock that
+        ``clock_ns`` passed; the transitions they complete.  A due sample follows the held
+        commands published before it; a command with no due sample after it applies once the
+        window passed since it and since the last sample came (the node took what was queued
+        before it) and no sample waits ahead of the clock, after the poses published before
+        it that wait for their action, unpaired."""
         out: list[Transition] = []
         window = self._window.window_ns
+        if clock_ns is not None:
+            for held in self._ahead.due(clock_ns, window):
+                held()
         while True:
             sample = self._window.due(now_ns)
             if sample is not None:
                 out += self._assemble([sample])
                 continue
             last = self._last_received_ns
-            quiet = now_ns is None or last is None or last + window <= now_ns
+            quiet = now_ns is None or ((last is None or last + window <= now_ns) and not self._ahead)
             published = self._assembler.newest_due(now_ns, window) if quiet else None
             front = self._window.front_source_ns
             if published is None or (front is not None and front < published):
@@ -254,6 +326,8 @@ class SampleStream:
     def flush(self) -> list[Transition]:
         """The streams ended: every sample and command waiting applied, then the poses still
         waiting for their action, unpaired; the transitions they complete."""
+        for held in self._ahead.due(None, 0):
+            held()
         return self.release(None) + self._assemble(self._pairer.flush())
 
     def _received(self, received_ns: int | None) -> None:

@@ -92,7 +92,7 @@ class EstimatorRuntime:
         periodic = [(settings.diagnostics_period, self._publish_diagnostics), (0.1, c.tick), (settings.log_sync_period, c.sync_log)]
         self._timers = [node.create_timer(t, f, callback_group=timers) for t, f in periodic if t > 0]
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # the reorder window is real time, whatever the node's clock
-        self._timers.append(node.create_timer(REORDER_TICK_S, c.release_due, callback_group=timers, clock=steady))
+        self._timers.append(node.create_timer(REORDER_TICK_S, self._release_due, callback_group=timers, clock=steady))
         for line in unmatched_qos_overrides(node):
             c.log.warning(line)
         if loaded is not None:
@@ -136,6 +136,13 @@ class EstimatorRuntime:
         with self.controller.lock:
             report.values |= self.inputs.loss.values(self.inputs.queue_depths())
         return self._loss.apply(report)
+
+    def _release_due(self) -> None:
+        """Apply the samples and episode commands whose reorder window passed while nothing came."""
+        c = self.controller
+        with c.lock:
+            if c.ingest.tile_map is not None and c.active:
+                c.ingest.release_due(c.clock_ns())
 
     def _publish_diagnostics(self) -> None:
         if self.outputs.active:

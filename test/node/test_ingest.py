@@ -260,7 +260,7 @@ def one_step_episodes(feed: Feed, order: list[str]) -> None:
     """Two one-step episodes on the top row, (0, 0) stay (0, 0) and (0, 1) stay (0, 1),
     bracketed by "end" published between them at source stamp 25; ``order`` is the order in
     which the node receives the messages ("end" and the sample names a1 a2 b1 b2), 1 ms apart."""
-    t0 = NOW - 10**9
+    t0 = NOW - 2 * 10**9
     samples = {
         "a1": (ROW0[0], t0, 10),
         "a2": (ROW0[0], t0 + 500 * MS, 20),
@@ -309,7 +309,7 @@ def test_samples_and_commands_wait_the_reorder_window_then_the_tick_applies_them
 def test_a_pose_after_a_lost_one_opens_a_new_episode_whatever_its_cell(tmp_path):
     feed = Feed(tmp_path, update_on_episode_end=False)  # the observation model on: no impossible-move split
     ing = feed.ingest
-    t0 = NOW - 10**9
+    t0 = NOW - 2 * 10**9
     for i, (cell, lost) in enumerate([(ROW0[0], False), (ROW0[1], False), (ROW0[3], True), (ROW0[4], False)]):
         t = t0 + i * 500 * MS
         ing.take_pose("map", t, pose_values(GEOMETRY.cell_center(*cell)), 2 * i, now_ns=NOW, after_loss=lost)

@@ -74,3 +74,50 @@ def test_paired_samples_make_transitions_and_a_covariance_sets_the_pose_std():
         out += s.action("map", i * S // 2, right(), 2 * i + 1)
     assert [(t.s, t.s_next) for t in out] == [(MAP.state_of(0, 0), MAP.state_of(0, 1)), (MAP.state_of(0, 1), MAP.state_of(0, 2))]
     assert out[0].pose.std == pytest.approx(0.2) and rejected == {}
+
+
+def test_a_sample_stamped_ahead_of_the_clock_does_not_make_the_good_samples_after_it_out_of_order():
+    """A pose and action stamped 0.9 s ahead of the clock (within max_future) amid a 40 Hz
+    walk: the 36 good pairs stamped before it, which come after it, are all taken; it waits
+    until a sample of its topic stamped after it comes, and is taken then, in stamp order."""
+    s, rejected = stream(max_future_ns=S)
+    now, dt = 100 * S, S // 40
+    formed = []
+
+    def pair(t: int, x: float, published: int, clock: int) -> None:
+        formed.extend(s.pose("map", t, pose(x), published, now_ns=clock))
+        formed.extend(s.action("map", t, (0.0,) * 6, published, now_ns=clock))
+
+    pair(now - dt, 0.5, 1, now)
+    pair(now + 9 * S // 10, 3.5, 2, now)  # 0.9 s ahead of the clock, in another cell
+    for i in range(36):
+        t = now + i * dt
+        pair(t, 0.5, 3 + i, t + 5_000_000)  # stamped before it, taken after it
+    assert not rejected, dict(rejected)
+    assert len(formed) == 36 and all(t.s == t.s_next == MAP.state_of(0, 0) for t in formed)
+    pair(now + S, 0.5, 50, now + S)  # after it: it is taken first, in stamp order
+    assert not rejected.get(I.OUT_OF_ORDER) and not rejected.get(I.DUPLICATE)
+    assert [t.stamp_ns for t in formed] == sorted(t.stamp_ns for t in formed)
+
+
+def test_a_sample_held_ahead_of_the_clock_is_taken_once_the_clock_passes_it():
+    s, rejected = stream(max_future_ns=S)
+    s.pose("map", 0, pose(0.5), 1, now_ns=0)
+    s.action("map", 0, (0.0,) * 6, 1, now_ns=0)
+    s.pose("map", S // 2, pose(0.5), 2, now_ns=0)  # ahead: held
+    s.action("map", S // 2, (0.0,) * 6, 2, now_ns=0)
+    assert s.release(0, clock_ns=S // 4) == []
+    (tr,) = s.release(0, clock_ns=S // 2)
+    assert tr.stamp_ns == S // 2 and not rejected
+
+
+def test_an_episode_command_waits_for_a_sample_published_before_it_and_held_ahead_of_the_clock():
+    s, rejected = stream(max_future_ns=S)
+    s.pose("map", 0, pose(0.5), 1, now_ns=0, received_ns=0)
+    s.action("map", 0, (0.0,) * 6, 1, now_ns=0, received_ns=0)
+    s.pose("map", S // 2, pose(0.5), 2, now_ns=0, received_ns=0)  # its episode's last pose, stamped ahead: held
+    s.action("map", S // 2, (0.0,) * 6, 2, now_ns=0, received_ns=0)
+    assert s.hold_command("end", 3, received_ns=0)
+    assert s.release(10 * S, clock_ns=0) == [] and s.episodes_ended == 0, "quiet, but a sample before the end waits ahead"
+    (tr,) = s.release(10 * S, clock_ns=S)
+    assert tr.stamp_ns == S // 2 and s.episodes_ended == 1 and not rejected
