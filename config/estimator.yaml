@@ -22,6 +22,7 @@
     pooling_strength: 1.0  # ed/serd: precision of the partial pooling of a tile type's four moves in the relative-outcome frame (an untaken action borrows from the others); 0 = off
     prior_kind: "nominal"  # prior mean: nominal (moves as intended with prior_slip) or uniform
     prior_slip: 0.2  # slip factor of the nominal prior mean; in [0, 1]
+    population_prior: ""  # ed: path of a site's population model (irld-ros population): the robust prior of the tile types it names, taken per (tile type, action) only where the person's own data favour it (docs/site.md); empty = none
     vi_tol: 1.0e-10  # soft value iteration tolerance (sup-norm distance to the fixed point)
     max_iter: 500  # maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)
     multi_start: true  # ed: unobserved tile types also start as random and as blocked (cold fits, and warm fits once the data doubled); the highest J wins

@@ -10,7 +10,20 @@ from . import __version__
 from .commands.flags import OneLineParser, sentence
 from .core.errors import IRLDError
 
-COMMANDS = ("demo", "experiment", "prior_study", "calibrate", "simulate", "estimate", "estimator", "replay", "record", "fault_lines")
+COMMANDS = (
+    "demo",
+    "experiment",
+    "prior_study",
+    "calibrate",
+    "population_study",
+    "simulate",
+    "estimate",
+    "population",
+    "estimator",
+    "replay",
+    "record",
+    "fault_lines",
+)
 """Subcommand modules under ``irld_ros.commands``, in --help order."""
 
 

@@ -82,6 +82,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="standard deviation of the poses' Gaussian noise [m]: > 0 fits with the cells hidden (forward-backward and EM,"
         " docs/model.md) instead of the nearest cell (default: 0, exact poses)",
     )
+    p.add_argument(
+        "--population-prior",
+        type=InputPath("population model"),
+        default=None,
+        help=field_info("population_prior")["help"] + " (default: none)",
+    )
     add_fleet_flags(p)
     p.set_defaults(func=run)
 
@@ -106,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         "uncertainty": args.uncertainty,
         "pairing": PairingSettings(**{name: getattr(args, name) for name in PAIRING_NAMES if getattr(args, name) is not None}),
         "pose_noise_std": args.pose_noise_std,
+        "population_prior": str(args.population_prior.absolute()) if args.population_prior is not None else None,
     }
     if len(args.bags) == 1 and args.scheduler is None:
         if args.out is not None and args.out.is_dir():

@@ -131,6 +131,11 @@ class EstimatorConfig:
     )
     prior_kind: str = setting("nominal", "prior mean: nominal (moves as intended with prior_slip) or uniform", choices=PRIOR_KINDS)
     prior_slip: float = setting(LAND_SLIP, "slip factor of the nominal prior mean; in [0, 1]", lo=0.0, hi=1.0)
+    population_prior: str = setting(
+        "",
+        "ed: path of a site's population model (irld-ros population): the robust prior of the tile types it names, "
+        "taken per (tile type, action) only where the person's own data favour it (docs/site.md); empty = none",
+    )
     vi_tol: float = setting(1e-10, "soft value iteration tolerance (sup-norm distance to the fixed point)", lo=0.0, open_lo=True)
     max_iter: int = setting(500, "maximum optimiser iterations (L-BFGS for mle/ed/serd, outer steps for neural)", lo=1)
     multi_start: bool = setting(
