@@ -7,14 +7,17 @@ checkout side by side (``PYTHONPATH=<other checkout> python benchmarks/bench_tru
 --label before``): run both labels in one session, alternating, and compare the medians.
 
     python benchmarks/bench_trust.py --label now [--repeats 3] [--out benchmarks/results]
+    python benchmarks/bench_trust.py --summarise before,now   # runs labelled before_1, now_1, before_2, ...
 
-Prints a table and writes ``trust_<label>.json``.
+Prints a table and writes ``trust_<label>.json`` (wall and CPU seconds, the load); ``--summarise``
+writes the medians over alternating runs to ``trust.json`` and ``trust.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -56,12 +59,20 @@ def noisy(tile_map: TileMap, data: Transitions, noise: float) -> list[NoisyEpiso
     return out
 
 
+CPU_SECONDS: dict[int, float] = {}
+"""The CPU seconds (this process, all threads) of each :func:`median_seconds` call's median run."""
+
+
 def median_seconds(fn, repeats: int) -> float:
-    times = []
+    """Median wall seconds of ``repeats`` calls; their median CPU seconds go to :data:`CPU_SECONDS`
+    (on shared, loaded cores the CPU time moves far less than the wall time)."""
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU_SECONDS[len(CPU_SECONDS)] = statistics.median(cpu)
     return statistics.median(times)
 
 
@@ -104,18 +115,60 @@ def rows(repeats: int) -> list[dict]:
     return out
 
 
+def summarise(directory: Path, labels: list[str], out: Path) -> str:
+    """Medians over the alternating runs ``trust_<label>_<i>.json`` of each label in
+    ``directory``: written to ``out`` (JSON) and returned as a markdown table."""
+    runs = {label: [json.loads(f.read_text()) for f in sorted(directory.glob(f"trust_{label}_*.json"))] for label in labels}
+    names = [r["row"] for r in next(iter(runs.values()))[0]["rows"]]
+    table: dict[str, dict] = {}
+    for label, records in runs.items():
+        table[label] = {
+            "runs": len(records),
+            "load_1min": [r.get("load_1min") for r in records],
+            "each": [rec["rows"] for rec in records],
+            "rows": {
+                name: {key: statistics.median(rec["rows"][i][key] for rec in records) for key in ("seconds", "cpu_seconds")}
+                for i, name in enumerate(names)
+            },
+        }
+    out.write_text(json.dumps(table, indent=2))
+    head = " | ".join(f"{label} wall s (CPU s)" for label in labels)
+    lines = [f"| row | {head} |", "|---|" + "---|" * len(labels)]
+    for name in names:
+        cells = " | ".join(
+            f"{table[label]['rows'][name]['seconds']:.2f} ({table[label]['rows'][name]['cpu_seconds']:.2f})" for label in labels
+        )
+        lines.append(f"| {name} | {cells} |")
+    loads = "; ".join(f"{label}: {', '.join(f'{x:.1f}' for x in table[label]['load_1min'] if x is not None)}" for label in labels)
+    return (
+        "\n".join(lines)
+        + f"\n\nMedians of {', '.join(str(table[label]['runs']) for label in labels)} alternating runs; 1-minute load at each run's end: {loads}.\n"
+    )
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--label", default="now")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument(
+        "--summarise", metavar="LABELS", help="comma-separated labels: the medians of runs trust_<label>_<i>.json in --out, to trust.json"
+    )
     args = p.parse_args()
+    if args.summarise:
+        text = summarise(args.out, args.summarise.split(","), args.out / "trust.json")
+        (args.out / "trust.md").write_text(f"# What trust under trackers costs (bench_trust.py --summarise {args.summarise})\n\n{text}")
+        print(text)
+        return 0
     table = rows(args.repeats)
-    print(f"{'row':<52} {'median s':>9}   ({args.label}, {args.repeats} repeats)")
+    for i, r in enumerate(table):
+        r["cpu_seconds"] = CPU_SECONDS[i]
+    print(f"{'row':<52} {'median s':>9} {'CPU s':>7}   ({args.label}, {args.repeats} repeats, load {os.getloadavg()[0]:.1f})")
     for r in table:
-        print(f"{r['row']:<52} {r['seconds']:9.3f}")
+        print(f"{r['row']:<52} {r['seconds']:9.3f} {r['cpu_seconds']:7.3f}")
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"trust_{args.label}.json").write_text(json.dumps({"label": args.label, "repeats": args.repeats, "rows": table}, indent=2))
+    record = {"label": args.label, "repeats": args.repeats, "load_1min": os.getloadavg()[0], "rows": table}
+    (args.out / f"trust_{args.label}.json").write_text(json.dumps(record, indent=2))
     return 0
 
 

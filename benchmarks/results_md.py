@@ -177,7 +177,8 @@ def write_results_md(
         "  other sessions, so wall-clock times are inflated; CPU seconds of the benchmark process are given beside them.",
         f"- run started {m.get('started_utc')} UTC, took {results.get('total_seconds', 0):.0f} s\n",
         "The numpy path against the compiled kernels (`irld_ros.core.kernels`, `bench_core.py --kernels`): "
-        "[results/kernels.md](results/kernels.md).\n",
+        "[results/kernels.md](results/kernels.md).  The default fit from noisy poses (the observation model) side by side with an",
+        "older commit: [results/trust.md](results/trust.md); the node on the depot building: [results/building_node.md](results/building_node.md).\n",
         "Maps: random clustered land / pit maps (`random_tile_map`, seed 0, n / 8 goals), beta = 5, gamma = 0.9,",
         "LSE backup unless stated, soft VI tolerance 1e-10, episodes of 30 steps, ED with Laplace uncertainty (the defaults).\n",
         "## Targets vs measured\n",
