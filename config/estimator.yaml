@@ -51,11 +51,11 @@
     refit_when_idle: 5.0  # seconds without new transitions after a warm-started update before the same data are fitted from scratch, as irld-ros estimate fits them (the published flags then do not depend on where a warm fit stopped); 0 = never (~/update_now always fits from scratch)
     update_on_episode_end: true  # update when an episode ends ('end' on human/episode, or a time gap)
     max_transitions: 100000  # bound of the transition buffer the updates fit; beyond it the oldest leave memory (counted), never the log on disk, and raising it brings them back
-    max_pending: 1000  # bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest is dropped and counted
+    max_pending: 100000  # bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest is dropped and counted; deep enough for one topic's backlog while the other's is still on its way (a node resumed after a pause takes them unevenly)
     forgetting_factor: 1.0  # weight lambda^n of a transition followed by n newer ones (Transitions.weight); 1 = never forget
     pairing_tolerance: 0.005  # largest header-stamp difference of a pose and the action paired with it
     episode_gap: 0.75  # a longer gap between consecutive samples ends the episode; about 1.5 step periods of a stream at the person's step rate (the 2 Hz of irld-ros simulate), so that a lost sample never joins two cells that are not one step apart
-    step_period: 0.0  # time between the person's steps: a faster pose stream (a person tracker at 10-30 Hz) is thinned to one step per period, at the stamps t0 + j step_period from the episode's first sample t0 (within pairing_tolerance); 0 = every sample is a step
+    step_period: 0.0  # time between the person's steps: a faster pose stream (a person tracker at 10-30 Hz) is thinned to one step per period, re-timed by each change of intended action (core.pairing rule 2); 0 = every sample is a step
     pose_only: false  # poses without actions (a person tracker): every pose is a sample whose action is unobserved, which the estimator marginalises; actions received are ignored
     pose_noise_std: 0.0  # standard deviation of a pose's position (m) for the observation model: > 0 = an episode's cells are hidden and fitted by EM over the poses (docs/model.md); 0 = each pose is in its nearest cell (a pose with a covariance of its own, pose_with_covariance, uses that)
     estimate_pose_noise: true  # with pose_noise_std 0: where the poses show noise (consecutive poses whose nearest cells no single move joins), estimate it from them and fit by EM over the poses (docs/model.md); false = each pose is in its nearest cell

@@ -16,14 +16,19 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
    missing action costs a transition: where another step of its episode follows it.  At most ``max_pending``
    of each wait.  With ``pose_only`` (a person tracker, no intended actions) every pose is
    at once a sample with the action unobserved and actions are ignored.
-2. Steps (:class:`EpisodeAssembler`).  With ``step_period`` 0 every sample is a step (a
+2. Steps (:class:`StepClock`).  With ``step_period`` 0 every sample is a step (a
    stream at the person's own step rate).  With ``step_period`` P > 0 (a tracker at any
-   rate faster than the person's steps) the first sample of an episode, at t0, is step 0
-   and a later sample stamped t is step ``j = floor((t - t0 + pairing_tolerance) / P)``:
-   the first sample of each j is the step, later ones of the same j are skipped, and a
-   skipped j (no sample near a step time) ends the episode as a time gap does.  So one
-   step is taken per P whatever the sample rate, at the stamps t0 + j P (within the
-   tolerance).
+   rate faster than the person's steps, which come about every P but not like a
+   metronome) the first sample of an episode is step 0 and the step clock's phase is its
+   stamp; the next step is the first sample from ``phase + P - pairing_tolerance`` on (and
+   the phase moves on by P), or a sample whose action differs from the sample's before it
+   (the person began another intended move: the phase is set to its stamp, and it is a
+   step unless the last one came less than P / 2 before it).  A step that comes more than
+   P / 2 after its due time (no sample near it) ends the episode as a time gap does.  So
+   one step is taken per P whatever the sample rate, re-timed by every change of intended
+   action however the person's pace drifts.  A step's action is that of its last sample
+   in its own cell before the next step (what the person intended while leaving the cell,
+   also where the step's sample came a moment before the person's step did).
 3. Episodes (:class:`EpisodeAssembler`).  A transition (s, a, s') joins two consecutive
    steps of one episode, s and a from the earlier, s' from the later, so an episode of L
    transitions has L + 1 steps; it is formed when a is observed or with ``pose_only``;
@@ -62,7 +67,7 @@ import bisect
 import math
 from collections import Counter, deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -111,7 +116,7 @@ class PairingSettings:
     step_period: float = setting(
         0.0,
         "time between the person's steps: a faster pose stream (a person tracker at 10-30 Hz) is thinned to one step per"
-        " period, at the stamps t0 + j step_period from the episode's first sample t0 (within pairing_tolerance);"
+        " period, re-timed by each change of intended action (core.pairing rule 2);"
         " 0 = every sample is a step",
         lo=0.0,
         hi=3600.0,
@@ -123,8 +128,10 @@ class PairingSettings:
         " estimator marginalises; actions received are ignored",
     )
     max_pending: int = setting(
-        1000,
-        "bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest is dropped and counted",
+        100_000,
+        "bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest is dropped and"
+        " counted; deep enough for one topic's backlog while the other's is still on its way (a node resumed after a"
+        " pause takes them unevenly)",
         lo=1,
         hi=1_000_000,
     )
@@ -393,6 +400,44 @@ class ReorderWindow:
         return None
 
 
+class StepClock:
+    """Which samples of a stream faster than the person's steps are steps (rule 2, ``step_period`` > 0).
+
+    Args:
+        period_ns: the person's step period P.
+        tolerance_ns: ``pairing_tolerance``: a step may come this early.
+    """
+
+    def __init__(self, period_ns: int, tolerance_ns: int) -> None:
+        self.period_ns, self.tolerance_ns = int(period_ns), int(tolerance_ns)
+        self._phase = 0
+        self._last_step = 0
+        self._action = UNOBSERVED
+
+    def open(self, sample: PairedSample) -> None:
+        """Step 0 of an episode."""
+        self._phase = self._last_step = sample.stamp_ns
+        self._action = sample.action
+
+    def take(self, sample: PairedSample) -> tuple[bool, bool]:
+        """Whether ``sample`` (the next in stamp order) is a step, and whether the step
+        before it was missed (it came more than P / 2 after its due time)."""
+        before, self._action = self._action, sample.action
+        P, t = self.period_ns, sample.stamp_ns
+        if UNOBSERVED not in (before, sample.action) and sample.action != before:
+            self._phase = t  # the person's step began with the new intended action
+            if t - self._last_step < P // 2:
+                return False, False  # the step just taken stands for it
+            self._last_step = t
+            return True, False
+        due = self._phase + P - self.tolerance_ns
+        if t < due:
+            return False, False
+        self._phase += P
+        self._last_step = t
+        return True, t > due + P // 2
+
+
 class EpisodeAssembler:
     """Consecutive samples of one episode -> steps -> transitions (s, a, s') (rules 2-4).
 
@@ -426,12 +471,11 @@ class EpisodeAssembler:
         self.gap_splits = 0
         self.task = 0
         self._episode_task = 0
+        self._steps = StepClock(0, 0)
         self.configure(settings)
         self._last: PairedSample | None = None
         """the last step of the open episode"""
         self._last_stamp_ns = 0
-        self._t0_ns = 0
-        self._step = 0
         self._open_source_ns = 0
         """when the first sample of the open episode was published"""
         self._held: list[tuple[int, str, int | None]] = []
@@ -444,6 +488,7 @@ class EpisodeAssembler:
         self._gap_ns = settings.gap_ns
         self._step_ns = settings.step_ns
         self._tolerance_ns = settings.tolerance_ns
+        self._steps.period_ns, self._steps.tolerance_ns = self._step_ns, self._tolerance_ns
         self._pose_only = settings.pose_only
         self._max_held = max(settings.max_pending, REORDER_BOUND)
 
@@ -528,13 +573,14 @@ class EpisodeAssembler:
             self.gap_splits += 1
         self._last_stamp_ns = sample.stamp_ns
         if last is not None and self._step_ns > 0:
-            step = (sample.stamp_ns - self._t0_ns + self._tolerance_ns) // self._step_ns
-            if step <= self._step:
-                return None, ended  # between two steps
-            if step > self._step + 1:  # no sample near a step time
+            step, missed = self._steps.take(sample)
+            if not step:  # between two steps: the action the person shows while still in the step's cell
+                if sample.state == last.state and sample.action != UNOBSERVED:
+                    self._last = replace(last, action=sample.action)
+                return None, ended
+            if missed:  # no sample near a step time
                 ended, last = True, None
                 self.gap_splits += 1
-            self._step = step
         self._last = sample
         if last is None:
             self._open(sample)
@@ -553,7 +599,7 @@ class EpisodeAssembler:
         self._episode_task = self.task
         self.episode += 1
         self.episodes_seen += 1
-        self._t0_ns, self._step = sample.stamp_ns, 0
+        self._steps.open(sample)
         self._open_source_ns = sample.source_ns
 
 

@@ -414,3 +414,42 @@ def test_to_transitions_keeps_order_and_episodes():
     data = to_transitions([Transition(0, 1, 1, 3, 10), Transition(1, 4, 1, 3, 20), Transition(5, 2, 12, 4, 30)])
     assert data.s.tolist() == [0, 1, 5] and data.a.tolist() == [1, 4, 2] and data.s_next.tolist() == [1, 1, 12]
     assert data.episode.tolist() == [3, 3, 4] and len(to_transitions([])) == 0
+
+
+def _irregular_walk(cells: list[tuple[int, int]], actions: list[int], periods: list[float], rate: float) -> list[PairedSample]:
+    """A person walking cell centre to cell centre (in the next cell from half-way through
+    each move) with irregular step periods (s), seen at ``rate`` Hz with the intended action."""
+    starts = np.concatenate([[0.0], np.cumsum(periods)])
+    samples, t = [], 0.0
+    while t < starts[-1]:
+        j = int(np.searchsorted(starts, t, side="right")) - 1
+        f = (t - starts[j]) / periods[j]
+        samples.append(PairedSample(int(round(t * S)), st(*cells[j + (f >= 0.5)]), actions[j]))
+        t += 1.0 / rate
+    samples.append(PairedSample(int(round(t * S)), st(*cells[-1]), actions[-1]))
+    return samples
+
+
+def test_steps_follow_a_person_whose_pace_drifts_against_the_tracker():
+    """Rule 2: each new intended action re-times the step clock, and a step's action is the
+    one the person shows while leaving its cell.  With the clock alone (t0 + j step_period)
+    the same walk, its steps 20 % slower than the step period, gave 14 transitions for its
+    12 steps at 10, 20 and 30 Hz, 7 of them wrong."""
+    cells = [(0, 0), (0, 1), (1, 1), (1, 2), (0, 2), (0, 3), (1, 3), (1, 4), (0, 4), (0, 5), (1, 5), (1, 6), (0, 6)]
+    actions = [1, 2, 1, 0, 1, 2, 1, 0, 1, 2, 1, 0, 4]  # right, down, right, up, ...
+    periods = [0.62, 0.6, 0.61, 0.58, 0.6, 0.62, 0.59, 0.6, 0.61, 0.6, 0.62, 0.6]  # slower than the 0.5 s step period
+    for rate in (10.0, 20.0, 30.0):
+        asm, rejected = _assembler(step_period=0.5)
+        out = [tr for tr in (asm.add(s)[0] for s in _irregular_walk(cells, actions, periods, rate)) if tr is not None]
+        assert [(tr.s, tr.a, tr.s_next) for tr in out] == [(st(*c), a, st(*n)) for c, a, n in zip(cells, actions, cells[1:])], rate
+        assert not rejected and asm.gap_splits == 0
+
+
+def test_a_straight_walk_at_an_uneven_pace_keeps_its_steps():
+    """A run of one action shows no change of intent, so the clock alone times its steps:
+    a pace within 10 % of the step period either side stays within half a step."""
+    cells = [(0, c) for c in range(7)]
+    periods = [0.55, 0.45, 0.55, 0.45, 0.55, 0.45]
+    asm, rejected = _assembler(step_period=0.5)
+    out = [tr for tr in (asm.add(s)[0] for s in _irregular_walk(cells, [1] * 7, periods, 20.0)) if tr is not None]
+    assert [(tr.s, tr.s_next) for tr in out] == [(st(0, c), st(0, c + 1)) for c in range(6)] and not rejected
