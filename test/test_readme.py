@@ -129,3 +129,11 @@ def test_parameters_set_in_examples_exist():
             assert name in known or name.startswith("qos_overrides."), f"{path.name}: example sets unknown parameter {name!r}"
     for name in re.findall(r"`(\w+):=", README.read_text() + "".join(p.read_text() for p in DOCS)):
         assert name in known, f"an example sets unknown parameter {name!r}"
+
+
+def test_the_load_line_is_what_the_load_tests_measured():
+    from irld_ros.experiments.results_md import readme_load_line
+
+    assert readme_load_line(ROOT) in (ROOT / "README.md").read_text(), (
+        "regenerate: test/ros/test_load_figures.py writes docs/results/load.json"
+    )

@@ -3,7 +3,8 @@
 Each table sits in a markdown file between ``<!-- results:NAME -->`` and
 ``<!-- /results:NAME -->``; :data:`TABLES` says which file holds it and which function
 writes it from which JSON (``docs/results/``, ``docs/neural_results/``,
-``benchmarks/results/node.json``, ``benchmarks/bench_bags.json``; the sample-bag table
+``benchmarks/results/node.json``, ``benchmarks/bench_bags.json``, ``docs/results/load.json``
+written by the load tests; the sample-bag table
 reads ``bags/*.mcap`` with the bag reader itself).
 ``python -m irld_ros.experiments.results_md --write`` rewrites every table; without
 ``--write`` it exits 1 and names each file whose tables differ from the JSON (the test
@@ -463,6 +464,45 @@ def bags_replay(root: Path) -> str:
 # ------------------------------------------------------------------ the files
 
 
+def reliability_load(root: Path) -> str:
+    """docs/reliability.md's load table, from what test/ros/test_load_figures.py measured (docs/results/load.json)."""
+    d = load(root, "docs/results/load.json")
+    k, q = d["keep_all_sigstop"], d["default_qos_5000"]
+    rows = [
+        [
+            "reliable keep_all",
+            f"{k['rate_target']:,.0f} pairs/s (achieved {k['rate_achieved']:,.0f}), node SIGSTOPped {k['sigstop_s']:g} s",
+            f"{k['pairs_received']:,} / {k['pairs_sent']:,}",
+            f"{k['lost']:,}",
+            f"{k['transitions_accepted']:,} / {k['transitions_expected']:,}",
+            f"{k['false_transitions']}",
+        ]
+    ]
+    for i in range(q["runs"]):
+        rows.append(
+            [
+                "default (reliable writer, best-effort readers)",
+                f"{q['rate_target']:,.0f} pairs/s (achieved {q['rate_achieved'][i]:,.0f}), run {i + 1}",
+                f"{q['pairs_received'][i]:,} / {q['pairs_sent']:,}",
+                f"{q['lost'][i]:,}" + (", WARN while lost" if q["warned_while_losing"][i] else ""),
+                f"{q['transitions_accepted'][i]:,} / {q['pairs_sent'] - 1:,}",
+                f"{q['false_transitions'][i]}",
+            ]
+        )
+    head = ["QoS", "stream", "pairs received / sent", "poses + actions lost (counted)", "transitions accepted / sent", "false transitions"]
+    return table(head, rows)
+
+
+def readme_load_line(root: Path) -> str:
+    """The README reliability table's load row, from the same measurements."""
+    d = load(root, "docs/results/load.json")
+    k, q = d["keep_all_sigstop"], d["default_qos_5000"]
+    return (
+        f"| load over DDS | reliable keep_all: {k['pairs_received']:,} of {k['pairs_sent']:,} through a {k['sigstop_s']:.0f} s SIGSTOP;"
+        f" default QoS at {q['rate_target']:,.0f}/s: losses counted, WARN, {sum(q['false_transitions'])} false transitions |"
+    )
+
+
 @dataclass(frozen=True)
 class Table:
     """One generated table: the markdown file that holds it and the function that writes it."""
@@ -485,6 +525,7 @@ TABLES: dict[str, Table] = {
     "fault-lines": Table("docs/results.md", fault_lines_table),
     "node-ingest": Table("docs/node.md", node_ingest),
     "node-latency": Table("docs/node.md", node_latency),
+    "reliability-load": Table("docs/reliability.md", reliability_load),
     "sample-bags": Table("docs/bags.md", sample_bags),
     "bags-estimate": Table("docs/bags.md", bags_estimate),
     "bags-replay": Table("docs/bags.md", bags_replay),

@@ -123,8 +123,9 @@ def diagnostic_report(
 
 class LossWatch:
     """Says so while samples are being lost: a report whose ``lost.*`` counts grew since the
-    last report it saw goes WARN (if it was OK) with how many were lost meanwhile, and is OK
-    again once a period passes without loss.  The counts stay in the values either way."""
+    last report it saw goes WARN (unless it is ERROR) and its message begins with how many
+    were lost meanwhile; the next report without new loss is as it would be.  The counts
+    stay in the values either way."""
 
     def __init__(self) -> None:
         self.last_total: int | None = None
@@ -134,6 +135,6 @@ class LossWatch:
         total = sum(int(v) for k, v in report.values.items() if k.startswith("lost.") and str(v).isdigit())
         new = total - (self.last_total if self.last_total is not None else total)
         self.last_total = total
-        if new > 0 and report.level == OK:
+        if new > 0 and report.level != ERROR:
             report.level, report.message = WARN, f"losing samples: {new} lost since the last status (lost.*); {report.message}"
         return report

@@ -217,7 +217,7 @@ class InputReaders:
         node's steady-clock timer): a command applies just before the first sample published after
         it (by DDS source timestamp).  ``taken``: messages the caller already handled.
         """
-        for _ in range(10 * self._settings().max_pending + 1000):  # bounded: new messages keep coming
+        for _ in range(100_000):  # bounded: new messages keep coming
             pose, action = take_queued_message(self.pose), take_queued_message(self.action)  # alternate: pairs form as they come
             if pose is None and action is None:
                 break

@@ -22,3 +22,11 @@ def test_a_worse_level_is_kept_and_a_first_report_with_old_losses_is_not_a_warni
     watch = LossWatch()
     assert watch.apply(report(7)).level == OK  # losses counted before the first status: nothing new since
     assert watch.apply(report(9, level="ERROR")).level == "ERROR"
+
+
+def test_a_report_already_warn_for_another_reason_says_samples_are_being_lost_too():
+    watch = LossWatch()
+    watch.apply(report(0, level=WARN))
+    lossy = watch.apply(report(5, level=WARN))
+    assert lossy.level == WARN and lossy.message.startswith("losing samples: 5 lost since the last status")
+    assert not watch.apply(report(5, level=WARN)).message.startswith("losing samples")
