@@ -27,6 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos_overriding_options import InvalidQosOverridesError
 
+from ..core.bounds import MAX_ECHO_CHARS, short_repr
 from ..core.config import EstimatorConfig, check_field
 from ..core.errors import IRLDError, ParameterError
 from ..core.estimators import make_estimator
@@ -193,7 +194,18 @@ def as_declared_types(params: list[Parameter]) -> list[Parameter]:
 
 
 def check_value(name: str, value: Any) -> None:
-    """Validate one parameter value; raise ParameterError with the reason."""
+    """Validate one parameter value; raise ParameterError with the reason, whose echo of the
+    value is bounded (:func:`~irld_ros.core.bounds.short_repr`)."""
+    try:
+        _check_value(name, value)
+    except ParameterError as exc:
+        echo = repr(coerce(name, value))
+        if len(echo) > MAX_ECHO_CHARS:
+            raise ParameterError(str(exc).replace(echo, short_repr(coerce(name, value)))) from None
+        raise
+
+
+def _check_value(name: str, value: Any) -> None:
     value = coerce(name, value)
     if name in CONFIG_NAMES:
         check_field(name, value)

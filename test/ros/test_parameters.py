@@ -146,6 +146,13 @@ BAD_START_UPS = [
     (["-p", "qos_overrides./human/pose.subscription.depth:=99999999999"], "estimator: error: Provided QoS overrides for subscription"),
     (["-p", "state_dir:=~nosuchuser_irld/x"], "estimator: error: state_dir '~nosuchuser_irld/x': its home directory is not known"),
     (["-p", "map_file:=/dev/null"], "estimator: error: map_file '/dev/null': map file '/dev/null' is not a regular file"),
+    (["-p", "beta:=abc"], "estimator: error: beta must be a number, got 'abc'"),
+    (["-p", "max_pending:=99999999999"], "estimator: error: max_pending must be <= 1e+06, got 99999999999"),
+    (["-p", "gamma:=1e400"], "estimator: error: gamma must be finite, got inf"),
+    (["-p", "seed:=-99999999999999999999"], "estimator: error: seed must be an integer, got -1e+20"),
+    (["-p", "occupancy_tiles:=[1,2]"], "estimator: error: occupancy_tiles must be a string, got [1, 2]"),
+    (["-p", "state_dir:=/dev/null/x"], "estimator: error: state_dir '/dev/null/x' is under '/dev/null', which is a file"),
+    (["-p", f"map_file:={'m' * 5000}.yaml"], "estimator: error: map_file 'mmmm"),
 ]
 
 
