@@ -140,6 +140,8 @@ class MapReaders:
         """A regions message came: the map topic is read as nav2 occupancy from then on."""
         self.map_rejection = ""
         """Why the last map or goal message did not make a map ('' once one did)."""
+        self.held = ""
+        """What is held while no goal came ('' when nothing is)."""
         self.subs = []
         if on_map is None:
             return
@@ -169,28 +171,46 @@ class MapReaders:
         self._regions_msg, self._regions_seen = msg, True
         self._map_from_topics("regions")
 
-    def _bad_alone(self) -> str:
-        """The latched message that is bad on its own: "map", "regions", or "" for neither."""
+    def _bad_alone(self) -> tuple[str, str]:
+        """The latched message that is bad on its own ("map", "regions", or "" for neither) and why."""
         s = self._settings()
         try:
-            convert.geometry_of_grid(self._grid_msg)
-            if self._regions_seen:
-                convert.nav2_map_of_grid(self._grid_msg)
-            else:
-                convert.grid_tiles(self._grid_msg, parse_occupancy_tiles(s.occupancy_tiles))
-        except IRLDError:
-            return "map"
+            if self._grid_msg is not None:
+                convert.geometry_of_grid(self._grid_msg)  # the cell bound first: a bound on the grid's memory
+                if self._regions_seen:
+                    convert.nav2_map_of_grid(self._grid_msg)
+                else:
+                    convert.grid_tiles(self._grid_msg, parse_occupancy_tiles(s.occupancy_tiles))
+        except IRLDError as exc:
+            return "map", str(exc)
         try:
             if self._regions_msg is not None:
                 convert.region_labels_of_grid(self._regions_msg, parse_occupancy_tiles(s.region_tiles, what="region_tiles"))
-        except IRLDError:
-            return "regions"
-        return ""
+        except IRLDError as exc:
+            return "regions", str(exc)
+        return "", ""
+
+    def _hold_without_goal(self) -> None:
+        """Map messages with no goal yet: one bad on its own is refused now (counted, its reason
+        kept), not held until a goal comes; a good grid is held, and said so (:attr:`held`)."""
+        bad, reason = self._bad_alone()
+        if bad:
+            self.reject(bad, shorten(reason, MAX_MESSAGE_CHARS))
+            setattr(self, {"map": "_grid_msg", "regions": "_regions_msg"}[bad], None)
+        grid = self._grid_msg
+        held = "" if grid is None else f"the map message ({grid.info.height} x {grid.info.width} cells) is held until a goal comes"
+        if held and not bad:
+            self.map_rejection = ""  # the newest map message is good: an older one's refusal no longer applies
+        if held and held != self.held:
+            self.node.get_logger().info(held)
+        self.held = held
 
     def waiting_for(self) -> str:
         """What the node needs while it has no map (its diagnostics)."""
         if self.map_file:
             return f"a goal on the 'goal' topic (or goal_candidates) for map_file {self.map_file!r}"
+        if self.held:
+            return f"a goal on the 'goal' topic (or goal_candidates): {self.held}"
         return "a map (map_file parameter, or the map and goal topics)"
 
     def map_with_goal(self, goal: PoseStamped) -> tuple[TileMap, GridGeometry]:
@@ -213,7 +233,7 @@ class MapReaders:
 
     def _made(self, tile_map: TileMap, geometry: GridGeometry) -> None:
         assert self._on_new_map is not None
-        self.map_rejection = ""
+        self.map_rejection = self.held = ""
         self._on_new_map(tile_map, geometry)
         self.candidates.retry()
 
@@ -244,12 +264,13 @@ class MapReaders:
         if self._on_new_map is None or self.waiting_for_map_messages():
             return
         if self._goal_msg is None:
+            self._hold_without_goal()
             self.candidates.retry()  # no goal: candidates that waited make the map
             return
         try:
             made = self.map_with_goal(self._goal_msg)
         except IRLDError as exc:
-            bad = self._bad_alone() or latest
+            bad = self._bad_alone()[0] or latest
             self.reject(bad, shorten(str(exc), MAX_MESSAGE_CHARS))
             setattr(self, {"map": "_grid_msg", "goal": "_goal_msg", "regions": "_regions_msg"}[bad], None)
             return

@@ -102,3 +102,17 @@ def test_bad_map_then_good_map_is_accepted_without_republishing_the_goal(node_an
     goal_pub.publish(_goal(x=0.5, y=0.5))
     wait_for(lambda: "last_map_rejection" not in listener.fresh_diag(), 15, "the good goal to make a map", detail=listener.diag)
     assert listener.diag()["map"] == "map_topic 6x6" and _rejections(listener) == 2
+
+
+def test_a_grid_before_any_goal_is_bounded_and_refused_or_held_at_once(node_and_client):
+    listener, map_pub, goal_pub = node_and_client
+    huge = _grid(5000)  # over the cell bound: refused when it comes, not held until a goal does
+    map_pub.publish(huge)
+    wait_for(lambda: _rejections(listener) == 1, 30, "the 5000 x 5000 grid to be refused without a goal", detail=listener.diag)
+    assert "more than the bound of 4000000" in listener.fresh_diag()["last_map_rejection"]
+    del huge
+    map_pub.publish(_grid())
+    wait_for(lambda: "is held until a goal comes" in listener.fresh_diag()["_message"], 15, "the held grid said so", detail=listener.diag)
+    assert "6 x 6 cells" in listener.diag()["_message"]
+    goal_pub.publish(_goal())
+    wait_for(lambda: listener.diag().get("map") == "map_topic 6x6", 15, "the held grid and the goal", detail=listener.diag)
