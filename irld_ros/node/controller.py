@@ -125,7 +125,7 @@ class EstimatorController:
             store = self.ingest.store
             self.ingest.close()
             if store is not None and store.pending:
-                self.log.error(f"{store.pending} accepted transitions were never written: {store.error}")
+                self.log.error(f"{store.pending} accepted transitions were never written and are lost: {store.error}")
         self.storage.release()
 
     def apply(self, config: EstimatorConfig, settings: NodeSettings) -> None:

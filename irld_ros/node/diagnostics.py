@@ -103,7 +103,10 @@ def diagnostic_report(
         level, message = ERROR, map_error
     elif write_error:
         pending = store.pending if store is not None else 0
-        level, message = ERROR, f"{write_error}; {pending} accepted transitions kept in memory"
+        level, message = (
+            ERROR,
+            f"{write_error}; {pending} accepted transitions held in memory only, lost if the node stops before they are written",
+        )
     elif lifecycle_state != "active":
         level, message = WARN, f"node is {lifecycle_state}: input and updates refused"
     elif tm is None and map_rejection:

@@ -119,6 +119,7 @@ def test_a_full_disk_keeps_the_node_running_and_loses_nothing(tmp_path, designed
             )
             diag = wait_for(lambda: (d := listener.diag()).get("_level") == ERROR and d, 10, "diagnostics at ERROR", detail=listener.diag)
             assert "No space left on device" in diag["_message"] and int(diag["log_pending_transitions"]) > 0, diag
+            assert f"{diag['log_pending_transitions']} accepted transitions held in memory only, lost if the node stops" in diag["_message"]
             assert diag["buffered_transitions"] == str(n)
             response = call_trigger(client, "/full_disk_estimator/save")
             assert not response.success and "No space left on device" in response.message, response.message
@@ -131,5 +132,25 @@ def test_a_full_disk_keeps_the_node_running_and_loses_nothing(tmp_path, designed
             on_disk = decode_records((state / LOG_NAME).read_bytes())[0]
             assert [r.seq for r in on_disk] == list(range(n))
             assert np.array_equal([r.s for r in on_disk], np.concatenate([first.s, second.s]))
+        finally:
+            spinner.close()
+
+
+def test_a_stop_on_a_full_disk_says_how_many_accepted_transitions_are_lost(tmp_path, designed_simulation, capfd):
+    tile_map, _, sim = designed_simulation
+    with _small_tmpfs(tmp_path / "small", "256k") as small:
+        spinner = Spinner()
+        try:
+            client = spinner.node("full_stop_client")
+            listener = Listener(client, ns="/full_stop_estimator")
+            node = _node(spinner, "full_stop_estimator", small / "state")
+            person = PersonPublisher(client, tile_map, GridGeometry(7, 7))
+            assert person.wait_for_subscribers(20) and person.handshake(listener.heard_episode_command, 20)
+            _fill(small)
+            person.publish_all(_episodes(sim.transitions, 0, 10), start_ns=client.get_clock().now().nanoseconds - 200 * 10**9)
+            diag = wait_for(lambda: int((d := listener.diag()).get("log_pending_transitions", "0")) > 0 and d, 20, "unwritten transitions")
+            assert diag["_level"] == ERROR
+            spinner.remove(node)  # the node stops while the disk is still full
+            wait_for(lambda: "accepted transitions were never written and are lost" in capfd.readouterr().err, 10, "the shutdown line")
         finally:
             spinner.close()
