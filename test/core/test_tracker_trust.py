@@ -142,3 +142,28 @@ def test_pose_only_labels_go_back_to_the_prior_convention_per_tile_type():
     np.testing.assert_allclose(canonical_labelling(problem, lambda t: 0.0, rotated), theta)
     # where J says the relabelling costs (an action is observed somewhere), the fit's labels stay
     np.testing.assert_array_equal(canonical_labelling(problem, lambda t: float(np.allclose(t, rotated)), rotated), rotated)
+
+
+def test_a_pair_is_claimed_no_tighter_than_its_expected_transitions():
+    from irld_ros.core.estimators.uncertainty import count_floor
+
+    probs = np.full((1, 5, 5), 0.2)
+    probs[0, 0] = [0.5, 0.0, 0.0, 0.0, 0.5]
+    std = np.full((1, 5, 5), 0.05)
+    factor = count_floor(probs, std, np.array([[20.0, 0.0, 0.5, 100.0, 3.0]]))
+    assert factor[0, 0] == pytest.approx((np.sqrt(0.25 / 21) / 0.05) ** 2)  # 0.109 against the Laplace 0.05
+    assert factor[0, 1] == factor[0, 2] == 1.0  # no expected transition: the person's choices alone inform it
+    assert factor[0, 3] == 1.0  # 100 transitions support 0.04 < 0.05
+    assert factor[0, 4] == pytest.approx((np.sqrt(0.16 / 4) / 0.05) ** 2)
+
+
+def test_pose_only_claims_are_bounded_by_the_expected_count_of_their_actions():
+    """Seed 5003, pose-only: land's "down" (truth: down 0.5 / stay 0.5) was estimated as down
+    0.44 / left 0.31 at a Laplace std of 0.091 from 21 transitions of the action, and claimed."""
+    sc = calibration_scenario(5003, demos=30, length=15)
+    est = fit_input(sc.tile_map, variant_config("ed", sc), sc.simulation.transitions, "pose-only", 5003)
+    land = sc.tile_map.tile_names.index("land")
+    p = est.probs[land, 2, 2]
+    assert tv_distance(est.probs, sc.true_probs)[land, 2] > 0.2 and not est.action_identifiable[land, 2]
+    assert est.prob_std[land, 2, 2] >= np.sqrt(p * (1 - p) / 30)  # at most about the 21 + 1 of its expected count
+    assert est.action_identifiable.any()  # the rest is still claimed where its counts allow

@@ -35,11 +35,11 @@ from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
 from .laplace import adjoint_neg_hessian, lagged_neg_hessian
-from .latent import LatentStats, make_objective, sufficient_stats
+from .latent import LatentStats, expected_counts, make_objective, sufficient_stats
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from .pooling import pooling_log_prior_per_type
-from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs
+from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs, count_floor
 
 
 def lse_continuation(problem: IRLDProblem) -> IRLDProblem:
@@ -190,8 +190,12 @@ class EDEstimator:
             np.asarray(estimate.action_identifiable, dtype=bool),
             direct_counts(problem, stats),
         )
-        if boundary.any():
-            estimate = estimate.widened(problem, withheld=boundary)
+        floor = None
+        if isinstance(stats, LatentStats) and stats.latent_count.size:  # actions inferred: no claim tighter than their counts
+            counts = expected_counts(problem, stats, outcome_probs(theta), estimate.pi)
+            floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
+        if boundary.any() or floor is not None:
+            estimate = estimate.widened(problem, factor=floor, withheld=boundary)
         estimate.extra["boundary_withheld"] = boundary.tolist()
         return estimate
 

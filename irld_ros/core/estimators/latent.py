@@ -125,6 +125,16 @@ def marginal_log_likelihood(
     return value, N_hat, grad
 
 
+def expected_counts(problem: IRLDProblem, stats: LatentStats, probs: np.ndarray, pi: np.ndarray) -> np.ndarray:
+    """(K, A) transitions per (tile type, action) at ``probs`` and ``pi``: the observed ones
+    and each unobserved one split over its actions by their posterior ``w[g, a]`` (module docstring)."""
+    counts = np.zeros((problem.tile_map.n_tile_types, N_OUTCOMES))
+    np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
+    _, N_hat, _ = marginal_log_likelihood(pi, probs, problem.tile, stats)
+    np.add.at(counts, problem.tile, N_hat)
+    return counts
+
+
 class LatentEDObjective(EDObjective):
     """J(theta) of :class:`~.objective.EDObjective` with unobserved actions marginalised
     (module docstring); the same warm starts, Laplace Hessian and beta gradient.

@@ -108,6 +108,30 @@ def rule_std(prob_std: np.ndarray, outcomes: str = "intended") -> np.ndarray:
     return rule_outcomes(np.where(np.isfinite(std), std, np.inf), outcomes)
 
 
+COUNT_FLOOR_MIN = 1.0
+""":func:`count_floor` bounds the pairs with at least this many expected transitions."""
+
+
+def count_floor(probs: np.ndarray, prob_std: np.ndarray, counts: np.ndarray, outcomes: str = "intended") -> np.ndarray:
+    """(K, A) variance factor >= 1 that makes each pair's claim no tighter than its own
+    expected transitions allow: the std of each outcome the rule reads (:func:`rule_outcomes`)
+    at least ``sqrt(p (1 - p) / (n + 1))``, that of a proportion from ``n`` (K, A) expected
+    transitions, for the pairs with ``n >= COUNT_FLOOR_MIN``.
+
+    Where the transitions are inferred (actions marginalised, cells uncertain), the Laplace
+    curvature of the marginal likelihood at one labelling of them can be far tighter than
+    the data support; the count bound is the evidence of the transitions themselves.  Pairs
+    with no expected transition are informed by the person's choices alone, which no count
+    bounds (an avoided pit)."""
+    p = np.asarray(probs, dtype=np.float64)
+    n = np.asarray(counts, dtype=np.float64)
+    floor = np.sqrt(p * (1.0 - p) / (n[:, :, None] + 1.0))
+    std = np.asarray(prob_std, dtype=np.float64)
+    ratio = np.where(np.isfinite(std), floor / np.maximum(std, 1e-12), 1.0)
+    factor = rule_outcomes(ratio, outcomes) ** 2
+    return np.where(n >= COUNT_FLOOR_MIN, np.maximum(factor, 1.0), 1.0)
+
+
 def rule_outcomes(values: np.ndarray, outcomes: str = "intended") -> np.ndarray:
     """Per (tile type, action), the value (K, A, O) -> (K, A) the rule reads: that of the
     intended outcome ``[k, a, a]`` (``outcomes="intended"``) or the largest over the five
