@@ -66,6 +66,7 @@ KERNELS = ("auto", "numpy", "numba")
 _default_kernels = ["auto"]
 _import_lock = threading.Lock()
 _compiled: list[ModuleType | None] = []
+_preloading: list[threading.Thread] = []
 
 
 def compiled_kernels(kernels: str | None = None) -> ModuleType | None:
@@ -88,6 +89,27 @@ def compiled_kernels(kernels: str | None = None) -> ModuleType | None:
     if _compiled[0] is None and name == "numba":
         raise ParameterError("kernels numba needs the numba package (requirements.txt), which does not import here; use auto or numpy")
     return _compiled[0]
+
+
+def preload_kernels() -> None:
+    """Load the compiled kernels of the process default (:func:`compiled_kernels`) from Numba's
+    cache, or compile them where it has none, in a background thread, once per process, so that
+    a long-running process's first fit does not pay for it (loading takes about a second, a
+    compilation tens); a no-op where the default is the numpy path or numba does not import."""
+    with _import_lock:
+        if _preloading:
+            return
+        _preloading.append(threading.Thread(target=_preload, name="irld_kernels_preload", daemon=True))
+    _preloading[0].start()
+
+
+def _preload() -> None:
+    try:
+        jit = compiled_kernels()
+        if jit is not None:
+            jit.warm()
+    except Exception:  # noqa: BLE001 - a fit compiles on first use and reports any failure itself
+        pass
 
 
 @contextmanager

@@ -39,6 +39,7 @@ from ..core.fit import fit_dynamics
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
 from ..core.observation import NoisyEpisode
+from ..core.planning import preload_kernels
 from ..core.tasks import TaskUnionMap
 from .persistence import estimate_from_snapshot, estimate_to_snapshot
 from .person_model import fit_status, person_model_fields
@@ -193,7 +194,10 @@ class UpdateWorker:
         return self._requested
 
     def start(self) -> None:
-        """Start the thread."""
+        """Start the thread (and, for the estimator's own fits, load the compiled kernels
+        meanwhile: :func:`~irld_ros.core.planning.preload_kernels`)."""
+        if self._fit is fit_job:
+            preload_kernels()
         self._thread.start()
 
     def request(self, *, full: bool = False) -> None:

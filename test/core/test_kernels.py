@@ -231,3 +231,14 @@ def test_the_estimator_setting_reaches_every_kernel_of_a_fit(monkeypatch):
         ref, jit = objectives["numpy"](theta), objectives["numba"](theta)
         assert abs(jit.value - ref.value) <= 1e-10 * abs(ref.value)
         assert float(np.max(np.abs(jit.grad_theta - ref.grad_theta))) <= 1e-10 * float(np.max(np.abs(ref.grad_theta)))
+
+
+def test_preloading_starts_one_thread_per_process_that_loads_the_kernels():
+    from irld_ros.core import kernels, planning
+
+    planning.preload_kernels()
+    planning.preload_kernels()
+    assert len(planning._preloading) == 1
+    planning._preloading[0].join(timeout=300)
+    assert not planning._preloading[0].is_alive()
+    assert kernels.chain_posteriors.signatures and kernels.bicgstab.signatures  # warm() ran them
