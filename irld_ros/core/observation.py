@@ -31,6 +31,7 @@ import numpy as np
 from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
 from .dynamics import state_outcome_probs
 from .errors import ParameterError
+from .estimators.uncertainty import count_floor
 from .geometry import GridGeometry
 from .gridworld import TileMap, successors
 from .planning import compiled_kernels
@@ -426,18 +427,11 @@ def e_step_reference(chains: list[PoseChain], *, tile_map: TileMap, probs: np.nd
     return EStep(Transitions(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5]), evidence, squared, poses, cols[6])
 
 
-def missing_information(step: EStep, tile_map: TileMap) -> np.ndarray:
-    """(K, A) factor >= 1 by which the cells' uncertainty widens the variance of each
-    (tile type, action)'s probabilities: ``sum w / sum w c`` over its expected transitions,
-    with ``w`` a transition's weight and ``c`` its share of its step (:class:`EStep`).
-
-    The M-step fits the expected transitions as if they were observed, and its Laplace
-    information is the complete-data one; the information the poses carry is less by the
-    missing information (Louis 1982).  A step whose cells are certain counts fully
-    (``c = 1``); one split over n equally likely pairs of cells counts as ``1 / n`` of a
-    transition (the effective size ``1 / sum c^2`` of its split).  That is an approximation
-    of the observed information, exact where the candidate pairs are indistinguishable.  A
-    transition of unobserved action counts for every action of its tile type."""
+def step_counts(step: EStep, tile_map: TileMap) -> tuple[np.ndarray, np.ndarray]:
+    """(K, A) ``(sum w, sum w c)`` over each (tile type, action)'s expected transitions:
+    their weight, and their effective number (``w`` a transition's weight, ``c`` its share
+    of its step, :class:`EStep`).  A transition of unobserved action counts for every action
+    of its tile type."""
     K = tile_map.n_tile_types
     full, effective = np.zeros((K, 5)), np.zeros((K, 5))
     data = step.transitions
@@ -448,6 +442,21 @@ def missing_information(step: EStep, tile_map: TileMap) -> np.ndarray:
     np.add.at(effective, (k[seen], data.a[seen]), (w * c)[seen])
     np.add.at(full, k[~seen], w[~seen, None] * np.ones(5))
     np.add.at(effective, k[~seen], (w * c)[~seen, None] * np.ones(5))
+    return full, effective
+
+
+def missing_information(step: EStep, tile_map: TileMap) -> np.ndarray:
+    """(K, A) factor >= 1 by which the cells' uncertainty widens the variance of each
+    (tile type, action)'s probabilities: ``sum w / sum w c`` over its expected transitions
+    (:func:`step_counts`).
+
+    The M-step fits the expected transitions as if they were observed, and its Laplace
+    information is the complete-data one; the information the poses carry is less by the
+    missing information (Louis 1982).  A step whose cells are certain counts fully
+    (``c = 1``); one split over n equally likely pairs of cells counts as ``1 / n`` of a
+    transition (the effective size ``1 / sum c^2`` of its split).  That is an approximation
+    of the observed information, exact where the candidate pairs are indistinguishable."""
+    full, effective = step_counts(step, tile_map)
     with np.errstate(divide="ignore", invalid="ignore"):
         factor = np.where(effective > 0, full / np.maximum(effective, 1e-300), 1.0)
     return np.asarray(np.maximum(factor, 1.0))
@@ -566,7 +575,9 @@ def fit_with_pose_noise(
     best = max(runs, key=lambda run: run.step.log_evidence)
     estimate = estimator.fit(problem, best.step.transitions, warm_start=best.estimate)
     step, noise, rounds, last = best.step, best.noise, best.rounds, best.step.log_evidence
-    estimate = estimate.widened(problem, missing_information(step, problem.tile_map))
+    counts = step_counts(step, problem.tile_map)[1]  # no claim tighter than the effective transitions (uncertainty.count_floor)
+    floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
+    estimate = estimate.widened(problem, np.maximum(missing_information(step, problem.tile_map), floor))
     estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last, em_start_evidence=[r.step.log_evidence for r in runs])
     return estimate
 
