@@ -8,9 +8,10 @@ checkout side by side (``PYTHONPATH=<other checkout> python benchmarks/bench_tru
 
     python benchmarks/bench_trust.py --label now [--repeats 3] [--out benchmarks/results]
     python benchmarks/bench_trust.py --summarise before,now   # runs labelled before_1, now_1, before_2, ...
+    python benchmarks/bench_trust.py --estep --label now_1    # only pose_chains and one E-step at 1024^2
 
 Prints a table and writes ``trust_<label>.json`` (wall and CPU seconds, the load); ``--summarise``
-writes the medians over alternating runs to ``trust.json`` and ``trust.md``.
+writes the medians over alternating runs to ``trust.json`` and ``trust.md`` (``--name``).
 """
 
 from __future__ import annotations
@@ -74,6 +75,46 @@ def median_seconds(fn, repeats: int) -> float:
         cpu.append(time.process_time() - c0)
     CPU_SECONDS[len(CPU_SECONDS)] = statistics.median(cpu)
     return statistics.median(times)
+
+
+def walks(tile_map: TileMap, episodes: int, noise: float, seed: int = 3) -> list[NoisyEpisode]:
+    """Random walks of LENGTH moves (no fit needed to draw them), observed with ``noise`` cells of pose noise."""
+    from irld_ros.core.gridworld import successors
+
+    succ, (n, _) = successors(tile_map), tile_map.shape
+    rng, out = np.random.default_rng(seed), []
+    for _ in range(episodes):
+        s = [int(rng.integers(tile_map.n_states))]
+        actions = rng.integers(0, 5, size=LENGTH)
+        for a in actions:
+            s.append(int(succ[s[-1], a]))
+        r, c = np.divmod(np.array(s), n)
+        centres = np.stack([c + 0.5, n - 1 - r + 0.5], axis=1)
+        out.append(NoisyEpisode(centres + rng.normal(0.0, noise, centres.shape), actions))
+    return out
+
+
+def estep_rows(repeats: int, n: int = 1024, episodes: int = 100) -> list[dict]:
+    """One E-step (``observation.e_step`` under the true dynamics and a uniform policy) and the
+    candidate structure (``pose_chains``) at n^2 for random walks with 0.3 cells of noise."""
+    from irld_ros.core.observation import e_step, pose_chains
+
+    tile_map = make_map(n)
+    eps = walks(tile_map, episodes, 0.3)
+    geometry = GridGeometry(n, n)
+    probs, pi = true_dynamics(tile_map), np.full((tile_map.n_states, 5), 0.2)
+    chains = pose_chains(eps, tile_map=tile_map, geometry=geometry, pose_noise_std=0.3)
+    e_step(chains, tile_map=tile_map, probs=probs, pi=pi)  # compiled code loaded, first-touch pages
+    return [
+        {
+            "row": f"pose_chains {n}^2, {episodes} episodes",
+            "seconds": median_seconds(lambda: pose_chains(eps, tile_map=tile_map, geometry=geometry, pose_noise_std=0.3), repeats),
+        },
+        {
+            "row": f"one E-step {n}^2, {episodes} episodes",
+            "seconds": median_seconds(lambda: e_step(chains, tile_map=tile_map, probs=probs, pi=pi), repeats),
+        },
+    ]
 
 
 def rows(repeats: int) -> list[dict]:
@@ -151,16 +192,20 @@ def main() -> int:
     p.add_argument("--label", default="now")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--name", default="trust", help="--summarise writes NAME.json and NAME.md (default trust)")
+    p.add_argument("--estep", action="store_true", help="only the E-step rows at 1024^2 (pose_chains, one e_step)")
     p.add_argument(
         "--summarise", metavar="LABELS", help="comma-separated labels: the medians of runs trust_<label>_<i>.json in --out, to trust.json"
     )
     args = p.parse_args()
     if args.summarise:
-        text = summarise(args.out, args.summarise.split(","), args.out / "trust.json")
-        (args.out / "trust.md").write_text(f"# What trust under trackers costs (bench_trust.py --summarise {args.summarise})\n\n{text}")
+        text = summarise(args.out, args.summarise.split(","), args.out / f"{args.name}.json")
+        (args.out / f"{args.name}.md").write_text(
+            f"# What trust under trackers costs (bench_trust.py --summarise {args.summarise})\n\n{text}"
+        )
         print(text)
         return 0
-    table = rows(args.repeats)
+    table = estep_rows(args.repeats) if args.estep else rows(args.repeats)
     for i, r in enumerate(table):
         r["cpu_seconds"] = CPU_SECONDS[i]
     print(f"{'row':<52} {'median s':>9} {'CPU s':>7}   ({args.label}, {args.repeats} repeats, load {os.getloadavg()[0]:.1f})")
