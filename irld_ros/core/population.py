@@ -27,18 +27,26 @@ person's data for the population is
 
     B = E_Pop[e^l] / E_Broad[e^l]
 
-(Monte Carlo: POPULATION_SAMPLES draws per component; the broad side by defensive
-importance sampling from ``(Broad + Dir(1 + PROPOSAL_COUNTS p_flat)) / 2``, so data the
-broad prior rarely samples are not missed), and the posterior probability of the
-population part ``w B / (w B + 1 - w)``.  A row takes the population part only where that
-is at least CLAIM_PROBABILITY and the importance weights of the population's draws are not
-degenerate (effective size >= MIN_EFFECTIVE_DRAWS); its probabilities are then the
-population posterior's mean, its std the posterior std, and its flag the one rule
-(:func:`~.estimators.uncertainty.identifiability`) on that std and on the information share
-of the person's own data (the flat fit's).  Every other row keeps the flat fit, value and
-flag, so data against the crowd (an atypical person) fall back on the broad prior, and a
-row the data never touch (``l`` constant, B = 1) stays exactly as without a population.
-Rows the flat fit identifies keep it.
+(Monte Carlo: POPULATION_SAMPLES draws per component, RETRY_FACTOR times as many where
+their importance weights are degenerate; the broad side by defensive importance sampling
+from ``(Broad + Dir(1 + PROPOSAL_COUNTS p_flat)) / 2``, so data the broad prior rarely
+samples are not missed), and the posterior probability of the population part
+``w B / (w B + 1 - w)``.  A row takes the population part only where
+
+* the person took the action on that tile type at least once (outcomes of their own), and
+* that probability is at least CLAIM_PROBABILITY and the population draws' effective
+  number is at least MIN_EFFECTIVE_DRAWS;
+
+its probabilities are then the population posterior's mean, its std the posterior std, and
+its flag the one rule (:func:`~.estimators.uncertainty.identifiability`) on that std and on
+the information share of the person's own data (the flat fit's).  Every other row keeps the
+flat fit, value and flag.  So data against the crowd fall back on the broad prior; a row the
+data never touch stays exactly as without a population; and a tile type the person avoids
+(never entered: only their behaviour speaks for it) is never claimed from the crowd, since
+a person who has not yet crossed what most people avoid behaves, for a few episodes, as
+though they could not (with the behaviour's likelihood ratio alone, a pit-crosser of the
+harness was claimed stuck at 2-9 episodes, docs/site.md).  Rows the flat fit identifies
+keep it.
 """
 
 from __future__ import annotations
@@ -56,6 +64,7 @@ from .demos import Transitions
 from .dynamics import logits_from_probs
 from .errors import ParameterError
 from .estimators.base import Estimate, IRLDProblem
+from .estimators.ed import direct_counts
 from .estimators.latent import make_objective, sufficient_stats
 from .estimators.uncertainty import N_MOVES, identifiability, rule_std
 from .gridworld import ACTIONS, N_OUTCOMES
@@ -304,8 +313,8 @@ def fit_population(people: Sequence[PersonSummary]) -> PopulationModel:
 @dataclass(frozen=True)
 class RowPosterior:
     """The robust prior's posterior of one row: the Bayes factor B, the population part's
-    posterior probability, and the population part's posterior mean and std (O,) (None
-    where its draws' importance weights are degenerate)."""
+    posterior probability, the population part's posterior mean and std (O,) (None where its
+    draws' importance weights are degenerate)."""
 
     bayes_factor: float
     probability: float
@@ -360,15 +369,18 @@ def row_posterior(
 def row_posteriors(
     problem: IRLDProblem, estimate: Estimate, data: Transitions, model: PopulationModel
 ) -> dict[tuple[int, int], RowPosterior]:
-    """:func:`row_posterior` of every row the model covers and the flat fit ``estimate`` (of
-    ``data`` on ``problem``) does not identify; none without Laplace uncertainty."""
+    """:func:`row_posterior` of every row the model covers, the flat fit ``estimate`` (of
+    ``data`` on ``problem``) does not identify and the person took at least once (a
+    transition with the action observed); none without Laplace uncertainty."""
     covered = model.covered(problem.tile_map.tile_names)
     flags = np.asarray(estimate.action_identifiable, dtype=bool)
-    todo = [(k, a) for (k, a) in covered if not flags[k, a]]
+    stats = sufficient_stats(problem.tile_map, data)
+    counts = direct_counts(problem, stats)
+    todo = [(k, a) for (k, a) in covered if not flags[k, a] and counts[k, a] > 0]
     if not todo or not np.isfinite(estimate.prob_std).any():
         return {}
     fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=float(estimate.beta), uncertainty="none"))
-    objective = make_objective(fitted, sufficient_stats(problem.tile_map, data))
+    objective = make_objective(fitted, stats)
     objective(estimate.theta, need_grad=False)
     out = {}
     for k, a in todo:

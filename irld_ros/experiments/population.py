@@ -14,8 +14,9 @@ slip 0.2).  Per site:
    (:func:`~irld_ros.core.population.fit_population`): what a site would hold.
 2. ``typical`` and ``atypical`` other people are fitted at every number of episodes of
    ``episode_counts`` (the first n of one draw of episodes), with the flat prior and with
-   the population prior (:func:`~irld_ros.core.population.population_posterior` of the
-   same flat fit).
+   the population prior (:func:`~irld_ros.core.population.with_population` of the same
+   flat fit) at each claim probability of :data:`CLAIM_PROBABILITIES` (the default, 0.95,
+   is the prior's; 0.9 is reported beside it, not chosen).
 
 Scores: for a typical person, the first n at which every stuck tile type and at least one
 partially capable one (the true intended-move probability in (0, 1)) are *identified
@@ -25,8 +26,12 @@ atypical person, on the atypical tile type at each n: the false-identifiable pai
 with TV error > :data:`~irld_ros.experiments.calibration.FALSE_IDENTIFIABLE_TV`, of its 5)
 and the capability error (|published - true|, 0-100, where published) and the TV error.
 
-Sites: the designed map and harness maps (:func:`~irld_ros.experiments.calibration.draw_map`)
-of the calibration test seeds; people of a site are seeded from the site's seed.
+Sites: the designed map and the first harness maps
+(:func:`~irld_ros.experiments.calibration.draw_map`) of the calibration test seeds on which a
+probe typical person is identified correctly with the flat prior at ``max_episodes``
+(:func:`attainable`: on most harness maps an avoided type far from every route is never
+identified, by either prior, and "how much sooner" has no answer there); people of a site
+are seeded from the site's seed.
 """
 
 from __future__ import annotations

@@ -126,13 +126,18 @@ def test_a_typical_person_is_identified_sooner_and_an_atypical_one_is_not_pulled
     typical = demos(tile_map, true_dynamics(tile_map), 3, seed=4)
     _, flat = fit_dynamics(tile_map, EstimatorConfig(), typical)
     _, pop = fit_dynamics(tile_map, EstimatorConfig(), typical, population=model)
-    assert not flat.identifiable.all() and pop.identifiable.all()
-    assert np.all(np.abs(tile_capability(pop, 2) - np.array([20, 100])) <= 5)
+    assert not flat.identifiable[0] and pop.identifiable[0]  # land, taken: its outcomes agree with the crowd's
+    assert abs(tile_capability(pop, 2)[0] - 20) <= 5
+    # the pit, never entered, keeps the flat fit: the population never speaks for a row the person never tried
+    np.testing.assert_array_equal(pop.probs[1], flat.probs[1])
+    np.testing.assert_array_equal(pop.action_identifiable[1], flat.action_identifiable[1])
     crosser = np.stack([slip_table(0.2), slip_table(0.2)])  # can cross the pit most people cannot
     data = demos(tile_map, crosser, 6, seed=5, reject=())
     _, flat = fit_dynamics(tile_map, EstimatorConfig(), data)
     _, pop = fit_dynamics(tile_map, EstimatorConfig(), data, population=model)
     assert not np.any(np.asarray(pop.extra["population"]["taken"])[1])
+    bayes = np.asarray(pop.extra["population"]["bayes_factor"])[1, :4]  # -1: not computed (flat identified, or never taken)
+    assert (bayes >= 0).any() and np.all(bayes[bayes >= 0] < 1e-3)  # the person's own outcomes speak against the crowd
     np.testing.assert_array_equal(pop.action_identifiable[1], flat.action_identifiable[1])
     np.testing.assert_array_equal(pop.probs[1], flat.probs[1])
 
@@ -143,7 +148,7 @@ def test_the_population_prior_from_the_config_and_a_warm_start_from_its_flat_fit
     data = demos(tile_map, true_dynamics(tile_map), 3, seed=4)
     config = EstimatorConfig(population_prior=str(path))
     _, pop = fit_dynamics(tile_map, config, data)
-    assert pop.identifiable.all()
+    assert pop.identifiable[0]
     _, again = fit_dynamics(tile_map, config, data, warm_start=pop)
     np.testing.assert_allclose(again.probs, pop.probs, atol=0.02)
     with pytest.raises(ParameterError, match="method ed"):

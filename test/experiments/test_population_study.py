@@ -92,3 +92,23 @@ def test_the_quick_population_study_writes_both_priors_at_every_episode_count(tm
     for entry in site["summary"]["atypical"]:
         assert entry["population"]["false_rate"] <= entry["flat"]["false_rate"]
     assert "designed" in capsys.readouterr().out
+
+
+def test_a_population_from_bags_becomes_the_prior_of_irld_ros_estimate(tmp_path, capsys):
+    from pathlib import Path
+
+    bag = Path(__file__).resolve().parents[2] / "bags" / "designed.mcap"
+    copies = []
+    for i in range(3):
+        copies.append(tmp_path / f"person{i}.mcap")
+        copies[-1].write_bytes(bag.read_bytes())
+    model = tmp_path / "population.yaml"
+    assert cli.main(["population", *map(str, copies), "--workers", "0", "--out", str(model)]) == 0
+    rows = yaml.safe_load(model.read_text())["tile_types"]
+    assert rows["land"]["up"]["people"] == 3
+    out = tmp_path / "result.json"
+    assert cli.main(["estimate", str(bag), "--population-prior", str(model), "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["config"]["population_prior"] == str(model.absolute())
+    assert cli.main(["population", str(out), "--out", str(tmp_path / "again.yaml")]) == 2
+    assert "population prior" in capsys.readouterr().err
