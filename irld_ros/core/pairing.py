@@ -21,14 +21,15 @@ bag reader (:func:`irld_ros.bags.demonstrations.read_demonstrations`) on recorde
    rate faster than the person's steps, which come about every P but not like a
    metronome) the first sample of an episode is step 0 and the step clock's phase is its
    stamp; the next step is the first sample from ``phase + P - pairing_tolerance`` on (and
-   the phase moves on by P), or a sample whose action differs from the sample's before it
-   (the person began another intended move: the phase is set to its stamp, and it is a
-   step unless the last one came less than P / 2 before it).  A step that comes more than
+   the phase moves on by P), or the second sample in a row of an action other than the
+   one before them, within P / 2 of the first (the person began another intended move: the
+   phase is set to the first one's stamp, and it is a step unless the last step came less
+   than P / 2 before that stamp, or after it).  A step that comes more than
    P / 2 after its due time (no sample near it) ends the episode as a time gap does.  So
    one step is taken per P whatever the sample rate, re-timed by every change of intended
-   action however the person's pace drifts.  A step's action is that of its last sample
-   in its own cell before the next step (what the person intended while leaving the cell,
-   also where the step's sample came a moment before the person's step did).
+   action however the person's pace drifts.  A step's action is the one its last samples
+   in its own cell before the next step show (what the person intended while leaving the
+   cell, also where the step's sample came a moment before the person's step did).
 3. Episodes (:class:`EpisodeAssembler`).  A transition (s, a, s') joins two consecutive
    steps of one episode, s and a from the earlier, s' from the later, so an episode of L
    transitions has L + 1 steps; it is formed when a is observed or with ``pose_only``;
@@ -400,6 +401,11 @@ class ReorderWindow:
         return None
 
 
+TURN_SAMPLES = 2
+"""A change of intended action re-times the step clock once this many samples in a row show
+it (rule 2): a joystick that flickers for one sample does not."""
+
+
 class StepClock:
     """Which samples of a stream faster than the person's steps are steps (rule 2, ``step_period`` > 0).
 
@@ -412,24 +418,38 @@ class StepClock:
         self.period_ns, self.tolerance_ns = int(period_ns), int(tolerance_ns)
         self._phase = 0
         self._last_step = 0
-        self._action = UNOBSERVED
+        self._held = UNOBSERVED
+        """the last action shown by TURN_SAMPLES samples in a row"""
+        self._run = (UNOBSERVED, 0, 0)
+        """the current run of one action: (action, first stamp, length)"""
 
     def open(self, sample: PairedSample) -> None:
         """Step 0 of an episode."""
         self._phase = self._last_step = sample.stamp_ns
-        self._action = sample.action
+        self._held, self._run = UNOBSERVED, (sample.action, sample.stamp_ns, 1)
+
+    @property
+    def shown(self) -> int:
+        """The action the latest samples show: that of the current run once it is
+        TURN_SAMPLES long, else the one held before it (:data:`UNOBSERVED` if none)."""
+        action, _, length = self._run
+        return action if length >= TURN_SAMPLES else self._held
 
     def take(self, sample: PairedSample) -> tuple[bool, bool]:
         """Whether ``sample`` (the next in stamp order) is a step, and whether the step
         before it was missed (it came more than P / 2 after its due time)."""
-        before, self._action = self._action, sample.action
-        P, t = self.period_ns, sample.stamp_ns
-        if UNOBSERVED not in (before, sample.action) and sample.action != before:
-            self._phase = t  # the person's step began with the new intended action
-            if t - self._last_step < P // 2:
-                return False, False  # the step just taken stands for it
-            self._last_step = t
-            return True, False
+        P, t, a = self.period_ns, sample.stamp_ns, sample.action
+        action, start, length = self._run
+        self._run = (a, t, 1) if a != action else (action, start, length + 1)
+        action, start, length = self._run
+        if length == TURN_SAMPLES and action != UNOBSERVED:
+            turned, self._held = self._held not in (UNOBSERVED, action), action
+            if turned and t - start < P // 2:
+                self._phase = start  # the person's step began with the new intended action
+                if start - self._last_step < P // 2:
+                    return False, False  # the step just taken stands for it
+                self._last_step = t
+                return True, False
         due = self._phase + P - self.tolerance_ns
         if t < due:
             return False, False
@@ -575,8 +595,9 @@ class EpisodeAssembler:
         if last is not None and self._step_ns > 0:
             step, missed = self._steps.take(sample)
             if not step:  # between two steps: the action the person shows while still in the step's cell
-                if sample.state == last.state and sample.action != UNOBSERVED:
-                    self._last = replace(last, action=sample.action)
+                shown = self._steps.shown
+                if sample.state == last.state and shown != UNOBSERVED:
+                    self._last = replace(last, action=shown)
                 return None, ended
             if missed:  # no sample near a step time
                 ended, last = True, None

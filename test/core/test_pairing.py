@@ -453,3 +453,13 @@ def test_a_straight_walk_at_an_uneven_pace_keeps_its_steps():
     asm, rejected = _assembler(step_period=0.5)
     out = [tr for tr in (asm.add(s)[0] for s in _irregular_walk(cells, [1] * 7, periods, 20.0)) if tr is not None]
     assert [(tr.s, tr.s_next) for tr in out] == [(st(0, c), st(0, c + 1)) for c in range(6)] and not rejected
+
+
+def test_a_one_sample_flicker_of_the_action_takes_no_step():
+    """A joystick read as another direction for one sample mid-step: no step, no re-timing;
+    the step's action is still the one the person shows when leaving the cell."""
+    asm, rejected = _assembler(step_period=0.5)
+    samples = [PairedSample(k * S // 20, st(0, k // 10), 1) for k in range(21)]
+    samples[5] = PairedSample(5 * S // 20, st(0, 0), 2)  # "down" for one sample
+    out = [tr for tr in (asm.add(s)[0] for s in samples) if tr is not None]
+    assert [(tr.s, tr.a, tr.s_next) for tr in out] == [(st(0, 0), 1, st(0, 1)), (st(0, 1), 1, st(0, 2))] and not rejected
