@@ -14,7 +14,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.xml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.*")),
         ("share/" + package_name + "/launch/rviz", glob("launch/rviz/*.rviz")),
         ("share/" + package_name + "/maps", glob("maps/*.yaml") + glob("maps/*.pgm") + ["maps/README.md"]),

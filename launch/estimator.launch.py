@@ -10,6 +10,11 @@ Arguments (``ros2 launch irld_ros estimator.launch.py --show-args``):
 - ``use_sim_time``: take time from ``/clock`` (replayed bags, simulators).
 - ``lifecycle``: start the managed (lifecycle) variant, for nav2's lifecycle manager.
 - ``log_level``: the node's logger level.
+- ``fastdds_profile``: the Fast DDS XML profile of the node's participant, given to it as
+  ``FASTRTPS_DEFAULT_PROFILES_FILE`` (and ``FASTDDS_DEFAULT_PROFILES_FILE``); default: the
+  package's ``config/fastdds_estimator.xml``, a 60 s participant lease, so that a node paused
+  longer than Fast DDS's default 20 s lease is not dropped by its writers with the samples
+  it had not acknowledged.  Empty: Fast DDS's defaults.
 """
 
 from __future__ import annotations
@@ -27,7 +32,9 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 def generate_launch_description() -> LaunchDescription:
     """The estimator node (plain or lifecycle) with the arguments above."""
-    default_params = os.path.join(get_package_share_directory("irld_ros"), "config", "estimator.yaml")
+    share = get_package_share_directory("irld_ros")
+    default_params = os.path.join(share, "config", "estimator.yaml")
+    default_profile = os.path.join(share, "config", "fastdds_estimator.xml")
     args = [
         DeclareLaunchArgument("namespace", default_value="", description="namespace of the node (one per person)"),
         DeclareLaunchArgument("node_name", default_value="estimator", description="name of the node"),
@@ -36,7 +43,11 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("use_sim_time", default_value="false", description="use /clock as the node's time"),
         DeclareLaunchArgument("lifecycle", default_value="false", description="start the lifecycle (managed) variant"),
         DeclareLaunchArgument("log_level", default_value="info", description="logger level of the node"),
+        DeclareLaunchArgument(
+            "fastdds_profile", default_value=default_profile, description="Fast DDS XML profile of the node's participant (its lease)"
+        ),
     ]
+    profile = LaunchConfiguration("fastdds_profile")
     parameters = [
         LaunchConfiguration("params_file"),
         {
@@ -53,6 +64,7 @@ def generate_launch_description() -> LaunchDescription:
         "ros_arguments": ["--log-level", LaunchConfiguration("log_level")],
         "output": "screen",
         "emulate_tty": True,
+        "additional_env": {"FASTRTPS_DEFAULT_PROFILES_FILE": profile, "FASTDDS_DEFAULT_PROFILES_FILE": profile},
     }
     lifecycle = LaunchConfiguration("lifecycle")
     return LaunchDescription(

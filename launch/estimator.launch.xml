@@ -7,16 +7,21 @@
   <arg name="use_sim_time" default="false" description="use /clock as the node's time"/>
   <arg name="lifecycle" default="false" description="start the lifecycle (managed) variant"/>
   <arg name="log_level" default="info" description="logger level of the node"/>
+  <arg name="fastdds_profile" default="$(find-pkg-share irld_ros)/config/fastdds_estimator.xml" description="Fast DDS XML profile of the node's participant (its lease)"/>
   <node pkg="irld_ros" exec="estimator" name="$(var node_name)" namespace="$(var namespace)" output="screen"
         ros_args="--log-level $(var log_level)" unless="$(var lifecycle)">
     <param from="$(var params_file)"/>
     <param name="use_sim_time" value="$(var use_sim_time)"/>
     <param name="map_file" value="$(var map_file)" type="str"/>
+    <env name="FASTRTPS_DEFAULT_PROFILES_FILE" value="$(var fastdds_profile)"/>
+    <env name="FASTDDS_DEFAULT_PROFILES_FILE" value="$(var fastdds_profile)"/>
   </node>
   <node pkg="irld_ros" exec="estimator" name="$(var node_name)" namespace="$(var namespace)" output="screen"
         args="--lifecycle" ros_args="--log-level $(var log_level)" if="$(var lifecycle)">
     <param from="$(var params_file)"/>
     <param name="use_sim_time" value="$(var use_sim_time)"/>
     <param name="map_file" value="$(var map_file)" type="str"/>
+    <env name="FASTRTPS_DEFAULT_PROFILES_FILE" value="$(var fastdds_profile)"/>
+    <env name="FASTDDS_DEFAULT_PROFILES_FILE" value="$(var fastdds_profile)"/>
   </node>
 </launch>

@@ -471,7 +471,8 @@ def reliability_load(root: Path) -> str:
     rows = [
         [
             "reliable keep_all",
-            f"{k['rate_target']:,.0f} pairs/s (achieved {k['rate_achieved']:,.0f}), node SIGSTOPped {k['sigstop_s']:g} s",
+            f"{k['rate_target']:,.0f} pairs/s (achieved {k['rate_achieved']:,.0f}), node SIGSTOPped {k['sigstop_s']:g} s"
+            f" (participant lease {k['participant_lease_s']:g} s)",
             f"{k['pairs_received']:,} / {k['pairs_sent']:,}",
             f"{k['lost']:,}",
             f"{k['transitions_accepted']:,} / {k['transitions_expected']:,}",

@@ -149,11 +149,31 @@ def call_trigger(node: Node, name: str, timeout: float = 10.0) -> Trigger.Respon
         node.destroy_client(client)
 
 
-def node_process(args: list[str], *, log: Path) -> subprocess.Popen:
-    """Start ``.venv/lib/irld_ros/estimator`` (or the module) as a subprocess."""
+FASTDDS_PROFILE = ROOT / "config" / "fastdds_estimator.xml"
+PROFILE_ENV = {name: str(FASTDDS_PROFILE) for name in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")}
+"""The environment the launch files give the node: its Fast DDS participant profile (Fast DDS
+2.x, Jazzy, reads the first name; 3.x the second)."""
+
+
+def fastdds_lease_s(profile: Path) -> float:
+    """The leaseDuration (s) that ``profile``'s default participant profile announces."""
+    import xml.etree.ElementTree as ET
+
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(profile).getroot()
+    participant = root.find("p:profiles/p:participant[@is_default_profile='true']", ns)
+    assert participant is not None, f"{profile}: no default participant profile"
+    lease = participant.find("p:rtps/p:builtin/p:discovery_config/p:leaseDuration", ns)
+    assert lease is not None, f"{profile}: no leaseDuration"
+    return float(lease.findtext("p:sec", "0", ns)) + float(lease.findtext("p:nanosec", "0", ns)) * 1e-9
+
+
+def node_process(args: list[str], *, log: Path, env: dict[str, str] | None = None) -> subprocess.Popen:
+    """Start ``.venv/lib/irld_ros/estimator`` (or the module) as a subprocess, with ``env``
+    added to this process's environment."""
     exe = ROOT / ".venv" / "lib" / "irld_ros" / "estimator"
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "irld_ros.ros.estimator_node"]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
     return subprocess.Popen([*cmd, *args], stdout=log.open("w"), stderr=subprocess.STDOUT, env=env)
 
 

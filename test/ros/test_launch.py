@@ -35,11 +35,25 @@ def _py_arguments() -> dict[str, str]:
 def test_python_and_xml_launch_files_declare_the_same_arguments():
     py = _py_arguments()
     xml = {a.get("name"): a.get("default") for a in ET.parse(LAUNCH_XML).getroot().iter("arg")}
-    assert set(py) == set(xml) == {"namespace", "node_name", "map_file", "params_file", "use_sim_time", "lifecycle", "log_level"}
+    names = {"namespace", "node_name", "map_file", "params_file", "use_sim_time", "lifecycle", "log_level", "fastdds_profile"}
+    assert set(py) == set(xml) == names
     for name, default in py.items():
         if default != "<computed>":
             assert xml[name] == default, name
     assert xml["params_file"].endswith("/config/estimator.yaml")
+    assert xml["fastdds_profile"].endswith("/config/fastdds_estimator.xml")
+
+
+def test_launch_files_give_the_node_the_participant_profile_and_it_outlasts_fast_ddss_default_lease():
+    from ros_util import FASTDDS_PROFILE, PROFILE_ENV, fastdds_lease_s
+
+    for node in ET.parse(LAUNCH_XML).getroot().iter("node"):
+        env = {e.get("name"): e.get("value") for e in node.iter("env")}
+        assert env == dict.fromkeys(PROFILE_ENV, "$(var fastdds_profile)"), env
+    source = LAUNCH_PY.read_text()
+    assert all(f'"{name}": profile' in source for name in PROFILE_ENV) and '"additional_env"' in source
+    assert 'glob("config/*.xml")' in (ROOT / "setup.py").read_text()
+    assert fastdds_lease_s(FASTDDS_PROFILE) > 20.0  # Fast DDS's default leaseDuration (DiscoverySettings)
 
 
 def test_launch_files_are_installed_and_start_the_packages_executable():

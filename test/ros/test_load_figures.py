@@ -2,10 +2,11 @@
 process, a publisher in this test at a fixed rate.
 
 - reliable keep_all (the QoS the README recommends for lossless ingest) at 1,000 pairs/s
-  through a 15 s SIGSTOP of the node: every pair received and accepted.  15 s, not 20:
-  Fast DDS's participant lease is 20 s, and a node stopped that long is dropped by its
-  writers, whose unacknowledged samples go with it (measured: 20 s loses about one
-  writer history, 5,000 samples per topic, counted as sequence gaps);
+  through a 20 s SIGSTOP of the node, run as the launch files run it (with the participant
+  profile config/fastdds_estimator.xml): every pair received and accepted.  Without the
+  profile Fast DDS's participant lease is 20 s, and a node stopped that long is dropped by
+  its writers, whose unacknowledged samples go with it (measured: a 20 s stop lost about
+  one writer history, 5,000 samples per topic, counted as sequence gaps);
 - the default QoS (the contract's reliable writer, the node's best-effort readers) at
   5,000 pairs/s, 5 runs: losses allowed and counted, no false transition accepted (every
   accepted (s, a, s') is the one sent at its stamp).
@@ -29,7 +30,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy._rclpy_pybind11 import RCLError
-from ros_util import ROOT, Listener, Spinner, node_process, wait_for
+from ros_util import FASTDDS_PROFILE, PROFILE_ENV, ROOT, Listener, Spinner, fastdds_lease_s, node_process, wait_for
 from std_msgs.msg import String
 
 from irld_ros import interfaces as I
@@ -62,14 +63,14 @@ def record(name: str, figures: dict) -> None:
 class Load:
     """A node process (state in ``tmp_path``) and a feeder publishing pairs on one random walk."""
 
-    def __init__(self, tmp_path: Path, *, writer: Qos, reader_overrides: list[str]) -> None:
+    def __init__(self, tmp_path: Path, *, writer: Qos, reader_overrides: list[str], node_env: dict[str, str] | None = None) -> None:
         self.state = tmp_path / "state"
         args = ["--ros-args", "-p", "map_file:=designed", "-p", "method:=mle", "-p", f"state_dir:={self.state}"]
         args += ["-p", "diagnostics_period:=0.2", "-p", "update_on_episode_end:=false", "-p", "max_transitions:=1000000"]
         for o in reader_overrides:
             args += ["-p", o]
         self.log = tmp_path / "node.log"
-        self.proc = node_process(args, log=self.log)
+        self.proc = node_process(args, log=self.log, env=node_env)
         self.spinner = Spinner()
         feeder = self.spinner.node("load_figures_feeder")
         self.listener = Listener(feeder)
@@ -146,9 +147,10 @@ class Load:
         assert self.proc.wait(timeout=30) == 0, self.log.read_text()
 
 
-def test_reliable_keep_all_loses_nothing_through_a_15_s_sigstop_at_1000_pairs_per_s(tmp_path):
-    pairs, rate, stop_at, stop_s = 12_000, 1000.0, 1000, 15.0
-    load = Load(tmp_path, writer=Qos(reliability="reliable", history="keep_all"), reader_overrides=KEEP_ALL)
+def test_reliable_keep_all_loses_nothing_through_a_20_s_sigstop_at_1000_pairs_per_s(tmp_path):
+    pairs, rate, stop_at, stop_s = 12_000, 1000.0, 1000, 20.0
+    writer = Qos(reliability="reliable", history="keep_all")
+    load = Load(tmp_path, writer=writer, reader_overrides=KEEP_ALL, node_env=PROFILE_ENV)
     stopped: list[float] = []
 
     def resume() -> None:
@@ -181,9 +183,10 @@ def test_reliable_keep_all_loses_nothing_through_a_15_s_sigstop_at_1000_pairs_pe
         "pairing_overflow": int(diag.get("queue.pairing_overflow", "0")),
         "lost_middleware": int(diag["lost.pose.middleware"]) + int(diag["lost.action.middleware"]),
         "max_taken_at_once": int(diag["queue.max_taken_at_once"]),
+        "participant_lease_s": fastdds_lease_s(FASTDDS_PROFILE),
     }
     record("keep_all_sigstop", figures)
-    assert figures["sigstop_s"] >= stop_s - 0.5
+    assert figures["sigstop_s"] >= stop_s, figures
     assert figures["pairs_received"] == pairs and diag["received.action"] == str(pairs), figures
     assert figures["lost"] == 0 and accepted == pairs - 1 and false == 0, figures
 
