@@ -219,7 +219,11 @@ def fit_recorded(
         path = Path(tmp) / "tracked.mcap"
         write_simulation(settings, tile_map, true_probs, simulation, path, compression="none")
         demos = read_demonstrations(
-            path, tile_map=tile_map, pairing=pairing, pose_noise_std=spec.noise if spec.told else 0.0, estimate_pose_noise=not (spec.told and spec.noise > 0)
+            path,
+            tile_map=tile_map,
+            pairing=pairing,
+            pose_noise_std=spec.noise if spec.told else 0.0,
+            estimate_pose_noise=not (spec.told and spec.noise > 0),
         )
     return fit_demonstrations(demos, config)[1]
 
