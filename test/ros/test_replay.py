@@ -148,20 +148,29 @@ def test_replay_with_clock_into_a_sim_time_node_rejects_no_sample(spinner, procs
     """The node compares each stamp with its clock as of the newest /clock it received, so a
     sample taken after a pause is not compared with a stale clock.  At 100x a /clock
     message advances the bag time by up to 1 s, max_future's default, so a stale clock
-    shows.  The node's diagnostics run on the bag's clock."""
-    listener = Listener(spinner.node("replay_clock_client"))
+    shows.  The node's diagnostics run on the bag's clock, which stands still once the replay
+    has ended while the last samples may still wait out the reorder window (real time): the
+    test then moves the clock on, as a player that keeps its clock running does."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    client = spinner.node("replay_clock_client")
+    listener = Listener(client)
+    clock = client.create_publisher(Clock, "/clock", 10)
     log = tmp_path / "node.log"
     procs.append(node_process(_node_args(tmp_path, "use_sim_time:=true", "diagnostics_period:=10.0"), log=log))
     result = _replay(str(SAMPLE), "--rate", "100", "--clock", "--quiet")
     assert result.returncode == 0, result.stderr
     assert "no subscriber" not in result.stderr
     assert "/estimator took every message sent on its topics" in result.stdout, result.stdout
-    diag = wait_for(
-        lambda: listener.diag().get("accepted_transitions") == str(TRANSITIONS) and listener.diag(),
-        30,
-        "750 transitions",
-        detail=listener.diag,
-    )
+    after = [2_000_000_000]  # s: long after the bag (2023) ends
+
+    def accepted_all() -> dict | bool:
+        after[0] += 20  # two diagnostics periods of the bag's clock each poll
+        clock.publish(Clock(clock=Time(sec=after[0])))
+        return listener.diag().get("accepted_transitions") == str(TRANSITIONS) and listener.diag()
+
+    diag = wait_for(accepted_all, 30, "750 transitions", detail=listener.diag)
     assert diag.get("rejected.stamp_in_future", "0") == "0", diag
 
 
