@@ -283,17 +283,17 @@ def write_simulation(
                 jitter = obs_rng.uniform(1.0 - s.period_jitter, 1.0 + s.period_jitter, len(states) - 1)
                 step_ns = t + np.concatenate([[0], np.cumsum(np.rint(period_ns * jitter).astype(np.int64))])
                 schedule = tracker_schedule(step_ns, period_ns, n_sub)
+            elif s.period_jitter > 0:  # one pose per step, each period drawn as the steps go
+                schedule, ts = [], t
+                for step in range(len(states)):
+                    schedule.append((ts, step, 0.0))
+                    ts += int(round(period_ns * obs_rng.uniform(1.0 - s.period_jitter, 1.0 + s.period_jitter)))
             else:
                 schedule = [
                     (t + step * period_ns + (period_ns * sub) // n_sub, step, sub / n_sub)
                     for step in range(len(states))
                     for sub in range(n_sub if step + 1 < len(states) else 1)
                 ]
-                if s.period_jitter > 0:  # one pose per step, each period drawn as the steps go
-                    schedule, ts = [], t
-                    for step in range(len(states)):
-                        schedule.append((ts, step, 0.0))
-                        ts += int(round(period_ns * obs_rng.uniform(1.0 - s.period_jitter, 1.0 + s.period_jitter)))
             for ts, step, f in schedule:
                 state, action = states[step], actions[step]
                 r0, c0 = divmod(int(state), W)

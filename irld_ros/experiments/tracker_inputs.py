@@ -37,10 +37,11 @@ import tempfile
 import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..bags.demonstrations import read_demonstrations
+from ..bags.demonstrations import BagDemonstrations, read_demonstrations
 from ..bags.estimate import fit_demonstrations
 from ..bags.simulate import SimulationSettings, write_simulation
 from ..core.config import EstimatorConfig
@@ -214,18 +215,27 @@ def fit_recorded(
         pose_noise=spec.noise,
         resolution=grid_geometry(tile_map).resolution,
     )
-    pairing = PairingSettings(step_period=1.0 / STEP_RATE, pose_only=not spec.actions)
-    with tempfile.TemporaryDirectory(prefix="irld-tracker-") as tmp:
-        path = Path(tmp) / "tracked.mcap"
-        write_simulation(settings, tile_map, true_probs, simulation, path, compression="none")
-        demos = read_demonstrations(
-            path,
-            tile_map=tile_map,
-            pairing=pairing,
-            pose_noise_std=spec.noise if spec.told else 0.0,
-            estimate_pose_noise=not (spec.told and spec.noise > 0),
-        )
+    demos = recorded(
+        settings,
+        tile_map,
+        true_probs,
+        simulation,
+        pairing=PairingSettings(step_period=1.0 / STEP_RATE, pose_only=not spec.actions),
+        pose_noise_std=spec.noise if spec.told else 0.0,
+        estimate_pose_noise=not (spec.told and spec.noise > 0),
+    )
     return fit_demonstrations(demos, config)[1]
+
+
+def recorded(
+    settings: SimulationSettings, tile_map: TileMap, true_probs: np.ndarray, simulation: Simulation, **read: Any
+) -> BagDemonstrations:
+    """``simulation`` written to a bag as ``settings`` observe it, and read back on ``tile_map``
+    by the bag reader (``read``: its options) as ``irld-ros estimate`` reads a bag."""
+    with tempfile.TemporaryDirectory(prefix="irld-recorded-") as tmp:
+        path = Path(tmp) / "recorded.mcap"
+        write_simulation(settings, tile_map, true_probs, simulation, path, compression="none")
+        return read_demonstrations(path, tile_map=tile_map, **read)
 
 
 def draw_goals(tile_map: TileMap, n: int, rng: np.random.Generator) -> tuple[tuple[int, int, float], ...]:
@@ -268,10 +278,6 @@ def fit_with_goals(
         reject_tile_types=reject,
         task_rewards=goal_task_rewards(listed, list(goals)),
     )
-    recorded = replace(listed, rewards=goal_free_rewards(listed), goals=(), candidates=goals) if spec.hidden else listed
+    shown = replace(listed, rewards=goal_free_rewards(listed), goals=(), candidates=goals) if spec.hidden else listed
     settings = SimulationSettings(seed=seed, sample_rate=STEP_RATE, goals_per_episode=() if spec.hidden else goals)
-    with tempfile.TemporaryDirectory(prefix="irld-goals-") as tmp:
-        path = Path(tmp) / "goals.mcap"
-        write_simulation(settings, recorded, true_probs, simulation, path, compression="none")
-        bag = read_demonstrations(path, tile_map=recorded)
-    return fit_demonstrations(bag, config)[1], simulation.transitions
+    return fit_demonstrations(recorded(settings, shown, true_probs, simulation), config)[1], simulation.transitions
