@@ -150,7 +150,10 @@ def test_replay_with_clock_into_a_sim_time_node_rejects_no_sample(spinner, procs
     message advances the bag time by up to 1 s, max_future's default, so a stale clock
     shows.  The node's diagnostics run on the bag's clock, which stands still once the replay
     has ended while the last samples may still wait out the reorder window (real time): the
-    test then moves the clock on, as a player that keeps its clock running does."""
+    test then moves the clock on, as a player that keeps its clock running does.  Its subject
+    is the stamp check, not delivery skew between topics, so the reorder window is wide
+    enough for a loaded machine (at 0.2 s one action in 800 once came before an episode
+    command whose pose arrived after the window)."""
     from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
 
@@ -158,7 +161,7 @@ def test_replay_with_clock_into_a_sim_time_node_rejects_no_sample(spinner, procs
     listener = Listener(client)
     clock = client.create_publisher(Clock, "/clock", 10)
     log = tmp_path / "node.log"
-    procs.append(node_process(_node_args(tmp_path, "use_sim_time:=true", "diagnostics_period:=10.0"), log=log))
+    procs.append(node_process(_node_args(tmp_path, "use_sim_time:=true", "diagnostics_period:=10.0", "reorder_window:=2.0"), log=log))
     result = _replay(str(SAMPLE), "--rate", "100", "--clock", "--quiet")
     assert result.returncode == 0, result.stderr
     assert "no subscriber" not in result.stderr
