@@ -169,11 +169,14 @@ def test_several_tasks_in_one_union_pass_agree_with_numpy(backup):
     V = np.random.default_rng(6).normal(size=4 * 256)
     for x, y in zip(union_jit.soft_backup(V, None, 5.0, backup), union_ref.soft_backup(V, None, 5.0, backup)):
         assert_close(x, y)
-    options = {"beta": 5.0, "gamma": 0.9, "backup": backup, "tol": 1e-13}
+    # |Q| reaches 83 here, so the residual floor is about 2e-14 (rounding): a bound of 1e-12 is
+    # reachable and still far inside the RTOL * max |Q| (8e-11) the two must agree to
+    options = {"beta": 5.0, "gamma": 0.9, "backup": backup, "tol": 1e-12}
     for a, b in zip(
         soft_value_iteration_tasks(R, P, succ, kernels="numba", **options),
         soft_value_iteration_tasks(R, P, succ, kernels="numpy", **options),
     ):
+        assert a.converged and b.converged
         assert_close(a.Q, b.Q)
         assert_close(a.V, b.V)
 
