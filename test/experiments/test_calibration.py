@@ -25,16 +25,24 @@ from irld_ros.experiments.calibration import (
     summarize,
 )
 
+QUICK_INPUTS = ("exact", "noise-0.2", "rate-10", "goals-3", "goals-3-candidates")
+"""One input class of each way the study delivers data (cells, noisy poses, a bag at a rate,
+goal episodes known or hidden); the other classes of INPUTS differ from these in the numbers
+and the action flag fit_input passes on (test_tracker_trust fits pose-only and noise-0.4 alike)."""
+
 
 def test_the_quick_run_writes_results_and_a_reliability_diagram(tmp_path, capsys):
     out = tmp_path / "cal"
-    assert cli.main(["calibrate", "--quick", "--variants", "ed,ed-thesis", "--out", str(out), "--quiet"]) == 0
+    argv = ["calibrate", "--quick", "--variants", "ed,ed-thesis", "--inputs", ",".join(QUICK_INPUTS), "--out", str(out), "--quiet"]
+    assert cli.main(argv) == 0
     results = json.loads((out / "results.json").read_text())
     assert (out / "reliability.png").stat().st_size > 0
     assert results["splits"]["validation"]["seeds"] == [VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + 1]
     assert results["splits"]["test"]["seeds"] == [TEST_FIRST_SEED, TEST_FIRST_SEED + 1]
+    fits = ["ed", "ed-thesis"] + [f"ed:{name}" for name in QUICK_INPUTS[1:]]
     for split in ("validation", "test"):
-        for variant in ("ed", "ed-thesis"):
+        assert set(fits) <= set(results["splits"][split]["summary"])
+        for variant in fits:
             s = results["splits"][split]["summary"][variant]
             assert 0.0 <= s["false_identifiable_rate"] <= s["identified_share"] <= 1.0
             assert set(s["classes"]) == set(CLASSES)
