@@ -157,12 +157,19 @@ def check_transitions(tile_map: TileMap, data: Transitions, *, allow_unobserved:
     return mask
 
 
+OBSERVED_MIN_WEIGHT = 0.5
+"""A tile type is observed once the transitions leaving its cells weigh at least this much
+together: weighted transitions (the E-step of noisy poses) give a cell the person never
+stood in a small share of a pose, which is no observation of its tile type."""
+
+
 def observed_tile_types(tile_map: TileMap, data: Transitions) -> np.ndarray:
-    """``observed[k]`` = tile type k appears in the demonstrations' states; (K,) bool."""
-    observed = np.zeros(tile_map.n_tile_types, dtype=bool)
-    if len(data):
-        observed[np.unique(tile_map.tile_of_state[data.s[data.weight > 0]])] = True
-    return observed
+    """``observed[k]`` = the demonstrations' states of tile type k weigh at least
+    :data:`OBSERVED_MIN_WEIGHT` (one exact transition does); (K,) bool."""
+    if not len(data):
+        return np.zeros(tile_map.n_tile_types, dtype=bool)
+    weight = np.bincount(tile_map.tile_of_state[data.s], weights=data.weight, minlength=tile_map.n_tile_types)
+    return np.asarray(weight >= OBSERVED_MIN_WEIGHT)
 
 
 @dataclass

@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
-from .dynamics import state_outcome_probs
+from .dynamics import outcome_probs, state_outcome_probs
 from .errors import ParameterError
 from .estimators.uncertainty import count_floor
 from .geometry import GridGeometry
@@ -573,13 +573,51 @@ def fit_with_pose_noise(
             path.run(prior, problem.solve(prior).pi, None, noise, chains, iterations),
         ]
     best = max(runs, key=lambda run: run.step.log_evidence)
-    estimate = estimator.fit(problem, best.step.transitions, warm_start=best.estimate)
+    estimate = estimator.fit(problem, best.step.transitions, warm_start=explore_again(best.estimate))
     step, noise, rounds, last = best.step, best.noise, best.rounds, best.step.log_evidence
     counts = step_counts(step, problem.tile_map)[1]  # no claim tighter than the effective transitions (uncertainty.count_floor)
     floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
     estimate = estimate.widened(problem, np.maximum(missing_information(step, problem.tile_map), floor))
+    if estimator.name == "ed":
+        final = (
+            chains if noise == pose_noise_std else pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=noise)
+        )
+        withheld = evidence_boundary(problem, estimate, final, counts)
+        estimate = estimate.widened(problem, withheld=withheld)
+        estimate.extra["evidence_withheld"] = withheld.tolist()
     estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last, em_start_evidence=[r.step.log_evidence for r in runs])
     return estimate
+
+
+def evidence_boundary(problem: IRLDProblem, estimate: Estimate, chains: list[PoseChain], counts: np.ndarray) -> np.ndarray:
+    """(K, A) bool: ED's likelihood-ratio check at 0 and 1 (``ed.boundary_ambiguity``) on
+    the marginal evidence of the poses, ``log p(poses | p, pi)`` of :func:`e_step` with the
+    policy solved at each trial dynamics and the fit's beta, instead of J on the last
+    E-step's weighted transitions.  Those weights were inferred under the estimate itself,
+    so J on them favours it: a tile type the person never stood on, estimated stuck, keeps
+    the E-step's weight of "was there and stayed" however far a trial moves it.  ``counts``:
+    the effective transitions of each pair (:func:`step_counts`)."""
+    from .estimators.ed import boundary_ambiguity
+
+    fitted = type(problem).create(problem.tile_map, problem.config.with_updates(beta=estimate.beta))
+    kernels = problem.config.kernels
+
+    def evidence(theta: np.ndarray) -> float:
+        probs = outcome_probs(theta)
+        return e_step(chains, tile_map=problem.tile_map, probs=probs, pi=fitted.solve(probs).pi, kernels=kernels).log_evidence
+
+    flags = np.asarray(estimate.action_identifiable, dtype=bool)
+    return boundary_ambiguity(problem, evidence, np.asarray(estimate.theta), flags, counts)
+
+
+def explore_again(estimate: Estimate | None) -> Estimate | None:
+    """``estimate`` as a warm start whose fit runs ED's other starts (the unobserved and
+    latent tile types' hypotheses, ``ed.alternative_starts``) and its ambiguity check as a
+    cold fit does: the last M-step's data are the E-step's, whose observed tile types can
+    differ from those of the fit that explored last (the nearest cells)."""
+    if estimate is None:
+        return None
+    return replace(estimate, extra={**estimate.extra, "explored_at_transitions": 0.0})
 
 
 class EMRun(NamedTuple):

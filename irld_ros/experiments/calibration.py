@@ -282,6 +282,7 @@ def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.n
     return {
         "identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
         "ambiguity_gap": estimate.extra.get("ambiguity_gap") or np.zeros(tv.shape).tolist(),
+        "withheld": withheld_pairs(estimate, tv.shape).tolist(),
         "share": np.nan_to_num(np.asarray(estimate.action_information_share, dtype=np.float64), nan=-1.0).tolist(),
         "max_std": rule_std(std, "all").clip(max=1e3).tolist(),
         "intended_std": rule_std(std, "intended").clip(max=1e3).tolist(),
@@ -344,19 +345,33 @@ def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+def withheld_pairs(estimate: Estimate, shape: tuple[int, ...]) -> np.ndarray:
+    """(K, A) bool: the pairs a fit's likelihood-ratio checks at 0 and 1 did not claim (J's,
+    ``extra["boundary_withheld"]``, and the pose evidence's, ``extra["evidence_withheld"]``)."""
+    out = np.zeros(shape, dtype=bool)
+    for key in ("boundary_withheld", "evidence_withheld"):
+        found = estimate.extra.get(key)
+        if found is not None and np.shape(found) == shape:
+            out |= np.asarray(found, dtype=bool)
+    return out
+
+
 def flags_at(fit: dict[str, Any], std_limit: float) -> np.ndarray:
     """(K, A) identifiable flags of a scored fit under ``identifiable_std = std_limit``,
     by the one rule (:func:`~irld_ros.core.estimators.uncertainty.identifiability`) at
     the default ``identifiable_share`` and ``identifiable_outcomes``, its ambiguity clause
     included (the other starts' optima further than ``2 * std_limit``,
     :func:`~irld_ros.core.estimators.uncertainty.ambiguous_pairs`).  At the fit's own limit
-    these are the flags it published (a test holds it to that)."""
+    these are the flags it published (a test holds it to that).  The pairs its checks at 0
+    and 1 withheld stay withheld (those checks probe ``2 * identifiable_std`` of the fit's
+    own limit, so at another limit this is an approximation)."""
     c = EstimatorConfig()
     share = np.asarray(fit["share"], dtype=np.float64)
     share = np.where(share < 0, np.nan, share)
     limited = np.asarray(fit["max_std" if c.identifiable_outcomes == "all" else "intended_std"], dtype=np.float64)
     ambiguous = np.asarray(fit["ambiguity_gap"], dtype=np.float64) > 2.0 * std_limit if std_limit < 1.0 else None
-    return identifiability(share, c.identifiable_share, limited_std=limited, std_limit=std_limit, ambiguous=ambiguous).actions
+    flags = identifiability(share, c.identifiable_share, limited_std=limited, std_limit=std_limit, ambiguous=ambiguous).actions
+    return flags & ~np.asarray(fit.get("withheld", np.zeros(flags.shape)), dtype=bool)
 
 
 def summarize(runs: list[dict[str, Any]], variant: str, std_limit: float | None = None) -> dict[str, Any]:

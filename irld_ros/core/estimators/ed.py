@@ -445,9 +445,14 @@ def boundary_ambiguity(
     flagged pair with fewer than :data:`BOUNDARY_COUNT` transitions of its own, its row
     ``p[k, a]`` is moved toward each of three hypotheses (the prior mean, "stays", uniform
     outcomes) just past ``2 * identifiable_std`` in TV, the rest held; where J drops by no
-    more than AMBIGUITY_NATS the data do not exclude it and the pair is not claimed.  Holding
-    the rest fixed (no re-optimisation) can only find less ambiguity than the profile
-    likelihood would, never more."""
+    more than AMBIGUITY_NATS the data do not exclude it and the pair is not claimed.  A tile
+    type's rows are then probed together too (:func:`moved_rows`: each row toward the
+    hypothesis, by the same TV or all the way; the flagged rows it moves that far are the
+    ones not claimed where J allows it): one row moved alone can be excluded by the
+    others' explanation of the data (pose-only moves out of mud explained by a "stay" action
+    that moves, every move action staying), which the whole type moved to the hypothesis
+    no longer holds.  Holding the rest fixed (no re-optimisation) can only find less
+    ambiguity than the profile likelihood would, never more."""
     c = problem.config
     out = np.zeros(flags.shape, dtype=bool)
     if c.identifiable_std >= 1.0 or not flags.any():
@@ -469,7 +474,25 @@ def boundary_ambiguity(
             if value(trial) >= best - AMBIGUITY_NATS:
                 out[k, a] = True
                 break
+    probed = flags & (counts < BOUNDARY_COUNT) & ~out
+    for k in np.flatnonzero(probed.any(axis=1)):
+        for target in targets:
+            far = probed[k] & (0.5 * np.abs(target[k] - probs[k]).sum(axis=1) > reach)
+            if not far.any():
+                continue
+            trial = np.array(theta, dtype=np.float64, copy=True)
+            trial[k] = np.log(np.maximum(moved_rows(probs[k], target[k], reach), 1e-300))
+            if value(trial) >= best - AMBIGUITY_NATS:
+                out[k] |= far
     return out
+
+
+def moved_rows(rows: np.ndarray, target: np.ndarray, reach: float) -> np.ndarray:
+    """(A, O): each outcome row of ``rows`` moved toward ``target``'s by ``reach`` in TV, or
+    onto it where it is nearer (:func:`boundary_ambiguity`'s joint probe of a tile type)."""
+    tv = 0.5 * np.abs(target - rows).sum(axis=1, keepdims=True)
+    step = np.minimum(1.0, reach / np.maximum(tv, 1e-300))
+    return np.asarray(rows + step * (target - rows))
 
 
 REEXPLORE_GROWTH = 2.0
