@@ -194,7 +194,8 @@ REPLAY_ONLY = "import sys, irld_ros.cli as c; c.COMMANDS = ('replay',); sys.exit
 def replay_into_node(spinner: Spinner, bag: Path, tile_map: Any, tmp_path: Path, *, rate: str, params: list | None = None, client: str):
     """Start an EstimatorNode on ``tile_map`` (its state in ``tmp_path / "state"``), replay
     ``bag`` into it with ``irld-ros replay --rate RATE`` and wait until the node received
-    every pose, action and episode message the bag holds.
+    every pose, action and episode message the bag holds and applied them (its reorder
+    window empty).
 
     Returns:
         (listener, state_dir) of the node.
@@ -235,6 +236,7 @@ def replay_into_node(spinner: Spinner, bag: Path, tile_map: Any, tmp_path: Path,
         return {kind: int(diag.get(f"received.{kind}", 0)) for kind in sent}
 
     wait_for(lambda: received() == sent, 30, f"the node to receive every message the replay sent ({sent})", detail=received)
+    wait_for(lambda: listener.fresh_diag()["reorder_waiting"] == "0", 30, "the node's reorder window to empty", detail=listener.diag)
     return listener, state_dir
 
 

@@ -1,6 +1,6 @@
 """The observation model in the node: noisy poses replayed over Fast DDS give the offline fit.
 
-A designed-map bag with pose noise 0.3 m (0.3 cell widths) at 2 Hz is replayed by
+A designed-map bag with pose noise 0.3 m (0.3 cell widths) at 2 Hz is replayed at 100x by
 ``irld-ros replay`` (a subprocess) into an in-process estimator node with
 ``pose_noise_std:=0.3``; one ``~/update_now`` then fits EM over the hidden cells from the
 node's own log of poses.  The published parameters equal the offline
@@ -77,7 +77,7 @@ def _offline(bag, pose_noise_std=0.0, estimate_pose_noise=True):
 
 
 def _node_fit(spinner, bag, tile_map, tmp_path, params):
-    listener, state_dir = replay_into_node(spinner, bag, tile_map, tmp_path, rate="20", params=params, client="pose_noise_client")
+    listener, state_dir = replay_into_node(spinner, bag, tile_map, tmp_path, rate="100", params=params, client="pose_noise_client")
     seen = len(listener.person_model)
     assert call_trigger(spinner.node("pose_noise_caller"), "/estimator/update_now", timeout=60).success
     wait_for(lambda: len(listener.person_model) > seen, 120, "the estimate of the update", detail=listener.diag)
