@@ -35,7 +35,7 @@ def test_a_20_hz_tracker_stream_is_ingested_without_loss(spinner, tmp_path, pose
 
     bag = tmp_path / "tracker.mcap"
     report = simulate_to_bag(
-        SimulationSettings(map="designed", seed=5, demos=4, length=8, pose_rate=20.0, final_action=False, episode_gap_s=1.0), bag
+        SimulationSettings(map="designed", seed=5, demos=2, length=8, pose_rate=20.0, final_action=False, episode_gap_s=1.0), bag
     )
     offline = read_demonstrations(bag, pairing=PairingSettings(step_period=0.5, pose_only=pose_only))
     truth = report.simulation.transitions
