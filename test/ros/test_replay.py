@@ -86,7 +86,7 @@ def _delivered_column(stdout: str) -> dict[str, str]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("rate", ["20", "100"])
+@pytest.mark.parametrize("rate", ["50", "100"])
 def test_replay_into_a_fresh_node_delivers_every_transition(spinner, procs, tmp_path, rate):
     listener = Listener(spinner.node(f"replay_rate_{rate}_client"))
     started_node(_node_args(tmp_path), listener, procs, log=tmp_path / "node.log")
