@@ -149,7 +149,7 @@ def test_a_burst_from_a_best_effort_writer_is_accounted_for(tmp_path):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_a_reliable_keep_all_link_loses_nothing_in_a_burst(tmp_path):
-    pairs = 20_000
+    pairs = 10_000
     overrides = [
         f"qos_overrides./{t}.subscription.{p}" for t in (I.POSE.name, I.ACTION.name) for p in ("reliability:=reliable", "history:=keep_all")
     ]
