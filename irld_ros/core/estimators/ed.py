@@ -189,6 +189,7 @@ class EDEstimator:
             theta,
             np.asarray(estimate.action_identifiable, dtype=bool),
             direct_counts(problem, stats),
+            profile=(lambda t, k, a: profiled_value(objective, t, k, a)) if relabel else None,
         )
         floor = None
         if isinstance(stats, LatentStats) and stats.latent_count.size:  # actions inferred: no claim tighter than their counts
@@ -433,7 +434,13 @@ def direct_counts(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray:
 
 
 def boundary_ambiguity(
-    problem: IRLDProblem, value: Callable[[np.ndarray], float], theta: np.ndarray, flags: np.ndarray, counts: np.ndarray
+    problem: IRLDProblem,
+    value: Callable[[np.ndarray], float],
+    theta: np.ndarray,
+    flags: np.ndarray,
+    counts: np.ndarray,
+    *,
+    profile: Callable[[np.ndarray, int, int], float] | None = None,
 ) -> np.ndarray:
     """(K, A) bool: flagged pairs whose probabilities can move by more than ``2 *
     identifiable_std`` in TV at a cost of at most :data:`~.uncertainty.AMBIGUITY_NATS` of J
@@ -452,7 +459,9 @@ def boundary_ambiguity(
     others' explanation of the data (pose-only moves out of mud explained by a "stay" action
     that moves, every move action staying), which the whole type moved to the hypothesis
     no longer holds.  Holding the rest fixed (no re-optimisation) can only find less
-    ambiguity than the profile likelihood would, never more."""
+    ambiguity than the profile likelihood would, never more; with ``profile`` (J with row
+    ``(k, a)`` held and the rest of tile type k re-fitted, :func:`profiled_value`) a moved
+    row that J at the rest held excludes is tried once more at the profile."""
     c = problem.config
     out = np.zeros(flags.shape, dtype=bool)
     if c.identifiable_std >= 1.0 or not flags.any():
@@ -471,7 +480,7 @@ def boundary_ambiguity(
             trial = np.array(theta, dtype=np.float64, copy=True)
             moved = probs[k, a] + (reach / tv) * (target[k, a] - probs[k, a])
             trial[k, a] = np.log(np.maximum(moved, 1e-300))
-            if value(trial) >= best - AMBIGUITY_NATS:
+            if value(trial) >= best - AMBIGUITY_NATS or (profile is not None and profile(trial, k, a) >= best - AMBIGUITY_NATS):
                 out[k, a] = True
                 break
     probed = flags & (counts < BOUNDARY_COUNT) & ~out
@@ -485,6 +494,30 @@ def boundary_ambiguity(
             if value(trial) >= best - AMBIGUITY_NATS:
                 out[k] |= far
     return out
+
+
+PROFILE_MAX_ITER = 20
+""":func:`profiled_value` runs at most this many L-BFGS iterations (from the held estimate, J only rises)."""
+
+
+def profiled_value(objective: EDObjective, theta: np.ndarray, k: int, a: int) -> float:
+    """J (at the fit's beta) maximised over the other outcome rows of tile type ``k`` with
+    row ``(k, a)`` of ``theta`` held: the profile likelihood of that row within its tile
+    type, where actions are latent and another row can take over what the held one
+    explained (the stays of a failing move taken by a "stay" action that moves)."""
+    from scipy.optimize import minimize
+
+    rows = [b for b in range(theta.shape[1]) if b != a]
+    base = np.array(theta, dtype=np.float64, copy=True)
+
+    def negative(x: np.ndarray) -> tuple[float, np.ndarray]:
+        trial = base.copy()
+        trial[k, rows] = x.reshape(len(rows), -1)
+        out = objective(trial, update_warm_start=False)
+        return -float(out.value), -np.asarray(out.grad_theta).reshape(base.shape)[k, rows].ravel()
+
+    res = minimize(negative, base[k, rows].ravel(), jac=True, method="L-BFGS-B", options={"maxiter": PROFILE_MAX_ITER})
+    return -float(res.fun)
 
 
 def moved_rows(rows: np.ndarray, target: np.ndarray, reach: float) -> np.ndarray:
