@@ -110,7 +110,7 @@ def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives
     spinner = Spinner()
     try:
         params = [Parameter("map_file", value=str(BUILDING)), Parameter("update_every", value=150), Parameter("refit_when_idle", value=1.0)]
-        listener, _ = replay_into_node(spinner, bag, tile_map, tmp_path, rate="20", params=params, client="building_replay_client")
+        listener, _ = replay_into_node(spinner, bag, tile_map, tmp_path, rate="100", params=params, client="building_replay_client")
 
         def published() -> np.ndarray | None:
             return grid_values(listener.capability[-1]).reshape(tile_map.shape) if listener.capability else None
