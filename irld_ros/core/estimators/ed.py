@@ -461,7 +461,8 @@ def boundary_ambiguity(
     no longer holds.  Holding the rest fixed (no re-optimisation) can only find less
     ambiguity than the profile likelihood would, never more; with ``profile`` (J with row
     ``(k, a)`` held and the rest of tile type k re-fitted, :func:`profiled_value`) a moved
-    row that J at the rest held excludes is tried once more at the profile."""
+    row that J at the rest held excludes least of the three is tried once more at the profile
+    where the row is saturated (:data:`PROFILE_SATURATED`)."""
     c = problem.config
     out = np.zeros(flags.shape, dtype=bool)
     if c.identifiable_std >= 1.0 or not flags.any():
@@ -473,6 +474,7 @@ def boundary_ambiguity(
     best = value(theta)
     reach = 2.0 * c.identifiable_std + BOUNDARY_MARGIN
     for k, a in zip(*np.nonzero(flags & (counts < BOUNDARY_COUNT))):
+        nearest: tuple[float, np.ndarray] | None = None  # the trial J excludes least
         for target in targets:
             tv = 0.5 * float(np.abs(target[k, a] - probs[k, a]).sum())
             if tv <= reach:
@@ -480,9 +482,13 @@ def boundary_ambiguity(
             trial = np.array(theta, dtype=np.float64, copy=True)
             moved = probs[k, a] + (reach / tv) * (target[k, a] - probs[k, a])
             trial[k, a] = np.log(np.maximum(moved, 1e-300))
-            if value(trial) >= best - AMBIGUITY_NATS or (profile is not None and profile(trial, k, a) >= best - AMBIGUITY_NATS):
+            held = value(trial)
+            if held >= best - AMBIGUITY_NATS:
                 out[k, a] = True
                 break
+            nearest = (held, trial) if nearest is None or held > nearest[0] else nearest
+        if not out[k, a] and nearest is not None and profile is not None and probs[k, a].max() >= PROFILE_SATURATED:
+            out[k, a] = profile(nearest[1], k, a) >= best - AMBIGUITY_NATS
     probed = flags & (counts < BOUNDARY_COUNT) & ~out
     for k in np.flatnonzero(probed.any(axis=1)):
         for target in targets:
@@ -496,6 +502,11 @@ def boundary_ambiguity(
     return out
 
 
+PROFILE_SATURATED = 0.95
+""":func:`boundary_ambiguity` profiles only a row with an outcome at least this likely: where
+the softmax saturates and the Laplace std is blind (a profile costs up to
+:data:`PROFILE_MAX_ITER` evaluations of J; profiling every probed row made the pose-only fit at
+64^2 four times slower)."""
 PROFILE_MAX_ITER = 20
 """:func:`profiled_value` runs at most this many L-BFGS iterations (from the held estimate, J only rises)."""
 
