@@ -48,7 +48,7 @@
     cell_size: 0.0  # person cell edge of a map from the 'map' + 'regions' topics (coarsened as a building map); 0 = the map's own resolution (read-only)
     update_period: 0.0  # seconds between periodic updates when new transitions arrived; 0 = no periodic updates
     update_every: 0  # update after this many new transitions; 0 = off
-    refit_when_idle: 5.0  # seconds without new transitions after a warm-started update before the same data are fitted from scratch, as irld-ros estimate fits them (the published flags then do not depend on where a warm fit stopped); 0 = never (~/update_now always fits from scratch)
+    refit_when_idle: 5.0  # seconds without new transitions after a warm-started update, or after transitions no trigger fitted, before every buffered transition is fitted from scratch, as irld-ros estimate fits them (the published flags then do not depend on where a warm fit stopped); 0 = never (~/update_now always fits from scratch)
     update_on_episode_end: true  # update when an episode ends ('end' on human/episode, or a time gap)
     max_transitions: 100000  # bound of the transition buffer the updates fit; beyond it the oldest leave memory (counted), never the log on disk, and raising it brings them back
     max_pending: 100000  # bound of each pairing queue (poses or actions waiting for their partner); beyond it the oldest is dropped and counted; deep enough for one topic's backlog while the other's is still on its way (a node resumed after a pause takes them unevenly)

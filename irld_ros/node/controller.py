@@ -55,6 +55,14 @@ class Outputs(Protocol):
     def publish_diagnostics(self, report: DiagnosticReport, *, force: bool = False) -> None: ...
 
 
+def idle_refit_due(idle: float, quiet: float, *, unfitted: bool, warm: bool) -> bool:
+    """A full fit is due once no transition has come and no update has ended for ``idle`` s
+    (``refit_when_idle``, > 0; ``quiet`` s so far) where the current estimate is a
+    warm-started one or transitions came after it that no trigger fitted (fewer than
+    ``update_every``), both counted only beyond the last full fit (not again until newer data)."""
+    return idle > 0 and quiet >= idle and (unfitted or warm)
+
+
 class EstimatorController:
     """The node's state and rules; ``active=False`` builds it inactive (a lifecycle node
     between configure and activate): input refused and counted, no updates, nothing published.
@@ -97,6 +105,7 @@ class EstimatorController:
         self._full_through = -1
         """Sequence number of the newest transition a full fit used (-1: none yet)."""
         self._last_result_at = time.monotonic()
+        self._accepted_seen = (0, time.monotonic())  # (ingest.accepted, when a tick first saw it)
         self.worker.start()
 
     @property
@@ -193,14 +202,15 @@ class EstimatorController:
             self._refit_if_idle()
 
     def _refit_if_idle(self) -> None:
-        """A full fit of the data the current estimate came from, once no transition has come
-        for ``refit_when_idle`` s after a warm-started update (the lock held)."""
-        idle = self.settings.refit_when_idle
-        if idle <= 0 or self.current.estimate is None or self.current.seq <= self._full_through:
-            return
-        if self.ingest.new_since_update > 0 or self.worker.running or self.worker.requested:
-            return
-        if time.monotonic() - self._last_result_at >= idle:
+        """A full fit of every buffered transition (:func:`idle_refit_due`; the lock held)."""
+        now = time.monotonic()
+        if self.ingest.accepted != self._accepted_seen[0]:
+            self._accepted_seen = (self.ingest.accepted, now)
+        quiet = now - max(self._last_result_at, self._accepted_seen[1])
+        unfitted = self.ingest.new_since_update > 0 and self.ingest.buffer.last_seq > self._full_through
+        warm = self.current.estimate is not None and self.current.seq > self._full_through
+        busy = self.worker.running or self.worker.requested
+        if not busy and idle_refit_due(self.settings.refit_when_idle, quiet, unfitted=unfitted, warm=warm):
             self.worker.request(full=True)
 
     def sync_log(self) -> None:

@@ -91,9 +91,9 @@ class NodeSettings:
     update_every: int = setting(0, "update after this many new transitions; 0 = off", lo=0, hi=10_000_000)
     refit_when_idle: float = setting(
         5.0,
-        "seconds without new transitions after a warm-started update before the same data are fitted from scratch, as"
-        " irld-ros estimate fits them (the published flags then do not depend on where a warm fit stopped); 0 = never"
-        " (~/update_now always fits from scratch)",
+        "seconds without new transitions after a warm-started update, or after transitions no trigger fitted, before"
+        " every buffered transition is fitted from scratch, as irld-ros estimate fits them (the published flags then do"
+        " not depend on where a warm fit stopped); 0 = never (~/update_now always fits from scratch)",
         lo=0.0,
         hi=86400.0,
         unit="s",

@@ -105,12 +105,27 @@ def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives
     simulate_to_bag(SimulationSettings(map=str(BUILDING), seed=3, demos=20), bag)
     run = run_bag(bag)
     assert run.truth is not None
-    tile_map = read_demonstrations(bag).tile_map
+    demos = read_demonstrations(bag)
+    tile_map = demos.tile_map
     offline = capability_grid(tile_map, run.truth["estimates"]["ed"])
     spinner = Spinner()
     try:
-        params = [Parameter("map_file", value=str(BUILDING)), Parameter("update_every", value=150), Parameter("refit_when_idle", value=1.0)]
+        # the reorder window is wide for a loaded machine: this case is about warm and full
+        # fits, not delivery skew between topics (one late episode command changes the data)
+        params = [
+            Parameter("map_file", value=str(BUILDING)),
+            Parameter("update_every", value=150),
+            Parameter("refit_when_idle", value=1.0),
+            Parameter("reorder_window", value=2.0),
+        ]
         listener, _ = replay_into_node(spinner, bag, tile_map, tmp_path, rate="100", params=params, client="building_replay_client")
+        n = str(len(demos.transitions))
+        wait_for(
+            lambda: listener.diag().get("accepted_transitions") == n,
+            10,
+            f"the node to accept the bag's {n} transitions",
+            detail=listener.diag,
+        )
 
         def published() -> np.ndarray | None:
             return grid_values(listener.capability[-1]).reshape(tile_map.shape) if listener.capability else None
