@@ -579,10 +579,7 @@ def fit_with_pose_noise(
     floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
     estimate = estimate.widened(problem, np.maximum(missing_information(step, problem.tile_map), floor))
     if estimator.name == "ed":
-        final = (
-            chains if noise == pose_noise_std else pose_chains(episodes, tile_map=problem.tile_map, geometry=geometry, pose_noise_std=noise)
-        )
-        withheld = evidence_boundary(problem, estimate, final, counts)
+        withheld = evidence_boundary(problem, estimate, best.chains, counts)
         estimate = estimate.widened(problem, withheld=withheld)
         estimate.extra["evidence_withheld"] = withheld.tolist()
     estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last, em_start_evidence=[r.step.log_evidence for r in runs])
@@ -622,12 +619,13 @@ def explore_again(estimate: Estimate | None) -> Estimate | None:
 
 class EMRun(NamedTuple):
     """Where one EM path ended: the last E-step, the estimate it was taken under (None:
-    the path's start had none), the noise and the rounds."""
+    the path's start had none), the noise, the rounds and the pose chains at that noise."""
 
     step: EStep
     estimate: Estimate | None
     noise: float
     rounds: int
+    chains: list[PoseChain]
 
 
 @dataclass
@@ -660,7 +658,7 @@ class EMPath:
                     noise = updated
                     chains = pose_chains(self.episodes, tile_map=tile_map, geometry=self.geometry, pose_noise_std=noise)
             if done:
-                return EMRun(step, estimate, noise, rounds)
+                return EMRun(step, estimate, noise, rounds, chains)
             estimate = self.estimator.fit(self.partial, step.transitions, warm_start=estimate)
             probs, pi = estimate.probs, estimate.pi
         raise ParameterError("EM needs at least one round")

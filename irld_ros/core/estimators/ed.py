@@ -480,8 +480,7 @@ def boundary_ambiguity(
             if tv <= reach:
                 continue
             trial = np.array(theta, dtype=np.float64, copy=True)
-            moved = probs[k, a] + (reach / tv) * (target[k, a] - probs[k, a])
-            trial[k, a] = np.log(np.maximum(moved, 1e-300))
+            trial[k, a] = np.log(np.maximum(moved_rows(probs[k, a][None], target[k, a][None], reach)[0], 1e-300))
             held = value(trial)
             if held >= best - AMBIGUITY_NATS:
                 out[k, a] = True
