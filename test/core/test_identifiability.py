@@ -137,9 +137,9 @@ def test_every_estimator_takes_its_flags_from_the_one_rule(name, designed, monke
 
     monkeypatch.setattr(estimators_base, "identifiability", rule)
     est = fit(name, tile_map, data, identifiable_share=0.3)
-    assert len(calls) == 1
-    np.testing.assert_array_equal(calls[0][0], est.action_information_share)
-    assert calls[0][1] == 0.3
+    assert calls  # ED applies the rule again after its count bound widens a pair (Estimate.widened)
+    np.testing.assert_array_equal(calls[-1][0], est.action_information_share)
+    assert {threshold for _, threshold in calls} == {0.3}
     assert est.identifiable.tolist() == [False, True]
     assert est.action_identifiable.tolist() == actions.tolist()
     d = est.to_dict()

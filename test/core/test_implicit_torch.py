@@ -12,10 +12,10 @@ from irld_ros.core.config import EstimatorConfig  # noqa: E402
 from irld_ros.core.demos import simulate_demos  # noqa: E402
 from irld_ros.core.dynamics import logits_from_probs, state_outcome_probs, true_dynamics  # noqa: E402
 from irld_ros.core.estimators import IRLDProblem, SufficientStats  # noqa: E402
-from irld_ros.core.estimators.ed import EDEstimator  # noqa: E402
+from irld_ros.core.estimators.ed import EDEstimator, direct_counts  # noqa: E402
 from irld_ros.core.estimators.laplace import adjoint_neg_hessian, krylov_solver  # noqa: E402
 from irld_ros.core.estimators.objective import EDObjective  # noqa: E402
-from irld_ros.core.estimators.uncertainty import laplace_uncertainty  # noqa: E402
+from irld_ros.core.estimators.uncertainty import MAX_PROB_STD, count_floor, laplace_uncertainty  # noqa: E402
 from irld_ros.core.gridworld import successors  # noqa: E402
 from irld_ros.core.implicit import KRYLOV_RTOL, forward_value_sensitivities  # noqa: E402
 from irld_ros.core.maps.thesis import random_tile_map  # noqa: E402
@@ -101,7 +101,8 @@ def test_a_torch_fit_reports_the_numpy_uncertainty(monkeypatch, device: str) -> 
     H = adjoint_neg_hessian(objective, out.theta)
     assert _rel(out.extra["neg_hessian"], H) <= 1e-8
     u = laplace_uncertainty(H, out.probs, objective.problem.prior)
-    assert np.allclose(out.prob_std, u.prob_std, rtol=1e-6, atol=1e-12)
+    factor = count_floor(out.probs, u.prob_std, direct_counts(objective.problem, objective.stats))  # the fit's bound by its counts
+    assert np.allclose(out.prob_std, np.minimum(u.prob_std * np.sqrt(factor)[:, :, None], MAX_PROB_STD), rtol=1e-6, atol=1e-12)
     # against the numpy fit: L-BFGS stops ~1e-7 apart in the probabilities, which moves a std by ~1e-5 of itself
     assert np.abs(out.probs - ref.probs).max() <= 1e-6
     assert np.allclose(out.prob_std, ref.prob_std, rtol=1e-5, atol=1e-9)

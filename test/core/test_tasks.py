@@ -139,7 +139,7 @@ def _two_goal_map():
     )
 
 
-def test_a_goal_that_identifies_a_tile_type_lets_the_pooled_fit_identify_it():
+def test_a_goal_that_identifies_a_tile_type_lets_the_pooled_fit_identify_its_actions():
     tile_map = _two_goal_map()
     probs = true_dynamics(tile_map)
     rewards = np.zeros((2, 5, 12))
@@ -153,9 +153,12 @@ def test_a_goal_that_identifies_a_tile_type_lets_the_pooled_fit_identify_it():
     fit_left = make_estimator("ed").fit(IRLDProblem.create(task_union_map(tile_map, rewards[:1])), left)
     fit_both = make_estimator("ed").fit(IRLDProblem.create(union), both)
     assert not SufficientStats.from_transitions(task_union_map(tile_map, rewards[:1]), left).observed[mud]
-    assert not fit_left.identifiable[mud]
-    assert fit_both.identifiable[mud]
-    assert np.abs(fit_both.probs[mud] - probs[mud]).sum(axis=1).max() / 2 < 0.25  # total variation per action
+    assert not fit_left.action_identifiable[mud].any()
+    # goal B's route takes mud's "right" and "down" 30-140 times; a move taken under 10 times
+    # is bounded by its counts (uncertainty.count_floor), whatever the choices say
+    assert fit_both.action_identifiable[mud][[1, 2]].all()
+    tv = np.abs(fit_both.probs[mud] - probs[mud]).sum(axis=1) / 2
+    assert tv.max() < 0.25 and (tv[fit_both.action_identifiable[mud]] < 0.2).all()  # total variation per action
 
 
 def test_a_task_the_map_does_not_have_is_one_clear_error(designed):

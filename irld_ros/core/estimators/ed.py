@@ -191,11 +191,14 @@ class EDEstimator:
             direct_counts(problem, stats),
             profile=(lambda t, k, a: profiled_value(objective, t, k, a)) if relabel else None,
         )
-        floor = None
-        if isinstance(stats, LatentStats) and stats.latent_count.size:  # actions inferred: no claim tighter than their counts
-            counts = expected_counts(problem, stats, outcome_probs(theta), estimate.pi)
-            floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
-        if boundary.any() or floor is not None:
+        # no claim on a taken pair tighter than its own transitions (actions inferred: their expected counts)
+        latent = stats if isinstance(stats, LatentStats) and stats.latent_count.size else None
+        if latent is not None:
+            counts = expected_counts(problem, latent, outcome_probs(theta), estimate.pi)
+        else:
+            counts = direct_counts(problem, stats)
+        floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
+        if boundary.any() or latent is not None or (floor > 1.0).any():
             estimate = estimate.widened(problem, factor=floor, withheld=boundary)
         estimate.extra["boundary_withheld"] = boundary.tolist()
         return estimate

@@ -120,9 +120,13 @@ def count_floor(probs: np.ndarray, prob_std: np.ndarray, counts: np.ndarray, out
 
     Where the transitions are inferred (actions marginalised, cells uncertain), the Laplace
     curvature of the marginal likelihood at one labelling of them can be far tighter than
-    the data support; the count bound is the evidence of the transitions themselves.  Pairs
-    with no expected transition are informed by the person's choices alone, which no count
-    bounds (an avoided pit)."""
+    the data support; the count bound is the evidence of the transitions themselves.  Where
+    they are observed, the person's choices add information about a taken pair that holds
+    only as far as the behaviour model does (beta, gamma, the reward; docs/model.md has a
+    pair taken 3 times claimed at std 0.045, TV 0.42 off).  So every pair with transitions
+    is bounded by its counts, and only pairs with none are informed by the person's choices
+    alone, which no count bounds (an avoided pit).  A saturated outcome (p near 0 or 1) has a floor near 0: the checks at 0 and 1
+    (:func:`~.ed.boundary_ambiguity`) bound those."""
     p = np.asarray(probs, dtype=np.float64)
     n = np.asarray(counts, dtype=np.float64)
     floor = np.sqrt(p * (1.0 - p) / (n[:, :, None] + 1.0))
