@@ -167,3 +167,49 @@ def test_pose_only_claims_are_bounded_by_the_expected_count_of_their_actions():
     assert tv_distance(est.probs, sc.true_probs)[land, 2] > 0.2 and not est.action_identifiable[land, 2]
     assert est.prob_std[land, 2, 2] >= np.sqrt(p * (1 - p) / 30)  # at most about the 21 + 1 of its expected count
     assert est.action_identifiable.any()  # the rest is still claimed where its counts allow
+
+
+def test_a_transition_two_outcomes_explain_tells_neither_apart():
+    from irld_ros.core.estimators.uncertainty import count_floor, told_apart
+
+    bump = np.array([False, True, False, False, True])  # "right" into a wall: right and stay leave the person in the cell
+    moved = np.array([False, True, False, False, False])
+    clear = told_apart(np.stack([bump, moved]))
+    assert clear[0].tolist() == [True, False, True, True, False]  # up, down, left did not happen; right and stay unsplit
+    assert clear[1].all()
+    probs = np.zeros((1, 5, 5))
+    probs[0, :, STAY] = 1.0
+    probs[0, STAY] = [0.0, 0.28, 0.0, 0.0, 0.72]  # "stay" claimed to move right, pressed only against the wall
+    std = np.full((1, 5, 5), 0.05)
+    counts = np.array([[0.0, 0.0, 0.0, 0.0, 101.0]])
+    told = np.zeros((1, 5, 5))
+    told[0, STAY] = 101.0 * clear[0]
+    assert count_floor(probs, std, counts)[0, STAY] == 1.0  # 101 transitions would support 0.045
+    assert count_floor(probs, std, counts, told_apart=told)[0, STAY] == pytest.approx(0.72 * 0.28 / 0.05**2)  # none tells stay from right
+
+
+def test_a_wall_bump_stay_is_not_claimed_from_noisy_poses():
+    """Seed 3017 (validation), noise 0.2 told: the person pressed "stay" only at a goal
+    against the east wall; "stay" was claimed to move right 0.28 at std 0.098."""
+    sc = calibration_scenario(3017, demos=30, length=15)
+    est = fit_input(sc.tile_map, variant_config("ed", sc), sc.simulation.transitions, "noise-0.2", 3017)
+    land = sc.tile_map.tile_names.index("land")
+    assert not est.action_identifiable[land, STAY]
+    assert not (est.action_identifiable & (tv_distance(est.probs, sc.true_probs) > 0.2)).any()
+
+
+def test_pose_only_a_moving_stay_that_a_swap_explains_is_not_claimed():
+    """Seed 3012 (validation), pose-only: land's "left" stays half the time; the fit gave that
+    to "stay" ("moves left" 0.52 at std 0.04) and left "left" barely used."""
+    from irld_ros.core.estimators.ed import moving_stay_swapped
+
+    sc = calibration_scenario(3012, demos=30, length=15)
+    est = fit_input(sc.tile_map, variant_config("ed", sc), sc.simulation.transitions, "pose-only", 3012)
+    land = sc.tile_map.tile_names.index("land")
+    assert not est.action_identifiable[land, STAY]
+    assert not (est.action_identifiable & (tv_distance(est.probs, sc.true_probs) > 0.2)).any()
+    flags = np.zeros(est.action_identifiable.shape, dtype=bool)
+    flags[land, STAY] = True
+    same = moving_stay_swapped(est.probs, est.theta, flags, lambda t: 0.0, 0.1)  # the data cannot tell: withheld
+    worse = moving_stay_swapped(est.probs, est.theta, flags, lambda t: -5.0 if np.any(t != est.theta) else 0.0, 0.1)
+    assert same[land, STAY] and not worse.any()

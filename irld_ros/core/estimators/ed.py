@@ -35,7 +35,7 @@ from ..gridworld import N_OUTCOMES, STAY
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
 from .laplace import adjoint_neg_hessian, lagged_neg_hessian
-from .latent import LatentStats, expected_counts, make_objective, sufficient_stats
+from .latent import LatentStats, expected_counts, expected_told_apart, make_objective, sufficient_stats, told_apart_counts
 from .mle import count_estimate
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from .pooling import pooling_log_prior_per_type
@@ -191,13 +191,23 @@ class EDEstimator:
             direct_counts(problem, stats),
             profile=(lambda t, k, a: profiled_value(objective, t, k, a)) if relabel else None,
         )
+        if relabel:
+            data_at_fit = lambda t: data_terms(objective(t, need_grad=False, update_warm_start=False).terms)  # noqa: E731
+            boundary |= moving_stay_swapped(
+                outcome_probs(theta),
+                theta,
+                np.asarray(estimate.action_identifiable, dtype=bool),
+                data_at_fit,
+                problem.config.identifiable_std,
+            )
         # no claim on a taken pair tighter than its own transitions (actions inferred: their expected counts)
         latent = stats if isinstance(stats, LatentStats) and stats.latent_count.size else None
         if latent is not None:
             counts = expected_counts(problem, latent, outcome_probs(theta), estimate.pi)
+            told = expected_told_apart(problem, latent, outcome_probs(theta), estimate.pi)
         else:
-            counts = direct_counts(problem, stats)
-        floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
+            counts, told = direct_counts(problem, stats), told_apart_counts(problem, stats)
+        floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes, told)
         if boundary.any() or latent is not None or (floor > 1.0).any():
             estimate = estimate.widened(problem, factor=floor, withheld=boundary)
         estimate.extra["boundary_withheld"] = boundary.tolist()
@@ -502,6 +512,43 @@ def boundary_ambiguity(
             if value(trial) >= best - AMBIGUITY_NATS:
                 out[k] |= far
     return out
+
+
+def data_terms(terms: dict[str, float]) -> float:
+    """The data's part of J (eq. 2.10 without the prior): its transition and action terms."""
+    return float(terms["transition"] + terms["action"])
+
+
+def moving_stay_swapped(
+    probs: np.ndarray, theta: np.ndarray, flags: np.ndarray, data_value: Callable[[np.ndarray], float], std_limit: float
+) -> np.ndarray:
+    """(K, A) bool: where every action is latent, the flagged "stay" rows estimated to move
+    (by more than ``2 * std_limit`` in TV from staying) and the action whose outcome they
+    take, where the swap explains the data within :data:`~.uncertainty.AMBIGUITY_NATS`
+    (``data_value``: :func:`data_terms` of J): that action's row given the moving "stay"
+    row's probabilities, and "stay" staying (:data:`BLOCKED_STAY_PROB`).
+
+    With the actions hidden, a "stay" that moves left half the time is a "left" that fails
+    half the time, pressed instead; the fit can end at either labelling while the action it
+    displaced is barely used.  The comparison leaves the prior out: the pooling prior on the
+    logits scores a staying row beside rows of near-zero moves as 150 nats less likely, a
+    convention of its parametrisation, not evidence (:func:`canonical_labelling` uses the
+    prior only to name a labelling the data cannot tell)."""
+    out = np.zeros(flags.shape, dtype=bool)
+    staying = np.full(N_OUTCOMES, (1.0 - BLOCKED_STAY_PROB) / (N_OUTCOMES - 1))
+    staying[STAY] = BLOCKED_STAY_PROB
+    moving = flags[:, STAY] & (1.0 - probs[:, STAY, STAY] > 2.0 * std_limit + BOUNDARY_MARGIN)
+    if not moving.any():
+        return out
+    at_fit = data_value(theta)
+    for k in np.flatnonzero(moving):
+        taken = int(np.argmax(probs[k, STAY, :STAY]))
+        trial = np.array(theta, dtype=np.float64, copy=True)
+        trial[k, taken] = theta[k, STAY]
+        trial[k, STAY] = np.log(staying)
+        if data_value(trial) >= at_fit - AMBIGUITY_NATS:
+            out[k, [STAY, taken]] = True
+    return out & flags
 
 
 PROFILE_SATURATED = 0.95

@@ -35,6 +35,7 @@ from ..tasks import UNKNOWN_TASK
 from .base import IRLDProblem, SufficientStats, group_transitions
 from .candidates import CandidateEDObjective, CandidateStats
 from .objective import EDObjective, ObjectiveValue
+from .uncertainty import told_apart
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,27 @@ def expected_counts(problem: IRLDProblem, stats: LatentStats, probs: np.ndarray,
     np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count)
     _, N_hat, _ = marginal_log_likelihood(pi, probs, problem.tile, stats)
     np.add.at(counts, problem.tile, N_hat)
+    return counts
+
+
+def told_apart_counts(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray:
+    """(K, A, O) weighted number of transitions with the action observed that tell outcome o
+    of (tile type, action) apart (:func:`~.uncertainty.told_apart`)."""
+    counts = np.zeros((problem.tile_map.n_tile_types, N_OUTCOMES, N_OUTCOMES))
+    np.add.at(counts, (stats.group_k, stats.group_a), stats.group_count[:, None] * told_apart(stats.group_mask))
+    return counts
+
+
+def expected_told_apart(problem: IRLDProblem, stats: LatentStats, probs: np.ndarray, pi: np.ndarray) -> np.ndarray:
+    """(K, A, O) :func:`told_apart_counts` with each unobserved transition split over its
+    actions by their posterior ``w[g, a]``, as in :func:`expected_counts`."""
+    counts = told_apart_counts(problem, stats)
+    if stats.latent_count.size:
+        s, mask = stats.latent_s, stats.latent_mask
+        k = problem.tile[s]
+        joint = pi[s] * np.sum(probs[k] * mask[:, None, :], axis=2)
+        cw = stats.latent_count[:, None] * joint / np.maximum(joint.sum(axis=1, keepdims=True), LOG_FLOOR)
+        np.add.at(counts, k, cw[:, :, None] * told_apart(mask)[:, None, :])
     return counts
 
 

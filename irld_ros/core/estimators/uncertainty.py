@@ -112,11 +112,24 @@ COUNT_FLOOR_MIN = 1.0
 """:func:`count_floor` bounds the pairs with at least this many expected transitions."""
 
 
-def count_floor(probs: np.ndarray, prob_std: np.ndarray, counts: np.ndarray, outcomes: str = "intended") -> np.ndarray:
+def told_apart(mask: np.ndarray) -> np.ndarray:
+    """(G, O) bool: the outcomes each transition group's cell change tells apart, given
+    ``mask`` (G, O), the outcomes that explain it: those it alone explains or that do not
+    explain it.  One that two outcomes explain (a bump into a wall: "right" and "stay" both
+    leave the person in the cell) says nothing of how the two share their probability."""
+    mask = np.asarray(mask, dtype=bool)
+    return ~(mask & (mask.sum(axis=1, keepdims=True) > 1))
+
+
+def count_floor(
+    probs: np.ndarray, prob_std: np.ndarray, counts: np.ndarray, outcomes: str = "intended", told_apart: np.ndarray | None = None
+) -> np.ndarray:
     """(K, A) variance factor >= 1 that makes each pair's claim no tighter than its own
     expected transitions allow: the std of each outcome the rule reads (:func:`rule_outcomes`)
-    at least ``sqrt(p (1 - p) / (n + 1))``, that of a proportion from ``n`` (K, A) expected
-    transitions, for the pairs with ``n >= COUNT_FLOOR_MIN``.
+    at least ``sqrt(p (1 - p) / (n + 1))``, that of a proportion from ``n`` transitions, for
+    the pairs with ``counts >= COUNT_FLOOR_MIN`` (K, A) expected transitions.  ``n`` is
+    ``told_apart`` (K, A, O) where given, the transitions that tell each outcome apart
+    (:func:`told_apart`; :func:`~.latent.told_apart_counts`), else ``counts``.
 
     Where the transitions are inferred (actions marginalised, cells uncertain), the Laplace
     curvature of the marginal likelihood at one labelling of them can be far tighter than
@@ -129,7 +142,8 @@ def count_floor(probs: np.ndarray, prob_std: np.ndarray, counts: np.ndarray, out
     (:func:`~.ed.boundary_ambiguity`) bound those."""
     p = np.asarray(probs, dtype=np.float64)
     n = np.asarray(counts, dtype=np.float64)
-    floor = np.sqrt(p * (1.0 - p) / (n[:, :, None] + 1.0))
+    told = n[:, :, None] if told_apart is None else np.asarray(told_apart, dtype=np.float64)
+    floor = np.sqrt(p * (1.0 - p) / (told + 1.0))
     std = np.asarray(prob_std, dtype=np.float64)
     ratio = np.where(np.isfinite(std), floor / np.maximum(std, 1e-12), 1.0)
     factor = rule_outcomes(ratio, outcomes) ** 2
