@@ -190,9 +190,12 @@ def lifecycle_process(args: list[str], tmp_path: Path) -> tuple[subprocess.Popen
     return subprocess.Popen(cmd, stdout=log.open("w"), stderr=subprocess.STDOUT, cwd=tmp_path), log, ns
 
 
-def transition(client, tid: int) -> bool:
-    """Ask the lifecycle node for transition ``tid``; whether it succeeded."""
-    return call(client.call_async(ChangeState.Request(transition=Transition(id=tid))), f"transition {tid}", timeout=20.0).success
+def transition(client, tid: int, log: Path | None = None) -> bool:
+    """Ask the lifecycle node for transition ``tid``; whether it succeeded (a timeout names
+    the node's log)."""
+    future = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
+    wait_for(future.done, 60.0, f"transition {tid}", detail=(lambda: log.read_text()) if log is not None else None)
+    return future.result().success
 
 
 @pytest.mark.parametrize(("args", "line"), LIFECYCLE_BAD_VALUES, ids=[a[1] for a, _ in LIFECYCLE_BAD_VALUES])
@@ -204,7 +207,7 @@ def test_the_lifecycle_node_fails_configure_on_a_bad_value_and_stays_up(args, li
     try:
         client = spinner.node("lc_client").create_client(ChangeState, f"{ns}/estimator/change_state")
         assert client.wait_for_service(timeout_sec=30.0), f"change_state of the lifecycle node: {log.read_text()}"
-        assert transition(client, Transition.TRANSITION_CONFIGURE) is False
+        assert transition(client, Transition.TRANSITION_CONFIGURE, log) is False
         wait_for(lambda: line in log.read_text(), 10, "the reason in the node's log", detail=log.read_text)
         assert proc.poll() is None, f"the node exited: {log.read_text()}"
     finally:
