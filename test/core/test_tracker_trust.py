@@ -185,7 +185,7 @@ def test_a_transition_two_outcomes_explain_tells_neither_apart():
     told = np.zeros((1, 5, 5))
     told[0, STAY] = 101.0 * clear[0]
     assert count_floor(probs, std, counts)[0, STAY] == 1.0  # 101 transitions would support 0.045
-    assert count_floor(probs, std, counts, told_apart=told)[0, STAY] == pytest.approx(0.72 * 0.28 / 0.05**2)  # none tells stay from right
+    assert count_floor(probs, std, counts, apart=told)[0, STAY] == pytest.approx(0.72 * 0.28 / 0.05**2)  # none tells stay from right
 
 
 def test_a_wall_bump_stay_is_not_claimed_from_noisy_poses():
@@ -210,6 +210,6 @@ def test_pose_only_a_moving_stay_that_a_swap_explains_is_not_claimed():
     assert not (est.action_identifiable & (tv_distance(est.probs, sc.true_probs) > 0.2)).any()
     flags = np.zeros(est.action_identifiable.shape, dtype=bool)
     flags[land, STAY] = True
-    same = moving_stay_swapped(est.probs, est.theta, flags, lambda t: 0.0, 0.1)  # the data cannot tell: withheld
-    worse = moving_stay_swapped(est.probs, est.theta, flags, lambda t: -5.0 if np.any(t != est.theta) else 0.0, 0.1)
+    same = moving_stay_swapped(est.theta, flags, lambda t: 0.0, 0.1)  # the data cannot tell: withheld
+    worse = moving_stay_swapped(est.theta, flags, lambda t: -5.0 if np.any(t != est.theta) else 0.0, 0.1)
     assert same[land, STAY] and not worse.any()

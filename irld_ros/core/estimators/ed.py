@@ -183,30 +183,21 @@ class EDEstimator:
         if joint and np.isfinite(beta_info.get("log_beta_var", np.nan)):
             # delta method: std(beta) = beta * std(log beta)
             estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))
-        boundary = boundary_ambiguity(
-            problem,
-            value_at_fit,
-            theta,
-            np.asarray(estimate.action_identifiable, dtype=bool),
-            direct_counts(problem, stats),
-            profile=(lambda t, k, a: profiled_value(objective, t, k, a)) if relabel else None,
-        )
+        flags = np.asarray(estimate.action_identifiable, dtype=bool)
+        observed = direct_counts(problem, stats)
+        profile = (lambda t, k, a: profiled_value(objective, t, k, a)) if relabel else None
+        boundary = boundary_ambiguity(problem, value_at_fit, theta, flags, observed, profile=profile)
         if relabel:
             data_at_fit = lambda t: data_terms(objective(t, need_grad=False, update_warm_start=False).terms)  # noqa: E731
-            boundary |= moving_stay_swapped(
-                outcome_probs(theta),
-                theta,
-                np.asarray(estimate.action_identifiable, dtype=bool),
-                data_at_fit,
-                problem.config.identifiable_std,
-            )
+            boundary |= moving_stay_swapped(theta, flags, data_at_fit, problem.config.identifiable_std)
         # no claim on a taken pair tighter than its own transitions (actions inferred: their expected counts)
         latent = stats if isinstance(stats, LatentStats) and stats.latent_count.size else None
         if latent is not None:
-            counts = expected_counts(problem, latent, outcome_probs(theta), estimate.pi)
-            told = expected_told_apart(problem, latent, outcome_probs(theta), estimate.pi)
+            probs = outcome_probs(theta)
+            counts = expected_counts(problem, latent, probs, estimate.pi)
+            told = expected_told_apart(problem, latent, probs, estimate.pi)
         else:
-            counts, told = direct_counts(problem, stats), told_apart_counts(problem, stats)
+            counts, told = observed, told_apart_counts(problem, stats)
         floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes, told)
         if boundary.any() or latent is not None or (floor > 1.0).any():
             estimate = estimate.widened(problem, factor=floor, withheld=boundary)
@@ -519,9 +510,7 @@ def data_terms(terms: dict[str, float]) -> float:
     return float(terms["transition"] + terms["action"])
 
 
-def moving_stay_swapped(
-    probs: np.ndarray, theta: np.ndarray, flags: np.ndarray, data_value: Callable[[np.ndarray], float], std_limit: float
-) -> np.ndarray:
+def moving_stay_swapped(theta: np.ndarray, flags: np.ndarray, data_value: Callable[[np.ndarray], float], std_limit: float) -> np.ndarray:
     """(K, A) bool: where every action is latent, the flagged "stay" rows estimated to move
     (by more than ``2 * std_limit`` in TV from staying) and the action whose outcome they
     take, where the swap explains the data within :data:`~.uncertainty.AMBIGUITY_NATS`
@@ -535,6 +524,7 @@ def moving_stay_swapped(
     convention of its parametrisation, not evidence (:func:`canonical_labelling` uses the
     prior only to name a labelling the data cannot tell)."""
     out = np.zeros(flags.shape, dtype=bool)
+    probs = outcome_probs(theta)
     staying = np.full(N_OUTCOMES, (1.0 - BLOCKED_STAY_PROB) / (N_OUTCOMES - 1))
     staying[STAY] = BLOCKED_STAY_PROB
     moving = flags[:, STAY] & (1.0 - probs[:, STAY, STAY] > 2.0 * std_limit + BOUNDARY_MARGIN)

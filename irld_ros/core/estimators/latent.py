@@ -24,7 +24,7 @@ policy rarely takes in a tile type (and outcomes two actions share) are informed
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -111,19 +111,35 @@ def marginal_log_likelihood(
     grad = np.zeros_like(probs)
     if stats.latent_count.size == 0:
         return 0.0, N_hat, grad
+    post = latent_posterior(pi, probs, tile, stats)
+    value = float(np.sum(stats.latent_count * np.log(post.P)))
+    np.add.at(N_hat, stats.latent_s, post.cw)
+    # d log q / d theta_o = mask_o p_o / q - p_o  (softmax chain rule), weighted by c w
+    p = probs[post.k]
+    g = post.cw[:, :, None] * (stats.latent_mask[:, None, :] * p / np.maximum(post.q, LOG_FLOOR)[:, :, None] - p)
+    np.add.at(grad, post.k, g)
+    return value, N_hat, grad
+
+
+class LatentPosterior(NamedTuple):
+    """The unobserved groups under (pi, probs): tile type ``k`` (G,), ``q[g, a] =
+    T(s'_g|s_g, a)`` (G, A), the marginal ``P[g] = sum_a pi(a|s_g) q[g, a]`` (G,, floored)
+    and the posterior action counts ``cw[g, a] = c_g w[g, a]`` (G, A)."""
+
+    k: np.ndarray
+    q: np.ndarray
+    P: np.ndarray
+    cw: np.ndarray
+
+
+def latent_posterior(pi: np.ndarray, probs: np.ndarray, tile: np.ndarray, stats: LatentStats) -> LatentPosterior:
+    """:class:`LatentPosterior` of ``stats``' unobserved groups (module docstring)."""
     s, mask, c = stats.latent_s, stats.latent_mask, stats.latent_count
     k = tile[s]
-    p = probs[k]  # (G, A, O)
-    q = np.sum(p * mask[:, None, :], axis=2)  # T(s'|s, a), (G, A)
+    q = np.sum(probs[k] * mask[:, None, :], axis=2)  # T(s'|s, a), (G, A)
     joint = pi[s] * q
     P = np.maximum(joint.sum(axis=1), LOG_FLOOR)
-    value = float(np.sum(c * np.log(P)))
-    cw = c[:, None] * joint / P[:, None]  # c_g w[g, a]
-    np.add.at(N_hat, s, cw)
-    # d log q / d theta_o = mask_o p_o / q - p_o  (softmax chain rule), weighted by c w
-    g = cw[:, :, None] * (mask[:, None, :] * p / np.maximum(q, LOG_FLOOR)[:, :, None] - p)
-    np.add.at(grad, k, g)
-    return value, N_hat, grad
+    return LatentPosterior(k, q, P, c[:, None] * joint / P[:, None])
 
 
 def expected_counts(problem: IRLDProblem, stats: LatentStats, probs: np.ndarray, pi: np.ndarray) -> np.ndarray:
@@ -149,11 +165,8 @@ def expected_told_apart(problem: IRLDProblem, stats: LatentStats, probs: np.ndar
     actions by their posterior ``w[g, a]``, as in :func:`expected_counts`."""
     counts = told_apart_counts(problem, stats)
     if stats.latent_count.size:
-        s, mask = stats.latent_s, stats.latent_mask
-        k = problem.tile[s]
-        joint = pi[s] * np.sum(probs[k] * mask[:, None, :], axis=2)
-        cw = stats.latent_count[:, None] * joint / np.maximum(joint.sum(axis=1, keepdims=True), LOG_FLOOR)
-        np.add.at(counts, k, cw[:, :, None] * told_apart(mask)[:, None, :])
+        post = latent_posterior(pi, probs, problem.tile, stats)
+        np.add.at(counts, post.k, post.cw[:, :, None] * told_apart(stats.latent_mask)[:, None, :])
     return counts
 
 

@@ -122,13 +122,13 @@ def told_apart(mask: np.ndarray) -> np.ndarray:
 
 
 def count_floor(
-    probs: np.ndarray, prob_std: np.ndarray, counts: np.ndarray, outcomes: str = "intended", told_apart: np.ndarray | None = None
+    probs: np.ndarray, prob_std: np.ndarray, counts: np.ndarray, outcomes: str = "intended", apart: np.ndarray | None = None
 ) -> np.ndarray:
     """(K, A) variance factor >= 1 that makes each pair's claim no tighter than its own
     expected transitions allow: the std of each outcome the rule reads (:func:`rule_outcomes`)
     at least ``sqrt(p (1 - p) / (n + 1))``, that of a proportion from ``n`` transitions, for
     the pairs with ``counts >= COUNT_FLOOR_MIN`` (K, A) expected transitions.  ``n`` is
-    ``told_apart`` (K, A, O) where given, the transitions that tell each outcome apart
+    ``apart`` (K, A, O) where given, the transitions that tell each outcome apart
     (:func:`told_apart`; :func:`~.latent.told_apart_counts`), else ``counts``.
 
     Where the transitions are inferred (actions marginalised, cells uncertain), the Laplace
@@ -138,11 +138,11 @@ def count_floor(
     only as far as the behaviour model does (beta, gamma, the reward; docs/model.md has a
     pair taken 3 times claimed at std 0.045, TV 0.42 off).  So every pair with transitions
     is bounded by its counts, and only pairs with none are informed by the person's choices
-    alone, which no count bounds (an avoided pit).  A saturated outcome (p near 0 or 1) has a floor near 0: the checks at 0 and 1
-    (:func:`~.ed.boundary_ambiguity`) bound those."""
+    alone, which no count bounds (an avoided pit).  A saturated outcome (p near 0 or 1) has
+    a floor near 0: the checks at 0 and 1 (:func:`~.ed.boundary_ambiguity`) bound those."""
     p = np.asarray(probs, dtype=np.float64)
     n = np.asarray(counts, dtype=np.float64)
-    told = n[:, :, None] if told_apart is None else np.asarray(told_apart, dtype=np.float64)
+    told = n[:, :, None] if apart is None else np.asarray(apart, dtype=np.float64)
     floor = np.sqrt(p * (1.0 - p) / (told + 1.0))
     std = np.asarray(prob_std, dtype=np.float64)
     ratio = np.where(np.isfinite(std), floor / np.maximum(std, 1e-12), 1.0)
