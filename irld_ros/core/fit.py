@@ -3,7 +3,7 @@
 A fit is ``make_estimator(config.method).fit(IRLDProblem.create(tile_map, config), data,
 warm_start=...)`` (thesis Chapter 2); with pose episodes (noisy poses, the observation
 model of :mod:`irld_ros.core.observation`) it is EM over the hidden cells around the very
-same fit: up to :data:`EM_ROUNDS` rounds from the nearest-cell fit (until the evidence
+same fit: up to :data:`EM_ROUNDS` rounds from each of its cold starts (until the evidence
 stops rising), or up to :data:`WARM_EM_ROUNDS` from a warm start (online, EM goes on across
 updates); with ``estimate_pose_noise`` the noise is estimated by the same EM.
 """
@@ -21,8 +21,8 @@ from .gridworld import TileMap
 from .observation import NoisyEpisode, fit_with_pose_noise, noise_evident
 from .population import PopulationModel, load_population, population_posterior
 
-EM_ROUNDS = 12
-"""Most EM rounds of a fit from the nearest-cell estimate."""
+EM_ROUNDS = 100
+"""Most EM rounds of a cold fit from each start (``observation.fit_with_pose_noise``)."""
 WARM_EM_ROUNDS = 3
 """Most EM rounds of a fit warm-started from the last estimate."""
 

@@ -14,9 +14,11 @@ reference, dense move matrices, O(L C^2)).
 :func:`e_step` is the E-step: the posterior ``xi_t(s, s')`` of each
 consecutive pair of cells, as weighted transitions (s, a_t, s') that any estimator
 taking :class:`~irld_ros.core.demos.Transitions` weights fits (the M-step).
-:func:`fit_with_pose_noise` alternates the two from the nearest-cell fit (which keeps
-the tile types a person avoids avoided in the first E-step; from the prior mean, noise
-near an avoided tile type would make it look walkable).
+:func:`fit_with_pose_noise` alternates the two to convergence from three starts, the
+nearest-cell fit (which keeps the tile types a person avoids avoided in the first E-step),
+the prior mean and a capable person (:func:`capable_probs`), and keeps the path of highest
+evidence: EM converges to the optimum nearest its start, and at half a cell width of noise
+the nearest cells' transitions are far enough from the truth that their optimum is not it.
 """
 
 from __future__ import annotations
@@ -522,8 +524,11 @@ def nearest_transitions(episodes: list[NoisyEpisode], tile_map: TileMap, geometr
 EM_PARTIAL_MAX_ITER = 30
 """Optimiser iterations of an M-step before the last one (generalised EM: such an M-step
 need only raise the objective, Neal & Hinton 1998); the last M-step runs to convergence."""
-EM_TOL_NATS = 0.5
+EM_TOL_NATS = 0.1
 """EM stops when a round raises the evidence ``log p(y, a | theta, noise)`` by less than this."""
+CAPABLE_START_SHARE = 0.6
+"""The capable-person start of a cold EM fit: each action has its intended outcome with this
+probability and the other four share the rest (:func:`capable_probs`)."""
 INITIAL_NOISE_CELLS = 0.3
 """Where the pose noise is estimated and no value is given: the first E-step's noise, in cell widths."""
 
@@ -543,10 +548,12 @@ def fit_with_pose_noise(
     under the last estimate and the M-step ``estimator.fit`` on the weighted transitions,
     warm-started, until a round raises the evidence by less than :data:`EM_TOL_NATS` or
     after ``iterations`` rounds.  The first estimate is ``warm_start`` (the node's last
-    one) or else the nearest-cell fit (:func:`nearest_transitions`).  Every fit but the
-    last is partial (at most :data:`EM_PARTIAL_MAX_ITER` iterations, no uncertainty step):
-    the last estimate is returned, with its uncertainty, and ``extra["pose_noise_std"]``,
-    ``extra["em_rounds"]`` and ``extra["em_evidence"]`` say how it ended.
+    one) or else each of three starts, the path of highest evidence kept: the nearest-cell
+    fit (:func:`nearest_transitions`), the prior mean and :func:`capable_probs`.  Every fit
+    but the last is partial (at most :data:`EM_PARTIAL_MAX_ITER` iterations, no uncertainty
+    step): the last estimate is returned, with its uncertainty, and
+    ``extra["pose_noise_std"]``, ``extra["em_rounds"]`` and ``extra["em_evidence"]`` say
+    how it ended.
 
     ``estimate_noise``: the noise of the poses without their own std is a parameter too,
     updated after each E-step by :func:`noise_update` (EM over the emission variance),
@@ -567,10 +574,11 @@ def fit_with_pose_noise(
     else:
         quick = type(problem).create(problem.tile_map, config.with_updates(uncertainty="none"))
         nearest = estimator.fit(quick, nearest_transitions(episodes, problem.tile_map, geometry))
-        prior = problem.prior.mean
+        prior, capable = problem.prior.mean, capable_probs(problem.tile_map.n_tile_types)
         runs = [
             path.run(nearest.probs, nearest.pi, nearest, noise, chains, iterations),
             path.run(prior, problem.solve(prior).pi, None, noise, chains, iterations),
+            path.run(capable, problem.solve(capable).pi, None, noise, chains, iterations),
         ]
     best = max(runs, key=lambda run: run.step.log_evidence)
     estimate = estimator.fit(problem, best.step.transitions, warm_start=explore_again(best.estimate))
@@ -584,6 +592,14 @@ def fit_with_pose_noise(
         estimate.extra["evidence_withheld"] = withheld.tolist()
     estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last, em_start_evidence=[r.step.log_evidence for r in runs])
     return estimate
+
+
+def capable_probs(n_tile_types: int) -> np.ndarray:
+    """(K, 5, 5): every tile type's action ``a`` has outcome ``a`` with probability
+    :data:`CAPABLE_START_SHARE`, the others ``(1 - share) / 4`` each."""
+    probs = np.full((n_tile_types, 5, 5), (1.0 - CAPABLE_START_SHARE) / 4.0)
+    probs[:, np.arange(5), np.arange(5)] = CAPABLE_START_SHARE
+    return probs
 
 
 def evidence_boundary(problem: IRLDProblem, estimate: Estimate, chains: list[PoseChain], counts: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ import pytest
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.demos import Transitions
 from irld_ros.core.errors import ParameterError
-from irld_ros.core.estimators import IRLDProblem
+from irld_ros.core.estimators import IRLDProblem, make_estimator
 from irld_ros.core.estimators.ed import boundary_ambiguity
 from irld_ros.core.fit import fit_dynamics
 from irld_ros.core.gridworld import STAY
@@ -83,9 +83,29 @@ def test_em_estimates_the_noise_and_leaves_the_nearest_cell_basin():
         land = sc.tile_map.tile_names.index("land")
         assert tv_distance(est.probs[land, :4], sc.true_probs[land, :4]).mean() < 0.15, name  # was 0.45
         starts = est.extra["em_start_evidence"]
-        assert len(starts) == 2 and est.extra["em_evidence"] == max(starts)
+        assert len(starts) == 3 and est.extra["em_evidence"] == max(starts)
         if name.endswith("untold"):
             assert 0.3 < est.extra["pose_noise_std"] < 0.5
+
+
+def test_em_runs_to_the_optimum_a_start_at_the_truth_reaches():
+    """Seed 5011 at 0.5 cell widths: 12 EM rounds from the nearest-cell fit ended 30 nats
+    of evidence below where EM from the true dynamics ends (land's "down" at down 0.41 /
+    left 0.38 against 0.8 / 0.1, claimed at std 0.097); the nearest start alone, run to
+    convergence, ends 9 nats below it.  The capable-person start reaches it."""
+    from irld_ros.core.observation import EMPath, pose_chains
+
+    sc = calibration_scenario(5011, demos=30, length=15)
+    config = variant_config("ed", sc)
+    est = fit_input(sc.tile_map, config, sc.simulation.transitions, "noise-0.5", 5011)
+    episodes = noisy_episodes(sc.tile_map, sc.simulation.transitions, noise=0.5, actions=True, rng=noise_stream(5011, "noise-0.5"))
+    problem = IRLDProblem.create(sc.tile_map, config.with_updates(max_iter=30, uncertainty="none"))
+    chains = pose_chains(episodes, tile_map=sc.tile_map, geometry=grid_geometry(sc.tile_map), pose_noise_std=0.5)
+    path = EMPath(make_estimator("ed"), problem, episodes, grid_geometry(sc.tile_map), False)
+    truth = path.run(sc.true_probs, problem.solve(sc.true_probs).pi, None, 0.5, chains, 100)
+    assert est.extra["em_evidence"] >= truth.step.log_evidence - 1.0
+    land = sc.tile_map.tile_names.index("land")
+    assert abs(est.probs[land, 2, 2] - truth.estimate.probs[land, 2, 2]) < 0.05
 
 
 def test_exact_cells_estimate_no_noise():
