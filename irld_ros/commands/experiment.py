@@ -98,6 +98,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_goals_per_episode_flag(p)
     p.add_argument(
+        "--pose-only",
+        action="store_true",
+        help="the fits see the cells only, every action unobserved (a tracker without intended actions); method ed only",
+    )
+    p.add_argument(
         "--out",
         type=OutputPath("output directory"),
         default=Path("out/experiment"),
@@ -118,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         methods=args.methods,
         prior_strength=args.prior_strength,
         goals_per_episode=args.goals_per_episode,
+        pose_only=args.pose_only,
     ).validate()
     results = run_experiment(settings, args.out, progress=not args.quiet, figures=not args.no_figures)
     print(format_table(results))

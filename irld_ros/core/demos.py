@@ -10,7 +10,7 @@ outcome probabilities.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -71,6 +71,11 @@ class Transitions:
     def n_episodes(self) -> int:
         """Number of distinct episodes."""
         return int(np.unique(self.episode).size)
+
+    def without_actions(self) -> Transitions:
+        """These transitions with every action :data:`UNOBSERVED_ACTION` (the cells as a
+        pose-only track gives them)."""
+        return replace(self, a=np.full(self.a.shape, UNOBSERVED_ACTION, dtype=np.int64))
 
     @staticmethod
     def concatenate(parts: list[Transitions]) -> Transitions:

@@ -34,6 +34,9 @@ class ExperimentSettings(PersonModel):
     goals_per_episode: tuple[tuple[int, int, float], ...] = ()
     """goals (row, col, reward) each episode draws its own from (:func:`~irld_ros.core.tasks.goal_task_rewards`);
     empty = every episode has the map's reward"""
+    pose_only: bool = False
+    """the fits see the cells only, every action unobserved (a tracker without intended
+    actions), marginalised by ED (:mod:`~irld_ros.core.estimators.latent`); method ed only"""
 
     def validate(self) -> ExperimentSettings:
         """Check the settings; one ParameterError naming the first bad one."""
@@ -44,6 +47,10 @@ class ExperimentSettings(PersonModel):
         for m in self.methods:
             if m not in METHODS:
                 raise ParameterError(f"unknown method {m!r}; expected one of {', '.join(METHODS)}")
+        if self.pose_only and set(self.methods) != {"ed"}:
+            raise ParameterError(
+                f"pose_only fits marginalise the actions, which only method ed does; got methods {', '.join(self.methods)}"
+            )
         self.config()
         return self
 
@@ -60,10 +67,11 @@ def run_seed(settings: ExperimentSettings, seed: int, progress: tqdm | None = No
     truth_problem = IRLDProblem.create(tile_map, config)
     truth = truth_problem.solve(true_probs)
     observed = SufficientStats.from_transitions(tile_map, sim.transitions).observed
+    shown = sim.transitions.without_actions() if settings.pose_only else sim.transitions
     records, estimates = [], {}
     for method in settings.methods:
         problem = IRLDProblem.create(tile_map, config.with_updates(method=method, seed=seed))
-        estimate = make_estimator(method).fit(problem, sim.transitions)
+        estimate = make_estimator(method).fit(problem, shown)
         rec = score(estimate, problem=problem, true_probs=true_probs, observed=observed, Q_true=truth.Q, pi_true=truth.pi, seed=seed)
         rec["rejected_episodes"] = sim.rejected_episodes
         records.append(rec)
@@ -149,7 +157,8 @@ def format_table(results: dict[str, Any]) -> str:
 
     lines = [
         f"map={results['settings']['map']}  seeds={results['settings']['seeds']}  demos={results['settings']['demos']}"
-        + (f"  goals per episode={len(results['settings']['goals_per_episode'])}" if results["settings"].get("goals_per_episode") else ""),
+        + (f"  goals per episode={len(results['settings']['goals_per_episode'])}" if results["settings"].get("goals_per_episode") else "")
+        + ("  pose-only" if results["settings"].get("pose_only") else ""),
         f"{'method':<8} {'dyn err obs':>11} {'dyn err unobs':>13} {'prior shift unobs':>17} {'Q error':>8} {'policy KL':>9} {'time s':>7} {'identifiable':>14}",
     ]
     for method, s in results["summary"].items():

@@ -185,10 +185,7 @@ def fit_input(
             raise ParameterError(f"tracker input {name!r} is written to a bag, which needs the simulation of the data")
         return fit_recorded(tile_map, config, *simulation, spec, seed)
     if spec.noise == 0.0:
-        shown = (
-            data if spec.actions else Transitions(data.s, np.full(data.a.shape, UNOBSERVED_ACTION), data.s_next, data.episode, data.weight)
-        )
-        return fit_dynamics(tile_map, config, shown)[1]
+        return fit_dynamics(tile_map, config, data if spec.actions else data.without_actions())[1]
     episodes = noisy_episodes(tile_map, data, noise=spec.noise, actions=spec.actions, rng=noise_stream(seed, name))
     geometry = grid_geometry(tile_map)
     return fit_dynamics(
