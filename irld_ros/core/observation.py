@@ -14,11 +14,13 @@ reference, dense move matrices, O(L C^2)).
 :func:`e_step` is the E-step: the posterior ``xi_t(s, s')`` of each
 consecutive pair of cells, as weighted transitions (s, a_t, s') that any estimator
 taking :class:`~irld_ros.core.demos.Transitions` weights fits (the M-step).
-:func:`fit_with_pose_noise` alternates the two to convergence from three starts, the
+:func:`fit_with_pose_noise` alternates the two to convergence from four starts, the
 nearest-cell fit (which keeps the tile types a person avoids avoided in the first E-step),
-the prior mean and a capable person (:func:`capable_probs`), and keeps the path of highest
+the prior mean and two capable people (:func:`capable_probs`), and keeps the path of highest
 evidence: EM converges to the optimum nearest its start, and at half a cell width of noise
 the nearest cells' transitions are far enough from the truth that their optimum is not it.
+Pairs that paths the evidence does not tell apart disagree on are not claimed
+(:func:`em_ambiguity`).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
 from .dynamics import outcome_probs, state_outcome_probs
 from .errors import ParameterError
-from .estimators.uncertainty import count_floor
+from .estimators.uncertainty import AMBIGUITY_NATS, ambiguous_pairs, count_floor
 from .geometry import GridGeometry
 from .gridworld import TileMap, successors
 from .planning import compiled_kernels
@@ -526,9 +528,9 @@ EM_PARTIAL_MAX_ITER = 30
 need only raise the objective, Neal & Hinton 1998); the last M-step runs to convergence."""
 EM_TOL_NATS = 0.1
 """EM stops when a round raises the evidence ``log p(y, a | theta, noise)`` by less than this."""
-CAPABLE_START_SHARE = 0.6
-"""The capable-person start of a cold EM fit: each action has its intended outcome with this
-probability and the other four share the rest (:func:`capable_probs`)."""
+CAPABLE_START_SHARES = (0.6, 0.9)
+"""The capable-person starts of a cold EM fit: each action has its intended outcome with one
+of these probabilities and the other four share the rest (:func:`capable_probs`)."""
 INITIAL_NOISE_CELLS = 0.3
 """Where the pose noise is estimated and no value is given: the first E-step's noise, in cell widths."""
 
@@ -548,8 +550,10 @@ def fit_with_pose_noise(
     under the last estimate and the M-step ``estimator.fit`` on the weighted transitions,
     warm-started, until a round raises the evidence by less than :data:`EM_TOL_NATS` or
     after ``iterations`` rounds.  The first estimate is ``warm_start`` (the node's last
-    one) or else each of three starts, the path of highest evidence kept: the nearest-cell
-    fit (:func:`nearest_transitions`), the prior mean and :func:`capable_probs`.  Every fit
+    one) or else each of four starts, the path of highest evidence kept: the nearest-cell
+    fit (:func:`nearest_transitions`), the prior mean and :func:`capable_probs` at each of
+    :data:`CAPABLE_START_SHARES`; :func:`em_ambiguity` withholds what the others within
+    :data:`~.estimators.uncertainty.AMBIGUITY_NATS` put elsewhere.  Every fit
     but the last is partial (at most :data:`EM_PARTIAL_MAX_ITER` iterations, no uncertainty
     step): the last estimate is returned, with its uncertainty, and
     ``extra["pose_noise_std"]``, ``extra["em_rounds"]`` and ``extra["em_evidence"]`` say
@@ -574,31 +578,47 @@ def fit_with_pose_noise(
     else:
         quick = type(problem).create(problem.tile_map, config.with_updates(uncertainty="none"))
         nearest = estimator.fit(quick, nearest_transitions(episodes, problem.tile_map, geometry))
-        prior, capable = problem.prior.mean, capable_probs(problem.tile_map.n_tile_types)
-        runs = [
-            path.run(nearest.probs, nearest.pi, nearest, noise, chains, iterations),
-            path.run(prior, problem.solve(prior).pi, None, noise, chains, iterations),
-            path.run(capable, problem.solve(capable).pi, None, noise, chains, iterations),
-        ]
+        hypotheses = [problem.prior.mean] + [capable_probs(problem.tile_map.n_tile_types, q) for q in CAPABLE_START_SHARES]
+        runs = [path.run(nearest.probs, nearest.pi, nearest, noise, chains, iterations)]
+        runs += [path.run(probs, problem.solve(probs).pi, None, noise, chains, iterations) for probs in hypotheses]
     best = max(runs, key=lambda run: run.step.log_evidence)
     estimate = estimator.fit(problem, best.step.transitions, warm_start=explore_again(best.estimate))
     step, noise, rounds, last = best.step, best.noise, best.rounds, best.step.log_evidence
     counts = step_counts(step, problem.tile_map)[1]  # no claim tighter than the effective transitions (uncertainty.count_floor)
     floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
     estimate = estimate.widened(problem, np.maximum(missing_information(step, problem.tile_map), floor))
+    ambiguous = em_ambiguity(problem, estimate.probs, best, runs)
+    estimate = estimate.widened(problem, withheld=ambiguous)
     if estimator.name == "ed":
         withheld = evidence_boundary(problem, estimate, best.chains, counts)
         estimate = estimate.widened(problem, withheld=withheld)
         estimate.extra["evidence_withheld"] = withheld.tolist()
+    estimate.extra["em_ambiguous"] = ambiguous.tolist()
     estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last, em_start_evidence=[r.step.log_evidence for r in runs])
     return estimate
 
 
-def capable_probs(n_tile_types: int) -> np.ndarray:
+def em_ambiguity(problem: IRLDProblem, probs: np.ndarray, best: EMRun, runs: list[EMRun]) -> np.ndarray:
+    """(K, A) bool: the pairs that another EM path, ending within
+    :data:`~.estimators.uncertainty.AMBIGUITY_NATS` of the evidence of the ``best`` one,
+    puts elsewhere than ``probs`` (:func:`~.estimators.uncertainty.ambiguous_pairs`): optima
+    of the evidence that the poses do not tell apart, as ED's other starts are for J."""
+    c = problem.config
+    alternatives = [
+        np.asarray(run.estimate.probs)
+        for run in runs
+        if run is not best and run.estimate is not None and run.step.log_evidence >= best.step.log_evidence - AMBIGUITY_NATS
+    ]
+    if c.identifiable_std >= 1.0 or not alternatives:
+        return np.zeros(np.shape(probs)[:2], dtype=bool)
+    return ambiguous_pairs(np.asarray(probs), alternatives, c.identifiable_std, c.identifiable_outcomes)
+
+
+def capable_probs(n_tile_types: int, share: float) -> np.ndarray:
     """(K, 5, 5): every tile type's action ``a`` has outcome ``a`` with probability
-    :data:`CAPABLE_START_SHARE`, the others ``(1 - share) / 4`` each."""
-    probs = np.full((n_tile_types, 5, 5), (1.0 - CAPABLE_START_SHARE) / 4.0)
-    probs[:, np.arange(5), np.arange(5)] = CAPABLE_START_SHARE
+    ``share``, the others ``(1 - share) / 4`` each."""
+    probs = np.full((n_tile_types, 5, 5), (1.0 - share) / 4.0)
+    probs[:, np.arange(5), np.arange(5)] = share
     return probs
 
 

@@ -14,7 +14,7 @@ from irld_ros.core.estimators.ed import boundary_ambiguity
 from irld_ros.core.fit import fit_dynamics
 from irld_ros.core.gridworld import STAY
 from irld_ros.core.metrics import tv_distance
-from irld_ros.core.observation import MIN_POSE_STD, EStep, missing_information, noise_update
+from irld_ros.core.observation import CAPABLE_START_SHARES, MIN_POSE_STD, EStep, missing_information, noise_update
 from irld_ros.experiments.calibration import calibration_scenario, variant_config
 from irld_ros.experiments.tracker_inputs import TrackerInput, episode_cells, fit_input, grid_geometry, noise_stream, noisy_episodes
 
@@ -83,29 +83,55 @@ def test_em_estimates_the_noise_and_leaves_the_nearest_cell_basin():
         land = sc.tile_map.tile_names.index("land")
         assert tv_distance(est.probs[land, :4], sc.true_probs[land, :4]).mean() < 0.15, name  # was 0.45
         starts = est.extra["em_start_evidence"]
-        assert len(starts) == 3 and est.extra["em_evidence"] == max(starts)
+        assert len(starts) == 2 + len(CAPABLE_START_SHARES) and est.extra["em_evidence"] == max(starts)
         if name.endswith("untold"):
             assert 0.3 < est.extra["pose_noise_std"] < 0.5
 
 
-def test_em_runs_to_the_optimum_a_start_at_the_truth_reaches():
+@pytest.mark.parametrize(("seed", "noise", "action"), [(5011, 0.5, 2), (3001, 0.4, 3)])
+def test_em_runs_to_the_optimum_a_start_at_the_truth_reaches(seed, noise, action):
     """Seed 5011 at 0.5 cell widths: 12 EM rounds from the nearest-cell fit ended 30 nats
     of evidence below where EM from the true dynamics ends (land's "down" at down 0.41 /
     left 0.38 against 0.8 / 0.1, claimed at std 0.097); the nearest start alone, run to
-    convergence, ends 9 nats below it.  The capable-person start reaches it."""
+    convergence, ends 9 nats below it, the capable start at 0.6 reaches it.  Seed 3001 at 0.4:
+    every start but the capable one at 0.9 ended 4-8 nats below it (land's "left" claimed
+    at left 0.47 / up 0.29 against 0.8 / 0.1, beta 124 for 5)."""
     from irld_ros.core.observation import EMPath, pose_chains
 
-    sc = calibration_scenario(5011, demos=30, length=15)
+    sc = calibration_scenario(seed, demos=30, length=15)
     config = variant_config("ed", sc)
-    est = fit_input(sc.tile_map, config, sc.simulation.transitions, "noise-0.5", 5011)
-    episodes = noisy_episodes(sc.tile_map, sc.simulation.transitions, noise=0.5, actions=True, rng=noise_stream(5011, "noise-0.5"))
+    name = f"noise-{noise}"
+    est = fit_input(sc.tile_map, config, sc.simulation.transitions, name, seed)
+    episodes = noisy_episodes(sc.tile_map, sc.simulation.transitions, noise=noise, actions=True, rng=noise_stream(seed, name))
     problem = IRLDProblem.create(sc.tile_map, config.with_updates(max_iter=30, uncertainty="none"))
-    chains = pose_chains(episodes, tile_map=sc.tile_map, geometry=grid_geometry(sc.tile_map), pose_noise_std=0.5)
+    chains = pose_chains(episodes, tile_map=sc.tile_map, geometry=grid_geometry(sc.tile_map), pose_noise_std=noise)
     path = EMPath(make_estimator("ed"), problem, episodes, grid_geometry(sc.tile_map), False)
-    truth = path.run(sc.true_probs, problem.solve(sc.true_probs).pi, None, 0.5, chains, 100)
+    truth = path.run(sc.true_probs, problem.solve(sc.true_probs).pi, None, noise, chains, 100)
     assert est.extra["em_evidence"] >= truth.step.log_evidence - 1.0
     land = sc.tile_map.tile_names.index("land")
-    assert abs(est.probs[land, 2, 2] - truth.estimate.probs[land, 2, 2]) < 0.05
+    assert abs(est.probs[land, action, action] - truth.estimate.probs[land, action, action]) < 0.05
+
+
+def test_em_paths_the_evidence_does_not_tell_apart_withhold_where_they_differ():
+    from types import SimpleNamespace
+
+    from irld_ros.core.observation import EMRun, em_ambiguity
+
+    sc = calibration_scenario(5000, demos=2, length=4, quick=True)
+    problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
+    probs = np.tile(np.eye(5), (sc.tile_map.n_tile_types, 1, 1))
+    moved = probs.copy()
+    moved[0, 1] = [0.0, 0.7, 0.3, 0.0, 0.0]  # TV 0.3 on (0, right)
+
+    def run(evidence: float, p: np.ndarray) -> EMRun:
+        return EMRun(SimpleNamespace(log_evidence=evidence), SimpleNamespace(probs=p), 0.3, 5, [])  # type: ignore[arg-type]
+
+    best = run(-100.0, probs)
+    near = em_ambiguity(problem, probs, best, [best, run(-101.5, moved)])
+    assert near[0, 1] and near.sum() == 1
+    assert not em_ambiguity(problem, probs, best, [best, run(-102.0, moved)]).any()  # excluded by 2 nats
+    loose = IRLDProblem.create(sc.tile_map, EstimatorConfig(identifiable_std=1.0))
+    assert not em_ambiguity(loose, probs, best, [best, run(-101.5, moved)]).any()
 
 
 def test_exact_cells_estimate_no_noise():
