@@ -289,7 +289,7 @@ def read_demonstrations(
     succ = successors(tile_map)
     episodes: list[NoisyEpisode] = []
     if noisy:
-        episodes = episodes_of_transitions(formed)
+        episodes = episodes_of_transitions(formed, geometry=geometry)
         possible = [t for t in formed if t.s_next in succ[t.s]]
         rejected[IMPOSSIBLE_MOVE] += len(formed) - len(possible)
         formed = possible

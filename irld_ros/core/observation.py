@@ -80,12 +80,25 @@ def pose_std_of_covariance(var_x: float, var_y: float) -> float:
     return math.sqrt(0.5 * (var_x + var_y))
 
 
-def episodes_of_transitions(transitions: Sequence[Any], *, weights: np.ndarray | None = None) -> list[NoisyEpisode]:
-    """The pose sequences of accepted transitions (anything with ``a``, ``episode``, ``pose``
-    and ``pose_next``, :class:`~irld_ros.core.pairing.ObservedPose`), in order: a run of
-    transitions of one episode, each starting at the pose the one before ended at, is one
-    :class:`NoisyEpisode` (a step the pairing left without a transition starts a new run).
-    ``weights`` (N,) are the transitions' data weights (default 1)."""
+def episodes_of_transitions(transitions: Sequence[Any], *, geometry: GridGeometry, weights: np.ndarray | None = None) -> list[NoisyEpisode]:
+    """The pose sequences of accepted transitions (anything with ``s``, ``s_next``, ``a``,
+    ``episode``, ``pose`` and ``pose_next``, :class:`~irld_ros.core.pairing.ObservedPose`), in
+    order: a run of transitions of one episode, each starting at the pose the one before ended
+    at, is one :class:`NoisyEpisode` (a step the pairing left without a transition starts a new
+    run).  A pose that was not kept (:data:`~irld_ros.core.pairing.NO_POSE`: accepted while no
+    observation model read the poses) is its transition's cell, known: the cell's centre
+    (``geometry``) at :data:`MIN_POSE_STD`.  ``weights`` (N,) are the transitions' data weights
+    (default 1)."""
+    W = geometry.width
+
+    def located(pose: Any, state: int) -> tuple[float, float, float]:
+        if math.isfinite(pose.x) and math.isfinite(pose.y):
+            return float(pose.x), float(pose.y), float(pose.std)
+        x, y = geometry.cell_center(*divmod(int(state), W))
+        return x, y, MIN_POSE_STD
+
+    starts = [located(tr.pose, tr.s) for tr in transitions]
+    ends = [located(tr.pose_next, tr.s_next) for tr in transitions]
     runs: list[list[int]] = []
     for i, tr in enumerate(transitions):
         last = transitions[runs[-1][-1]] if runs else None
@@ -93,7 +106,7 @@ def episodes_of_transitions(transitions: Sequence[Any], *, weights: np.ndarray |
             last is not None
             and last.episode == tr.episode
             and getattr(last, "task", 0) == getattr(tr, "task", 0)
-            and tuple(last.pose_next) == tuple(tr.pose)
+            and ends[runs[-1][-1]][:2] == starts[i][:2]
         )
         if joins:
             runs[-1].append(i)
@@ -102,16 +115,15 @@ def episodes_of_transitions(transitions: Sequence[Any], *, weights: np.ndarray |
     w_all = np.ones(len(transitions)) if weights is None else np.asarray(weights, dtype=np.float64)
     episodes = []
     for idx in runs:
-        run = [transitions[i] for i in idx]
-        poses = [run[0].pose] + [tr.pose_next for tr in run]
-        weights = w_all[idx]
+        poses = [starts[idx[0]]] + [ends[i] for i in idx]
+        run_weights = w_all[idx]
         episodes.append(
             NoisyEpisode(
-                np.array([(p.x, p.y) for p in poses], dtype=np.float64),
-                np.array([tr.a for tr in run], dtype=np.int64),
-                np.array([p.std for p in poses], dtype=np.float64),
-                None if np.all(weights == 1.0) else weights,
-                int(getattr(run[0], "task", 0)),
+                np.array([p[:2] for p in poses], dtype=np.float64),
+                np.array([transitions[i].a for i in idx], dtype=np.int64),
+                np.array([p[2] for p in poses], dtype=np.float64),
+                None if np.all(run_weights == 1.0) else run_weights,
+                int(getattr(transitions[idx[0]], "task", 0)),
             )
         )
     return episodes

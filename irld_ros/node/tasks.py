@@ -183,7 +183,8 @@ def update_inputs(ingest: Ingest, tasks: TaskTable) -> dict[str, Any]:
         out["goal_candidates"] = (codes[ingest.task], members)
     s = ingest.settings
     if s.observation_model:
-        episodes = episodes_of_transitions(ingest.buffer.records(), weights=data.weight)
+        assert ingest.geometry is not None
+        episodes = episodes_of_transitions(ingest.buffer.records(), geometry=ingest.geometry, weights=data.weight)
         for ep in episodes:
             ep.task = codes[ep.task]
         out |= {

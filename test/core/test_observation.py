@@ -106,3 +106,32 @@ def test_the_compiled_e_step_equals_the_numpy_one(wrap):
     assert jit.log_evidence == pytest.approx(ref.log_evidence, rel=1e-12)
     assert jit.squared_distance == pytest.approx(ref.squared_distance, rel=1e-12)
     assert jit.model_poses == ref.model_poses
+
+
+def test_transitions_accepted_without_their_poses_are_their_cells():
+    """Records whose poses were not kept (accepted before an observation model read them, or
+    from a log of the old format) carry NaN poses: they read as garbage cells on a wrapping
+    map, and with the noise told the fit failed ("no candidate cell of the pose is one move
+    from the last ones")."""
+    import warnings
+
+    from irld_ros.core.fit import fit_dynamics
+    from irld_ros.core.metrics import tv_distance
+    from irld_ros.core.observation import episodes_of_transitions, noise_evident
+    from irld_ros.node.buffers import TransitionRecord
+
+    sc = PersonModel(map="designed", demos=12, length=12).scenario(0)
+    t = sc.simulation.transitions
+    records = [TransitionRecord(i, int(t.s[i]), int(t.a[i]), int(t.s_next[i]), int(t.episode[i]), i) for i in range(len(t))]
+    geometry = GridGeometry(*sc.tile_map.shape)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no NaN cast to a cell
+        episodes = episodes_of_transitions(records, geometry=geometry)
+        assert not noise_evident(episodes, sc.tile_map, geometry)
+    assert len(episodes) == t.n_episodes and sum(len(e.actions) for e in episodes) == len(t)
+    cells = [geometry.cell_of(x, y) for e in episodes for x, y in e.points[:1]]
+    assert cells == [divmod(int(t.s[np.flatnonzero(t.episode == ep)[0]]), sc.tile_map.shape[1]) for ep in np.unique(t.episode)]
+    _, plain = fit_dynamics(sc.tile_map, EstimatorConfig(), t)
+    _, told = fit_dynamics(sc.tile_map, EstimatorConfig(), t, pose_episodes=episodes, geometry=geometry, pose_noise_std=0.3)
+    assert tv_distance(told.probs, plain.probs).max() < 1e-6
+    np.testing.assert_array_equal(told.action_identifiable, plain.action_identifiable)
