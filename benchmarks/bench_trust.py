@@ -9,6 +9,7 @@ checkout side by side (``PYTHONPATH=<other checkout> python benchmarks/bench_tru
     python benchmarks/bench_trust.py --label now [--repeats 3] [--out benchmarks/results]
     python benchmarks/bench_trust.py --summarise before,now   # runs labelled before_1, now_1, before_2, ...
     python benchmarks/bench_trust.py --estep --label now_1    # only pose_chains and one E-step at 1024^2
+    python benchmarks/bench_trust.py --without-estimated-noise --label old_1   # a checkout before estimate_pose_noise
 
 Prints a table and writes ``trust_<label>.json`` (wall and CPU seconds, the load); ``--summarise``
 writes the medians over alternating runs to ``trust.json`` and ``trust.md`` (``--name``).
@@ -117,7 +118,9 @@ def estep_rows(repeats: int, n: int = 1024, episodes: int = 100) -> list[dict]:
     ]
 
 
-def rows(repeats: int) -> list[dict]:
+def rows(repeats: int, estimated_noise: bool = True) -> list[dict]:
+    """The fit rows; ``estimated_noise`` False leaves out the one an older checkout cannot run
+    (``fit_dynamics`` before ``estimate_pose_noise``)."""
     config = EstimatorConfig()
     m64 = make_map(64)
     d64 = demos(m64, 100)
@@ -134,14 +137,19 @@ def rows(repeats: int) -> list[dict]:
                 repeats,
             ),
         },
-        {
-            "row": "fit 64^2, poses with 0.3 cell noise (estimated)",
-            "seconds": median_seconds(
-                lambda: fit_dynamics(m64, config, empty_transitions(), pose_episodes=episodes, geometry=geometry, estimate_pose_noise=True),
-                repeats,
-            ),
-        },
     ]
+    if estimated_noise:
+        out.append(
+            {
+                "row": "fit 64^2, poses with 0.3 cell noise (estimated)",
+                "seconds": median_seconds(
+                    lambda: fit_dynamics(
+                        m64, config, empty_transitions(), pose_episodes=episodes, geometry=geometry, estimate_pose_noise=True
+                    ),
+                    repeats,
+                ),
+            }
+        )
     m128 = make_map(128)
     d128 = demos(m128, 200)
     keep = d128.episode < d128.episode.max()  # all but the last episode, then the update adds it
@@ -195,6 +203,11 @@ def main() -> int:
     p.add_argument("--name", default="trust", help="--summarise writes NAME.json and NAME.md (default trust)")
     p.add_argument("--estep", action="store_true", help="only the E-step rows at 1024^2 (pose_chains, one e_step)")
     p.add_argument(
+        "--without-estimated-noise",
+        action="store_true",
+        help="leave out the estimated-noise row (a checkout before estimate_pose_noise, e.g. c2a3263)",
+    )
+    p.add_argument(
         "--summarise", metavar="LABELS", help="comma-separated labels: the medians of runs trust_<label>_<i>.json in --out, to trust.json"
     )
     args = p.parse_args()
@@ -205,7 +218,7 @@ def main() -> int:
         )
         print(text)
         return 0
-    table = estep_rows(args.repeats) if args.estep else rows(args.repeats)
+    table = estep_rows(args.repeats) if args.estep else rows(args.repeats, not args.without_estimated_noise)
     for i, r in enumerate(table):
         r["cpu_seconds"] = CPU_SECONDS[i]
     print(f"{'row':<52} {'median s':>9} {'CPU s':>7}   ({args.label}, {args.repeats} repeats, load {os.getloadavg()[0]:.1f})")
