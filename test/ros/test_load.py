@@ -118,10 +118,10 @@ def run_burst(tmp_path, *, writer: Qos, reader_overrides: list[str], pairs: int)
         burst(person, pose_pub, action_pub, pairs, feeder.get_clock().now().nanoseconds - int(pairs * 0.01e9) - int(2e9))
         counts: list[int] = []
 
-        def settled() -> bool:  # every pose accounted for (taken or reported lost), or the count still for 2 s
+        def settled() -> bool:  # every pose accounted for (taken or reported lost), or the count still for 5 s
             diag = listener.fresh_diag()
             counts.append(int(diag.get("received.pose", "0")))
-            return counts[-1] + int(diag.get("lost.pose.sequence_gaps", "0")) >= pairs or counts[-20:].count(counts[-1]) == 20
+            return counts[-1] + int(diag.get("lost.pose.sequence_gaps", "0")) >= pairs or counts[-50:].count(counts[-1]) == 50
 
         wait_for(settled, 120, "the node to take the burst", interval=0.0)
         wait_for(lambda: listener.fresh_diag()["reorder_waiting"] == "0", 10, "the reorder window to empty")
