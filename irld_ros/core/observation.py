@@ -35,7 +35,7 @@ import numpy as np
 from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
 from .dynamics import outcome_probs, state_outcome_probs
 from .errors import ParameterError
-from .estimators.uncertainty import AMBIGUITY_NATS, ambiguous_pairs, count_floor
+from .estimators.uncertainty import AMBIGUITY_NATS, count_floor
 from .geometry import GridGeometry
 from .gridworld import TileMap, successors
 from .planning import compiled_kernels
@@ -598,9 +598,8 @@ def fit_with_pose_noise(
     step, noise, rounds, last = best.step, best.noise, best.rounds, best.step.log_evidence
     counts = step_counts(step, problem.tile_map)[1]  # no claim tighter than the effective transitions (uncertainty.count_floor)
     floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
-    estimate = estimate.widened(problem, np.maximum(missing_information(step, problem.tile_map), floor))
     ambiguous = em_ambiguity(problem, estimate.probs, best, runs)
-    estimate = estimate.widened(problem, withheld=ambiguous)
+    estimate = estimate.widened(problem, np.maximum(missing_information(step, problem.tile_map), floor), withheld=ambiguous)
     if estimator.name == "ed":
         withheld = evidence_boundary(problem, estimate, best.chains, counts)
         estimate = estimate.widened(problem, withheld=withheld)
@@ -614,16 +613,17 @@ def em_ambiguity(problem: IRLDProblem, probs: np.ndarray, best: EMRun, runs: lis
     """(K, A) bool: the pairs that another EM path, ending within
     :data:`~.estimators.uncertainty.AMBIGUITY_NATS` of the evidence of the ``best`` one,
     puts elsewhere than ``probs`` (:func:`~.estimators.uncertainty.ambiguous_pairs`): optima
-    of the evidence that the poses do not tell apart, as ED's other starts are for J."""
-    c = problem.config
+    of the evidence that the poses do not tell apart, ruled on as ED rules on its other
+    starts' optima of J (``ed.ambiguity``)."""
+    from .estimators.ed import ambiguity
+
     alternatives = [
         np.asarray(run.estimate.probs)
         for run in runs
         if run is not best and run.estimate is not None and run.step.log_evidence >= best.step.log_evidence - AMBIGUITY_NATS
     ]
-    if c.identifiable_std >= 1.0 or not alternatives:
-        return np.zeros(np.shape(probs)[:2], dtype=bool)
-    return ambiguous_pairs(np.asarray(probs), alternatives, c.identifiable_std, c.identifiable_outcomes)
+    found = ambiguity(problem, np.asarray(probs), alternatives, None) if alternatives else None
+    return np.zeros(np.shape(probs)[:2], dtype=bool) if found is None else found
 
 
 def capable_probs(n_tile_types: int, share: float) -> np.ndarray:
