@@ -243,7 +243,7 @@ def forward_value_sensitivities(
             return np.asarray(lu.solve(x, trans="T"))
     else:
         M_t = M.T.tocsr()
-        ell: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # the ELL form of M and M_t, built once each
+        ell: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # the ELL form of M and M_t, built once each
 
         def krylov(A: sp.csr_matrix, x: np.ndarray) -> np.ndarray:
             x = np.asarray(x, dtype=np.float64)
@@ -252,14 +252,15 @@ def forward_value_sensitivities(
             jit = kernel.jit
             if jit is not None:  # the compiled BiCGSTAB, on A's ELL form
                 if id(A) not in ell:
-                    ell[id(A)] = (np.append(A.data, 0.0), *ell_structure(A.indices, A.indptr))
-                data, entry, column = ell[id(A)]
+                    entry, column = ell_structure(A.indices, A.indptr)
+                    ell[id(A)] = (jit.take(np.append(A.data, 0.0), entry), column)
+                d, column = ell[id(A)]
 
             def one(j: int) -> None:
                 b = np.ascontiguousarray(cols[:, j])
                 norm = float(np.linalg.norm(b))
                 if norm > 0 and jit is not None:
-                    out[:, j] = compiled_solve(jit, data, entry, column, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
+                    out[:, j] = compiled_solve(jit, d, column, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
                 elif norm > 0:
                     out[:, j] = solve_linear(A, b, x0=None, atol=KRYLOV_RTOL * norm)[0]
 

@@ -47,6 +47,10 @@ BLOCK = 256
 """States per block of a backup: the block's gathered successor values, Q, exponentials
 and policy stay in the L1 cache."""
 
+MATVEC_BLOCK = 4096
+"""Rows per block of an ELL mat-vec: its part of ``y`` (32 KB) stays in the L2 cache across the
+entries of a row, and each of the entries' streams is read in runs long enough to prefetch."""
+
 MODES = {"boltzmann": 0, "lse": 1, "mellowmax": 2}
 """The backups by the integer code the kernels take."""
 
@@ -260,23 +264,54 @@ def soft_backup(
 
 @numba.njit(**JIT)
 def weighted_outcomes(w: np.ndarray, bounds: np.ndarray, tables: np.ndarray, scale: float) -> np.ndarray:  # pragma: no cover - compiled
-    """``scale * c[o, i]``, ``c[o, i] = sum_a w[a, i] p_g[a, o]`` (the entries of ``P_w``); (O, S)."""
-    A, O = tables.shape[1], tables.shape[2]
-    S = w.shape[1]
-    out = np.zeros((O, S))
+    """``scale * c[o, i]``, ``c[o, i] = sum_a w[a, i] p_g[a, o]`` (the entries of ``P_w``); (O, S).
+    Block by block of :data:`BLOCK` states, so ``w`` and ``c`` pass through memory once."""
+    O = tables.shape[2]
+    out = np.empty((O, w.shape[1]))
     for g in range(bounds.size - 1):
-        lo, hi = bounds[g], bounds[g + 1]
-        for o in range(O):
-            for a in range(A):
-                p = tables[g, a, o]
-                if p == 0.0:
-                    continue
-                for i in range(lo, hi):
-                    out[o, i] += w[a, i] * p
-            if scale != 1.0:
-                for i in range(lo, hi):
-                    out[o, i] = scale * out[o, i]
+        for lo in range(bounds[g], bounds[g + 1], BLOCK):
+            _outcome_block(w, tables[g], scale, lo, min(lo + BLOCK, bounds[g + 1]), out, 0)
     return out
+
+
+@numba.njit(**JIT)
+def _outcome_block(
+    w: np.ndarray, table: np.ndarray, scale: float, lo: int, hi: int, out: np.ndarray, row0: int
+) -> None:  # pragma: no cover - compiled
+    """``out[row0 + o, i] = scale * sum_a w[a, i] table[a, o]`` for ``i`` in ``lo:hi`` (``a`` in
+    order from 0, exact zeros of the table skipped; ``scale`` 1 applies none)."""
+    A, O = table.shape
+    for o in range(O):
+        c = out[row0 + o, lo:hi]
+        for k in range(hi - lo):
+            c[k] = 0.0
+        for a in range(A):
+            p = table[a, o]
+            if p == 0.0:
+                continue
+            wa = w[a, lo:hi]
+            for k in range(hi - lo):
+                c[k] += wa[k] * p
+        if scale != 1.0:
+            for k in range(hi - lo):
+                c[k] = scale * c[k]
+
+
+@numba.njit(**JIT)
+def system_ell(w: np.ndarray, bounds: np.ndarray, tables: np.ndarray, gamma: float) -> np.ndarray:  # pragma: no cover - compiled
+    """The ELL coefficients of ``I - gamma P_w`` when every CSR row is (diagonal, five
+    successors) in order (:attr:`~.planning.StateLayout.ell_is_rows`): row 0 ones, row
+    ``1 + o`` the entries ``-gamma c[o, i]`` (:func:`system_data`'s, without the CSR data
+    and its gather); (1 + O, S)."""
+    O = tables.shape[2]
+    S = w.shape[1]
+    d = np.empty((1 + O, S))
+    for i in range(S):
+        d[0, i] = 1.0
+    for g in range(bounds.size - 1):
+        for lo in range(bounds[g], bounds[g + 1], BLOCK):
+            _outcome_block(w, tables[g], -gamma, lo, min(lo + BLOCK, bounds[g + 1]), d, 1)
+    return d
 
 
 @numba.njit(**JIT)
@@ -321,15 +356,19 @@ def take(x: np.ndarray, index: np.ndarray) -> np.ndarray:  # pragma: no cover - 
 def ell_matvec(d: np.ndarray, column: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:  # pragma: no cover - compiled
     """``y = A x`` for ``A`` in ELL form (``d[k, i]``, ``column[k, i]``: the k-th CSR entry of row i, short rows
     padded with zeros, :func:`~.planning.ell_structure`), each row summed from 0 in the order of its
-    CSR entries (the order of scipy's ``csr_matvec``; padding adds exact zeros)."""
+    CSR entries (the order of scipy's ``csr_matvec``; padding adds exact zeros), block by block of
+    :data:`MATVEC_BLOCK` rows so that each block of ``y`` stays in the cache while its entries are added."""
     W, S = d.shape
-    for i in range(S):
-        y[i] = 0.0
-    for k in range(W):
-        dk = d[k]
-        ck = column[k]
-        for i in range(S):
-            y[i] += dk[i] * x[ck[i]]
+    for lo in range(0, S, MATVEC_BLOCK):
+        hi = min(lo + MATVEC_BLOCK, S)
+        yb = y[lo:hi]
+        for i in range(hi - lo):
+            yb[i] = 0.0
+        for k in range(W):
+            dk = d[k, lo:hi]
+            ck = column[k, lo:hi]
+            for i in range(hi - lo):
+                yb[i] += dk[i] * x[ck[i]]
 
 
 @numba.njit(nogil=True, cache=True, fastmath={"contract", "reassoc"}, error_model="numpy")

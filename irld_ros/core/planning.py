@@ -241,6 +241,14 @@ class StateLayout:
         return ell_structure(self.csr_indices, self.csr_indptr)
 
     @cached_property
+    def ell_is_rows(self) -> bool:
+        """Whether the ELL form's k-th entry of row i is the k-th of the row's CSR data (every row
+        its diagonal and five successors, in that order): then its coefficients are
+        :func:`.kernels.system_ell`'s, built without the CSR data."""
+        entry, _ = self.ell
+        return bool(np.array_equal(entry, np.arange(entry.size, dtype=entry.dtype).reshape(entry.shape[::-1]).T))
+
+    @cached_property
     def ell_transpose(self) -> tuple[np.ndarray, np.ndarray]:
         """``(entry, column)`` of ``(I - gamma P_w)^T`` in ELL form, ``entry`` indexing the system's CSR data."""
         entry_t, indices, indptr = self.csr_transpose
@@ -439,9 +447,12 @@ class BellmanKernel:
         if self.jit is None or precond is not None or S <= DENSE_MAX_STATES:
             A = self.system_matrix_transpose(w) if transpose else self.system_matrix(w)
             return solve_linear(A, b, x0=x0, atol=atol, precond=precond)
-        data = np.append(self.system_data(w), 0.0)
         entry, column = self.layout.ell_transpose if transpose else self.layout.ell
-        return compiled_solve(self.jit, data, entry, column, b, x0=x0, atol=atol)
+        if not transpose and self.layout.ell_is_rows:
+            d = self.jit.system_ell(np.ascontiguousarray(w, dtype=np.float64), self.layout.bounds, self.tables, self.gamma)
+        else:
+            d = self.jit.take(np.append(self.system_data(w), 0.0), entry)
+        return compiled_solve(self.jit, d, column, b, x0=x0, atol=atol)
 
 
 def _vector(x: np.ndarray) -> np.ndarray:
@@ -459,8 +470,7 @@ def _dot(x: np.ndarray, y: np.ndarray) -> float:
 
 def compiled_solve(
     jit: ModuleType,
-    data: np.ndarray,
-    entry: np.ndarray,
+    d: np.ndarray,
     column: np.ndarray,
     b: np.ndarray,
     *,
@@ -468,16 +478,16 @@ def compiled_solve(
     atol: float,
     max_iter: int | None = None,
 ) -> tuple[np.ndarray, int]:
-    """:func:`solve_linear`'s BiCGSTAB in the compiled kernels for the matrix with CSR data ``data``
-    (a zero appended) in the ELL form ``(entry, column)`` of :func:`ell_structure`; the same
-    sparse LU fallback.  Returns ``(x, Krylov iterations)``."""
+    """:func:`solve_linear`'s BiCGSTAB in the compiled kernels for the matrix with ELL coefficients
+    ``d`` and columns ``column`` (:func:`ell_structure`); the same sparse LU fallback.  Returns
+    ``(x, Krylov iterations)``."""
     S = b.shape[0]
     b = _vector(b)
     x_start = np.zeros(S) if x0 is None else _vector(x0)
-    x, it, ok = jit.bicgstab(jit.take(data, entry), column, b, x_start, float(atol), int(max_iter or (2 * S + 200)))
+    x, it, ok = jit.bicgstab(d, column, b, x_start, float(atol), int(max_iter or (2 * S + 200)))
     if not ok:
         rows = np.broadcast_to(np.arange(S), column.shape)
-        A = sp.csr_matrix((data[entry].reshape(-1), (rows.reshape(-1), column.reshape(-1))), shape=(S, S))
+        A = sp.csr_matrix((d.reshape(-1), (rows.reshape(-1), column.reshape(-1))), shape=(S, S))
         x = spla.spsolve(sp.csc_matrix(A), b)
     return np.asarray(x, dtype=np.float64), int(it)
 

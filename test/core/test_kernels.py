@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from irld_ros.core.config import EstimatorConfig
 from irld_ros.core.dynamics import slip_table, stuck_table
@@ -113,6 +114,23 @@ def test_system_data_and_the_adjoint_right_hand_side_agree(n):
     assert_close(jit.weighted_outcomes(w), ref.weighted_outcomes(w))
     assert_close(jit.system_data(w), ref.system_data(w))
     assert_close(jit.scatter_outcomes(w), ref.scatter_outcomes(w))
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_the_ell_coefficients_built_from_the_weights_are_the_gathered_csr_data(n):
+    _, jit = kernels_pair(n, seed=n + 4)
+    w = np.random.default_rng(n).dirichlet(np.ones(5), size=n * n).T.copy()
+    entry, column = jit.layout.ell
+    assert jit.layout.ell_is_rows
+    gathered = jit.jit.take(np.append(jit.system_data(w), 0.0), entry)
+    built = jit.jit.system_ell(w, jit.layout.bounds, jit.tables, jit.gamma)
+    assert np.array_equal(built, gathered)
+    x = np.random.default_rng(n + 1).normal(size=n * n)
+    y = np.empty(n * n)
+    jit.jit.ell_matvec(built, column, x, y)
+    rows = np.broadcast_to(np.arange(n * n), column.shape)
+    A = sp.csr_matrix((built.reshape(-1), (rows.reshape(-1), column.reshape(-1))), shape=(n * n, n * n))
+    assert_close(y, A @ x)
 
 
 @pytest.mark.parametrize("n", SIZES)
