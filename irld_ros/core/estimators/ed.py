@@ -70,6 +70,7 @@ class EDEstimator:
             assert warm_start is not None
             starts = [warm_start.theta]
             Q0 = warm_start.Q if warm_start.Q.shape == (problem.tile_map.n_states, 5) else None
+            Q0_beta = warm_start.beta if np.isfinite(warm_start.beta) and warm_start.beta > 0 else None
             last = float(warm_start.extra.get("explored_at_transitions", 0.0))
             if stats.n_transitions >= REEXPLORE_GROWTH * last:
                 starts += alternative_starts(problem, stats, warm_start.theta)
@@ -77,7 +78,7 @@ class EDEstimator:
                 explored_at = last
         else:
             starts = cold_starts(problem, stats)
-            Q0 = None
+            Q0 = Q0_beta = None
         earlier = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else None
         H_prev = earlier.get("neg_hessian") if earlier is not None else None
         coupling = beta_coupling(earlier)
@@ -85,7 +86,7 @@ class EDEstimator:
         if joint:
             previous = warm_start.beta if warm and warm_start is not None else float("nan")
             log_beta0 = float(np.log(previous if np.isfinite(previous) and previous > 0 else problem.config.beta))
-        runs = [self._maximize(problem, stats, theta0, Q0, H_prev, log_beta0, coupling if joint else None) for theta0 in starts]
+        runs = [self._maximize(problem, stats, theta0, (Q0, Q0_beta), H_prev, log_beta0, coupling if joint else None) for theta0 in starts]
         n = starts[0].size
         spent = list(runs)  # every run whose work the estimate reports
         if joint and not warm and log_beta0 is not None:
@@ -209,17 +210,18 @@ class EDEstimator:
         problem: IRLDProblem,
         stats: SufficientStats,
         theta0: np.ndarray,
-        Q0: np.ndarray | None,
+        warm: tuple[np.ndarray | None, float | None],
         H_prev: np.ndarray | None,
         log_beta0: float | None = None,
         coupling: tuple[np.ndarray, float] | None = None,
     ) -> tuple[EDObjective, OptimizeResult]:
         """L-BFGS on J from ``theta0`` (and ``u = log beta`` from ``log_beta0`` if given: the
         result's ``x`` is then ``theta`` flat followed by u); returns the objective (with its
-        warm-start state) and the result.  ``H_prev`` (the last fit's information of theta,
+        warm-start state) and the result.  ``warm``: ``(Q0, beta)``, the Q* a warm fit's solves
+        start from and the beta it was solved at (``(None, None)``: cold).  ``H_prev`` (the last fit's information of theta,
         marginal over u) and ``coupling`` (its ``(h, h_uu)``, :func:`marginal_neg_hessian`)
         precondition a warm fit with the last fit's joint curvature."""
-        objective = make_objective(problem, stats, Q0=Q0)
+        objective = make_objective(problem, stats, Q0=warm[0], Q0_beta=warm[1])
         shape = theta0.shape
         n = theta0.size
         u0 = float(np.log(problem.config.beta))
@@ -377,9 +379,9 @@ def fixed_beta_restart(
     n = starts[0].size
     if max(float(res.x[n]) for _, res in runs) >= log_beta0 - float(np.log(LOW_BETA_RESTART)):
         return [], []
-    fixed = [EDEstimator._maximize(problem, stats, theta0, None, None) for theta0 in starts]
+    fixed = [EDEstimator._maximize(problem, stats, theta0, (None, None), None) for theta0 in starts]
     _, best = max(fixed, key=lambda run: -float(run[1].fun))
-    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), None, None, log_beta0)], fixed
+    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), (None, None), None, log_beta0)], fixed
 
 
 UNINFORMED_RTOL = 1e-9

@@ -136,7 +136,7 @@ class EDObjective:
         torch: the torch path's planner, None on device "cpu".
     """
 
-    def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None) -> None:
+    def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None, Q0_beta: float | None = None) -> None:
         self.problem = problem
         self.stats = stats
         self.beta = float(problem.config.beta)
@@ -161,7 +161,8 @@ class EDObjective:
         if Q0 is not None:
             from ..planning import soft_value
 
-            self._V = soft_value(np.asarray(Q0, dtype=np.float64), problem.config.beta, problem.config.backup)[order]
+            beta0 = problem.config.beta if Q0_beta is None else Q0_beta  # the beta Q0 was solved at: its V is the fixed point's
+            self._V = soft_value(np.asarray(Q0, dtype=np.float64), beta0, problem.config.backup)[order]
 
     @property
     def Q(self) -> np.ndarray | None:
