@@ -29,6 +29,7 @@
     uncertainty: "laplace"  # per-parameter uncertainty: laplace (observed information) or none
     identifiable_share: 0.5  # a (tile type, action) is identifiable when the data give at least this share of its posterior information (a tile type when its four moves are)
     identifiable_std: 0.1  # a (tile type, action) is identifiable only if the Laplace std of its intended outcome's probability (identifiable_outcomes) is at most this; in (0, 1], 1 = no limit (0.1: chosen by irld-ros calibrate)
+    pose_noise_identifiable_std: 0.07  # identifiable_std of an estimate fitted from noisy poses (the observation model's EM), where it is the smaller: the loosest limit at which no pose-noise class of irld-ros calibrate's validation seeds has more than 1 of 20 people with a false claim (at 0.1, up to 4 of 20: pose-only with noise 0.4)
     identifiable_outcomes: "intended"  # which outcome probabilities identifiable_std limits: intended (the action's intended outcome, what the capability map summarises) or all (every outcome, stricter)
     reward_prior_std: 5.0  # SERD: standard deviation of the zero-mean Gaussian prior on per-cell rewards
     seed: 0  # random seed (neural networks)

@@ -157,6 +157,15 @@ class EstimatorConfig:
         hi=1.0,
         open_lo=True,
     )
+    pose_noise_identifiable_std: float = setting(
+        0.07,
+        "identifiable_std of an estimate fitted from noisy poses (the observation model's EM), where it is the smaller: "
+        "the loosest limit at which no pose-noise class of irld-ros calibrate's validation seeds has more than 1 of 20 "
+        "people with a false claim (at 0.1, up to 4 of 20: pose-only with noise 0.4)",
+        lo=0.0,
+        hi=1.0,
+        open_lo=True,
+    )
     identifiable_outcomes: str = setting(
         "intended",
         "which outcome probabilities identifiable_std limits: intended (the action's intended outcome, what the capability map "

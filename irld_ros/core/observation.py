@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from .config import EstimatorConfig
 from .demos import UNOBSERVED_ACTION, Transitions, empty_transitions
 from .dynamics import outcome_probs, state_outcome_probs
 from .errors import ParameterError
@@ -565,7 +566,8 @@ def fit_with_pose_noise(
     one) or else each of four starts, the path of highest evidence kept: the nearest-cell
     fit (:func:`nearest_transitions`), the prior mean and :func:`capable_probs` at each of
     :data:`CAPABLE_START_SHARES`; :func:`em_ambiguity` withholds what the others within
-    :data:`~.estimators.uncertainty.AMBIGUITY_NATS` put elsewhere.  Every fit
+    :data:`~.estimators.uncertainty.AMBIGUITY_NATS` put elsewhere.  Its flags take
+    :func:`noisy_pose_limit`.  Every fit
     but the last is partial (at most :data:`EM_PARTIAL_MAX_ITER` iterations, no uncertainty
     step): the last estimate is returned, with its uncertainty, and
     ``extra["pose_noise_std"]``, ``extra["em_rounds"]`` and ``extra["em_evidence"]`` say
@@ -599,14 +601,26 @@ def fit_with_pose_noise(
     counts = step_counts(step, problem.tile_map)[1]  # no claim tighter than the effective transitions (uncertainty.count_floor)
     floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes)
     ambiguous = em_ambiguity(problem, estimate.probs, best, runs)
-    estimate = estimate.widened(problem, np.maximum(missing_information(step, problem.tile_map), floor), withheld=ambiguous)
+    limit = noisy_pose_limit(config, step)
+    estimate = estimate.widened(
+        problem, np.maximum(missing_information(step, problem.tile_map), floor), withheld=ambiguous, std_limit=limit
+    )
     if estimator.name == "ed":
         withheld = evidence_boundary(problem, estimate, best.chains, counts)
-        estimate = estimate.widened(problem, withheld=withheld)
+        estimate = estimate.widened(problem, withheld=withheld, std_limit=limit)
         estimate.extra["evidence_withheld"] = withheld.tolist()
     estimate.extra["em_ambiguous"] = ambiguous.tolist()
     estimate.extra.update(pose_noise_std=noise, em_rounds=rounds, em_evidence=last, em_start_evidence=[r.step.log_evidence for r in runs])
     return estimate
+
+
+def noisy_pose_limit(config: EstimatorConfig, step: EStep) -> float:
+    """``identifiable_std`` of an EM estimate: the smaller of ``identifiable_std`` and
+    ``pose_noise_identifiable_std`` where the cells of the last E-step are uncertain (a
+    transition's certainty below 1), ``identifiable_std`` where every one is certain (poses
+    known to be their cells: the plain fit's claims)."""
+    certain = bool(np.all(np.asarray(step.certainty) >= 1.0))
+    return config.identifiable_std if certain else min(config.identifiable_std, config.pose_noise_identifiable_std)
 
 
 def em_ambiguity(problem: IRLDProblem, probs: np.ndarray, best: EMRun, runs: list[EMRun]) -> np.ndarray:

@@ -259,3 +259,26 @@ def test_pose_only_a_moving_stay_that_a_swap_explains_is_not_claimed():
     same = moving_stay_swapped(est.theta, flags, lambda t: 0.0, 0.1)  # the data cannot tell: withheld
     worse = moving_stay_swapped(est.theta, flags, lambda t: -5.0 if np.any(t != est.theta) else 0.0, 0.1)
     assert same[land, STAY] and not worse.any()
+
+
+def test_claims_from_noisy_poses_take_the_stricter_std_limit():
+    """Test seed 5019 at 0.5 cell widths: land's "right" (right 0.5 / stay 0.5) is estimated at
+    right 0.57 / down 0.14 / stay 0.22 (TV 0.28), the stay split with its neighbour "down",
+    and under identifiable_std 0.1 alone it is claimed at intended std 0.083; under
+    pose_noise_identifiable_std (0.07) no pair of a fit from noisy poses is claimed above it."""
+    from irld_ros.core.estimators.uncertainty import rule_std
+
+    sc = calibration_scenario(5019, demos=30, length=15)
+    land = sc.tile_map.tile_names.index("land")
+    config = variant_config("ed", sc)
+    fits = {limit: fit_input(sc.tile_map, config.with_updates(pose_noise_identifiable_std=limit), sc.simulation.transitions, "noise-0.5", 5019) for limit in (1.0, config.pose_noise_identifiable_std)}  # fmt: skip
+    loose, strict = fits[1.0], fits[config.pose_noise_identifiable_std]
+    assert loose.action_identifiable[land, 2] and tv_distance(loose.probs[land, 2], sc.true_probs[land, 2]) > 0.2
+    std = rule_std(np.asarray(loose.prob_std), config.identifiable_outcomes)
+    assert config.pose_noise_identifiable_std < std[land, 2] <= config.identifiable_std
+    assert not strict.action_identifiable[land, 2]
+    flagged = np.asarray(strict.action_identifiable, dtype=bool)
+    assert flagged.any() and np.all(
+        rule_std(np.asarray(strict.prob_std), config.identifiable_outcomes)[flagged] <= config.pose_noise_identifiable_std
+    )
+    assert np.array_equal(np.asarray(strict.probs), np.asarray(loose.probs))  # the same fit, a stricter claim

@@ -285,13 +285,20 @@ class Estimate:
             beta_std=float(beta_std),
         )
 
-    def widened(self, problem: IRLDProblem, factor: np.ndarray | None = None, withheld: np.ndarray | None = None) -> Estimate:
+    def widened(
+        self,
+        problem: IRLDProblem,
+        factor: np.ndarray | None = None,
+        withheld: np.ndarray | None = None,
+        std_limit: float | None = None,
+    ) -> Estimate:
         """This estimate with the posterior variance of each (tile type, action)'s
         probabilities multiplied by ``factor`` (K, A) >= 1 (information the fit counted that
         the data do not carry, e.g. :func:`~irld_ros.core.observation.missing_information`),
         the information shares lowered to match (``1 - factor * (1 - share)``) and the flags
         re-derived by the one rule (:func:`~.uncertainty.identifiability`), the pairs the fit
-        found ambiguous and those ``withheld`` (K, A) names not claimed.
+        found ambiguous and those ``withheld`` (K, A) names not claimed; ``std_limit``: the rule's
+        ``identifiable_std`` (None: the configured one).
         ``extra["variance_factor"]`` and ``extra["ambiguous_pairs"]`` keep what was applied."""
         shape = np.asarray(self.action_identifiable).shape
         factor = np.ones(shape) if factor is None else np.maximum(np.asarray(factor, dtype=np.float64), 1.0)
@@ -299,7 +306,9 @@ class Estimate:
         ambiguous = np.zeros(shape, bool) if known is None or np.shape(known) != shape else np.asarray(known, dtype=bool)
         if withheld is not None:
             ambiguous = ambiguous | np.asarray(withheld, dtype=bool)
-        if (np.all(factor == 1.0) and withheld is None) or not np.isfinite(np.asarray(self.prob_std, dtype=np.float64)).any():
+        if (np.all(factor == 1.0) and withheld is None and std_limit is None) or not np.isfinite(
+            np.asarray(self.prob_std, dtype=np.float64)
+        ).any():
             return self
         c = problem.config
         prob_std = np.minimum(np.asarray(self.prob_std, dtype=np.float64) * np.sqrt(factor)[:, :, None], MAX_PROB_STD)
@@ -309,7 +318,7 @@ class Estimate:
             action_share,
             c.identifiable_share,
             prob_std=prob_std,
-            std_limit=c.identifiable_std,
+            std_limit=c.identifiable_std if std_limit is None else std_limit,
             outcomes=c.identifiable_outcomes,
             ambiguous=ambiguous,
         )
