@@ -299,10 +299,9 @@ def _outcome_block(
 
 @numba.njit(**JIT)
 def system_ell(w: np.ndarray, bounds: np.ndarray, tables: np.ndarray, gamma: float) -> np.ndarray:  # pragma: no cover - compiled
-    """The ELL coefficients of ``I - gamma P_w`` when every CSR row is (diagonal, five
-    successors) in order (:attr:`~.planning.StateLayout.ell_is_rows`): row 0 ones, row
-    ``1 + o`` the entries ``-gamma c[o, i]`` (:func:`system_data`'s, without the CSR data
-    and its gather); (1 + O, S)."""
+    """The ELL coefficients of ``I - gamma P_w``, whose every CSR row is its diagonal and five
+    successors in order (:class:`~.planning.StateLayout`): row 0 ones, row ``1 + o`` the
+    entries ``-gamma c[o, i]``; (1 + O, S)."""
     O = tables.shape[2]
     S = w.shape[1]
     d = np.empty((1 + O, S))
@@ -316,15 +315,9 @@ def system_ell(w: np.ndarray, bounds: np.ndarray, tables: np.ndarray, gamma: flo
 
 @numba.njit(**JIT)
 def system_data(w: np.ndarray, bounds: np.ndarray, tables: np.ndarray, gamma: float) -> np.ndarray:  # pragma: no cover - compiled
-    """The CSR data of ``I - gamma P_w`` row by row (1, then ``-gamma c[o, i]``); (S * (1 + O),)."""
-    c = weighted_outcomes(w, bounds, tables, -gamma)
-    O, S = c.shape
-    data = np.empty(S * (1 + O))
-    for i in range(S):
-        data[i * (1 + O)] = 1.0
-        for o in range(O):
-            data[i * (1 + O) + 1 + o] = c[o, i]
-    return data
+    """The CSR data of ``I - gamma P_w`` row by row (1, then ``-gamma c[o, i]``): :func:`system_ell`'s
+    coefficients, row-major; (S * (1 + O),)."""
+    return system_ell(w, bounds, tables, gamma).T.copy().reshape(-1)
 
 
 @numba.njit(**JIT)

@@ -241,14 +241,6 @@ class StateLayout:
         return ell_structure(self.csr_indices, self.csr_indptr)
 
     @cached_property
-    def ell_is_rows(self) -> bool:
-        """Whether the ELL form's k-th entry of row i is the k-th of the row's CSR data (every row
-        its diagonal and five successors, in that order): then its coefficients are
-        :func:`.kernels.system_ell`'s, built without the CSR data."""
-        entry, _ = self.ell
-        return bool(np.array_equal(entry, np.arange(entry.size, dtype=entry.dtype).reshape(entry.shape[::-1]).T))
-
-    @cached_property
     def ell_transpose(self) -> tuple[np.ndarray, np.ndarray]:
         """``(entry, column)`` of ``(I - gamma P_w)^T`` in ELL form, ``entry`` indexing the system's CSR data."""
         entry_t, indices, indptr = self.csr_transpose
@@ -447,11 +439,12 @@ class BellmanKernel:
         if self.jit is None or precond is not None or S <= DENSE_MAX_STATES:
             A = self.system_matrix_transpose(w) if transpose else self.system_matrix(w)
             return solve_linear(A, b, x0=x0, atol=atol, precond=precond)
-        entry, column = self.layout.ell_transpose if transpose else self.layout.ell
-        if not transpose and self.layout.ell_is_rows:
-            d = self.jit.system_ell(np.ascontiguousarray(w, dtype=np.float64), self.layout.bounds, self.tables, self.gamma)
-        else:
+        if transpose:  # the transpose's rows gather the system's CSR data
+            entry, column = self.layout.ell_transpose
             d = self.jit.take(np.append(self.system_data(w), 0.0), entry)
+        else:  # every row is its diagonal and five successors: the ELL coefficients are system_ell's
+            column = self.layout.ell[1]
+            d = self.jit.system_ell(np.ascontiguousarray(w, dtype=np.float64), self.layout.bounds, self.tables, self.gamma)
         return compiled_solve(self.jit, d, column, b, x0=x0, atol=atol)
 
 

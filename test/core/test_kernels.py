@@ -121,7 +121,7 @@ def test_the_ell_coefficients_built_from_the_weights_are_the_gathered_csr_data(n
     _, jit = kernels_pair(n, seed=n + 4)
     w = np.random.default_rng(n).dirichlet(np.ones(5), size=n * n).T.copy()
     entry, column = jit.layout.ell
-    assert jit.layout.ell_is_rows
+    assert np.array_equal(entry, np.arange(entry.size).reshape(entry.shape[::-1]).T)  # every row: diagonal, five successors
     gathered = jit.jit.take(np.append(jit.system_data(w), 0.0), entry)
     built = jit.jit.system_ell(w, jit.layout.bounds, jit.tables, jit.gamma)
     assert np.array_equal(built, gathered)
