@@ -16,7 +16,8 @@
     method: "ed"  # estimator: mle (counts + prior), ed (thesis 2.2), serd (rewards and dynamics), neural (bilevel IRLD)
     beta: 5.0  # rationality coefficient beta of the Boltzmann policy (eq. 2.1); > 0; with estimate_beta the start and prior centre of its estimate
     estimate_beta: true  # ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given
-    gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)
+    gamma: 0.9  # discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1); with estimate_gamma the start and prior centre of its estimate
+    estimate_gamma: true  # ed: estimate gamma jointly with the dynamics (logit-normal prior centred on gamma, which is also the start); false, and the other methods, use gamma as given
     backup: "lse"  # soft value backup: boltzmann (2.3), lse = weighted log-sum-exp (2.4), mellowmax (2.5)
     prior_strength: 0.01  # Dirichlet pseudo-counts per (tile type, action) toward the prior mean; >= 0 (0.01: chosen by held-out likelihood, see prior-study)
     pooling_strength: 1.0  # ed/serd: precision of the partial pooling of a tile type's four moves in the relative-outcome frame (an untaken action borrows from the others); 0 = off

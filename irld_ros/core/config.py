@@ -111,7 +111,16 @@ class EstimatorConfig:
         "ed: estimate beta jointly with the dynamics (log-normal prior centred on beta, which is also the start); false, and the other methods, use beta as given",
     )
     gamma: float = setting(
-        0.9, "discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1)", lo=0.0, hi=1.0, open_lo=True, open_hi=True
+        0.9,
+        "discount gamma of the soft Bellman equations (eq. 2.8); in (0, 1); with estimate_gamma the start and prior centre of its estimate",
+        lo=0.0,
+        hi=1.0,
+        open_lo=True,
+        open_hi=True,
+    )
+    estimate_gamma: bool = setting(
+        True,
+        "ed: estimate gamma jointly with the dynamics (logit-normal prior centred on gamma, which is also the start); false, and the other methods, use gamma as given",
     )
     backup: str = setting(
         "lse",

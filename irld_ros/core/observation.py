@@ -658,7 +658,7 @@ def evidence_boundary(problem: IRLDProblem, estimate: Estimate, chains: list[Pos
     the effective transitions of each pair (:func:`step_counts`)."""
     from .estimators.ed import boundary_ambiguity
 
-    fitted = type(problem).create(problem.tile_map, problem.config.with_updates(beta=estimate.beta))
+    fitted = type(problem).create(problem.tile_map, estimate.fitted_config(problem.config))
     kernels = problem.config.kernels
 
     def evidence(theta: np.ndarray) -> float:

@@ -379,7 +379,7 @@ def row_posteriors(
     todo = [(k, a) for (k, a) in covered if not flags[k, a] and counts[k, a] > 0]
     if not todo or not np.isfinite(estimate.prob_std).any():
         return {}
-    fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=float(estimate.beta), uncertainty="none"))
+    fitted = IRLDProblem.create(problem.tile_map, estimate.fitted_config(problem.config).with_updates(uncertainty="none"))
     objective = make_objective(fitted, stats)
     objective(estimate.theta, need_grad=False)
     out = {}

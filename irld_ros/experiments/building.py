@@ -62,8 +62,10 @@ def score_region(tile_map: TileMap, true_probs: np.ndarray, transitions: Any, es
     k = tile_map.tile_names.index(name)
     stats = SufficientStats.from_transitions(tile_map, transitions)
     objective = EDObjective(problem, stats)
-    if np.isfinite(estimate.beta):  # J at the estimate's own beta (estimate_beta fits it)
+    if np.isfinite(estimate.beta):  # J at the estimate's own beta and gamma (estimate_beta, estimate_gamma fit them)
         objective.beta = float(estimate.beta)
+    if np.isfinite(estimate.gamma):
+        objective.gamma = float(estimate.gamma)
     at_truth = np.array(estimate.theta, copy=True)
     at_truth[k] = logits_from_probs(np.maximum(true_probs, TRUTH_FLOOR))[k]
     J_estimate = objective(estimate.theta, need_grad=False).value

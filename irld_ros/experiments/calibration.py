@@ -9,8 +9,8 @@ maps with and without wrap-around, several sizes.  Each seed is fitted by every
 *variant* of the estimator:
 
 - ``ed``: the defaults, as a user without knowledge of the person runs them (beta
-  estimated from 5, partial pooling of the moves, gamma 0.9, ``identifiable_std``);
-- ``ed-thesis``: the thesis's settings (beta 5 given, no pooling);
+  estimated from 5, gamma estimated from 0.9, partial pooling of the moves, ``identifiable_std``);
+- ``ed-thesis``: the thesis's settings (beta 5 and gamma 0.9 given, no pooling);
 - ``ed-unpooled``: the defaults without partial pooling (``pooling_strength`` 0);
 - ``ed-oracle``: the defaults told the person's true beta and gamma (the correctly
   specified fit).
@@ -237,11 +237,11 @@ def variant_config(variant: str, scenario: CalibrationScenario) -> EstimatorConf
     if variant == "ed":
         return EstimatorConfig()
     if variant == "ed-thesis":
-        return EstimatorConfig(estimate_beta=False, pooling_strength=0.0)
+        return EstimatorConfig(estimate_beta=False, estimate_gamma=False, pooling_strength=0.0)
     if variant == "ed-unpooled":
         return EstimatorConfig(pooling_strength=0.0)
     if variant == "ed-oracle":
-        return EstimatorConfig(beta=scenario.beta, gamma=scenario.gamma, estimate_beta=False)
+        return EstimatorConfig(beta=scenario.beta, gamma=scenario.gamma, estimate_beta=False, estimate_gamma=False)
     raise ParameterError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
 
 

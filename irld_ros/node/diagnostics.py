@@ -94,6 +94,9 @@ def diagnostic_report(
         values["beta"] = f"{est.beta:.4f}"
         if np.isfinite(est.beta_std):
             values["beta_std"] = f"{est.beta_std:.4f}"
+        if np.isfinite(est.gamma_std):
+            values["gamma"] = f"{est.gamma:.4f}"
+            values["gamma_std"] = f"{est.gamma_std:.4f}"
     values |= {f"received.{k}": v for k, v in sorted(ingest.received.items())}
     values |= {f"rejected.{k}": v for k, v in sorted(ingest.rejected.items())}
     if map_rejection:

@@ -67,7 +67,7 @@ def person_model_fields(
 
     ``sequence``: the sequence number of the newest transition the estimate used (-1: none);
     ``status``: the last update's result; ``gamma`` and ``backup``: the person model the fit
-    assumed; ``method``: the estimator when there is no estimate yet.  Lists of plain
+    assumed (``gamma``: where the estimate has no gamma of its own, ``estimate_gamma``); ``method``: the estimator when there is no estimate yet.  Lists of plain
     Python values (JSON-ready; NaN where a value is not computed).
     """
     K, A = len(tile_names), len(ACTIONS)
@@ -83,6 +83,7 @@ def person_model_fields(
         action_known = np.asarray(estimate.action_identifiable, dtype=bool)
         known = np.asarray(estimate.identifiable, dtype=bool)
         beta, beta_std, converged = float(estimate.beta), float(estimate.beta_std), bool(estimate.converged)
+        gamma = float(estimate.gamma) if np.isfinite(estimate.gamma) else gamma  # the fit's (estimate_gamma)
     return {
         "sequence": int(sequence) if estimate is not None else -1,
         "method": str(method),

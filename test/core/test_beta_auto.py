@@ -54,9 +54,9 @@ def test_estimate_beta_recovers_a_misspecified_person_on_the_designed_map(true_b
     assert np.isnan(fixed.beta_std) and fixed.beta == 5.0
     d = auto.to_dict()
     assert d["beta"] == auto.beta and d["beta_std"] == auto.beta_std
-    # the induced policy is the one under the estimated beta
+    # the induced policy is the one under the estimated beta and gamma
     np.testing.assert_allclose(
-        auto.pi, IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=auto.beta)).solve(auto.probs).pi, atol=1e-6
+        auto.pi, IRLDProblem.create(scenario.tile_map, EstimatorConfig(beta=auto.beta, gamma=auto.gamma)).solve(auto.probs).pi, atol=1e-6
     )
 
 
@@ -103,3 +103,48 @@ def test_a_person_who_is_nearly_random_keeps_the_low_beta():
     est = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig()), scenario.simulation.transitions)
     assert len(est.extra["start_values"]) == 4  # the restart at the configured beta was tried and lost
     assert est.beta == pytest.approx(0.5, rel=0.3)
+
+
+@pytest.mark.parametrize("backup", BACKUPS)
+@pytest.mark.parametrize("gamma", [0.8, 0.93])
+def test_dj_dgamma_matches_central_differences(backup, gamma):
+    scenario = PersonModel(map="designed", demos=8).scenario(3)
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(backup=backup, vi_tol=1e-12))
+    stats = SufficientStats.from_transitions(scenario.tile_map, scenario.simulation.transitions)
+    theta = np.random.default_rng(1).normal(size=(scenario.tile_map.n_tile_types, 5, 5))
+    objective = EDObjective(problem, stats)
+    exact = objective(theta, gamma=gamma, beta=3.0).grad_gamma
+    h = 1e-5
+    plus = objective(theta, gamma=gamma + h, beta=3.0, need_grad=False).value
+    minus = objective(theta, gamma=gamma - h, beta=3.0, need_grad=False).value
+    assert exact == pytest.approx((plus - minus) / (2 * h), rel=1e-5, abs=1e-5)
+    assert objective(theta).value == pytest.approx(objective(theta, gamma=problem.config.gamma).value, rel=1e-12)
+
+
+def test_estimate_gamma_recovers_a_far_sighted_person_and_drops_the_claim_a_held_gamma_makes():
+    from irld_ros.experiments.calibration import calibration_scenario
+
+    # a person planning at gamma 0.95 fitted at the default 0.9: the held gamma explains
+    # the person's long detours by a false "down" on mud (TV 0.45, claimed)
+    scenario = calibration_scenario(5005, demos=200, length=15)
+    assert scenario.gamma == 0.95
+    data = scenario.simulation.transitions
+    fits = {
+        held: make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_gamma=not held)), data)
+        for held in (True, False)
+    }
+    false = {
+        held: np.asarray(f.action_identifiable) & (0.5 * np.abs(f.probs - scenario.true_probs).sum(axis=-1) > 0.2)
+        for held, f in fits.items()
+    }
+    free = fits[False]
+    assert false[True].any() and not false[False].any()
+    assert fits[True].gamma == 0.9 and np.isnan(fits[True].gamma_std)
+    assert np.isfinite(free.gamma_std) and abs(free.gamma - 0.95) < 3 * free.gamma_std
+    assert free.log_likelihood["total"] > fits[True].log_likelihood["total"] + 10.0
+    d = free.to_dict()
+    assert d["gamma"] == free.gamma and d["gamma_std"] == free.gamma_std
+    # the induced policy is the one at the estimated beta and gamma
+    np.testing.assert_allclose(
+        free.pi, IRLDProblem.create(scenario.tile_map, free.fitted_config(EstimatorConfig())).solve(free.probs).pi, atol=1e-6
+    )

@@ -82,8 +82,9 @@ def test_serd_explains_avoidance_by_lowering_the_centre_reward(designed, fits):
     R = serd.reward.reshape(tile_map.shape)
     corners = np.mean([R[0, 0], R[0, 6], R[6, 0], R[6, 6]])
     assert R[3, 3] < corners
-    truth = IRLDProblem.create(tile_map, EstimatorConfig()).solve(probs)
-    assert q_error(serd.Q, truth.Q) > q_error(fits["ed"].Q, truth.Q)
+    at_truth = IRLDProblem.create(tile_map, EstimatorConfig())  # the person's beta and gamma (ED's Q is at its own estimates)
+    truth = at_truth.solve(probs)
+    assert q_error(serd.Q, truth.Q) > q_error(at_truth.solve(fits["ed"].probs).Q, truth.Q)
     # the same statistical stopping rule as ED (whitened gradient), reached well within max_iter
     assert serd.converged and serd.iterations < EstimatorConfig().max_iter
 
@@ -112,9 +113,10 @@ def test_ed_leaves_unreachable_dynamics_at_the_prior():
 
 def test_ed_keeps_the_prior_where_the_data_are_silent_even_when_an_alternative_start_wins():
     # unreachable map, the thesis table's seed 5: the "random outcomes" start wins by 0.07 nats of
-    # stopping noise elsewhere, and without the rule the pit kept 0.07 TV of that start
+    # stopping noise elsewhere, and without the rule the pit kept 0.07 TV of that start (gamma given:
+    # with it estimated the prior-mean start wins on this seed)
     scenario = PersonModel(map="unreachable", slip=0.2, beta=5.0, gamma=0.9, backup="lse", demos=50, length=15).scenario(5)
-    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig())
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_gamma=False))
     ed = make_estimator("ed").fit(problem, scenario.simulation.transitions)
     observed = SufficientStats.from_transitions(scenario.tile_map, scenario.simulation.transitions).observed
     assert int(np.argmax(ed.extra["start_values"])) != 0
@@ -179,7 +181,12 @@ def test_ed_multi_start_escapes_an_optimum_the_prior_start_stalls_in():
     scenario = PersonModel(map="random").scenario(100)
     data = scenario.simulation.transitions
     train = with_weights(data, episode_folds(data.episode, 5, np.random.default_rng(100)) != 2)
-    fixed = {"prior_strength": 0.3, "estimate_beta": False, "pooling_strength": 0.0}  # the stall is one of J at the given beta, unpooled
+    fixed = {
+        "prior_strength": 0.3,
+        "estimate_beta": False,
+        "estimate_gamma": False,
+        "pooling_strength": 0.0,
+    }  # J at the given beta and gamma, unpooled
     single = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(**fixed, multi_start=False)), train)
     multi = make_estimator("ed").fit(IRLDProblem.create(scenario.tile_map, EstimatorConfig(**fixed)), train)
     assert len(single.extra["start_values"]) == 1 and len(multi.extra["start_values"]) == 3

@@ -92,7 +92,7 @@ def test_a_torch_fit_reports_the_numpy_uncertainty(monkeypatch, device: str) -> 
     monkeypatch.setattr(implicit, "LU_MAX_STATES", 100)  # 576 states on the Krylov branch
     calls = _count_batched_solves(monkeypatch)
     m, data = _map(24, 3)
-    given = {"estimate_beta": False}  # the Laplace step at the given beta, not the beta-marginal one
+    given = {"estimate_beta": False, "estimate_gamma": False}  # the Laplace step at the given beta and gamma, not the marginal one
     fits = {dev: EDEstimator().fit(IRLDProblem.create(m, EstimatorConfig(device=dev, **given)), data) for dev in ("cpu", device)}
     ref, out = fits["cpu"], fits[device]
     assert calls

@@ -241,7 +241,10 @@ def test_the_estimator_setting_reaches_every_kernel_of_a_fit(monkeypatch):
     for kernels, other in (("numpy", "numba"), ("numba", "numpy")):
         built.clear()
         with use_kernels(other):
-            fits[kernels] = EDEstimator().fit(IRLDProblem.create(m, EstimatorConfig(kernels=kernels)), data)
+            # gamma held: with it free too this 20-episode fit's pit rests on a direction of J flat to
+            # 1e-3 whose curvature's sign at the stopping point decides the pit's std (0.097 or 0.126
+            # at L-BFGS stopping points 0.2 % apart in beta), so the two flags could differ
+            fits[kernels] = EDEstimator().fit(IRLDProblem.create(m, EstimatorConfig(kernels=kernels, estimate_gamma=False)), data)
         assert built and set(built) == {kernels}, (kernels, sorted(set(built)), len(built))
         assert fits[kernels].converged
     assert np.array_equal(fits["numba"].identifiable, fits["numpy"].identifiable)

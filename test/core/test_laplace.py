@@ -59,7 +59,8 @@ def test_the_hessian_by_blocks_of_states_does_not_depend_on_the_block(backup: st
 
 @pytest.mark.parametrize("backup", BACKUPS)
 def test_the_log_beta_row_equals_central_differences_in_log_beta(backup: str) -> None:
-    from irld_ros.core.estimators.ed import BETA_PRIOR_LOG_STD, marginal_neg_hessian
+    from irld_ros.core.estimators.ed import marginal_neg_hessian
+    from irld_ros.core.estimators.nuisance import BETA_PRIOR_LOG_STD, Nuisance
 
     objective, theta = _objective(backup)
     objective.beta = 3.7
@@ -67,30 +68,34 @@ def test_the_log_beta_row_equals_central_differences_in_log_beta(backup: str) ->
     P = theta.size
     assert joint.shape == (P + 1, P + 1)
     assert np.abs(joint[:P, :P] - adjoint_neg_hessian(objective, theta)).max() <= 1e-10 * np.abs(joint).max()
-    _, _, (h, h_uu) = marginal_neg_hessian(objective, theta, objective.beta)  # central differences of the exact gradient in u
+    u_only = Nuisance(float(np.log(objective.problem.config.beta)), None)
+    _, _, (C, N) = marginal_neg_hessian(objective, theta, u_only, np.array([np.log(objective.beta)]))  # central differences in u
+    h, h_uu = C[:, 0], N[0, 0]
     assert np.abs(joint[:P, P] - h).max() <= 1e-6 * np.abs(h).max()
     assert abs(joint[P, P] + 1.0 / BETA_PRIOR_LOG_STD**2 - h_uu) <= 1e-6 * abs(h_uu)
 
 
 def test_a_joint_fit_takes_the_log_beta_row_from_the_hessian_recompute(monkeypatch) -> None:
     from irld_ros.core.estimators import ed
+    from irld_ros.core.estimators.nuisance import Nuisance
 
     objective, _ = _objective("lse")
     calls: list[int] = []
     differenced = ed.marginal_neg_hessian
 
-    def spy(objective, theta, beta, H_tt=None, coupling=None):  # type: ignore[no-untyped-def]
+    def spy(objective, theta, nuisance, tail, H_tt=None, coupling=None):  # type: ignore[no-untyped-def]
         calls.append(coupling is None)
-        return differenced(objective, theta, beta, H_tt, coupling)
+        return differenced(objective, theta, nuisance, tail, H_tt, coupling)
 
     monkeypatch.setattr(ed, "marginal_neg_hessian", spy)
     sc = PersonModel(map="random", demos=20).scenario(1)
     est = ed.EDEstimator().fit(IRLDProblem.create(sc.tile_map, EstimatorConfig()), sc.simulation.transitions)
     assert calls == [False]  # given the u row, not differenced
-    objective.beta = est.beta
-    reference = differenced(objective, est.theta, est.beta)[2]
-    assert np.abs(est.extra["beta_coupling"] - reference[0]).max() <= 1e-5 * np.abs(reference[0]).max()
-    assert abs(est.extra["beta_curvature"] - reference[1]) <= 1e-5 * abs(reference[1])
+    objective.beta, objective.gamma = est.beta, est.gamma
+    u_only = Nuisance(float(np.log(EstimatorConfig().beta)), None)
+    C, N = differenced(objective, est.theta, u_only, np.array([np.log(est.beta)]))[2]
+    assert np.abs(est.extra["beta_coupling"] - C[:, 0]).max() <= 1e-5 * np.abs(C[:, 0]).max()
+    assert abs(est.extra["beta_curvature"] - N[0, 0]) <= 1e-5 * abs(N[0, 0])
 
 
 def test_krylov_and_lu_sensitivities_give_the_same_hessian() -> None:

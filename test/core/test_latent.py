@@ -75,7 +75,7 @@ def test_only_ed_takes_unobserved_actions(scenario):
 
 def test_the_laplace_step_uses_the_marginal_likelihoods_information(scenario):
     """The fit's observed information is -d2J/dtheta2 of the marginal, not of the observed-action terms alone."""
-    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=False))
+    problem = IRLDProblem.create(scenario.tile_map, EstimatorConfig(estimate_beta=False, estimate_gamma=False))
     data = _hide(scenario.simulation.transitions, 2)
     estimate = make_estimator("ed").fit(problem, data)
     objective = LatentEDObjective(problem, LatentStats.from_transitions(scenario.tile_map, data))

@@ -131,7 +131,10 @@ def test_transitions_accepted_without_their_poses_are_their_cells():
     assert len(episodes) == t.n_episodes and sum(len(e.actions) for e in episodes) == len(t)
     cells = [geometry.cell_of(x, y) for e in episodes for x, y in e.points[:1]]
     assert cells == [divmod(int(t.s[np.flatnonzero(t.episode == ep)[0]]), sc.tile_map.shape[1]) for ep in np.unique(t.episode)]
-    _, plain = fit_dynamics(sc.tile_map, EstimatorConfig(), t)
-    _, told = fit_dynamics(sc.tile_map, EstimatorConfig(), t, pose_episodes=episodes, geometry=geometry, pose_noise_std=0.3)
+    # gamma held: the told path refits from the plain fit (EM), and with gamma free on these 12
+    # episodes L-BFGS's two stopping points differ by 0.1 nats of J along the unentered pits
+    config = EstimatorConfig(estimate_gamma=False)
+    _, plain = fit_dynamics(sc.tile_map, config, t)
+    _, told = fit_dynamics(sc.tile_map, config, t, pose_episodes=episodes, geometry=geometry, pose_noise_std=0.3)
     assert tv_distance(told.probs, plain.probs).max() < 1e-6
     np.testing.assert_array_equal(told.action_identifiable, plain.action_identifiable)

@@ -174,7 +174,9 @@ def test_forward_value_sensitivities_match_finite_differences():
 @pytest.mark.parametrize("backup", ["lse", "boltzmann"])
 def test_fast_observed_information_matches_central_differences(designed, backup):
     tile_map, _, data = designed
-    problem = IRLDProblem.create(tile_map, EstimatorConfig(backup=backup, uncertainty="none"))
+    problem = IRLDProblem.create(
+        tile_map, EstimatorConfig(backup=backup, uncertainty="none", estimate_gamma=False)
+    )  # theta fitted at the objective's gamma
     stats = SufficientStats.from_transitions(tile_map, data)
     theta = EDEstimator().fit(problem, data).theta
     objective = EDObjective(problem, stats)
@@ -214,11 +216,13 @@ def test_warm_started_update_reaches_the_cold_optimum(designed):
 def assert_same_optimum(a, b):
     """L-BFGS stops on a gradient tolerance, so where J is flat (the weak prior on a rarely
     relevant pit action) two runs differ along the flat direction: they must agree to well
-    within the estimate's own posterior width, and in J."""
+    within the estimate's own posterior width, and in J (to 0.1 nats: with beta and gamma free
+    two stopping points on the designed map differ by up to about 0.05, against the 2 nats of a
+    95 % likelihood-ratio interval)."""
     tv = tv_distance(a.probs, b.probs)
     assert np.all(tv <= np.maximum(5e-3, 0.5 * b.prob_std.max(axis=-1))), tv
     assert np.max(tv) < 0.02
-    assert a.log_likelihood["total"] == pytest.approx(b.log_likelihood["total"], abs=0.05)
+    assert a.log_likelihood["total"] == pytest.approx(b.log_likelihood["total"], abs=0.1)
 
 
 def test_single_threaded_blas_is_reentrant_and_restores():

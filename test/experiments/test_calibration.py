@@ -137,11 +137,11 @@ def test_pooling_keeps_an_untaken_action_from_an_extreme_the_action_likelihood_a
 
 def test_the_harness_scores_the_flags_the_estimator_published():
     """One rule: re-flagging a fit at its own identifiable_std, the ambiguity clause included, gives its published flags.
-    On these 6-demonstration seeds the clause decides a pair (seed 5004): without it the re-derived flags would differ."""
-    settings = CalibrationSettings(demos=6, validation_seeds=0, test_seeds=5, variants=("ed",)).validate()
+    On these 6-demonstration seeds the clause decides pairs (seed 5018): without it the re-derived flags would differ."""
+    settings = CalibrationSettings(demos=6, validation_seeds=0, test_seeds=20, variants=("ed",)).validate()
     c = EstimatorConfig()
     without_clause = 0
-    for seed in settings.splits()["test"]:
+    for seed in settings.splits()["test"][-5:]:
         fit = study_seed(settings, seed)["fits"]["ed"]
         published = np.asarray(fit["identifiable"], dtype=bool)
         np.testing.assert_array_equal(flags_at(fit, c.identifiable_std), published)

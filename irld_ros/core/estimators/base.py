@@ -169,6 +169,7 @@ class Estimate:
         beta: the rationality coefficient of the fit (estimated with ``estimate_beta``,
             else the configured one); beta_std: Laplace standard deviation of the
             estimated beta (NaN where beta was given, or not computed).
+        gamma, gamma_std: the same of the discount (``estimate_gamma``).
     """
 
     method: str
@@ -192,6 +193,8 @@ class Estimate:
     action_identifiable: np.ndarray | None = None
     beta: float = float("nan")
     beta_std: float = float("nan")
+    gamma: float = float("nan")
+    gamma_std: float = float("nan")
 
     def __post_init__(self) -> None:
         n_actions = self.probs.shape[1] if np.ndim(self.probs) == 3 else N_ACTIONS
@@ -199,6 +202,12 @@ class Estimate:
             self.action_information_share = np.repeat(np.asarray(self.information_share, dtype=np.float64)[:, None], n_actions, axis=1)
         if self.action_identifiable is None:
             self.action_identifiable = np.repeat(np.asarray(self.identifiable, dtype=bool)[:, None], n_actions, axis=1)
+
+    def fitted_config(self, config: EstimatorConfig) -> EstimatorConfig:
+        """``config`` with this fit's beta and gamma where it has them (estimated with
+        ``estimate_beta`` / ``estimate_gamma``): the model the estimate's policy belongs to."""
+        updates = {name: float(v) for name, v in (("beta", self.beta), ("gamma", self.gamma)) if np.isfinite(v)}
+        return config.with_updates(**updates) if updates else config
 
     def interval(self, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
         """Central ``level`` Laplace interval of each outcome probability,
@@ -283,6 +292,7 @@ class Estimate:
             action_identifiable=flags.actions,
             beta=float(problem.config.beta if beta is None else beta),
             beta_std=float(beta_std),
+            gamma=float(problem.config.gamma),
         )
 
     def widened(
@@ -350,6 +360,8 @@ class Estimate:
             },
             "beta": self.beta if np.isfinite(self.beta) else None,
             "beta_std": self.beta_std if np.isfinite(self.beta_std) else None,
+            "gamma": self.gamma if np.isfinite(self.gamma) else None,
+            "gamma_std": self.gamma_std if np.isfinite(self.gamma_std) else None,
             "log_likelihood": dict(self.log_likelihood),
             "iterations": self.iterations,
             "converged": self.converged,

@@ -10,14 +10,16 @@ that carries its Laplace Hessian (``extra["neg_hessian"]``) also whitens the L-B
 coordinates with it, so an online update after a few new transitions takes a handful
 of iterations.
 
-With ``estimate_beta`` the rationality is a parameter too: L-BFGS runs over
-``(theta, u = log beta)`` with the exact dJ/dbeta of :mod:`.objective` and a log-normal
-prior ``u ~ N(log config.beta, BETA_PRIOR_LOG_STD^2)``; beta is identified by the
-behaviour on observed tiles, since the reward is known.  Its Laplace standard deviation
-comes from the joint observed information (theta block, the cross column and the
-curvature in u by central differences of the exact gradient), and the dynamics'
-uncertainty is then the marginal one (the Schur complement), so an uncertain beta
-widens the intervals of everything it trades off against.
+With ``estimate_beta`` and ``estimate_gamma`` the rationality and the discount are
+parameters too: L-BFGS runs over ``(theta, u = log beta, g = logit gamma)`` with the exact
+dJ/dbeta and dJ/dgamma of :mod:`.objective` and the priors of :mod:`.nuisance`; both are
+identified by the behaviour on observed tiles, since the reward is known.  Their Laplace
+covariance comes from the joint observed information (theta block, the cross columns and
+the curvature in (u, g) by central differences of the exact gradient), and the dynamics'
+uncertainty is then the marginal one (the Schur complement), so an uncertain beta or
+gamma widens the intervals of everything it trades off against.  A discount held at the
+wrong value is a misspecified model: fitted at gamma 0.9, a person planning at 0.95 shows
+avoidance the model can only explain by false dynamics (see docs/model.md).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditi
 from .laplace import adjoint_neg_hessian, lagged_neg_hessian
 from .latent import LatentStats, expected_counts, expected_told_apart, make_objective, sufficient_stats, told_apart_counts
 from .mle import count_estimate
+from .nuisance import BETA_PRIOR_LOG_STD, Nuisance, marginal_information
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from .pooling import pooling_log_prior_per_type
 from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs, count_floor
@@ -58,9 +61,10 @@ class EDEstimator:
     name = "ed"
 
     def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
-        """Maximise eq. 2.10 + log prior over theta (and log beta); the reward is the map's."""
+        """Maximise eq. 2.10 + log prior over theta (and log beta, logit gamma); the reward is the map's."""
         t0 = time.perf_counter()
-        joint = problem.config.estimate_beta
+        nuisance = Nuisance.of(problem.config)
+        joint = nuisance.size > 0
         stats = sufficient_stats(problem.tile_map, data)  # unobserved actions marginalised (:mod:`.latent`)
         if warm_start is None and problem.config.backup == "boltzmann":
             warm_start = self.fit(lse_continuation(problem), data)
@@ -81,16 +85,13 @@ class EDEstimator:
             Q0 = Q0_beta = None
         earlier = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else None
         H_prev = earlier.get("neg_hessian") if earlier is not None else None
-        coupling = beta_coupling(earlier)
-        log_beta0 = None
-        if joint:
-            previous = warm_start.beta if warm and warm_start is not None else float("nan")
-            log_beta0 = float(np.log(previous if np.isfinite(previous) and previous > 0 else problem.config.beta))
-        runs = [self._maximize(problem, stats, theta0, (Q0, Q0_beta), H_prev, log_beta0, coupling if joint else None) for theta0 in starts]
+        coupling = beta_coupling(earlier) if nuisance.u0 is not None else None
+        tail0 = nuisance.start(warm_start if warm else None) if joint else None
+        runs = [self._maximize(problem, stats, theta0, (Q0, Q0_beta), H_prev, tail0, tail_coupling(earlier)) for theta0 in starts]
         n = starts[0].size
         spent = list(runs)  # every run whose work the estimate reports
-        if joint and not warm and log_beta0 is not None:
-            restart, fixed = fixed_beta_restart(problem, stats, starts, runs, log_beta0)
+        if nuisance.u0 is not None and not warm and tail0 is not None:
+            restart, fixed = fixed_beta_restart(problem, stats, starts, runs, tail0)
             runs += restart
             spent += restart + fixed
         start_values = [-float(res.fun) for _, res in runs]  # J at each start's optimum (L-BFGS minimised -J)
@@ -108,26 +109,25 @@ class EDEstimator:
             return H
 
         neg_hessian: Callable[[np.ndarray], np.ndarray] = lagged
-        beta_info: dict[str, float] = {}
+        tail_cov = np.full((nuisance.size, nuisance.size), np.nan)
         if joint:
-            beta_hat = float(np.exp(np.clip(res.x[n], -LOG_BETA_BOUND, LOG_BETA_BOUND)))
-            objective.beta = beta_hat
-            fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=beta_hat))
+            tail = res.x[n:]
+            beta_hat, gamma_hat = nuisance.values(tail)
+            objective.beta = problem.config.beta if beta_hat is None else beta_hat
+            objective.gamma = problem.config.gamma if gamma_hat is None else gamma_hat
+            fitted = IRLDProblem.create(problem.tile_map, problem.config.with_updates(beta=objective.beta, gamma=objective.gamma))
 
             def joint_neg_hessian(t: np.ndarray) -> np.ndarray:
-                H_tt = lagged(t, 1.0 / BETA_PRIOR_LOG_STD**2)
+                nonlocal tail_cov
+                H_tt = lagged(t, 1.0 / BETA_PRIOR_LOG_STD**2 if nuisance.u0 is not None else None)
                 # the beta coupling is action-likelihood information too: lagged with H_pi, or
                 # computed with it (laplace.policy_hessian's u column) when it is refreshed
                 lag = laplace_info.get("laplace_refreshed") is False and coupling is not None and coupling[0].shape == (t.size,)
                 fresh = beta_coupling(laplace_info) if laplace_info.get("laplace_refreshed") else None
-                H, beta_info["log_beta_var"], (h, h_uu) = marginal_neg_hessian(
-                    objective,
-                    t,
-                    beta_hat,
-                    H_tt,
-                    coupling if lag else fresh,
-                )
-                laplace_info.update(beta_coupling=h, beta_curvature=float(h_uu))
+                H, tail_cov, (C, N) = marginal_neg_hessian(objective, t, nuisance, tail, H_tt, coupling if lag else fresh)
+                laplace_info.update(tail_coupling=C, tail_curvature=N)
+                if nuisance.beta_index is not None:
+                    laplace_info.update(beta_coupling=C[:, 0].copy(), beta_curvature=float(N[0, 0]))
                 return H
 
             neg_hessian = joint_neg_hessian
@@ -181,9 +181,12 @@ class EDEstimator:
             neg_hessian=neg_hessian,
         )
         estimate.extra.update(laplace_info)
-        if joint and np.isfinite(beta_info.get("log_beta_var", np.nan)):
-            # delta method: std(beta) = beta * std(log beta)
-            estimate.beta_std = estimate.beta * float(np.sqrt(max(beta_info["log_beta_var"], 0.0)))
+        # delta method: std(beta) = beta std(log beta), std(gamma) = gamma (1 - gamma) std(logit gamma)
+        if nuisance.beta_index is not None and np.isfinite(tail_cov[nuisance.beta_index, nuisance.beta_index]):
+            estimate.beta_std = estimate.beta * float(np.sqrt(max(tail_cov[nuisance.beta_index, nuisance.beta_index], 0.0)))
+        if nuisance.gamma_index is not None and np.isfinite(tail_cov[nuisance.gamma_index, nuisance.gamma_index]):
+            g = estimate.gamma
+            estimate.gamma_std = g * (1.0 - g) * float(np.sqrt(max(tail_cov[nuisance.gamma_index, nuisance.gamma_index], 0.0)))
         flags = np.asarray(estimate.action_identifiable, dtype=bool)
         observed = direct_counts(problem, stats)
         profile = (lambda t, k, a: profiled_value(objective, t, k, a)) if relabel else None
@@ -212,30 +215,29 @@ class EDEstimator:
         theta0: np.ndarray,
         warm: tuple[np.ndarray | None, float | None],
         H_prev: np.ndarray | None,
-        log_beta0: float | None = None,
-        coupling: tuple[np.ndarray, float] | None = None,
+        tail0: np.ndarray | None = None,
+        coupling: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> tuple[EDObjective, OptimizeResult]:
-        """L-BFGS on J from ``theta0`` (and ``u = log beta`` from ``log_beta0`` if given: the
-        result's ``x`` is then ``theta`` flat followed by u); returns the objective (with its
+        """L-BFGS on J from ``theta0`` (and the free ones of ``u = log beta``, ``g = logit gamma``
+        from ``tail0`` if given, :mod:`.nuisance`: the result's ``x`` is then ``theta`` flat
+        followed by them; None holds both at the configured values); returns the objective (with its
         warm-start state) and the result.  ``warm``: ``(Q0, beta)``, the Q* a warm fit's solves
         start from and the beta it was solved at (``(None, None)``: cold).  ``H_prev`` (the last fit's information of theta,
-        marginal over u) and ``coupling`` (its ``(h, h_uu)``, :func:`marginal_neg_hessian`)
+        marginal over the tail) and ``coupling`` (its ``(C, N)``, :func:`marginal_neg_hessian`)
         precondition a warm fit with the last fit's joint curvature."""
         objective = make_objective(problem, stats, Q0=warm[0], Q0_beta=warm[1])
         shape = theta0.shape
         n = theta0.size
-        u0 = float(np.log(problem.config.beta))
+        nuisance = Nuisance.of(problem.config)
 
         def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
-            if log_beta0 is None:
+            if tail0 is None:
                 out = objective(x.reshape(shape))
                 return out.value, out.grad_theta.reshape(-1)
-            u = float(np.clip(x[n], -LOG_BETA_BOUND, LOG_BETA_BOUND))
-            beta = float(np.exp(u))
-            out = objective(x[:n].reshape(shape), beta=beta)
-            prior, prior_grad = log_beta_prior(u, u0)
-            # dJ/du = beta dJ/dbeta (chain rule through beta = exp(u))
-            return out.value + prior, np.append(out.grad_theta.reshape(-1), beta * out.grad_beta + prior_grad)
+            beta, gamma = nuisance.values(x[n:])
+            out = objective(x[:n].reshape(shape), beta=beta, gamma=gamma)
+            prior, prior_grad = nuisance.log_prior(x[n:])
+            return out.value + prior, np.concatenate([out.grad_theta.reshape(-1), nuisance.tail_gradient(out, beta, gamma) + prior_grad])
 
         scale: np.ndarray | None = None
         if H_prev is not None and np.shape(H_prev) == (n, n):
@@ -243,50 +245,28 @@ class EDEstimator:
         if scale is None:
             scale = stats_preconditioner(stats, theta0, problem.prior.strength)
         x0: np.ndarray = theta0.reshape(-1)
-        if log_beta0 is not None:
-            d_u = float(np.sqrt(PRECONDITIONER_FLOOR + stats.n_transitions * LOG_BETA_CURVATURE_PER_TRANSITION))
+        if tail0 is not None:
+            d_tail = nuisance.preconditioner(stats.n_transitions, PRECONDITIONER_FLOOR)
+            m = d_tail.size
             joint = None
-            if (
-                coupling is not None
-                and H_prev is not None
-                and np.shape(H_prev) == (n, n)
-                and np.shape(coupling[0]) == (n,)
-                and coupling[1] > 0
-            ):
-                h, h_uu = np.asarray(coupling[0]), float(coupling[1])
-                J = np.empty((n + 1, n + 1))
-                J[:n, :n] = np.asarray(H_prev) + np.outer(h, h) / h_uu  # undo the Schur complement
-                J[:n, n] = J[n, :n] = h
-                J[n, n] = h_uu
-                joint = hessian_preconditioner(J)
+            if coupling is not None and H_prev is not None and np.shape(H_prev) == (n, n) and np.shape(coupling[0]) == (n, m):
+                C, N = np.asarray(coupling[0]), np.asarray(coupling[1])
+                if np.all(np.isfinite(N)) and np.linalg.eigvalsh(N)[0] > 0:
+                    J = np.zeros((n + m, n + m))
+                    J[:n, :n] = np.asarray(H_prev) + C @ np.linalg.solve(N, C.T)  # undo the Schur complement
+                    J[:n, n:], J[n:, :n], J[n:, n:] = C, C.T, N
+                    joint = hessian_preconditioner(J)
             if joint is not None:
                 scale = joint
             elif np.ndim(scale) == 2:
-                L = np.zeros((n + 1, n + 1))
+                L = np.zeros((n + m, n + m))
                 L[:n, :n] = scale
-                L[n, n] = d_u
+                L[n:, n:] = np.diag(d_tail)
                 scale = L
             else:
-                scale = np.append(scale, d_u)
-            x0 = np.append(x0, log_beta0)
+                scale = np.append(scale, d_tail)
+            x0 = np.append(x0, tail0)
         return objective, lbfgs_maximize(fun, x0, max_iter=problem.config.max_iter, scale=scale)
-
-
-BETA_PRIOR_LOG_STD = 1.5
-"""Standard deviation of the log-normal prior on beta (``estimate_beta``): a factor of
-about 4.5 either way of ``config.beta`` per standard deviation, so the behaviour decides."""
-LOG_BETA_BOUND = 8.0
-"""``|log beta|`` is kept within this (beta in about [3e-4, 3e3]) while optimising."""
-LOG_BETA_CURVATURE_PER_TRANSITION = 0.1
-"""Preconditioner of u = log beta: an expected curvature of this much per transition."""
-LOG_BETA_STEP = 1e-4
-"""Central-difference step in u = log beta for the joint observed information."""
-
-
-def log_beta_prior(u: float, u0: float) -> tuple[float, float]:
-    """``log N(u; u0, BETA_PRIOR_LOG_STD^2)`` up to a constant, and its derivative in u."""
-    z = (u - u0) / BETA_PRIOR_LOG_STD
-    return -0.5 * z * z, -z / BETA_PRIOR_LOG_STD
 
 
 def beta_coupling(extra: dict | None) -> tuple[np.ndarray, float] | None:
@@ -296,49 +276,62 @@ def beta_coupling(extra: dict | None) -> tuple[np.ndarray, float] | None:
     return (h, h_uu) if isinstance(h, np.ndarray) and isinstance(h_uu, float) else None
 
 
+def tail_coupling(extra: dict | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(C, N)`` of an earlier estimate's joint information with the tail (:func:`marginal_neg_hessian`,
+    kept in its ``extra``), or None if it has none."""
+    C, N = (extra or {}).get("tail_coupling"), (extra or {}).get("tail_curvature")
+    return (C, N) if isinstance(C, np.ndarray) and isinstance(N, np.ndarray) and C.ndim == 2 and N.shape == (C.shape[1],) * 2 else None
+
+
 def marginal_neg_hessian(
     objective: EDObjective,
     theta: np.ndarray,
-    beta: float,
+    nuisance: Nuisance,
+    tail: np.ndarray,
     H_tt: np.ndarray | None = None,
     coupling: tuple[np.ndarray, float] | None = None,
-) -> tuple[np.ndarray, float, tuple[np.ndarray, float]]:
-    """The observed information of theta with u = log beta integrated out, and Var(u).
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The observed information of theta with the free ones of (u, g) integrated out, their
+    covariance, and the joint information's tail columns ``(C, N)``.
 
-    With the joint information ``[[H_tt, h], [h^T, h_uu]]`` (``H_tt`` from
-    :func:`~.laplace.adjoint_neg_hessian` at ``beta``, ``h`` and ``h_uu`` by central
-    differences of the exact gradient in u, the prior on u included; ``H_tt`` and
-    ``coupling = (h, h_uu)`` given, e.g. the lagged ones of a warm update, are used as
-    they are), the marginal
-    information of theta is the Schur complement ``H_tt - h h^T / h_uu`` and
-    ``Var(u) = 1 / (h_uu - h^T pinv(H_tt) h)`` (NaN when that is not positive).
+    With the joint information ``[[H_tt, C], [C^T, N]]`` (``H_tt`` from
+    :func:`~.laplace.adjoint_neg_hessian` at the objective's beta and gamma, the columns
+    ``C`` and ``N`` by central differences of the exact gradient in each of (u, g) at
+    ``tail``, the priors included; ``H_tt`` and u's column ``coupling = (h, h_uu)`` given,
+    e.g. the lagged ones of a warm update, are used as they are), the marginal information
+    of theta and the tail's covariance are :func:`~.nuisance.marginal_information`'s.
     """
-    u = float(np.log(beta))
     H_tt = adjoint_neg_hessian(objective, theta) if H_tt is None else H_tt
-    if coupling is not None:
-        return _marginal(H_tt, np.asarray(coupling[0]), float(coupling[1]))
+    n, m = theta.size, nuisance.size
+    C: np.ndarray = np.zeros((n, m))
+    N: np.ndarray = np.zeros((m, m))
+    known = np.zeros(m, dtype=bool)
+    if coupling is not None and nuisance.beta_index is not None:
+        C[:, 0], N[0, 0], known[0] = np.asarray(coupling[0]), float(coupling[1]), True
 
-    def grad_u(v: float) -> tuple[np.ndarray, float]:
-        b = float(np.exp(v))
+    def grad(v: np.ndarray) -> np.ndarray:
+        beta, gamma = nuisance.values(v)
         out = objective(
-            theta, beta=b, update_warm_start=False, vi_tol=PROBE_VI_TOL, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS
+            theta,
+            beta=beta,
+            gamma=gamma,
+            update_warm_start=False,
+            vi_tol=PROBE_VI_TOL,
+            adjoint_rtol=PROBE_ADJOINT_RTOL,
+            vi_max_iter=PROBE_MAX_BACKUPS,
         )
-        return out.grad_theta.reshape(-1), b * out.grad_beta + log_beta_prior(v, float(np.log(objective.problem.config.beta)))[1]
+        return np.concatenate([out.grad_theta.reshape(-1), nuisance.tail_gradient(out, beta, gamma) + nuisance.log_prior(v)[1]])
 
-    g_plus, gu_plus = grad_u(u + LOG_BETA_STEP)
-    g_minus, gu_minus = grad_u(u - LOG_BETA_STEP)
-    h = -(g_plus - g_minus) / (2 * LOG_BETA_STEP)
-    h_uu = -(gu_plus - gu_minus) / (2 * LOG_BETA_STEP)
-    return _marginal(H_tt, h, float(h_uu))
-
-
-def _marginal(H_tt: np.ndarray, h: np.ndarray, h_uu: float) -> tuple[np.ndarray, float, tuple[np.ndarray, float]]:
-    """:func:`marginal_neg_hessian`'s Schur complements from the joint information's blocks."""
-    if not np.isfinite(h_uu) or h_uu <= 0:
-        return H_tt, float("nan"), (h, h_uu)
-    schur_u = h_uu - float(h @ np.linalg.pinv(H_tt, rcond=1e-10, hermitian=True) @ h)
-    var_u = 1.0 / schur_u if schur_u > 0 else float("nan")
-    return H_tt - np.outer(h, h) / h_uu, var_u, (h, h_uu)
+    steps = nuisance.steps()
+    for j in np.flatnonzero(~known):
+        e = np.zeros(m)
+        e[j] = steps[j]
+        column = -(grad(tail + e) - grad(tail - e)) / (2 * steps[j])
+        C[:, j], N[:, j] = column[:n], column[n:]
+    N[np.ix_(~known, known)] = N[np.ix_(known, ~known)].T  # u's given column has no cross terms
+    N = 0.5 * (N + N.T)
+    marginal, cov = marginal_information(H_tt, C, N, informed=objective.problem.prior.strength)
+    return marginal, cov, (C, N)
 
 
 LOW_BETA_RESTART = 2.0
@@ -363,10 +356,14 @@ def ambiguity(problem: IRLDProblem, best: np.ndarray, alternatives: list[np.ndar
 
 
 def fixed_beta_restart(
-    problem: IRLDProblem, stats: SufficientStats, starts: list[np.ndarray], runs: list[tuple[EDObjective, OptimizeResult]], log_beta0: float
+    problem: IRLDProblem,
+    stats: SufficientStats,
+    starts: list[np.ndarray],
+    runs: list[tuple[EDObjective, OptimizeResult]],
+    tail0: np.ndarray,
 ) -> tuple[list[tuple[EDObjective, OptimizeResult]], list[tuple[EDObjective, OptimizeResult]]]:
-    """One more joint run, from the best theta at the configured beta, where every joint run
-    ended at a low beta (below ``config.beta / LOW_BETA_RESTART``); ([], []) otherwise.
+    """One more joint run, from the best theta at the configured beta (and gamma), where every joint run
+    ended at a low beta (below ``config.beta / LOW_BETA_RESTART``, u first in the tail ``tail0``); ([], []) otherwise.
     Returns that run (to compare with the others) and the fixed-beta runs it took.
 
     J is multimodal in (theta, beta) jointly: on little data every start can slide to a
@@ -377,11 +374,11 @@ def fixed_beta_restart(
     run reaches the higher J, so a person who is nearly random keeps the low beta.
     """
     n = starts[0].size
-    if max(float(res.x[n]) for _, res in runs) >= log_beta0 - float(np.log(LOW_BETA_RESTART)):
+    if max(float(res.x[n]) for _, res in runs) >= float(tail0[0]) - float(np.log(LOW_BETA_RESTART)):
         return [], []
     fixed = [EDEstimator._maximize(problem, stats, theta0, (None, None), None) for theta0 in starts]
     _, best = max(fixed, key=lambda run: -float(run[1].fun))
-    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), (None, None), None, log_beta0)], fixed
+    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), (None, None), None, tail0)], fixed
 
 
 UNINFORMED_RTOL = 1e-9

@@ -44,7 +44,15 @@ import numpy as np
 from ..dynamics import outcome_probs
 from ..implicit import KRYLOV_RTOL, KRYLOV_THREADS, ColumnSolver, ForwardSensitivities, forward_value_sensitivities
 from ..planning import BellmanKernel
-from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective, backup_beta_derivative, transition_log_likelihood
+from .nuisance import logit
+from .objective import (
+    PROBE_ADJOINT_RTOL,
+    PROBE_MAX_BACKUPS,
+    EDObjective,
+    backup_beta_derivative,
+    probe_tolerance,
+    transition_log_likelihood,
+)
 from .pooling import pooling_hessian_block
 from .uncertainty import laplace_uncertainty, rule_std, softmax_jacobians
 
@@ -270,7 +278,7 @@ def adjoint_neg_hessian(
     c = objective.problem.config
     out = objective(theta, R, need_grad=False)
     V_scale = float(np.max(np.abs(out.vi.V)))
-    tol = min(c.vi_tol, max(PROBE_VI_TOL, 1e3 * np.finfo(float).eps * V_scale * c.gamma / (1.0 - c.gamma)))
+    tol = probe_tolerance(c.vi_tol, V_scale, objective.gamma)
     out = objective(theta, R, need_grad=False, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS)
     kernel = objective.kernel(outcome_probs(theta))
     order = objective.layout.order
@@ -293,6 +301,8 @@ LAG_MOVE = 1.0
 current information) from the logits it was computed at ..."""
 LAG_LOG_BETA = 0.05
 """... and while beta (``estimate_beta``) has moved by at most this in log (5 %) since ..."""
+LAG_LOGIT_GAMMA = 0.05
+"""... and gamma (``estimate_gamma``) by at most this in logit since ..."""
 LAG_SHARE_MARGIN = 0.2
 """... and while no (tile type, action)'s lagged information share lies within this of
 ``identifiable_share`` (nor, with ``identifiable_std`` < 1, its largest std within
@@ -324,7 +334,7 @@ def lagged_neg_hessian(
     ``previous["action_information"]`` while the data have grown by less than
     :data:`LAG_GROWTH` since it was computed, ``theta`` has moved by at most
     :data:`LAG_MOVE` from where it was, beta (the objective's) by at most
-    :data:`LAG_LOG_BETA` in log, and no flag is near its threshold
+    :data:`LAG_LOG_BETA` in log, gamma by at most :data:`LAG_LOGIT_GAMMA` in logit, and no flag is near its threshold
     (:func:`near_a_flag_threshold`), else it is recomputed by :func:`adjoint_neg_hessian`.  The lag: ``H_pi`` misses the actions of at most
     ``LAG_GROWTH - 1`` of the data (25 %: a share can read a little low, never high, for
     the actions they add).  ``previous`` is an earlier estimate's ``extra``; returns H
@@ -341,6 +351,7 @@ def lagged_neg_hessian(
     at_n = float(prev.get("action_information_transitions", 0.0))
     at_theta = prev.get("action_information_theta")
     at_beta = float(prev.get("action_information_beta", objective.beta))
+    at_gamma = float(prev.get("action_information_gamma", objective.gamma))
     reuse = (
         type(objective) is EDObjective
         and isinstance(H_pi, np.ndarray)
@@ -350,6 +361,8 @@ def lagged_neg_hessian(
         and 0 < at_n <= n <= LAG_GROWTH * at_n
         and at_beta > 0
         and abs(float(np.log(objective.beta / at_beta))) <= LAG_LOG_BETA
+        and 0 < at_gamma < 1
+        and abs(logit(objective.gamma) - logit(at_gamma)) <= LAG_LOGIT_GAMMA
     )
     if reuse:
         assert isinstance(H_pi, np.ndarray) and isinstance(at_theta, np.ndarray)
@@ -370,6 +383,7 @@ def lagged_neg_hessian(
             "action_information_transitions": at_n,
             "action_information_theta": at_theta,
             "action_information_beta": float(objective.beta),
+            "action_information_gamma": float(objective.gamma),
             "laplace_refreshed": True,
             **u_row,
         }
@@ -379,5 +393,6 @@ def lagged_neg_hessian(
         "action_information_transitions": at_n,
         "action_information_theta": at_theta,
         "action_information_beta": at_beta,
+        "action_information_gamma": at_gamma,
         "laplace_refreshed": False,
     }

@@ -19,6 +19,13 @@ for log-sum-exp (2.4) and mellowmax (2.5), ``Var_pi(Q)`` for the Boltzmann backu
 ``V = B(Q) + b`` moves J by ``gamma nu^T b``, as a reward perturbation moves it by
 ``sum_a lambda``.
 
+The discount gamma enters the Bellman equation (2.8) alone, as a perturbation
+``dQ = (P V) dgamma`` of every ``Q[s, a]``; with the adjoint ``lambda = dJ/dQ`` of eq. 2.13,
+
+    dJ/dgamma = sum_{s,a} lambda[s, a] (P_a V)[s] = sum_{k,a,o} (dJ/dp)[k, a, o] p[k, a, o] / gamma
+
+(eq. 2.13's ``dJ/dp`` is ``gamma sum lambda V(succ)``), free once the adjoint is solved.
+
 Cost of one evaluation (value + exact gradient): one warm-started Newton solve of the
 soft Bellman equation (usually one or two sparse solves near the optimum) and one sparse
 adjoint solve, all in the tile-grouped layout of :class:`~irld_ros.core.planning.BellmanKernel`.
@@ -80,7 +87,7 @@ def backup_beta_derivative(Q: np.ndarray, V: np.ndarray, pi: np.ndarray, beta: f
 
 @dataclass
 class ObjectiveValue:
-    """J and its gradients at one theta (and reward); ``grad_beta`` = dJ/dbeta.
+    """J and its gradients at one theta (and reward); ``grad_beta`` = dJ/dbeta, ``grad_gamma`` = dJ/dgamma.
 
     ``solution`` and ``kernel_adjoint`` are in the kernel's layout; :attr:`vi` and
     :attr:`adjoint` are the same in state order, converted on first use (an L-BFGS
@@ -95,6 +102,7 @@ class ObjectiveValue:
     kernel: BellmanKernel
     kernel_adjoint: KernelAdjoint | None
     grad_beta: float = float("nan")
+    grad_gamma: float = float("nan")
 
     @cached_property
     def vi(self) -> SoftVIResult:
@@ -119,6 +127,12 @@ PROBE_ADJOINT_RTOL = 1e-13
 """Adjoint relative residual of the finite-difference Hessian's base point and probes."""
 
 
+def probe_tolerance(vi_tol: float, V_scale: float, gamma: float) -> float:
+    """The soft VI tolerance of a probe: :data:`PROBE_VI_TOL`, raised to 1000 ulps of the value
+    scale ``V_scale`` through the bound ``gamma / (1 - gamma)``, never looser than ``vi_tol``."""
+    return min(vi_tol, max(PROBE_VI_TOL, 1e3 * np.finfo(float).eps * V_scale * gamma / (1.0 - gamma)))
+
+
 class EDObjective:
     """J(theta[, R]) for fixed data, warm-starting Q* and the adjoint between calls.
 
@@ -131,6 +145,7 @@ class EDObjective:
 
     Attributes:
         beta: the rationality of an evaluation that names none (``config.beta`` at first).
+        gamma: the discount of an evaluation that names none (``config.gamma`` at first).
         Q: (S, A) Q* of the last evaluation (state order), or the warm start given.
         evaluations: calls so far; backups, krylov_iterations: work done so far.
         torch: the torch path's planner, None on device "cpu".
@@ -140,6 +155,7 @@ class EDObjective:
         self.problem = problem
         self.stats = stats
         self.beta = float(problem.config.beta)
+        self.gamma = float(problem.config.gamma)
         self._Q = Q0
         self._last: ObjectiveValue | None = None
         self.evaluations = 0
@@ -198,10 +214,11 @@ class EDObjective:
         out.terms["action"] -= float(np.sum(N_hat * np.log(np.maximum(out.vi.pi, 1e-300))))
         return out
 
-    def kernel(self, probs: np.ndarray) -> BellmanKernel:
-        """The Bellman kernel of outcome probabilities ``probs`` (K, 5, 5) on this map."""
+    def kernel(self, probs: np.ndarray, gamma: float | None = None) -> BellmanKernel:
+        """The Bellman kernel of outcome probabilities ``probs`` (K, 5, 5) on this map at discount
+        ``gamma`` (None: :attr:`gamma`)."""
         c = self.problem.config
-        return BellmanKernel(self.layout, probs, self.problem.R, c.gamma, kernels=c.kernels)
+        return BellmanKernel(self.layout, probs, self.problem.R, self.gamma if gamma is None else float(gamma), kernels=c.kernels)
 
     def neg_hessian(self, theta: np.ndarray, R: np.ndarray | None = None, *, step: float = 1e-6) -> np.ndarray:
         """Observed information ``-d^2 J / d theta^2`` (P, P) by finite differences of the
@@ -219,7 +236,7 @@ class EDObjective:
         c = self.problem.config
         out = self(theta, R)
         V_scale = float(np.max(np.abs(out.vi.V)))
-        tol = min(c.vi_tol, max(PROBE_VI_TOL, 1e3 * np.finfo(float).eps * V_scale * c.gamma / (1.0 - c.gamma)))
+        tol = probe_tolerance(c.vi_tol, V_scale, self.gamma)
         out = self(theta, R, vi_tol=tol, adjoint_rtol=PROBE_ADJOINT_RTOL, vi_max_iter=PROBE_MAX_BACKUPS)
         kernel = self.kernel(outcome_probs(theta))
         assert self._V is not None
@@ -261,11 +278,12 @@ class EDObjective:
         adjoint_rtol: float = 1e-11,
         vi_max_iter: int = 100_000,
         beta: float | None = None,
+        gamma: float | None = None,
     ) -> ObjectiveValue:
         """Evaluate J (eq. 2.10 + log prior) and, if asked, its exact gradient (in theta,
-        the reward and beta).
+        the reward, beta and gamma).
 
-        ``beta`` None is :attr:`beta`.
+        ``beta`` None is :attr:`beta`, ``gamma`` None :attr:`gamma`.
         ``update_warm_start=False`` evaluates without moving the warm start (used for
         finite-difference probes around the optimum); ``V0`` (layout order) overrides
         the warm start of the soft Bellman solve, ``vi_precond`` / ``adjoint_precond``
@@ -274,13 +292,14 @@ class EDObjective:
         """
         pb, c = self.problem, self.problem.config
         beta = self.beta if beta is None else float(beta)
+        gamma = self.gamma if gamma is None else float(gamma)
         self.evaluations += 1
         probs = outcome_probs(theta)
         l_T, g_T = transition_log_likelihood(probs, self.stats)
         l_pool, g_pool = pooling_log_prior(theta, c.pooling_strength)
         l_prior = pb.prior.log_prob(probs) + l_pool  # Dirichlet + partial pooling (:mod:`.pooling`)
         g_prior = pb.prior.grad_logits(probs) + g_pool
-        kernel = self.kernel(probs)
+        kernel = self.kernel(probs, gamma)
         R_layout = None if R is None else np.asarray(R, dtype=np.float64)[self.layout.order]
         torch_path = self.torch is not None and vi_precond is None and adjoint_precond is None  # preconditioned probes stay numpy
         sol = (self.torch.solve_kernel if torch_path else solve_kernel)(
@@ -303,7 +322,7 @@ class EDObjective:
         grad = g_T + g_prior
         grad_R = None
         adj = None
-        grad_beta = float("nan")
+        grad_beta = grad_gamma = float("nan")
         if need_grad:
             g_Q = beta * (self._N - self._N_s * sol.pi)
             adj = (self.torch.adjoint_in_layout if torch_path else adjoint_in_layout)(
@@ -326,9 +345,11 @@ class EDObjective:
             # dJ/dbeta = sum N (Q - E_pi Q) + gamma nu^T dB/dbeta   (module docstring)
             mean_Q = np.einsum("as,as->s", sol.pi, sol.Q)
             direct = float(np.sum(self._N * (sol.Q - mean_Q)))
-            grad_beta = direct + c.gamma * float(adj.nu @ backup_beta_derivative(sol.Q, sol.V, sol.pi, beta, c.backup))
+            grad_beta = direct + gamma * float(adj.nu @ backup_beta_derivative(sol.Q, sol.V, sol.pi, beta, c.backup))
+            # dJ/dgamma = sum dJ/dp * p / gamma   (module docstring)
+            grad_gamma = float(np.sum(adj.grad_p * probs)) / gamma
         terms["total"] = terms["action"] + terms["transition"] + terms["prior"]
-        out = ObjectiveValue(terms["total"], terms, grad, grad_R, sol, kernel, adj, grad_beta)
+        out = ObjectiveValue(terms["total"], terms, grad, grad_R, sol, kernel, adj, grad_beta, grad_gamma)
         if update_warm_start:
             self._last = out
         return out

@@ -59,8 +59,9 @@ def held_out_log_likelihood(problem: IRLDProblem, data: Transitions, folds: np.n
     for k in np.unique(folds):
         estimate = estimator.fit(problem, with_weights(data, folds != k))
         test = SufficientStats.from_transitions(problem.tile_map, with_weights(data, folds == k))
-        beta = estimate.beta if np.isfinite(estimate.beta) else None  # the fit's beta (estimated with estimate_beta)
-        terms = EDObjective(problem, test)(estimate.theta, estimate.reward, need_grad=False, beta=beta).terms
+        beta = estimate.beta if np.isfinite(estimate.beta) else None  # the fit's beta and gamma (estimate_beta, estimate_gamma)
+        gamma = estimate.gamma if np.isfinite(estimate.gamma) else None
+        terms = EDObjective(problem, test)(estimate.theta, estimate.reward, need_grad=False, beta=beta, gamma=gamma).terms
         total += terms["action"] + terms["transition"]
     return float(total)
 

@@ -73,6 +73,8 @@ def estimate_to_snapshot(
         "action_identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
         "beta": float(estimate.beta),
         "beta_std": float(estimate.beta_std),
+        "gamma": float(estimate.gamma),
+        "gamma_std": float(estimate.gamma_std),
         "reward": _array(estimate.reward),
         "Q": _array(estimate.Q),
         "V": _array(estimate.V),
@@ -108,6 +110,8 @@ def estimate_from_snapshot(d: dict[str, Any]) -> Estimate:
         action_identifiable=np.array(d["action_identifiable"], dtype=bool) if "action_identifiable" in d else None,
         beta=float(d.get("beta", float("nan"))),
         beta_std=float(d.get("beta_std", float("nan"))),
+        gamma=float(d.get("gamma", float("nan"))),
+        gamma_std=float(d.get("gamma_std", float("nan"))),
     )
 
 
