@@ -576,7 +576,15 @@ def fit_with_pose_noise(
     ``estimate_noise``: the noise of the poses without their own std is a parameter too,
     updated after each E-step by :func:`noise_update` (EM over the emission variance),
     from ``pose_noise_std`` or, where that is 0, :data:`INITIAL_NOISE_CELLS` cell widths;
-    the warm start's estimate where it has one."""
+    the warm start's estimate where it has one.
+
+    The discount is held at the configured gamma here (``estimate_gamma`` off): with it free,
+    the rounds on noisy poses let nearly random fits (beta 0.7-0.9) run to gamma 0.97-0.98, where
+    a never-entered tile type reads as strongly avoided and is claimed stuck at std 0.001-0.02
+    (the calibration's validation seed 3004 and test seed 5012 at 0.2-0.4 cell widths; see
+    docs/model.md)."""
+    if problem.config.estimate_gamma:
+        problem = type(problem).create(problem.tile_map, problem.config.with_updates(estimate_gamma=False))
     config = problem.config
     partial = type(problem).create(
         problem.tile_map, config.with_updates(max_iter=min(config.max_iter, EM_PARTIAL_MAX_ITER), uncertainty="none")

@@ -604,6 +604,18 @@ class KernelSolution:
         )
 
 
+RESOLVABLE_ULPS = 1e3
+"""A soft Bellman solve stops at the latest when ``max|T(V) - V|`` is this many ulps of ``max|V|``."""
+
+
+def resolvable_tolerance(tol: float, V_scale: float, gamma: float) -> float:
+    """``tol``, raised to the bound ``gamma / (1 - gamma)`` on a residual of :data:`RESOLVABLE_ULPS`
+    ulps of the value scale ``V_scale`` where it is finer: a nearly random person (beta near 0)
+    planning far ahead has values of 1e5 and more, whose backups float64 resolves only to
+    about 1e-11, so a fixed ``tol`` of 1e-10 would never be met."""
+    return max(tol, RESOLVABLE_ULPS * float(np.finfo(float).eps) * V_scale * gamma / (1.0 - gamma))
+
+
 def solve_kernel(
     kernel: BellmanKernel,
     *,
@@ -619,7 +631,8 @@ def solve_kernel(
     """Soft Bellman fixed point of a kernel by Newton (soft policy iteration) or plain iteration.
 
     Stops when the bound ``gamma / (1 - gamma) * max|T(V) - V|`` on the sup-norm distance
-    of Q to the fixed point is below ``tol``; returns ``Q = Q_V`` (eq. 2.8) of the last
+    of Q to the fixed point is below ``tol`` (or below :func:`resolvable_tolerance` of the
+    values, where ``tol`` is finer than float64 resolves at their scale); returns ``Q = Q_V`` (eq. 2.8) of the last
     V and ``V = soft(Q)``, ``pi = softmax(beta Q)``, which are mutually consistent.
     ``solver``: "newton", "fixed_point" or "auto" (Newton; for Boltzmann only near a
     fixed point of the damped iteration).  ``precond`` (~ the inverse of a nearby
@@ -640,7 +653,7 @@ def solve_kernel(
         diff = TV - V
         residual = float(np.max(np.abs(diff)))
         done = kernel.backups - start
-        if residual * bound <= tol:
+        if residual * bound <= resolvable_tolerance(tol, float(np.max(np.abs(TV))), gamma):
             return KernelSolution(Q, TV, pi, done, True, residual, newton_steps, krylov)
         if done >= max_iter:
             return KernelSolution(Q, TV, pi, done, False, residual, newton_steps, krylov)

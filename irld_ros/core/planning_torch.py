@@ -43,7 +43,16 @@ import torch
 
 from .errors import ParameterError
 from .implicit import KernelAdjoint
-from .planning import DENSE_MAX_STATES, NEWTON_FORCING, NEWTON_SWITCH_BOLTZMANN, SOLVERS, BellmanKernel, KernelSolution, StateLayout
+from .planning import (
+    DENSE_MAX_STATES,
+    NEWTON_FORCING,
+    NEWTON_SWITCH_BOLTZMANN,
+    SOLVERS,
+    BellmanKernel,
+    KernelSolution,
+    StateLayout,
+    resolvable_tolerance,
+)
 
 DTYPE = torch.float64
 TORCH_DEVICES = ("torch-cpu", "cuda")
@@ -299,8 +308,9 @@ def solve_kernel_torch(
         diff = TV - V
         residual = float(diff.abs().max())
         done = tk.backups - start
-        if residual * bound <= tol or done >= max_iter:
-            return TorchSolution(Q, TV, pi, done, residual * bound <= tol, residual, newton_steps, krylov)
+        converged = residual * bound <= resolvable_tolerance(tol, float(TV.abs().max()), gamma)
+        if converged or done >= max_iter:
+            return TorchSolution(Q, TV, pi, done, converged, residual, newton_steps, krylov)
         if not (use_newton and not newton_failed and (not damped or residual < NEWTON_SWITCH_BOLTZMANN)):
             V = V + 0.5 * diff if damped else TV
             continue

@@ -294,6 +294,8 @@ def score_pairs(estimate: Estimate, scenario: CalibrationScenario, classes: np.n
         "inside": inside,
         "beta": estimate.beta,
         "beta_std": estimate.beta_std if np.isfinite(estimate.beta_std) else None,
+        "gamma": estimate.gamma if np.isfinite(estimate.gamma) else None,
+        "gamma_std": estimate.gamma_std if np.isfinite(estimate.gamma_std) else None,
         "wall_time_s": estimate.wall_time_s,
     }
 
