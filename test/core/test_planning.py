@@ -118,3 +118,17 @@ def test_unknown_backup():
     m = designed_map()
     with pytest.raises(ParameterError, match="backup must be one of boltzmann, lse, mellowmax, got 'max'"):
         soft_value_iteration(m.reward_of_state, true_dynamics(m)[m.tile_of_state], successors(m), beta=1.0, gamma=0.9, backup="max")
+
+
+def test_a_nearly_random_far_sighted_person_converges_at_the_resolvable_tolerance():
+    """beta 3e-4 at gamma 0.99 gives values near 5e5, whose backups float64 resolves to ~1e-10: a
+    fixed tol of 1e-10 through the bound gamma / (1 - gamma) was never met (100000 backups)."""
+    from irld_ros.core.planning import BellmanKernel, resolvable_tolerance, solve_kernel
+
+    tile_map = designed_map()
+    R = np.asarray(tile_map.rewards, dtype=np.float64).reshape(-1)
+    kernel = BellmanKernel.from_model(R, true_dynamics(tile_map)[tile_map.tile_of_state], successors(tile_map), 0.99)
+    sol = solve_kernel(kernel, beta=3e-4, backup="lse", tol=1e-10, max_iter=100_000)
+    assert sol.converged and sol.backups < 100
+    assert np.max(np.abs(sol.V)) > 1e5
+    assert resolvable_tolerance(1e-10, 20.0, 0.9) == 1e-10  # ordinary values keep the configured tolerance
