@@ -63,9 +63,11 @@ class EDEstimator:
     def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
         """Maximise eq. 2.10 + log prior over theta (and log beta, logit gamma); the reward is the map's."""
         t0 = time.perf_counter()
+        stats = sufficient_stats(problem.tile_map, data)  # unobserved actions marginalised (:mod:`.latent`)
+        if problem.config.estimate_gamma and all_actions_latent(stats):
+            problem = type(problem).create(problem.tile_map, problem.config.with_updates(estimate_gamma=False))  # docs/model.md
         nuisance = Nuisance.of(problem.config)
         joint = nuisance.size > 0
-        stats = sufficient_stats(problem.tile_map, data)  # unobserved actions marginalised (:mod:`.latent`)
         if warm_start is None and problem.config.backup == "boltzmann":
             warm_start = self.fit(lse_continuation(problem), data)
         warm = warm_start is not None and warm_start.theta.shape == (problem.tile_map.n_tile_types, 5, 5)
