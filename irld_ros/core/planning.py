@@ -604,8 +604,9 @@ class KernelSolution:
         )
 
 
-RESOLVABLE_ULPS = 1e3
-"""A soft Bellman solve stops at the latest when ``max|T(V) - V|`` is this many ulps of ``max|V|``."""
+RESOLVABLE_ULPS = 16.0
+"""A soft Bellman solve stops at the latest when ``max|T(V) - V|`` is this many ulps of ``max|V|`` (a
+backup sums five outcomes: its rounding is a few ulps; 16 keeps tolerances of 1e-12 at values near 20)."""
 
 
 def resolvable_tolerance(tol: float, V_scale: float, gamma: float) -> float:

@@ -126,7 +126,12 @@ class EDEstimator:
                 # computed with it (laplace.policy_hessian's u column) when it is refreshed
                 lag = laplace_info.get("laplace_refreshed") is False and coupling is not None and coupling[0].shape == (t.size,)
                 fresh = beta_coupling(laplace_info) if laplace_info.get("laplace_refreshed") else None
-                H, tail_cov, (C, N) = marginal_neg_hessian(objective, t, nuisance, tail, H_tt, coupling if lag else fresh)
+                # the gamma column lags with H_pi as well (the action likelihood's, by central differences)
+                held = tail_coupling(earlier) if laplace_info.get("laplace_refreshed") is False else None
+                if held is not None and held[0].shape == (t.size, nuisance.size):
+                    (C, N), (H, tail_cov) = held, marginal_information(H_tt, *held, informed=problem.prior.strength)
+                else:
+                    H, tail_cov, (C, N) = marginal_neg_hessian(objective, t, nuisance, tail, H_tt, coupling if lag else fresh)
                 laplace_info.update(tail_coupling=C, tail_curvature=N)
                 if nuisance.beta_index is not None:
                     laplace_info.update(beta_coupling=C[:, 0].copy(), beta_curvature=float(N[0, 0]))
