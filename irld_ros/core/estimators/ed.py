@@ -41,7 +41,7 @@ from .latent import LatentStats, expected_counts, expected_told_apart, make_obje
 from .mle import count_estimate
 from .nuisance import BETA_PRIOR_LOG_STD, Nuisance, marginal_information
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
-from .pooling import pooling_log_prior_per_type
+from .pooling import pooling_floor, pooling_log_prior_per_type
 from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs, count_floor
 
 
@@ -210,6 +210,17 @@ class EDEstimator:
         else:
             counts, told = observed, told_apart_counts(problem, stats)
         floor = count_floor(estimate.probs, estimate.prob_std, counts, problem.config.identifiable_outcomes, told)
+        c = problem.config  # an untaken move's claim is the data's, not the pooling prior's
+        pooled = pooling_floor(
+            estimate.extra.get("neg_hessian"),
+            estimate.probs,
+            estimate.prob_std,
+            counts,
+            c.pooling_strength,
+            problem.prior,
+            c.identifiable_outcomes,
+        )
+        floor = np.maximum(floor, pooled)
         if boundary.any() or latent is not None or (floor > 1.0).any():
             estimate = estimate.widened(problem, factor=floor, withheld=boundary)
         estimate.extra["boundary_withheld"] = boundary.tolist()

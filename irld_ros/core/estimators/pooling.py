@@ -22,10 +22,14 @@ is not pooled: it never moves.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..gridworld import N_OUTCOMES
+
+if TYPE_CHECKING:
+    from ..dynamics import DirichletPrior
 
 N_MOVES = 4
 RELATIVE: np.ndarray = np.array([[a, (a + 1) % 4, (a + 2) % 4, (a + 3) % 4, 4] for a in range(N_MOVES)], dtype=np.int64)
@@ -77,3 +81,43 @@ def pooling_hessian_block() -> np.ndarray:
         block[:, j] = pooling_log_prior(e, 1.0)[1].reshape(-1)
     block.setflags(write=False)
     return block
+
+
+def pooling_floor(
+    neg_hessian: np.ndarray,
+    probs: np.ndarray,
+    prob_std: np.ndarray,
+    counts: np.ndarray,
+    strength: float,
+    prior: DirichletPrior,
+    rule: str = "intended",
+) -> np.ndarray:
+    """(K, A) variance factor >= 1 that makes the claim on an *untaken* move (none of its own
+    transitions, ``counts < 1``, on a tile type with some) no tighter than the evidence
+    without this prior allows: the std the rule reads (``rule``,
+    :func:`~.uncertainty.rule_outcomes`) at least that of the Laplace posterior of
+    ``neg_hessian - strength * (the pooling block of every tile type)``.
+
+    Pooling lets an untaken move borrow the tile type's other moves; that is an assumption
+    about the person (their moves alike), not evidence, and the person with a bad side is
+    the one it is wrong for.  What the person's own choices say about the move (never
+    pressing it where it would help) stays: that is the data's part of the information.
+    A tile type with no transitions at all (an avoided one) is left to the checks at 0 and 1:
+    there the behaviour informs the type as a whole, and pooling spreads it over its moves."""
+    from .uncertainty import laplace_uncertainty, rule_outcomes
+
+    K, A, O = probs.shape
+    n = np.asarray(counts, dtype=np.float64)
+    untaken = (n < 1.0) & (n.sum(axis=1, keepdims=True) >= 1.0)
+    untaken[:, N_MOVES:] = False
+    factor = np.ones((K, A))
+    if strength <= 0 or not untaken.any() or np.shape(neg_hessian) != (K * A * O, K * A * O):
+        return factor
+    H = np.array(neg_hessian, dtype=np.float64, copy=True)
+    m = A * O
+    for k in range(K):
+        H[k * m : (k + 1) * m, k * m : (k + 1) * m] += strength * pooling_hessian_block()  # the block is d^2 log p_pool, <= 0
+    unpooled = laplace_uncertainty(H, probs, prior).prob_std
+    std = rule_outcomes(np.asarray(prob_std, dtype=np.float64), rule)
+    ratio = rule_outcomes(unpooled, rule) / np.maximum(std, 1e-12)
+    return np.where(untaken, np.maximum(ratio**2, 1.0), 1.0)
