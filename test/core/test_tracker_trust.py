@@ -190,6 +190,12 @@ def test_pose_only_labels_go_back_to_the_prior_convention_per_tile_type():
     np.testing.assert_array_equal(canonical_labelling(problem, lambda t: float(np.allclose(t, rotated)), rotated), rotated)
 
 
+def succession_std(p: float, n: float) -> float:
+    """The std of a proportion from n transitions at p with one success and one failure added."""
+    q = (n * p + 1) / (n + 2)
+    return float(np.sqrt(q * (1 - q) / (n + 1)))
+
+
 def test_a_pair_is_claimed_no_tighter_than_its_expected_transitions():
     from irld_ros.core.estimators.uncertainty import count_floor
 
@@ -197,10 +203,28 @@ def test_a_pair_is_claimed_no_tighter_than_its_expected_transitions():
     probs[0, 0] = [0.5, 0.0, 0.0, 0.0, 0.5]
     std = np.full((1, 5, 5), 0.05)
     factor = count_floor(probs, std, np.array([[20.0, 0.0, 0.5, 100.0, 3.0]]))
-    assert factor[0, 0] == pytest.approx((np.sqrt(0.25 / 21) / 0.05) ** 2)  # 0.109 against the Laplace 0.05
+    assert factor[0, 0] == pytest.approx((succession_std(0.5, 20) / 0.05) ** 2)  # 0.109 against the Laplace 0.05
     assert factor[0, 1] == factor[0, 2] == 1.0  # no expected transition: the person's choices alone inform it
-    assert factor[0, 3] == 1.0  # 100 transitions support 0.04 < 0.05
-    assert factor[0, 4] == pytest.approx((np.sqrt(0.16 / 4) / 0.05) ** 2)
+    assert factor[0, 3] == 1.0  # 100 transitions support 0.040 < 0.05
+    assert factor[0, 4] == pytest.approx((succession_std(0.2, 3) / 0.05) ** 2)
+
+
+def test_the_count_bound_does_not_vanish_at_0_and_1():
+    """Calibration test seed 5013, goals-3, 5 demonstrations: land's "down" (intended 0.7)
+    taken 7 times was estimated intended 0.94 and claimed at std 0.085, which
+    sqrt(p (1 - p) / (n + 1)) allowed; 7 of 7 as intended cannot pin a proportion to 0.1."""
+    from irld_ros.core.estimators.uncertainty import count_floor
+
+    probs = np.zeros((1, 5, 5))
+    probs[0, :, STAY] = 1.0
+    probs[0, 1] = [0.037, 0.939, 0.023, 0.0, 0.001]
+    probs[0, 0] = [1.0, 0.0, 0.0, 0.0, 0.0]
+    std = np.full((1, 5, 5), 0.01)
+    factor = count_floor(probs, std, np.array([[7.0, 7.0, 0.0, 0.0, 0.0]]))
+    assert np.sqrt(factor[0, 1]) * 0.01 == pytest.approx(succession_std(0.939, 7)) and succession_std(0.939, 7) > 0.1
+    assert np.sqrt(factor[0, 0]) * 0.01 == pytest.approx(np.sqrt(8 / 81 / 8))  # p = 1 from 7: 0.111, not 0
+    assert all(succession_std(p, n) >= np.sqrt(p * (1 - p) / (n + 1)) for p in np.linspace(0, 1, 11) for n in (1, 7, 50))
+    assert succession_std(0.999, 2000) < 0.001  # many transitions still pin a saturated outcome
 
 
 def test_pose_only_claims_are_bounded_by_the_expected_count_of_their_actions():
@@ -230,8 +254,10 @@ def test_a_transition_two_outcomes_explain_tells_neither_apart():
     counts = np.array([[0.0, 0.0, 0.0, 0.0, 101.0]])
     told = np.zeros((1, 5, 5))
     told[0, STAY] = 101.0 * clear[0]
-    assert count_floor(probs, std, counts)[0, STAY] == 1.0  # 101 transitions would support 0.045
-    assert count_floor(probs, std, counts, apart=told)[0, STAY] == pytest.approx(0.72 * 0.28 / 0.05**2)  # none tells stay from right
+    assert count_floor(probs, std, counts)[0, STAY] == 1.0  # 101 transitions would support 0.044
+    assert count_floor(probs, std, counts, apart=told)[0, STAY] == pytest.approx(
+        succession_std(0.72, 0) ** 2 / 0.05**2
+    )  # none tells stay from right
 
 
 def test_a_wall_bump_stay_is_not_claimed_from_noisy_poses():

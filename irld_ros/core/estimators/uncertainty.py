@@ -126,10 +126,15 @@ def count_floor(
 ) -> np.ndarray:
     """(K, A) variance factor >= 1 that makes each pair's claim no tighter than its own
     expected transitions allow: the std of each outcome the rule reads (:func:`rule_outcomes`)
-    at least ``sqrt(p (1 - p) / (n + 1))``, that of a proportion from ``n`` transitions, for
-    the pairs with ``counts >= COUNT_FLOOR_MIN`` (K, A) expected transitions.  ``n`` is
-    ``apart`` (K, A, O) where given, the transitions that tell each outcome apart
-    (:func:`told_apart`; :func:`~.latent.told_apart_counts`), else ``counts``.
+    at least ``sqrt(q (1 - q) / (n + 1))``, that of a proportion from ``n`` transitions, at
+    ``q = (n p + 1) / (n + 2)``, the estimate ``p`` with one success and one failure added
+    (Laplace's rule of succession), for the pairs with ``counts >= COUNT_FLOOR_MIN`` (K, A)
+    expected transitions.  ``n`` is ``apart`` (K, A, O) where given, the transitions that
+    tell each outcome apart (:func:`told_apart`; :func:`~.latent.told_apart_counts`), else
+    ``counts``.  ``q`` is ``p`` moved toward 1/2, so the bound is at least the plain
+    ``p (1 - p) / (n + 1)`` everywhere and, unlike it, does not vanish as ``p`` reaches 0
+    or 1: 7 transitions that all went as intended allow std 0.11 on the intended outcome,
+    not 0 (a pair taken 7 times, intended 0.7, was claimed at 0.94 with std 0.085).
 
     Where the transitions are inferred (actions marginalised, cells uncertain), the Laplace
     curvature of the marginal likelihood at one labelling of them can be far tighter than
@@ -138,12 +143,13 @@ def count_floor(
     only as far as the behaviour model does (beta, gamma, the reward; docs/model.md has a
     pair taken 3 times claimed at std 0.045, TV 0.42 off).  So every pair with transitions
     is bounded by its counts, and only pairs with none are informed by the person's choices
-    alone, which no count bounds (an avoided pit).  A saturated outcome (p near 0 or 1) has
-    a floor near 0: the checks at 0 and 1 (:func:`~.ed.boundary_ambiguity`) bound those."""
+    alone, which no count bounds (an avoided pit): the checks at 0 and 1
+    (:func:`~.ed.boundary_ambiguity`) bound those."""
     p = np.asarray(probs, dtype=np.float64)
     n = np.asarray(counts, dtype=np.float64)
     told = n[:, :, None] if apart is None else np.asarray(apart, dtype=np.float64)
-    floor = np.sqrt(p * (1.0 - p) / (told + 1.0))
+    q = (told * p + 1.0) / (told + 2.0)
+    floor = np.sqrt(q * (1.0 - q) / (told + 1.0))
     std = np.asarray(prob_std, dtype=np.float64)
     ratio = np.where(np.isfinite(std), floor / np.maximum(std, 1e-12), 1.0)
     factor = rule_outcomes(ratio, outcomes) ** 2
