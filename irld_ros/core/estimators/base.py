@@ -52,6 +52,14 @@ class IRLDProblem:
         prior = make_prior(tile_map.n_tile_types, kind=config.prior_kind, strength=config.prior_strength, slip=config.prior_slip)
         return IRLDProblem(tile_map, config, prior, successor_table(tile_map))
 
+    def with_gamma_held(self) -> IRLDProblem:
+        """This problem with the discount held at the configured gamma (``estimate_gamma``
+        off), as the fits hold it where the actions or the cells are latent (pose-only,
+        noisy poses): docs/model.md, "Discount: gamma estimated"."""
+        if not self.config.estimate_gamma:
+            return self
+        return type(self).create(self.tile_map, self.config.with_updates(estimate_gamma=False))
+
     @property
     def R(self) -> np.ndarray:
         """Known reward per state (S,)."""

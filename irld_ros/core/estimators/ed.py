@@ -64,8 +64,8 @@ class EDEstimator:
         """Maximise eq. 2.10 + log prior over theta (and log beta, logit gamma); the reward is the map's."""
         t0 = time.perf_counter()
         stats = sufficient_stats(problem.tile_map, data)  # unobserved actions marginalised (:mod:`.latent`)
-        if problem.config.estimate_gamma and all_actions_latent(stats):
-            problem = type(problem).create(problem.tile_map, problem.config.with_updates(estimate_gamma=False))  # docs/model.md
+        if all_actions_latent(stats):
+            problem = problem.with_gamma_held()
         nuisance = Nuisance.of(problem.config)
         joint = nuisance.size > 0
         if warm_start is None and problem.config.backup == "boltzmann":

@@ -84,7 +84,7 @@ def pooling_hessian_block() -> np.ndarray:
 
 
 def pooling_floor(
-    neg_hessian: np.ndarray,
+    neg_hessian: np.ndarray | None,
     probs: np.ndarray,
     prob_std: np.ndarray,
     counts: np.ndarray,
@@ -111,8 +111,8 @@ def pooling_floor(
     untaken = (n < 1.0) & (n.sum(axis=1, keepdims=True) >= 1.0)
     untaken[:, N_MOVES:] = False
     factor = np.ones((K, A))
-    if strength <= 0 or not untaken.any() or np.shape(neg_hessian) != (K * A * O, K * A * O):
-        return factor
+    if neg_hessian is None or strength <= 0 or not untaken.any() or np.shape(neg_hessian) != (K * A * O, K * A * O):
+        return factor  # no information computed (uncertainty: none): nothing to bound
     H = np.array(neg_hessian, dtype=np.float64, copy=True)
     m = A * O
     for k in range(K):
