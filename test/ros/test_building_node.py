@@ -88,12 +88,14 @@ def test_a_building_map_file_publishes_the_person_grid_and_the_nav2_grid(tmp_pat
 
 
 @pytest.mark.slow
-def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives(tmp_path):
+@pytest.mark.parametrize("seed", [3, 7, 11])
+def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives(tmp_path, seed):
     """Warm updates during the replay (every 150 transitions) may stop elsewhere in a flat
     region; once the data stop, the node refits them from scratch (refit_when_idle) and
     publishes the capability values and flags of ``irld-ros estimate`` on the same bag, and
     on ``~/capability_map_fine`` every free pixel of the stairs region shows the stairs'
-    value: at least 80 (the person avoids them, stuck) where offline identifies them."""
+    value: at least 80 (the person avoids them, stuck) where offline identifies them.
+    Three people of 50 episodes each on the depot (floor, slow, stairs)."""
     from ros_util import replay_into_node
 
     from irld_ros.bags.demonstrations import read_demonstrations
@@ -102,7 +104,7 @@ def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives
     from irld_ros.node.capability import capability_grid
 
     bag = tmp_path / "depot.mcap"
-    simulate_to_bag(SimulationSettings(map=str(BUILDING), seed=3, demos=20), bag)
+    simulate_to_bag(SimulationSettings(map=str(BUILDING), seed=seed, demos=50), bag)
     run = run_bag(bag)
     assert run.truth is not None
     demos = read_demonstrations(bag)
@@ -139,7 +141,8 @@ def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives
         placement = load_map(BUILDING).placement
         assert placement is not None and placement.fine_tiles is not None
         stairs = tile_map.tile_names.index("stairs")
-        assert (offline[tile_map.tiles == stairs] >= 80).all(), "offline identifies the stuck stairs (seed 3, 20 episodes)"
+        known = offline[tile_map.tiles == stairs]
+        assert (known >= 80).all() or (known == -1).all(), f"offline publishes the stairs stuck or unknown (seed {seed})"
         free = (placement.fine.values != OCCUPIED) & (placement.fine.values != UNKNOWN)
         stairs_px = free & (placement.fine_tiles == stairs)
         assert stairs_px.sum() > 1000
@@ -153,6 +156,12 @@ def test_after_a_replay_the_node_publishes_what_the_offline_fit_of_the_bag_gives
 
         wait_for(fine_matches, 30, "the fine map of the last capability map", detail=fine_now)
         fine = fine_now()
-        assert fine is not None and (fine[stairs_px] >= 80).all(), np.unique(fine[stairs_px])
+        # stuck where offline identifies them, else unknown: never the floor's value
+        grid = published()
+        assert grid is not None and fine is not None
+        node_stairs = int(grid[tile_map.tiles == stairs][0])
+        assert (node_stairs >= 80) == (known[0] >= 80) and (fine[stairs_px] == node_stairs).all(), np.unique(fine[stairs_px])
+        if seed == 3:
+            assert known[0] >= 80, "offline identifies the stuck stairs (seed 3, 50 episodes)"
     finally:
         spinner.close()
