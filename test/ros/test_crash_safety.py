@@ -34,9 +34,6 @@ def _args(state, method: str) -> list[str]:
         f"state_dir:={state}",
         "-p",
         "diagnostics_period:=0.1",
-        # ED with beta given, no pooling and no Dirichlet prior: an update of several seconds on this
-        # small map (a flat prior leaves L-BFGS a long way to go), slow enough to be caught running
-        *(["-p", "estimate_beta:=false", "-p", "pooling_strength:=0.0", "-p", "prior_strength:=0.0"] if method == "ed" else []),
     ]
 
 
@@ -125,18 +122,19 @@ def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
         assert listener.diag()["accepted_transitions"] == str(n1)
         kill()
 
-        # 2. ED (slow): SIGKILL while an update runs
-        listener = start("ed")
+        # 2. the neural method (slow: an update of 3-5 s on this small map, where ED's takes 0.05 s and is
+        # rarely caught running): SIGKILL while an update runs
+        listener = start("neural")
         wait_for(lambda: listener.person_model, 20, "the republished estimate")
         assert list(listener.person_model[0].probs) == published
         second = _episodes(sim.transitions, 20, 30)
         person.publish_all(second)
         n2 = n1 + len(second)
         wait_for(lambda: listener.diag().get("accepted_transitions") == str(n2), 20, "the second batch accepted")
-        wait_for(lambda: listener.diag().get("update_running") == "true", 30, "an ED update to be running")
+        wait_for(lambda: listener.diag().get("update_running") == "true", 30, "a neural update to be running")
         kill()
         on_disk = json.loads((state / "estimate.json").read_text())
-        listener = start("ed")
+        listener = start("neural")
         wait_for(
             lambda: listener.person_model and listener.diag().get("buffered_transitions"),
             20,
@@ -149,7 +147,7 @@ def test_sigkill_between_and_during_updates_loses_nothing(tmp_path):
             # the node republishes the snapshot at once and, since its buffer holds transitions the
             # snapshot did not use, updates at start-up; a latched subscriber may hear only that update
             wait_for(lambda: listener.diag().get("estimate_seq") == str(n2 - 1), 60, "the start-up update on every transition")
-        elif on_disk["last_seq"] == n1 - 1:  # no ED update finished before the kill: the MLE estimate
+        elif on_disk["last_seq"] == n1 - 1:  # no neural update finished before the kill: the MLE estimate
             assert list(first) == published
         assert listener.diag()["buffered_transitions"] == str(n2), "every accepted transition survives SIGKILL"
 
