@@ -172,7 +172,7 @@ class CandidateEDObjective(EDObjective):
         first = super().__call__(theta, R, need_grad=False, **options)
         value, _, N_hat = task_marginal(first.vi.pi, self.candidates)
         # the marginal likelihood counts log sum_g rho_g exp(A) for the N_hat log pi the ED value counted
-        out = self._with_posterior_counts(theta, R, N_hat, options) if need_grad else first
+        out = self._with_posterior_counts(theta, R, N_hat, options, first) if need_grad else first
         out.terms["action"] += value
         out.terms["total"] = out.terms["action"] + out.terms["transition"] + out.terms["prior"]
         out.value = out.terms["total"]

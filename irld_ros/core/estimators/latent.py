@@ -193,7 +193,7 @@ class LatentEDObjective(EDObjective):
         out = first
         if need_grad:
             # the marginal likelihood counts log P(s'|s) for the N_hat log pi the ED value counted
-            out = self._with_posterior_counts(theta, R, N_hat, options)
+            out = self._with_posterior_counts(theta, R, N_hat, options, first)
             out.grad_theta = out.grad_theta + grad_T
         out.terms["transition"] += value
         out.terms["total"] = out.terms["action"] + out.terms["transition"] + out.terms["prior"]

@@ -197,14 +197,16 @@ class EDObjective:
         N = self._N_data if N_hat is None else self._N_data + np.ascontiguousarray(N_hat[self.layout.order].T)
         self._N, self._N_s = N, N.sum(axis=0)
 
-    def _with_posterior_counts(self, theta: np.ndarray, R: np.ndarray | None, N_hat: np.ndarray, options: dict[str, Any]) -> ObjectiveValue:
+    def _with_posterior_counts(
+        self, theta: np.ndarray, R: np.ndarray | None, N_hat: np.ndarray, options: dict[str, Any], first: ObjectiveValue
+    ) -> ObjectiveValue:
         """The ED value and exact gradient with the action counts ``N + N_hat`` (posterior counts
-        of what the data do not show), solved from the fixed point the last evaluation stored,
-        with ``N_hat``'s own ``log pi`` term taken out of the action term: the gradient of a
-        marginal likelihood by Fisher's identity, whose value the caller adds.  Counts as no
-        extra evaluation."""
-        if options.get("update_warm_start", True):
-            options = {**options, "V0": None}  # start at the fixed point the first solve stored
+        of what the data do not show), solved from ``first``'s fixed point (the evaluation
+        that gave ``N_hat``; the counts do not change the soft Bellman equation, so its solve
+        starts converged, whether or not ``first`` moved the warm start), with ``N_hat``'s own
+        ``log pi`` term taken out of the action term: the gradient of a marginal likelihood by
+        Fisher's identity, whose value the caller adds.  Counts as no extra evaluation."""
+        options = {**options, "V0": first.solution.V}
         self._set_counts(N_hat)
         try:
             out = EDObjective.__call__(self, theta, R, need_grad=True, **options)
