@@ -43,6 +43,7 @@ from ..core.maps.nav2 import OCCUPIED  # noqa: E402
 from ..core.metrics import tile_tv  # noqa: E402
 from ..node.capability import capability_grid  # noqa: E402
 from .plots import save_figure  # noqa: E402
+from .provenance import code_stamp
 from .tabular import ExperimentSettings  # noqa: E402
 
 TRUTH_FLOOR = 1e-6
@@ -130,7 +131,7 @@ def run_building(settings: ExperimentSettings, out: Path | None = None, *, figur
         record, context = run_seed(settings, seed, **config)
         records.append(record)
         first = first or context
-    results = {"settings": asdict(settings) | {"estimator": config}, "runs": records, "summary": summarize(records)}
+    results = {"code": code_stamp(), "settings": asdict(settings) | {"estimator": config}, "runs": records, "summary": summarize(records)}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "results.json").write_text(json.dumps(results, indent=1))

@@ -55,6 +55,7 @@ from ..core.json_file import write_json
 from ..core.maps.checks import build_map
 from ..core.metrics import tv_distance
 from ..node.capability import intended_move_probability, tile_capability
+from .provenance import code_stamp
 from .tracker_inputs import TrackerInput, fit_input, fit_with_goals
 
 VARIANTS = ("ed", "ed-thesis", "ed-unpooled", "ed-oracle")
@@ -480,7 +481,7 @@ def run_calibration(
     for that row are the held-out measure of the chosen rule.
     """
     settings.validate()
-    results: dict[str, Any] = {"settings": asdict(settings), "splits": {}}
+    results: dict[str, Any] = {"code": code_stamp(), "settings": asdict(settings), "splits": {}}
     from functools import partial
 
     from .fleet import fleet_map

@@ -34,6 +34,7 @@ from ..core.json_file import write_json
 from ..core.metrics import dynamics_error, prior_shift, score, tv_distance
 from ..core.scenarios import PersonModel
 from .neural_thesis import THESIS_ALGORITHMS, ThesisEstimator, ThesisSettings, algorithm_settings
+from .provenance import code_stamp
 from .tabular import summarize
 
 ALGORITHMS = FAULT_LINE_ALGORITHMS
@@ -288,7 +289,7 @@ def run_fault_lines(settings: FaultLineSettings, out: Path | None = None, *, pro
             extra_runs["br_theta_only"] = rec
             estimates0["BR_theta only"] = est
             bar.update(1)
-    results: dict[str, Any] = {"settings": asdict(settings), "runs": runs, "summary": summarize(runs)}
+    results: dict[str, Any] = {"code": code_stamp(), "settings": asdict(settings), "runs": runs, "summary": summarize(runs)}
     results["fault_lines"] = measure_fault_lines(settings, ctx0, runs, extra_runs)
     if "rho_sweep" in extra_runs:
         results["rho_sweep_runs"] = [dict(rec, rho=rho) for rho, rec in extra_runs["rho_sweep"]]

@@ -54,6 +54,7 @@ from ..core.metrics import tv_distance
 from ..core.population import CLAIM_PROBABILITY, PersonSummary, PopulationModel, fit_population, row_posteriors, with_population
 from ..node.capability import intended_move_probability, tile_capability
 from .calibration import CAPABILITY_TOLERANCE, FALSE_IDENTIFIABLE_TV, TEST_FIRST_SEED, draw_map, partial_table, rejected_tile_types
+from .provenance import code_stamp
 
 CLAIM_PROBABILITIES = (CLAIM_PROBABILITY, 0.9)
 """The population part's posterior probability a row needs (the default first), each scored."""
@@ -277,7 +278,7 @@ def run_population_study(
     from .fleet import fleet_map
 
     settings.validate()
-    results: dict[str, Any] = {"settings": asdict(settings), "sites": []}
+    results: dict[str, Any] = {"code": code_stamp(), "settings": asdict(settings), "sites": []}
     for name, seed, tile_map in site_maps(settings):
         base = 100_000 * (seed - settings.first_seed + 1) + seed
         fits = fleet_map(

@@ -24,6 +24,7 @@ from ..core.estimators.selection import score_prior_strengths
 from ..core.json_file import write_json
 from ..core.metrics import dynamics_error, tile_tv
 from ..core.scenarios import PersonModel
+from .provenance import code_stamp
 
 DEFAULT_STRENGTHS = (0.01, 0.03, 0.1, 0.2, 0.3, 0.5, 1.0, 3.0)
 
@@ -116,7 +117,7 @@ def run_prior_study(
     settings.validate()
     seeds = range(settings.first_seed, settings.first_seed + settings.seeds)
     runs = [study_seed(settings, seed) for seed in tqdm(seeds, desc=f"prior study {settings.map}", disable=not progress, unit="seed")]
-    results = {"settings": asdict(settings), "runs": runs, "summary": summarize(settings, runs)}
+    results = {"code": code_stamp(), "settings": asdict(settings), "runs": runs, "summary": summarize(settings, runs)}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "results.json", results)

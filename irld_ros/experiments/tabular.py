@@ -22,6 +22,7 @@ from ..core.estimators import IRLDProblem, SufficientStats, make_estimator
 from ..core.json_file import write_json
 from ..core.metrics import score
 from ..core.scenarios import PersonModel
+from .provenance import code_stamp
 
 
 @dataclass
@@ -136,7 +137,7 @@ def run_experiment(settings: ExperimentSettings, out: Path | None = None, *, pro
             runs.extend(records)
             if first_context is None:
                 first_context = context
-    results = {"settings": asdict(settings), "runs": runs, "summary": summarize(runs)}
+    results = {"code": code_stamp(), "settings": asdict(settings), "runs": runs, "summary": summarize(runs)}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "results.json", results)

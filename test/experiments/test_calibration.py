@@ -24,6 +24,7 @@ from irld_ros.experiments.calibration import (
     study_seed,
     summarize,
 )
+from irld_ros.experiments.provenance import source_digest
 
 QUICK_INPUTS = ("exact", "noise-0.2", "rate-10", "goals-3", "goals-3-candidates")
 """One input class of each way the study delivers data (cells, noisy poses, a bag at a rate,
@@ -48,6 +49,7 @@ def test_the_quick_run_writes_results_and_a_reliability_diagram(tmp_path, capsys
             assert set(s["classes"]) == set(CLASSES)
             assert sum(c["pairs"] for c in s["classes"].values()) == s["pairs"]
     assert set(results["std_limit"]) == {"ed", "ed-thesis"}
+    assert results["code"]["source_sha256"] == source_digest()  # the code that made it
     table = capsys.readouterr().out
     assert "false" in table and "cov90" in table and "identifiable_std chosen on validation" in table
 
