@@ -287,6 +287,26 @@ def test_pose_only_a_moving_stay_that_a_swap_explains_is_not_claimed():
     assert same[land, STAY] and not worse.any()
 
 
+def test_pose_only_claims_that_another_plausible_gamma_overturns_are_withheld():
+    """Seed 3018 (validation), pose-only: the person plans at gamma 0.8 against the held 0.9,
+    and the fit claimed stairs "right" 0.39 in TV from the truth (std 0.08).  Refitted warm at
+    the prior's one-sigma gammas (0.77, 0.96) it moves by 0.55: withheld, while the claims
+    that hold at either horizon (land "up", "right"; ice "up") stay."""
+    from irld_ros.core.estimators.ed import EDEstimator
+
+    sc = calibration_scenario(3018, demos=30, length=15)
+    problem = IRLDProblem.create(sc.tile_map, variant_config("ed", sc))
+    data = sc.simulation.transitions.without_actions()
+    stairs, land, right = sc.tile_map.tile_names.index("stairs"), sc.tile_map.tile_names.index("land"), 1
+    unchecked = EDEstimator(check_held_gamma=False).fit(problem, data)
+    est = EDEstimator().fit(problem, data)
+    assert unchecked.action_identifiable[stairs, right] and tv_distance(unchecked.probs, sc.true_probs)[stairs, right] > 0.2
+    assert est.extra["held_gamma_withheld"][stairs][right] and not est.action_identifiable[stairs, right]
+    assert not (est.action_identifiable & (tv_distance(est.probs, sc.true_probs) > 0.2)).any()
+    kept = unchecked.action_identifiable & ~np.asarray(est.extra["held_gamma_withheld"], dtype=bool)
+    assert kept[land, :2].all() and np.array_equal(est.action_identifiable, kept)
+
+
 def test_claims_from_noisy_poses_take_the_stricter_std_limit():
     """Test seed 5019 at 0.5 cell widths: land's "right" (right 0.5 / stay 0.5) is estimated at
     right 0.57 / down 0.14 / stay 0.22 (TV 0.28), the stay split with its neighbour "down",

@@ -39,7 +39,7 @@ from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditi
 from .laplace import adjoint_neg_hessian, lagged_neg_hessian
 from .latent import LatentStats, expected_counts, expected_told_apart, make_objective, sufficient_stats, told_apart_counts
 from .mle import count_estimate
-from .nuisance import BETA_PRIOR_LOG_STD, Nuisance, marginal_information
+from .nuisance import BETA_PRIOR_LOG_STD, GAMMA_PRIOR_LOGIT_STD, GAMMA_RANGE, Nuisance, logit, marginal_information
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from .pooling import pooling_floor, pooling_log_prior_per_type
 from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs, count_floor
@@ -56,9 +56,13 @@ def lse_continuation(problem: IRLDProblem) -> IRLDProblem:
 
 
 class EDEstimator:
-    """Tabular ED with exact implicit gradients."""
+    """Tabular ED with exact implicit gradients; ``check_held_gamma``: where gamma is held
+    (every action latent), withhold the claims that rest on it (:func:`held_gamma_sensitive`)."""
 
     name = "ed"
+
+    def __init__(self, check_held_gamma: bool = True) -> None:
+        self.check_held_gamma = check_held_gamma
 
     def fit(self, problem: IRLDProblem, data: Transitions, warm_start: Estimate | None = None) -> Estimate:
         """Maximise eq. 2.10 + log prior over theta (and log beta, logit gamma); the reward is the map's."""
@@ -201,6 +205,10 @@ class EDEstimator:
         if relabel:
             data_at_fit = lambda t: data_terms(objective(t, need_grad=False, update_warm_start=False).terms)  # noqa: E731
             boundary |= moving_stay_swapped(theta, flags, data_at_fit, problem.config.identifiable_std)
+            if self.check_held_gamma:
+                sensitive = held_gamma_sensitive(problem, data, estimate, flags)
+                estimate.extra["held_gamma_withheld"] = sensitive.tolist()
+                boundary |= sensitive
         # no claim on a taken pair tighter than its own transitions (actions inferred: their expected counts)
         latent = stats if isinstance(stats, LatentStats) and stats.latent_count.size else None
         if latent is not None:
@@ -520,6 +528,38 @@ def boundary_ambiguity(
             if value(trial) >= best - AMBIGUITY_NATS:
                 out[k] |= far
     return out
+
+
+HELD_GAMMA_LOGIT_SHIFT = GAMMA_PRIOR_LOGIT_STD
+""":func:`held_gamma_sensitive` refits at the held gamma moved this far either way in logit
+gamma: the one-sigma horizons of the prior a free gamma has (0.77 and 0.96 around 0.9)."""
+
+
+def held_gamma_sensitive(problem: IRLDProblem, data: Transitions, estimate: Estimate, flags: np.ndarray) -> np.ndarray:
+    """(K, A) bool: the flagged pairs whose outcome probabilities move by more than the
+    probes' reach (``2 * identifiable_std`` + :data:`BOUNDARY_MARGIN` in TV) when the fit is
+    rerun, warm from ``estimate`` and without uncertainty, at gamma
+    ``logit^-1(logit gamma -+ HELD_GAMMA_LOGIT_SHIFT)``.
+
+    Where every action is latent the fit holds gamma (docs/model.md, "Discount: gamma
+    estimated"): the data cannot tell the horizon, so a claim that another plausible horizon
+    overturns is the held gamma's, not the data's.  Every false claim of the calibration's
+    latent-action classes was a person planning at 0.8 or 0.95 against the held 0.9, the
+    fit's beta off by a factor of 2-4 with it; marginalising gamma in the Laplace step
+    widened none of their stds by more than 0.004, the refit moved two of them (stairs of
+    validation seed 3018 and test seed 5003 at 200 demonstrations) by 0.55 and 0.32."""
+    c = problem.config
+    out = np.zeros(flags.shape, dtype=bool)
+    if not flags.any():
+        return out
+    reach = 2.0 * c.identifiable_std + BOUNDARY_MARGIN
+    lo, hi = logit(GAMMA_RANGE[0]), logit(GAMMA_RANGE[1])
+    for shift in (-HELD_GAMMA_LOGIT_SHIFT, HELD_GAMMA_LOGIT_SHIFT):
+        gamma = float(1.0 / (1.0 + np.exp(-np.clip(logit(c.gamma) + shift, lo, hi))))
+        other = IRLDProblem.create(problem.tile_map, c.with_updates(gamma=gamma, estimate_gamma=False, uncertainty="none"))
+        alt = EDEstimator(check_held_gamma=False).fit(other, data, warm_start=estimate)
+        out |= 0.5 * np.abs(alt.probs - estimate.probs).sum(axis=2) > reach
+    return out & flags
 
 
 def data_terms(terms: dict[str, float]) -> float:
