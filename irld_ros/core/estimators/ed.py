@@ -34,12 +34,13 @@ from scipy.optimize import OptimizeResult
 from ..demos import Transitions
 from ..dynamics import logits_from_probs, outcome_probs
 from ..gridworld import N_OUTCOMES, STAY
+from ..metrics import tv_distance
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
 from .laplace import adjoint_neg_hessian, lagged_neg_hessian
 from .latent import LatentStats, expected_counts, expected_told_apart, make_objective, sufficient_stats, told_apart_counts
 from .mle import count_estimate
-from .nuisance import BETA_PRIOR_LOG_STD, GAMMA_PRIOR_LOGIT_STD, GAMMA_RANGE, Nuisance, logit, marginal_information
+from .nuisance import BETA_PRIOR_LOG_STD, GAMMA_PRIOR_LOGIT_STD, Nuisance, logit, marginal_information
 from .objective import PROBE_ADJOINT_RTOL, PROBE_MAX_BACKUPS, PROBE_VI_TOL, EDObjective
 from .pooling import pooling_floor, pooling_log_prior_per_type
 from .uncertainty import AMBIGUITY_NATS, ambiguity_gap, ambiguous_pairs, count_floor
@@ -454,6 +455,13 @@ BOUNDARY_MARGIN = 0.01
 """:func:`boundary_ambiguity` probes this much beyond ``2 * identifiable_std`` in TV."""
 
 
+def probe_reach(identifiable_std: float) -> float:
+    """How far in TV a claim's checks move or compare it: ``2 * identifiable_std`` +
+    :data:`BOUNDARY_MARGIN` (:func:`boundary_ambiguity`, :func:`moving_stay_swapped`,
+    :func:`held_gamma_sensitive`)."""
+    return 2.0 * identifiable_std + BOUNDARY_MARGIN
+
+
 def direct_counts(problem: IRLDProblem, stats: SufficientStats) -> np.ndarray:
     """(K, A) weighted number of transitions with the action observed per (tile type, action)."""
     K = problem.tile_map.n_tile_types
@@ -501,7 +509,7 @@ def boundary_ambiguity(
     stays[STAY] = 1.0
     targets = [problem.prior.mean, np.broadcast_to(stays, probs.shape), np.full(probs.shape, 1.0 / N_OUTCOMES)]
     best = value(theta)
-    reach = 2.0 * c.identifiable_std + BOUNDARY_MARGIN
+    reach = probe_reach(c.identifiable_std)
     for k, a in zip(*np.nonzero(flags & (counts < BOUNDARY_COUNT))):
         nearest: tuple[float, np.ndarray] | None = None  # the trial J excludes least
         for target in targets:
@@ -537,7 +545,7 @@ gamma: the one-sigma horizons of the prior a free gamma has (0.77 and 0.96 aroun
 
 def held_gamma_sensitive(problem: IRLDProblem, data: Transitions, estimate: Estimate, flags: np.ndarray) -> np.ndarray:
     """(K, A) bool: the flagged pairs whose outcome probabilities move by more than the
-    probes' reach (``2 * identifiable_std`` + :data:`BOUNDARY_MARGIN` in TV) when the fit is
+    probes' reach (:func:`probe_reach` in TV) when the fit is
     rerun, warm from ``estimate`` and without uncertainty, at gamma
     ``logit^-1(logit gamma -+ HELD_GAMMA_LOGIT_SHIFT)``.
 
@@ -552,13 +560,13 @@ def held_gamma_sensitive(problem: IRLDProblem, data: Transitions, estimate: Esti
     out = np.zeros(flags.shape, dtype=bool)
     if not flags.any():
         return out
-    reach = 2.0 * c.identifiable_std + BOUNDARY_MARGIN
-    lo, hi = logit(GAMMA_RANGE[0]), logit(GAMMA_RANGE[1])
+    g0 = logit(c.gamma)
+    held = Nuisance(None, g0)  # gamma from logit gamma, clipped to GAMMA_RANGE as a free gamma is
     for shift in (-HELD_GAMMA_LOGIT_SHIFT, HELD_GAMMA_LOGIT_SHIFT):
-        gamma = float(1.0 / (1.0 + np.exp(-np.clip(logit(c.gamma) + shift, lo, hi))))
+        _, gamma = held.values(np.array([g0 + shift]))
         other = IRLDProblem.create(problem.tile_map, c.with_updates(gamma=gamma, estimate_gamma=False, uncertainty="none"))
         alt = EDEstimator(check_held_gamma=False).fit(other, data, warm_start=estimate)
-        out |= 0.5 * np.abs(alt.probs - estimate.probs).sum(axis=2) > reach
+        out |= tv_distance(alt.probs, estimate.probs) > probe_reach(c.identifiable_std)
     return out & flags
 
 
@@ -584,7 +592,7 @@ def moving_stay_swapped(theta: np.ndarray, flags: np.ndarray, data_value: Callab
     probs = outcome_probs(theta)
     staying = np.full(N_OUTCOMES, (1.0 - BLOCKED_STAY_PROB) / (N_OUTCOMES - 1))
     staying[STAY] = BLOCKED_STAY_PROB
-    moving = flags[:, STAY] & (1.0 - probs[:, STAY, STAY] > 2.0 * std_limit + BOUNDARY_MARGIN)
+    moving = flags[:, STAY] & (1.0 - probs[:, STAY, STAY] > probe_reach(std_limit))
     if not moving.any():
         return out
     at_fit = data_value(theta)
