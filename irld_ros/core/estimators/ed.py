@@ -34,7 +34,6 @@ from scipy.optimize import OptimizeResult
 from ..demos import Transitions
 from ..dynamics import logits_from_probs, outcome_probs
 from ..gridworld import N_OUTCOMES, STAY
-from ..metrics import tv_distance
 from .base import Estimate, IRLDProblem, SufficientStats
 from .fitting import PRECONDITIONER_FLOOR, assemble_estimate, hessian_preconditioner, lbfgs_maximize, stats_preconditioner
 from .laplace import adjoint_neg_hessian, lagged_neg_hessian
@@ -566,7 +565,9 @@ def held_gamma_sensitive(problem: IRLDProblem, data: Transitions, estimate: Esti
         _, gamma = held.values(np.array([g0 + shift]))
         other = IRLDProblem.create(problem.tile_map, c.with_updates(gamma=gamma, estimate_gamma=False, uncertainty="none"))
         alt = EDEstimator(check_held_gamma=False).fit(other, data, warm_start=estimate)
-        out |= tv_distance(alt.probs, estimate.probs) > probe_reach(c.identifiable_std)
+        out |= 0.5 * np.abs(alt.probs - estimate.probs).sum(axis=2) > probe_reach(
+            c.identifiable_std
+        )  # TV (core.metrics imports the estimators)
     return out & flags
 
 
