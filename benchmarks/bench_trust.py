@@ -168,16 +168,20 @@ def summarise(directory: Path, labels: list[str], out: Path) -> str:
     """Medians over the alternating runs ``trust_<label>_<i>.json`` of each label in
     ``directory``: written to ``out`` (JSON) and returned as a markdown table."""
     runs = {label: [json.loads(f.read_text()) for f in sorted(directory.glob(f"trust_{label}_*.json"))] for label in labels}
-    names = [r["row"] for r in next(iter(runs.values()))[0]["rows"]]
+    names: list[str] = []  # every row of any label, in the order first seen; rows matched by name
+    for row in (r["row"] for records in runs.values() for rec in records for r in rec["rows"]):
+        names += [] if row in names else [row]
     table: dict[str, dict] = {}
     for label, records in runs.items():
+        by_name = [{r["row"]: r for r in rec["rows"]} for rec in records]
         table[label] = {
             "runs": len(records),
             "load_1min": [r.get("load_1min") for r in records],
             "each": [rec["rows"] for rec in records],
             "rows": {
-                name: {key: statistics.median(rec["rows"][i][key] for rec in records) for key in ("seconds", "cpu_seconds")}
-                for i, name in enumerate(names)
+                name: {key: statistics.median(rows[name][key] for rows in by_name) for key in ("seconds", "cpu_seconds")}
+                for name in names
+                if by_name and all(name in rows for rows in by_name)
             },
         }
     out.write_text(json.dumps(table, indent=2))
@@ -185,7 +189,10 @@ def summarise(directory: Path, labels: list[str], out: Path) -> str:
     lines = [f"| row | {head} |", "|---|" + "---|" * len(labels)]
     for name in names:
         cells = " | ".join(
-            f"{table[label]['rows'][name]['seconds']:.2f} ({table[label]['rows'][name]['cpu_seconds']:.2f})" for label in labels
+            f"{table[label]['rows'][name]['seconds']:.2f} ({table[label]['rows'][name]['cpu_seconds']:.2f})"
+            if name in table[label]["rows"]
+            else "-"
+            for label in labels
         )
         lines.append(f"| {name} | {cells} |")
     loads = "; ".join(f"{label}: {', '.join(f'{x:.1f}' for x in table[label]['load_1min'] if x is not None)}" for label in labels)

@@ -583,7 +583,7 @@ def fit_with_pose_noise(
     a never-entered tile type reads as strongly avoided and is claimed stuck at std 0.001-0.02
     (the calibration's validation seed 3004 and test seed 5012 at 0.2-0.4 cell widths; see
     docs/model.md)."""
-    problem = problem.with_gamma_held()
+    problem = problem.with_transitions_inferred()
     config = problem.config
     partial = type(problem).create(
         problem.tile_map, config.with_updates(max_iter=min(config.max_iter, EM_PARTIAL_MAX_ITER), uncertainty="none")

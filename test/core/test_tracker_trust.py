@@ -172,6 +172,63 @@ def test_the_boundary_check_withholds_a_saturated_pair_that_j_barely_pins():
     assert not boundary_ambiguity(problem, lambda t: 0.0, theta, flags, many).any()  # counts pin them
 
 
+def test_a_tile_type_j_excludes_with_the_rest_held_is_tried_again_at_its_profile():
+    sc = calibration_scenario(5000, demos=2, length=4, quick=True)
+    problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
+    K = sc.tile_map.n_tile_types
+    probs = np.full((K, 5, 5), 1e-4)
+    probs[:, :, STAY] = 1.0
+    theta = np.log(probs / probs.sum(axis=2, keepdims=True))
+    flags = np.zeros((K, 5), bool)
+    flags[1, :4] = True
+    counts = np.zeros((K, 5))
+    moved = lambda t: float(-3.0 * np.any(t[1] != theta[1]))  # noqa: E731  every probe 3 nats below the fit
+    asked: list[np.ndarray] = []
+
+    def profile(t: np.ndarray, held: np.ndarray, gain: float) -> float:
+        asked.append(held.copy())
+        return moved(t) + gain
+
+    assert not boundary_ambiguity(problem, moved, theta, flags, counts).any()  # the rest held: excluded
+    assert not boundary_ambiguity(problem, moved, theta, flags, counts, profile=lambda t, h: profile(t, h, 0.5)).any()
+    assert asked and asked[-1][1].all() and not np.delete(asked[-1], 1, axis=0).any()  # the whole type held, the rest free
+    explained = boundary_ambiguity(problem, moved, theta, flags, counts, profile=lambda t, h: profile(t, h, 2.0))
+    np.testing.assert_array_equal(explained, flags)  # re-fitted, the rest explains the data within 1.92 nats
+
+
+def test_pose_only_an_avoided_type_other_types_and_beta_can_explain_is_not_claimed():
+    """Test seed 5007, pose-only, 5 episodes: mud (P(move) 0.3) never entered, claimed stuck at
+    std 0.014 (capability 100 against 70).  Its rows moved toward the prior mean are 2.5 nats
+    below the fit with the rest held; with land's rows and beta re-fitted, within 1.92."""
+    from irld_ros.core.estimators.ed import direct_counts, profiled_value
+    from irld_ros.core.estimators.latent import make_objective, sufficient_stats
+    from irld_ros.core.estimators.nuisance import Nuisance
+
+    sc = calibration_scenario(5007, demos=5, length=15)
+    config = variant_config("ed", sc)
+    data = sc.simulation.transitions.without_actions()
+    est = fit_dynamics(sc.tile_map, config, data)[1]
+    mud = sc.tile_map.tile_names.index("mud")
+    assert np.asarray(est.extra["boundary_withheld"])[mud, :4].all() and not est.action_identifiable[mud].any()
+    assert not (est.action_identifiable & (tv_distance(est.probs, sc.true_probs) > 0.2)).any()
+    assert est.action_identifiable.any()  # land's "stay" (pressed, counted) is still claimed
+    problem = IRLDProblem.create(sc.tile_map, config).with_transitions_inferred()
+    stats = sufficient_stats(sc.tile_map, data)
+    objective = make_objective(problem, stats)
+    objective.beta = est.beta
+    value = lambda t: objective(t, need_grad=False, update_warm_start=False).value  # noqa: E731
+    flags = np.zeros(est.action_identifiable.shape, dtype=bool)
+    flags[mud, :4] = True
+    counts = direct_counts(problem, stats)
+    held = boundary_ambiguity(problem, value, est.theta, flags, counts)
+    nuisance = Nuisance.of(problem.config)
+    tail = np.array([np.log(est.beta)])
+    profiled = boundary_ambiguity(
+        problem, value, est.theta, flags, counts, profile=lambda t, h: profiled_value(objective, t, h, nuisance, tail)
+    )
+    assert not held[mud].any() and profiled[mud, :4].all()
+
+
 def test_pose_only_labels_go_back_to_the_prior_convention_per_tile_type():
     from irld_ros.core.dynamics import logits_from_probs, slip_table
     from irld_ros.core.estimators.ed import canonical_labelling

@@ -36,12 +36,14 @@ class IRLDProblem:
         config: the estimator settings (beta, gamma, backup, prior, ...).
         prior: Dirichlet prior on the outcome probabilities.
         succ: ``succ[s, o]`` successor table (S, 5).
+        transitions_inferred: the transitions are inferred (:meth:`with_transitions_inferred`).
     """
 
     tile_map: TileMap
     config: EstimatorConfig
     prior: DirichletPrior
     succ: np.ndarray
+    transitions_inferred: bool = False
 
     @staticmethod
     def create(tile_map: TileMap, config: EstimatorConfig | None = None) -> IRLDProblem:
@@ -52,13 +54,14 @@ class IRLDProblem:
         prior = make_prior(tile_map.n_tile_types, kind=config.prior_kind, strength=config.prior_strength, slip=config.prior_slip)
         return IRLDProblem(tile_map, config, prior, successor_table(tile_map))
 
-    def with_gamma_held(self) -> IRLDProblem:
-        """This problem with the discount held at the configured gamma (``estimate_gamma``
-        off), as the fits hold it where the actions or the cells are latent (pose-only,
-        noisy poses): docs/model.md, "Discount: gamma estimated"."""
-        if not self.config.estimate_gamma:
-            return self
-        return type(self).create(self.tile_map, self.config.with_updates(estimate_gamma=False))
+    def with_transitions_inferred(self) -> IRLDProblem:
+        """This problem for transitions that are inferred, not seen (the actions or the cells
+        latent: pose-only, noisy poses): the discount held at the configured gamma
+        (``estimate_gamma`` off; docs/model.md, "Discount: gamma estimated") and
+        :attr:`transitions_inferred` set, so ED profiles its checks at 0 and 1
+        (:func:`~.ed.boundary_ambiguity`)."""
+        config = self.config.with_updates(estimate_gamma=False) if self.config.estimate_gamma else self.config
+        return replace(type(self).create(self.tile_map, config), transitions_inferred=True)
 
     @property
     def R(self) -> np.ndarray:

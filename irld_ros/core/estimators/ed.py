@@ -69,7 +69,7 @@ class EDEstimator:
         t0 = time.perf_counter()
         stats = sufficient_stats(problem.tile_map, data)  # unobserved actions marginalised (:mod:`.latent`)
         if all_actions_latent(stats):
-            problem = problem.with_gamma_held()
+            problem = problem.with_transitions_inferred()
         nuisance = Nuisance.of(problem.config)
         joint = nuisance.size > 0
         if warm_start is None and problem.config.backup == "boltzmann":
@@ -200,7 +200,8 @@ class EDEstimator:
             estimate.gamma_std = g * (1.0 - g) * float(np.sqrt(max(tail_cov[nuisance.gamma_index, nuisance.gamma_index], 0.0)))
         flags = np.asarray(estimate.action_identifiable, dtype=bool)
         observed = direct_counts(problem, stats)
-        profile = (lambda t, k, a: profiled_value(objective, t, k, a)) if relabel else None
+        tail_at_fit = res.x[n:] if joint else None
+        profile = (lambda t, held: profiled_value(objective, t, held, nuisance, tail_at_fit)) if problem.transitions_inferred else None
         boundary = boundary_ambiguity(problem, value_at_fit, theta, flags, observed, profile=profile)
         if relabel:
             data_at_fit = lambda t: data_terms(objective(t, need_grad=False, update_warm_start=False).terms)  # noqa: E731
@@ -476,7 +477,7 @@ def boundary_ambiguity(
     flags: np.ndarray,
     counts: np.ndarray,
     *,
-    profile: Callable[[np.ndarray, int, int], float] | None = None,
+    profile: Callable[[np.ndarray, np.ndarray], float] | None = None,
 ) -> np.ndarray:
     """(K, A) bool: flagged pairs whose probabilities can move by more than ``2 *
     identifiable_std`` in TV at a cost of at most :data:`~.uncertainty.AMBIGUITY_NATS` of J
@@ -495,10 +496,11 @@ def boundary_ambiguity(
     others' explanation of the data (pose-only moves out of mud explained by a "stay" action
     that moves, every move action staying), which the whole type moved to the hypothesis
     no longer holds.  Holding the rest fixed (no re-optimisation) can only find less
-    ambiguity than the profile likelihood would, never more; with ``profile`` (J with row
-    ``(k, a)`` held and the rest of tile type k re-fitted, :func:`profiled_value`) a moved
-    row that J at the rest held excludes least of the three is tried once more at the profile
-    where the row is saturated (:data:`PROFILE_SATURATED`)."""
+    ambiguity than the profile likelihood would, never more; with ``profile`` (J with the
+    given rows held and every other row and beta re-fitted, :func:`profiled_value`; given
+    where the transitions are inferred, ``IRLDProblem.transitions_inferred``) the moved row,
+    and the moved tile type, that J at the rest held excludes least of the three is tried
+    once more at the profile where a row is saturated (:data:`PROFILE_SATURATED`)."""
     c = problem.config
     out = np.zeros(flags.shape, dtype=bool)
     if c.identifiable_std >= 1.0 or not flags.any():
@@ -523,17 +525,29 @@ def boundary_ambiguity(
                 break
             nearest = (held, trial) if nearest is None or held > nearest[0] else nearest
         if not out[k, a] and nearest is not None and profile is not None and probs[k, a].max() >= PROFILE_SATURATED:
-            out[k, a] = profile(nearest[1], k, a) >= best - AMBIGUITY_NATS
+            held_row = np.zeros(flags.shape, dtype=bool)
+            held_row[k, a] = True
+            out[k, a] = profile(nearest[1], held_row) >= best - AMBIGUITY_NATS
     probed = flags & (counts < BOUNDARY_COUNT) & ~out
     for k in np.flatnonzero(probed.any(axis=1)):
+        nearest_type: tuple[float, np.ndarray, np.ndarray] | None = None
         for target in targets:
             far = probed[k] & (0.5 * np.abs(target[k] - probs[k]).sum(axis=1) > reach)
             if not far.any():
                 continue
             trial = np.array(theta, dtype=np.float64, copy=True)
             trial[k] = np.log(np.maximum(moved_rows(probs[k], target[k], reach), 1e-300))
-            if value(trial) >= best - AMBIGUITY_NATS:
+            held = value(trial)
+            if held >= best - AMBIGUITY_NATS:
                 out[k] |= far
+            elif nearest_type is None or held > nearest_type[0]:
+                nearest_type = (held, trial, far)
+        saturated = probs[k].max(axis=1) >= PROFILE_SATURATED
+        if nearest_type is not None and profile is not None and (nearest_type[2] & saturated & ~out[k]).any():
+            held_type = np.zeros(flags.shape, dtype=bool)
+            held_type[k] = True
+            if profile(nearest_type[1], held_type) >= best - AMBIGUITY_NATS:
+                out[k] |= nearest_type[2]
     return out
 
 
@@ -616,24 +630,42 @@ PROFILE_MAX_ITER = 20
 """:func:`profiled_value` runs at most this many L-BFGS iterations (from the held estimate, J only rises)."""
 
 
-def profiled_value(objective: EDObjective, theta: np.ndarray, k: int, a: int) -> float:
-    """J (at the fit's beta) maximised over the other outcome rows of tile type ``k`` with
-    row ``(k, a)`` of ``theta`` held: the profile likelihood of that row within its tile
-    type, where actions are latent and another row can take over what the held one
-    explained (the stays of a failing move taken by a "stay" action that moves)."""
+def profiled_value(
+    objective: EDObjective, theta: np.ndarray, held: np.ndarray, nuisance: Nuisance | None = None, tail: np.ndarray | None = None
+) -> float:
+    """The profile likelihood of the ``held`` (K, A) outcome rows of ``theta``: J maximised
+    over every other row and, with ``nuisance`` and ``tail`` (the fit's free ones of log beta,
+    logit gamma), over them too (their prior counted), on the scale of J at the fit's
+    beta (the tail prior at ``tail`` subtracted).  A held row's data can be explained
+    otherwise: by another row of its tile type where actions are latent (the stays of a
+    failing move taken by a "stay" action that moves), by other tile types' rows and beta
+    (seed 5007 pose-only at 5 episodes: mud never entered, claimed stuck; its true rows, the
+    rest held, 3.3 nats below the fit, the rest re-fitted 1.7).  At most
+    :data:`PROFILE_MAX_ITER` L-BFGS iterations from the held estimate: J only rises, so a
+    cut-off profile can find less ambiguity than the full one, never more."""
     from scipy.optimize import minimize
 
-    rows = [b for b in range(theta.shape[1]) if b != a]
+    free = ~np.asarray(held, dtype=bool)
     base = np.array(theta, dtype=np.float64, copy=True)
+    m = 0 if nuisance is None or tail is None else int(nuisance.size)
+    tail0 = np.zeros(0) if m == 0 or tail is None else np.asarray(tail, dtype=np.float64)
 
     def negative(x: np.ndarray) -> tuple[float, np.ndarray]:
         trial = base.copy()
-        trial[k, rows] = x.reshape(len(rows), -1)
-        out = objective(trial, update_warm_start=False)
-        return -float(out.value), -np.asarray(out.grad_theta).reshape(base.shape)[k, rows].ravel()
+        trial[free] = x[: x.size - m].reshape(-1, base.shape[2])
+        if m == 0 or nuisance is None:
+            out = objective(trial, update_warm_start=False)
+            return -float(out.value), -np.asarray(out.grad_theta)[free].ravel()
+        beta, gamma = nuisance.values(x[-m:])
+        out = objective(trial, beta=beta, gamma=gamma, update_warm_start=False)
+        prior, prior_grad = nuisance.log_prior(x[-m:])
+        grad = np.concatenate([np.asarray(out.grad_theta)[free].ravel(), nuisance.tail_gradient(out, beta, gamma) + prior_grad])
+        return -(float(out.value) + prior), -grad
 
-    res = minimize(negative, base[k, rows].ravel(), jac=True, method="L-BFGS-B", options={"maxiter": PROFILE_MAX_ITER})
-    return -float(res.fun)
+    x0 = np.append(base[free].ravel(), tail0)
+    res = minimize(negative, x0, jac=True, method="L-BFGS-B", options={"maxiter": PROFILE_MAX_ITER})
+    at_fit = nuisance.log_prior(tail0)[0] if m and nuisance is not None else 0.0
+    return -float(res.fun) - at_fit
 
 
 def moved_rows(rows: np.ndarray, target: np.ndarray, reach: float) -> np.ndarray:
