@@ -16,8 +16,9 @@ the loader of map files :func:`irld_ros.core.maps.load.load_map` and the thesis'
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -26,6 +27,7 @@ ACTIONS: tuple[str, ...] = ("up", "right", "down", "left", "stay")
 N_ACTIONS = len(ACTIONS)
 N_OUTCOMES = len(ACTIONS)
 STAY = 4
+_T = TypeVar("_T")
 CELL_KINDS: tuple[str, ...] = ("world", "wall", "outside")
 """Kinds of a cell (:attr:`TileMap.kind`): part of the person's world, a wall, outside the map."""
 WORLD, WALL, OUTSIDE = 0, 1, 2
@@ -82,6 +84,11 @@ class TileMap:
     candidates: tuple[tuple[int, int, float], ...] = ()
     goals: tuple[tuple[int, int, float], ...] = ()
 
+    def __getstate__(self) -> dict[str, Any]:
+        """The fields only: what :func:`derived` built for this object is not pickled (a
+        fleet task ships the map, not its solver structure)."""
+        return {k: v for k, v in self.__dict__.items() if k != DERIVED}
+
     @property
     def shape(self) -> tuple[int, int]:
         """(H, W) of the grid."""
@@ -128,6 +135,22 @@ class TileMap:
     def in_world(self) -> np.ndarray:
         """``in_world[r, c]``: the cell is part of the person's world; bool (H, W)."""
         return np.ones(self.shape, dtype=bool) if self.kind is None else self.kind == WORLD
+
+
+DERIVED = "_derived"
+"""Where :func:`derived` keeps what it built, in the map object's own ``__dict__``."""
+
+
+def derived(tile_map: TileMap, key: str, build: Callable[[], _T]) -> _T:
+    """``build()``, built once per map object and ``key`` and kept with the object: the
+    structure every fit of the same map needs (its successor table, the solver's state
+    layout) is then built by the first fit only, as a node's updates all fit one map.  A
+    map is immutable (frozen; :func:`~dataclasses.replace` makes a new object, with nothing
+    built), so what is kept holds as long as the object does."""
+    cache: dict[str, Any] = tile_map.__dict__.setdefault(DERIVED, {})
+    if key not in cache:
+        cache[key] = build()
+    return cache[key]  # type: ignore[no-any-return]
 
 
 def successors(tile_map: TileMap) -> np.ndarray:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import DemonstrationError, MapError, ParameterError
-from .gridworld import TileMap, successors
+from .gridworld import TileMap, derived, successors
 
 UNKNOWN_TASK = -1
 """The task of an episode whose goal is known only to be one of the map's tasks (the
@@ -184,12 +184,23 @@ def candidate_union(tile_map: TileMap) -> TaskUnionMap:
 
 def successor_table(tile_map: TileMap) -> np.ndarray:
     """``succ[s, o]`` of the map's states: :func:`~.gridworld.successors`, or for a
-    :class:`TaskUnionMap` the map's table in each copy, offset by ``t * S``; (n_states, 5)."""
+    :class:`TaskUnionMap` the map's table in each copy, offset by ``t * S``; (n_states, 5),
+    read-only, built once per map object (:func:`~.gridworld.derived`)."""
+    return derived(tile_map, "successor_table", lambda: read_only(_successor_table(tile_map)))
+
+
+def _successor_table(tile_map: TileMap) -> np.ndarray:
     if not isinstance(tile_map, TaskUnionMap):
         return successors(tile_map)
     succ = successors(tile_map.base())
     offsets = (tile_map.cells * np.arange(tile_map.n_tasks, dtype=np.int64))[:, None, None]
     return (succ[None] + offsets).reshape(tile_map.n_states, -1)
+
+
+def read_only(a: np.ndarray) -> np.ndarray:
+    """``a``, no longer writeable (an array :func:`~.gridworld.derived` keeps for every fit of a map)."""
+    a.flags.writeable = False
+    return a
 
 
 def task_of_transitions(task: np.ndarray, n_tasks: int) -> np.ndarray:

@@ -172,7 +172,7 @@ class ThesisIRLD:
         self.x = torch.as_tensor(state_action_features(problem.tile_map), dtype=DTYPE, device=dev)
         self.row_tile = torch.as_tensor(np.repeat(problem.tile, 5), device=dev)
         self.R = torch.as_tensor(problem.R, dtype=DTYPE, device=dev)
-        self.succ = torch.as_tensor(problem.succ, device=dev)
+        self.succ = torch.tensor(problem.succ, device=dev)  # a copy: the map keeps its table read-only
         self.N = torch.as_tensor(self.groups.action_counts, dtype=DTYPE, device=dev)
         self.prior_w = prior_state_weights(problem)
         self.gs = torch.as_tensor(self.groups.s, device=dev)

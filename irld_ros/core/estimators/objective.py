@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from ..dynamics import LOG_FLOOR, outcome_probs
+from ..gridworld import derived
 from ..implicit import AdjointResult, KernelAdjoint, adjoint_in_layout, forward_value_sensitivities, softmax_backward
 from ..planning import BellmanKernel, KernelSolution, SoftVIResult, StateLayout, solve_kernel
 from .base import IRLDProblem, SufficientStats
@@ -127,6 +128,18 @@ PROBE_ADJOINT_RTOL = 1e-13
 """Adjoint relative residual of the finite-difference Hessian's base point and probes."""
 
 
+def state_layout(problem: IRLDProblem) -> StateLayout:
+    """The solver's state layout of the problem's map (states grouped by tile type), built
+    once per map object (:func:`~irld_ros.core.gridworld.derived`) with the structures it
+    caches (the system's ELL form and its transpose): a warm update of the same map
+    builds none of them again."""
+    return derived(
+        problem.tile_map,
+        "state_layout",
+        lambda: StateLayout.from_groups(problem.tile, problem.succ, problem.tile_map.n_tile_types),
+    )
+
+
 def probe_tolerance(vi_tol: float, V_scale: float, gamma: float) -> float:
     """The soft VI tolerance of a probe: :data:`PROBE_VI_TOL`, raised to 1000 ulps of the value
     scale ``V_scale`` through the bound ``gamma / (1 - gamma)``, never looser than ``vi_tol``."""
@@ -161,8 +174,7 @@ class EDObjective:
         self.evaluations = 0
         self.backups = 0
         self.krylov_iterations = 0
-        K = problem.tile_map.n_tile_types
-        self.layout = StateLayout.from_groups(problem.tile, problem.succ, K)
+        self.layout = state_layout(problem)
         order = self.layout.order
         self._N_data = np.ascontiguousarray(stats.action_counts[order].T)  # (A, S) layout order
         self._N, self._N_s = self._N_data, self._N_data.sum(axis=0)
