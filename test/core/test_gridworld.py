@@ -133,3 +133,22 @@ def test_load_map_reports_missing_file_and_bad_yaml(tmp_path):
     bad.write_text("tiles: [\n")
     with pytest.raises(MapError, match="is not valid YAML"):
         load_map(bad)
+
+
+def test_a_maps_solver_structure_is_built_once_per_map_object_and_not_pickled():
+    import pickle
+    from dataclasses import replace
+
+    from irld_ros.core.estimators import IRLDProblem
+    from irld_ros.core.estimators.objective import state_layout
+    from irld_ros.core.tasks import successor_table
+
+    tile_map = random_tile_map(np.random.default_rng(4), shape=(9, 9))
+    first, second = IRLDProblem.create(tile_map), IRLDProblem.create(tile_map)
+    assert first.succ is second.succ and state_layout(first) is state_layout(second)
+    assert not first.succ.flags.writeable
+    np.testing.assert_array_equal(first.succ, successors(tile_map))
+    copy = pickle.loads(pickle.dumps(tile_map))
+    assert "_derived" not in copy.__dict__ and np.array_equal(successor_table(copy), first.succ)
+    walled = replace(tile_map, wrap=False)  # a new map object: its own structure
+    assert successor_table(walled) is not first.succ and np.array_equal(successor_table(walled), successors(walled))
