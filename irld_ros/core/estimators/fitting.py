@@ -8,10 +8,13 @@ Hessian is near the identity; a warm start may instead give the Cholesky factor 
 previous estimate's observed information (:func:`hessian_preconditioner`).
 
 Stopping rule.  With a preconditioner L-BFGS stops at ``max |dJ/dy| <= GTOL_WHITENED``,
-or when one iteration improves J by less than ``FTOL`` relative.  In whitened
-coordinates the remaining gain is about ``P * GTOL_WHITENED**2 / 2`` nats for P
-parameters, far below the width of a 95 % likelihood-ratio interval (about 2 nats).
-Without one (the MLE, whose start is the closed-form optimum up to walls) it stops at
+or when one iteration improves J by less than ``FTOL`` relative.  Where the scale
+whitens the Hessian the remaining gain is about ``P * GTOL_WHITENED**2 / 2`` nats for P
+parameters, far below the width of a 95 % likelihood-ratio interval (about 2 nats); the
+diagonal scale of a cold fit does not whiten it everywhere (beta's coupling to the logits,
+the pooling prior): on bench_core's 64^2 map with 100 episodes a cold ED fit stops 2.8
+nats below what ``GTOL_WHITENED / 10`` reaches (41 against 156 iterations, 0.5 against
+1.4 s), on its 32^2 map 0.09 nats below.  Without one (the MLE, whose start is the closed-form optimum up to walls) it stops at
 the absolute :data:`GTOL_UNSCALED` / :data:`FTOL_UNSCALED`.
 """
 
@@ -32,8 +35,9 @@ from .uncertainty import laplace_uncertainty, logit_hessian
 FTOL = 1e-10
 """With a preconditioner: L-BFGS also stops when one iteration changes J by less than this, relative to |J|."""
 GTOL_WHITENED = 3e-2
-"""With a preconditioner: stop when max |dJ/dy| <= this (y = d * theta); the remaining
-gain is then at most about ``P * GTOL_WHITENED**2 / 2`` nats (0.02 nats for P = 50 logits)."""
+"""With a preconditioner: stop when max |dJ/dy| <= this (y = d * theta); where ``d``
+whitens the Hessian the remaining gain is then about ``P * GTOL_WHITENED**2 / 2`` nats
+(0.02 nats for P = 50 logits), and more where it does not (module docstring)."""
 GTOL_UNSCALED = 1e-7
 """Without a preconditioner: stop when max |dJ/dtheta| <= this ..."""
 FTOL_UNSCALED = 1e-13
