@@ -656,3 +656,32 @@ def test_a_header_two_bytes_off_is_another_maps_and_kept(tmp_path):
     log.close()
     parked = parked_path(tmp_path / P.LOG_NAME, bytes(original[len(MAGIC) : HEADER_SIZE]))
     assert parked.read_bytes() == bytes(original)
+
+
+def _strict(text: str) -> object:
+    def refuse(token: str) -> None:
+        raise ValueError(f"{token} is not JSON")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_a_snapshot_with_stds_not_computed_is_strict_json_and_reads_back_as_nan(tmp_path):
+    import numpy as np
+
+    from irld_ros.core.config import EstimatorConfig
+    from irld_ros.core.fit import fit_dynamics
+    from irld_ros.core.json_file import write_json
+    from irld_ros.experiments.calibration import calibration_scenario
+    from irld_ros.node.persistence.snapshot import estimate_from_snapshot, estimate_to_snapshot
+
+    sc = calibration_scenario(5000, demos=3, length=6, quick=True)
+    est = fit_dynamics(sc.tile_map, EstimatorConfig(uncertainty="none", estimate_beta=False), sc.simulation.transitions)[1]
+    assert np.isnan(est.prob_std).all() and np.isnan(est.beta_std)  # the case Python's json writes as NaN
+    snap = estimate_to_snapshot(est, last_seq=3, stamp_ns=1, n_transitions=len(sc.simulation.transitions), fingerprint=FP, config={})
+    path = write_snapshot(tmp_path, snap)
+    stored = _strict(path.read_text())
+    assert isinstance(stored, dict) and stored["beta_std"] is None and stored["prob_std"][0][0][0] is None
+    back = estimate_from_snapshot(stored)
+    assert np.isnan(back.prob_std).all() and np.isnan(back.beta_std) and np.array_equal(back.theta, est.theta)
+    result = _strict(write_json(tmp_path / "result.json", {"estimate": est.to_dict(), "x": np.float64("inf")}).read_text())
+    assert isinstance(result, dict) and result["x"] is None

@@ -12,6 +12,7 @@ import yaml
 
 from ...core.estimators import Estimate
 from ...core.gridworld import TileMap
+from ...core.json_file import float_or_nan, json_ready
 from ...core.maps.grid_yaml import map_to_dict
 from .files import MAP_NAME, SNAPSHOT_NAME, _read_regular, _unlink, atomic_write
 
@@ -39,7 +40,7 @@ SNAPSHOT_VERSION = 2
 
 
 def _array(x: np.ndarray) -> list[Any]:
-    return np.asarray(x, dtype=np.float64).tolist()
+    return json_ready(np.asarray(x, dtype=np.float64))  # type: ignore[no-any-return]
 
 
 def estimate_to_snapshot(
@@ -71,15 +72,15 @@ def estimate_to_snapshot(
         "identifiable": [bool(v) for v in estimate.identifiable],
         "action_information_share": _array(estimate.action_information_share),
         "action_identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
-        "beta": float(estimate.beta),
-        "beta_std": float(estimate.beta_std),
-        "gamma": float(estimate.gamma),
-        "gamma_std": float(estimate.gamma_std),
+        "beta": json_ready(float(estimate.beta)),
+        "beta_std": json_ready(float(estimate.beta_std)),
+        "gamma": json_ready(float(estimate.gamma)),
+        "gamma_std": json_ready(float(estimate.gamma_std)),
         "reward": _array(estimate.reward),
         "Q": _array(estimate.Q),
         "V": _array(estimate.V),
         "pi": _array(estimate.pi),
-        "log_likelihood": {k: float(v) for k, v in estimate.log_likelihood.items()},
+        "log_likelihood": {k: json_ready(float(v)) for k, v in estimate.log_likelihood.items()},
         "iterations": int(estimate.iterations),
         "converged": bool(estimate.converged),
         "wall_time_s": float(estimate.wall_time_s),
@@ -101,17 +102,17 @@ def estimate_from_snapshot(d: dict[str, Any]) -> Estimate:
         Q=np.array(d["Q"], dtype=np.float64),
         V=np.array(d["V"], dtype=np.float64),
         pi=np.array(d["pi"], dtype=np.float64),
-        log_likelihood={k: float(v) for k, v in d["log_likelihood"].items()},
+        log_likelihood={k: float_or_nan(v) for k, v in d["log_likelihood"].items()},
         iterations=int(d["iterations"]),
         converged=bool(d["converged"]),
         wall_time_s=float(d["wall_time_s"]),
         message=str(d.get("message", "")),
         action_information_share=np.array(d["action_information_share"], dtype=np.float64) if "action_information_share" in d else None,
         action_identifiable=np.array(d["action_identifiable"], dtype=bool) if "action_identifiable" in d else None,
-        beta=float(d.get("beta", float("nan"))),
-        beta_std=float(d.get("beta_std", float("nan"))),
-        gamma=float(d.get("gamma", float("nan"))),
-        gamma_std=float(d.get("gamma_std", float("nan"))),
+        beta=float_or_nan(d.get("beta")),
+        beta_std=float_or_nan(d.get("beta_std")),
+        gamma=float_or_nan(d.get("gamma")),
+        gamma_std=float_or_nan(d.get("gamma_std")),
     )
 
 
@@ -124,7 +125,7 @@ def snapshot_digest(snapshot: dict[str, Any]) -> str:
 def write_snapshot(directory: str | Path, snapshot: dict[str, Any]) -> Path:
     """Atomically write ``estimate.json`` with its ``sha256`` (:func:`snapshot_digest`); returns its path (``OSError`` if it cannot)."""
     path = Path(directory) / SNAPSHOT_NAME
-    atomic_write(path, json.dumps(snapshot | {"sha256": snapshot_digest(snapshot)}).encode())
+    atomic_write(path, json.dumps(snapshot | {"sha256": snapshot_digest(snapshot)}, allow_nan=False).encode())
     return path
 
 
