@@ -38,6 +38,7 @@ from ..core.estimators.candidates import goal_posterior
 from ..core.fit import fit_dynamics
 from ..core.geometry import GridGeometry
 from ..core.gridworld import TileMap
+from ..core.json_file import float_or_nan
 from ..core.observation import NoisyEpisode
 from ..core.planning import preload_kernels
 from ..core.tasks import TaskUnionMap
@@ -329,7 +330,7 @@ class CurrentEstimate:
         self.n_transitions = int(snapshot["n_transitions"])
         self.n_episodes = int(snapshot.get("n_episodes", 0))
         config = snapshot.get("config") or {}
-        self.gamma, self.backup = float(config.get("gamma", math.nan)), str(config.get("backup", ""))
+        self.gamma, self.backup = float_or_nan(config.get("gamma")), str(config.get("backup", ""))
         self.last_result = f"restored from {where}"
 
     def apply(self, result: UpdateResult) -> bool:

@@ -218,10 +218,10 @@ def test_save_writes_log_snapshot_and_map(world):
     assert list(fields) == list(FIELDS)
     assert fields["tile_types"] == snap["tile_names"] and fields["method"] == snap["method"]
     assert fields["actions"] == fields["outcomes"] == ["up", "right", "down", "left", "stay"]
-    np.testing.assert_array_equal(fields["prob_std"], np.array(snap["prob_std"]).reshape(-1))  # NaN where NaN
+    np.testing.assert_array_equal(fields["prob_std"], np.array(snap["prob_std"], dtype=float).reshape(-1))  # NaN where null
     assert fields["action_identifiable"] == np.array(snap["action_identifiable"]).reshape(-1).tolist()
     assert fields["identifiable"] == snap["identifiable"]
-    np.testing.assert_array_equal([fields["beta"], fields["beta_std"]], [snap["beta"], snap["beta_std"]])
+    np.testing.assert_array_equal([fields["beta"], fields["beta_std"]], np.array([snap["beta"], snap["beta_std"]], dtype=float))
     assert (fields["gamma"], fields["backup"]) == (snap["config"]["gamma"], snap["config"]["backup"]) == (0.9, EstimatorConfig.backup)
     assert fields["converged"] == snap["converged"] and fields["sequence"] == snap["last_seq"] == len(world["sim"].transitions) - 1
     assert fields["n_transitions"] == snap["n_transitions"] == 750 and fields["n_episodes"] == snap["n_episodes"] == 50

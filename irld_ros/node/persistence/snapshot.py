@@ -125,7 +125,8 @@ def snapshot_digest(snapshot: dict[str, Any]) -> str:
 def write_snapshot(directory: str | Path, snapshot: dict[str, Any]) -> Path:
     """Atomically write ``estimate.json`` with its ``sha256`` (:func:`snapshot_digest`); returns its path (``OSError`` if it cannot)."""
     path = Path(directory) / SNAPSHOT_NAME
-    atomic_write(path, json.dumps(snapshot | {"sha256": snapshot_digest(snapshot)}, allow_nan=False).encode())
+    body = json_ready(snapshot)  # strict JSON: a float that is not finite as null
+    atomic_write(path, json.dumps(body | {"sha256": snapshot_digest(body)}, allow_nan=False).encode())
     return path
 
 
