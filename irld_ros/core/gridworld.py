@@ -27,7 +27,6 @@ ACTIONS: tuple[str, ...] = ("up", "right", "down", "left", "stay")
 N_ACTIONS = len(ACTIONS)
 N_OUTCOMES = len(ACTIONS)
 STAY = 4
-_T = TypeVar("_T")
 CELL_KINDS: tuple[str, ...] = ("world", "wall", "outside")
 """Kinds of a cell (:attr:`TileMap.kind`): part of the person's world, a wall, outside the map."""
 WORLD, WALL, OUTSIDE = 0, 1, 2
@@ -137,6 +136,7 @@ class TileMap:
         return np.ones(self.shape, dtype=bool) if self.kind is None else self.kind == WORLD
 
 
+_T = TypeVar("_T")
 DERIVED = "_derived"
 """Where :func:`derived` keeps what it built, in the map object's own ``__dict__``."""
 

@@ -149,7 +149,9 @@ def test_exact_cells_estimate_no_noise():
     assert est.extra["pose_noise_std"] < 0.05
 
 
-def test_the_boundary_check_withholds_a_saturated_pair_that_j_barely_pins():
+def stuck_everywhere() -> tuple[IRLDProblem, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A quick map's problem with every tile type estimated stuck, tile type 1's moves
+    flagged and no transitions: ``(problem, probs, theta, flags, counts)``."""
     sc = calibration_scenario(5000, demos=2, length=4, quick=True)
     problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
     K = sc.tile_map.n_tile_types
@@ -158,7 +160,11 @@ def test_the_boundary_check_withholds_a_saturated_pair_that_j_barely_pins():
     theta = np.log(probs / probs.sum(axis=2, keepdims=True))
     flags = np.zeros((K, 5), bool)
     flags[1, :4] = True
-    counts = np.zeros((K, 5))
+    return problem, probs, theta, flags, np.zeros((K, 5))
+
+
+def test_the_boundary_check_withholds_a_saturated_pair_that_j_barely_pins():
+    problem, probs, theta, flags, counts = stuck_everywhere()
     flat = boundary_ambiguity(problem, lambda t: 0.0, theta, flags, counts)
     np.testing.assert_array_equal(flat, flags)  # J flat: nothing the Laplace std says holds
 
@@ -168,20 +174,12 @@ def test_the_boundary_check_withholds_a_saturated_pair_that_j_barely_pins():
         return float(-1000.0 * np.abs(p - probs / probs.sum(axis=2, keepdims=True)).sum())
 
     assert not boundary_ambiguity(problem, steep, theta, flags, counts).any()
-    many = np.full((K, 5), 500.0)
+    many = np.full(counts.shape, 500.0)
     assert not boundary_ambiguity(problem, lambda t: 0.0, theta, flags, many).any()  # counts pin them
 
 
 def test_a_tile_type_j_excludes_with_the_rest_held_is_tried_again_at_its_profile():
-    sc = calibration_scenario(5000, demos=2, length=4, quick=True)
-    problem = IRLDProblem.create(sc.tile_map, EstimatorConfig())
-    K = sc.tile_map.n_tile_types
-    probs = np.full((K, 5, 5), 1e-4)
-    probs[:, :, STAY] = 1.0
-    theta = np.log(probs / probs.sum(axis=2, keepdims=True))
-    flags = np.zeros((K, 5), bool)
-    flags[1, :4] = True
-    counts = np.zeros((K, 5))
+    problem, probs, theta, flags, counts = stuck_everywhere()
     moved = lambda t: float(-3.0 * np.any(t[1] != theta[1]))  # noqa: E731  every probe 3 nats below the fit
     asked: list[np.ndarray] = []
 

@@ -647,13 +647,15 @@ def profiled_value(
 
     free = ~np.asarray(held, dtype=bool)
     base = np.array(theta, dtype=np.float64, copy=True)
-    m = 0 if nuisance is None or tail is None else int(nuisance.size)
-    tail0 = np.zeros(0) if m == 0 or tail is None else np.asarray(tail, dtype=np.float64)
+    if nuisance is None or tail is None or nuisance.size == 0:
+        nuisance, tail = None, None
+    tail0 = np.zeros(0) if tail is None else np.asarray(tail, dtype=np.float64)
+    m = tail0.size
 
     def negative(x: np.ndarray) -> tuple[float, np.ndarray]:
         trial = base.copy()
         trial[free] = x[: x.size - m].reshape(-1, base.shape[2])
-        if m == 0 or nuisance is None:
+        if nuisance is None:
             out = objective(trial, update_warm_start=False)
             return -float(out.value), -np.asarray(out.grad_theta)[free].ravel()
         beta, gamma = nuisance.values(x[-m:])
@@ -664,7 +666,7 @@ def profiled_value(
 
     x0 = np.append(base[free].ravel(), tail0)
     res = minimize(negative, x0, jac=True, method="L-BFGS-B", options={"maxiter": PROFILE_MAX_ITER})
-    at_fit = nuisance.log_prior(tail0)[0] if m and nuisance is not None else 0.0
+    at_fit = 0.0 if nuisance is None else nuisance.log_prior(tail0)[0]
     return -float(res.fun) - at_fit
 
 

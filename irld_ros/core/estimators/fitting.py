@@ -14,8 +14,8 @@ parameters, far below the width of a 95 % likelihood-ratio interval (about 2 nat
 diagonal scale of a cold fit does not whiten it everywhere (beta's coupling to the logits,
 the pooling prior): on bench_core's 64^2 map with 100 episodes a cold ED fit stops 2.8
 nats below what ``GTOL_WHITENED / 10`` reaches (41 against 156 iterations, 0.5 against
-1.4 s), on its 32^2 map 0.09 nats below.  Without one (the MLE, whose start is the closed-form optimum up to walls) it stops at
-the absolute :data:`GTOL_UNSCALED` / :data:`FTOL_UNSCALED`.
+1.4 s), on its 32^2 map 0.09 nats below.  Without one (the MLE, whose start is the
+closed-form optimum up to walls) it stops at the absolute :data:`GTOL_UNSCALED` / :data:`FTOL_UNSCALED`.
 """
 
 from __future__ import annotations

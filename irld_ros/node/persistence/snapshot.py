@@ -40,7 +40,7 @@ SNAPSHOT_VERSION = 2
 
 
 def _array(x: np.ndarray) -> list[Any]:
-    return json_ready(np.asarray(x, dtype=np.float64))  # type: ignore[no-any-return]
+    return np.asarray(x, dtype=np.float64).tolist()
 
 
 def estimate_to_snapshot(
@@ -53,8 +53,9 @@ def estimate_to_snapshot(
     config: dict[str, Any],
     n_episodes: int = 0,
 ) -> dict[str, Any]:
-    """JSON-ready snapshot of an estimate (floats round-trip exactly through JSON); ``n_episodes``:
-    the episodes its transitions came from."""
+    """JSON-ready snapshot of an estimate (floats round-trip exactly through JSON; a float
+    that is not finite is written as null by :func:`write_snapshot`); ``n_episodes``: the
+    episodes its transitions came from."""
     return {
         "version": SNAPSHOT_VERSION,
         "map_sha256": fingerprint.hex(),
@@ -72,15 +73,15 @@ def estimate_to_snapshot(
         "identifiable": [bool(v) for v in estimate.identifiable],
         "action_information_share": _array(estimate.action_information_share),
         "action_identifiable": np.asarray(estimate.action_identifiable, dtype=bool).tolist(),
-        "beta": json_ready(float(estimate.beta)),
-        "beta_std": json_ready(float(estimate.beta_std)),
-        "gamma": json_ready(float(estimate.gamma)),
-        "gamma_std": json_ready(float(estimate.gamma_std)),
+        "beta": float(estimate.beta),
+        "beta_std": float(estimate.beta_std),
+        "gamma": float(estimate.gamma),
+        "gamma_std": float(estimate.gamma_std),
         "reward": _array(estimate.reward),
         "Q": _array(estimate.Q),
         "V": _array(estimate.V),
         "pi": _array(estimate.pi),
-        "log_likelihood": {k: json_ready(float(v)) for k, v in estimate.log_likelihood.items()},
+        "log_likelihood": {k: float(v) for k, v in estimate.log_likelihood.items()},
         "iterations": int(estimate.iterations),
         "converged": bool(estimate.converged),
         "wall_time_s": float(estimate.wall_time_s),
