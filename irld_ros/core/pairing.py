@@ -259,6 +259,10 @@ class SamplePairer:
         self._max_pending = settings.max_pending
         self._pose_only = settings.pose_only
 
+    def waits_before(self, published: int) -> bool:
+        """Whether a pose or an action published before ``published`` waits for its partner."""
+        return any(queue and queue[0][2] < published for queue in (self._poses, self._actions))
+
     def clear(self) -> None:
         """Forget everything pending and the stamp history (after a reset or a new map)."""
         self._poses.clear()

@@ -59,6 +59,7 @@ def diagnostic_report(
         "pending_poses": ingest.pending[0],
         "pending_actions": ingest.pending[1],
         "reorder_waiting": ingest.waiting,
+        "held_episode_commands": ingest.held_commands,
         "late_episode_commands": ingest.late_commands,
         "updates": current.updates,
         "update_running": worker.running,

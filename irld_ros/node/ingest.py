@@ -103,9 +103,9 @@ class Ingest:
         return self._stream.pending if self._stream is not None else (0, 0)
 
     @property
-    def has_held_commands(self) -> bool:
-        """Episode commands are held, waiting for the samples published after them."""
-        return self._stream is not None and self._stream.has_held_commands
+    def held_commands(self) -> int:
+        """Episode commands held, waiting for the samples published after them."""
+        return self._stream.held_commands if self._stream is not None else 0
 
     @property
     def late_commands(self) -> int:

@@ -62,6 +62,12 @@ POSE_WITH_COVARIANCE_VALUES = POSE_VALUES + 36
 (x, y, z, rot x, rot y, rot z), so the x and y variances are the 8th and 15th values."""
 TWIST_VALUES = 6
 """Float64 fields of a twist: linear x, y, z, angular x, y, z."""
+PARTNER_WAIT_NS = 5_000_000_000
+"""How long an episode command with no sample after it waits, once nothing more comes, for
+the partners of the poses (or actions) published before it: a reliable reader repairs a
+lost sample at the writer's next heartbeat (Fast DDS's period: 3 s) and holds back the
+samples after it, so an episode's last actions may come seconds after its poses and its
+"end".  After it the waiting poses go on unpaired."""
 
 
 class AheadOfClock:
@@ -190,9 +196,9 @@ class SampleStream:
         return self._assembler.in_episode
 
     @property
-    def has_held_commands(self) -> bool:
-        """Episode commands wait for the samples published after them."""
-        return self._assembler.held_commands > 0
+    def held_commands(self) -> int:
+        """Episode commands waiting for the samples published after them."""
+        return self._assembler.held_commands
 
     @property
     def waiting(self) -> int:
@@ -301,8 +307,9 @@ class SampleStream:
         ``clock_ns`` passed; the transitions they complete.  A due sample follows the held
         commands published before it; a command with no due sample after it applies once the
         window passed since it and since the last sample came (the node took what was queued
-        before it) and no sample waits ahead of the clock, after the poses published before
-        it that wait for their action, unpaired."""
+        before it) and no sample waits ahead of the clock; where a pose or an action
+        published before it still waits for its partner, once nothing came for
+        :data:`PARTNER_WAIT_NS`, after the poses waiting, unpaired."""
         out: list[Transition] = []
         window = self._window.window_ns
         if clock_ns is not None:
@@ -313,13 +320,14 @@ class SampleStream:
             if sample is not None:
                 out += self._assemble([sample])
                 continue
-            last = self._last_received_ns
-            quiet = now_ns is None or ((last is None or last + window <= now_ns) and not self._ahead)
+            quiet = self._quiet_for(window, now_ns) and not self._ahead
             published = self._assembler.newest_due(now_ns, window) if quiet else None
             front = self._window.front_source_ns
             if published is None or (front is not None and front < published):
                 return out
             if front is None:
+                if self._pairer.waits_before(published) and not self._quiet_for(PARTNER_WAIT_NS, now_ns):
+                    return out
                 out += self._assemble(self._pairer.release(published))
             self.episodes_ended += self._assembler.apply_commands(published + 1)
 
@@ -329,6 +337,11 @@ class SampleStream:
         for held in self._ahead.due(None, 0):
             held()
         return self.release(None) + self._assemble(self._pairer.flush())
+
+    def _quiet_for(self, wait_ns: int, now_ns: int | None) -> bool:
+        """Whether nothing was received for ``wait_ns`` before ``now_ns`` (None: a bag, always)."""
+        last = self._last_received_ns
+        return now_ns is None or last is None or last + wait_ns <= now_ns
 
     def _received(self, received_ns: int | None) -> None:
         if received_ns is not None:

@@ -14,6 +14,7 @@ from irld_ros.core.maps.thesis import designed_map
 from irld_ros.node.ingest import Ingest
 from irld_ros.node.persistence import TransitionLog, decode_records, map_fingerprint
 from irld_ros.node.settings import NodeSettings
+from irld_ros.node.stream import PARTNER_WAIT_NS
 from irld_ros.node.throttle import RejectionLog
 
 MS = 1_000_000
@@ -140,10 +141,10 @@ def test_a_held_end_applies_before_the_first_sample_published_after_it(tmp_path)
     feed = Feed(tmp_path)
     ing = feed.ingest
     feed.walk(ROW0[:3], source0=10)  # samples published at source stamps 10, 12, 14
-    assert ing.hold_command("  END ", 15) and ing.has_held_commands
+    assert ing.hold_command("  END ", 15) and ing.held_commands
     assert feed.due == 0, "held, not applied yet"
     feed.walk(ROW0[3:6], t0_ns=NOW - 10**9 + 30 * MS, source0=16)
-    assert not ing.has_held_commands
+    assert not ing.held_commands
     assert [r.episode for r in ing.buffer.records()] == [0, 0, 1, 1]
     assert feed.due == 1, "the episode end asked for an update"
     assert not ing.hold_command("restart", 20) and ing.rejected[I.BAD_EPISODE_COMMAND] == 1
@@ -252,6 +253,10 @@ def test_a_last_pose_without_action_completes_the_episode_and_is_no_rejection(tm
     feed.pose(ROW0[3], t, 7)  # the last pose: no action follows it
     assert feed.ingest.accepted == 2  # the last pose waits for its action
     assert feed.ingest.hold_command("end", 8)
+    feed.clock_ns = PARTNER_WAIT_NS - 1
+    feed.ingest.release_due()
+    assert feed.ingest.accepted == 2, "the end waits for the action of the pose before it"
+    feed.clock_ns = PARTNER_WAIT_NS
     feed.ingest.release_due()
     assert feed.ingest.accepted == 3 and not feed.ingest.rejected, dict(feed.ingest.rejected)
 
@@ -296,13 +301,13 @@ def test_samples_and_commands_wait_the_reorder_window_then_the_tick_applies_them
     feed = Feed(tmp_path, reorder_window=0.2)
     one_step_episodes(feed, ["a1", "a2", "end"])
     ing = feed.ingest
-    assert ing.accepted == 0 and ing.waiting == 2 and ing.has_held_commands and feed.due == 0
+    assert ing.accepted == 0 and ing.waiting == 2 and ing.held_commands and feed.due == 0
     feed.clock_ns += 150 * MS
     ing.release_due()
     assert ing.accepted == 0, "still inside the window"
     feed.clock_ns += 100 * MS
     ing.release_due()
-    assert ing.accepted == 1 and ing.waiting == 0 and not ing.has_held_commands
+    assert ing.accepted == 1 and ing.waiting == 0 and not ing.held_commands
     assert feed.due == 1, "the end applied once its window passed, and asked for an update"
 
 

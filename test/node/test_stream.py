@@ -121,3 +121,24 @@ def test_an_episode_command_waits_for_a_sample_published_before_it_and_held_ahea
     assert s.release(10 * S, clock_ns=0) == [] and s.episodes_ended == 0, "quiet, but a sample before the end waits ahead"
     (tr,) = s.release(10 * S, clock_ns=S)
     assert tr.stamp_ns == S // 2 and s.episodes_ended == 1 and not rejected
+
+
+def test_an_end_waits_for_the_actions_of_the_poses_published_before_it():
+    """A reliable reader repairs a lost sample only at its writer's next heartbeat (Fast DDS:
+    3 s), holding back the samples after it: the last actions of an episode may come
+    seconds after its poses and its "end".  Quiet for a reorder window is not enough to
+    apply the end: the poses waiting for their action would go on unpaired and the
+    transition between them be lost."""
+    window = S // 5
+    s, rejected = stream(reorder_window_ns=window)
+    out = []
+    for i, x in enumerate((0.5, 1.5, 2.5)):
+        out += s.pose("map", i * S // 100, pose(x), 2 * i, received_ns=0)
+    out += s.action("map", 0, right(), 1, received_ns=0)
+    assert s.hold_command("end", 10, received_ns=0)
+    out += s.release(S // 2)  # quiet for 2.5 windows, two poses still wait for their action
+    for i in (1, 2):
+        out += s.action("map", i * S // 100, right(), 2 * i + 1, received_ns=S)
+    out += s.release(S + window)
+    assert [(t.s, t.s_next) for t in out] == [(MAP.state_of(0, 0), MAP.state_of(0, 1)), (MAP.state_of(0, 1), MAP.state_of(0, 2))]
+    assert s.episodes_ended == 1 and not rejected

@@ -195,7 +195,7 @@ def replay_into_node(spinner: Spinner, bag: Path, tile_map: Any, tmp_path: Path,
     """Start an EstimatorNode on ``tile_map`` (its state in ``tmp_path / "state"``), replay
     ``bag`` into it with ``irld-ros replay --rate RATE`` and wait until the node received
     every pose, action and episode message the bag holds and applied them (its reorder
-    window empty).
+    window empty, no episode command held).
 
     Returns:
         (listener, state_dir) of the node.
@@ -236,7 +236,12 @@ def replay_into_node(spinner: Spinner, bag: Path, tile_map: Any, tmp_path: Path,
         return {kind: int(diag.get(f"received.{kind}", 0)) for kind in sent}
 
     wait_for(lambda: received() == sent, 30, f"the node to receive every message the replay sent ({sent})", detail=received)
-    wait_for(lambda: listener.fresh_diag()["reorder_waiting"] == "0", 30, "the node's reorder window to empty", detail=listener.diag)
+
+    def applied() -> bool:
+        diag = listener.fresh_diag()
+        return diag["reorder_waiting"] == diag["held_episode_commands"] == "0"
+
+    wait_for(applied, 30, "the node's reorder window and held episode commands to empty", detail=listener.diag)
     return listener, state_dir
 
 

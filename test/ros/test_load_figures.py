@@ -128,7 +128,9 @@ class Load:
             diag = self.listener.fresh_diag()
             counts.append(int(diag.get("received.pose", "0")))
             lost = int(diag.get("lost.pose.sequence_gaps", "0"))
-            return (counts[-1] + lost >= self.pairs or counts[-10:].count(counts[-1]) == 10) and diag["reorder_waiting"] == "0"
+            return (counts[-1] + lost >= self.pairs or counts[-10:].count(counts[-1]) == 10) and diag["reorder_waiting"] == diag[
+                "held_episode_commands"
+            ] == "0"
 
         wait_for(done, 120, "the node to take every pair", interval=0.0)
         time.sleep(0.5)
@@ -186,6 +188,7 @@ def test_reliable_keep_all_loses_nothing_through_a_20_s_sigstop_at_1000_pairs_pe
         "participant_lease_s": fastdds_lease_s(FASTDDS_PROFILE),
     }
     record("keep_all_sigstop", figures)
+    figures["rejected"] = {k: v for k, v in diag.items() if k.startswith("rejected.") and v != "0"}
     assert figures["sigstop_s"] >= stop_s, figures
     assert figures["pairs_received"] == pairs and diag["received.action"] == str(pairs), figures
     assert figures["lost"] == 0 and accepted == pairs - 1 and false == 0, figures
