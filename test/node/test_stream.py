@@ -123,22 +123,27 @@ def test_an_episode_command_waits_for_a_sample_published_before_it_and_held_ahea
     assert tr.stamp_ns == S // 2 and s.episodes_ended == 1 and not rejected
 
 
-def test_an_end_waits_for_the_actions_of_the_poses_published_before_it():
+@pytest.mark.parametrize("late", ["action", "pose"])
+def test_an_end_waits_for_the_partners_of_the_samples_published_before_it(late):
     """A reliable reader repairs a lost sample only at its writer's next heartbeat (Fast DDS:
-    3 s), holding back the samples after it: the last actions of an episode may come
-    seconds after its poses and its "end".  Quiet for a reorder window is not enough to
-    apply the end: the poses waiting for their action would go on unpaired and the
-    transition between them be lost."""
+    3 s), holding back the samples after it: the last actions (or poses) of an episode may
+    come seconds after the other topic and the "end".  Quiet for a reorder window is not
+    enough to apply the end: the samples waiting for their partner would go on unpaired (or
+    pair after the end, in an episode of their own) and a transition be lost."""
     window = S // 5
     s, rejected = stream(reorder_window_ns=window)
+    sent = {
+        "pose": [(s.pose, i * S // 100, pose(x), 2 * i) for i, x in enumerate((0.5, 1.5, 2.5))],
+        "action": [(s.action, i * S // 100, right(), 2 * i + 1) for i in range(3)],
+    }
+    on_time = "pose" if late == "action" else "action"
     out = []
-    for i, x in enumerate((0.5, 1.5, 2.5)):
-        out += s.pose("map", i * S // 100, pose(x), 2 * i, received_ns=0)
-    out += s.action("map", 0, right(), 1, received_ns=0)
+    for take, stamp, values, published in [sent["pose"][0], sent["action"][0], *sent[on_time][1:]]:
+        out += take("map", stamp, values, published, received_ns=0)
     assert s.hold_command("end", 10, received_ns=0)
-    out += s.release(S // 2)  # quiet for 2.5 windows, two poses still wait for their action
-    for i in (1, 2):
-        out += s.action("map", i * S // 100, right(), 2 * i + 1, received_ns=S)
+    out += s.release(S // 2)  # quiet for 2.5 windows, two samples still wait for their partner
+    for take, stamp, values, published in sent[late][1:]:
+        out += take("map", stamp, values, published, received_ns=S)
     out += s.release(S + window)
     assert [(t.s, t.s_next) for t in out] == [(MAP.state_of(0, 0), MAP.state_of(0, 1)), (MAP.state_of(0, 1), MAP.state_of(0, 2))]
     assert s.episodes_ended == 1 and not rejected
