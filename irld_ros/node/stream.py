@@ -70,6 +70,11 @@ samples after it, so an episode's last actions may come seconds after its poses 
 "end".  After it the waiting poses go on unpaired."""
 
 
+def quiet_for(wait_ns: int, last_received_ns: int | None, now_ns: int | None) -> bool:
+    """Whether nothing was received for ``wait_ns`` before ``now_ns`` (None: a bag, always)."""
+    return now_ns is None or last_received_ns is None or last_received_ns + wait_ns <= now_ns
+
+
 class AheadOfClock:
     """Samples stamped ahead of the node's clock (within ``max_future``), held per topic in
     stamp order: each is taken just before the first sample of its topic stamped after it,
@@ -305,28 +310,26 @@ class SampleStream:
         """Apply, in publication order, the samples and commands received a reorder window
         before ``now_ns`` (all if None), after the samples held ahead of the clock that
         ``clock_ns`` passed; the transitions they complete.  A due sample follows the held
-        commands published before it; a command with no due sample after it applies once the
-        window passed since it and since the last sample came (the node took what was queued
-        before it) and no sample waits ahead of the clock; where a pose or an action
-        published before it still waits for its partner, once nothing came for
-        :data:`PARTNER_WAIT_NS`, after the poses waiting, unpaired."""
+        commands published before it; a command with no due sample after it applies once
+        the window passed since it and since the last sample came and none waits ahead of
+        the clock (or, while a sample published before it waits for its partner, nothing
+        came for :data:`PARTNER_WAIT_NS`), after the poses waiting, unpaired."""
         out: list[Transition] = []
         window = self._window.window_ns
-        if clock_ns is not None:
-            for held in self._ahead.due(clock_ns, window):
-                held()
+        for held in self._ahead.due(clock_ns, window) if clock_ns is not None else []:
+            held()
         while True:
             sample = self._window.due(now_ns)
             if sample is not None:
                 out += self._assemble([sample])
                 continue
-            quiet = self._quiet_for(window, now_ns) and not self._ahead
+            quiet = quiet_for(window, self._last_received_ns, now_ns) and not self._ahead
             published = self._assembler.newest_due(now_ns, window) if quiet else None
             front = self._window.front_source_ns
             if published is None or (front is not None and front < published):
                 return out
             if front is None:
-                if self._pairer.waits_before(published) and not self._quiet_for(PARTNER_WAIT_NS, now_ns):
+                if self._pairer.waits_before(published) and not quiet_for(PARTNER_WAIT_NS, self._last_received_ns, now_ns):
                     return out
                 out += self._assemble(self._pairer.release(published))
             self.episodes_ended += self._assembler.apply_commands(published + 1)
@@ -337,11 +340,6 @@ class SampleStream:
         for held in self._ahead.due(None, 0):
             held()
         return self.release(None) + self._assemble(self._pairer.flush())
-
-    def _quiet_for(self, wait_ns: int, now_ns: int | None) -> bool:
-        """Whether nothing was received for ``wait_ns`` before ``now_ns`` (None: a bag, always)."""
-        last = self._last_received_ns
-        return now_ns is None or last is None or last + wait_ns <= now_ns
 
     def _received(self, received_ns: int | None) -> None:
         if received_ns is not None:
