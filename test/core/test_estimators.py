@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,7 @@ from irld_ros.core.dynamics import true_dynamics
 from irld_ros.core.estimators import IRLDProblem, SufficientStats, make_estimator
 from irld_ros.core.estimators.ed import keep_prior_where_uninformed
 from irld_ros.core.maps.grid_yaml import parse_map
-from irld_ros.core.maps.thesis import designed_map, unreachable_map
+from irld_ros.core.maps.thesis import designed_map, random_tile_map, unreachable_map
 from irld_ros.core.metrics import dynamics_error, policy_kl, prior_shift, q_error, tv_distance
 from irld_ros.core.scenarios import PersonModel
 
@@ -95,6 +97,26 @@ def test_ed_warm_start_reaches_the_same_estimate_faster(designed, fits):
     again = make_estimator("ed").fit(problem, data, warm_start=fits["ed"])
     assert again.iterations < fits["ed"].iterations
     assert np.max(tv_distance(again.probs, fits["ed"].probs)) < 0.02
+
+
+def test_ed_warm_start_carries_the_adjoint_and_its_solves_start_from_it():
+    """A warm fit's adjoint solves start at the last fit's nu (``extra["adjoint_nu"]``): the
+    same estimate in fewer Krylov iterations than the same warm fit started from 0 (a map
+    above planning.DENSE_MAX_STATES, where the systems are solved by BiCGSTAB)."""
+    tile_map = random_tile_map(np.random.default_rng(3), shape=(16, 16), n_goals=3, n_starts=10, wrap=False)
+    sim = simulate_demos(tile_map, true_dynamics(tile_map), beta=5.0, gamma=0.9, n_demos=40, length=20, rng=np.random.default_rng(4))
+    problem = IRLDProblem.create(tile_map, EstimatorConfig())
+    d = sim.transitions
+    early = d.episode < 39
+    first = make_estimator("ed").fit(problem, Transitions(d.s[early], d.a[early], d.s_next[early], d.episode[early]))
+    assert first.extra["adjoint_nu"].shape == (tile_map.n_states,)
+    bare = copy.copy(first)
+    bare.extra = {k: v for k, v in first.extra.items() if k != "adjoint_nu"}
+    carried = make_estimator("ed").fit(problem, d, warm_start=first)
+    fresh = make_estimator("ed").fit(problem, d, warm_start=bare)
+    assert 0 < carried.extra["krylov_iterations"] < fresh.extra["krylov_iterations"]
+    assert carried.iterations == fresh.iterations
+    np.testing.assert_allclose(carried.probs, fresh.probs, rtol=0, atol=1e-7)
 
 
 def test_ed_leaves_unreachable_dynamics_at_the_prior():

@@ -81,6 +81,7 @@ class EDEstimator:
             starts = [warm_start.theta]
             Q0 = warm_start.Q if warm_start.Q.shape == (problem.tile_map.n_states, 5) else None
             Q0_beta = warm_start.beta if np.isfinite(warm_start.beta) and warm_start.beta > 0 else None
+            nu0 = warm_start.extra.get("adjoint_nu")
             last = float(warm_start.extra.get("explored_at_transitions", 0.0))
             if stats.n_transitions >= REEXPLORE_GROWTH * last:
                 starts += alternative_starts(problem, stats, warm_start.theta)
@@ -88,12 +89,15 @@ class EDEstimator:
                 explored_at = last
         else:
             starts = cold_starts(problem, stats)
-            Q0 = Q0_beta = None
+            Q0 = Q0_beta = nu0 = None
         earlier = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else None
         H_prev = earlier.get("neg_hessian") if earlier is not None else None
         coupling = beta_coupling(earlier) if nuisance.u0 is not None else None
         tail0 = nuisance.start(warm_start if warm else None) if joint else None
-        runs = [self._maximize(problem, stats, theta0, (Q0, Q0_beta), H_prev, tail0, tail_coupling(earlier)) for theta0 in starts]
+        runs = [
+            self._maximize(problem, stats, theta0, (Q0, Q0_beta), H_prev, tail0, tail_coupling(earlier), nu0=nu0 if i == 0 else None)
+            for i, theta0 in enumerate(starts)
+        ]
         n = starts[0].size
         spent = list(runs)  # every run whose work the estimate reports
         if nuisance.u0 is not None and not warm and tail0 is not None:
@@ -233,6 +237,7 @@ class EDEstimator:
         if boundary.any() or latent is not None or (floor > 1.0).any():
             estimate = estimate.widened(problem, factor=floor, withheld=boundary)
         estimate.extra["boundary_withheld"] = boundary.tolist()
+        estimate.extra["adjoint_nu"] = objective.nu  # where the next warm fit's adjoint solves start
         return estimate
 
     @staticmethod
@@ -244,6 +249,8 @@ class EDEstimator:
         H_prev: np.ndarray | None,
         tail0: np.ndarray | None = None,
         coupling: tuple[np.ndarray, np.ndarray] | None = None,
+        *,
+        nu0: np.ndarray | None = None,
     ) -> tuple[EDObjective, OptimizeResult]:
         """L-BFGS on J from ``theta0`` (and the free ones of ``u = log beta``, ``g = logit gamma``
         from ``tail0`` if given, :mod:`.nuisance`: the result's ``x`` is then ``theta`` flat
@@ -251,8 +258,11 @@ class EDEstimator:
         warm-start state) and the result.  ``warm``: ``(Q0, beta)``, the Q* a warm fit's solves
         start from and the beta it was solved at (``(None, None)``: cold).  ``H_prev`` (the last fit's information of theta,
         marginal over the tail) and ``coupling`` (its ``(C, N)``, :func:`marginal_neg_hessian`)
-        precondition a warm fit with the last fit's joint curvature."""
+        precondition a warm fit with the last fit's joint curvature; ``nu0`` (S,), the last fit's
+        adjoint, starts its adjoint solves."""
         objective = make_objective(problem, stats, Q0=warm[0], Q0_beta=warm[1])
+        if nu0 is not None and np.shape(nu0) == (problem.tile_map.n_states,):
+            objective.nu = nu0
         shape = theta0.shape
         n = theta0.size
         nuisance = Nuisance.of(problem.config)

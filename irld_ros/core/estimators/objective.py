@@ -203,6 +203,16 @@ class EDObjective:
     def Q(self, Q: np.ndarray | None) -> None:
         self._Q, self._last = Q, None
 
+    @property
+    def nu(self) -> np.ndarray | None:
+        """(S,) the reduced adjoint of the last evaluation that moved the warm start (state
+        order), where its next adjoint solve starts; None before one."""
+        return None if self._nu is None else self._nu[self.layout.rank]
+
+    @nu.setter
+    def nu(self, nu: np.ndarray | None) -> None:
+        self._nu = None if nu is None else np.asarray(nu, dtype=np.float64)[self.layout.order]
+
     def _set_counts(self, N_hat: np.ndarray | None) -> None:
         """Action counts N of the action likelihood: the observed ones, plus ``N_hat`` (S, A),
         posterior counts of actions the data do not show (latent actions, hidden goals)."""
