@@ -370,7 +370,10 @@ def online_child(n: int, first: int, appended: int, rounds: int) -> dict:
         new = make_demos(m, appended, seed=100 + r)
         data = Transitions.concatenate([data, Transitions(new.s, new.a, new.s_next, new.episode + first + r * appended, new.weight)])
         est, wall, cpu = timed(lambda data=data, est=est: EDEstimator().fit(problem, data, warm_start=est))
-        updates.append({"seconds": wall, "cpu_seconds": cpu, "iterations": est.iterations, "transitions": len(data)})
+        krylov = est.extra.get("krylov_iterations")
+        updates.append(
+            {"seconds": wall, "cpu_seconds": cpu, "iterations": est.iterations, "krylov_iterations": krylov, "transitions": len(data)}
+        )
     return {
         "cells": n * n,
         "first_episodes": first,

@@ -58,15 +58,17 @@ def main() -> int:
             run = one_run(Path(root).resolve(), args.n, first, args.rounds) | {"checkout": label, "run": i}
             runs.append(run)
             print(f"{label} run {i}: updates {[round(u['seconds'], 3) for u in run['updates']]} s", flush=True)
-    print(f"\n{'checkout':<12} {'update s (median)':>18} {'runs':>22} {'iterations':>11} {'peak RSS MB':>12}")
+    print(f"\n{'checkout':<12} {'update s (median)':>18} {'CPU s':>6} {'runs':>22} {'iterations':>11} {'Krylov':>10} {'peak RSS MB':>12}")
     summary = {}
     for label in checkouts:
         mine = [r for r in runs if r["checkout"] == label]
         summary[label] = statistics.median(r["seconds"] for r in mine)
         its = sorted({u["iterations"] for r in mine for u in r["updates"]})
+        krylov = sorted({u.get("krylov_iterations") for r in mine for u in r["updates"]}, key=str)
+        cpu = statistics.median(r["cpu_seconds"] for r in mine)
         print(
-            f"{label:<12} {summary[label]:18.3f} {str([round(r['seconds'], 2) for r in mine]):>22} {str(its):>11} "
-            f"{max(r['peak_rss_mb'] for r in mine):12.0f}"
+            f"{label:<12} {summary[label]:18.3f} {cpu:6.2f} {str([round(r['seconds'], 2) for r in mine]):>22} {str(its):>11} "
+            f"{str(krylov):>10} {max(r['peak_rss_mb'] for r in mine):12.0f}"
         )
     out = args.out or HERE / "results" / f"warm_update_{args.n}.json"
     record = {

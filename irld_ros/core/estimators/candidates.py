@@ -162,8 +162,16 @@ class CandidateEDObjective(EDObjective):
     objective with the action counts ``N + N_hat`` from the converged warm start.
     """
 
-    def __init__(self, problem: IRLDProblem, stats: CandidateStats, *, Q0: np.ndarray | None = None, Q0_beta: float | None = None) -> None:
-        super().__init__(problem, stats, Q0=Q0, Q0_beta=Q0_beta)
+    def __init__(
+        self,
+        problem: IRLDProblem,
+        stats: CandidateStats,
+        *,
+        Q0: np.ndarray | None = None,
+        Q0_beta: float | None = None,
+        V0: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(problem, stats, Q0=Q0, Q0_beta=Q0_beta, V0=V0)
         self.candidates = stats
 
     def __call__(self, theta: np.ndarray, R: np.ndarray | None = None, *, need_grad: bool = True, **options: Any) -> ObjectiveValue:

@@ -81,6 +81,7 @@ class EDEstimator:
             starts = [warm_start.theta]
             Q0 = warm_start.Q if warm_start.Q.shape == (problem.tile_map.n_states, 5) else None
             Q0_beta = warm_start.beta if np.isfinite(warm_start.beta) and warm_start.beta > 0 else None
+            V0 = warm_start.V if Q0 is not None else None  # Q0's soft value at Q0_beta
             nu0 = warm_start.extra.get("adjoint_nu")
             last = float(warm_start.extra.get("explored_at_transitions", 0.0))
             if stats.n_transitions >= REEXPLORE_GROWTH * last:
@@ -89,13 +90,13 @@ class EDEstimator:
                 explored_at = last
         else:
             starts = cold_starts(problem, stats)
-            Q0 = Q0_beta = nu0 = None
+            Q0 = Q0_beta = V0 = nu0 = None
         earlier = warm_start.extra if warm and warm_start is not None and warm_start.method == self.name else None
         H_prev = earlier.get("neg_hessian") if earlier is not None else None
         coupling = beta_coupling(earlier) if nuisance.u0 is not None else None
         tail0 = nuisance.start(warm_start if warm else None) if joint else None
         runs = [
-            self._maximize(problem, stats, theta0, (Q0, Q0_beta), H_prev, tail0, tail_coupling(earlier), nu0=nu0 if i == 0 else None)
+            self._maximize(problem, stats, theta0, (Q0, Q0_beta, V0), H_prev, tail0, tail_coupling(earlier), nu0=nu0 if i == 0 else None)
             for i, theta0 in enumerate(starts)
         ]
         n = starts[0].size
@@ -206,7 +207,7 @@ class EDEstimator:
         observed = direct_counts(problem, stats)
         tail_at_fit = res.x[n:] if joint else None
         profile = (lambda t, held: profiled_value(objective, t, held, nuisance, tail_at_fit)) if problem.transitions_inferred else None
-        boundary = boundary_ambiguity(problem, value_at_fit, theta, flags, observed, profile=profile)
+        boundary = boundary_ambiguity(problem, value_at_fit, theta, flags, observed, profile=profile, best=final.value)
         if relabel:
             data_at_fit = lambda t: data_terms(objective(t, need_grad=False, update_warm_start=False).terms)  # noqa: E731
             boundary |= moving_stay_swapped(theta, flags, data_at_fit, problem.config.identifiable_std)
@@ -245,7 +246,7 @@ class EDEstimator:
         problem: IRLDProblem,
         stats: SufficientStats,
         theta0: np.ndarray,
-        warm: tuple[np.ndarray | None, float | None],
+        warm: tuple[np.ndarray | None, float | None, np.ndarray | None],
         H_prev: np.ndarray | None,
         tail0: np.ndarray | None = None,
         coupling: tuple[np.ndarray, np.ndarray] | None = None,
@@ -255,12 +256,12 @@ class EDEstimator:
         """L-BFGS on J from ``theta0`` (and the free ones of ``u = log beta``, ``g = logit gamma``
         from ``tail0`` if given, :mod:`.nuisance`: the result's ``x`` is then ``theta`` flat
         followed by them; None holds both at the configured values); returns the objective (with its
-        warm-start state) and the result.  ``warm``: ``(Q0, beta)``, the Q* a warm fit's solves
-        start from and the beta it was solved at (``(None, None)``: cold).  ``H_prev`` (the last fit's information of theta,
+        warm-start state) and the result.  ``warm``: ``(Q0, beta, V0)``, the Q* a warm fit's solves
+        start from, the beta it was solved at and its soft value if known (``(None, None, None)``: cold).  ``H_prev`` (the last fit's information of theta,
         marginal over the tail) and ``coupling`` (its ``(C, N)``, :func:`marginal_neg_hessian`)
         precondition a warm fit with the last fit's joint curvature; ``nu0`` (S,), the last fit's
         adjoint, starts its adjoint solves."""
-        objective = make_objective(problem, stats, Q0=warm[0], Q0_beta=warm[1])
+        objective = make_objective(problem, stats, Q0=warm[0], Q0_beta=warm[1], V0=warm[2])
         if nu0 is not None and np.shape(nu0) == (problem.tile_map.n_states,):
             objective.nu = nu0
         shape = theta0.shape
@@ -413,9 +414,9 @@ def fixed_beta_restart(
     n = starts[0].size
     if max(float(res.x[n]) for _, res in runs) >= float(tail0[0]) - float(np.log(LOW_BETA_RESTART)):
         return [], []
-    fixed = [EDEstimator._maximize(problem, stats, theta0, (None, None), None) for theta0 in starts]
+    fixed = [EDEstimator._maximize(problem, stats, theta0, (None, None, None), None) for theta0 in starts]
     _, best = max(fixed, key=lambda run: -float(run[1].fun))
-    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), (None, None), None, tail0)], fixed
+    return [EDEstimator._maximize(problem, stats, best.x.reshape(starts[0].shape), (None, None, None), None, tail0)], fixed
 
 
 UNINFORMED_RTOL = 1e-9
@@ -488,10 +489,12 @@ def boundary_ambiguity(
     counts: np.ndarray,
     *,
     profile: Callable[[np.ndarray, np.ndarray], float] | None = None,
+    best: float | None = None,
 ) -> np.ndarray:
     """(K, A) bool: flagged pairs whose probabilities can move by more than ``2 *
     identifiable_std`` in TV at a cost of at most :data:`~.uncertainty.AMBIGUITY_NATS` of J
-    (``value``, at the fit's beta) -- a likelihood-ratio check where the Laplace step is blind.
+    (``value``, at the fit's beta; ``best`` its value at ``theta`` if known) -- a
+    likelihood-ratio check where the Laplace step is blind.
 
     The Laplace std comes from the softmax Jacobian, which vanishes as a probability
     saturates: a pair the data barely touch, estimated at 0 or 1 (an avoided type estimated
@@ -519,7 +522,7 @@ def boundary_ambiguity(
     stays = np.zeros(N_OUTCOMES)
     stays[STAY] = 1.0
     targets = [problem.prior.mean, np.broadcast_to(stays, probs.shape), np.full(probs.shape, 1.0 / N_OUTCOMES)]
-    best = value(theta)
+    best = value(theta) if best is None else best
     reach = probe_reach(c.identifiable_std)
     for k, a in zip(*np.nonzero(flags & (counts < BOUNDARY_COUNT))):
         nearest: tuple[float, np.ndarray] | None = None  # the trial J excludes least

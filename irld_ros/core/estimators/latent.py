@@ -180,8 +180,16 @@ class LatentEDObjective(EDObjective):
     fixed point), so its adjoint gives the exact gradient of the marginal likelihood.
     """
 
-    def __init__(self, problem: IRLDProblem, stats: LatentStats, *, Q0: np.ndarray | None = None, Q0_beta: float | None = None) -> None:
-        super().__init__(problem, stats, Q0=Q0, Q0_beta=Q0_beta)
+    def __init__(
+        self,
+        problem: IRLDProblem,
+        stats: LatentStats,
+        *,
+        Q0: np.ndarray | None = None,
+        Q0_beta: float | None = None,
+        V0: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(problem, stats, Q0=Q0, Q0_beta=Q0_beta, V0=V0)
         self.latent = stats
 
     def __call__(self, theta: np.ndarray, R: np.ndarray | None = None, *, need_grad: bool = True, **options: Any) -> ObjectiveValue:
@@ -202,12 +210,18 @@ class LatentEDObjective(EDObjective):
 
 
 def make_objective(
-    problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None, Q0_beta: float | None = None
+    problem: IRLDProblem,
+    stats: SufficientStats,
+    *,
+    Q0: np.ndarray | None = None,
+    Q0_beta: float | None = None,
+    V0: np.ndarray | None = None,
 ) -> EDObjective:
     """The ED objective of ``stats``: marginalising unknown tasks or unobserved actions where there
-    are any; ``Q0`` (solved at ``Q0_beta``, the configured beta if None) warm-starts its solves."""
+    are any; ``Q0`` (solved at ``Q0_beta``, the configured beta if None; ``V0`` its soft value,
+    if known) warm-starts its solves."""
     if isinstance(stats, CandidateStats):
-        return CandidateEDObjective(problem, stats, Q0=Q0, Q0_beta=Q0_beta)
+        return CandidateEDObjective(problem, stats, Q0=Q0, Q0_beta=Q0_beta, V0=V0)
     if isinstance(stats, LatentStats):
-        return LatentEDObjective(problem, stats, Q0=Q0, Q0_beta=Q0_beta)
-    return EDObjective(problem, stats, Q0=Q0, Q0_beta=Q0_beta)
+        return LatentEDObjective(problem, stats, Q0=Q0, Q0_beta=Q0_beta, V0=V0)
+    return EDObjective(problem, stats, Q0=Q0, Q0_beta=Q0_beta, V0=V0)

@@ -164,7 +164,15 @@ class EDObjective:
         torch: the torch path's planner, None on device "cpu".
     """
 
-    def __init__(self, problem: IRLDProblem, stats: SufficientStats, *, Q0: np.ndarray | None = None, Q0_beta: float | None = None) -> None:
+    def __init__(
+        self,
+        problem: IRLDProblem,
+        stats: SufficientStats,
+        *,
+        Q0: np.ndarray | None = None,
+        Q0_beta: float | None = None,
+        V0: np.ndarray | None = None,
+    ) -> None:
         self.problem = problem
         self.stats = stats
         self.beta = float(problem.config.beta)
@@ -186,7 +194,9 @@ class EDObjective:
             from ..planning_torch import TorchPlanner
 
             self.torch = TorchPlanner(self.layout, problem.config.device)
-        if Q0 is not None:
+        if Q0 is not None and V0 is not None and np.shape(V0) == (problem.tile_map.n_states,):
+            self._V = np.asarray(V0, dtype=np.float64)[order]  # Q0's soft value, given
+        elif Q0 is not None:
             from ..planning import soft_value
 
             beta0 = problem.config.beta if Q0_beta is None else Q0_beta  # the beta Q0 was solved at: its V is the fixed point's
