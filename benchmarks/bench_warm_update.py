@@ -2,8 +2,9 @@
 
 Each run is one fresh process (``bench_core.online_child``: the cold fit of ``first``
 episodes on an n x n map of bench_core, then ``rounds`` warm updates, each after one
-more episode), with ``PYTHONPATH`` set to the checkout's root, so the checkouts run the
-same benchmark code on the same data.  The checkouts alternate (a, b, a, b, ...) so that a
+more episode), started in the checkout's root with ``PYTHONPATH`` set to it (the child
+checks that it imported that checkout's ``irld_ros``), so the checkouts run the same
+benchmark code on the same data.  The checkouts alternate (a, b, a, b, ...) so that a
 change in the machine's load falls on both.
 
     python benchmarks/bench_warm_update.py now=. before=/tmp/before [--n 1024] [--runs 2] [--out FILE]
@@ -27,17 +28,21 @@ HERE = Path(__file__).resolve().parent
 
 CHILD = """
 import json, sys
-sys.path.insert(0, {bench!r})
-import bench_core
-print("RESULT " + json.dumps(bench_core.online_child({n}, {first}, 1, {rounds})))
+from pathlib import Path
+sys.path.insert(1, {bench!r})
+import bench_core, irld_ros
+package = Path(irld_ros.__file__).resolve().parent
+assert package == Path({root!r}) / "irld_ros", f"imported {{package}}, not the checkout's"
+print("RESULT " + json.dumps(bench_core.online_child({n}, {first}, 1, {rounds}) | {{"package": str(package)}}))
 """
 
 
 def one_run(root: Path, n: int, first: int, rounds: int) -> dict:
     """``bench_core.online_child`` in a fresh process on the package at ``root``."""
     env = dict(os.environ, PYTHONPATH=str(root))
-    code = CHILD.format(bench=str(HERE), n=n, first=first, rounds=rounds)
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    code = CHILD.format(bench=str(HERE), root=str(root), n=n, first=first, rounds=rounds)
+    # run in the checkout: ``python -c`` puts the working directory first on sys.path, ahead of PYTHONPATH
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, check=True).stdout
     (line,) = [ln for ln in out.splitlines() if ln.startswith("RESULT ")]
     return json.loads(line.removeprefix("RESULT "))
 
